@@ -1,0 +1,123 @@
+//! GPU access through wgpu: WebGPU in the browser, Vulkan/Metal/DX12
+//! natively. A [`GpuContext`] is requested once and handed to every kernel,
+//! so tests can bring their own. When no adapter exists the request returns
+//! [`Error::GpuUnavailable`] and callers take the CPU twin of each kernel.
+//!
+//! Shader sources are loaded in exactly one place, [`shaders`].
+
+pub mod grey;
+pub mod readback;
+pub mod shaders;
+
+use crate::error::{Error, Result};
+
+/// What adapter we got, in words a user or a bug report can use.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AdapterReport {
+    pub name: String,
+    pub backend: String,
+    pub device_type: String,
+    /// A software rasteriser (lavapipe, SwiftShader): correct but slow.
+    pub is_software: bool,
+    pub max_buffer_size: u64,
+    pub max_storage_buffer_binding_size: u64,
+    pub max_compute_workgroups_per_dimension: u32,
+}
+
+impl std::fmt::Display for AdapterReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let name = if self.name.is_empty() { "unnamed adapter" } else { &self.name };
+        write!(
+            f,
+            "{name} ({}, {}{}), max buffer {} MiB",
+            self.backend,
+            self.device_type,
+            if self.is_software { ", software" } else { "" },
+            self.max_buffer_size >> 20
+        )
+    }
+}
+
+/// A device and queue plus what they are. Cheap to clone (wgpu handles are shared).
+#[derive(Clone)]
+pub struct GpuContext {
+    pub instance: wgpu::Instance,
+    pub adapter: wgpu::Adapter,
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub report: AdapterReport,
+}
+
+impl GpuContext {
+    /// Requests the default adapter (honouring `WGPU_BACKEND` and friends
+    /// natively) and a device with the adapter's own limits.
+    pub async fn request() -> Result<Self> {
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        Self::request_with(instance).await
+    }
+
+    /// Like [`GpuContext::request`] on an instance the caller made (the web
+    /// front end creates the surface from the same instance).
+    pub async fn request_with(instance: wgpu::Instance) -> Result<Self> {
+        let adapter = instance
+            .request_adapter(&wgpu::RequestAdapterOptions {
+                power_preference: wgpu::PowerPreference::HighPerformance,
+                force_fallback_adapter: false,
+                compatible_surface: None,
+                apply_limit_buckets: false,
+            })
+            .await
+            .map_err(|err| Error::GpuUnavailable { detail: err.to_string() })?;
+        let info = adapter.get_info();
+        let limits = adapter.limits();
+        let (device, queue) = adapter
+            .request_device(&wgpu::DeviceDescriptor {
+                label: Some("instant3d"),
+                required_limits: limits.clone(),
+                ..Default::default()
+            })
+            .await
+            .map_err(|err| Error::GpuUnavailable { detail: format!("the adapter refused a device: {err}") })?;
+        let is_software = info.device_type == wgpu::DeviceType::Cpu
+            || ["llvmpipe", "lavapipe", "swiftshader"]
+                .iter()
+                .any(|soft| info.name.to_lowercase().contains(soft) || info.driver.to_lowercase().contains(soft));
+        let report = AdapterReport {
+            name: info.name.clone(),
+            backend: format!("{:?}", info.backend),
+            device_type: format!("{:?}", info.device_type),
+            is_software,
+            max_buffer_size: limits.max_buffer_size,
+            max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size as u64,
+            max_compute_workgroups_per_dimension: limits.max_compute_workgroups_per_dimension,
+        };
+        Ok(Self { instance, adapter, device, queue, report })
+    }
+}
+
+/// Splits `count` invocations of `workgroup_size` into a dispatch grid that
+/// respects the per-dimension limit. Kernels recover the flat index as
+/// `id.x + id.y * num_workgroups.x * workgroup_size`.
+pub fn dispatch_grid(count: u32, workgroup_size: u32, max_per_dimension: u32) -> (u32, u32) {
+    let groups = count.div_ceil(workgroup_size).max(1);
+    if groups <= max_per_dimension {
+        (groups, 1)
+    } else {
+        let y = groups.div_ceil(max_per_dimension);
+        (groups.div_ceil(y), y)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dispatch_grid_covers_every_invocation_within_limits() {
+        for &(count, max) in &[(1u32, 65535u32), (64, 65535), (65, 65535), (12_000_000, 65535), (1000, 4)] {
+            let (x, y) = dispatch_grid(count, 64, max);
+            assert!(x <= max && y <= max, "{count}: {x}x{y}");
+            assert!((x as u64) * (y as u64) * 64 >= count as u64, "{count}: {x}x{y} too small");
+        }
+    }
+}

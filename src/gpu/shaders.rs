@@ -1,0 +1,14 @@
+//! The one place WGSL sources enter the crate. Each kernel file in
+//! `shaders/` is named for what it computes and has a CPU twin beside the
+//! Rust that launches it.
+
+pub const RGBA_TO_GREY: &str = include_str!("../../shaders/rgba_to_grey.wgsl");
+pub const POINT_SPLAT: &str = include_str!("../../shaders/point_splat.wgsl");
+
+/// Compiles a WGSL source into a module, labelled for error messages.
+pub fn module(device: &wgpu::Device, label: &str, source: &str) -> wgpu::ShaderModule {
+    device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(label),
+        source: wgpu::ShaderSource::Wgsl(source.into()),
+    })
+}

@@ -1,0 +1,199 @@
+//! A reconstruction session as a front end drives it: files go in one at a
+//! time, [`Event`]s come out, and the view shows a point cloud of what is
+//! known so far. The web worker and the CLI both sit on this; it never
+//! touches the DOM or the terminal.
+
+use glam::Vec3;
+
+use crate::error::Error;
+use crate::io::image::{decode, DecodedImage};
+use crate::view::PointCloud;
+
+/// Longest side of the thumbnail each photo keeps for the preview cloud.
+const THUMBNAIL_PX: u32 = 48;
+
+/// A photo the session accepted.
+#[derive(Debug, Clone)]
+pub struct ImageEntry {
+    pub name: String,
+    pub width: u32,
+    pub height: u32,
+    thumbnail: DecodedImage,
+}
+
+/// What happened, for progress panels and automation. Names mirror the JS
+/// event `type` strings ([`Event::type_name`]).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event {
+    ImageDecoded { index: usize, name: String, width: u32, height: u32 },
+    ImageRejected { name: String, kind: &'static str, message: String },
+}
+
+impl Event {
+    pub fn type_name(&self) -> &'static str {
+        match self {
+            Event::ImageDecoded { .. } => "image-decoded",
+            Event::ImageRejected { .. } => "image-rejected",
+        }
+    }
+}
+
+#[derive(Debug, Default)]
+pub struct Session {
+    images: Vec<ImageEntry>,
+    rejected: Vec<(String, Error)>,
+}
+
+impl Session {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    pub fn images(&self) -> &[ImageEntry] {
+        &self.images
+    }
+
+    /// Files that were not accepted, each with the reason.
+    pub fn rejected(&self) -> &[(String, Error)] {
+        &self.rejected
+    }
+
+    /// Decodes one file. A bad file is reported and skipped; the session goes on.
+    pub fn add_image(&mut self, name: &str, bytes: &[u8]) -> Event {
+        match decode(name, bytes) {
+            Ok(image) => {
+                let entry = ImageEntry {
+                    name: name.to_string(),
+                    width: image.width,
+                    height: image.height,
+                    thumbnail: box_downscale(&image, THUMBNAIL_PX),
+                };
+                self.images.push(entry);
+                Event::ImageDecoded { index: self.images.len() - 1, name: name.to_string(), width: image.width, height: image.height }
+            }
+            Err(err) => {
+                let event = Event::ImageRejected { name: name.to_string(), kind: err.kind(), message: err.to_string() };
+                self.rejected.push((name.to_string(), err));
+                event
+            }
+        }
+    }
+
+    /// What the view shows before there is a reconstruction: a ground grid
+    /// with axes, and each accepted photo as a card of coloured points on a
+    /// ring around the origin, facing in.
+    pub fn preview_cloud(&self) -> PointCloud {
+        let mut cloud = ground_grid();
+        let ring_radius = 1.6;
+        let card_height = 0.9;
+        let count = self.images.len().max(1) as f32;
+        for (i, entry) in self.images.iter().enumerate() {
+            let angle = std::f32::consts::TAU * i as f32 / count;
+            let centre = Vec3::new(angle.sin() * ring_radius, card_height * 0.5 + 0.05, angle.cos() * ring_radius);
+            // The card's right vector is tangent to the ring.
+            let right = Vec3::new(angle.cos(), 0.0, -angle.sin());
+            let thumb = &entry.thumbnail;
+            let px = card_height / thumb.height.max(1) as f32;
+            for y in 0..thumb.height {
+                for x in 0..thumb.width {
+                    let i = ((y * thumb.width + x) * 4) as usize;
+                    let offset = right * ((x as f32 - thumb.width as f32 * 0.5) * px)
+                        + Vec3::Y * ((thumb.height as f32 * 0.5 - y as f32) * px);
+                    let c = &thumb.rgba[i..i + 4];
+                    cloud.push(centre + offset, [c[0], c[1], c[2], 255]);
+                }
+            }
+        }
+        cloud
+    }
+}
+
+/// A dotted floor and the three axes (x red, y green, z blue), so an empty
+/// view still shows where it looks.
+fn ground_grid() -> PointCloud {
+    let mut cloud = PointCloud::default();
+    let steps = 20;
+    for i in 0..=steps {
+        for j in 0..=steps {
+            let (x, z) = (i as f32 / steps as f32 * 4.0 - 2.0, j as f32 / steps as f32 * 4.0 - 2.0);
+            cloud.push(Vec3::new(x, 0.0, z), [90, 98, 112, 255]);
+        }
+    }
+    for k in 1..=40 {
+        let t = k as f32 / 40.0;
+        cloud.push(Vec3::X * t, [230, 70, 60, 255]);
+        cloud.push(Vec3::Y * t, [90, 200, 90, 255]);
+        cloud.push(Vec3::Z * t, [80, 130, 240, 255]);
+    }
+    cloud
+}
+
+/// Area-averaged downscale so the longest side is at most `max_side`.
+fn box_downscale(image: &DecodedImage, max_side: u32) -> DecodedImage {
+    let longest = image.width.max(image.height).max(1);
+    let scale = (max_side as f32 / longest as f32).min(1.0);
+    let (w, h) = (((image.width as f32 * scale).round() as u32).max(1), ((image.height as f32 * scale).round() as u32).max(1));
+    let mut rgba = Vec::with_capacity((w * h * 4) as usize);
+    for y in 0..h {
+        let (y0, y1) = (y * image.height / h, ((y + 1) * image.height / h).max(y * image.height / h + 1));
+        for x in 0..w {
+            let (x0, x1) = (x * image.width / w, ((x + 1) * image.width / w).max(x * image.width / w + 1));
+            let mut sum = [0u32; 4];
+            for sy in y0..y1 {
+                for sx in x0..x1 {
+                    let i = ((sy * image.width + sx) * 4) as usize;
+                    for c in 0..4 {
+                        sum[c] += image.rgba[i + c] as u32;
+                    }
+                }
+            }
+            let n = (y1 - y0) * (x1 - x0);
+            rgba.extend(sum.iter().map(|s| (s / n) as u8));
+        }
+    }
+    DecodedImage { width: w, height: h, rgba }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn png(width: u32, height: u32, color: [u8; 4]) -> Vec<u8> {
+        let raster = image::RgbaImage::from_pixel(width, height, image::Rgba(color));
+        let mut out = std::io::Cursor::new(Vec::new());
+        raster.write_to(&mut out, image::ImageFormat::Png).unwrap();
+        out.into_inner()
+    }
+
+    #[test]
+    fn good_files_are_kept_and_bad_ones_reported_without_stopping() {
+        let mut session = Session::new();
+        let first = session.add_image("a.png", &png(640, 480, [200, 10, 10, 255]));
+        let junk = session.add_image("notes.txt", b"not a photo");
+        let second = session.add_image("b.png", &png(100, 300, [10, 10, 200, 255]));
+        assert_eq!(first, Event::ImageDecoded { index: 0, name: "a.png".into(), width: 640, height: 480 });
+        assert!(matches!(junk, Event::ImageRejected { kind: "unsupported-format", .. }));
+        assert!(matches!(second, Event::ImageDecoded { index: 1, width: 100, height: 300, .. }));
+        assert_eq!(session.images().len(), 2);
+        assert_eq!(session.rejected().len(), 1);
+    }
+
+    #[test]
+    fn preview_shows_each_photo_as_points_of_its_colour() {
+        let mut session = Session::new();
+        let empty = session.preview_cloud().len();
+        session.add_image("red.png", &png(640, 480, [200, 10, 10, 255]));
+        let cloud = session.preview_cloud();
+        let red = cloud.colors.iter().filter(|c| **c == [200, 10, 10, 255]).count();
+        assert_eq!(red, 48 * 36, "a 640x480 photo becomes a 48x36 card");
+        assert_eq!(cloud.len(), empty + red);
+    }
+
+    #[test]
+    fn box_downscale_averages_blocks() {
+        let image = DecodedImage { width: 2, height: 1, rgba: vec![0, 0, 0, 255, 200, 100, 50, 255] };
+        let small = box_downscale(&image, 1);
+        assert_eq!((small.width, small.height), (1, 1));
+        assert_eq!(small.rgba, vec![100, 50, 25, 255]);
+    }
+}

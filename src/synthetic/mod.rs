@@ -1,0 +1,2 @@
+//! Synthetic scenes with exact ground truth, for tests and the page's demo
+//! sample. Seeded, so a test sees the same scene every run.
