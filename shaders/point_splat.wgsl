@@ -1,4 +1,5 @@
-// Point cloud as screen-aligned squares, point_px wide, depth tested.
+// Point cloud as screen-aligned squares, point_px wide (rounded to whole
+// pixels), depth tested.
 // One instance per point, six vertices (two triangles) per instance.
 // CPU twin: src/view/cpu_points.rs `render`.
 
@@ -27,10 +28,16 @@ fn vs_main(
         vec2<f32>(-1.0, -1.0), vec2<f32>(1.0, 1.0), vec2<f32>(-1.0, 1.0),
     );
     let centre = view.clip_from_world * vec4<f32>(position, 1.0);
-    // Half a square in NDC is (point_px / 2) * (2 / viewport) = point_px / viewport.
-    let offset_ndc = offsets[corner] * view.point_px / view.viewport_px;
+    // Snap the square to whole pixels, so that every rasteriser (whatever
+    // its sub-pixel precision) and the CPU twin cover the same pixels.
+    let ndc = centre.xy / centre.w;
+    let centre_px = vec2<f32>((ndc.x + 1.0) * 0.5, (1.0 - ndc.y) * 0.5) * view.viewport_px;
+    let size = max(1.0, round(view.point_px));
+    let top_left = floor(centre_px - vec2<f32>(size * 0.5) + vec2<f32>(0.5));
+    let corner_px = top_left + (offsets[corner] * 0.5 + vec2<f32>(0.5)) * size;
+    let corner_ndc = vec2<f32>(corner_px.x / view.viewport_px.x * 2.0 - 1.0, 1.0 - corner_px.y / view.viewport_px.y * 2.0);
     var out: VertexOut;
-    out.clip = vec4<f32>(centre.xy + offset_ndc * centre.w, centre.z, centre.w);
+    out.clip = vec4<f32>(corner_ndc * centre.w, centre.z, centre.w);
     out.color = color;
     return out;
 }

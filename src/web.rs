@@ -208,7 +208,7 @@ impl App {
                 };
                 let view = frame.texture.create_view(&Default::default());
                 points.draw(&gpu.device, &gpu.queue, &view, (config.width, config.height), &clip_from_world, DEFAULT_POINT_PX, BACKGROUND_RGBA);
-                frame.present();
+                gpu.queue.present(frame);
             }
             Renderer::Cpu { context } => {
                 let rgba = cpu_points::render(&self.cloud, &clip_from_world, width, height, DEFAULT_POINT_PX, BACKGROUND_RGBA);

@@ -1,5 +1,5 @@
 //! CPU twin of `shaders/point_splat.wgsl`: draws each point as a
-//! screen-aligned square `point_px` wide with a depth test, into an RGBA8
+//! screen-aligned square `point_px` wide, snapped to whole pixels, with a depth test, into an RGBA8
 //! buffer. Used where there is no WebGPU, and as the reference in parity tests.
 
 use glam::{Mat4, Vec4};
@@ -15,7 +15,7 @@ pub fn project_to_pixels(clip_from_world: &Mat4, p: [f32; 3], width: u32, height
         return None;
     }
     let ndc = clip.truncate() / clip.w;
-    if !(0.0..=1.0).contains(&ndc.z) {
+    if !(ndc.z > 0.0 && ndc.z <= 1.0) {
         return None;
     }
     Some(((ndc.x + 1.0) * 0.5 * width as f32, (1.0 - ndc.y) * 0.5 * height as f32, ndc.z))
@@ -25,20 +25,21 @@ pub fn project_to_pixels(clip_from_world: &Mat4, p: [f32; 3], width: u32, height
 pub fn render(cloud: &PointCloud, clip_from_world: &Mat4, width: u32, height: u32, point_px: f32, background: [u8; 4]) -> Vec<u8> {
     let (w, h) = (width as usize, height as usize);
     let mut rgba: Vec<u8> = background.iter().copied().cycle().take(w * h * 4).collect();
-    let mut depth = vec![f32::INFINITY; w * h];
-    let half = point_px * 0.5;
+    // Reversed depth (see OrbitCamera::clip_from_world): larger is nearer.
+    let mut depth = vec![0.0f32; w * h];
+    // Squares snap to whole pixels exactly as in the shader.
+    let size = point_px.round().max(1.0);
     for (p, color) in cloud.positions.iter().zip(&cloud.colors) {
         let Some((cx, cy, z)) = project_to_pixels(clip_from_world, *p, width, height) else { continue };
-        // Pixel centres (x + 0.5) inside [cx - half, cx + half): the GPU's
-        // top-left fill rule for the same square.
-        let x0 = ((cx - half - 0.5).ceil().max(0.0)) as usize;
-        let x1 = ((cx + half - 0.5).ceil().min(w as f32)).max(0.0) as usize;
-        let y0 = ((cy - half - 0.5).ceil().max(0.0)) as usize;
-        let y1 = ((cy + half - 0.5).ceil().min(h as f32)).max(0.0) as usize;
+        let (left, top) = ((cx - size * 0.5 + 0.5).floor(), (cy - size * 0.5 + 0.5).floor());
+        let x0 = left.clamp(0.0, w as f32) as usize;
+        let x1 = (left + size).clamp(0.0, w as f32) as usize;
+        let y0 = top.clamp(0.0, h as f32) as usize;
+        let y1 = (top + size).clamp(0.0, h as f32) as usize;
         for y in y0..y1 {
             for x in x0..x1 {
                 let i = y * w + x;
-                if z < depth[i] {
+                if z > depth[i] {
                     depth[i] = z;
                     rgba[i * 4..i * 4 + 4].copy_from_slice(color);
                 }

@@ -46,11 +46,13 @@ impl OrbitCamera {
         glam::camera::rh::view::look_at_mat4(self.eye(), self.target, Vec3::Y)
     }
 
+    /// Reversed, infinite perspective: depth is 1 at the near plane and falls
+    /// toward 0 far away, which spends float precision evenly over distance
+    /// so overlapping points sort the same on every GPU and on the CPU.
     pub fn clip_from_world(&self, aspect: f32) -> Mat4 {
         let near = (self.distance * 0.01).max(1e-4);
-        let far = self.distance * 100.0 + 10.0;
         // WebGPU's NDC is DirectX's: y up, z in 0..1.
-        glam::camera::rh::proj::directx::perspective(self.fov_y, aspect.max(1e-3), near, far) * self.view_from_world()
+        glam::camera::rh::proj::directx::perspective_infinite_reverse(self.fov_y, aspect.max(1e-3), near) * self.view_from_world()
     }
 
     /// Drag by (dx, dy) pixels: turn around the target.

@@ -1,0 +1,98 @@
+//! Test bodies shared by the native tests (on lavapipe) and the browser
+//! tests (on SwiftShader): each compares a GPU kernel with its CPU twin.
+#![allow(dead_code)]
+
+use instant3d::gpu::{grey, GpuContext};
+use instant3d::view::{cpu_points, gpu_points, OrbitCamera, PointCloud};
+
+/// f32 grey values on the GPU may differ from the CPU's by a few ULP at 1.0
+/// (1.2e-7 each) because the driver may fuse multiply-adds.
+pub const GREY_TOLERANCE: f32 = 1e-6;
+
+/// Squares rasterised by the GPU and by the CPU twin agree except where a
+/// square's edge falls within float error of a pixel centre; on these
+/// scenes that is far under 0.5 % of the pixels.
+/// Colours pass through the GPU as unorm8 -> f32 -> unorm8; SwiftShader
+/// rounds some values one step differently (seen: 165 of 19200 pixels).
+pub const SPLAT_CHANNEL_TOLERANCE: u8 = 1;
+
+pub const SPLAT_MIN_AGREEMENT: f64 = 0.995;
+
+/// SplitMix64: a tiny seeded generator for test data.
+pub struct TestRng(u64);
+
+impl TestRng {
+    pub fn new(seed: u64) -> Self {
+        Self(seed)
+    }
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in [0, 1).
+    pub fn unit(&mut self) -> f32 {
+        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
+    }
+}
+
+pub fn random_rgba(pixels: usize, seed: u64) -> Vec<u8> {
+    let mut rng = TestRng::new(seed);
+    (0..pixels * 4).map(|_| rng.next_u64() as u8).collect()
+}
+
+/// The grey kernel equals its CPU twin on an odd-sized random image.
+pub async fn check_grey_parity(gpu: &GpuContext) {
+    let rgba = random_rgba(331 * 97, 7);
+    let cpu = grey::rgba_to_grey_cpu(&rgba);
+    let gpu_out = grey::rgba_to_grey_gpu(gpu, &rgba).await.expect("GPU grey conversion");
+    assert_eq!(cpu.len(), gpu_out.len());
+    let worst = cpu.iter().zip(&gpu_out).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    println!("grey parity: worst difference {worst}");
+    assert!(worst <= GREY_TOLERANCE, "grey parity: worst difference {worst} > {GREY_TOLERANCE}");
+}
+
+/// A random cloud in a unit cube, at distinct depths.
+pub fn random_cloud(count: usize, seed: u64) -> PointCloud {
+    let mut rng = TestRng::new(seed);
+    let mut cloud = PointCloud::default();
+    for _ in 0..count {
+        let p = glam::Vec3::new(rng.unit() * 2.0 - 1.0, rng.unit() * 2.0 - 1.0, rng.unit() * 2.0 - 1.0);
+        let c = [(rng.unit() * 255.0) as u8, (rng.unit() * 255.0) as u8, (rng.unit() * 255.0) as u8, 255];
+        cloud.push(p, c);
+    }
+    cloud
+}
+
+/// The point-splat render pipeline draws what its CPU twin draws.
+pub async fn check_point_splat_parity(gpu: &GpuContext) {
+    let cloud = random_cloud(4000, 11);
+    let (width, height) = (160, 120);
+    let camera = OrbitCamera::framing(glam::Vec3::splat(-1.0), glam::Vec3::splat(1.0));
+    let clip_from_world = camera.clip_from_world(width as f32 / height as f32);
+    let background = [10, 20, 30, 255];
+    let cpu = cpu_points::render(&cloud, &clip_from_world, width, height, 3.0, background);
+    let gpu_out = gpu_points::render_to_rgba(gpu, &cloud, &clip_from_world, width, height, 3.0, background)
+        .await
+        .expect("GPU point render");
+    assert_eq!(cpu.len(), gpu_out.len());
+    let pixels = (width * height) as usize;
+    let close = |a: &[u8], b: &[u8]| a.iter().zip(b).all(|(x, y)| x.abs_diff(*y) <= SPLAT_CHANNEL_TOLERANCE);
+    let same = cpu.chunks_exact(4).zip(gpu_out.chunks_exact(4)).filter(|(a, b)| close(a, b)).count();
+    let covered = cpu.chunks_exact(4).filter(|px| *px != background).count();
+    assert!(covered > pixels / 4, "the scene should cover much of the view, covered {covered} of {pixels}");
+    let agreement = same as f64 / pixels as f64;
+    let coverage_mismatch = cpu
+        .chunks_exact(4)
+        .zip(gpu_out.chunks_exact(4))
+        .filter(|(a, b)| !close(a, b) && (*a == background || *b == background))
+        .count();
+    let summary = format!(
+        "point splat parity: {same} of {pixels} pixels agree, {covered} covered, {coverage_mismatch} differ in coverage, {} in which point is in front or its colour",
+        pixels - same - coverage_mismatch
+    );
+    println!("{summary}");
+    assert!(agreement >= SPLAT_MIN_AGREEMENT, "{summary} ({agreement:.4})");
+}

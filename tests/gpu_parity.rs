@@ -1,0 +1,38 @@
+//! Every GPU kernel against its CPU twin, natively (lavapipe in CI).
+//! Without an adapter these tests skip loudly, unless INSTANT3D_REQUIRE_GPU=1
+//! (set by `cargo xtask test`), where a missing adapter is a failure.
+#![cfg(not(target_arch = "wasm32"))]
+
+mod common;
+
+use instant3d::gpu::GpuContext;
+
+fn gpu_or_skip(test: &str) -> Option<GpuContext> {
+    match pollster::block_on(GpuContext::request()) {
+        Ok(gpu) => {
+            eprintln!("{test}: running on {}", gpu.report);
+            Some(gpu)
+        }
+        Err(err) if std::env::var("INSTANT3D_REQUIRE_GPU").as_deref() == Ok("1") => {
+            panic!("{test}: INSTANT3D_REQUIRE_GPU=1 but {err} (install mesa-vulkan-drivers: `cargo xtask setup`)")
+        }
+        Err(err) => {
+            eprintln!("SKIPPED {test}: {err}");
+            None
+        }
+    }
+}
+
+#[test]
+fn grey_kernel_matches_cpu_twin() {
+    if let Some(gpu) = gpu_or_skip("grey_kernel_matches_cpu_twin") {
+        pollster::block_on(common::check_grey_parity(&gpu));
+    }
+}
+
+#[test]
+fn point_splat_matches_cpu_twin() {
+    if let Some(gpu) = gpu_or_skip("point_splat_matches_cpu_twin") {
+        pollster::block_on(common::check_point_splat_parity(&gpu));
+    }
+}

@@ -1,0 +1,77 @@
+//! The browser suite: run by `cargo xtask test` in headless Chromium twice,
+//! with WebGPU (SwiftShader, `INSTANT3D_WEBGPU=required`) and without it
+//! (`INSTANT3D_WEBGPU=absent`), where the same tests drive the CPU fallback.
+//! The expectation is compiled in so neither run can silently skip.
+#![cfg(target_arch = "wasm32")]
+
+mod common;
+
+use instant3d::gpu::{grey, GpuContext};
+use instant3d::session::{Event, Session};
+use instant3d::view::{cpu_points, OrbitCamera};
+use wasm_bindgen_test::*;
+
+wasm_bindgen_test_configure!(run_in_browser);
+
+const EXPECT_WEBGPU: Option<&str> = option_env!("INSTANT3D_WEBGPU");
+
+/// The GPU when this run expects one; None when it expects the CPU fallback.
+async fn gpu_as_expected() -> Option<GpuContext> {
+    let result = GpuContext::request().await;
+    match (EXPECT_WEBGPU, result) {
+        (Some("absent"), Ok(gpu)) => panic!("this run expects no WebGPU, but got {}", gpu.report),
+        (Some("absent"), Err(err)) => {
+            assert_eq!(err.kind(), "gpu-unavailable");
+            None
+        }
+        (_, Ok(gpu)) => Some(gpu),
+        (Some("required"), Err(err)) => panic!("this run expects WebGPU: {err}"),
+        (_, Err(_)) => None,
+    }
+}
+
+#[wasm_bindgen_test]
+async fn webgpu_presence_matches_the_run() {
+    if let Some(gpu) = gpu_as_expected().await {
+        assert_eq!(gpu.report.backend, "BrowserWebGpu", "{}", gpu.report);
+    }
+}
+
+#[wasm_bindgen_test]
+async fn grey_kernel_matches_cpu_twin_or_cpu_runs() {
+    match gpu_as_expected().await {
+        Some(gpu) => common::check_grey_parity(&gpu).await,
+        None => {
+            let rgba = [255, 255, 255, 255, 0, 0, 255, 0, 10, 20, 30, 255];
+            let out = grey::rgba_to_grey_cpu(&rgba);
+            assert!((out[0] - 1.0).abs() < 1e-6 && (out[1] - 0.114).abs() < 1e-6);
+            assert!((out[2] - (0.299 * 10.0 + 0.587 * 20.0 + 0.114 * 30.0) / 255.0).abs() < 1e-6);
+        }
+    }
+}
+
+#[wasm_bindgen_test]
+async fn point_splat_matches_cpu_twin_or_cpu_draws() {
+    match gpu_as_expected().await {
+        Some(gpu) => common::check_point_splat_parity(&gpu).await,
+        None => {
+            let cloud = common::random_cloud(2000, 3);
+            let camera = OrbitCamera::framing(glam::Vec3::splat(-1.0), glam::Vec3::splat(1.0));
+            let background = [0, 0, 0, 255];
+            let rgba = cpu_points::render(&cloud, &camera.clip_from_world(1.0), 96, 96, 3.0, background);
+            let covered = rgba.chunks_exact(4).filter(|px| *px != background).count();
+            assert!(covered > 96 * 96 / 4, "the CPU renderer drew {covered} pixels");
+        }
+    }
+}
+
+#[wasm_bindgen_test]
+fn session_decodes_in_the_browser_and_reports_bad_files() {
+    let raster = image::RgbaImage::from_pixel(40, 30, image::Rgba([9, 8, 7, 255]));
+    let mut png = std::io::Cursor::new(Vec::new());
+    raster.write_to(&mut png, image::ImageFormat::Png).expect("encode PNG");
+    let mut session = Session::new();
+    assert!(matches!(session.add_image("a.png", png.get_ref()), Event::ImageDecoded { width: 40, height: 30, .. }));
+    assert!(matches!(session.add_image("b.txt", b"hello"), Event::ImageRejected { .. }));
+    assert_eq!(session.images().len(), 1);
+}
