@@ -14,13 +14,26 @@ use crate::gpu::GpuContext;
 use crate::session::{Event, Session};
 use crate::view::{cpu_points, gpu_points::GpuPointRenderer, OrbitCamera, PointCloud, BACKGROUND_RGBA, DEFAULT_POINT_PX};
 
+/// What the page tells a person whose browser has no WebGPU.
+const NO_WEBGPU_MESSAGE: &str = "WebGPU is not available in this browser, so Instant3D works on the CPU: \
+everything still runs, only slower. For full speed use a current Chrome or Edge, or turn WebGPU on in Safari or Firefox.";
+
 static PANIC_MESSAGE: Mutex<Option<String>> = Mutex::new(None);
 
 /// Runs when the module is instantiated: route panics to a message the shell can show.
 #[wasm_bindgen(start)]
 pub fn start() {
     std::panic::set_hook(Box::new(|info| {
-        let message = info.to_string();
+        let what = info
+            .payload()
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| info.payload().downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "unknown panic".into());
+        let message = match info.location() {
+            Some(at) => format!("{what} (at {}:{})", at.file(), at.line()),
+            None => what,
+        };
         web_sys::console::error_1(&JsValue::from_str(&format!("instant3d panicked: {message}")));
         if let Ok(mut slot) = PANIC_MESSAGE.lock() {
             slot.get_or_insert(message);
@@ -54,6 +67,14 @@ pub struct App {
     cloud: PointCloud,
     cloud_changed: bool,
     on_event: js_sys::Function,
+}
+
+/// The adapter request's own words, without the user-facing advice around them.
+fn gpu_detail(err: &crate::Error) -> String {
+    match err {
+        crate::Error::GpuUnavailable { detail } | crate::Error::Gpu { detail } => detail.clone(),
+        other => other.to_string(),
+    }
 }
 
 fn js_error(context: &str, err: impl std::fmt::Display) -> JsError {
@@ -110,7 +131,14 @@ impl App {
                     .ok_or_else(|| JsError::new("the canvas has no 2D context"))?
                     .dyn_into::<OffscreenCanvasRenderingContext2d>()
                     .map_err(|_| JsError::new("the canvas's 2D context has an unexpected type"))?;
-                let event = event_object("backend", &[("backend", "cpu".into()), ("message", err.to_string().into())]);
+                let event = event_object(
+                    "backend",
+                    &[
+                        ("backend", "cpu".into()),
+                        ("message", NO_WEBGPU_MESSAGE.into()),
+                        ("detail", gpu_detail(&err).into()),
+                    ],
+                );
                 (Renderer::Cpu { context }, event)
             }
         };
@@ -195,7 +223,7 @@ impl App {
         match &mut self.renderer {
             Renderer::Gpu { gpu, surface, config, points } => {
                 if self.cloud_changed {
-                    points.set_cloud(&gpu.device, &self.cloud);
+                    points.set_cloud(&gpu.device, &gpu.queue, &self.cloud);
                     self.cloud_changed = false;
                 }
                 let frame = match surface.get_current_texture() {

@@ -1,7 +1,7 @@
 //! RGBA8 to grey: the first kernel, and the pattern every later one follows:
 //! a CPU twin, a GPU launcher taking a [`GpuContext`], and a parity test.
 
-use super::{dispatch_grid, readback, shaders, GpuContext};
+use super::{dispatch_grid, readback, shaders, upload_buffer, GpuContext};
 use crate::error::{Error, Result};
 
 const WORKGROUP_SIZE: u32 = 64;
@@ -19,7 +19,6 @@ pub fn rgba_to_grey_cpu(rgba: &[u8]) -> Vec<f32> {
 
 /// GPU version of [`rgba_to_grey_cpu`].
 pub async fn rgba_to_grey_gpu(gpu: &GpuContext, rgba: &[u8]) -> Result<Vec<f32>> {
-    use wgpu::util::DeviceExt;
     if rgba.len() % 4 != 0 || rgba.is_empty() {
         return Err(Error::InvalidInput { detail: format!("RGBA data of {} bytes is not whole pixels", rgba.len()) });
     }
@@ -31,16 +30,8 @@ pub async fn rgba_to_grey_gpu(gpu: &GpuContext, rgba: &[u8]) -> Result<Vec<f32>>
     let device = &gpu.device;
     let (groups_x, groups_y) = dispatch_grid(count, WORKGROUP_SIZE, gpu.report.max_compute_workgroups_per_dimension);
     let params: [u32; 4] = [count, groups_x * WORKGROUP_SIZE, 0, 0];
-    let params_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-        label: Some("grey params"),
-        contents: bytemuck::cast_slice(&params),
-        usage: wgpu::BufferUsages::UNIFORM,
-    });
-    let input = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-        label: Some("grey input"),
-        contents: rgba,
-        usage: wgpu::BufferUsages::STORAGE,
-    });
+    let params_buffer = upload_buffer(device, &gpu.queue, "grey params", bytemuck::cast_slice(&params), wgpu::BufferUsages::UNIFORM);
+    let input = upload_buffer(device, &gpu.queue, "grey input", rgba, wgpu::BufferUsages::STORAGE);
     let output = device.create_buffer(&wgpu::BufferDescriptor {
         label: Some("grey output"),
         size: out_size,

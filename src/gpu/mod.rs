@@ -95,6 +95,30 @@ impl GpuContext {
     }
 }
 
+/// A buffer holding `contents`, uploaded through the queue. Used instead of
+/// `create_buffer_init`: Chromium refuses `mappedAtCreation` buffers of a
+/// few tens of KiB inside Web Workers ("too large for the implementation"),
+/// while queue writes of any size work everywhere.
+pub fn upload_buffer(device: &wgpu::Device, queue: &wgpu::Queue, label: &str, contents: &[u8], usage: wgpu::BufferUsages) -> wgpu::Buffer {
+    let size = (contents.len() as u64).div_ceil(wgpu::COPY_BUFFER_ALIGNMENT).max(1) * wgpu::COPY_BUFFER_ALIGNMENT;
+    let buffer = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size,
+        usage: usage | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    let aligned = contents.len() as u64 / wgpu::COPY_BUFFER_ALIGNMENT * wgpu::COPY_BUFFER_ALIGNMENT;
+    if aligned > 0 {
+        queue.write_buffer(&buffer, 0, &contents[..aligned as usize]);
+    }
+    if aligned < contents.len() as u64 {
+        let mut tail = [0u8; wgpu::COPY_BUFFER_ALIGNMENT as usize];
+        tail[..contents.len() - aligned as usize].copy_from_slice(&contents[aligned as usize..]);
+        queue.write_buffer(&buffer, aligned, &tail);
+    }
+    buffer
+}
+
 /// Splits `count` invocations of `workgroup_size` into a dispatch grid that
 /// respects the per-dimension limit. Kernels recover the flat index as
 /// `id.x + id.y * num_workgroups.x * workgroup_size`.

@@ -3,11 +3,10 @@
 //! texture. Its CPU twin is [`super::cpu_points::render`].
 
 use glam::Mat4;
-use wgpu::util::DeviceExt;
 
 use super::PointCloud;
 use crate::error::{Error, Result};
-use crate::gpu::{readback, shaders, GpuContext};
+use crate::gpu::{readback, shaders, upload_buffer, GpuContext};
 
 const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 /// Bytes per point in the instance buffer: xyz f32 then RGBA8.
@@ -82,13 +81,10 @@ impl GpuPointRenderer {
     }
 
     /// Uploads the cloud to draw from now on.
-    pub fn set_cloud(&mut self, device: &wgpu::Device, cloud: &PointCloud) {
+    pub fn set_cloud(&mut self, device: &wgpu::Device, queue: &wgpu::Queue, cloud: &PointCloud) {
         self.points = (!cloud.is_empty()).then(|| {
-            let buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some("point_splat points"),
-                contents: bytemuck::cast_slice(&cloud.gpu_vertices()),
-                usage: wgpu::BufferUsages::VERTEX,
-            });
+            let vertices = cloud.gpu_vertices();
+            let buffer = upload_buffer(device, queue, "point_splat points", bytemuck::cast_slice(&vertices), wgpu::BufferUsages::VERTEX);
             (buffer, cloud.len() as u32)
         });
     }
@@ -187,7 +183,7 @@ pub async fn render_to_rgba(
         view_formats: &[],
     });
     let mut renderer = GpuPointRenderer::new(device, format);
-    renderer.set_cloud(device, cloud);
+    renderer.set_cloud(device, &gpu.queue, cloud);
     renderer.draw(device, &gpu.queue, &texture.create_view(&Default::default()), (width, height), clip_from_world, point_px, background);
 
     // Rows of a texture copy are padded to 256 bytes.

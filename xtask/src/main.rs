@@ -1,1 +1,46 @@
-fn main(){}
+//! Every command a user or CI runs, in plain Rust: `cargo xtask setup`,
+//! `build`, `serve`, `test`. Each prints what it does and exits non-zero
+//! with a message a newcomer can act on.
+
+mod build;
+mod serve;
+mod setup;
+mod test;
+mod util;
+
+use std::process::ExitCode;
+
+const USAGE: &str = "\
+usage: cargo xtask <command>
+
+  setup              install what building and testing need, where missing:
+                     wasm32 target, wasm-bindgen-cli (the exact Cargo.lock version),
+                     Chromium + chromedriver, lavapipe, COLMAP, the npm tools in web/
+  build              release wasm build into web/pkg (wasm-bindgen, wasm-opt when present)
+  serve [--port N]   build, then serve the app on http://127.0.0.1:N (default 8080)
+        [--no-build]
+  test               every test: native, wasm in headless Chromium with and without
+                     WebGPU, and the page end to end; ends with `N passed, N failed`
+";
+
+fn main() -> ExitCode {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let result = match args.first().map(String::as_str) {
+        Some("setup") => setup::run(),
+        Some("build") => build::run().map(|_| ()),
+        Some("serve") => serve::run(&args[1..]),
+        Some("test") => test::run(&args[1..]),
+        Some("help") | Some("--help") | Some("-h") | None => {
+            print!("{USAGE}");
+            Ok(())
+        }
+        Some(other) => Err(format!("unknown command `{other}`\n\n{USAGE}")),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(message) => {
+            eprintln!("error: {message}");
+            ExitCode::FAILURE
+        }
+    }
+}

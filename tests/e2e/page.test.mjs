@@ -1,0 +1,81 @@
+// The page end to end in headless Chromium, with WebGPU (SwiftShader) and
+// without it (CPU fallback): photos go in through the file input, the
+// worker reports their decoded sizes, a junk file gets its message while
+// the photos still load, and the canvas shows them.
+
+import { test } from 'node:test';
+import assert from 'node:assert/strict';
+import { readFileSync } from 'node:fs';
+import { basename } from 'node:path';
+import { dataset, decodePng, imageStats, launch, openPage, saveScreenshot, status } from './support.mjs';
+
+// Playwright takes either paths or buffers in one call, not both.
+const fileFrom = (path, mimeType) => ({ name: basename(path), mimeType, buffer: readFileSync(path) });
+
+for (const webgpu of [true, false]) {
+  const mode = webgpu ? 'with WebGPU' : 'without WebGPU';
+
+  test(`page ${mode}: photos decode in the worker and the canvas draws them`, async () => {
+    const browser = await launch({ webgpu });
+    try {
+      const { page, errors } = await openPage(browser);
+      let state = await status(page);
+      assert.equal(state.stage, 'idle', `engine failed to start: ${state.error}`);
+      assert.equal(state.backend, webgpu ? 'webgpu' : 'cpu');
+      if (!webgpu) {
+        const notice = await page.textContent('#notice');
+        assert.match(notice, /WebGPU is not available/, 'the page says in plain words that WebGPU is missing');
+      }
+      const before = Number(state.points);
+
+      await page.setInputFiles('#file-input', [
+        fileFrom(dataset('temple-ring/templeR0001.png'), 'image/png'),
+        { name: 'notes.txt', mimeType: 'text/plain', buffer: Buffer.from('not a photo') },
+        fileFrom(dataset('fox/images/0001.jpg'), 'image/jpeg'),
+      ]);
+      await page.waitForFunction(() => document.getElementById('status').dataset.stage === 'ready', null, { timeout: 60_000 });
+      state = await status(page);
+      assert.equal(state.images, '2', 'both photos are accepted');
+      assert.equal(state.rejected, '1', 'the text file is rejected');
+      assert.ok(Number(state.points) > before + 2 * 1000, `the photos add points to the view (${before} -> ${state.points})`);
+
+      const log = await page.textContent('#log');
+      assert.match(log, /templeR0001\.png: 640 × 480/);
+      assert.match(log, /0001\.jpg: 1080 × 1920/);
+      assert.match(log, /notes\.txt: .*not a photo Instant3D can read/);
+
+      // Turn the view a little, as a person would, then look at it.
+      const box = await page.locator('#view').boundingBox();
+      await page.mouse.move(box.x + box.width / 2, box.y + box.height / 2);
+      await page.mouse.down();
+      await page.mouse.move(box.x + box.width / 2 + 60, box.y + box.height / 2 + 10, { steps: 5 });
+      await page.mouse.up();
+      await page.waitForTimeout(500);
+
+      const shot = await page.screenshot();
+      const file = saveScreenshot(`page-${webgpu ? 'webgpu' : 'cpu'}.png`, shot);
+      const canvasShot = decodePng(await page.locator('#view').screenshot());
+      const stats = imageStats(canvasShot);
+      assert.ok(stats.nonBackground > 0.03 && stats.colours > 200,
+        `the canvas is not blank (${(stats.nonBackground * 100).toFixed(1)} % drawn, ${stats.colours} colours; see ${file})`);
+      assert.deepEqual(errors.filter((e) => !/favicon/.test(e)), [], 'no errors in the console');
+    } finally {
+      await browser.close();
+    }
+  });
+}
+
+test('a panic in the core is shown on the page, not a silent hang', async () => {
+  const browser = await launch({ webgpu: false });
+  try {
+    const { page } = await openPage(browser);
+    await page.evaluate(() => window.instant3d.debugPanic());
+    await page.waitForFunction(() => document.getElementById('status').dataset.stage === 'error', null, { timeout: 30_000 });
+    const state = await status(page);
+    assert.match(state.error, /debug_panic was called/);
+    assert.match(await page.textContent('#notice'), /internal error.*Reload the page/s);
+    saveScreenshot('page-panic.png', await page.screenshot());
+  } finally {
+    await browser.close();
+  }
+});

@@ -1,0 +1,201 @@
+//! `cargo xtask test`: every test the project has, in the order a failure
+//! is cheapest to find: native tests (GPU kernels on lavapipe), the wasm
+//! build check, the browser suite with WebGPU (SwiftShader) and without it
+//! (CPU fallback), then the page end to end in headless Chromium. Output of
+//! each runner streams through; the counts are summed into a last line
+//! `N passed, N failed`, and any failure makes the exit code non-zero.
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Instant;
+
+use crate::util::{root, secs, Result};
+use crate::{build, serve, setup};
+
+#[derive(Default, Debug, Clone, Copy, PartialEq)]
+pub struct Counts {
+    pub passed: u64,
+    pub failed: u64,
+}
+
+impl std::ops::AddAssign for Counts {
+    fn add_assign(&mut self, other: Counts) {
+        self.passed += other.passed;
+        self.failed += other.failed;
+    }
+}
+
+/// Reads the counts out of one line of cargo test / wasm-bindgen-test
+/// (`test result: ok. 14 passed; 0 failed; ...`) or node's TAP reporter
+/// (`# pass 3`, `# fail 0`).
+pub fn parse_counts(line: &str) -> Option<Counts> {
+    let line = line.trim();
+    if let Some(rest) = line.strip_prefix("test result: ") {
+        let number_before = |word: &str| -> u64 {
+            rest.split(';')
+                .find_map(|part| part.trim().trim_start_matches("ok.").trim_start_matches("FAILED.").trim().strip_suffix(word))
+                .and_then(|n| n.trim().parse().ok())
+                .unwrap_or(0)
+        };
+        return Some(Counts { passed: number_before("passed"), failed: number_before("failed") });
+    }
+    if let Some(n) = line.strip_prefix("# pass ") {
+        return Some(Counts { passed: n.trim().parse().ok()?, failed: 0 });
+    }
+    if let Some(n) = line.strip_prefix("# fail ") {
+        return Some(Counts { passed: 0, failed: n.trim().parse().ok()? });
+    }
+    None
+}
+
+/// Runs one step, echoing its output, and returns what its runners counted.
+/// A step that fails without reporting a failed test (it did not compile,
+/// say) counts as one failure, so it cannot pass unnoticed.
+fn step(name: &str, command: &mut Command, summary: &mut Vec<String>) -> Counts {
+    println!("\n==> {name}");
+    let start = Instant::now();
+    let mut counts = Counts::default();
+    let status = command
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .and_then(|mut child| {
+            let stdout = child.stdout.take().expect("stdout is piped");
+            for line in BufReader::new(stdout).lines().map_while(|l| l.ok()) {
+                println!("{line}");
+                if let Some(c) = parse_counts(&line) {
+                    counts += c;
+                }
+            }
+            child.wait()
+        });
+    let ok = matches!(&status, Ok(s) if s.success());
+    if !ok && counts.failed == 0 {
+        counts.failed = 1;
+        match &status {
+            Ok(s) => println!("==> {name}: exited with {s} without reporting a failed test; counted as one failure"),
+            Err(err) => println!("==> {name}: could not start: {err}"),
+        }
+    }
+    let line = format!("{name}: {} passed, {} failed ({})", counts.passed, counts.failed, secs(start));
+    println!("==> {line}");
+    summary.push(line);
+    counts
+}
+
+/// Like [`step`] for a command that runs no tests of its own but must succeed.
+fn check(name: &str, command: &mut Command, summary: &mut Vec<String>) -> Counts {
+    let mut counts = step(name, command, summary);
+    if counts.failed == 0 {
+        counts.passed += 1;
+        if let Some(last) = summary.last_mut() {
+            *last = last.replacen("0 passed", "1 passed", 1);
+        }
+    }
+    counts
+}
+
+fn cargo(root: &Path) -> Command {
+    let mut command = Command::new("cargo");
+    command.current_dir(root);
+    command
+}
+
+pub fn run(args: &[String]) -> Result {
+    if let Some(other) = args.first() {
+        return Err(format!("test: unknown option `{other}` (it takes none)"));
+    }
+    let start = Instant::now();
+    setup::ensure()?;
+    let root = root();
+    let xdg = std::env::temp_dir().join("instant3d-xdg");
+    let _ = std::fs::create_dir_all(&xdg);
+    let mut total = Counts::default();
+    let mut summary = Vec::new();
+
+    total += step(
+        "native tests (GPU kernels on lavapipe)",
+        cargo(&root)
+            .args(["test", "--workspace"])
+            .env("INSTANT3D_REQUIRE_GPU", "1")
+            .env("XDG_RUNTIME_DIR", &xdg),
+        &mut summary,
+    );
+    total += check(
+        "wasm32 build check",
+        cargo(&root).args(["check", "--lib", "--tests", "--package", "instant3d", "--target", "wasm32-unknown-unknown"]),
+        &mut summary,
+    );
+
+    let webdriver_dir = root.join("target/xtask");
+    let _ = std::fs::create_dir_all(&webdriver_dir);
+    for (mode, flags) in [("required", r#"["--no-sandbox", "--enable-unsafe-webgpu"]"#), ("absent", r#"["--no-sandbox"]"#)] {
+        let config = webdriver_dir.join(format!("webdriver-webgpu-{mode}.json"));
+        let _ = std::fs::write(&config, format!(r#"{{"goog:chromeOptions": {{"args": {flags}}}}}"#));
+        let label = if mode == "required" { "browser tests with WebGPU (SwiftShader)" } else { "browser tests without WebGPU (CPU fallback)" };
+        total += step(
+            label,
+            cargo(&root)
+                .args(["test", "--package", "instant3d", "--target", "wasm32-unknown-unknown", "--test", "web"])
+                .env("INSTANT3D_WEBGPU", mode)
+                .env("WASM_BINDGEN_TEST_WEBDRIVER_JSON", &config)
+                .env("WASM_BINDGEN_TEST_TIMEOUT", "180")
+                .env("CHROMEDRIVER", "/usr/bin/chromedriver"),
+            &mut summary,
+        );
+    }
+
+    println!("\n==> release build of the page");
+    match build::build_pkg() {
+        Ok(_) => {
+            let url = serve::spawn(root.clone())?;
+            let mut tests: Vec<_> = std::fs::read_dir(root.join("tests/e2e"))
+                .map_err(|err| format!("reading tests/e2e: {err}"))?
+                .filter_map(|entry| entry.ok().map(|e| e.path()))
+                .filter(|path| path.to_string_lossy().ends_with(".test.mjs"))
+                .collect();
+            tests.sort();
+            total += step(
+                "page end to end (headless Chromium)",
+                Command::new("node").arg("--test").arg("--test-reporter=tap").args(&tests).current_dir(&root).env("INSTANT3D_URL", &url),
+                &mut summary,
+            );
+        }
+        Err(err) => {
+            println!("==> release build of the page failed: {err}");
+            summary.push("page end to end: not run, the release build failed: 0 passed, 1 failed".into());
+            total.failed += 1;
+        }
+    }
+
+    println!("\n==> summary ({})", secs(start));
+    for line in &summary {
+        println!("    {line}");
+    }
+    println!("{} passed, {} failed", total.passed, total.failed);
+    if total.failed > 0 {
+        std::process::exit(1);
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reads_cargo_wasm_and_node_counts() {
+        assert_eq!(
+            parse_counts("test result: ok. 14 passed; 0 failed; 0 ignored; 0 measured; 0 filtered out; finished in 0.01s"),
+            Some(Counts { passed: 14, failed: 0 })
+        );
+        assert_eq!(
+            parse_counts("test result: FAILED. 3 passed; 1 failed; 0 ignored; 0 filtered out; finished in 0.34s"),
+            Some(Counts { passed: 3, failed: 1 })
+        );
+        assert_eq!(parse_counts("# pass 2"), Some(Counts { passed: 2, failed: 0 }));
+        assert_eq!(parse_counts("# fail 1"), Some(Counts { passed: 0, failed: 1 }));
+        assert_eq!(parse_counts("test foo ... ok"), None);
+    }
+}
