@@ -7,7 +7,7 @@ import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import { readFileSync } from 'node:fs';
 import { basename } from 'node:path';
-import { dataset, decodePng, imageStats, launch, openPage, saveScreenshot, status } from './support.mjs';
+import { dataset, decodePng, dropFiles, imageStats, launch, openPage, pixelDifference, saveScreenshot, status } from './support.mjs';
 
 // Playwright takes either paths or buffers in one call, not both.
 const fileFrom = (path, mimeType) => ({ name: basename(path), mimeType, buffer: readFileSync(path) });
@@ -58,7 +58,57 @@ for (const webgpu of [true, false]) {
       const stats = imageStats(canvasShot);
       assert.ok(stats.nonBackground > 0.03 && stats.colours > 200,
         `the canvas is not blank (${(stats.nonBackground * 100).toFixed(1)} % drawn, ${stats.colours} colours; see ${file})`);
-      assert.deepEqual(errors.filter((e) => !/favicon/.test(e)), [], 'no errors in the console');
+      assert.deepEqual(errors, [], 'no errors in the console');
+    } finally {
+      await browser.close();
+    }
+  });
+
+  test(`page ${mode}: dropped photos load, and the orbit view turns, zooms and resets`, async () => {
+    const browser = await launch({ webgpu });
+    try {
+      const { page, errors } = await openPage(browser);
+      await dropFiles(page, '#drop-zone', [
+        fileFrom(dataset('temple-ring/templeR0002.png'), 'image/png'),
+        fileFrom(dataset('temple-ring/templeR0003.png'), 'image/png'),
+      ]);
+      await page.waitForFunction(() => document.getElementById('status').dataset.stage === 'ready', null, { timeout: 60_000 });
+      assert.equal((await status(page)).images, '2');
+
+      const view = page.locator('#view');
+      const settle = () => page.waitForTimeout(400);
+      await settle();
+      const home = decodePng(await view.screenshot());
+      const box = await view.boundingBox();
+      const [cx, cy] = [box.x + box.width / 2, box.y + box.height / 2];
+      await page.mouse.move(cx, cy);
+      await page.mouse.down();
+      await page.mouse.move(cx + 120, cy + 30, { steps: 6 });
+      await page.mouse.up();
+      await settle();
+      const turned = decodePng(await view.screenshot());
+      await page.mouse.wheel(0, 400);
+      await settle();
+      const zoomed = decodePng(await view.screenshot());
+      await page.keyboard.down('Shift');
+      await page.mouse.move(cx, cy);
+      await page.mouse.down();
+      await page.mouse.move(cx + 50, cy, { steps: 3 });
+      await page.mouse.up();
+      await page.keyboard.up('Shift');
+      await settle();
+      const panned = decodePng(await view.screenshot());
+      await view.dblclick();
+      await settle();
+      const reset = decodePng(await view.screenshot());
+      saveScreenshot(`orbit-${webgpu ? 'webgpu' : 'cpu'}.png`, await page.screenshot());
+
+      // Each move changes much of the picture; the reset restores the first one.
+      assert.ok(pixelDifference(home, turned) > 0.01, 'dragging turns the view');
+      assert.ok(pixelDifference(turned, zoomed) > 0.01, 'the wheel zooms');
+      assert.ok(pixelDifference(zoomed, panned) > 0.01, 'shift-drag pans');
+      assert.ok(pixelDifference(home, reset) < 0.001, `double-click resets the view (${pixelDifference(home, reset)})`);
+      assert.deepEqual(errors, [], 'no errors in the console');
     } finally {
       await browser.close();
     }

@@ -114,3 +114,28 @@ export function imageStats({ width, height, pixels }) {
   const background = Math.max(...counts.values());
   return { nonBackground: 1 - background / (width * height), colours: counts.size };
 }
+
+/** Fraction of pixels that differ between two decoded screenshots of the same size. */
+export function pixelDifference(a, b) {
+  if (a.width !== b.width || a.height !== b.height) return 1;
+  let differ = 0;
+  for (let i = 0; i < a.width * a.height; i++) {
+    if (a.pixels.readUInt32LE(i * 4) !== b.pixels.readUInt32LE(i * 4)) differ++;
+  }
+  return differ / (a.width * a.height);
+}
+
+/** Drops files onto an element the way a browser does after a real drag. */
+export async function dropFiles(page, selector, files) {
+  const payload = files.map(({ name, mimeType, buffer }) => ({ name, mimeType, data: buffer.toString('base64') }));
+  await page.evaluate(({ selector, payload }) => {
+    const transfer = new DataTransfer();
+    for (const { name, mimeType, data } of payload) {
+      const bytes = Uint8Array.from(atob(data), (c) => c.charCodeAt(0));
+      transfer.items.add(new File([bytes], name, { type: mimeType }));
+    }
+    const target = document.querySelector(selector);
+    target.dispatchEvent(new DragEvent('dragover', { dataTransfer: transfer, bubbles: true, cancelable: true }));
+    target.dispatchEvent(new DragEvent('drop', { dataTransfer: transfer, bubbles: true, cancelable: true }));
+  }, { selector, payload });
+}

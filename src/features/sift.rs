@@ -1,0 +1,633 @@
+//! SIFT as published (Lowe 2004), written from the paper and the usual
+//! reading of it (OpenCV's and VLFeat's constants): a Gaussian scale space
+//! with `octave_resolution` scales per octave, difference-of-Gaussian
+//! extrema refined to sub-pixel and sub-scale, low-contrast and edge
+//! rejection, one or more dominant orientations, and 4x4x8 descriptors,
+//! RootSIFT-normalised and quantised to bytes like COLMAP's.
+
+use super::plane::Plane;
+use crate::error::{Error, Result};
+
+/// Descriptor length: 4 x 4 spatial cells x 8 orientation bins.
+pub const DESCRIPTOR_LEN: usize = 128;
+/// Keypoints closer than this to an octave's border are not used (OpenCV's SIFT_IMG_BORDER).
+const BORDER: usize = 5;
+/// Sub-pixel refinement gives up after this many moves (Lowe; OpenCV's SIFT_MAX_INTERP_STEPS).
+const MAX_REFINE_STEPS: usize = 5;
+/// Orientation histogram: 36 bins, window of 1.5 x scale, radius 3 sigma (Lowe section 5).
+const ORIENTATION_BINS: usize = 36;
+const ORIENTATION_SIGMA_FACTOR: f32 = 1.5;
+/// A second orientation is kept when its peak is within 80 % of the highest (Lowe section 5).
+const ORIENTATION_PEAK_RATIO: f32 = 0.8;
+/// Descriptor: d x d cells of `DESCRIPTOR_CELL_FACTOR` x scale pixels, n bins each (Lowe section 6).
+const DESCRIPTOR_WIDTH: usize = 4;
+const DESCRIPTOR_BINS: usize = 8;
+const DESCRIPTOR_CELL_FACTOR: f32 = 3.0;
+/// Large gradients are clipped at 0.2 of the unit vector before renormalising (Lowe section 6.1).
+const DESCRIPTOR_CLIP: f32 = 0.2;
+/// Unit RootSIFT values times 512, clamped to a byte: COLMAP's quantisation.
+const DESCRIPTOR_QUANT_SCALE: f32 = 512.0;
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct SiftOptions {
+    /// Keep at most this many keypoints, the strongest, spread over the image.
+    pub max_features: usize,
+    /// Scales per octave (Lowe's s = 3).
+    pub octave_resolution: usize,
+    /// Blur of each octave's base image (Lowe's 1.6).
+    pub sigma: f32,
+    /// Start from the image upsampled 2x: more, smaller features, 4x the work.
+    pub upsample_first_octave: bool,
+    /// A DoG extremum is kept when |D| x octave_resolution reaches this
+    /// (COLMAP's peak threshold 0.02 / 3 per scale, for images in [0, 1]).
+    pub contrast_threshold: f32,
+    /// Principal-curvature ratio above which an extremum is an edge (Lowe's r = 10).
+    pub edge_threshold: f32,
+    /// Orientations kept per keypoint (COLMAP keeps 2).
+    pub max_orientations: usize,
+}
+
+impl Default for SiftOptions {
+    fn default() -> Self {
+        Self {
+            max_features: 8192,
+            octave_resolution: 3,
+            sigma: 1.6,
+            upsample_first_octave: false,
+            contrast_threshold: 0.02,
+            edge_threshold: 10.0,
+            max_orientations: 2,
+        }
+    }
+}
+
+impl SiftOptions {
+    pub fn check(&self) -> Result<()> {
+        let bad = |detail: &str| Err(Error::InvalidInput { detail: format!("SIFT options: {detail}") });
+        if self.max_features == 0 {
+            return bad("max_features must be at least 1");
+        }
+        if !(1..=8).contains(&self.octave_resolution) {
+            return bad("octave_resolution must be between 1 and 8");
+        }
+        if !(self.sigma > 0.5 && self.sigma < 10.0) {
+            return bad("sigma must be between 0.5 and 10");
+        }
+        if !(self.contrast_threshold >= 0.0 && self.edge_threshold > 1.0 && self.max_orientations >= 1) {
+            return bad("thresholds must be positive (edge_threshold > 1) and max_orientations >= 1");
+        }
+        Ok(())
+    }
+}
+
+/// One keypoint in image pixels (COLMAP convention: the top-left pixel's
+/// centre is (0.5, 0.5)); `scale` is the blur sigma in image pixels and
+/// `orientation` the dominant gradient direction in radians, measured from
+/// +x toward +y (clockwise on screen).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Keypoint {
+    pub x: f32,
+    pub y: f32,
+    pub scale: f32,
+    pub orientation: f32,
+    /// |DoG| at the refined extremum; larger is stronger.
+    pub response: f32,
+}
+
+/// Keypoints with their descriptors, `DESCRIPTOR_LEN` bytes each, in the same order.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SiftFeatures {
+    pub keypoints: Vec<Keypoint>,
+    pub descriptors: Vec<u8>,
+}
+
+impl SiftFeatures {
+    pub fn len(&self) -> usize {
+        self.keypoints.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.keypoints.is_empty()
+    }
+    pub fn descriptor(&self, index: usize) -> &[u8] {
+        &self.descriptors[index * DESCRIPTOR_LEN..(index + 1) * DESCRIPTOR_LEN]
+    }
+}
+
+/// A refined DoG extremum before orientation assignment.
+#[derive(Debug, Clone, Copy)]
+struct Candidate {
+    octave: usize,
+    layer: usize,
+    /// Pixel in the octave nearest the extremum.
+    col: usize,
+    row: usize,
+    /// Refined position (octave pixels, pixel-centre convention) and scale (octave pixels).
+    x_octave: f32,
+    y_octave: f32,
+    sigma_octave: f32,
+    response: f32,
+}
+
+/// Detects keypoints in a grey image (values in [0, 1], row-major) and
+/// describes them. An image smaller than 16 px on a side has no features.
+pub fn detect_and_describe(width: usize, height: usize, pixels: &[f32], options: &SiftOptions) -> Result<SiftFeatures> {
+    options.check()?;
+    if pixels.len() != width * height {
+        return Err(Error::InvalidInput { detail: format!("a {width}x{height} image needs {} pixels, got {}", width * height, pixels.len()) });
+    }
+    if width.min(height) < 16 {
+        return Ok(SiftFeatures::default());
+    }
+    let input = Plane::from_pixels(width, height, pixels.to_vec());
+    // Camera images are taken to carry a blur of 0.5 px already (Lowe), which
+    // doubles with the image.
+    let (base, image_per_octave0, assumed_blur) =
+        if options.upsample_first_octave { (input.doubled(), 0.5f32, 1.0f32) } else { (input, 1.0f32, 0.5f32) };
+    let base = base.blurred((options.sigma * options.sigma - assumed_blur * assumed_blur).max(0.01).sqrt());
+    let octaves = (((base.width.min(base.height)) as f32).log2().floor() as i32 - 3).max(1) as usize;
+
+    let s = options.octave_resolution;
+    let k = 2f32.powf(1.0 / s as f32);
+    // Blur to add to go from scale i-1 to scale i within an octave.
+    let increments: Vec<f32> = (1..s + 3)
+        .map(|i| {
+            let total = options.sigma * k.powi(i as i32);
+            let previous = options.sigma * k.powi(i as i32 - 1);
+            (total * total - previous * previous).sqrt()
+        })
+        .collect();
+
+    let mut pyramids: Vec<Vec<Plane>> = Vec::with_capacity(octaves);
+    let mut candidates = Vec::new();
+    for octave in 0..octaves {
+        let first = match pyramids.last() {
+            None => base.clone(),
+            Some(previous) => previous[s].half(),
+        };
+        if first.width.min(first.height) <= 2 * BORDER + 2 {
+            break;
+        }
+        let mut gaussians = vec![first];
+        for blur in &increments {
+            let next = gaussians.last().expect("pyramid starts with its base").blurred(*blur);
+            gaussians.push(next);
+        }
+        let dogs: Vec<Plane> = gaussians
+            .windows(2)
+            .map(|pair| Plane::from_pixels(pair[0].width, pair[0].height, pair[1].data.iter().zip(&pair[0].data).map(|(b, a)| b - a).collect()))
+            .collect();
+        find_extrema(&dogs, octave, options, &mut candidates);
+        pyramids.push(gaussians);
+    }
+
+    let selected = spread_strongest(candidates, options.max_features, &pyramids);
+    let mut features = SiftFeatures::default();
+    let mut histogram = [0f32; ORIENTATION_BINS];
+    for candidate in selected {
+        let gaussian = &pyramids[candidate.octave][candidate.layer];
+        let to_image = 2f32.powi(candidate.octave as i32) * image_per_octave0;
+        for orientation in dominant_orientations(gaussian, &candidate, options.max_orientations, &mut histogram) {
+            let descriptor = describe(gaussian, &candidate, orientation);
+            features.keypoints.push(Keypoint {
+                x: candidate.x_octave * to_image + 0.5,
+                y: candidate.y_octave * to_image + 0.5,
+                scale: candidate.sigma_octave * to_image,
+                orientation,
+                response: candidate.response,
+            });
+            features.descriptors.extend_from_slice(&descriptor);
+        }
+        if features.len() >= options.max_features {
+            break;
+        }
+    }
+    features.keypoints.truncate(options.max_features);
+    features.descriptors.truncate(options.max_features * DESCRIPTOR_LEN);
+    Ok(features)
+}
+
+/// Local extrema of the DoG stack over their 26 neighbours, refined.
+fn find_extrema(dogs: &[Plane], octave: usize, options: &SiftOptions, out: &mut Vec<Candidate>) {
+    let s = options.octave_resolution;
+    let (w, h) = (dogs[0].width, dogs[0].height);
+    let prefilter = 0.5 * options.contrast_threshold / s as f32;
+    for layer in 1..=s {
+        let (below, here, above) = (&dogs[layer - 1], &dogs[layer], &dogs[layer + 1]);
+        for row in BORDER..h - BORDER {
+            for col in BORDER..w - BORDER {
+                let v = here.at(col, row);
+                if v.abs() <= prefilter {
+                    continue;
+                }
+                let is_max = v > 0.0;
+                let mut extremum = true;
+                'neighbours: for plane in [below, here, above] {
+                    for dy in [row - 1, row, row + 1] {
+                        for dx in [col - 1, col, col + 1] {
+                            if std::ptr::eq(plane, here) && dy == row && dx == col {
+                                continue;
+                            }
+                            let n = plane.at(dx, dy);
+                            if (is_max && n >= v) || (!is_max && n <= v) {
+                                extremum = false;
+                                break 'neighbours;
+                            }
+                        }
+                    }
+                }
+                if extremum {
+                    if let Some(candidate) = refine(dogs, octave, layer, col, row, options) {
+                        out.push(candidate);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Fits a 3D quadratic around an extremum and moves to its peak (Brown &
+/// Lowe 2002); rejects low contrast and edge responses.
+fn refine(dogs: &[Plane], octave: usize, mut layer: usize, mut col: usize, mut row: usize, options: &SiftOptions) -> Option<Candidate> {
+    let s = options.octave_resolution;
+    let (w, h) = (dogs[0].width, dogs[0].height);
+    let mut offset = [0f32; 3];
+    let mut gradient = [0f32; 3];
+    let mut converged = false;
+    for _ in 0..MAX_REFINE_STEPS {
+        let (prev, cur, next) = (&dogs[layer - 1], &dogs[layer], &dogs[layer + 1]);
+        let v = cur.at(col, row);
+        gradient = [
+            (cur.at(col + 1, row) - cur.at(col - 1, row)) * 0.5,
+            (cur.at(col, row + 1) - cur.at(col, row - 1)) * 0.5,
+            (next.at(col, row) - prev.at(col, row)) * 0.5,
+        ];
+        let dxx = cur.at(col + 1, row) + cur.at(col - 1, row) - 2.0 * v;
+        let dyy = cur.at(col, row + 1) + cur.at(col, row - 1) - 2.0 * v;
+        let dss = next.at(col, row) + prev.at(col, row) - 2.0 * v;
+        let dxy = (cur.at(col + 1, row + 1) - cur.at(col - 1, row + 1) - cur.at(col + 1, row - 1) + cur.at(col - 1, row - 1)) * 0.25;
+        let dxs = (next.at(col + 1, row) - next.at(col - 1, row) - prev.at(col + 1, row) + prev.at(col - 1, row)) * 0.25;
+        let dys = (next.at(col, row + 1) - next.at(col, row - 1) - prev.at(col, row + 1) + prev.at(col, row - 1)) * 0.25;
+        let hessian = nalgebra::Matrix3::new(dxx, dxy, dxs, dxy, dyy, dys, dxs, dys, dss);
+        let solved = hessian.lu().solve(&nalgebra::Vector3::new(gradient[0], gradient[1], gradient[2]))?;
+        offset = [-solved[0], -solved[1], -solved[2]];
+        if offset.iter().all(|o| o.abs() < 0.5) {
+            converged = true;
+            break;
+        }
+        if offset.iter().any(|o| !o.is_finite() || o.abs() > 1e4) {
+            return None;
+        }
+        let step = |value: usize, delta: f32| -> Option<usize> {
+            let moved = value as i64 + delta.round() as i64;
+            (moved >= 0).then_some(moved as usize)
+        };
+        layer = step(layer, offset[2])?;
+        col = step(col, offset[0])?;
+        row = step(row, offset[1])?;
+        if layer < 1 || layer > s || col < BORDER || col >= w - BORDER || row < BORDER || row >= h - BORDER {
+            return None;
+        }
+    }
+    if !converged {
+        return None;
+    }
+    let cur = &dogs[layer];
+    let contrast = cur.at(col, row) + 0.5 * (gradient[0] * offset[0] + gradient[1] * offset[1] + gradient[2] * offset[2]);
+    if contrast.abs() * (s as f32) < options.contrast_threshold {
+        return None;
+    }
+    let v = cur.at(col, row);
+    let dxx = cur.at(col + 1, row) + cur.at(col - 1, row) - 2.0 * v;
+    let dyy = cur.at(col, row + 1) + cur.at(col, row - 1) - 2.0 * v;
+    let dxy = (cur.at(col + 1, row + 1) - cur.at(col - 1, row + 1) - cur.at(col + 1, row - 1) + cur.at(col - 1, row - 1)) * 0.25;
+    let (trace, det) = (dxx + dyy, dxx * dyy - dxy * dxy);
+    let r = options.edge_threshold;
+    if det <= 0.0 || trace * trace * r >= (r + 1.0) * (r + 1.0) * det {
+        return None;
+    }
+    Some(Candidate {
+        octave,
+        layer,
+        col,
+        row,
+        x_octave: col as f32 + offset[0],
+        y_octave: row as f32 + offset[1],
+        sigma_octave: options.sigma * 2f32.powf((layer as f32 + offset[2]) / s as f32),
+        response: contrast.abs(),
+    })
+}
+
+/// Keeps the `max` strongest candidates, spread over the image: candidates
+/// are bucketed into a 16-wide grid and taken round-robin, strongest first
+/// in each cell, so one busy corner cannot take the whole budget.
+fn spread_strongest(mut candidates: Vec<Candidate>, max: usize, pyramids: &[Vec<Plane>]) -> Vec<Candidate> {
+    if candidates.len() <= max {
+        candidates.sort_by(|a, b| b.response.total_cmp(&a.response));
+        return candidates;
+    }
+    let Some(base) = pyramids.first().and_then(|p| p.first()) else { return Vec::new() };
+    const GRID: usize = 16;
+    let cell = (base.width.max(base.height) as f32 / GRID as f32).max(1.0);
+    let cols = (base.width as f32 / cell).ceil() as usize;
+    let rows = (base.height as f32 / cell).ceil() as usize;
+    let mut cells: Vec<Vec<Candidate>> = vec![Vec::new(); cols * rows];
+    for c in candidates {
+        let scale = 2f32.powi(c.octave as i32);
+        let gx = ((c.x_octave * scale / cell) as usize).min(cols - 1);
+        let gy = ((c.y_octave * scale / cell) as usize).min(rows - 1);
+        cells[gy * cols + gx].push(c);
+    }
+    for bucket in &mut cells {
+        bucket.sort_by(|a, b| b.response.total_cmp(&a.response));
+    }
+    let mut selected = Vec::with_capacity(max);
+    for round in 0.. {
+        let mut this_round: Vec<Candidate> = cells.iter().filter_map(|bucket| bucket.get(round).copied()).collect();
+        if this_round.is_empty() {
+            break;
+        }
+        this_round.sort_by(|a, b| b.response.total_cmp(&a.response));
+        let room = max - selected.len();
+        selected.extend(this_round.into_iter().take(room));
+        if selected.len() == max {
+            break;
+        }
+    }
+    selected
+}
+
+/// Image gradient at an interior pixel as (magnitude, angle), angle from +x toward +y.
+#[inline]
+fn gradient_at(plane: &Plane, x: usize, y: usize) -> (f32, f32) {
+    let gx = plane.at(x + 1, y) - plane.at(x - 1, y);
+    let gy = plane.at(x, y + 1) - plane.at(x, y - 1);
+    ((gx * gx + gy * gy).sqrt(), gy.atan2(gx))
+}
+
+/// Peaks of the Gaussian-weighted gradient orientation histogram around a
+/// keypoint: the highest, then others within 80 % of it, strongest first.
+fn dominant_orientations(gaussian: &Plane, candidate: &Candidate, max: usize, histogram: &mut [f32; ORIENTATION_BINS]) -> Vec<f32> {
+    let sigma = ORIENTATION_SIGMA_FACTOR * candidate.sigma_octave;
+    let radius = (3.0 * sigma).round() as i64;
+    let weight_scale = -1.0 / (2.0 * sigma * sigma);
+    histogram.fill(0.0);
+    let (w, h) = (gaussian.width as i64, gaussian.height as i64);
+    for dy in -radius..=radius {
+        let y = candidate.row as i64 + dy;
+        if y <= 0 || y >= h - 1 {
+            continue;
+        }
+        for dx in -radius..=radius {
+            let x = candidate.col as i64 + dx;
+            if x <= 0 || x >= w - 1 {
+                continue;
+            }
+            let (magnitude, angle) = gradient_at(gaussian, x as usize, y as usize);
+            let weight = ((dx * dx + dy * dy) as f32 * weight_scale).exp();
+            let bin = ((angle / std::f32::consts::TAU * ORIENTATION_BINS as f32).round() as i64).rem_euclid(ORIENTATION_BINS as i64) as usize;
+            histogram[bin] += weight * magnitude;
+        }
+    }
+    // Smooth with [1 4 6 4 1] / 16, circularly.
+    let raw = *histogram;
+    let n = ORIENTATION_BINS;
+    for i in 0..n {
+        histogram[i] = (raw[(i + n - 2) % n] + raw[(i + 2) % n]) / 16.0
+            + (raw[(i + n - 1) % n] + raw[(i + 1) % n]) * 4.0 / 16.0
+            + raw[i] * 6.0 / 16.0;
+    }
+    let highest = histogram.iter().copied().fold(0.0f32, f32::max);
+    if highest <= 0.0 {
+        return Vec::new();
+    }
+    let mut peaks: Vec<(f32, f32)> = Vec::new();
+    for i in 0..n {
+        let (left, centre, right) = (histogram[(i + n - 1) % n], histogram[i], histogram[(i + 1) % n]);
+        if centre > left && centre > right && centre >= ORIENTATION_PEAK_RATIO * highest {
+            // Parabola through the three bins for the sub-bin peak.
+            let shift = 0.5 * (left - right) / (left - 2.0 * centre + right);
+            let bin = (i as f32 + shift).rem_euclid(n as f32);
+            peaks.push((centre, bin / n as f32 * std::f32::consts::TAU));
+        }
+    }
+    peaks.sort_by(|a, b| b.0.total_cmp(&a.0));
+    peaks.into_iter().take(max).map(|(_, angle)| angle).collect()
+}
+
+/// The 128-D descriptor of a keypoint at `orientation` (Lowe section 6,
+/// with trilinear interpolation into the 4x4x8 histogram), RootSIFT
+/// normalised and quantised.
+fn describe(gaussian: &Plane, candidate: &Candidate, orientation: f32) -> [u8; DESCRIPTOR_LEN] {
+    const D: usize = DESCRIPTOR_WIDTH;
+    const N: usize = DESCRIPTOR_BINS;
+    let cell_px = DESCRIPTOR_CELL_FACTOR * candidate.sigma_octave;
+    let (w, h) = (gaussian.width as i64, gaussian.height as i64);
+    let radius = ((cell_px * std::f32::consts::SQRT_2 * (D as f32 + 1.0) * 0.5).round() as i64).min(w.max(h));
+    let (cos_t, sin_t) = (orientation.cos() / cell_px, orientation.sin() / cell_px);
+    let weight_scale = -1.0 / (0.5 * (D * D) as f32);
+    // Cells -1..=D in each direction so interpolation never needs a bounds check.
+    let mut hist = [0f32; (D + 2) * (D + 2) * (N + 2)];
+    let index = |r: usize, c: usize, o: usize| (r * (D + 2) + c) * (N + 2) + o;
+    for dy in -radius..=radius {
+        let y = candidate.row as i64 + dy;
+        if y <= 0 || y >= h - 1 {
+            continue;
+        }
+        for dx in -radius..=radius {
+            let x = candidate.col as i64 + dx;
+            if x <= 0 || x >= w - 1 {
+                continue;
+            }
+            // Offsets in the keypoint's frame, in cells.
+            let c_rot = dx as f32 * cos_t + dy as f32 * sin_t;
+            let r_rot = -(dx as f32) * sin_t + dy as f32 * cos_t;
+            let r_bin = r_rot + D as f32 / 2.0 - 0.5;
+            let c_bin = c_rot + D as f32 / 2.0 - 0.5;
+            if !(r_bin > -1.0 && r_bin < D as f32 && c_bin > -1.0 && c_bin < D as f32) {
+                continue;
+            }
+            let (magnitude, angle) = gradient_at(gaussian, x as usize, y as usize);
+            let o_bin = (angle - orientation).rem_euclid(std::f32::consts::TAU) / std::f32::consts::TAU * N as f32;
+            let weight = magnitude * ((c_rot * c_rot + r_rot * r_rot) * weight_scale).exp();
+            let (r0, c0, o0) = (r_bin.floor(), c_bin.floor(), o_bin.floor());
+            let (fr, fc, fo) = (r_bin - r0, c_bin - c0, o_bin - o0);
+            let (r0, c0, o0) = ((r0 as i64 + 1) as usize, (c0 as i64 + 1) as usize, (o0 as usize) % N);
+            for (dr, wr) in [(0, 1.0 - fr), (1, fr)] {
+                for (dc, wc) in [(0, 1.0 - fc), (1, fc)] {
+                    for (dob, wo) in [(0, 1.0 - fo), (1, fo)] {
+                        hist[index(r0 + dr, c0 + dc, o0 + dob)] += weight * wr * wc * wo;
+                    }
+                }
+            }
+        }
+    }
+    let mut values = [0f32; DESCRIPTOR_LEN];
+    for r in 0..D {
+        for c in 0..D {
+            for o in 0..N {
+                let mut v = hist[index(r + 1, c + 1, o)];
+                if o == 0 {
+                    v += hist[index(r + 1, c + 1, N)]; // the bin past 2*pi wraps to 0
+                }
+                values[(r * D + c) * N + o] = v;
+            }
+        }
+    }
+    normalise_root_sift(&mut values);
+    let mut out = [0u8; DESCRIPTOR_LEN];
+    for (o, v) in out.iter_mut().zip(values) {
+        *o = (v * DESCRIPTOR_QUANT_SCALE).round().min(255.0) as u8;
+    }
+    out
+}
+
+/// Lowe's L2 normalisation with clipping, then RootSIFT (Arandjelovic &
+/// Zisserman 2012): L1-normalise and take square roots, giving a unit L2 vector.
+fn normalise_root_sift(values: &mut [f32; DESCRIPTOR_LEN]) {
+    let norm = values.iter().map(|v| v * v).sum::<f32>().sqrt();
+    if norm <= 0.0 {
+        return;
+    }
+    let clip = DESCRIPTOR_CLIP * norm;
+    values.iter_mut().for_each(|v| *v = v.min(clip));
+    let l1: f32 = values.iter().sum();
+    if l1 <= 0.0 {
+        return;
+    }
+    values.iter_mut().for_each(|v| *v = (*v / l1).sqrt());
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::features::matching::{match_descriptors, MatchOptions};
+
+    /// Smooth random texture in [0, 1]: white noise blurred at several scales.
+    pub(crate) fn texture(width: usize, height: usize, seed: u64) -> Plane {
+        let mut state = seed;
+        let mut noise = || {
+            state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = state;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            ((z ^ (z >> 31)) >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let mut sum = Plane::new(width, height);
+        for (sigma, amplitude) in [(1.5f32, 0.8f32), (3.0, 1.5), (6.0, 2.5)] {
+            let layer = Plane::from_pixels(width, height, (0..width * height).map(|_| noise()).collect()).blurred(sigma);
+            sum.data.iter_mut().zip(&layer.data).for_each(|(s, l)| *s += amplitude * (l - 0.5));
+        }
+        sum.data.iter_mut().for_each(|v| *v = (0.5 + *v).clamp(0.0, 1.0));
+        sum
+    }
+
+    /// Matches between two feature sets whose positions map by `truth` to within `tolerance_px`.
+    fn correct_matches(a: &SiftFeatures, b: &SiftFeatures, truth: impl Fn(f32, f32) -> (f32, f32), tolerance_px: f32) -> (usize, usize) {
+        let matches = match_descriptors(&a.descriptors, &b.descriptors, &MatchOptions::default());
+        let correct = matches
+            .iter()
+            .filter(|(i, j)| {
+                let (ka, kb) = (a.keypoints[*i as usize], b.keypoints[*j as usize]);
+                let (x, y) = truth(ka.x, ka.y);
+                ((x - kb.x).powi(2) + (y - kb.y).powi(2)).sqrt() <= tolerance_px
+            })
+            .count();
+        (correct, matches.len())
+    }
+
+    #[test]
+    fn a_gaussian_blob_is_found_at_its_centre_and_scale() {
+        let (w, h) = (128, 128);
+        let (cx, cy, blob_sigma) = (64.3f32, 60.7f32, 4.0f32);
+        let pixels: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f32, (i / w) as f32);
+                0.2 + 0.6 * (-((x - cx).powi(2) + (y - cy).powi(2)) / (2.0 * blob_sigma * blob_sigma)).exp()
+            })
+            .collect();
+        let features = detect_and_describe(w, h, &pixels, &SiftOptions::default()).unwrap();
+        let strongest = features.keypoints.iter().max_by(|a, b| a.response.total_cmp(&b.response)).expect("the blob is detected");
+        // Pixel (64, 60) has its centre at (64.5, 60.5) in keypoint coordinates.
+        assert!((strongest.x - (cx + 0.5)).abs() < 0.3 && (strongest.y - (cy + 0.5)).abs() < 0.3, "{strongest:?}");
+        // The scale-normalised Laplacian of a Gaussian blob peaks at sigma = blob sigma.
+        assert!((strongest.scale / blob_sigma - 1.0).abs() < 0.2, "scale {} for a blob of sigma {blob_sigma}", strongest.scale);
+    }
+
+    #[test]
+    fn features_survive_a_quarter_turn() {
+        let (w, h) = (192, 160);
+        let image = texture(w, h, 5);
+        // Rotate by 90 degrees: pixel (x, y) goes to (h - 1 - y, x) in a h x w image.
+        let mut rotated = Plane::new(h, w);
+        for y in 0..h {
+            for x in 0..w {
+                rotated.data[x * h + (h - 1 - y)] = image.at(x, y);
+            }
+        }
+        let options = SiftOptions::default();
+        let a = detect_and_describe(w, h, &image.data, &options).unwrap();
+        let b = detect_and_describe(h, w, &rotated.data, &options).unwrap();
+        assert!(a.len() > 100, "{} keypoints", a.len());
+        // In keypoint coordinates (pixel centres at +0.5) the map is (x, y) -> (h - y, x).
+        let (correct, total) = correct_matches(&a, &b, |x, y| (h as f32 - y, x), 1.5);
+        assert!(correct >= 60 && correct as f32 >= 0.9 * total as f32, "{correct} of {total} matches correct");
+    }
+
+    #[test]
+    fn features_survive_halving_the_image() {
+        let (w, h) = (256, 224);
+        let image = texture(w, h, 9);
+        let small = Plane::from_pixels(
+            w / 2,
+            h / 2,
+            (0..(w / 2) * (h / 2))
+                .map(|i| {
+                    let (x, y) = (2 * (i % (w / 2)), 2 * (i / (w / 2)));
+                    (image.at(x, y) + image.at(x + 1, y) + image.at(x, y + 1) + image.at(x + 1, y + 1)) * 0.25
+                })
+                .collect(),
+        );
+        let options = SiftOptions::default();
+        let a = detect_and_describe(w, h, &image.data, &options).unwrap();
+        let b = detect_and_describe(w / 2, h / 2, &small.data, &options).unwrap();
+        let (correct, total) = correct_matches(&a, &b, |x, y| (x * 0.5, y * 0.5), 1.5);
+        assert!(correct >= 40 && correct as f32 >= 0.85 * total as f32, "{correct} of {total} matches correct");
+        // Matched keypoints report half the scale in the half-size image.
+        let matches = match_descriptors(&a.descriptors, &b.descriptors, &MatchOptions::default());
+        let mut ratios: Vec<f32> = matches.iter().map(|(i, j)| b.keypoints[*j as usize].scale / a.keypoints[*i as usize].scale).collect();
+        ratios.sort_by(f32::total_cmp);
+        let median = ratios[ratios.len() / 2];
+        assert!((median - 0.5).abs() < 0.06, "median scale ratio {median}");
+    }
+
+    #[test]
+    fn budget_keeps_the_strongest_spread_out_and_descriptors_are_unit_root_sift() {
+        let (w, h) = (256, 192);
+        let image = texture(w, h, 3);
+        let all = detect_and_describe(w, h, &image.data, &SiftOptions::default()).unwrap();
+        let few = detect_and_describe(w, h, &image.data, &SiftOptions { max_features: 40, ..Default::default() }).unwrap();
+        assert!(all.len() > 200 && few.len() == 40, "{} and {}", all.len(), few.len());
+        assert_eq!(few.descriptors.len(), 40 * DESCRIPTOR_LEN);
+        // Spread: the 40 kept points touch every quarter of the image.
+        for (qx, qy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+            let inside = few.keypoints.iter().filter(|k| (k.x as usize * 2 / w) == qx && (k.y as usize * 2 / h) == qy).count();
+            assert!(inside > 0, "quarter ({qx}, {qy}) has no keypoint");
+        }
+        // RootSIFT vectors are unit length; quantised by 512 their squared norm is near 512^2.
+        for i in 0..few.len() {
+            let norm2: u32 = few.descriptor(i).iter().map(|&v| v as u32 * v as u32).sum();
+            let norm = (norm2 as f32).sqrt() / DESCRIPTOR_QUANT_SCALE;
+            assert!((norm - 1.0).abs() < 0.05, "descriptor {i} has norm {norm}");
+        }
+    }
+
+    #[test]
+    fn flat_tiny_and_malformed_images_are_handled() {
+        let flat = vec![0.5f32; 64 * 64];
+        assert!(detect_and_describe(64, 64, &flat, &SiftOptions::default()).unwrap().is_empty());
+        assert!(detect_and_describe(8, 8, &[0.0; 64], &SiftOptions::default()).unwrap().is_empty());
+        assert_eq!(detect_and_describe(10, 10, &[0.0; 3], &SiftOptions::default()).unwrap_err().kind(), "invalid-input");
+        let bad = SiftOptions { octave_resolution: 0, ..Default::default() };
+        assert_eq!(detect_and_describe(64, 64, &flat, &bad).unwrap_err().kind(), "invalid-input");
+    }
+}
