@@ -15,6 +15,7 @@
 //! has a CPU twin in the same module and a parity test.
 
 pub mod error;
+pub mod estimators;
 pub mod geometry;
 pub mod gpu;
 pub mod io;

@@ -1,0 +1,712 @@
+//! Robust model estimation: minimal solvers and the one RANSAC.
+//!
+//! Every model (fundamental, essential, homography, absolute pose) is an
+//! [`Estimator`]: a solver that fits models to a handful of samples and a
+//! residual that scores one sample against one model. [`ransac`] is written
+//! once over that trait: MSAC scoring, LO-RANSAC local optimisation whenever a
+//! new best model appears, adaptive stopping at a confidence, and a seeded RNG
+//! it owns, so runs repeat exactly. All buffers are allocated before the loop;
+//! solvers write into a fixed-capacity [`Solutions`] so nothing inside the
+//! loop touches the heap.
+//!
+//! Coordinates: the calibrated solvers (essential, PnP) work in normalised
+//! image coordinates `K^-1 [u v 1]^T`; the uncalibrated ones (fundamental,
+//! homography) in whatever 2D units they are given (usually pixels) and
+//! normalise internally (Hartley). Thresholds are in the residual's units.
+
+pub mod essential;
+pub mod fundamental;
+pub mod homography;
+pub mod pnp;
+pub mod relative_pose;
+pub mod two_view;
+
+use nalgebra::{Matrix3, SMatrix, SVector, SymmetricEigen, Vector2, Vector3, SVD};
+use std::fmt;
+
+/// The most models one minimal solve can return: 10 for the 5-point solver.
+pub const MAX_SOLUTIONS: usize = 10;
+
+/// A fixed-capacity list of models from one solve (no heap).
+#[derive(Clone, Copy, Debug)]
+pub struct Solutions<M: Copy> {
+    items: [Option<M>; MAX_SOLUTIONS],
+    len: usize,
+}
+
+impl<M: Copy> Default for Solutions<M> {
+    fn default() -> Self {
+        Self {
+            items: [None; MAX_SOLUTIONS],
+            len: 0,
+        }
+    }
+}
+
+impl<M: Copy> Solutions<M> {
+    pub fn clear(&mut self) {
+        self.items = [None; MAX_SOLUTIONS];
+        self.len = 0;
+    }
+    /// Adds a model; silently drops it when full (never happens for the
+    /// solvers here, whose root counts are bounded by `MAX_SOLUTIONS`).
+    pub fn push(&mut self, model: M) {
+        if self.len < MAX_SOLUTIONS {
+            self.items[self.len] = Some(model);
+            self.len += 1;
+        }
+    }
+    pub fn len(&self) -> usize {
+        self.len
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+    pub fn get(&self, i: usize) -> Option<M> {
+        if i < self.len {
+            self.items[i]
+        } else {
+            None
+        }
+    }
+    pub fn iter(&self) -> impl Iterator<Item = M> + '_ {
+        self.items[..self.len].iter().flatten().copied()
+    }
+}
+
+/// A model that RANSAC can estimate.
+pub trait Estimator {
+    type Sample: Copy;
+    type Model: Copy;
+    /// Samples a minimal solve needs.
+    const MIN_SAMPLES: usize;
+    /// Fits models to `samples` (at least `MIN_SAMPLES`; with more, a
+    /// least-squares fit, which local optimisation uses). Writes nothing when
+    /// the samples are degenerate.
+    fn fit(&self, samples: &[Self::Sample], out: &mut Solutions<Self::Model>);
+    /// Squared residual of one sample under a model, in the units the RANSAC
+    /// threshold is given in (squared). Non-finite means "not an inlier".
+    fn residual_sq(&self, model: &Self::Model, sample: &Self::Sample) -> f64;
+}
+
+/// A point correspondence between two images.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Correspondence {
+    pub x1: Vector2<f64>,
+    pub x2: Vector2<f64>,
+}
+
+impl Correspondence {
+    pub fn new(x1: Vector2<f64>, x2: Vector2<f64>) -> Self {
+        Self { x1, x2 }
+    }
+}
+
+/// SplitMix64 (Steele, Lea, Flood 2014): tiny, fast, good enough to draw
+/// RANSAC samples, and identical on every target so a seed repeats a run.
+#[derive(Clone, Debug)]
+pub struct SplitMix64 {
+    state: u64,
+}
+
+impl SplitMix64 {
+    pub fn new(seed: u64) -> Self {
+        Self { state: seed }
+    }
+    pub fn next_u64(&mut self) -> u64 {
+        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in `0..n` (n > 0), by Lemire's multiply-shift (bias < 2^-32 for our n).
+    pub fn below(&mut self, n: usize) -> usize {
+        ((self.next_u64() >> 32).wrapping_mul(n as u64) >> 32) as usize
+    }
+    /// Uniform in [0, 1).
+    pub fn unit_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+}
+
+/// Options of [`ransac`]. Defaults follow COLMAP's `RANSACOptions` where it
+/// has one.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RansacOptions {
+    /// Inlier threshold on the residual (not squared), in residual units.
+    pub max_error: f64,
+    /// Stop once an all-inlier sample has been drawn with this probability.
+    pub confidence: f64,
+    pub min_iterations: usize,
+    pub max_iterations: usize,
+    /// Refits on the inliers per local optimisation (0 turns LO off).
+    pub local_optimisation_iterations: usize,
+    pub random_seed: u64,
+}
+
+impl Default for RansacOptions {
+    fn default() -> Self {
+        Self {
+            max_error: 1.0,
+            confidence: 0.999,
+            min_iterations: 20,
+            max_iterations: 10_000,
+            local_optimisation_iterations: 10,
+            random_seed: 0x1357_9BDF_2468_ACE0,
+        }
+    }
+}
+
+impl RansacOptions {
+    pub fn check(&self) -> Result<(), RansacError> {
+        let bad = |detail: &str| Err(RansacError::InvalidOptions(detail.to_string()));
+        if !(self.max_error.is_finite() && self.max_error > 0.0) {
+            return bad("max_error must be a positive finite number");
+        }
+        if !(self.confidence > 0.0 && self.confidence < 1.0) {
+            return bad("confidence must lie strictly between 0 and 1");
+        }
+        if self.max_iterations == 0 || self.min_iterations > self.max_iterations {
+            return bad("need 0 < max_iterations and min_iterations <= max_iterations");
+        }
+        Ok(())
+    }
+}
+
+/// What [`ransac`] found.
+#[derive(Clone, Debug)]
+pub struct RansacReport<M> {
+    pub model: M,
+    /// `inlier_mask[i]`: sample i's residual is below `max_error`.
+    pub inlier_mask: Vec<bool>,
+    pub num_inliers: usize,
+    /// Hypothesis samples drawn.
+    pub iterations: usize,
+    /// MSAC cost of `model`: sum over samples of min(residual^2, max_error^2). Lower is better.
+    pub score: f64,
+    /// Local optimisations run (one per new best model).
+    pub local_optimisations: usize,
+}
+
+/// Why [`ransac`] returned no model.
+#[derive(Clone, Debug, PartialEq)]
+pub enum RansacError {
+    InvalidOptions(String),
+    TooFewSamples {
+        needed: usize,
+        got: usize,
+    },
+    /// Every sample drawn was degenerate for the solver.
+    NoModel,
+}
+
+impl fmt::Display for RansacError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            RansacError::InvalidOptions(d) => write!(f, "invalid RANSAC options: {d}"),
+            RansacError::TooFewSamples { needed, got } => write!(
+                f,
+                "{got} correspondences given but the solver needs at least {needed}; match more features"
+            ),
+            RansacError::NoModel => write!(
+                f,
+                "no model fits the correspondences (they are degenerate, e.g. all identical or collinear)"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for RansacError {}
+
+impl From<RansacError> for crate::Error {
+    fn from(e: RansacError) -> Self {
+        crate::Error::InvalidInput {
+            detail: e.to_string(),
+        }
+    }
+}
+
+/// Hypotheses needed so that an all-inlier minimal sample has been drawn with
+/// probability `confidence` (Fischler & Bolles 1981).
+pub fn required_iterations(
+    inlier_ratio: f64,
+    sample_size: usize,
+    confidence: f64,
+    max: usize,
+) -> usize {
+    if inlier_ratio >= 1.0 {
+        return 1;
+    }
+    let p_good = inlier_ratio.powi(sample_size as i32);
+    let denom = (1.0 - p_good).ln();
+    if !(denom < 0.0) {
+        return max;
+    }
+    let n = ((1.0 - confidence).ln() / denom).ceil();
+    if n.is_finite() && n < max as f64 {
+        (n as usize).max(1)
+    } else {
+        max
+    }
+}
+
+/// MSAC cost of `model` over all samples; stops early (returning infinity)
+/// once it exceeds `bound`, since the model can no longer win.
+fn msac_score<E: Estimator>(
+    est: &E,
+    model: &E::Model,
+    samples: &[E::Sample],
+    t2: f64,
+    bound: f64,
+) -> f64 {
+    let mut score = 0.0;
+    for s in samples {
+        let r2 = est.residual_sq(model, s);
+        score += if r2 < t2 { r2 } else { t2 };
+        if score > bound {
+            return f64::INFINITY;
+        }
+    }
+    score
+}
+
+/// RANSAC with MSAC scoring and LO-RANSAC local optimisation (Chum, Matas,
+/// Kittler 2003: on each new best model, refit on its inliers with the
+/// non-minimal solver and repeat while the score improves).
+pub fn ransac<E: Estimator>(
+    est: &E,
+    samples: &[E::Sample],
+    options: &RansacOptions,
+) -> Result<RansacReport<E::Model>, RansacError> {
+    options.check()?;
+    let n = samples.len();
+    let s = E::MIN_SAMPLES;
+    if n < s {
+        return Err(RansacError::TooFewSamples { needed: s, got: n });
+    }
+    let t2 = options.max_error * options.max_error;
+    let mut rng = SplitMix64::new(options.random_seed);
+    // Every buffer the loop uses, allocated once here.
+    let mut indices: Vec<usize> = (0..n).collect();
+    let mut minimal: Vec<E::Sample> = Vec::with_capacity(s);
+    let mut inliers: Vec<E::Sample> = Vec::with_capacity(n);
+    let mut solutions = Solutions::<E::Model>::default();
+    let mut lo_solutions = Solutions::<E::Model>::default();
+
+    let mut best: Option<(E::Model, f64)> = None;
+    let mut iterations = 0;
+    let mut local_optimisations = 0;
+    let mut needed = options.max_iterations;
+    while iterations
+        < needed
+            .max(options.min_iterations)
+            .min(options.max_iterations)
+    {
+        iterations += 1;
+        // Partial Fisher-Yates: the first s entries become a uniform sample
+        // without replacement.
+        minimal.clear();
+        for k in 0..s {
+            let j = k + rng.below(n - k);
+            indices.swap(k, j);
+            minimal.push(samples[indices[k]]);
+        }
+        solutions.clear();
+        est.fit(&minimal, &mut solutions);
+        for model in solutions.iter() {
+            let bound = best.map_or(f64::INFINITY, |b| b.1);
+            let score = msac_score(est, &model, samples, t2, bound);
+            if score >= bound {
+                continue;
+            }
+            let (mut best_model, mut best_score) = (model, score);
+            // Local optimisation.
+            for _ in 0..options.local_optimisation_iterations {
+                inliers.clear();
+                inliers.extend(
+                    samples
+                        .iter()
+                        .filter(|x| est.residual_sq(&best_model, x) < t2),
+                );
+                if inliers.len() < s {
+                    break;
+                }
+                lo_solutions.clear();
+                est.fit(&inliers, &mut lo_solutions);
+                let mut improved = false;
+                for candidate in lo_solutions.iter() {
+                    let cs = msac_score(est, &candidate, samples, t2, best_score);
+                    if cs < best_score {
+                        best_model = candidate;
+                        best_score = cs;
+                        improved = true;
+                    }
+                }
+                if !improved {
+                    break;
+                }
+            }
+            if options.local_optimisation_iterations > 0 {
+                local_optimisations += 1;
+            }
+            best = Some((best_model, best_score));
+            let num_inliers = samples
+                .iter()
+                .filter(|x| est.residual_sq(&best_model, x) < t2)
+                .count();
+            needed = required_iterations(
+                num_inliers as f64 / n as f64,
+                s,
+                options.confidence,
+                options.max_iterations,
+            );
+        }
+    }
+    let (model, score) = best.ok_or(RansacError::NoModel)?;
+    let inlier_mask: Vec<bool> = samples
+        .iter()
+        .map(|x| est.residual_sq(&model, x) < t2)
+        .collect();
+    let num_inliers = inlier_mask.iter().filter(|&&b| b).count();
+    Ok(RansacReport {
+        model,
+        inlier_mask,
+        num_inliers,
+        iterations,
+        score,
+        local_optimisations,
+    })
+}
+
+// ---------------------------------------------------------------------------
+// Shared numerical helpers for the solvers.
+
+/// Collects rows of a homogeneous system `A v = 0` with `v` in R^N and returns
+/// the (approximate) null space. Up to N rows it keeps `A` itself (zero
+/// padded) and takes the SVD, so minimal solves lose no precision; beyond N it
+/// uses the normal matrix `A^T A`, which needs no heap and is well conditioned
+/// once the inputs are Hartley-normalised.
+pub(crate) struct HomogeneousSystem<const N: usize> {
+    rows: SMatrix<f64, N, N>,
+    normal: SMatrix<f64, N, N>,
+    count: usize,
+}
+
+pub(crate) type HomogeneousSystem9 = HomogeneousSystem<9>;
+
+// nalgebra's decompositions need concrete sizes, hence a macro over the two we use.
+macro_rules! homogeneous_system_impl {
+    ($n:literal) => {
+        impl HomogeneousSystem<$n> {
+            const SIZE: usize = $n;
+            pub(crate) fn new() -> Self {
+                Self {
+                    rows: SMatrix::zeros(),
+                    normal: SMatrix::zeros(),
+                    count: 0,
+                }
+            }
+            pub(crate) fn push(&mut self, row: [f64; $n]) {
+                let r = SVector::<f64, $n>::from_row_slice(&row);
+                if self.count < Self::SIZE {
+                    self.rows.set_row(self.count, &r.transpose());
+                }
+                self.normal += r * r.transpose();
+                self.count += 1;
+            }
+            /// The `K` right singular vectors of smallest singular value, smallest
+            /// last. `None` when the system has non-finite entries or the SVD fails.
+            pub(crate) fn null_space<const K: usize>(&self) -> Option<[SVector<f64, $n>; K]> {
+                if !self.normal.iter().all(|v| v.is_finite()) || K > Self::SIZE {
+                    return None;
+                }
+                let mut out = [SVector::<f64, $n>::zeros(); K];
+                let mut order: [usize; $n] = std::array::from_fn(|i| i);
+                if self.count <= Self::SIZE {
+                    let svd = SVD::try_new(self.rows, false, true, f64::EPSILON, 500)?;
+                    let v_t = svd.v_t?;
+                    order.sort_by(|&a, &b| {
+                        svd.singular_values[b].total_cmp(&svd.singular_values[a])
+                    });
+                    for k in 0..K {
+                        out[k] = v_t.row(order[Self::SIZE - K + k]).transpose();
+                    }
+                } else {
+                    let eig = SymmetricEigen::try_new(self.normal, f64::EPSILON, 500)?;
+                    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+                    for k in 0..K {
+                        out[k] = eig
+                            .eigenvectors
+                            .column(order[Self::SIZE - K + k])
+                            .into_owned();
+                    }
+                }
+                Some(out)
+            }
+        }
+    };
+}
+homogeneous_system_impl!(9);
+homogeneous_system_impl!(12);
+
+/// Hartley's normalisation: the similarity that moves the points' centroid
+/// to the origin and their mean distance from it to sqrt(2). `None` when all
+/// points coincide (no scale to normalise) or any is non-finite.
+pub(crate) fn hartley_normalisation(
+    points: impl Iterator<Item = Vector2<f64>> + Clone,
+) -> Option<Matrix3<f64>> {
+    let mut count = 0usize;
+    let mut centroid = Vector2::zeros();
+    for p in points.clone() {
+        centroid += p;
+        count += 1;
+    }
+    if count == 0 {
+        return None;
+    }
+    centroid /= count as f64;
+    let mean_dist = points.map(|p| (p - centroid).norm()).sum::<f64>() / count as f64;
+    if !(mean_dist.is_finite() && mean_dist > 1e-12 * (1.0 + centroid.norm())) {
+        return None;
+    }
+    let s = std::f64::consts::SQRT_2 / mean_dist;
+    Some(Matrix3::new(
+        s,
+        0.0,
+        -s * centroid.x,
+        0.0,
+        s,
+        -s * centroid.y,
+        0.0,
+        0.0,
+        1.0,
+    ))
+}
+
+pub(crate) fn apply_h(t: &Matrix3<f64>, p: &Vector2<f64>) -> Vector2<f64> {
+    let q = t * Vector3::new(p.x, p.y, 1.0);
+    Vector2::new(q.x / q.z, q.y / q.z)
+}
+
+/// Sampson's first-order approximation of the squared geometric distance of a
+/// correspondence to the epipolar geometry `x2^T M x1 = 0` (M = F or E).
+pub fn sampson_error_sq(m: &Matrix3<f64>, c: &Correspondence) -> f64 {
+    let x1 = Vector3::new(c.x1.x, c.x1.y, 1.0);
+    let x2 = Vector3::new(c.x2.x, c.x2.y, 1.0);
+    let m_x1 = m * x1;
+    let mt_x2 = m.transpose() * x2;
+    let e = x2.dot(&m_x1);
+    let d = m_x1.x * m_x1.x + m_x1.y * m_x1.y + mt_x2.x * mt_x2.x + mt_x2.y * mt_x2.y;
+    if d > 0.0 {
+        e * e / d
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// Cross-product matrix: `skew(t) * v == t.cross(v)`.
+pub fn skew(t: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -t.z, t.y, t.z, 0.0, -t.x, -t.y, t.x, 0.0)
+}
+
+/// Levenberg-Marquardt over `P` parameters with a central-difference
+/// Jacobian, for the small refinements (relative pose, PnP).
+/// `residual(params, i)` is sample i's residual vector. Returns the final
+/// parameters and their cost (sum of squared residuals).
+pub(crate) fn levenberg_marquardt<const P: usize, const R: usize>(
+    initial: SVector<f64, P>,
+    num_samples: usize,
+    max_iterations: usize,
+    residual: impl Fn(&SVector<f64, P>, usize) -> SVector<f64, R>,
+) -> (SVector<f64, P>, f64) {
+    /// Central-difference step: about cbrt(machine epsilon), the optimum for
+    /// a central difference of a smooth function with O(1) parameters.
+    const DIFF_STEP: f64 = 6e-6;
+    let cost = |x: &SVector<f64, P>| -> f64 {
+        (0..num_samples)
+            .map(|i| residual(x, i).norm_squared())
+            .sum()
+    };
+    let mut x = initial;
+    let mut current = cost(&x);
+    if !current.is_finite() {
+        return (x, current);
+    }
+    let mut lambda = 1e-3;
+    for _ in 0..max_iterations {
+        let mut jtj = SMatrix::<f64, P, P>::zeros();
+        let mut jtr = SVector::<f64, P>::zeros();
+        for i in 0..num_samples {
+            let r = residual(&x, i);
+            let mut jac = SMatrix::<f64, R, P>::zeros();
+            for p in 0..P {
+                let mut xp = x;
+                let mut xm = x;
+                xp[p] += DIFF_STEP;
+                xm[p] -= DIFF_STEP;
+                jac.set_column(
+                    p,
+                    &((residual(&xp, i) - residual(&xm, i)) / (2.0 * DIFF_STEP)),
+                );
+            }
+            if !(jac.iter().all(|v| v.is_finite()) && r.iter().all(|v| v.is_finite())) {
+                continue;
+            }
+            jtj += jac.transpose() * jac;
+            jtr += jac.transpose() * r;
+        }
+        let mut stepped = false;
+        for _ in 0..10 {
+            let mut damped = jtj;
+            for p in 0..P {
+                damped[(p, p)] += lambda * (1.0 + jtj[(p, p)]);
+            }
+            let Some(step) = damped.cholesky().map(|c| c.solve(&(-jtr))) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let candidate = x + step;
+            let c = cost(&candidate);
+            if c < current {
+                let converged = (current - c) <= 1e-12 * current || step.norm() < 1e-12;
+                x = candidate;
+                current = c;
+                lambda = (lambda * 0.1).max(1e-12);
+                stepped = true;
+                if converged {
+                    return (x, current);
+                }
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !stepped {
+            break;
+        }
+    }
+    (x, current)
+}
+
+#[cfg(test)]
+pub(crate) mod test_scenes;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 1D line model y = a x + b, to test the consensus on its own.
+    struct LineEstimator;
+    impl Estimator for LineEstimator {
+        type Sample = Vector2<f64>;
+        type Model = (f64, f64);
+        const MIN_SAMPLES: usize = 2;
+        fn fit(&self, s: &[Vector2<f64>], out: &mut Solutions<(f64, f64)>) {
+            // Least squares (exact for two points).
+            let n = s.len() as f64;
+            let (sx, sy) = s.iter().fold((0.0, 0.0), |a, p| (a.0 + p.x, a.1 + p.y));
+            let (mx, my) = (sx / n, sy / n);
+            let sxx: f64 = s.iter().map(|p| (p.x - mx) * (p.x - mx)).sum();
+            let sxy: f64 = s.iter().map(|p| (p.x - mx) * (p.y - my)).sum();
+            if sxx > 1e-12 {
+                let a = sxy / sxx;
+                out.push((a, my - a * mx));
+            }
+        }
+        fn residual_sq(&self, m: &(f64, f64), p: &Vector2<f64>) -> f64 {
+            let r = p.y - (m.0 * p.x + m.1);
+            r * r
+        }
+    }
+
+    #[test]
+    fn splitmix_is_uniform_enough_and_repeatable() {
+        let mut a = SplitMix64::new(7);
+        let mut b = SplitMix64::new(7);
+        let mut counts = [0usize; 10];
+        for _ in 0..100_000 {
+            let x = a.below(10);
+            assert_eq!(x, b.below(10));
+            counts[x] += 1;
+        }
+        // Binomial(1e5, 0.1) has sd ~95; 5 sd either side.
+        for c in counts {
+            assert!((c as i64 - 10_000).abs() < 500, "{counts:?}");
+        }
+    }
+
+    #[test]
+    fn ransac_line_with_half_outliers_recovers_inliers() {
+        let mut rng = SplitMix64::new(1);
+        let mut pts = Vec::new();
+        let mut truth = Vec::new();
+        for i in 0..200 {
+            let x = rng.unit_f64() * 10.0;
+            if i % 2 == 0 {
+                pts.push(Vector2::new(
+                    x,
+                    2.0 * x + 1.0 + (rng.unit_f64() - 0.5) * 0.02,
+                ));
+                truth.push(true);
+            } else {
+                pts.push(Vector2::new(x, rng.unit_f64() * 40.0 - 10.0));
+                truth.push(false);
+            }
+        }
+        let opts = RansacOptions {
+            max_error: 0.05,
+            ..Default::default()
+        };
+        let rep = ransac(&LineEstimator, &pts, &opts).expect("a line");
+        assert!(
+            (rep.model.0 - 2.0).abs() < 1e-2 && (rep.model.1 - 1.0).abs() < 5e-2,
+            "{:?}",
+            rep.model
+        );
+        let recovered = rep
+            .inlier_mask
+            .iter()
+            .zip(&truth)
+            .filter(|(a, b)| **a && **b)
+            .count();
+        assert_eq!(recovered, 100);
+        // Random outliers within 0.05 of the line: a handful at most.
+        assert!(rep.num_inliers <= 104, "{}", rep.num_inliers);
+        assert!(rep.local_optimisations >= 1);
+        // Adaptive stopping: 50 % inliers, s = 2, p = 0.999 needs ~25 draws.
+        assert!(rep.iterations < 200, "{}", rep.iterations);
+        // Same seed, same answer.
+        let again = ransac(&LineEstimator, &pts, &opts).expect("a line");
+        assert_eq!(again.iterations, rep.iterations);
+        assert_eq!(again.model, rep.model);
+    }
+
+    #[test]
+    fn ransac_reports_too_few_and_bad_options() {
+        let pts = [Vector2::new(0.0, 0.0)];
+        let err = ransac(&LineEstimator, &pts, &RansacOptions::default()).unwrap_err();
+        assert_eq!(err, RansacError::TooFewSamples { needed: 2, got: 1 });
+        let opts = RansacOptions {
+            confidence: 1.0,
+            ..Default::default()
+        };
+        assert!(matches!(
+            ransac(&LineEstimator, &pts, &opts),
+            Err(RansacError::InvalidOptions(_))
+        ));
+        // Duplicated points: every sample is degenerate.
+        let same = [Vector2::new(1.0, 1.0); 10];
+        assert_eq!(
+            ransac(&LineEstimator, &same, &RansacOptions::default()).unwrap_err(),
+            RansacError::NoModel
+        );
+    }
+
+    #[test]
+    fn required_iterations_matches_formula() {
+        // log(0.001)/log(1-0.5^8) = 1764.9
+        assert_eq!(required_iterations(0.5, 8, 0.999, 100_000), 1765);
+        assert_eq!(required_iterations(0.0, 8, 0.999, 500), 500);
+        assert_eq!(required_iterations(1.0, 8, 0.999, 500), 1);
+    }
+}
