@@ -8,7 +8,10 @@
 //! planar scenes; not here yet). Image points are normalised coordinates
 //! `K^-1 [u v 1]^T`; residuals are in the same units (pixel threshold / focal).
 
-use super::{hartley_normalisation, levenberg_marquardt, Estimator, HomogeneousSystem, Solutions};
+use super::{
+    hartley_normalisation, levenberg_marquardt, ransac, Estimator, HomogeneousSystem, RansacError,
+    RansacOptions, RansacReport, Solutions,
+};
 use nalgebra::{
     Isometry3, Matrix3, Matrix3x4, Matrix4, Point3, Rotation3, SVector, Translation3,
     UnitQuaternion, Vector2, Vector3, SVD,
@@ -204,6 +207,82 @@ pub fn refine_pnp(
     }
 }
 
+/// Options of [`estimate_absolute_pose`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct AbsolutePoseOptions {
+    /// RANSAC settings; `max_error` is the reprojection threshold in
+    /// normalised units (pixels / focal length).
+    pub ransac: RansacOptions,
+    /// Rounds of "refine on the inliers, re-collect inliers at the
+    /// threshold" after RANSAC; stops early once the inlier set is stable.
+    pub refinement_rounds: usize,
+}
+
+impl Default for AbsolutePoseOptions {
+    fn default() -> Self {
+        // 12 px at f = 1000 would be COLMAP's abs_pose_max_error; a mapper
+        // sets its own. 4 px / 1000 as a neutral default.
+        Self {
+            ransac: RansacOptions {
+                max_error: 4e-3,
+                ..Default::default()
+            },
+            refinement_rounds: 5,
+        }
+    }
+}
+
+/// What [`estimate_absolute_pose`] found.
+#[derive(Clone, Debug)]
+pub struct AbsolutePoseReport {
+    /// The linear (DLT) RANSAC result, before refinement.
+    pub linear: RansacReport<Isometry3<f64>>,
+    /// The refined pose and its inliers at the same threshold.
+    pub cam_from_world: Isometry3<f64>,
+    pub inlier_mask: Vec<bool>,
+    pub num_inliers: usize,
+    /// RMS reprojection error over `inlier_mask`, normalised units.
+    pub rms: f64,
+}
+
+/// Robust absolute pose: DLT inside LO-RANSAC, then alternating nonlinear
+/// refinement and inlier re-collection.
+pub fn estimate_absolute_pose(
+    samples: &[PointObservation],
+    options: &AbsolutePoseOptions,
+) -> Result<AbsolutePoseReport, RansacError> {
+    let linear = ransac(&PnpDlt, samples, &options.ransac)?;
+    let t2 = options.ransac.max_error * options.ransac.max_error;
+    let mut pose = linear.model;
+    let mut mask = linear.inlier_mask.clone();
+    let mut rms = refine_pnp(&pose, samples, Some(&mask)).initial_rms;
+    for _ in 0..options.refinement_rounds {
+        let refined = refine_pnp(&pose, samples, Some(&mask));
+        let new_mask: Vec<bool> = samples
+            .iter()
+            .map(|s| PnpDlt.residual_sq(&refined.cam_from_world, s) < t2)
+            .collect();
+        if new_mask.iter().filter(|m| **m).count() < PnpDlt::MIN_SAMPLES {
+            break;
+        }
+        pose = refined.cam_from_world;
+        let stable = new_mask == mask;
+        mask = new_mask;
+        rms = refine_pnp(&pose, samples, Some(&mask)).initial_rms;
+        if stable {
+            break;
+        }
+    }
+    let num_inliers = mask.iter().filter(|m| **m).count();
+    Ok(AbsolutePoseReport {
+        linear,
+        cam_from_world: pose,
+        inlier_mask: mask,
+        num_inliers,
+        rms,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -293,6 +372,17 @@ mod tests {
             );
             let refined = refine_pnp(&rep.model, &s.samples, Some(&rep.inlier_mask));
             assert!(refined.final_rms <= refined.initial_rms);
+            let full = estimate_absolute_pose(
+                &s.samples,
+                &AbsolutePoseOptions {
+                    ransac: opts.clone(),
+                    refinement_rounds: 5,
+                },
+            )
+            .unwrap();
+            assert!(
+                full.num_inliers >= rep.num_inliers.saturating_sub(2) && full.rms * FOCAL_PX < 1.45
+            );
             // RMS of 2D Gaussian noise with sd 1 px per axis is sqrt(2) px; the 3 px cut trims the tail.
             assert!(
                 refined.final_rms * FOCAL_PX < 1.45,
