@@ -329,6 +329,40 @@ fn building_p3_two_view_then_pnp() {
         nonlinear_on_linear_inliers <= linear_pnp_error + 1e-9,
         "refinement made image 3 worse"
     );
+
+    // With image 3 registered, re-triangulate its inlier tracks over all
+    // three views (DLT over n views, then nonlinear): a consistent
+    // three-view geometry fits them at the two-view level again, which
+    // shows that PnP's residuals are the two-view structure's depth error.
+    let p3 = image_from_world(&k, &pnp.cam_from_world);
+    let three_view: Vec<f64> = points
+        .iter()
+        .filter_map(|(t, _, _, c)| {
+            let x3 = tracks[*t].in_image(3)?;
+            Some((c, x3))
+        })
+        .zip(&pnp.inlier_mask)
+        .filter(|(_, m)| **m)
+        .filter_map(|((c, x3), _)| {
+            let views = [p1, p2, p3];
+            let obs = [c.x1, c.x2, x3];
+            let linear = triangulate_dlt(&views, &obs)?;
+            let x = triangulate_nonlinear(&views, &obs, &linear)?;
+            let errors = views
+                .iter()
+                .zip(&obs)
+                .map(|(p, o)| project(p, &x).map_or(f64::INFINITY, |q| (q - o).norm()));
+            Some(errors.sum::<f64>() / 3.0)
+        })
+        .collect();
+    let three_view_error = mean_error(three_view.iter().copied());
+    println!("three-view triangulation of image 3's inliers: {} points, mean reprojection error {three_view_error:.3} px", three_view.len());
+    assert_eq!(three_view.len(), pnp.num_inliers);
+    assert!(
+        three_view_error < MAX_MEAN_ERROR_TRIANGULATION_PX,
+        "three-view triangulation: {three_view_error} px"
+    );
+
     let c2 = cam2_from_world.inverse() * Point3::origin();
     let c3 = pnp.cam_from_world.inverse() * Point3::origin();
     println!(

@@ -14,6 +14,10 @@
 //! homography) in whatever 2D units they are given (usually pixels) and
 //! normalise internally (Hartley). Thresholds are in the residual's units.
 
+// `!(x > 0.0)` is used on purpose throughout: it is true for NaN, so bad
+// input fails the check instead of slipping through.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod essential;
 pub mod fundamental;
 pub mod homography;

@@ -10,6 +10,9 @@
 //! for `K [R | t]` with a rotation R and K with positive focal lengths), so
 //! that the third coordinate of `P X` is the point's depth up to a positive scale.
 
+// `!(x > 0.0)` is used on purpose: it is true for NaN, so bad input fails.
+#![allow(clippy::neg_cmp_op_on_partial_ord, clippy::nonminimal_bool)]
+
 use nalgebra::{Matrix3, Matrix3x4, Matrix4, SymmetricEigen, Vector2, Vector3, Vector4};
 
 /// Options of [`triangulate_checked`]. Defaults as COLMAP's triangulator.
