@@ -277,7 +277,9 @@ pub fn estimate_two_view_geometry(
                 Planar
             };
     }
-    if geometry.configuration == PureRotation {
+    // A pose only where E is the model that holds (not for pure rotation,
+    // where E is arbitrary, nor when F fits better than E).
+    if !matches!(geometry.configuration, Calibrated | Planar) {
         return Ok(geometry);
     }
     if let Some(pose) = pose_from_essential(&e.model, normalised, Some(&e.inlier_mask)) {
