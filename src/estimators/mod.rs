@@ -707,6 +707,55 @@ mod tests {
     }
 
     #[test]
+    fn every_solver_reports_duplicated_and_too_few_points_without_nan() {
+        use super::essential::EssentialFivePoint;
+        use super::fundamental::FundamentalEightPoint;
+        use super::homography::HomographyFourPoint;
+        use test_scenes::{two_view_scene, Structure};
+        let scene = two_view_scene(9, 40, 0.0, 1.0, Structure::General);
+        fn check<E: Estimator<Sample = Correspondence, Model = Matrix3<f64>>>(
+            est: &E,
+            name: &str,
+            pts: &[Correspondence],
+        ) {
+            let opts = RansacOptions {
+                max_error: 1e-2,
+                max_iterations: 200,
+                ..Default::default()
+            };
+            let few = ransac(est, &pts[..E::MIN_SAMPLES - 1], &opts);
+            assert_eq!(
+                few.unwrap_err(),
+                RansacError::TooFewSamples {
+                    needed: E::MIN_SAMPLES,
+                    got: E::MIN_SAMPLES - 1
+                },
+                "{name}"
+            );
+            // One point repeated: either no model, or a finite one.
+            match ransac(est, &vec![pts[0]; 30], &opts) {
+                Err(e) => assert_eq!(e, RansacError::NoModel, "{name}"),
+                Ok(r) => assert!(
+                    r.model.iter().all(|v| v.is_finite()) && r.score.is_finite(),
+                    "{name}"
+                ),
+            }
+            // Two distinct points, each repeated: still degenerate for every solver.
+            let pairs: Vec<Correspondence> = (0..30).map(|i| pts[i % 2]).collect();
+            match ransac(est, &pairs, &opts) {
+                Err(e) => assert_eq!(e, RansacError::NoModel, "{name}"),
+                Ok(r) => assert!(
+                    r.model.iter().all(|v| v.is_finite()) && r.score.is_finite(),
+                    "{name}"
+                ),
+            }
+        }
+        check(&FundamentalEightPoint, "F", &scene.pixels());
+        check(&HomographyFourPoint, "H", &scene.pixels());
+        check(&EssentialFivePoint, "E", &scene.normalised());
+    }
+
+    #[test]
     fn required_iterations_matches_formula() {
         // log(0.001)/log(1-0.5^8) = 1764.9
         assert_eq!(required_iterations(0.5, 8, 0.999, 100_000), 1765);
