@@ -286,9 +286,7 @@ pub fn estimate_absolute_pose(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimators::test_scenes::{
-        direction_error_deg, gaussian, random_unit, rotation_error_deg, FOCAL_PX,
-    };
+    use crate::estimators::test_scenes::{gaussian, random_unit, rotation_error_deg, FOCAL_PX};
     use crate::estimators::{ransac, RansacOptions, SplitMix64};
 
     struct Scene {
@@ -398,7 +396,6 @@ mod tests {
                 rot < MAX_ROTATION_ERROR_DEG && center < MAX_CENTER_ERROR,
                 "{outliers}: rot {rot} centre {center}"
             );
-            let _ = direction_error_deg;
         }
     }
 

@@ -15,9 +15,9 @@ use nalgebra::{
 };
 
 /// Points farther than this many baselines are left out of the cheirality
-/// vote: their depth sign is decided by noise (COLMAP uses the same idea with
-/// a max depth of 1000x the baseline... we take 100x, where the triangulation
-/// angle is ~0.6 degrees and still informative).
+/// vote: their depth sign is decided by noise. COLMAP's cheirality check cuts
+/// at 1000 baselines; we take 100, where the triangulation angle is ~0.6
+/// degrees, still well above what 1 px of noise moves a ray at f ~ 600-800.
 const MAX_DEPTH_IN_BASELINES: f64 = 100.0;
 
 /// `E = [t]x R` for a pose, unit Frobenius norm.
