@@ -124,6 +124,12 @@ const MAX_ERROR_PNP_PX: f64 = 3.0;
 /// over that range; the mean sits at ~1.5 px, bounded at 2.0 px.
 /// The course figures (211, 138, 5102, 4518 px) miss these by two to three
 /// orders of magnitude.
+/// The two pose routes share the data but not the solver, threshold or
+/// inlier set; on ~1200 matches their refined poses should agree to a
+/// fraction of a degree. 1 degree allows for the forward motion, along
+/// which the translation direction is least constrained.
+const MAX_POSE_GAP_DEG: f64 = 1.0;
+
 const MAX_MEAN_ERROR_TRIANGULATION_PX: f64 = 1.0;
 const MAX_MEAN_ERROR_PNP_PX: f64 = 2.0;
 
@@ -214,6 +220,27 @@ fn building_p3_two_view_then_pnp() {
         two_view.median_triangulation_angle_deg.unwrap_or(f64::NAN)
     );
     assert_eq!(two_view.configuration, TwoViewConfiguration::Calibrated);
+    assert!(two_view.can_initialise(&TwoViewOptions::default()));
+    // Two independent routes to the pose (F then E at 1.5 px; 5-point E at
+    // 4 px), both refined, must agree.
+    let five_point_pose = two_view.cam2_from_cam1.expect("a pose from the verifier");
+    let rotation_gap = five_point_pose
+        .rotation
+        .angle_to(&cam2_from_world.rotation)
+        .to_degrees();
+    let direction_gap = five_point_pose
+        .translation
+        .vector
+        .normalize()
+        .dot(&cam2_from_world.translation.vector.normalize())
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees();
+    println!("F->E pose vs 5-point pose: rotation {rotation_gap:.3} deg, translation direction {direction_gap:.3} deg apart");
+    assert!(
+        rotation_gap < MAX_POSE_GAP_DEG && direction_gap < MAX_POSE_GAP_DEG,
+        "the two poses disagree"
+    );
 
     // Linear, then nonlinear triangulation of F's inliers that land in front.
     let mut points: Vec<(usize, Vector3<f64>, Vector3<f64>, Correspondence)> = Vec::new();
