@@ -128,13 +128,13 @@ fn graffiti_viewpoint_change() {
     let correct = run_set("affine-graf", "png", &[2, 3, 4]);
     // Pairs 1->2 and 1->3 (20 and 30 degrees of viewpoint change) are
     // routine for SIFT; 1->4 (40 degrees) is where it starts to fail.
-    assert!(correct[0] >= 400, "graffiti 1->2: {} correct matches", correct[0]);
-    assert!(correct[1] >= 150, "graffiti 1->3: {} correct matches", correct[1]);
+    assert!(correct[0] >= 1000, "graffiti 1->2: {} correct matches", correct[0]);
+    assert!(correct[1] >= 400, "graffiti 1->3: {} correct matches", correct[1]);
 }
 
 #[test]
 fn boat_zoom_and_rotation() {
     let correct = run_set("affine-boat", "pgm", &[2, 3, 4]);
-    assert!(correct[0] >= 400, "boat 1->2: {} correct matches", correct[0]);
-    assert!(correct[1] >= 200, "boat 1->3: {} correct matches", correct[1]);
+    assert!(correct[0] >= 900, "boat 1->2: {} correct matches", correct[0]);
+    assert!(correct[1] >= 700, "boat 1->3: {} correct matches", correct[1]);
 }
