@@ -3,3 +3,4 @@
 
 pub mod colmap;
 pub mod image;
+pub mod ply;
