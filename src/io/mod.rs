@@ -2,5 +2,8 @@
 //! the field (COLMAP models, PLY, transforms.json, glTF).
 
 pub mod colmap;
+pub mod ground_truth;
 pub mod image;
+pub mod json;
 pub mod ply;
+pub mod transforms_json;
