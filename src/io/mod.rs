@@ -2,6 +2,7 @@
 //! the field (COLMAP models, PLY, transforms.json, glTF).
 
 pub mod colmap;
+pub mod exif;
 pub mod ground_truth;
 pub mod image;
 pub mod json;
