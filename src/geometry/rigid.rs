@@ -8,6 +8,10 @@ use std::ops::Mul;
 
 use nalgebra::{Matrix3, Matrix3x4, Matrix4, Quaternion, Rotation3, UnitQuaternion, Vector3};
 
+/// A quaternion whose norm is this close to 1 is unit to rounding: products
+/// and normalisations of f64 quaternions land within a few ulps.
+const UNIT_NORM_TOL: f64 = 8.0 * f64::EPSILON;
+
 /// `x_tgt = rotation * x_src + translation`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Rigid3 {
@@ -30,11 +34,14 @@ impl Rigid3 {
         Self { rotation, translation }
     }
 
-    /// From a COLMAP quaternion `[qw, qx, qy, qz]` (normalised here, as COLMAP
-    /// does on reading) and a translation.
+    /// From a COLMAP quaternion `[qw, qx, qy, qz]` and a translation. A
+    /// quaternion that is unit to rounding is kept bit for bit, so a file
+    /// round trip is exact; others are normalised, as COLMAP does on reading.
     pub fn from_wxyz(qvec_wxyz: [f64; 4], translation: Vector3<f64>) -> Self {
         let [w, x, y, z] = qvec_wxyz;
-        Self { rotation: UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)), translation }
+        let q = Quaternion::new(w, x, y, z);
+        let rotation = if (q.norm() - 1.0).abs() <= UNIT_NORM_TOL { UnitQuaternion::new_unchecked(q) } else { UnitQuaternion::from_quaternion(q) };
+        Self { rotation, translation }
     }
 
     /// The quaternion as COLMAP writes it: `[qw, qx, qy, qz]`.
@@ -152,6 +159,11 @@ mod tests {
         // x-rotation takes y to z; z-rotation keeps z.
         assert!((mapped - Vector3::z()).norm() < EXACT_TOL, "{mapped}");
         assert!((rot_z.wxyz()[0] - h).abs() < EXACT_TOL && (rot_z.wxyz()[3] - h).abs() < EXACT_TOL);
+        // A non-unit quaternion is normalised; a unit one kept bit for bit.
+        let scaled = Rigid3::from_wxyz([2.0, 0.0, 0.0, 0.0], Vector3::zeros());
+        assert_eq!(scaled.wxyz(), [1.0, 0.0, 0.0, 0.0]);
+        let q = sample().wxyz();
+        assert_eq!(Rigid3::from_wxyz(q, Vector3::zeros()).wxyz(), q);
     }
 
     #[test]
