@@ -8,6 +8,7 @@ use std::process::Command;
 
 use instant3d::geometry::{Camera, CameraModel, Keypoint, Reconstruction};
 use instant3d::io::colmap::{read_model_dir, write_model_dir, ModelFormat};
+use instant3d::io::ply::{points_of, read_ply};
 use instant3d::synthetic::scene::{synthetic_scene, CameraLayout, SyntheticSceneOptions};
 use nalgebra::Vector2;
 
@@ -28,14 +29,21 @@ fn temp_dir(name: &str) -> PathBuf {
 }
 
 fn convert_to_text(input: &Path, output: &Path) {
-    std::fs::create_dir_all(output).unwrap();
+    convert(input, output, "TXT");
+}
+
+/// `output` is a folder, except for PLY, where it is the file.
+fn convert(input: &Path, output: &Path, output_type: &str) {
+    if output_type != "PLY" {
+        std::fs::create_dir_all(output).unwrap();
+    }
     let result = Command::new(colmap_binary())
         .env("QT_QPA_PLATFORM", "offscreen")
         .args(["model_converter", "--input_path"])
         .arg(input)
         .arg("--output_path")
         .arg(output)
-        .args(["--output_type", "TXT"])
+        .args(["--output_type", output_type])
         .output()
         .expect("colmap could not be started");
     assert!(
@@ -115,5 +123,32 @@ fn colmap_reads_our_text_and_binary_models_and_gives_back_the_same_numbers() {
         let back = read_model_dir(&theirs).unwrap();
         assert_same_numbers(&recon, &back, label);
     }
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn we_read_the_binary_models_and_ply_clouds_colmap_writes() {
+    colmap_binary();
+    let recon = model();
+    let root = temp_dir("theirs");
+    let ours = root.join("ours");
+    write_model_dir(&recon, &ours, ModelFormat::Text).unwrap();
+    let theirs_bin = root.join("colmap-bin");
+    convert(&ours, &theirs_bin, "BIN");
+    assert!(theirs_bin.join("images.bin").is_file(), "colmap wrote no images.bin");
+    assert_same_numbers(&recon, &read_model_dir(&theirs_bin).unwrap(), "TXT -> BIN");
+
+    // COLMAP's PLY export (float xyz, float normals, uchar rgb) through our reader.
+    let ply_path = root.join("points.ply");
+    convert(&ours, &ply_path, "PLY");
+    let bytes = std::fs::read(&ply_path).unwrap();
+    let cloud = read_ply("points.ply", &bytes).unwrap();
+    let expected = points_of(&recon);
+    assert_eq!(cloud.len(), expected.len());
+    let mut a: Vec<_> = cloud.iter().map(|p| (p.xyz.map(f32::to_bits), p.rgb)).collect();
+    let mut b: Vec<_> = expected.iter().map(|p| (p.xyz.map(f32::to_bits), p.rgb)).collect();
+    a.sort();
+    b.sort();
+    assert_eq!(a, b, "COLMAP's PLY holds our points at f32");
     let _ = std::fs::remove_dir_all(&root);
 }
