@@ -158,7 +158,7 @@ pub fn read_text(cameras_txt: &str, images_txt: &str, points3d_txt: &str) -> Res
         let name = tokens.next().ok_or_else(|| corrupt(IMAGES, format!("line {line_no}: NAME is missing")))?.to_string();
         let (points_line_no, points_line) = lines.next().unwrap_or((line_no + 1, ""));
         let tokens: Vec<&str> = points_line.split_whitespace().collect();
-        if tokens.len() % 3 != 0 {
+        if !tokens.len().is_multiple_of(3) {
             return Err(corrupt(IMAGES, format!("line {points_line_no}: POINTS2D must come in (X, Y, POINT3D_ID) triples")));
         }
         let keypoints = tokens
@@ -188,7 +188,7 @@ pub fn read_text(cameras_txt: &str, images_txt: &str, points3d_txt: &str) -> Res
         }
         let error = field(POINTS, line_no, "ERROR", tokens.next())?;
         let rest: Vec<&str> = tokens.collect();
-        if rest.len() % 2 != 0 {
+        if !rest.len().is_multiple_of(2) {
             return Err(corrupt(POINTS, format!("line {line_no}: TRACK must come in (IMAGE_ID, POINT2D_IDX) pairs")));
         }
         let track = rest

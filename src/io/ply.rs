@@ -255,6 +255,17 @@ mod tests {
     }
 
     #[test]
+    fn a_reconstruction_writes_one_vertex_per_point() {
+        let recon = crate::synthetic::scene::synthetic_scene(&Default::default()).unwrap().truth;
+        let back = read_ply("r.ply", &write_ply(&points_of(&recon))).unwrap();
+        assert_eq!(back.len(), recon.points3d.len());
+        for (point, vertex) in recon.points3d.values().zip(&back) {
+            assert_eq!(vertex.rgb, point.rgb);
+            assert!((0..3).all(|k| (vertex.xyz[k] as f64 - point.xyz[k]).abs() <= 1e-7 * point.xyz[k].abs().max(1.0)));
+        }
+    }
+
+    #[test]
     fn truncated_and_foreign_files_are_named() {
         let bytes = write_ply(&cloud());
         let err = read_ply("cut.ply", &bytes[..bytes.len() - 1]).unwrap_err();

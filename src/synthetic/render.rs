@@ -77,6 +77,13 @@ pub struct RenderedScene {
     pub truth: Reconstruction,
 }
 
+impl RenderedScene {
+    /// `(file name, PNG bytes)` for every view, as the page offers them for download or intake.
+    pub fn png_files(&self) -> Result<Vec<(String, Vec<u8>)>> {
+        self.views.iter().map(|view| Ok((view.name.clone(), encode_png(&view.image)?))).collect()
+    }
+}
+
 /// A box standing on the ground, turned by `yaw` about z.
 #[derive(Debug, Clone)]
 struct SceneBox {
@@ -504,8 +511,9 @@ mod tests {
         let a = render_textured_scene(&options).unwrap();
         let b = render_textured_scene(&options).unwrap();
         assert_eq!(a.views, b.views);
-        let png = encode_png(&a.views[1].image).unwrap();
-        assert_eq!(crate::io::image::decode("v.png", &png).unwrap(), a.views[1].image);
+        let files = a.png_files().unwrap();
+        assert_eq!(files[1].0, "synthetic_002.png");
+        assert_eq!(crate::io::image::decode("v.png", &files[1].1).unwrap(), a.views[1].image);
         let other = render_textured_scene(&RenderOptions { seed: 8, ..options }).unwrap();
         assert_ne!(other.views[0].image, a.views[0].image);
     }

@@ -61,7 +61,10 @@ impl SyntheticSceneOptions {
         if !(0.0..=1.0).contains(&self.outlier_fraction) {
             return bad("outlier_fraction must be in [0, 1]");
         }
-        if !(self.pixel_noise_sigma >= 0.0) || !(self.point_half_extent > 0.0) {
+        // Written so that NaN fails too.
+        let sigma_ok = self.pixel_noise_sigma >= 0.0;
+        let extent_ok = self.point_half_extent > 0.0;
+        if !sigma_ok || !extent_ok {
             return bad("pixel_noise_sigma must be >= 0 and point_half_extent > 0");
         }
         self.camera.check()
