@@ -80,18 +80,9 @@ pub fn match_descriptors(a: &[u8], b: &[u8], options: &MatchOptions) -> Vec<(u32
 mod tests {
     use super::*;
 
-    /// Random byte descriptors from a tiny SplitMix64.
     fn random_descriptors(count: usize, seed: u64) -> Vec<u8> {
-        let mut state = seed;
-        (0..count * DESCRIPTOR_LEN)
-            .map(|_| {
-                state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-                let mut z = state;
-                z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-                z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-                ((z ^ (z >> 31)) % 128) as u8
-            })
-            .collect()
+        let mut rng = crate::estimators::SplitMix64::new(seed);
+        (0..count * DESCRIPTOR_LEN).map(|_| (rng.next_u64() % 128) as u8).collect()
     }
 
     #[test]

@@ -506,14 +506,8 @@ pub(crate) mod tests {
 
     /// Smooth random texture in [0, 1]: white noise blurred at several scales.
     pub(crate) fn texture(width: usize, height: usize, seed: u64) -> Plane {
-        let mut state = seed;
-        let mut noise = || {
-            state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = state;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            ((z ^ (z >> 31)) >> 40) as f32 / (1u64 << 24) as f32
-        };
+        let mut rng = crate::estimators::SplitMix64::new(seed);
+        let mut noise = || (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32;
         let mut sum = Plane::new(width, height);
         for (sigma, amplitude) in [(1.5f32, 0.8f32), (3.0, 1.5), (6.0, 2.5)] {
             let layer = Plane::from_pixels(width, height, (0..width * height).map(|_| noise()).collect()).blurred(sigma);

@@ -222,10 +222,10 @@ pub fn working_size(width: u32, height: u32, max_side_px: u32) -> (u32, u32) {
     (((width as f64 * scale).round() as u32).max(1), ((height as f64 * scale).round() as u32).max(1))
 }
 
-/// Luma (Rec. 709 weights, as the image crate uses) in [0, 1].
+/// Grey values in [0, 1] with the luma weights of the GPU kernel
+/// (`shaders/rgba_to_grey.wgsl`), so CPU and GPU features see the same image.
 pub fn grey_from_rgba(image: &DecodedImage) -> GreyImage {
-    let pixels = image.rgba.chunks_exact(4).map(|p| (0.2126 * p[0] as f32 + 0.7152 * p[1] as f32 + 0.0722 * p[2] as f32) / 255.0).collect();
-    GreyImage { width: image.width, height: image.height, pixels }
+    GreyImage { width: image.width, height: image.height, pixels: crate::gpu::grey::rgba_to_grey_cpu(&image.rgba) }
 }
 
 fn finish_intake(file_name: &str, mut image: DynamicImage, exif: Option<ExifData>, options: &IntakeOptions) -> Result<IntakeImage> {

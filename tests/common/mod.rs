@@ -18,19 +18,15 @@ pub const SPLAT_CHANNEL_TOLERANCE: u8 = 1;
 
 pub const SPLAT_MIN_AGREEMENT: f64 = 0.995;
 
-/// SplitMix64: a tiny seeded generator for test data.
-pub struct TestRng(u64);
+/// The crate's seeded generator, with a unit-interval f32 for test data.
+pub struct TestRng(instant3d::estimators::SplitMix64);
 
 impl TestRng {
     pub fn new(seed: u64) -> Self {
-        Self(seed)
+        Self(instant3d::estimators::SplitMix64::new(seed))
     }
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
     /// Uniform in [0, 1).
     pub fn unit(&mut self) -> f32 {
