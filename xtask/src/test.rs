@@ -53,6 +53,16 @@ pub fn parse_counts(line: &str) -> Option<Counts> {
 /// A step that fails without reporting a failed test (it did not compile,
 /// say) counts as one failure, so it cannot pass unnoticed.
 fn step(name: &str, command: &mut Command, summary: &mut Vec<String>) -> Counts {
+    run_step(name, command, summary, false)
+}
+
+/// Like [`step`] for a command that runs no tests of its own but must
+/// succeed: its success counts as one passed check.
+fn check(name: &str, command: &mut Command, summary: &mut Vec<String>) -> Counts {
+    run_step(name, command, summary, true)
+}
+
+fn run_step(name: &str, command: &mut Command, summary: &mut Vec<String>, success_is_a_pass: bool) -> Counts {
     println!("\n==> {name}");
     let start = Instant::now();
     let mut counts = Counts::default();
@@ -71,6 +81,9 @@ fn step(name: &str, command: &mut Command, summary: &mut Vec<String>) -> Counts 
             child.wait()
         });
     let ok = matches!(&status, Ok(s) if s.success());
+    if ok && success_is_a_pass {
+        counts.passed += 1;
+    }
     if !ok && counts.failed == 0 {
         counts.failed = 1;
         match &status {
@@ -81,18 +94,6 @@ fn step(name: &str, command: &mut Command, summary: &mut Vec<String>) -> Counts 
     let line = format!("{name}: {} passed, {} failed ({})", counts.passed, counts.failed, secs(start));
     println!("==> {line}");
     summary.push(line);
-    counts
-}
-
-/// Like [`step`] for a command that runs no tests of its own but must succeed.
-fn check(name: &str, command: &mut Command, summary: &mut Vec<String>) -> Counts {
-    let mut counts = step(name, command, summary);
-    if counts.failed == 0 {
-        counts.passed += 1;
-        if let Some(last) = summary.last_mut() {
-            *last = last.replacen("0 passed", "1 passed", 1);
-        }
-    }
     counts
 }
 
