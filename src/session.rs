@@ -61,22 +61,26 @@ impl Session {
     /// Decodes one file. A bad file is reported and skipped; the session goes on.
     pub fn add_image(&mut self, name: &str, bytes: &[u8]) -> Event {
         match decode(name, bytes) {
-            Ok(image) => {
-                let entry = ImageEntry {
-                    name: name.to_string(),
-                    width: image.width,
-                    height: image.height,
-                    thumbnail: box_downscale(&image, THUMBNAIL_PX),
-                };
-                self.images.push(entry);
-                Event::ImageDecoded { index: self.images.len() - 1, name: name.to_string(), width: image.width, height: image.height }
-            }
-            Err(err) => {
-                let event = Event::ImageRejected { name: name.to_string(), kind: err.kind(), message: err.to_string() };
-                self.rejected.push((name.to_string(), err));
-                event
-            }
+            Ok(image) => self.add_decoded(name, image),
+            Err(err) => self.reject(name, err),
         }
+    }
+
+    /// Accepts pixels decoded elsewhere (by the browser, for HEIC or AVIF).
+    pub fn add_decoded(&mut self, name: &str, image: DecodedImage) -> Event {
+        if image.width == 0 || image.height == 0 || image.rgba.len() != image.width as usize * image.height as usize * 4 {
+            let detail = format!("{} bytes of pixels for a {}x{} image", image.rgba.len(), image.width, image.height);
+            return self.reject(name, Error::CorruptFile { file: name.to_string(), detail });
+        }
+        let entry = ImageEntry { name: name.to_string(), width: image.width, height: image.height, thumbnail: box_downscale(&image, THUMBNAIL_PX) };
+        self.images.push(entry);
+        Event::ImageDecoded { index: self.images.len() - 1, name: name.to_string(), width: image.width, height: image.height }
+    }
+
+    fn reject(&mut self, name: &str, err: Error) -> Event {
+        let event = Event::ImageRejected { name: name.to_string(), kind: err.kind(), message: err.to_string() };
+        self.rejected.push((name.to_string(), err));
+        event
     }
 
     /// What the view shows before there is a reconstruction: a ground grid
@@ -187,6 +191,16 @@ mod tests {
         let red = cloud.colors.iter().filter(|c| **c == [200, 10, 10, 255]).count();
         assert_eq!(red, 48 * 36, "a 640x480 photo becomes a 48x36 card");
         assert_eq!(cloud.len(), empty + red);
+    }
+
+    #[test]
+    fn pixels_decoded_elsewhere_are_accepted_and_short_buffers_rejected() {
+        let mut session = Session::new();
+        let good = DecodedImage { width: 2, height: 1, rgba: vec![255; 8] };
+        assert!(matches!(session.add_decoded("a.heic", good), Event::ImageDecoded { width: 2, height: 1, .. }));
+        let short = DecodedImage { width: 4, height: 4, rgba: vec![0; 10] };
+        assert!(matches!(session.add_decoded("b.heic", short), Event::ImageRejected { kind: "corrupt-file", .. }));
+        assert_eq!((session.images().len(), session.rejected().len()), (1, 1));
     }
 
     #[test]

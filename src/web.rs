@@ -11,6 +11,7 @@ use wasm_bindgen::JsCast;
 use web_sys::{OffscreenCanvas, OffscreenCanvasRenderingContext2d};
 
 use crate::gpu::GpuContext;
+use crate::io::image::{browser_may_decode, sniff_format, DecodedImage};
 use crate::session::{Event, Session};
 use crate::view::{cpu_points, gpu_points::GpuPointRenderer, OrbitCamera, PointCloud, BACKGROUND_RGBA, DEFAULT_POINT_PX};
 
@@ -161,9 +162,33 @@ impl App {
         }
     }
 
-    /// Decodes one dropped file and reports it; a bad file is reported and skipped.
-    pub fn add_file(&mut self, name: &str, bytes: &[u8]) {
-        let event = match self.session.add_image(name, bytes) {
+    /// Decodes one dropped file and reports it; a bad file is reported and
+    /// skipped. Returns false, without reporting anything, for a format the
+    /// browser may decode better (HEIC, AVIF, WebP): the shell then tries
+    /// `createImageBitmap` and calls [`App::add_pixels`] or [`App::reject_file`].
+    pub fn add_file(&mut self, name: &str, bytes: &[u8]) -> bool {
+        if browser_may_decode(sniff_format(bytes)) {
+            return false;
+        }
+        let event = self.session.add_image(name, bytes);
+        self.report(event);
+        true
+    }
+
+    /// A photo the browser decoded: RGBA8 rows, top first.
+    pub fn add_pixels(&mut self, name: &str, width: u32, height: u32, rgba: &[u8]) {
+        let event = self.session.add_decoded(name, DecodedImage { width, height, rgba: rgba.to_vec() });
+        self.report(event);
+    }
+
+    /// A file the browser could not decode either: the core says why and what to do.
+    pub fn reject_file(&mut self, name: &str, bytes: &[u8]) {
+        let event = self.session.add_image(name, bytes);
+        self.report(event);
+    }
+
+    fn report(&mut self, event: Event) {
+        let object = match event {
             Event::ImageDecoded { index, name, width, height } => event_object(
                 "image-decoded",
                 &[("index", (index as f64).into()), ("name", name.into()), ("width", width.into()), ("height", height.into())],
@@ -172,7 +197,7 @@ impl App {
                 event_object("image-rejected", &[("name", name.into()), ("kind", kind.into()), ("message", message.into())])
             }
         };
-        self.emit(event);
+        self.emit(object);
         self.cloud = self.session.preview_cloud();
         self.cloud_changed = true;
     }

@@ -54,6 +54,21 @@ function requestFrame() {
   });
 }
 
+// HEIC (Safari), AVIF and WebP: formats the core leaves to the browser.
+// Returns ImageData, or null when this browser cannot decode the file either.
+async function decodeInBrowser(bytes) {
+  try {
+    const bitmap = await createImageBitmap(new Blob([bytes]));
+    const canvas = new OffscreenCanvas(bitmap.width, bitmap.height);
+    const context = canvas.getContext('2d');
+    context.drawImage(bitmap, 0, 0);
+    bitmap.close();
+    return context.getImageData(0, 0, canvas.width, canvas.height);
+  } catch (_) {
+    return null;
+  }
+}
+
 async function handle(message) {
   if (message.type === 'init') {
     await init();
@@ -65,10 +80,16 @@ async function handle(message) {
   }
   if (!app) throw new Error('the engine is not ready yet');
   switch (message.type) {
-    case 'file':
-      app.add_file(message.name, new Uint8Array(message.bytes));
+    case 'file': {
+      const bytes = new Uint8Array(message.bytes);
+      if (!app.add_file(message.name, bytes)) {
+        const pixels = await decodeInBrowser(bytes);
+        if (pixels) app.add_pixels(message.name, pixels.width, pixels.height, new Uint8Array(pixels.data.buffer));
+        else app.reject_file(message.name, bytes);
+      }
       self.postMessage({ type: 'file-done', name: message.name, images: app.image_count(), points: app.point_count() });
       break;
+    }
     case 'drag':
       app.drag(message.dx, message.dy, message.pan);
       break;

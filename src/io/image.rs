@@ -206,6 +206,13 @@ fn to_decoded(image: &DynamicImage) -> DecodedImage {
 
 /// Decodes a JPEG, PNG or PGM/PPM into RGBA8 at full size, EXIF orientation
 /// applied. `file_name` only labels errors.
+/// Formats we do not decode ourselves but a browser often can (Safari
+/// decodes HEIC, Chromium and Firefox decode AVIF, WebP and GIF): the page
+/// hands these to `createImageBitmap` before giving up on them.
+pub fn browser_may_decode(format: ContainerFormat) -> bool {
+    matches!(format, ContainerFormat::Heic | ContainerFormat::Avif | ContainerFormat::Webp | ContainerFormat::Gif | ContainerFormat::Tiff)
+}
+
 pub fn decode(file_name: &str, bytes: &[u8]) -> Result<DecodedImage> {
     let (mut image, exif) = decode_dynamic(file_name, bytes)?;
     apply_orientation(&mut image, exif.as_ref());

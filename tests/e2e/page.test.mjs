@@ -115,6 +115,42 @@ for (const webgpu of [true, false]) {
   });
 }
 
+test('formats the core leaves to the browser: WebP is decoded there, an undecodable HEIC is told to export JPEG', async () => {
+  const browser = await launch({ webgpu: false });
+  try {
+    const { page, errors } = await openPage(browser);
+    // Chromium encodes WebP itself; HEIC it cannot decode on Linux, which is
+    // the case a person on such a browser meets.
+    const webp = await page.evaluate(async () => {
+      const canvas = new OffscreenCanvas(64, 48);
+      const context = canvas.getContext('2d');
+      const gradient = context.createLinearGradient(0, 0, 64, 48);
+      gradient.addColorStop(0, '#f00');
+      gradient.addColorStop(1, '#00f');
+      context.fillStyle = gradient;
+      context.fillRect(0, 0, 64, 48);
+      const blob = await canvas.convertToBlob({ type: 'image/webp' });
+      return [...new Uint8Array(await blob.arrayBuffer())];
+    });
+    const heic = Buffer.concat([Buffer.from([0, 0, 0, 24]), Buffer.from('ftypheic\0\0\0\0mif1heic', 'latin1'), Buffer.alloc(64)]);
+    await dropFiles(page, '#drop-zone', [
+      { name: 'gradient.webp', mimeType: 'image/webp', buffer: Buffer.from(webp) },
+      { name: 'IMG_0042.HEIC', mimeType: 'image/heic', buffer: heic },
+    ]);
+    await page.waitForFunction(() => document.getElementById('status').dataset.stage === 'ready', null, { timeout: 30_000 });
+    const state = await status(page);
+    assert.equal(state.images, '1', 'the WebP is accepted');
+    assert.equal(state.rejected, '1', 'the HEIC is not');
+    const log = await page.textContent('#log');
+    assert.match(log, /gradient\.webp: 64 × 48/);
+    assert.match(log, /IMG_0042\.HEIC: HEIC\/AVIF is not supported\. Export the photo as JPEG/);
+    saveScreenshot('formats-cpu.png', await page.screenshot());
+    assert.deepEqual(errors, [], 'no errors in the console');
+  } finally {
+    await browser.close();
+  }
+});
+
 test('a panic in the core is shown on the page, not a silent hang', async () => {
   const browser = await launch({ webgpu: false });
   try {
