@@ -1,6 +1,6 @@
 //! `cargo xtask test`: every test the project has, in the order a failure
 //! is cheapest to find: native tests (GPU kernels on lavapipe), the wasm
-//! build check, the browser suite with WebGPU (SwiftShader) and without it
+//! build, the browser suite with WebGPU (SwiftShader) and without it
 //! (CPU fallback), then the page end to end in headless Chromium. Output of
 //! each runner streams through; the counts are summed into a last line
 //! `N passed, N failed`, and any failure makes the exit code non-zero.
@@ -123,9 +123,10 @@ pub fn run(args: &[String]) -> Result {
             .env("XDG_RUNTIME_DIR", &xdg),
         &mut summary,
     );
+    // A build, not a check: the browser suite below reuses these artifacts.
     total += check(
-        "wasm32 build check",
-        cargo(&root).args(["check", "--lib", "--tests", "--package", "instant3d", "--target", "wasm32-unknown-unknown"]),
+        "wasm32 build",
+        cargo(&root).args(["build", "--lib", "--package", "instant3d", "--target", "wasm32-unknown-unknown"]),
         &mut summary,
     );
 
