@@ -24,6 +24,11 @@ usage: instant3d <command> [arguments]
   inspect PATH...   decode photos (files or folders) and report each one's size,
                     or why it cannot be used
   gpu               report the GPU adapter (or that the CPU fallback will be used)
+  eval-features DIR [--peer PEER_DIR] [--max-features N]
+                    score SIFT on an Oxford affine set (DIR/img1..6, DIR/H1to2p..H1to6p):
+                    repeatability and correct matches within 3 px for pairs 1->k; with
+                    --peer, also score another detector's features (PEER_DIR/imgK.feat:
+                    u32 count, count x (f32 x, f32 y), count x 128 bytes) with the same matcher
 ";
 
     pub fn main() -> ExitCode {
@@ -31,6 +36,7 @@ usage: instant3d <command> [arguments]
         match args.first().map(String::as_str) {
             Some("inspect") if args.len() > 1 => inspect(&args[1..]),
             Some("gpu") => gpu(),
+            Some("eval-features") if args.len() > 1 => eval_features(&args[1..]),
             Some("--help") | Some("-h") | Some("help") => {
                 print!("{USAGE}");
                 ExitCode::SUCCESS
@@ -77,6 +83,143 @@ usage: instant3d <command> [arguments]
         } else {
             ExitCode::SUCCESS
         }
+    }
+
+    /// Tolerance of a correct match (Mikolajczyk et al.'s protocol).
+    const EVAL_TOLERANCE_PX: f64 = 3.0;
+    /// Pairs where the peer finds fewer correct matches than this are not compared.
+    const EVAL_MIN_PEER_CORRECT: usize = 20;
+
+    struct FeatureSet {
+        positions: Vec<(f32, f32)>,
+        descriptors: Vec<u8>,
+    }
+
+    fn read_peer_features(path: &Path) -> Result<FeatureSet, String> {
+        let bytes = std::fs::read(path).map_err(|err| format!("{}: {err}", path.display()))?;
+        let count = u32::from_le_bytes(bytes.get(..4).ok_or("empty file")?.try_into().map_err(|_| "short header")?) as usize;
+        let (xy_end, total) = (4 + count * 8, 4 + count * 8 + count * 128);
+        if bytes.len() != total {
+            return Err(format!("{}: {} bytes, expected {total} for {count} features", path.display(), bytes.len()));
+        }
+        let positions = bytes[4..xy_end]
+            .chunks_exact(8)
+            .map(|c| (f32::from_le_bytes(c[..4].try_into().unwrap_or_default()), f32::from_le_bytes(c[4..].try_into().unwrap_or_default())))
+            .collect();
+        Ok(FeatureSet { positions, descriptors: bytes[xy_end..].to_vec() })
+    }
+
+    fn find_image(dir: &Path, stem: &str) -> Option<PathBuf> {
+        ["png", "pgm", "ppm", "jpg"].iter().map(|ext| dir.join(format!("{stem}.{ext}"))).find(|p| p.is_file())
+    }
+
+    fn eval_features(args: &[String]) -> ExitCode {
+        use instant3d::features::evaluation::{parse_homography, score_pair};
+        use instant3d::features::{detect_and_describe, match_descriptors, MatchOptions, SiftOptions};
+        let dir = PathBuf::from(&args[0]);
+        let mut peer_dir = None;
+        let mut options = SiftOptions::default();
+        let mut rest = args[1..].iter();
+        while let Some(arg) = rest.next() {
+            match (arg.as_str(), rest.next()) {
+                ("--peer", Some(p)) => peer_dir = Some(PathBuf::from(p)),
+                ("--max-features", Some(n)) => match n.parse() {
+                    Ok(n) => options.max_features = n,
+                    Err(_) => return usage_error("--max-features needs a number"),
+                },
+                _ => return usage_error(&format!("unexpected argument {arg}")),
+            }
+        }
+        let mut ours = Vec::new();
+        let mut sizes = Vec::new();
+        let mut detect_seconds = 0.0;
+        for k in 1..=6 {
+            let Some(path) = find_image(&dir, &format!("img{k}")) else {
+                eprintln!("{}: no img{k}.png/.pgm/.ppm/.jpg", dir.display());
+                return ExitCode::FAILURE;
+            };
+            let decoded = match std::fs::read(&path).map_err(|e| e.to_string()).and_then(|b| {
+                instant3d::io::image::decode(&path.display().to_string(), &b).map_err(|e| e.to_string())
+            }) {
+                Ok(d) => d,
+                Err(err) => {
+                    eprintln!("{err}");
+                    return ExitCode::FAILURE;
+                }
+            };
+            let grey = instant3d::io::image::grey_from_rgba(&decoded);
+            let start = std::time::Instant::now();
+            let features = match detect_and_describe(grey.width as usize, grey.height as usize, &grey.pixels, &options) {
+                Ok(f) => f,
+                Err(err) => {
+                    eprintln!("{err}");
+                    return ExitCode::FAILURE;
+                }
+            };
+            detect_seconds += start.elapsed().as_secs_f64();
+            sizes.push((grey.width, grey.height));
+            ours.push(FeatureSet { positions: features.keypoints.iter().map(|k| (k.x, k.y)).collect(), descriptors: features.descriptors });
+        }
+        let peer: Option<Vec<FeatureSet>> = match &peer_dir {
+            None => None,
+            Some(p) => match (1..=6).map(|k| read_peer_features(&p.join(format!("img{k}.feat")))).collect() {
+                Ok(sets) => Some(sets),
+                Err(err) => {
+                    eprintln!("{err}");
+                    return ExitCode::FAILURE;
+                }
+            },
+        };
+        println!("{}: ours {} features in img1, detection {detect_seconds:.2} s for 6 images (1 thread)", dir.display(), ours[0].positions.len());
+        if let Some(peer) = &peer {
+            println!("{}: peer {} features in img1", dir.display(), peer[0].positions.len());
+        }
+        let mut missed = Vec::new();
+        for k in 2..=6 {
+            let h_path = dir.join(format!("H1to{k}p"));
+            let Some(h) = std::fs::read_to_string(&h_path).ok().and_then(|t| parse_homography(&t)) else {
+                eprintln!("{}: not a readable homography", h_path.display());
+                return ExitCode::FAILURE;
+            };
+            let score = |sets: &[FeatureSet]| {
+                let matches = match_descriptors(&sets[0].descriptors, &sets[k - 1].descriptors, &MatchOptions::default());
+                score_pair(&sets[0].positions, &sets[k - 1].positions, &matches, &h, sizes[k - 1], EVAL_TOLERANCE_PX)
+            };
+            let mine = score(&ours);
+            let mut line = format!(
+                "  1->{k}: ours {:5} correct of {:5} matches, repeatability {:5.1} %",
+                mine.correct_matches,
+                mine.matches,
+                100.0 * mine.repeatability
+            );
+            if let Some(peer) = &peer {
+                let theirs = score(peer);
+                line += &format!(
+                    " | peer {:5} correct of {:5}, repeatability {:5.1} % | ours/peer {:.2}",
+                    theirs.correct_matches,
+                    theirs.matches,
+                    100.0 * theirs.repeatability,
+                    mine.correct_matches as f64 / theirs.correct_matches.max(1) as f64
+                );
+                if theirs.correct_matches >= EVAL_MIN_PEER_CORRECT && mine.correct_matches < theirs.correct_matches {
+                    missed.push(k);
+                }
+            }
+            println!("{line}");
+        }
+        if peer.is_some() {
+            if missed.is_empty() {
+                println!("target met: at least the peer's correct matches on every pair where it has {EVAL_MIN_PEER_CORRECT} or more");
+            } else {
+                println!("target missed on pairs 1->{missed:?}");
+            }
+        }
+        ExitCode::SUCCESS
+    }
+
+    fn usage_error(message: &str) -> ExitCode {
+        eprintln!("{message}\n\n{USAGE}");
+        ExitCode::from(2)
     }
 
     fn gpu() -> ExitCode {

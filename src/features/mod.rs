@@ -6,6 +6,7 @@
 //! Keypoint coordinates follow COLMAP: the centre of the top-left pixel is
 //! (0.5, 0.5), so they go straight into the camera models.
 
+pub mod evaluation;
 pub mod matching;
 pub mod plane;
 pub mod sift;

@@ -10,10 +10,14 @@ use crate::error::{Error, Result};
 
 /// Descriptor length: 4 x 4 spatial cells x 8 orientation bins.
 pub const DESCRIPTOR_LEN: usize = 128;
-/// Keypoints closer than this to an octave's border are not used (OpenCV's SIFT_IMG_BORDER).
-const BORDER: usize = 5;
-/// Sub-pixel refinement gives up after this many moves (Lowe; OpenCV's SIFT_MAX_INTERP_STEPS).
+/// Extrema are searched this far inside each octave's border (VLFeat's 1;
+/// the descriptor window is clipped at the border anyway).
+const BORDER: usize = 1;
+/// Sub-pixel refinement: at most 5 one-pixel moves, taken while the fitted
+/// offset exceeds 0.6 px, and offsets of 1.5 or more rejected (VLFeat's rules).
 const MAX_REFINE_STEPS: usize = 5;
+const REFINE_STEP_OFFSET: f32 = 0.6;
+const REFINE_MAX_OFFSET: f32 = 1.5;
 /// Orientation histogram: 36 bins, window of 1.5 x scale, radius 3 sigma (Lowe section 5).
 const ORIENTATION_BINS: usize = 36;
 const ORIENTATION_SIGMA_FACTOR: f32 = 1.5;
@@ -30,7 +34,9 @@ const DESCRIPTOR_QUANT_SCALE: f32 = 512.0;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct SiftOptions {
-    /// Keep at most this many keypoints, the strongest, spread over the image.
+    /// Keep at most this many detections, the strongest, spread over the
+    /// image. As in COLMAP the budget applies before orientations are
+    /// assigned, so a keypoint with two orientations yields two features.
     pub max_features: usize,
     /// Scales per octave (Lowe's s = 3).
     pub octave_resolution: usize,
@@ -38,7 +44,7 @@ pub struct SiftOptions {
     pub sigma: f32,
     /// Start from the image upsampled 2x: more, smaller features, 4x the
     /// work. On by default, as in COLMAP (first octave -1): on the Oxford
-    /// graffiti pair 1->2 it gives 1216 correct matches instead of 469.
+    /// graffiti pair 1->2 it gave 2.6x the correct matches when measured.
     pub upsample_first_octave: bool,
     /// A DoG extremum is kept when |D| x octave_resolution reaches this
     /// (COLMAP's peak threshold 0.02 / 3 per scale, for images in [0, 1]).
@@ -199,12 +205,7 @@ pub fn detect_and_describe(width: usize, height: usize, pixels: &[f32], options:
             });
             features.descriptors.extend_from_slice(&descriptor);
         }
-        if features.len() >= options.max_features {
-            break;
-        }
     }
-    features.keypoints.truncate(options.max_features);
-    features.descriptors.truncate(options.max_features * DESCRIPTOR_LEN);
     Ok(features)
 }
 
@@ -248,63 +249,66 @@ fn find_extrema(dogs: &[Plane], octave: usize, options: &SiftOptions, out: &mut 
 }
 
 /// Fits a 3D quadratic around an extremum and moves to its peak (Brown &
-/// Lowe 2002); rejects low contrast and edge responses.
-fn refine(dogs: &[Plane], octave: usize, mut layer: usize, mut col: usize, mut row: usize, options: &SiftOptions) -> Option<Candidate> {
+/// Lowe 2002), the way VLFeat (and so COLMAP) does: the position steps by a
+/// pixel while the offset exceeds 0.6, the scale stays on its layer, and the
+/// result is kept when every offset is under 1.5 and the contrast and
+/// curvature tests pass.
+fn refine(dogs: &[Plane], octave: usize, layer: usize, mut col: usize, mut row: usize, options: &SiftOptions) -> Option<Candidate> {
     let s = options.octave_resolution;
     let (w, h) = (dogs[0].width, dogs[0].height);
+    let (prev, cur, next) = (&dogs[layer - 1], &dogs[layer], &dogs[layer + 1]);
     let mut offset = [0f32; 3];
     let mut gradient = [0f32; 3];
-    let mut converged = false;
+    let (mut dxx, mut dyy, mut dxy) = (0f32, 0f32, 0f32);
     for _ in 0..MAX_REFINE_STEPS {
-        let (prev, cur, next) = (&dogs[layer - 1], &dogs[layer], &dogs[layer + 1]);
         let v = cur.at(col, row);
         gradient = [
             (cur.at(col + 1, row) - cur.at(col - 1, row)) * 0.5,
             (cur.at(col, row + 1) - cur.at(col, row - 1)) * 0.5,
             (next.at(col, row) - prev.at(col, row)) * 0.5,
         ];
-        let dxx = cur.at(col + 1, row) + cur.at(col - 1, row) - 2.0 * v;
-        let dyy = cur.at(col, row + 1) + cur.at(col, row - 1) - 2.0 * v;
+        dxx = cur.at(col + 1, row) + cur.at(col - 1, row) - 2.0 * v;
+        dyy = cur.at(col, row + 1) + cur.at(col, row - 1) - 2.0 * v;
         let dss = next.at(col, row) + prev.at(col, row) - 2.0 * v;
-        let dxy = (cur.at(col + 1, row + 1) - cur.at(col - 1, row + 1) - cur.at(col + 1, row - 1) + cur.at(col - 1, row - 1)) * 0.25;
+        dxy = (cur.at(col + 1, row + 1) - cur.at(col - 1, row + 1) - cur.at(col + 1, row - 1) + cur.at(col - 1, row - 1)) * 0.25;
         let dxs = (next.at(col + 1, row) - next.at(col - 1, row) - prev.at(col + 1, row) + prev.at(col - 1, row)) * 0.25;
         let dys = (next.at(col, row + 1) - next.at(col, row - 1) - prev.at(col, row + 1) + prev.at(col, row - 1)) * 0.25;
         let hessian = nalgebra::Matrix3::new(dxx, dxy, dxs, dxy, dyy, dys, dxs, dys, dss);
         let solved = hessian.lu().solve(&nalgebra::Vector3::new(gradient[0], gradient[1], gradient[2]))?;
         offset = [-solved[0], -solved[1], -solved[2]];
-        if offset.iter().all(|o| o.abs() < 0.5) {
-            converged = true;
+        if offset.iter().any(|o| !o.is_finite()) {
+            return None;
+        }
+        let step = |value: usize, delta: f32, size: usize| -> usize {
+            if delta > REFINE_STEP_OFFSET && value + 2 < size {
+                value + 1
+            } else if delta < -REFINE_STEP_OFFSET && value > 1 {
+                value - 1
+            } else {
+                value
+            }
+        };
+        let (new_col, new_row) = (step(col, offset[0], w), step(row, offset[1], h));
+        if (new_col, new_row) == (col, row) {
             break;
         }
-        if offset.iter().any(|o| !o.is_finite() || o.abs() > 1e4) {
-            return None;
-        }
-        let step = |value: usize, delta: f32| -> Option<usize> {
-            let moved = value as i64 + delta.round() as i64;
-            (moved >= 0).then_some(moved as usize)
-        };
-        layer = step(layer, offset[2])?;
-        col = step(col, offset[0])?;
-        row = step(row, offset[1])?;
-        if layer < 1 || layer > s || col < BORDER || col >= w - BORDER || row < BORDER || row >= h - BORDER {
-            return None;
-        }
+        (col, row) = (new_col, new_row);
     }
-    if !converged {
+    if offset.iter().any(|o| o.abs() >= REFINE_MAX_OFFSET) {
         return None;
     }
-    let cur = &dogs[layer];
     let contrast = cur.at(col, row) + 0.5 * (gradient[0] * offset[0] + gradient[1] * offset[1] + gradient[2] * offset[2]);
     if contrast.abs() * (s as f32) < options.contrast_threshold {
         return None;
     }
-    let v = cur.at(col, row);
-    let dxx = cur.at(col + 1, row) + cur.at(col - 1, row) - 2.0 * v;
-    let dyy = cur.at(col, row + 1) + cur.at(col, row - 1) - 2.0 * v;
-    let dxy = (cur.at(col + 1, row + 1) - cur.at(col - 1, row + 1) - cur.at(col + 1, row - 1) + cur.at(col - 1, row - 1)) * 0.25;
     let (trace, det) = (dxx + dyy, dxx * dyy - dxy * dxy);
     let r = options.edge_threshold;
     if det <= 0.0 || trace * trace * r >= (r + 1.0) * (r + 1.0) * det {
+        return None;
+    }
+    let (x_octave, y_octave) = (col as f32 + offset[0], row as f32 + offset[1]);
+    let layer_refined = layer as f32 + offset[2];
+    if x_octave < 0.0 || y_octave < 0.0 || x_octave > (w - 1) as f32 || y_octave > (h - 1) as f32 || layer_refined < 0.0 || layer_refined > (s + 1) as f32 {
         return None;
     }
     Some(Candidate {
@@ -312,9 +316,9 @@ fn refine(dogs: &[Plane], octave: usize, mut layer: usize, mut col: usize, mut r
         layer,
         col,
         row,
-        x_octave: col as f32 + offset[0],
-        y_octave: row as f32 + offset[1],
-        sigma_octave: options.sigma * 2f32.powf((layer as f32 + offset[2]) / s as f32),
+        x_octave,
+        y_octave,
+        sigma_octave: options.sigma * 2f32.powf(layer_refined / s as f32),
         response: contrast.abs(),
     })
 }
@@ -602,8 +606,9 @@ pub(crate) mod tests {
         let image = texture(w, h, 3);
         let all = detect_and_describe(w, h, &image.data, &SiftOptions::default()).unwrap();
         let few = detect_and_describe(w, h, &image.data, &SiftOptions { max_features: 40, ..Default::default() }).unwrap();
-        assert!(all.len() > 200 && few.len() == 40, "{} and {}", all.len(), few.len());
-        assert_eq!(few.descriptors.len(), 40 * DESCRIPTOR_LEN);
+        // 40 detections, each with one or two orientations.
+        assert!(all.len() > 200 && (40..=80).contains(&few.len()), "{} and {}", all.len(), few.len());
+        assert_eq!(few.descriptors.len(), few.len() * DESCRIPTOR_LEN);
         // Spread: the 40 kept points touch every quarter of the image.
         for (qx, qy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
             let inside = few.keypoints.iter().filter(|k| (k.x as usize * 2 / w) == qx && (k.y as usize * 2 / h) == qy).count();

@@ -2,6 +2,7 @@
 //! `build`, `serve`, `test`. Each prints what it does and exits non-zero
 //! with a message a newcomer can act on.
 
+mod bench;
 mod build;
 mod serve;
 mod setup;
@@ -21,6 +22,8 @@ usage: cargo xtask <command>
         [--no-build]
   test               every test: native, wasm in headless Chromium with and without
                      WebGPU, and the page end to end; ends with `N passed, N failed`
+  bench features     our SIFT against COLMAP 3.8's on the Oxford graffiti and boat
+                     sets: correct matches per pair with the same matcher, and times
 ";
 
 fn main() -> ExitCode {
@@ -30,6 +33,7 @@ fn main() -> ExitCode {
         Some("build") => build::run().map(|_| ()),
         Some("serve") => serve::run(&args[1..]),
         Some("test") => test::run(&args[1..]),
+        Some("bench") => bench::run(&args[1..]),
         Some("help") | Some("--help") | Some("-h") | None => {
             print!("{USAGE}");
             Ok(())
