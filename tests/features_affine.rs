@@ -81,3 +81,23 @@ fn boat_zoom_and_rotation() {
     assert!(correct[0] >= 1250, "boat 1->2: {} correct matches", correct[0]);
     assert!(correct[1] >= 950, "boat 1->3: {} correct matches", correct[1]);
 }
+
+#[test]
+fn retrieval_keeps_graffiti_and_boat_apart() {
+    use instant3d::features::pairs::{select_pairs, PairStrategy, RetrievalOptions};
+    let options = SiftOptions { max_features: 1000, upsample_first_octave: false, ..Default::default() };
+    let mut descriptors = Vec::new();
+    for (set, extension) in [("affine-graf", "png"), ("affine-boat", "pgm")] {
+        let dir = data_dir(set);
+        for k in 1..=6 {
+            let (w, h, pixels) = load_grey(&dir.join(format!("img{k}.{extension}")));
+            descriptors.push(detect_and_describe(w, h, &pixels, &options).unwrap().descriptors);
+        }
+    }
+    let views: Vec<&[u8]> = descriptors.iter().map(|d| d.as_slice()).collect();
+    let pairs = select_pairs(&PairStrategy::Retrieval { neighbours: 4 }, &views, &RetrievalOptions::default());
+    let crossing: Vec<_> = pairs.iter().filter(|(a, b)| (a / 6) != (b / 6)).collect();
+    println!("retrieval: {} pairs, {} across the two scenes", pairs.len(), crossing.len());
+    assert!(crossing.is_empty(), "shortlisted pairs across scenes: {crossing:?}");
+    assert!(pairs.len() >= 12 * 4 / 2, "{} pairs", pairs.len());
+}

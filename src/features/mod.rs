@@ -8,6 +8,7 @@
 
 pub mod evaluation;
 pub mod matching;
+pub mod pairs;
 pub mod plane;
 pub mod sift;
 
