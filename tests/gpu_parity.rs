@@ -36,3 +36,10 @@ fn point_splat_matches_cpu_twin() {
         pollster::block_on(common::check_point_splat_parity(&gpu));
     }
 }
+
+#[test]
+fn descriptor_matcher_matches_cpu_twin() {
+    if let Some(gpu) = gpu_or_skip("descriptor_matcher_matches_cpu_twin") {
+        pollster::block_on(common::check_matcher_parity(&gpu));
+    }
+}

@@ -66,6 +66,20 @@ async fn point_splat_matches_cpu_twin_or_cpu_draws() {
 }
 
 #[wasm_bindgen_test]
+async fn descriptor_matcher_matches_cpu_twin_or_cpu_matches() {
+    match gpu_as_expected().await {
+        Some(gpu) => common::check_matcher_parity(&gpu).await,
+        None => {
+            let (a, b) = common::matcher_inputs(200, 300, 5);
+            let matches = instant3d::features::match_descriptors(&a, &b, &Default::default());
+            // Two in three A descriptors are noisy copies of a B descriptor.
+            assert!(matches.len() > 100, "{} matches", matches.len());
+            assert!(matches.iter().all(|(i, _)| i % 3 != 2), "unrelated descriptors must not match");
+        }
+    }
+}
+
+#[wasm_bindgen_test]
 fn session_decodes_in_the_browser_and_reports_bad_files() {
     let raster = image::RgbaImage::from_pixel(40, 30, image::Rgba([9, 8, 7, 255]));
     let mut png = std::io::Cursor::new(Vec::new());

@@ -18,16 +18,19 @@ impl Default for MatchOptions {
     }
 }
 
-#[derive(Clone, Copy)]
-struct Nearest {
-    best: u32,
-    best_d2: u32,
-    second_d2: u32,
+/// The nearest and second-nearest neighbour of one descriptor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Nearest {
+    /// Index of the nearest neighbour, `u32::MAX` when there is none.
+    pub best: u32,
+    pub best_d2: u32,
+    pub second_d2: u32,
 }
 
-const NONE: Nearest = Nearest { best: u32::MAX, best_d2: u32::MAX, second_d2: u32::MAX };
+pub const NO_NEIGHBOUR: Nearest = Nearest { best: u32::MAX, best_d2: u32::MAX, second_d2: u32::MAX };
 
 impl Nearest {
+    /// Offers a candidate; on equal distances the earlier index stays.
     #[inline]
     fn offer(&mut self, index: u32, d2: u32) {
         if d2 < self.best_d2 {
@@ -54,12 +57,12 @@ fn dot(a: &[u8], b: &[u8]) -> u32 {
     a.iter().zip(b).map(|(&x, &y)| x as u32 * y as u32).sum()
 }
 
-/// Matches descriptors of image A to image B (each `DESCRIPTOR_LEN` bytes
-/// per keypoint); returns (index in A, index in B) pairs, ordered by A.
-pub fn match_descriptors(a: &[u8], b: &[u8], options: &MatchOptions) -> Vec<(u32, u32)> {
+/// Nearest neighbours in both directions from one pass over all pairs:
+/// (for each descriptor of A among B, for each of B among A).
+pub fn nearest_neighbours(a: &[u8], b: &[u8]) -> (Vec<Nearest>, Vec<Nearest>) {
     let (norms_a, norms_b) = (squared_norms(a), squared_norms(b));
-    let mut forward = vec![NONE; norms_a.len()];
-    let mut backward = vec![NONE; norms_b.len()];
+    let mut forward = vec![NO_NEIGHBOUR; norms_a.len()];
+    let mut backward = vec![NO_NEIGHBOUR; norms_b.len()];
     for (i, da) in a.chunks_exact(DESCRIPTOR_LEN).enumerate() {
         for (j, db) in b.chunks_exact(DESCRIPTOR_LEN).enumerate() {
             let d2 = norms_a[i] + norms_b[j] - 2 * dot(da, db);
@@ -67,13 +70,26 @@ pub fn match_descriptors(a: &[u8], b: &[u8], options: &MatchOptions) -> Vec<(u32
             backward[j].offer(i as u32, d2);
         }
     }
+    (forward, backward)
+}
+
+/// Matches that pass the ratio test (and, with `mutual`, the cross check),
+/// from nearest-neighbour lists however they were computed (CPU or GPU).
+pub fn matches_from_neighbours(forward: &[Nearest], backward: &[Nearest], options: &MatchOptions) -> Vec<(u32, u32)> {
     forward
         .iter()
         .enumerate()
         .filter(|(_, near)| near.passes_ratio(options.max_ratio))
-        .filter(|(i, near)| !options.mutual || backward[near.best as usize].best == *i as u32)
+        .filter(|(i, near)| !options.mutual || backward.get(near.best as usize).is_some_and(|back| back.best == *i as u32))
         .map(|(i, near)| (i as u32, near.best))
         .collect()
+}
+
+/// Matches descriptors of image A to image B (each `DESCRIPTOR_LEN` bytes
+/// per keypoint); returns (index in A, index in B) pairs, ordered by A.
+pub fn match_descriptors(a: &[u8], b: &[u8], options: &MatchOptions) -> Vec<(u32, u32)> {
+    let (forward, backward) = nearest_neighbours(a, b);
+    matches_from_neighbours(&forward, &backward, options)
 }
 
 #[cfg(test)]

@@ -7,6 +7,7 @@
 //! (0.5, 0.5), so they go straight into the camera models.
 
 pub mod evaluation;
+pub mod gpu_matching;
 pub mod matching;
 pub mod pairs;
 pub mod plane;

@@ -92,3 +92,41 @@ pub async fn check_point_splat_parity(gpu: &GpuContext) {
     println!("{summary}");
     assert!(agreement >= SPLAT_MIN_AGREEMENT, "{summary} ({agreement:.4})");
 }
+
+/// Descriptors for matcher tests: `count_b` random ones, of which the
+/// first `count_a` reappear (noisy, shuffled) as A; plus unrelated ones in A.
+pub fn matcher_inputs(count_a: usize, count_b: usize, seed: u64) -> (Vec<u8>, Vec<u8>) {
+    const LEN: usize = instant3d::features::sift::DESCRIPTOR_LEN;
+    let mut rng = TestRng::new(seed);
+    let b: Vec<u8> = (0..count_b * LEN).map(|_| (rng.next_u64() % 120) as u8).collect();
+    let mut a = Vec::with_capacity(count_a * LEN);
+    for i in 0..count_a {
+        if i % 3 == 2 {
+            a.extend((0..LEN).map(|_| (rng.next_u64() % 120) as u8));
+        } else {
+            let source = (i * 7919) % count_b;
+            a.extend(b[source * LEN..(source + 1) * LEN].iter().map(|&v| v + (rng.next_u64() % 6) as u8));
+        }
+    }
+    (a, b)
+}
+
+/// The GPU matcher finds the same neighbours and the same matches as the CPU.
+pub async fn check_matcher_parity(gpu: &GpuContext) {
+    use instant3d::features::gpu_matching::{match_descriptors_gpu, nearest_neighbours_gpu};
+    use instant3d::features::matching::nearest_neighbours;
+    use instant3d::features::{match_descriptors, MatchOptions};
+    // Sizes that are not multiples of the 64-wide tiles.
+    let (a, b) = matcher_inputs(700, 901, 21);
+    let (cpu_forward, _) = nearest_neighbours(&a, &b);
+    let gpu_forward = nearest_neighbours_gpu(gpu, &a, &b).await.expect("GPU nearest neighbours");
+    let same_neighbours = cpu_forward.iter().zip(&gpu_forward).filter(|(c, g)| c == g).count();
+    assert_eq!(same_neighbours, cpu_forward.len(), "every nearest-neighbour entry agrees");
+    let options = MatchOptions::default();
+    let cpu = match_descriptors(&a, &b, &options);
+    let gpu_matches = match_descriptors_gpu(gpu, &a, &b, &options).await.expect("GPU matching");
+    println!("matcher parity: {} CPU matches, {} GPU matches, neighbours all equal", cpu.len(), gpu_matches.len());
+    assert!(cpu.len() > 300, "the test data should give many matches, got {}", cpu.len());
+    assert_eq!(cpu, gpu_matches, "matches agree exactly (integer arithmetic on both paths)");
+    assert!(nearest_neighbours_gpu(gpu, &[], &b).await.expect("empty A").is_empty());
+}

@@ -1,0 +1,79 @@
+//! Descriptor matching on the GPU (`shaders/match_descriptors.wgsl`): the
+//! nearest-neighbour search runs there in both directions, then the ratio
+//! test and mutual check run on the CPU exactly as for the CPU twin
+//! ([`super::matching::nearest_neighbours`]). The arithmetic is exact
+//! integer, so both paths give the same matches.
+
+use super::matching::{matches_from_neighbours, MatchOptions, Nearest};
+use super::sift::DESCRIPTOR_LEN;
+use crate::error::{Error, Result};
+use crate::gpu::{readback, shaders, upload_buffer, GpuContext};
+
+const WORKGROUP_SIZE: u32 = 64;
+
+/// Nearest and second-nearest neighbour in `b` of each descriptor of `a`.
+pub async fn nearest_neighbours_gpu(gpu: &GpuContext, a: &[u8], b: &[u8]) -> Result<Vec<Nearest>> {
+    if a.len() % DESCRIPTOR_LEN != 0 || b.len() % DESCRIPTOR_LEN != 0 {
+        return Err(Error::InvalidInput { detail: format!("descriptor bytes must be multiples of {DESCRIPTOR_LEN}") });
+    }
+    let (count_a, count_b) = ((a.len() / DESCRIPTOR_LEN) as u32, (b.len() / DESCRIPTOR_LEN) as u32);
+    if count_a == 0 {
+        return Ok(Vec::new());
+    }
+    if count_b == 0 {
+        return Ok(vec![super::matching::NO_NEIGHBOUR; count_a as usize]);
+    }
+    let groups = count_a.div_ceil(WORKGROUP_SIZE);
+    if groups > gpu.report.max_compute_workgroups_per_dimension {
+        return Err(Error::Gpu { detail: format!("{count_a} descriptors exceed one dispatch on this GPU") });
+    }
+    let device = &gpu.device;
+    let params: [u32; 4] = [count_a, count_b, 0, 0];
+    let params_buffer = upload_buffer(device, &gpu.queue, "match params", bytemuck::cast_slice(&params), wgpu::BufferUsages::UNIFORM);
+    let a_buffer = upload_buffer(device, &gpu.queue, "match descriptors a", a, wgpu::BufferUsages::STORAGE);
+    let b_buffer = upload_buffer(device, &gpu.queue, "match descriptors b", b, wgpu::BufferUsages::STORAGE);
+    let out_size = count_a as u64 * 16;
+    let output = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("match nearest"),
+        size: out_size,
+        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+        mapped_at_creation: false,
+    });
+    let module = shaders::module(device, "match_descriptors", shaders::MATCH_DESCRIPTORS);
+    let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some("match_descriptors"),
+        layout: None,
+        module: &module,
+        entry_point: Some("main"),
+        compilation_options: Default::default(),
+        cache: None,
+    });
+    let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("match_descriptors"),
+        layout: &pipeline.get_bind_group_layout(0),
+        entries: &[
+            wgpu::BindGroupEntry { binding: 0, resource: params_buffer.as_entire_binding() },
+            wgpu::BindGroupEntry { binding: 1, resource: a_buffer.as_entire_binding() },
+            wgpu::BindGroupEntry { binding: 2, resource: b_buffer.as_entire_binding() },
+            wgpu::BindGroupEntry { binding: 3, resource: output.as_entire_binding() },
+        ],
+    });
+    let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("match_descriptors") });
+    {
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("match_descriptors"), timestamp_writes: None });
+        pass.set_pipeline(&pipeline);
+        pass.set_bind_group(0, &bind_group, &[]);
+        pass.dispatch_workgroups(groups, 1, 1);
+    }
+    gpu.queue.submit([encoder.finish()]);
+    let bytes = readback::read_buffer(device, &gpu.queue, &output, out_size).await?;
+    let words: &[u32] = bytemuck::cast_slice(&bytes);
+    Ok(words.chunks_exact(4).map(|w| Nearest { best: w[0], best_d2: w[1], second_d2: w[2] }).collect())
+}
+
+/// GPU version of [`super::match_descriptors`].
+pub async fn match_descriptors_gpu(gpu: &GpuContext, a: &[u8], b: &[u8], options: &MatchOptions) -> Result<Vec<(u32, u32)>> {
+    let forward = nearest_neighbours_gpu(gpu, a, b).await?;
+    let backward = if options.mutual { nearest_neighbours_gpu(gpu, b, a).await? } else { Vec::new() };
+    Ok(matches_from_neighbours(&forward, &backward, options))
+}
