@@ -28,6 +28,7 @@ pub async fn nearest_neighbours_gpu(gpu: &GpuContext, a: &[u8], b: &[u8]) -> Res
         return Err(Error::Gpu { detail: format!("{count_a} descriptors exceed one dispatch on this GPU") });
     }
     let device = &gpu.device;
+    let scope = crate::gpu::ErrorScope::push(device);
     let params: [u32; 4] = [count_a, count_b, 0, 0];
     let params_buffer = upload_buffer(device, &gpu.queue, "match params", bytemuck::cast_slice(&params), wgpu::BufferUsages::UNIFORM);
     let a_buffer = upload_buffer(device, &gpu.queue, "match descriptors a", a, wgpu::BufferUsages::STORAGE);
@@ -66,6 +67,7 @@ pub async fn nearest_neighbours_gpu(gpu: &GpuContext, a: &[u8], b: &[u8]) -> Res
         pass.dispatch_workgroups(groups, 1, 1);
     }
     gpu.queue.submit([encoder.finish()]);
+    scope.check("descriptor matching").await?;
     let bytes = readback::read_buffer(device, &gpu.queue, &output, out_size).await?;
     let words: &[u32] = bytemuck::cast_slice(&bytes);
     Ok(words.chunks_exact(4).map(|w| Nearest { best: w[0], best_d2: w[1], second_d2: w[2] }).collect())

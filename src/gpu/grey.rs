@@ -28,6 +28,7 @@ pub async fn rgba_to_grey_gpu(gpu: &GpuContext, rgba: &[u8]) -> Result<Vec<f32>>
         return Err(Error::Gpu { detail: format!("an image of {count} pixels exceeds this GPU's buffer limit") });
     }
     let device = &gpu.device;
+    let scope = super::ErrorScope::push(device);
     let (groups_x, groups_y) = dispatch_grid(count, WORKGROUP_SIZE, gpu.report.max_compute_workgroups_per_dimension);
     let params: [u32; 4] = [count, groups_x * WORKGROUP_SIZE, 0, 0];
     let params_buffer = upload_buffer(device, &gpu.queue, "grey params", bytemuck::cast_slice(&params), wgpu::BufferUsages::UNIFORM);
@@ -64,6 +65,7 @@ pub async fn rgba_to_grey_gpu(gpu: &GpuContext, rgba: &[u8]) -> Result<Vec<f32>>
         pass.dispatch_workgroups(groups_x, groups_y, 1);
     }
     gpu.queue.submit([encoder.finish()]);
+    scope.check("RGBA to grey").await?;
     let bytes = readback::read_buffer(device, &gpu.queue, &output, out_size).await?;
     Ok(bytemuck::cast_slice(&bytes).to_vec())
 }

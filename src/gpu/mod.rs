@@ -91,7 +91,43 @@ impl GpuContext {
             max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size as u64,
             max_compute_workgroups_per_dimension: limits.max_compute_workgroups_per_dimension,
         };
+        // Errors outside an ErrorScope would otherwise panic natively; log them instead.
+        device.on_uncaptured_error(std::sync::Arc::new(|err| log_gpu_error(&err.to_string())));
         Ok(Self { instance, adapter, device, queue, report })
+    }
+}
+
+fn log_gpu_error(message: &str) {
+    #[cfg(target_arch = "wasm32")]
+    web_sys::console::error_1(&format!("instant3d GPU error: {message}").into());
+    #[cfg(not(target_arch = "wasm32"))]
+    eprintln!("instant3d GPU error: {message}");
+}
+
+/// Captures validation and out-of-memory errors of the GPU work between
+/// [`ErrorScope::push`] and [`ErrorScope::check`], so a bad shader or an
+/// oversized buffer comes back as [`Error::Gpu`] instead of a panic or a
+/// silently wrong result.
+pub struct ErrorScope {
+    out_of_memory: wgpu::ErrorScopeGuard,
+    validation: wgpu::ErrorScopeGuard,
+}
+
+impl ErrorScope {
+    pub fn push(device: &wgpu::Device) -> Self {
+        let out_of_memory = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let validation = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        Self { out_of_memory, validation }
+    }
+
+    /// Pops both scopes (innermost first); `what` names the work in the error.
+    pub async fn check(self, what: &str) -> Result<()> {
+        let validation = self.validation.pop().await;
+        let out_of_memory = self.out_of_memory.pop().await;
+        match validation.or(out_of_memory) {
+            None => Ok(()),
+            Some(err) => Err(Error::Gpu { detail: format!("{what}: {err}") }),
+        }
     }
 }
 

@@ -171,6 +171,7 @@ pub async fn render_to_rgba(
     background: [u8; 4],
 ) -> Result<Vec<u8>> {
     let device = &gpu.device;
+    let scope = crate::gpu::ErrorScope::push(device);
     let format = wgpu::TextureFormat::Rgba8Unorm;
     let texture = device.create_texture(&wgpu::TextureDescriptor {
         label: Some("offscreen points"),
@@ -205,6 +206,7 @@ pub async fn render_to_rgba(
         wgpu::Extent3d { width, height, depth_or_array_layers: 1 },
     );
     gpu.queue.submit([encoder.finish()]);
+    scope.check("point rendering").await?;
     let padded = readback::map_and_copy(device, &staging).await?;
     if padded.len() < (padded_row * height) as usize {
         return Err(Error::Gpu { detail: "offscreen readback came back short".into() });
