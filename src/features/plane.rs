@@ -66,6 +66,11 @@ impl Plane {
         out
     }
 
+    /// `self - other`, pixel by pixel (a difference of Gaussians).
+    pub fn minus(&self, other: &Plane) -> Plane {
+        Plane::from_pixels(self.width, self.height, self.data.iter().zip(&other.data).map(|(a, b)| a - b).collect())
+    }
+
     /// Every second pixel in each direction (the next octave's base).
     pub fn half(&self) -> Plane {
         let (w, h) = ((self.width / 2).max(1), (self.height / 2).max(1));

@@ -146,49 +146,92 @@ pub fn detect_and_describe(width: usize, height: usize, pixels: &[f32], options:
     if width.min(height) < 16 {
         return Ok(SiftFeatures::default());
     }
+    let plan = plan_scale_space(width, height, pixels, options);
+    Ok(detect_in_scale_space(&build_scale_space_cpu(&plan), options))
+}
+
+/// What a scale space is built from: the base image (upsampled when asked)
+/// before its first blur, the blurs to apply, and how many octaves.
+#[derive(Debug, Clone)]
+pub struct ScaleSpacePlan {
+    pub base: Plane,
+    /// Blur that takes the base from its assumed camera blur to `sigma`.
+    pub initial_blur: f32,
+    /// Blur to add to go from scale i-1 to scale i within an octave.
+    pub increments: Vec<f32>,
+    pub octaves: usize,
+    /// Input pixels per pixel of octave 0 (0.5 when upsampled).
+    pub image_per_octave0: f32,
+    pub octave_resolution: usize,
+}
+
+/// The Gaussian scale space: per octave, `s + 3` blurred images and their `s + 2` differences.
+#[derive(Debug, Clone)]
+pub struct ScaleSpace {
+    pub gaussians: Vec<Vec<Plane>>,
+    pub dogs: Vec<Vec<Plane>>,
+    pub image_per_octave0: f32,
+}
+
+/// The plan for an image of at least 16 px a side (checked by the caller).
+pub fn plan_scale_space(width: usize, height: usize, pixels: &[f32], options: &SiftOptions) -> ScaleSpacePlan {
     let input = Plane::from_pixels(width, height, pixels.to_vec());
     // Camera images are taken to carry a blur of 0.5 px already (Lowe), which
     // doubles with the image.
     let (base, image_per_octave0, assumed_blur) =
         if options.upsample_first_octave { (input.doubled(), 0.5f32, 1.0f32) } else { (input, 1.0f32, 0.5f32) };
-    let base = base.blurred((options.sigma * options.sigma - assumed_blur * assumed_blur).max(0.01).sqrt());
+    let initial_blur = (options.sigma * options.sigma - assumed_blur * assumed_blur).max(0.01).sqrt();
     let octaves = (((base.width.min(base.height)) as f32).log2().floor() as i32 - 3).max(1) as usize;
-
     let s = options.octave_resolution;
     let k = 2f32.powf(1.0 / s as f32);
-    // Blur to add to go from scale i-1 to scale i within an octave.
-    let increments: Vec<f32> = (1..s + 3)
+    let increments = (1..s + 3)
         .map(|i| {
             let total = options.sigma * k.powi(i as i32);
             let previous = options.sigma * k.powi(i as i32 - 1);
             (total * total - previous * previous).sqrt()
         })
         .collect();
+    ScaleSpacePlan { base, initial_blur, increments, octaves, image_per_octave0, octave_resolution: s }
+}
 
-    let mut pyramids: Vec<Vec<Plane>> = Vec::with_capacity(octaves);
-    let mut candidates = Vec::new();
-    for octave in 0..octaves {
-        let first = match pyramids.last() {
-            None => base.clone(),
+/// Whether an octave of this size is still worth searching.
+pub fn octave_is_usable(width: usize, height: usize) -> bool {
+    width.min(height) > 2 * BORDER + 2
+}
+
+/// CPU twin of the GPU scale space (`features::gpu_sift`).
+pub fn build_scale_space_cpu(plan: &ScaleSpacePlan) -> ScaleSpace {
+    let s = plan.octave_resolution;
+    let mut gaussians: Vec<Vec<Plane>> = Vec::with_capacity(plan.octaves);
+    let mut dogs = Vec::with_capacity(plan.octaves);
+    for _ in 0..plan.octaves {
+        let first = match gaussians.last() {
+            None => plan.base.blurred(plan.initial_blur),
             Some(previous) => previous[s].half(),
         };
-        if first.width.min(first.height) <= 2 * BORDER + 2 {
+        if !octave_is_usable(first.width, first.height) {
             break;
         }
-        let mut gaussians = vec![first];
-        for blur in &increments {
-            let next = gaussians.last().expect("pyramid starts with its base").blurred(*blur);
-            gaussians.push(next);
+        let mut levels = vec![first];
+        for blur in &plan.increments {
+            let next = levels.last().expect("an octave starts with its base").blurred(*blur);
+            levels.push(next);
         }
-        let dogs: Vec<Plane> = gaussians
-            .windows(2)
-            .map(|pair| Plane::from_pixels(pair[0].width, pair[0].height, pair[1].data.iter().zip(&pair[0].data).map(|(b, a)| b - a).collect()))
-            .collect();
-        find_extrema(&dogs, octave, options, &mut candidates);
-        pyramids.push(gaussians);
+        dogs.push(levels.windows(2).map(|pair| pair[1].minus(&pair[0])).collect());
+        gaussians.push(levels);
     }
+    ScaleSpace { gaussians, dogs, image_per_octave0: plan.image_per_octave0 }
+}
 
-    let selected = spread_strongest(candidates, options.max_features, &pyramids);
+/// Keypoints and descriptors from a built scale space (CPU or GPU).
+pub fn detect_in_scale_space(space: &ScaleSpace, options: &SiftOptions) -> SiftFeatures {
+    let mut candidates = Vec::new();
+    for (octave, dogs) in space.dogs.iter().enumerate() {
+        find_extrema(dogs, octave, options, &mut candidates);
+    }
+    let pyramids = &space.gaussians;
+    let image_per_octave0 = space.image_per_octave0;
+    let selected = spread_strongest(candidates, options.max_features, pyramids);
     let mut features = SiftFeatures::default();
     let mut histogram = [0f32; ORIENTATION_BINS];
     for candidate in selected {
@@ -206,7 +249,7 @@ pub fn detect_and_describe(width: usize, height: usize, pixels: &[f32], options:
             features.descriptors.extend_from_slice(&descriptor);
         }
     }
-    Ok(features)
+    features
 }
 
 /// Local extrema of the DoG stack over their 26 neighbours, refined.
