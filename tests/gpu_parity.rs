@@ -56,3 +56,10 @@ fn a_broken_kernel_is_a_reported_error_not_a_panic() {
         pollster::block_on(common::check_grey_parity(&gpu));
     }
 }
+
+#[test]
+fn sift_scale_space_matches_cpu_twin() {
+    if let Some(gpu) = gpu_or_skip("sift_scale_space_matches_cpu_twin") {
+        pollster::block_on(common::check_sift_parity(&gpu));
+    }
+}

@@ -80,6 +80,18 @@ async fn descriptor_matcher_matches_cpu_twin_or_cpu_matches() {
 }
 
 #[wasm_bindgen_test]
+async fn sift_matches_cpu_twin_or_cpu_detects() {
+    match gpu_as_expected().await {
+        Some(gpu) => common::check_sift_parity(&gpu).await,
+        None => {
+            let image = common::texture(128, 96, 17);
+            let features = instant3d::features::detect_and_describe(128, 96, &image.data, &Default::default()).expect("CPU SIFT");
+            assert!(features.len() > 50, "{} keypoints", features.len());
+        }
+    }
+}
+
+#[wasm_bindgen_test]
 fn session_decodes_in_the_browser_and_reports_bad_files() {
     let raster = image::RgbaImage::from_pixel(40, 30, image::Rgba([9, 8, 7, 255]));
     let mut png = std::io::Cursor::new(Vec::new());

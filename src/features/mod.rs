@@ -8,6 +8,7 @@
 
 pub mod evaluation;
 pub mod gpu_matching;
+pub mod gpu_sift;
 pub mod matching;
 pub mod pairs;
 pub mod plane;

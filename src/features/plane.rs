@@ -1,6 +1,21 @@
 //! A single-channel f32 image with the few operations the scale space
 //! needs: separable Gaussian blur, 2x down- and upsampling.
 
+/// Normalised Gaussian taps for `sigma`, 4 sigma each side: shared by the
+/// CPU blur and the GPU kernel so both use identical weights.
+pub fn gaussian_kernel(sigma: f32) -> Vec<f32> {
+    let radius = ((4.0 * sigma).ceil() as usize).max(1);
+    let mut kernel: Vec<f32> = (0..=2 * radius)
+        .map(|i| {
+            let d = i as f32 - radius as f32;
+            (-d * d / (2.0 * sigma * sigma)).exp()
+        })
+        .collect();
+    let sum: f32 = kernel.iter().sum();
+    kernel.iter_mut().for_each(|k| *k /= sum);
+    kernel
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plane {
     pub width: usize,
@@ -29,15 +44,8 @@ impl Plane {
         if sigma <= 0.0 {
             return self.clone();
         }
-        let radius = ((4.0 * sigma).ceil() as usize).max(1);
-        let mut kernel: Vec<f32> = (0..=2 * radius)
-            .map(|i| {
-                let d = i as f32 - radius as f32;
-                (-d * d / (2.0 * sigma * sigma)).exp()
-            })
-            .collect();
-        let sum: f32 = kernel.iter().sum();
-        kernel.iter_mut().for_each(|k| *k /= sum);
+        let kernel = gaussian_kernel(sigma);
+        let radius = kernel.len() / 2;
         let (w, h) = (self.width, self.height);
         let mut horizontal = Plane::new(w, h);
         let mut row = vec![0.0f32; w + 2 * radius];

@@ -4,6 +4,7 @@
 
 pub const RGBA_TO_GREY: &str = include_str!("../../shaders/rgba_to_grey.wgsl");
 pub const POINT_SPLAT: &str = include_str!("../../shaders/point_splat.wgsl");
+pub const SCALE_SPACE: &str = include_str!("../../shaders/scale_space.wgsl");
 pub const MATCH_DESCRIPTORS: &str = include_str!("../../shaders/match_descriptors.wgsl");
 
 /// Compiles a WGSL source into a module, labelled for error messages.

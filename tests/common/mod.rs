@@ -130,3 +130,61 @@ pub async fn check_matcher_parity(gpu: &GpuContext) {
     assert_eq!(cpu, gpu_matches, "matches agree exactly (integer arithmetic on both paths)");
     assert!(nearest_neighbours_gpu(gpu, &[], &b).await.expect("empty A").is_empty());
 }
+
+/// A smooth random texture in [0, 1] for feature tests.
+pub fn texture(width: usize, height: usize, seed: u64) -> instant3d::features::Plane {
+    use instant3d::features::Plane;
+    let mut rng = TestRng::new(seed);
+    let mut sum = Plane::new(width, height);
+    for (sigma, amplitude) in [(1.5f32, 0.8f32), (3.0, 1.5), (6.0, 2.5)] {
+        let layer = Plane::from_pixels(width, height, (0..width * height).map(|_| rng.unit()).collect()).blurred(sigma);
+        sum.data.iter_mut().zip(&layer.data).for_each(|(s, l)| *s += amplitude * (l - 0.5));
+    }
+    sum.data.iter_mut().for_each(|v| *v = (0.5 + *v).clamp(0.0, 1.0));
+    sum
+}
+
+/// Scale-space levels may differ by float rounding (fused multiply-adds on
+/// some GPUs): a few ULP of values near 1 over a 20-tap blur.
+pub const SCALE_SPACE_TOLERANCE: f32 = 1e-5;
+/// A keypoint "equals" its twin within this distance (px) and orientation (rad).
+pub const KEYPOINT_TOLERANCE_PX: f32 = 0.01;
+pub const KEYPOINT_TOLERANCE_RAD: f32 = 1e-3;
+
+/// The GPU scale space equals the CPU one, and SIFT on it finds the same keypoints.
+pub async fn check_sift_parity(gpu: &GpuContext) {
+    use instant3d::features::gpu_sift::{build_scale_space_gpu, detect_and_describe_gpu};
+    use instant3d::features::sift::{build_scale_space_cpu, plan_scale_space};
+    use instant3d::features::{detect_and_describe, SiftOptions};
+    let (w, h) = (160, 120);
+    let image = texture(w, h, 17);
+    let options = SiftOptions::default();
+    let plan = plan_scale_space(w, h, &image.data, &options);
+    let cpu_space = build_scale_space_cpu(&plan);
+    let gpu_space = build_scale_space_gpu(gpu, &plan).await.expect("GPU scale space");
+    assert_eq!(cpu_space.gaussians.len(), gpu_space.gaussians.len(), "octaves");
+    let mut worst = 0f32;
+    for (cpu_octave, gpu_octave) in cpu_space.gaussians.iter().chain(&cpu_space.dogs).zip(gpu_space.gaussians.iter().chain(&gpu_space.dogs)) {
+        assert_eq!(cpu_octave.len(), gpu_octave.len());
+        for (c, g) in cpu_octave.iter().zip(gpu_octave) {
+            assert_eq!((c.width, c.height), (g.width, g.height));
+            worst = c.data.iter().zip(&g.data).map(|(a, b)| (a - b).abs()).fold(worst, f32::max);
+        }
+    }
+    assert!(worst <= SCALE_SPACE_TOLERANCE, "scale space differs by {worst}");
+    let cpu = detect_and_describe(w, h, &image.data, &options).expect("CPU SIFT");
+    let gpu_features = detect_and_describe_gpu(gpu, w, h, &image.data, &options).await.expect("GPU SIFT");
+    let twins = cpu
+        .keypoints
+        .iter()
+        .filter(|c| {
+            gpu_features.keypoints.iter().any(|g| {
+                (c.x - g.x).hypot(c.y - g.y) <= KEYPOINT_TOLERANCE_PX && (c.orientation - g.orientation).abs() <= KEYPOINT_TOLERANCE_RAD
+            })
+        })
+        .count();
+    println!("SIFT parity: scale space within {worst:e}; {twins} of {} CPU keypoints have a GPU twin ({} GPU keypoints)", cpu.len(), gpu_features.len());
+    assert!(cpu.len() > 100, "the texture should give many keypoints, got {}", cpu.len());
+    assert!(twins as f64 >= 0.99 * cpu.len() as f64, "{twins} of {} keypoints agree", cpu.len());
+    assert!((gpu_features.len() as f64 - cpu.len() as f64).abs() <= 0.01 * cpu.len() as f64 + 1.0);
+}
