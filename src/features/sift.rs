@@ -421,18 +421,21 @@ fn dominant_orientations(gaussian: &Plane, candidate: &Candidate, max: usize, hi
     let weight_scale = -1.0 / (2.0 * sigma * sigma);
     histogram.fill(0.0);
     let (w, h) = (gaussian.width as i64, gaussian.height as i64);
+    let (centre_x, centre_y) = (candidate.x_octave.round() as i64, candidate.y_octave.round() as i64);
     for dy in -radius..=radius {
-        let y = candidate.row as i64 + dy;
+        let y = centre_y + dy;
         if y <= 0 || y >= h - 1 {
             continue;
         }
         for dx in -radius..=radius {
-            let x = candidate.col as i64 + dx;
+            let x = centre_x + dx;
             if x <= 0 || x >= w - 1 {
                 continue;
             }
             let (magnitude, angle) = gradient_at(gaussian, x as usize, y as usize);
-            let weight = ((dx * dx + dy * dy) as f32 * weight_scale).exp();
+            // Offsets from the sub-pixel keypoint, as VLFeat measures them.
+            let (ox, oy) = (x as f32 - candidate.x_octave, y as f32 - candidate.y_octave);
+            let weight = ((ox * ox + oy * oy) * weight_scale).exp();
             let bin = ((angle / std::f32::consts::TAU * ORIENTATION_BINS as f32).round() as i64).rem_euclid(ORIENTATION_BINS as i64) as usize;
             histogram[bin] += weight * magnitude;
         }
@@ -477,19 +480,21 @@ fn describe(gaussian: &Plane, candidate: &Candidate, orientation: f32) -> [u8; D
     // Cells -1..=D in each direction so interpolation never needs a bounds check.
     let mut hist = [0f32; (D + 2) * (D + 2) * (N + 2)];
     let index = |r: usize, c: usize, o: usize| (r * (D + 2) + c) * (N + 2) + o;
+    let (centre_x, centre_y) = (candidate.x_octave.round() as i64, candidate.y_octave.round() as i64);
     for dy in -radius..=radius {
-        let y = candidate.row as i64 + dy;
+        let y = centre_y + dy;
         if y <= 0 || y >= h - 1 {
             continue;
         }
         for dx in -radius..=radius {
-            let x = candidate.col as i64 + dx;
+            let x = centre_x + dx;
             if x <= 0 || x >= w - 1 {
                 continue;
             }
-            // Offsets in the keypoint's frame, in cells.
-            let c_rot = dx as f32 * cos_t + dy as f32 * sin_t;
-            let r_rot = -(dx as f32) * sin_t + dy as f32 * cos_t;
+            // Offsets from the sub-pixel keypoint, in the keypoint's frame, in cells.
+            let (ox, oy) = (x as f32 - candidate.x_octave, y as f32 - candidate.y_octave);
+            let c_rot = ox * cos_t + oy * sin_t;
+            let r_rot = -ox * sin_t + oy * cos_t;
             let r_bin = r_rot + D as f32 / 2.0 - 0.5;
             let c_bin = c_rot + D as f32 / 2.0 - 0.5;
             if !(r_bin > -1.0 && r_bin < D as f32 && c_bin > -1.0 && c_bin < D as f32) {
