@@ -7,7 +7,7 @@
 use super::matching::{matches_from_neighbours, MatchOptions, Nearest};
 use super::sift::DESCRIPTOR_LEN;
 use crate::error::{Error, Result};
-use crate::gpu::{readback, shaders, upload_buffer, GpuContext};
+use crate::gpu::{output_buffer, readback, run_kernel, shaders, upload_buffer, GpuContext};
 
 const WORKGROUP_SIZE: u32 = 64;
 
@@ -28,46 +28,13 @@ pub async fn nearest_neighbours_gpu(gpu: &GpuContext, a: &[u8], b: &[u8]) -> Res
         return Err(Error::Gpu { detail: format!("{count_a} descriptors exceed one dispatch on this GPU") });
     }
     let device = &gpu.device;
-    let scope = crate::gpu::ErrorScope::push(device);
     let params: [u32; 4] = [count_a, count_b, 0, 0];
     let params_buffer = upload_buffer(device, &gpu.queue, "match params", bytemuck::cast_slice(&params), wgpu::BufferUsages::UNIFORM);
     let a_buffer = upload_buffer(device, &gpu.queue, "match descriptors a", a, wgpu::BufferUsages::STORAGE);
     let b_buffer = upload_buffer(device, &gpu.queue, "match descriptors b", b, wgpu::BufferUsages::STORAGE);
     let out_size = count_a as u64 * 16;
-    let output = device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some("match nearest"),
-        size: out_size,
-        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
-        mapped_at_creation: false,
-    });
-    let module = shaders::module(device, "match_descriptors", shaders::MATCH_DESCRIPTORS);
-    let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-        label: Some("match_descriptors"),
-        layout: None,
-        module: &module,
-        entry_point: Some("main"),
-        compilation_options: Default::default(),
-        cache: None,
-    });
-    let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-        label: Some("match_descriptors"),
-        layout: &pipeline.get_bind_group_layout(0),
-        entries: &[
-            wgpu::BindGroupEntry { binding: 0, resource: params_buffer.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 1, resource: a_buffer.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 2, resource: b_buffer.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 3, resource: output.as_entire_binding() },
-        ],
-    });
-    let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("match_descriptors") });
-    {
-        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("match_descriptors"), timestamp_writes: None });
-        pass.set_pipeline(&pipeline);
-        pass.set_bind_group(0, &bind_group, &[]);
-        pass.dispatch_workgroups(groups, 1, 1);
-    }
-    gpu.queue.submit([encoder.finish()]);
-    scope.check("descriptor matching").await?;
+    let output = output_buffer(device, "match nearest", out_size);
+    run_kernel(gpu, "match_descriptors", shaders::MATCH_DESCRIPTORS, &[&params_buffer, &a_buffer, &b_buffer, &output], (groups, 1)).await?;
     let bytes = readback::read_buffer(device, &gpu.queue, &output, out_size).await?;
     let words: &[u32] = bytemuck::cast_slice(&bytes);
     Ok(words.chunks_exact(4).map(|w| Nearest { best: w[0], best_d2: w[1], second_d2: w[2] }).collect())

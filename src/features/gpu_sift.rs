@@ -6,7 +6,7 @@
 //! level, its predecessor and one scratch plane live on the GPU at a time.
 
 use super::plane::{gaussian_kernel, Plane};
-use super::sift::{detect_in_scale_space, octave_is_usable, plan_scale_space, ScaleSpace, ScaleSpacePlan, SiftFeatures, SiftOptions};
+use super::sift::{check_input, detect_in_scale_space, octave_is_usable, plan_scale_space, ScaleSpace, ScaleSpacePlan, SiftFeatures, SiftOptions};
 use crate::error::{Error, Result};
 use crate::gpu::{dispatch_grid, readback, shaders, upload_buffer, ErrorScope, GpuContext};
 
@@ -235,11 +235,7 @@ pub async fn build_scale_space_gpu(gpu: &GpuContext, plan: &ScaleSpacePlan) -> R
 /// GPU version of [`super::detect_and_describe`]: the scale space on the
 /// GPU, detection and description on the CPU.
 pub async fn detect_and_describe_gpu(gpu: &GpuContext, width: usize, height: usize, pixels: &[f32], options: &SiftOptions) -> Result<SiftFeatures> {
-    options.check()?;
-    if pixels.len() != width * height {
-        return Err(Error::InvalidInput { detail: format!("a {width}x{height} image needs {} pixels, got {}", width * height, pixels.len()) });
-    }
-    if width.min(height) < 16 {
+    if !check_input(width, height, pixels, options)? {
         return Ok(SiftFeatures::default());
     }
     let plan = plan_scale_space(width, height, pixels, options);

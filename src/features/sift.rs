@@ -126,9 +126,6 @@ impl SiftFeatures {
 struct Candidate {
     octave: usize,
     layer: usize,
-    /// Pixel in the octave nearest the extremum.
-    col: usize,
-    row: usize,
     /// Refined position (octave pixels, pixel-centre convention) and scale (octave pixels).
     x_octave: f32,
     y_octave: f32,
@@ -139,15 +136,21 @@ struct Candidate {
 /// Detects keypoints in a grey image (values in [0, 1], row-major) and
 /// describes them. An image smaller than 16 px on a side has no features.
 pub fn detect_and_describe(width: usize, height: usize, pixels: &[f32], options: &SiftOptions) -> Result<SiftFeatures> {
-    options.check()?;
-    if pixels.len() != width * height {
-        return Err(Error::InvalidInput { detail: format!("a {width}x{height} image needs {} pixels, got {}", width * height, pixels.len()) });
-    }
-    if width.min(height) < 16 {
+    if !check_input(width, height, pixels, options)? {
         return Ok(SiftFeatures::default());
     }
     let plan = plan_scale_space(width, height, pixels, options);
     Ok(detect_in_scale_space(&build_scale_space_cpu(&plan), options))
+}
+
+/// Checks the options and the image; Ok(false) when the image is too small
+/// (under 16 px a side) to have features.
+pub fn check_input(width: usize, height: usize, pixels: &[f32], options: &SiftOptions) -> Result<bool> {
+    options.check()?;
+    if pixels.len() != width * height {
+        return Err(Error::InvalidInput { detail: format!("a {width}x{height} image needs {} pixels, got {}", width * height, pixels.len()) });
+    }
+    Ok(width.min(height) >= 16)
 }
 
 /// What a scale space is built from: the base image (upsampled when asked)
@@ -357,8 +360,6 @@ fn refine(dogs: &[Plane], octave: usize, layer: usize, mut col: usize, mut row: 
     Some(Candidate {
         octave,
         layer,
-        col,
-        row,
         x_octave,
         y_octave,
         sigma_octave: options.sigma * 2f32.powf(layer_refined / s as f32),
@@ -413,6 +414,20 @@ fn gradient_at(plane: &Plane, x: usize, y: usize) -> (f32, f32) {
     ((gx * gx + gy * gy).sqrt(), gy.atan2(gx))
 }
 
+/// Calls `visit(x, y, ox, oy)` for each interior pixel (gradients need a
+/// neighbour on every side) of the square window of `radius` around the
+/// keypoint's nearest pixel; (ox, oy) is the offset from the sub-pixel
+/// keypoint, which is what VLFeat weights and rotates by.
+fn for_each_window_pixel(plane: &Plane, candidate: &Candidate, radius: i64, mut visit: impl FnMut(usize, usize, f32, f32)) {
+    let (w, h) = (plane.width as i64, plane.height as i64);
+    let (centre_x, centre_y) = (candidate.x_octave.round() as i64, candidate.y_octave.round() as i64);
+    for y in (centre_y - radius).max(1)..=(centre_y + radius).min(h - 2) {
+        for x in (centre_x - radius).max(1)..=(centre_x + radius).min(w - 2) {
+            visit(x as usize, y as usize, x as f32 - candidate.x_octave, y as f32 - candidate.y_octave);
+        }
+    }
+}
+
 /// Peaks of the Gaussian-weighted gradient orientation histogram around a
 /// keypoint: the highest, then others within 80 % of it, strongest first.
 fn dominant_orientations(gaussian: &Plane, candidate: &Candidate, max: usize, histogram: &mut [f32; ORIENTATION_BINS]) -> Vec<f32> {
@@ -420,26 +435,12 @@ fn dominant_orientations(gaussian: &Plane, candidate: &Candidate, max: usize, hi
     let radius = (3.0 * sigma).round() as i64;
     let weight_scale = -1.0 / (2.0 * sigma * sigma);
     histogram.fill(0.0);
-    let (w, h) = (gaussian.width as i64, gaussian.height as i64);
-    let (centre_x, centre_y) = (candidate.x_octave.round() as i64, candidate.y_octave.round() as i64);
-    for dy in -radius..=radius {
-        let y = centre_y + dy;
-        if y <= 0 || y >= h - 1 {
-            continue;
-        }
-        for dx in -radius..=radius {
-            let x = centre_x + dx;
-            if x <= 0 || x >= w - 1 {
-                continue;
-            }
-            let (magnitude, angle) = gradient_at(gaussian, x as usize, y as usize);
-            // Offsets from the sub-pixel keypoint, as VLFeat measures them.
-            let (ox, oy) = (x as f32 - candidate.x_octave, y as f32 - candidate.y_octave);
-            let weight = ((ox * ox + oy * oy) * weight_scale).exp();
-            let bin = ((angle / std::f32::consts::TAU * ORIENTATION_BINS as f32).round() as i64).rem_euclid(ORIENTATION_BINS as i64) as usize;
-            histogram[bin] += weight * magnitude;
-        }
-    }
+    for_each_window_pixel(gaussian, candidate, radius, |x, y, ox, oy| {
+        let (magnitude, angle) = gradient_at(gaussian, x, y);
+        let weight = ((ox * ox + oy * oy) * weight_scale).exp();
+        let bin = ((angle / std::f32::consts::TAU * ORIENTATION_BINS as f32).round() as i64).rem_euclid(ORIENTATION_BINS as i64) as usize;
+        histogram[bin] += weight * magnitude;
+    });
     // Smooth with [1 4 6 4 1] / 16, circularly.
     let raw = *histogram;
     let n = ORIENTATION_BINS;
@@ -480,41 +481,29 @@ fn describe(gaussian: &Plane, candidate: &Candidate, orientation: f32) -> [u8; D
     // Cells -1..=D in each direction so interpolation never needs a bounds check.
     let mut hist = [0f32; (D + 2) * (D + 2) * (N + 2)];
     let index = |r: usize, c: usize, o: usize| (r * (D + 2) + c) * (N + 2) + o;
-    let (centre_x, centre_y) = (candidate.x_octave.round() as i64, candidate.y_octave.round() as i64);
-    for dy in -radius..=radius {
-        let y = centre_y + dy;
-        if y <= 0 || y >= h - 1 {
-            continue;
+    for_each_window_pixel(gaussian, candidate, radius, |x, y, ox, oy| {
+        // Offsets from the sub-pixel keypoint, in the keypoint's frame, in cells.
+        let c_rot = ox * cos_t + oy * sin_t;
+        let r_rot = -ox * sin_t + oy * cos_t;
+        let r_bin = r_rot + D as f32 / 2.0 - 0.5;
+        let c_bin = c_rot + D as f32 / 2.0 - 0.5;
+        if !(r_bin > -1.0 && r_bin < D as f32 && c_bin > -1.0 && c_bin < D as f32) {
+            return;
         }
-        for dx in -radius..=radius {
-            let x = centre_x + dx;
-            if x <= 0 || x >= w - 1 {
-                continue;
-            }
-            // Offsets from the sub-pixel keypoint, in the keypoint's frame, in cells.
-            let (ox, oy) = (x as f32 - candidate.x_octave, y as f32 - candidate.y_octave);
-            let c_rot = ox * cos_t + oy * sin_t;
-            let r_rot = -ox * sin_t + oy * cos_t;
-            let r_bin = r_rot + D as f32 / 2.0 - 0.5;
-            let c_bin = c_rot + D as f32 / 2.0 - 0.5;
-            if !(r_bin > -1.0 && r_bin < D as f32 && c_bin > -1.0 && c_bin < D as f32) {
-                continue;
-            }
-            let (magnitude, angle) = gradient_at(gaussian, x as usize, y as usize);
-            let o_bin = (angle - orientation).rem_euclid(std::f32::consts::TAU) / std::f32::consts::TAU * N as f32;
-            let weight = magnitude * ((c_rot * c_rot + r_rot * r_rot) * weight_scale).exp();
-            let (r0, c0, o0) = (r_bin.floor(), c_bin.floor(), o_bin.floor());
-            let (fr, fc, fo) = (r_bin - r0, c_bin - c0, o_bin - o0);
-            let (r0, c0, o0) = ((r0 as i64 + 1) as usize, (c0 as i64 + 1) as usize, (o0 as usize) % N);
-            for (dr, wr) in [(0, 1.0 - fr), (1, fr)] {
-                for (dc, wc) in [(0, 1.0 - fc), (1, fc)] {
-                    for (dob, wo) in [(0, 1.0 - fo), (1, fo)] {
-                        hist[index(r0 + dr, c0 + dc, o0 + dob)] += weight * wr * wc * wo;
-                    }
+        let (magnitude, angle) = gradient_at(gaussian, x, y);
+        let o_bin = (angle - orientation).rem_euclid(std::f32::consts::TAU) / std::f32::consts::TAU * N as f32;
+        let weight = magnitude * ((c_rot * c_rot + r_rot * r_rot) * weight_scale).exp();
+        let (r0, c0, o0) = (r_bin.floor(), c_bin.floor(), o_bin.floor());
+        let (fr, fc, fo) = (r_bin - r0, c_bin - c0, o_bin - o0);
+        let (r0, c0, o0) = ((r0 as i64 + 1) as usize, (c0 as i64 + 1) as usize, (o0 as usize) % N);
+        for (dr, wr) in [(0, 1.0 - fr), (1, fr)] {
+            for (dc, wc) in [(0, 1.0 - fc), (1, fc)] {
+                for (dob, wo) in [(0, 1.0 - fo), (1, fo)] {
+                    hist[index(r0 + dr, c0 + dc, o0 + dob)] += weight * wr * wc * wo;
                 }
             }
         }
-    }
+    });
     let mut values = [0f32; DESCRIPTOR_LEN];
     for r in 0..D {
         for c in 0..D {

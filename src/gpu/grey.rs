@@ -1,7 +1,7 @@
 //! RGBA8 to grey: the first kernel, and the pattern every later one follows:
 //! a CPU twin, a GPU launcher taking a [`GpuContext`], and a parity test.
 
-use super::{dispatch_grid, readback, shaders, upload_buffer, GpuContext};
+use super::{dispatch_grid, output_buffer, readback, run_kernel, shaders, upload_buffer, GpuContext};
 use crate::error::{Error, Result};
 
 const WORKGROUP_SIZE: u32 = 64;
@@ -28,44 +28,12 @@ pub async fn rgba_to_grey_gpu(gpu: &GpuContext, rgba: &[u8]) -> Result<Vec<f32>>
         return Err(Error::Gpu { detail: format!("an image of {count} pixels exceeds this GPU's buffer limit") });
     }
     let device = &gpu.device;
-    let scope = super::ErrorScope::push(device);
-    let (groups_x, groups_y) = dispatch_grid(count, WORKGROUP_SIZE, gpu.report.max_compute_workgroups_per_dimension);
-    let params: [u32; 4] = [count, groups_x * WORKGROUP_SIZE, 0, 0];
+    let groups = dispatch_grid(count, WORKGROUP_SIZE, gpu.report.max_compute_workgroups_per_dimension);
+    let params: [u32; 4] = [count, groups.0 * WORKGROUP_SIZE, 0, 0];
     let params_buffer = upload_buffer(device, &gpu.queue, "grey params", bytemuck::cast_slice(&params), wgpu::BufferUsages::UNIFORM);
     let input = upload_buffer(device, &gpu.queue, "grey input", rgba, wgpu::BufferUsages::STORAGE);
-    let output = device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some("grey output"),
-        size: out_size,
-        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
-        mapped_at_creation: false,
-    });
-    let module = shaders::module(device, "rgba_to_grey", shaders::RGBA_TO_GREY);
-    let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-        label: Some("rgba_to_grey"),
-        layout: None,
-        module: &module,
-        entry_point: Some("main"),
-        compilation_options: Default::default(),
-        cache: None,
-    });
-    let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-        label: Some("rgba_to_grey"),
-        layout: &pipeline.get_bind_group_layout(0),
-        entries: &[
-            wgpu::BindGroupEntry { binding: 0, resource: params_buffer.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 1, resource: input.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 2, resource: output.as_entire_binding() },
-        ],
-    });
-    let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("rgba_to_grey") });
-    {
-        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("rgba_to_grey"), timestamp_writes: None });
-        pass.set_pipeline(&pipeline);
-        pass.set_bind_group(0, &bind_group, &[]);
-        pass.dispatch_workgroups(groups_x, groups_y, 1);
-    }
-    gpu.queue.submit([encoder.finish()]);
-    scope.check("RGBA to grey").await?;
+    let output = output_buffer(device, "grey output", out_size);
+    run_kernel(gpu, "rgba_to_grey", shaders::RGBA_TO_GREY, &[&params_buffer, &input, &output], groups).await?;
     let bytes = readback::read_buffer(device, &gpu.queue, &output, out_size).await?;
     Ok(bytemuck::cast_slice(&bytes).to_vec())
 }

@@ -155,6 +155,45 @@ pub fn upload_buffer(device: &wgpu::Device, queue: &wgpu::Queue, label: &str, co
     buffer
 }
 
+/// A storage buffer of `size` bytes that a kernel writes and we read back.
+pub fn output_buffer(device: &wgpu::Device, label: &str, size: u64) -> wgpu::Buffer {
+    device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: size.max(4),
+        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+        mapped_at_creation: false,
+    })
+}
+
+/// Compiles `source`, binds `buffers` to bindings 0, 1, ... of group 0 in
+/// order, and submits one dispatch of `groups`: the whole launch of a
+/// single-pass kernel, under an [`ErrorScope`] that names it `label`.
+pub async fn run_kernel(gpu: &GpuContext, label: &str, source: &str, buffers: &[&wgpu::Buffer], groups: (u32, u32)) -> Result<()> {
+    let device = &gpu.device;
+    let scope = ErrorScope::push(device);
+    let module = shaders::module(device, label, source);
+    let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some(label),
+        layout: None,
+        module: &module,
+        entry_point: Some("main"),
+        compilation_options: Default::default(),
+        cache: None,
+    });
+    let entries: Vec<wgpu::BindGroupEntry> =
+        buffers.iter().enumerate().map(|(i, buffer)| wgpu::BindGroupEntry { binding: i as u32, resource: buffer.as_entire_binding() }).collect();
+    let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(label), layout: &pipeline.get_bind_group_layout(0), entries: &entries });
+    let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(label) });
+    {
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(label), timestamp_writes: None });
+        pass.set_pipeline(&pipeline);
+        pass.set_bind_group(0, &bind_group, &[]);
+        pass.dispatch_workgroups(groups.0, groups.1, 1);
+    }
+    gpu.queue.submit([encoder.finish()]);
+    scope.check(label).await
+}
+
 /// Splits `count` invocations of `workgroup_size` into a dispatch grid that
 /// respects the per-dimension limit. Kernels recover the flat index as
 /// `id.x + id.y * num_workgroups.x * workgroup_size`.
