@@ -24,6 +24,9 @@ usage: instant3d <command> [arguments]
   inspect PATH...   decode photos (files or folders) and report each one's size,
                     or why it cannot be used
   gpu               report the GPU adapter (or that the CPU fallback will be used)
+  sample OUT_DIR    write the built-in demo sample: rendered photos of a textured
+                    scene (OUT_DIR/images) with their true cameras (OUT_DIR/sparse/0,
+                    OUT_DIR/transforms.json)
   eval-features DIR [--peer PEER_DIR] [--max-features N]
                     score SIFT on an Oxford affine set (DIR/img1..6, DIR/H1to2p..H1to6p):
                     repeatability and correct matches within 3 px for pairs 1->k; with
@@ -36,6 +39,7 @@ usage: instant3d <command> [arguments]
         match args.first().map(String::as_str) {
             Some("inspect") if args.len() > 1 => inspect(&args[1..]),
             Some("gpu") => gpu(),
+            Some("sample") if args.len() == 2 => sample(Path::new(&args[1])),
             Some("eval-features") if args.len() > 1 => eval_features(&args[1..]),
             Some("--help") | Some("-h") | Some("help") => {
                 print!("{USAGE}");
@@ -220,6 +224,23 @@ usage: instant3d <command> [arguments]
     fn usage_error(message: &str) -> ExitCode {
         eprintln!("{message}\n\n{USAGE}");
         ExitCode::from(2)
+    }
+
+    fn sample(dir: &Path) -> ExitCode {
+        let written = instant3d::synthetic::render::demo_sample().and_then(|scene| {
+            instant3d::synthetic::render::write_sample_dir(&scene, dir)?;
+            Ok(scene.views.len())
+        });
+        match written {
+            Ok(views) => {
+                println!("wrote {views} views with their true cameras to {}", dir.display());
+                ExitCode::SUCCESS
+            }
+            Err(err) => {
+                eprintln!("{err}");
+                ExitCode::FAILURE
+            }
+        }
     }
 
     fn gpu() -> ExitCode {

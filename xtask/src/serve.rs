@@ -1,4 +1,5 @@
-//! `cargo xtask serve`: builds, then serves the repository root on
+//! `cargo xtask serve`: builds, runs the CLI on the built-in sample, then
+//! serves the repository root on
 //! 127.0.0.1 (WebGPU needs a secure context, and localhost is one). Every
 //! response says `no-store`, so a rebuilt web/pkg is never served stale.
 
@@ -7,7 +8,9 @@ use std::net::{TcpListener, TcpStream};
 use std::path::{Component, Path, PathBuf};
 
 use crate::build;
-use crate::util::{root, Result};
+use std::process::Command;
+
+use crate::util::{root, run as run_cmd, Result};
 
 const DEFAULT_PORT: u16 = 8080;
 
@@ -29,12 +32,26 @@ pub fn run(args: &[String]) -> Result {
     }
     if !no_build {
         build::run()?;
+        if let Err(err) = run_cli_on_sample() {
+            println!("serve: the CLI's sample run failed: {err}");
+        }
     }
     let listener = TcpListener::bind(("127.0.0.1", port))
         .map_err(|err| format!("cannot listen on 127.0.0.1:{port} ({err}); choose another with --port N"))?;
     println!("serving {} at http://127.0.0.1:{}/  (Ctrl-C stops)", root().display(), listener.local_addr().map(|a| a.port()).unwrap_or(port));
     serve_forever(listener, root());
     Ok(())
+}
+
+/// Shows the native CLI's main job on the sample the project makes itself:
+/// writes the rendered demo scene to target/sample and runs the CLI on it.
+fn run_cli_on_sample() -> Result {
+    let root = root();
+    run_cmd(Command::new("cargo").args(["build", "--release", "--bin", "instant3d"]).current_dir(&root))?;
+    let cli = root.join("target/release/instant3d");
+    let sample = root.join("target/sample");
+    run_cmd(Command::new(&cli).arg("sample").arg(&sample))?;
+    run_cmd(Command::new(&cli).arg("inspect").arg(sample.join("images")))
 }
 
 /// Binds an ephemeral port and serves `dir` on a background thread; returns the base URL.
