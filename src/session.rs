@@ -6,26 +6,54 @@
 use glam::Vec3;
 
 use crate::error::Error;
-use crate::io::image::{decode, DecodedImage};
+use crate::features::{detect_and_describe, SiftFeatures, SiftOptions};
+use crate::io::exif::FocalEstimate;
+use crate::io::image::{intake, intake_rgba, DecodedImage, IntakeImage, IntakeOptions};
 use crate::view::PointCloud;
 
 /// Longest side of the thumbnail each photo keeps for the preview cloud.
 const THUMBNAIL_PX: u32 = 48;
 
-/// A photo the session accepted.
+/// A photo the session accepted: its size as decoded, and what the later
+/// stages need from its working copy (features, the colour under each
+/// keypoint, the focal length); the pixels themselves are not kept.
 #[derive(Debug, Clone)]
 pub struct ImageEntry {
     pub name: String,
     pub width: u32,
     pub height: u32,
+    /// Size of the working copy the features were found in.
+    pub working_size: (u32, u32),
+    pub focal: FocalEstimate,
+    pub features: SiftFeatures,
+    /// RGB at each keypoint, for colouring the points it triangulates.
+    pub keypoint_colors: Vec<[u8; 3]>,
     thumbnail: DecodedImage,
+}
+
+/// How photos are taken in.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionOptions {
+    pub intake: IntakeOptions,
+    pub sift: SiftOptions,
+    /// SIFT upsamples its first octave only for working copies whose longest
+    /// side is below this: at 1600 px photos have features enough without
+    /// it (and it costs 4x in the tab), while a 640 px photo has 2-3x more
+    /// with it.
+    pub upsample_below_px: u32,
+}
+
+impl Default for SessionOptions {
+    fn default() -> Self {
+        Self { intake: IntakeOptions::default(), sift: SiftOptions::default(), upsample_below_px: 1024 }
+    }
 }
 
 /// What happened, for progress panels and automation. Names mirror the JS
 /// event `type` strings ([`Event::type_name`]).
 #[derive(Debug, Clone, PartialEq)]
 pub enum Event {
-    ImageDecoded { index: usize, name: String, width: u32, height: u32 },
+    ImageDecoded { index: usize, name: String, width: u32, height: u32, features: usize },
     ImageRejected { name: String, kind: &'static str, message: String },
 }
 
@@ -40,6 +68,7 @@ impl Event {
 
 #[derive(Debug, Default)]
 pub struct Session {
+    options: SessionOptions,
     images: Vec<ImageEntry>,
     rejected: Vec<(String, Error)>,
 }
@@ -47,6 +76,10 @@ pub struct Session {
 impl Session {
     pub fn new() -> Self {
         Self::default()
+    }
+
+    pub fn with_options(options: SessionOptions) -> Self {
+        Self { options, ..Self::default() }
     }
 
     pub fn images(&self) -> &[ImageEntry] {
@@ -58,10 +91,11 @@ impl Session {
         &self.rejected
     }
 
-    /// Decodes one file. A bad file is reported and skipped; the session goes on.
+    /// Decodes one file and finds its features. A bad file is reported and
+    /// skipped; the session goes on.
     pub fn add_image(&mut self, name: &str, bytes: &[u8]) -> Event {
-        match decode(name, bytes) {
-            Ok(image) => self.add_decoded(name, image),
+        match intake(name, bytes, &self.options.intake) {
+            Ok(image) => self.accept(image),
             Err(err) => self.reject(name, err),
         }
     }
@@ -72,9 +106,48 @@ impl Session {
             let detail = format!("{} bytes of pixels for a {}x{} image", image.rgba.len(), image.width, image.height);
             return self.reject(name, Error::CorruptFile { file: name.to_string(), detail });
         }
-        let entry = ImageEntry { name: name.to_string(), width: image.width, height: image.height, thumbnail: box_downscale(&image, THUMBNAIL_PX) };
-        self.images.push(entry);
-        Event::ImageDecoded { index: self.images.len() - 1, name: name.to_string(), width: image.width, height: image.height }
+        match intake_rgba(name, image, &self.options.intake) {
+            Ok(image) => self.accept(image),
+            Err(err) => self.reject(name, err),
+        }
+    }
+
+    fn accept(&mut self, image: IntakeImage) -> Event {
+        let grey = &image.grey;
+        let sift = SiftOptions { upsample_first_octave: grey.width.max(grey.height) < self.options.upsample_below_px, ..self.options.sift.clone() };
+        let features = match detect_and_describe(grey.width as usize, grey.height as usize, &grey.pixels, &sift) {
+            Ok(features) => features,
+            Err(err) => return self.reject(&image.name, err),
+        };
+        let working = &image.rgba;
+        let keypoint_colors = features
+            .keypoints
+            .iter()
+            .map(|k| {
+                let x = (k.x.max(0.0) as u32).min(working.width - 1);
+                let y = (k.y.max(0.0) as u32).min(working.height - 1);
+                let i = ((y * working.width + x) * 4) as usize;
+                [working.rgba[i], working.rgba[i + 1], working.rgba[i + 2]]
+            })
+            .collect();
+        let event = Event::ImageDecoded {
+            index: self.images.len(),
+            name: image.name.clone(),
+            width: image.original_width,
+            height: image.original_height,
+            features: features.len(),
+        };
+        self.images.push(ImageEntry {
+            name: image.name,
+            width: image.original_width,
+            height: image.original_height,
+            working_size: (working.width, working.height),
+            focal: image.focal,
+            thumbnail: box_downscale(working, THUMBNAIL_PX),
+            features,
+            keypoint_colors,
+        });
+        event
     }
 
     fn reject(&mut self, name: &str, err: Error) -> Event {
@@ -175,7 +248,7 @@ mod tests {
         let first = session.add_image("a.png", &png(640, 480, [200, 10, 10, 255]));
         let junk = session.add_image("notes.txt", b"not a photo");
         let second = session.add_image("b.png", &png(100, 300, [10, 10, 200, 255]));
-        assert_eq!(first, Event::ImageDecoded { index: 0, name: "a.png".into(), width: 640, height: 480 });
+        assert_eq!(first, Event::ImageDecoded { index: 0, name: "a.png".into(), width: 640, height: 480, features: 0 });
         assert!(matches!(junk, Event::ImageRejected { kind: "unsupported-format", .. }));
         assert!(matches!(second, Event::ImageDecoded { index: 1, width: 100, height: 300, .. }));
         assert_eq!(session.images().len(), 2);
@@ -201,6 +274,26 @@ mod tests {
         let short = DecodedImage { width: 4, height: 4, rgba: vec![0; 10] };
         assert!(matches!(session.add_decoded("b.heic", short), Event::ImageRejected { kind: "corrupt-file", .. }));
         assert_eq!((session.images().len(), session.rejected().len()), (1, 1));
+    }
+
+    #[test]
+    fn photos_come_with_features_and_the_colour_under_each() {
+        // A dark disc on a light ground: a blob SIFT must find.
+        let raster = image::RgbaImage::from_fn(96, 96, |x, y| {
+            let d2 = (x as f32 - 48.0).powi(2) + (y as f32 - 40.0).powi(2);
+            if d2 < 64.0 { image::Rgba([20, 40, 200, 255]) } else { image::Rgba([230, 230, 230, 255]) }
+        });
+        let mut png = std::io::Cursor::new(Vec::new());
+        raster.write_to(&mut png, image::ImageFormat::Png).unwrap();
+        let mut session = Session::new();
+        let Event::ImageDecoded { features, .. } = session.add_image("disc.png", png.get_ref()) else { panic!("rejected") };
+        let entry = &session.images()[0];
+        assert!(features > 0 && features == entry.features.len(), "{features} features");
+        assert_eq!(entry.keypoint_colors.len(), features);
+        // The strongest keypoint sits on the disc and takes its blue.
+        let strongest = (0..features).max_by(|&a, &b| entry.features.keypoints[a].response.total_cmp(&entry.features.keypoints[b].response)).unwrap();
+        assert_eq!(entry.keypoint_colors[strongest], [20, 40, 200]);
+        assert_eq!(entry.working_size, (96, 96));
     }
 
     #[test]

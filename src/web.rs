@@ -189,9 +189,15 @@ impl App {
 
     fn report(&mut self, event: Event) {
         let object = match event {
-            Event::ImageDecoded { index, name, width, height } => event_object(
+            Event::ImageDecoded { index, name, width, height, features } => event_object(
                 "image-decoded",
-                &[("index", (index as f64).into()), ("name", name.into()), ("width", width.into()), ("height", height.into())],
+                &[
+                    ("index", (index as f64).into()),
+                    ("name", name.into()),
+                    ("width", width.into()),
+                    ("height", height.into()),
+                    ("features", (features as f64).into()),
+                ],
             ),
             Event::ImageRejected { name, kind, message } => {
                 event_object("image-rejected", &[("name", name.into()), ("kind", kind.into()), ("message", message.into())])

@@ -91,7 +91,7 @@ function onCoreEvent(event) {
       }
       break;
     case 'image-decoded':
-      log(`${event.name}: ${event.width} × ${event.height}`);
+      log(`${event.name}: ${event.width} × ${event.height}, ${event.features} features`);
       break;
     case 'image-rejected':
       setState({ rejected: state.rejected + 1 });

@@ -75,7 +75,7 @@ usage: instant3d <command> [arguments]
             let name = path.display().to_string();
             match std::fs::read(&path) {
                 Ok(bytes) => match session.add_image(&name, &bytes) {
-                    Event::ImageDecoded { width, height, .. } => println!("{name}: {width} x {height}"),
+                    Event::ImageDecoded { width, height, features, .. } => println!("{name}: {width} x {height}, {features} features"),
                     Event::ImageRejected { message, .. } => eprintln!("skipped {message}"),
                 },
                 Err(err) => eprintln!("skipped {name}: cannot read it ({err})"),

@@ -40,7 +40,7 @@ for (const webgpu of [true, false]) {
       assert.ok(Number(state.points) > before + 2 * 1000, `the photos add points to the view (${before} -> ${state.points})`);
 
       const log = await page.textContent('#log');
-      assert.match(log, /templeR0001\.png: 640 × 480/);
+      assert.match(log, /templeR0001\.png: 640 × 480, \d{3,} features/);
       assert.match(log, /0001\.jpg: 1080 × 1920/);
       assert.match(log, /notes\.txt: .*not a photo Instant3D can read/);
 
