@@ -219,9 +219,7 @@ fn box_downscale(image: &DecodedImage, max_side: u32) -> DecodedImage {
             for sy in y0..y1 {
                 for sx in x0..x1 {
                     let i = ((sy * image.width + sx) * 4) as usize;
-                    for c in 0..4 {
-                        sum[c] += image.rgba[i + c] as u32;
-                    }
+                    sum.iter_mut().zip(&image.rgba[i..i + 4]).for_each(|(acc, &v)| *acc += v as u32);
                 }
             }
             let n = (y1 - y0) * (x1 - x0);

@@ -13,7 +13,7 @@ const WORKGROUP_SIZE: u32 = 64;
 
 /// Nearest and second-nearest neighbour in `b` of each descriptor of `a`.
 pub async fn nearest_neighbours_gpu(gpu: &GpuContext, a: &[u8], b: &[u8]) -> Result<Vec<Nearest>> {
-    if a.len() % DESCRIPTOR_LEN != 0 || b.len() % DESCRIPTOR_LEN != 0 {
+    if !a.len().is_multiple_of(DESCRIPTOR_LEN) || !b.len().is_multiple_of(DESCRIPTOR_LEN) {
         return Err(Error::InvalidInput { detail: format!("descriptor bytes must be multiples of {DESCRIPTOR_LEN}") });
     }
     let (count_a, count_b) = ((a.len() / DESCRIPTOR_LEN) as u32, (b.len() / DESCRIPTOR_LEN) as u32);

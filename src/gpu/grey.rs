@@ -19,7 +19,7 @@ pub fn rgba_to_grey_cpu(rgba: &[u8]) -> Vec<f32> {
 
 /// GPU version of [`rgba_to_grey_cpu`].
 pub async fn rgba_to_grey_gpu(gpu: &GpuContext, rgba: &[u8]) -> Result<Vec<f32>> {
-    if rgba.len() % 4 != 0 || rgba.is_empty() {
+    if !rgba.len().is_multiple_of(4) || rgba.is_empty() {
         return Err(Error::InvalidInput { detail: format!("RGBA data of {} bytes is not whole pixels", rgba.len()) });
     }
     let count = (rgba.len() / 4) as u32;
