@@ -20,6 +20,7 @@ pub mod features;
 pub mod geometry;
 pub mod gpu;
 pub mod io;
+pub mod nerf;
 pub mod session;
 pub mod synthetic;
 pub mod view;

@@ -1,0 +1,312 @@
+//! Multiresolution hash encoding (Müller et al. 2022, "Instant Neural
+//! Graphics Primitives"): `L` grids of geometrically growing resolution over
+//! the unit cube, each vertex holding `F = 2` trainable features. Coarse
+//! levels whose `(N + 1)^3` vertices fit in the table are indexed densely;
+//! finer ones share a table of `2^T` entries through instant-ngp's spatial
+//! hash (coordinates times the primes 1, 2654435761, 805459861, xor-ed,
+//! modulo `2^T`). A point's encoding is the trilinear interpolation of the
+//! eight surrounding vertices on every level, concatenated. The encoding is
+//! linear in the table, so its backward pass scatters the output gradient
+//! into the same eight vertices with the same weights.
+
+use crate::error::{Error, Result};
+use crate::synthetic::rng::Rng;
+
+/// Features per level; instant-ngp's default, and what keeps the interpolation one pair of loads.
+pub const FEATURES_PER_LEVEL: usize = 2;
+/// instant-ngp's hash primes, one per axis.
+const PRIMES: [u32; 3] = [1, 2_654_435_761, 805_459_861];
+/// Table entries start uniform in +-this (instant-ngp: 1e-4), so the
+/// initial field is near constant and every level starts to learn at once.
+const INIT_RANGE: f32 = 1e-4;
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct HashGridOptions {
+    /// Number of levels `L`.
+    pub levels: usize,
+    /// `T`: each level holds at most `2^T` vertices.
+    pub log2_table_size: u32,
+    /// Resolution of the coarsest level, `N_min` (cells per unit-cube side).
+    pub base_resolution: u32,
+    /// Resolution of the finest level, `N_max`.
+    pub finest_resolution: u32,
+}
+
+impl Default for HashGridOptions {
+    /// 16 levels x 2 features, at most 2^17 entries per level, resolutions
+    /// 16..1024 (levels 0-4 dense): 3,295,214 parameters, 13.2 MB of f32;
+    /// with Adam's two moments 39.5 MB.
+    /// instant-ngp uses 2^19 entries and N_max 2048 on the GPU; 2^17 keeps
+    /// a browser tab within the 64 MB budget (see `nerf::field`).
+    fn default() -> Self {
+        Self { levels: 16, log2_table_size: 17, base_resolution: 16, finest_resolution: 1024 }
+    }
+}
+
+impl HashGridOptions {
+    pub fn check(&self) -> Result<()> {
+        let ok = (1..=32).contains(&self.levels)
+            && (4..=24).contains(&self.log2_table_size)
+            && self.base_resolution >= 2
+            && self.finest_resolution >= self.base_resolution
+            && self.finest_resolution <= 1 << 16;
+        if ok {
+            Ok(())
+        } else {
+            Err(Error::InvalidInput {
+                detail: format!("hash grid options {self:?}: need 1-32 levels, 2^4..2^24 entries, 2 <= base resolution <= finest resolution <= 65536"),
+            })
+        }
+    }
+
+    /// Per-level growth factor `b = exp((ln N_max - ln N_min) / (L - 1))`.
+    pub fn level_scale(&self) -> f64 {
+        if self.levels <= 1 {
+            return 1.0;
+        }
+        (((self.finest_resolution as f64).ln() - (self.base_resolution as f64).ln()) / (self.levels - 1) as f64).exp()
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Level {
+    resolution: u32,
+    /// First entry of this level in the table.
+    offset: usize,
+    /// Entries of this level: `(N + 1)^3` when dense, else `2^T`.
+    size: usize,
+    dense: bool,
+}
+
+/// The encoding's parameters and layout. `table` is `[entry][feature]`.
+#[derive(Debug, Clone)]
+pub struct HashGrid {
+    pub options: HashGridOptions,
+    levels: Vec<Level>,
+    pub table: Vec<f32>,
+}
+
+/// The eight interpolation corners of one level: table indices and weights.
+#[derive(Debug, Clone, Copy)]
+struct Corners {
+    index: [usize; 8],
+    weight: [f32; 8],
+}
+
+impl HashGrid {
+    pub fn new(options: &HashGridOptions, seed: u64) -> Result<Self> {
+        options.check()?;
+        let scale = options.level_scale();
+        let hashed_size = 1usize << options.log2_table_size;
+        let mut levels = Vec::with_capacity(options.levels);
+        let mut offset = 0;
+        for l in 0..options.levels {
+            // The nudge keeps N_min b^(L-1) = N_max from rounding down to N_max - 1.
+            let resolution = ((options.base_resolution as f64 * scale.powi(l as i32) + 1e-6).floor() as u32).clamp(options.base_resolution, options.finest_resolution);
+            let vertices = (resolution as usize + 1).pow(3);
+            let dense = vertices <= hashed_size;
+            let size = if dense { vertices } else { hashed_size };
+            levels.push(Level { resolution, offset, size, dense });
+            offset += size;
+        }
+        let mut rng = Rng::new(seed);
+        let table = (0..offset * FEATURES_PER_LEVEL).map(|_| rng.uniform(-INIT_RANGE as f64, INIT_RANGE as f64) as f32).collect();
+        Ok(Self { options: options.clone(), levels, table })
+    }
+
+    /// Length of the encoding: `L * F`.
+    pub fn output_dim(&self) -> usize {
+        self.levels.len() * FEATURES_PER_LEVEL
+    }
+
+    pub fn num_params(&self) -> usize {
+        self.table.len()
+    }
+
+    /// Resolution of each level, coarsest first.
+    pub fn resolutions(&self) -> Vec<u32> {
+        self.levels.iter().map(|level| level.resolution).collect()
+    }
+
+    /// Whether each level is indexed densely (no hash collisions).
+    pub fn dense_levels(&self) -> Vec<bool> {
+        self.levels.iter().map(|level| level.dense).collect()
+    }
+
+    #[inline]
+    fn corners(level: &Level, pos: [f32; 3]) -> Corners {
+        let res = level.resolution;
+        let mut cell = [0u32; 3];
+        let mut frac = [0f32; 3];
+        for axis in 0..3 {
+            let p = pos[axis].clamp(0.0, 1.0) * res as f32;
+            let c = (p.floor() as u32).min(res - 1);
+            cell[axis] = c;
+            frac[axis] = p - c as f32;
+        }
+        let side = res as usize + 1;
+        let mut out = Corners { index: [0; 8], weight: [0.0; 8] };
+        for corner in 0..8 {
+            let mut weight = 1.0;
+            let mut v = [0u32; 3];
+            for axis in 0..3 {
+                let up = (corner >> axis) & 1 == 1;
+                v[axis] = cell[axis] + up as u32;
+                weight *= if up { frac[axis] } else { 1.0 - frac[axis] };
+            }
+            let local = if level.dense {
+                v[0] as usize + side * (v[1] as usize + side * v[2] as usize)
+            } else {
+                ((v[0].wrapping_mul(PRIMES[0]) ^ v[1].wrapping_mul(PRIMES[1]) ^ v[2].wrapping_mul(PRIMES[2])) as usize) & (level.size - 1)
+            };
+            out.index[corner] = level.offset + local;
+            out.weight[corner] = weight;
+        }
+        out
+    }
+
+    /// Encodes a point of the unit cube (clamped into it) into `out`
+    /// (`output_dim` values, level-major).
+    pub fn encode(&self, pos: [f32; 3], out: &mut [f32]) {
+        for (l, level) in self.levels.iter().enumerate() {
+            let corners = Self::corners(level, pos);
+            let mut feature = [0f32; FEATURES_PER_LEVEL];
+            for k in 0..8 {
+                let entry = corners.index[k] * FEATURES_PER_LEVEL;
+                for f in 0..FEATURES_PER_LEVEL {
+                    feature[f] += corners.weight[k] * self.table[entry + f];
+                }
+            }
+            out[l * FEATURES_PER_LEVEL..(l + 1) * FEATURES_PER_LEVEL].copy_from_slice(&feature);
+        }
+    }
+
+    /// Adds d loss / d table to `grad_table` (same layout as `table`) for
+    /// one encoded point, given d loss / d encoding.
+    pub fn backward(&self, pos: [f32; 3], d_encoding: &[f32], grad_table: &mut [f32]) {
+        for (l, level) in self.levels.iter().enumerate() {
+            let d = &d_encoding[l * FEATURES_PER_LEVEL..(l + 1) * FEATURES_PER_LEVEL];
+            if d.iter().all(|g| *g == 0.0) {
+                continue;
+            }
+            let corners = Self::corners(level, pos);
+            for k in 0..8 {
+                let entry = corners.index[k] * FEATURES_PER_LEVEL;
+                for f in 0..FEATURES_PER_LEVEL {
+                    grad_table[entry + f] += corners.weight[k] * d[f];
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small() -> HashGrid {
+        let options = HashGridOptions { levels: 6, log2_table_size: 10, base_resolution: 2, finest_resolution: 64 };
+        let mut grid = HashGrid::new(&options, 5).unwrap();
+        // Larger, varied entries than the init, so interpolation errors show.
+        let mut rng = Rng::new(9);
+        for v in &mut grid.table {
+            *v = rng.uniform(-1.0, 1.0) as f32;
+        }
+        grid
+    }
+
+    /// The encoding is linear in the table, so a central difference is exact
+    /// up to f32 rounding of sums of 8 products of order 1: ~1e-6 absolute,
+    /// divided by the step 1e-2 -> ~1e-4. A wrong weight or index is off by
+    /// the weight itself (>= 1e-3 at the points checked).
+    const FD_STEP: f32 = 1e-2;
+    const FD_ABS_TOL: f64 = 5e-4;
+
+    #[test]
+    fn levels_grow_geometrically_and_coarse_levels_are_dense() {
+        let options = HashGridOptions::default();
+        let b = options.level_scale();
+        // b = exp((ln 1024 - ln 16) / 15) = 64^(1/15).
+        assert!((b - 64f64.powf(1.0 / 15.0)).abs() < 1e-12);
+        let grid = HashGrid::new(&options, 1).unwrap();
+        let res = grid.resolutions();
+        assert_eq!((res[0], *res.last().unwrap()), (16, 1024));
+        assert!(res.windows(2).all(|w| w[1] > w[0]));
+        let dense = grid.dense_levels();
+        // (N + 1)^3 <= 2^17 exactly for N <= 49.
+        for (r, d) in res.iter().zip(&dense) {
+            assert_eq!(*d, (*r as usize + 1).pow(3) <= 1 << 17, "resolution {r}");
+        }
+        assert!(dense[0] && !dense[15]);
+    }
+
+    #[test]
+    fn encoding_interpolates_vertices_exactly() {
+        let grid = small();
+        let mut at_vertex = vec![0.0; grid.output_dim()];
+        // On the coarsest level (resolution 2, dense, 3 vertices a side) the
+        // point (0.5, 0, 1) is the vertex (1, 0, 2), entry 1 + 3 * (0 + 3 * 2).
+        grid.encode([0.5, 0.0, 1.0], &mut at_vertex);
+        assert_eq!(grid.levels[0].resolution, 2);
+        assert_eq!(&at_vertex[0..2], &grid.table[19 * 2..19 * 2 + 2]);
+        // Continuity: points either side of a cell face encode to nearly the same thing.
+        let mut left = vec![0.0; grid.output_dim()];
+        let mut right = vec![0.0; grid.output_dim()];
+        grid.encode([0.5 - 1e-5, 0.3, 0.6], &mut left);
+        grid.encode([0.5 + 1e-5, 0.3, 0.6], &mut right);
+        let jump = left.iter().zip(&right).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(jump < 1e-2, "the encoding jumps by {jump} across a cell face");
+        // And it does vary inside a cell.
+        grid.encode([0.52, 0.3, 0.6], &mut right);
+        assert!(left.iter().zip(&right).any(|(a, b)| (a - b).abs() > 1e-3));
+    }
+
+    #[test]
+    fn table_gradient_matches_finite_differences() {
+        let mut grid = small();
+        let points = [[0.13f32, 0.71, 0.42], [0.9, 0.05, 0.33], [0.5, 0.5, 0.999]];
+        let mut rng = Rng::new(11);
+        let upstream: Vec<f32> = (0..grid.output_dim()).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+        let loss = |grid: &HashGrid| -> f64 {
+            let mut out = vec![0.0; grid.output_dim()];
+            let mut total = 0.0f64;
+            for p in points {
+                grid.encode(p, &mut out);
+                total += out.iter().zip(&upstream).map(|(o, u)| *o as f64 * *u as f64).sum::<f64>();
+            }
+            total
+        };
+        let mut grad = vec![0.0; grid.num_params()];
+        for p in points {
+            grid.backward(p, &upstream, &mut grad);
+        }
+        let touched: Vec<usize> = (0..grad.len()).filter(|&i| grad[i] != 0.0).collect();
+        // 3 points x 6 levels x 8 corners x 2 features, less any shared corners.
+        assert!(touched.len() > 200, "only {} table entries got a gradient", touched.len());
+        let mut checked = 0;
+        for &i in touched.iter().step_by(7).chain([0usize, 1, grad.len() - 1].iter()) {
+            let original = grid.table[i];
+            grid.table[i] = original + FD_STEP;
+            let plus = loss(&grid);
+            grid.table[i] = original - FD_STEP;
+            let minus = loss(&grid);
+            grid.table[i] = original;
+            let numeric = (plus - minus) / (2.0 * FD_STEP as f64);
+            assert!((grad[i] as f64 - numeric).abs() < FD_ABS_TOL, "entry {i}: analytic {} vs finite difference {numeric}", grad[i]);
+            checked += 1;
+        }
+        assert!(checked > 30);
+    }
+
+    #[test]
+    fn hashed_levels_use_the_instant_ngp_hash() {
+        let grid = small();
+        let level = *grid.levels.iter().find(|l| !l.dense).unwrap();
+        // The vertex (3, 5, 7) is the low corner of the cell a point just above it falls in.
+        let r = level.resolution as f32;
+        let corners = HashGrid::corners(&level, [3.0 / r + 1e-4, 5.0 / r + 1e-4, 7.0 / r + 1e-4]);
+        let expected = ((3u32 ^ 5u32.wrapping_mul(2_654_435_761) ^ 7u32.wrapping_mul(805_459_861)) as usize) & (level.size - 1);
+        assert_eq!(corners.index[0], level.offset + expected);
+        assert!(corners.weight[0] > 0.99);
+    }
+}
