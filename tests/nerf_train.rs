@@ -1,0 +1,152 @@
+//! The CPU NeRF learns a tiny scene: a sphere whose colour varies with the
+//! surface normal, rendered with exact cameras over a transparent
+//! background (as NeRF-synthetic), 12 views of 40x40 on a ring. After a
+//! fixed number of steps the field must render a held-out view, composited
+//! on white as the standard protocol does, past a PSNR threshold, far above
+//! what the untrained field scores. Also: a run is deterministic for a seed.
+
+use std::time::Instant;
+
+use instant3d::geometry::{Camera, Rigid3};
+use instant3d::io::image::DecodedImage;
+use instant3d::nerf::eval::{psnr, render_view, ssim, RgbImage};
+use instant3d::nerf::field::FieldOptions;
+use instant3d::nerf::hash_grid::HashGridOptions;
+use instant3d::nerf::occupancy::OccupancyOptions;
+use instant3d::nerf::render::MarchOptions;
+use instant3d::nerf::{SceneBox, TrainOptions, TrainView, Trainer};
+use instant3d::synthetic::scene::camera_ring;
+use nalgebra::{Vector2, Vector3};
+
+const SIDE_PX: u32 = 40;
+const FOCAL_PX: f64 = 50.0;
+const SPHERE_RADIUS: f64 = 0.8;
+const TRAIN_STEPS: usize = 60;
+/// Held-out PSNR the trained field must beat on white: observed 27.8 dB
+/// after 60 steps (30.9 after 100), the untrained field 13.2 dB; the margin
+/// is for other platforms' float rounding, not for a weaker trainer.
+const MIN_HELD_OUT_PSNR_DB: f64 = 24.0;
+/// Observed 0.94 after 60 steps.
+const MIN_HELD_OUT_SSIM: f64 = 0.85;
+
+/// Colour of the sphere's surface at unit normal `n`: smooth, varied.
+fn albedo(n: &Vector3<f64>) -> [f64; 3] {
+    [0.5 + 0.4 * n.x, 0.5 + 0.4 * n.y, 0.5 + 0.4 * n.z]
+}
+
+/// RGBA of a view, 3x3 supersampled so silhouette pixels get partial alpha.
+fn render_sphere(camera: &Camera, cam_from_world: &Rigid3) -> DecodedImage {
+    let world_from_cam = cam_from_world.inverse();
+    let origin = world_from_cam.translation;
+    let mut rgba = Vec::new();
+    for y in 0..camera.height {
+        for x in 0..camera.width {
+            let (mut sum, mut cover) = ([0.0f64; 3], 0.0);
+            for sy in 0..3 {
+                for sx in 0..3 {
+                    let pixel = Vector2::new(x as f64 + (sx as f64 + 0.5) / 3.0, y as f64 + (sy as f64 + 0.5) / 3.0);
+                    let dir = world_from_cam.transform_vector(&camera.ray_from_img(&pixel));
+                    // |o + t d|^2 = r^2
+                    let b = origin.dot(&dir);
+                    let disc = b * b - (origin.norm_squared() - SPHERE_RADIUS * SPHERE_RADIUS);
+                    if disc > 0.0 {
+                        let t = -b - disc.sqrt();
+                        let n = (origin + dir * t) / SPHERE_RADIUS;
+                        let c = albedo(&n);
+                        for k in 0..3 {
+                            sum[k] += c[k];
+                        }
+                        cover += 1.0;
+                    }
+                }
+            }
+            // Straight (not premultiplied) colour, as PNGs store it.
+            for k in 0..3 {
+                rgba.push(if cover > 0.0 { (sum[k] / cover * 255.0).round() as u8 } else { 0 });
+            }
+            rgba.push((cover / 9.0 * 255.0).round() as u8);
+        }
+    }
+    DecodedImage { width: camera.width, height: camera.height, rgba }
+}
+
+fn camera() -> Camera {
+    Camera::pinhole(FOCAL_PX, FOCAL_PX, SIDE_PX as f64 / 2.0, SIDE_PX as f64 / 2.0, SIDE_PX, SIDE_PX)
+}
+
+fn train_views() -> Vec<TrainView> {
+    camera_ring(12, 2.6, 1.2, &Vector3::zeros())
+        .into_iter()
+        .map(|cam_from_world| TrainView { camera: camera(), cam_from_world, image: render_sphere(&camera(), &cam_from_world) })
+        .collect()
+}
+
+/// Small enough to train in seconds at opt-level 1: 8 levels of 2^14, a
+/// 32^3 occupancy grid, 96 steps across the cube, 384 rays a step.
+fn options() -> TrainOptions {
+    TrainOptions {
+        field: FieldOptions { grid: HashGridOptions { levels: 8, log2_table_size: 14, base_resolution: 4, finest_resolution: 96 }, seed: 5 },
+        march: MarchOptions { step: 3f32.sqrt() / 96.0, ..Default::default() },
+        occupancy: OccupancyOptions { resolution: 32, warmup_steps: 32, update_interval: 8, cells_per_update: 2048, ..Default::default() },
+        rays_per_batch: 384,
+        threads: 2,
+        seed: 11,
+        ..Default::default()
+    }
+}
+
+fn scene_box() -> SceneBox {
+    SceneBox::new(Vector3::zeros(), 2.0).unwrap()
+}
+
+#[test]
+fn a_tiny_sphere_scene_trains_past_the_psnr_threshold() {
+    let mut trainer = Trainer::new(&options(), scene_box(), train_views()).unwrap();
+    // Held out: between two ring views, a little higher.
+    let held_out = camera_ring(12, 2.6, 1.5, &Vector3::zeros())[0];
+    let held_out = {
+        let turn = Rigid3::new(nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI / 12.0), Vector3::zeros());
+        held_out * turn
+    };
+    let truth = RgbImage::from_rgba_over(&render_sphere(&camera(), &held_out), [1.0; 3]);
+    let white = [1.0f32; 3];
+    let render = |trainer: &Trainer| render_view(&trainer.field, &trainer.occupancy, &trainer.scene, &camera(), &held_out, SIDE_PX, SIDE_PX, white, &trainer.options.march, 2).unwrap();
+    let untrained = psnr(&render(&trainer), &truth).unwrap();
+    let start = Instant::now();
+    let mut samples = 0;
+    let mut last_loss = f64::NAN;
+    for _ in 0..TRAIN_STEPS {
+        let report = trainer.step();
+        samples += report.samples;
+        last_loss = report.loss;
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    let image = render(&trainer);
+    let (score, structure) = (psnr(&image, &truth).unwrap(), ssim(&image, &truth).unwrap());
+    eprintln!(
+        "sphere: {TRAIN_STEPS} steps in {seconds:.1} s ({:.0} samples/s), last loss {last_loss:.5}, occupied {:.3}; held-out PSNR {score:.2} dB (untrained {untrained:.2}), SSIM {structure:.3}",
+        samples as f64 / seconds,
+        trainer.occupancy.occupied_fraction()
+    );
+    assert!(score > MIN_HELD_OUT_PSNR_DB, "held-out PSNR {score:.2} dB <= {MIN_HELD_OUT_PSNR_DB} (untrained {untrained:.2})");
+    assert!(structure > MIN_HELD_OUT_SSIM, "held-out SSIM {structure:.3}");
+    assert!(score > untrained + 8.0);
+    // Empty space was found: the sphere fills 4/3 pi 0.4^3 = 27% of the unit cube.
+    assert!(trainer.occupancy.occupied_fraction() < 0.6, "occupied {}", trainer.occupancy.occupied_fraction());
+}
+
+#[test]
+fn training_is_deterministic_for_a_seed() {
+    let run = || {
+        let mut trainer = Trainer::new(&TrainOptions { rays_per_batch: 128, ..options() }, scene_box(), train_views()).unwrap();
+        let losses: Vec<f64> = (0..3).map(|_| trainer.step().loss).collect();
+        (losses, trainer.field.grid.table.clone(), trainer.field.colour.weights.clone())
+    };
+    let (a, b) = (run(), run());
+    assert_eq!(a, b);
+    let other = {
+        let mut trainer = Trainer::new(&TrainOptions { rays_per_batch: 128, seed: 12, ..options() }, scene_box(), train_views()).unwrap();
+        (0..3).map(|_| trainer.step().loss).collect::<Vec<f64>>()
+    };
+    assert_ne!(a.0, other, "another seed draws other rays");
+}
