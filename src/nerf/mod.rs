@@ -12,6 +12,8 @@
 //! [`eval::ssim`]. Defaults and the 64 MB budget are stated in [`field`].
 
 pub mod activations;
+#[cfg(not(target_arch = "wasm32"))]
+pub mod cli;
 pub mod encoding;
 pub mod eval;
 pub mod field;

@@ -1,0 +1,304 @@
+//! `instant3d nerf SCENE --out OUT_DIR [--seconds S | --steps N]` as a
+//! library function, so the CLI's match needs one line. SCENE is a
+//! transforms.json (instant-ngp, or NeRF-synthetic with
+//! transforms_test.json beside it for evaluation) or a folder holding one
+//! (the output of `instant3d reconstruct`, whose `sparse/0` points bound
+//! the scene when present). Frames whose image is missing are skipped with
+//! one line saying how many. Training prints progress (step, loss,
+//! samples/s) to stderr; the test views are rendered to OUT_DIR/test/*.png
+//! on white (the NeRF-synthetic protocol), and OUT_DIR/metrics.json gets
+//! `psnr`, `ssim`, `steps`, `seconds`, `samples_per_second`. Native only.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use super::eval::{psnr, render_view, ssim, RgbImage};
+use super::scene::SceneBox;
+use super::trainer::{TrainOptions, TrainView, Trainer};
+use crate::error::{Error, Result};
+use crate::geometry::Camera;
+use crate::io::image::{decode, DecodedImage};
+use crate::io::json::Json;
+use crate::io::transforms_json::read_transforms_json;
+
+/// Training time when neither `--seconds` nor `--steps` is given.
+const DEFAULT_SECONDS: f64 = 60.0;
+/// Images are box-downscaled by an integer factor to at most this side
+/// (fox is 1080x1920; lego-400 stays as it is).
+const DEFAULT_MAX_SIDE_PX: u32 = 800;
+/// Progress goes to stderr every this many steps.
+const PROGRESS_EVERY: usize = 20;
+/// Evaluation background: white, as NeRF-synthetic scores are reported.
+const WHITE: [f32; 3] = [1.0; 3];
+
+pub const USAGE: &str = "nerf SCENE --out OUT_DIR [--seconds S | --steps N] [--max-side PX] [--test-views K] [--eval-at S1,S2,..] [--threads T] [--seed N]";
+
+fn usage(detail: &str) -> Error {
+    Error::InvalidInput { detail: format!("{detail}\nusage: instant3d {USAGE}") }
+}
+
+fn io_error(path: &Path, e: std::io::Error) -> Error {
+    Error::Io { path: path.display().to_string(), detail: e.to_string() }
+}
+
+#[derive(Debug)]
+struct Args {
+    scene: PathBuf,
+    out: PathBuf,
+    seconds: Option<f64>,
+    steps: Option<usize>,
+    max_side: u32,
+    test_views: Option<usize>,
+    eval_at: Vec<f64>,
+    threads: usize,
+    seed: u64,
+}
+
+fn parse(args: &[String]) -> Result<Args> {
+    let mut it = args.iter();
+    let mut scene = None;
+    let mut parsed = Args { scene: PathBuf::new(), out: PathBuf::new(), seconds: None, steps: None, max_side: DEFAULT_MAX_SIDE_PX, test_views: None, eval_at: Vec::new(), threads: 0, seed: 1 };
+    let mut out = None;
+    while let Some(arg) = it.next() {
+        let mut value = |name: &str| it.next().cloned().ok_or_else(|| usage(&format!("{name} needs a value")));
+        let number = |name: &str, v: String| v.parse::<f64>().ok().filter(|x| x.is_finite() && *x >= 0.0).ok_or_else(|| usage(&format!("{name} needs a non-negative number, got {v}")));
+        match arg.as_str() {
+            "--out" => out = Some(PathBuf::from(value("--out")?)),
+            "--seconds" => parsed.seconds = Some(number("--seconds", value("--seconds")?)?),
+            "--steps" => parsed.steps = Some(number("--steps", value("--steps")?)? as usize),
+            "--max-side" => parsed.max_side = (number("--max-side", value("--max-side")?)? as u32).max(8),
+            "--test-views" => parsed.test_views = Some(number("--test-views", value("--test-views")?)? as usize),
+            "--threads" => parsed.threads = number("--threads", value("--threads")?)? as usize,
+            "--seed" => parsed.seed = number("--seed", value("--seed")?)? as u64,
+            "--eval-at" => {
+                let list = value("--eval-at")?;
+                parsed.eval_at = list.split(',').map(|s| number("--eval-at", s.to_string())).collect::<Result<_>>()?;
+            }
+            other if other.starts_with("--") => return Err(usage(&format!("unknown option {other}"))),
+            other if scene.is_none() => scene = Some(PathBuf::from(other)),
+            other => return Err(usage(&format!("unexpected argument {other}"))),
+        }
+    }
+    parsed.scene = scene.ok_or_else(|| usage("SCENE is missing"))?;
+    parsed.out = out.ok_or_else(|| usage("--out OUT_DIR is missing"))?;
+    if parsed.seconds.is_some() && parsed.steps.is_some() {
+        return Err(usage("give --seconds or --steps, not both"));
+    }
+    Ok(parsed)
+}
+
+/// Box-downscales by `factor` (1 = unchanged), averaging colour weighted by alpha.
+fn downscale(image: DecodedImage, factor: u32) -> DecodedImage {
+    if factor <= 1 {
+        return image;
+    }
+    let (w, h) = (image.width / factor, image.height / factor);
+    let mut rgba = Vec::with_capacity((w * h * 4) as usize);
+    for y in 0..h {
+        for x in 0..w {
+            let mut sum = [0u32; 4];
+            for dy in 0..factor {
+                for dx in 0..factor {
+                    let i = (((y * factor + dy) * image.width + x * factor + dx) * 4) as usize;
+                    for k in 0..4 {
+                        sum[k] += image.rgba[i + k] as u32;
+                    }
+                }
+            }
+            let n = factor * factor;
+            rgba.extend(sum.map(|s| ((s + n / 2) / n) as u8));
+        }
+    }
+    DecodedImage { width: w, height: h, rgba }
+}
+
+/// The frames of one transforms file whose images exist, as training views.
+fn load_views(json_path: &Path, max_side: u32, log: &mut Vec<String>) -> Result<(Vec<TrainView>, Vec<String>, String)> {
+    let text = std::fs::read_to_string(json_path).map_err(|e| io_error(json_path, e))?;
+    let file_name = json_path.display().to_string();
+    let base = json_path.parent().unwrap_or(Path::new("."));
+    let root = Json::parse(&text).map_err(|e| Error::CorruptFile { file: file_name.clone(), detail: format!("not valid JSON at {e}") })?;
+    let paths: Vec<String> = root.get("frames").and_then(Json::as_array).unwrap_or(&[]).iter().filter_map(|f| f.get("file_path").and_then(Json::as_str).map(str::to_string)).collect();
+    // NeRF-synthetic paths have no extension; try ".png" when the bare path is not a file.
+    let resolve = |p: &str| -> Option<PathBuf> {
+        let direct = base.join(p);
+        if direct.is_file() {
+            return Some(direct);
+        }
+        let png = base.join(format!("{p}.png"));
+        png.is_file().then_some(png)
+    };
+    let first = paths.iter().find_map(|p| resolve(p)).ok_or_else(|| Error::InvalidInput { detail: format!("{file_name}: none of its {} frames' images exist next to it", paths.len()) })?;
+    let bytes = std::fs::read(&first).map_err(|e| io_error(&first, e))?;
+    let size = decode(&first.display().to_string(), &bytes)?;
+    let dataset = read_transforms_json(&file_name, &text, Some((size.width, size.height)))?;
+    let mut views = Vec::new();
+    let mut names = Vec::new();
+    let mut missing = 0;
+    for frame in &dataset.frames {
+        let Some(path) = resolve(&frame.file_path) else {
+            missing += 1;
+            continue;
+        };
+        let bytes = std::fs::read(&path).map_err(|e| io_error(&path, e))?;
+        let image = decode(&path.display().to_string(), &bytes)?;
+        let mut camera: Camera = frame.intrinsics.to_camera();
+        if (camera.width, camera.height) != (image.width, image.height) {
+            camera = camera.scaled(image.width as f64 / camera.width as f64, image.width, image.height);
+        }
+        let factor = image.width.max(image.height).div_ceil(max_side).max(1);
+        let image = downscale(image, factor);
+        let camera = camera.scaled(1.0 / factor as f64, image.width, image.height);
+        names.push(path.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default());
+        views.push(TrainView { camera, cam_from_world: frame.cam_from_world(), image });
+    }
+    if missing > 0 {
+        log.push(format!("{file_name}: skipped {missing} of {} frames whose image file is missing", dataset.frames.len()));
+    }
+    Ok((views, names, text))
+}
+
+/// Mean PSNR and SSIM over `views`, rendering each at its own size on white;
+/// when `out_dir` is given the renders are written there as PNG.
+fn evaluate(trainer: &Trainer, views: &[TrainView], names: &[String], out_dir: Option<&Path>) -> Result<(f64, f64)> {
+    let (mut total_psnr, mut total_ssim) = (0.0, 0.0);
+    for (view, name) in views.iter().zip(names) {
+        let (w, h) = (view.image.width, view.image.height);
+        let image = render_view(&trainer.field, &trainer.occupancy, &trainer.scene, &view.camera, &view.cam_from_world, w, h, WHITE, &trainer.options.march, trainer.options.threads)?;
+        let truth = RgbImage::from_rgba_over(&view.image, WHITE);
+        total_psnr += psnr(&image, &truth)?;
+        total_ssim += ssim(&image, &truth)?;
+        if let Some(dir) = out_dir {
+            let path = dir.join(format!("{name}.png"));
+            std::fs::write(&path, crate::synthetic::render::encode_png(&image.to_rgba8())?).map_err(|e| io_error(&path, e))?;
+        }
+    }
+    let n = views.len().max(1) as f64;
+    Ok((total_psnr / n, total_ssim / n))
+}
+
+/// Runs the command; returns the summary it also writes to metrics.json.
+pub fn run(args: &[String]) -> Result<String> {
+    let args = parse(args)?;
+    let mut log = Vec::new();
+    let json_path = if args.scene.is_dir() { args.scene.join("transforms.json") } else { args.scene.clone() };
+    let (train_views, _, text) = load_views(&json_path, args.max_side, &mut log)?;
+    // A reconstruct folder's transforms.json has no aabb_scale: bound it by
+    // its SfM points (sparse/0) or cameras; dataset files by instant-ngp's rule.
+    let root = Json::parse(&text).ok();
+    let ngp_style = root.as_ref().is_some_and(|r| r.get("aabb_scale").is_some() || r.get("fl_x").is_none());
+    let scene = if ngp_style {
+        SceneBox::from_transforms_json(&json_path.display().to_string(), &text)?
+    } else {
+        let sparse = json_path.parent().unwrap_or(Path::new(".")).join("sparse/0");
+        let points: Vec<nalgebra::Vector3<f64>> = crate::io::colmap::read_model_dir(&sparse).map(|r| r.points3d.values().map(|p| p.xyz).collect()).unwrap_or_default();
+        let poses: Vec<_> = train_views.iter().map(|v| v.cam_from_world).collect();
+        SceneBox::from_cameras_and_points(&poses, &points)?
+    };
+    let test_path = json_path.with_file_name("transforms_test.json");
+    let (mut test_views, mut test_names) = if test_path.is_file() && test_path != json_path {
+        let (v, n, _) = load_views(&test_path, args.max_side, &mut log)?;
+        (v, n)
+    } else {
+        (Vec::new(), Vec::new())
+    };
+    if let Some(k) = args.test_views {
+        test_views.truncate(k);
+        test_names.truncate(k);
+    }
+    for line in &log {
+        eprintln!("{line}");
+    }
+    let options = TrainOptions { threads: args.threads, seed: args.seed, ..Default::default() };
+    let mut trainer = Trainer::new(&options, scene, train_views)?;
+    eprintln!("training on {} views, {} test views, scene cube side {:.3} at {:?}", trainer.views().len(), test_views.len(), scene.side, scene.centre.as_slice());
+    let seconds_limit = args.seconds.unwrap_or(if args.steps.is_some() { f64::INFINITY } else { DEFAULT_SECONDS });
+    let steps_limit = args.steps.unwrap_or(usize::MAX);
+    let mut trained_seconds = 0.0;
+    let mut samples = 0usize;
+    let mut checkpoints = args.eval_at.clone();
+    checkpoints.sort_by(f64::total_cmp);
+    let mut checkpoint_lines = Vec::new();
+    let mut window = (Instant::now(), 0usize);
+    while trainer.steps_done() < steps_limit && trained_seconds < seconds_limit {
+        let start = Instant::now();
+        let report = trainer.step();
+        trained_seconds += start.elapsed().as_secs_f64();
+        samples += report.samples;
+        window.1 += report.samples;
+        if report.step % PROGRESS_EVERY == 0 {
+            let rate = window.1 as f64 / window.0.elapsed().as_secs_f64().max(1e-9);
+            eprintln!("step {:5}  loss {:.5}  {:8.0} samples/s  lr {:.2e}  occupied {:.3}  {:.0} s", report.step, report.loss, rate, report.learning_rate, trainer.occupancy.occupied_fraction(), trained_seconds);
+            window = (Instant::now(), 0);
+        }
+        while checkpoints.first().is_some_and(|t| trained_seconds >= *t) {
+            let at = checkpoints.remove(0);
+            let (p, s) = evaluate(&trainer, &test_views, &test_names, None)?;
+            let line = format!("after {at:.0} s ({} steps): test PSNR {p:.2} dB, SSIM {s:.3}", trainer.steps_done());
+            eprintln!("{line}");
+            checkpoint_lines.push(line);
+            window = (Instant::now(), 0);
+        }
+    }
+    let test_dir = args.out.join("test");
+    std::fs::create_dir_all(&test_dir).map_err(|e| io_error(&test_dir, e))?;
+    let (p, s) = if test_views.is_empty() {
+        // No test views: render the first training view so there is something to look at.
+        let first = [trainer.views()[0].clone()];
+        evaluate(&trainer, &first, &["train_0".to_string()], Some(&test_dir))?;
+        (f64::NAN, f64::NAN)
+    } else {
+        evaluate(&trainer, &test_views, &test_names, Some(&test_dir))?
+    };
+    let samples_per_second = samples as f64 / trained_seconds.max(1e-9);
+    let metric = |v: f64| if v.is_finite() { Json::from(v) } else { Json::Null };
+    let metrics = Json::object([
+        ("psnr", metric(p)),
+        ("ssim", metric(s)),
+        ("steps", Json::from(trainer.steps_done() as f64)),
+        ("seconds", Json::from(trained_seconds)),
+        ("samples_per_second", Json::from(samples_per_second)),
+    ]);
+    let metrics_path = args.out.join("metrics.json");
+    std::fs::write(&metrics_path, metrics.to_pretty_string()).map_err(|e| io_error(&metrics_path, e))?;
+    let mut summary = checkpoint_lines.join("\n");
+    if !summary.is_empty() {
+        summary.push('\n');
+    }
+    summary.push_str(&format!(
+        "{} steps in {trained_seconds:.1} s, {samples_per_second:.0} samples/s; test PSNR {p:.2} dB, SSIM {s:.3} over {} views; renders in {}",
+        trainer.steps_done(),
+        test_views.len(),
+        test_dir.display()
+    ));
+    Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn strings(args: &[&str]) -> Vec<String> {
+        args.iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn arguments_parse_and_mistakes_say_what_is_wrong() {
+        let args = parse(&strings(&["scene.json", "--out", "o", "--steps", "10"])).unwrap();
+        assert_eq!((args.steps, args.seconds, args.out.as_path()), (Some(10), None, Path::new("o")));
+        let err = parse(&strings(&["scene.json", "--steps", "10"])).unwrap_err();
+        assert!(err.to_string().contains("--out"), "{err}");
+        let err = parse(&strings(&["s", "--out", "o", "--steps", "1", "--seconds", "2"])).unwrap_err();
+        assert!(err.to_string().contains("not both"), "{err}");
+        assert!(parse(&strings(&["s", "--out", "o", "--seconds", "abc"])).is_err());
+        assert!(run(&strings(&["/nonexistent/transforms.json", "--out", "/tmp/x"])).is_err());
+    }
+
+    #[test]
+    fn box_downscale_averages_blocks() {
+        let image = DecodedImage { width: 2, height: 2, rgba: vec![0, 0, 0, 255, 255, 255, 255, 255, 0, 0, 0, 255, 255, 255, 255, 255] };
+        let small = downscale(image, 2);
+        assert_eq!((small.width, small.height), (1, 1));
+        assert_eq!(small.rgba, vec![128, 128, 128, 255]);
+    }
+}
