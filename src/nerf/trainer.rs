@@ -230,12 +230,15 @@ impl Trainer {
                 backward_ray(field, &out, diff.map(|d| d * scale), &mut worker.scratch, &mut worker.grads);
             }
         });
-        let (first, rest) = self.workers.split_at_mut(1);
+        // Small batches may fill fewer chunks than there are workers; the
+        // others did not run this step and hold stale sums.
+        let used = n.div_ceil(n.div_ceil(self.workers.len()));
+        let (first, rest) = self.workers[..used].split_at_mut(1);
         for worker in rest.iter() {
             first[0].grads.add(&worker.grads);
         }
-        let squared_error: f64 = self.workers.iter().map(|w| w.squared_error).sum();
-        let samples: usize = self.workers.iter().map(|w| w.samples).sum();
+        let squared_error: f64 = self.workers[..used].iter().map(|w| w.squared_error).sum();
+        let samples: usize = self.workers[..used].iter().map(|w| w.samples).sum();
         let lr = self.options.learning_rate_at(self.step);
         let t = (self.step + 1).min(i32::MAX as usize) as i32;
         let grads = &self.workers[0].grads;
@@ -264,6 +267,36 @@ mod tests {
         assert!((options.learning_rate_at(3000) - 0.33e-2).abs() < 1e-7);
         assert!(TrainOptions { adam_beta2: 1.0, ..Default::default() }.check().is_err());
         assert!(Trainer::new(&options, SceneBox::new(nalgebra::Vector3::zeros(), 1.0).unwrap(), vec![]).is_err());
+    }
+
+    /// Five rays over four workers fill three chunks (2, 2, 1): the fourth
+    /// worker must not add what it held from an earlier, larger step.
+    #[test]
+    fn a_batch_smaller_than_the_workers_uses_only_the_workers_that_ran() {
+        let camera = Camera::simple_pinhole(20.0, 16, 16);
+        let image = DecodedImage { width: 16, height: 16, rgba: vec![200; 16 * 16 * 4] };
+        let poses = crate::synthetic::scene::camera_ring(4, 3.0, 1.0, &nalgebra::Vector3::zeros());
+        let views: Vec<TrainView> = poses.iter().map(|p| TrainView { camera: camera.clone(), cam_from_world: *p, image: image.clone() }).collect();
+        let small = |rays, threads| TrainOptions {
+            field: FieldOptions { grid: crate::nerf::hash_grid::HashGridOptions { levels: 2, log2_table_size: 8, base_resolution: 4, finest_resolution: 8 }, seed: 1 },
+            occupancy: OccupancyOptions { resolution: 4, ..Default::default() },
+            march: MarchOptions { step: 0.1, ..Default::default() },
+            rays_per_batch: rays,
+            threads,
+            ..Default::default()
+        };
+        let scene = SceneBox::new(nalgebra::Vector3::zeros(), 2.0).unwrap();
+        let mut four = Trainer::new(&small(5, 4), scene, views.clone()).unwrap();
+        for worker in &mut four.workers {
+            worker.grads.grid.fill(1e3);
+            worker.squared_error = 1e9;
+        }
+        let report = four.step();
+        assert!(report.loss < 1.0, "stale worker tallies leaked into the loss: {}", report.loss);
+        // Three workers cut the batch the same way (chunks of 2, 2, 1) and start clean.
+        let mut three = Trainer::new(&small(5, 3), scene, views).unwrap();
+        assert_eq!(three.step().loss, report.loss);
+        assert_eq!(three.field.grid.table, four.field.grid.table);
     }
 
     #[test]
