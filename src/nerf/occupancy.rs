@@ -25,6 +25,9 @@ pub struct OccupancyOptions {
     /// Training steps between updates (instant-ngp: 16).
     pub update_interval: usize,
     /// Steps before the first full evaluation; until then nothing is skipped.
+    /// instant-ngp evaluates every cell every 16 steps for its first 256; a
+    /// full pass over 2M cells costs the CPU seconds, so there is one, at
+    /// step 16 (before it a CPU step marches every ray through the whole cube).
     pub warmup_steps: usize,
     /// Cells re-evaluated per update, uniform ones and as many occupied ones.
     pub cells_per_update: usize,
@@ -32,7 +35,7 @@ pub struct OccupancyOptions {
 
 impl Default for OccupancyOptions {
     fn default() -> Self {
-        Self { resolution: 128, decay: 0.95, threshold: 0.01, update_interval: 16, warmup_steps: 64, cells_per_update: 1 << 16 }
+        Self { resolution: 128, decay: 0.95, threshold: 0.01, update_interval: 16, warmup_steps: 16, cells_per_update: 1 << 16 }
     }
 }
 
