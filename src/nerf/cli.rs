@@ -166,8 +166,10 @@ fn evaluate(trainer: &Trainer, views: &[TrainView], names: &[String], out_dir: O
         let (w, h) = (view.image.width, view.image.height);
         let image = render_view(&trainer.field, &trainer.occupancy, &trainer.scene, &view.camera, &view.cam_from_world, w, h, WHITE, &trainer.options.march, trainer.options.threads)?;
         let truth = RgbImage::from_rgba_over(&view.image, WHITE);
-        total_psnr += psnr(&image, &truth)?;
-        total_ssim += ssim(&image, &truth)?;
+        let (view_psnr, view_ssim) = (psnr(&image, &truth)?, ssim(&image, &truth)?);
+        eprintln!("  {name}: PSNR {view_psnr:.2} dB, SSIM {view_ssim:.3}");
+        total_psnr += view_psnr;
+        total_ssim += view_ssim;
         if let Some(dir) = out_dir {
             let path = dir.join(format!("{name}.png"));
             std::fs::write(&path, crate::synthetic::render::encode_png(&image.to_rgba8())?).map_err(|e| io_error(&path, e))?;

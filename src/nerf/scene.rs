@@ -66,6 +66,9 @@ impl SceneBox {
             let mut hi = Vector3::zeros();
             for axis in 0..3 {
                 let mut values: Vec<f64> = points.iter().map(|p| p[axis]).filter(|v| v.is_finite()).collect();
+                if values.len() < MIN_POINTS {
+                    return Err(Error::InvalidInput { detail: format!("only {} SfM points have a finite coordinate on axis {axis}; the scene cannot be bounded", values.len()) });
+                }
                 values.sort_by(f64::total_cmp);
                 let at = |q: f64| values[((values.len() - 1) as f64 * q).round() as usize];
                 lo[axis] = at(POINT_QUANTILES.0);
