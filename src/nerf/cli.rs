@@ -100,8 +100,8 @@ fn downscale(image: DecodedImage, factor: u32) -> DecodedImage {
             for dy in 0..factor {
                 for dx in 0..factor {
                     let i = (((y * factor + dy) * image.width + x * factor + dx) * 4) as usize;
-                    for k in 0..4 {
-                        sum[k] += image.rgba[i + k] as u32;
+                    for (s, v) in sum.iter_mut().zip(&image.rgba[i..i + 4]) {
+                        *s += *v as u32;
                     }
                 }
             }

@@ -173,8 +173,8 @@ impl HashGrid {
             let mut feature = [0f32; FEATURES_PER_LEVEL];
             for k in 0..8 {
                 let entry = corners.index[k] * FEATURES_PER_LEVEL;
-                for f in 0..FEATURES_PER_LEVEL {
-                    feature[f] += corners.weight[k] * self.table[entry + f];
+                for (f, value) in feature.iter_mut().zip(&self.table[entry..entry + FEATURES_PER_LEVEL]) {
+                    *f += corners.weight[k] * value;
                 }
             }
             out[l * FEATURES_PER_LEVEL..(l + 1) * FEATURES_PER_LEVEL].copy_from_slice(&feature);

@@ -116,7 +116,7 @@ impl OccupancyGrid {
     /// `density` is the field's density at a unit-cube point; `step_size`
     /// the march step in unit-cube units.
     pub fn maybe_update(&mut self, step: usize, density: &(dyn Fn([f32; 3]) -> f32 + Sync), step_size: f32, rng: &mut Rng, threads: usize) -> bool {
-        if step + 1 < self.options.warmup_steps || (self.initialised && (step + 1 - self.options.warmup_steps) % self.options.update_interval != 0) {
+        if step + 1 < self.options.warmup_steps || (self.initialised && !(step + 1 - self.options.warmup_steps).is_multiple_of(self.options.update_interval)) {
             return false;
         }
         let cells: Vec<usize> = if !self.initialised {
