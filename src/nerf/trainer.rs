@@ -28,7 +28,9 @@ pub struct TrainOptions {
     pub march: MarchOptions,
     pub occupancy: OccupancyOptions,
     /// Rays per step. instant-ngp aims at 2^18 samples a step on a GPU; on
-    /// two CPU cores 2048 rays (~30-60k samples) keep a step near a second.
+    /// two CPU cores 2048 rays make a step of ~0.1 s on lego-400 once the
+    /// occupancy grid skips empty space (~5 samples a ray on average,
+    /// measured), ~1.2 s before it does.
     pub rays_per_batch: usize,
     /// Adam's step size before decay (instant-ngp: 1e-2).
     pub learning_rate: f32,
