@@ -24,6 +24,9 @@ usage: instant3d <command> [arguments]
   inspect PATH...   decode photos (files or folders) and report each one's size,
                     or why it cannot be used
   gpu               report the GPU adapter (or that the CPU fallback will be used)
+  nerf SCENE --out OUT_DIR [--seconds S | --steps N]
+                    train the hash-grid NeRF on a transforms.json scene, render its test
+                    views to OUT_DIR/test and write OUT_DIR/metrics.json (PSNR, SSIM)
   sample OUT_DIR    write the built-in demo sample: rendered photos of a textured
                     scene (OUT_DIR/images) with their true cameras (OUT_DIR/sparse/0,
                     OUT_DIR/transforms.json)
@@ -40,6 +43,16 @@ usage: instant3d <command> [arguments]
             Some("inspect") if args.len() > 1 => inspect(&args[1..]),
             Some("gpu") => gpu(),
             Some("sample") if args.len() == 2 => sample(Path::new(&args[1])),
+            Some("nerf") if args.len() > 1 => match instant3d::nerf::cli::run(&args[1..]) {
+                Ok(summary) => {
+                    println!("{summary}");
+                    ExitCode::SUCCESS
+                }
+                Err(err) => {
+                    eprintln!("{err}");
+                    ExitCode::FAILURE
+                }
+            },
             Some("eval-features") if args.len() > 1 => eval_features(&args[1..]),
             Some("--help") | Some("-h") | Some("help") => {
                 print!("{USAGE}");

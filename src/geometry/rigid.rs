@@ -52,8 +52,22 @@ impl Rigid3 {
 
     /// From a rotation matrix that may be slightly off orthonormal (as
     /// measured or printed calibrations are): projected onto the nearest rotation.
+    ///
+    /// The projection is the polar factor `U V^T` of the SVD. (An iteration
+    /// started from the identity, as `Rotation3::from_matrix_eps` does, has
+    /// an exact 180-degree turn as a fixed point and returned the identity
+    /// for it: NeRF-synthetic's lego test view r_0 looked the wrong way.)
     pub fn from_matrix_translation(rotation: &Matrix3<f64>, translation: Vector3<f64>) -> Self {
-        let nearest = Rotation3::from_matrix_eps(rotation, 1e-15, 100, Rotation3::identity());
+        let svd = rotation.svd(true, true);
+        let nearest = match (svd.u, svd.v_t) {
+            (Some(mut u), Some(v_t)) => {
+                if (u * v_t).determinant() < 0.0 {
+                    u.column_mut(2).neg_mut();
+                }
+                Rotation3::from_matrix_unchecked(u * v_t)
+            }
+            _ => Rotation3::from_matrix_eps(rotation, 1e-15, 100, Rotation3::identity()),
+        };
         Self { rotation: UnitQuaternion::from_rotation_matrix(&nearest), translation }
     }
 
@@ -137,6 +151,26 @@ pub fn look_at(eye: &Vector3<f64>, target: &Vector3<f64>, up: &Vector3<f64>) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn half_turns_and_noisy_matrices_come_back_as_the_nearest_rotation() {
+        let half_turns = [
+            Vector3::x_axis(),
+            Vector3::y_axis(),
+            Vector3::z_axis(),
+            nalgebra::Unit::new_normalize(Vector3::new(1.0, -2.0, 0.5)),
+        ];
+        for axis in half_turns {
+            let truth = Rotation3::from_axis_angle(&axis, std::f64::consts::PI);
+            let back = Rigid3::from_matrix_translation(truth.matrix(), Vector3::zeros());
+            assert!((back.rotation_matrix() - truth.matrix()).norm() < 1e-12, "half turn about {axis:?}");
+        }
+        let truth = Rotation3::from_euler_angles(0.3, -1.1, 2.0);
+        let noisy = truth.matrix() + Matrix3::new(1e-4, -2e-4, 0.0, 3e-4, 0.0, 1e-4, 0.0, -1e-4, 2e-4);
+        let back = Rigid3::from_matrix_translation(&noisy, Vector3::zeros());
+        assert!((back.rotation_matrix() - truth.matrix()).norm() < 1e-3);
+        assert!((back.rotation_matrix().determinant() - 1.0).abs() < 1e-12);
+    }
 
     /// Products of a few rotations stay within a few ulps of exact.
     const EXACT_TOL: f64 = 1e-12;
