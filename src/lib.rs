@@ -21,6 +21,7 @@ pub mod geometry;
 pub mod gpu;
 pub mod io;
 pub mod session;
+pub mod sfm;
 pub mod synthetic;
 pub mod view;
 

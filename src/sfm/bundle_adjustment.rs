@@ -1,0 +1,686 @@
+//! Bundle adjustment: Levenberg-Marquardt over camera poses, 3D points and
+//! (optionally) shared intrinsics, written for this crate so it runs in the
+//! browser with no solver dependency. Jacobians are analytic: the camera
+//! model gives d pixel / d point_cam and d pixel / d params, a pose moves by
+//! a small so(3) increment on the left (`R <- exp(dw) R`, `t <- t + dt`).
+//! Each step eliminates the points with the Schur complement and solves the
+//! reduced camera system by a *dense* Cholesky factorisation, which is right
+//! for up to a few hundred images; large problems want a sparse factorisation
+//! or preconditioned CG on the same reduced system. A robust loss (Cauchy or
+//! soft-L1, by iteratively reweighted residuals) keeps wrong matches from
+//! dragging the solution. The gauge is fixed by the caller's config: some
+//! poses held constant and one translation coordinate of another.
+
+use std::collections::{BTreeMap, BTreeSet};
+
+use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, UnitQuaternion, Vector2, Vector3};
+
+use crate::error::{Error, Result};
+use crate::estimators::skew;
+use crate::geometry::reconstruction::{CameraId, ImageId, Point3DId};
+use crate::geometry::{Camera, Reconstruction, Rigid3};
+
+/// An observation behind its camera costs as much as one this far off, in
+/// pixels, so a step that pushes points behind cameras is never "cheaper".
+const BEHIND_CAMERA_RESIDUAL_PX: f64 = 1.0e3;
+/// Diagonal entries of the damped system never fall below this (a parameter
+/// no residual touches would otherwise make the system singular).
+const MIN_DIAGONAL: f64 = 1e-9;
+/// Levenberg-Marquardt damping bounds.
+const MAX_LAMBDA: f64 = 1e16;
+const MIN_LAMBDA: f64 = 1e-12;
+
+/// Robust loss on the squared residual norm `s` (pixels^2).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LossFunction {
+    Trivial,
+    /// `c^2 log(1 + s / c^2)`, `scale` = c in pixels.
+    Cauchy { scale: f64 },
+    /// `2 c^2 (sqrt(1 + s / c^2) - 1)`, `scale` = c in pixels.
+    SoftL1 { scale: f64 },
+}
+
+impl LossFunction {
+    /// rho(s) and rho'(s).
+    pub fn evaluate(&self, s: f64) -> (f64, f64) {
+        match *self {
+            LossFunction::Trivial => (s, 1.0),
+            LossFunction::Cauchy { scale } => {
+                let c2 = scale * scale;
+                let q = 1.0 + s / c2;
+                (c2 * q.ln(), 1.0 / q)
+            }
+            LossFunction::SoftL1 { scale } => {
+                let c2 = scale * scale;
+                let q = (1.0 + s / c2).sqrt();
+                (2.0 * c2 * (q - 1.0), 1.0 / q)
+            }
+        }
+    }
+}
+
+/// Solver options; defaults follow COLMAP's BundleAdjustmentOptions where they exist.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BundleAdjustmentOptions {
+    pub loss: LossFunction,
+    pub max_iterations: usize,
+    /// Stop when the cost falls by less than this fraction in a step.
+    pub function_tolerance: f64,
+    /// Stop when the step is this small relative to the parameters.
+    pub parameter_tolerance: f64,
+    pub initial_lambda: f64,
+    /// Refine the focal length(s) of every camera used.
+    pub refine_focal_length: bool,
+    /// Refine the first distortion parameter (k1) of cameras that have one.
+    pub refine_extra_params: bool,
+}
+
+impl Default for BundleAdjustmentOptions {
+    fn default() -> Self {
+        Self {
+            loss: LossFunction::Cauchy { scale: 1.0 },
+            max_iterations: 100,
+            function_tolerance: 1e-7,
+            parameter_tolerance: 1e-10,
+            initial_lambda: 1e-4,
+            refine_focal_length: false,
+            refine_extra_params: false,
+        }
+    }
+}
+
+impl BundleAdjustmentOptions {
+    pub fn check(&self) -> Result<()> {
+        let scale_ok = match self.loss {
+            LossFunction::Trivial => true,
+            LossFunction::Cauchy { scale } | LossFunction::SoftL1 { scale } => scale > 0.0,
+        };
+        if !scale_ok || self.max_iterations == 0 || !(self.function_tolerance >= 0.0) || !(self.parameter_tolerance >= 0.0) || !(self.initial_lambda > 0.0) {
+            return Err(Error::InvalidInput {
+                detail: "bundle adjustment options: need a positive loss scale, at least one iteration, tolerances >= 0 and initial_lambda > 0".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// What to adjust. Images in `variable_images` get a free pose (unless
+/// listed in `constant_poses`); every other image that observes one of
+/// their points contributes its residuals with its pose held constant.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct BundleAdjustmentConfig {
+    pub variable_images: BTreeSet<ImageId>,
+    pub constant_poses: BTreeSet<ImageId>,
+    /// `(image, axis)`: that translation coordinate is held constant (fixes the scale).
+    pub constant_translation_coordinate: Option<(ImageId, usize)>,
+    pub constant_points: BTreeSet<Point3DId>,
+}
+
+impl BundleAdjustmentConfig {
+    /// Every image variable; the first pose fixed and the x (or the largest)
+    /// translation coordinate of the second: the usual global gauge.
+    pub fn global(recon: &Reconstruction, first: ImageId, second: ImageId) -> Self {
+        let mut config = Self { variable_images: recon.images.keys().copied().collect(), ..Default::default() };
+        config.constant_poses.insert(first);
+        if let (Some(a), Some(b)) = (recon.images.get(&first), recon.images.get(&second)) {
+            let baseline = b.cam_from_world.translation - b.cam_from_world.rotation * a.cam_from_world.rotation.inverse() * a.cam_from_world.translation;
+            config.constant_translation_coordinate = Some((second, baseline.iamax()));
+        }
+        config
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct BundleAdjustmentReport {
+    pub initial_cost: f64,
+    pub final_cost: f64,
+    pub iterations: usize,
+    pub num_residuals: usize,
+    pub num_variable_poses: usize,
+    pub num_points: usize,
+    /// Mean reprojection error over all observations in the problem, pixels (outliers included).
+    pub initial_mean_reprojection_error: f64,
+    pub final_mean_reprojection_error: f64,
+    pub converged: bool,
+}
+
+/// Residual (projected minus observed, pixels) of one observation and its
+/// Jacobians w.r.t. the pose increment `[dw, dt]` (2x6), the world point
+/// (2x3) and the camera parameters (2 x num_params). `None` behind the camera.
+pub fn residual_with_jacobians(
+    camera: &Camera,
+    cam_from_world: &Rigid3,
+    point_world: &Vector3<f64>,
+    observed: &Vector2<f64>,
+) -> Option<(Vector2<f64>, nalgebra::Matrix2x6<f64>, Matrix2x3<f64>, nalgebra::Matrix2xX<f64>)> {
+    let rotated = cam_from_world.rotation * point_world;
+    let point_cam = rotated + cam_from_world.translation;
+    let (pixel, d_pixel_d_cam, d_pixel_d_params) = camera.img_from_cam_with_jacobians(&point_cam)?;
+    // d point_cam / d dw = -[R X]x, d point_cam / d dt = I, d point_cam / d X = R.
+    let d_cam_d_rotation = -skew(&rotated);
+    let mut d_pose = nalgebra::Matrix2x6::zeros();
+    d_pose.fixed_view_mut::<2, 3>(0, 0).copy_from(&(d_pixel_d_cam * d_cam_d_rotation));
+    d_pose.fixed_view_mut::<2, 3>(0, 3).copy_from(&d_pixel_d_cam);
+    let rotation: Matrix3<f64> = cam_from_world.rotation.to_rotation_matrix().into_inner();
+    Some((pixel - observed, d_pose, d_pixel_d_cam * rotation, d_pixel_d_params))
+}
+
+/// Applies a pose increment `[dw, dt]` the way the Jacobians assume.
+pub fn apply_pose_increment(cam_from_world: &Rigid3, delta: &[f64; 6]) -> Rigid3 {
+    let dw = Vector3::new(delta[0], delta[1], delta[2]);
+    Rigid3::new(UnitQuaternion::from_scaled_axis(dw) * cam_from_world.rotation, cam_from_world.translation + Vector3::new(delta[3], delta[4], delta[5]))
+}
+
+/// COLMAP's parameter order: focal length(s), principal point, distortion.
+fn num_focal_params(camera: &Camera) -> usize {
+    if camera.model.param_names().first() == Some(&"f") {
+        1
+    } else {
+        2
+    }
+}
+
+struct Observation {
+    pose_slot: usize,
+    point_slot: usize,
+    camera_slot: usize,
+    xy: Vector2<f64>,
+}
+
+/// The problem in flat arrays; `State` holds the values that change.
+struct Problem {
+    image_ids: Vec<ImageId>,
+    point_ids: Vec<Point3DId>,
+    camera_ids: Vec<CameraId>,
+    /// Per pose slot, per increment component: its index in the reduced system.
+    pose_columns: Vec<[Option<usize>; 6]>,
+    /// Per camera slot: (parameter index, reduced-system index).
+    camera_columns: Vec<Vec<(usize, usize)>>,
+    point_variable: Vec<bool>,
+    observations: Vec<Observation>,
+    point_observations: Vec<Vec<usize>>,
+    num_columns: usize,
+}
+
+#[derive(Clone)]
+struct State {
+    poses: Vec<Rigid3>,
+    points: Vec<Vector3<f64>>,
+    cameras: Vec<Camera>,
+}
+
+fn build_problem(recon: &Reconstruction, config: &BundleAdjustmentConfig, options: &BundleAdjustmentOptions) -> Result<(Problem, State)> {
+    let mut point_set: BTreeSet<Point3DId> = BTreeSet::new();
+    for image_id in &config.variable_images {
+        let image = recon.images.get(image_id).ok_or_else(|| Error::InvalidInput { detail: format!("bundle adjustment: image {image_id} is not in the reconstruction") })?;
+        point_set.extend(image.keypoints.iter().filter_map(|k| k.point3d_id));
+    }
+    let point_ids: Vec<Point3DId> = point_set.into_iter().filter(|id| recon.points3d.contains_key(id)).collect();
+    let point_slot: BTreeMap<Point3DId, usize> = point_ids.iter().enumerate().map(|(i, id)| (*id, i)).collect();
+    let mut image_slot: BTreeMap<ImageId, usize> = BTreeMap::new();
+    let mut camera_slot: BTreeMap<CameraId, usize> = BTreeMap::new();
+    let mut state = State { poses: Vec::new(), points: Vec::new(), cameras: Vec::new() };
+    let mut image_ids = Vec::new();
+    let mut camera_ids = Vec::new();
+    let mut observations = Vec::new();
+    let mut point_observations = vec![Vec::new(); point_ids.len()];
+    for (p_slot, point_id) in point_ids.iter().enumerate() {
+        let point = &recon.points3d[point_id];
+        state.points.push(point.xyz);
+        for el in &point.track {
+            let Some(image) = recon.images.get(&el.image_id) else { continue };
+            let Some(keypoint) = image.keypoints.get(el.point2d_idx as usize) else { continue };
+            let Some(camera) = recon.cameras.get(&image.camera_id) else {
+                return Err(Error::InvalidInput { detail: format!("bundle adjustment: image {} names missing camera {}", el.image_id, image.camera_id) });
+            };
+            let next_pose = image_slot.len();
+            let pose_slot = *image_slot.entry(el.image_id).or_insert_with(|| {
+                image_ids.push(el.image_id);
+                state.poses.push(image.cam_from_world);
+                next_pose
+            });
+            let next_camera = camera_slot.len();
+            let cam_slot = *camera_slot.entry(image.camera_id).or_insert_with(|| {
+                camera_ids.push(image.camera_id);
+                state.cameras.push(camera.clone());
+                next_camera
+            });
+            point_observations[p_slot].push(observations.len());
+            observations.push(Observation { pose_slot, point_slot: p_slot, camera_slot: cam_slot, xy: keypoint.xy });
+        }
+    }
+    let mut num_columns = 0;
+    let mut pose_columns = Vec::with_capacity(image_ids.len());
+    for image_id in &image_ids {
+        let mut cols = [None; 6];
+        if config.variable_images.contains(image_id) && !config.constant_poses.contains(image_id) {
+            for (k, col) in cols.iter_mut().enumerate() {
+                let fixed = config.constant_translation_coordinate == Some((*image_id, k.wrapping_sub(3))) && k >= 3;
+                if !fixed {
+                    *col = Some(num_columns);
+                    num_columns += 1;
+                }
+            }
+        }
+        pose_columns.push(cols);
+    }
+    let mut camera_columns = Vec::with_capacity(camera_ids.len());
+    for camera in &state.cameras {
+        let mut cols = Vec::new();
+        if options.refine_focal_length {
+            for param in 0..num_focal_params(camera) {
+                cols.push((param, num_columns));
+                num_columns += 1;
+            }
+        }
+        let first_k = num_focal_params(camera) + 2;
+        if options.refine_extra_params && first_k < camera.model.num_params() {
+            cols.push((first_k, num_columns));
+            num_columns += 1;
+        }
+        camera_columns.push(cols);
+    }
+    let point_variable = point_ids.iter().map(|id| !config.constant_points.contains(id)).collect();
+    let _ = point_slot;
+    Ok((Problem { image_ids, point_ids, camera_ids, pose_columns, camera_columns, point_variable, observations, point_observations, num_columns }, state))
+}
+
+/// Total robust cost and the sum of reprojection errors (pixels).
+fn evaluate_cost(problem: &Problem, state: &State, loss: &LossFunction) -> (f64, f64) {
+    let mut cost = 0.0;
+    let mut error_sum = 0.0;
+    for obs in &problem.observations {
+        let camera = &state.cameras[obs.camera_slot];
+        let point_cam = state.poses[obs.pose_slot].transform_point(&state.points[obs.point_slot]);
+        let s = match camera.img_from_cam(&point_cam) {
+            Some(pixel) => (pixel - obs.xy).norm_squared(),
+            None => BEHIND_CAMERA_RESIDUAL_PX * BEHIND_CAMERA_RESIDUAL_PX,
+        };
+        cost += 0.5 * loss.evaluate(s).0;
+        error_sum += s.sqrt();
+    }
+    (cost, error_sum)
+}
+
+/// Adjusts `recon` in place. Observations whose keypoints or cameras are
+/// missing are skipped; an image named in the config but absent is an error.
+pub fn bundle_adjust(recon: &mut Reconstruction, config: &BundleAdjustmentConfig, options: &BundleAdjustmentOptions) -> Result<BundleAdjustmentReport> {
+    options.check()?;
+    let (problem, mut state) = build_problem(recon, config, options)?;
+    let num_obs = problem.observations.len().max(1) as f64;
+    let (initial_cost, initial_error_sum) = evaluate_cost(&problem, &state, &options.loss);
+    let mut cost = initial_cost;
+    let mut lambda = options.initial_lambda;
+    let mut iterations = 0;
+    let mut converged = false;
+    let nc = problem.num_columns;
+    while iterations < options.max_iterations {
+        iterations += 1;
+        // Linearise: reduced-camera blocks, point blocks and the couplings.
+        let mut h_cc = DMatrix::<f64>::zeros(nc, nc);
+        let mut g_c = DVector::<f64>::zeros(nc);
+        let mut v_pp = vec![Matrix3::<f64>::zeros(); problem.point_ids.len()];
+        let mut g_p = vec![Vector3::<f64>::zeros(); problem.point_ids.len()];
+        // Per observation: its reduced columns and W = J_c^T J_p rows.
+        let mut obs_cols: Vec<Vec<(usize, nalgebra::RowVector3<f64>)>> = Vec::with_capacity(problem.observations.len());
+        for obs in &problem.observations {
+            let camera = &state.cameras[obs.camera_slot];
+            let pose = &state.poses[obs.pose_slot];
+            let Some((residual, d_pose, d_point, d_params)) = residual_with_jacobians(camera, pose, &state.points[obs.point_slot], &obs.xy) else {
+                obs_cols.push(Vec::new());
+                continue;
+            };
+            let (_, weight) = options.loss.evaluate(residual.norm_squared());
+            let sqrt_w = weight.sqrt();
+            let r = residual * sqrt_w;
+            let jp = d_point * sqrt_w;
+            let mut columns: Vec<(usize, Vector2<f64>)> = Vec::with_capacity(10);
+            for (k, col) in problem.pose_columns[obs.pose_slot].iter().enumerate() {
+                if let Some(col) = col {
+                    columns.push((*col, d_pose.column(k) * sqrt_w));
+                }
+            }
+            for (param, col) in &problem.camera_columns[obs.camera_slot] {
+                columns.push((*col, d_params.column(*param) * sqrt_w));
+            }
+            for (i, (ci, ji)) in columns.iter().enumerate() {
+                g_c[*ci] += ji.dot(&r);
+                for (cj, jj) in &columns[i..] {
+                    let v = ji.dot(jj);
+                    h_cc[(*ci, *cj)] += v;
+                    if ci != cj {
+                        h_cc[(*cj, *ci)] += v;
+                    }
+                }
+            }
+            if problem.point_variable[obs.point_slot] {
+                v_pp[obs.point_slot] += jp.transpose() * jp;
+                g_p[obs.point_slot] += jp.transpose() * r;
+                obs_cols.push(columns.iter().map(|(c, j)| (*c, j.transpose() * jp)).collect());
+            } else {
+                obs_cols.push(Vec::new());
+            }
+        }
+        let gradient_norm = g_c.amax().max(g_p.iter().map(|g| g.amax()).fold(0.0, f64::max));
+        if gradient_norm < 1e-12 {
+            converged = true;
+            break;
+        }
+        // Try steps with growing damping until the cost falls.
+        let mut accepted = false;
+        while lambda < MAX_LAMBDA {
+            let mut schur = h_cc.clone();
+            for i in 0..nc {
+                schur[(i, i)] += lambda * h_cc[(i, i)].max(MIN_DIAGONAL);
+            }
+            let mut rhs = -g_c.clone();
+            let mut v_inv = vec![Matrix3::<f64>::zeros(); problem.point_ids.len()];
+            for (p, obs_list) in problem.point_observations.iter().enumerate() {
+                if !problem.point_variable[p] {
+                    continue;
+                }
+                let mut v = v_pp[p];
+                for k in 0..3 {
+                    v[(k, k)] += lambda * v[(k, k)].max(MIN_DIAGONAL) + MIN_DIAGONAL;
+                }
+                let Some(inv) = v.try_inverse() else { continue };
+                v_inv[p] = inv;
+                let vg = inv * g_p[p];
+                for &a in obs_list {
+                    for (ca, wa) in &obs_cols[a] {
+                        rhs[*ca] += (wa * vg)[0];
+                        let wa_vinv = wa * inv;
+                        for &b in obs_list {
+                            for (cb, wb) in &obs_cols[b] {
+                                schur[(*ca, *cb)] -= (wa_vinv * wb.transpose())[0];
+                            }
+                        }
+                    }
+                }
+            }
+            let delta_c = if nc == 0 {
+                DVector::zeros(0)
+            } else {
+                match schur.cholesky() {
+                    Some(chol) => chol.solve(&rhs),
+                    None => {
+                        lambda *= 10.0;
+                        continue;
+                    }
+                }
+            };
+            // Back-substitute the points and apply.
+            let mut trial = state.clone();
+            let mut step_sq = delta_c.norm_squared();
+            for (p, obs_list) in problem.point_observations.iter().enumerate() {
+                if !problem.point_variable[p] {
+                    continue;
+                }
+                let mut b = -g_p[p];
+                for &a in obs_list {
+                    for (ca, wa) in &obs_cols[a] {
+                        b -= wa.transpose() * delta_c[*ca];
+                    }
+                }
+                let dp = v_inv[p] * b;
+                step_sq += dp.norm_squared();
+                trial.points[p] += dp;
+            }
+            for (slot, cols) in problem.pose_columns.iter().enumerate() {
+                if cols.iter().all(|c| c.is_none()) {
+                    continue;
+                }
+                let mut delta = [0.0; 6];
+                for (k, col) in cols.iter().enumerate() {
+                    if let Some(col) = col {
+                        delta[k] = delta_c[*col];
+                    }
+                }
+                trial.poses[slot] = apply_pose_increment(&state.poses[slot], &delta);
+            }
+            for (slot, cols) in problem.camera_columns.iter().enumerate() {
+                for (param, col) in cols {
+                    trial.cameras[slot].params[*param] += delta_c[*col];
+                }
+            }
+            let (trial_cost, _) = evaluate_cost(&problem, &trial, &options.loss);
+            if trial_cost.is_finite() && trial_cost < cost && trial.cameras.iter().all(|c| c.check().is_ok()) {
+                let relative_decrease = (cost - trial_cost) / cost.max(f64::MIN_POSITIVE);
+                state = trial;
+                cost = trial_cost;
+                lambda = (lambda / 10.0).max(MIN_LAMBDA);
+                accepted = true;
+                let param_scale = state.points.iter().map(|p| p.norm_squared()).sum::<f64>() + state.poses.iter().map(|p| p.translation.norm_squared()).sum::<f64>() + 1.0;
+                if relative_decrease < options.function_tolerance || step_sq < options.parameter_tolerance * options.parameter_tolerance * param_scale {
+                    converged = true;
+                }
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !accepted {
+            // No damping gives a decrease: a (local) minimum to rounding.
+            converged = true;
+            break;
+        }
+        if converged {
+            break;
+        }
+    }
+    let (_, final_error_sum) = evaluate_cost(&problem, &state, &options.loss);
+    // Write back.
+    for (slot, image_id) in problem.image_ids.iter().enumerate() {
+        if let Some(image) = recon.images.get_mut(image_id) {
+            image.cam_from_world = state.poses[slot];
+        }
+    }
+    for (slot, point_id) in problem.point_ids.iter().enumerate() {
+        if let Some(point) = recon.points3d.get_mut(point_id) {
+            point.xyz = state.points[slot];
+        }
+    }
+    for (slot, camera_id) in problem.camera_ids.iter().enumerate() {
+        recon.cameras.insert(*camera_id, state.cameras[slot].clone());
+    }
+    let num_variable_poses = problem.pose_columns.iter().filter(|c| c.iter().any(|c| c.is_some())).count();
+    Ok(BundleAdjustmentReport {
+        initial_cost,
+        final_cost: cost,
+        iterations,
+        num_residuals: 2 * problem.observations.len(),
+        num_variable_poses,
+        num_points: problem.point_ids.len(),
+        initial_mean_reprojection_error: initial_error_sum / num_obs,
+        final_mean_reprojection_error: final_error_sum / num_obs,
+        converged,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::CameraModel;
+    use crate::sfm::alignment::pose_errors;
+    use crate::synthetic::scene::{synthetic_scene, CameraLayout, SyntheticSceneOptions};
+    use crate::synthetic::Rng;
+
+    /// Central differences with this step in every parameter.
+    const FD_STEP: f64 = 1e-6;
+    /// Central differences are accurate to O(h^2) plus rounding / h: about
+    /// 1e-6 relative for pixel-sized values here.
+    const FD_TOL: f64 = 1e-5;
+    /// BA settles at 0.05 degrees max rotation error on this scene (0.5 px
+    /// noise, 10 % outliers: the estimate's own noise floor, the same minimum
+    /// as from the exact truth); 0.15 leaves margin, the start is degrees off.
+    const MAX_ROTATION_ERROR_DEG: f64 = 0.15;
+    /// The minimum reached from the perturbed start and from the truth agree
+    /// to this relative cost (both are the same local minimum).
+    const SAME_MINIMUM_REL_COST: f64 = 1e-6;
+    /// Centre error relative to the ring's radius; the start is ~3 % off.
+    const MAX_RELATIVE_CENTRE_ERROR: f64 = 0.005;
+    /// Focal within 0.3 % of the truth (start 4 % off).
+    const MAX_RELATIVE_FOCAL_ERROR: f64 = 0.003;
+    /// k1 within 0.01 of the truth (start off by 0.08).
+    const MAX_K1_ERROR: f64 = 0.01;
+
+    fn relative(a: f64, b: f64) -> f64 {
+        ((a - b) / b.abs().max(1.0)).abs()
+    }
+
+    #[test]
+    fn residual_jacobian_matches_finite_differences() {
+        let camera = Camera::new(CameraModel::SimpleRadial, 640, 480, vec![520.0, 318.0, 242.0, -0.12]).unwrap();
+        let pose = Rigid3::new(UnitQuaternion::from_scaled_axis(Vector3::new(0.2, -0.3, 0.1)), Vector3::new(0.1, -0.2, 4.0));
+        let point = Vector3::new(0.5, -0.4, 0.8);
+        let observed = Vector2::new(300.0, 200.0);
+        let (r0, d_pose, d_point, d_params) = residual_with_jacobians(&camera, &pose, &point, &observed).unwrap();
+        let residual = |camera: &Camera, pose: &Rigid3, point: &Vector3<f64>| residual_with_jacobians(camera, pose, point, &observed).unwrap().0;
+        assert!((residual(&camera, &pose, &point) - r0).norm() < 1e-12);
+        for k in 0..6 {
+            let mut plus = [0.0; 6];
+            plus[k] = FD_STEP;
+            let mut minus = [0.0; 6];
+            minus[k] = -FD_STEP;
+            let fd = (residual(&camera, &apply_pose_increment(&pose, &plus), &point) - residual(&camera, &apply_pose_increment(&pose, &minus), &point)) / (2.0 * FD_STEP);
+            assert!((fd - d_pose.column(k)).norm() < FD_TOL * fd.norm().max(1.0), "pose column {k}: {fd} vs {}", d_pose.column(k));
+        }
+        for k in 0..3 {
+            let mut step = Vector3::zeros();
+            step[k] = FD_STEP;
+            let fd = (residual(&camera, &pose, &(point + step)) - residual(&camera, &pose, &(point - step))) / (2.0 * FD_STEP);
+            assert!((fd - d_point.column(k)).norm() < FD_TOL * fd.norm().max(1.0), "point column {k}");
+        }
+        for k in 0..camera.params.len() {
+            let (mut plus, mut minus) = (camera.clone(), camera.clone());
+            plus.params[k] += FD_STEP;
+            minus.params[k] -= FD_STEP;
+            let fd = (residual(&plus, &pose, &point) - residual(&minus, &pose, &point)) / (2.0 * FD_STEP);
+            assert!((fd - d_params.column(k)).norm() < FD_TOL * fd.norm().max(1.0), "param column {k}");
+        }
+    }
+
+    #[test]
+    fn loss_derivatives_match_finite_differences() {
+        for loss in [LossFunction::Trivial, LossFunction::Cauchy { scale: 2.0 }, LossFunction::SoftL1 { scale: 0.7 }] {
+            for s in [0.01, 1.0, 30.0] {
+                let fd = (loss.evaluate(s + FD_STEP).0 - loss.evaluate(s - FD_STEP).0) / (2.0 * FD_STEP);
+                assert!((fd - loss.evaluate(s).1).abs() < FD_TOL, "{loss:?} at {s}");
+            }
+        }
+    }
+
+    /// A noisy scene with outliers whose poses, points and intrinsics we
+    /// perturb; BA must bring them back close to the truth.
+    fn perturbed_scene(camera: Camera) -> (Reconstruction, Reconstruction) {
+        let scene = synthetic_scene(&SyntheticSceneOptions {
+            seed: 11,
+            num_points: 300,
+            num_images: 10,
+            layout: CameraLayout::Ring { radius: 6.0, height: 2.0 },
+            camera,
+            // Wide enough in the image (up to ~0.5 in normalised units) that k1 is observable.
+            point_half_extent: 2.0,
+            pixel_noise_sigma: 0.5,
+            outlier_fraction: 0.1,
+        })
+        .unwrap();
+        let mut start = scene.observed.clone();
+        let mut rng = Rng::new(5);
+        for (id, image) in start.images.iter_mut() {
+            if *id == 1 {
+                continue;
+            }
+            let dw = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 1.0f64.to_radians();
+            let dt = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.1;
+            image.cam_from_world = Rigid3::new(UnitQuaternion::from_scaled_axis(dw) * image.cam_from_world.rotation, image.cam_from_world.translation + dt);
+        }
+        for point in start.points3d.values_mut() {
+            point.xyz += Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.05;
+        }
+        (scene.truth, start)
+    }
+
+    fn assert_recovered(truth: &Reconstruction, adjusted: &Reconstruction) -> (f64, f64) {
+        let errors = pose_errors(adjusted, truth).unwrap();
+        let rot = errors.max_rotation_error_deg();
+        let centre = errors.max_relative_centre_error();
+        assert!(rot < MAX_ROTATION_ERROR_DEG, "max rotation error {rot} deg");
+        assert!(centre < MAX_RELATIVE_CENTRE_ERROR, "max centre error {centre} of the extent");
+        (rot, centre)
+    }
+
+    #[test]
+    fn recovers_poses_and_points_with_noise_and_outliers() {
+        let (truth, mut recon) = perturbed_scene(Camera::simple_pinhole(500.0, 640, 480));
+        let before = pose_errors(&recon, &truth).unwrap().max_rotation_error_deg();
+        assert!(before > 4.0 * MAX_ROTATION_ERROR_DEG, "the start must be far off: {before}");
+        let mut from_truth = recon.clone();
+        for (id, image) in from_truth.images.iter_mut() {
+            image.cam_from_world = truth.images[id].cam_from_world;
+        }
+        for (id, point) in from_truth.points3d.iter_mut() {
+            point.xyz = truth.points3d[id].xyz;
+        }
+        let config = BundleAdjustmentConfig::global(&recon, 1, 2);
+        let report = bundle_adjust(&mut recon, &config, &BundleAdjustmentOptions::default()).unwrap();
+        assert!(report.final_cost < 0.5 * report.initial_cost, "{report:?}");
+        assert_eq!(report.num_variable_poses, 9);
+        let truth_report = bundle_adjust(&mut from_truth, &config, &BundleAdjustmentOptions::default()).unwrap();
+        assert!(relative(report.final_cost, truth_report.final_cost) < SAME_MINIMUM_REL_COST, "{} vs {}", report.final_cost, truth_report.final_cost);
+        let (rot, centre) = assert_recovered(&truth, &recon);
+        // Inlier points end up within a few centimetres of the truth (the scene is 4 m across).
+        let sim = pose_errors(&recon, &truth).unwrap().reference_from_estimate;
+        let point_errors: Vec<f64> = recon.points3d.iter().map(|(id, p)| (sim.transform_point(&p.xyz) - truth.points3d[id].xyz).norm()).collect();
+        let median_point_error = crate::sfm::alignment::median(point_errors);
+        assert!(median_point_error < 0.01, "median point error {median_point_error}");
+        eprintln!("BA: {report:?}; max rotation error {rot:.4} deg, max centre error {centre:.5}, median point error {median_point_error:.5}");
+    }
+
+    #[test]
+    fn refines_shared_focal_and_k1() {
+        let truth_camera = Camera::new(CameraModel::SimpleRadial, 640, 480, vec![500.0, 320.0, 240.0, -0.05]).unwrap();
+        let (truth, mut recon) = perturbed_scene(truth_camera.clone());
+        if let Some(camera) = recon.cameras.get_mut(&1) {
+            camera.params[0] *= 1.04;
+            camera.params[3] = 0.03;
+        }
+        let options = BundleAdjustmentOptions { refine_focal_length: true, refine_extra_params: true, ..Default::default() };
+        let config = BundleAdjustmentConfig::global(&recon, 1, 2);
+        let report = bundle_adjust(&mut recon, &config, &options).unwrap();
+        assert_recovered(&truth, &recon);
+        let camera = &recon.cameras[&1];
+        let focal_error = relative(camera.params[0], truth_camera.params[0]);
+        let k1_error = (camera.params[3] - truth_camera.params[3]).abs();
+        assert!(focal_error < MAX_RELATIVE_FOCAL_ERROR, "focal {}", camera.params[0]);
+        assert!(k1_error < MAX_K1_ERROR, "k1 {}", camera.params[3]);
+        // The principal point is not refined.
+        assert_eq!(camera.params[1], truth_camera.params[1]);
+        eprintln!("BA intrinsics: focal {:.3} (true 500), k1 {:.4} (true -0.05), {} iterations", camera.params[0], camera.params[3], report.iterations);
+    }
+
+    #[test]
+    fn gauge_and_constant_points_stay_put() {
+        let (_, mut recon) = perturbed_scene(Camera::simple_pinhole(500.0, 640, 480));
+        let first = recon.images[&1].cam_from_world;
+        let config = BundleAdjustmentConfig::global(&recon, 1, 2);
+        let (second, axis) = config.constant_translation_coordinate.unwrap();
+        let fixed_coordinate = recon.images[&second].cam_from_world.translation[axis];
+        let mut config = config;
+        config.constant_points.insert(1);
+        let point1 = recon.points3d[&1].xyz;
+        bundle_adjust(&mut recon, &config, &BundleAdjustmentOptions { max_iterations: 5, ..Default::default() }).unwrap();
+        assert_eq!(recon.images[&1].cam_from_world, first);
+        assert_eq!(recon.images[&second].cam_from_world.translation[axis], fixed_coordinate);
+        assert_eq!(recon.points3d[&1].xyz, point1);
+    }
+
+    #[test]
+    fn rejects_bad_options_and_unknown_images() {
+        let (_, mut recon) = perturbed_scene(Camera::simple_pinhole(500.0, 640, 480));
+        let bad = BundleAdjustmentOptions { loss: LossFunction::Cauchy { scale: 0.0 }, ..Default::default() };
+        let global = BundleAdjustmentConfig::global(&recon, 1, 2);
+        assert!(bundle_adjust(&mut recon, &global, &bad).is_err());
+        let config = BundleAdjustmentConfig { variable_images: [99].into_iter().collect(), ..Default::default() };
+        assert!(bundle_adjust(&mut recon, &config, &BundleAdjustmentOptions::default()).is_err());
+    }
+}

@@ -1,0 +1,6 @@
+//! Structure from motion: tracks over verified matches, the incremental
+//! mapper (COLMAP's order of calls) and the bundle adjustment it runs, plus
+//! the similarity alignment used to compare a model with a reference.
+
+pub mod alignment;
+pub mod bundle_adjustment;
