@@ -4,3 +4,4 @@
 
 pub mod alignment;
 pub mod bundle_adjustment;
+pub mod tracks;
