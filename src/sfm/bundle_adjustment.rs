@@ -385,16 +385,28 @@ pub fn bundle_adjust(recon: &mut Reconstruction, config: &BundleAdjustmentConfig
                 }
                 let Some(inv) = v.try_inverse() else { continue };
                 v_inv[p] = inv;
-                let vg = inv * g_p[p];
+                // W_p (the point's columns x 3), shared intrinsics columns merged.
+                let mut cols: Vec<usize> = Vec::new();
+                let mut rows: Vec<nalgebra::RowVector3<f64>> = Vec::new();
                 for &a in obs_list {
                     for (ca, wa) in &obs_cols[a] {
-                        rhs[*ca] += (wa * vg)[0];
-                        let wa_vinv = wa * inv;
-                        for &b in obs_list {
-                            for (cb, wb) in &obs_cols[b] {
-                                schur[(*ca, *cb)] -= (wa_vinv * wb.transpose())[0];
+                        match cols.iter().position(|c| c == ca) {
+                            Some(i) => rows[i] += wa,
+                            None => {
+                                cols.push(*ca);
+                                rows.push(*wa);
                             }
                         }
+                    }
+                }
+                let w = DMatrix::from_fn(cols.len(), 3, |i, j| rows[i][j]);
+                let w_vinv = &w * inv;
+                let update = &w_vinv * w.transpose();
+                let rhs_update = &w_vinv * g_p[p];
+                for (i, ci) in cols.iter().enumerate() {
+                    rhs[*ci] += rhs_update[i];
+                    for (j, cj) in cols.iter().enumerate() {
+                        schur[(*ci, *cj)] -= update[(i, j)];
                     }
                 }
             }

@@ -4,4 +4,6 @@
 
 pub mod alignment;
 pub mod bundle_adjustment;
+pub mod mapper;
+pub mod matching;
 pub mod tracks;

@@ -1,0 +1,685 @@
+//! The incremental mapper, in COLMAP's order of calls:
+//!
+//! 1. build tracks over the verified matches;
+//! 2. pick an initial pair (many verified inliers, an essential-matrix
+//!    model, a good median triangulation angle, not planar), set its
+//!    relative pose, triangulate, global BA; when it yields too few points
+//!    try the next pair (and, when every pair fails, relax the angle and
+//!    inlier thresholds once, as COLMAP does);
+//! 3. register the next best view (the unregistered image that sees most
+//!    triangulated tracks) by robust PnP and pose refinement;
+//! 4. triangulate the tracks it opens, local BA over it and its strongest
+//!    neighbours, filter by reprojection error and triangulation angle;
+//! 5. global BA (with shared intrinsics refined) whenever the model has
+//!    grown by `global_ba_images_ratio`, then filter and retriangulate;
+//! 6. repeat 3-5 until no image registers; a final global BA.
+//!
+//! One 3D point per track. Everything iterates over ordered maps and the
+//! RANSACs are seeded, so a seed gives the same model every run.
+
+use std::collections::{BTreeMap, BTreeSet};
+
+use nalgebra::{Isometry3, Matrix3x4, Vector2, Vector3};
+
+use super::bundle_adjustment::{bundle_adjust, BundleAdjustmentConfig, BundleAdjustmentOptions};
+use super::matching::VerifiedPair;
+use super::tracks::{build_tracks, TrackReport, Tracks};
+use crate::error::{Error, Result};
+use crate::estimators::pnp::{estimate_absolute_pose, AbsolutePoseOptions, PointObservation};
+use crate::estimators::two_view::TwoViewConfiguration;
+use crate::estimators::RansacOptions;
+use crate::geometry::reconstruction::{CameraId, ImageId, Point3DId};
+use crate::geometry::triangulation::{triangulate_checked, triangulation_angle, TriangulationOptions};
+use crate::geometry::{Camera, Image, Keypoint, Point3D, Reconstruction, Rigid3, TrackElement};
+
+/// Options; defaults follow COLMAP's IncrementalMapper / IncrementalTriangulator where they exist.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapperOptions {
+    /// Verified inliers an initial pair needs (COLMAP `init_min_num_inliers` = 100).
+    pub init_min_num_inliers: usize,
+    /// Median triangulation angle an initial pair needs, degrees (COLMAP 16).
+    pub init_min_tri_angle_deg: f64,
+    /// Points the initial pair must triangulate to be kept.
+    pub init_min_num_points: usize,
+    /// Initial pairs tried before relaxing the thresholds.
+    pub init_max_tries: usize,
+    /// PnP inlier threshold, pixels (COLMAP `abs_pose_max_error` = 12).
+    pub abs_pose_max_error_px: f64,
+    /// PnP inliers needed to register (COLMAP `abs_pose_min_num_inliers` = 30).
+    pub abs_pose_min_num_inliers: usize,
+    /// Inliers over 2D-3D correspondences needed (COLMAP 0.25).
+    pub abs_pose_min_inlier_ratio: f64,
+    /// Angle and reprojection checks for new points; the error is in pixels here.
+    pub triangulation: TriangulationOptions,
+    /// Observations above this reprojection error are dropped after BA (COLMAP `filter_max_reproj_error` = 4 px).
+    pub filter_max_reproj_error_px: f64,
+    /// Points whose largest triangulation angle is below this are dropped (COLMAP `filter_min_tri_angle` = 1.5).
+    pub filter_min_tri_angle_deg: f64,
+    /// Images in a local BA besides the new one (COLMAP `local_ba_num_images` = 6).
+    pub local_ba_num_images: usize,
+    /// Global BA when the registered count grows by this factor (COLMAP 1.1).
+    pub global_ba_images_ratio: f64,
+    /// Refine focal length and k1 in global BA once this many images are registered.
+    pub refine_intrinsics_min_images: usize,
+    pub local_ba: BundleAdjustmentOptions,
+    pub global_ba: BundleAdjustmentOptions,
+    pub random_seed: u64,
+}
+
+impl Default for MapperOptions {
+    fn default() -> Self {
+        Self {
+            init_min_num_inliers: 100,
+            init_min_tri_angle_deg: 16.0,
+            init_min_num_points: 50,
+            init_max_tries: 20,
+            abs_pose_max_error_px: 12.0,
+            abs_pose_min_num_inliers: 30,
+            abs_pose_min_inlier_ratio: 0.25,
+            triangulation: TriangulationOptions::default(),
+            filter_max_reproj_error_px: 4.0,
+            filter_min_tri_angle_deg: 1.5,
+            local_ba_num_images: 6,
+            global_ba_images_ratio: 1.1,
+            refine_intrinsics_min_images: 6,
+            local_ba: BundleAdjustmentOptions { max_iterations: 25, ..Default::default() },
+            global_ba: BundleAdjustmentOptions { max_iterations: 50, refine_focal_length: true, refine_extra_params: true, ..Default::default() },
+            random_seed: 0x5EED,
+        }
+    }
+}
+
+impl MapperOptions {
+    pub fn check(&self) -> Result<()> {
+        let ok = self.init_min_tri_angle_deg >= 0.0
+            && self.abs_pose_max_error_px > 0.0
+            && (0.0..=1.0).contains(&self.abs_pose_min_inlier_ratio)
+            && self.filter_max_reproj_error_px > 0.0
+            && self.filter_min_tri_angle_deg >= 0.0
+            && self.global_ba_images_ratio >= 1.0
+            && self.init_max_tries > 0;
+        if !ok {
+            return Err(Error::InvalidInput { detail: "mapper options: thresholds must be positive, ratios in [0, 1], global_ba_images_ratio >= 1".into() });
+        }
+        self.triangulation.check()?;
+        self.local_ba.check()?;
+        self.global_ba.check()
+    }
+}
+
+/// One image as the mapper takes it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapperImage {
+    pub name: String,
+    pub camera_id: CameraId,
+    pub keypoints: Vec<Vector2<f64>>,
+    /// Colour at each keypoint; empty for grey points.
+    pub colors: Vec<[u8; 3]>,
+}
+
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct MapperReport {
+    pub initial_pair: Option<(ImageId, ImageId)>,
+    pub init_pairs_tried: usize,
+    pub tracks: TrackReport,
+    pub num_registered: usize,
+    /// Every image that did not register, with why.
+    pub unregistered: BTreeMap<ImageId, String>,
+    pub num_points: usize,
+    pub mean_reprojection_error_px: f64,
+    pub num_local_ba: usize,
+    pub num_global_ba: usize,
+}
+
+struct Mapper<'a> {
+    options: &'a MapperOptions,
+    images: &'a BTreeMap<ImageId, MapperImage>,
+    tracks: Tracks,
+    recon: Reconstruction,
+    registered: BTreeSet<ImageId>,
+    point_of_track: Vec<Option<Point3DId>>,
+    track_of_point: BTreeMap<Point3DId, usize>,
+    next_point_id: Point3DId,
+    gauge: (ImageId, ImageId),
+    report: MapperReport,
+}
+
+fn to_rigid(iso: &Isometry3<f64>) -> Rigid3 {
+    Rigid3::new(iso.rotation, iso.translation.vector)
+}
+
+impl<'a> Mapper<'a> {
+    fn camera_of(&self, image_id: ImageId) -> Option<&Camera> {
+        self.recon.images.get(&image_id).and_then(|image| self.recon.cameras.get(&image.camera_id))
+    }
+
+    fn pose(&self, image_id: ImageId) -> Option<Rigid3> {
+        self.recon.images.get(&image_id).map(|image| image.cam_from_world)
+    }
+
+    fn keypoint(&self, el: &TrackElement) -> Option<Vector2<f64>> {
+        self.images.get(&el.image_id)?.keypoints.get(el.point2d_idx as usize).copied()
+    }
+
+    fn reprojection_error_px(&self, el: &TrackElement, point_world: &Vector3<f64>) -> Option<f64> {
+        let camera = self.camera_of(el.image_id)?;
+        let pose = self.pose(el.image_id)?;
+        let projected = camera.img_from_cam(&pose.transform_point(point_world))?;
+        Some((projected - self.keypoint(el)?).norm())
+    }
+
+    fn set_link(&mut self, el: &TrackElement, point_id: Option<Point3DId>) {
+        if let Some(kp) = self.recon.images.get_mut(&el.image_id).and_then(|image| image.keypoints.get_mut(el.point2d_idx as usize)) {
+            kp.point3d_id = point_id;
+        }
+    }
+
+    fn delete_point(&mut self, point_id: Point3DId) {
+        if let Some(point) = self.recon.points3d.remove(&point_id) {
+            for el in &point.track {
+                self.set_link(el, None);
+            }
+        }
+        if let Some(track) = self.track_of_point.remove(&point_id) {
+            self.point_of_track[track] = None;
+        }
+    }
+
+    /// Triangulates a track from its registered observations (all of them,
+    /// or else the best-supported pair and its inliers), or, when it already
+    /// has a point, adds the registered observations that agree with it.
+    fn triangulate_track(&mut self, track_idx: usize) -> bool {
+        let observations: Vec<TrackElement> = self.tracks.tracks[track_idx].iter().filter(|el| self.registered.contains(&el.image_id)).copied().collect();
+        if let Some(point_id) = self.point_of_track[track_idx] {
+            let Some(xyz) = self.recon.points3d.get(&point_id).map(|p| p.xyz) else { return false };
+            let mut added = false;
+            for el in observations {
+                let linked = self.recon.images.get(&el.image_id).and_then(|im| im.keypoints.get(el.point2d_idx as usize)).and_then(|k| k.point3d_id).is_some();
+                if linked {
+                    continue;
+                }
+                if self.reprojection_error_px(&el, &xyz).is_some_and(|e| e < self.options.triangulation.max_reprojection_error) {
+                    self.set_link(&el, Some(point_id));
+                    if let Some(point) = self.recon.points3d.get_mut(&point_id) {
+                        point.track.push(el);
+                    }
+                    added = true;
+                }
+            }
+            return added;
+        }
+        if observations.len() < 2 {
+            return false;
+        }
+        let mut projections = Vec::with_capacity(observations.len());
+        let mut normalised = Vec::with_capacity(observations.len());
+        let mut max_focal: f64 = 1.0;
+        for el in &observations {
+            let (Some(camera), Some(pose), Some(pixel)) = (self.camera_of(el.image_id), self.pose(el.image_id), self.keypoint(el)) else { return false };
+            max_focal = max_focal.max(camera.focal_px());
+            projections.push(pose.matrix3x4());
+            normalised.push(camera.cam_from_img(&pixel));
+        }
+        let options = TriangulationOptions { max_reprojection_error: self.options.triangulation.max_reprojection_error / max_focal, ..self.options.triangulation.clone() };
+        let mut chosen: Option<(Vector3<f64>, Vec<usize>)> = triangulate_checked(&projections, &normalised, &options).ok().map(|p| (p.point_world, (0..observations.len()).collect()));
+        if chosen.is_none() && observations.len() > 2 {
+            // A wrong observation spoils the joint solution: try pairs, keep the best supported.
+            let n = observations.len().min(8);
+            let mut best: Option<(Vector3<f64>, Vec<usize>)> = None;
+            for i in 0..n {
+                for j in i + 1..n {
+                    let pair_proj: [Matrix3x4<f64>; 2] = [projections[i], projections[j]];
+                    let Ok(point) = triangulate_checked(&pair_proj, &[normalised[i], normalised[j]], &options) else { continue };
+                    let inliers: Vec<usize> = (0..observations.len())
+                        .filter(|&k| self.reprojection_error_px(&observations[k], &point.point_world).is_some_and(|e| e < self.options.triangulation.max_reprojection_error))
+                        .collect();
+                    if inliers.len() >= 2 && best.as_ref().is_none_or(|b| inliers.len() > b.1.len()) {
+                        best = Some((point.point_world, inliers));
+                    }
+                }
+            }
+            if let Some((_, inliers)) = best {
+                let proj: Vec<Matrix3x4<f64>> = inliers.iter().map(|&k| projections[k]).collect();
+                let pts: Vec<Vector2<f64>> = inliers.iter().map(|&k| normalised[k]).collect();
+                chosen = triangulate_checked(&proj, &pts, &options).ok().map(|p| (p.point_world, inliers));
+            }
+        }
+        let Some((xyz, inliers)) = chosen else { return false };
+        let track: Vec<TrackElement> = inliers.iter().map(|&k| observations[k]).collect();
+        let first = track[0];
+        let rgb = self.images.get(&first.image_id).and_then(|im| im.colors.get(first.point2d_idx as usize)).copied().unwrap_or([128, 128, 128]);
+        let point_id = self.next_point_id;
+        self.next_point_id += 1;
+        for el in &track {
+            self.set_link(el, Some(point_id));
+        }
+        self.recon.points3d.insert(point_id, Point3D { xyz, rgb, error: -1.0, track });
+        self.point_of_track[track_idx] = Some(point_id);
+        self.track_of_point.insert(point_id, track_idx);
+        true
+    }
+
+    /// Triangulates (or completes) every track that one of `image_ids` observes.
+    fn triangulate_images(&mut self, image_ids: &[ImageId]) -> usize {
+        let mut track_ids = BTreeSet::new();
+        for id in image_ids {
+            if let Some(image) = self.images.get(id) {
+                for idx in 0..image.keypoints.len() as u32 {
+                    if let Some(t) = self.tracks.track_of(*id, idx) {
+                        track_ids.insert(t);
+                    }
+                }
+            }
+        }
+        track_ids.into_iter().filter(|t| self.triangulate_track(*t)).count()
+    }
+
+    /// Drops observations above the reprojection limit and points left with
+    /// fewer than two views or too small a triangulation angle.
+    fn filter_points(&mut self, point_ids: Option<&BTreeSet<Point3DId>>) -> usize {
+        let ids: Vec<Point3DId> = match point_ids {
+            Some(ids) => ids.iter().copied().collect(),
+            None => self.recon.points3d.keys().copied().collect(),
+        };
+        let mut removed = 0;
+        for point_id in ids {
+            let Some(point) = self.recon.points3d.get(&point_id).cloned() else { continue };
+            let keep: Vec<TrackElement> = point.track.iter().filter(|el| self.reprojection_error_px(el, &point.xyz).is_some_and(|e| e <= self.options.filter_max_reproj_error_px)).copied().collect();
+            for el in point.track.iter().filter(|el| !keep.contains(el)) {
+                self.set_link(el, None);
+                removed += 1;
+            }
+            let centres: Vec<Vector3<f64>> = keep.iter().filter_map(|el| self.recon.images.get(&el.image_id)).map(|im| im.centre_in_world()).collect();
+            let mut max_angle: f64 = 0.0;
+            for i in 0..centres.len() {
+                for j in i + 1..centres.len() {
+                    max_angle = max_angle.max(triangulation_angle(&centres[i], &centres[j], &point.xyz));
+                }
+            }
+            if keep.len() < 2 || max_angle < self.options.filter_min_tri_angle_deg {
+                if let Some(p) = self.recon.points3d.get_mut(&point_id) {
+                    p.track = keep;
+                }
+                self.delete_point(point_id);
+                removed += 1;
+            } else if let Some(p) = self.recon.points3d.get_mut(&point_id) {
+                p.track = keep;
+            }
+        }
+        removed
+    }
+
+    fn register_initial_pair(&mut self, pair: &VerifiedPair) -> bool {
+        let Some(cam2_from_cam1) = pair.geometry.cam2_from_cam1 else { return false };
+        self.clear_model();
+        let (id1, id2) = (pair.image_id1, pair.image_id2);
+        if let Some(image) = self.recon.images.get_mut(&id1) {
+            image.cam_from_world = Rigid3::identity();
+        }
+        if let Some(image) = self.recon.images.get_mut(&id2) {
+            image.cam_from_world = to_rigid(&cam2_from_cam1);
+        }
+        self.registered.insert(id1);
+        self.registered.insert(id2);
+        self.gauge = (id1, id2);
+        self.triangulate_images(&[id1]);
+        if self.recon.points3d.len() < self.options.init_min_num_points {
+            return false;
+        }
+        if self.global_ba().is_err() {
+            return false;
+        }
+        self.filter_points(None);
+        self.recon.points3d.len() >= self.options.init_min_num_points
+    }
+
+    fn clear_model(&mut self) {
+        let ids: Vec<Point3DId> = self.recon.points3d.keys().copied().collect();
+        for id in ids {
+            self.delete_point(id);
+        }
+        self.registered.clear();
+    }
+
+    fn visible_points(&self, image_id: ImageId) -> Vec<(u32, Point3DId)> {
+        let Some(image) = self.images.get(&image_id) else { return Vec::new() };
+        (0..image.keypoints.len() as u32)
+            .filter_map(|idx| self.tracks.track_of(image_id, idx).and_then(|t| self.point_of_track[t]).map(|p| (idx, p)))
+            .collect()
+    }
+
+    fn register_next(&mut self, image_id: ImageId) -> std::result::Result<(), String> {
+        let visible = self.visible_points(image_id);
+        if visible.len() < self.options.abs_pose_min_num_inliers {
+            return Err(format!("sees only {} points of the model (needs {})", visible.len(), self.options.abs_pose_min_num_inliers));
+        }
+        let camera = self.camera_of(image_id).ok_or("its camera is missing")?.clone();
+        let image = self.images.get(&image_id).ok_or("no features")?;
+        let samples: Vec<PointObservation> = visible
+            .iter()
+            .filter_map(|(idx, pid)| {
+                let xyz = self.recon.points3d.get(pid)?.xyz;
+                Some(PointObservation { point_world: xyz, point_image: camera.cam_from_img(image.keypoints.get(*idx as usize)?) })
+            })
+            .collect();
+        let options = AbsolutePoseOptions {
+            ransac: RansacOptions { max_error: self.options.abs_pose_max_error_px / camera.focal_px(), random_seed: self.options.random_seed ^ u64::from(image_id), ..Default::default() },
+            ..Default::default()
+        };
+        let report = estimate_absolute_pose(&samples, &options).map_err(|e| format!("absolute pose failed: {}", crate::Error::from(e)))?;
+        let ratio = report.num_inliers as f64 / samples.len().max(1) as f64;
+        if report.num_inliers < self.options.abs_pose_min_num_inliers || ratio < self.options.abs_pose_min_inlier_ratio {
+            return Err(format!("absolute pose has {} inliers of {} (needs {} and ratio {})", report.num_inliers, samples.len(), self.options.abs_pose_min_num_inliers, self.options.abs_pose_min_inlier_ratio));
+        }
+        if let Some(img) = self.recon.images.get_mut(&image_id) {
+            img.cam_from_world = to_rigid(&report.cam_from_world);
+        }
+        self.registered.insert(image_id);
+        for ((idx, pid), inlier) in visible.iter().zip(&report.inlier_mask) {
+            if *inlier {
+                let el = TrackElement { image_id, point2d_idx: *idx };
+                self.set_link(&el, Some(*pid));
+                if let Some(point) = self.recon.points3d.get_mut(pid) {
+                    point.track.push(el);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn gauge_config(&self, variable: BTreeSet<ImageId>) -> BundleAdjustmentConfig {
+        let mut config = BundleAdjustmentConfig { variable_images: variable, ..Default::default() };
+        let (first, second) = self.gauge;
+        config.constant_poses.insert(first);
+        let global = BundleAdjustmentConfig::global(&self.recon, first, second);
+        config.constant_translation_coordinate = global.constant_translation_coordinate;
+        config
+    }
+
+    fn global_ba(&mut self) -> Result<()> {
+        let config = self.gauge_config(self.registered.clone());
+        let mut options = self.options.global_ba.clone();
+        if self.registered.len() < self.options.refine_intrinsics_min_images {
+            options.refine_focal_length = false;
+            options.refine_extra_params = false;
+        }
+        bundle_adjust(&mut self.recon, &config, &options)?;
+        self.report.num_global_ba += 1;
+        Ok(())
+    }
+
+    fn local_ba(&mut self, image_id: ImageId) -> Result<()> {
+        // Neighbours: registered images sharing most points with the new one.
+        let mut shared: BTreeMap<ImageId, usize> = BTreeMap::new();
+        for (_, pid) in self.visible_points(image_id) {
+            if let Some(point) = self.recon.points3d.get(&pid) {
+                for el in &point.track {
+                    if el.image_id != image_id {
+                        *shared.entry(el.image_id).or_default() += 1;
+                    }
+                }
+            }
+        }
+        let mut ranked: Vec<(ImageId, usize)> = shared.into_iter().collect();
+        ranked.sort_by_key(|(id, n)| (std::cmp::Reverse(*n), *id));
+        let mut variable: BTreeSet<ImageId> = ranked.iter().take(self.options.local_ba_num_images).map(|(id, _)| *id).collect();
+        variable.insert(image_id);
+        let config = self.gauge_config(variable.clone());
+        bundle_adjust(&mut self.recon, &config, &self.options.local_ba)?;
+        self.report.num_local_ba += 1;
+        let mut touched = BTreeSet::new();
+        for id in &variable {
+            if let Some(image) = self.recon.images.get(id) {
+                touched.extend(image.keypoints.iter().filter_map(|k| k.point3d_id));
+            }
+        }
+        self.filter_points(Some(&touched));
+        Ok(())
+    }
+}
+
+/// Runs the mapper. `cameras` and `images` describe the inputs; `pairs` are
+/// the verified pairs (inlier matches and geometry). The result holds only
+/// registered images; the report lists the rest with reasons.
+pub fn reconstruct(
+    cameras: &BTreeMap<CameraId, Camera>,
+    images: &BTreeMap<ImageId, MapperImage>,
+    pairs: &[VerifiedPair],
+    options: &MapperOptions,
+) -> Result<(Reconstruction, MapperReport)> {
+    options.check()?;
+    let mut recon = Reconstruction::new();
+    recon.cameras = cameras.clone();
+    for (id, image) in images {
+        if !cameras.contains_key(&image.camera_id) {
+            return Err(Error::InvalidInput { detail: format!("image {} ({}) names camera {}, which is not given", id, image.name, image.camera_id) });
+        }
+        let keypoints = image.keypoints.iter().map(|xy| Keypoint { xy: *xy, point3d_id: None }).collect();
+        recon.images.insert(*id, Image { name: image.name.clone(), camera_id: image.camera_id, cam_from_world: Rigid3::identity(), keypoints });
+    }
+    let pair_matches: Vec<_> = pairs.iter().filter(|p| images.contains_key(&p.image_id1) && images.contains_key(&p.image_id2)).map(|p| p.as_pair_matches()).collect();
+    let (tracks, track_report) = build_tracks(&pair_matches, 2);
+    let num_tracks = tracks.tracks.len();
+    let mut mapper = Mapper {
+        options,
+        images,
+        tracks,
+        recon,
+        registered: BTreeSet::new(),
+        point_of_track: vec![None; num_tracks],
+        track_of_point: BTreeMap::new(),
+        next_point_id: 1,
+        gauge: (0, 0),
+        report: MapperReport { tracks: track_report, ..Default::default() },
+    };
+
+    // Initial pair: strongest calibrated, non-planar pairs first; relax once if none works.
+    let mut initialised = false;
+    for relax in [1.0, 0.5] {
+        let mut candidates: Vec<&VerifiedPair> = pairs
+            .iter()
+            .filter(|p| {
+                p.geometry.configuration == TwoViewConfiguration::Calibrated
+                    && p.geometry.cam2_from_cam1.is_some()
+                    && p.inlier_matches.len() as f64 >= options.init_min_num_inliers as f64 * relax
+                    && p.geometry.median_triangulation_angle_deg.is_some_and(|a| a >= options.init_min_tri_angle_deg * relax)
+            })
+            .collect();
+        candidates.sort_by_key(|p| (std::cmp::Reverse(p.inlier_matches.len()), p.image_id1, p.image_id2));
+        for pair in candidates.into_iter().take(options.init_max_tries) {
+            mapper.report.init_pairs_tried += 1;
+            if mapper.register_initial_pair(pair) {
+                mapper.report.initial_pair = Some((pair.image_id1, pair.image_id2));
+                initialised = true;
+                break;
+            }
+        }
+        if initialised {
+            break;
+        }
+    }
+    if !initialised {
+        mapper.clear_model();
+        let mut report = mapper.report;
+        for id in images.keys() {
+            report.unregistered.insert(*id, "no image pair could start a reconstruction (too few verified inliers, too little parallax, or a planar scene)".into());
+        }
+        let mut empty = Reconstruction::new();
+        empty.cameras = cameras.clone();
+        return Ok((empty, report));
+    }
+
+    let mut reasons: BTreeMap<ImageId, String> = BTreeMap::new();
+    let mut last_global = mapper.registered.len();
+    loop {
+        let mut candidates: Vec<(ImageId, usize)> = images.keys().filter(|id| !mapper.registered.contains(id)).map(|id| (*id, mapper.visible_points(*id).len())).collect();
+        candidates.sort_by_key(|(id, n)| (std::cmp::Reverse(*n), *id));
+        let mut next = None;
+        for (id, _) in candidates {
+            match mapper.register_next(id) {
+                Ok(()) => {
+                    next = Some(id);
+                    reasons.remove(&id);
+                    break;
+                }
+                Err(reason) => {
+                    reasons.insert(id, reason);
+                }
+            }
+        }
+        let Some(image_id) = next else { break };
+        mapper.triangulate_images(&[image_id]);
+        mapper.local_ba(image_id)?;
+        if mapper.registered.len() as f64 >= last_global as f64 * options.global_ba_images_ratio {
+            mapper.global_ba()?;
+            mapper.filter_points(None);
+            let registered: Vec<ImageId> = mapper.registered.iter().copied().collect();
+            mapper.triangulate_images(&registered);
+            last_global = mapper.registered.len();
+        }
+    }
+    mapper.global_ba()?;
+    mapper.filter_points(None);
+    let registered: Vec<ImageId> = mapper.registered.iter().copied().collect();
+    mapper.triangulate_images(&registered);
+    mapper.global_ba()?;
+    mapper.filter_points(None);
+
+    let mut recon = mapper.recon;
+    let unregistered_ids: Vec<ImageId> = recon.images.keys().filter(|id| !mapper.registered.contains(id)).copied().collect();
+    let mut report = mapper.report;
+    for id in unregistered_ids {
+        recon.images.remove(&id);
+        let reason = reasons.get(&id).cloned().unwrap_or_else(|| "no verified matches to any registered image".into());
+        report.unregistered.insert(id, reason);
+    }
+    let mut error_sum = 0.0;
+    let mut error_count = 0usize;
+    let errors: Vec<(Point3DId, f64)> = recon
+        .points3d
+        .iter()
+        .map(|(pid, point)| {
+            let errs: Vec<f64> = point.track.iter().filter_map(|el| recon.reprojection_error(el.image_id, el.point2d_idx as usize, *pid)).collect();
+            (*pid, errs.iter().sum::<f64>() / errs.len().max(1) as f64)
+        })
+        .collect();
+    for (pid, e) in errors {
+        if let Some(point) = recon.points3d.get_mut(&pid) {
+            point.error = e;
+            error_sum += e * point.track.len() as f64;
+            error_count += point.track.len();
+        }
+    }
+    report.num_registered = recon.images.len();
+    report.num_points = recon.points3d.len();
+    report.mean_reprojection_error_px = error_sum / error_count.max(1) as f64;
+    recon.check()?;
+    Ok((recon, report))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sfm::alignment::pose_errors;
+    use crate::sfm::matching::verify_matches;
+    use crate::estimators::two_view::TwoViewOptions;
+    use crate::synthetic::scene::{synthetic_scene, CameraLayout, SyntheticScene, SyntheticSceneOptions};
+
+    /// 0.5 px noise on a 2 m scene seen from 6 m at f = 500 gives BA-limited
+    /// rotations within ~0.05 degrees (see the BA tests); 0.3 degrees leaves
+    /// margin for the incremental build-up.
+    const MAX_ROTATION_ERROR_DEG: f64 = 0.3;
+    /// Camera centres within 1 % of the ring's extent after alignment.
+    const MAX_RELATIVE_CENTRE_ERROR: f64 = 0.01;
+
+    fn scene() -> SyntheticScene {
+        synthetic_scene(&SyntheticSceneOptions {
+            seed: 3,
+            num_points: 500,
+            num_images: 16,
+            layout: CameraLayout::Ring { radius: 6.0, height: 2.0 },
+            point_half_extent: 2.0,
+            pixel_noise_sigma: 0.5,
+            outlier_fraction: 0.1,
+            ..Default::default()
+        })
+        .unwrap()
+    }
+
+    /// Mapper inputs from a synthetic scene: the observed keypoints (noise and
+    /// outliers on) and, per pair, every shared track as a candidate match,
+    /// verified like real matches.
+    fn inputs(scene: &SyntheticScene) -> (BTreeMap<CameraId, Camera>, BTreeMap<ImageId, MapperImage>, Vec<VerifiedPair>) {
+        let observed = &scene.observed;
+        let images: BTreeMap<ImageId, MapperImage> = observed
+            .images
+            .iter()
+            .map(|(id, image)| (*id, MapperImage { name: image.name.clone(), camera_id: image.camera_id, keypoints: image.keypoints.iter().map(|k| k.xy).collect(), colors: Vec::new() }))
+            .collect();
+        let ids: Vec<ImageId> = images.keys().copied().collect();
+        let camera = &observed.cameras[&1];
+        let mut pairs = Vec::new();
+        for (i, &a) in ids.iter().enumerate() {
+            for &b in &ids[i + 1..] {
+                let matches: Vec<(u32, u32)> = observed
+                    .points3d
+                    .values()
+                    .filter_map(|p| {
+                        let ea = p.track.iter().find(|el| el.image_id == a)?;
+                        let eb = p.track.iter().find(|el| el.image_id == b)?;
+                        Some((ea.point2d_idx, eb.point2d_idx))
+                    })
+                    .collect();
+                if matches.len() < 15 {
+                    continue;
+                }
+                let (inlier_matches, geometry) = verify_matches(camera, &images[&a].keypoints, camera, &images[&b].keypoints, &matches, &TwoViewOptions::default()).unwrap();
+                pairs.push(VerifiedPair { image_id1: a, image_id2: b, num_raw_matches: matches.len(), inlier_matches, geometry });
+            }
+        }
+        (observed.cameras.clone(), images, pairs)
+    }
+
+    #[test]
+    fn registers_every_synthetic_image_accurately() {
+        let scene = scene();
+        let (cameras, images, pairs) = inputs(&scene);
+        let options = MapperOptions::default();
+        let (recon, report) = reconstruct(&cameras, &images, &pairs, &options).unwrap();
+        assert_eq!(report.num_registered, 16, "{:?}", report.unregistered);
+        assert!(report.unregistered.is_empty());
+        let errors = pose_errors(&recon, &scene.truth).unwrap();
+        let (rot, centre) = (errors.max_rotation_error_deg(), errors.max_relative_centre_error());
+        assert!(rot < MAX_ROTATION_ERROR_DEG, "max rotation error {rot} deg");
+        assert!(centre < MAX_RELATIVE_CENTRE_ERROR, "max centre error {centre}");
+        assert!(report.mean_reprojection_error_px < 1.0, "{report:?}");
+        // Most true points are reconstructed; outlier observations are filtered.
+        assert!(report.num_points > scene.truth.points3d.len() * 8 / 10, "{} points", report.num_points);
+        eprintln!("mapper synthetic: {report:?}; median rotation error {:.4} deg, max {rot:.4} deg, max centre error {centre:.5}", errors.median_rotation_error_deg());
+        // The same seed gives the same model.
+        let (again, _) = reconstruct(&cameras, &images, &pairs, &options).unwrap();
+        assert_eq!(again, recon);
+    }
+
+    #[test]
+    fn an_image_without_matches_is_listed_with_a_reason() {
+        let scene = scene();
+        let (cameras, mut images, pairs) = inputs(&scene);
+        images.insert(99, MapperImage { name: "stray.png".into(), camera_id: 1, keypoints: vec![Vector2::new(10.0, 10.0)], colors: Vec::new() });
+        let (recon, report) = reconstruct(&cameras, &images, &pairs, &MapperOptions::default()).unwrap();
+        assert!(!recon.images.contains_key(&99));
+        assert!(report.unregistered.get(&99).is_some_and(|reason| reason.contains("points of the model")), "{:?}", report.unregistered);
+        assert_eq!(report.num_registered, 16);
+    }
+
+    #[test]
+    fn no_usable_pair_means_an_empty_model_and_every_image_explained() {
+        let scene = scene();
+        let (cameras, images, _) = inputs(&scene);
+        let (recon, report) = reconstruct(&cameras, &images, &[], &MapperOptions::default()).unwrap();
+        assert!(recon.images.is_empty());
+        assert_eq!(report.unregistered.len(), images.len());
+        let bad = MapperOptions { abs_pose_max_error_px: 0.0, ..Default::default() };
+        assert!(reconstruct(&cameras, &images, &[], &bad).is_err());
+    }
+}
