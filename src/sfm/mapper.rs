@@ -293,7 +293,7 @@ impl<'a> Mapper<'a> {
             let mut max_angle: f64 = 0.0;
             for i in 0..centres.len() {
                 for j in i + 1..centres.len() {
-                    max_angle = max_angle.max(triangulation_angle(&centres[i], &centres[j], &point.xyz));
+                    max_angle = max_angle.max(triangulation_angle(&centres[i], &centres[j], &point.xyz).to_degrees());
                 }
             }
             if keep.len() < 2 || max_angle < self.options.filter_min_tri_angle_deg {
@@ -609,7 +609,19 @@ mod tests {
     /// Mapper inputs from a synthetic scene: the observed keypoints (noise and
     /// outliers on) and, per pair, every shared track as a candidate match,
     /// verified like real matches.
-    fn inputs(scene: &SyntheticScene) -> (BTreeMap<CameraId, Camera>, BTreeMap<ImageId, MapperImage>, Vec<VerifiedPair>) {
+    /// Pairs up to this many steps apart on the ring (a sequential pair list,
+    /// as a video would give); verification dominates the test time.
+    const RING_NEIGHBOURS: usize = 3;
+
+    type Inputs = (BTreeMap<CameraId, Camera>, BTreeMap<ImageId, MapperImage>, Vec<VerifiedPair>);
+
+    /// Built once for all tests of this module.
+    fn inputs(scene: &SyntheticScene) -> Inputs {
+        static INPUTS: std::sync::OnceLock<Inputs> = std::sync::OnceLock::new();
+        INPUTS.get_or_init(|| build_inputs(scene)).clone()
+    }
+
+    fn build_inputs(scene: &SyntheticScene) -> Inputs {
         let observed = &scene.observed;
         let images: BTreeMap<ImageId, MapperImage> = observed
             .images
@@ -620,7 +632,11 @@ mod tests {
         let camera = &observed.cameras[&1];
         let mut pairs = Vec::new();
         for (i, &a) in ids.iter().enumerate() {
-            for &b in &ids[i + 1..] {
+            for (j, &b) in ids.iter().enumerate().skip(i + 1) {
+                let steps = (j - i).min(ids.len() - (j - i));
+                if steps > RING_NEIGHBOURS {
+                    continue;
+                }
                 let matches: Vec<(u32, u32)> = observed
                     .points3d
                     .values()
