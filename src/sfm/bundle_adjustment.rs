@@ -69,7 +69,9 @@ pub struct BundleAdjustmentOptions {
     /// Stop when the step is this small relative to the parameters.
     pub parameter_tolerance: f64,
     pub initial_lambda: f64,
-    /// Refine the focal length(s) of every camera used.
+    /// Refine the focal length of every camera used. Models with fx and fy
+    /// refine one common scale of both: the aspect ratio is a property of the
+    /// sensor, and a free one trades off against the cameras' tilt on a ring.
     pub refine_focal_length: bool,
     /// Refine the first distortion parameter (k1) of cameras that have one.
     pub refine_extra_params: bool,
@@ -180,6 +182,13 @@ fn num_focal_params(camera: &Camera) -> usize {
     }
 }
 
+/// A refined intrinsic: one parameter, or the relative scale of fx and fy together.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Intrinsic {
+    Param(usize),
+    FocalScale,
+}
+
 struct Observation {
     pose_slot: usize,
     point_slot: usize,
@@ -194,8 +203,8 @@ struct Problem {
     camera_ids: Vec<CameraId>,
     /// Per pose slot, per increment component: its index in the reduced system.
     pose_columns: Vec<[Option<usize>; 6]>,
-    /// Per camera slot: (parameter index, reduced-system index).
-    camera_columns: Vec<Vec<(usize, usize)>>,
+    /// Per camera slot: (which intrinsic, reduced-system index).
+    camera_columns: Vec<Vec<(Intrinsic, usize)>>,
     point_variable: Vec<bool>,
     observations: Vec<Observation>,
     point_observations: Vec<Vec<usize>>,
@@ -268,14 +277,13 @@ fn build_problem(recon: &Reconstruction, config: &BundleAdjustmentConfig, option
     for camera in &state.cameras {
         let mut cols = Vec::new();
         if options.refine_focal_length {
-            for param in 0..num_focal_params(camera) {
-                cols.push((param, num_columns));
-                num_columns += 1;
-            }
+            let which = if num_focal_params(camera) == 1 { Intrinsic::Param(0) } else { Intrinsic::FocalScale };
+            cols.push((which, num_columns));
+            num_columns += 1;
         }
         let first_k = num_focal_params(camera) + 2;
         if options.refine_extra_params && first_k < camera.model.num_params() {
-            cols.push((first_k, num_columns));
+            cols.push((Intrinsic::Param(first_k), num_columns));
             num_columns += 1;
         }
         camera_columns.push(cols);
@@ -340,8 +348,13 @@ pub fn bundle_adjust(recon: &mut Reconstruction, config: &BundleAdjustmentConfig
                     columns.push((*col, d_pose.column(k) * sqrt_w));
                 }
             }
-            for (param, col) in &problem.camera_columns[obs.camera_slot] {
-                columns.push((*col, d_params.column(*param) * sqrt_w));
+            for (which, col) in &problem.camera_columns[obs.camera_slot] {
+                let derivative = match which {
+                    Intrinsic::Param(param) => d_params.column(*param).into_owned(),
+                    // d pixel / d s for fx(1+s), fy(1+s) at s = 0.
+                    Intrinsic::FocalScale => d_params.column(0) * camera.params[0] + d_params.column(1) * camera.params[1],
+                };
+                columns.push((*col, derivative * sqrt_w));
             }
             for (i, (ci, ji)) in columns.iter().enumerate() {
                 g_c[*ci] += ji.dot(&r);
@@ -451,8 +464,14 @@ pub fn bundle_adjust(recon: &mut Reconstruction, config: &BundleAdjustmentConfig
                 trial.poses[slot] = apply_pose_increment(&state.poses[slot], &delta);
             }
             for (slot, cols) in problem.camera_columns.iter().enumerate() {
-                for (param, col) in cols {
-                    trial.cameras[slot].params[*param] += delta_c[*col];
+                for (which, col) in cols {
+                    match which {
+                        Intrinsic::Param(param) => trial.cameras[slot].params[*param] += delta_c[*col],
+                        Intrinsic::FocalScale => {
+                            trial.cameras[slot].params[0] *= 1.0 + delta_c[*col];
+                            trial.cameras[slot].params[1] *= 1.0 + delta_c[*col];
+                        }
+                    }
                 }
             }
             let (trial_cost, _) = evaluate_cost(&problem, &trial, &options.loss);

@@ -25,7 +25,7 @@ use super::bundle_adjustment::{bundle_adjust, BundleAdjustmentConfig, BundleAdju
 use super::matching::VerifiedPair;
 use super::tracks::{build_tracks, TrackReport, Tracks};
 use crate::error::{Error, Result};
-use crate::estimators::pnp::{estimate_absolute_pose, AbsolutePoseOptions, PointObservation};
+use crate::estimators::pnp::{estimate_absolute_pose, refine_pnp, reprojection_residual, AbsolutePoseOptions, PointObservation};
 use crate::estimators::two_view::TwoViewConfiguration;
 use crate::estimators::RansacOptions;
 use crate::geometry::reconstruction::{CameraId, ImageId, Point3DId};
@@ -59,7 +59,7 @@ pub struct MapperOptions {
     pub local_ba_num_images: usize,
     /// Global BA when the registered count grows by this factor (COLMAP 1.1).
     pub global_ba_images_ratio: f64,
-    /// Refine focal length and k1 in global BA once this many images are registered.
+    /// Refine focal length (where it is a guess) and k1 in global BA once this many images are registered.
     pub refine_intrinsics_min_images: usize,
     pub local_ba: BundleAdjustmentOptions,
     pub global_ba: BundleAdjustmentOptions,
@@ -141,6 +141,8 @@ struct Mapper<'a> {
     track_of_point: BTreeMap<Point3DId, usize>,
     next_point_id: Point3DId,
     gauge: (ImageId, ImageId),
+    /// `cam_b_from_cam_a` (unit translation) of each calibrated verified pair, keyed (a, b), both orders.
+    relative_poses: BTreeMap<(ImageId, ImageId), Isometry3<f64>>,
     report: MapperReport,
 }
 
@@ -366,16 +368,31 @@ impl<'a> Mapper<'a> {
             ransac: RansacOptions { max_error: self.options.abs_pose_max_error_px / camera.focal_px(), random_seed: self.options.random_seed ^ u64::from(image_id), ..Default::default() },
             ..Default::default()
         };
-        let report = estimate_absolute_pose(&samples, &options).map_err(|e| format!("absolute pose failed: {}", crate::Error::from(e)))?;
-        let ratio = report.num_inliers as f64 / samples.len().max(1) as f64;
-        if report.num_inliers < self.options.abs_pose_min_num_inliers || ratio < self.options.abs_pose_min_inlier_ratio {
-            return Err(format!("absolute pose has {} inliers of {} (needs {} and ratio {})", report.num_inliers, samples.len(), self.options.abs_pose_min_num_inliers, self.options.abs_pose_min_inlier_ratio));
+        let max_error = options.ransac.max_error;
+        let mut best: Option<(Isometry3<f64>, Vec<bool>, usize)> = estimate_absolute_pose(&samples, &options).ok().map(|r| (r.cam_from_world, r.inlier_mask, r.num_inliers));
+        // The DLT degenerates when the points seen are (nearly) coplanar, as
+        // on a ground plane; the verified relative pose to a registered
+        // neighbour gives the rotation and the translation's direction, so
+        // only its scale is left, found from each 2D-3D match in turn.
+        if best.as_ref().is_none_or(|b| b.2 < self.options.abs_pose_min_num_inliers) {
+            if let Some(candidate) = self.pose_from_neighbours(image_id, &samples, max_error) {
+                if best.as_ref().is_none_or(|b| candidate.2 > b.2) {
+                    best = Some(candidate);
+                }
+            }
+        }
+        let Some((cam_from_world, inlier_mask, num_inliers)) = best else {
+            return Err("absolute pose failed: no pose from PnP or from a verified neighbour".into());
+        };
+        let ratio = num_inliers as f64 / samples.len().max(1) as f64;
+        if num_inliers < self.options.abs_pose_min_num_inliers || ratio < self.options.abs_pose_min_inlier_ratio {
+            return Err(format!("absolute pose has {} inliers of {} (needs {} and ratio {})", num_inliers, samples.len(), self.options.abs_pose_min_num_inliers, self.options.abs_pose_min_inlier_ratio));
         }
         if let Some(img) = self.recon.images.get_mut(&image_id) {
-            img.cam_from_world = to_rigid(&report.cam_from_world);
+            img.cam_from_world = to_rigid(&cam_from_world);
         }
         self.registered.insert(image_id);
-        for ((idx, pid), inlier) in visible.iter().zip(&report.inlier_mask) {
+        for ((idx, pid), inlier) in visible.iter().zip(&inlier_mask) {
             if *inlier {
                 let el = TrackElement { image_id, point2d_idx: *idx };
                 self.set_link(&el, Some(*pid));
@@ -385,6 +402,41 @@ impl<'a> Mapper<'a> {
             }
         }
         Ok(())
+    }
+
+    /// Pose of `image_id` from each registered neighbour's relative pose, the
+    /// scale by exhaustive one-point consensus, then refined on the inliers.
+    fn pose_from_neighbours(&self, image_id: ImageId, samples: &[PointObservation], max_error: f64) -> Option<(Isometry3<f64>, Vec<bool>, usize)> {
+        let inliers_of = |pose: &Isometry3<f64>| -> Vec<bool> { samples.iter().map(|s| reprojection_residual(pose, s).is_some_and(|r| r.norm() < max_error)).collect() };
+        let mut best: Option<(Isometry3<f64>, Vec<bool>, usize)> = None;
+        for neighbour in &self.registered {
+            let Some(new_from_neighbour) = self.relative_poses.get(&(*neighbour, image_id)) else { continue };
+            let Some(neighbour_pose) = self.pose(*neighbour) else { continue };
+            let neighbour_from_world = Isometry3::from_parts(nalgebra::Translation3::from(neighbour_pose.translation), neighbour_pose.rotation);
+            let rotated = new_from_neighbour.rotation * neighbour_from_world; // translation still unscaled
+            let direction = new_from_neighbour.translation.vector;
+            for sample in samples {
+                // x_cam = base + s * direction; u = x/z gives s = (u base.z - base.x) / (direction.x - u direction.z).
+                let base = rotated.transform_point(&nalgebra::Point3::from(sample.point_world)).coords;
+                let (u, v) = (sample.point_image.x, sample.point_image.y);
+                let (den_u, den_v) = (direction.x - u * direction.z, direction.y - v * direction.z);
+                let scale = if den_u.abs() >= den_v.abs() { (u * base.z - base.x) / den_u } else { (v * base.z - base.y) / den_v };
+                if !(scale.is_finite() && scale > 0.0) {
+                    continue;
+                }
+                let pose = Isometry3::from_parts(nalgebra::Translation3::from(rotated.translation.vector + scale * direction), rotated.rotation);
+                let mask = inliers_of(&pose);
+                let count = mask.iter().filter(|m| **m).count();
+                if best.as_ref().is_none_or(|b| count > b.2) {
+                    best = Some((pose, mask, count));
+                }
+            }
+        }
+        let (pose, mask, _) = best?;
+        let refined = refine_pnp(&pose, samples, Some(&mask)).cam_from_world;
+        let mask = inliers_of(&refined);
+        let count = mask.iter().filter(|m| **m).count();
+        Some((refined, mask, count))
     }
 
     fn gauge_config(&self, variable: BTreeSet<ImageId>) -> BundleAdjustmentConfig {
@@ -402,6 +454,12 @@ impl<'a> Mapper<'a> {
         if self.registered.len() < self.options.refine_intrinsics_min_images {
             options.refine_focal_length = false;
             options.refine_extra_params = false;
+        }
+        // A focal length from calibration or EXIF is kept; only a guessed one
+        // (`focal_is_prior`) is refined, since on a ring of cameras focal
+        // length and camera tilt trade off and a good value would drift.
+        if !self.recon.cameras.values().any(|c| c.focal_is_prior) {
+            options.refine_focal_length = false;
         }
         bundle_adjust(&mut self.recon, &config, &options)?;
         self.report.num_global_ba += 1;
@@ -470,6 +528,12 @@ pub fn reconstruct(
         track_of_point: BTreeMap::new(),
         next_point_id: 1,
         gauge: (0, 0),
+        relative_poses: pairs
+            .iter()
+            .filter(|p| p.geometry.configuration == TwoViewConfiguration::Calibrated)
+            .filter_map(|p| p.geometry.cam2_from_cam1.map(|pose| (p, pose)))
+            .flat_map(|(p, pose)| [((p.image_id1, p.image_id2), pose), ((p.image_id2, p.image_id1), pose.inverse())])
+            .collect(),
         report: MapperReport { tracks: track_report, ..Default::default() },
     };
 

@@ -6,4 +6,5 @@ pub mod alignment;
 pub mod bundle_adjustment;
 pub mod mapper;
 pub mod matching;
+pub mod pipeline;
 pub mod tracks;
