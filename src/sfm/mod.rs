@@ -8,3 +8,6 @@ pub mod mapper;
 pub mod matching;
 pub mod pipeline;
 pub mod tracks;
+
+#[cfg(not(target_arch = "wasm32"))]
+pub mod cli;
