@@ -225,7 +225,6 @@ fn build_problem(recon: &Reconstruction, config: &BundleAdjustmentConfig, option
         point_set.extend(image.keypoints.iter().filter_map(|k| k.point3d_id));
     }
     let point_ids: Vec<Point3DId> = point_set.into_iter().filter(|id| recon.points3d.contains_key(id)).collect();
-    let point_slot: BTreeMap<Point3DId, usize> = point_ids.iter().enumerate().map(|(i, id)| (*id, i)).collect();
     let mut image_slot: BTreeMap<ImageId, usize> = BTreeMap::new();
     let mut camera_slot: BTreeMap<CameraId, usize> = BTreeMap::new();
     let mut state = State { poses: Vec::new(), points: Vec::new(), cameras: Vec::new() };
@@ -289,7 +288,6 @@ fn build_problem(recon: &Reconstruction, config: &BundleAdjustmentConfig, option
         camera_columns.push(cols);
     }
     let point_variable = point_ids.iter().map(|id| !config.constant_points.contains(id)).collect();
-    let _ = point_slot;
     Ok((Problem { image_ids, point_ids, camera_ids, pose_columns, camera_columns, point_variable, observations, point_observations, num_columns }, state))
 }
 

@@ -136,7 +136,8 @@ pub fn run(args: &[String]) -> Result<()> {
     let name_of = |id: u32| images.get(id as usize - 1).map(|im| im.name.clone()).unwrap_or_default();
     let total = started.elapsed().as_secs_f64();
     let report_json = Json::object([
-        ("images", Json::Number((images.len() + skipped.len()) as f64)),
+        ("images", Json::Number(images.len() as f64)),
+        ("files_skipped", Json::Number(skipped.len() as f64)),
         ("registered_images", Json::Number(report.mapper.num_registered as f64)),
         ("points", Json::Number(report.mapper.num_points as f64)),
         ("mean_reprojection_error_px", Json::Number(report.mapper.mean_reprojection_error_px)),
