@@ -64,6 +64,19 @@ fn io_error(path: &Path, err: std::io::Error) -> Error {
     Error::Io { path: path.display().to_string(), detail: err.to_string() }
 }
 
+/// [`run`] for a `main`: prints the error, exit status 2 for bad
+/// arguments and 1 for a failed run.
+pub fn main(args: &[String]) -> std::process::ExitCode {
+    match run(args) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("{err}");
+            let usage = matches!(&err, Error::InvalidInput { detail } if detail.contains(USAGE));
+            std::process::ExitCode::from(if usage { 2 } else { 1 })
+        }
+    }
+}
+
 /// Runs the command; see [`USAGE`].
 pub fn run(args: &[String]) -> Result<()> {
     let args = parse_args(args)?;
@@ -188,5 +201,7 @@ mod tests {
         }
         let missing = run(&strings(&["/nonexistent/instant3d-photos", "--out", "/tmp/x"])).unwrap_err();
         assert_eq!(missing.kind(), "io");
+        assert_eq!(main(&strings(&["photos"])), std::process::ExitCode::from(2));
+        assert_eq!(main(&strings(&["/nonexistent/instant3d-photos", "--out", "/tmp/x"])), std::process::ExitCode::from(1));
     }
 }
