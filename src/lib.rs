@@ -22,6 +22,7 @@ pub mod gpu;
 pub mod io;
 pub mod nerf;
 pub mod session;
+pub mod sfm;
 pub mod synthetic;
 pub mod view;
 
