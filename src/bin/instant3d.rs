@@ -24,6 +24,10 @@ usage: instant3d <command> [arguments]
   inspect PATH...   decode photos (files or folders) and report each one's size,
                     or why it cannot be used
   gpu               report the GPU adapter (or that the CPU fallback will be used)
+  reconstruct IMAGES_DIR --out OUT_DIR [--single-camera] [--max-image-size N]
+                    [--max-features N] [--seed N]
+                    Structure-from-Motion: writes OUT_DIR/sparse (COLMAP text + binary),
+                    OUT_DIR/points.ply, OUT_DIR/transforms.json, OUT_DIR/report.json
   nerf SCENE --out OUT_DIR [--seconds S | --steps N]
                     train the hash-grid NeRF on a transforms.json scene, render its test
                     views to OUT_DIR/test and write OUT_DIR/metrics.json (PSNR, SSIM)
@@ -43,6 +47,7 @@ usage: instant3d <command> [arguments]
             Some("inspect") if args.len() > 1 => inspect(&args[1..]),
             Some("gpu") => gpu(),
             Some("sample") if args.len() == 2 => sample(Path::new(&args[1])),
+            Some("reconstruct") => instant3d::sfm::cli::main(&args[1..]),
             Some("nerf") if args.len() > 1 => match instant3d::nerf::cli::run(&args[1..]) {
                 Ok(summary) => {
                     println!("{summary}");
@@ -240,7 +245,10 @@ usage: instant3d <command> [arguments]
     }
 
     fn sample(dir: &Path) -> ExitCode {
-        let written = instant3d::synthetic::render::demo_sample().and_then(|scene| {
+        // Twice the tests' 320x240, so the CLI's default thresholds find
+        // matches enough between neighbouring views.
+        let options = instant3d::synthetic::render::RenderOptions { width: 640, height: 480, focal_px: 560.0, ..Default::default() };
+        let written = instant3d::synthetic::render::render_textured_scene(&options).and_then(|scene| {
             instant3d::synthetic::render::write_sample_dir(&scene, dir)?;
             Ok(scene.views.len())
         });

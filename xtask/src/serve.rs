@@ -51,7 +51,7 @@ fn run_cli_on_sample() -> Result {
     let cli = root.join("target/release/instant3d");
     let sample = root.join("target/sample");
     run_cmd(Command::new(&cli).arg("sample").arg(&sample))?;
-    run_cmd(Command::new(&cli).arg("inspect").arg(sample.join("images")))
+    run_cmd(Command::new(&cli).arg("reconstruct").arg(sample.join("images")).arg("--out").arg(sample.join("reconstruction")).arg("--single-camera"))
 }
 
 /// Binds an ephemeral port and serves `dir` on a background thread; returns the base URL.
