@@ -6,7 +6,7 @@
 //! `--nocapture`) and is bounded. Course reports for the same pipeline list
 //! 211 / 138 px (linear / nonlinear triangulation) and 5102 / 4518 px
 //! (linear / nonlinear PnP); correct geometry gives about a pixel.
-//! Bundle adjustment is a later issue.
+//! Then a bundle adjustment over the three views (the course reports 732 px).
 
 use instant3d::estimators::fundamental::FundamentalEightPoint;
 use instant3d::estimators::pnp::{estimate_absolute_pose, AbsolutePoseOptions, PointObservation};
@@ -17,7 +17,10 @@ use instant3d::estimators::two_view::{
 use instant3d::estimators::{
     essential::project_to_essential, ransac, Correspondence, RansacOptions,
 };
+use instant3d::geometry::reconstruction::Keypoint as ReconKeypoint;
 use instant3d::geometry::triangulation::{depth, project, triangulate_dlt, triangulate_nonlinear};
+use instant3d::geometry::{Camera, CameraModel, Image, Point3D, Reconstruction, Rigid3, TrackElement};
+use instant3d::sfm::bundle_adjustment::{bundle_adjust, BundleAdjustmentConfig, BundleAdjustmentOptions};
 use nalgebra::{Isometry3, Matrix3, Matrix3x4, Point3, Vector2, Vector3};
 use std::path::PathBuf;
 
@@ -389,6 +392,45 @@ fn building_p3_two_view_then_pnp() {
         three_view_error < MAX_MEAN_ERROR_TRIANGULATION_PX,
         "three-view triangulation: {three_view_error} px"
     );
+
+    // Bundle adjustment over the three views: every point with its
+    // observations in images 1 and 2, and in image 3 where PnP kept it.
+    let mut inlier_in_three = pnp.inlier_mask.iter();
+    let mut recon = Reconstruction::default();
+    let camera = Camera::new(CameraModel::Pinhole, 1280, 960, vec![k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)]]).expect("K is a valid PINHOLE camera");
+    recon.cameras.insert(1, camera);
+    for (id, pose) in [(1u32, Isometry3::identity()), (2, cam2_from_world), (3, pnp.cam_from_world)] {
+        let cam_from_world = Rigid3 { rotation: pose.rotation, translation: pose.translation.vector };
+        recon.images.insert(id, Image { name: format!("image{id}"), camera_id: 1, cam_from_world, keypoints: Vec::new() });
+    }
+    for (point_id, (t, _, xyz, c)) in points.iter().enumerate() {
+        let mut observations = vec![(1u32, c.x1), (2, c.x2)];
+        if let Some(x3) = tracks[*t].in_image(3) {
+            if *inlier_in_three.next().expect("one mask entry per image-3 observation") {
+                observations.push((3, x3));
+            }
+        }
+        let mut track = Vec::new();
+        for (image_id, xy) in observations {
+            let image = recon.images.get_mut(&image_id).expect("inserted above");
+            track.push(TrackElement { image_id, point2d_idx: image.keypoints.len() as u32 });
+            image.keypoints.push(ReconKeypoint { xy, point3d_id: Some(point_id as u64) });
+        }
+        recon.points3d.insert(point_id as u64, Point3D { xyz: *xyz, rgb: [0, 0, 0], error: 0.0, track });
+    }
+    let config = BundleAdjustmentConfig::global(&recon, 1, 2);
+    let ba = bundle_adjust(&mut recon, &config, &BundleAdjustmentOptions::default())
+        .expect("bundle adjustment runs");
+    println!(
+        "bundle adjustment (3 views, {} points, {} residuals, {} iterations): mean reprojection error {:.3} px -> {:.3} px",
+        recon.points3d.len(),
+        ba.num_residuals,
+        ba.iterations,
+        ba.initial_mean_reprojection_error,
+        ba.final_mean_reprojection_error
+    );
+    assert!(ba.final_mean_reprojection_error < MAX_MEAN_ERROR_TRIANGULATION_PX, "after BA: {} px", ba.final_mean_reprojection_error);
+    assert!(ba.final_mean_reprojection_error <= ba.initial_mean_reprojection_error + 1e-9, "BA made it worse");
 
     let c2 = cam2_from_world.inverse() * Point3::origin();
     let c3 = pnp.cam_from_world.inverse() * Point3::origin();
