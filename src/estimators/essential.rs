@@ -10,7 +10,7 @@
 //! are the (up to 10) solutions. With more than five points the null space is
 //! the least-squares one, which is what local optimisation refits with.
 
-use super::{sampson_error_sq, Correspondence, Estimator, HomogeneousSystem9, Solutions};
+use super::{epipolar_row, sampson_error_sq, Correspondence, Estimator, HomogeneousSystem9, Solutions};
 use nalgebra::{Matrix3, SMatrix, SVector, Schur, SVD};
 
 /// The 5-point estimator. Samples are in normalised image coordinates;
@@ -110,18 +110,7 @@ pub fn essential_five_point(samples: &[Correspondence], out: &mut Solutions<Matr
     }
     let mut system = HomogeneousSystem9::new();
     for c in samples {
-        let (a, b) = (c.x1, c.x2);
-        system.push([
-            b.x * a.x,
-            b.x * a.y,
-            b.x,
-            b.y * a.x,
-            b.y * a.y,
-            b.y,
-            a.x,
-            a.y,
-            1.0,
-        ]);
+        system.push(epipolar_row(&c.x1, &c.x2));
     }
     let Some(basis) = system.null_space::<4>() else {
         return;

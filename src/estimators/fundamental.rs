@@ -5,7 +5,7 @@
 //! Convention: `x2^T F x1 = 0`, so `F x1` is the epipolar line in image 2.
 
 use super::{
-    hartley_normalisation, sampson_error_sq, Correspondence, Estimator, HomogeneousSystem9,
+    epipolar_row, hartley_normalisation, sampson_error_sq, Correspondence, Estimator, HomogeneousSystem9,
     Solutions,
 };
 use nalgebra::{Matrix3, Vector3, SVD};
@@ -41,20 +41,10 @@ pub fn fundamental_eight_point(samples: &[Correspondence]) -> Option<Matrix3<f64
     let t2 = hartley_normalisation(samples.iter().map(|c| c.x2))?;
     let mut system = HomogeneousSystem9::new();
     for c in samples {
+        // Hartley's transforms are affine, so the normalised points keep w = 1.
         let a = t1 * Vector3::new(c.x1.x, c.x1.y, 1.0);
         let b = t2 * Vector3::new(c.x2.x, c.x2.y, 1.0);
-        // x2^T F x1 = sum_ij b_i F_ij a_j, F row-major.
-        system.push([
-            b.x * a.x,
-            b.x * a.y,
-            b.x,
-            b.y * a.x,
-            b.y * a.y,
-            b.y,
-            a.x,
-            a.y,
-            1.0,
-        ]);
+        system.push(epipolar_row(&a.xy(), &b.xy()));
     }
     let [v] = system.null_space::<1>()?;
     let f_normalised = Matrix3::from_row_slice(v.as_slice());

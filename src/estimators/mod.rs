@@ -399,6 +399,13 @@ pub(crate) struct HomogeneousSystem<const N: usize> {
 
 pub(crate) type HomogeneousSystem9 = HomogeneousSystem<9>;
 
+/// The row of the epipolar constraint `x2^T M x1 = 0` in the nine entries of
+/// M (row-major), for homogeneous points `a = x1` and `b = x2` (last entry 1):
+/// shared by the 8-point F and 5-point E systems.
+pub(crate) fn epipolar_row(a: &nalgebra::Vector2<f64>, b: &nalgebra::Vector2<f64>) -> [f64; 9] {
+    [b.x * a.x, b.x * a.y, b.x, b.y * a.x, b.y * a.y, b.y, a.x, a.y, 1.0]
+}
+
 // nalgebra's decompositions need concrete sizes, hence a macro over the two we use.
 macro_rules! homogeneous_system_impl {
     ($n:literal) => {
