@@ -50,13 +50,10 @@ impl VerifiedPair {
 
 /// Every unordered pair of `image_ids`, in order.
 pub fn exhaustive_pairs(image_ids: &[ImageId]) -> Vec<(ImageId, ImageId)> {
-    let mut pairs = Vec::new();
-    for (i, a) in image_ids.iter().enumerate() {
-        for b in &image_ids[i + 1..] {
-            pairs.push((*a, *b));
-        }
-    }
-    pairs
+    crate::features::pairs::exhaustive(image_ids.len())
+        .into_iter()
+        .map(|(a, b)| (image_ids[a as usize], image_ids[b as usize]))
+        .collect()
 }
 
 /// Undistorted pixel (the pinhole K applied to the normalised point), so the
