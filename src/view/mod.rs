@@ -5,9 +5,11 @@
 pub mod cloud;
 pub mod cpu_points;
 pub mod gpu_points;
+pub mod model;
 pub mod orbit;
 
 pub use cloud::PointCloud;
+pub use model::{model_cloud, DisplayFrame};
 pub use orbit::OrbitCamera;
 
 /// Background of the view, RGBA8 (a dark slate, so white and black points both show).
