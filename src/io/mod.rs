@@ -8,3 +8,4 @@ pub mod image;
 pub mod json;
 pub mod ply;
 pub mod transforms_json;
+pub mod zip;
