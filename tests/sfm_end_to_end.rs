@@ -42,7 +42,7 @@ fn demo_sample_reconstructs_close_to_the_true_cameras() {
     options.mapper.abs_pose_max_error_px = ABS_POSE_MAX_ERROR_PX;
     let mut stages = Vec::new();
     let (recon, report, _) = reconstruct_images(&cameras, &images, &options, &mut |stage| stages.push(stage.to_string())).expect("pipeline runs");
-    assert_eq!(stages, ["features", "matching and verification", "mapping"]);
+    assert_eq!(stages, ["features", "matching", "verification", "registration", "bundle-adjustment"]);
     let registered = report.mapper.num_registered as f64 / images.len() as f64;
     eprintln!("demo sample: {} of {} registered, {} points, mean reprojection {:.3} px, unregistered {:?}", report.mapper.num_registered, images.len(), report.mapper.num_points, report.mapper.mean_reprojection_error_px, report.mapper.unregistered);
     // Image ids are the input order plus one, as in the truth.

@@ -23,6 +23,7 @@ use nalgebra::{Isometry3, Matrix3x4, Vector2, Vector3};
 
 use super::bundle_adjustment::{bundle_adjust, BundleAdjustmentConfig, BundleAdjustmentOptions};
 use super::matching::VerifiedPair;
+use super::observer::{Observer, Stage};
 use super::tracks::{build_tracks, TrackReport, Tracks};
 use crate::error::{Error, Result};
 use crate::estimators::pnp::{estimate_absolute_pose, refine_pnp, reprojection_residual, AbsolutePoseOptions, PointObservation};
@@ -135,7 +136,10 @@ struct Mapper<'a> {
     options: &'a MapperOptions,
     images: &'a BTreeMap<ImageId, MapperImage>,
     tracks: Tracks,
+    /// Only registered images live in `recon.images` (so an observer can
+    /// borrow it as the current model); the others wait here.
     recon: Reconstruction,
+    pending: BTreeMap<ImageId, Image>,
     registered: BTreeSet<ImageId>,
     point_of_track: Vec<Option<Point3DId>>,
     track_of_point: BTreeMap<Point3DId, usize>,
@@ -152,7 +156,18 @@ fn to_rigid(iso: &Isometry3<f64>) -> Rigid3 {
 
 impl<'a> Mapper<'a> {
     fn camera_of(&self, image_id: ImageId) -> Option<&Camera> {
-        self.recon.images.get(&image_id).and_then(|image| self.recon.cameras.get(&image.camera_id))
+        self.recon.images.get(&image_id).or_else(|| self.pending.get(&image_id)).and_then(|image| self.recon.cameras.get(&image.camera_id))
+    }
+
+    /// Moves an image into the model with its pose.
+    fn add_registered(&mut self, image_id: ImageId, cam_from_world: Rigid3) {
+        if let Some(mut image) = self.pending.remove(&image_id) {
+            image.cam_from_world = cam_from_world;
+            self.recon.images.insert(image_id, image);
+        } else if let Some(image) = self.recon.images.get_mut(&image_id) {
+            image.cam_from_world = cam_from_world;
+        }
+        self.registered.insert(image_id);
     }
 
     fn pose(&self, image_id: ImageId) -> Option<Rigid3> {
@@ -315,14 +330,11 @@ impl<'a> Mapper<'a> {
         let Some(cam2_from_cam1) = pair.geometry.cam2_from_cam1 else { return false };
         self.clear_model();
         let (id1, id2) = (pair.image_id1, pair.image_id2);
-        if let Some(image) = self.recon.images.get_mut(&id1) {
-            image.cam_from_world = Rigid3::identity();
+        if !(self.pending.contains_key(&id1) && self.pending.contains_key(&id2)) {
+            return false;
         }
-        if let Some(image) = self.recon.images.get_mut(&id2) {
-            image.cam_from_world = to_rigid(&cam2_from_cam1);
-        }
-        self.registered.insert(id1);
-        self.registered.insert(id2);
+        self.add_registered(id1, Rigid3::identity());
+        self.add_registered(id2, to_rigid(&cam2_from_cam1));
         self.gauge = (id1, id2);
         self.triangulate_images(&[id1]);
         if self.recon.points3d.len() < self.options.init_min_num_points {
@@ -340,6 +352,8 @@ impl<'a> Mapper<'a> {
         for id in ids {
             self.delete_point(id);
         }
+        let images = std::mem::take(&mut self.recon.images);
+        self.pending.extend(images);
         self.registered.clear();
     }
 
@@ -388,10 +402,7 @@ impl<'a> Mapper<'a> {
         if num_inliers < self.options.abs_pose_min_num_inliers || ratio < self.options.abs_pose_min_inlier_ratio {
             return Err(format!("absolute pose has {} inliers of {} (needs {} and ratio {})", num_inliers, samples.len(), self.options.abs_pose_min_num_inliers, self.options.abs_pose_min_inlier_ratio));
         }
-        if let Some(img) = self.recon.images.get_mut(&image_id) {
-            img.cam_from_world = to_rigid(&cam_from_world);
-        }
-        self.registered.insert(image_id);
+        self.add_registered(image_id, to_rigid(&cam_from_world));
         for ((idx, pid), inlier) in visible.iter().zip(&inlier_mask) {
             if *inlier {
                 let el = TrackElement { image_id, point2d_idx: *idx };
@@ -505,16 +516,31 @@ pub fn reconstruct(
     pairs: &[VerifiedPair],
     options: &MapperOptions,
 ) -> Result<(Reconstruction, MapperReport)> {
+    reconstruct_observed(cameras, images, pairs, options, &mut ())
+}
+
+/// [`reconstruct`] telling `observer` of each registration (stage
+/// `Registration`, registered of all images, then the model) and each global
+/// bundle adjustment (stage `BundleAdjustment`, then the model).
+pub fn reconstruct_observed(
+    cameras: &BTreeMap<CameraId, Camera>,
+    images: &BTreeMap<ImageId, MapperImage>,
+    pairs: &[VerifiedPair],
+    options: &MapperOptions,
+    observer: &mut dyn Observer,
+) -> Result<(Reconstruction, MapperReport)> {
     options.check()?;
     let mut recon = Reconstruction::new();
     recon.cameras = cameras.clone();
+    let mut pending = BTreeMap::new();
     for (id, image) in images {
         if !cameras.contains_key(&image.camera_id) {
             return Err(Error::InvalidInput { detail: format!("image {} ({}) names camera {}, which is not given", id, image.name, image.camera_id) });
         }
         let keypoints = image.keypoints.iter().map(|xy| Keypoint { xy: *xy, point3d_id: None }).collect();
-        recon.images.insert(*id, Image { name: image.name.clone(), camera_id: image.camera_id, cam_from_world: Rigid3::identity(), keypoints });
+        pending.insert(*id, Image { name: image.name.clone(), camera_id: image.camera_id, cam_from_world: Rigid3::identity(), keypoints });
     }
+    let num_images = images.len();
     let pair_matches: Vec<_> = pairs.iter().filter(|p| images.contains_key(&p.image_id1) && images.contains_key(&p.image_id2)).map(|p| p.as_pair_matches()).collect();
     let (tracks, track_report) = build_tracks(&pair_matches, 2);
     let num_tracks = tracks.tracks.len();
@@ -523,6 +549,7 @@ pub fn reconstruct(
         images,
         tracks,
         recon,
+        pending,
         registered: BTreeSet::new(),
         point_of_track: vec![None; num_tracks],
         track_of_point: BTreeMap::new(),
@@ -555,6 +582,8 @@ pub fn reconstruct(
             if mapper.register_initial_pair(pair) {
                 mapper.report.initial_pair = Some((pair.image_id1, pair.image_id2));
                 initialised = true;
+                observer.stage(Stage::Registration, mapper.registered.len(), num_images);
+                observer.model(&mapper.recon);
                 break;
             }
         }
@@ -594,26 +623,31 @@ pub fn reconstruct(
         let Some(image_id) = next else { break };
         mapper.triangulate_images(&[image_id]);
         mapper.local_ba(image_id)?;
+        observer.stage(Stage::Registration, mapper.registered.len(), num_images);
+        observer.model(&mapper.recon);
         if mapper.registered.len() as f64 >= last_global as f64 * options.global_ba_images_ratio {
+            observer.stage(Stage::BundleAdjustment, mapper.registered.len(), num_images);
             mapper.global_ba()?;
             mapper.filter_points(None);
             let registered: Vec<ImageId> = mapper.registered.iter().copied().collect();
             mapper.triangulate_images(&registered);
             last_global = mapper.registered.len();
+            observer.model(&mapper.recon);
         }
     }
+    observer.stage(Stage::BundleAdjustment, mapper.registered.len(), num_images);
     mapper.global_ba()?;
     mapper.filter_points(None);
     let registered: Vec<ImageId> = mapper.registered.iter().copied().collect();
     mapper.triangulate_images(&registered);
     mapper.global_ba()?;
     mapper.filter_points(None);
+    observer.model(&mapper.recon);
 
     let mut recon = mapper.recon;
-    let unregistered_ids: Vec<ImageId> = recon.images.keys().filter(|id| !mapper.registered.contains(id)).copied().collect();
+    let unregistered_ids: Vec<ImageId> = mapper.pending.keys().copied().collect();
     let mut report = mapper.report;
     for id in unregistered_ids {
-        recon.images.remove(&id);
         let reason = reasons.get(&id).cloned().unwrap_or_else(|| "no verified matches to any registered image".into());
         report.unregistered.insert(id, reason);
     }

@@ -6,6 +6,7 @@ pub mod alignment;
 pub mod bundle_adjustment;
 pub mod mapper;
 pub mod matching;
+pub mod observer;
 pub mod pipeline;
 pub mod tracks;
 
