@@ -1,18 +1,40 @@
-// The page shell: DOM, files, the worker and pointer input. Everything
-// else (decoding, geometry, rendering) is Rust in the worker.
+// The page shell: DOM, files, the two workers and pointer input. The view
+// worker draws; the compute worker decodes, reconstructs and exports. Both
+// are the same Rust core; this file only routes messages and shows state.
 
 const statusEl = document.getElementById('status');
 const noticeEl = document.getElementById('notice');
 const logEl = document.getElementById('log');
 const canvas = document.getElementById('view');
 const dropZone = document.getElementById('drop-zone');
+const reconstructButton = document.getElementById('reconstruct');
+const sampleButton = document.getElementById('sample');
+const progressEl = document.getElementById('stage-progress');
+const downloadsEl = document.getElementById('downloads');
 
-const state = { stage: 'loading', images: 0, rejected: 0, pending: 0, points: 0, backend: '', error: '' };
+const state = {
+  stage: 'loading', images: 0, rejected: 0, pending: 0, points: 0, registered: 0,
+  backend: '', error: '', seconds: '',
+};
+const ready = { view: false, compute: false };
+// Clouds sent to the view and not yet shown: 'ready' waits for them, so the
+// state a test or a person reads matches the picture.
+let cloudsInFlight = 0;
+
+function maybeReady() {
+  if (state.stage === 'decoding' && state.pending === 0 && cloudsInFlight === 0) setState({ stage: 'ready' }, idleText());
+}
+let startedAt = 0;
 
 function setState(changes, text) {
   Object.assign(state, changes);
   for (const [key, value] of Object.entries(state)) statusEl.dataset[key] = String(value);
   if (text !== undefined) statusEl.textContent = text;
+  const running = !['idle', 'ready', 'done', 'failed'].includes(state.stage);
+  reconstructButton.disabled = running || state.images < 1;
+  sampleButton.disabled = running;
+  document.getElementById('file-input').disabled = running;
+  document.getElementById('folder-input').disabled = running;
 }
 
 function log(text, kind = 'good') {
@@ -36,14 +58,49 @@ function fail(message) {
 }
 
 function idleText() {
-  if (state.images === 0) return 'Ready: drop photos to begin';
+  if (state.images === 0) return 'Ready: drop photos, or try the sample';
   const rejected = state.rejected ? `, ${state.rejected} skipped` : '';
-  return `${state.images} photo${state.images === 1 ? '' : 's'} loaded${rejected}`;
+  const next = state.images >= 2 ? ': press Reconstruct' : ': add at least one more photo';
+  return `${state.images} photo${state.images === 1 ? '' : 's'} loaded${rejected}${next}`;
 }
 
-// --- the worker ------------------------------------------------------------
+// --- the workers -------------------------------------------------------------
 
-const worker = new Worker(new URL('./worker.js', import.meta.url), { type: 'module' });
+const viewWorker = new Worker(new URL('./view-worker.js', import.meta.url), { type: 'module' });
+const computeWorker = new Worker(new URL('./compute-worker.js', import.meta.url), { type: 'module' });
+
+// Photos are decoded and their features found by a pool of workers, one per
+// spare core (one wasm instance each), and handed to the primary in the
+// order the files were given, so the same photos give the same model.
+const POOL_SIZE = Math.max(1, Math.min(4, (navigator.hardwareConcurrency || 2) - 1));
+const pool = Array.from({ length: POOL_SIZE }, () => new Worker(new URL('./compute-worker.js', import.meta.url), { type: 'module' }));
+let poolNext = 0;
+let nextSeq = 0;
+let forwardSeq = 0;
+const finished = new Map();
+
+function forwardInOrder() {
+  while (finished.has(forwardSeq)) {
+    const data = finished.get(forwardSeq);
+    finished.delete(forwardSeq);
+    forwardSeq += 1;
+    if (data.type === 'prepared') computeWorker.postMessage({ type: 'entry', name: data.name, entry: data.entry }, [data.entry.buffer]);
+    else computeWorker.postMessage({ type: 'file', name: data.name, bytes: data.bytes }, [data.bytes]);
+  }
+}
+
+for (const member of pool) {
+  member.onerror = (event) => fail(`a feature worker could not start (${event.message || 'worker error'}).`);
+  member.onmessage = ({ data }) => {
+    if (data.type === 'prepared' || data.type === 'unprepared') {
+      finished.set(data.seq, data);
+      forwardInOrder();
+    } else if (data.type === 'panic' || data.type === 'error') {
+      fail(data.message);
+    }
+  };
+  member.postMessage({ type: 'init', role: 'pool' });
+}
 
 function canvasSize() {
   const ratio = window.devicePixelRatio || 1;
@@ -54,22 +111,78 @@ if (!canvas.transferControlToOffscreen) {
   fail('This browser cannot draw from a worker (no OffscreenCanvas); use a current Chrome, Edge, Firefox or Safari.');
 } else {
   const offscreen = canvas.transferControlToOffscreen();
-  worker.postMessage({ type: 'init', canvas: offscreen, ...canvasSize() }, [offscreen]);
+  viewWorker.postMessage({ type: 'init', canvas: offscreen, ...canvasSize() }, [offscreen]);
+  computeWorker.postMessage({ type: 'init' });
 }
 
-worker.onerror = (event) => fail(`the engine could not start (${event.message || 'worker error'}).`);
+function onStarted(which) {
+  ready[which] = true;
+  if (ready.view && ready.compute && state.stage === 'loading') setState({ stage: 'idle' }, idleText());
+}
 
-worker.onmessage = ({ data }) => {
+viewWorker.onerror = (event) => fail(`the view could not start (${event.message || 'worker error'}).`);
+computeWorker.onerror = (event) => fail(`the engine could not start (${event.message || 'worker error'}).`);
+
+viewWorker.onmessage = ({ data }) => {
   switch (data.type) {
     case 'ready':
-      setState({ stage: 'idle', backend: data.backend, points: data.points }, idleText());
+      setState({ backend: data.backend, points: data.points });
+      onStarted('view');
+      break;
+    case 'shown':
+      cloudsInFlight -= 1;
+      setState({ points: data.points });
+      maybeReady();
       break;
     case 'event':
       onCoreEvent(data.event);
       break;
+    case 'panic':
+    case 'error':
+      fail(data.message);
+      break;
+  }
+};
+
+const STAGE_TEXT = {
+  features: 'Finding features',
+  matching: 'Matching photo pairs',
+  verification: 'Checking matches against two-view geometry',
+  registration: 'Placing cameras',
+  'bundle-adjustment': 'Refining (bundle adjustment)',
+};
+
+computeWorker.onmessage = ({ data }) => {
+  switch (data.type) {
+    case 'ready':
+      onStarted('compute');
+      break;
+    case 'event':
+      onCoreEvent(data.event);
+      break;
+    case 'cloud':
+      cloudsInFlight += 1;
+      viewWorker.postMessage({ type: 'cloud', positions: data.positions, colors: data.colors, frame: data.frame }, [data.positions.buffer, data.colors.buffer]);
+      break;
     case 'file-done':
-      setState({ pending: state.pending - 1, images: data.images, points: data.points });
-      if (state.pending === 0 && state.stage !== 'error') setState({ stage: 'ready' }, idleText());
+      setState({ pending: state.pending - 1, images: data.images, rejected: data.rejected });
+      maybeReady();
+      break;
+    case 'sample-done':
+      setState({ images: data.images, rejected: data.rejected });
+      log(`The sample: ${data.images} rendered views of a textured scene, made by Instant3D itself`);
+      startReconstruction();
+      break;
+    case 'reconstructed':
+      onReconstructed(data.summary);
+      break;
+    case 'reconstruct-failed':
+      setState({ stage: 'failed', error: data.message }, `Could not reconstruct: ${data.message}`);
+      showNotice(data.message, true);
+      log(data.message, 'bad');
+      break;
+    case 'export':
+      saveDownload(data.kind, data.bytes);
       break;
     case 'panic':
     case 'error':
@@ -94,10 +207,70 @@ function onCoreEvent(event) {
       log(`${event.name}: ${event.width} × ${event.height}, ${event.features} features`);
       break;
     case 'image-rejected':
-      setState({ rejected: state.rejected + 1 });
       log(event.message, 'bad');
       break;
+    case 'stage': {
+      const text = STAGE_TEXT[event.stage] || event.stage;
+      if (state.stage !== event.stage) log(`${text}…`);
+      progressEl.hidden = false;
+      progressEl.max = Math.max(1, event.total);
+      progressEl.value = event.done;
+      const count = event.total ? ` (${event.done} of ${event.total})` : '';
+      setState({ stage: event.stage }, `${text}${count}`);
+      break;
+    }
+    case 'model':
+      setState({ registered: event.registered }, `Placing cameras: ${event.registered} of ${state.images} registered, ${event.points} points`);
+      break;
   }
+}
+
+// --- reconstruction ----------------------------------------------------------
+
+function startReconstruction() {
+  if (state.images < 1) return;
+  downloadsEl.hidden = true;
+  noticeEl.hidden = noticeEl.classList.contains('error') ? true : noticeEl.hidden;
+  startedAt = performance.now();
+  setState({ stage: 'matching', registered: 0, error: '', seconds: '' }, 'Starting the reconstruction…');
+  computeWorker.postMessage({ type: 'reconstruct' });
+}
+
+function onReconstructed(summary) {
+  const seconds = ((performance.now() - startedAt) / 1000).toFixed(1);
+  progressEl.hidden = true;
+  const models = summary.models > 1 ? ` in ${summary.models} separate models` : '';
+  setState({ stage: 'done', registered: summary.registered, seconds },
+    `Done: ${summary.registered} of ${summary.images} photos placed${models}, ${summary.points} points, ${seconds} s`);
+  log(`Reconstructed ${summary.registered} of ${summary.images} photos, ${summary.points} points, in ${seconds} s`);
+  for (const { name, reason } of summary.unregistered) log(`${name} was not placed: ${reason}`, 'bad');
+  downloadsEl.hidden = false;
+}
+
+reconstructButton.addEventListener('click', startReconstruction);
+sampleButton.addEventListener('click', () => {
+  setState({ stage: 'decoding' }, 'Rendering the sample…');
+  computeWorker.postMessage({ type: 'sample' });
+});
+
+// --- downloads ---------------------------------------------------------------
+
+const DOWNLOAD_NAMES = { colmap: 'colmap-model.zip', ply: 'points.ply', transforms: 'transforms.json', report: 'report.json' };
+const DOWNLOAD_TYPES = { colmap: 'application/zip', ply: 'application/octet-stream', transforms: 'application/json', report: 'application/json' };
+
+function saveDownload(kind, bytes) {
+  const blob = new Blob([bytes], { type: DOWNLOAD_TYPES[kind] || 'application/octet-stream' });
+  const link = document.createElement('a');
+  link.href = URL.createObjectURL(blob);
+  link.download = DOWNLOAD_NAMES[kind] || kind;
+  document.body.appendChild(link);
+  link.click();
+  link.remove();
+  setTimeout(() => URL.revokeObjectURL(link.href), 10_000);
+}
+
+for (const button of downloadsEl.querySelectorAll('button[data-kind]')) {
+  button.addEventListener('click', () => computeWorker.postMessage({ type: 'export', kind: button.dataset.kind }));
 }
 
 // --- files in ----------------------------------------------------------------
@@ -110,10 +283,12 @@ async function addFiles(files) {
     const name = file.webkitRelativePath || file.name;
     try {
       const bytes = await file.arrayBuffer();
-      worker.postMessage({ type: 'file', name, bytes }, [bytes]);
+      const member = pool[poolNext++ % pool.length];
+      member.postMessage({ type: 'prepare', seq: nextSeq++, name, bytes }, [bytes]);
     } catch (err) {
       setState({ pending: state.pending - 1, rejected: state.rejected + 1 });
       log(`${name}: the browser could not read this file (${err.message}).`, 'bad');
+      maybeReady();
     }
   }
 }
@@ -156,14 +331,27 @@ canvas.addEventListener('pointerdown', (e) => {
 canvas.addEventListener('pointermove', (e) => {
   if (!last) return;
   const pan = e.shiftKey || (e.buttons & 2) !== 0 || (e.buttons & 4) !== 0;
-  worker.postMessage({ type: 'drag', dx: e.clientX - last.x, dy: e.clientY - last.y, pan });
+  viewWorker.postMessage({ type: 'drag', dx: e.clientX - last.x, dy: e.clientY - last.y, pan });
   last = { x: e.clientX, y: e.clientY };
 });
 for (const type of ['pointerup', 'pointercancel']) canvas.addEventListener(type, () => { last = null; });
-canvas.addEventListener('wheel', (e) => { e.preventDefault(); worker.postMessage({ type: 'wheel', delta: e.deltaY }); }, { passive: false });
-canvas.addEventListener('dblclick', () => worker.postMessage({ type: 'reset' }));
+canvas.addEventListener('wheel', (e) => { e.preventDefault(); viewWorker.postMessage({ type: 'wheel', delta: e.deltaY }); }, { passive: false });
+canvas.addEventListener('dblclick', () => viewWorker.postMessage({ type: 'reset' }));
 canvas.addEventListener('contextmenu', (e) => e.preventDefault());
-new ResizeObserver(() => worker.postMessage({ type: 'resize', ...canvasSize() })).observe(canvas);
+new ResizeObserver(() => viewWorker.postMessage({ type: 'resize', ...canvasSize() })).observe(canvas);
 
-// For automation and bug reports: state and a deliberate panic.
-window.instant3d = { state, debugPanic: () => worker.postMessage({ type: 'debug-panic' }) };
+// For automation and bug reports: state, a deliberate panic, and the exports as bytes.
+window.instant3d = {
+  state,
+  debugPanic: () => computeWorker.postMessage({ type: 'debug-panic' }),
+  exportBytes: (kind) => new Promise((resolve) => {
+    const listener = ({ data }) => {
+      if (data.type === 'export' && data.kind === kind) {
+        computeWorker.removeEventListener('message', listener);
+        resolve([...new Uint8Array(data.bytes.buffer || data.bytes)].length);
+      }
+    };
+    computeWorker.addEventListener('message', listener);
+    computeWorker.postMessage({ type: 'export', kind });
+  }),
+};

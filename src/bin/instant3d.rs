@@ -245,10 +245,8 @@ usage: instant3d <command> [arguments]
     }
 
     fn sample(dir: &Path) -> ExitCode {
-        // Twice the tests' 320x240, so the CLI's default thresholds find
-        // matches enough between neighbouring views.
-        let options = instant3d::synthetic::render::RenderOptions { width: 640, height: 480, focal_px: 560.0, ..Default::default() };
-        let written = instant3d::synthetic::render::render_textured_scene(&options).and_then(|scene| {
+        // The same sample as the page's "Try the sample".
+        let written = instant3d::synthetic::render::demo_sample().and_then(|scene| {
             instant3d::synthetic::render::write_sample_dir(&scene, dir)?;
             Ok(scene.views.len())
         });

@@ -369,9 +369,11 @@ pub fn render_textured_scene(options: &RenderOptions) -> Result<RenderedScene> {
     Ok(RenderedScene { views, truth })
 }
 
-/// The page's built-in demo sample: the default options.
+/// The built-in demo sample (the page's "Try the sample" and the CLI's
+/// `sample`): 16 views at 640x480. At 320x240 too few features survive for
+/// the initial pair to seed a model the other views can register to.
 pub fn demo_sample() -> Result<RenderedScene> {
-    render_textured_scene(&RenderOptions::default())
+    render_textured_scene(&RenderOptions { width: 640, height: 480, focal_px: 560.0, ..Default::default() })
 }
 
 /// Writes a rendered scene as a dataset folder in the layouts other tools

@@ -3,6 +3,7 @@
 //! with a message a newcomer can act on.
 
 mod bench;
+mod bench_page;
 mod build;
 mod serve;
 mod setup;
@@ -24,6 +25,7 @@ usage: cargo xtask <command>
                      WebGPU, and the page end to end; ends with `N passed, N failed`
   bench features     our SIFT against COLMAP 3.8's on the Oxford graffiti and boat
                      sets: correct matches per pair with the same matcher, and times
+  bench page         the page's wall time on the temple-ring photos in headless Chromium
 ";
 
 fn main() -> ExitCode {

@@ -3,6 +3,11 @@
 //! known so far. The web worker and the CLI both sit on this; it never
 //! touches the DOM or the terminal.
 
+mod entry_codec;
+mod reconstruction;
+
+pub use reconstruction::{Progress, SessionModel};
+
 use glam::Vec3;
 
 use crate::error::Error;
@@ -28,6 +33,11 @@ pub struct ImageEntry {
     pub features: SiftFeatures,
     /// RGB at each keypoint, for colouring the points it triangulates.
     pub keypoint_colors: Vec<[u8; 3]>,
+    /// Photos with equal keys share one camera: make, model, focal length
+    /// and working size. Photos without EXIF share by size alone, since a
+    /// folder of same-size photos with no metadata is one camera far more
+    /// often than not (and bundle adjustment refines the shared focal).
+    pub camera_key: String,
     thumbnail: DecodedImage,
 }
 
@@ -71,6 +81,8 @@ pub struct Session {
     options: SessionOptions,
     images: Vec<ImageEntry>,
     rejected: Vec<(String, Error)>,
+    /// The last reconstruction, if one was run.
+    model: Option<SessionModel>,
 }
 
 impl Session {
@@ -94,31 +106,40 @@ impl Session {
     /// Decodes one file and finds its features. A bad file is reported and
     /// skipped; the session goes on.
     pub fn add_image(&mut self, name: &str, bytes: &[u8]) -> Event {
-        match intake(name, bytes, &self.options.intake) {
-            Ok(image) => self.accept(image),
+        match self.prepare_image(name, bytes) {
+            Ok(entry) => self.add_entry(entry),
             Err(err) => self.reject(name, err),
         }
     }
 
     /// Accepts pixels decoded elsewhere (by the browser, for HEIC or AVIF).
     pub fn add_decoded(&mut self, name: &str, image: DecodedImage) -> Event {
-        if image.width == 0 || image.height == 0 || image.rgba.len() != image.width as usize * image.height as usize * 4 {
-            let detail = format!("{} bytes of pixels for a {}x{} image", image.rgba.len(), image.width, image.height);
-            return self.reject(name, Error::CorruptFile { file: name.to_string(), detail });
-        }
-        match intake_rgba(name, image, &self.options.intake) {
-            Ok(image) => self.accept(image),
+        match self.prepare_decoded(name, image) {
+            Ok(entry) => self.add_entry(entry),
             Err(err) => self.reject(name, err),
         }
     }
 
-    fn accept(&mut self, image: IntakeImage) -> Event {
+    /// What [`Session::add_image`] does before it changes anything: decode
+    /// and find features. A pool of workers runs this, each on its own
+    /// session, and sends the entries (see [`ImageEntry::to_bytes`]) to
+    /// the one that reconstructs.
+    pub fn prepare_image(&self, name: &str, bytes: &[u8]) -> Result<ImageEntry, Error> {
+        self.prepare(intake(name, bytes, &self.options.intake)?)
+    }
+
+    pub fn prepare_decoded(&self, name: &str, image: DecodedImage) -> Result<ImageEntry, Error> {
+        if image.width == 0 || image.height == 0 || image.rgba.len() != image.width as usize * image.height as usize * 4 {
+            let detail = format!("{} bytes of pixels for a {}x{} image", image.rgba.len(), image.width, image.height);
+            return Err(Error::CorruptFile { file: name.to_string(), detail });
+        }
+        self.prepare(intake_rgba(name, image, &self.options.intake)?)
+    }
+
+    fn prepare(&self, image: IntakeImage) -> Result<ImageEntry, Error> {
         let grey = &image.grey;
         let sift = SiftOptions { upsample_first_octave: grey.width.max(grey.height) < self.options.upsample_below_px, ..self.options.sift.clone() };
-        let features = match detect_and_describe(grey.width as usize, grey.height as usize, &grey.pixels, &sift) {
-            Ok(features) => features,
-            Err(err) => return self.reject(&image.name, err),
-        };
+        let features = detect_and_describe(grey.width as usize, grey.height as usize, &grey.pixels, &sift)?;
         let working = &image.rgba;
         let keypoint_colors = features
             .keypoints
@@ -130,23 +151,33 @@ impl Session {
                 [working.rgba[i], working.rgba[i + 1], working.rgba[i + 2]]
             })
             .collect();
-        let event = Event::ImageDecoded {
-            index: self.images.len(),
-            name: image.name.clone(),
-            width: image.original_width,
-            height: image.original_height,
-            features: features.len(),
+        let (make, model, focal_mm) = match &image.exif {
+            Some(e) => (e.make.clone().unwrap_or_default(), e.model.clone().unwrap_or_default(), e.focal_length_mm.unwrap_or(0.0)),
+            None => (String::new(), String::new(), 0.0),
         };
-        self.images.push(ImageEntry {
+        Ok(ImageEntry {
+            camera_key: format!("{make}|{model}|{focal_mm}|{}x{}", working.width, working.height),
+            thumbnail: box_downscale(working, THUMBNAIL_PX),
             name: image.name,
             width: image.original_width,
             height: image.original_height,
             working_size: (working.width, working.height),
             focal: image.focal,
-            thumbnail: box_downscale(working, THUMBNAIL_PX),
             features,
             keypoint_colors,
-        });
+        })
+    }
+
+    /// Takes in a photo prepared elsewhere (see [`Session::prepare_image`]).
+    pub fn add_entry(&mut self, entry: ImageEntry) -> Event {
+        let event = Event::ImageDecoded {
+            index: self.images.len(),
+            name: entry.name.clone(),
+            width: entry.width,
+            height: entry.height,
+            features: entry.features.len(),
+        };
+        self.images.push(entry);
         event
     }
 

@@ -1,58 +1,19 @@
-//! The wasm-bindgen surface: the only module that touches js-sys/web-sys.
-//! One [`App`] handle lives in the page's Web Worker with an explicit life
-//! cycle (`create`, calls, `has_panicked` / `panic_message`); bytes come in
-//! as `&[u8]`, events go out through one callback as plain JS objects whose
-//! `type` mirrors [`crate::session::Event::type_name`].
-
-use std::sync::Mutex;
+//! The view worker's handle: the canvas (WebGPU, or a 2D context where
+//! there is no adapter), the orbit camera and the point cloud on show. It
+//! decodes nothing and computes nothing heavy, so it keeps drawing while the
+//! compute worker reconstructs; what it shows arrives as flat arrays.
 
 use wasm_bindgen::prelude::*;
 use wasm_bindgen::JsCast;
 use web_sys::{OffscreenCanvas, OffscreenCanvasRenderingContext2d};
 
+use super::{event_object, gpu_detail, js_error};
 use crate::gpu::GpuContext;
-use crate::io::image::{browser_may_decode, sniff_format, DecodedImage};
-use crate::session::{Event, Session};
 use crate::view::{cpu_points, gpu_points::GpuPointRenderer, OrbitCamera, PointCloud, BACKGROUND_RGBA, DEFAULT_POINT_PX};
 
 /// What the page tells a person whose browser has no WebGPU.
 const NO_WEBGPU_MESSAGE: &str = "WebGPU is not available in this browser, so Instant3D works on the CPU: \
 everything still runs, only slower. For full speed use a current Chrome or Edge, or turn WebGPU on in Safari or Firefox.";
-
-static PANIC_MESSAGE: Mutex<Option<String>> = Mutex::new(None);
-
-/// Runs when the module is instantiated: route panics to a message the shell can show.
-#[wasm_bindgen(start)]
-pub fn start() {
-    std::panic::set_hook(Box::new(|info| {
-        let what = info
-            .payload()
-            .downcast_ref::<&str>()
-            .map(|s| s.to_string())
-            .or_else(|| info.payload().downcast_ref::<String>().cloned())
-            .unwrap_or_else(|| "unknown panic".into());
-        let message = match info.location() {
-            Some(at) => format!("{what} (at {}:{})", at.file(), at.line()),
-            None => what,
-        };
-        web_sys::console::error_1(&JsValue::from_str(&format!("instant3d panicked: {message}")));
-        if let Ok(mut slot) = PANIC_MESSAGE.lock() {
-            slot.get_or_insert(message);
-        }
-    }));
-}
-
-/// True once any call has panicked; the module must then be reloaded.
-#[wasm_bindgen]
-pub fn has_panicked() -> bool {
-    PANIC_MESSAGE.lock().map(|slot| slot.is_some()).unwrap_or(true)
-}
-
-/// The first panic's message, if there was one.
-#[wasm_bindgen]
-pub fn panic_message() -> Option<String> {
-    PANIC_MESSAGE.lock().ok().and_then(|slot| slot.clone())
-}
 
 enum Renderer {
     Gpu { gpu: GpuContext, surface: wgpu::Surface<'static>, config: wgpu::SurfaceConfiguration, points: GpuPointRenderer },
@@ -61,35 +22,12 @@ enum Renderer {
 
 #[wasm_bindgen]
 pub struct App {
-    session: Session,
     camera: OrbitCamera,
     renderer: Renderer,
     canvas: OffscreenCanvas,
     cloud: PointCloud,
     cloud_changed: bool,
     on_event: js_sys::Function,
-}
-
-/// The adapter request's own words, without the user-facing advice around them.
-fn gpu_detail(err: &crate::Error) -> String {
-    match err {
-        crate::Error::GpuUnavailable { detail } | crate::Error::Gpu { detail } => detail.clone(),
-        other => other.to_string(),
-    }
-}
-
-fn js_error(context: &str, err: impl std::fmt::Display) -> JsError {
-    JsError::new(&format!("{context}: {err}"))
-}
-
-/// Builds `{ type, ...fields }` for the shell.
-fn event_object(kind: &str, fields: &[(&str, JsValue)]) -> JsValue {
-    let object = js_sys::Object::new();
-    let _ = js_sys::Reflect::set(&object, &"type".into(), &kind.into());
-    for (key, value) in fields {
-        let _ = js_sys::Reflect::set(&object, &(*key).into(), value);
-    }
-    object.into()
 }
 
 #[wasm_bindgen]
@@ -143,9 +81,8 @@ impl App {
                 (Renderer::Cpu { context }, event)
             }
         };
-        let session = Session::new();
-        let cloud = session.preview_cloud();
-        let app = App { session, camera: OrbitCamera::new(glam::Vec3::new(0.0, 0.4, 0.0), 5.5), renderer, canvas, cloud, cloud_changed: true, on_event };
+        let cloud = crate::session::Session::new().preview_cloud();
+        let app = App { camera: OrbitCamera::new(glam::Vec3::new(0.0, 0.4, 0.0), 5.5), renderer, canvas, cloud, cloud_changed: true, on_event };
         app.emit(backend_event);
         Ok(app)
     }
@@ -162,55 +99,27 @@ impl App {
         }
     }
 
-    /// Decodes one dropped file and reports it; a bad file is reported and
-    /// skipped. Returns false, without reporting anything, for a format the
-    /// browser may decode better (HEIC, AVIF, WebP): the shell then tries
-    /// `createImageBitmap` and calls [`App::add_pixels`] or [`App::reject_file`].
-    pub fn add_file(&mut self, name: &str, bytes: &[u8]) -> bool {
-        if browser_may_decode(sniff_format(bytes)) {
-            return false;
+    /// Shows a new cloud: `positions` holds x, y, z per point and `colors`
+    /// r, g, b, a per point. With `frame`, the view moves to take it all in
+    /// (and that becomes the view double-click returns to).
+    pub fn set_cloud(&mut self, positions: &[f32], colors: &[u8], frame: bool) -> Result<(), JsError> {
+        if positions.len() % 3 != 0 || colors.len() != positions.len() / 3 * 4 {
+            return Err(JsError::new(&format!("set_cloud: {} coordinates and {} colour bytes do not describe whole points", positions.len(), colors.len())));
         }
-        let event = self.session.add_image(name, bytes);
-        self.report(event);
-        true
-    }
-
-    /// A photo the browser decoded: RGBA8 rows, top first.
-    pub fn add_pixels(&mut self, name: &str, width: u32, height: u32, rgba: &[u8]) {
-        let event = self.session.add_decoded(name, DecodedImage { width, height, rgba: rgba.to_vec() });
-        self.report(event);
-    }
-
-    /// A file the browser could not decode either: the core says why and what to do.
-    pub fn reject_file(&mut self, name: &str, bytes: &[u8]) {
-        let event = self.session.add_image(name, bytes);
-        self.report(event);
-    }
-
-    fn report(&mut self, event: Event) {
-        let object = match event {
-            Event::ImageDecoded { index, name, width, height, features } => event_object(
-                "image-decoded",
-                &[
-                    ("index", (index as f64).into()),
-                    ("name", name.into()),
-                    ("width", width.into()),
-                    ("height", height.into()),
-                    ("features", (features as f64).into()),
-                ],
-            ),
-            Event::ImageRejected { name, kind, message } => {
-                event_object("image-rejected", &[("name", name.into()), ("kind", kind.into()), ("message", message.into())])
+        let mut cloud = PointCloud::default();
+        for (p, c) in positions.chunks_exact(3).zip(colors.chunks_exact(4)) {
+            if p.iter().all(|v| v.is_finite()) {
+                cloud.push(glam::Vec3::new(p[0], p[1], p[2]), [c[0], c[1], c[2], c[3]]);
             }
-        };
-        self.emit(object);
-        self.cloud = self.session.preview_cloud();
+        }
+        if frame {
+            if let Some((min, max)) = cloud.bounds() {
+                self.camera = OrbitCamera::framing(min, max);
+            }
+        }
+        self.cloud = cloud;
         self.cloud_changed = true;
-    }
-
-    /// How many images were accepted so far.
-    pub fn image_count(&self) -> usize {
-        self.session.images().len()
+        Ok(())
     }
 
     /// Points currently shown.

@@ -1,0 +1,269 @@
+//! The session's sparse reconstruction: the accepted photos' features and
+//! shared cameras as the SfM pipeline takes them, the run itself with
+//! progress per stage and the model after each registration, and the
+//! exports a front end offers for download (COLMAP model as a ZIP, PLY,
+//! transforms.json, report.json). No clocks or files here: the front end
+//! times and saves.
+
+use std::collections::BTreeMap;
+
+use nalgebra::Vector2;
+
+use super::Session;
+use crate::error::{Error, Result};
+use crate::geometry::camera::CameraModel;
+use crate::geometry::reconstruction::{CameraId, ImageId};
+use crate::geometry::{Camera, Reconstruction};
+use crate::io::colmap::{write_binary, write_text};
+use crate::io::json::Json;
+use crate::io::ply::{points_of, write_ply};
+use crate::io::transforms_json::write_transforms_json;
+use crate::io::zip::write_zip;
+use crate::sfm::mapper::MapperImage;
+use crate::sfm::matching::ImageFeatures;
+use crate::sfm::pipeline::{reconstruct_from_features, Observer, PipelineOptions, PipelineReport, Stage};
+
+/// What a front end hears while a reconstruction runs.
+pub trait Progress {
+    /// `done` of `total` units of `stage` ("features", "matching",
+    /// "verification", "registration", "bundle-adjustment").
+    fn stage(&mut self, stage: &str, done: usize, total: usize);
+    /// The model so far, after an image registered (`newest`) or a global
+    /// bundle adjustment (`None`).
+    fn model(&mut self, model: &Reconstruction, newest: Option<ImageId>);
+}
+
+/// A finished reconstruction.
+#[derive(Debug, Clone)]
+pub struct SessionModel {
+    /// The largest model; image ids are session indices plus one.
+    pub recon: Reconstruction,
+    /// Further models when the photos fell into groups that do not overlap.
+    pub other_models: Vec<Reconstruction>,
+    /// Every accepted photo that is in no model, with the reason.
+    pub unregistered: Vec<(String, String)>,
+    pub report: PipelineReport,
+}
+
+const NO_MODEL: &str = "there is no reconstruction yet: add photos and press Reconstruct first";
+
+struct Bridge<'a> {
+    progress: &'a mut dyn Progress,
+    registered: std::collections::BTreeSet<ImageId>,
+}
+
+impl Observer for Bridge<'_> {
+    fn stage(&mut self, stage: Stage, done: usize, total: usize) {
+        self.progress.stage(stage.name(), done, total);
+    }
+
+    fn model(&mut self, model: &Reconstruction) {
+        let newest = model.images.keys().copied().find(|id| !self.registered.contains(id));
+        self.registered = model.images.keys().copied().collect();
+        self.progress.model(model, newest);
+    }
+
+    fn new_model(&mut self, _index: usize) {
+        self.registered.clear();
+    }
+}
+
+impl Session {
+    /// The SfM inputs for the accepted photos: one SIMPLE_RADIAL camera per
+    /// distinct [`super::ImageEntry::camera_key`] (focal from EXIF, or a
+    /// prior the bundle adjustment refines), features and keypoint colours.
+    pub fn sfm_inputs(&self) -> (BTreeMap<CameraId, Camera>, BTreeMap<ImageId, ImageFeatures>, BTreeMap<ImageId, MapperImage>) {
+        let mut camera_of_key: BTreeMap<&str, CameraId> = BTreeMap::new();
+        let mut cameras = BTreeMap::new();
+        let mut features = BTreeMap::new();
+        let mut images = BTreeMap::new();
+        for (i, entry) in self.images.iter().enumerate() {
+            let image_id = i as ImageId + 1;
+            let next = cameras.len() as CameraId + 1;
+            let camera_id = *camera_of_key.entry(entry.camera_key.as_str()).or_insert(next);
+            let (w, h) = entry.working_size;
+            cameras.entry(camera_id).or_insert_with(|| Camera {
+                model: CameraModel::SimpleRadial,
+                width: w,
+                height: h,
+                params: vec![entry.focal.focal_px, w as f64 / 2.0, h as f64 / 2.0, 0.0],
+                focal_is_prior: entry.focal.is_guess(),
+            });
+            let keypoints: Vec<Vector2<f64>> = entry.features.keypoints.iter().map(|k| Vector2::new(k.x as f64, k.y as f64)).collect();
+            images.insert(image_id, MapperImage { name: entry.name.clone(), camera_id, keypoints: keypoints.clone(), colors: entry.keypoint_colors.clone() });
+            features.insert(image_id, ImageFeatures { camera_id, keypoints, descriptors: entry.features.descriptors.clone() });
+        }
+        (cameras, features, images)
+    }
+
+    /// Runs the sparse pipeline on every accepted photo. Needs two; photos
+    /// that do not register are listed with the reason, not an error.
+    pub fn reconstruct(&mut self, options: &PipelineOptions, progress: &mut dyn Progress) -> Result<&SessionModel> {
+        if self.images.len() < 2 {
+            return Err(Error::InvalidInput {
+                detail: format!(
+                    "{} photo{} loaded; a reconstruction needs at least two overlapping photos of the same thing (20 or more, walking around it, works best)",
+                    self.images.len(),
+                    if self.images.len() == 1 { " is" } else { "s are" }
+                ),
+            });
+        }
+        let (cameras, features, images) = self.sfm_inputs();
+        let mut bridge = Bridge { progress, registered: Default::default() };
+        let result = reconstruct_from_features(&cameras, &features, &images, options, &mut bridge)?;
+        let mut models = result.models.into_iter();
+        let recon = models.next().unwrap_or_else(|| Reconstruction { cameras: cameras.clone(), ..Default::default() });
+        let other_models: Vec<Reconstruction> = models.collect();
+        let in_a_model = |id: &ImageId| recon.images.contains_key(id) || other_models.iter().any(|m| m.images.contains_key(id));
+        let unregistered = images
+            .iter()
+            .filter(|(id, _)| !in_a_model(id))
+            .map(|(id, image)| {
+                let reason = result.report.unregistered.get(id).cloned().unwrap_or_else(|| "it shares too few features with the other photos".into());
+                (image.name.clone(), reason)
+            })
+            .collect();
+        self.model = Some(SessionModel { recon, other_models, unregistered, report: result.report });
+        Ok(self.model.as_ref().expect("just set"))
+    }
+
+    pub fn model(&self) -> Option<&SessionModel> {
+        self.model.as_ref()
+    }
+
+    fn require_model(&self) -> Result<&SessionModel> {
+        self.model.as_ref().ok_or_else(|| Error::InvalidInput { detail: NO_MODEL.into() })
+    }
+
+    /// The COLMAP model (text and binary) of every model, in a ZIP:
+    /// `sparse/0/cameras.txt` ... as COLMAP's mapper lays them out.
+    pub fn export_colmap_zip(&self) -> Result<Vec<u8>> {
+        let model = self.require_model()?;
+        let mut files = Vec::new();
+        for (k, recon) in std::iter::once(&model.recon).chain(&model.other_models).enumerate() {
+            let text = write_text(recon)?;
+            let binary = write_binary(recon)?;
+            let dir = format!("sparse/{k}");
+            files.push((format!("{dir}/cameras.txt"), text.cameras.into_bytes()));
+            files.push((format!("{dir}/images.txt"), text.images.into_bytes()));
+            files.push((format!("{dir}/points3D.txt"), text.points3d.into_bytes()));
+            files.push((format!("{dir}/cameras.bin"), binary.cameras));
+            files.push((format!("{dir}/images.bin"), binary.images));
+            files.push((format!("{dir}/points3D.bin"), binary.points3d));
+        }
+        files.push(("report.json".into(), self.report_json()?.into_bytes()));
+        write_zip(&files)
+    }
+
+    /// The largest model's points with colours, binary PLY.
+    pub fn export_ply(&self) -> Result<Vec<u8>> {
+        Ok(write_ply(&points_of(&self.require_model()?.recon)))
+    }
+
+    /// The largest model's cameras as an instant-ngp / nerfstudio transforms.json.
+    pub fn export_transforms_json(&self) -> Result<String> {
+        write_transforms_json(&self.require_model()?.recon, "images/")
+    }
+
+    /// What was registered, what was not and why, and the sizes.
+    pub fn report_json(&self) -> Result<String> {
+        let model = self.require_model()?;
+        let recon = &model.recon;
+        let observations = recon.points3d.values().map(|p| p.track.len()).sum::<usize>().max(1);
+        let mean_error = recon.points3d.values().map(|p| p.error * p.track.len() as f64).sum::<f64>() / observations as f64;
+        let json = Json::object([
+            ("images", Json::Number(self.images.len() as f64)),
+            ("files_skipped", Json::Number(self.rejected.len() as f64)),
+            ("registered_images", Json::Number(recon.images.len() as f64)),
+            ("points", Json::Number(recon.points3d.len() as f64)),
+            ("mean_reprojection_error_px", Json::Number(mean_error)),
+            ("models", Json::Number(1.0 + model.other_models.len() as f64)),
+            ("verified_pairs", Json::Number(model.report.num_verified_pairs as f64)),
+            (
+                "unregistered",
+                Json::Array(model.unregistered.iter().map(|(name, why)| Json::object([("image", Json::String(name.clone())), ("reason", Json::String(why.clone()))])).collect()),
+            ),
+            (
+                "skipped",
+                Json::Array(self.rejected.iter().map(|(name, err)| Json::object([("image", Json::String(name.clone())), ("reason", Json::String(err.to_string()))])).collect()),
+            ),
+        ]);
+        Ok(json.to_pretty_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::zip::read_stored_zip;
+    use crate::synthetic::render::demo_sample;
+
+    #[derive(Default)]
+    struct Recorder {
+        stages: Vec<String>,
+        models: Vec<(usize, Option<ImageId>)>,
+    }
+
+    impl Progress for Recorder {
+        fn stage(&mut self, stage: &str, _done: usize, _total: usize) {
+            if self.stages.last().map(String::as_str) != Some(stage) {
+                self.stages.push(stage.to_string());
+            }
+        }
+        fn model(&mut self, model: &Reconstruction, newest: Option<ImageId>) {
+            self.models.push((model.images.len(), newest));
+        }
+    }
+
+    #[test]
+    fn one_photo_is_told_to_add_more_and_no_model_means_no_export() {
+        let mut session = Session::new();
+        let sample = demo_sample().unwrap();
+        let (name, png) = &sample.png_files().unwrap()[0];
+        session.add_image(name, png);
+        let err = session.reconstruct(&PipelineOptions::default(), &mut Recorder::default()).unwrap_err();
+        assert!(err.to_string().contains("at least two overlapping photos"), "{err}");
+        assert_eq!(session.export_ply().unwrap_err().kind(), "invalid-input");
+    }
+
+    #[test]
+    fn the_sample_reconstructs_with_progress_growing_models_and_exports() {
+        let sample = demo_sample().unwrap();
+        // The page's defaults (640 px photos get the upsampled first octave).
+        let mut session = Session::new();
+        for (name, png) in sample.png_files().unwrap() {
+            session.add_image(&name, &png);
+        }
+        session.add_image("notes.txt", b"not a photo");
+        let (cameras, _, _) = session.sfm_inputs();
+        assert_eq!(cameras.len(), 1, "same-size photos without EXIF share one camera");
+        let mut recorder = Recorder::default();
+        let n = session.images().len();
+        let model = session.reconstruct(&PipelineOptions::default(), &mut recorder).unwrap();
+        assert!(model.recon.images.len() >= n - 1, "registered {} of {n}: {:?}", model.recon.images.len(), model.unregistered);
+        assert!(model.recon.points3d.len() > 200);
+        // Features were found as the photos came in; the run starts at matching.
+        for stage in ["matching", "verification", "registration", "bundle-adjustment"] {
+            assert!(recorder.stages.iter().any(|s| s == stage), "no {stage} in {:?}", recorder.stages);
+        }
+        // The model grows one image at a time and says which is new.
+        let counts: Vec<usize> = recorder.models.iter().map(|(c, _)| *c).collect();
+        assert!(counts.windows(2).all(|w| w[1] + 1 >= w[0]), "{counts:?}");
+        assert!(recorder.models.iter().filter(|(_, newest)| newest.is_some()).count() >= n - 3);
+
+        let zip = read_stored_zip("model.zip", &session.export_colmap_zip().unwrap()).unwrap();
+        let names: Vec<&str> = zip.iter().map(|(n, _)| n.as_str()).collect();
+        for expected in ["sparse/0/cameras.txt", "sparse/0/images.bin", "sparse/0/points3D.txt", "report.json"] {
+            assert!(names.contains(&expected), "{names:?}");
+        }
+        let find = |name: &str| &zip.iter().find(|(n, _)| n == name).unwrap().1;
+        let back = crate::io::colmap::read_binary(find("sparse/0/cameras.bin"), find("sparse/0/images.bin"), find("sparse/0/points3D.bin")).unwrap();
+        assert_eq!(back.images.len(), session.model().unwrap().recon.images.len());
+        let ply = crate::io::ply::read_ply("points.ply", &session.export_ply().unwrap()).unwrap();
+        assert_eq!(ply.len(), back.points3d.len());
+        let transforms = session.export_transforms_json().unwrap();
+        assert!(transforms.contains("transform_matrix"));
+        let report = session.report_json().unwrap();
+        assert!(report.contains("\"files_skipped\": 1") || report.contains("\"files_skipped\":1"), "{report}");
+    }
+}

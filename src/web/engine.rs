@@ -1,0 +1,225 @@
+//! The compute worker's handle: a [`Session`] that takes photos (or the
+//! built-in sample), reconstructs them, and hands back what the view shows
+//! (flat position and colour arrays) and what the page offers for download.
+//! Long calls block this worker only; progress and the growing model leave
+//! through the event callback as they happen.
+
+use wasm_bindgen::prelude::*;
+
+use super::{event_object, js_error};
+use crate::geometry::reconstruction::ImageId;
+use crate::geometry::Reconstruction;
+use crate::io::image::{browser_may_decode, sniff_format, DecodedImage};
+use crate::session::{Event, Progress, Session};
+use crate::sfm::pipeline::PipelineOptions;
+use crate::view::{model_cloud, PointCloud};
+
+#[wasm_bindgen]
+pub struct Engine {
+    session: Session,
+    on_event: js_sys::Function,
+}
+
+/// `{ positions: Float32Array (x, y, z per point), colors: Uint8Array (r, g, b, a) }`.
+fn cloud_arrays(cloud: &PointCloud) -> (js_sys::Float32Array, js_sys::Uint8Array) {
+    let positions: Vec<f32> = cloud.positions.iter().flatten().copied().collect();
+    let colors: Vec<u8> = cloud.colors.iter().flatten().copied().collect();
+    (js_sys::Float32Array::from(positions.as_slice()), js_sys::Uint8Array::from(colors.as_slice()))
+}
+
+fn emit(on_event: &js_sys::Function, event: JsValue) {
+    let _ = on_event.call1(&JsValue::NULL, &event);
+}
+
+struct EventProgress<'a> {
+    on_event: &'a js_sys::Function,
+    last: (String, usize),
+}
+
+impl Progress for EventProgress<'_> {
+    fn stage(&mut self, stage: &str, done: usize, total: usize) {
+        // One event per whole percent is plenty for a progress bar.
+        let percent = if total == 0 { 100 } else { done * 100 / total };
+        if self.last == (stage.to_string(), percent) && done != total {
+            return;
+        }
+        self.last = (stage.to_string(), percent);
+        emit(self.on_event, event_object("stage", &[("stage", stage.into()), ("done", (done as f64).into()), ("total", (total as f64).into())]));
+    }
+
+    fn model(&mut self, model: &Reconstruction, newest: Option<ImageId>) {
+        let (cloud, _) = model_cloud(model, newest);
+        let (positions, colors) = cloud_arrays(&cloud);
+        let newest_name = newest.and_then(|id| model.images.get(&id)).map(|im| JsValue::from_str(&im.name)).unwrap_or(JsValue::NULL);
+        emit(
+            self.on_event,
+            event_object(
+                "model",
+                &[
+                    ("registered", (model.images.len() as f64).into()),
+                    ("points", (model.points3d.len() as f64).into()),
+                    ("newest", newest_name),
+                    ("positions", positions.into()),
+                    ("colors", colors.into()),
+                ],
+            ),
+        );
+    }
+}
+
+#[wasm_bindgen]
+impl Engine {
+    /// `on_event` hears every event as a plain object with a `type`.
+    #[wasm_bindgen(constructor)]
+    pub fn new(on_event: js_sys::Function) -> Engine {
+        Engine { session: Session::new(), on_event }
+    }
+
+    fn report(&self, event: Event) {
+        let object = match event {
+            Event::ImageDecoded { index, name, width, height, features } => event_object(
+                "image-decoded",
+                &[
+                    ("index", (index as f64).into()),
+                    ("name", name.into()),
+                    ("width", width.into()),
+                    ("height", height.into()),
+                    ("features", (features as f64).into()),
+                ],
+            ),
+            Event::ImageRejected { name, kind, message } => event_object("image-rejected", &[("name", name.into()), ("kind", kind.into()), ("message", message.into())]),
+        };
+        emit(&self.on_event, object);
+    }
+
+    /// Decodes one dropped file and finds its features; a bad file is
+    /// reported and skipped. Returns false, reporting nothing, for a format
+    /// the browser may decode better (HEIC, AVIF, WebP): the shell then tries
+    /// `createImageBitmap` and calls [`Engine::add_pixels`] or [`Engine::reject_file`].
+    pub fn add_file(&mut self, name: &str, bytes: &[u8]) -> bool {
+        if browser_may_decode(sniff_format(bytes)) {
+            return false;
+        }
+        let event = self.session.add_image(name, bytes);
+        self.report(event);
+        true
+    }
+
+    /// A photo the browser decoded: RGBA8 rows, top first.
+    pub fn add_pixels(&mut self, name: &str, width: u32, height: u32, rgba: &[u8]) {
+        let event = self.session.add_decoded(name, DecodedImage { width, height, rgba: rgba.to_vec() });
+        self.report(event);
+    }
+
+    /// A file the browser could not decode either: the core says why and what to do.
+    pub fn reject_file(&mut self, name: &str, bytes: &[u8]) {
+        let event = self.session.add_image(name, bytes);
+        self.report(event);
+    }
+
+    /// Whether the core leaves this file to the browser's decoder (HEIC,
+    /// AVIF, WebP): then call [`Engine::prepare_pixels`] with what
+    /// `createImageBitmap` gives, or hand the bytes to [`Engine::reject_file`].
+    pub fn browser_decodes(bytes: &[u8]) -> bool {
+        browser_may_decode(sniff_format(bytes))
+    }
+
+    /// For a pool worker: decodes one file and finds its features without
+    /// keeping anything, and returns the result as bytes for
+    /// [`Engine::add_entry`] in the worker that reconstructs. Throws with
+    /// the reason for a file that cannot be used.
+    pub fn prepare_file(&self, name: &str, bytes: &[u8]) -> Result<js_sys::Uint8Array, JsError> {
+        let entry = self.session.prepare_image(name, bytes).map_err(|e| JsError::new(&e.to_string()))?;
+        Ok(js_sys::Uint8Array::from(entry.to_bytes().as_slice()))
+    }
+
+    /// [`Engine::prepare_file`] for pixels the browser decoded.
+    pub fn prepare_pixels(&self, name: &str, width: u32, height: u32, rgba: &[u8]) -> Result<js_sys::Uint8Array, JsError> {
+        let entry = self.session.prepare_decoded(name, DecodedImage { width, height, rgba: rgba.to_vec() }).map_err(|e| JsError::new(&e.to_string()))?;
+        Ok(js_sys::Uint8Array::from(entry.to_bytes().as_slice()))
+    }
+
+    /// Takes in a photo a pool worker prepared.
+    pub fn add_entry(&mut self, bytes: &[u8]) -> Result<(), JsError> {
+        let entry = crate::session::ImageEntry::from_bytes(bytes).map_err(|e| JsError::new(&e.to_string()))?;
+        let event = self.session.add_entry(entry);
+        self.report(event);
+        Ok(())
+    }
+
+    /// Renders the project's own sample (16 views of a textured scene) and
+    /// takes its views in as photos. Returns how many were added.
+    pub fn add_sample(&mut self) -> Result<usize, JsError> {
+        let scene = crate::synthetic::render::demo_sample().map_err(|e| js_error("the sample", e))?;
+        let count = scene.views.len();
+        for view in scene.views {
+            let event = self.session.add_decoded(&view.name, view.image);
+            self.report(event);
+        }
+        Ok(count)
+    }
+
+    pub fn image_count(&self) -> usize {
+        self.session.images().len()
+    }
+
+    pub fn rejected_count(&self) -> usize {
+        self.session.rejected().len()
+    }
+
+    /// The cloud to show before a reconstruction: each photo as a card.
+    pub fn preview(&self) -> JsValue {
+        let (positions, colors) = cloud_arrays(&self.session.preview_cloud());
+        event_object("cloud", &[("positions", positions.into()), ("colors", colors.into())])
+    }
+
+    /// Runs the whole sparse reconstruction on the photos taken in so far.
+    /// Emits `stage` and `model` events as it goes; returns `{ images,
+    /// registered, points, models, unregistered: [{ name, reason }] }`.
+    pub fn reconstruct(&mut self) -> Result<JsValue, JsError> {
+        let mut progress = EventProgress { on_event: &self.on_event, last: (String::new(), usize::MAX) };
+        let images = self.session.images().len();
+        let model = self.session.reconstruct(&PipelineOptions::default(), &mut progress).map_err(|e| JsError::new(&e.to_string()))?;
+        let unregistered = js_sys::Array::new();
+        for (name, reason) in &model.unregistered {
+            unregistered.push(&event_object("unregistered", &[("name", name.into()), ("reason", reason.into())]));
+        }
+        Ok(event_object(
+            "reconstructed",
+            &[
+                ("images", (images as f64).into()),
+                ("registered", (model.recon.images.len() as f64).into()),
+                ("points", (model.recon.points3d.len() as f64).into()),
+                ("models", (1.0 + model.other_models.len() as f64).into()),
+                ("unregistered", unregistered.into()),
+            ],
+        ))
+    }
+
+    /// The final model as the view shows it.
+    pub fn model_cloud(&self) -> Result<JsValue, JsError> {
+        let model = self.session.model().ok_or_else(|| JsError::new("no reconstruction yet"))?;
+        let (cloud, _) = model_cloud(&model.recon, None);
+        let (positions, colors) = cloud_arrays(&cloud);
+        Ok(event_object("cloud", &[("positions", positions.into()), ("colors", colors.into())]))
+    }
+
+    /// A download: `colmap` (ZIP of sparse/0 text + binary), `ply`,
+    /// `transforms` (transforms.json) or `report` (report.json).
+    pub fn export(&self, kind: &str) -> Result<js_sys::Uint8Array, JsError> {
+        let bytes = match kind {
+            "colmap" => self.session.export_colmap_zip(),
+            "ply" => self.session.export_ply(),
+            "transforms" => self.session.export_transforms_json().map(String::into_bytes),
+            "report" => self.session.report_json().map(String::into_bytes),
+            other => return Err(JsError::new(&format!("unknown export {other:?}; one of colmap, ply, transforms, report"))),
+        }
+        .map_err(|e| JsError::new(&e.to_string()))?;
+        Ok(js_sys::Uint8Array::from(bytes.as_slice()))
+    }
+
+    /// Panics on purpose, so tests can check that the page shows it.
+    pub fn debug_panic(&self) {
+        panic!("debug_panic was called: this is the panic path under test");
+    }
+}

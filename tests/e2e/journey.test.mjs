@@ -1,0 +1,101 @@
+// The whole journey as a person makes it, in headless Chromium with WebGPU
+// (SwiftShader) and without: the sample button runs the pipeline to a model
+// whose points and camera frusta the view shows; bad input (junk files, a
+// single photo) gets its message while the good photos still reconstruct;
+// the downloads hold real models. Screenshots land in target/e2e-screenshots.
+
+import { test } from 'node:test';
+import assert from 'node:assert/strict';
+import { readFileSync, readdirSync } from 'node:fs';
+import { join } from 'node:path';
+import { dataset, decodePng, launch, openPage, saveScreenshot, status } from './support.mjs';
+
+const waitForStage = (page, stages, timeout) =>
+  page.waitForFunction((stages) => stages.includes(document.getElementById('status').dataset.stage), stages, { timeout });
+
+/** Pixels of the frustum orange (255, 160, 40) and of anything not background in a canvas shot. */
+function frustumPixels({ width, height, pixels }) {
+  let orange = 0;
+  for (let i = 0; i < width * height; i++) {
+    const [r, g, b] = [pixels[i * 4], pixels[i * 4 + 1], pixels[i * 4 + 2]];
+    if (r > 230 && g > 130 && g < 190 && b < 80) orange++;
+  }
+  return orange;
+}
+
+for (const webgpu of [true, false]) {
+  const mode = webgpu ? 'with WebGPU' : 'without WebGPU';
+
+  test(`journey ${mode}: the sample button reconstructs, the view shows points and frusta, downloads work`, { timeout: 600_000 }, async () => {
+    const browser = await launch({ webgpu });
+    try {
+      const { page, errors } = await openPage(browser);
+      assert.equal((await status(page)).stage, 'idle');
+      assert.ok(await page.isDisabled('#reconstruct'), 'nothing to reconstruct yet');
+      await page.click('#sample');
+      // The model grows while it registers: catch it part way.
+      await page.waitForFunction(() => Number(document.getElementById('status').dataset.registered) >= 3, null, { timeout: 300_000 });
+      await waitForStage(page, ['done', 'error', 'failed'], 300_000);
+      const state = await status(page);
+      assert.equal(state.stage, 'done', `the sample failed: ${state.error}`);
+      assert.equal(state.images, '16');
+      assert.ok(Number(state.registered) >= 15, `${state.registered} of 16 sample views registered`);
+      assert.match(await page.textContent('#status'), /Done: \d+ of 16 photos placed, \d+ points/);
+      await page.waitForTimeout(600);
+      const file = saveScreenshot(`journey-sample-${webgpu ? 'webgpu' : 'cpu'}.png`, await page.screenshot());
+      const canvasShot = decodePng(await page.locator('#view').screenshot());
+      assert.ok(frustumPixels(canvasShot) > 300, `camera frusta are drawn (see ${file})`);
+      assert.ok(Number(state.points) > 2000, `the view holds the model's points and frusta (${state.points})`);
+
+      assert.ok(await page.isVisible('#downloads'));
+      const sizes = {};
+      for (const kind of ['colmap', 'ply', 'transforms', 'report']) sizes[kind] = await page.evaluate((k) => window.instant3d.exportBytes(k), kind);
+      assert.ok(sizes.colmap > 10_000 && sizes.ply > 1000 && sizes.transforms > 1000 && sizes.report > 100, JSON.stringify(sizes));
+      const download = page.waitForEvent('download');
+      await page.click('#downloads button[data-kind="ply"]');
+      assert.equal((await download).suggestedFilename(), 'points.ply');
+      assert.deepEqual(errors, [], 'no errors in the console');
+    } finally {
+      await browser.close();
+    }
+  });
+}
+
+test('journey: a single photo is told to add more; junk files are reported while the rest reconstructs', { timeout: 600_000 }, async () => {
+  const browser = await launch({ webgpu: false });
+  try {
+    const { page, errors } = await openPage(browser);
+    const temple = (n) => {
+      const name = `templeR${String(n).padStart(4, '0')}.png`;
+      return { name, mimeType: 'image/png', buffer: readFileSync(dataset(`temple-ring/${name}`)) };
+    };
+    await page.setInputFiles('#file-input', [temple(1)]);
+    await waitForStage(page, ['ready'], 60_000);
+    await page.click('#reconstruct');
+    await waitForStage(page, ['failed', 'error'], 60_000);
+    let state = await status(page);
+    assert.equal(state.stage, 'failed');
+    assert.match(state.error, /at least two overlapping photos/);
+
+    // Eleven more neighbours on the ring, a text file and a truncated PNG.
+    const good = [2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12].map(temple);
+    const truncated = { name: 'broken.png', mimeType: 'image/png', buffer: temple(13).buffer.subarray(0, 4000) };
+    await page.setInputFiles('#file-input', [...good, { name: 'notes.txt', mimeType: 'text/plain', buffer: Buffer.from('not a photo') }, truncated]);
+    await waitForStage(page, ['ready'], 120_000);
+    state = await status(page);
+    assert.equal(state.images, '12');
+    assert.equal(state.rejected, '2');
+    const log = await page.textContent('#log');
+    assert.match(log, /notes\.txt: .*not a photo Instant3D can read/);
+    assert.match(log, /broken\.png: /);
+    await page.click('#reconstruct');
+    await waitForStage(page, ['done', 'error', 'failed'], 400_000);
+    state = await status(page);
+    assert.equal(state.stage, 'done', state.error);
+    assert.ok(Number(state.registered) >= 11, `${state.registered} of 12 temple photos registered`);
+    saveScreenshot('journey-temple-junk-cpu.png', await page.screenshot());
+    assert.deepEqual(errors, [], 'no errors in the console');
+  } finally {
+    await browser.close();
+  }
+});

@@ -1,0 +1,57 @@
+// The view worker: owns the canvas (WebGPU, or 2D on the CPU) and the orbit
+// camera, and draws at most once per animation frame. It never computes
+// anything heavy, so the view turns smoothly while the compute worker
+// reconstructs; clouds arrive as flat arrays.
+
+import init, { App } from './pkg/instant3d.js';
+import { serveMessages } from './worker-queue.js';
+
+let app = null;
+let frameRequested = false;
+
+const worker = serveMessages(async (message) => {
+  if (message.type === 'init') {
+    await init();
+    app = await App.create(message.canvas, (event) => self.postMessage({ type: 'event', event }));
+    app.resize(message.width, message.height);
+    self.postMessage({ type: 'ready', backend: app.backend(), points: app.point_count() });
+    requestFrame();
+    return;
+  }
+  if (!app) throw new Error('the view is not ready yet');
+  switch (message.type) {
+    case 'cloud':
+      app.set_cloud(message.positions, message.colors, Boolean(message.frame));
+      self.postMessage({ type: 'shown', points: app.point_count() });
+      break;
+    case 'drag':
+      app.drag(message.dx, message.dy, message.pan);
+      break;
+    case 'wheel':
+      app.wheel(message.delta);
+      break;
+    case 'reset':
+      app.reset_view();
+      break;
+    case 'resize':
+      app.resize(message.width, message.height);
+      break;
+    default:
+      throw new Error(`unknown view message ${message.type}`);
+  }
+  requestFrame();
+});
+
+function requestFrame() {
+  if (frameRequested || !app || worker.stopped) return;
+  frameRequested = true;
+  const schedule = self.requestAnimationFrame ? self.requestAnimationFrame.bind(self) : (f) => setTimeout(f, 16);
+  schedule(() => {
+    frameRequested = false;
+    try {
+      app.render();
+    } catch (err) {
+      worker.report(err);
+    }
+  });
+}
