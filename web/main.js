@@ -25,6 +25,7 @@ function maybeReady() {
   if (state.stage === 'decoding' && state.pending === 0 && cloudsInFlight === 0) setState({ stage: 'ready' }, idleText());
 }
 let startedAt = 0;
+const loggedStages = new Set();
 
 function setState(changes, text) {
   Object.assign(state, changes);
@@ -211,7 +212,9 @@ function onCoreEvent(event) {
       break;
     case 'stage': {
       const text = STAGE_TEXT[event.stage] || event.stage;
-      if (state.stage !== event.stage) log(`${text}…`);
+      // Registration and bundle adjustment alternate per image; log each stage once a run.
+      if (!loggedStages.has(event.stage)) log(`${text}…`);
+      loggedStages.add(event.stage);
       progressEl.hidden = false;
       progressEl.max = Math.max(1, event.total);
       progressEl.value = event.done;
@@ -232,6 +235,7 @@ function startReconstruction() {
   downloadsEl.hidden = true;
   noticeEl.hidden = noticeEl.classList.contains('error') ? true : noticeEl.hidden;
   startedAt = performance.now();
+  loggedStages.clear();
   setState({ stage: 'matching', registered: 0, error: '', seconds: '' }, 'Starting the reconstruction…');
   computeWorker.postMessage({ type: 'reconstruct' });
 }
