@@ -4,6 +4,7 @@
 //!
 //! ```text
 //! geometry -> estimators -> features / sfm -> nerf      (the numerical core, f64 SfM, f32 NeRF)
+//! nerf -> mesh                                         (iso-surfaces, dense points, mesh rasteriser)
 //! gpu                                                  (device selection, the one place shaders load)
 //! io                                                   (images, COLMAP, PLY, transforms.json: the edge)
 //! view                                                 (orbit camera and point-cloud rendering, GPU and CPU)
@@ -20,6 +21,7 @@ pub mod features;
 pub mod geometry;
 pub mod gpu;
 pub mod io;
+pub mod mesh;
 pub mod nerf;
 pub mod session;
 pub mod sfm;

@@ -3,8 +3,10 @@
 
 pub mod colmap;
 pub mod exif;
+pub mod gltf;
 pub mod ground_truth;
 pub mod image;
 pub mod json;
+pub mod obj;
 pub mod ply;
 pub mod transforms_json;

@@ -212,6 +212,73 @@ pub fn read_ply(file_name: &str, bytes: &[u8]) -> Result<Vec<ColoredPoint>> {
     Ok(out)
 }
 
+/// A point with a unit normal, as dense clouds from the NeRF carry.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OrientedPoint {
+    pub xyz: [f32; 3],
+    pub normal: [f32; 3],
+    pub rgb: [u8; 3],
+}
+
+/// Binary little-endian PLY with float x, y, z, nx, ny, nz and uchar
+/// red, green, blue: 27 bytes a point after the header.
+pub fn write_ply_oriented(points: &[OrientedPoint]) -> Vec<u8> {
+    let header = format!(
+        "ply\nformat binary_little_endian 1.0\ncomment written by Instant3D\nelement vertex {}\n\
+         property float x\nproperty float y\nproperty float z\n\
+         property float nx\nproperty float ny\nproperty float nz\n\
+         property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
+        points.len()
+    );
+    let mut out = Vec::with_capacity(header.len() + points.len() * 27);
+    out.extend_from_slice(header.as_bytes());
+    for point in points {
+        for c in point.xyz.iter().chain(&point.normal) {
+            out.extend_from_slice(&c.to_le_bytes());
+        }
+        out.extend_from_slice(&point.rgb);
+    }
+    out
+}
+
+/// Binary little-endian PLY of an indexed mesh: vertices with x, y, z,
+/// then nx, ny, nz and red, green, blue where the mesh has them, and faces
+/// as `list uchar int vertex_indices` (the layout MeshLab and Blender write).
+pub fn write_ply_mesh(mesh: &crate::mesh::Mesh) -> Vec<u8> {
+    let n = mesh.positions.len();
+    let (with_normals, with_colours) = (mesh.normals.len() == n, mesh.colours.len() == n);
+    let mut header = format!("ply\nformat binary_little_endian 1.0\ncomment written by Instant3D\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\n");
+    if with_normals {
+        header.push_str("property float nx\nproperty float ny\nproperty float nz\n");
+    }
+    if with_colours {
+        header.push_str("property uchar red\nproperty uchar green\nproperty uchar blue\n");
+    }
+    header.push_str(&format!("element face {}\nproperty list uchar int vertex_indices\nend_header\n", mesh.triangles.len()));
+    let mut out = Vec::with_capacity(header.len() + n * 27 + mesh.triangles.len() * 13);
+    out.extend_from_slice(header.as_bytes());
+    for i in 0..n {
+        for c in mesh.positions[i] {
+            out.extend_from_slice(&c.to_le_bytes());
+        }
+        if with_normals {
+            for c in mesh.normals[i] {
+                out.extend_from_slice(&c.to_le_bytes());
+            }
+        }
+        if with_colours {
+            out.extend_from_slice(&mesh.colours[i]);
+        }
+    }
+    for tri in &mesh.triangles {
+        out.push(3);
+        for v in tri {
+            out.extend_from_slice(&(*v as i32).to_le_bytes());
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
