@@ -31,6 +31,9 @@ usage: instant3d <command> [arguments]
   nerf SCENE --out OUT_DIR [--seconds S | --steps N]
                     train the hash-grid NeRF on a transforms.json scene, render its test
                     views to OUT_DIR/test and write OUT_DIR/metrics.json (PSNR, SSIM)
+  mesh SCENE --out OUT_DIR [--seconds S] [--resolution R] [--faces N]
+                    train the NeRF, then write its surface (mesh.ply/.obj/.glb), a dense
+                    cloud (points.ply, points.glb with cameras) and the silhouette IoU
   sample OUT_DIR    write the built-in demo sample: rendered photos of a textured
                     scene (OUT_DIR/images) with their true cameras (OUT_DIR/sparse/0,
                     OUT_DIR/transforms.json)
@@ -58,6 +61,7 @@ usage: instant3d <command> [arguments]
                     ExitCode::FAILURE
                 }
             },
+            Some("mesh") if args.len() > 1 => instant3d::mesh::cli::run(&args[1..]).map_or_else(|e| { eprintln!("{e}"); ExitCode::FAILURE }, |s| { println!("{s}"); ExitCode::SUCCESS }),
             Some("eval-features") if args.len() > 1 => eval_features(&args[1..]),
             Some("--help") | Some("-h") | Some("help") => {
                 print!("{USAGE}");

@@ -9,6 +9,8 @@
 //! over threads; under wasm32 it runs on the calling thread.
 
 pub mod clean;
+#[cfg(not(target_arch = "wasm32"))]
+pub mod cli;
 pub mod marching;
 pub mod radiance;
 pub mod raster;

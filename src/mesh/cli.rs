@@ -1,0 +1,315 @@
+//! `instant3d mesh SCENE --out OUT_DIR`: trains the NeRF on a
+//! transforms.json scene (the `nerf` command saves no weights, so the
+//! training happens here), then writes the surface (mesh.ply, mesh.obj,
+//! mesh.glb), the dense cloud (points.ply, and points.glb with the
+//! training cameras), shaded previews and silhouettes of the mesh at the
+//! test views, and report.json: timings, counts and, where the test
+//! images have alpha, the silhouette IoU per view and its mean. With
+//! `--sweep T1,T2,..` the IoU is also reported for other density levels
+//! (at the same resolution) so the level can be chosen on data. Native only.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use super::radiance::{dense_points, mesh_from_field, DensePointOptions, FieldMeshOptions};
+use super::raster::{alpha_mask, iou, rasterize, shade};
+use super::Mesh;
+use crate::error::{Error, Result};
+use crate::geometry::Camera;
+use crate::io::gltf::{write_glb_mesh, write_glb_points, GltfCamera};
+use crate::io::image::{decode, DecodedImage};
+use crate::io::json::Json;
+use crate::io::obj::write_obj;
+use crate::io::ply::{write_ply_mesh, write_ply_oriented};
+use crate::io::transforms_json::read_transforms_json;
+use crate::nerf::scene::SceneBox;
+use crate::nerf::trainer::{TrainOptions, TrainView, Trainer};
+
+pub const USAGE: &str = "mesh SCENE --out OUT_DIR [--seconds S | --steps N] [--resolution R] [--threshold T] [--faces N] [--sweep T1,T2,..] [--max-side PX] [--test-views K] [--no-points] [--threads T] [--seed N]";
+
+/// Training time when neither `--seconds` nor `--steps` is given.
+const DEFAULT_SECONDS: f64 = 120.0;
+/// Shaded previews written (the first test views).
+const PREVIEWS: usize = 4;
+const PREVIEW_BACKGROUND: [u8; 3] = [255, 255, 255];
+
+fn usage(detail: &str) -> Error {
+    Error::InvalidInput { detail: format!("{detail}\nusage: instant3d {USAGE}") }
+}
+
+fn io_error(path: &Path, e: std::io::Error) -> Error {
+    Error::Io { path: path.display().to_string(), detail: e.to_string() }
+}
+
+fn write(path: &Path, bytes: &[u8]) -> Result<()> {
+    std::fs::write(path, bytes).map_err(|e| io_error(path, e))
+}
+
+#[derive(Debug)]
+struct Args {
+    scene: PathBuf,
+    out: PathBuf,
+    seconds: Option<f64>,
+    steps: Option<usize>,
+    mesh: FieldMeshOptions,
+    sweep: Vec<f32>,
+    max_side: u32,
+    test_views: Option<usize>,
+    points: bool,
+    threads: usize,
+    seed: u64,
+}
+
+fn parse(args: &[String]) -> Result<Args> {
+    let mut it = args.iter();
+    let (mut scene, mut out) = (None, None);
+    let mut parsed = Args { scene: PathBuf::new(), out: PathBuf::new(), seconds: None, steps: None, mesh: FieldMeshOptions::default(), sweep: Vec::new(), max_side: 800, test_views: None, points: true, threads: 0, seed: 1 };
+    while let Some(arg) = it.next() {
+        let mut value = |name: &str| it.next().cloned().ok_or_else(|| usage(&format!("{name} needs a value")));
+        let number = |name: &str, v: String| v.parse::<f64>().ok().filter(|x| x.is_finite() && *x >= 0.0).ok_or_else(|| usage(&format!("{name} needs a non-negative number, got {v}")));
+        match arg.as_str() {
+            "--out" => out = Some(PathBuf::from(value("--out")?)),
+            "--seconds" => parsed.seconds = Some(number("--seconds", value("--seconds")?)?),
+            "--steps" => parsed.steps = Some(number("--steps", value("--steps")?)? as usize),
+            "--resolution" => parsed.mesh.resolution = number("--resolution", value("--resolution")?)? as usize,
+            "--threshold" => parsed.mesh.density_threshold = number("--threshold", value("--threshold")?)? as f32,
+            "--faces" => parsed.mesh.target_faces = Some(number("--faces", value("--faces")?)? as usize),
+            "--max-side" => parsed.max_side = (number("--max-side", value("--max-side")?)? as u32).max(8),
+            "--test-views" => parsed.test_views = Some(number("--test-views", value("--test-views")?)? as usize),
+            "--threads" => parsed.threads = number("--threads", value("--threads")?)? as usize,
+            "--seed" => parsed.seed = number("--seed", value("--seed")?)? as u64,
+            "--no-points" => parsed.points = false,
+            "--sweep" => {
+                let list = value("--sweep")?;
+                parsed.sweep = list.split(',').map(|s| number("--sweep", s.to_string()).map(|v| v as f32)).collect::<Result<_>>()?;
+            }
+            other if other.starts_with("--") => return Err(usage(&format!("unknown option {other}"))),
+            other if scene.is_none() => scene = Some(PathBuf::from(other)),
+            other => return Err(usage(&format!("unexpected argument {other}"))),
+        }
+    }
+    parsed.scene = scene.ok_or_else(|| usage("SCENE is missing"))?;
+    parsed.out = out.ok_or_else(|| usage("--out OUT_DIR is missing"))?;
+    if parsed.seconds.is_some() && parsed.steps.is_some() {
+        return Err(usage("give --seconds or --steps, not both"));
+    }
+    parsed.mesh.threads = parsed.threads;
+    Ok(parsed)
+}
+
+/// Box-downscales by an integer factor, alpha kept as coverage.
+fn downscale(image: DecodedImage, factor: u32) -> DecodedImage {
+    if factor <= 1 {
+        return image;
+    }
+    let (w, h) = (image.width / factor, image.height / factor);
+    let mut rgba = vec![0u8; (w * h * 4) as usize];
+    for y in 0..h {
+        for x in 0..w {
+            for c in 0..4 {
+                let mut sum = 0u32;
+                for dy in 0..factor {
+                    for dx in 0..factor {
+                        sum += image.rgba[(((y * factor + dy) * image.width + x * factor + dx) * 4 + c) as usize] as u32;
+                    }
+                }
+                rgba[((y * w + x) * 4 + c) as usize] = ((sum + factor * factor / 2) / (factor * factor)) as u8;
+            }
+        }
+    }
+    DecodedImage { width: w, height: h, rgba }
+}
+
+/// The frames of one transforms file whose images exist, with their names.
+fn load_views(json_path: &Path, max_side: u32) -> Result<(Vec<TrainView>, Vec<String>, String)> {
+    let text = std::fs::read_to_string(json_path).map_err(|e| io_error(json_path, e))?;
+    let file_name = json_path.display().to_string();
+    let base = json_path.parent().unwrap_or(Path::new("."));
+    // NeRF-synthetic paths have no extension.
+    let resolve = |p: &str| [base.join(p), base.join(format!("{p}.png"))].into_iter().find(|c| c.is_file());
+    let root = Json::parse(&text).map_err(|e| Error::CorruptFile { file: file_name.clone(), detail: format!("not valid JSON at {e}") })?;
+    let first = root
+        .get("frames")
+        .and_then(Json::as_array)
+        .unwrap_or(&[])
+        .iter()
+        .filter_map(|f| f.get("file_path").and_then(Json::as_str))
+        .find_map(resolve)
+        .ok_or_else(|| Error::InvalidInput { detail: format!("{file_name}: none of its frames' images exist next to it") })?;
+    let bytes = std::fs::read(&first).map_err(|e| io_error(&first, e))?;
+    let size = decode(&first.display().to_string(), &bytes)?;
+    let dataset = read_transforms_json(&file_name, &text, Some((size.width, size.height)))?;
+    let (mut views, mut names) = (Vec::new(), Vec::new());
+    for frame in &dataset.frames {
+        let Some(path) = resolve(&frame.file_path) else { continue };
+        let bytes = std::fs::read(&path).map_err(|e| io_error(&path, e))?;
+        let image = decode(&path.display().to_string(), &bytes)?;
+        let mut camera: Camera = frame.intrinsics.to_camera();
+        if (camera.width, camera.height) != (image.width, image.height) {
+            camera = camera.scaled(image.width as f64 / camera.width as f64, image.width, image.height);
+        }
+        let factor = image.width.max(image.height).div_ceil(max_side).max(1);
+        let image = downscale(image, factor);
+        let camera = camera.scaled(1.0 / factor as f64, image.width, image.height);
+        names.push(path.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default());
+        views.push(TrainView { camera, cam_from_world: frame.cam_from_world(), image });
+    }
+    Ok((views, names, text))
+}
+
+/// instant-ngp's box for dataset files; SfM points or cameras for a reconstruct folder.
+fn scene_box(json_path: &Path, text: &str, views: &[TrainView]) -> Result<SceneBox> {
+    let root = Json::parse(text).ok();
+    if root.as_ref().is_some_and(|r| r.get("aabb_scale").is_some() || r.get("fl_x").is_none()) {
+        return SceneBox::from_transforms_json(&json_path.display().to_string(), text);
+    }
+    let sparse = json_path.parent().unwrap_or(Path::new(".")).join("sparse/0");
+    let points: Vec<nalgebra::Vector3<f64>> = crate::io::colmap::read_model_dir(&sparse).map(|r| r.points3d.values().map(|p| p.xyz).collect()).unwrap_or_default();
+    let poses: Vec<_> = views.iter().map(|v| v.cam_from_world).collect();
+    SceneBox::from_cameras_and_points(&poses, &points)
+}
+
+/// Mean silhouette IoU of `mesh` over the views that have alpha (`None` if none has).
+fn silhouette_iou(mesh: &Mesh, views: &[TrainView]) -> Result<(Option<f64>, Vec<f64>)> {
+    let mut scores = Vec::new();
+    for view in views {
+        let truth = alpha_mask(&view.image);
+        if truth.iter().all(|m| *m) {
+            continue;
+        }
+        let raster = rasterize(mesh, &view.camera, &view.cam_from_world)?;
+        scores.push(iou(&raster.coverage(), &truth)?);
+    }
+    let mean = (!scores.is_empty()).then(|| scores.iter().sum::<f64>() / scores.len() as f64);
+    Ok((mean, scores))
+}
+
+/// Runs the command; returns the summary it also writes to report.json.
+pub fn run(args: &[String]) -> Result<String> {
+    let args = parse(args)?;
+    let json_path = if args.scene.is_dir() { args.scene.join("transforms.json") } else { args.scene.clone() };
+    let json_path = if json_path.is_file() { json_path } else { json_path.with_file_name("transforms_train.json") };
+    let (train_views, _, text) = load_views(&json_path, args.max_side)?;
+    let scene = scene_box(&json_path, &text, &train_views)?;
+    let test_path = json_path.with_file_name("transforms_test.json");
+    let (mut test_views, mut test_names) = if test_path.is_file() && test_path != json_path { load_views(&test_path, args.max_side).map(|(v, n, _)| (v, n))? } else { (Vec::new(), Vec::new()) };
+    if let Some(k) = args.test_views {
+        test_views.truncate(k);
+        test_names.truncate(k);
+    }
+    std::fs::create_dir_all(&args.out).map_err(|e| io_error(&args.out, e))?;
+    let options = TrainOptions { threads: args.threads, seed: args.seed, ..Default::default() };
+    let mut trainer = Trainer::new(&options, scene, train_views)?;
+    eprintln!("training on {} views ({} test views), scene cube side {:.3}", trainer.views().len(), test_views.len(), scene.side);
+    let seconds_limit = args.seconds.unwrap_or(if args.steps.is_some() { f64::INFINITY } else { DEFAULT_SECONDS });
+    let steps_limit = args.steps.unwrap_or(usize::MAX);
+    let start = Instant::now();
+    while trainer.steps_done() < steps_limit && start.elapsed().as_secs_f64() < seconds_limit {
+        let report = trainer.step();
+        if report.step % 100 == 0 {
+            eprintln!("step {:5}  loss {:.5}  occupied {:.3}  {:.0} s", report.step, report.loss, trainer.occupancy.occupied_fraction(), start.elapsed().as_secs_f64());
+        }
+    }
+    let train_seconds = start.elapsed().as_secs_f64();
+
+    let mut report = vec![("train_steps", Json::from(trainer.steps_done() as f64)), ("train_seconds", Json::from(train_seconds)), ("resolution", Json::from(args.mesh.resolution as f64)), ("density_threshold", Json::from(args.mesh.density_threshold as f64))];
+    let mut sweep_lines = Vec::new();
+    let mut sweep_json = Vec::new();
+    for &level in &args.sweep {
+        let options = FieldMeshOptions { density_threshold: level, ..args.mesh.clone() };
+        match mesh_from_field(&trainer.field, &trainer.occupancy, &trainer.scene, &options) {
+            Ok(mesh) => {
+                let (mean, _) = silhouette_iou(&mesh, &test_views)?;
+                let line = format!("threshold {level}: {} faces, silhouette IoU {}", mesh.num_triangles(), mean.map_or("n/a".to_string(), |v| format!("{v:.4}")));
+                eprintln!("{line}");
+                sweep_lines.push(line);
+                sweep_json.push(Json::object([("threshold", Json::from(level as f64)), ("faces", Json::from(mesh.num_triangles() as f64)), ("iou", mean.map_or(Json::Null, Json::from))]));
+            }
+            Err(e) => eprintln!("threshold {level}: {e}"),
+        }
+    }
+    if !sweep_json.is_empty() {
+        report.push(("sweep", Json::Array(sweep_json)));
+    }
+
+    let start = Instant::now();
+    let mesh = mesh_from_field(&trainer.field, &trainer.occupancy, &trainer.scene, &args.mesh)?;
+    let mesh_seconds = start.elapsed().as_secs_f64();
+    write(&args.out.join("mesh.ply"), &write_ply_mesh(&mesh))?;
+    write(&args.out.join("mesh.obj"), write_obj(&mesh).as_bytes())?;
+    write(&args.out.join("mesh.glb"), &write_glb_mesh(&mesh)?)?;
+    let (mean_iou, scores) = silhouette_iou(&mesh, &test_views)?;
+    let previews = args.out.join("previews");
+    std::fs::create_dir_all(&previews).map_err(|e| io_error(&previews, e))?;
+    for (view, name) in test_views.iter().zip(&test_names).take(PREVIEWS) {
+        let raster = rasterize(&mesh, &view.camera, &view.cam_from_world)?;
+        let shaded = shade(&mesh, &raster, &view.camera, &view.cam_from_world, PREVIEW_BACKGROUND);
+        write(&previews.join(format!("{name}_shaded.png")), &crate::synthetic::render::encode_png(&shaded)?)?;
+        // Silhouette against truth: white both, red mesh only, blue truth only.
+        let (got, truth) = (raster.coverage(), alpha_mask(&view.image));
+        let rgba = got.iter().zip(&truth).flat_map(|(g, t)| match (g, t) {
+            (true, true) => [255, 255, 255, 255],
+            (true, false) => [255, 0, 0, 255],
+            (false, true) => [0, 0, 255, 255],
+            _ => [0, 0, 0, 255],
+        });
+        let overlay = DecodedImage { width: raster.width, height: raster.height, rgba: rgba.collect() };
+        write(&previews.join(format!("{name}_silhouette.png")), &crate::synthetic::render::encode_png(&overlay)?)?;
+    }
+    report.extend([
+        ("mesh_seconds", Json::from(mesh_seconds)),
+        ("mesh_vertices", Json::from(mesh.num_vertices() as f64)),
+        ("mesh_faces", Json::from(mesh.num_triangles() as f64)),
+        ("silhouette_iou", mean_iou.map_or(Json::Null, Json::from)),
+        ("silhouette_iou_per_view", Json::Array(scores.iter().map(|s| Json::from(*s)).collect())),
+    ]);
+    let mut summary = sweep_lines.join("\n");
+    if !summary.is_empty() {
+        summary.push('\n');
+    }
+    summary.push_str(&format!(
+        "{} steps in {train_seconds:.1} s; mesh {} vertices, {} faces at {}^3 in {mesh_seconds:.1} s; silhouette IoU {} over {} test views",
+        trainer.steps_done(),
+        mesh.num_vertices(),
+        mesh.num_triangles(),
+        args.mesh.resolution,
+        mean_iou.map_or("n/a".to_string(), |v| format!("{v:.4}")),
+        scores.len()
+    ));
+    if args.points {
+        let start = Instant::now();
+        let points = dense_points(&trainer.field, &trainer.occupancy, &trainer.scene, trainer.views(), &DensePointOptions { threads: args.threads, ..Default::default() })?;
+        let points_seconds = start.elapsed().as_secs_f64();
+        write(&args.out.join("points.ply"), &write_ply_oriented(&points))?;
+        let cameras: Vec<GltfCamera> = trainer.views().iter().enumerate().map(|(i, v)| GltfCamera { name: format!("camera_{i}"), camera: v.camera.clone(), cam_from_world: v.cam_from_world }).collect();
+        write(&args.out.join("points.glb"), &write_glb_points(&points, &cameras)?)?;
+        let (lo, hi) = points.iter().fold(([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]), |(lo, hi), p| ([0, 1, 2].map(|k| lo[k].min(p.xyz[k])), [0, 1, 2].map(|k| hi[k].max(p.xyz[k]))));
+        report.extend([
+            ("points", Json::from(points.len() as f64)),
+            ("points_seconds", Json::from(points_seconds)),
+            ("points_min", Json::Array(lo.iter().map(|v| Json::from(*v as f64)).collect())),
+            ("points_max", Json::Array(hi.iter().map(|v| Json::from(*v as f64)).collect())),
+        ]);
+        summary.push_str(&format!("; dense cloud {} points in {points_seconds:.1} s, bounds {lo:?} to {hi:?}", points.len()));
+    }
+    write(&args.out.join("report.json"), Json::object(report).to_pretty_string().as_bytes())?;
+    Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn strings(args: &[&str]) -> Vec<String> {
+        args.iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn arguments_parse_and_mistakes_say_what_is_wrong() {
+        let args = parse(&strings(&["s", "--out", "o", "--resolution", "128", "--faces", "5000", "--sweep", "2.5,10"])).unwrap();
+        assert_eq!((args.mesh.resolution, args.mesh.target_faces, args.sweep.clone()), (128, Some(5000), vec![2.5, 10.0]));
+        assert!(parse(&strings(&["s"])).unwrap_err().to_string().contains("--out"));
+        assert!(parse(&strings(&["s", "--out", "o", "--steps", "1", "--seconds", "1"])).unwrap_err().to_string().contains("not both"));
+        assert!(run(&strings(&["/nonexistent/scene", "--out", "/tmp/mesh-cli-none"])).is_err());
+    }
+}
