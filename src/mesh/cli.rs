@@ -25,7 +25,7 @@ use crate::io::transforms_json::read_transforms_json;
 use crate::nerf::scene::SceneBox;
 use crate::nerf::trainer::{TrainOptions, TrainView, Trainer};
 
-pub const USAGE: &str = "mesh SCENE --out OUT_DIR [--seconds S | --steps N] [--resolution R] [--threshold T] [--faces N] [--sweep T1,T2,..] [--max-side PX] [--test-views K] [--no-points] [--threads T] [--seed N]";
+pub const USAGE: &str = "mesh (SCENE | --analytic) --out OUT_DIR [--seconds S | --steps N] [--resolution R] [--threshold T] [--faces N] [--sweep T1,T2,..] [--max-side PX] [--test-views K] [--no-points] [--threads T] [--seed N]";
 
 /// Training time when neither `--seconds` nor `--steps` is given.
 const DEFAULT_SECONDS: f64 = 120.0;
@@ -56,6 +56,8 @@ struct Args {
     max_side: u32,
     test_views: Option<usize>,
     points: bool,
+    analytic: bool,
+    reference_box: Option<[f32; 6]>,
     threads: usize,
     seed: u64,
 }
@@ -63,7 +65,7 @@ struct Args {
 fn parse(args: &[String]) -> Result<Args> {
     let mut it = args.iter();
     let (mut scene, mut out) = (None, None);
-    let mut parsed = Args { scene: PathBuf::new(), out: PathBuf::new(), seconds: None, steps: None, mesh: FieldMeshOptions::default(), sweep: Vec::new(), max_side: 800, test_views: None, points: true, threads: 0, seed: 1 };
+    let mut parsed = Args { scene: PathBuf::new(), out: PathBuf::new(), seconds: None, steps: None, mesh: FieldMeshOptions::default(), sweep: Vec::new(), max_side: 800, test_views: None, points: true, analytic: false, reference_box: None, threads: 0, seed: 1 };
     while let Some(arg) = it.next() {
         let mut value = |name: &str| it.next().cloned().ok_or_else(|| usage(&format!("{name} needs a value")));
         let number = |name: &str, v: String| v.parse::<f64>().ok().filter(|x| x.is_finite() && *x >= 0.0).ok_or_else(|| usage(&format!("{name} needs a non-negative number, got {v}")));
@@ -79,6 +81,13 @@ fn parse(args: &[String]) -> Result<Args> {
             "--threads" => parsed.threads = number("--threads", value("--threads")?)? as usize,
             "--seed" => parsed.seed = number("--seed", value("--seed")?)? as u64,
             "--no-points" => parsed.points = false,
+            "--analytic" => parsed.analytic = true,
+            "--reference-box" => {
+                let list = value("--reference-box")?;
+                let v: Vec<f32> = list.split(',').filter_map(|s| s.trim().parse::<f32>().ok()).collect();
+                let &[x0, y0, z0, x1, y1, z1] = &v[..] else { return Err(usage("--reference-box needs six numbers: x0,y0,z0,x1,y1,z1")) };
+                parsed.reference_box = Some([x0, y0, z0, x1, y1, z1]);
+            }
             "--sweep" => {
                 let list = value("--sweep")?;
                 parsed.sweep = list.split(',').map(|s| number("--sweep", s.to_string()).map(|v| v as f32)).collect::<Result<_>>()?;
@@ -88,7 +97,11 @@ fn parse(args: &[String]) -> Result<Args> {
             other => return Err(usage(&format!("unexpected argument {other}"))),
         }
     }
-    parsed.scene = scene.ok_or_else(|| usage("SCENE is missing"))?;
+    parsed.scene = match scene {
+        Some(scene) => scene,
+        None if parsed.analytic => PathBuf::new(),
+        None => return Err(usage("SCENE is missing")),
+    };
     parsed.out = out.ok_or_else(|| usage("--out OUT_DIR is missing"))?;
     if parsed.seconds.is_some() && parsed.steps.is_some() {
         return Err(usage("give --seconds or --steps, not both"));
@@ -157,6 +170,23 @@ fn load_views(json_path: &Path, max_side: u32) -> Result<(Vec<TrainView>, Vec<St
     Ok((views, names, text))
 }
 
+/// The views of a Middlebury `*_par.txt` (images beside it), with their names.
+fn load_middlebury(par_path: &Path) -> Result<(Vec<TrainView>, Vec<String>)> {
+    let text = std::fs::read_to_string(par_path).map_err(|e| io_error(par_path, e))?;
+    let base = par_path.parent().unwrap_or(Path::new("."));
+    let (mut views, mut names) = (Vec::new(), Vec::new());
+    for view in crate::io::ground_truth::read_middlebury_par(&par_path.display().to_string(), &text)? {
+        let path = base.join(&view.name);
+        let bytes = std::fs::read(&path).map_err(|e| io_error(&path, e))?;
+        let image = decode(&path.display().to_string(), &bytes)?;
+        let k = view.calibration;
+        let camera = Camera::pinhole(k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)], image.width, image.height);
+        names.push(view.name.clone());
+        views.push(TrainView { camera, cam_from_world: view.cam_from_world, image });
+    }
+    Ok((views, names))
+}
+
 /// instant-ngp's box for dataset files; SfM points or cameras for a reconstruct folder.
 fn scene_box(json_path: &Path, text: &str, views: &[TrainView]) -> Result<SceneBox> {
     let root = Json::parse(text).ok();
@@ -184,15 +214,63 @@ fn silhouette_iou(mesh: &Mesh, views: &[TrainView]) -> Result<(Option<f64>, Vec<
     Ok((mean, scores))
 }
 
+/// Faces the analytic benchmark decimates to.
+const ANALYTIC_TARGET_FACES: usize = 100_000;
+
+/// `--analytic`: times the grid stages alone on a known surface (a torus
+/// linked with a sphere, rippled), without a NeRF: extraction at the
+/// chosen resolution, component removal, decimation. Writes analytic.glb.
+fn run_analytic(args: &Args) -> Result<String> {
+    let density = |p: [f32; 3]| {
+        let (x, y, z) = (p[0] - 0.5, p[1] - 0.5, p[2] - 0.5);
+        let ring = (x * x + y * y).sqrt() - 0.3;
+        let torus = 0.08 - (ring * ring + z * z).sqrt();
+        let ball = 0.15 - (x * x + (y - 0.3) * (y - 0.3) + z * z).sqrt();
+        torus.max(ball) + 0.004 * (p[0] * 61.0).sin() * (p[1] * 53.0).sin() * (p[2] * 47.0).sin()
+    };
+    let grid = super::GridOptions { resolution: args.mesh.resolution, threads: args.threads, ..Default::default() };
+    let start = Instant::now();
+    let mut mesh = super::extract_isosurface(&density, &grid)?;
+    let extract_seconds = start.elapsed().as_secs_f64();
+    let faces = mesh.num_triangles();
+    let start = Instant::now();
+    super::remove_small_components(&mut mesh, args.mesh.min_component_fraction);
+    let clean_seconds = start.elapsed().as_secs_f64();
+    let start = Instant::now();
+    let mut small = super::decimate(&mesh, args.mesh.target_faces.unwrap_or(ANALYTIC_TARGET_FACES))?;
+    let decimate_seconds = start.elapsed().as_secs_f64();
+    small.compute_normals();
+    std::fs::create_dir_all(&args.out).map_err(|e| io_error(&args.out, e))?;
+    write(&args.out.join("analytic.glb"), &write_glb_mesh(&small)?)?;
+    let threads = crate::nerf::parallel::resolve_threads(args.threads);
+    Ok(format!(
+        "analytic surface at {r}^3 on {threads} threads: extraction {extract_seconds:.2} s ({faces} faces, {v} vertices), components {clean_seconds:.2} s, decimation to {} faces {decimate_seconds:.2} s",
+        small.num_triangles(),
+        r = args.mesh.resolution,
+        v = mesh.num_vertices()
+    ))
+}
+
 /// Runs the command; returns the summary it also writes to report.json.
 pub fn run(args: &[String]) -> Result<String> {
     let args = parse(args)?;
+    if args.analytic {
+        return run_analytic(&args);
+    }
     let json_path = if args.scene.is_dir() { args.scene.join("transforms.json") } else { args.scene.clone() };
     let json_path = if json_path.is_file() { json_path } else { json_path.with_file_name("transforms_train.json") };
-    let (train_views, _, text) = load_views(&json_path, args.max_side)?;
-    let scene = scene_box(&json_path, &text, &train_views)?;
+    let middlebury = args.scene.to_string_lossy().ends_with("_par.txt");
+    let (train_views, scene) = if middlebury {
+        let (views, _) = load_middlebury(&args.scene)?;
+        let poses: Vec<_> = views.iter().map(|v| v.cam_from_world).collect();
+        (views, SceneBox::from_cameras_and_points(&poses, &[])?)
+    } else {
+        let (views, _, text) = load_views(&json_path, args.max_side)?;
+        let scene = scene_box(&json_path, &text, &views)?;
+        (views, scene)
+    };
     let test_path = json_path.with_file_name("transforms_test.json");
-    let (mut test_views, mut test_names) = if test_path.is_file() && test_path != json_path { load_views(&test_path, args.max_side).map(|(v, n, _)| (v, n))? } else { (Vec::new(), Vec::new()) };
+    let (mut test_views, mut test_names) = if !middlebury && test_path.is_file() && test_path != json_path { load_views(&test_path, args.max_side).map(|(v, n, _)| (v, n))? } else { (Vec::new(), Vec::new()) };
     if let Some(k) = args.test_views {
         test_views.truncate(k);
         test_names.truncate(k);
@@ -291,6 +369,25 @@ pub fn run(args: &[String]) -> Result<String> {
             ("points_max", Json::Array(hi.iter().map(|v| Json::from(*v as f64)).collect())),
         ]);
         summary.push_str(&format!("; dense cloud {} points in {points_seconds:.1} s, bounds {lo:?} to {hi:?}", points.len()));
+        if let Some(b) = args.reference_box {
+            // Share of the cloud inside the published box, and inside it grown by 10% of its size.
+            let inside = |margin: f32| {
+                let grow = [0, 1, 2].map(|k| margin * (b[3 + k] - b[k]));
+                points.iter().filter(|p| (0..3).all(|k| p.xyz[k] >= b[k] - grow[k] && p.xyz[k] <= b[3 + k] + grow[k])).count() as f64 / points.len().max(1) as f64
+            };
+            let (strict, loose) = (inside(0.0), inside(0.1));
+            let mut axis_quantiles = Vec::new();
+            for k in 0..3 {
+                let mut values: Vec<f32> = points.iter().map(|p| p.xyz[k]).collect();
+                values.sort_by(f32::total_cmp);
+                let at = |q: f64| values.get(((values.len().max(1) - 1) as f64 * q).round() as usize).copied().unwrap_or(f32::NAN);
+                axis_quantiles.push([at(0.02), at(0.98)]);
+            }
+            report.push(("inside_reference_box", Json::from(strict)));
+            report.push(("inside_reference_box_plus_10_percent", Json::from(loose)));
+            report.push(("points_2_98_percent_bounds", Json::Array(axis_quantiles.iter().map(|q| Json::Array(vec![Json::from(q[0] as f64), Json::from(q[1] as f64)])).collect())));
+            summary.push_str(&format!("; {:.1}% inside the reference box ({:.1}% within 10% of it); 2-98% bounds per axis {axis_quantiles:?}", strict * 100.0, loose * 100.0));
+        }
     }
     write(&args.out.join("report.json"), Json::object(report).to_pretty_string().as_bytes())?;
     Ok(summary)

@@ -3,6 +3,7 @@
 //! with a message a newcomer can act on.
 
 mod bench;
+mod bench_mesh;
 mod build;
 mod serve;
 mod setup;
@@ -24,6 +25,7 @@ usage: cargo xtask <command>
                      WebGPU, and the page end to end; ends with `N passed, N failed`
   bench features     our SIFT against COLMAP 3.8's on the Oxford graffiti and boat
                      sets: correct matches per pair with the same matcher, and times
+  bench mesh         iso-surface timing at 256^3, and lego-400 mesh silhouette IoU
 ";
 
 fn main() -> ExitCode {
