@@ -9,7 +9,7 @@
 //! surface within one cell of the original; it can pinch thin parts
 //! (quadric edge collapse would not), a fair trade for a few linear passes.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 
 use super::{triangle_cross, Mesh};
 use crate::error::{Error, Result};
@@ -105,9 +105,9 @@ pub fn remove_small_components(mesh: &mut Mesh, min_fraction: f64) -> usize {
     keep.iter().filter(|k| !**k).count()
 }
 
-/// Bisection steps on the cell size; each halves the bracket, so 24 pin it
-/// to 1e-7 of the box, well past where the face count stops changing.
-const DECIMATE_BISECTIONS: usize = 24;
+/// Bisection steps on the cell size; each halves the bracket, so 16 pin it
+/// to 1.5e-5 of the box: a 1% change of a cell at 1000 cells across.
+const DECIMATE_BISECTIONS: usize = 16;
 
 /// Clusters vertices on a grid so the mesh has at most `target_faces`
 /// triangles (as close under it as the bisection finds). Normals and
@@ -178,7 +178,7 @@ fn cluster(mesh: &Mesh, origin: [f32; 3], cell: f64) -> Mesh {
         let as_f32: Vec<[f32; 3]> = mesh.colours.iter().map(|c| c.map(|v| v as f32)).collect();
         out.colours = average(&as_f32).into_iter().zip(&members).map(|(s, &m)| s.map(|v| (v / m as f32).round().clamp(0.0, 255.0) as u8)).collect();
     }
-    let mut seen: HashMap<[u32; 3], ()> = HashMap::new();
+    let mut seen: HashSet<[u32; 3]> = HashSet::new();
     for tri in &mesh.triangles {
         let t = tri.map(|v| vertex_cluster[v as usize]);
         if t[0] == t[1] || t[1] == t[2] || t[0] == t[2] {
@@ -187,7 +187,7 @@ fn cluster(mesh: &Mesh, origin: [f32; 3], cell: f64) -> Mesh {
         // The same three clusters in either winding are one face.
         let mut key = t;
         key.sort_unstable();
-        if seen.insert(key, ()).is_none() {
+        if seen.insert(key) {
             out.triangles.push(t);
         }
     }

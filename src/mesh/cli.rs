@@ -25,10 +25,13 @@ use crate::io::transforms_json::read_transforms_json;
 use crate::nerf::scene::SceneBox;
 use crate::nerf::trainer::{TrainOptions, TrainView, Trainer};
 
-pub const USAGE: &str = "mesh (SCENE | --analytic) --out OUT_DIR [--seconds S | --steps N] [--resolution R] [--threshold T] [--faces N] [--sweep T1,T2,..] [--max-side PX] [--test-views K] [--no-points] [--threads T] [--seed N]";
+pub const USAGE: &str = "mesh (SCENE | --analytic) --out OUT_DIR [--seconds S | --steps N] [--resolution R] [--threshold T] [--faces N (0: all)] [--reference-box x0,y0,z0,x1,y1,z1] [--sweep T1,T2,..] [--max-side PX] [--test-views K] [--no-points] [--threads T] [--seed N]";
 
 /// Training time when neither `--seconds` nor `--steps` is given.
 const DEFAULT_SECONDS: f64 = 120.0;
+/// Faces the mesh is decimated to unless `--faces` says otherwise (0 keeps all):
+/// plenty for a viewer and the page, and the vertex colouring stays seconds.
+const DEFAULT_FACES: usize = 300_000;
 /// Shaded previews written (the first test views).
 const PREVIEWS: usize = 4;
 const PREVIEW_BACKGROUND: [u8; 3] = [255, 255, 255];
@@ -58,6 +61,7 @@ struct Args {
     points: bool,
     analytic: bool,
     reference_box: Option<[f32; 6]>,
+    threshold_given: bool,
     threads: usize,
     seed: u64,
 }
@@ -65,7 +69,7 @@ struct Args {
 fn parse(args: &[String]) -> Result<Args> {
     let mut it = args.iter();
     let (mut scene, mut out) = (None, None);
-    let mut parsed = Args { scene: PathBuf::new(), out: PathBuf::new(), seconds: None, steps: None, mesh: FieldMeshOptions::default(), sweep: Vec::new(), max_side: 800, test_views: None, points: true, analytic: false, reference_box: None, threads: 0, seed: 1 };
+    let mut parsed = Args { scene: PathBuf::new(), out: PathBuf::new(), seconds: None, steps: None, mesh: FieldMeshOptions::default(), sweep: Vec::new(), max_side: 800, test_views: None, points: true, analytic: false, reference_box: None, threshold_given: false, threads: 0, seed: 1 };
     while let Some(arg) = it.next() {
         let mut value = |name: &str| it.next().cloned().ok_or_else(|| usage(&format!("{name} needs a value")));
         let number = |name: &str, v: String| v.parse::<f64>().ok().filter(|x| x.is_finite() && *x >= 0.0).ok_or_else(|| usage(&format!("{name} needs a non-negative number, got {v}")));
@@ -74,7 +78,10 @@ fn parse(args: &[String]) -> Result<Args> {
             "--seconds" => parsed.seconds = Some(number("--seconds", value("--seconds")?)?),
             "--steps" => parsed.steps = Some(number("--steps", value("--steps")?)? as usize),
             "--resolution" => parsed.mesh.resolution = number("--resolution", value("--resolution")?)? as usize,
-            "--threshold" => parsed.mesh.density_threshold = number("--threshold", value("--threshold")?)? as f32,
+            "--threshold" => {
+                parsed.mesh.density_threshold = number("--threshold", value("--threshold")?)? as f32;
+                parsed.threshold_given = true;
+            }
             "--faces" => parsed.mesh.target_faces = Some(number("--faces", value("--faces")?)? as usize),
             "--max-side" => parsed.max_side = (number("--max-side", value("--max-side")?)? as u32).max(8),
             "--test-views" => parsed.test_views = Some(number("--test-views", value("--test-views")?)? as usize),
@@ -107,6 +114,7 @@ fn parse(args: &[String]) -> Result<Args> {
         return Err(usage("give --seconds or --steps, not both"));
     }
     parsed.mesh.threads = parsed.threads;
+    parsed.mesh.target_faces = parsed.mesh.target_faces.or(Some(DEFAULT_FACES)).filter(|f| *f > 0);
     Ok(parsed)
 }
 
@@ -291,17 +299,27 @@ pub fn run(args: &[String]) -> Result<String> {
     let train_seconds = start.elapsed().as_secs_f64();
 
     let mut report = vec![("train_steps", Json::from(trainer.steps_done() as f64)), ("train_seconds", Json::from(train_seconds)), ("resolution", Json::from(args.mesh.resolution as f64)), ("density_threshold", Json::from(args.mesh.density_threshold as f64))];
+    // The sweep scores levels on training views (every tenth), never on the
+    // test views the final IoU is reported on; the best level is used unless
+    // --threshold was given.
     let mut sweep_lines = Vec::new();
     let mut sweep_json = Vec::new();
+    let mut best: Option<(f64, f32)> = None;
+    let sweep_views: Vec<TrainView> = trainer.views().iter().step_by(10).cloned().collect();
     for &level in &args.sweep {
-        let options = FieldMeshOptions { density_threshold: level, ..args.mesh.clone() };
+        let options = FieldMeshOptions { density_threshold: level, colours: false, ..args.mesh.clone() };
         match mesh_from_field(&trainer.field, &trainer.occupancy, &trainer.scene, &options) {
             Ok(mesh) => {
-                let (mean, _) = silhouette_iou(&mesh, &test_views)?;
-                let line = format!("threshold {level}: {} faces, silhouette IoU {}", mesh.num_triangles(), mean.map_or("n/a".to_string(), |v| format!("{v:.4}")));
+                let (mean, _) = silhouette_iou(&mesh, &sweep_views)?;
+                let line = format!("threshold {level}: {} faces, training-view silhouette IoU {}", mesh.num_triangles(), mean.map_or("n/a".to_string(), |v| format!("{v:.4}")));
                 eprintln!("{line}");
                 sweep_lines.push(line);
-                sweep_json.push(Json::object([("threshold", Json::from(level as f64)), ("faces", Json::from(mesh.num_triangles() as f64)), ("iou", mean.map_or(Json::Null, Json::from))]));
+                sweep_json.push(Json::object([("threshold", Json::from(level as f64)), ("faces", Json::from(mesh.num_triangles() as f64)), ("train_iou", mean.map_or(Json::Null, Json::from))]));
+                if let Some(m) = mean {
+                    if best.is_none_or(|(b, _)| m > b) {
+                        best = Some((m, level));
+                    }
+                }
             }
             Err(e) => eprintln!("threshold {level}: {e}"),
         }
@@ -309,9 +327,14 @@ pub fn run(args: &[String]) -> Result<String> {
     if !sweep_json.is_empty() {
         report.push(("sweep", Json::Array(sweep_json)));
     }
+    let mut mesh_options = args.mesh.clone();
+    if let (Some((_, level)), false) = (best, args.threshold_given) {
+        mesh_options.density_threshold = level;
+        report.push(("chosen_threshold", Json::from(level as f64)));
+    }
 
     let start = Instant::now();
-    let mesh = mesh_from_field(&trainer.field, &trainer.occupancy, &trainer.scene, &args.mesh)?;
+    let mesh = mesh_from_field(&trainer.field, &trainer.occupancy, &trainer.scene, &mesh_options)?;
     let mesh_seconds = start.elapsed().as_secs_f64();
     write(&args.out.join("mesh.ply"), &write_ply_mesh(&mesh))?;
     write(&args.out.join("mesh.obj"), write_obj(&mesh).as_bytes())?;
@@ -346,11 +369,12 @@ pub fn run(args: &[String]) -> Result<String> {
         summary.push('\n');
     }
     summary.push_str(&format!(
-        "{} steps in {train_seconds:.1} s; mesh {} vertices, {} faces at {}^3 in {mesh_seconds:.1} s; silhouette IoU {} over {} test views",
+        "{} steps in {train_seconds:.1} s; mesh {} vertices, {} faces at {}^3 (density {}) in {mesh_seconds:.1} s; silhouette IoU {} over {} test views",
         trainer.steps_done(),
         mesh.num_vertices(),
         mesh.num_triangles(),
-        args.mesh.resolution,
+        mesh_options.resolution,
+        mesh_options.density_threshold,
         mean_iou.map_or("n/a".to_string(), |v| format!("{v:.4}")),
         scores.len()
     ));

@@ -45,6 +45,8 @@ pub struct FieldMeshOptions {
     pub target_faces: Option<usize>,
     /// Colour rays start this far outside the surface along the normal (unit-cube units).
     pub colour_offset: f32,
+    /// Whether to colour the vertices (off when only the shape matters, e.g. a threshold sweep).
+    pub colours: bool,
     pub march: MarchOptions,
     /// Worker threads natively (0 = all cores).
     pub threads: usize,
@@ -52,7 +54,7 @@ pub struct FieldMeshOptions {
 
 impl Default for FieldMeshOptions {
     fn default() -> Self {
-        Self { resolution: 256, density_threshold: 10.0, min_component_fraction: 0.01, target_faces: None, colour_offset: 0.02, march: MarchOptions::default(), threads: 0 }
+        Self { resolution: 256, density_threshold: 10.0, min_component_fraction: 0.01, target_faces: None, colour_offset: 0.02, colours: true, march: MarchOptions::default(), threads: 0 }
     }
 }
 
@@ -98,7 +100,9 @@ pub fn mesh_from_field(field: &Field, occupancy: &OccupancyGrid, scene: &SceneBo
         mesh = decimate(&mesh, target)?;
     }
     mesh.compute_normals();
-    mesh.colours = vertex_colours(field, occupancy, &mesh, options);
+    if options.colours {
+        mesh.colours = vertex_colours(field, occupancy, &mesh, options);
+    }
     let (centre, side) = (scene.centre, scene.side);
     mesh.map_positions(|u| [0, 1, 2].map(|k| (centre[k] + (u[k] as f64 - 0.5) * side) as f32));
     Ok(mesh)
@@ -153,7 +157,7 @@ pub struct DensePointOptions {
 
 impl Default for DensePointOptions {
     fn default() -> Self {
-        Self { pixel_stride: 2, max_views: 24, min_opacity: 0.9, voxel: 1.0 / 512.0, min_views: 2, min_neighbours: 6, neighbour_radius: 2, march: MarchOptions::default(), threads: 0 }
+        Self { pixel_stride: 3, max_views: 16, min_opacity: 0.9, voxel: 1.0 / 512.0, min_views: 2, min_neighbours: 6, neighbour_radius: 2, march: MarchOptions::default(), threads: 0 }
     }
 }
 
