@@ -8,11 +8,11 @@
 //! That is what makes a 256^3 grid over a trained field take seconds: on
 //! lego a few percent of the cube is occupied.
 //!
-//! Fusion: every point lands in a voxel of the unit cube; a voxel is kept
-//! when at least `min_views` different views put a point in it (a surface
-//! seen twice from different places is a surface; a floater rarely is),
-//! its point being the mean of what fell in it. Then points with fewer than
-//! `min_neighbours` kept voxels around them are dropped as outliers.
+//! Fusion: every ray's point lands in a voxel about two ray spacings wide;
+//! a voxel is consistent when at least `min_views` different views put a
+//! point in it (a surface seen from two places is a surface; a floater
+//! rarely is), and a point is kept when its voxel is consistent and has
+//! `min_neighbours` consistent voxels around it (isolated specks go).
 
 use std::collections::{HashMap, HashSet};
 
@@ -144,20 +144,21 @@ pub struct DensePointOptions {
     pub max_views: usize,
     /// Rays whose accumulated opacity is under this are background.
     pub min_opacity: f32,
-    /// Fusion voxel side in unit-cube units.
-    pub voxel: f32,
+    /// Consistency voxel side as a multiple of the spacing of neighbouring
+    /// rays on the object (median over the views): 2 puts a few rays of
+    /// every view in each voxel it sees.
+    pub voxel_scale: f32,
     /// A voxel needs points from this many different views.
     pub min_views: usize,
-    /// Kept voxels within `neighbour_radius` voxels a point needs (itself excluded).
+    /// Consistent voxels among the 26 around a point's voxel it needs.
     pub min_neighbours: usize,
-    pub neighbour_radius: i32,
     pub march: MarchOptions,
     pub threads: usize,
 }
 
 impl Default for DensePointOptions {
     fn default() -> Self {
-        Self { pixel_stride: 3, max_views: 16, min_opacity: 0.9, voxel: 1.0 / 512.0, min_views: 2, min_neighbours: 6, neighbour_radius: 2, march: MarchOptions::default(), threads: 0 }
+        Self { pixel_stride: 2, max_views: 16, min_opacity: 0.8, voxel_scale: 2.0, min_views: 2, min_neighbours: 4, march: MarchOptions::default(), threads: 0 }
     }
 }
 
@@ -195,17 +196,29 @@ fn density_normal(field: &Field, p: [f32; 3], towards: [f32; 3]) -> [f32; 3] {
 }
 
 /// A dense cloud (world coordinates) from expected-termination depth at
-/// the views, fused by voxel and multi-view agreement, outliers removed.
+/// the views: every ray's point is kept when its voxel was seen by
+/// `min_views` views and enough voxels around it were too.
 pub fn dense_points(field: &Field, occupancy: &OccupancyGrid, scene: &SceneBox, views: &[TrainView], options: &DensePointOptions) -> Result<Vec<OrientedPoint>> {
-    if views.is_empty() || options.pixel_stride == 0 || options.max_views == 0 || !(options.voxel > 0.0) || options.min_views == 0 {
-        return Err(Error::InvalidInput { detail: format!("dense points need views, a pixel stride, a voxel size and a view count of at least one ({options:?})") });
+    if views.is_empty() || options.pixel_stride == 0 || options.max_views == 0 || !(options.voxel_scale > 0.0) || options.min_views == 0 {
+        return Err(Error::InvalidInput { detail: format!("dense points need views, a pixel stride, a voxel scale and a view count of at least one ({options:?})") });
     }
     options.march.check()?;
-    let used = options.max_views.min(views.len());
-    // voxel -> (sums of position, colour, normal; points; distinct views; last view)
-    let mut voxels: HashMap<[i32; 3], ([f64; 9], u32, u32, usize)> = HashMap::new();
-    for v in 0..used {
-        let view = &views[v * views.len() / used];
+    let used: Vec<&TrainView> = (0..options.max_views.min(views.len())).map(|v| &views[v * views.len() / options.max_views.min(views.len())]).collect();
+    // Ray spacing on the object: distance to the cube's centre over the focal length, times the stride.
+    let mut spacing: Vec<f64> = used
+        .iter()
+        .map(|view| {
+            let origin = scene.unit_from_world(&view.cam_from_world.origin_of_target_in_source());
+            let distance = origin.iter().map(|c| (*c as f64 - 0.5).powi(2)).sum::<f64>().sqrt();
+            distance / view.camera.focal_px().max(1e-9) * options.pixel_stride as f64
+        })
+        .collect();
+    spacing.sort_by(f64::total_cmp);
+    let voxel = (spacing[spacing.len() / 2] * options.voxel_scale as f64) as f32;
+    let mut points: Vec<(RayPoint, [i32; 3])> = Vec::new();
+    // voxel -> (distinct views, last view that put a point there)
+    let mut voxels: HashMap<[i32; 3], (u32, usize)> = HashMap::new();
+    for (v, view) in used.iter().enumerate() {
         let (w, h) = (view.camera.width, view.camera.height);
         let rows: Vec<u32> = (0..h).step_by(options.pixel_stride as usize).collect();
         let mut per_row: Vec<Vec<RayPoint>> = vec![Vec::new(); rows.len()];
@@ -222,52 +235,37 @@ pub fn dense_points(field: &Field, occupancy: &OccupancyGrid, scene: &SceneBox, 
             }
         });
         for point in per_row.into_iter().flatten() {
-            let key = point.pos.map(|c| (c / options.voxel).floor() as i32);
-            let entry = voxels.entry(key).or_insert(([0.0; 9], 0, 0, usize::MAX));
-            for k in 0..3 {
-                entry.0[k] += point.pos[k] as f64;
-                entry.0[3 + k] += point.rgb[k] as f64;
-                entry.0[6 + k] += point.normal[k] as f64;
+            let key = point.pos.map(|c| (c / voxel).floor() as i32);
+            let entry = voxels.entry(key).or_insert((0, usize::MAX));
+            if entry.1 != v {
+                entry.0 += 1;
+                entry.1 = v;
             }
-            entry.1 += 1;
-            if entry.3 != v {
-                entry.2 += 1;
-                entry.3 = v;
-            }
+            points.push((point, key));
         }
     }
-    let kept: HashSet<[i32; 3]> = voxels.iter().filter(|(_, e)| e.2 as usize >= options.min_views).map(|(k, _)| *k).collect();
-    let r = options.neighbour_radius;
-    let mut keys: Vec<&[i32; 3]> = kept.iter().collect();
-    keys.sort_unstable();
-    let mut points = Vec::new();
-    for key in keys {
+    let consistent: HashSet<[i32; 3]> = voxels.iter().filter(|(_, e)| e.0 as usize >= options.min_views).map(|(k, _)| *k).collect();
+    let supported = |key: &[i32; 3]| {
         let mut neighbours = 0;
-        for dz in -r..=r {
-            for dy in -r..=r {
-                for dx in -r..=r {
-                    if (dx, dy, dz) != (0, 0, 0) && kept.contains(&[key[0] + dx, key[1] + dy, key[2] + dz]) {
-                        neighbours += 1;
-                    }
+        for dz in -1..=1 {
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    neighbours += ((dx, dy, dz) != (0, 0, 0) && consistent.contains(&[key[0] + dx, key[1] + dy, key[2] + dz])) as usize;
                 }
             }
         }
-        if neighbours < options.min_neighbours {
-            continue;
-        }
-        let (sums, count, _, _) = voxels[key];
-        let mean = |at: usize| [0, 1, 2].map(|k| sums[at + k] / count as f64);
-        let unit = mean(0);
-        let world = scene.centre + (Vector3::new(unit[0], unit[1], unit[2]) - Vector3::repeat(0.5)) * scene.side;
-        let normal = mean(6);
-        let len = (normal[0].powi(2) + normal[1].powi(2) + normal[2].powi(2)).sqrt().max(1e-12);
-        points.push(OrientedPoint {
-            xyz: [world.x as f32, world.y as f32, world.z as f32],
-            normal: normal.map(|c| (c / len) as f32),
-            rgb: mean(3).map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8),
-        });
-    }
-    Ok(points)
+        neighbours >= options.min_neighbours
+    };
+    let kept_voxels: HashSet<[i32; 3]> = consistent.iter().filter(|k| supported(k)).copied().collect();
+    Ok(points
+        .into_iter()
+        .filter(|(_, key)| kept_voxels.contains(key))
+        .map(|(point, _)| {
+            let u = point.pos;
+            let world = scene.centre + (Vector3::new(u[0] as f64, u[1] as f64, u[2] as f64) - Vector3::repeat(0.5)) * scene.side;
+            OrientedPoint { xyz: [world.x as f32, world.y as f32, world.z as f32], normal: point.normal, rgb: point.rgb.map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8) }
+        })
+        .collect())
 }
 
 /// The expected termination point of a ray, its colour and the density's normal there.
