@@ -259,8 +259,8 @@ sampleButton.addEventListener('click', () => {
 
 // --- downloads ---------------------------------------------------------------
 
-const DOWNLOAD_NAMES = { colmap: 'colmap-model.zip', ply: 'points.ply', transforms: 'transforms.json', report: 'report.json' };
-const DOWNLOAD_TYPES = { colmap: 'application/zip', ply: 'application/octet-stream', transforms: 'application/json', report: 'application/json' };
+const DOWNLOAD_NAMES = { colmap: 'colmap-model.zip', ply: 'points.ply', glb: 'model.glb', transforms: 'transforms.json', report: 'report.json' };
+const DOWNLOAD_TYPES = { colmap: 'application/zip', ply: 'application/octet-stream', glb: 'model/gltf-binary', transforms: 'application/json', report: 'application/json' };
 
 function saveDownload(kind, bytes) {
   const blob = new Blob([bytes], { type: DOWNLOAD_TYPES[kind] || 'application/octet-stream' });

@@ -3,9 +3,11 @@
 
 pub mod colmap;
 pub mod exif;
+pub mod gltf;
 pub mod ground_truth;
 pub mod image;
 pub mod json;
+pub mod obj;
 pub mod ply;
 pub mod transforms_json;
 pub mod zip;

@@ -15,8 +15,9 @@ use crate::geometry::camera::CameraModel;
 use crate::geometry::reconstruction::{CameraId, ImageId};
 use crate::geometry::{Camera, Reconstruction};
 use crate::io::colmap::{write_binary, write_text};
+use crate::io::gltf::{write_glb_points, GltfCamera};
 use crate::io::json::Json;
-use crate::io::ply::{points_of, write_ply};
+use crate::io::ply::{points_of, write_ply, OrientedPoint};
 use crate::io::transforms_json::write_transforms_json;
 use crate::io::zip::write_zip;
 use crate::sfm::mapper::MapperImage;
@@ -160,6 +161,28 @@ impl Session {
         Ok(write_ply(&points_of(&self.require_model()?.recon)))
     }
 
+    /// The largest model as glTF 2.0 binary: the points (normals face the
+    /// cameras that saw them) and one perspective camera per photo, for
+    /// Blender, three.js or any glTF viewer.
+    pub fn export_glb(&self) -> Result<Vec<u8>> {
+        let recon = &self.require_model()?.recon;
+        let points: Vec<OrientedPoint> = recon
+            .points3d
+            .values()
+            .map(|p| {
+                let towards: nalgebra::Vector3<f64> = p.track.iter().filter_map(|el| recon.images.get(&el.image_id)).map(|im| (im.centre_in_world() - p.xyz).normalize()).sum();
+                let n = towards.try_normalize(1e-12).unwrap_or_else(nalgebra::Vector3::z);
+                OrientedPoint { xyz: [p.xyz.x as f32, p.xyz.y as f32, p.xyz.z as f32], normal: [n.x as f32, n.y as f32, n.z as f32], rgb: p.rgb }
+            })
+            .collect();
+        let cameras: Vec<GltfCamera> = recon
+            .images
+            .values()
+            .filter_map(|im| Some(GltfCamera { name: im.name.clone(), camera: recon.cameras.get(&im.camera_id)?.clone(), cam_from_world: im.cam_from_world }))
+            .collect();
+        write_glb_points(&points, &cameras)
+    }
+
     /// The largest model's cameras as an instant-ngp / nerfstudio transforms.json.
     pub fn export_transforms_json(&self) -> Result<String> {
         write_transforms_json(&self.require_model()?.recon, "images/")
@@ -261,6 +284,9 @@ mod tests {
         assert_eq!(back.images.len(), session.model().unwrap().recon.images.len());
         let ply = crate::io::ply::read_ply("points.ply", &session.export_ply().unwrap()).unwrap();
         assert_eq!(ply.len(), back.points3d.len());
+        let glb = crate::io::gltf::read_glb("model.glb", &session.export_glb().unwrap()).unwrap();
+        let glb_cameras = glb.0.get("cameras").and_then(|c| c.as_array()).map_or(0, |c| c.len());
+        assert_eq!(glb_cameras, session.model().unwrap().recon.images.len(), "one glTF camera per registered photo");
         let transforms = session.export_transforms_json().unwrap();
         assert!(transforms.contains("transform_matrix"));
         let report = session.report_json().unwrap();

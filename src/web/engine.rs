@@ -204,15 +204,16 @@ impl Engine {
         Ok(event_object("cloud", &[("positions", positions.into()), ("colors", colors.into())]))
     }
 
-    /// A download: `colmap` (ZIP of sparse/0 text + binary), `ply`,
+    /// A download: `colmap` (ZIP of sparse/0 text + binary), `ply`, `glb`,
     /// `transforms` (transforms.json) or `report` (report.json).
     pub fn export(&self, kind: &str) -> Result<js_sys::Uint8Array, JsError> {
         let bytes = match kind {
             "colmap" => self.session.export_colmap_zip(),
             "ply" => self.session.export_ply(),
+            "glb" => self.session.export_glb(),
             "transforms" => self.session.export_transforms_json().map(String::into_bytes),
             "report" => self.session.report_json().map(String::into_bytes),
-            other => return Err(JsError::new(&format!("unknown export {other:?}; one of colmap, ply, transforms, report"))),
+            other => return Err(JsError::new(&format!("unknown export {other:?}; one of colmap, ply, glb, transforms, report"))),
         }
         .map_err(|e| JsError::new(&e.to_string()))?;
         Ok(js_sys::Uint8Array::from(bytes.as_slice()))

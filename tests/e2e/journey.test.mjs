@@ -48,8 +48,8 @@ for (const webgpu of [true, false]) {
 
       assert.ok(await page.isVisible('#downloads'));
       const sizes = {};
-      for (const kind of ['colmap', 'ply', 'transforms', 'report']) sizes[kind] = await page.evaluate((k) => window.instant3d.exportBytes(k), kind);
-      assert.ok(sizes.colmap > 10_000 && sizes.ply > 1000 && sizes.transforms > 1000 && sizes.report > 100, JSON.stringify(sizes));
+      for (const kind of ['colmap', 'ply', 'glb', 'transforms', 'report']) sizes[kind] = await page.evaluate((k) => window.instant3d.exportBytes(k), kind);
+      assert.ok(sizes.colmap > 10_000 && sizes.ply > 1000 && sizes.glb > 1000 && sizes.transforms > 1000 && sizes.report > 100, JSON.stringify(sizes));
       const download = page.waitForEvent('download');
       await page.click('#downloads button[data-kind="ply"]');
       assert.equal((await download).suggestedFilename(), 'points.ply');

@@ -34,7 +34,8 @@ pub fn run(args: &[String]) -> Result {
     match args.first().map(String::as_str) {
         Some("features") => features(),
         Some("page") => crate::bench_page::run(),
-        _ => Err("usage: cargo xtask bench features|page".into()),
+        Some("mesh") => crate::bench_mesh::run(),
+        _ => Err("usage: cargo xtask bench features|page|mesh".into()),
     }
 }
 

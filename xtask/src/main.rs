@@ -4,6 +4,7 @@
 
 mod bench;
 mod bench_page;
+mod bench_mesh;
 mod build;
 mod serve;
 mod setup;
@@ -26,6 +27,7 @@ usage: cargo xtask <command>
   bench features     our SIFT against COLMAP 3.8's on the Oxford graffiti and boat
                      sets: correct matches per pair with the same matcher, and times
   bench page         the page's wall time on the temple-ring photos in headless Chromium
+  bench mesh         iso-surface timing at 256^3, and lego-400 mesh silhouette IoU
 ";
 
 fn main() -> ExitCode {
