@@ -17,6 +17,7 @@ pub mod cli;
 pub mod encoding;
 pub mod eval;
 pub mod field;
+pub mod gpu;
 pub mod hash_grid;
 pub mod mlp;
 pub mod occupancy;

@@ -1,0 +1,126 @@
+//! The field's MLPs on the GPU: forward per sample (`nerf_mlp_forward`),
+//! backward per sample to layer deltas and d loss / d encoding
+//! (`nerf_mlp_backward`), and weight gradients reduced per weight over the
+//! batch (`nerf_mlp_weight_grad`). The widths are instant-ngp's and the
+//! CPU field's (density E x 64 x 16, colour 32 x 64 x 64 x 3); a field of
+//! other shape is refused.
+//!
+//! Each invocation keeps its sample's activations in private arrays (64
+//! floats a layer), and the weights are read from the parameter buffer,
+//! which every invocation of a group walks in the same order (a broadcast
+//! load). Workgroup memory would not hold the colour net (25 KB of weights
+//! against the downlevel 16352 bytes), so the kernels use none.
+
+use super::field::{position_rows, record_backward as record_hash_backward, record_encode, GpuField};
+use super::{read, storage_buffer, storage_from, uniform_words, NerfKernels};
+use crate::error::{Error, Result};
+use crate::gpu::{ErrorScope, GpuContext};
+use crate::nerf::encoding::SH_DEGREE4_DIM;
+use crate::nerf::field::{Field, DENSITY_FEATURES, HIDDEN_WIDTH};
+
+/// Record of one sample (floats): sigma, rgb, density hidden (64), density
+/// out (16), SH (16), colour hidden 1 (64), colour hidden 2 (64).
+pub const RECORD_LEN: usize = 228;
+pub const REC_SIGMA: usize = 0;
+pub const REC_RGB: usize = 1;
+pub const REC_DOUT: usize = 68;
+/// Delta row of one sample (floats): d encoding (64 reserved), then each
+/// layer's output delta: density hidden 64, density out 16, colour 64, 64, 3.
+pub const DELTA_LEN: usize = 276;
+
+/// Refuses fields whose network shape the kernels do not implement.
+pub fn check_shape(field: &Field) -> Result<()> {
+    let e = field.grid.output_dim();
+    let ok = field.density.dims == [e, HIDDEN_WIDTH, DENSITY_FEATURES]
+        && field.colour.dims == [SH_DEGREE4_DIM + DENSITY_FEATURES, HIDDEN_WIDTH, HIDDEN_WIDTH, 3]
+        && e <= super::field::MAX_ENCODING;
+    if ok {
+        Ok(())
+    } else {
+        Err(Error::InvalidInput { detail: format!("the GPU NeRF implements density {e}x64x16 and colour 32x64x64x3 networks, not {:?} and {:?}", field.density.dims, field.colour.dims) })
+    }
+}
+
+/// Where the forward finds each sample's view direction: row
+/// `(s / divisor) * stride + row` of a `vec4` buffer.
+#[derive(Debug, Clone, Copy)]
+pub struct DirIndex {
+    pub divisor: u32,
+    pub stride: u32,
+    pub row: u32,
+}
+
+impl DirIndex {
+    /// One direction per sample.
+    pub const PER_SAMPLE: Self = Self { divisor: 1, stride: 1, row: 0 };
+}
+
+#[allow(clippy::too_many_arguments)]
+pub fn record_forward(gpu: &GpuContext, kernels: &NerfKernels, field: &GpuField, encoder: &mut wgpu::CommandEncoder, enc: &wgpu::Buffer, enc_stride: u32, dirs: &wgpu::Buffer, dir: DirIndex, record: &wgpu::Buffer, n: u32) {
+    let l = field.layout;
+    let uniform = uniform_words(&[n, l.encoding_dim as u32, enc_stride, l.density_offset as u32, l.colour_offset as u32, dir.divisor, dir.stride, dir.row]);
+    kernels.mlp_forward.record(gpu, encoder, &uniform, &[&field.params, enc, dirs, record], n);
+}
+
+/// Backward through both MLPs for `n` samples given d loss / d (sigma, rgb)
+/// rows, then the weight gradients into `field.grads`.
+#[allow(clippy::too_many_arguments)]
+pub fn record_backward(gpu: &GpuContext, kernels: &NerfKernels, field: &GpuField, encoder: &mut wgpu::CommandEncoder, enc: &wgpu::Buffer, enc_stride: u32, record: &wgpu::Buffer, d_out: &wgpu::Buffer, deltas: &wgpu::Buffer, n: u32) {
+    let l = field.layout;
+    let uniform = uniform_words(&[n, l.encoding_dim as u32, l.density_offset as u32, l.colour_offset as u32]);
+    kernels.mlp_backward.record(gpu, encoder, &uniform, &[&field.params, record, d_out, deltas], n);
+    let uniform = uniform_words(&[n, l.encoding_dim as u32, enc_stride, l.density_offset as u32]);
+    kernels.mlp_weight_grad.record(gpu, encoder, &uniform, &[enc, record, deltas, &field.grads], (l.total - l.density_offset) as u32);
+}
+
+/// The SH direction rows for per-sample directions.
+fn dir_rows(dirs: &[[f32; 3]]) -> Vec<[f32; 4]> {
+    position_rows(dirs)
+}
+
+/// GPU twin of [`Field::forward`] over many samples: `(sigma, rgb)` each.
+pub async fn forward(gpu: &GpuContext, kernels: &NerfKernels, field: &Field, points: &[[f32; 3]], dirs: &[[f32; 3]]) -> Result<Vec<(f32, [f32; 3])>> {
+    check_shape(field)?;
+    let n = points.len();
+    let gpu_field = GpuField::upload(gpu, field)?;
+    let dim = field.grid.output_dim() as u32;
+    let positions = storage_from(gpu, "nerf positions", &position_rows(points))?;
+    let dir_buffer = storage_from(gpu, "nerf dirs", &dir_rows(dirs))?;
+    let enc = storage_buffer(gpu, "nerf encoding", n as u64 * dim as u64 * 4)?;
+    let record = storage_buffer(gpu, "nerf records", (n * RECORD_LEN * 4) as u64)?;
+    let scope = ErrorScope::push(&gpu.device);
+    let mut encoder = gpu.device.create_command_encoder(&Default::default());
+    record_encode(gpu, kernels, &gpu_field, &mut encoder, &positions, &enc, n as u32, dim);
+    record_forward(gpu, kernels, &gpu_field, &mut encoder, &enc, dim, &dir_buffer, DirIndex::PER_SAMPLE, &record, n as u32);
+    gpu.queue.submit([encoder.finish()]);
+    scope.check("field forward").await?;
+    let rec: Vec<f32> = read(gpu, &record, n * RECORD_LEN).await?;
+    Ok(rec.chunks_exact(RECORD_LEN).map(|r| (r[REC_SIGMA], [r[REC_RGB], r[REC_RGB + 1], r[REC_RGB + 2]])).collect())
+}
+
+/// GPU twin of summing [`Field::backward`] over many samples: the flat
+/// gradient (table, density, colour) for per-sample d loss / d sigma, d rgb.
+pub async fn backward(gpu: &GpuContext, kernels: &NerfKernels, field: &Field, points: &[[f32; 3]], dirs: &[[f32; 3]], d_out: &[[f32; 4]]) -> Result<Vec<f32>> {
+    check_shape(field)?;
+    let n = points.len();
+    if dirs.len() != n || d_out.len() != n {
+        return Err(Error::InvalidInput { detail: format!("{n} points, {} directions and {} output gradients", dirs.len(), d_out.len()) });
+    }
+    let gpu_field = GpuField::upload(gpu, field)?;
+    let dim = field.grid.output_dim() as u32;
+    let positions = storage_from(gpu, "nerf positions", &position_rows(points))?;
+    let dir_buffer = storage_from(gpu, "nerf dirs", &dir_rows(dirs))?;
+    let d_out_buffer = storage_from(gpu, "nerf d out", d_out)?;
+    let enc = storage_buffer(gpu, "nerf encoding", n as u64 * dim as u64 * 4)?;
+    let record = storage_buffer(gpu, "nerf records", (n * RECORD_LEN * 4) as u64)?;
+    let deltas = storage_buffer(gpu, "nerf deltas", (n * DELTA_LEN * 4) as u64)?;
+    let scope = ErrorScope::push(&gpu.device);
+    let mut encoder = gpu.device.create_command_encoder(&Default::default());
+    record_encode(gpu, kernels, &gpu_field, &mut encoder, &positions, &enc, n as u32, dim);
+    record_forward(gpu, kernels, &gpu_field, &mut encoder, &enc, dim, &dir_buffer, DirIndex::PER_SAMPLE, &record, n as u32);
+    record_backward(gpu, kernels, &gpu_field, &mut encoder, &enc, dim, &record, &d_out_buffer, &deltas, n as u32);
+    record_hash_backward(gpu, kernels, &gpu_field, &mut encoder, &positions, &deltas, n as u32, DELTA_LEN as u32);
+    gpu.queue.submit([encoder.finish()]);
+    scope.check("field backward").await?;
+    gpu_field.read_grads(gpu).await
+}
