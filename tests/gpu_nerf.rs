@@ -182,3 +182,205 @@ fn mlp_forward_and_backward_match_cpu() {
         assert!(worst <= 1e-4 * scale, "{name}: worst difference {worst} against largest {scale}");
     }
 }
+
+fn ring_views(n: usize) -> (Vec<(instant3d::geometry::Camera, instant3d::geometry::Rigid3)>, instant3d::nerf::SceneBox) {
+    let camera = instant3d::geometry::Camera::pinhole(40.0, 42.0, 16.5, 15.5, 32, 32);
+    let centre = nalgebra::Vector3::new(0.2, -0.1, 0.3);
+    let poses = instant3d::synthetic::scene::camera_ring(n, 3.0, 1.0, &centre);
+    let scene = instant3d::nerf::SceneBox::new(centre, 2.5).unwrap();
+    (poses.into_iter().map(|p| (camera.clone(), p)).collect(), scene)
+}
+
+#[test]
+fn ray_generation_and_occupancy_sampler_match_cpu() {
+    let Some((gpu, kernels)) = downlevel_gpu_or_skip("ray_generation_and_occupancy_sampler_match_cpu") else { return };
+    let (views, scene) = ring_views(5);
+    let rows: Vec<_> = views.iter().map(|(c, p)| nerf_gpu::march::view_rows(c, p, &scene).unwrap()).collect();
+    let mut rng = Rng::new(5);
+    let jobs: Vec<nerf_gpu::march::RayJob> = (0..500)
+        .map(|_| nerf_gpu::march::RayJob {
+            pixel: [rng.uniform(0.0, 32.0) as f32, rng.uniform(0.0, 32.0) as f32],
+            view: rng.below(5) as u32,
+            jitter: rng.next_f64() as f32,
+            background: [0.0; 3],
+            target: [0.0; 3],
+        })
+        .collect();
+    let gpu_rays = pollster::block_on(nerf_gpu::march::generate_rays(&gpu, &kernels, &rows, &jobs)).unwrap();
+    let cpu_rays: Vec<Ray> = jobs
+        .iter()
+        .map(|j| {
+            let (camera, pose) = &views[j.view as usize];
+            scene.ray_through_pixel(camera, pose, nalgebra::Vector2::new(j.pixel[0] as f64, j.pixel[1] as f64))
+        })
+        .collect();
+    let worst = cpu_rays.iter().zip(&gpu_rays).map(|(c, g)| worst_abs(&c.origin, &g.origin).max(worst_abs(&c.dir, &g.dir))).fold(0.0, f32::max);
+    println!("ray generation: worst difference {worst:e}");
+    // f32 pinhole maths against the CPU's f64: a few ulp of order-1 values.
+    assert!(worst <= 2e-6, "rays: worst difference {worst}");
+
+    // A ball of density in a 32^3 occupancy grid; the sampler must skip the rest.
+    let mut grid = OccupancyGrid::new(&OccupancyOptions { resolution: 32, warmup_steps: 1, ..Default::default() }).unwrap();
+    let ball = |p: [f32; 3]| if p.iter().map(|x| (x - 0.5) * (x - 0.5)).sum::<f32>() < 0.09 { 50.0 } else { 0.0 };
+    grid.maybe_update(0, &ball, 0.01, &mut rng, 1);
+    let occupied = grid.occupied_fraction();
+    assert!((0.05..0.3).contains(&occupied), "ball occupies {occupied}");
+    let field = Field::new(&FieldOptions { grid: HashGridOptions { levels: 4, log2_table_size: 10, base_resolution: 4, finest_resolution: 32 }, seed: 1 }).unwrap();
+    let march = MarchOptions { step: 3f32.sqrt() / 128.0, max_samples: 300, min_transmittance: 1e-4 };
+    let spec = nerf_gpu::march::SampleSpec { max_samples: 300, step: march.step, min_transmittance: march.min_transmittance, occupancy_resolution: 32 };
+    let jitters: Vec<f32> = jobs.iter().map(|j| j.jitter).collect();
+    let gpu_samples = pollster::block_on(nerf_gpu::march::sample(&gpu, &kernels, &spec, &grid, &cpu_rays, &jitters)).unwrap();
+    let mut scratch = RayScratch::default();
+    let (mut same, mut total_samples, mut worst) = (0, 0, 0.0f32);
+    for ((ray, jitter), gpu_positions) in cpu_rays.iter().zip(&jitters).zip(&gpu_samples) {
+        let out = march_ray(&field, &grid, ray, &march, *jitter, [0.0; 3], &mut scratch);
+        // This field is nearly transparent, so the CPU never stops early and
+        // both must take exactly the same samples.
+        assert!(out.transmittance > march.min_transmittance);
+        total_samples += scratch.positions.len();
+        if scratch.positions.len() == gpu_positions.len() {
+            same += 1;
+            for (c, g) in scratch.positions.iter().zip(gpu_positions) {
+                worst = worst.max(worst_abs(c, g));
+            }
+        }
+    }
+    println!("sampler: {same} of {} rays with the same samples ({total_samples} samples), worst position difference {worst:e}", cpu_rays.len());
+    // Rays through the ball's middle take ~44 samples, most rays graze or miss it.
+    assert!(total_samples > 5 * cpu_rays.len(), "too few samples ({total_samples}): the rays missed the ball");
+    assert!(gpu_samples.iter().any(|s| s.len() > 30) && gpu_samples.iter().any(|s| s.is_empty()));
+    // A skip that lands within f32 error of a cell face may differ; on these rays none did.
+    assert!(same as f64 >= 0.99 * cpu_rays.len() as f64, "only {same} rays sampled alike");
+    assert!(worst <= 2e-5, "sample positions: worst difference {worst}");
+}
+
+#[test]
+fn compositing_loss_and_backward_match_cpu() {
+    let Some((gpu, kernels)) = downlevel_gpu_or_skip("compositing_loss_and_backward_match_cpu") else { return };
+    let mut rng = Rng::new(6);
+    let n_rays = 300;
+    let spec = nerf_gpu::march::SampleSpec { max_samples: 48, step: 0.05, min_transmittance: 1e-4, occupancy_resolution: 1 };
+    // Every third ray is nearly opaque, so compositing must stop where the CPU marcher does.
+    let samples: Vec<Vec<(f32, [f32; 3])>> = (0..n_rays)
+        .map(|r| {
+            let n = rng.below(49) as usize;
+            let max_sigma = if r % 3 == 0 { 400.0 } else { 20.0 };
+            (0..n).map(|_| (rng.uniform(0.0, max_sigma) as f32, [0; 3].map(|_| rng.next_f64() as f32))).collect()
+        })
+        .collect();
+    let backgrounds: Vec<[f32; 3]> = (0..n_rays).map(|_| [0; 3].map(|_| rng.next_f64() as f32)).collect();
+    let targets: Vec<[f32; 3]> = (0..n_rays).map(|_| [0; 3].map(|_| rng.next_f64() as f32)).collect();
+    let gpu_out = pollster::block_on(nerf_gpu::march::composite(&gpu, &kernels, &spec, &samples, &backgrounds, &targets)).unwrap();
+    let scale = 2.0 / (3.0 * n_rays as f32);
+    let (mut worst_c, mut worst_d, mut stopped) = (0.0f32, 0.0f32, 0);
+    for r in 0..n_rays {
+        // The CPU marcher's rule: take a sample only while T > min_transmittance.
+        let mut t = 1.0f32;
+        let mut used = 0;
+        for (sigma, _) in &samples[r] {
+            if t <= spec.min_transmittance {
+                break;
+            }
+            t *= (-sigma * spec.step).exp();
+            used += 1;
+        }
+        stopped += (used < samples[r].len()) as usize;
+        let sigmas: Vec<f32> = samples[r][..used].iter().map(|s| s.0).collect();
+        let rgbs: Vec<[f32; 3]> = samples[r][..used].iter().map(|s| s.1).collect();
+        let dts = vec![spec.step; used];
+        let out = composite(&sigmas, &rgbs, &dts, backgrounds[r]);
+        let diff = [0, 1, 2].map(|k| out.rgb[k] - targets[r][k]);
+        let sq: f32 = diff.iter().map(|d| d * d).sum();
+        let d_rgb = diff.map(|d| d * scale);
+        let (mut d_sigmas, mut d_rgbs) = (vec![0.0; used], vec![[0.0; 3]; used]);
+        composite_backward(&sigmas, &rgbs, &dts, &out, d_rgb, &mut d_sigmas, &mut d_rgbs);
+        let g = &gpu_out[r];
+        worst_c = worst_c.max(worst_abs(&out.rgb, &g.rgb)).max((out.transmittance - g.transmittance).abs()).max((sq - g.squared_error).abs());
+        worst_d = worst_d.max(worst_abs(&d_rgb, &g.d_rgb) / scale);
+        for i in 0..samples[r].len() {
+            let cpu_row = if i < used { [d_sigmas[i], d_rgbs[i][0], d_rgbs[i][1], d_rgbs[i][2]] } else { [0.0; 4] };
+            worst_d = worst_d.max(worst_abs(&cpu_row, &g.d_samples[i]) / scale);
+        }
+    }
+    println!("compositing: worst colour/T/loss difference {worst_c:e}, worst gradient difference {worst_d:e} (in units of the loss scale); {stopped} rays stopped early");
+    assert!(stopped >= n_rays / 6, "only {stopped} rays stopped early");
+    // Up to 48 products of exp in f32: ~1e-6 on values of order 1.
+    assert!(worst_c <= 5e-6, "colour: {worst_c}");
+    assert!(worst_d <= 2e-5, "gradients: {worst_d}");
+}
+
+/// The CPU trainer's Adam (src/nerf/trainer.rs `Adam::step`, private there), line for line.
+fn cpu_adam(params: &mut [f32], m: &mut [f32], v: &mut [f32], grads: &[f32], lr: f32, t: i32) {
+    let (b1, b2, eps) = (0.9f32, 0.99f32, 1e-15f32);
+    let lr_t = lr * (1.0 - b2.powi(t)).sqrt() / (1.0 - b1.powi(t));
+    for i in 0..params.len() {
+        m[i] = b1 * m[i] + (1.0 - b1) * grads[i];
+        v[i] = b2 * v[i] + (1.0 - b2) * grads[i] * grads[i];
+        params[i] -= lr_t * m[i] / (v[i].sqrt() + eps);
+    }
+}
+
+#[test]
+fn adam_matches_cpu() {
+    let Some((gpu, kernels)) = downlevel_gpu_or_skip("adam_matches_cpu") else { return };
+    let mut rng = Rng::new(7);
+    let n = 5000;
+    let params: Vec<f32> = (0..n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+    // Gradients over eight orders of magnitude, and some exact zeros.
+    let grads: Vec<f32> = (0..n).map(|i| if i % 50 == 0 { 0.0 } else { (rng.uniform(-1.0, 1.0) * 10f64.powf(rng.uniform(-8.0, 0.0))) as f32 }).collect();
+    let (mut cpu, mut m, mut v) = (params.clone(), vec![0.0; n], vec![0.0; n]);
+    for t in 1..=3 {
+        cpu_adam(&mut cpu, &mut m, &mut v, &grads, 1e-2, t);
+    }
+    let gpu_params = pollster::block_on(nerf_gpu::optim::adam(&gpu, &kernels, &params, &grads, 1e-2, (0.9, 0.99), 1e-15, 3)).unwrap();
+    let worst = worst_abs(&cpu, &gpu_params);
+    let moved = worst_abs(&params, &cpu);
+    println!("adam: worst difference {worst:e} after 3 steps that moved parameters by up to {moved:e}");
+    assert!(moved > 0.02, "Adam did not move the parameters");
+    // Each step moves by ~lr = 1e-2 with f32 sqrt/div error ~1e-7 relative.
+    assert!(worst <= 1e-6, "adam: worst difference {worst}");
+}
+
+#[test]
+fn occupancy_update_matches_cpu() {
+    let Some((gpu, kernels)) = downlevel_gpu_or_skip("occupancy_update_matches_cpu") else { return };
+    let field = test_field(8);
+    let resolution = 16;
+    let cells = resolution * resolution * resolution;
+    // A step that puts the median optical thickness at the threshold, so
+    // about half the cells are occupied and bits can differ either way.
+    let mut probe = Rng::new(9);
+    let mut densities: Vec<f32> = (0..400).map(|_| field.density_at([0; 3].map(|_| probe.next_f64() as f32))).collect();
+    densities.sort_by(f32::total_cmp);
+    let step = 0.01 / densities[200];
+    let options = OccupancyOptions { resolution, warmup_steps: 1, update_interval: 1, cells_per_update: 700, decay: 0.6, threshold: 0.01 };
+    let mut grid = OccupancyGrid::new(&options).unwrap();
+    let density = |p: [f32; 3]| field.density_at(p);
+    let seed = 10;
+    let mut cpu_rng = Rng::new(seed);
+    // The same draws as `maybe_update`, replayed: a full pass, then two partial updates.
+    let mut draws = Rng::new(seed);
+    let point_in = |c: usize, rng: &mut Rng| [c % resolution, c / resolution % resolution, c / (resolution * resolution)].map(|k| ((k as f64 + rng.next_f64()) / resolution as f64) as f32);
+    let mut updates = Vec::new();
+    let all: Vec<usize> = (0..cells).collect();
+    let points = all.iter().map(|c| point_in(*c, &mut draws)).collect();
+    updates.push((all, points));
+    grid.maybe_update(0, &density, step, &mut cpu_rng, 1);
+    let after_full = grid.occupied_fraction();
+    for step_index in 1..3 {
+        let occupied: Vec<usize> = (0..cells).filter(|c| grid.is_occupied_cell(*c)).collect();
+        let mut chosen: Vec<usize> = (0..options.cells_per_update).map(|_| draws.below(cells as u64) as usize).collect();
+        chosen.extend((0..options.cells_per_update).map(|_| occupied[draws.below(occupied.len() as u64) as usize]));
+        let points = chosen.iter().map(|c| point_in(*c, &mut draws)).collect();
+        updates.push((chosen, points));
+        assert!(grid.maybe_update(step_index, &density, step, &mut cpu_rng, 1));
+    }
+    let (values, bits) = pollster::block_on(nerf_gpu::optim::occupancy_updates(&gpu, &kernels, &field, resolution, &updates, step, options.decay, options.threshold)).unwrap();
+    let gpu_occupied = |c: usize| bits[c / 32] >> (c % 32) & 1 == 1;
+    let agree = (0..cells).filter(|c| gpu_occupied(*c) == grid.is_occupied_cell(*c)).count();
+    let fraction = grid.occupied_fraction();
+    println!("occupancy: {agree} of {cells} cells agree; occupied {after_full:.3} after the full pass, {fraction:.3} after two partial updates; values up to {:e}", max_abs(&values));
+    assert!((0.2..0.8).contains(&after_full) && fraction < after_full, "the update did not decay anything ({after_full} -> {fraction})");
+    // A value within f32 error of the threshold may fall either side.
+    assert!(agree >= cells - 2, "only {agree} of {cells} cells agree");
+}
