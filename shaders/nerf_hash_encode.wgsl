@@ -35,6 +35,9 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(num_workgroups) g
     }
     let s = index / params.n_levels;
     let l = index % params.n_levels;
+    if (positions[s].w < 0.0) {
+        return; // a slot the sampler left unused
+    }
     let level = params.levels[l];
     let res = f32(level.x);
     let pos = positions[s].xyz;

@@ -41,6 +41,13 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(num_workgroups) g
     let rec = s * RECORD_LEN;
     let del = s * DELTA_LEN;
     let g = d_out[s];
+    if (all(g == vec4<f32>(0.0))) {
+        // Unused or past-termination slots: every delta is zero.
+        for (var i = 0u; i < DELTA_LEN; i++) {
+            deltas[del + i] = 0.0;
+        }
+        return;
+    }
     let c0 = params.colour_offset;
     let c1 = c0 + 32u * HIDDEN;
     let c2 = c1 + HIDDEN * HIDDEN;

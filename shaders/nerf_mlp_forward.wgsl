@@ -62,6 +62,10 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(num_workgroups) g
     if (s >= params.n_samples) {
         return;
     }
+    let dir_row = dirs[(s / params.dir_divisor) * params.dir_stride + params.dir_row];
+    if (params.dir_divisor > 1u && f32(s % params.dir_divisor) >= dir_row.w) {
+        return; // past the ray's sample count (the sampler wrote it into w)
+    }
     let base = s * RECORD_LEN;
     var x: array<f32, 64>;
     for (var i = 0u; i < params.enc_dim; i++) {
@@ -90,7 +94,7 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(num_workgroups) g
         record[base + REC_DOUT + o] = acc;
     }
     let sigma = exp(clamp(cin[16], -15.0, 15.0));
-    let dir = dirs[(s / params.dir_divisor) * params.dir_stride + params.dir_row].xyz;
+    let dir = dir_row.xyz;
     let sh = sh4(dir);
     for (var i = 0u; i < 16u; i++) {
         cin[i] = sh[i];

@@ -58,19 +58,28 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(num_workgroups) g
     }
     let i = local / n_out;
     let o = local % n_out;
-    var delta_at = array<u32, 5>(DEL_D0, DEL_D1, DEL_C0, DEL_C1, DEL_C2)[layer] + o;
+    let delta_at = array<u32, 5>(DEL_D0, DEL_D1, DEL_C0, DEL_C1, DEL_C2)[layer] + o;
+    // Where this weight's input sits in a sample's record (layers 1-4);
+    // the colour net's input is [SH (record 84..100), density out (68..84)].
+    var x_at = array<u32, 5>(0u, REC_DH, REC_SH, REC_CH1, REC_CH2)[layer] + i;
+    if (layer == 2u && i >= 16u) {
+        x_at = REC_DOUT + i - 16u;
+    }
     var acc = 0.0;
-    for (var s = 0u; s < params.n_samples; s++) {
-        let rec = s * RECORD_LEN;
-        var x: f32;
-        switch layer {
-            case 0u: { x = enc[s * params.enc_stride + i]; }
-            case 1u: { x = record[rec + REC_DH + i]; }
-            case 2u: { if (i < 16u) { x = record[rec + REC_SH + i]; } else { x = record[rec + REC_DOUT + i - 16u]; } }
-            case 3u: { x = record[rec + REC_CH1 + i]; }
-            default: { x = record[rec + REC_CH2 + i]; }
+    if (layer == 0u) {
+        for (var s = 0u; s < params.n_samples; s++) {
+            let delta = deltas[s * DELTA_LEN + delta_at];
+            if (delta != 0.0) {
+                acc += enc[s * params.enc_stride + i] * delta;
+            }
         }
-        acc += x * deltas[s * DELTA_LEN + delta_at];
+    } else {
+        for (var s = 0u; s < params.n_samples; s++) {
+            let delta = deltas[s * DELTA_LEN + delta_at];
+            if (delta != 0.0) {
+                acc += record[s * RECORD_LEN + x_at] * delta;
+            }
+        }
     }
     grads[params.density_offset + w] = acc;
 }

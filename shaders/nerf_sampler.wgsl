@@ -5,6 +5,8 @@
 // positions into the ray's slots. Transmittance is unknown here, so a ray
 // may get more samples than the CPU takes; compositing stops where the
 // CPU stops and the extra samples get zero gradient.
+// The count is also written into the ray's direction row (w), where the
+// MLP forward reads it to skip unused slots.
 // CPU twin: src/nerf/render.rs `march_ray` (its sampling part).
 
 struct Params {
@@ -15,7 +17,7 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> rays: array<vec4<f32>>;
+@group(0) @binding(1) var<storage, read_write> rays: array<vec4<f32>>; // count written into dir.w
 @group(0) @binding(2) var<storage, read> bits: array<u32>;
 @group(0) @binding(3) var<storage, read_write> positions: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read_write> counts: array<u32>;
@@ -82,4 +84,9 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(num_workgroups) g
         }
     }
     counts[ray] = n;
+    rays[ray * 4u + 1u].w = f32(n);
+    // Unused slots are marked (w = -1) so the per-sample kernels skip them.
+    for (var i = n; i < params.max_samples; i++) {
+        positions[ray * params.max_samples + i] = vec4<f32>(0.0, 0.0, 0.0, -1.0);
+    }
 }

@@ -384,3 +384,162 @@ fn occupancy_update_matches_cpu() {
     // A value within f32 error of the threshold may fall either side.
     assert!(agree >= cells - 2, "only {agree} of {cells} cells agree");
 }
+
+// ---- A short training run on both paths (issue 8: within 0.5 dB) ----
+
+mod sphere {
+    //! The tiny scene of tests/nerf_train.rs: a sphere coloured by its
+    //! normal over a transparent background, 12 views of 40x40 on a ring.
+    use instant3d::geometry::{Camera, Rigid3};
+    use instant3d::io::image::DecodedImage;
+    use nalgebra::{Vector2, Vector3};
+
+    pub const SIDE_PX: u32 = 40;
+    const FOCAL_PX: f64 = 50.0;
+    const RADIUS: f64 = 0.8;
+
+    pub fn camera() -> Camera {
+        Camera::pinhole(FOCAL_PX, FOCAL_PX, SIDE_PX as f64 / 2.0, SIDE_PX as f64 / 2.0, SIDE_PX, SIDE_PX)
+    }
+
+    pub fn render(camera: &Camera, cam_from_world: &Rigid3) -> DecodedImage {
+        let world_from_cam = cam_from_world.inverse();
+        let origin = world_from_cam.translation;
+        let mut rgba = Vec::new();
+        for y in 0..camera.height {
+            for x in 0..camera.width {
+                let (mut sum, mut cover) = ([0.0f64; 3], 0.0);
+                for sy in 0..3 {
+                    for sx in 0..3 {
+                        let pixel = Vector2::new(x as f64 + (sx as f64 + 0.5) / 3.0, y as f64 + (sy as f64 + 0.5) / 3.0);
+                        let dir = world_from_cam.transform_vector(&camera.ray_from_img(&pixel));
+                        let b = origin.dot(&dir);
+                        let disc = b * b - (origin.norm_squared() - RADIUS * RADIUS);
+                        if disc > 0.0 {
+                            let n: Vector3<f64> = (origin + dir * (-b - disc.sqrt())) / RADIUS;
+                            for k in 0..3 {
+                                sum[k] += 0.5 + 0.4 * n[k];
+                            }
+                            cover += 1.0;
+                        }
+                    }
+                }
+                for k in 0..3 {
+                    rgba.push(if cover > 0.0 { (sum[k] / cover * 255.0).round() as u8 } else { 0 });
+                }
+                rgba.push((cover / 9.0 * 255.0).round() as u8);
+            }
+        }
+        DecodedImage { width: camera.width, height: camera.height, rgba }
+    }
+}
+
+fn sphere_options() -> instant3d::nerf::TrainOptions {
+    instant3d::nerf::TrainOptions {
+        field: FieldOptions { grid: HashGridOptions { levels: 8, log2_table_size: 14, base_resolution: 4, finest_resolution: 96 }, seed: 5 },
+        march: MarchOptions { step: 3f32.sqrt() / 40.0, ..Default::default() },
+        occupancy: OccupancyOptions { resolution: 32, warmup_steps: 4, update_interval: 2, cells_per_update: 2048, ..Default::default() },
+        rays_per_batch: 128,
+        threads: 2,
+        seed: 11,
+        ..Default::default()
+    }
+}
+
+/// Steps both trainers take. lavapipe needs ~3-4 s a GPU step for these 128
+/// rays x 45 sample slots on this shared machine, so the run is short: both
+/// gain ~2 dB over the untrained field (observed CPU 15.23, GPU 15.22 dB).
+const SPHERE_STEPS: usize = 8;
+/// Issue 8: the GPU path reaches the CPU's PSNR within this.
+const PSNR_PARITY_DB: f64 = 0.5;
+
+#[test]
+fn a_short_gpu_training_run_reaches_the_cpu_psnr() {
+    use instant3d::nerf::eval::{psnr, render_view, RgbImage};
+    use instant3d::nerf::{SceneBox, TrainView, Trainer};
+    let Some((gpu, _)) = downlevel_gpu_or_skip("a_short_gpu_training_run_reaches_the_cpu_psnr") else { return };
+    let origin = nalgebra::Vector3::zeros();
+    let views: Vec<TrainView> = instant3d::synthetic::scene::camera_ring(12, 2.6, 1.2, &origin)
+        .into_iter()
+        .map(|cam_from_world| TrainView { camera: sphere::camera(), cam_from_world, image: sphere::render(&sphere::camera(), &cam_from_world) })
+        .collect();
+    let scene = SceneBox::new(origin, 2.0).unwrap();
+    let held_out = instant3d::synthetic::scene::camera_ring(12, 2.6, 1.5, &origin)[0]
+        * instant3d::geometry::Rigid3::new(nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Vector3::z_axis(), std::f64::consts::PI / 12.0), nalgebra::Vector3::zeros());
+    let truth = RgbImage::from_rgba_over(&sphere::render(&sphere::camera(), &held_out), [1.0; 3]);
+    let options = sphere_options();
+    // Both fields are rendered by the same CPU renderer through an all-occupied
+    // grid, so the score compares the fields and nothing else.
+    let mut everywhere = OccupancyGrid::new(&OccupancyOptions { resolution: 8, ..Default::default() }).unwrap();
+    everywhere.set_all(1.0);
+    let score = |field: &Field| {
+        let image = render_view(field, &everywhere, &scene, &sphere::camera(), &held_out, sphere::SIDE_PX, sphere::SIDE_PX, [1.0; 3], &options.march, 2).unwrap();
+        psnr(&image, &truth).unwrap()
+    };
+
+    let start = std::time::Instant::now();
+    let mut cpu = Trainer::new(&options, scene, views.clone()).unwrap();
+    let untrained = score(&cpu.field);
+    let mut cpu_samples = 0;
+    for _ in 0..SPHERE_STEPS {
+        cpu_samples += cpu.step().samples;
+    }
+    let cpu_seconds = start.elapsed().as_secs_f64();
+    let cpu_psnr = score(&cpu.field);
+
+    let start = std::time::Instant::now();
+    let mut trainer = pollster::block_on(nerf_gpu::trainer::GpuTrainer::new(&gpu, &options, scene, views)).unwrap();
+    let (mut gpu_samples, mut first_loss, mut last_loss) = (0, f64::NAN, f64::NAN);
+    for i in 0..SPHERE_STEPS {
+        let t0 = std::time::Instant::now();
+        trainer.set_profiling(i == SPHERE_STEPS - 1);
+        let report = pollster::block_on(trainer.step()).unwrap();
+        if i == SPHERE_STEPS - 1 {
+            println!("last GPU step: {:.2} s, stages {:?}", t0.elapsed().as_secs_f64(), trainer.last_profile());
+        }
+        gpu_samples += report.samples;
+        if i == 0 {
+            first_loss = report.loss;
+        }
+        last_loss = report.loss;
+    }
+    let gpu_seconds = start.elapsed().as_secs_f64();
+    let gpu_field = pollster::block_on(trainer.download_field()).unwrap();
+    let gpu_psnr = score(&gpu_field);
+    let occupied = pollster::block_on(trainer.occupied_fraction()).unwrap();
+    println!(
+        "sphere, {SPHERE_STEPS} steps: CPU {cpu_psnr:.2} dB in {cpu_seconds:.1} s ({:.0} samples/s); GPU {gpu_psnr:.2} dB in {gpu_seconds:.1} s ({:.0} samples/s, loss {first_loss:.4} -> {last_loss:.4}, occupied {occupied:.3}); untrained {untrained:.2} dB",
+        cpu_samples as f64 / cpu_seconds,
+        gpu_samples as f64 / gpu_seconds
+    );
+    assert!(cpu_psnr > untrained + 1.5, "the CPU run did not learn ({untrained:.2} -> {cpu_psnr:.2} dB)");
+    assert!((gpu_psnr - cpu_psnr).abs() <= PSNR_PARITY_DB, "GPU {gpu_psnr:.2} dB vs CPU {cpu_psnr:.2} dB");
+    let cpu_occupied = cpu.occupancy.occupied_fraction();
+    assert!((occupied - cpu_occupied).abs() < 0.02, "occupied: GPU {occupied}, CPU {cpu_occupied}");
+}
+
+#[test]
+fn the_adapter_gets_a_table_that_fits_and_the_bench_reports_throughput() {
+    use instant3d::nerf::{SceneBox, TrainView};
+    let Some((gpu, _)) = downlevel_gpu_or_skip("the_adapter_gets_a_table_that_fits_and_the_bench_reports_throughput") else { return };
+    // The full adapter's limits, and the downlevel device's (what a browser guarantees).
+    let full = pollster::block_on(GpuContext::request()).unwrap();
+    let wish = HashGridOptions { log2_table_size: 19, ..Default::default() };
+    for (name, report) in [("adapter", &full.report), ("downlevel", &gpu.report)] {
+        let choice = nerf_gpu::limits::choose_table_size(report, &wish, 512 << 20).unwrap();
+        println!("table for the {name} limits ({report}): {choice}");
+        assert!(choice.largest_binding <= report.max_storage_buffer_binding_size);
+        assert!(choice.log2_table_size >= 17, "{choice}");
+    }
+    let origin = nalgebra::Vector3::zeros();
+    let views: Vec<TrainView> = instant3d::synthetic::scene::camera_ring(6, 2.6, 1.2, &origin)
+        .into_iter()
+        .map(|cam_from_world| TrainView { camera: sphere::camera(), cam_from_world, image: sphere::render(&sphere::camera(), &cam_from_world) })
+        .collect();
+    let options = instant3d::nerf::TrainOptions { rays_per_batch: 64, ..sphere_options() };
+    let report = pollster::block_on(nerf_gpu::bench::bench(&gpu, &options, SceneBox::new(origin, 2.0).unwrap(), views, 3)).unwrap();
+    println!("GPU bench on {}: {:.0} samples/s, {:.0} rays/s over {} steps, stages {:?}", report.adapter, report.samples_per_second, report.rays_per_second, report.steps, report.stages);
+    assert_eq!(report.rays, 2 * 64);
+    assert!(report.samples > 0 && report.samples_per_second > 0.0 && report.last_loss.is_finite());
+    assert_eq!(report.stages.len(), 8);
+}

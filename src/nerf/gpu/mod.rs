@@ -20,10 +20,13 @@
 //! step. MLP weight gradients are reduced per weight over the samples,
 //! which needs no atomics and is deterministic.
 
+pub mod bench;
 pub mod field;
+pub mod limits;
 pub mod march;
 pub mod mlp;
 pub mod optim;
+pub mod trainer;
 
 use crate::error::{Error, Result};
 use crate::gpu::{dispatch_grid, shaders, upload_buffer, ErrorScope, GpuContext};
