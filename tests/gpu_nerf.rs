@@ -30,7 +30,7 @@ fn downlevel_gpu_or_skip(test: &str) -> Option<(GpuContext, NerfKernels)> {
         .expect("an adapter offers at least the downlevel defaults");
     let report = AdapterReport {
         max_buffer_size: limits.max_buffer_size,
-        max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size as u64,
+        max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size,
         max_compute_workgroups_per_dimension: limits.max_compute_workgroups_per_dimension,
         ..full.report.clone()
     };
@@ -417,8 +417,8 @@ mod sphere {
                         let disc = b * b - (origin.norm_squared() - RADIUS * RADIUS);
                         if disc > 0.0 {
                             let n: Vector3<f64> = (origin + dir * (-b - disc.sqrt())) / RADIUS;
-                            for k in 0..3 {
-                                sum[k] += 0.5 + 0.4 * n[k];
+                            for (s, nk) in sum.iter_mut().zip(n.iter()) {
+                                *s += 0.5 + 0.4 * nk;
                             }
                             cover += 1.0;
                         }

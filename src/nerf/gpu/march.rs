@@ -90,7 +90,6 @@ pub struct SampleSpec {
     pub occupancy_resolution: u32,
 }
 
-#[allow(clippy::too_many_arguments)]
 pub fn record_sampler(gpu: &GpuContext, kernels: &NerfKernels, encoder: &mut wgpu::CommandEncoder, spec: &SampleSpec, rays: &wgpu::Buffer, bits: &wgpu::Buffer, positions: &wgpu::Buffer, counts: &wgpu::Buffer, n_rays: u32) {
     let uniform = uniform_words(&[n_rays, spec.max_samples, spec.occupancy_resolution, spec.step.to_bits()]);
     kernels.sampler.record(gpu, encoder, &uniform, &[rays, bits, positions, counts], n_rays);
@@ -101,14 +100,12 @@ fn composite_uniform(spec: &SampleSpec, n_rays: u32) -> Vec<u8> {
 }
 
 /// Compositing forward then the loss (scale 2 / (3 n), the mean's) into `out`.
-#[allow(clippy::too_many_arguments)]
 pub fn record_composite_and_loss(gpu: &GpuContext, kernels: &NerfKernels, encoder: &mut wgpu::CommandEncoder, spec: &SampleSpec, rays: &wgpu::Buffer, counts: &wgpu::Buffer, record: &wgpu::Buffer, out: &wgpu::Buffer, n_rays: u32) {
     kernels.composite_forward.record(gpu, encoder, &composite_uniform(spec, n_rays), &[rays, counts, record, out], n_rays);
     let scale = 2.0 / (3.0 * n_rays as f32);
     kernels.loss.record(gpu, encoder, &uniform_words(&[n_rays, scale.to_bits()]), &[rays, out], n_rays);
 }
 
-#[allow(clippy::too_many_arguments)]
 pub fn record_composite_backward(gpu: &GpuContext, kernels: &NerfKernels, encoder: &mut wgpu::CommandEncoder, spec: &SampleSpec, counts: &wgpu::Buffer, record: &wgpu::Buffer, out: &wgpu::Buffer, d_samples: &wgpu::Buffer, n_rays: u32) {
     kernels.composite_backward.record(gpu, encoder, &composite_uniform(spec, n_rays), &[counts, record, out, d_samples], n_rays);
 }

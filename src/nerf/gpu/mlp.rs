@@ -55,7 +55,6 @@ impl DirIndex {
     pub const PER_SAMPLE: Self = Self { divisor: 1, stride: 1, row: 0 };
 }
 
-#[allow(clippy::too_many_arguments)]
 pub fn record_forward(gpu: &GpuContext, kernels: &NerfKernels, field: &GpuField, encoder: &mut wgpu::CommandEncoder, enc: &wgpu::Buffer, enc_stride: u32, dirs: &wgpu::Buffer, dir: DirIndex, record: &wgpu::Buffer, n: u32) {
     let l = field.layout;
     let uniform = uniform_words(&[n, l.encoding_dim as u32, enc_stride, l.density_offset as u32, l.colour_offset as u32, dir.divisor, dir.stride, dir.row]);
@@ -64,7 +63,6 @@ pub fn record_forward(gpu: &GpuContext, kernels: &NerfKernels, field: &GpuField,
 
 /// Backward through both MLPs for `n` samples given d loss / d (sigma, rgb)
 /// rows, then the weight gradients into `field.grads`.
-#[allow(clippy::too_many_arguments)]
 pub fn record_backward(gpu: &GpuContext, kernels: &NerfKernels, field: &GpuField, encoder: &mut wgpu::CommandEncoder, enc: &wgpu::Buffer, enc_stride: u32, record: &wgpu::Buffer, d_out: &wgpu::Buffer, deltas: &wgpu::Buffer, n: u32) {
     let l = field.layout;
     let uniform = uniform_words(&[n, l.encoding_dim as u32, l.density_offset as u32, l.colour_offset as u32]);

@@ -20,6 +20,9 @@
 //! step. MLP weight gradients are reduced per weight over the samples,
 //! which needs no atomics and is deterministic.
 
+// Launchers take the buffers their kernel binds, one argument each.
+#![allow(clippy::too_many_arguments)]
+
 pub mod bench;
 pub mod field;
 pub mod limits;
@@ -167,7 +170,7 @@ pub async fn read<T: bytemuck::Pod>(gpu: &GpuContext, buffer: &wgpu::Buffer, cou
 /// Packs a uniform block of u32 and f32 words (both 4 bytes), padded to 16 bytes.
 pub(crate) fn uniform_words(words: &[u32]) -> Vec<u8> {
     let mut w = words.to_vec();
-    while w.len() % 4 != 0 {
+    while !w.len().is_multiple_of(4) {
         w.push(0);
     }
     bytemuck::cast_slice(&w).to_vec()

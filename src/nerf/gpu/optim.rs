@@ -16,7 +16,6 @@ pub fn adam_step_size(lr: f32, beta1: f32, beta2: f32, t: i32) -> f32 {
     lr * (1.0 - beta2.powi(t)).sqrt() / (1.0 - beta1.powi(t))
 }
 
-#[allow(clippy::too_many_arguments)]
 pub fn record_adam(gpu: &GpuContext, kernels: &NerfKernels, encoder: &mut wgpu::CommandEncoder, params: &wgpu::Buffer, moments: &wgpu::Buffer, grads: &wgpu::Buffer, count: u32, lr_t: f32, beta1: f32, beta2: f32, eps: f32) {
     let uniform = uniform_words(&[count, lr_t.to_bits(), beta1.to_bits(), beta2.to_bits(), eps.to_bits()]);
     kernels.adam.record(gpu, encoder, &uniform, &[params, moments, grads], count);
@@ -68,7 +67,6 @@ impl GpuOccupancy {
 
 /// Records one grid update: decay (unless `first`), density at `points`
 /// (rows: xyz, cell index bits in w) maxed into their cells, then mean and bits.
-#[allow(clippy::too_many_arguments)]
 pub fn record_occupancy_update(gpu: &GpuContext, kernels: &NerfKernels, field: &GpuField, grid: &GpuOccupancy, encoder: &mut wgpu::CommandEncoder, points: &wgpu::Buffer, n_points: u32, step: f32, decay: Option<f32>, threshold: f32) {
     if let Some(decay) = decay {
         kernels.occupancy_decay.record(gpu, encoder, &uniform_words(&[grid.cells, decay.to_bits()]), &[&grid.values], grid.cells);
