@@ -424,8 +424,8 @@ mod sphere {
                         }
                     }
                 }
-                for k in 0..3 {
-                    rgba.push(if cover > 0.0 { (sum[k] / cover * 255.0).round() as u8 } else { 0 });
+                for s in sum {
+                    rgba.push(if cover > 0.0 { (s / cover * 255.0).round() as u8 } else { 0 });
                 }
                 rgba.push((cover / 9.0 * 255.0).round() as u8);
             }
