@@ -1,5 +1,5 @@
-// MLP weight gradients: one invocation per weight sums input x output
-// delta over every sample of the batch (`x_s[i] * delta_s[o]`), reading the
+// MLP weight gradients: one invocation per (output, block of 8 inputs)
+// of a layer sums input x output delta over every sample of the batch (`x_s[i] * delta_s[o]`), reading the
 // inputs from the forward's encoding and record and the deltas from the
 // backward's rows. A plain reduction per weight: no atomics, and the same
 // result on every run. CPU twin: src/nerf/mlp.rs `dense_backward`, summed
@@ -33,53 +33,58 @@ const DELTA_LEN: u32 = 276u;
 @group(0) @binding(3) var<storage, read> deltas: array<f32>;
 @group(0) @binding(4) var<storage, read_write> grads: array<f32>;
 
+const BLOCK: u32 = 8u; // inputs per invocation: one delta load serves 8 weights
+
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
-    let w = id.x + id.y * groups.x * 64u;
-    let n_d0 = params.enc_dim * HIDDEN;
-    let n_d1 = HIDDEN * FEATURES;
-    let n_c0 = 32u * HIDDEN;
-    let n_c1 = HIDDEN * HIDDEN;
-    let n_c2 = HIDDEN * 3u;
-    let total = n_d0 + n_d1 + n_c0 + n_c1 + n_c2;
-    if (w >= total) {
+    let t = id.x + id.y * groups.x * 64u;
+    // Per layer: inputs, outputs, first weight, invocations (outputs x input blocks).
+    let n_in = array<u32, 5>(params.enc_dim, HIDDEN, 32u, HIDDEN, HIDDEN);
+    let n_out = array<u32, 5>(HIDDEN, FEATURES, HIDDEN, HIDDEN, 3u);
+    var local = t;
+    var layer = 0u;
+    var first = 0u;
+    for (; layer < 5u; layer++) {
+        let threads = n_out[layer] * ((n_in[layer] + BLOCK - 1u) / BLOCK);
+        if (local < threads) {
+            break;
+        }
+        local -= threads;
+        first += n_in[layer] * n_out[layer];
+    }
+    if (layer >= 5u) {
         return;
     }
-    // Which layer, and its (input, output) pair.
-    var local = w;
-    var layer = 0u;
-    var n_out = HIDDEN;
-    if (local >= n_d0) { local -= n_d0; layer = 1u; n_out = FEATURES;
-        if (local >= n_d1) { local -= n_d1; layer = 2u; n_out = HIDDEN;
-            if (local >= n_c0) { local -= n_c0; layer = 3u; n_out = HIDDEN;
-                if (local >= n_c1) { local -= n_c1; layer = 4u; n_out = 3u; }
-            }
-        }
-    }
-    let i = local / n_out;
-    let o = local % n_out;
+    let outs = n_out[layer];
+    let ins = n_in[layer];
+    let o = local % outs;
+    let i0 = (local / outs) * BLOCK;
     let delta_at = array<u32, 5>(DEL_D0, DEL_D1, DEL_C0, DEL_C1, DEL_C2)[layer] + o;
-    // Where this weight's input sits in a sample's record (layers 1-4);
-    // the colour net's input is [SH (record 84..100), density out (68..84)].
-    var x_at = array<u32, 5>(0u, REC_DH, REC_SH, REC_CH1, REC_CH2)[layer] + i;
-    if (layer == 2u && i >= 16u) {
-        x_at = REC_DOUT + i - 16u;
+    // Where input i0 sits in a sample's record (layers 1-4); the colour
+    // net's input is [SH (record 84..100), density out (68..84)], and a
+    // block of 8 never straddles the two.
+    var x_at = array<u32, 5>(0u, REC_DH, REC_SH, REC_CH1, REC_CH2)[layer] + i0;
+    if (layer == 2u && i0 >= 16u) {
+        x_at = REC_DOUT + i0 - 16u;
     }
-    var acc = 0.0;
-    if (layer == 0u) {
-        for (var s = 0u; s < params.n_samples; s++) {
-            let delta = deltas[s * DELTA_LEN + delta_at];
-            if (delta != 0.0) {
-                acc += enc[s * params.enc_stride + i] * delta;
+    var acc = array<f32, 8>(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let valid = min(BLOCK, ins - i0);
+    for (var s = 0u; s < params.n_samples; s++) {
+        let delta = deltas[s * DELTA_LEN + delta_at];
+        if (delta == 0.0) {
+            continue;
+        }
+        var base: u32;
+        if (layer == 0u) { base = s * params.enc_stride + i0; } else { base = s * RECORD_LEN + x_at; }
+        for (var j = 0u; j < BLOCK; j++) {
+            if (j < valid) {
+                var x: f32;
+                if (layer == 0u) { x = enc[base + j]; } else { x = record[base + j]; }
+                acc[j] += x * delta;
             }
         }
-    } else {
-        for (var s = 0u; s < params.n_samples; s++) {
-            let delta = deltas[s * DELTA_LEN + delta_at];
-            if (delta != 0.0) {
-                acc += record[s * RECORD_LEN + x_at] * delta;
-            }
-        }
     }
-    grads[params.density_offset + w] = acc;
+    for (var j = 0u; j < valid; j++) {
+        grads[params.density_offset + first + (i0 + j) * outs + o] = acc[j];
+    }
 }

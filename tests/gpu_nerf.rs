@@ -43,7 +43,11 @@ fn downlevel_gpu_or_skip(test: &str) -> Option<(GpuContext, NerfKernels)> {
 /// A small field with dense and hashed levels and table entries of order 1
 /// (the 1e-4 init would hide interpolation errors).
 fn test_field(seed: u64) -> Field {
-    let options = FieldOptions { grid: HashGridOptions { levels: 8, log2_table_size: 12, base_resolution: 4, finest_resolution: 96 }, seed };
+    test_field_with_levels(seed, 8)
+}
+
+fn test_field_with_levels(seed: u64, levels: usize) -> Field {
+    let options = FieldOptions { grid: HashGridOptions { levels, log2_table_size: 12, base_resolution: 4, finest_resolution: 96 }, seed };
     let mut field = Field::new(&options).unwrap();
     let mut rng = Rng::new(seed + 100);
     for v in &mut field.grid.table {
@@ -139,13 +143,21 @@ fn hash_encoding_forward_and_fixed_point_backward_match_cpu() {
 #[test]
 fn mlp_forward_and_backward_match_cpu() {
     let Some((gpu, kernels)) = downlevel_gpu_or_skip("mlp_forward_and_backward_match_cpu") else { return };
-    let field = test_field(3);
+    // 8 levels (an encoding of 16), and 5 (10: not a whole number of the
+    // weight-gradient kernel's blocks of 8 inputs).
+    for levels in [8, 5] {
+        check_mlp_parity(&gpu, &kernels, &test_field_with_levels(3, levels));
+    }
+}
+
+fn check_mlp_parity(gpu: &GpuContext, kernels: &NerfKernels, field: &Field) {
+    let (gpu, kernels) = (gpu.clone(), kernels);
     let mut rng = Rng::new(4);
     let points = random_points(600, &mut rng);
     let dirs = random_dirs(points.len(), &mut rng);
     let mut record = vec![0.0; field.record_len()];
     let cpu: Vec<(f32, [f32; 3])> = points.iter().zip(&dirs).map(|(p, d)| field.forward(*p, &view_encoding(*d), &mut record)).collect();
-    let gpu_out = pollster::block_on(nerf_gpu::mlp::forward(&gpu, &kernels, &field, &points, &dirs)).unwrap();
+    let gpu_out = pollster::block_on(nerf_gpu::mlp::forward(&gpu, kernels, field, &points, &dirs)).unwrap();
     let (mut worst_sigma, mut worst_rgb) = (0.0f32, 0.0f32);
     for ((cs, crgb), (gs, grgb)) in cpu.iter().zip(&gpu_out) {
         worst_sigma = worst_sigma.max((cs - gs).abs() / cs.max(1e-3));
@@ -166,8 +178,8 @@ fn mlp_forward_and_backward_match_cpu() {
         field.forward(*p, &view_encoding(*d), &mut record);
         field.backward(*p, &record, d_out[i][0], [d_out[i][1], d_out[i][2], d_out[i][3]], &mut grads);
     }
-    let gpu_grads = pollster::block_on(nerf_gpu::mlp::backward(&gpu, &kernels, &field, &points, &dirs, &d_out)).unwrap();
-    let layout = nerf_gpu::field::ParamLayout::of(&field);
+    let gpu_grads = pollster::block_on(nerf_gpu::mlp::backward(&gpu, kernels, field, &points, &dirs, &d_out)).unwrap();
+    let layout = nerf_gpu::field::ParamLayout::of(field);
     for (name, cpu_part, gpu_part) in [
         ("table", &grads.grid[..], &gpu_grads[..layout.density_offset]),
         ("density MLP", &grads.density[..], &gpu_grads[layout.density_offset..layout.colour_offset]),

@@ -1,7 +1,7 @@
 //! The field's MLPs on the GPU: forward per sample (`nerf_mlp_forward`),
 //! backward per sample to layer deltas and d loss / d encoding
-//! (`nerf_mlp_backward`), and weight gradients reduced per weight over the
-//! batch (`nerf_mlp_weight_grad`). The widths are instant-ngp's and the
+//! (`nerf_mlp_backward`), and weight gradients summed over the batch, one
+//! invocation per output and block of 8 inputs (`nerf_mlp_weight_grad`). The widths are instant-ngp's and the
 //! CPU field's (density E x 64 x 16, colour 32 x 64 x 64 x 3); a field of
 //! other shape is refused.
 //!
@@ -27,6 +27,15 @@ pub const REC_DOUT: usize = 68;
 /// Delta row of one sample (floats): d encoding (64 reserved), then each
 /// layer's output delta: density hidden 64, density out 16, colour 64, 64, 3.
 pub const DELTA_LEN: usize = 276;
+
+/// Inputs each weight-gradient invocation sums for (its block of one layer).
+const WEIGHT_GRAD_BLOCK: usize = 8;
+
+/// Invocations of `nerf_mlp_weight_grad`: per layer, outputs x blocks of inputs.
+fn weight_grad_invocations(encoding_dim: usize) -> u32 {
+    let layers = [(encoding_dim, HIDDEN_WIDTH), (HIDDEN_WIDTH, DENSITY_FEATURES), (SH_DEGREE4_DIM + DENSITY_FEATURES, HIDDEN_WIDTH), (HIDDEN_WIDTH, HIDDEN_WIDTH), (HIDDEN_WIDTH, 3)];
+    layers.iter().map(|(i, o)| o * i.div_ceil(WEIGHT_GRAD_BLOCK)).sum::<usize>() as u32
+}
 
 /// Refuses fields whose network shape the kernels do not implement.
 pub fn check_shape(field: &Field) -> Result<()> {
@@ -68,7 +77,7 @@ pub fn record_backward(gpu: &GpuContext, kernels: &NerfKernels, field: &GpuField
     let uniform = uniform_words(&[n, l.encoding_dim as u32, l.density_offset as u32, l.colour_offset as u32]);
     kernels.mlp_backward.record(gpu, encoder, &uniform, &[&field.params, record, d_out, deltas], n);
     let uniform = uniform_words(&[n, l.encoding_dim as u32, enc_stride, l.density_offset as u32]);
-    kernels.mlp_weight_grad.record(gpu, encoder, &uniform, &[enc, record, deltas, &field.grads], (l.total - l.density_offset) as u32);
+    kernels.mlp_weight_grad.record(gpu, encoder, &uniform, &[enc, record, deltas, &field.grads], weight_grad_invocations(l.encoding_dim));
 }
 
 /// The SH direction rows for per-sample directions.
