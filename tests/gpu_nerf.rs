@@ -518,6 +518,9 @@ fn a_short_gpu_training_run_reaches_the_cpu_psnr() {
     let gpu_seconds = start.elapsed().as_secs_f64();
     let gpu_field = pollster::block_on(trainer.download_field()).unwrap();
     let gpu_psnr = score(&gpu_field);
+    // The same view rendered on the GPU, through the GPU's occupancy grid.
+    let gpu_image = pollster::block_on(trainer.render_view(&sphere::camera(), &held_out, sphere::SIDE_PX, sphere::SIDE_PX, [1.0; 3])).unwrap();
+    let gpu_render_psnr = psnr(&gpu_image, &truth).unwrap();
     let occupied = pollster::block_on(trainer.occupied_fraction()).unwrap();
     println!(
         "sphere, {SPHERE_STEPS} steps: CPU {cpu_psnr:.2} dB in {cpu_seconds:.1} s ({:.0} samples/s); GPU {gpu_psnr:.2} dB in {gpu_seconds:.1} s ({:.0} samples/s, loss {first_loss:.4} -> {last_loss:.4}, occupied {occupied:.3}); untrained {untrained:.2} dB",
@@ -526,6 +529,16 @@ fn a_short_gpu_training_run_reaches_the_cpu_psnr() {
     );
     assert!(cpu_psnr > untrained + 1.5, "the CPU run did not learn ({untrained:.2} -> {cpu_psnr:.2} dB)");
     assert!((gpu_psnr - cpu_psnr).abs() <= PSNR_PARITY_DB, "GPU {gpu_psnr:.2} dB vs CPU {cpu_psnr:.2} dB");
+    // Every cell is still occupied after so few steps, so the GPU render
+    // takes the CPU render's samples: the images agree to f32 rounding.
+    println!("GPU render of the held-out view: {gpu_render_psnr:.3} dB, CPU render of the GPU field {gpu_psnr:.3} dB");
+    if occupied == 1.0 {
+        let cpu_image = render_view(&gpu_field, &everywhere, &scene, &sphere::camera(), &held_out, sphere::SIDE_PX, sphere::SIDE_PX, [1.0; 3], &options.march, 2).unwrap();
+        let worst = worst_abs(&cpu_image.rgb, &gpu_image.rgb);
+        println!("GPU vs CPU render: worst pixel difference {worst:e}");
+        assert!(worst <= 1e-4, "renders differ by {worst}");
+    }
+    assert!((gpu_render_psnr - gpu_psnr).abs() <= 0.05, "GPU render {gpu_render_psnr:.3} dB vs CPU render {gpu_psnr:.3} dB of the same field");
     let cpu_occupied = cpu.occupancy.occupied_fraction();
     assert!((occupied - cpu_occupied).abs() < 0.02, "occupied: GPU {occupied}, CPU {cpu_occupied}");
 }

@@ -275,6 +275,45 @@ impl GpuTrainer {
         Ok(true)
     }
 
+    /// Renders a view of the field as it is now, like the CPU's
+    /// [`crate::nerf::eval::render_view`] (pixel centres, jitter 0.5, the
+    /// camera scaled to `width`), through the GPU occupancy grid, in chunks
+    /// of the training batch's size (reusing its buffers).
+    pub async fn render_view(&self, camera: &crate::geometry::Camera, cam_from_world: &crate::geometry::Rigid3, width: u32, height: u32, background: [f32; 3]) -> Result<crate::nerf::eval::RgbImage> {
+        if width == 0 || height == 0 {
+            return Err(Error::InvalidInput { detail: format!("cannot render a {width}x{height} view") });
+        }
+        let camera = camera.scaled(width as f64 / camera.width as f64, width, height);
+        let view = storage_from(&self.gpu, "nerf render view", &march::view_rows(&camera, cam_from_world, &self.scene)?)?;
+        let (gpu, k, b, f) = (&self.gpu, &self.kernels, &self.batch, &self.field);
+        let chunk = self.options.rays_per_batch;
+        let pixels = (width * height) as usize;
+        let dim = f.layout.encoding_dim as u32;
+        let mut rgb = Vec::with_capacity(pixels * 3);
+        for first in (0..pixels).step_by(chunk) {
+            let count = chunk.min(pixels - first);
+            let jobs: Vec<RayJob> = (first..first + count)
+                .map(|p| RayJob { pixel: [(p as u32 % width) as f32 + 0.5, (p as u32 / width) as f32 + 0.5], view: 0, jitter: 0.5, background, target: [0.0; 3] })
+                .collect();
+            gpu.queue.write_buffer(&b.jobs, 0, bytemuck::cast_slice(&march::job_rows(&jobs)));
+            let n = count as u32;
+            let slots = n * self.spec.max_samples;
+            let scope = ErrorScope::push(&gpu.device);
+            let mut encoder = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("nerf render") });
+            march::record_ray_gen(gpu, k, &mut encoder, &view, 1, &b.jobs, &b.rays, n);
+            march::record_sampler(gpu, k, &mut encoder, &self.spec, &b.rays, &self.occupancy.bits, &b.positions, &b.counts, n);
+            super::field::record_encode(gpu, k, f, &mut encoder, &b.positions, &b.enc, slots, dim);
+            let dirs = DirIndex { divisor: self.spec.max_samples, stride: 4, row: 1 };
+            mlp::record_forward(gpu, k, f, &mut encoder, &b.enc, dim, &b.rays, dirs, &b.record, slots);
+            march::record_composite_and_loss(gpu, k, &mut encoder, &self.spec, &b.rays, &b.counts, &b.record, &b.out, n);
+            gpu.queue.submit([encoder.finish()]);
+            scope.check("rendering a NeRF view").await?;
+            let out: Vec<[f32; 4]> = read(gpu, &b.out, count * 2).await?;
+            rgb.extend(out.chunks_exact(2).flat_map(|r| [r[0][0], r[0][1], r[0][2]]));
+        }
+        Ok(crate::nerf::eval::RgbImage { width, height, rgb })
+    }
+
     /// The trained field, copied back into a CPU [`Field`] (to render, save or evaluate).
     pub async fn download_field(&self) -> Result<Field> {
         let mut field = self.template.clone();
