@@ -14,6 +14,7 @@ use crate::nerf::scene::SceneBox;
 
 /// A view as the ray-generation kernel reads it: 5 `vec4` rows.
 pub fn view_rows(camera: &Camera, cam_from_world: &Rigid3, scene: &SceneBox) -> Result<[[f32; 4]; 5]> {
+    camera.check()?;
     let p = &camera.params;
     let (fx, fy, cx, cy) = match camera.model {
         CameraModel::SimplePinhole => (p[0], p[0], p[1], p[2]),
