@@ -4,10 +4,11 @@
 //! Fixed point: the backward pass adds `round(g * HASH_GRAD_SCALE)` as i32,
 //! with `g` one sample's contribution to d loss / d entry, where the loss is
 //! the trainer's mean squared error (the CPU's). At 2^24 one unit is 6e-8,
-//! so each contribution is off by at most 3e-8 (round to nearest) and an
-//! entry's sum saturates at +-64 (each contribution is clamped to +-2^30,
-//! so a single outlier saturates rather than wraps). The parity test
-//! measures the result against the CPU's f32 sums.
+//! so each contribution is off by at most 3e-8 (round to nearest). An
+//! entry's i32 sum holds +-128 (2^31 / 2^24) before it wraps; each
+//! contribution is clamped to +-64 (2^30), so no single outlier can wrap it
+//! alone. Mean-loss gradients of one step stay far below that. The parity
+//! test measures the result against the CPU's f32 sums.
 
 use super::{read, storage_buffer, storage_from, uniform_words, NerfKernels};
 use crate::error::{Error, Result};
