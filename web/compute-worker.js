@@ -93,7 +93,7 @@ const worker = serveMessages(async (message) => {
     case 'sample': {
       engine.add_sample();
       sendPreview();
-      post({ type: 'sample-done', images: engine.image_count(), rejected: engine.rejected_count() });
+      post({ type: 'sample-done', start: Boolean(message.start), images: engine.image_count(), rejected: engine.rejected_count() });
       break;
     }
     case 'reconstruct': {

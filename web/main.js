@@ -11,6 +11,7 @@ const reconstructButton = document.getElementById('reconstruct');
 const sampleButton = document.getElementById('sample');
 const progressEl = document.getElementById('stage-progress');
 const downloadsEl = document.getElementById('downloads');
+const cancelButton = document.getElementById('cancel');
 
 const state = {
   stage: 'loading', images: 0, rejected: 0, pending: 0, points: 0, registered: 0,
@@ -33,7 +34,8 @@ function setState(changes, text) {
   if (text !== undefined) statusEl.textContent = text;
   const running = !['idle', 'ready', 'done', 'failed'].includes(state.stage);
   reconstructButton.disabled = running || state.images < 1;
-  sampleButton.disabled = running;
+  sampleButton.disabled = running || sampleLoaded;
+  cancelButton.hidden = !running || state.stage === 'loading' || state.stage === 'error' || state.stage === 'decoding';
   document.getElementById('file-input').disabled = running;
   document.getElementById('folder-input').disabled = running;
 }
@@ -68,7 +70,11 @@ function idleText() {
 // --- the workers -------------------------------------------------------------
 
 const viewWorker = new Worker(new URL('./view-worker.js', import.meta.url), { type: 'module' });
-const computeWorker = new Worker(new URL('./compute-worker.js', import.meta.url), { type: 'module' });
+let computeWorker = null;
+// What the primary was given, in order, so that Cancel can start a fresh one
+// with the same photos: the work stops at once and nothing loaded is lost.
+const kept = [];
+let sampleLoaded = false;
 
 // Photos are decoded and their features found by a pool of workers, one per
 // spare core (one wasm instance each), and handed to the primary in the
@@ -80,13 +86,19 @@ let nextSeq = 0;
 let forwardSeq = 0;
 const finished = new Map();
 
+function sendKept(message) {
+  const copy = message.type === 'entry' ? { ...message, entry: message.entry.slice() } : { ...message, bytes: message.bytes.slice(0) };
+  computeWorker.postMessage(copy, [copy.type === 'entry' ? copy.entry.buffer : copy.bytes]);
+}
+
 function forwardInOrder() {
   while (finished.has(forwardSeq)) {
     const data = finished.get(forwardSeq);
     finished.delete(forwardSeq);
     forwardSeq += 1;
-    if (data.type === 'prepared') computeWorker.postMessage({ type: 'entry', name: data.name, entry: data.entry }, [data.entry.buffer]);
-    else computeWorker.postMessage({ type: 'file', name: data.name, bytes: data.bytes }, [data.bytes]);
+    const message = data.type === 'prepared' ? { type: 'entry', name: data.name, entry: data.entry } : { type: 'file', name: data.name, bytes: data.bytes };
+    kept.push(message);
+    sendKept(message);
   }
 }
 
@@ -113,7 +125,7 @@ if (!canvas.transferControlToOffscreen) {
 } else {
   const offscreen = canvas.transferControlToOffscreen();
   viewWorker.postMessage({ type: 'init', canvas: offscreen, ...canvasSize() }, [offscreen]);
-  computeWorker.postMessage({ type: 'init' });
+  startPrimary();
 }
 
 function onStarted(which) {
@@ -122,7 +134,6 @@ function onStarted(which) {
 }
 
 viewWorker.onerror = (event) => fail(`the view could not start (${event.message || 'worker error'}).`);
-computeWorker.onerror = (event) => fail(`the engine could not start (${event.message || 'worker error'}).`);
 
 viewWorker.onmessage = ({ data }) => {
   switch (data.type) {
@@ -153,7 +164,24 @@ const STAGE_TEXT = {
   'bundle-adjustment': 'Refining (bundle adjustment)',
 };
 
-computeWorker.onmessage = ({ data }) => {
+function startPrimary() {
+  computeWorker = new Worker(new URL('./compute-worker.js', import.meta.url), { type: 'module' });
+  computeWorker.onerror = (event) => fail(`the engine could not start (${event.message || 'worker error'}).`);
+  computeWorker.onmessage = onComputeMessage;
+  computeWorker.postMessage({ type: 'init' });
+}
+
+function cancel() {
+  computeWorker.terminate();
+  startPrimary();
+  for (const message of kept) sendKept(message);
+  if (sampleLoaded) computeWorker.postMessage({ type: 'sample', start: false });
+  progressEl.hidden = true;
+  log(`Cancelled. The ${state.images} photos stay loaded; press Reconstruct to start again.`, 'bad');
+  setState({ stage: 'decoding', pending: kept.length + (sampleLoaded ? 1 : 0), registered: 0 }, 'Cancelled: reloading the photos…');
+}
+
+function onComputeMessage({ data }) {
   switch (data.type) {
     case 'ready':
       onStarted('compute');
@@ -170,9 +198,15 @@ computeWorker.onmessage = ({ data }) => {
       maybeReady();
       break;
     case 'sample-done':
+      sampleLoaded = true;
       setState({ images: data.images, rejected: data.rejected });
-      log(`The sample: ${data.images} rendered views of a textured scene, made by Instant3D itself`);
-      startReconstruction();
+      if (data.start) {
+        log(`The sample: ${data.images} rendered views of a textured scene, made by Instant3D itself`);
+        startReconstruction();
+      } else {
+        setState({ pending: state.pending - 1 });
+        maybeReady();
+      }
       break;
     case 'reconstructed':
       onReconstructed(data.summary);
@@ -190,7 +224,7 @@ computeWorker.onmessage = ({ data }) => {
       fail(data.message);
       break;
   }
-};
+}
 
 function onCoreEvent(event) {
   switch (event.type) {
@@ -252,9 +286,10 @@ function onReconstructed(summary) {
 }
 
 reconstructButton.addEventListener('click', startReconstruction);
+cancelButton.addEventListener('click', cancel);
 sampleButton.addEventListener('click', () => {
   setState({ stage: 'decoding' }, 'Rendering the sample…');
-  computeWorker.postMessage({ type: 'sample' });
+  computeWorker.postMessage({ type: 'sample', start: true });
 });
 
 // --- downloads ---------------------------------------------------------------

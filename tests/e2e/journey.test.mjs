@@ -101,3 +101,27 @@ test('journey: a single photo is told to add more; junk files are reported while
     await browser.close();
   }
 });
+
+test('journey: Cancel stops a reconstruction at once and keeps the photos', { timeout: 600_000 }, async () => {
+  const browser = await launch({ webgpu: false });
+  try {
+    const { page, errors } = await openPage(browser);
+    await page.click('#sample');
+    await waitForStage(page, ['matching', 'verification', 'registration', 'bundle-adjustment'], 300_000);
+    assert.ok(await page.isVisible('#cancel'), 'Cancel shows while the work runs');
+    const cancelledAt = Date.now();
+    await page.click('#cancel');
+    await waitForStage(page, ['ready', 'error'], 120_000);
+    const state = await status(page);
+    assert.equal(state.stage, 'ready', state.error);
+    assert.equal(state.images, '16', 'the photos are still loaded');
+    assert.ok(Date.now() - cancelledAt < 60_000, 'cancelling does not wait for the work to finish');
+    assert.ok(!(await page.isDisabled('#reconstruct')), 'Reconstruct can start again');
+    assert.ok(!(await page.isVisible('#cancel')));
+    assert.match(await page.textContent('#log'), /Cancelled\. The 16 photos stay loaded/);
+    saveScreenshot('journey-cancel-cpu.png', await page.screenshot());
+    assert.deepEqual(errors, [], 'no errors in the console');
+  } finally {
+    await browser.close();
+  }
+});
