@@ -47,30 +47,36 @@ impl Plane {
         let kernel = gaussian_kernel(sigma);
         let radius = kernel.len() / 2;
         let (w, h) = (self.width, self.height);
+        // Rows, then columns; both passes sum the taps in the same order as
+        // the GPU kernel, and run on row bands in parallel natively.
         let mut horizontal = Plane::new(w, h);
-        let mut row = vec![0.0f32; w + 2 * radius];
-        for y in 0..h {
-            let src = &self.data[y * w..(y + 1) * w];
-            row[..radius].fill(src[0]);
-            row[radius..radius + w].copy_from_slice(src);
-            row[radius + w..].fill(src[w - 1]);
-            let dst = &mut horizontal.data[y * w..(y + 1) * w];
-            for (x, out) in dst.iter_mut().enumerate() {
-                *out = kernel.iter().zip(&row[x..x + kernel.len()]).map(|(k, v)| k * v).sum();
-            }
-        }
-        // Vertical pass over whole rows, which keeps memory access linear.
-        let mut out = Plane::new(w, h);
-        for y in 0..h {
-            let dst = &mut out.data[y * w..(y + 1) * w];
-            for (i, k) in kernel.iter().enumerate() {
-                let sy = (y + i).saturating_sub(radius).min(h - 1);
-                let src = &horizontal.data[sy * w..(sy + 1) * w];
-                for (d, s) in dst.iter_mut().zip(src) {
-                    *d += k * s;
+        super::parallel::for_row_chunks(&mut horizontal.data, w, |first_row, band| {
+            let mut row = vec![0.0f32; w + 2 * radius];
+            for (r, dst) in band.chunks_exact_mut(w).enumerate() {
+                let y = first_row + r;
+                let src = &self.data[y * w..(y + 1) * w];
+                row[..radius].fill(src[0]);
+                row[radius..radius + w].copy_from_slice(src);
+                row[radius + w..].fill(src[w - 1]);
+                for (x, out) in dst.iter_mut().enumerate() {
+                    *out = kernel.iter().zip(&row[x..x + kernel.len()]).map(|(k, v)| k * v).sum();
                 }
             }
-        }
+        });
+        // Vertical pass over whole rows, which keeps memory access linear.
+        let mut out = Plane::new(w, h);
+        super::parallel::for_row_chunks(&mut out.data, w, |first_row, band| {
+            for (r, dst) in band.chunks_exact_mut(w).enumerate() {
+                let y = first_row + r;
+                for (i, k) in kernel.iter().enumerate() {
+                    let sy = (y + i).saturating_sub(radius).min(h - 1);
+                    let src = &horizontal.data[sy * w..(sy + 1) * w];
+                    for (d, s) in dst.iter_mut().zip(src) {
+                        *d += k * s;
+                    }
+                }
+            }
+        });
         out
     }
 

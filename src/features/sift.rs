@@ -51,8 +51,16 @@ pub struct SiftOptions {
     pub contrast_threshold: f32,
     /// Principal-curvature ratio above which an extremum is an edge (Lowe's r = 10).
     pub edge_threshold: f32,
-    /// Orientations kept per keypoint (COLMAP keeps 2).
+    /// Orientations kept per keypoint (COLMAP keeps 2; the GPU path takes at most 8).
     pub max_orientations: usize,
+    /// Count the budget the way COLMAP 3.8 does (its `max_num_features`):
+    /// whole DoG levels from the coarsest down, until the running count
+    /// first exceeds `max_features`; that level is kept whole, so more than
+    /// `max_features` detections survive (11814 features with orientations
+    /// on boat img1 at 8192). The detections kept are still the strongest,
+    /// spread over the image; only their number follows COLMAP's rule.
+    /// Off: exactly `max_features` detections.
+    pub budget_like_colmap: bool,
 }
 
 impl Default for SiftOptions {
@@ -65,6 +73,7 @@ impl Default for SiftOptions {
             contrast_threshold: 0.02,
             edge_threshold: 10.0,
             max_orientations: 2,
+            budget_like_colmap: true,
         }
     }
 }
@@ -122,15 +131,85 @@ impl SiftFeatures {
 }
 
 /// A refined DoG extremum before orientation assignment.
-#[derive(Debug, Clone, Copy)]
-struct Candidate {
-    octave: usize,
-    layer: usize,
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Candidate {
+    pub(crate) octave: usize,
+    pub(crate) layer: usize,
     /// Refined position (octave pixels, pixel-centre convention) and scale (octave pixels).
-    x_octave: f32,
-    y_octave: f32,
-    sigma_octave: f32,
-    response: f32,
+    pub(crate) x_octave: f32,
+    pub(crate) y_octave: f32,
+    pub(crate) sigma_octave: f32,
+    pub(crate) response: f32,
+}
+
+/// `floor(x + 0.5)`: the rounding WGSL can reproduce exactly (its `round`
+/// goes half to even, Rust's half away from zero).
+#[inline]
+pub(crate) fn round_half_up(x: f32) -> f32 {
+    (x + 0.5).floor()
+}
+
+/// `value` brought into [0, period) by at most one period (inputs here are
+/// within one period of the range), the same way in WGSL.
+#[inline]
+fn wrap_once(value: f32, period: f32) -> f32 {
+    if value < 0.0 {
+        value + period
+    } else if value >= period {
+        value - period
+    } else {
+        value
+    }
+}
+
+/// An angle in (-3 pi, 3 pi) brought into [0, 2 pi), as WGSL does it.
+#[inline]
+fn wrap_angle(mut angle: f32) -> f32 {
+    const TAU: f32 = std::f32::consts::TAU;
+    if angle < 0.0 {
+        angle += TAU;
+    }
+    if angle < 0.0 {
+        angle += TAU;
+    }
+    if angle >= TAU {
+        angle -= TAU;
+    }
+    angle
+}
+
+/// Solves `a x = b` by Gaussian elimination with partial pivoting; None
+/// when a pivot is zero. `shaders/sift_extrema.wgsl` does the same steps.
+pub(crate) fn solve3(mut a: [[f32; 3]; 3], mut b: [f32; 3]) -> Option<[f32; 3]> {
+    for k in 0..3 {
+        let mut p = k;
+        for i in k + 1..3 {
+            if a[i][k].abs() > a[p][k].abs() {
+                p = i;
+            }
+        }
+        if a[p][k] == 0.0 {
+            return None;
+        }
+        a.swap(k, p);
+        b.swap(k, p);
+        for i in k + 1..3 {
+            let f = a[i][k] / a[k][k];
+            for j in k..3 {
+                a[i][j] -= f * a[k][j];
+            }
+            b[i] -= f * b[k];
+        }
+    }
+    let mut x = [0f32; 3];
+    for k in (0..3).rev() {
+        let mut sum = b[k];
+        for j in k + 1..3 {
+            sum -= a[k][j] * x[j];
+        }
+        x[k] = sum / a[k][k];
+    }
+    Some(x)
 }
 
 /// Detects keypoints in a grey image (values in [0, 1], row-major) and
@@ -232,27 +311,74 @@ pub fn detect_in_scale_space(space: &ScaleSpace, options: &SiftOptions) -> SiftF
     for (octave, dogs) in space.dogs.iter().enumerate() {
         find_extrema(dogs, octave, options, &mut candidates);
     }
-    let pyramids = &space.gaussians;
+    let Some(base) = space.gaussians.first().and_then(|p| p.first()) else { return SiftFeatures::default() };
+    let selected = select_candidates(candidates, options, base.width, base.height);
     let image_per_octave0 = space.image_per_octave0;
-    let selected = spread_strongest(candidates, options.max_features, pyramids);
+    let described = describe_all(&space.gaussians, &selected, options.max_orientations);
     let mut features = SiftFeatures::default();
-    let mut histogram = [0f32; ORIENTATION_BINS];
-    for candidate in selected {
-        let gaussian = &pyramids[candidate.octave][candidate.layer];
-        let to_image = 2f32.powi(candidate.octave as i32) * image_per_octave0;
-        for orientation in dominant_orientations(gaussian, &candidate, options.max_orientations, &mut histogram) {
-            let descriptor = describe(gaussian, &candidate, orientation);
-            features.keypoints.push(Keypoint {
-                x: candidate.x_octave * to_image + 0.5,
-                y: candidate.y_octave * to_image + 0.5,
-                scale: candidate.sigma_octave * to_image,
-                orientation,
-                response: candidate.response,
-            });
+    for (candidate, orientations) in selected.iter().zip(described) {
+        for (orientation, descriptor) in orientations {
+            features.keypoints.push(to_keypoint(candidate, orientation, image_per_octave0));
             features.descriptors.extend_from_slice(&descriptor);
         }
     }
     features
+}
+
+/// The keypoint of a candidate at one orientation, in image pixels.
+pub(crate) fn to_keypoint(candidate: &Candidate, orientation: f32, image_per_octave0: f32) -> Keypoint {
+    let to_image = 2f32.powi(candidate.octave as i32) * image_per_octave0;
+    Keypoint {
+        x: candidate.x_octave * to_image + 0.5,
+        y: candidate.y_octave * to_image + 0.5,
+        scale: candidate.sigma_octave * to_image,
+        orientation,
+        response: candidate.response,
+    }
+}
+
+/// Orientations and descriptors of every selected candidate, in order;
+/// natively spread over the machine's cores (each candidate is independent).
+fn describe_all(pyramids: &[Vec<Plane>], selected: &[Candidate], max_orientations: usize) -> Vec<Vec<(f32, [u8; DESCRIPTOR_LEN])>> {
+    let one = |candidate: &Candidate| {
+        let gaussian = &pyramids[candidate.octave][candidate.layer];
+        let mut histogram = [0f32; ORIENTATION_BINS];
+        dominant_orientations(gaussian, candidate, max_orientations, &mut histogram)
+            .into_iter()
+            .map(|orientation| (orientation, describe(gaussian, candidate, orientation)))
+            .collect::<Vec<_>>()
+    };
+    super::parallel::map_chunks(selected, one)
+}
+
+/// Candidates in the order the CPU finds them (octave, layer, row, column):
+/// the budget (see [`SiftOptions::budget_like_colmap`]) then keeps the
+/// strongest, spread over the image.
+pub(crate) fn select_candidates(candidates: Vec<Candidate>, options: &SiftOptions, base_width: usize, base_height: usize) -> Vec<Candidate> {
+    let budget = if options.budget_like_colmap { colmap_budget(&candidates, options.max_features) } else { options.max_features };
+    spread_strongest(candidates, budget, base_width, base_height)
+}
+
+/// How many detections COLMAP 3.8 keeps for `max_features`: it walks its
+/// DoG levels from the coarsest down, summing their detections, and keeps
+/// every level down to the one where the sum first exceeds the budget,
+/// that level included. `candidates` are grouped by (octave, layer), finest first.
+pub(crate) fn colmap_budget(candidates: &[Candidate], max_features: usize) -> usize {
+    let mut kept = 0usize;
+    let mut index = candidates.len();
+    while index > 0 {
+        let level = (candidates[index - 1].octave, candidates[index - 1].layer);
+        let mut start = index - 1;
+        while start > 0 && (candidates[start - 1].octave, candidates[start - 1].layer) == level {
+            start -= 1;
+        }
+        kept += index - start;
+        if kept > max_features {
+            break;
+        }
+        index = start;
+    }
+    kept.max(max_features.min(candidates.len()))
 }
 
 /// Local extrema of the DoG stack over their 26 neighbours, refined.
@@ -319,8 +445,7 @@ fn refine(dogs: &[Plane], octave: usize, layer: usize, mut col: usize, mut row: 
         dxy = (cur.at(col + 1, row + 1) - cur.at(col - 1, row + 1) - cur.at(col + 1, row - 1) + cur.at(col - 1, row - 1)) * 0.25;
         let dxs = (next.at(col + 1, row) - next.at(col - 1, row) - prev.at(col + 1, row) + prev.at(col - 1, row)) * 0.25;
         let dys = (next.at(col, row + 1) - next.at(col, row - 1) - prev.at(col, row + 1) + prev.at(col, row - 1)) * 0.25;
-        let hessian = nalgebra::Matrix3::new(dxx, dxy, dxs, dxy, dyy, dys, dxs, dys, dss);
-        let solved = hessian.lu().solve(&nalgebra::Vector3::new(gradient[0], gradient[1], gradient[2]))?;
+        let solved = solve3([[dxx, dxy, dxs], [dxy, dyy, dys], [dxs, dys, dss]], gradient)?;
         offset = [-solved[0], -solved[1], -solved[2]];
         if offset.iter().any(|o| !o.is_finite()) {
             return None;
@@ -362,7 +487,7 @@ fn refine(dogs: &[Plane], octave: usize, layer: usize, mut col: usize, mut row: 
         layer,
         x_octave,
         y_octave,
-        sigma_octave: options.sigma * 2f32.powf(layer_refined / s as f32),
+        sigma_octave: options.sigma * (layer_refined / s as f32).exp2(),
         response: contrast.abs(),
     })
 }
@@ -370,16 +495,15 @@ fn refine(dogs: &[Plane], octave: usize, layer: usize, mut col: usize, mut row: 
 /// Keeps the `max` strongest candidates, spread over the image: candidates
 /// are bucketed into a 16-wide grid and taken round-robin, strongest first
 /// in each cell, so one busy corner cannot take the whole budget.
-fn spread_strongest(mut candidates: Vec<Candidate>, max: usize, pyramids: &[Vec<Plane>]) -> Vec<Candidate> {
+fn spread_strongest(mut candidates: Vec<Candidate>, max: usize, base_width: usize, base_height: usize) -> Vec<Candidate> {
     if candidates.len() <= max {
         candidates.sort_by(|a, b| b.response.total_cmp(&a.response));
         return candidates;
     }
-    let Some(base) = pyramids.first().and_then(|p| p.first()) else { return Vec::new() };
     const GRID: usize = 16;
-    let cell = (base.width.max(base.height) as f32 / GRID as f32).max(1.0);
-    let cols = (base.width as f32 / cell).ceil() as usize;
-    let rows = (base.height as f32 / cell).ceil() as usize;
+    let cell = (base_width.max(base_height) as f32 / GRID as f32).max(1.0);
+    let cols = (base_width as f32 / cell).ceil() as usize;
+    let rows = (base_height as f32 / cell).ceil() as usize;
     let mut cells: Vec<Vec<Candidate>> = vec![Vec::new(); cols * rows];
     for c in candidates {
         let scale = 2f32.powi(c.octave as i32);
@@ -420,7 +544,7 @@ fn gradient_at(plane: &Plane, x: usize, y: usize) -> (f32, f32) {
 /// keypoint, which is what VLFeat weights and rotates by.
 fn for_each_window_pixel(plane: &Plane, candidate: &Candidate, radius: i64, mut visit: impl FnMut(usize, usize, f32, f32)) {
     let (w, h) = (plane.width as i64, plane.height as i64);
-    let (centre_x, centre_y) = (candidate.x_octave.round() as i64, candidate.y_octave.round() as i64);
+    let (centre_x, centre_y) = (round_half_up(candidate.x_octave) as i64, round_half_up(candidate.y_octave) as i64);
     for y in (centre_y - radius).max(1)..=(centre_y + radius).min(h - 2) {
         for x in (centre_x - radius).max(1)..=(centre_x + radius).min(w - 2) {
             visit(x as usize, y as usize, x as f32 - candidate.x_octave, y as f32 - candidate.y_octave);
@@ -432,13 +556,13 @@ fn for_each_window_pixel(plane: &Plane, candidate: &Candidate, radius: i64, mut 
 /// keypoint: the highest, then others within 80 % of it, strongest first.
 fn dominant_orientations(gaussian: &Plane, candidate: &Candidate, max: usize, histogram: &mut [f32; ORIENTATION_BINS]) -> Vec<f32> {
     let sigma = ORIENTATION_SIGMA_FACTOR * candidate.sigma_octave;
-    let radius = (3.0 * sigma).round() as i64;
+    let radius = round_half_up(3.0 * sigma) as i64;
     let weight_scale = -1.0 / (2.0 * sigma * sigma);
     histogram.fill(0.0);
     for_each_window_pixel(gaussian, candidate, radius, |x, y, ox, oy| {
         let (magnitude, angle) = gradient_at(gaussian, x, y);
         let weight = ((ox * ox + oy * oy) * weight_scale).exp();
-        let bin = ((angle / std::f32::consts::TAU * ORIENTATION_BINS as f32).round() as i64).rem_euclid(ORIENTATION_BINS as i64) as usize;
+        let bin = (round_half_up(angle / std::f32::consts::TAU * ORIENTATION_BINS as f32) as i64).rem_euclid(ORIENTATION_BINS as i64) as usize;
         histogram[bin] += weight * magnitude;
     });
     // Smooth with [1 4 6 4 1] / 16, circularly.
@@ -459,7 +583,7 @@ fn dominant_orientations(gaussian: &Plane, candidate: &Candidate, max: usize, hi
         if centre > left && centre > right && centre >= ORIENTATION_PEAK_RATIO * highest {
             // Parabola through the three bins for the sub-bin peak.
             let shift = 0.5 * (left - right) / (left - 2.0 * centre + right);
-            let bin = (i as f32 + shift).rem_euclid(n as f32);
+            let bin = wrap_once(i as f32 + shift, n as f32);
             peaks.push((centre, bin / n as f32 * std::f32::consts::TAU));
         }
     }
@@ -475,7 +599,7 @@ fn describe(gaussian: &Plane, candidate: &Candidate, orientation: f32) -> [u8; D
     const N: usize = DESCRIPTOR_BINS;
     let cell_px = DESCRIPTOR_CELL_FACTOR * candidate.sigma_octave;
     let (w, h) = (gaussian.width as i64, gaussian.height as i64);
-    let radius = ((cell_px * std::f32::consts::SQRT_2 * (D as f32 + 1.0) * 0.5).round() as i64).min(w.max(h));
+    let radius = (round_half_up(cell_px * std::f32::consts::SQRT_2 * (D as f32 + 1.0) * 0.5) as i64).min(w.max(h));
     let (cos_t, sin_t) = (orientation.cos() / cell_px, orientation.sin() / cell_px);
     let weight_scale = -1.0 / (0.5 * (D * D) as f32);
     // Cells -1..=D in each direction so interpolation never needs a bounds check.
@@ -491,7 +615,7 @@ fn describe(gaussian: &Plane, candidate: &Candidate, orientation: f32) -> [u8; D
             return;
         }
         let (magnitude, angle) = gradient_at(gaussian, x, y);
-        let o_bin = (angle - orientation).rem_euclid(std::f32::consts::TAU) / std::f32::consts::TAU * N as f32;
+        let o_bin = wrap_once(wrap_angle(angle - orientation) / std::f32::consts::TAU * N as f32, N as f32);
         let weight = magnitude * ((c_rot * c_rot + r_rot * r_rot) * weight_scale).exp();
         let (r0, c0, o0) = (r_bin.floor(), c_bin.floor(), o_bin.floor());
         let (fr, fc, fo) = (r_bin - r0, c_bin - c0, o_bin - o0);
@@ -519,7 +643,7 @@ fn describe(gaussian: &Plane, candidate: &Candidate, orientation: f32) -> [u8; D
     normalise_root_sift(&mut values);
     let mut out = [0u8; DESCRIPTOR_LEN];
     for (o, v) in out.iter_mut().zip(values) {
-        *o = (v * DESCRIPTOR_QUANT_SCALE).round().min(255.0) as u8;
+        *o = round_half_up(v * DESCRIPTOR_QUANT_SCALE).min(255.0) as u8;
     }
     out
 }
@@ -642,7 +766,7 @@ pub(crate) mod tests {
         let (w, h) = (256, 192);
         let image = texture(w, h, 3);
         let all = detect_and_describe(w, h, &image.data, &SiftOptions::default()).unwrap();
-        let few = detect_and_describe(w, h, &image.data, &SiftOptions { max_features: 40, ..Default::default() }).unwrap();
+        let few = detect_and_describe(w, h, &image.data, &SiftOptions { max_features: 40, budget_like_colmap: false, ..Default::default() }).unwrap();
         // 40 detections, each with one or two orientations.
         assert!(all.len() > 200 && (40..=80).contains(&few.len()), "{} and {}", all.len(), few.len());
         assert_eq!(few.descriptors.len(), few.len() * DESCRIPTOR_LEN);
@@ -657,6 +781,31 @@ pub(crate) mod tests {
             let norm = (norm2 as f32).sqrt() / DESCRIPTOR_QUANT_SCALE;
             assert!((norm - 1.0).abs() < 0.05, "descriptor {i} has norm {norm}");
         }
+    }
+
+    #[test]
+    fn colmap_budget_keeps_whole_levels_from_the_coarsest() {
+        let at = |octave, layer| Candidate { octave, layer, x_octave: 0.0, y_octave: 0.0, sigma_octave: 1.0, response: 1.0 };
+        // Levels (finest first): 50 at (0,1), 30 at (0,2), 20 at (1,1).
+        let mut candidates = vec![at(0, 1); 50];
+        candidates.extend(vec![at(0, 2); 30]);
+        candidates.extend(vec![at(1, 1); 20]);
+        // 20 <= 25, 20 + 30 > 25: the crossing level is kept whole.
+        assert_eq!(colmap_budget(&candidates, 25), 50);
+        assert_eq!(colmap_budget(&candidates, 10), 20);
+        assert_eq!(colmap_budget(&candidates, 60), 100);
+        assert_eq!(colmap_budget(&candidates, 1000), 100);
+        assert_eq!(colmap_budget(&[], 10), 0);
+    }
+
+    #[test]
+    fn solve3_matches_a_known_solution_and_refuses_singular_systems() {
+        let a = [[0.0, 2.0, 1.0], [1.0, -1.0, 0.5], [3.0, 0.0, -2.0]];
+        let x = [0.5f32, -1.25, 2.0];
+        let b = [0, 1, 2].map(|i| a[i][0] * x[0] + a[i][1] * x[1] + a[i][2] * x[2]);
+        let solved = solve3(a, b).unwrap();
+        assert!((0..3).all(|i| (solved[i] - x[i]).abs() < 1e-5), "{solved:?}");
+        assert!(solve3([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 0.0, 0.0]], [1.0, 2.0, 0.0]).is_none());
     }
 
     #[test]

@@ -150,12 +150,17 @@ pub const SCALE_SPACE_TOLERANCE: f32 = 1e-5;
 /// A keypoint "equals" its twin within this distance (px) and orientation (rad).
 pub const KEYPOINT_TOLERANCE_PX: f32 = 0.01;
 pub const KEYPOINT_TOLERANCE_RAD: f32 = 1e-3;
+/// ... and scale (relative).
+pub const KEYPOINT_TOLERANCE_SCALE: f32 = 1e-3;
+/// Twins' descriptor bytes may differ by this (exp/atan2 rounding moves a
+/// histogram value across a quantisation step).
+pub const DESCRIPTOR_TOLERANCE_BYTES: i32 = 2;
 
 /// The GPU scale space equals the CPU one, and SIFT on it finds the same keypoints.
 pub async fn check_sift_parity(gpu: &GpuContext) {
     use instant3d::features::gpu_sift::{build_scale_space_gpu, detect_and_describe_gpu};
     use instant3d::features::sift::{build_scale_space_cpu, plan_scale_space};
-    use instant3d::features::{detect_and_describe, SiftOptions};
+    use instant3d::features::{detect_and_describe, match_descriptors, MatchOptions, Plane, SiftFeatures, SiftOptions};
     let (w, h) = (160, 120);
     let image = texture(w, h, 17);
     let options = SiftOptions::default();
@@ -174,17 +179,63 @@ pub async fn check_sift_parity(gpu: &GpuContext) {
     assert!(worst <= SCALE_SPACE_TOLERANCE, "scale space differs by {worst}");
     let cpu = detect_and_describe(w, h, &image.data, &options).expect("CPU SIFT");
     let gpu_features = detect_and_describe_gpu(gpu, w, h, &image.data, &options).await.expect("GPU SIFT");
-    let twins = cpu
-        .keypoints
-        .iter()
-        .filter(|c| {
-            gpu_features.keypoints.iter().any(|g| {
-                (c.x - g.x).hypot(c.y - g.y) <= KEYPOINT_TOLERANCE_PX && (c.orientation - g.orientation).abs() <= KEYPOINT_TOLERANCE_RAD
-            })
+    // Twins: the GPU keypoint nearest in position and orientation.
+    let twin_of = |c: &instant3d::features::Keypoint| {
+        gpu_features.keypoints.iter().position(|g| {
+            (c.x - g.x).hypot(c.y - g.y) <= KEYPOINT_TOLERANCE_PX
+                && (c.scale / g.scale - 1.0).abs() <= KEYPOINT_TOLERANCE_SCALE
+                && (c.orientation - g.orientation).abs() <= KEYPOINT_TOLERANCE_RAD
         })
-        .count();
-    println!("SIFT parity: scale space within {worst:e}; {twins} of {} CPU keypoints have a GPU twin ({} GPU keypoints)", cpu.len(), gpu_features.len());
+    };
+    let twins: Vec<Option<usize>> = cpu.keypoints.iter().map(twin_of).collect();
+    let twin_count = twins.iter().flatten().count();
+    // Descriptors of twins: bytes differ by rounding at most.
+    let mut worst_byte = 0i32;
+    let mut close = 0usize;
+    for (i, twin) in twins.iter().enumerate() {
+        if let Some(j) = twin {
+            let d = cpu.descriptor(i).iter().zip(gpu_features.descriptor(*j)).map(|(&a, &b)| (a as i32 - b as i32).abs()).max().unwrap_or(0);
+            worst_byte = worst_byte.max(d);
+            close += usize::from(d <= DESCRIPTOR_TOLERANCE_BYTES);
+        }
+    }
+    println!(
+        "SIFT parity: scale space within {worst:e}; {twin_count} of {} CPU keypoints have a GPU twin ({} GPU keypoints); {close} twins' descriptors within {DESCRIPTOR_TOLERANCE_BYTES} (worst byte difference {worst_byte})",
+        cpu.len(),
+        gpu_features.len()
+    );
     assert!(cpu.len() > 100, "the texture should give many keypoints, got {}", cpu.len());
-    assert!(twins as f64 >= 0.99 * cpu.len() as f64, "{twins} of {} keypoints agree", cpu.len());
+    assert!(twin_count as f64 >= 0.99 * cpu.len() as f64, "{twin_count} of {} keypoints agree", cpu.len());
     assert!((gpu_features.len() as f64 - cpu.len() as f64).abs() <= 0.01 * cpu.len() as f64 + 1.0);
+    assert!(close as f64 >= 0.99 * twin_count as f64, "{close} of {twin_count} twins' descriptors agree");
+
+    // Matches: the image against itself shifted by (5, 3) px and brightened,
+    // matched on each path; at least 99 % of the CPU's matches are the GPU's
+    // (compared by keypoint position, since indices may differ).
+    let shifted = Plane::from_pixels(w, h, (0..w * h).map(|i| {
+        let (x, y) = ((i % w).saturating_sub(5), (i / w).saturating_sub(3));
+        (image.data[y * w + x] * 0.9 + 0.08).min(1.0)
+    }).collect());
+    let cpu_b = detect_and_describe(w, h, &shifted.data, &options).expect("CPU SIFT");
+    let gpu_b = detect_and_describe_gpu(gpu, w, h, &shifted.data, &options).await.expect("GPU SIFT");
+    let options_m = MatchOptions::default();
+    let as_points = |a: &SiftFeatures, b: &SiftFeatures| -> Vec<[f32; 4]> {
+        match_descriptors(&a.descriptors, &b.descriptors, &options_m)
+            .iter()
+            .map(|&(i, j)| {
+                let (p, q) = (a.keypoints[i as usize], b.keypoints[j as usize]);
+                [p.x, p.y, q.x, q.y]
+            })
+            .collect()
+    };
+    let cpu_matches = as_points(&cpu, &cpu_b);
+    let gpu_matches = as_points(&gpu_features, &gpu_b);
+    let same = cpu_matches
+        .iter()
+        .filter(|m| gpu_matches.iter().any(|g| (0..4).all(|k| (m[k] - g[k]).abs() <= KEYPOINT_TOLERANCE_PX)))
+        .count();
+    let correct = cpu_matches.iter().filter(|m| ((m[0] + 5.0 - m[2]).hypot(m[1] + 3.0 - m[3])) <= 1.0).count();
+    println!("SIFT match parity: {same} of {} CPU matches are GPU matches ({} GPU matches); {correct} CPU matches within 1 px of the true shift", cpu_matches.len(), gpu_matches.len());
+    assert!(cpu_matches.len() > 50 && correct as f64 >= 0.9 * cpu_matches.len() as f64, "{correct} of {} matches are right", cpu_matches.len());
+    assert!(same as f64 >= 0.99 * cpu_matches.len() as f64, "{same} of {} matches agree", cpu_matches.len());
 }
