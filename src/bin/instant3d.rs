@@ -34,6 +34,9 @@ usage: instant3d <command> [arguments]
   sample OUT_DIR    write the built-in demo sample: rendered photos of a textured
                     scene (OUT_DIR/images) with their true cameras (OUT_DIR/sparse/0,
                     OUT_DIR/transforms.json)
+  match IMG_A IMG_B --json OUT [--max-image-size PX] [--max-features N]
+                    SIFT-match two photos; OUT holds both sizes, the keypoints in pixels
+                    of the original images (top-left pixel centre at (0, 0)) and the matches
   eval-features DIR [--peer PEER_DIR] [--max-features N]
                     score SIFT on an Oxford affine set (DIR/img1..6, DIR/H1to2p..H1to6p):
                     repeatability and correct matches within 3 px for pairs 1->k; with
@@ -59,6 +62,7 @@ usage: instant3d <command> [arguments]
                 }
             },
             Some("eval-features") if args.len() > 1 => eval_features(&args[1..]),
+            Some("match") => instant3d::features::cli::main(&args[1..]),
             Some("--help") | Some("-h") | Some("help") => {
                 print!("{USAGE}");
                 ExitCode::SUCCESS
