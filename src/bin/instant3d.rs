@@ -37,6 +37,8 @@ usage: instant3d <command> [arguments]
   match IMG_A IMG_B --json OUT [--max-image-size PX] [--max-features N]
                     SIFT-match two photos; OUT holds both sizes, the keypoints in pixels
                     of the original images (top-left pixel centre at (0, 0)) and the matches
+  extract IMAGES_DIR [--threads N] [--gpu] [--max-image-size PX] [--max-features N]
+                    time SIFT on every photo of a folder (for `cargo xtask bench features`)
   eval-features DIR [--peer PEER_DIR] [--max-features N]
                     score SIFT on an Oxford affine set (DIR/img1..6, DIR/H1to2p..H1to6p):
                     repeatability and correct matches within 3 px for pairs 1->k; with
@@ -63,6 +65,7 @@ usage: instant3d <command> [arguments]
             },
             Some("eval-features") if args.len() > 1 => eval_features(&args[1..]),
             Some("match") => instant3d::features::cli::main(&args[1..]),
+            Some("extract") => instant3d::features::cli::extract_main(&args[1..]),
             Some("--help") | Some("-h") | Some("help") => {
                 print!("{USAGE}");
                 ExitCode::SUCCESS

@@ -100,17 +100,106 @@ pub fn run(args: &[String]) -> Result<String> {
     Ok(format!("{} and {} keypoints, {} matches; wrote {}", a.keypoints.len(), b.keypoints.len(), matches.len(), args.json.display()))
 }
 
+pub const EXTRACT_USAGE: &str = "usage: instant3d extract IMAGES_DIR [--threads N] [--gpu] [--max-image-size PX] [--max-features N]";
+
+/// `instant3d extract IMAGES_DIR`: SIFT on every photo of a folder, timed
+/// (decoding included), for the benchmark against COLMAP's
+/// feature_extractor. On the CPU the photos are spread over `--threads`
+/// workers, one photo each at a time, as COLMAP does; `--gpu` runs the GPU
+/// path one photo after another. Returns the summary line.
+pub fn extract(args: &[String]) -> Result<String> {
+    let bad = |detail: String| Error::InvalidInput { detail: format!("{detail}\n{EXTRACT_USAGE}") };
+    let mut dir = None;
+    let (mut threads, mut use_gpu, mut max_side, mut max_features) = (0usize, false, DEFAULT_MAX_SIDE_PX, SiftOptions::default().max_features);
+    let mut rest = args.iter();
+    while let Some(arg) = rest.next() {
+        let mut number = |name: &str| -> Result<usize> {
+            rest.next().and_then(|v| v.parse().ok()).ok_or_else(|| bad(format!("{name} needs a whole number")))
+        };
+        match arg.as_str() {
+            "--threads" => threads = number("--threads")?,
+            "--gpu" => use_gpu = true,
+            "--max-image-size" => max_side = number("--max-image-size")? as u32,
+            "--max-features" => max_features = number("--max-features")?,
+            flag if flag.starts_with("--") => return Err(bad(format!("unknown option {flag}"))),
+            path if dir.is_none() => dir = Some(PathBuf::from(path)),
+            extra => return Err(bad(format!("unexpected argument {extra}"))),
+        }
+    }
+    let dir = dir.ok_or_else(|| bad("IMAGES_DIR is required".into()))?;
+    let intake_options = IntakeOptions { max_side_px: max_side };
+    intake_options.check()?;
+    let sift = SiftOptions { max_features, ..Default::default() };
+    sift.check()?;
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .map_err(|e| Error::Io { path: dir.display().to_string(), detail: e.to_string() })?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && p.extension().is_some_and(|e| ["png", "jpg", "jpeg", "pgm", "ppm"].contains(&e.to_string_lossy().to_lowercase().as_str())))
+        .collect();
+    files.sort();
+    let started = std::time::Instant::now();
+    let one = |path: &PathBuf| -> Result<usize> {
+        let bytes = std::fs::read(path).map_err(|e| Error::Io { path: path.display().to_string(), detail: e.to_string() })?;
+        let image = intake(&path.display().to_string(), &bytes, &intake_options)?;
+        Ok(detect_and_describe(image.grey.width as usize, image.grey.height as usize, &image.grey.pixels, &sift)?.len())
+    };
+    let counts: Vec<usize> = if use_gpu {
+        let gpu = pollster::block_on(crate::gpu::GpuContext::request())?;
+        let mut counts = Vec::new();
+        for path in &files {
+            let bytes = std::fs::read(path).map_err(|e| Error::Io { path: path.display().to_string(), detail: e.to_string() })?;
+            let image = intake(&path.display().to_string(), &bytes, &intake_options)?;
+            let g = &image.grey;
+            counts.push(pollster::block_on(super::gpu_sift::detect_and_describe_gpu(&gpu, g.width as usize, g.height as usize, &g.pixels, &sift))?.len());
+        }
+        counts
+    } else {
+        let workers = if threads == 0 { super::parallel::threads() } else { threads }.max(1);
+        // Photo-level parallelism: each worker runs its photo single-threaded.
+        super::parallel::set_threads(1);
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let results = std::sync::Mutex::new(Vec::new());
+        std::thread::scope(|scope| {
+            for _ in 0..workers.min(files.len().max(1)) {
+                scope.spawn(|| loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let Some(path) = files.get(i) else { break };
+                    let result = one(path);
+                    results.lock().unwrap_or_else(|e| e.into_inner()).push((i, result));
+                });
+            }
+        });
+        super::parallel::set_threads(threads);
+        let mut results = results.into_inner().unwrap_or_else(|e| e.into_inner());
+        results.sort_by_key(|(i, _)| *i);
+        results.into_iter().map(|(_, r)| r).collect::<Result<_>>()?
+    };
+    let seconds = started.elapsed().as_secs_f64();
+    let total: usize = counts.iter().sum();
+    let how = if use_gpu { "GPU".to_string() } else { format!("CPU, {} threads", if threads == 0 { super::parallel::threads() } else { threads }) };
+    Ok(format!("extracted {total} features from {} photos in {seconds:.2} s ({how}); mean {:.0} per photo", counts.len(), total as f64 / counts.len().max(1) as f64))
+}
+
 /// [`run`] for a `main`: prints the summary or the error; exit status 2
 /// for bad arguments, 1 for a failed run.
 pub fn main(args: &[String]) -> std::process::ExitCode {
-    match run(args) {
+    report(run(args))
+}
+
+/// [`extract`] for a `main`.
+pub fn extract_main(args: &[String]) -> std::process::ExitCode {
+    report(extract(args))
+}
+
+fn report(result: Result<String>) -> std::process::ExitCode {
+    match result {
         Ok(summary) => {
             println!("{summary}");
             std::process::ExitCode::SUCCESS
         }
         Err(err) => {
             eprintln!("{err}");
-            let usage = matches!(&err, Error::InvalidInput { detail } if detail.contains(USAGE));
+            let usage = matches!(&err, Error::InvalidInput { detail } if detail.contains(USAGE) || detail.contains(EXTRACT_USAGE));
             std::process::ExitCode::from(if usage { 2 } else { 1 })
         }
     }

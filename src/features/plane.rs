@@ -58,8 +58,12 @@ impl Plane {
                 row[..radius].fill(src[0]);
                 row[radius..radius + w].copy_from_slice(src);
                 row[radius + w..].fill(src[w - 1]);
-                for (x, out) in dst.iter_mut().enumerate() {
-                    *out = kernel.iter().zip(&row[x..x + kernel.len()]).map(|(k, v)| k * v).sum();
+                // Tap by tap over the whole row (vectorises), which sums
+                // each output's taps in the GPU kernel's order.
+                for (i, k) in kernel.iter().enumerate() {
+                    for (out, v) in dst.iter_mut().zip(&row[i..i + w]) {
+                        *out += k * v;
+                    }
                 }
             }
         });

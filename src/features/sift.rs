@@ -337,18 +337,65 @@ pub(crate) fn to_keypoint(candidate: &Candidate, orientation: f32, image_per_oct
     }
 }
 
-/// Orientations and descriptors of every selected candidate, in order;
-/// natively spread over the machine's cores (each candidate is independent).
+/// Orientations and descriptors of every selected candidate, in order.
+/// Level by level: the level's gradients are computed once (VLFeat does
+/// the same), then its candidates are described, natively on threads.
 fn describe_all(pyramids: &[Vec<Plane>], selected: &[Candidate], max_orientations: usize) -> Vec<Vec<(f32, [u8; DESCRIPTOR_LEN])>> {
-    let one = |candidate: &Candidate| {
-        let gaussian = &pyramids[candidate.octave][candidate.layer];
-        let mut histogram = [0f32; ORIENTATION_BINS];
-        dominant_orientations(gaussian, candidate, max_orientations, &mut histogram)
-            .into_iter()
-            .map(|orientation| (orientation, describe(gaussian, candidate, orientation)))
-            .collect::<Vec<_>>()
-    };
-    super::parallel::map_chunks(selected, one)
+    let mut results = vec![Vec::new(); selected.len()];
+    let mut levels: std::collections::BTreeMap<(usize, usize), Vec<usize>> = Default::default();
+    for (i, c) in selected.iter().enumerate() {
+        levels.entry((c.octave, c.layer)).or_default().push(i);
+    }
+    for ((octave, layer), members) in levels {
+        let gradients = Gradients::of(&pyramids[octave][layer]);
+        let described = super::parallel::map_chunks(&members, |&i| {
+            let candidate = &selected[i];
+            let mut histogram = [0f32; ORIENTATION_BINS];
+            dominant_orientations(&gradients, candidate, max_orientations, &mut histogram)
+                .into_iter()
+                .map(|orientation| (orientation, describe(&gradients, candidate, orientation)))
+                .collect::<Vec<_>>()
+        });
+        for (i, d) in members.into_iter().zip(described) {
+            results[i] = d;
+        }
+    }
+    results
+}
+
+/// Gradient magnitude and angle of every interior pixel of a level,
+/// interleaved (magnitude, angle); the border pixels are never read.
+pub(crate) struct Gradients {
+    width: usize,
+    height: usize,
+    values: Vec<f32>,
+}
+
+impl Gradients {
+    fn of(plane: &Plane) -> Self {
+        let (w, h) = (plane.width, plane.height);
+        let mut values = vec![0f32; 2 * w * h];
+        super::parallel::for_row_chunks(&mut values, 2 * w, |first_row, band| {
+            for (r, row) in band.chunks_exact_mut(2 * w).enumerate() {
+                let y = first_row + r;
+                if y == 0 || y + 1 >= h {
+                    continue;
+                }
+                for x in 1..w.saturating_sub(1) {
+                    let (magnitude, angle) = gradient_at(plane, x, y);
+                    row[2 * x] = magnitude;
+                    row[2 * x + 1] = angle;
+                }
+            }
+        });
+        Self { width: w, height: h, values }
+    }
+
+    #[inline]
+    fn at(&self, x: usize, y: usize) -> (f32, f32) {
+        let i = 2 * (y * self.width + x);
+        (self.values[i], self.values[i + 1])
+    }
 }
 
 /// Candidates in the order the CPU finds them (octave, layer, row, column):
@@ -542,8 +589,8 @@ fn gradient_at(plane: &Plane, x: usize, y: usize) -> (f32, f32) {
 /// neighbour on every side) of the square window of `radius` around the
 /// keypoint's nearest pixel; (ox, oy) is the offset from the sub-pixel
 /// keypoint, which is what VLFeat weights and rotates by.
-fn for_each_window_pixel(plane: &Plane, candidate: &Candidate, radius: i64, mut visit: impl FnMut(usize, usize, f32, f32)) {
-    let (w, h) = (plane.width as i64, plane.height as i64);
+fn for_each_window_pixel(gradients: &Gradients, candidate: &Candidate, radius: i64, mut visit: impl FnMut(usize, usize, f32, f32)) {
+    let (w, h) = (gradients.width as i64, gradients.height as i64);
     let (centre_x, centre_y) = (round_half_up(candidate.x_octave) as i64, round_half_up(candidate.y_octave) as i64);
     for y in (centre_y - radius).max(1)..=(centre_y + radius).min(h - 2) {
         for x in (centre_x - radius).max(1)..=(centre_x + radius).min(w - 2) {
@@ -554,13 +601,13 @@ fn for_each_window_pixel(plane: &Plane, candidate: &Candidate, radius: i64, mut 
 
 /// Peaks of the Gaussian-weighted gradient orientation histogram around a
 /// keypoint: the highest, then others within 80 % of it, strongest first.
-fn dominant_orientations(gaussian: &Plane, candidate: &Candidate, max: usize, histogram: &mut [f32; ORIENTATION_BINS]) -> Vec<f32> {
+fn dominant_orientations(gaussian: &Gradients, candidate: &Candidate, max: usize, histogram: &mut [f32; ORIENTATION_BINS]) -> Vec<f32> {
     let sigma = ORIENTATION_SIGMA_FACTOR * candidate.sigma_octave;
     let radius = round_half_up(3.0 * sigma) as i64;
     let weight_scale = -1.0 / (2.0 * sigma * sigma);
     histogram.fill(0.0);
     for_each_window_pixel(gaussian, candidate, radius, |x, y, ox, oy| {
-        let (magnitude, angle) = gradient_at(gaussian, x, y);
+        let (magnitude, angle) = gaussian.at(x, y);
         let weight = ((ox * ox + oy * oy) * weight_scale).exp();
         let bin = (round_half_up(angle / std::f32::consts::TAU * ORIENTATION_BINS as f32) as i64).rem_euclid(ORIENTATION_BINS as i64) as usize;
         histogram[bin] += weight * magnitude;
@@ -594,7 +641,7 @@ fn dominant_orientations(gaussian: &Plane, candidate: &Candidate, max: usize, hi
 /// The 128-D descriptor of a keypoint at `orientation` (Lowe section 6,
 /// with trilinear interpolation into the 4x4x8 histogram), RootSIFT
 /// normalised and quantised.
-fn describe(gaussian: &Plane, candidate: &Candidate, orientation: f32) -> [u8; DESCRIPTOR_LEN] {
+fn describe(gaussian: &Gradients, candidate: &Candidate, orientation: f32) -> [u8; DESCRIPTOR_LEN] {
     const D: usize = DESCRIPTOR_WIDTH;
     const N: usize = DESCRIPTOR_BINS;
     let cell_px = DESCRIPTOR_CELL_FACTOR * candidate.sigma_octave;
@@ -614,7 +661,7 @@ fn describe(gaussian: &Plane, candidate: &Candidate, orientation: f32) -> [u8; D
         if !(r_bin > -1.0 && r_bin < D as f32 && c_bin > -1.0 && c_bin < D as f32) {
             return;
         }
-        let (magnitude, angle) = gradient_at(gaussian, x, y);
+        let (magnitude, angle) = gaussian.at(x, y);
         let o_bin = wrap_once(wrap_angle(angle - orientation) / std::f32::consts::TAU * N as f32, N as f32);
         let weight = magnitude * ((c_rot * c_rot + r_rot * r_rot) * weight_scale).exp();
         let (r0, c0, o0) = (r_bin.floor(), c_bin.floor(), o_bin.floor());
