@@ -41,6 +41,23 @@ fn g(x: i32, y: i32) -> f32 { return gaussian[u32(y) * params.width + u32(x)]; }
 
 fn round_half_up(v: f32) -> f32 { return floor(v + 0.5); }
 
+// atan2 from the same polynomial as the CPU twin (sift.rs `fast_atan2`).
+fn fast_atan2(y: f32, x: f32) -> f32 {
+    let ax = abs(x);
+    let ay = abs(y);
+    if (ax == 0.0 && ay == 0.0) {
+        return 0.0;
+    }
+    let swap = ay > ax;
+    let t = select(ay / ax, ax / ay, swap);
+    let t2 = t * t;
+    var a = t * (0.99997726 + t2 * (-0.33262347 + t2 * (0.19354346 + t2 * (-0.11643287 + t2 * (0.05265332 + t2 * -0.01172120)))));
+    if (swap) { a = 1.5707963267948966 - a; }
+    if (x < 0.0) { a = 3.141592653589793 - a; }
+    if (y < 0.0) { a = -a; }
+    return a;
+}
+
 fn wrap_once(v: f32, period: f32) -> f32 {
     if (v < 0.0) { return v + period; }
     if (v >= period) { return v - period; }
@@ -72,7 +89,7 @@ fn assign_orientations(@builtin(global_invocation_id) id: vec3<u32>) {
             let gx = g(x + 1, y) - g(x - 1, y);
             let gy = g(x, y + 1) - g(x, y - 1);
             let magnitude = sqrt(gx * gx + gy * gy);
-            let angle = atan2(gy, gx);
+            let angle = fast_atan2(gy, gx);
             let ox = f32(x) - k.x;
             let oy = f32(y) - k.y;
             let weight = exp((ox * ox + oy * oy) * weight_scale);
@@ -167,7 +184,7 @@ fn describe(@builtin(global_invocation_id) id: vec3<u32>) {
             let gx = g(x + 1, y) - g(x - 1, y);
             let gy = g(x, y + 1) - g(x, y - 1);
             let magnitude = sqrt(gx * gx + gy * gy);
-            let angle = atan2(gy, gx);
+            let angle = fast_atan2(gy, gx);
             var delta = angle - orientation;
             if (delta < 0.0) { delta = delta + TAU; }
             if (delta < 0.0) { delta = delta + TAU; }

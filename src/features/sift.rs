@@ -146,7 +146,7 @@ pub(crate) struct Candidate {
 /// goes half to even, Rust's half away from zero).
 #[inline]
 pub(crate) fn round_half_up(x: f32) -> f32 {
-    (x + 0.5).floor()
+    fast_floor(x + 0.5)
 }
 
 /// `value` brought into [0, period) by at most one period (inputs here are
@@ -582,7 +582,46 @@ fn spread_strongest(mut candidates: Vec<Candidate>, max: usize, base_width: usiz
 fn gradient_at(plane: &Plane, x: usize, y: usize) -> (f32, f32) {
     let gx = plane.at(x + 1, y) - plane.at(x - 1, y);
     let gy = plane.at(x, y + 1) - plane.at(x, y - 1);
-    ((gx * gx + gy * gy).sqrt(), gy.atan2(gx))
+    ((gx * gx + gy * gy).sqrt(), fast_atan2(gy, gx))
+}
+
+/// atan2 in [-pi, pi] from an odd polynomial for atan on [0, 1] (Hastings'
+/// 11th-order fit, error about 1e-5 rad, far below the 10-degree
+/// orientation bins); libm's atan2 was a third of the CPU SIFT's time.
+/// `shaders/sift_describe.wgsl` evaluates the same polynomial.
+#[inline]
+pub(crate) fn fast_atan2(y: f32, x: f32) -> f32 {
+    use std::f32::consts::{FRAC_PI_2, PI};
+    let (ax, ay) = (x.abs(), y.abs());
+    if ax == 0.0 && ay == 0.0 {
+        return 0.0;
+    }
+    let swap = ay > ax;
+    let t = if swap { ax / ay } else { ay / ax };
+    let t2 = t * t;
+    let mut a = t * (0.999_977_26 + t2 * (-0.332_623_47 + t2 * (0.193_543_46 + t2 * (-0.116_432_87 + t2 * (0.052_653_32 + t2 * -0.011_721_20)))));
+    if swap {
+        a = FRAC_PI_2 - a;
+    }
+    if x < 0.0 {
+        a = PI - a;
+    }
+    if y < 0.0 {
+        a = -a;
+    }
+    a
+}
+
+/// `floor` for values well inside the i32 range, without a libm call
+/// (on x86-64 without SSE 4.1 `f32::floor` is one); exact there.
+#[inline]
+fn fast_floor(v: f32) -> f32 {
+    let t = v as i32 as f32;
+    if t > v {
+        t - 1.0
+    } else {
+        t
+    }
 }
 
 /// Calls `visit(x, y, ox, oy)` for each interior pixel (gradients need a
@@ -664,7 +703,7 @@ fn describe(gaussian: &Gradients, candidate: &Candidate, orientation: f32) -> [u
         let (magnitude, angle) = gaussian.at(x, y);
         let o_bin = wrap_once(wrap_angle(angle - orientation) / std::f32::consts::TAU * N as f32, N as f32);
         let weight = magnitude * ((c_rot * c_rot + r_rot * r_rot) * weight_scale).exp();
-        let (r0, c0, o0) = (r_bin.floor(), c_bin.floor(), o_bin.floor());
+        let (r0, c0, o0) = (fast_floor(r_bin), fast_floor(c_bin), fast_floor(o_bin));
         let (fr, fc, fo) = (r_bin - r0, c_bin - c0, o_bin - o0);
         let (r0, c0, o0) = ((r0 as i64 + 1) as usize, (c0 as i64 + 1) as usize, (o0 as usize) % N);
         for (dr, wr) in [(0, 1.0 - fr), (1, fr)] {
@@ -843,6 +882,23 @@ pub(crate) mod tests {
         assert_eq!(colmap_budget(&candidates, 60), 100);
         assert_eq!(colmap_budget(&candidates, 1000), 100);
         assert_eq!(colmap_budget(&[], 10), 0);
+    }
+
+    #[test]
+    fn fast_atan2_is_within_2e_5_rad_of_libm_everywhere() {
+        let mut worst = 0f32;
+        for i in 0..20_000 {
+            let angle = i as f32 / 20_000.0 * std::f32::consts::TAU - std::f32::consts::PI;
+            for radius in [1e-3f32, 0.37, 5.0] {
+                let (y, x) = (radius * angle.sin(), radius * angle.cos());
+                let d = (fast_atan2(y, x) - y.atan2(x)).abs();
+                // -pi and pi are the same direction.
+                worst = worst.max(d.min((d - std::f32::consts::TAU).abs()));
+            }
+        }
+        assert!(worst < 2e-5, "worst error {worst} rad");
+        assert_eq!(fast_atan2(0.0, 0.0), 0.0);
+        assert_eq!((fast_floor(-0.5), fast_floor(2.0), fast_floor(2.7), fast_floor(-3.0)), (-1.0, 2.0, 2.0, -3.0));
     }
 
     #[test]

@@ -77,7 +77,84 @@ fn features() -> Result {
         println!("\n{set}: COLMAP 3.8 feature_extractor took {colmap_seconds:.2} s for 6 images (1 thread, includes reading images and writing its database)");
         run_cmd(Command::new(&cli).arg("eval-features").arg(&data).arg("--peer").arg(&peer))?;
     }
+    extraction_speed(&cli, &work)
+}
+
+/// Photo sets timed for extraction speed: (name, folder of photos).
+const SPEED_SETS: &[(&str, &str)] = &[("temple-ring", "temple-ring"), ("fox", "fox/images")];
+/// Photos the GPU path runs on per set (lavapipe is a CPU rasteriser: slow).
+const GPU_PHOTOS: usize = 3;
+
+/// SIFT extraction time on the temple-ring and fox photos: ours
+/// (`instant3d extract`) against COLMAP's feature_extractor on the CPU with
+/// the same threads, the same working size (1600 px) and both upsampling
+/// the first octave; then our GPU path on a few photos.
+fn extraction_speed(cli: &std::path::Path, work: &std::path::Path) -> Result {
+    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).to_string();
+    println!("\nextraction speed, {threads} threads, working size 1600 px, 8192 features:");
+    for (name, folder) in SPEED_SETS {
+        let data = root().join("../shared/data").join(folder);
+        if !data.is_dir() {
+            return Err(format!("missing benchmark data {}", data.display()));
+        }
+        let mut photos: Vec<std::path::PathBuf> = std::fs::read_dir(&data)
+            .map_err(|e| e.to_string())?
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.extension().is_some_and(|e| e == "png" || e == "jpg"))
+            .collect();
+        photos.sort();
+        // Links to the photos only, so neither tool sees the other files.
+        let images = work.join(name).join("images");
+        let _ = std::fs::remove_dir_all(work.join(name));
+        std::fs::create_dir_all(&images).map_err(|e| e.to_string())?;
+        for photo in &photos {
+            std::os::unix::fs::symlink(photo, images.join(photo.file_name().unwrap_or_default())).map_err(|e| e.to_string())?;
+        }
+        let database = work.join(name).join("colmap.db");
+        let start = Instant::now();
+        run_quiet(
+            Command::new("colmap")
+                .args(["feature_extractor", "--database_path"])
+                .arg(&database)
+                .arg("--image_path")
+                .arg(&images)
+                .args(["--SiftExtraction.use_gpu", "0", "--SiftExtraction.num_threads", &threads, "--SiftExtraction.max_image_size", "1600"])
+                .args(["--ImageReader.single_camera", "1"])
+                .env("QT_QPA_PLATFORM", "offscreen"),
+        )?;
+        let colmap_seconds = start.elapsed().as_secs_f64();
+        let start = Instant::now();
+        let ours = output_of(Command::new(cli).arg("extract").arg(&images).args(["--threads", &threads, "--max-image-size", "1600"]))?;
+        let our_seconds = start.elapsed().as_secs_f64();
+        println!("  {name}: {} photos; COLMAP 3.8 {colmap_seconds:.2} s, ours {our_seconds:.2} s: ours/COLMAP {:.2} (target <= 0.5)", photos.len(), our_seconds / colmap_seconds);
+        println!("    ours: {}", ours.trim());
+        let gpu_dir = work.join(name).join("gpu-images");
+        std::fs::create_dir_all(&gpu_dir).map_err(|e| e.to_string())?;
+        for photo in photos.iter().take(GPU_PHOTOS) {
+            std::os::unix::fs::symlink(photo, gpu_dir.join(photo.file_name().unwrap_or_default())).map_err(|e| e.to_string())?;
+        }
+        match output_of(Command::new(cli).arg("extract").arg(&gpu_dir).args(["--gpu", "--max-image-size", "1600"])) {
+            Ok(line) => println!("    GPU path on its first {GPU_PHOTOS} photos: {}", line.trim()),
+            Err(err) => println!("    GPU path not timed: {err}"),
+        }
+    }
+    println!(
+        "  wasm, one thread: build the page (`cargo xtask build`), drop the photos on it and read each photo's time in the log; \
+         or run the browser suite's `sift_single_thread_time` test (tests/web.rs), which prints the time of one 640x480 extraction"
+    );
     Ok(())
+}
+
+/// Runs a command and returns its stdout, or its output as the error.
+fn output_of(command: &mut Command) -> std::result::Result<String, String> {
+    let shown = format!("{command:?}");
+    let out = command.output().map_err(|err| format!("could not start {shown}: {err}"))?;
+    if out.status.success() {
+        Ok(String::from_utf8_lossy(&out.stdout).to_string())
+    } else {
+        Err(format!("{shown} failed:\n{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)))
+    }
 }
 
 /// Runs a chatty tool, showing its output only when it fails.
