@@ -91,6 +91,18 @@ async fn sift_matches_cpu_twin_or_cpu_detects() {
     }
 }
 
+/// The wasm single-thread time of one 640x480 extraction (the CPU path the
+/// page uses without WebGPU), printed for `cargo xtask bench features`'s note.
+#[wasm_bindgen_test]
+fn sift_single_thread_time() {
+    let image = common::texture(640, 480, 23);
+    let start = js_sys::Date::now();
+    let features = instant3d::features::detect_and_describe(640, 480, &image.data, &Default::default()).expect("CPU SIFT");
+    let seconds = (js_sys::Date::now() - start) / 1000.0;
+    web_sys::console::log_1(&format!("sift_single_thread_time: {} features from 640x480 in {seconds:.2} s (wasm, one thread, this build's profile)", features.len()).into());
+    assert!(features.len() > 1000, "{} features", features.len());
+}
+
 #[wasm_bindgen_test]
 fn session_decodes_in_the_browser_and_reports_bad_files() {
     let raster = image::RgbaImage::from_pixel(40, 30, image::Rgba([9, 8, 7, 255]));

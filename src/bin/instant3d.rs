@@ -146,6 +146,8 @@ usage: instant3d <command> [arguments]
         use instant3d::features::evaluation::{parse_homography, score_pair};
         use instant3d::features::{detect_and_describe, match_descriptors, MatchOptions, SiftOptions};
         let dir = PathBuf::from(&args[0]);
+        // The detection time below is printed as one thread's.
+        instant3d::features::parallel::set_threads(1);
         let mut peer_dir = None;
         let mut options = SiftOptions::default();
         let mut rest = args[1..].iter();
