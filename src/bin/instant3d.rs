@@ -37,6 +37,11 @@ usage: instant3d <command> [arguments]
   sample OUT_DIR    write the built-in demo sample: rendered photos of a textured
                     scene (OUT_DIR/images) with their true cameras (OUT_DIR/sparse/0,
                     OUT_DIR/transforms.json)
+  match IMG_A IMG_B --json OUT [--max-image-size PX] [--max-features N]
+                    SIFT-match two photos; OUT holds both sizes, the keypoints in pixels
+                    of the original images (top-left pixel centre at (0, 0)) and the matches
+  extract IMAGES_DIR [--threads N] [--gpu] [--max-image-size PX] [--max-features N]
+                    time SIFT on every photo of a folder (for `cargo xtask bench features`)
   eval-features DIR [--peer PEER_DIR] [--max-features N]
                     score SIFT on an Oxford affine set (DIR/img1..6, DIR/H1to2p..H1to6p):
                     repeatability and correct matches within 3 px for pairs 1->k; with
@@ -63,6 +68,8 @@ usage: instant3d <command> [arguments]
             },
             Some("mesh") if args.len() > 1 => instant3d::mesh::cli::run(&args[1..]).map_or_else(|e| { eprintln!("{e}"); ExitCode::FAILURE }, |s| { println!("{s}"); ExitCode::SUCCESS }),
             Some("eval-features") if args.len() > 1 => eval_features(&args[1..]),
+            Some("match") => instant3d::features::cli::main(&args[1..]),
+            Some("extract") => instant3d::features::cli::extract_main(&args[1..]),
             Some("--help") | Some("-h") | Some("help") => {
                 print!("{USAGE}");
                 ExitCode::SUCCESS
@@ -143,6 +150,8 @@ usage: instant3d <command> [arguments]
         use instant3d::features::evaluation::{parse_homography, score_pair};
         use instant3d::features::{detect_and_describe, match_descriptors, MatchOptions, SiftOptions};
         let dir = PathBuf::from(&args[0]);
+        // The detection time below is printed as one thread's.
+        instant3d::features::parallel::set_threads(1);
         let mut peer_dir = None;
         let mut options = SiftOptions::default();
         let mut rest = args[1..].iter();
