@@ -21,6 +21,7 @@
 pub mod essential;
 pub mod fundamental;
 pub mod homography;
+pub mod p3p;
 pub mod pnp;
 pub mod relative_pose;
 pub mod two_view;

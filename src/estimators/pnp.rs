@@ -4,8 +4,8 @@
 //! the left 3x3 block, inside the one RANSAC; then a Levenberg-Marquardt
 //! refinement of the pose on the reprojection error.
 //!
-//! The DLT needs the 3D points not to lie on one plane (use EPnP or P3P for
-//! planar scenes; not here yet). Image points are normalised coordinates
+//! The DLT needs the 3D points not to lie on one plane; [`estimate_absolute_pose`]
+//! therefore runs P3P (`super::p3p`) inside the RANSAC. Image points are normalised coordinates
 //! `K^-1 [u v 1]^T`; residuals are in the same units (pixel threshold / focal).
 
 use super::{
@@ -235,7 +235,7 @@ impl Default for AbsolutePoseOptions {
 /// What [`estimate_absolute_pose`] found.
 #[derive(Clone, Debug)]
 pub struct AbsolutePoseReport {
-    /// The linear (DLT) RANSAC result, before refinement.
+    /// The RANSAC result (P3P, with its local optimisation), before the refinement rounds.
     pub linear: RansacReport<Isometry3<f64>>,
     /// The refined pose and its inliers at the same threshold.
     pub cam_from_world: Isometry3<f64>,
@@ -245,13 +245,14 @@ pub struct AbsolutePoseReport {
     pub rms: f64,
 }
 
-/// Robust absolute pose: DLT inside LO-RANSAC, then alternating nonlinear
+/// Robust absolute pose: P3P inside LO-RANSAC, then alternating nonlinear
 /// refinement and inlier re-collection.
 pub fn estimate_absolute_pose(
     samples: &[PointObservation],
     options: &AbsolutePoseOptions,
 ) -> Result<AbsolutePoseReport, RansacError> {
-    let linear = ransac(&PnpDlt, samples, &options.ransac)?;
+    // P3P (3 samples, planar scenes fine) as the minimal solver; the DLT stays for callers that want it.
+    let linear = ransac(&super::p3p::P3p, samples, &options.ransac)?;
     let t2 = options.ransac.max_error * options.ransac.max_error;
     let mut pose = linear.model;
     let mut mask = linear.inlier_mask.clone();
