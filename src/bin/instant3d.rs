@@ -24,8 +24,8 @@ usage: instant3d <command> [arguments]
   inspect PATH...   decode photos (files or folders) and report each one's size,
                     or why it cannot be used
   gpu               report the GPU adapter (or that the CPU fallback will be used)
-  reconstruct IMAGES_DIR --out OUT_DIR [--single-camera] [--max-image-size N]
-                    [--max-features N] [--seed N]
+  reconstruct IMAGES_DIR --out OUT_DIR [--single-camera] [--max-image-size N] [--threads N]
+                    [--max-features N] [--seed N] [--camera-model NAME]
                     Structure-from-Motion: writes OUT_DIR/sparse (COLMAP text + binary),
                     OUT_DIR/points.ply, OUT_DIR/transforms.json, OUT_DIR/report.json
   nerf SCENE --out OUT_DIR [--seconds S | --steps N]
@@ -34,6 +34,8 @@ usage: instant3d <command> [arguments]
   sample OUT_DIR    write the built-in demo sample: rendered photos of a textured
                     scene (OUT_DIR/images) with their true cameras (OUT_DIR/sparse/0,
                     OUT_DIR/transforms.json)
+  eval-sfm MODEL_DIR (--middlebury PAR --size WxH | --transforms JSON)
+                    score a COLMAP model against a reference (bench sfm)
   eval-features DIR [--peer PEER_DIR] [--max-features N]
                     score SIFT on an Oxford affine set (DIR/img1..6, DIR/H1to2p..H1to6p):
                     repeatability and correct matches within 3 px for pairs 1->k; with
@@ -59,6 +61,7 @@ usage: instant3d <command> [arguments]
                 }
             },
             Some("eval-features") if args.len() > 1 => eval_features(&args[1..]),
+            Some("eval-sfm") => instant3d::sfm::evaluation::run(&args[1..]).map_or_else(|e| { eprintln!("{e}"); ExitCode::FAILURE }, |line| { println!("{line}"); ExitCode::SUCCESS }),
             Some("--help") | Some("-h") | Some("help") => {
                 print!("{USAGE}");
                 ExitCode::SUCCESS

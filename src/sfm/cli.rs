@@ -8,15 +8,20 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use super::pipeline::{reconstruct_images, PipelineImage, PipelineOptions};
+use std::collections::BTreeMap;
+use std::io::{IsTerminal, Write};
+
+use super::pipeline::{image_features, parallel_map, reconstruct_from_features, thread_count, Observer, PipelineImage, PipelineOptions, Stage};
+use crate::geometry::reconstruction::ImageId;
+use crate::geometry::{Camera, CameraModel, Reconstruction};
 use crate::error::{Error, Result};
 use crate::io::colmap::{write_model_dir, ModelFormat};
-use crate::io::image::{intake, share_cameras, IntakeOptions, DEFAULT_MAX_SIDE_PX};
+use crate::io::image::{intake, share_cameras, GreyImage, IntakeOptions, DEFAULT_MAX_SIDE_PX};
 use crate::io::json::Json;
 use crate::io::ply::{points_of, write_ply};
 use crate::io::transforms_json::write_transforms_json;
 
-pub const USAGE: &str = "usage: instant3d reconstruct IMAGES_DIR --out OUT_DIR [--max-image-size PX] [--single-camera] [--seed N] [--max-features N]";
+pub const USAGE: &str = "usage: instant3d reconstruct IMAGES_DIR --out OUT_DIR [--max-image-size PX] [--single-camera] [--seed N] [--max-features N] [--threads N] [--camera-model SIMPLE_PINHOLE|PINHOLE|SIMPLE_RADIAL|RADIAL|OPENCV]";
 
 /// Parsed arguments.
 #[derive(Debug, Clone, PartialEq)]
@@ -27,6 +32,10 @@ pub struct ReconstructArgs {
     pub single_camera: bool,
     pub seed: u64,
     pub max_features: usize,
+    /// 0 = all cores.
+    pub threads: usize,
+    /// Every camera converted to this model (default: SIMPLE_RADIAL from intake).
+    pub camera_model: Option<CameraModel>,
 }
 
 fn usage_error(detail: &str) -> Error {
@@ -41,7 +50,7 @@ pub fn parse_args(args: &[String]) -> Result<ReconstructArgs> {
     }
     let mut images_dir = None;
     let mut out_dir = None;
-    let mut parsed = ReconstructArgs { images_dir: PathBuf::new(), out_dir: PathBuf::new(), max_image_size: DEFAULT_MAX_SIDE_PX, single_camera: false, seed: PipelineOptions::default().mapper.random_seed, max_features: PipelineOptions::default().sift.max_features };
+    let mut parsed = ReconstructArgs { images_dir: PathBuf::new(), out_dir: PathBuf::new(), max_image_size: DEFAULT_MAX_SIDE_PX, single_camera: false, seed: PipelineOptions::default().mapper.random_seed, max_features: PipelineOptions::default().sift.max_features, threads: 0, camera_model: None };
     while let Some(arg) = args.next() {
         let mut value = |name: &str| args.next().cloned().ok_or_else(|| usage_error(&format!("{name} needs a value")));
         match arg.as_str() {
@@ -49,6 +58,11 @@ pub fn parse_args(args: &[String]) -> Result<ReconstructArgs> {
             "--max-image-size" => parsed.max_image_size = value("--max-image-size")?.parse().map_err(|_| usage_error("--max-image-size takes a whole number of pixels"))?,
             "--seed" => parsed.seed = value("--seed")?.parse().map_err(|_| usage_error("--seed takes a whole number"))?,
             "--max-features" => parsed.max_features = value("--max-features")?.parse().map_err(|_| usage_error("--max-features takes a whole number"))?,
+            "--threads" => parsed.threads = value("--threads")?.parse().map_err(|_| usage_error("--threads takes a whole number (0 = all cores)"))?,
+            "--camera-model" => {
+                let name = value("--camera-model")?;
+                parsed.camera_model = Some(CameraModel::from_name(&name).ok_or_else(|| usage_error(&format!("unknown camera model {name}")))?);
+            }
             "--single-camera" => parsed.single_camera = true,
             other if other.starts_with("--") => return Err(usage_error(&format!("unknown option {other}"))),
             other if images_dir.is_none() => images_dir = Some(PathBuf::from(other)),
@@ -77,7 +91,86 @@ pub fn main(args: &[String]) -> std::process::ExitCode {
     }
 }
 
+/// Prints progress: a bar per stage on a terminal, a plain line per stage
+/// (and per tenth of it) otherwise; sums the wall time spent in each stage.
+struct Progress {
+    terminal: bool,
+    current: Option<(Stage, Instant)>,
+    last_tenth: usize,
+    seconds: BTreeMap<Stage, f64>,
+}
+
+impl Progress {
+    fn new() -> Self {
+        Self { terminal: std::io::stdout().is_terminal(), current: None, last_tenth: 0, seconds: BTreeMap::new() }
+    }
+
+    fn finish_stage(&mut self) {
+        if let Some((stage, since)) = self.current.take() {
+            *self.seconds.entry(stage).or_default() += since.elapsed().as_secs_f64();
+            if self.terminal {
+                println!();
+            }
+        }
+    }
+}
+
+impl Observer for Progress {
+    fn stage(&mut self, stage: Stage, done: usize, total: usize) {
+        if self.current.map(|(s, _)| s) != Some(stage) {
+            self.finish_stage();
+            self.current = Some((stage, Instant::now()));
+            self.last_tenth = 0;
+            if !self.terminal {
+                println!("{} ...", stage.name());
+            }
+        }
+        if self.terminal {
+            const WIDTH: usize = 30;
+            let filled = (done * WIDTH).checked_div(total).unwrap_or(WIDTH).min(WIDTH);
+            print!("\r{:<18} [{}{}] {done}/{total}", stage.name(), "#".repeat(filled), " ".repeat(WIDTH - filled));
+            let _ = std::io::stdout().flush();
+        } else if let Some(tenth) = (done * 10).checked_div(total) {
+            if tenth > self.last_tenth && matches!(stage, Stage::Features | Stage::Matching | Stage::Verification) {
+                self.last_tenth = tenth;
+                println!("{}: {done}/{total}", stage.name());
+            }
+        }
+    }
+
+    fn new_model(&mut self, index: usize) {
+        if index > 0 {
+            self.finish_stage();
+            println!("starting model {} on the images left over", index + 1);
+        }
+    }
+}
+
+/// The same camera in another model, keeping focal length and principal
+/// point; new distortion terms start at zero.
+fn with_model(camera: &Camera, model: CameraModel) -> Camera {
+    let f = camera.focal_px();
+    let (cx, cy) = match camera.model {
+        CameraModel::SimplePinhole | CameraModel::SimpleRadial | CameraModel::Radial => (camera.params[1], camera.params[2]),
+        CameraModel::Pinhole | CameraModel::Opencv => (camera.params[2], camera.params[3]),
+    };
+    let params = match model {
+        CameraModel::SimplePinhole => vec![f, cx, cy],
+        CameraModel::Pinhole => vec![f, f, cx, cy],
+        CameraModel::SimpleRadial => vec![f, cx, cy, 0.0],
+        CameraModel::Radial => vec![f, cx, cy, 0.0, 0.0],
+        CameraModel::Opencv => vec![f, f, cx, cy, 0.0, 0.0, 0.0, 0.0],
+    };
+    Camera { model, params, ..camera.clone() }
+}
+
 /// Runs the command; see [`USAGE`].
+///
+/// Memory: each photo is decoded, reduced to its features (keypoints,
+/// colours at them, descriptors: about 1.2 MB at 8192 features) and its
+/// pixels dropped before the next is read on that thread, so at most
+/// `--threads` decoded photos are held at once; 200 photos at 1600 px keep
+/// ~250 MB of features instead of ~2 GB of pixels.
 pub fn run(args: &[String]) -> Result<()> {
     let args = parse_args(args)?;
     let started = Instant::now();
@@ -89,18 +182,46 @@ pub fn run(args: &[String]) -> Result<()> {
     entries.sort();
     let intake_options = IntakeOptions { max_side_px: args.max_image_size };
     intake_options.check()?;
+    let mut options = PipelineOptions::default();
+    options.sift.max_features = args.max_features;
+    options.mapper.random_seed = args.seed;
+    options.num_threads = args.threads;
+    let threads = thread_count(args.threads);
+    let mut progress = Progress::new();
+    progress.stage(Stage::Features, 0, entries.len());
+    let sift = options.sift.clone();
+    let per_file = parallel_map(
+        entries.len(),
+        threads,
+        &|i| {
+            let path = &entries[i];
+            let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            let result = std::fs::read(path).map_err(|e| io_error(path, e)).and_then(|bytes| intake(&name, &bytes, &intake_options)).and_then(|mut image| {
+                let pipeline_image = PipelineImage { name: name.clone(), camera_id: 0, grey: std::mem::replace(&mut image.grey, GreyImage { width: 0, height: 0, pixels: Vec::new() }), rgba: image.rgba.clone() };
+                let (features, mapper_image) = image_features(&pipeline_image, &sift)?;
+                // Keep the sizes for camera sharing, drop the pixels.
+                image.rgba.rgba = Vec::new();
+                Ok((image, features, mapper_image))
+            });
+            (name, result)
+        },
+        &mut |done| progress.stage(Stage::Features, done, entries.len()),
+    );
     let mut intakes = Vec::new();
+    let mut extracted = Vec::new();
     let mut skipped = Vec::new();
-    for path in &entries {
-        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let result = std::fs::read(path).map_err(|e| io_error(path, e)).and_then(|bytes| intake(&name, &bytes, &intake_options));
+    for (name, result) in per_file {
         match result {
-            Ok(image) => intakes.push(image),
-            Err(err) => {
-                println!("skipped {name}: {err}");
-                skipped.push((name, err.to_string()));
+            Ok((image, features, mapper_image)) => {
+                intakes.push(image);
+                extracted.push((features, mapper_image));
             }
+            Err(err) => skipped.push((name, err.to_string())),
         }
+    }
+    progress.finish_stage();
+    for (name, err) in &skipped {
+        println!("skipped {name}: {err}");
     }
     println!("read {} images ({} skipped) in {:.1} s", intakes.len(), skipped.len(), started.elapsed().as_secs_f64());
     let mut assignment = share_cameras(&intakes);
@@ -111,66 +232,71 @@ pub fn run(args: &[String]) -> Result<()> {
             assignment.camera_of_image.iter_mut().for_each(|id| *id = 1);
         }
     }
-    let images: Vec<PipelineImage> = intakes
-        .into_iter()
-        .zip(&assignment.camera_of_image)
-        .map(|(image, camera_id)| PipelineImage { name: image.name, camera_id: *camera_id, grey: image.grey, rgba: image.rgba })
-        .collect();
-    let mut options = PipelineOptions::default();
-    options.sift.max_features = args.max_features;
-    options.mapper.random_seed = args.seed;
-    let mut stage_times: Vec<(String, f64)> = Vec::new();
-    let mut stage_start = Instant::now();
-    let mut current: Option<String> = None;
-    let (recon, report, _) = reconstruct_images(&assignment.cameras, &images, &options, &mut |stage| {
-        if let Some(previous) = current.take() {
-            let seconds = stage_start.elapsed().as_secs_f64();
-            println!("{previous}: {seconds:.1} s");
-            stage_times.push((previous, seconds));
-        }
-        println!("{stage} ...");
-        stage_start = Instant::now();
-        current = Some(stage.to_string());
-    })?;
-    if let Some(previous) = current.take() {
-        let seconds = stage_start.elapsed().as_secs_f64();
-        println!("{previous}: {seconds:.1} s");
-        stage_times.push((previous, seconds));
+    if let Some(model) = args.camera_model {
+        assignment.cameras.values_mut().for_each(|c| *c = with_model(c, model));
     }
+    let mut features = BTreeMap::new();
+    let mut mapper_images = BTreeMap::new();
+    for (i, ((mut f, mut m), camera_id)) in extracted.into_iter().zip(&assignment.camera_of_image).enumerate() {
+        f.camera_id = *camera_id;
+        m.camera_id = *camera_id;
+        features.insert(i as ImageId + 1, f);
+        mapper_images.insert(i as ImageId + 1, m);
+    }
+    let names: Vec<String> = intakes.iter().map(|im| im.name.clone()).collect();
+    drop(intakes);
+    let result = reconstruct_from_features(&assignment.cameras, &features, &mapper_images, &options, &mut progress)?;
+    progress.finish_stage();
+    let report = &result.report;
+    let recon = result.models.first().cloned().unwrap_or_else(|| Reconstruction { cameras: assignment.cameras.clone(), ..Reconstruction::new() });
     let sparse = args.out_dir.join("sparse");
     write_model_dir(&recon, &sparse, ModelFormat::Text)?;
     write_model_dir(&recon, &sparse, ModelFormat::Binary)?;
+    // Further models (images that form a separate group) beside the largest.
+    for (k, model) in result.models.iter().enumerate().skip(1) {
+        let dir = args.out_dir.join("models").join(k.to_string());
+        write_model_dir(model, &dir, ModelFormat::Text)?;
+        write_model_dir(model, &dir, ModelFormat::Binary)?;
+    }
     let write = |name: &str, bytes: &[u8]| -> Result<()> {
         let path = args.out_dir.join(name);
         std::fs::write(&path, bytes).map_err(|e| io_error(&path, e))
     };
     write("points.ply", &write_ply(&points_of(&recon)))?;
     write("transforms.json", write_transforms_json(&recon, "images/")?.as_bytes())?;
-    let name_of = |id: u32| images.get(id as usize - 1).map(|im| im.name.clone()).unwrap_or_default();
+    let name_of = |id: u32| names.get(id as usize - 1).cloned().unwrap_or_default();
     let total = started.elapsed().as_secs_f64();
+    let first = &report.mapper;
     let report_json = Json::object([
-        ("images", Json::Number(images.len() as f64)),
+        ("images", Json::Number(names.len() as f64)),
         ("files_skipped", Json::Number(skipped.len() as f64)),
-        ("registered_images", Json::Number(report.mapper.num_registered as f64)),
-        ("points", Json::Number(report.mapper.num_points as f64)),
-        ("mean_reprojection_error_px", Json::Number(report.mapper.mean_reprojection_error_px)),
+        ("registered_images", Json::Number(first.num_registered as f64)),
+        ("points", Json::Number(first.num_points as f64)),
+        ("mean_reprojection_error_px", Json::Number(first.mean_reprojection_error_px)),
+        ("pairs", Json::Number(report.num_pairs as f64)),
         ("verified_pairs", Json::Number(report.num_verified_pairs as f64)),
-        ("unregistered", Json::Array(report.mapper.unregistered.iter().map(|(id, why)| Json::object([("image", Json::String(name_of(*id))), ("reason", Json::String(why.clone()))])).collect())),
+        ("models", Json::Array(result.models.iter().map(|m| Json::Number(m.images.len() as f64)).collect())),
+        ("threads", Json::Number(threads as f64)),
+        ("unregistered", Json::Array(report.unregistered.iter().map(|(id, why)| Json::object([("image", Json::String(name_of(*id))), ("reason", Json::String(why.clone()))])).collect())),
         ("skipped", Json::Array(skipped.iter().map(|(name, why)| Json::object([("image", Json::String(name.clone())), ("reason", Json::String(why.clone()))])).collect())),
-        ("seconds_per_stage", Json::object(stage_times.iter().map(|(stage, s)| (stage.clone(), Json::Number(*s))))),
+        ("seconds_per_stage", Json::object(progress.seconds.iter().map(|(stage, s)| (stage.name().to_string(), Json::Number(*s))))),
         ("seconds_total", Json::Number(total)),
     ]);
     write("report.json", report_json.to_pretty_string().as_bytes())?;
+    for (stage, seconds) in &progress.seconds {
+        println!("{}: {seconds:.1} s", stage.name());
+    }
     println!(
-        "registered {} of {} images, {} points, mean reprojection error {:.3} px, {:.1} s; wrote {}",
-        report.mapper.num_registered,
-        images.len(),
-        report.mapper.num_points,
-        report.mapper.mean_reprojection_error_px,
+        "registered {} of {} images in {} model(s), {} points, mean reprojection error {:.3} px, {:.1} s; wrote {}",
+        first.num_registered,
+        names.len(),
+        result.models.len(),
+        first.num_points,
+        first.mean_reprojection_error_px,
         total,
         args.out_dir.display()
     );
-    for (id, why) in &report.mapper.unregistered {
+    for (id, why) in &report.unregistered {
         println!("not registered {}: {why}", name_of(*id));
     }
     Ok(())
@@ -186,7 +312,8 @@ mod tests {
 
     #[test]
     fn parses_the_documented_arguments() {
-        let args = parse_args(&strings(&["reconstruct", "photos", "--out", "model", "--single-camera", "--seed", "7", "--max-image-size", "800"])).unwrap();
+        let args = parse_args(&strings(&["reconstruct", "photos", "--out", "model", "--single-camera", "--seed", "7", "--max-image-size", "800", "--threads", "3", "--camera-model", "PINHOLE"])).unwrap();
+        assert_eq!((args.threads, args.camera_model), (3, Some(CameraModel::Pinhole)));
         assert_eq!(args.images_dir, PathBuf::from("photos"));
         assert_eq!(args.out_dir, PathBuf::from("model"));
         assert!(args.single_camera);
@@ -195,7 +322,7 @@ mod tests {
 
     #[test]
     fn bad_arguments_say_what_to_do() {
-        for bad in [&["photos"][..], &["--out", "x"], &["photos", "--out"], &["photos", "--out", "x", "--bogus"], &["photos", "--out", "x", "--seed", "many"]] {
+        for bad in [&["photos"][..], &["--out", "x"], &["photos", "--out"], &["photos", "--out", "x", "--bogus"], &["photos", "--out", "x", "--seed", "many"], &["photos", "--out", "x", "--camera-model", "FISHEYE9"]] {
             let err = parse_args(&strings(bad)).unwrap_err();
             assert!(err.to_string().contains("usage: instant3d reconstruct"), "{err}");
         }

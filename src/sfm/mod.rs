@@ -4,6 +4,7 @@
 
 pub mod alignment;
 pub mod bundle_adjustment;
+pub mod evaluation;
 pub mod mapper;
 pub mod matching;
 pub mod observer;

@@ -141,7 +141,7 @@ pub fn thread_count(requested: usize) -> usize {
 
 /// `work` over `0..count` on `threads` threads, results in index order;
 /// `done` hears each finished item on the calling thread (for progress).
-fn parallel_map<R: Send>(count: usize, threads: usize, work: &(dyn Fn(usize) -> R + Sync), done: &mut dyn FnMut(usize)) -> Vec<R> {
+pub(crate) fn parallel_map<R: Send>(count: usize, threads: usize, work: &(dyn Fn(usize) -> R + Sync), done: &mut dyn FnMut(usize)) -> Vec<R> {
     #[cfg(not(target_arch = "wasm32"))]
     if threads > 1 && count > 1 {
         use std::sync::atomic::{AtomicUsize, Ordering};

@@ -3,6 +3,7 @@
 //! with a message a newcomer can act on.
 
 mod bench;
+mod bench_sfm;
 mod build;
 mod serve;
 mod setup;
@@ -24,6 +25,9 @@ usage: cargo xtask <command>
                      WebGPU, and the page end to end; ends with `N passed, N failed`
   bench features     our SIFT against COLMAP 3.8's on the Oxford graffiti and boat
                      sets: correct matches per pair with the same matcher, and times
+  bench sfm          ours against COLMAP 3.8 on temple-ring and fox: registered, rotation
+    [--threads N]    error, pose AUC@5/10, reprojection, points, wall time, peak memory
+    [--only SET]
 ";
 
 fn main() -> ExitCode {
