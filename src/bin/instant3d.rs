@@ -26,6 +26,7 @@ usage: instant3d <command> [arguments]
   gpu               report the GPU adapter (or that the CPU fallback will be used)
   reconstruct IMAGES_DIR --out OUT_DIR [--single-camera] [--max-image-size N] [--threads N]
                     [--max-features N] [--seed N] [--camera-model NAME]
+                    [--pairs auto|exhaustive|sequential:N|retrieval:N]
                     Structure-from-Motion: writes OUT_DIR/sparse (COLMAP text + binary),
                     OUT_DIR/points.ply, OUT_DIR/transforms.json, OUT_DIR/report.json
   nerf SCENE --out OUT_DIR [--seconds S | --steps N]

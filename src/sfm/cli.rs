@@ -15,13 +15,14 @@ use super::pipeline::{image_features, parallel_map, reconstruct_from_features, t
 use crate::geometry::reconstruction::ImageId;
 use crate::geometry::{Camera, CameraModel, Reconstruction};
 use crate::error::{Error, Result};
+use crate::features::pairs::PairStrategy;
 use crate::io::colmap::{write_model_dir, ModelFormat};
 use crate::io::image::{intake, share_cameras, GreyImage, IntakeOptions, DEFAULT_MAX_SIDE_PX};
 use crate::io::json::Json;
 use crate::io::ply::{points_of, write_ply};
 use crate::io::transforms_json::write_transforms_json;
 
-pub const USAGE: &str = "usage: instant3d reconstruct IMAGES_DIR --out OUT_DIR [--max-image-size PX] [--single-camera] [--seed N] [--max-features N] [--threads N] [--camera-model SIMPLE_PINHOLE|PINHOLE|SIMPLE_RADIAL|RADIAL|OPENCV]";
+pub const USAGE: &str = "usage: instant3d reconstruct IMAGES_DIR --out OUT_DIR [--max-image-size PX] [--single-camera] [--seed N] [--max-features N] [--threads N] [--camera-model SIMPLE_PINHOLE|PINHOLE|SIMPLE_RADIAL|RADIAL|OPENCV] [--pairs auto|exhaustive|sequential:N|retrieval:N]";
 
 /// Parsed arguments.
 #[derive(Debug, Clone, PartialEq)]
@@ -36,6 +37,7 @@ pub struct ReconstructArgs {
     pub threads: usize,
     /// Every camera converted to this model (default: SIMPLE_RADIAL from intake).
     pub camera_model: Option<CameraModel>,
+    pub pairs: PairStrategy,
 }
 
 fn usage_error(detail: &str) -> Error {
@@ -50,7 +52,7 @@ pub fn parse_args(args: &[String]) -> Result<ReconstructArgs> {
     }
     let mut images_dir = None;
     let mut out_dir = None;
-    let mut parsed = ReconstructArgs { images_dir: PathBuf::new(), out_dir: PathBuf::new(), max_image_size: DEFAULT_MAX_SIDE_PX, single_camera: false, seed: PipelineOptions::default().mapper.random_seed, max_features: PipelineOptions::default().sift.max_features, threads: 0, camera_model: None };
+    let mut parsed = ReconstructArgs { images_dir: PathBuf::new(), out_dir: PathBuf::new(), max_image_size: DEFAULT_MAX_SIDE_PX, single_camera: false, seed: PipelineOptions::default().mapper.random_seed, max_features: PipelineOptions::default().sift.max_features, threads: 0, camera_model: None, pairs: PairStrategy::Auto };
     while let Some(arg) = args.next() {
         let mut value = |name: &str| args.next().cloned().ok_or_else(|| usage_error(&format!("{name} needs a value")));
         match arg.as_str() {
@@ -63,6 +65,7 @@ pub fn parse_args(args: &[String]) -> Result<ReconstructArgs> {
                 let name = value("--camera-model")?;
                 parsed.camera_model = Some(CameraModel::from_name(&name).ok_or_else(|| usage_error(&format!("unknown camera model {name}")))?);
             }
+            "--pairs" => parsed.pairs = parse_pairs(&value("--pairs")?)?,
             "--single-camera" => parsed.single_camera = true,
             other if other.starts_with("--") => return Err(usage_error(&format!("unknown option {other}"))),
             other if images_dir.is_none() => images_dir = Some(PathBuf::from(other)),
@@ -72,6 +75,19 @@ pub fn parse_args(args: &[String]) -> Result<ReconstructArgs> {
     parsed.images_dir = images_dir.ok_or_else(|| usage_error("name the folder of photos"))?;
     parsed.out_dir = out_dir.ok_or_else(|| usage_error("name the output folder with --out"))?;
     Ok(parsed)
+}
+
+/// `auto`, `exhaustive`, `sequential:N` (video frames: each with the next N) or `retrieval:N` (N most similar by VLAD).
+fn parse_pairs(text: &str) -> Result<PairStrategy> {
+    let bad = || usage_error("--pairs takes auto, exhaustive, sequential:N or retrieval:N (N at least 1)");
+    let count = |n: &str| n.parse::<usize>().ok().filter(|n| *n > 0).ok_or_else(bad);
+    match text.split_once(':') {
+        None if text == "auto" => Ok(PairStrategy::Auto),
+        None if text == "exhaustive" => Ok(PairStrategy::Exhaustive),
+        Some(("sequential", n)) => Ok(PairStrategy::Sequential { window: count(n)? }),
+        Some(("retrieval", n)) => Ok(PairStrategy::Retrieval { neighbours: count(n)? }),
+        _ => Err(bad()),
+    }
 }
 
 fn io_error(path: &Path, err: std::io::Error) -> Error {
@@ -186,6 +202,7 @@ pub fn run(args: &[String]) -> Result<()> {
     options.sift.max_features = args.max_features;
     options.mapper.random_seed = args.seed;
     options.num_threads = args.threads;
+    options.pairs = args.pairs.clone();
     let threads = thread_count(args.threads);
     let mut progress = Progress::new();
     progress.stage(Stage::Features, 0, entries.len());
@@ -314,6 +331,7 @@ mod tests {
     fn parses_the_documented_arguments() {
         let args = parse_args(&strings(&["reconstruct", "photos", "--out", "model", "--single-camera", "--seed", "7", "--max-image-size", "800", "--threads", "3", "--camera-model", "PINHOLE"])).unwrap();
         assert_eq!((args.threads, args.camera_model), (3, Some(CameraModel::Pinhole)));
+        assert_eq!(parse_args(&strings(&["photos", "--out", "m", "--pairs", "sequential:5"])).unwrap().pairs, PairStrategy::Sequential { window: 5 });
         assert_eq!(args.images_dir, PathBuf::from("photos"));
         assert_eq!(args.out_dir, PathBuf::from("model"));
         assert!(args.single_camera);
@@ -322,7 +340,7 @@ mod tests {
 
     #[test]
     fn bad_arguments_say_what_to_do() {
-        for bad in [&["photos"][..], &["--out", "x"], &["photos", "--out"], &["photos", "--out", "x", "--bogus"], &["photos", "--out", "x", "--seed", "many"], &["photos", "--out", "x", "--camera-model", "FISHEYE9"]] {
+        for bad in [&["photos"][..], &["--out", "x"], &["photos", "--out"], &["photos", "--out", "x", "--bogus"], &["photos", "--out", "x", "--seed", "many"], &["photos", "--out", "x", "--camera-model", "FISHEYE9"], &["photos", "--out", "x", "--pairs", "sequential:0"]] {
             let err = parse_args(&strings(bad)).unwrap_err();
             assert!(err.to_string().contains("usage: instant3d reconstruct"), "{err}");
         }
