@@ -112,13 +112,14 @@ pub fn main(args: &[String]) -> std::process::ExitCode {
 struct Progress {
     terminal: bool,
     current: Option<(Stage, Instant)>,
-    last_tenth: usize,
+    last_tenth: BTreeMap<Stage, usize>,
     seconds: BTreeMap<Stage, f64>,
+    announced: std::collections::BTreeSet<Stage>,
 }
 
 impl Progress {
     fn new() -> Self {
-        Self { terminal: std::io::stdout().is_terminal(), current: None, last_tenth: 0, seconds: BTreeMap::new() }
+        Self { terminal: std::io::stdout().is_terminal(), current: None, last_tenth: BTreeMap::new(), seconds: BTreeMap::new(), announced: Default::default() }
     }
 
     fn finish_stage(&mut self) {
@@ -136,8 +137,8 @@ impl Observer for Progress {
         if self.current.map(|(s, _)| s) != Some(stage) {
             self.finish_stage();
             self.current = Some((stage, Instant::now()));
-            self.last_tenth = 0;
-            if !self.terminal {
+            // Registration and bundle adjustment alternate; a plain log names each stage once.
+            if !self.terminal && self.announced.insert(stage) {
                 println!("{} ...", stage.name());
             }
         }
@@ -147,8 +148,9 @@ impl Observer for Progress {
             print!("\r{:<18} [{}{}] {done}/{total}", stage.name(), "#".repeat(filled), " ".repeat(WIDTH - filled));
             let _ = std::io::stdout().flush();
         } else if let Some(tenth) = (done * 10).checked_div(total) {
-            if tenth > self.last_tenth && matches!(stage, Stage::Features | Stage::Matching | Stage::Verification) {
-                self.last_tenth = tenth;
+            let last = self.last_tenth.entry(stage).or_default();
+            if tenth > *last && stage != Stage::BundleAdjustment {
+                *last = tenth;
                 println!("{}: {done}/{total}", stage.name());
             }
         }
