@@ -8,6 +8,7 @@
 //! prints the figures as one `key=value` line for the bench to read.
 
 use std::collections::BTreeMap;
+#[cfg(not(target_arch = "wasm32"))]
 use std::path::Path;
 
 use super::alignment::{median, pose_errors};
