@@ -35,7 +35,8 @@ pub fn run(args: &[String]) -> Result {
         Some("features") => features(),
         Some("page") => crate::bench_page::run(),
         Some("mesh") => crate::bench_mesh::run(),
-        _ => Err("usage: cargo xtask bench features|page|mesh".into()),
+        Some("sfm") => crate::bench_sfm::run(&args[1..]),
+        _ => Err("usage: cargo xtask bench features|page|mesh | bench sfm [--threads N] [--only temple-ring|fox]".into()),
     }
 }
 

@@ -5,6 +5,7 @@
 mod bench;
 mod bench_page;
 mod bench_mesh;
+mod bench_sfm;
 mod build;
 mod serve;
 mod setup;
@@ -28,6 +29,9 @@ usage: cargo xtask <command>
                      sets: correct matches per pair with the same matcher, and times
   bench page         the page's wall time on the temple-ring photos in headless Chromium
   bench mesh         iso-surface timing at 256^3, and lego-400 mesh silhouette IoU
+  bench sfm          ours against COLMAP 3.8 on temple-ring and fox: registered, rotation
+    [--threads N]    error, pose AUC@5/10, reprojection, points, wall time, peak memory
+    [--only SET]
 ";
 
 fn main() -> ExitCode {
