@@ -31,7 +31,7 @@ const PROGRESS_EVERY: usize = 20;
 /// Evaluation background: white, as NeRF-synthetic scores are reported.
 const WHITE: [f32; 3] = [1.0; 3];
 
-pub const USAGE: &str = "nerf SCENE --out OUT_DIR [--seconds S | --steps N] [--max-side PX] [--test-views K] [--eval-at S1,S2,..] [--threads T] [--seed N]";
+pub const USAGE: &str = "nerf SCENE --out OUT_DIR [--seconds S | --steps N] [--max-side PX] [--test-views K] [--hold-out K] [--eval-at S1,S2,..] [--threads T] [--seed N]";
 
 fn usage(detail: &str) -> Error {
     Error::InvalidInput { detail: format!("{detail}\nusage: instant3d {USAGE}") }
@@ -49,6 +49,8 @@ struct Args {
     steps: Option<usize>,
     max_side: u32,
     test_views: Option<usize>,
+    /// Every K-th training frame is held out for evaluation (scenes without transforms_test.json).
+    hold_out: Option<usize>,
     eval_at: Vec<f64>,
     threads: usize,
     seed: u64,
@@ -57,7 +59,7 @@ struct Args {
 fn parse(args: &[String]) -> Result<Args> {
     let mut it = args.iter();
     let mut scene = None;
-    let mut parsed = Args { scene: PathBuf::new(), out: PathBuf::new(), seconds: None, steps: None, max_side: DEFAULT_MAX_SIDE_PX, test_views: None, eval_at: Vec::new(), threads: 0, seed: 1 };
+    let mut parsed = Args { scene: PathBuf::new(), out: PathBuf::new(), seconds: None, steps: None, max_side: DEFAULT_MAX_SIDE_PX, test_views: None, hold_out: None, eval_at: Vec::new(), threads: 0, seed: 1 };
     let mut out = None;
     while let Some(arg) = it.next() {
         let mut value = |name: &str| it.next().cloned().ok_or_else(|| usage(&format!("{name} needs a value")));
@@ -68,6 +70,7 @@ fn parse(args: &[String]) -> Result<Args> {
             "--steps" => parsed.steps = Some(number("--steps", value("--steps")?)? as usize),
             "--max-side" => parsed.max_side = (number("--max-side", value("--max-side")?)? as u32).max(8),
             "--test-views" => parsed.test_views = Some(number("--test-views", value("--test-views")?)? as usize),
+            "--hold-out" => parsed.hold_out = Some((number("--hold-out", value("--hold-out")?)? as usize).max(2)),
             "--threads" => parsed.threads = number("--threads", value("--threads")?)? as usize,
             "--seed" => parsed.seed = number("--seed", value("--seed")?)? as u64,
             "--eval-at" => {
@@ -179,12 +182,45 @@ fn evaluate(trainer: &Trainer, views: &[TrainView], names: &[String], out_dir: O
     Ok((total_psnr / n, total_ssim / n))
 }
 
-/// Runs the command; returns the summary it also writes to metrics.json.
+/// One evaluation during or after training.
+#[derive(Debug, Clone, Copy)]
+struct Checkpoint {
+    seconds: f64,
+    steps: usize,
+    rays_per_second: f64,
+    samples_per_second: f64,
+    psnr: f64,
+    ssim: f64,
+}
+
+impl Checkpoint {
+    fn json(&self) -> Json {
+        let metric = |v: f64| if v.is_finite() { Json::from(v) } else { Json::Null };
+        Json::object([
+            ("seconds", Json::from(self.seconds)),
+            ("steps", Json::from(self.steps as f64)),
+            ("rays_per_second", Json::from(self.rays_per_second)),
+            ("samples_per_second", Json::from(self.samples_per_second)),
+            ("psnr", metric(self.psnr)),
+            ("ssim", metric(self.ssim)),
+        ])
+    }
+
+    fn row(&self) -> String {
+        format!("{:>9.0} {:>7} {:>9.0} {:>11.0} {:>9.2} {:>7.3}", self.seconds, self.steps, self.rays_per_second, self.samples_per_second, self.psnr, self.ssim)
+    }
+}
+
+const TABLE_HEADER: &str = "train s   steps    rays/s   samples/s  PSNR dB    SSIM";
+
+/// Runs the command; returns the summary it also writes to metrics.json:
+/// a table with one row per `--eval-at` checkpoint and one for the end
+/// (training time only; evaluation is not counted), then a line of totals.
 pub fn run(args: &[String]) -> Result<String> {
     let args = parse(args)?;
     let mut log = Vec::new();
     let json_path = if args.scene.is_dir() { args.scene.join("transforms.json") } else { args.scene.clone() };
-    let (train_views, _, text) = load_views(&json_path, args.max_side, &mut log)?;
+    let (mut train_views, mut train_names, text) = load_views(&json_path, args.max_side, &mut log)?;
     // A reconstruct folder's transforms.json has no aabb_scale: bound it by
     // its SfM points (sparse/0) or cameras; dataset files by instant-ngp's rule.
     let root = Json::parse(&text).ok();
@@ -204,6 +240,22 @@ pub fn run(args: &[String]) -> Result<String> {
     } else {
         (Vec::new(), Vec::new())
     };
+    if let Some(k) = args.hold_out {
+        // Frames k-1, 2k-1, ... leave training and join the test views.
+        let mut kept = (Vec::new(), Vec::new());
+        for (i, (view, name)) in train_views.into_iter().zip(train_names).enumerate() {
+            if (i + 1) % k == 0 {
+                test_views.push(view);
+                test_names.push(name);
+            } else {
+                kept.0.push(view);
+                kept.1.push(name);
+            }
+        }
+        (train_views, train_names) = kept;
+        log.push(format!("held out every {k}th frame for evaluation: {}", test_names.join(", ")));
+    }
+    let _ = train_names;
     if let Some(k) = args.test_views {
         test_views.truncate(k);
         test_names.truncate(k);
@@ -211,40 +263,56 @@ pub fn run(args: &[String]) -> Result<String> {
     for line in &log {
         eprintln!("{line}");
     }
-    let options = TrainOptions { threads: args.threads, seed: args.seed, ..Default::default() };
+    let options = TrainOptions { threads: args.threads, seed: args.seed, ..TrainOptions::for_scene(scene_aabb_scale(&text)) };
     let mut trainer = Trainer::new(&options, scene, train_views)?;
-    eprintln!("training on {} views, {} test views, scene cube side {:.3} at {:?}", trainer.views().len(), test_views.len(), scene.side, scene.centre.as_slice());
+    eprintln!(
+        "training on {} views, {} test views, scene cube side {:.3} at {:?}, {} occupancy cascade(s)",
+        trainer.views().len(),
+        test_views.len(),
+        scene.side,
+        scene.centre.as_slice(),
+        1
+    );
     let seconds_limit = args.seconds.unwrap_or(if args.steps.is_some() { f64::INFINITY } else { DEFAULT_SECONDS });
     let steps_limit = args.steps.unwrap_or(usize::MAX);
     let mut trained_seconds = 0.0;
-    let mut samples = 0usize;
-    let mut checkpoints = args.eval_at.clone();
-    checkpoints.sort_by(f64::total_cmp);
-    let mut checkpoint_lines = Vec::new();
+    let (mut samples, mut rays) = (0usize, 0usize);
+    let mut eval_at = args.eval_at.clone();
+    eval_at.sort_by(f64::total_cmp);
+    let mut checkpoints = Vec::new();
     let mut window = (Instant::now(), 0usize);
+    let checkpoint = |trainer: &Trainer, seconds: f64, rays: usize, samples: usize, scores: (f64, f64)| Checkpoint {
+        seconds,
+        steps: trainer.steps_done(),
+        rays_per_second: rays as f64 / seconds.max(1e-9),
+        samples_per_second: samples as f64 / seconds.max(1e-9),
+        psnr: scores.0,
+        ssim: scores.1,
+    };
     while trainer.steps_done() < steps_limit && trained_seconds < seconds_limit {
         let start = Instant::now();
         let report = trainer.step();
         trained_seconds += start.elapsed().as_secs_f64();
         samples += report.samples;
+        rays += report.rays;
         window.1 += report.samples;
         if report.step % PROGRESS_EVERY == 0 {
             let rate = window.1 as f64 / window.0.elapsed().as_secs_f64().max(1e-9);
             eprintln!("step {:5}  loss {:.5}  {:8.0} samples/s  lr {:.2e}  occupied {:.3}  {:.0} s", report.step, report.loss, rate, report.learning_rate, trainer.occupancy.occupied_fraction(), trained_seconds);
             window = (Instant::now(), 0);
         }
-        while checkpoints.first().is_some_and(|t| trained_seconds >= *t) {
-            let at = checkpoints.remove(0);
-            let (p, s) = evaluate(&trainer, &test_views, &test_names, None)?;
-            let line = format!("after {at:.0} s ({} steps): test PSNR {p:.2} dB, SSIM {s:.3}", trainer.steps_done());
-            eprintln!("{line}");
-            checkpoint_lines.push(line);
+        while eval_at.first().is_some_and(|t| trained_seconds >= *t && *t < seconds_limit) {
+            let at = eval_at.remove(0);
+            let scores = evaluate(&trainer, &test_views, &test_names, None)?;
+            let point = checkpoint(&trainer, trained_seconds, rays, samples, scores);
+            eprintln!("after {at:.0} s ({} steps): test PSNR {:.2} dB, SSIM {:.3}", point.steps, point.psnr, point.ssim);
+            checkpoints.push(point);
             window = (Instant::now(), 0);
         }
     }
     let test_dir = args.out.join("test");
     std::fs::create_dir_all(&test_dir).map_err(|e| io_error(&test_dir, e))?;
-    let (p, s) = if test_views.is_empty() {
+    let scores = if test_views.is_empty() {
         // No test views: render the first training view so there is something to look at.
         let first = [trainer.views()[0].clone()];
         evaluate(&trainer, &first, &["train_0".to_string()], Some(&test_dir))?;
@@ -252,28 +320,37 @@ pub fn run(args: &[String]) -> Result<String> {
     } else {
         evaluate(&trainer, &test_views, &test_names, Some(&test_dir))?
     };
-    let samples_per_second = samples as f64 / trained_seconds.max(1e-9);
-    let metric = |v: f64| if v.is_finite() { Json::from(v) } else { Json::Null };
-    let metrics = Json::object([
-        ("psnr", metric(p)),
-        ("ssim", metric(s)),
-        ("steps", Json::from(trainer.steps_done() as f64)),
-        ("seconds", Json::from(trained_seconds)),
-        ("samples_per_second", Json::from(samples_per_second)),
-    ]);
+    let last = checkpoint(&trainer, trained_seconds, rays, samples, scores);
+    checkpoints.push(last);
+    let mut metrics = match last.json() {
+        Json::Object(entries) => entries,
+        _ => unreachable!("Checkpoint::json builds an object"),
+    };
+    metrics.push(("test_views".into(), Json::from(test_views.len() as f64)));
+    metrics.push(("checkpoints".into(), Json::Array(checkpoints.iter().map(Checkpoint::json).collect())));
     let metrics_path = args.out.join("metrics.json");
-    std::fs::write(&metrics_path, metrics.to_pretty_string()).map_err(|e| io_error(&metrics_path, e))?;
-    let mut summary = checkpoint_lines.join("\n");
-    if !summary.is_empty() {
+    std::fs::write(&metrics_path, Json::Object(metrics).to_pretty_string()).map_err(|e| io_error(&metrics_path, e))?;
+    let mut summary = format!("{TABLE_HEADER}\n");
+    for point in &checkpoints {
+        summary.push_str(&point.row());
         summary.push('\n');
     }
     summary.push_str(&format!(
-        "{} steps in {trained_seconds:.1} s, {samples_per_second:.0} samples/s; test PSNR {p:.2} dB, SSIM {s:.3} over {} views; renders in {}",
-        trainer.steps_done(),
+        "{} steps in {trained_seconds:.1} s of training, {:.0} rays/s, {:.0} samples/s; test PSNR {:.2} dB, SSIM {:.3} over {} views; renders in {}",
+        last.steps,
+        last.rays_per_second,
+        last.samples_per_second,
+        last.psnr,
+        last.ssim,
         test_views.len(),
         test_dir.display()
     ));
     Ok(summary)
+}
+
+/// A transforms.json's `aabb_scale` (1 when absent or unreadable).
+fn scene_aabb_scale(text: &str) -> f64 {
+    Json::parse(text).ok().and_then(|r| r.get("aabb_scale").and_then(Json::as_f64)).filter(|v| *v >= 1.0).unwrap_or(1.0)
 }
 
 #[cfg(test)]

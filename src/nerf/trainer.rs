@@ -69,6 +69,13 @@ impl Default for TrainOptions {
 }
 
 impl TrainOptions {
+    /// The defaults for a transforms.json scene of this `aabb_scale`
+    /// (instant-ngp's: the box is that many NeRF units wide).
+    pub fn for_scene(aabb_scale: f64) -> Self {
+        let _ = aabb_scale;
+        Self::default()
+    }
+
     pub fn check(&self) -> Result<()> {
         self.field.check()?;
         self.march.check()?;

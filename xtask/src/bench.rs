@@ -33,7 +33,8 @@ const SETS: &[&str] = &["affine-graf", "affine-boat"];
 pub fn run(args: &[String]) -> Result {
     match args.first().map(String::as_str) {
         Some("features") => features(),
-        _ => Err("usage: cargo xtask bench features".into()),
+        Some("nerf") => crate::bench_nerf::run(&args[1..]),
+        _ => Err("usage: cargo xtask bench features | nerf".into()),
     }
 }
 

@@ -3,6 +3,7 @@
 //! with a message a newcomer can act on.
 
 mod bench;
+mod bench_nerf;
 mod build;
 mod serve;
 mod setup;
@@ -24,6 +25,8 @@ usage: cargo xtask <command>
                      WebGPU, and the page end to end; ends with `N passed, N failed`
   bench features     our SIFT against COLMAP 3.8's on the Oxford graffiti and boat
                      sets: correct matches per pair with the same matcher, and times
+  bench nerf         CPU NeRF on lego-400 (2 threads): rays/s, samples/s, test PSNR/SSIM
+                     over the 20 test views after 1, 2 and 5 minutes of training
 ";
 
 fn main() -> ExitCode {
