@@ -271,7 +271,7 @@ pub fn run(args: &[String]) -> Result<String> {
         test_views.len(),
         scene.side,
         scene.centre.as_slice(),
-        1
+        trainer.occupancy.cascades()
     );
     let seconds_limit = args.seconds.unwrap_or(if args.steps.is_some() { f64::INFINITY } else { DEFAULT_SECONDS });
     let steps_limit = args.steps.unwrap_or(usize::MAX);

@@ -10,6 +10,18 @@
 //! make a [`trainer::Trainer`], call `step()` until time is up, then render
 //! views with [`eval::render_view`] and score them with [`eval::psnr`] and
 //! [`eval::ssim`]. Defaults and the 64 MB budget are stated in [`field`].
+//!
+//! The page's worker, after SfM: [`scene::views_from_reconstruction`]
+//! (pictures downscaled as it likes), `Trainer::new` with
+//! [`TrainOptions::browser`] (16 MB, one thread), then `step_for(k)` between
+//! progress messages, `render` for preview frames, `save_weights` for the
+//! download / share file and [`weights::decode`] to view one. In wasm
+//! everything runs on the calling thread. To use several Web Workers, give
+//! each a trainer made the same way (options, seed, views); every step each
+//! calls `partial_gradients(i, n)`, posts its `values` (a Float32Array,
+//! transferable), sums all n in part order and calls `apply_gradients`;
+//! the fields stay bit-identical, equal to one trainer on n threads (a test
+//! checks it), so any worker can render or save.
 
 pub mod activations;
 #[cfg(not(target_arch = "wasm32"))]
@@ -24,8 +36,9 @@ pub mod parallel;
 pub mod render;
 pub mod scene;
 pub mod trainer;
+pub mod weights;
 
 pub use eval::{psnr, render_view, ssim};
 pub use field::{Field, FieldOptions};
 pub use scene::SceneBox;
-pub use trainer::{StepReport, TrainOptions, TrainView, Trainer};
+pub use trainer::{StepReport, TrainOptions, TrainReport, TrainView, Trainer};

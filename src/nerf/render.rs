@@ -1,5 +1,5 @@
-//! Volume rendering: march a ray through the unit cube at a fixed step,
-//! skipping cells the occupancy grid marks empty, evaluate the field at each
+//! Volume rendering: march a ray through the unit cube at a fixed step (or,
+//! with a cone angle, one growing with distance), skipping cells the occupancy grid marks empty, evaluate the field at each
 //! sample, and composite front to back (`alpha_i = 1 - exp(-sigma_i dt_i)`,
 //! `w_i = T_i alpha_i`, `C = sum w_i c_i + T_end * background`), stopping
 //! once the transmittance falls below `min_transmittance`. The backward
@@ -27,20 +27,42 @@ pub struct MarchOptions {
     pub max_samples: usize,
     /// A ray stops when this little light is left (instant-ngp: 1e-4).
     pub min_transmittance: f32,
+    /// 0: every step is `step`. Above 0 (scenes with background; instant-ngp
+    /// uses 1/256 for aabb_scale > 1) a sample at distance `t` from the ray's
+    /// origin steps `clamp(t * cone_angle, step, max_step)`, so far background
+    /// costs few samples.
+    pub cone_angle: f32,
+    /// The longest step with a cone angle (unit-cube units).
+    pub max_step: f32,
 }
 
 impl Default for MarchOptions {
     fn default() -> Self {
-        Self { step: 3f32.sqrt() / 256.0, max_samples: 1024, min_transmittance: 1e-4 }
+        Self { step: 3f32.sqrt() / 256.0, max_samples: 1024, min_transmittance: 1e-4, cone_angle: 0.0, max_step: 3f32.sqrt() / 256.0 }
     }
 }
 
 impl MarchOptions {
     pub fn check(&self) -> Result<()> {
-        if self.step > 0.0 && self.step.is_finite() && self.max_samples >= 1 && (0.0..1.0).contains(&self.min_transmittance) {
+        let cone_ok = self.cone_angle >= 0.0 && self.cone_angle.is_finite() && (self.cone_angle == 0.0 || (self.max_step >= self.step && self.max_step.is_finite()));
+        if self.step > 0.0 && self.step.is_finite() && self.max_samples >= 1 && (0.0..1.0).contains(&self.min_transmittance) && cone_ok {
             Ok(())
         } else {
-            Err(Error::InvalidInput { detail: format!("march options {self:?}: need a positive step, at least one sample, transmittance limit in [0, 1)") })
+            Err(Error::InvalidInput {
+                detail: format!("march options {self:?}: need a positive step, at least one sample, transmittance limit in [0, 1), a cone angle >= 0 and with one a max step >= step"),
+            })
+        }
+    }
+}
+
+impl MarchOptions {
+    /// The step a sample at distance `t` along the ray takes.
+    #[inline]
+    pub fn step_at(&self, t: f32) -> f32 {
+        if self.cone_angle > 0.0 {
+            (t * self.cone_angle).clamp(self.step, self.max_step)
+        } else {
+            self.step
         }
     }
 }
@@ -141,12 +163,12 @@ pub fn march_ray(field: &Field, occupancy: &OccupancyGrid, ray: &Ray, options: &
     };
     let sh = view_encoding(ray.dir);
     let inv_dir = ray.dir.map(|d| if d.abs() < 1e-12 { f32::INFINITY } else { 1.0 / d });
-    let step = options.step;
-    let mut t = t_enter + jitter * step;
+    let mut t = t_enter + jitter * options.step_at(t_enter);
     let mut transmittance = 1.0f32;
     let mut rgb = [0f32; 3];
     while t < t_exit && scratch.sigmas.len() < options.max_samples && transmittance > options.min_transmittance {
         let pos = [0, 1, 2].map(|k| ray.origin[k] + t * ray.dir[k]);
+        let step = options.step_at(t);
         if !occupancy.is_occupied(pos) {
             // Jump to the cell's exit, staying on the ray's lattice of steps.
             let skip = occupancy.distance_to_cell_exit(pos, inv_dir);

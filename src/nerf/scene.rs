@@ -9,9 +9,14 @@
 
 use nalgebra::{Matrix3, Vector2, Vector3};
 
+use std::collections::BTreeMap;
+
 use super::render::Ray;
+use super::trainer::TrainView;
 use crate::error::{Error, Result};
+use crate::geometry::reconstruction::ImageId;
 use crate::geometry::{Camera, Reconstruction, Rigid3};
+use crate::io::image::DecodedImage;
 use crate::io::json::Json;
 
 /// instant-ngp's default world-to-NeRF scale for transforms.json scenes.
@@ -24,6 +29,30 @@ const POINT_QUANTILES: (f64, f64) = (0.02, 0.98);
 const POINT_MARGIN: f64 = 1.3;
 /// Fewer SfM points than this do not bound a scene; the cameras do.
 const MIN_POINTS: usize = 16;
+
+/// Training views for the images of `recon` that `images` holds (keyed by
+/// image id; they may be downscaled: each camera is scaled to its image,
+/// whose aspect must match the camera's within a pixel), and the scene box
+/// its points bound ([`SceneBox::from_reconstruction`]). What the page calls
+/// after SfM, before [`super::trainer::Trainer::new`].
+pub fn views_from_reconstruction(recon: &Reconstruction, images: &BTreeMap<ImageId, DecodedImage>) -> Result<(SceneBox, Vec<TrainView>)> {
+    let mut views = Vec::new();
+    for (id, image) in &recon.images {
+        let Some(pixels) = images.get(id) else { continue };
+        let camera = recon.cameras.get(&image.camera_id).ok_or_else(|| Error::InvalidInput { detail: format!("image {} ({}) names camera {}, which the reconstruction lacks", id, image.name, image.camera_id) })?;
+        let scale = pixels.width as f64 / camera.width as f64;
+        if (camera.height as f64 * scale - pixels.height as f64).abs() > 1.0 || pixels.width == 0 {
+            return Err(Error::InvalidInput {
+                detail: format!("image {} ({}) is {}x{} but its camera is {}x{}: downscale both sides by the same factor", id, image.name, pixels.width, pixels.height, camera.width, camera.height),
+            });
+        }
+        views.push(TrainView { camera: camera.scaled(scale, pixels.width, pixels.height), cam_from_world: image.cam_from_world, image: pixels.clone() });
+    }
+    if views.is_empty() {
+        return Err(Error::InvalidInput { detail: format!("none of the reconstruction's {} registered images was given pixels; pass them keyed by image id", recon.images.len()) });
+    }
+    Ok((SceneBox::from_reconstruction(recon)?, views))
+}
 
 /// The world cube `[centre - side/2, centre + side/2]^3` that is the unit cube.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -12,11 +12,13 @@
 
 use nalgebra::Vector2;
 
+use super::eval::{render_view, RgbImage};
 use super::field::{Field, FieldGrads, FieldOptions};
 use super::occupancy::{OccupancyGrid, OccupancyOptions};
 use super::parallel;
 use super::render::{backward_ray, march_ray, MarchOptions, Ray, RayScratch};
 use super::scene::SceneBox;
+use super::weights;
 use crate::error::{Error, Result};
 use crate::geometry::{Camera, Rigid3};
 use crate::io::image::DecodedImage;
@@ -71,9 +73,49 @@ impl Default for TrainOptions {
 impl TrainOptions {
     /// The defaults for a transforms.json scene of this `aabb_scale`
     /// (instant-ngp's: the box is that many NeRF units wide).
+    ///
+    /// Up to 1 this is the default. Above it, as instant-ngp:
+    /// `ceil(log2(aabb_scale)) + 1` occupancy cascades, march steps with
+    /// cone angle 1/256, the finest step as fine inside the innermost cascade
+    /// as the default step is over the whole box, the coarsest step that
+    /// default; and the finest hash-grid resolution grows by the same factor
+    /// (at most to 4096) so the object in the middle keeps its detail. The
+    /// table size is unchanged, so parameters and Adam stay within the same
+    /// 64 MB; each cascade adds 8.65 MB of occupancy grid.
     pub fn for_scene(aabb_scale: f64) -> Self {
-        let _ = aabb_scale;
-        Self::default()
+        Self::default().with_aabb_scale(aabb_scale)
+    }
+
+    /// The compact configuration for a browser tab training on one thread
+    /// (wasm, no WebGPU): 16 levels of at most 2^15 entries, resolutions
+    /// 16-512 (levels 0-2 dense), a 64^3 occupancy grid, 512 rays a step.
+    /// Parameters + Adam 11.1 MB (924,876 parameters), one gradient buffer
+    /// 3.7 MB, occupancy 1.1 MB: 15.9 MB in all (the `browser_*` test checks it).
+    pub fn browser() -> Self {
+        let mut options = Self::default();
+        options.field.grid = super::hash_grid::HashGridOptions { levels: 16, log2_table_size: 15, base_resolution: 16, finest_resolution: 512 };
+        options.occupancy.resolution = 64;
+        options.occupancy.cells_per_update = 1 << 13;
+        options.rays_per_batch = 512;
+        options.threads = 1;
+        options
+    }
+
+    /// These options adapted to a box `aabb_scale` times the object's size; see [`TrainOptions::for_scene`].
+    pub fn with_aabb_scale(self, aabb_scale: f64) -> Self {
+        let mut options = self;
+        if !(aabb_scale > 1.0) {
+            return options;
+        }
+        let cascades = (aabb_scale.log2().ceil() as usize + 1).min(super::occupancy::MAX_CASCADES);
+        let inner = (1u32 << (cascades - 1)) as f32;
+        options.occupancy.cascades = cascades;
+        options.march.max_step = options.march.step;
+        options.march.step /= inner;
+        options.march.cone_angle = 1.0 / 256.0;
+        let grid = &mut options.field.grid;
+        grid.finest_resolution = (grid.finest_resolution * inner as u32).clamp(grid.base_resolution, 4096);
+        options
     }
 
     pub fn check(&self) -> Result<()> {
@@ -144,6 +186,55 @@ pub struct StepReport {
     pub occupancy_updated: bool,
 }
 
+/// What [`Trainer::step_for`] did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrainReport {
+    /// Steps this call took and all steps so far.
+    pub steps: usize,
+    pub steps_done: usize,
+    /// Mean of the steps' losses (MSE per channel).
+    pub loss: f64,
+    pub rays: usize,
+    pub samples: usize,
+    /// Wall time of the call.
+    pub seconds: f64,
+    pub rays_per_second: f64,
+    pub samples_per_second: f64,
+    pub learning_rate: f32,
+    pub occupied_fraction: f64,
+}
+
+/// Seconds since it was made: `std::time::Instant` natively, `Date.now()`
+/// under wasm32 (where `Instant` panics).
+struct Stopwatch {
+    #[cfg(not(target_arch = "wasm32"))]
+    start: std::time::Instant,
+    #[cfg(target_arch = "wasm32")]
+    start_ms: f64,
+}
+
+#[cfg(not(target_arch = "wasm32"))]
+impl Stopwatch {
+    fn start() -> Self {
+        Self { start: std::time::Instant::now() }
+    }
+
+    fn seconds(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
+    }
+}
+
+#[cfg(target_arch = "wasm32")]
+impl Stopwatch {
+    fn start() -> Self {
+        Self { start_ms: js_sys::Date::now() }
+    }
+
+    fn seconds(&self) -> f64 {
+        (js_sys::Date::now() - self.start_ms) / 1000.0
+    }
+}
+
 /// A batch ray with its target.
 #[derive(Debug, Clone, Copy)]
 struct RayJob {
@@ -201,6 +292,76 @@ impl Trainer {
         self.step
     }
 
+    /// Takes `steps` steps (at least one) and reports them together: what a
+    /// page's worker calls between progress messages and preview frames.
+    pub fn step_for(&mut self, steps: usize) -> TrainReport {
+        let clock = Stopwatch::start();
+        let (mut loss, mut rays, mut samples, mut learning_rate) = (0.0, 0, 0, 0.0);
+        let steps = steps.max(1);
+        for _ in 0..steps {
+            let report = self.step();
+            loss += report.loss;
+            rays += report.rays;
+            samples += report.samples;
+            learning_rate = report.learning_rate;
+        }
+        let seconds = clock.seconds();
+        let per_second = |n: usize| n as f64 / seconds.max(1e-9);
+        TrainReport {
+            steps,
+            steps_done: self.step,
+            loss: loss / steps as f64,
+            rays,
+            samples,
+            seconds,
+            rays_per_second: per_second(rays),
+            samples_per_second: per_second(samples),
+            learning_rate,
+            occupied_fraction: self.occupancy.occupied_fraction(),
+        }
+    }
+
+    /// A preview frame of the field as it is now, on white (the camera is
+    /// scaled to `width` x `height`).
+    pub fn render(&self, camera: &Camera, cam_from_world: &Rigid3, width: u32, height: u32) -> Result<RgbImage> {
+        self.render_over(camera, cam_from_world, width, height, [1.0; 3])
+    }
+
+    /// Like [`Trainer::render`] over another background colour.
+    pub fn render_over(&self, camera: &Camera, cam_from_world: &Rigid3, width: u32, height: u32, background: [f32; 3]) -> Result<RgbImage> {
+        render_view(&self.field, &self.occupancy, &self.scene, camera, cam_from_world, width, height, background, &self.options.march, self.options.threads)
+    }
+
+    /// The field, its occupancy bits, scene box and shaping options as one
+    /// binary (see [`super::weights`]): the page's download and share file.
+    pub fn save_weights(&self) -> Vec<u8> {
+        weights::encode(&self.field, &self.options.field, &self.occupancy, &self.options.march, &self.scene, self.step as u64)
+    }
+
+    /// Replaces the field, occupancy bits, scene box and the options that
+    /// shape them with a weight file's; Adam restarts from zero moments at
+    /// the file's step count, and the training views stay.
+    pub fn load_weights(&mut self, bytes: &[u8]) -> Result<()> {
+        let model = weights::decode(bytes)?;
+        self.options.field = model.field_options;
+        self.options.occupancy.resolution = model.occupancy.options.resolution;
+        self.options.occupancy.cascades = model.occupancy.options.cascades;
+        self.options.occupancy.threshold = model.occupancy.options.threshold;
+        self.options.occupancy.decay = model.occupancy.options.decay;
+        let mut occupancy = OccupancyGrid::new(&self.options.occupancy)?;
+        occupancy.set_bits(model.occupancy.bits())?;
+        self.options.march = model.march;
+        self.scene = model.scene;
+        self.field = model.field;
+        self.occupancy = occupancy;
+        self.adam = [Adam::new(self.field.grid.num_params()), Adam::new(self.field.density.num_params()), Adam::new(self.field.colour.num_params())];
+        for worker in &mut self.workers {
+            worker.grads = self.field.zero_grads();
+        }
+        self.step = usize::try_from(model.steps).unwrap_or(usize::MAX);
+        Ok(())
+    }
+
     pub fn views(&self) -> &[TrainView] {
         &self.views
     }
@@ -222,23 +383,8 @@ impl Trainer {
     pub fn step(&mut self) -> StepReport {
         let n = self.options.rays_per_batch;
         let mut jobs: Vec<RayJob> = (0..n).map(|_| self.draw_ray()).collect();
-        let field = &self.field;
-        let occupancy = &self.occupancy;
-        let march = &self.options.march;
-        // d mean / d rgb of one ray: 2 (c - target) / (3 n).
-        let scale = 2.0 / (3.0 * n as f32);
-        parallel::for_each_chunk_with(&mut jobs, &mut self.workers, |_, chunk, worker| {
-            worker.grads.zero();
-            worker.squared_error = 0.0;
-            worker.samples = 0;
-            for job in chunk.iter() {
-                let out = march_ray(field, occupancy, &job.ray, march, job.jitter, job.background, &mut worker.scratch);
-                let diff = [0, 1, 2].map(|k| out.rgb[k] - job.target[k]);
-                worker.squared_error += diff.iter().map(|d| (*d as f64).powi(2)).sum::<f64>();
-                worker.samples += worker.scratch.num_samples();
-                backward_ray(field, &out, diff.map(|d| d * scale), &mut worker.scratch, &mut worker.grads);
-            }
-        });
+        let (field, occupancy, march) = (&self.field, &self.occupancy, &self.options.march);
+        parallel::for_each_chunk_with(&mut jobs, &mut self.workers, |_, chunk, worker| trace_chunk(field, occupancy, march, n, chunk, worker));
         // Small batches may fill fewer chunks than there are workers; the
         // others did not run this step and hold stale sums.
         let used = n.div_ceil(n.div_ceil(self.workers.len()));
@@ -248,6 +394,12 @@ impl Trainer {
         }
         let squared_error: f64 = self.workers[..used].iter().map(|w| w.squared_error).sum();
         let samples: usize = self.workers[..used].iter().map(|w| w.samples).sum();
+        self.finish_step(squared_error, samples)
+    }
+
+    /// Adam on the gradients in worker 0, then the occupancy schedule.
+    fn finish_step(&mut self, squared_error: f64, samples: usize) -> StepReport {
+        let n = self.options.rays_per_batch;
         let lr = self.options.learning_rate_at(self.step);
         let t = (self.step + 1).min(i32::MAX as usize) as i32;
         let grads = &self.workers[0].grads;
@@ -261,11 +413,91 @@ impl Trainer {
         self.step += 1;
         report
     }
+
+    /// Splitting a step across Web Workers (or any processes), first half:
+    /// every worker holds a trainer made the same way (same options, seed
+    /// and views) and calls this with its `part` of `parts`. All of them
+    /// draw the same batch (the generator is in step), trace their
+    /// contiguous share of it and return its gradient, flat: hash table,
+    /// density MLP, colour MLP (the layout [`Trainer::apply_gradients`]
+    /// takes; 4 bytes a parameter, 3.7 MB with [`TrainOptions::browser`]).
+    /// The shares are the chunks [`Trainer::step`] gives `parts` threads.
+    pub fn partial_gradients(&mut self, part: usize, parts: usize) -> Result<PartialGradients> {
+        if parts == 0 || part >= parts {
+            return Err(Error::InvalidInput { detail: format!("part {part} of {parts}: need 0 <= part < parts") });
+        }
+        let n = self.options.rays_per_batch;
+        let mut jobs: Vec<RayJob> = (0..n).map(|_| self.draw_ray()).collect();
+        let chunk = n.div_ceil(parts);
+        let range = (part * chunk).min(n)..((part + 1) * chunk).min(n);
+        let worker = &mut self.workers[0];
+        trace_chunk(&self.field, &self.occupancy, &self.options.march, n, &mut jobs[range], worker);
+        let g = &worker.grads;
+        let mut values = Vec::with_capacity(g.grid.len() + g.density.len() + g.colour.len());
+        for part in [&g.grid, &g.density, &g.colour] {
+            values.extend_from_slice(part);
+        }
+        Ok(PartialGradients { values, squared_error: worker.squared_error, samples: worker.samples })
+    }
+
+    /// Second half: every worker sums all parts' gradients in part order
+    /// (element by element, starting from part 0, so all get the same
+    /// floats) with their squared errors and samples, and applies the sum;
+    /// their fields stay identical, step after step.
+    pub fn apply_gradients(&mut self, summed: &PartialGradients) -> Result<StepReport> {
+        let grads = &mut self.workers[0].grads;
+        let (a, b) = (grads.grid.len(), grads.density.len());
+        if summed.values.len() != a + b + grads.colour.len() {
+            return Err(Error::InvalidInput { detail: format!("{} gradient values for a field of {} parameters: were they made with the same options?", summed.values.len(), a + b + grads.colour.len()) });
+        }
+        grads.grid.copy_from_slice(&summed.values[..a]);
+        grads.density.copy_from_slice(&summed.values[a..a + b]);
+        grads.colour.copy_from_slice(&summed.values[a + b..]);
+        Ok(self.finish_step(summed.squared_error, summed.samples))
+    }
+}
+
+/// One worker's share of a step's gradient, or the sum of all shares.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PartialGradients {
+    pub values: Vec<f32>,
+    pub squared_error: f64,
+    pub samples: usize,
+}
+
+impl PartialGradients {
+    /// `self += other` (call in part order).
+    pub fn add(&mut self, other: &PartialGradients) {
+        for (a, b) in self.values.iter_mut().zip(&other.values) {
+            *a += b;
+        }
+        self.squared_error += other.squared_error;
+        self.samples += other.samples;
+    }
+}
+
+/// Renders and back-propagates `chunk` of a batch of `n` rays into `worker`.
+fn trace_chunk(field: &Field, occupancy: &OccupancyGrid, march: &MarchOptions, n: usize, chunk: &mut [RayJob], worker: &mut Worker) {
+    // d mean / d rgb of one ray: 2 (c - target) / (3 n).
+    let scale = 2.0 / (3.0 * n as f32);
+    worker.grads.zero();
+    worker.squared_error = 0.0;
+    worker.samples = 0;
+    for job in chunk.iter() {
+        let out = march_ray(field, occupancy, &job.ray, march, job.jitter, job.background, &mut worker.scratch);
+        let diff = [0, 1, 2].map(|k| out.rgb[k] - job.target[k]);
+        worker.squared_error += diff.iter().map(|d| (*d as f64).powi(2)).sum::<f64>();
+        worker.samples += worker.scratch.num_samples();
+        backward_ray(field, &out, diff.map(|d| d * scale), &mut worker.scratch, &mut worker.grads);
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Parameters of [`TrainOptions::browser`]'s field, as its doc states.
+    const BROWSER_PARAMS: usize = 924_876;
 
     #[test]
     fn options_check_and_the_schedule_decays_after_its_start() {
@@ -306,6 +538,76 @@ mod tests {
         let mut three = Trainer::new(&small(5, 3), scene, views).unwrap();
         assert_eq!(three.step().loss, report.loss);
         assert_eq!(three.field.grid.table, four.field.grid.table);
+    }
+
+    #[test]
+    fn browser_options_fit_a_tab_with_the_stated_counts() {
+        let options = TrainOptions::browser();
+        options.check().unwrap();
+        let field = Field::new(&options.field).unwrap();
+        let occupancy = OccupancyGrid::new(&options.occupancy).unwrap();
+        let occupancy_bytes = occupancy.num_cells() * 4 + occupancy.bits().len() * 8;
+        let grads_bytes = field.num_params() * 4;
+        eprintln!("browser: {} parameters, {} bytes with Adam, {grads_bytes} of gradients, {occupancy_bytes} of occupancy", field.num_params(), field.training_state_bytes());
+        assert_eq!(field.num_params(), BROWSER_PARAMS);
+        assert_eq!(options.threads, 1);
+        assert!(field.training_state_bytes() + grads_bytes + occupancy_bytes < 20_000_000);
+    }
+
+    #[test]
+    fn background_scenes_get_cascades_finer_steps_and_a_finer_grid() {
+        assert_eq!(TrainOptions::for_scene(1.0), TrainOptions::default());
+        let fox = TrainOptions::for_scene(4.0);
+        fox.check().unwrap();
+        assert_eq!(fox.occupancy.cascades, 3);
+        assert_eq!(fox.march.step * 4.0, TrainOptions::default().march.step);
+        assert_eq!((fox.march.max_step, fox.march.cone_angle), (TrainOptions::default().march.step, 1.0 / 256.0));
+        assert_eq!(fox.field.grid.finest_resolution, 4096);
+        let field = Field::new(&fox.field).unwrap();
+        assert!(field.training_state_bytes() <= 64_000_000, "{} bytes", field.training_state_bytes());
+        assert_eq!(TrainOptions::for_scene(16.0).occupancy.cascades, 5);
+        assert_eq!(TrainOptions::for_scene(3.0).occupancy.cascades, 3);
+    }
+
+    /// The Web Worker protocol: two single-thread trainers, each tracing
+    /// its half of every batch and applying the sum of both halves, end
+    /// with exactly the field one trainer gets from two threads.
+    #[test]
+    fn a_step_split_across_workers_equals_the_threaded_step() {
+        let camera = Camera::simple_pinhole(20.0, 16, 16);
+        let poses = crate::synthetic::scene::camera_ring(4, 3.0, 1.0, &nalgebra::Vector3::zeros());
+        let mut rng = Rng::new(9);
+        let views: Vec<TrainView> = poses
+            .iter()
+            .map(|p| TrainView { camera: camera.clone(), cam_from_world: *p, image: DecodedImage { width: 16, height: 16, rgba: (0..16 * 16 * 4).map(|_| rng.below(256) as u8).collect() } })
+            .collect();
+        let options = |threads| TrainOptions {
+            field: FieldOptions { grid: crate::nerf::hash_grid::HashGridOptions { levels: 2, log2_table_size: 8, base_resolution: 4, finest_resolution: 8 }, seed: 1 },
+            occupancy: OccupancyOptions { resolution: 4, warmup_steps: 2, update_interval: 1, ..Default::default() },
+            march: MarchOptions { step: 0.1, ..Default::default() },
+            rays_per_batch: 37,
+            threads,
+            ..Default::default()
+        };
+        let scene = SceneBox::new(nalgebra::Vector3::zeros(), 2.0).unwrap();
+        let mut threaded = Trainer::new(&options(2), scene, views.clone()).unwrap();
+        let mut workers = [Trainer::new(&options(1), scene, views.clone()).unwrap(), Trainer::new(&options(1), scene, views).unwrap()];
+        for _ in 0..4 {
+            let expected = threaded.step();
+            let parts: Vec<PartialGradients> = workers.iter_mut().enumerate().map(|(i, w)| w.partial_gradients(i, 2).unwrap()).collect();
+            let mut sum = parts[0].clone();
+            sum.add(&parts[1]);
+            for worker in &mut workers {
+                assert_eq!(worker.apply_gradients(&sum).unwrap(), expected);
+            }
+        }
+        for worker in &workers {
+            assert_eq!(worker.field.grid.table, threaded.field.grid.table);
+            assert_eq!(worker.field.colour.weights, threaded.field.colour.weights);
+            assert_eq!(worker.occupancy.bits(), threaded.occupancy.bits());
+        }
+        assert!(workers[0].partial_gradients(2, 2).is_err());
+        assert!(workers[0].apply_gradients(&PartialGradients { values: vec![0.0; 3], squared_error: 0.0, samples: 0 }).is_err());
     }
 
     #[test]
