@@ -113,6 +113,10 @@ impl TrainOptions {
         options.march.max_step = options.march.step;
         options.march.step /= inner;
         options.march.cone_angle = 1.0 / 256.0;
+        // Until the first full pass every ray marches the whole box at the
+        // fine step (fox: ~400 samples a ray, tens of seconds a CPU step),
+        // so the pass comes after two steps instead of sixteen.
+        options.occupancy.warmup_steps = 2;
         let grid = &mut options.field.grid;
         grid.finest_resolution = (grid.finest_resolution * inner as u32).clamp(grid.base_resolution, 4096);
         options
