@@ -238,7 +238,7 @@ fn ray_generation_and_occupancy_sampler_match_cpu() {
     let occupied = grid.occupied_fraction();
     assert!((0.05..0.3).contains(&occupied), "ball occupies {occupied}");
     let field = Field::new(&FieldOptions { grid: HashGridOptions { levels: 4, log2_table_size: 10, base_resolution: 4, finest_resolution: 32 }, seed: 1 }).unwrap();
-    let march = MarchOptions { step: 3f32.sqrt() / 128.0, max_samples: 300, min_transmittance: 1e-4 };
+    let march = MarchOptions { step: 3f32.sqrt() / 128.0, max_samples: 300, min_transmittance: 1e-4, ..Default::default() };
     let spec = nerf_gpu::march::SampleSpec { max_samples: 300, step: march.step, min_transmittance: march.min_transmittance, occupancy_resolution: 32 };
     let jitters: Vec<f32> = jobs.iter().map(|j| j.jitter).collect();
     let gpu_samples = pollster::block_on(nerf_gpu::march::sample(&gpu, &kernels, &spec, &grid, &cpu_rays, &jitters)).unwrap();
@@ -365,7 +365,7 @@ fn occupancy_update_matches_cpu() {
     let mut densities: Vec<f32> = (0..400).map(|_| field.density_at([0; 3].map(|_| probe.next_f64() as f32))).collect();
     densities.sort_by(f32::total_cmp);
     let step = 0.01 / densities[200];
-    let options = OccupancyOptions { resolution, warmup_steps: 1, update_interval: 1, cells_per_update: 700, decay: 0.6, threshold: 0.01 };
+    let options = OccupancyOptions { resolution, warmup_steps: 1, update_interval: 1, cells_per_update: 700, decay: 0.6, threshold: 0.01, ..Default::default() };
     let mut grid = OccupancyGrid::new(&options).unwrap();
     let density = |p: [f32; 3]| field.density_at(p);
     let seed = 10;

@@ -36,7 +36,8 @@ pub fn run(args: &[String]) -> Result {
         Some("page") => crate::bench_page::run(),
         Some("mesh") => crate::bench_mesh::run(),
         Some("sfm") => crate::bench_sfm::run(&args[1..]),
-        _ => Err("usage: cargo xtask bench features|page|mesh | bench sfm [--threads N] [--only temple-ring|fox]".into()),
+        Some("nerf") => crate::bench_nerf::run(&args[1..]),
+        _ => Err("usage: cargo xtask bench features|page|mesh|nerf | bench sfm [--threads N] [--only temple-ring|fox]".into()),
     }
 }
 

@@ -6,6 +6,7 @@ mod bench;
 mod bench_page;
 mod bench_mesh;
 mod bench_sfm;
+mod bench_nerf;
 mod build;
 mod serve;
 mod setup;
@@ -32,6 +33,8 @@ usage: cargo xtask <command>
   bench sfm          ours against COLMAP 3.8 on temple-ring and fox: registered, rotation
     [--threads N]    error, pose AUC@5/10, reprojection, points, wall time, peak memory
     [--only SET]
+  bench nerf         CPU NeRF on lego-400 (2 threads): rays/s, samples/s, test PSNR/SSIM
+                     over the 20 test views after 1, 2 and 5 minutes of training
 ";
 
 fn main() -> ExitCode {
