@@ -113,7 +113,7 @@ const worker = serveMessages(async (message) => {
     }
     case 'export': {
       const bytes = engine.export(message.kind);
-      post({ type: 'export', kind: message.kind, bytes }, [bytes.buffer]);
+      post({ type: 'export', kind: message.kind, silent: Boolean(message.silent), bytes }, [bytes.buffer]);
       break;
     }
     case 'debug-panic':

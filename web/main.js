@@ -217,7 +217,7 @@ function onComputeMessage({ data }) {
       log(data.message, 'bad');
       break;
     case 'export':
-      saveDownload(data.kind, data.bytes);
+      if (!data.silent) saveDownload(data.kind, data.bytes);
       break;
     case 'panic':
     case 'error':
@@ -391,6 +391,6 @@ window.instant3d = {
       }
     };
     computeWorker.addEventListener('message', listener);
-    computeWorker.postMessage({ type: 'export', kind });
+    computeWorker.postMessage({ type: 'export', kind, silent: true });
   }),
 };
