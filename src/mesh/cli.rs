@@ -21,7 +21,6 @@ use crate::io::image::{decode, DecodedImage};
 use crate::io::json::Json;
 use crate::io::obj::write_obj;
 use crate::io::ply::{write_ply_mesh, write_ply_oriented};
-use crate::io::transforms_json::read_transforms_json;
 use crate::nerf::scene::SceneBox;
 use crate::nerf::trainer::{TrainOptions, TrainView, Trainer};
 
@@ -118,64 +117,13 @@ fn parse(args: &[String]) -> Result<Args> {
     Ok(parsed)
 }
 
-/// Box-downscales by an integer factor, alpha kept as coverage.
-fn downscale(image: DecodedImage, factor: u32) -> DecodedImage {
-    if factor <= 1 {
-        return image;
-    }
-    let (w, h) = (image.width / factor, image.height / factor);
-    let mut rgba = vec![0u8; (w * h * 4) as usize];
-    for y in 0..h {
-        for x in 0..w {
-            for c in 0..4 {
-                let mut sum = 0u32;
-                for dy in 0..factor {
-                    for dx in 0..factor {
-                        sum += image.rgba[(((y * factor + dy) * image.width + x * factor + dx) * 4 + c) as usize] as u32;
-                    }
-                }
-                rgba[((y * w + x) * 4 + c) as usize] = ((sum + factor * factor / 2) / (factor * factor)) as u8;
-            }
-        }
-    }
-    DecodedImage { width: w, height: h, rgba }
-}
-
-/// The frames of one transforms file whose images exist, with their names.
-fn load_views(json_path: &Path, max_side: u32) -> Result<(Vec<TrainView>, Vec<String>, String)> {
-    let text = std::fs::read_to_string(json_path).map_err(|e| io_error(json_path, e))?;
-    let file_name = json_path.display().to_string();
-    let base = json_path.parent().unwrap_or(Path::new("."));
-    // NeRF-synthetic paths have no extension.
-    let resolve = |p: &str| [base.join(p), base.join(format!("{p}.png"))].into_iter().find(|c| c.is_file());
-    let root = Json::parse(&text).map_err(|e| Error::CorruptFile { file: file_name.clone(), detail: format!("not valid JSON at {e}") })?;
-    let first = root
-        .get("frames")
-        .and_then(Json::as_array)
-        .unwrap_or(&[])
-        .iter()
-        .filter_map(|f| f.get("file_path").and_then(Json::as_str))
-        .find_map(resolve)
-        .ok_or_else(|| Error::InvalidInput { detail: format!("{file_name}: none of its frames' images exist next to it") })?;
-    let bytes = std::fs::read(&first).map_err(|e| io_error(&first, e))?;
-    let size = decode(&first.display().to_string(), &bytes)?;
-    let dataset = read_transforms_json(&file_name, &text, Some((size.width, size.height)))?;
-    let (mut views, mut names) = (Vec::new(), Vec::new());
-    for frame in &dataset.frames {
-        let Some(path) = resolve(&frame.file_path) else { continue };
-        let bytes = std::fs::read(&path).map_err(|e| io_error(&path, e))?;
-        let image = decode(&path.display().to_string(), &bytes)?;
-        let mut camera: Camera = frame.intrinsics.to_camera();
-        if (camera.width, camera.height) != (image.width, image.height) {
-            camera = camera.scaled(image.width as f64 / camera.width as f64, image.width, image.height);
-        }
-        let factor = image.width.max(image.height).div_ceil(max_side).max(1);
-        let image = downscale(image, factor);
-        let camera = camera.scaled(1.0 / factor as f64, image.width, image.height);
-        names.push(path.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default());
-        views.push(TrainView { camera, cam_from_world: frame.cam_from_world(), image });
-    }
-    Ok((views, names, text))
+/// The frames of a transforms file whose images exist, as the nerf command
+/// loads them; the skipped-frames line is printed.
+fn load_transforms_views(json_path: &Path, max_side: u32) -> Result<(Vec<TrainView>, Vec<String>, String)> {
+    let mut log = Vec::new();
+    let loaded = crate::nerf::cli::load_views(json_path, max_side, &mut log);
+    log.iter().for_each(|line| println!("{line}"));
+    loaded
 }
 
 /// The views of a Middlebury `*_par.txt` (images beside it), with their names.
@@ -273,12 +221,12 @@ pub fn run(args: &[String]) -> Result<String> {
         let poses: Vec<_> = views.iter().map(|v| v.cam_from_world).collect();
         (views, SceneBox::from_cameras_and_points(&poses, &[])?)
     } else {
-        let (views, _, text) = load_views(&json_path, args.max_side)?;
+        let (views, _, text) = load_transforms_views(&json_path, args.max_side)?;
         let scene = scene_box(&json_path, &text, &views)?;
         (views, scene)
     };
     let test_path = json_path.with_file_name("transforms_test.json");
-    let (mut test_views, mut test_names) = if !middlebury && test_path.is_file() && test_path != json_path { load_views(&test_path, args.max_side).map(|(v, n, _)| (v, n))? } else { (Vec::new(), Vec::new()) };
+    let (mut test_views, mut test_names) = if !middlebury && test_path.is_file() && test_path != json_path { load_transforms_views(&test_path, args.max_side).map(|(v, n, _)| (v, n))? } else { (Vec::new(), Vec::new()) };
     if let Some(k) = args.test_views {
         test_views.truncate(k);
         test_names.truncate(k);

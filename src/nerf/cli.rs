@@ -116,7 +116,7 @@ fn downscale(image: DecodedImage, factor: u32) -> DecodedImage {
 }
 
 /// The frames of one transforms file whose images exist, as training views.
-fn load_views(json_path: &Path, max_side: u32, log: &mut Vec<String>) -> Result<(Vec<TrainView>, Vec<String>, String)> {
+pub(crate) fn load_views(json_path: &Path, max_side: u32, log: &mut Vec<String>) -> Result<(Vec<TrainView>, Vec<String>, String)> {
     let text = std::fs::read_to_string(json_path).map_err(|e| io_error(json_path, e))?;
     let file_name = json_path.display().to_string();
     let base = json_path.parent().unwrap_or(Path::new("."));
