@@ -9,7 +9,7 @@ use crate::features::sift::{Keypoint, SiftFeatures, DESCRIPTOR_LEN};
 use crate::io::exif::{FocalEstimate, FocalSource};
 use crate::io::image::DecodedImage;
 
-const MAGIC: &[u8; 8] = b"I3DENTR1";
+const MAGIC: &[u8; 8] = b"I3DENTR2";
 
 struct Writer(Vec<u8>);
 
@@ -89,6 +89,9 @@ impl ImageEntry {
         w.u32(self.thumbnail.width);
         w.u32(self.thumbnail.height);
         w.bytes(&self.thumbnail.rgba);
+        w.u32(self.radiance_image.width);
+        w.u32(self.radiance_image.height);
+        w.bytes(&self.radiance_image.rgba);
         w.0
     }
 
@@ -116,7 +119,9 @@ impl ImageEntry {
         let colors = r.bytes()?;
         let (tw, th) = (r.u32()?, r.u32()?);
         let thumb = r.bytes()?.to_vec();
-        if descriptors.len() != n * DESCRIPTOR_LEN || colors.len() != n * 3 || thumb.len() != tw as usize * th as usize * 4 || r.at != bytes.len() {
+        let (rw, rh) = (r.u32()?, r.u32()?);
+        let radiance = r.bytes()?.to_vec();
+        if descriptors.len() != n * DESCRIPTOR_LEN || colors.len() != n * 3 || thumb.len() != tw as usize * th as usize * 4 || radiance.len() != rw as usize * rh as usize * 4 || r.at != bytes.len() {
             return Err(Error::InvalidInput { detail: "image entry message: its parts do not agree in size".into() });
         }
         Ok(ImageEntry {
@@ -129,6 +134,7 @@ impl ImageEntry {
             keypoint_colors: colors.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
             camera_key,
             thumbnail: DecodedImage { width: tw, height: th, rgba: thumb },
+            radiance_image: DecodedImage { width: rw, height: rh, rgba: radiance },
         })
     }
 }
@@ -151,6 +157,8 @@ mod tests {
         assert_eq!(back.to_bytes(), bytes);
         assert_eq!(back.features, entry.features);
         assert_eq!(back.camera_key, entry.camera_key);
+        assert_eq!(back.radiance_image, entry.radiance_image);
+        assert_eq!((back.radiance_image.width, back.radiance_image.height), (160, 120));
         for cut in [0, 7, 20, bytes.len() / 2, bytes.len() - 1] {
             assert!(super::ImageEntry::from_bytes(&bytes[..cut]).is_err(), "cut at {cut}");
         }

@@ -4,7 +4,9 @@
 //! touches the DOM or the terminal.
 
 mod entry_codec;
+pub mod radiance;
 mod reconstruction;
+pub mod share;
 
 pub use reconstruction::{Progress, SessionModel};
 
@@ -18,6 +20,11 @@ use crate::view::PointCloud;
 
 /// Longest side of the thumbnail each photo keeps for the preview cloud.
 const THUMBNAIL_PX: u32 = 48;
+/// Longest side of the copy each photo keeps for training the radiance
+/// field in the tab: 160 x 120 for a 4:3 photo, 77 KB; 150 photos hold
+/// 11.5 MB. A CPU tab trains a few thousand rays a second, so more pixels
+/// would only be seen once.
+pub const RADIANCE_PX: u32 = 160;
 
 /// A photo the session accepted: its size as decoded, and what the later
 /// stages need from its working copy (features, the colour under each
@@ -39,6 +46,8 @@ pub struct ImageEntry {
     /// often than not (and bundle adjustment refines the shared focal).
     pub camera_key: String,
     thumbnail: DecodedImage,
+    /// The working copy downscaled to [`RADIANCE_PX`]: what the radiance field trains on.
+    pub radiance_image: DecodedImage,
 }
 
 /// How photos are taken in.
@@ -158,6 +167,7 @@ impl Session {
         Ok(ImageEntry {
             camera_key: format!("{make}|{model}|{focal_mm}|{}x{}", working.width, working.height),
             thumbnail: box_downscale(working, THUMBNAIL_PX),
+            radiance_image: box_downscale(working, RADIANCE_PX),
             name: image.name,
             width: image.original_width,
             height: image.original_height,
@@ -237,7 +247,7 @@ fn ground_grid() -> PointCloud {
 }
 
 /// Area-averaged downscale so the longest side is at most `max_side`.
-fn box_downscale(image: &DecodedImage, max_side: u32) -> DecodedImage {
+pub(crate) fn box_downscale(image: &DecodedImage, max_side: u32) -> DecodedImage {
     let longest = image.width.max(image.height).max(1);
     let scale = (max_side as f32 / longest as f32).min(1.0);
     let (w, h) = (((image.width as f32 * scale).round() as u32).max(1), ((image.height as f32 * scale).round() as u32).max(1));

@@ -132,7 +132,7 @@ impl Session {
         self.model.as_ref()
     }
 
-    fn require_model(&self) -> Result<&SessionModel> {
+    pub(super) fn require_model(&self) -> Result<&SessionModel> {
         self.model.as_ref().ok_or_else(|| Error::InvalidInput { detail: NO_MODEL.into() })
     }
 

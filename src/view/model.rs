@@ -38,6 +38,23 @@ impl DisplayFrame {
         Vec3::new(p.x as f32, p.y as f32, p.z as f32)
     }
 
+    /// World (SfM) coordinates of a display point: the inverse of [`DisplayFrame::apply`].
+    pub fn world_of(&self, display: Vec3) -> Vector3<f64> {
+        self.centre + self.rotation.transpose() * Vector3::new(display.x as f64, display.y as f64, display.z as f64) / self.scale
+    }
+
+    /// The pinhole camera and `cam_from_world` pose (COLMAP axes) that see
+    /// the world as the orbit view does from `eye` looking at `target` (both
+    /// in display units, display +y up) with vertical field of view `fov_y`,
+    /// `width` x `height` pixels: pixel (x, y) of a render is the canvas's.
+    pub fn world_camera(&self, eye: Vec3, target: Vec3, fov_y: f32, width: u32, height: u32) -> (crate::geometry::Camera, crate::geometry::Rigid3) {
+        let (eye, target) = (self.world_of(eye), self.world_of(target));
+        let up = self.rotation.transpose() * Vector3::y();
+        let pose = crate::geometry::rigid::look_at(&eye, &target, &up);
+        let focal = height as f64 * 0.5 / (fov_y as f64 * 0.5).tan();
+        (crate::geometry::Camera::pinhole(focal, focal, width as f64 * 0.5, height as f64 * 0.5, width, height), pose)
+    }
+
     /// The frame for a model: centre at the per-axis median of the points
     /// (the cameras' when there are too few), up from the cameras, scale from
     /// the cameras' distances.
@@ -140,6 +157,26 @@ mod tests {
             recon.points3d.insert(k + 1, Point3D { xyz: world, rgb: [10, 200, 30], error: 0.5, track: vec![] });
         }
         recon
+    }
+
+    #[test]
+    fn world_camera_sees_each_point_where_the_orbit_view_draws_it() {
+        let twist = Rigid3::new(nalgebra::UnitQuaternion::from_euler_angles(0.3, 1.1, -0.8), Vector3::new(3.0, 1.0, -2.0));
+        let recon = ring_model(&twist, 7.0);
+        let frame = DisplayFrame::of(&recon);
+        let orbit = crate::view::OrbitCamera::new(Vec3::new(0.1, 0.2, -0.1), 3.0);
+        let (w, h) = (320u32, 200u32);
+        let clip_from_display = orbit.clip_from_world(w as f32 / h as f32);
+        let (camera, pose) = frame.world_camera(orbit.eye(), orbit.target, orbit.fov_y, w, h);
+        for point in recon.points3d.values() {
+            let clip = clip_from_display * frame.apply(&point.xyz).extend(1.0);
+            let ndc = clip.truncate() / clip.w;
+            let canvas = (f64::from((ndc.x + 1.0) * 0.5 * w as f32), f64::from((1.0 - ndc.y) * 0.5 * h as f32));
+            let pixel = camera.img_from_cam(&pose.transform_point(&point.xyz)).expect("in front");
+            assert!((pixel.x - canvas.0).abs() < 0.01 && (pixel.y - canvas.1).abs() < 0.01, "{pixel:?} vs {canvas:?}");
+        }
+        let back = frame.world_of(frame.apply(&recon.points3d[&1].xyz));
+        assert!((back - recon.points3d[&1].xyz).norm() < 1e-4);
     }
 
     #[test]

@@ -18,6 +18,8 @@ use crate::view::{model_cloud, PointCloud};
 pub struct Engine {
     session: Session,
     on_event: js_sys::Function,
+    /// The field a share file brought, until the worker starts showing it.
+    opened_radiance: Option<crate::nerf::weights::Model>,
 }
 
 /// `{ positions: Float32Array (x, y, z per point), colors: Uint8Array (r, g, b, a) }`.
@@ -72,7 +74,7 @@ impl Engine {
     /// `on_event` hears every event as a plain object with a `type`.
     #[wasm_bindgen(constructor)]
     pub fn new(on_event: js_sys::Function) -> Engine {
-        Engine { session: Session::new(), on_event }
+        Engine { session: Session::new(), on_event, opened_radiance: None }
     }
 
     fn report(&self, event: Event) {
@@ -202,6 +204,49 @@ impl Engine {
         let (cloud, _) = model_cloud(&model.recon, None);
         let (positions, colors) = cloud_arrays(&cloud);
         Ok(event_object("cloud", &[("positions", positions.into()), ("colors", colors.into())]))
+    }
+
+    /// What the radiance field starts from: the last reconstruction's
+    /// photos and cameras (see [`super::radiance::Radiance::start`]).
+    pub fn radiance_start(&self) -> Result<super::radiance::RadianceStart, JsError> {
+        let inputs = self.session.radiance_inputs().map_err(|e| JsError::new(&e.to_string()))?;
+        Ok(super::radiance::RadianceStart { inner: super::radiance::StartFrom::Train(inputs) })
+    }
+
+    /// Whether these bytes are a share file (see [`crate::session::share`]).
+    pub fn is_share_file(bytes: &[u8]) -> bool {
+        crate::session::share::is_share_file(bytes)
+    }
+
+    /// Opens a share file: its model replaces the session's; returns
+    /// `{ registered, points, radiance, settings }`.
+    pub fn open_share(&mut self, name: &str, bytes: &[u8]) -> Result<JsValue, JsError> {
+        let opened = self.session.open_share(name, bytes).map_err(|e| JsError::new(&e.to_string()))?;
+        let recon = &self.session.model().expect("just opened").recon;
+        let summary = event_object(
+            "opened",
+            &[
+                ("registered", (recon.images.len() as f64).into()),
+                ("points", (recon.points3d.len() as f64).into()),
+                ("radiance", opened.radiance.is_some().into()),
+                ("settings", opened.settings.into()),
+            ],
+        );
+        self.opened_radiance = opened.radiance;
+        Ok(summary)
+    }
+
+    /// The field the last share file brought, to show (once).
+    pub fn opened_radiance(&mut self) -> Result<super::radiance::RadianceStart, JsError> {
+        let model = self.opened_radiance.take().ok_or_else(|| JsError::new("the share file had no radiance field"))?;
+        let frame = crate::view::DisplayFrame::of(&self.session.model().ok_or_else(|| JsError::new("no model is open"))?.recon);
+        Ok(super::radiance::RadianceStart { inner: super::radiance::StartFrom::Open(Box::new(model), frame) })
+    }
+
+    /// The share file of this model, with the field's weight file when given.
+    pub fn export_share(&self, weights: Option<Vec<u8>>, settings: &str) -> Result<js_sys::Uint8Array, JsError> {
+        let bytes = self.session.export_share(weights.as_deref(), settings).map_err(|e| JsError::new(&e.to_string()))?;
+        Ok(js_sys::Uint8Array::from(bytes.as_slice()))
     }
 
     /// A download: `colmap` (ZIP of sparse/0 text + binary), `ply`, `glb`,

@@ -2,13 +2,15 @@
 //! The page runs two kinds of Web Worker on one wasm module: the view worker
 //! holds an [`view::App`] (the canvas, orbit camera and renderer) and stays
 //! responsive while a compute worker holds an [`engine::Engine`] (photos,
-//! features, the reconstruction, exports) and may block for minutes. Both
-//! have an explicit life cycle (`create`/`new`, calls, `has_panicked` /
+//! features, the reconstruction, exports) and may block for minutes, and
+//! a [`radiance::Radiance`] once SfM is done (the field it trains and
+//! shows). Both have an explicit life cycle (`create`/`new`, calls, `has_panicked` /
 //! `panic_message`); bytes come in as `&[u8]`, events go out through one
 //! callback as plain JS objects whose `type` mirrors
 //! [`crate::session::Event::type_name`].
 
 pub mod engine;
+pub mod radiance;
 pub mod view;
 
 use std::sync::Mutex;

@@ -321,6 +321,25 @@ impl GpuTrainer {
         Ok(field)
     }
 
+    /// The field and occupancy bits as they are now, as a weight file
+    /// holds them (to save, mesh or render on the CPU).
+    pub async fn snapshot(&self) -> Result<crate::nerf::weights::Model> {
+        let field = self.download_field().await?;
+        let words = self.occupancy.read_bits(&self.gpu).await?;
+        let mut occupancy = crate::nerf::occupancy::OccupancyGrid::new(&self.options.occupancy)?;
+        let cells = self.occupancy.cells as usize;
+        let mut bits = vec![0u64; occupancy.bits().len()];
+        for c in (0..cells).filter(|c| words[c / 32] >> (c % 32) & 1 == 1) {
+            bits[c / 64] |= 1 << (c % 64);
+        }
+        occupancy.set_bits(&bits)?;
+        Ok(crate::nerf::weights::Model { field_options: self.options.field.clone(), field, occupancy, march: self.options.march.clone(), scene: self.scene, steps: self.step as u64 })
+    }
+
+    pub fn views(&self) -> &[TrainView] {
+        &self.views
+    }
+
     /// The occupancy grid's fraction of occupied cells.
     pub async fn occupied_fraction(&self) -> Result<f64> {
         let bits = self.occupancy.read_bits(&self.gpu).await?;

@@ -1,0 +1,290 @@
+//! The radiance field a session trains once its cameras are known: the
+//! inputs (each registered photo's small training copy with its camera,
+//! one view held out to score the field on), a CPU trainer the page's
+//! worker drives in short slices, and what a front end asks of a field,
+//! trained here or opened from a share file: a view from the orbit camera,
+//! the held-out score, a mesh and the weight file. The WebGPU trainer in
+//! `crate::web` uses the same inputs and scoring.
+
+use std::collections::BTreeMap;
+
+use glam::Vec3;
+
+use super::Session;
+use crate::error::{Error, Result};
+use crate::geometry::reconstruction::ImageId;
+use crate::geometry::Reconstruction;
+use crate::io::image::DecodedImage;
+use crate::mesh::{mesh_from_field, FieldMeshOptions, Mesh};
+use crate::nerf::eval::{psnr, RgbImage};
+use crate::nerf::scene::{views_from_reconstruction, SceneBox};
+use crate::nerf::trainer::{TrainOptions, TrainReport, TrainView, Trainer};
+use crate::nerf::weights::{self, Model};
+use crate::view::model::DisplayFrame;
+
+/// The held-out view is scored at most this wide (a CPU tab renders a few
+/// thousand rays a second; the score only has to move the right way).
+const SCORE_PX: u32 = 80;
+/// Grid samples per axis of the mesh the page makes (256 is the CLI's).
+pub const PAGE_MESH_RESOLUTION: usize = 128;
+/// Faces the page's mesh is decimated to, so it draws and downloads quickly.
+pub const PAGE_MESH_FACES: usize = 80_000;
+
+/// The page's training settings: [`TrainOptions::browser`] with a march
+/// step matched to its 64^3 occupancy grid and 160 px photos (128 steps
+/// across the cube instead of 256), and the first occupancy pass after 4
+/// steps instead of 16, since until then every ray marches the whole cube.
+pub fn page_train_options() -> TrainOptions {
+    let mut options = TrainOptions::browser();
+    options.march.step = 3f32.sqrt() / 128.0;
+    options.march.max_step = options.march.max_step.max(options.march.step);
+    options.occupancy.warmup_steps = 4;
+    options
+}
+
+/// What training needs from a reconstruction.
+#[derive(Debug, Clone)]
+pub struct RadianceInputs {
+    pub scene: SceneBox,
+    pub views: Vec<TrainView>,
+    /// Left out of training and rendered to score the field (when there are four views or more).
+    pub held_out: Option<TrainView>,
+    /// The frame the orbit view shows the model in.
+    pub frame: DisplayFrame,
+}
+
+impl Session {
+    /// The training inputs of the last reconstruction's largest model.
+    pub fn radiance_inputs(&self) -> Result<RadianceInputs> {
+        let model = self.require_model()?;
+        let images: BTreeMap<ImageId, DecodedImage> =
+            model.recon.images.keys().filter_map(|&id| self.images.get((id as usize).checked_sub(1)?).map(|entry| (id, entry.radiance_image.clone()))).collect();
+        radiance_inputs_of(&model.recon, &images)
+    }
+}
+
+/// The training inputs for the images of `recon` that `images` holds
+/// pixels for (keyed by image id, downscaled as they like); the middle view
+/// is held out when there are four or more.
+pub fn radiance_inputs_of(recon: &Reconstruction, images: &BTreeMap<ImageId, DecodedImage>) -> Result<RadianceInputs> {
+    if images.len() < 2 {
+        return Err(Error::InvalidInput { detail: "a radiance field needs at least two placed photos with their pixels; this model has fewer (was it opened from a file?)".into() });
+    }
+    let (scene, mut views) = views_from_reconstruction(recon, images)?;
+    let held_out = (views.len() >= 4).then(|| views.remove(views.len() / 2));
+    Ok(RadianceInputs { scene, views, held_out, frame: DisplayFrame::of(recon) })
+}
+
+/// A view to render from the orbit camera: where it is and what it looks
+/// at, in display units, its vertical field of view and the image size.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OrbitShot {
+    pub eye: Vec3,
+    pub target: Vec3,
+    pub fov_y: f32,
+    pub width: u32,
+    pub height: u32,
+}
+
+/// The view as a pinhole camera with the same focal length and principal
+/// point would have taken it (the WebGPU trainer takes pinhole cameras
+/// only): each pixel looks up, bilinearly, where the real lens put that
+/// ray; lookups past the border take the nearest edge pixel.
+pub fn undistorted(view: &TrainView) -> TrainView {
+    use crate::geometry::{Camera, CameraModel};
+    let camera = &view.camera;
+    let (w, h) = (view.image.width, view.image.height);
+    let (f, c) = (camera.focal_xy(), camera.principal_point());
+    let pinhole = Camera::pinhole(f.x, f.y, c.x, c.y, w, h);
+    if matches!(camera.model, CameraModel::SimplePinhole | CameraModel::Pinhole) {
+        return TrainView { camera: pinhole, ..view.clone() };
+    }
+    let src = &view.image;
+    let texel = |x: i64, y: i64, k: usize| src.rgba[((y.clamp(0, h as i64 - 1) as u32 * w + x.clamp(0, w as i64 - 1) as u32) * 4) as usize + k] as f64;
+    let mut rgba = Vec::with_capacity(src.rgba.len());
+    for y in 0..h {
+        for x in 0..w {
+            let uv = pinhole.cam_from_img(&nalgebra::Vector2::new(x as f64 + 0.5, y as f64 + 0.5));
+            let p = camera.img_from_cam(&nalgebra::Vector3::new(uv.x, uv.y, 1.0)).unwrap_or(nalgebra::Vector2::new(x as f64 + 0.5, y as f64 + 0.5));
+            let (px, py) = (p.x - 0.5, p.y - 0.5);
+            let (x0, y0) = (px.floor(), py.floor());
+            let (fx, fy) = (px - x0, py - y0);
+            let (x0, y0) = (x0 as i64, y0 as i64);
+            for k in 0..4 {
+                let top = texel(x0, y0, k) * (1.0 - fx) + texel(x0 + 1, y0, k) * fx;
+                let bottom = texel(x0, y0 + 1, k) * (1.0 - fx) + texel(x0 + 1, y0 + 1, k) * fx;
+                rgba.push((top * (1.0 - fy) + bottom * fy).round().clamp(0.0, 255.0) as u8);
+            }
+        }
+    }
+    TrainView { camera: pinhole, cam_from_world: view.cam_from_world, image: DecodedImage { width: w, height: h, rgba } }
+}
+
+/// The held-out view's camera at scoring size and its pixels there.
+pub fn score_view(view: &TrainView) -> (crate::geometry::Camera, RgbImage) {
+    let small = super::box_downscale(&view.image, SCORE_PX);
+    let camera = view.camera.scaled(small.width as f64 / view.camera.width as f64, small.width, small.height);
+    (camera, RgbImage::from_rgba_over(&small, [0.0; 3]))
+}
+
+/// PSNR of a render of `view` against its pixels, both at scoring size;
+/// `render` draws a camera and pose at a size over black.
+pub fn score_held_out(view: &TrainView, render: impl FnOnce(&crate::geometry::Camera, &crate::geometry::Rigid3, u32, u32) -> Result<RgbImage>) -> Result<f64> {
+    let (camera, target) = score_view(view);
+    let image = render(&camera, &view.cam_from_world, target.width, target.height)?;
+    psnr(&image, &target)
+}
+
+/// A mesh of a field for the page: [`PAGE_MESH_RESOLUTION`], decimated to
+/// [`PAGE_MESH_FACES`], one thread.
+pub fn page_mesh(model: &Model) -> Result<Mesh> {
+    let options = FieldMeshOptions { resolution: PAGE_MESH_RESOLUTION, target_faces: Some(PAGE_MESH_FACES), threads: 1, march: model.march.clone(), ..Default::default() };
+    mesh_from_field(&model.field, &model.occupancy, &model.scene, &options)
+}
+
+/// A shaded picture of `mesh` from the orbit camera, over `background`.
+pub fn render_mesh(mesh: &Mesh, frame: &DisplayFrame, shot: &OrbitShot, background: [u8; 3]) -> Result<DecodedImage> {
+    let (camera, pose) = frame.world_camera(shot.eye, shot.target, shot.fov_y, shot.width, shot.height);
+    let raster = crate::mesh::raster::rasterize(mesh, &camera, &pose)?;
+    Ok(crate::mesh::raster::shade(mesh, &raster, &camera, &pose, background))
+}
+
+/// The CPU trainer the page drives when it has no WebGPU (and natively in tests).
+pub struct RadianceTrainer {
+    trainer: Trainer,
+    held_out: Option<TrainView>,
+    pub frame: DisplayFrame,
+}
+
+impl RadianceTrainer {
+    pub fn new(inputs: RadianceInputs, options: &TrainOptions) -> Result<Self> {
+        let trainer = Trainer::new(options, inputs.scene, inputs.views)?;
+        Ok(Self { trainer, held_out: inputs.held_out, frame: inputs.frame })
+    }
+
+    pub fn steps_done(&self) -> usize {
+        self.trainer.steps_done()
+    }
+
+    pub fn options(&self) -> &TrainOptions {
+        &self.trainer.options
+    }
+
+    /// Exactly `steps` steps (at least one).
+    pub fn train_steps(&mut self, steps: usize) -> TrainReport {
+        self.trainer.step_for(steps)
+    }
+
+    /// Steps until about `seconds` have passed (at least one step).
+    pub fn train_for(&mut self, seconds: f64) -> TrainReport {
+        let mut total = self.trainer.step_for(1);
+        let mut loss_sum = total.loss;
+        while total.seconds < seconds {
+            let next = self.trainer.step_for(1);
+            loss_sum += next.loss;
+            total.steps += next.steps;
+            total.steps_done = next.steps_done;
+            total.rays += next.rays;
+            total.samples += next.samples;
+            total.seconds += next.seconds;
+            total.learning_rate = next.learning_rate;
+            total.occupied_fraction = next.occupied_fraction;
+        }
+        total.loss = loss_sum / total.steps as f64;
+        total.rays_per_second = total.rays as f64 / total.seconds.max(1e-9);
+        total.samples_per_second = total.samples as f64 / total.seconds.max(1e-9);
+        total
+    }
+
+    /// PSNR on the held-out view, when there is one.
+    pub fn held_out_psnr(&self) -> Result<Option<f64>> {
+        let Some(view) = &self.held_out else {
+            return Ok(None);
+        };
+        score_held_out(view, |camera, pose, w, h| self.trainer.render_over(camera, pose, w, h, [0.0; 3])).map(Some)
+    }
+
+    /// The field from the orbit camera, over `background` (RGB in 0..1).
+    pub fn render(&self, shot: &OrbitShot, background: [f32; 3]) -> Result<DecodedImage> {
+        let (camera, pose) = self.frame.world_camera(shot.eye, shot.target, shot.fov_y, shot.width, shot.height);
+        Ok(self.trainer.render_over(&camera, &pose, shot.width, shot.height, background)?.to_rgba8())
+    }
+
+    /// The training views (for fusing depth into dense points).
+    pub fn views(&self) -> &[TrainView] {
+        self.trainer.views()
+    }
+
+    pub fn save_weights(&self) -> Vec<u8> {
+        self.trainer.save_weights()
+    }
+
+    /// The field as it is now, as a weight file would open.
+    pub fn snapshot(&self) -> Result<Model> {
+        weights::decode(&self.trainer.save_weights())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::session::RADIANCE_PX;
+    use crate::synthetic::render::RenderOptions;
+
+    #[test]
+    fn the_page_training_path_scores_better_than_untrained_and_renders_the_orbit_view() {
+        // The sample's true cameras stand in for SfM (the page test runs SfM).
+        let scene = crate::synthetic::render::render_textured_scene(&RenderOptions { width: 320, height: 240, num_views: 12, ..Default::default() }).unwrap();
+        let images: BTreeMap<ImageId, DecodedImage> =
+            scene.truth.images.iter().map(|(&id, im)| (id, crate::session::box_downscale(&scene.views.iter().find(|v| v.name == im.name).unwrap().image, RADIANCE_PX))).collect();
+        let inputs = radiance_inputs_of(&scene.truth, &images).unwrap();
+        assert_eq!(inputs.views.len(), 11);
+        assert_eq!((inputs.views[0].image.width, inputs.views[0].image.height), (160, 120));
+        let mut options = page_train_options();
+        options.threads = 2;
+        let mut trainer = RadianceTrainer::new(inputs, &options).unwrap();
+        let before = trainer.held_out_psnr().unwrap().unwrap();
+        let report = trainer.train_steps(24);
+        assert!(report.steps_done == 24 && report.samples > 0, "{report:?}");
+        let after = trainer.held_out_psnr().unwrap().unwrap();
+        eprintln!("held-out PSNR {before:.2} -> {after:.2} dB after {report:?}");
+        assert!(after > before + 3.0 && after > 15.0, "held-out PSNR {before:.2} -> {after:.2} dB after {} steps", report.steps);
+
+        // The orbit view at its home framing sees the scene: the render is not flat background.
+        let shot = OrbitShot { eye: Vec3::new(0.0, 0.8, 3.5), target: Vec3::ZERO, fov_y: 50f32.to_radians(), width: 48, height: 36 };
+        let image = trainer.render(&shot, [0.0; 3]).unwrap();
+        let lit = image.rgba.chunks_exact(4).filter(|px| px[0] as u32 + px[1] as u32 + px[2] as u32 > 60).count();
+        assert!(lit > 48 * 36 / 10, "{lit} lit pixels of {}", 48 * 36);
+        // A weight file opens as the same field.
+        let model = trainer.snapshot().unwrap();
+        assert_eq!(model.steps as usize, trainer.steps_done());
+    }
+
+    #[test]
+    fn undistorting_moves_a_dot_to_where_the_pinhole_camera_sees_its_ray() {
+        use crate::geometry::{Camera, CameraModel, Rigid3};
+        let camera = Camera::new(CameraModel::SimpleRadial, 160, 120, vec![150.0, 80.0, 60.0, -0.5]).unwrap();
+        // A bright dot where the lens images the ray (0.4, 0.25, 1).
+        let seen = camera.img_from_cam(&nalgebra::Vector3::new(0.45, 0.3, 1.0)).unwrap();
+        let mut rgba = vec![0u8; 160 * 120 * 4];
+        for (i, px) in rgba.chunks_exact_mut(4).enumerate() {
+            let (x, y) = ((i % 160) as f64 + 0.5, (i / 160) as f64 + 0.5);
+            let d2 = (x - seen.x).powi(2) + (y - seen.y).powi(2);
+            px.copy_from_slice(&[(255.0 * (-d2 / 4.0).exp()) as u8, 0, 0, 255]);
+        }
+        let view = TrainView { camera, cam_from_world: Rigid3::identity(), image: DecodedImage { width: 160, height: 120, rgba } };
+        let flat = undistorted(&view);
+        assert_eq!(flat.camera.model, CameraModel::Pinhole);
+        let (mut sum, mut sx, mut sy) = (0.0, 0.0, 0.0);
+        for (i, px) in flat.image.rgba.chunks_exact(4).enumerate() {
+            let v = px[0] as f64;
+            sum += v;
+            sx += v * ((i % 160) as f64 + 0.5);
+            sy += v * ((i / 160) as f64 + 0.5);
+        }
+        let expected = flat.camera.img_from_cam(&nalgebra::Vector3::new(0.45, 0.3, 1.0)).unwrap();
+        let (cx, cy) = (sx / sum, sy / sum);
+        assert!((cx - expected.x).abs() < 0.3 && (cy - expected.y).abs() < 0.3, "dot at ({cx:.2}, {cy:.2}), pinhole sees it at {expected:?}; the lens put it at {seen:?}");
+        assert!((expected - seen).norm() > 5.0, "the distortion must move the dot for this test to mean anything");
+    }
+}

@@ -1,0 +1,321 @@
+//! The compute worker's radiance field: trained after SfM on WebGPU (or
+//! on the CPU where there is no adapter), or opened from a share file. The
+//! worker's loop calls [`Radiance::train`] in short slices and, between
+//! them, [`Radiance::render`] for the orbit view, so the view stays live and
+//! pause, downloads and the mesh can come in between. Every call returns a
+//! Promise (a GPU step waits on the device); calls must not overlap, which
+//! the worker's loop ensures (an overlapping call is an error, not a panic).
+
+use std::cell::RefCell;
+use std::rc::Rc;
+
+use glam::Vec3;
+use wasm_bindgen::prelude::*;
+
+use super::{event_object, gpu_detail};
+use crate::error::{Error, Result};
+use crate::gpu::GpuContext;
+use crate::io::image::DecodedImage;
+use crate::mesh::Mesh;
+use crate::nerf::gpu::limits::choose_table_size;
+use crate::nerf::gpu::trainer::GpuTrainer;
+use crate::nerf::trainer::{TrainReport, TrainView};
+use crate::nerf::weights::{self, Model};
+use crate::session::radiance::{page_mesh, page_train_options, render_mesh, undistorted, OrbitShot, RadianceInputs, RadianceTrainer};
+use crate::view::model::DisplayFrame;
+
+/// GPU memory the page lets the field's state take (parameters, gradients
+/// and Adam); mobile browsers cap WebGPU near 1 GB in all.
+const GPU_STATE_BUDGET: u64 = 256 << 20;
+/// Rays a GPU step: the GPU sampler gives every ray its full slot count, so
+/// the batch buffers grow with this.
+const GPU_RAYS_PER_STEP: usize = 1024;
+
+/// What [`Radiance::start`] begins from: a model to train on, or a field opened from a file.
+#[wasm_bindgen]
+pub struct RadianceStart {
+    pub(super) inner: StartFrom,
+}
+
+pub(super) enum StartFrom {
+    Train(RadianceInputs),
+    Open(Box<Model>, DisplayFrame),
+}
+
+struct GpuRadiance {
+    trainer: GpuTrainer,
+    held_out: Option<TrainView>,
+    frame: DisplayFrame,
+}
+
+enum Field {
+    Cpu(RadianceTrainer),
+    Gpu(Box<GpuRadiance>),
+    Opened(Box<Model>, DisplayFrame),
+}
+
+struct State {
+    field: Field,
+    mesh: Option<Mesh>,
+}
+
+#[wasm_bindgen]
+pub struct Radiance {
+    state: Rc<RefCell<State>>,
+    info: JsValue,
+}
+
+fn js(err: Error) -> JsValue {
+    JsError::new(&err.to_string()).into()
+}
+
+fn busy() -> JsValue {
+    JsError::new("the radiance field is busy with another call; wait for it to finish").into()
+}
+
+fn report_object(report: &TrainReport) -> JsValue {
+    event_object(
+        "trained",
+        &[
+            ("steps", (report.steps as f64).into()),
+            ("stepsDone", (report.steps_done as f64).into()),
+            ("loss", report.loss.into()),
+            ("seconds", report.seconds.into()),
+            ("raysPerSecond", report.rays_per_second.into()),
+            ("samplesPerSecond", report.samples_per_second.into()),
+            ("occupied", report.occupied_fraction.into()),
+        ],
+    )
+}
+
+fn shot(eye: &[f32], target: &[f32], fov_y: f32, width: u32, height: u32) -> Result<OrbitShot> {
+    if eye.len() != 3 || target.len() != 3 || !(width >= 1 && height >= 1 && width <= 4096 && height <= 4096) {
+        return Err(Error::InvalidInput { detail: format!("a view needs a 3-vector eye and target and a size of 1..4096 pixels, got {eye:?} {target:?} {width}x{height}") });
+    }
+    Ok(OrbitShot { eye: Vec3::from_slice(eye), target: Vec3::from_slice(target), fov_y, width, height })
+}
+
+fn rgba_array(image: &DecodedImage) -> JsValue {
+    js_sys::Uint8Array::from(image.rgba.as_slice()).into()
+}
+
+/// Background of NeRF renders, the view's own (RGB 0..1).
+fn background() -> [f32; 3] {
+    let [r, g, b, _] = crate::view::BACKGROUND_RGBA;
+    [r, g, b].map(|c| c as f32 / 255.0)
+}
+
+async fn start_gpu(inputs: &RadianceInputs) -> Result<(GpuRadiance, String)> {
+    let gpu = GpuContext::request().await?;
+    let mut options = page_train_options();
+    let choice = choose_table_size(&gpu.report, &options.field.grid, GPU_STATE_BUDGET)?;
+    options.field.grid.log2_table_size = choice.log2_table_size;
+    options.rays_per_batch = GPU_RAYS_PER_STEP;
+    let views: Vec<TrainView> = inputs.views.iter().map(undistorted).collect();
+    let trainer = GpuTrainer::new(&gpu, &options, inputs.scene, views).await?;
+    let note = format!("{} on {}", choice, gpu.report);
+    Ok((GpuRadiance { trainer, held_out: inputs.held_out.as_ref().map(undistorted), frame: inputs.frame }, note))
+}
+
+impl State {
+    async fn snapshot(&self) -> Result<Model> {
+        match &self.field {
+            Field::Cpu(t) => t.snapshot(),
+            Field::Gpu(g) => g.trainer.snapshot().await,
+            Field::Opened(model, _) => Ok((**model).clone()),
+        }
+    }
+
+    fn frame(&self) -> DisplayFrame {
+        match &self.field {
+            Field::Cpu(t) => t.frame,
+            Field::Gpu(g) => g.frame,
+            Field::Opened(_, frame) => *frame,
+        }
+    }
+}
+
+#[wasm_bindgen]
+impl Radiance {
+    /// Begins: with `prefer_gpu`, trains on WebGPU when an adapter is
+    /// there and the field fits it, else on the CPU (`info().notice` says
+    /// why); a field from a file is only shown.
+    pub async fn start(from: RadianceStart, prefer_gpu: bool) -> std::result::Result<Radiance, JsValue> {
+        let (field, backend, note, notice) = match from.inner {
+            StartFrom::Open(model, frame) => {
+                let note = format!("opened from a file: {} training steps", model.steps);
+                (Field::Opened(model, frame), "file", note, String::new())
+            }
+            StartFrom::Train(inputs) => {
+                let gpu = if prefer_gpu { Some(start_gpu(&inputs).await) } else { None };
+                match gpu {
+                    Some(Ok((g, note))) => (Field::Gpu(Box::new(g)), "webgpu", note, String::new()),
+                    other => {
+                        let notice = match other {
+                            Some(Err(err)) => format!("The radiance field trains on the CPU: WebGPU could not take it ({}). It is slower, and works the same.", gpu_detail(&err)),
+                            _ => "The radiance field trains on the CPU (no WebGPU here): slower, and it works the same.".to_string(),
+                        };
+                        let options = page_train_options();
+                        let trainer = RadianceTrainer::new(inputs, &options).map_err(js)?;
+                        let mb = (trainer.snapshot().map(|m| m.field.num_params()).unwrap_or(0) * 12) as f64 / 1e6;
+                        let note = format!("CPU, one thread: 2^{} table entries a level, {mb:.1} MB with Adam", options.field.grid.log2_table_size);
+                        (Field::Cpu(trainer), "cpu", note, notice)
+                    }
+                }
+            }
+        };
+        let info = event_object("radiance", &[("backend", backend.into()), ("note", note.into()), ("notice", notice.into())]);
+        Ok(Radiance { state: Rc::new(RefCell::new(State { field, mesh: None })), info })
+    }
+
+    /// `{ backend: "webgpu" | "cpu" | "file", note, notice }`.
+    pub fn info(&self) -> JsValue {
+        self.info.clone()
+    }
+
+    /// Trains for about `ms` milliseconds (at least one step); resolves to
+    /// `{ steps, stepsDone, loss, seconds, raysPerSecond, samplesPerSecond, occupied }`.
+    pub fn train(&self, ms: f64) -> js_sys::Promise {
+        let state = self.state.clone();
+        wasm_bindgen_futures::future_to_promise(async move {
+            let mut state = state.try_borrow_mut().map_err(|_| busy())?;
+            state.mesh = None;
+            let report = match &mut state.field {
+                Field::Cpu(t) => t.train_for(ms / 1000.0),
+                Field::Gpu(g) => {
+                    let clock = js_sys::Date::now();
+                    let (mut steps, mut loss, mut rays, mut samples) = (0usize, 0.0, 0usize, 0usize);
+                    loop {
+                        let r = g.trainer.step().await.map_err(js)?;
+                        steps += 1;
+                        loss += r.loss;
+                        rays += r.rays;
+                        samples += r.samples;
+                        if js_sys::Date::now() - clock >= ms {
+                            break;
+                        }
+                    }
+                    let seconds = (js_sys::Date::now() - clock) / 1000.0;
+                    let occupied = g.trainer.occupied_fraction().await.unwrap_or(1.0);
+                    TrainReport {
+                        steps,
+                        steps_done: g.trainer.steps_done(),
+                        loss: loss / steps as f64,
+                        rays,
+                        samples,
+                        seconds,
+                        rays_per_second: rays as f64 / seconds.max(1e-9),
+                        samples_per_second: samples as f64 / seconds.max(1e-9),
+                        learning_rate: 0.0,
+                        occupied_fraction: occupied,
+                    }
+                }
+                Field::Opened(..) => return Err(JsError::new("a field opened from a file is shown, not trained further").into()),
+            };
+            Ok(report_object(&report))
+        })
+    }
+
+    /// PSNR (dB) on the view held out of training, or null without one.
+    pub fn score(&self) -> js_sys::Promise {
+        let state = self.state.clone();
+        wasm_bindgen_futures::future_to_promise(async move {
+            let state = state.try_borrow().map_err(|_| busy())?;
+            let psnr = match &state.field {
+                Field::Cpu(t) => t.held_out_psnr().map_err(js)?,
+                Field::Gpu(g) => match &g.held_out {
+                    Some(view) => {
+                        let (camera, target) = crate::session::radiance::score_view(view);
+                        let image = g.trainer.render_view(&camera, &view.cam_from_world, target.width, target.height, [0.0; 3]).await.map_err(js)?;
+                        Some(crate::nerf::eval::psnr(&image, &target).map_err(js)?)
+                    }
+                    None => None,
+                },
+                Field::Opened(..) => None,
+            };
+            Ok(psnr.map(JsValue::from).unwrap_or(JsValue::NULL))
+        })
+    }
+
+    /// The field seen from the orbit camera (`eye`, `target` in display
+    /// units, vertical field of view in radians), RGBA8 `width` x `height`.
+    pub fn render(&self, eye: Vec<f32>, target: Vec<f32>, fov_y: f32, width: u32, height: u32) -> js_sys::Promise {
+        let state = self.state.clone();
+        wasm_bindgen_futures::future_to_promise(async move {
+            let shot = shot(&eye, &target, fov_y, width, height).map_err(js)?;
+            let state = state.try_borrow().map_err(|_| busy())?;
+            let image = match &state.field {
+                Field::Cpu(t) => t.render(&shot, background()).map_err(js)?,
+                Field::Gpu(g) => {
+                    let (camera, pose) = g.frame.world_camera(shot.eye, shot.target, shot.fov_y, width, height);
+                    g.trainer.render_view(&camera, &pose, width, height, background()).await.map_err(js)?.to_rgba8()
+                }
+                Field::Opened(model, frame) => {
+                    let (camera, pose) = frame.world_camera(shot.eye, shot.target, shot.fov_y, width, height);
+                    model.render(&camera, &pose, width, height, background(), 1).map_err(js)?.to_rgba8()
+                }
+            };
+            Ok(rgba_array(&image))
+        })
+    }
+
+    /// Makes the mesh of the field as it is now (kept until training goes
+    /// on); resolves to `{ vertices, faces }`.
+    pub fn make_mesh(&self) -> js_sys::Promise {
+        let state = self.state.clone();
+        wasm_bindgen_futures::future_to_promise(async move {
+            let mut state = state.try_borrow_mut().map_err(|_| busy())?;
+            let model = state.snapshot().await.map_err(js)?;
+            let mesh = page_mesh(&model).map_err(js)?;
+            let out = event_object("mesh", &[("vertices", (mesh.num_vertices() as f64).into()), ("faces", (mesh.num_triangles() as f64).into())]);
+            state.mesh = Some(mesh);
+            Ok(out)
+        })
+    }
+
+    /// The mesh from the orbit camera, shaded, RGBA8 (call [`Radiance::make_mesh`] first).
+    pub fn render_mesh(&self, eye: Vec<f32>, target: Vec<f32>, fov_y: f32, width: u32, height: u32) -> std::result::Result<js_sys::Uint8Array, JsValue> {
+        let shot = shot(&eye, &target, fov_y, width, height).map_err(js)?;
+        let state = self.state.try_borrow().map_err(|_| busy())?;
+        let mesh = state.mesh.as_ref().ok_or_else(|| JsValue::from(JsError::new("there is no mesh yet: make one first")))?;
+        let [r, g, b, _] = crate::view::BACKGROUND_RGBA;
+        let image = render_mesh(mesh, &state.frame(), &shot, [r, g, b]).map_err(js)?;
+        Ok(js_sys::Uint8Array::from(image.rgba.as_slice()))
+    }
+
+    /// A download: `weights` (the field), `mesh-ply`, `mesh-obj`, `mesh-glb`
+    /// (the mesh, made first if needed) or `dense-ply` (points with normals
+    /// fused from depth at the training views).
+    pub fn export(&self, kind: String) -> js_sys::Promise {
+        let state = self.state.clone();
+        wasm_bindgen_futures::future_to_promise(async move {
+            let mut state = state.try_borrow_mut().map_err(|_| busy())?;
+            if kind.starts_with("mesh-") && state.mesh.is_none() {
+                let model = state.snapshot().await.map_err(js)?;
+                state.mesh = Some(page_mesh(&model).map_err(js)?);
+            }
+            let bytes = match kind.as_str() {
+                "weights" => {
+                    let m = state.snapshot().await.map_err(js)?;
+                    weights::encode(&m.field, &m.field_options, &m.occupancy, &m.march, &m.scene, m.steps)
+                }
+                "mesh-ply" => crate::io::ply::write_ply_mesh(state.mesh.as_ref().expect("made above")),
+                "mesh-obj" => crate::io::obj::write_obj(state.mesh.as_ref().expect("made above")).into_bytes(),
+                "mesh-glb" => crate::io::gltf::write_glb_mesh(state.mesh.as_ref().expect("made above")).map_err(js)?,
+                "dense-ply" => {
+                    let views: Vec<TrainView> = match &state.field {
+                        Field::Cpu(t) => t.views().to_vec(),
+                        Field::Gpu(g) => g.trainer.views().to_vec(),
+                        Field::Opened(..) => return Err(JsError::new("a field opened from a file has no photos to fuse depth from; export its mesh instead").into()),
+                    };
+                    let m = state.snapshot().await.map_err(js)?;
+                    let options = crate::mesh::DensePointOptions { threads: 1, march: m.march.clone(), ..Default::default() };
+                    let points = crate::mesh::dense_points(&m.field, &m.occupancy, &m.scene, &views, &options).map_err(js)?;
+                    crate::io::ply::write_ply_oriented(&points)
+                }
+                other => return Err(JsError::new(&format!("unknown radiance export {other:?}; one of weights, mesh-ply, mesh-obj, mesh-glb, dense-ply")).into()),
+            };
+            Ok(js_sys::Uint8Array::from(bytes.as_slice()).into())
+        })
+    }
+}
