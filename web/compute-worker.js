@@ -5,10 +5,127 @@
 // (here, or by the browser for HEIC/AVIF/WebP) and find their features, so
 // the per-image stage runs on every core; their results go to the primary.
 
-import init, { Engine, has_panicked } from './pkg/instant3d.js';
+import init, { Engine, Radiance, has_panicked } from './pkg/instant3d.js';
 import { serveMessages } from './worker-queue.js';
 
 let engine = null;
+
+// --- the radiance field ------------------------------------------------------
+// After SfM the primary trains a radiance field in slices, and between
+// slices renders it (or its mesh) from the orbit camera the view reports:
+// small while the camera moves, larger once it rests. Every call on the
+// field goes through one chain, so a download or the mesh waits for the
+// slice in progress instead of colliding with it.
+
+const SLICE_MS = 400;
+const SCORE_EVERY_MS = 8000;
+const REFRESH_EVERY_MS = 5000;
+const MOVING_PX = 64;
+const REST_AFTER_MS = 350;
+
+const nerf = {
+  field: null, backend: '', note: '', running: false, paused: false, maxSteps: 0, stepsDone: 0,
+  mode: 'points', camera: null, cameraAt: 0, shownAt: 0, shownKey: '', restPx: 160, scoredAt: 0, psnr: null,
+  mesh: null, chain: Promise.resolve(),
+};
+
+function withField(task) {
+  const run = nerf.chain.then(task);
+  nerf.chain = run.catch(() => {});
+  return run;
+}
+
+function errorText(err) {
+  return String((err && err.message) || err);
+}
+
+function cameraKey(size) {
+  const c = nerf.camera;
+  return c ? `${c.eye}|${c.target}|${c.fovY}|${c.width}x${c.height}|${size}|${nerf.mode}` : '';
+}
+
+// The frame to draw next for the view mode, or nothing when the last one still holds.
+async function drawView(force = false) {
+  if (!nerf.field || !nerf.camera || nerf.mode === 'points') return;
+  const c = nerf.camera;
+  const moving = performance.now() - nerf.cameraAt < REST_AFTER_MS;
+  const longest = nerf.mode === 'mesh' ? 480 : moving ? MOVING_PX : nerf.restPx;
+  const scale = Math.min(1, longest / Math.max(c.width, c.height));
+  const width = Math.max(1, Math.round(c.width * scale));
+  const height = Math.max(1, Math.round(c.height * scale));
+  const key = cameraKey(`${width}x${height}`);
+  const stale = nerf.mode === 'nerf' && nerf.running && performance.now() - nerf.shownAt > REFRESH_EVERY_MS;
+  if (!force && key === nerf.shownKey && !stale) return;
+  const mode = nerf.mode;
+  let rgba;
+  if (mode === 'mesh') {
+    if (!nerf.mesh) {
+      post({ type: 'mesh-making' });
+      nerf.mesh = await nerf.field.make_mesh();
+      post({ ...nerf.mesh, type: 'mesh-made' });
+    }
+    rgba = nerf.field.render_mesh(c.eye, c.target, c.fovY, width, height);
+  } else {
+    rgba = await nerf.field.render(c.eye, c.target, c.fovY, width, height);
+  }
+  nerf.shownKey = key;
+  nerf.shownAt = performance.now();
+  post({ type: 'radiance-frame', mode, width, height, rgba }, [rgba.buffer]);
+}
+
+async function trainLoop() {
+  if (nerf.running) return;
+  nerf.running = true;
+  try {
+    while (nerf.field && !nerf.paused && nerf.stepsDone < nerf.maxSteps) {
+      const report = await withField(() => nerf.field.train(SLICE_MS));
+      nerf.stepsDone = report.stepsDone;
+      nerf.mesh = null;
+      const now = performance.now();
+      if (now - nerf.scoredAt > SCORE_EVERY_MS || nerf.stepsDone >= nerf.maxSteps) {
+        nerf.scoredAt = now;
+        nerf.psnr = await withField(() => nerf.field.score());
+      }
+      post({ ...report, type: 'radiance-progress', psnr: nerf.psnr, maxSteps: nerf.maxSteps });
+      await withField(() => drawView());
+      // Let queued messages (camera moves, pause, downloads) in.
+      await new Promise((resolve) => setTimeout(resolve, 0));
+    }
+  } catch (err) {
+    if (has_panicked()) throw err;
+    post({ type: 'radiance-failed', message: errorText(err) });
+    nerf.running = false;
+    return;
+  }
+  nerf.running = false;
+  if (nerf.field && nerf.stepsDone >= nerf.maxSteps) post({ type: 'radiance-trained', stepsDone: nerf.stepsDone, psnr: nerf.psnr });
+  else if (nerf.paused) post({ type: 'radiance-paused', stepsDone: nerf.stepsDone });
+}
+
+async function startField(from, preferGpu, maxSteps) {
+  nerf.field = null;
+  nerf.mesh = null;
+  nerf.stepsDone = 0;
+  nerf.psnr = null;
+  nerf.scoredAt = 0;
+  nerf.maxSteps = maxSteps;
+  post({ type: 'radiance-starting' });
+  const field = await Radiance.start(from, preferGpu);
+  const info = field.info();
+  nerf.field = field;
+  nerf.backend = info.backend;
+  nerf.note = info.note;
+  // A software adapter renders a few thousand rays a second: keep its frames small.
+  nerf.restPx = info.backend === 'webgpu' ? (info.software ? MOVING_PX : 256) : 160;
+  post({ type: 'radiance-started', backend: info.backend, note: info.note, notice: info.notice });
+  if (info.backend === 'file') {
+    post({ type: 'radiance-trained', stepsDone: 0, psnr: null, opened: true });
+    await withField(() => drawView(true));
+  } else {
+    nerf.paused = false;
+    trainLoop().catch((err) => worker.report(err));
+  }
+}
 
 function post(message, transfer = []) {
   self.postMessage(message, transfer);
@@ -97,6 +214,10 @@ const worker = serveMessages(async (message) => {
       break;
     }
     case 'reconstruct': {
+      // A new reconstruction replaces the field of the last one.
+      nerf.paused = true;
+      nerf.field = null;
+      nerf.mesh = null;
       let summary;
       try {
         summary = engine.reconstruct();
@@ -109,6 +230,89 @@ const worker = serveMessages(async (message) => {
       const { positions, colors } = engine.model_cloud();
       post({ type: 'cloud', positions, colors, frame: true }, [positions.buffer, colors.buffer]);
       post({ type: 'reconstructed', summary });
+      break;
+    }
+    case 'radiance-start': {
+      try {
+        await startField(engine.radiance_start(), Boolean(message.gpu), message.maxSteps || 3000);
+      } catch (err) {
+        if (has_panicked()) throw err;
+        post({ type: 'radiance-failed', message: errorText(err) });
+      }
+      break;
+    }
+    case 'radiance-pause':
+      nerf.paused = true;
+      if (!nerf.running) post({ type: 'radiance-paused', stepsDone: nerf.stepsDone });
+      break;
+    case 'radiance-resume':
+      if (nerf.field && nerf.backend !== 'file') {
+        nerf.paused = false;
+        nerf.maxSteps = Math.max(nerf.maxSteps, nerf.stepsDone + (message.moreSteps || 0));
+        trainLoop().catch((err) => worker.report(err));
+      }
+      break;
+    case 'view-camera':
+      nerf.camera = message.camera;
+      nerf.cameraAt = performance.now();
+      // Draw at once when training is not going to (paused, trained, opened);
+      // a short wait lets the resting size follow the moving one.
+      if (!nerf.running && nerf.field) {
+        await withField(() => drawView());
+        setTimeout(() => withField(() => drawView()).catch((err) => post({ type: 'radiance-failed', message: errorText(err) })), REST_AFTER_MS + 20);
+      }
+      break;
+    case 'view-mode':
+      nerf.mode = message.mode;
+      nerf.shownKey = '';
+      if (nerf.field && nerf.mode !== 'points') {
+        try {
+          await withField(() => drawView(true));
+        } catch (err) {
+          if (has_panicked()) throw err;
+          post({ type: 'radiance-failed', message: errorText(err), mode: nerf.mode });
+        }
+      }
+      break;
+    case 'radiance-export': {
+      let bytes;
+      try {
+        if (!nerf.field) throw new Error('there is no radiance field yet: it trains after the reconstruction');
+        bytes = await withField(() => nerf.field.export(message.kind));
+      } catch (err) {
+        if (has_panicked()) throw err;
+        post({ type: 'export-failed', kind: message.kind, message: errorText(err) });
+        break;
+      }
+      post({ type: 'export', kind: message.kind, silent: Boolean(message.silent), bytes }, [bytes.buffer]);
+      break;
+    }
+    case 'share': {
+      const weights = nerf.field ? await withField(() => nerf.field.export('weights')) : undefined;
+      const bytes = engine.export_share(weights, nerf.note || nerf.backend);
+      post({ type: 'export', kind: 'share', silent: Boolean(message.silent), bytes }, [bytes.buffer]);
+      break;
+    }
+    case 'open-share': {
+      let summary;
+      try {
+        summary = engine.open_share(message.name, new Uint8Array(message.bytes));
+      } catch (err) {
+        if (has_panicked()) throw err;
+        post({ type: 'open-failed', name: message.name, message: errorText(err) });
+        break;
+      }
+      const { positions, colors } = engine.model_cloud();
+      post({ type: 'cloud', positions, colors, frame: true }, [positions.buffer, colors.buffer]);
+      post({ type: 'opened', name: message.name, summary });
+      if (summary.radiance) {
+        try {
+          await startField(engine.opened_radiance(), false, 0);
+        } catch (err) {
+          if (has_panicked()) throw err;
+          post({ type: 'radiance-failed', message: errorText(err) });
+        }
+      }
       break;
     }
     case 'export': {

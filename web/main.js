@@ -12,10 +12,26 @@ const sampleButton = document.getElementById('sample');
 const progressEl = document.getElementById('stage-progress');
 const downloadsEl = document.getElementById('downloads');
 const cancelButton = document.getElementById('cancel');
+const fieldCanvas = document.getElementById('field-view');
+const modesEl = document.getElementById('view-modes');
+const radianceEl = document.getElementById('radiance');
+const radianceStatusEl = document.getElementById('radiance-status');
+const radianceProgressEl = document.getElementById('radiance-progress');
+const pauseButton = document.getElementById('radiance-pause');
+const radianceDownloadsEl = document.getElementById('radiance-downloads');
+
+// Page options for automation and for people who want them:
+// ?nerf=cpu trains the radiance field on the CPU even with WebGPU,
+// ?nerf=off skips it, ?nerfSteps=N trains N steps (default 3000).
+const params = new URLSearchParams(location.search);
+const NERF_MODE = params.get('nerf') || 'auto';
+const NERF_STEPS = Math.max(1, Number(params.get('nerfSteps')) || 3000);
 
 const state = {
   stage: 'loading', images: 0, rejected: 0, pending: 0, points: 0, registered: 0,
   backend: '', error: '', seconds: '',
+  // The radiance field: off, starting, training, paused, trained, failed.
+  nerf: 'off', nerfBackend: '', nerfSteps: 0, nerfPsnr: '', nerfSamplesPerSecond: 0, mesh: 0,
 };
 const ready = { view: false, compute: false };
 // Clouds sent to the view and not yet shown: 'ready' waits for them, so the
@@ -26,6 +42,8 @@ function maybeReady() {
   if (state.stage === 'decoding' && state.pending === 0 && cloudsInFlight === 0) setState({ stage: 'ready' }, idleText());
 }
 let startedAt = 0;
+let lastCamera = null;
+let softwareAdapter = false;
 const loggedStages = new Set();
 
 function setState(changes, text) {
@@ -141,6 +159,10 @@ viewWorker.onmessage = ({ data }) => {
       setState({ backend: data.backend, points: data.points });
       onStarted('view');
       break;
+    case 'camera':
+      lastCamera = data;
+      computeWorker.postMessage({ type: 'view-camera', camera: data });
+      break;
     case 'shown':
       cloudsInFlight -= 1;
       setState({ points: data.points });
@@ -171,9 +193,19 @@ function startPrimary() {
   computeWorker.postMessage({ type: 'init' });
 }
 
+function resetRadiance() {
+  radianceEl.hidden = true;
+  modesEl.hidden = true;
+  radianceDownloadsEl.hidden = true;
+  pauseButton.textContent = 'Pause';
+  if (viewMode !== 'points') setViewMode('points');
+  setState({ nerf: 'off', nerfBackend: '', nerfSteps: 0, nerfPsnr: '', nerfSamplesPerSecond: 0, mesh: 0 });
+}
+
 function cancel() {
   computeWorker.terminate();
   startPrimary();
+  resetRadiance();
   for (const message of kept) sendKept(message);
   if (sampleLoaded) computeWorker.postMessage({ type: 'sample', start: false });
   progressEl.hidden = true;
@@ -219,6 +251,72 @@ function onComputeMessage({ data }) {
     case 'export':
       if (!data.silent) saveDownload(data.kind, data.bytes);
       break;
+    case 'export-failed':
+      showNotice(`${DOWNLOAD_NAMES[data.kind] || data.kind}: ${data.message}`, true);
+      log(`${DOWNLOAD_NAMES[data.kind] || data.kind} could not be made: ${data.message}`, 'bad');
+      break;
+    case 'opened':
+      onOpened(data);
+      break;
+    case 'open-failed':
+      setState({ pending: Math.max(0, state.pending - 1), rejected: state.rejected + 1 });
+      log(`${data.name}: ${data.message}`, 'bad');
+      maybeReady();
+      break;
+    case 'radiance-starting':
+      radianceEl.hidden = false;
+      setState({ nerf: 'starting' });
+      radianceStatusEl.textContent = 'Starting the radiance field…';
+      break;
+    case 'radiance-started':
+      setState({ nerf: data.backend === 'file' ? 'trained' : 'training', nerfBackend: data.backend });
+      log(`Radiance field: ${data.note}`);
+      if (data.notice) showNotice(data.notice);
+      modesEl.hidden = false;
+      radianceDownloadsEl.hidden = false;
+      pauseButton.hidden = data.backend === 'file';
+      if (data.backend !== 'file' && viewMode === 'points') setViewMode('nerf');
+      break;
+    case 'radiance-progress': {
+      const psnr = data.psnr == null ? '' : data.psnr.toFixed(2);
+      setState({ nerfSteps: data.stepsDone, nerfPsnr: psnr, nerfSamplesPerSecond: Math.round(data.samplesPerSecond) });
+      radianceProgressEl.max = data.maxSteps;
+      radianceProgressEl.value = data.stepsDone;
+      const score = psnr ? `, held-out view ${psnr} dB` : '';
+      radianceStatusEl.textContent = `Training on ${state.nerfBackend === 'webgpu' ? 'WebGPU' : 'the CPU'}: step ${data.stepsDone} of ${data.maxSteps}${score}, ${Math.round(data.samplesPerSecond).toLocaleString()} samples/s`;
+      break;
+    }
+    case 'radiance-paused':
+      setState({ nerf: 'paused' });
+      pauseButton.textContent = 'Resume';
+      radianceStatusEl.textContent = `Paused at step ${data.stepsDone}. Resume to train further; downloads work now.`;
+      break;
+    case 'radiance-trained': {
+      const psnr = data.psnr == null ? state.nerfPsnr : data.psnr.toFixed(2);
+      setState({ nerf: 'trained', nerfPsnr: psnr });
+      pauseButton.textContent = 'Train more';
+      radianceStatusEl.textContent = data.opened ? 'Opened from the share file.' : `Trained: ${data.stepsDone} steps${psnr ? `, held-out view ${psnr} dB` : ''}.`;
+      if (!data.opened) log(`Radiance field trained: ${data.stepsDone} steps${psnr ? `, ${psnr} dB on a held-out photo` : ''}`);
+      break;
+    }
+    case 'radiance-failed':
+      setState({ nerf: 'failed' });
+      radianceStatusEl.textContent = `The radiance field stopped: ${data.message}`;
+      log(`Radiance field: ${data.message}`, 'bad');
+      if (data.mode === 'mesh') setViewMode('points');
+      break;
+    case 'mesh-making':
+      radianceStatusEl.dataset.before = radianceStatusEl.textContent;
+      radianceStatusEl.textContent = 'Making the mesh (marching tetrahedra on the density)…';
+      break;
+    case 'mesh-made':
+      setState({ mesh: data.faces });
+      log(`Mesh: ${data.vertices.toLocaleString()} vertices, ${data.faces.toLocaleString()} faces`);
+      radianceStatusEl.textContent = radianceStatusEl.dataset.before || radianceStatusEl.textContent;
+      break;
+    case 'radiance-frame':
+      if (data.mode === viewMode) drawFieldFrame(data);
+      break;
     case 'panic':
     case 'error':
       fail(data.message);
@@ -231,6 +329,7 @@ function onCoreEvent(event) {
     case 'backend':
       if (event.backend === 'webgpu') {
         log(`GPU: ${event.adapter}`);
+        softwareAdapter = Boolean(event.software);
         if (event.software) showNotice('WebGPU is running on a software adapter here, so the GPU steps will be slow.');
       } else {
         showNotice(event.message);
@@ -270,6 +369,7 @@ function startReconstruction() {
   noticeEl.hidden = noticeEl.classList.contains('error') ? true : noticeEl.hidden;
   startedAt = performance.now();
   loggedStages.clear();
+  resetRadiance();
   setState({ stage: 'matching', registered: 0, error: '', seconds: '' }, 'Starting the reconstruction…');
   computeWorker.postMessage({ type: 'reconstruct' });
 }
@@ -283,7 +383,59 @@ function onReconstructed(summary) {
   log(`Reconstructed ${summary.registered} of ${summary.images} photos, ${summary.points} points, in ${seconds} s`);
   for (const { name, reason } of summary.unregistered) log(`${name} was not placed: ${reason}`, 'bad');
   downloadsEl.hidden = false;
+  if (NERF_MODE !== 'off' && summary.registered >= 2) {
+    // A software WebGPU adapter (no GPU driver) trains far slower than the
+    // CPU path, so it is used only when asked for (?nerf=gpu).
+    const gpu = state.backend === 'webgpu' && (NERF_MODE === 'gpu' || (NERF_MODE === 'auto' && !softwareAdapter));
+    if (state.backend === 'webgpu' && !gpu && softwareAdapter) log('WebGPU is a software adapter here, so the radiance field trains on the CPU, which is faster (add ?nerf=gpu to the address to use WebGPU anyway)');
+    computeWorker.postMessage({ type: 'radiance-start', gpu, maxSteps: NERF_STEPS });
+  }
 }
+
+function onOpened({ name, summary }) {
+  setState({ stage: 'done', pending: Math.max(0, state.pending - 1), registered: summary.registered, points: summary.points },
+    `Opened ${name}: ${summary.registered} cameras, ${summary.points} points${summary.radiance ? ' and a radiance field' : ''}`);
+  log(`Opened ${name}: ${summary.registered} cameras, ${summary.points} points${summary.radiance ? `, radiance field (${summary.settings})` : ''}`);
+  downloadsEl.hidden = false;
+  radianceDownloadsEl.hidden = false;
+}
+
+// --- the view modes: points (the view worker), NeRF and mesh (frames from the compute worker)
+
+let viewMode = 'points';
+
+function setViewMode(mode) {
+  viewMode = mode;
+  for (const button of modesEl.querySelectorAll('button')) button.setAttribute('aria-pressed', String(button.dataset.mode === mode));
+  fieldCanvas.hidden = mode === 'points';
+  statusEl.dataset.view = mode;
+  computeWorker.postMessage({ type: 'view-mode', mode });
+  if (lastCamera) computeWorker.postMessage({ type: 'view-camera', camera: lastCamera });
+}
+
+const fieldContext = fieldCanvas.getContext('2d');
+
+function drawFieldFrame({ width, height, rgba, mode }) {
+  if (fieldCanvas.width !== width || fieldCanvas.height !== height) {
+    fieldCanvas.width = width;
+    fieldCanvas.height = height;
+  }
+  fieldContext.putImageData(new ImageData(new Uint8ClampedArray(rgba.buffer || rgba), width, height), 0, 0);
+  statusEl.dataset.frame = `${mode} ${width}x${height}`;
+}
+
+for (const button of modesEl.querySelectorAll('button')) button.addEventListener('click', () => setViewMode(button.dataset.mode));
+
+pauseButton.addEventListener('click', () => {
+  if (state.nerf === 'training') {
+    computeWorker.postMessage({ type: 'radiance-pause' });
+    pauseButton.textContent = 'Pausing…';
+  } else if (state.nerf === 'paused' || state.nerf === 'trained') {
+    setState({ nerf: 'training' });
+    pauseButton.textContent = 'Pause';
+    computeWorker.postMessage({ type: 'radiance-resume', moreSteps: state.nerf === 'trained' ? 1000 : 0 });
+  }
+});
 
 reconstructButton.addEventListener('click', startReconstruction);
 cancelButton.addEventListener('click', cancel);
@@ -294,8 +446,18 @@ sampleButton.addEventListener('click', () => {
 
 // --- downloads ---------------------------------------------------------------
 
-const DOWNLOAD_NAMES = { colmap: 'colmap-model.zip', ply: 'points.ply', glb: 'model.glb', transforms: 'transforms.json', report: 'report.json' };
-const DOWNLOAD_TYPES = { colmap: 'application/zip', ply: 'application/octet-stream', glb: 'model/gltf-binary', transforms: 'application/json', report: 'application/json' };
+const DOWNLOAD_NAMES = {
+  colmap: 'colmap-model.zip', ply: 'points.ply', glb: 'model.glb', transforms: 'transforms.json', report: 'report.json',
+  share: 'model.instant3d', weights: 'radiance.i3dnerf', 'mesh-glb': 'mesh.glb', 'mesh-ply': 'mesh.ply', 'mesh-obj': 'mesh.obj', 'dense-ply': 'dense-points.ply',
+};
+const DOWNLOAD_TYPES = { colmap: 'application/zip', share: 'application/zip', glb: 'model/gltf-binary', 'mesh-glb': 'model/gltf-binary', transforms: 'application/json', report: 'application/json', 'mesh-obj': 'text/plain' };
+
+// Which worker message makes a download of this kind.
+function exportMessage(kind, silent = false) {
+  if (kind === 'share') return { type: 'share', silent };
+  if (['weights', 'mesh-glb', 'mesh-ply', 'mesh-obj', 'dense-ply'].includes(kind)) return { type: 'radiance-export', kind, silent };
+  return { type: 'export', kind, silent };
+}
 
 function saveDownload(kind, bytes) {
   const blob = new Blob([bytes], { type: DOWNLOAD_TYPES[kind] || 'application/octet-stream' });
@@ -309,7 +471,7 @@ function saveDownload(kind, bytes) {
 }
 
 for (const button of downloadsEl.querySelectorAll('button[data-kind]')) {
-  button.addEventListener('click', () => computeWorker.postMessage({ type: 'export', kind: button.dataset.kind }));
+  button.addEventListener('click', () => computeWorker.postMessage(exportMessage(button.dataset.kind)));
 }
 
 // --- files in ----------------------------------------------------------------
@@ -322,6 +484,11 @@ async function addFiles(files) {
     const name = file.webkitRelativePath || file.name;
     try {
       const bytes = await file.arrayBuffer();
+      if (name.toLowerCase().endsWith('.instant3d')) {
+        // A share file: the primary opens it in place of photos.
+        computeWorker.postMessage({ type: 'open-share', name, bytes }, [bytes]);
+        continue;
+      }
       const member = pool[poolNext++ % pool.length];
       member.postMessage({ type: 'prepare', seq: nextSeq++, name, bytes }, [bytes]);
     } catch (err) {
@@ -391,6 +558,17 @@ window.instant3d = {
       }
     };
     computeWorker.addEventListener('message', listener);
-    computeWorker.postMessage({ type: 'export', kind, silent: true });
+    computeWorker.postMessage(exportMessage(kind, true));
+  }),
+  // The bytes themselves (for tests that open what they saved).
+  exportFile: (kind) => new Promise((resolve, reject) => {
+    const listener = ({ data }) => {
+      if ((data.type === 'export' || data.type === 'export-failed') && data.kind === kind) {
+        computeWorker.removeEventListener('message', listener);
+        if (data.type === 'export') resolve(new Uint8Array(data.bytes.buffer || data.bytes)); else reject(new Error(data.message));
+      }
+    };
+    computeWorker.addEventListener('message', listener);
+    computeWorker.postMessage(exportMessage(kind, true));
   }),
 };

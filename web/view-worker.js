@@ -8,6 +8,17 @@ import { serveMessages } from './worker-queue.js';
 
 let app = null;
 let frameRequested = false;
+// The orbit camera as last reported, so the page hears only of changes
+// (the compute worker renders the radiance field and the mesh from it).
+let lastCamera = '';
+
+function reportCamera() {
+  const camera = app.camera_state();
+  const key = `${[...camera.eye]}|${[...camera.target]}|${camera.fovY}|${camera.width}|${camera.height}`;
+  if (key === lastCamera) return;
+  lastCamera = key;
+  self.postMessage({ type: 'camera', eye: [...camera.eye], target: [...camera.target], fovY: camera.fovY, width: camera.width, height: camera.height });
+}
 
 const worker = serveMessages(async (message) => {
   if (message.type === 'init') {
@@ -50,6 +61,7 @@ function requestFrame() {
     frameRequested = false;
     try {
       app.render();
+      reportCamera();
     } catch (err) {
       worker.report(err);
     }

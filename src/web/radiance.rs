@@ -30,6 +30,9 @@ const GPU_STATE_BUDGET: u64 = 256 << 20;
 /// Rays a GPU step: the GPU sampler gives every ray its full slot count, so
 /// the batch buffers grow with this.
 const GPU_RAYS_PER_STEP: usize = 1024;
+/// On a software adapter (SwiftShader, lavapipe) a step of that size takes
+/// minutes; this many rays keep a step to seconds there.
+const SOFTWARE_GPU_RAYS_PER_STEP: usize = 128;
 
 /// What [`Radiance::start`] begins from: a model to train on, or a field opened from a file.
 #[wasm_bindgen]
@@ -105,16 +108,16 @@ fn background() -> [f32; 3] {
     [r, g, b].map(|c| c as f32 / 255.0)
 }
 
-async fn start_gpu(inputs: &RadianceInputs) -> Result<(GpuRadiance, String)> {
+async fn start_gpu(inputs: &RadianceInputs) -> Result<(GpuRadiance, String, bool)> {
     let gpu = GpuContext::request().await?;
     let mut options = page_train_options();
     let choice = choose_table_size(&gpu.report, &options.field.grid, GPU_STATE_BUDGET)?;
     options.field.grid.log2_table_size = choice.log2_table_size;
-    options.rays_per_batch = GPU_RAYS_PER_STEP;
+    options.rays_per_batch = if gpu.report.is_software { SOFTWARE_GPU_RAYS_PER_STEP } else { GPU_RAYS_PER_STEP };
     let views: Vec<TrainView> = inputs.views.iter().map(undistorted).collect();
     let trainer = GpuTrainer::new(&gpu, &options, inputs.scene, views).await?;
-    let note = format!("{} on {}", choice, gpu.report);
-    Ok((GpuRadiance { trainer, held_out: inputs.held_out.as_ref().map(undistorted), frame: inputs.frame }, note))
+    let note = format!("WebGPU, {} rays a step, {} on {}", options.rays_per_batch, choice, gpu.report);
+    Ok((GpuRadiance { trainer, held_out: inputs.held_out.as_ref().map(undistorted), frame: inputs.frame }, note, gpu.report.is_software))
 }
 
 impl State {
@@ -141,6 +144,7 @@ impl Radiance {
     /// there and the field fits it, else on the CPU (`info().notice` says
     /// why); a field from a file is only shown.
     pub async fn start(from: RadianceStart, prefer_gpu: bool) -> std::result::Result<Radiance, JsValue> {
+        let mut software = false;
         let (field, backend, note, notice) = match from.inner {
             StartFrom::Open(model, frame) => {
                 let note = format!("opened from a file: {} training steps", model.steps);
@@ -149,7 +153,10 @@ impl Radiance {
             StartFrom::Train(inputs) => {
                 let gpu = if prefer_gpu { Some(start_gpu(&inputs).await) } else { None };
                 match gpu {
-                    Some(Ok((g, note))) => (Field::Gpu(Box::new(g)), "webgpu", note, String::new()),
+                    Some(Ok((g, note, is_software))) => {
+                        software = is_software;
+                        (Field::Gpu(Box::new(g)), "webgpu", note, String::new())
+                    }
                     other => {
                         let notice = match other {
                             Some(Err(err)) => format!("The radiance field trains on the CPU: WebGPU could not take it ({}). It is slower, and works the same.", gpu_detail(&err)),
@@ -164,11 +171,11 @@ impl Radiance {
                 }
             }
         };
-        let info = event_object("radiance", &[("backend", backend.into()), ("note", note.into()), ("notice", notice.into())]);
+        let info = event_object("radiance", &[("backend", backend.into()), ("software", software.into()), ("note", note.into()), ("notice", notice.into())]);
         Ok(Radiance { state: Rc::new(RefCell::new(State { field, mesh: None })), info })
     }
 
-    /// `{ backend: "webgpu" | "cpu" | "file", note, notice }`.
+    /// `{ backend: "webgpu" | "cpu" | "file", software (a software GPU adapter), note, notice }`.
     pub fn info(&self) -> JsValue {
         self.info.clone()
     }

@@ -122,6 +122,23 @@ impl App {
         Ok(())
     }
 
+    /// Where the orbit camera is, for the compute worker to render the
+    /// radiance field from: `{ eye: [x, y, z], target: [x, y, z], fovY,
+    /// width, height }` in display units and canvas pixels.
+    pub fn camera_state(&self) -> JsValue {
+        let vec = |v: glam::Vec3| js_sys::Float32Array::from(v.to_array().as_slice()).into();
+        event_object(
+            "camera",
+            &[
+                ("eye", vec(self.camera.eye())),
+                ("target", vec(self.camera.target)),
+                ("fovY", self.camera.fov_y.into()),
+                ("width", self.canvas.width().into()),
+                ("height", self.canvas.height().into()),
+            ],
+        )
+    }
+
     /// Points currently shown.
     pub fn point_count(&self) -> usize {
         self.cloud.len()

@@ -12,6 +12,19 @@ import { dataset, decodePng, launch, openPage, saveScreenshot, status } from './
 const waitForStage = (page, stages, timeout) =>
   page.waitForFunction((stages) => stages.includes(document.getElementById('status').dataset.stage), stages, { timeout });
 
+/** Pixels of a canvas shot that differ from the view's background (24, 28, 36). */
+function litPixels({ width, height, pixels }) {
+  let lit = 0;
+  for (let i = 0; i < width * height; i++) {
+    const d = Math.abs(pixels[i * 4] - 24) + Math.abs(pixels[i * 4 + 1] - 28) + Math.abs(pixels[i * 4 + 2] - 36);
+    if (d > 40) lit++;
+  }
+  return lit / (width * height);
+}
+
+const waitForNerf = (page, timeout) =>
+  page.waitForFunction(() => ['trained', 'failed'].includes(document.getElementById('status').dataset.nerf), null, { timeout });
+
 /** Pixels of the frustum orange (255, 160, 40) and of anything not background in a canvas shot. */
 function frustumPixels({ width, height, pixels }) {
   let orange = 0;
@@ -25,10 +38,12 @@ function frustumPixels({ width, height, pixels }) {
 for (const webgpu of [true, false]) {
   const mode = webgpu ? 'with WebGPU' : 'without WebGPU';
 
-  test(`journey ${mode}: the sample button reconstructs, the view shows points and frusta, downloads work`, { timeout: 600_000 }, async () => {
+  test(`journey ${mode}: the sample button reconstructs, the view shows points and frusta, a radiance field trains, downloads work`, { timeout: 900_000 }, async () => {
     const browser = await launch({ webgpu });
     try {
-      const { page, errors } = await openPage(browser);
+      // SwiftShader's WebGPU trains ~100x slower than the CPU path (which
+      // the page picks there by itself): ?nerf=gpu makes it train there anyway.
+      const { page, errors } = await openPage(browser, webgpu ? '?nerf=gpu&nerfSteps=3' : '?nerfSteps=60');
       assert.equal((await status(page)).stage, 'idle');
       assert.ok(await page.isDisabled('#reconstruct'), 'nothing to reconstruct yet');
       await page.click('#sample');
@@ -53,6 +68,53 @@ for (const webgpu of [true, false]) {
       const download = page.waitForEvent('download');
       await page.click('#downloads button[data-kind="ply"]');
       assert.equal((await download).suggestedFilename(), 'points.ply');
+
+      // The radiance field starts by itself, the view switches to it and it trains to the step budget.
+      await waitForNerf(page, 600_000);
+      const trained = await status(page);
+      assert.equal(trained.nerf, 'trained', await page.textContent('#radiance-status'));
+      assert.equal(trained.nerfBackend, webgpu ? 'webgpu' : 'cpu');
+      assert.equal(trained.view, 'nerf');
+      const psnr = Number(trained.nerfPsnr);
+      // Measured: CPU 17.6 dB after 60 steps (the untrained field scores about 10 dB);
+      // 3 steps of 128 rays on SwiftShader about 13 dB.
+      assert.ok(webgpu ? psnr > 10 : psnr > 15, `held-out PSNR ${trained.nerfPsnr} dB`);
+      assert.match(await page.textContent('#radiance-status'), /Trained: \d+ steps, held-out view/);
+      await page.waitForFunction(() => (document.getElementById('status').dataset.frame || '').startsWith('nerf'), null, { timeout: 120_000 });
+      const nerfFile = saveScreenshot(`journey-nerf-${webgpu ? 'webgpu' : 'cpu'}.png`, await page.screenshot());
+      const fieldShot = decodePng(await page.locator('#field-view').screenshot());
+      assert.ok(litPixels(fieldShot) > 0.05, `the NeRF view shows the scene (see ${nerfFile})`);
+      const weights = await page.evaluate(() => window.instant3d.exportBytes('weights'));
+      assert.ok(weights > 1_000_000, `the weight file holds the field (${weights} bytes)`);
+
+      if (!webgpu) {
+        // The mesh of the field, drawn from the orbit camera.
+        await page.click('#view-modes button[data-mode="mesh"]');
+        await page.waitForFunction(() => (document.getElementById('status').dataset.frame || '').startsWith('mesh') || document.getElementById('status').dataset.nerf === 'failed', null, { timeout: 300_000 });
+        const meshed = await status(page);
+        assert.ok(Number(meshed.mesh) > 1000, `mesh faces: ${meshed.mesh} (${await page.textContent('#radiance-status')})`);
+        const meshFile = saveScreenshot('journey-mesh-cpu.png', await page.screenshot());
+        assert.ok(litPixels(decodePng(await page.locator('#field-view').screenshot())) > 0.02, `the mesh is drawn (see ${meshFile})`);
+        for (const kind of ['mesh-glb', 'mesh-obj', 'dense-ply']) {
+          const bytes = await page.evaluate((k) => window.instant3d.exportBytes(k), kind);
+          assert.ok(bytes > 1000, `${kind}: ${bytes} bytes`);
+        }
+
+        // The share file opens in a fresh page as the same model, with its field.
+        const share = Buffer.from(await page.evaluate(async () => [...await window.instant3d.exportFile('share')]));
+        const fresh = await openPage(browser, '?nerf=off');
+        await fresh.page.setInputFiles('#file-input', [{ name: 'model.instant3d', mimeType: 'application/octet-stream', buffer: share }]);
+        await fresh.page.waitForFunction(() => document.getElementById('status').dataset.nerf === 'trained', null, { timeout: 120_000 });
+        const reopened = await status(fresh.page);
+        assert.equal(reopened.stage, 'done');
+        assert.equal(reopened.registered, state.registered);
+        assert.equal(reopened.nerfBackend, 'file');
+        await fresh.page.click('#view-modes button[data-mode="nerf"]');
+        await fresh.page.waitForFunction(() => (document.getElementById('status').dataset.frame || '').startsWith('nerf'), null, { timeout: 120_000 });
+        const reopenFile = saveScreenshot('journey-share-reopened-cpu.png', await fresh.page.screenshot());
+        assert.ok(litPixels(decodePng(await fresh.page.locator('#field-view').screenshot())) > 0.05, `the opened field is drawn (see ${reopenFile})`);
+        assert.deepEqual(fresh.errors, [], 'no errors in the console of the page that opened the share file');
+      }
       assert.deepEqual(errors, [], 'no errors in the console');
     } finally {
       await browser.close();
@@ -63,7 +125,7 @@ for (const webgpu of [true, false]) {
 test('journey: a single photo is told to add more; junk files are reported while the rest reconstructs', { timeout: 600_000 }, async () => {
   const browser = await launch({ webgpu: false });
   try {
-    const { page, errors } = await openPage(browser);
+    const { page, errors } = await openPage(browser, '?nerf=off');
     const temple = (n) => {
       const name = `templeR${String(n).padStart(4, '0')}.png`;
       return { name, mimeType: 'image/png', buffer: readFileSync(dataset(`temple-ring/${name}`)) };

@@ -37,12 +37,12 @@ export async function launch({ webgpu }) {
 }
 
 /** Opens the page and waits for the engine to be ready; collects console errors. */
-export async function openPage(browser) {
+export async function openPage(browser, query = '') {
   const page = await browser.newPage({ viewport: { width: 1280, height: 800 } });
   const errors = [];
   page.on('pageerror', (err) => errors.push(String(err)));
   page.on('console', (msg) => { if (msg.type() === 'error') errors.push(msg.text()); });
-  await page.goto(URL);
+  await page.goto(URL + query);
   await page.waitForFunction(() => ['idle', 'error'].includes(document.getElementById('status').dataset.stage), null, { timeout: 60_000 });
   return { page, errors };
 }
