@@ -113,3 +113,33 @@ fn session_decodes_in_the_browser_and_reports_bad_files() {
     assert!(matches!(session.add_image("b.txt", b"hello"), Event::ImageRejected { .. }));
     assert_eq!(session.images().len(), 1);
 }
+
+/// The NeRF kernels' parity checks (tests/common/nerf_parity.rs) on the
+/// browser's WebGPU; without WebGPU the page trains on the CPU path, which
+/// the native suite and the page tests cover.
+async fn nerf_parity_device() -> Option<(GpuContext, instant3d::nerf::gpu::NerfKernels)> {
+    let gpu = gpu_as_expected().await?;
+    let kernels = instant3d::nerf::gpu::NerfKernels::new(&gpu).await.expect("the NeRF kernels compile in the browser");
+    Some((gpu, kernels))
+}
+
+macro_rules! nerf_parity_in_browser {
+    ($($name:ident),* $(,)?) => {$(
+        #[wasm_bindgen_test]
+        async fn $name() {
+            if let Some((gpu, kernels)) = nerf_parity_device().await {
+                common::nerf_parity::$name(&gpu, &kernels).await;
+            }
+        }
+    )*};
+}
+
+nerf_parity_in_browser!(
+    hash_encoding_forward_and_fixed_point_backward_match_cpu,
+    mlp_forward_and_backward_match_cpu,
+    ray_generation_and_occupancy_sampler_match_cpu,
+    compositing_loss_and_backward_match_cpu,
+    adam_matches_cpu,
+    occupancy_update_matches_cpu,
+    a_short_gpu_training_run_reaches_the_cpu_psnr,
+);

@@ -287,6 +287,22 @@ const worker = serveMessages(async (message) => {
       post({ type: 'export', kind: message.kind, silent: Boolean(message.silent), bytes }, [bytes.buffer]);
       break;
     }
+    case 'turntable': {
+      let bytes;
+      try {
+        if (!nerf.field || !nerf.camera) throw new Error('there is no radiance field to turn yet');
+        const c = nerf.camera;
+        const scale = Math.min(1, (message.longest || nerf.restPx) / Math.max(c.width, c.height));
+        const [w, h] = [Math.max(1, Math.round(c.width * scale)), Math.max(1, Math.round(c.height * scale))];
+        bytes = await withField(() => nerf.field.turntable(c.eye, c.target, c.fovY, w, h, message.frames || 36, (done, total) => post({ type: 'turntable-progress', done, total })));
+      } catch (err) {
+        if (has_panicked()) throw err;
+        post({ type: 'export-failed', kind: 'turntable', message: errorText(err) });
+        break;
+      }
+      post({ type: 'export', kind: 'turntable', silent: Boolean(message.silent), bytes }, [bytes.buffer]);
+      break;
+    }
     case 'share': {
       const weights = nerf.field ? await withField(() => nerf.field.export('weights')) : undefined;
       const bytes = engine.export_share(weights, nerf.note || nerf.backend);

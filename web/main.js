@@ -305,6 +305,9 @@ function onComputeMessage({ data }) {
       log(`Radiance field: ${data.message}`, 'bad');
       if (data.mode === 'mesh') setViewMode('points');
       break;
+    case 'turntable-progress':
+      radianceStatusEl.textContent = `Rendering the turntable: frame ${data.done} of ${data.total}…`;
+      break;
     case 'mesh-making':
       radianceStatusEl.dataset.before = radianceStatusEl.textContent;
       radianceStatusEl.textContent = 'Making the mesh (marching tetrahedra on the density)…';
@@ -448,13 +451,14 @@ sampleButton.addEventListener('click', () => {
 
 const DOWNLOAD_NAMES = {
   colmap: 'colmap-model.zip', ply: 'points.ply', glb: 'model.glb', transforms: 'transforms.json', report: 'report.json',
-  share: 'model.instant3d', weights: 'radiance.i3dnerf', 'mesh-glb': 'mesh.glb', 'mesh-ply': 'mesh.ply', 'mesh-obj': 'mesh.obj', 'dense-ply': 'dense-points.ply',
+  share: 'model.instant3d', turntable: 'turntable-frames.zip', weights: 'radiance.i3dnerf', 'mesh-glb': 'mesh.glb', 'mesh-ply': 'mesh.ply', 'mesh-obj': 'mesh.obj', 'dense-ply': 'dense-points.ply',
 };
-const DOWNLOAD_TYPES = { colmap: 'application/zip', share: 'application/zip', glb: 'model/gltf-binary', 'mesh-glb': 'model/gltf-binary', transforms: 'application/json', report: 'application/json', 'mesh-obj': 'text/plain' };
+const DOWNLOAD_TYPES = { colmap: 'application/zip', share: 'application/zip', turntable: 'application/zip', glb: 'model/gltf-binary', 'mesh-glb': 'model/gltf-binary', transforms: 'application/json', report: 'application/json', 'mesh-obj': 'text/plain' };
 
 // Which worker message makes a download of this kind.
 function exportMessage(kind, silent = false) {
   if (kind === 'share') return { type: 'share', silent };
+  if (kind === 'turntable') return { type: 'turntable', silent, frames: 36 };
   if (['weights', 'mesh-glb', 'mesh-ply', 'mesh-obj', 'dense-ply'].includes(kind)) return { type: 'radiance-export', kind, silent };
   return { type: 'export', kind, silent };
 }

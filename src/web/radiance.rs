@@ -290,6 +290,34 @@ impl Radiance {
         Ok(js_sys::Uint8Array::from(image.rgba.as_slice()))
     }
 
+    /// A turntable: `frames` views of the field circling the orbit target
+    /// at the camera's distance and height, as PNG frames in a ZIP
+    /// (`frame_000.png`, ...); `on_frame(done, total)` hears each one.
+    #[allow(clippy::too_many_arguments)]
+    pub fn turntable(&self, eye: Vec<f32>, target: Vec<f32>, fov_y: f32, width: u32, height: u32, frames: u32, on_frame: js_sys::Function) -> js_sys::Promise {
+        let state = self.state.clone();
+        wasm_bindgen_futures::future_to_promise(async move {
+            let first = shot(&eye, &target, fov_y, width, height).map_err(js)?;
+            let frames = frames.clamp(1, 360);
+            let state = state.try_borrow().map_err(|_| busy())?;
+            let mut files = Vec::with_capacity(frames as usize);
+            for k in 0..frames {
+                let turn = glam::Quat::from_rotation_y(std::f32::consts::TAU * k as f32 / frames as f32);
+                let shot = OrbitShot { eye: first.target + turn * (first.eye - first.target), ..first };
+                let (camera, pose) = state.frame().world_camera(shot.eye, shot.target, shot.fov_y, width, height);
+                let image = match &state.field {
+                    Field::Cpu(t) => t.render(&shot, background()).map_err(js)?,
+                    Field::Gpu(g) => g.trainer.render_view(&camera, &pose, width, height, background()).await.map_err(js)?.to_rgba8(),
+                    Field::Opened(model, _) => model.render(&camera, &pose, width, height, background(), 1).map_err(js)?.to_rgba8(),
+                };
+                files.push((format!("frame_{k:03}.png"), crate::synthetic::render::encode_png(&image).map_err(js)?));
+                let _ = on_frame.call2(&JsValue::NULL, &(k + 1).into(), &frames.into());
+            }
+            let zip = crate::io::zip::write_zip(&files).map_err(js)?;
+            Ok(js_sys::Uint8Array::from(zip.as_slice()).into())
+        })
+    }
+
     /// A download: `weights` (the field), `mesh-ply`, `mesh-obj`, `mesh-glb`
     /// (the mesh, made first if needed) or `dense-ply` (points with normals
     /// fused from depth at the training views).

@@ -2,6 +2,8 @@
 //! tests (on SwiftShader): each compares a GPU kernel with its CPU twin.
 #![allow(dead_code)]
 
+pub mod nerf_parity;
+
 use instant3d::gpu::{grey, GpuContext};
 use instant3d::view::{cpu_points, gpu_points, OrbitCamera, PointCloud};
 
