@@ -192,7 +192,7 @@ const worker = serveMessages(async (message) => {
     case 'entry': {
       engine.add_entry(new Uint8Array(message.entry));
       if (worker.pending() === 0 || engine.image_count() % 8 === 0) sendPreview();
-      post({ type: 'file-done', name: message.name, images: engine.image_count(), rejected: engine.rejected_count() });
+      post({ type: 'file-done', name: message.name, images: engine.image_count(), rejected: engine.rejected_count(), memory: engine.memory_estimate(message.deviceMemory || 0) });
       break;
     }
     case 'file': {
@@ -204,7 +204,7 @@ const worker = serveMessages(async (message) => {
       }
       // The preview is redrawn once a batch of files is in, not per file.
       if (worker.pending() === 0 || engine.image_count() % 8 === 0) sendPreview();
-      post({ type: 'file-done', name: message.name, images: engine.image_count(), rejected: engine.rejected_count() });
+      post({ type: 'file-done', name: message.name, images: engine.image_count(), rejected: engine.rejected_count(), memory: engine.memory_estimate(message.deviceMemory || 0) });
       break;
     }
     case 'sample': {

@@ -32,6 +32,7 @@ const state = {
   backend: '', error: '', seconds: '',
   // The radiance field: off, starting, training, paused, trained, failed.
   nerf: 'off', nerfBackend: '', nerfSteps: 0, nerfPsnr: '', nerfSamplesPerSecond: 0, mesh: 0,
+  memoryMiB: 0,
 };
 const ready = { view: false, compute: false };
 // Clouds sent to the view and not yet shown: 'ready' waits for them, so the
@@ -43,6 +44,9 @@ function maybeReady() {
 }
 let startedAt = 0;
 let lastCamera = null;
+// The memory estimate's last warning, and whether it said to take no more photos.
+let memoryWarning = null;
+let memoryFull = false;
 let softwareAdapter = false;
 const loggedStages = new Set();
 
@@ -114,7 +118,8 @@ function forwardInOrder() {
     const data = finished.get(forwardSeq);
     finished.delete(forwardSeq);
     forwardSeq += 1;
-    const message = data.type === 'prepared' ? { type: 'entry', name: data.name, entry: data.entry } : { type: 'file', name: data.name, bytes: data.bytes };
+    const deviceMemory = navigator.deviceMemory || 0;
+    const message = data.type === 'prepared' ? { type: 'entry', name: data.name, entry: data.entry, deviceMemory } : { type: 'file', name: data.name, bytes: data.bytes, deviceMemory };
     kept.push(message);
     sendKept(message);
   }
@@ -226,7 +231,13 @@ function onComputeMessage({ data }) {
       viewWorker.postMessage({ type: 'cloud', positions: data.positions, colors: data.colors, frame: data.frame }, [data.positions.buffer, data.colors.buffer]);
       break;
     case 'file-done':
-      setState({ pending: state.pending - 1, images: data.images, rejected: data.rejected });
+      setState({ pending: state.pending - 1, images: data.images, rejected: data.rejected, memoryMiB: Math.round(data.memory.totalMiB) });
+      if (data.memory.warning && data.memory.warning !== memoryWarning) {
+        memoryWarning = data.memory.warning;
+        memoryFull = data.memory.stop;
+        showNotice(data.memory.warning, data.memory.stop);
+        log(data.memory.warning, 'bad');
+      }
       maybeReady();
       break;
     case 'sample-done':
@@ -486,6 +497,12 @@ async function addFiles(files) {
   setState({ stage: 'decoding', pending: state.pending + list.length }, `Reading ${list.length} file${list.length === 1 ? '' : 's'}…`);
   for (const file of list) {
     const name = file.webkitRelativePath || file.name;
+    if (memoryFull && !name.toLowerCase().endsWith('.instant3d')) {
+      setState({ pending: state.pending - 1, rejected: state.rejected + 1 });
+      log(`${name}: not taken in, this tab is near its memory limit (${memoryWarning})`, 'bad');
+      maybeReady();
+      continue;
+    }
     try {
       const bytes = await file.arrayBuffer();
       if (name.toLowerCase().endsWith('.instant3d')) {

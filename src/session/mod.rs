@@ -3,6 +3,7 @@
 //! known so far. The web worker and the CLI both sit on this; it never
 //! touches the DOM or the terminal.
 
+pub mod budget;
 mod entry_codec;
 pub mod radiance;
 mod reconstruction;

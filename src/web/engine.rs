@@ -161,6 +161,18 @@ impl Engine {
         Ok(count)
     }
 
+    /// `{ totalMiB, decodeMiB, warning (null when all is well), stop }`
+    /// for the photos taken in so far (see [`crate::session::budget`]);
+    /// `device_memory_gib` is `navigator.deviceMemory` or 0.
+    pub fn memory_estimate(&self, device_memory_gib: f64) -> JsValue {
+        let e = self.session.memory_estimate(device_memory_gib);
+        let mib = |b: u64| (b as f64 / (1u64 << 20) as f64).into();
+        event_object(
+            "memory",
+            &[("totalMiB", mib(e.total_bytes)), ("decodeMiB", mib(e.decode_peak_bytes)), ("warning", e.warning.map(JsValue::from).unwrap_or(JsValue::NULL)), ("stop", e.stop.into())],
+        )
+    }
+
     pub fn image_count(&self) -> usize {
         self.session.images().len()
     }
