@@ -151,6 +151,46 @@ test('formats the core leaves to the browser: WebP is decoded there, an undecoda
   }
 });
 
+test('a 50-megapixel photo is taken in at working size, with its memory estimated', { timeout: 300_000 }, async () => {
+  const browser = await launch({ webgpu: false });
+  try {
+    const { page, errors } = await openPage(browser);
+    // 8660 x 5773 (50.0 MP), a JPEG with texture, made by the browser itself.
+    const jpeg = await page.evaluate(async () => {
+      const canvas = new OffscreenCanvas(8660, 5773);
+      const context = canvas.getContext('2d');
+      context.fillStyle = '#7a8a9a';
+      context.fillRect(0, 0, canvas.width, canvas.height);
+      let seed = 7;
+      const random = () => ((seed = (seed * 1103515245 + 12345) % 2147483648) / 2147483648);
+      for (let i = 0; i < 3000; i++) {
+        context.fillStyle = `hsl(${Math.floor(random() * 360)}, 60%, ${Math.floor(20 + random() * 60)}%)`;
+        context.beginPath();
+        context.arc(random() * canvas.width, random() * canvas.height, 20 + random() * 120, 0, Math.PI * 2);
+        context.fill();
+      }
+      const blob = await canvas.convertToBlob({ type: 'image/jpeg', quality: 0.85 });
+      return [...new Uint8Array(await blob.arrayBuffer())];
+    });
+    const started = Date.now();
+    await page.setInputFiles('#file-input', [{ name: 'huge.jpg', mimeType: 'image/jpeg', buffer: Buffer.from(jpeg) }]);
+    await page.waitForFunction(() => ['ready', 'error'].includes(document.getElementById('status').dataset.stage), null, { timeout: 240_000 });
+    const state = await status(page);
+    assert.equal(state.stage, 'ready', state.error);
+    assert.equal(state.images, '1');
+    const log = await page.textContent('#log');
+    const features = Number((log.match(/huge\.jpg: 8660 × 5773, (\d+) features/) || [])[1]);
+    assert.ok(features > 1000, `the photo is described at working size (${log.slice(-200)})`);
+    // The estimate counts the full-size decode and stays far from the limits for one photo.
+    assert.ok(Number(state.memoryMiB) > 0 && Number(state.memoryMiB) < 1024, `estimate ${state.memoryMiB} MiB`);
+    console.log(`50 MP JPEG (${jpeg.length} bytes) taken in with ${features} features in ${((Date.now() - started) / 1000).toFixed(1)} s`);
+    saveScreenshot('huge-photo-cpu.png', await page.screenshot());
+    assert.deepEqual(errors, [], 'no errors in the console');
+  } finally {
+    await browser.close();
+  }
+});
+
 test('a panic in the core is shown on the page, not a silent hang', async () => {
   const browser = await launch({ webgpu: false });
   try {
