@@ -189,6 +189,19 @@ const worker = serveMessages(async (message) => {
       else post({ type: 'unprepared', seq: message.seq, name: message.name, bytes: message.bytes }, [message.bytes]);
       break;
     }
+    case 'prepare-pixels': {
+      // Pool role: a video frame the page sampled, as RGBA.
+      let entry = null;
+      try {
+        entry = engine.prepare_pixels(message.name, message.width, message.height, new Uint8Array(message.rgba));
+      } catch (err) {
+        if (has_panicked()) throw err;
+        post({ type: 'unprepared-frame', seq: message.seq, name: message.name, message: errorText(err) });
+        break;
+      }
+      post({ type: 'prepared', seq: message.seq, name: message.name, entry }, [entry.buffer]);
+      break;
+    }
     case 'entry': {
       engine.add_entry(new Uint8Array(message.entry));
       if (worker.pending() === 0 || engine.image_count() % 8 === 0) sendPreview();
@@ -220,7 +233,7 @@ const worker = serveMessages(async (message) => {
       nerf.mesh = null;
       let summary;
       try {
-        summary = engine.reconstruct();
+        summary = engine.reconstruct(message.videoWindow || 0);
       } catch (err) {
         // Bad input (one photo, nothing overlaps) is a message, not a crash.
         if (has_panicked()) throw err;

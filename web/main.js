@@ -118,6 +118,7 @@ function forwardInOrder() {
     const data = finished.get(forwardSeq);
     finished.delete(forwardSeq);
     forwardSeq += 1;
+    if (data.type === 'skip') continue;
     const deviceMemory = navigator.deviceMemory || 0;
     const message = data.type === 'prepared' ? { type: 'entry', name: data.name, entry: data.entry, deviceMemory } : { type: 'file', name: data.name, bytes: data.bytes, deviceMemory };
     kept.push(message);
@@ -131,6 +132,13 @@ for (const member of pool) {
     if (data.type === 'prepared' || data.type === 'unprepared') {
       finished.set(data.seq, data);
       forwardInOrder();
+    } else if (data.type === 'unprepared-frame') {
+      // A video frame the core could not use: skip its place in the order.
+      finished.set(data.seq, { type: 'skip' });
+      setState({ pending: state.pending - 1, rejected: state.rejected + 1 });
+      log(`${data.name}: ${data.message}`, 'bad');
+      forwardInOrder();
+      maybeReady();
     } else if (data.type === 'panic' || data.type === 'error') {
       fail(data.message);
     }
@@ -385,7 +393,11 @@ function startReconstruction() {
   loggedStages.clear();
   resetRadiance();
   setState({ stage: 'matching', registered: 0, error: '', seconds: '' }, 'Starting the reconstruction…');
-  computeWorker.postMessage({ type: 'reconstruct' });
+  // Only the frames of a long video: match each with the next few, in
+  // order. Up to SEQUENTIAL_ABOVE frames all pairs are matched, which is
+  // cheap there and closes loops (a walk around an object ends where it began).
+  const videoWindow = videoFrames > SEQUENTIAL_ABOVE && videoFrames === state.images ? VIDEO_WINDOW : 0;
+  computeWorker.postMessage({ type: 'reconstruct', videoWindow });
 }
 
 function onReconstructed(summary) {
@@ -504,6 +516,11 @@ async function addFiles(files) {
       continue;
     }
     try {
+      if (isVideo(file)) {
+        setState({ pending: state.pending - 1 });
+        await addVideo(file);
+        continue;
+      }
       const bytes = await file.arrayBuffer();
       if (name.toLowerCase().endsWith('.instant3d')) {
         // A share file: the primary opens it in place of photos.
@@ -518,6 +535,141 @@ async function addFiles(files) {
       maybeReady();
     }
   }
+}
+
+// --- video ------------------------------------------------------------------
+// A dropped video is sampled here, where the browser can decode it: played
+// muted and fast, each frame is scored for sharpness (variance of the
+// Laplacian on a small grey copy) and the sharpest frame of every half
+// second is kept (at most MAX_VIDEO_FRAMES, spread over the video), unless
+// it is much blurrier than the frames before it. Frames go to the feature
+// pool as pixels; they share one camera (same size, no EXIF) and are
+// matched in sequence.
+
+const VIDEO_EXTENSIONS = /\.(mp4|m4v|mov|webm|mkv|ogv)$/i;
+const FRAMES_PER_SECOND = 2;
+const MAX_VIDEO_FRAMES = 150;
+const VIDEO_WINDOW = 12;
+const SEQUENTIAL_ABOVE = 40;
+const BLURRY_FRACTION = 0.35;
+const WORKING_SIDE = 1600;
+let videoFrames = 0;
+
+function isVideo(file) {
+  return (file.type || '').startsWith('video/') || VIDEO_EXTENSIONS.test(file.name);
+}
+
+const probe = new OffscreenCanvas(160, 160);
+const probeContext = probe.getContext('2d', { willReadFrequently: true });
+
+function sharpness(source, width, height) {
+  const scale = Math.min(1, 160 / Math.max(width, height));
+  const [w, h] = [Math.max(3, Math.round(width * scale)), Math.max(3, Math.round(height * scale))];
+  probeContext.drawImage(source, 0, 0, w, h);
+  const px = probeContext.getImageData(0, 0, w, h).data;
+  const grey = new Float32Array(w * h);
+  for (let i = 0; i < w * h; i++) grey[i] = 0.299 * px[i * 4] + 0.587 * px[i * 4 + 1] + 0.114 * px[i * 4 + 2];
+  let sum = 0, sum2 = 0, n = 0;
+  for (let y = 1; y < h - 1; y++) {
+    for (let x = 1; x < w - 1; x++) {
+      const i = y * w + x;
+      const lap = grey[i - 1] + grey[i + 1] + grey[i - w] + grey[i + w] - 4 * grey[i];
+      sum += lap; sum2 += lap * lap; n++;
+    }
+  }
+  return sum2 / n - (sum / n) ** 2;
+}
+
+async function sampleVideo(file, onFrame) {
+  const url = URL.createObjectURL(file);
+  const video = document.createElement('video');
+  video.muted = true;
+  video.playsInline = true;
+  video.preload = 'auto';
+  video.src = url;
+  try {
+    await new Promise((resolve, reject) => {
+      video.onloadeddata = resolve;
+      video.onerror = () => reject(new Error('this browser cannot decode the video; export it as MP4 (H.264) or WebM, or drop photos instead'));
+    });
+    const duration = Number.isFinite(video.duration) && video.duration > 0 ? video.duration : 0;
+    const rate = duration ? Math.min(FRAMES_PER_SECOND, MAX_VIDEO_FRAMES / duration) : FRAMES_PER_SECOND;
+    const scale = Math.min(1, WORKING_SIDE / Math.max(video.videoWidth, video.videoHeight));
+    const [width, height] = [Math.round(video.videoWidth * scale), Math.round(video.videoHeight * scale)];
+    const canvas = new OffscreenCanvas(width, height);
+    const context = canvas.getContext('2d', { willReadFrequently: true });
+    let best = null;
+    let slot = -1;
+    let kept = 0;
+    const scores = [];
+    const flush = () => {
+      if (!best || kept >= MAX_VIDEO_FRAMES) return;
+      const sorted = [...scores].sort((a, b) => a - b);
+      const median = sorted.length >= 3 ? sorted[Math.floor(sorted.length / 2)] : 0;
+      scores.push(best.score);
+      if (best.score < BLURRY_FRACTION * median) {
+        log(`${file.name}: skipped a blurred frame at ${best.time.toFixed(1)} s`, 'bad');
+      } else {
+        kept++;
+        onFrame(best.pixels, best.time);
+      }
+      best = null;
+    };
+    await new Promise((resolve, reject) => {
+      let stalled = setTimeout(() => reject(new Error('the video stopped playing')), 20_000);
+      const onVideoFrame = (_, metadata) => {
+        clearTimeout(stalled);
+        stalled = setTimeout(() => reject(new Error('the video stopped playing')), 20_000);
+        const time = metadata.mediaTime;
+        const at = Math.floor(time * rate);
+        if (at !== slot) {
+          flush();
+          slot = at;
+        }
+        const score = sharpness(video, video.videoWidth, video.videoHeight);
+        if (!best || score > best.score) {
+          context.drawImage(video, 0, 0, width, height);
+          best = { score, time, pixels: context.getImageData(0, 0, width, height) };
+        }
+        if (kept < MAX_VIDEO_FRAMES && !video.ended) video.requestVideoFrameCallback(onVideoFrame);
+      };
+      video.onended = () => { clearTimeout(stalled); flush(); resolve(); };
+      if (!video.requestVideoFrameCallback) {
+        reject(new Error('this browser cannot read video frames (no requestVideoFrameCallback); use a current Chrome, Edge or Safari, or drop photos'));
+        return;
+      }
+      video.requestVideoFrameCallback(onVideoFrame);
+      video.playbackRate = 2;
+      video.play().catch(reject);
+    });
+    return kept;
+  } finally {
+    video.removeAttribute('src');
+    video.load();
+    URL.revokeObjectURL(url);
+  }
+}
+
+async function addVideo(file) {
+  const name = file.name;
+  log(`${name}: sampling frames (${FRAMES_PER_SECOND} a second, the sharpest of each half second)…`);
+  setState({ stage: 'decoding', pending: state.pending + 1 }, `Sampling frames from ${name}…`);
+  try {
+    const count = await sampleVideo(file, (pixels, time) => {
+      const frameName = `${name.replace(/\.[^.]+$/, '')}_${time.toFixed(2).padStart(7, '0')}s.png`;
+      setState({ pending: state.pending + 1 });
+      videoFrames++;
+      const member = pool[poolNext++ % pool.length];
+      member.postMessage({ type: 'prepare-pixels', seq: nextSeq++, name: frameName, width: pixels.width, height: pixels.height, rgba: pixels.data.buffer }, [pixels.data.buffer]);
+    });
+    log(`${name}: ${count} frames sampled`);
+    if (count < 2) log(`${name}: too few sharp frames; film a slow walk around the object`, 'bad');
+  } catch (err) {
+    setState({ rejected: state.rejected + 1 });
+    log(`${name}: ${err.message}`, 'bad');
+  }
+  setState({ pending: state.pending - 1 });
+  maybeReady();
 }
 
 // Folders dropped in arrive as directory entries; walk them for files.

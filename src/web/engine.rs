@@ -188,12 +188,18 @@ impl Engine {
     }
 
     /// Runs the whole sparse reconstruction on the photos taken in so far.
+    /// `video_window` above 0 matches each photo with the next that many
+    /// only (frames of a video, in order); 0 chooses by the count.
     /// Emits `stage` and `model` events as it goes; returns `{ images,
     /// registered, points, models, unregistered: [{ name, reason }] }`.
-    pub fn reconstruct(&mut self) -> Result<JsValue, JsError> {
+    pub fn reconstruct(&mut self, video_window: usize) -> Result<JsValue, JsError> {
         let mut progress = EventProgress { on_event: &self.on_event, last: (String::new(), usize::MAX) };
         let images = self.session.images().len();
-        let model = self.session.reconstruct(&PipelineOptions::default(), &mut progress).map_err(|e| JsError::new(&e.to_string()))?;
+        let mut options = PipelineOptions::default();
+        if video_window > 0 {
+            options.pairs = crate::features::pairs::PairStrategy::Sequential { window: video_window };
+        }
+        let model = self.session.reconstruct(&options, &mut progress).map_err(|e| JsError::new(&e.to_string()))?;
         let unregistered = js_sys::Array::new();
         for (name, reason) in &model.unregistered {
             unregistered.push(&event_object("unregistered", &[("name", name.into()), ("reason", reason.into())]));

@@ -122,7 +122,7 @@ for (const webgpu of [true, false]) {
   });
 }
 
-test('journey: a single photo is told to add more; junk files are reported while the rest reconstructs', { timeout: 600_000 }, async () => {
+test('journey: a single photo is told to add more; junk files are reported while the temple ring reconstructs', { timeout: 900_000 }, async () => {
   const browser = await launch({ webgpu: false });
   try {
     const { page, errors } = await openPage(browser, '?nerf=off');
@@ -138,8 +138,8 @@ test('journey: a single photo is told to add more; junk files are reported while
     assert.equal(state.stage, 'failed');
     assert.match(state.error, /at least two overlapping photos/);
 
-    // Half the ring (24 photos), a text file and a truncated PNG.
-    const good = Array.from({ length: 23 }, (_, i) => temple(i + 2));
+    // Every other photo of the ring (24 of 47, 15 degrees apart), a text file and a truncated PNG.
+    const good = Array.from({ length: 23 }, (_, i) => temple(2 * i + 3));
     const truncated = { name: 'broken.png', mimeType: 'image/png', buffer: temple(30).buffer.subarray(0, 4000) };
     await page.setInputFiles('#file-input', [...good, { name: 'notes.txt', mimeType: 'text/plain', buffer: Buffer.from('not a photo') }, truncated]);
     await waitForStage(page, ['ready'], 120_000);
@@ -150,14 +150,84 @@ test('journey: a single photo is told to add more; junk files are reported while
     assert.match(log, /notes\.txt: .*not a photo Instant3D can read/);
     assert.match(log, /broken\.png: /);
     await page.click('#reconstruct');
-    await waitForStage(page, ['done', 'error', 'failed'], 400_000);
+    await waitForStage(page, ['done', 'error', 'failed'], 700_000);
     state = await status(page);
     const shot = saveScreenshot('journey-temple-junk-cpu.png', await page.screenshot());
     assert.equal(state.stage, 'done', state.error);
-    // Measured: 17 of 24 (the half ring registers less well than the whole
-    // ring's 47 of 47, issue 9 has the 90 % target); the bar here is that
-    // junk does not stop the good photos from reconstructing.
-    assert.ok(Number(state.registered) >= 15, `${state.registered} of 24 temple photos registered (see ${shot})`);
+    // Issue 9's bar: at least 90 % of the temple-ring photos register
+    // (the CLI places 24 of 24 of these; the first half of the ring alone, 17 of 24).
+    assert.ok(Number(state.registered) >= 22, `${state.registered} of 24 temple photos registered (see ${shot})`);
+    assert.deepEqual(errors, [], 'no errors in the console');
+  } finally {
+    await browser.close();
+  }
+});
+
+test('journey: a video walking around the temple is sampled into frames that reconstruct with one camera', { timeout: 900_000 }, async () => {
+  const browser = await launch({ webgpu: false });
+  try {
+    const { page, errors } = await openPage(browser, '?nerf=off');
+    // The video: a walk around the temple, every other photo of the ring
+    // (24, 15 degrees apart), half a second each, recorded by the browser's
+    // own MediaRecorder (VP8 WebM). (Part of the ring does not do: SfM splits
+    // an open arc of these photos into several models, see issue 6.)
+    const photos = Array.from({ length: 24 }, (_, i) => readFileSync(dataset(`temple-ring/templeR${String(2 * i + 1).padStart(4, '0')}.png`)).toString('base64'));
+    await page.evaluate(async (photos) => {
+      const bitmaps = await Promise.all(photos.map((b64) => createImageBitmap(new Blob([Uint8Array.from(atob(b64), (c) => c.charCodeAt(0))], { type: 'image/png' }))));
+      const canvas = document.createElement('canvas');
+      canvas.width = 640;
+      canvas.height = 480;
+      const context = canvas.getContext('2d');
+      context.drawImage(bitmaps[0], 0, 0);
+      const recorder = new MediaRecorder(canvas.captureStream(30), { mimeType: 'video/webm;codecs=vp8', videoBitsPerSecond: 12_000_000 });
+      const chunks = [];
+      recorder.ondataavailable = (e) => chunks.push(e.data);
+      const done = new Promise((resolve) => { recorder.onstop = resolve; });
+      recorder.start();
+      for (const bitmap of bitmaps) {
+        context.drawImage(bitmap, 0, 0);
+        // Redraw through the half second so the stream has frames to carry.
+        for (let t = 0; t < 10; t++) {
+          context.drawImage(bitmap, 0, 0);
+          await new Promise((r) => setTimeout(r, 50));
+        }
+      }
+      // The recorder's last second or so may not reach the file: hold the last photo.
+      for (let t = 0; t < 40; t++) {
+        context.drawImage(bitmaps[bitmaps.length - 1], 0, 0);
+        await new Promise((r) => setTimeout(r, 50));
+      }
+      recorder.stop();
+      await done;
+      const file = new File(chunks, 'temple-walk.webm', { type: 'video/webm' });
+      const transfer = new DataTransfer();
+      transfer.items.add(file);
+      const input = document.getElementById('file-input');
+      input.files = transfer.files;
+      input.dispatchEvent(new Event('change'));
+    }, photos);
+    await waitForStage(page, ['ready', 'error'], 180_000);
+    let state = await status(page);
+    const log = await page.textContent('#log');
+    const sampled = Number((log.match(/temple-walk\.webm: (\d+) frames sampled/) || [])[1]);
+    // 14 s of video at 2 frames a second, the sharpest of each half second
+    // (the recording's timing jitters, so a frame or two either way).
+    assert.ok(sampled >= 20 && sampled <= 32, `${sampled} frames sampled (${log.slice(-300)})`);
+    assert.equal(Number(state.images), sampled);
+    await page.click('#reconstruct');
+    await waitForStage(page, ['done', 'error', 'failed'], 600_000);
+    state = await status(page);
+    const shot = saveScreenshot('journey-video-cpu.png', await page.screenshot());
+    assert.equal(state.stage, 'done', state.error);
+    assert.ok(Number(state.registered) >= Math.floor(0.9 * sampled), `${state.registered} of ${sampled} frames registered (see ${shot})`);
+    // The frames share one camera, as frames of one video do.
+    const cameras = await page.evaluate(async () => {
+      const zip = await window.instant3d.exportFile('colmap');
+      const text = new TextDecoder().decode(zip);
+      const at = text.indexOf('# Number of cameras:');
+      return text.slice(at, at + 40);
+    });
+    assert.match(cameras, /# Number of cameras: 1\b/);
     assert.deepEqual(errors, [], 'no errors in the console');
   } finally {
     await browser.close();
