@@ -141,10 +141,12 @@ test('journey: a single photo is told to add more; junk files are reported while
     // Every other photo of the ring (24 of 47, 15 degrees apart), a text file and a truncated PNG.
     const good = Array.from({ length: 23 }, (_, i) => temple(2 * i + 3));
     const truncated = { name: 'broken.png', mimeType: 'image/png', buffer: temple(30).buffer.subarray(0, 4000) };
-    await page.setInputFiles('#file-input', [...good, { name: 'notes.txt', mimeType: 'text/plain', buffer: Buffer.from('not a photo') }, truncated]);
+    // And a photo of something else (graffiti) that overlaps none of them.
+    const unrelated = { name: 'graffiti.png', mimeType: 'image/png', buffer: readFileSync(dataset('affine-graf/img1.png')) };
+    await page.setInputFiles('#file-input', [...good, unrelated, { name: 'notes.txt', mimeType: 'text/plain', buffer: Buffer.from('not a photo') }, truncated]);
     await waitForStage(page, ['ready'], 120_000);
     state = await status(page);
-    assert.equal(state.images, '24');
+    assert.equal(state.images, '25');
     assert.equal(state.rejected, '2');
     const log = await page.textContent('#log');
     assert.match(log, /notes\.txt: .*not a photo Instant3D can read/);
@@ -157,6 +159,7 @@ test('journey: a single photo is told to add more; junk files are reported while
     // Issue 9's bar: at least 90 % of the temple-ring photos register
     // (the CLI places 24 of 24 of these; the first half of the ring alone, 17 of 24).
     assert.ok(Number(state.registered) >= 22, `${state.registered} of 24 temple photos registered (see ${shot})`);
+    assert.match(await page.textContent('#log'), /graffiti\.png was not placed: \S/, 'the photo that overlaps nothing is listed with the reason');
     assert.deepEqual(errors, [], 'no errors in the console');
   } finally {
     await browser.close();
