@@ -92,10 +92,17 @@ fn assign_orientations(@builtin(global_invocation_id) id: vec3<u32>) {
             let angle = fast_atan2(gy, gx);
             let ox = f32(x) - k.x;
             let oy = f32(y) - k.y;
-            let weight = exp((ox * ox + oy * oy) * weight_scale);
-            var bin = i32(round_half_up(angle / TAU * f32(BINS))) % i32(BINS);
-            if (bin < 0) { bin = bin + i32(BINS); }
-            hist[bin] = hist[bin] + weight * magnitude;
+            // Column factor times row factor, as the CPU twin weights.
+            let vote = magnitude * (exp(ox * ox * weight_scale) * exp(oy * oy * weight_scale));
+            // Split between the two nearest bin centres (bin b at b * 2 pi / BINS).
+            let position = angle / TAU * f32(BINS);
+            let below_f = floor(position);
+            let above_share = position - below_f;
+            var below = i32(below_f) % i32(BINS);
+            if (below < 0) { below = below + i32(BINS); }
+            let above = (u32(below) + 1u) % BINS;
+            hist[below] = hist[below] + (1.0 - above_share) * vote;
+            hist[above] = hist[above] + above_share * vote;
         }
     }
     var raw = hist;
@@ -166,7 +173,9 @@ fn describe(@builtin(global_invocation_id) id: vec3<u32>) {
     let radius = min(i32(round_half_up(cell_px * SQRT_2 * (f32(D) + 1.0) * 0.5)), i32(max(params.width, params.height)));
     let cos_t = cos(orientation) / cell_px;
     let sin_t = sin(orientation) / cell_px;
-    let weight_scale = -1.0 / (0.5 * f32(D * D));
+    // exp(-(c_rot^2 + r_rot^2) / (D^2 / 2)) as a column and a row factor,
+    // like the CPU twin (a rotation keeps lengths).
+    let pixel_scale = -1.0 / (0.5 * f32(D * D)) / (cell_px * cell_px);
     var hist: array<f32, 360>;
     for (var b = 0u; b < 360u; b = b + 1u) { hist[b] = 0.0; }
     let win = window(k, radius);
@@ -190,7 +199,7 @@ fn describe(@builtin(global_invocation_id) id: vec3<u32>) {
             if (delta < 0.0) { delta = delta + TAU; }
             if (delta >= TAU) { delta = delta - TAU; }
             let o_bin = wrap_once(delta / TAU * f32(N), f32(N));
-            let weight = magnitude * exp((c_rot * c_rot + r_rot * r_rot) * weight_scale);
+            let weight = magnitude * (exp(ox * ox * pixel_scale) * exp(oy * oy * pixel_scale));
             let r0f = floor(r_bin);
             let c0f = floor(c_bin);
             let o0f = floor(o_bin);

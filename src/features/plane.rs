@@ -105,21 +105,27 @@ impl Plane {
     /// input x / 2), so coordinates in the result are exactly twice the input's.
     pub fn doubled(&self) -> Plane {
         let (w, h) = (self.width * 2, self.height * 2);
-        let mut out = Plane::new(w, h);
-        for y in 0..h {
-            let fy = y as f32 * 0.5;
-            let (y0, ty) = (fy.floor() as usize, fy.fract());
-            let y1 = (y0 + 1).min(self.height - 1);
-            for x in 0..w {
-                let fx = x as f32 * 0.5;
-                let (x0, tx) = (fx.floor() as usize, fx.fract());
-                let x1 = (x0 + 1).min(self.width - 1);
-                let top = self.at(x0, y0) * (1.0 - tx) + self.at(x1, y0) * tx;
-                let bottom = self.at(x0, y1) * (1.0 - tx) + self.at(x1, y1) * tx;
-                out.data[y * w + x] = top * (1.0 - ty) + bottom * ty;
+        // Even outputs copy an input sample, odd ones average two (weights
+        // 1/2 each): the bilinear weights at x / 2, without a floor per pixel.
+        let last = self.width - 1;
+        let widen = |src: &[f32], dst: &mut [f32]| {
+            for (x, pair) in dst.chunks_exact_mut(2).enumerate() {
+                pair[0] = src[x];
+                pair[1] = src[x] * 0.5 + src[(x + 1).min(last)] * 0.5;
+            }
+        };
+        let mut data = vec![0f32; w * h];
+        let mut below = vec![0f32; w];
+        for y in 0..self.height {
+            let (even, rest) = data[2 * y * w..(2 * y + 2) * w].split_at_mut(w);
+            widen(&self.data[y * self.width..(y + 1) * self.width], even);
+            let y1 = (y + 1).min(self.height - 1);
+            widen(&self.data[y1 * self.width..(y1 + 1) * self.width], &mut below);
+            for ((odd, a), b) in rest.iter_mut().zip(even.iter()).zip(&below) {
+                *odd = a * 0.5 + b * 0.5;
             }
         }
-        out
+        Plane { width: w, height: h, data }
     }
 }
 
