@@ -84,10 +84,10 @@ fn features() -> Result {
     extraction_speed(&cli, &work)
 }
 
-/// Photo sets timed for extraction speed: (name, folder of photos).
-const SPEED_SETS: &[(&str, &str)] = &[("temple-ring", "temple-ring"), ("fox", "fox/images")];
-/// Photos the GPU path runs on per set (lavapipe is a CPU rasteriser: slow).
-const GPU_PHOTOS: usize = 3;
+/// Photo sets timed for extraction speed: (name, folder of photos, photos
+/// the GPU path runs on: lavapipe is a CPU rasteriser, about 2 minutes per
+/// fox photo).
+const SPEED_SETS: &[(&str, &str, usize)] = &[("temple-ring", "temple-ring", 3), ("fox", "fox/images", 1)];
 
 /// SIFT extraction time on the temple-ring and fox photos: ours
 /// (`instant3d extract`) against COLMAP's feature_extractor on the CPU with
@@ -96,7 +96,7 @@ const GPU_PHOTOS: usize = 3;
 fn extraction_speed(cli: &std::path::Path, work: &std::path::Path) -> Result {
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).to_string();
     println!("\nextraction speed, {threads} threads, working size 1600 px, 8192 features:");
-    for (name, folder) in SPEED_SETS {
+    for &(name, folder, gpu_photos) in SPEED_SETS {
         let data = root().join("../shared/data").join(folder);
         if !data.is_dir() {
             return Err(format!("missing benchmark data {}", data.display()));
@@ -135,23 +135,30 @@ fn extraction_speed(cli: &std::path::Path, work: &std::path::Path) -> Result {
         println!("    ours: {}", ours.trim());
         let gpu_dir = work.join(name).join("gpu-images");
         std::fs::create_dir_all(&gpu_dir).map_err(|e| e.to_string())?;
-        for photo in photos.iter().take(GPU_PHOTOS) {
+        for photo in photos.iter().take(gpu_photos) {
             std::os::unix::fs::symlink(photo, gpu_dir.join(photo.file_name().unwrap_or_default())).map_err(|e| e.to_string())?;
         }
         match output_of(Command::new(cli).arg("extract").arg(&gpu_dir).args(["--gpu", "--max-image-size", "1600"])) {
-            Ok(line) => println!("    GPU path on its first {GPU_PHOTOS} photos: {}", line.trim()),
+            Ok(line) => println!("    GPU path on its first {gpu_photos} photos: {}", line.trim()),
             Err(err) => println!("    GPU path not timed: {err}"),
         }
+        // The page upsamples photos under 1024 px, as `extract` always does:
+        // on temple-ring the wasm run does the same work as the native one.
+        if name == "temple-ring" {
+            let wasm_dir = work.join(name).join("wasm-images");
+            std::fs::create_dir_all(&wasm_dir).map_err(|e| e.to_string())?;
+            let timed: Vec<_> = photos.iter().take(crate::bench_features_wasm::PHOTOS).cloned().collect();
+            for photo in &timed {
+                std::os::unix::fs::symlink(photo, wasm_dir.join(photo.file_name().unwrap_or_default())).map_err(|e| e.to_string())?;
+            }
+            crate::bench_features_wasm::time(cli, &wasm_dir, &timed, &work.join(name))?;
+        }
     }
-    println!(
-        "  wasm, one thread: build the page (`cargo xtask build`), drop the photos on it and read each photo's time in the log; \
-         or run the browser suite's `sift_single_thread_time` test (tests/web.rs), which prints the time of one 640x480 extraction"
-    );
     Ok(())
 }
 
 /// Runs a command and returns its stdout, or its output as the error.
-fn output_of(command: &mut Command) -> std::result::Result<String, String> {
+pub(crate) fn output_of(command: &mut Command) -> std::result::Result<String, String> {
     let shown = format!("{command:?}");
     let out = command.output().map_err(|err| format!("could not start {shown}: {err}"))?;
     if out.status.success() {

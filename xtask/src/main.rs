@@ -3,6 +3,7 @@
 //! with a message a newcomer can act on.
 
 mod bench;
+mod bench_features_wasm;
 mod bench_page;
 mod bench_mesh;
 mod bench_sfm;
