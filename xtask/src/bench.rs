@@ -151,7 +151,9 @@ fn extraction_speed(cli: &std::path::Path, work: &std::path::Path) -> Result {
             for photo in &timed {
                 std::os::unix::fs::symlink(photo, wasm_dir.join(photo.file_name().unwrap_or_default())).map_err(|e| e.to_string())?;
             }
-            crate::bench_features_wasm::time(cli, &wasm_dir, &timed, &work.join(name))?;
+            if let Err(err) = crate::bench_features_wasm::time(cli, &wasm_dir, &timed, &work.join(name)) {
+                println!("    wasm, one thread: not timed: {err}");
+            }
         }
     }
     Ok(())
