@@ -33,11 +33,13 @@ const SETS: &[&str] = &["affine-graf", "affine-boat"];
 pub fn run(args: &[String]) -> Result {
     match args.first().map(String::as_str) {
         Some("features") => features(),
+        // Only the wasm line of `bench features` (temple-ring).
+        Some("features-wasm") => features_wasm(),
         Some("page") => crate::bench_page::run(),
         Some("mesh") => crate::bench_mesh::run(),
         Some("sfm") => crate::bench_sfm::run(&args[1..]),
         Some("nerf") => crate::bench_nerf::run(&args[1..]),
-        _ => Err("usage: cargo xtask bench features|page|mesh|nerf | bench sfm [--threads N] [--only temple-ring|fox]".into()),
+        _ => Err("usage: cargo xtask bench features|features-wasm|page|mesh|nerf | bench sfm [--threads N] [--only temple-ring|fox]".into()),
     }
 }
 
@@ -82,6 +84,18 @@ fn features() -> Result {
         run_cmd(Command::new(&cli).arg("eval-features").arg(&data).arg("--peer").arg(&peer))?;
     }
     extraction_speed(&cli, &work)
+}
+
+fn features_wasm() -> Result {
+    setup::ensure()?;
+    let root = root();
+    run_cmd(Command::new("cargo").args(["build", "--release", "--bin", "instant3d"]).current_dir(&root))?;
+    let data = root.join("../shared/data/temple-ring");
+    let mut photos: Vec<std::path::PathBuf> =
+        std::fs::read_dir(&data).map_err(|e| format!("{}: {e}", data.display()))?.flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|e| e == "png")).collect();
+    photos.sort();
+    println!("temple-ring:");
+    crate::bench_features_wasm::time(&root.join("target/release/instant3d"), &photos, &root.join("target/bench/features-wasm"))
 }
 
 /// Photo sets timed for extraction speed: (name, folder of photos, photos
@@ -145,13 +159,7 @@ fn extraction_speed(cli: &std::path::Path, work: &std::path::Path) -> Result {
         // The page upsamples photos under 1024 px, as `extract` always does:
         // on temple-ring the wasm run does the same work as the native one.
         if name == "temple-ring" {
-            let wasm_dir = work.join(name).join("wasm-images");
-            std::fs::create_dir_all(&wasm_dir).map_err(|e| e.to_string())?;
-            let timed: Vec<_> = photos.iter().take(crate::bench_features_wasm::PHOTOS).cloned().collect();
-            for photo in &timed {
-                std::os::unix::fs::symlink(photo, wasm_dir.join(photo.file_name().unwrap_or_default())).map_err(|e| e.to_string())?;
-            }
-            if let Err(err) = crate::bench_features_wasm::time(cli, &wasm_dir, &timed, &work.join(name)) {
+            if let Err(err) = crate::bench_features_wasm::time(cli, &photos, &work.join(name)) {
                 println!("    wasm, one thread: not timed: {err}");
             }
         }

@@ -14,7 +14,8 @@ use crate::util::{root, run as run_cmd, which, Result};
 const NODE_TIMER: &str = r#"
 const fs = require("fs");
 const path = require("path");
-const [pkg, ...photos] = process.argv.slice(2);
+// With `node -e`, the arguments start at argv[1].
+const [pkg, ...photos] = process.argv.slice(1);
 const { Engine } = require(pkg);
 const engine = new Engine(() => {});
 const seconds = [];
@@ -32,13 +33,21 @@ console.log(JSON.stringify({ seconds, entry_bytes: bytes }));
 /// few enough to keep the bench short.
 pub const PHOTOS: usize = 6;
 
-/// Builds the wasm module, times it in Node on `photos`, then the native
-/// CLI on the same photos with one thread; prints both and their ratio.
-/// `photos_dir` holds links to exactly those photos.
-pub fn time(cli: &Path, photos_dir: &Path, photos: &[PathBuf], work: &Path) -> Result {
+/// Builds the wasm module, times it in Node on the first [`PHOTOS`] of
+/// `photos`, then the native CLI on the same photos with one thread;
+/// prints both and their ratio. Scratch files go under `work`.
+pub fn time(cli: &Path, photos: &[PathBuf], work: &Path) -> Result {
     if which("node").is_none() {
         println!("    wasm, one thread: not timed (node is not on PATH)");
         return Ok(());
+    }
+    let photos = &photos[..photos.len().min(PHOTOS)];
+    // Links to the timed photos only, for the native run.
+    let photos_dir = work.join("wasm-images");
+    let _ = std::fs::remove_dir_all(&photos_dir);
+    std::fs::create_dir_all(&photos_dir).map_err(|e| e.to_string())?;
+    for photo in photos {
+        std::os::unix::fs::symlink(photo, photos_dir.join(photo.file_name().unwrap_or_default())).map_err(|e| e.to_string())?;
     }
     let root = root();
     run_cmd(
@@ -68,7 +77,7 @@ pub fn time(cli: &Path, photos_dir: &Path, photos: &[PathBuf], work: &Path) -> R
     let seconds = parse_seconds(&text).ok_or_else(|| format!("unexpected output from the node timer: {text}"))?;
     let wasm_total: f64 = seconds.iter().sum();
     let start = std::time::Instant::now();
-    let native = crate::bench::output_of(Command::new(cli).arg("extract").arg(photos_dir).args(["--threads", "1", "--max-image-size", "1600"]))?;
+    let native = crate::bench::output_of(Command::new(cli).arg("extract").arg(&photos_dir).args(["--threads", "1", "--max-image-size", "1600"]))?;
     let native_total = start.elapsed().as_secs_f64();
     let shown: Vec<String> = seconds.iter().map(|s| format!("{s:.2}")).collect();
     println!(
