@@ -29,6 +29,7 @@ usage: cargo xtask <command>
                      WebGPU, and the page end to end; ends with `N passed, N failed`
   bench features     our SIFT against COLMAP 3.8's on the Oxford graffiti and boat
                      sets: correct matches per pair with the same matcher, and times
+  bench features-wasm  the wasm single-thread SIFT time alone (Node, the page's release build)
   bench page         the page's wall time on the temple-ring photos in headless Chromium
   bench mesh         iso-surface timing at 256^3, and lego-400 mesh silhouette IoU
   bench sfm          ours against COLMAP 3.8 on temple-ring and fox: registered, rotation
