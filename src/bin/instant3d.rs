@@ -32,6 +32,9 @@ usage: instant3d <command> [arguments]
   nerf SCENE --out OUT_DIR [--seconds S | --steps N]
                     train the hash-grid NeRF on a transforms.json scene, render its test
                     views to OUT_DIR/test and write OUT_DIR/metrics.json (PSNR, SSIM)
+  nerf-compare SCENE [--seconds S] [--max-side PX] [--test-views K] [--rays N]
+                    the CPU and the GPU NeRF trainer on one scene for the same time,
+                    scored on the same test views (bench nerf --gpu)
   mesh SCENE --out OUT_DIR [--seconds S] [--resolution R] [--faces N]
                     train the NeRF, then write its surface (mesh.ply/.obj/.glb), a dense
                     cloud (points.ply, points.glb with cameras) and the silhouette IoU
@@ -69,6 +72,7 @@ usage: instant3d <command> [arguments]
                     ExitCode::FAILURE
                 }
             },
+            Some("nerf-compare") if args.len() > 1 => instant3d::nerf::gpu::compare::run(&args[1..]).map_or_else(|e| { eprintln!("{e}"); ExitCode::FAILURE }, |s| { print!("{s}"); ExitCode::SUCCESS }),
             Some("mesh") if args.len() > 1 => instant3d::mesh::cli::run(&args[1..]).map_or_else(|e| { eprintln!("{e}"); ExitCode::FAILURE }, |s| { println!("{s}"); ExitCode::SUCCESS }),
             Some("eval-features") if args.len() > 1 => eval_features(&args[1..]),
             Some("match") => instant3d::features::cli::main(&args[1..]),

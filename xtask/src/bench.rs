@@ -38,6 +38,7 @@ pub fn run(args: &[String]) -> Result {
         Some("page") => crate::bench_page::run(),
         Some("mesh") => crate::bench_mesh::run(),
         Some("sfm") => crate::bench_sfm::run(&args[1..]),
+        Some("nerf") if args[1..] == ["--gpu".to_string()] => crate::bench_nerf_gpu::run(),
         Some("nerf") => crate::bench_nerf::run(&args[1..]),
         _ => Err("usage: cargo xtask bench features|features-wasm|page|mesh|nerf | bench sfm [--threads N] [--only temple-ring|fox]".into()),
     }

@@ -8,6 +8,7 @@ mod bench_page;
 mod bench_mesh;
 mod bench_sfm;
 mod bench_nerf;
+mod bench_nerf_gpu;
 mod build;
 mod serve;
 mod setup;
@@ -35,6 +36,7 @@ usage: cargo xtask <command>
   bench sfm          ours against COLMAP 3.8 on temple-ring and fox: registered, rotation
     [--threads N]    error, pose AUC@5/10, reprojection, points, wall time, peak memory
     [--only SET]
+  bench nerf --gpu   the CPU and GPU NeRF trainers side by side on lego-400 (lavapipe without a GPU)
   bench nerf         CPU NeRF on lego-400 (2 threads): rays/s, samples/s, test PSNR/SSIM
                      over the 20 test views after 1, 2 and 5 minutes of training
 ";
