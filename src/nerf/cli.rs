@@ -31,7 +31,7 @@ const PROGRESS_EVERY: usize = 20;
 /// Evaluation background: white, as NeRF-synthetic scores are reported.
 const WHITE: [f32; 3] = [1.0; 3];
 
-pub const USAGE: &str = "nerf SCENE --out OUT_DIR [--seconds S | --steps N] [--max-side PX] [--test-views K] [--hold-out K] [--eval-at S1,S2,..] [--threads T] [--seed N]";
+pub const USAGE: &str = "nerf SCENE --out OUT_DIR [--seconds S | --steps N] [--max-side PX] [--test-views K] [--hold-out K] [--eval-at S1,S2,..] [--novel-views K] [--threads T] [--seed N]";
 
 fn usage(detail: &str) -> Error {
     Error::InvalidInput { detail: format!("{detail}\nusage: instant3d {USAGE}") }
@@ -52,6 +52,8 @@ struct Args {
     /// Every K-th training frame is held out for evaluation (scenes without transforms_test.json).
     hold_out: Option<usize>,
     eval_at: Vec<f64>,
+    /// Novel views rendered after training, between training cameras.
+    novel_views: usize,
     threads: usize,
     seed: u64,
 }
@@ -59,7 +61,7 @@ struct Args {
 fn parse(args: &[String]) -> Result<Args> {
     let mut it = args.iter();
     let mut scene = None;
-    let mut parsed = Args { scene: PathBuf::new(), out: PathBuf::new(), seconds: None, steps: None, max_side: DEFAULT_MAX_SIDE_PX, test_views: None, hold_out: None, eval_at: Vec::new(), threads: 0, seed: 1 };
+    let mut parsed = Args { scene: PathBuf::new(), out: PathBuf::new(), seconds: None, steps: None, max_side: DEFAULT_MAX_SIDE_PX, test_views: None, hold_out: None, eval_at: Vec::new(), novel_views: 0, threads: 0, seed: 1 };
     let mut out = None;
     while let Some(arg) = it.next() {
         let mut value = |name: &str| it.next().cloned().ok_or_else(|| usage(&format!("{name} needs a value")));
@@ -71,6 +73,7 @@ fn parse(args: &[String]) -> Result<Args> {
             "--max-side" => parsed.max_side = (number("--max-side", value("--max-side")?)? as u32).max(8),
             "--test-views" => parsed.test_views = Some(number("--test-views", value("--test-views")?)? as usize),
             "--hold-out" => parsed.hold_out = Some((number("--hold-out", value("--hold-out")?)? as usize).max(2)),
+            "--novel-views" => parsed.novel_views = number("--novel-views", value("--novel-views")?)? as usize,
             "--threads" => parsed.threads = number("--threads", value("--threads")?)? as usize,
             "--seed" => parsed.seed = number("--seed", value("--seed")?)? as u64,
             "--eval-at" => {
@@ -174,8 +177,10 @@ fn evaluate(trainer: &Trainer, views: &[TrainView], names: &[String], out_dir: O
         total_psnr += view_psnr;
         total_ssim += view_ssim;
         if let Some(dir) = out_dir {
-            let path = dir.join(format!("{name}.png"));
-            std::fs::write(&path, crate::synthetic::render::encode_png(&image.to_rgba8())?).map_err(|e| io_error(&path, e))?;
+            // The render, and the photo it is scored against beside it (as PNG, on white).
+            for (path, picture) in [(dir.join(format!("{name}.png")), &image), (dir.join(format!("{name}.truth.png")), &truth)] {
+                std::fs::write(&path, crate::synthetic::render::encode_png(&picture.to_rgba8())?).map_err(|e| io_error(&path, e))?;
+            }
         }
     }
     let n = views.len().max(1) as f64;
@@ -298,7 +303,18 @@ pub fn run(args: &[String]) -> Result<String> {
         window.1 += report.samples;
         if report.step % PROGRESS_EVERY == 0 {
             let rate = window.1 as f64 / window.0.elapsed().as_secs_f64().max(1e-9);
-            eprintln!("step {:5}  loss {:.5}  {:8.0} samples/s  lr {:.2e}  occupied {:.3}  {:.0} s", report.step, report.loss, rate, report.learning_rate, trainer.occupancy.occupied_fraction(), trained_seconds);
+            let per_ray = report.samples as f64 / report.rays.max(1) as f64;
+            eprintln!(
+                "step {:5}  loss {:.5}  {:8.0} samples/s  {:5} rays x {:6.1} samples  lr {:.2e}  occupied {:.3}  {:.0} s",
+                report.step,
+                report.loss,
+                rate,
+                report.rays,
+                per_ray,
+                report.learning_rate,
+                trainer.occupancy.occupied_fraction(),
+                trained_seconds
+            );
             window = (Instant::now(), 0);
         }
         while eval_at.first().is_some_and(|t| trained_seconds >= *t && *t < seconds_limit) {
@@ -320,6 +336,17 @@ pub fn run(args: &[String]) -> Result<String> {
     } else {
         evaluate(&trainer, &test_views, &test_names, Some(&test_dir))?
     };
+    if args.novel_views > 0 {
+        let novel_dir = args.out.join("novel");
+        std::fs::create_dir_all(&novel_dir).map_err(|e| io_error(&novel_dir, e))?;
+        for (name, view) in novel_views(trainer.views(), args.novel_views) {
+            let (w, h) = (view.image.width, view.image.height);
+            let image = render_view(&trainer.field, &trainer.occupancy, &trainer.scene, &view.camera, &view.cam_from_world, w, h, WHITE, &trainer.options.march, trainer.options.threads)?;
+            let path = novel_dir.join(format!("{name}.png"));
+            std::fs::write(&path, crate::synthetic::render::encode_png(&image.to_rgba8())?).map_err(|e| io_error(&path, e))?;
+            eprintln!("novel view {name} (no photo to score it against) in {}", path.display());
+        }
+    }
     let last = checkpoint(&trainer, trained_seconds, rays, samples, scores);
     checkpoints.push(last);
     let mut metrics = match last.json() {
@@ -346,6 +373,26 @@ pub fn run(args: &[String]) -> Result<String> {
         test_dir.display()
     ));
     Ok(summary)
+}
+
+/// `count` cameras no photo was taken from: each halfway (centre and
+/// rotation) between training views `i` and `i + 2`, for `i` spread over the
+/// training sequence; named `between_A_B` by the views' indices.
+fn novel_views(views: &[TrainView], count: usize) -> Vec<(String, TrainView)> {
+    if views.len() < 3 {
+        return Vec::new();
+    }
+    let spacing = (views.len() - 2) as f64 / count as f64;
+    (0..count)
+        .map(|k| ((k as f64 + 0.5) * spacing) as usize)
+        .map(|i| {
+            let (a, b) = (&views[i], &views[i + 2]);
+            let rotation = a.cam_from_world.rotation.slerp(&b.cam_from_world.rotation, 0.5);
+            let centre = (a.cam_from_world.origin_of_target_in_source() + b.cam_from_world.origin_of_target_in_source()) / 2.0;
+            let cam_from_world = crate::geometry::Rigid3::new(rotation, -(rotation * centre));
+            (format!("between_{i}_{}", i + 2), TrainView { camera: a.camera.clone(), cam_from_world, image: a.image.clone() })
+        })
+        .collect()
 }
 
 /// A transforms.json's `aabb_scale` (1 when absent or unreadable).

@@ -2,10 +2,10 @@
 //! the unit cube holding, per cell, an exponential moving maximum of the
 //! field's optical thickness over one march step (`density * step`), and a
 //! bit per cell saying whether the ray marcher should sample there. Until
-//! `warmup_steps` every cell is occupied; then one pass evaluates every
-//! cell, and every `update_interval` steps after that all values decay by
-//! `decay` and a random set of cells (half uniform, half among the occupied)
-//! is re-evaluated at a random point inside each. A cell is occupied when its
+//! `warmup_steps` every cell is occupied; then every `update_interval`
+//! steps all values decay by `decay` and cells are re-evaluated at a random
+//! point inside each: every cell for the first `full_updates` updates, then
+//! a random set (half uniform, half among the occupied). A cell is occupied when its
 //! value exceeds `min(threshold, mean value of the innermost cascade)`.
 //!
 //! Cascades, for scenes with background (instant-ngp's aabb_scale > 1):
@@ -41,6 +41,12 @@ pub struct OccupancyOptions {
     pub warmup_steps: usize,
     /// Cells re-evaluated per update, uniform ones and as many occupied ones.
     pub cells_per_update: usize,
+    /// The first this many updates (at least the first) evaluate every cell
+    /// instead of `cells_per_update` random ones. instant-ngp does so for its
+    /// first 256 steps (16 updates), while the field still changes fast: a
+    /// cell emptied by a young field's noise comes back at the next full
+    /// pass instead of waiting to be drawn among the random ones.
+    pub full_updates: usize,
     /// Nested grids, 1 for an object in a box; instant-ngp uses
     /// `ceil(log2(aabb_scale)) + 1`. More than one needs a resolution divisible by 4.
     pub cascades: usize,
@@ -48,7 +54,7 @@ pub struct OccupancyOptions {
 
 impl Default for OccupancyOptions {
     fn default() -> Self {
-        Self { resolution: 128, decay: 0.95, threshold: 0.01, update_interval: 16, warmup_steps: 16, cells_per_update: 1 << 16, cascades: 1 }
+        Self { resolution: 128, decay: 0.95, threshold: 0.01, update_interval: 16, warmup_steps: 16, cells_per_update: 1 << 16, full_updates: 1, cascades: 1 }
     }
 }
 
@@ -73,13 +79,15 @@ pub struct OccupancyGrid {
     bits: Vec<u64>,
     /// False until the first full evaluation: every cell counts as occupied.
     initialised: bool,
+    /// Updates done so far.
+    updates: usize,
 }
 
 impl OccupancyGrid {
     pub fn new(options: &OccupancyOptions) -> Result<Self> {
         options.check()?;
         let cells = options.resolution.pow(3) * options.cascades;
-        Ok(Self { options: options.clone(), values: vec![0.0; cells], bits: vec![u64::MAX; cells.div_ceil(64)], initialised: false })
+        Ok(Self { options: options.clone(), values: vec![0.0; cells], bits: vec![u64::MAX; cells.div_ceil(64)], initialised: false, updates: 0 })
     }
 
     pub fn resolution(&self) -> usize {
@@ -186,14 +194,15 @@ impl OccupancyGrid {
     }
 
     /// Runs the grid's schedule for training step `step` (0-based): nothing
-    /// during warm-up, one full pass when it ends, partial updates after.
+    /// during warm-up, full passes for the first `full_updates` updates,
+    /// partial updates after.
     /// `density` is the field's density at a unit-cube point; `step_size`
     /// the march step in unit-cube units.
     pub fn maybe_update(&mut self, step: usize, density: &(dyn Fn([f32; 3]) -> f32 + Sync), step_size: f32, rng: &mut Rng, threads: usize) -> bool {
         if step + 1 < self.options.warmup_steps || (self.initialised && !(step + 1 - self.options.warmup_steps).is_multiple_of(self.options.update_interval)) {
             return false;
         }
-        let cells: Vec<usize> = if !self.initialised {
+        let cells: Vec<usize> = if !self.initialised || self.updates < self.options.full_updates {
             (0..self.num_cells()).filter(|c| !self.is_shadowed(*c)).collect()
         } else {
             let occupied: Vec<usize> = (0..self.num_cells()).filter(|c| self.is_occupied_cell(*c)).collect();
@@ -220,6 +229,7 @@ impl OccupancyGrid {
             *v = v.max(*value);
         }
         self.initialised = true;
+        self.updates += 1;
         self.refresh_bits();
         true
     }
@@ -228,6 +238,7 @@ impl OccupancyGrid {
     pub fn set_all(&mut self, value: f32) {
         self.values.fill(value);
         self.initialised = true;
+        self.updates = self.updates.max(self.options.full_updates);
         self.refresh_bits();
     }
 
@@ -256,6 +267,7 @@ impl OccupancyGrid {
             self.values[cell] = if self.is_occupied_cell(cell) { on } else { 0.0 };
         }
         self.initialised = true;
+        self.updates = self.updates.max(self.options.full_updates);
         Ok(())
     }
 
@@ -320,6 +332,24 @@ mod tests {
             grid.maybe_update(step, &|_| 0.0, 0.01, &mut rng, 1);
         }
         assert_eq!(grid.occupied_fraction(), 0.0);
+    }
+
+    /// A young field's empty cells come back at the next full pass; after
+    /// the full passes only the few cells drawn at random are looked at.
+    #[test]
+    fn the_first_updates_evaluate_every_cell() {
+        let occupied_after = |full_updates: usize| {
+            let options = OccupancyOptions { resolution: 8, warmup_steps: 1, update_interval: 1, cells_per_update: 4, full_updates, ..Default::default() };
+            let mut grid = OccupancyGrid::new(&options).unwrap();
+            let mut rng = Rng::new(4);
+            grid.maybe_update(0, &|_| 0.0, 0.01, &mut rng, 1);
+            assert_eq!(grid.occupied_fraction(), 0.0);
+            grid.maybe_update(1, &|_| 10.0, 0.01, &mut rng, 1);
+            grid.occupied_fraction()
+        };
+        assert_eq!(occupied_after(2), 1.0);
+        // One full pass, then 4 random cells of 512.
+        assert!(occupied_after(1) <= 4.0 / 512.0);
     }
 
     #[test]

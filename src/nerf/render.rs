@@ -32,7 +32,11 @@ pub struct MarchOptions {
     /// origin steps `clamp(t * cone_angle, step, max_step)`, so far background
     /// costs few samples.
     pub cone_angle: f32,
-    /// The longest step with a cone angle (unit-cube units).
+    /// The longest step with a cone angle (unit-cube units). With a cone
+    /// angle and occupancy cascades, a sample in cascade `k` (0 innermost)
+    /// steps at least `step * 2^k`, at most `max(max_step, step * 2^k)`:
+    /// each cascade's cells, `2^k` times the innermost's, get as many
+    /// samples, and background far from the object costs few.
     pub max_step: f32,
 }
 
@@ -56,11 +60,19 @@ impl MarchOptions {
 }
 
 impl MarchOptions {
-    /// The step a sample at distance `t` along the ray takes.
+    /// The step a sample at distance `t` along the ray takes (in the innermost cascade).
     #[inline]
     pub fn step_at(&self, t: f32) -> f32 {
+        self.step_in_cascade(t, 0)
+    }
+
+    /// The step a sample at distance `t` along the ray takes in occupancy
+    /// cascade `cascade` (0 innermost; only with a cone angle does it matter).
+    #[inline]
+    pub fn step_in_cascade(&self, t: f32, cascade: usize) -> f32 {
         if self.cone_angle > 0.0 {
-            (t * self.cone_angle).clamp(self.step, self.max_step)
+            let least = self.step * (1u32 << cascade.min(31)) as f32;
+            (t * self.cone_angle).clamp(least, self.max_step.max(least))
         } else {
             self.step
         }
@@ -163,12 +175,13 @@ pub fn march_ray(field: &Field, occupancy: &OccupancyGrid, ray: &Ray, options: &
     };
     let sh = view_encoding(ray.dir);
     let inv_dir = ray.dir.map(|d| if d.abs() < 1e-12 { f32::INFINITY } else { 1.0 / d });
+    let coarse_outside = options.cone_angle > 0.0 && occupancy.cascades() > 1;
     let mut t = t_enter + jitter * options.step_at(t_enter);
     let mut transmittance = 1.0f32;
     let mut rgb = [0f32; 3];
     while t < t_exit && scratch.sigmas.len() < options.max_samples && transmittance > options.min_transmittance {
         let pos = [0, 1, 2].map(|k| ray.origin[k] + t * ray.dir[k]);
-        let step = options.step_at(t);
+        let step = if coarse_outside { options.step_in_cascade(t, occupancy.cascade_of(pos).unwrap_or(0)) } else { options.step_at(t) };
         if !occupancy.is_occupied(pos) {
             // Jump to the cell's exit, staying on the ray's lattice of steps.
             let skip = occupancy.distance_to_cell_exit(pos, inv_dir);

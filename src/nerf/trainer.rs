@@ -24,16 +24,34 @@ use crate::geometry::{Camera, Rigid3};
 use crate::io::image::DecodedImage;
 use crate::synthetic::rng::Rng;
 
+/// The fewest rays a step takes under a sample budget.
+pub const MIN_RAYS_PER_BATCH: usize = 16;
+/// Scenes with background ([`TrainOptions::with_aabb_scale`]): samples a step aims at,
+const BACKGROUND_SAMPLES_PER_BATCH: usize = 1 << 14;
+/// the most rays a step takes,
+const BACKGROUND_MAX_RAYS: usize = 4096;
+/// occupancy cells per side of each cascade,
+const BACKGROUND_OCCUPANCY_RESOLUTION: usize = 64;
+/// and updates that evaluate every cell.
+const BACKGROUND_FULL_UPDATES: usize = 4;
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrainOptions {
     pub field: FieldOptions,
     pub march: MarchOptions,
     pub occupancy: OccupancyOptions,
-    /// Rays per step. instant-ngp aims at 2^18 samples a step on a GPU; on
-    /// two CPU cores 2048 rays make a step of ~0.1 s on lego-400 once the
-    /// occupancy grid skips empty space (~5 samples a ray on average,
-    /// measured), ~1.2 s before it does.
+    /// Rays per step (with a sample budget, the most). instant-ngp aims at
+    /// 2^18 samples a step on a GPU; on two CPU cores 2048 rays make a step
+    /// of ~0.1 s on lego-400 once the occupancy grid skips empty space (~5
+    /// samples a ray on average, measured), ~1.2 s before it does.
     pub rays_per_batch: usize,
+    /// Samples a step aims at (0: always `rays_per_batch` rays). As
+    /// instant-ngp, each step takes `samples_per_batch / s` rays, `s` being
+    /// the mean samples a ray of the previous step took (the first step
+    /// assumes `march.max_samples`), clamped to
+    /// `[MIN_RAYS_PER_BATCH, rays_per_batch]`: early steps, before the
+    /// occupancy grid skips anything, cost what late ones do.
+    pub samples_per_batch: usize,
     /// Adam's step size before decay (instant-ngp: 1e-2).
     pub learning_rate: f32,
     /// The rate is multiplied by `lr_decay_factor` every `lr_decay_interval`
@@ -57,6 +75,7 @@ impl Default for TrainOptions {
             march: MarchOptions::default(),
             occupancy: OccupancyOptions::default(),
             rays_per_batch: 2048,
+            samples_per_batch: 0,
             learning_rate: 1e-2,
             lr_decay_start: 1500,
             lr_decay_interval: 1500,
@@ -81,7 +100,10 @@ impl TrainOptions {
     /// default; and the finest hash-grid resolution grows by the same factor
     /// (at most to 4096) so the object in the middle keeps its detail. The
     /// table size is unchanged, so parameters and Adam stay within the same
-    /// 64 MB; each cascade adds 8.65 MB of occupancy grid.
+    /// 64 MB. Each step aims at 2^14 samples (at most 4096 rays), and the
+    /// occupancy cascades have 64^3 cells (1.08 MB each), the first 4 updates
+    /// evaluating all of them: a full pass over 3 x 128^3 cells would cost
+    /// a CPU as much as a few dozen steps.
     pub fn for_scene(aabb_scale: f64) -> Self {
         Self::default().with_aabb_scale(aabb_scale)
     }
@@ -113,10 +135,14 @@ impl TrainOptions {
         options.march.max_step = options.march.step;
         options.march.step /= inner;
         options.march.cone_angle = 1.0 / 256.0;
-        // Until the first full pass every ray marches the whole box at the
-        // fine step (fox: ~400 samples a ray, tens of seconds a CPU step),
-        // so the pass comes after two steps instead of sixteen.
-        options.occupancy.warmup_steps = 2;
+        // Until the grid skips anything a ray marches the whole box (fox:
+        // ~250 samples a ray): a sample budget keeps those steps as cheap as
+        // later ones, and the first updates evaluate every cell, as instant-ngp.
+        options.samples_per_batch = BACKGROUND_SAMPLES_PER_BATCH;
+        options.rays_per_batch = BACKGROUND_MAX_RAYS;
+        options.occupancy.resolution = BACKGROUND_OCCUPANCY_RESOLUTION;
+        options.occupancy.full_updates = BACKGROUND_FULL_UPDATES;
+        options.occupancy.cells_per_update = options.occupancy.cells_per_update.min(BACKGROUND_OCCUPANCY_RESOLUTION.pow(3) / 4);
         let grid = &mut options.field.grid;
         grid.finest_resolution = (grid.finest_resolution * inner as u32).clamp(grid.base_resolution, 4096);
         options
@@ -266,6 +292,8 @@ pub struct Trainer {
     workers: Vec<Worker>,
     rng: Rng,
     step: usize,
+    /// Mean samples a ray of the last step took (before the first, the most a ray may take).
+    samples_per_ray: f64,
 }
 
 impl Trainer {
@@ -289,7 +317,7 @@ impl Trainer {
         let adam = [Adam::new(field.grid.num_params()), Adam::new(field.density.num_params()), Adam::new(field.colour.num_params())];
         let threads = parallel::resolve_threads(options.threads).clamp(1, options.rays_per_batch);
         let workers = (0..threads).map(|_| Worker { grads: field.zero_grads(), scratch: RayScratch::default(), squared_error: 0.0, samples: 0 }).collect();
-        Ok(Self { options: options.clone(), field, occupancy, scene, views, adam, workers, rng: Rng::new(options.seed), step: 0 })
+        Ok(Self { options: options.clone(), field, occupancy, scene, views, adam, workers, rng: Rng::new(options.seed), step: 0, samples_per_ray: options.march.max_samples as f64 })
     }
 
     pub fn steps_done(&self) -> usize {
@@ -383,9 +411,20 @@ impl Trainer {
         RayJob { ray, target, background, jitter: self.rng.next_f64() as f32 }
     }
 
+    /// Rays the next step takes: `rays_per_batch`, or under a sample budget
+    /// the budget over the mean samples a ray of the last step took.
+    pub fn rays_next_step(&self) -> usize {
+        let most = self.options.rays_per_batch;
+        if self.options.samples_per_batch == 0 {
+            return most;
+        }
+        let rays = (self.options.samples_per_batch as f64 / self.samples_per_ray.max(1.0)).round() as usize;
+        rays.clamp(MIN_RAYS_PER_BATCH.min(most), most)
+    }
+
     /// One training step.
     pub fn step(&mut self) -> StepReport {
-        let n = self.options.rays_per_batch;
+        let n = self.rays_next_step();
         let mut jobs: Vec<RayJob> = (0..n).map(|_| self.draw_ray()).collect();
         let (field, occupancy, march) = (&self.field, &self.occupancy, &self.options.march);
         parallel::for_each_chunk_with(&mut jobs, &mut self.workers, |_, chunk, worker| trace_chunk(field, occupancy, march, n, chunk, worker));
@@ -398,12 +437,12 @@ impl Trainer {
         }
         let squared_error: f64 = self.workers[..used].iter().map(|w| w.squared_error).sum();
         let samples: usize = self.workers[..used].iter().map(|w| w.samples).sum();
-        self.finish_step(squared_error, samples)
+        self.finish_step(n, squared_error, samples)
     }
 
     /// Adam on the gradients in worker 0, then the occupancy schedule.
-    fn finish_step(&mut self, squared_error: f64, samples: usize) -> StepReport {
-        let n = self.options.rays_per_batch;
+    fn finish_step(&mut self, n: usize, squared_error: f64, samples: usize) -> StepReport {
+        self.samples_per_ray = samples as f64 / n as f64;
         let lr = self.options.learning_rate_at(self.step);
         let t = (self.step + 1).min(i32::MAX as usize) as i32;
         let grads = &self.workers[0].grads;
@@ -430,7 +469,7 @@ impl Trainer {
         if parts == 0 || part >= parts {
             return Err(Error::InvalidInput { detail: format!("part {part} of {parts}: need 0 <= part < parts") });
         }
-        let n = self.options.rays_per_batch;
+        let n = self.rays_next_step();
         let mut jobs: Vec<RayJob> = (0..n).map(|_| self.draw_ray()).collect();
         let chunk = n.div_ceil(parts);
         let range = (part * chunk).min(n)..((part + 1) * chunk).min(n);
@@ -457,7 +496,7 @@ impl Trainer {
         grads.grid.copy_from_slice(&summed.values[..a]);
         grads.density.copy_from_slice(&summed.values[a..a + b]);
         grads.colour.copy_from_slice(&summed.values[a + b..]);
-        Ok(self.finish_step(summed.squared_error, summed.samples))
+        Ok(self.finish_step(self.rays_next_step(), summed.squared_error, summed.samples))
     }
 }
 
@@ -567,6 +606,8 @@ mod tests {
         assert_eq!(fox.march.step * 4.0, TrainOptions::default().march.step);
         assert_eq!((fox.march.max_step, fox.march.cone_angle), (TrainOptions::default().march.step, 1.0 / 256.0));
         assert_eq!(fox.field.grid.finest_resolution, 4096);
+        assert_eq!((fox.samples_per_batch, fox.rays_per_batch, fox.occupancy.resolution, fox.occupancy.full_updates), (1 << 14, 4096, 64, 4));
+        assert_eq!(TrainOptions::default().samples_per_batch, 0, "objects in a box keep a fixed ray count");
         let field = Field::new(&fox.field).unwrap();
         assert!(field.training_state_bytes() <= 64_000_000, "{} bytes", field.training_state_bytes());
         assert_eq!(TrainOptions::for_scene(16.0).occupancy.cascades, 5);
