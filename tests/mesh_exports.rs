@@ -1,8 +1,8 @@
 //! The mesh and point exports read back: the GLB's JSON chunk and buffer
 //! describe exactly the mesh and cloud written (accessors, bufferViews,
 //! alignment, camera orientation), PLY vertices re-read with the crate's
-//! reader, and the rasteriser's silhouette of a sphere matches the disk
-//! the camera must see.
+//! reader, the rasteriser's silhouette of a sphere matches the disk
+//! the camera must see, and splatted points land where they project.
 
 use instant3d::geometry::{look_at, Camera};
 use instant3d::io::gltf::{read_glb, write_glb_mesh, write_glb_points, GltfCamera};
@@ -152,4 +152,36 @@ fn sphere_silhouette_is_the_disk_the_camera_sees() {
     // A camera looking away sees nothing.
     let away = look_at(&eye, &(eye * 2.0), &Vector3::z());
     assert!(rasterize(&mesh, &camera, &away).unwrap().coverage().iter().all(|c| !c));
+}
+
+/// A cloud seen through a camera: each point lands on the pixel its
+/// projection falls in, the nearer of two on one pixel wins, points behind
+/// the camera are not drawn, and a box drawn over it puts its corners where
+/// the camera projects them.
+#[test]
+fn splatted_points_land_where_the_camera_projects_them_and_the_nearest_wins() {
+    use instant3d::mesh::raster::{draw_box, splat_points};
+    let camera = Camera::pinhole(100.0, 100.0, 50.0, 40.0, 100, 80);
+    let pose = look_at(&Vector3::new(0.0, -5.0, 0.0), &Vector3::zeros(), &Vector3::z());
+    let point = |xyz: [f32; 3], rgb: [u8; 3]| OrientedPoint { xyz, normal: [0.0, -1.0, 0.0], rgb };
+    let pixel_of = |xyz: [f32; 3]| {
+        let px = camera.img_from_cam(&pose.transform_point(&Vector3::new(xyz[0] as f64, xyz[1] as f64, xyz[2] as f64))).unwrap();
+        (px.x.floor() as u32, px.y.floor() as u32)
+    };
+    let (near, far, off) = ([0.5f32, -1.0, 0.3], [0.75f32, 1.0, 0.45], [0.2f32, -9.0, 0.0]);
+    // near and far project onto the same pixel (same x/depth and z/depth ratios).
+    assert_eq!(pixel_of(near), pixel_of(far));
+    let points = [point(far, [0, 0, 255]), point(near, [255, 0, 0]), point(off, [0, 255, 0])];
+    let (mut image, seen) = splat_points(&points, &camera, &pose, 0, [10, 10, 10]);
+    assert_eq!(seen, 2, "the point behind the camera is not seen");
+    let at = |image: &instant3d::io::image::DecodedImage, (x, y): (u32, u32)| image.rgba[((y * image.width + x) * 4) as usize..][..3].to_vec();
+    assert_eq!(at(&image, pixel_of(near)), vec![255, 0, 0]);
+    let drawn = image.rgba.chunks_exact(4).filter(|p| p[..3] != [10, 10, 10]).count();
+    assert_eq!(drawn, 1);
+    draw_box(&mut image, &camera, &pose, [-0.98, -1.0, -0.98], [0.98, 1.0, 0.98], [0, 255, 0]);
+    // The near face's corner (-0.98, -1, -0.98), 4 in front of the camera,
+    // projects to x = 50 - 100 * 0.98 / 4 = 25.5, y = 40 + 24.5 = 64.5.
+    assert_eq!(pixel_of([-0.98, -1.0, -0.98]), (25, 64));
+    assert_eq!(at(&image, (25, 64)), vec![0, 255, 0]);
+    assert_eq!(at(&image, (50, 40)), vec![10, 10, 10], "the box's inside stays as it was");
 }

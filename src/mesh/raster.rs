@@ -5,7 +5,9 @@
 //! projected with the camera's own model, distortion included; triangles
 //! are then filled as straight-edged in the image, with depth interpolated
 //! as 1/z. Pixel centres sit at +0.5, the COLMAP convention the rest of
-//! the crate uses.
+//! the crate uses. Also a point cloud splatted through a camera (nearest
+//! point wins each pixel), with a box's edges drawn over it: what one looks
+//! at to judge a dense cloud against a reference box.
 
 use nalgebra::Vector3;
 
@@ -93,6 +95,64 @@ pub fn iou(a: &[bool], b: &[bool]) -> Result<f64> {
 /// Pixels whose alpha is at least half: the object's mask in an RGBA photo.
 pub fn alpha_mask(image: &DecodedImage) -> Vec<bool> {
     image.rgba.chunks_exact(4).map(|px| px[3] >= 128).collect()
+}
+
+/// Colours of `points` (world coordinates) seen through the camera on
+/// `background`: each point covers the `radius`-pixel square around its
+/// projection, the nearest point winning a pixel. Returns the picture and
+/// how many points fell inside the frame in front of the camera.
+pub fn splat_points(points: &[crate::io::ply::OrientedPoint], camera: &Camera, cam_from_world: &Rigid3, radius: u32, background: [u8; 3]) -> (DecodedImage, usize) {
+    let (w, h) = (camera.width, camera.height);
+    let mut depth = vec![f32::INFINITY; (w * h) as usize];
+    let mut rgba: Vec<u8> = (0..w * h).flat_map(|_| [background[0], background[1], background[2], 255]).collect();
+    let mut seen = 0;
+    for p in points {
+        let cam = cam_from_world.transform_point(&Vector3::new(p.xyz[0] as f64, p.xyz[1] as f64, p.xyz[2] as f64));
+        let Some(px) = camera.img_from_cam(&cam).filter(|_| cam.z > 0.0) else { continue };
+        let (cx, cy) = (px.x.floor() as i64, px.y.floor() as i64);
+        if cx < 0 || cy < 0 || cx >= w as i64 || cy >= h as i64 {
+            continue;
+        }
+        seen += 1;
+        let r = radius as i64;
+        for y in (cy - r).max(0)..=(cy + r).min(h as i64 - 1) {
+            for x in (cx - r).max(0)..=(cx + r).min(w as i64 - 1) {
+                let i = (y as u32 * w + x as u32) as usize;
+                if (cam.z as f32) < depth[i] {
+                    depth[i] = cam.z as f32;
+                    rgba[i * 4..i * 4 + 3].copy_from_slice(&p.rgb);
+                }
+            }
+        }
+    }
+    (DecodedImage { width: w, height: h, rgba }, seen)
+}
+
+/// Draws the 12 edges of the axis-aligned box `[lo, hi]` (world
+/// coordinates) into `image` as seen through the camera, in `colour`; the
+/// parts behind the camera are left out.
+pub fn draw_box(image: &mut DecodedImage, camera: &Camera, cam_from_world: &Rigid3, lo: [f64; 3], hi: [f64; 3], colour: [u8; 3]) {
+    let corner = |i: usize| Vector3::new(if i & 1 == 0 { lo[0] } else { hi[0] }, if i & 2 == 0 { lo[1] } else { hi[1] }, if i & 4 == 0 { lo[2] } else { hi[2] });
+    for a in 0..8usize {
+        for bit in [1, 2, 4] {
+            if a & bit != 0 {
+                continue;
+            }
+            let (p, q) = (corner(a), corner(a | bit));
+            // Sampled densely along the edge in the world, so lens distortion bends it as it should.
+            let steps = 400;
+            for k in 0..=steps {
+                let world = p + (q - p) * (k as f64 / steps as f64);
+                let cam = cam_from_world.transform_point(&world);
+                let Some(px) = camera.img_from_cam(&cam).filter(|_| cam.z > 0.0) else { continue };
+                let (x, y) = (px.x.floor(), px.y.floor());
+                if x >= 0.0 && y >= 0.0 && x < image.width as f64 && y < image.height as f64 {
+                    let i = ((y as u32 * image.width + x as u32) * 4) as usize;
+                    image.rgba[i..i + 3].copy_from_slice(&colour);
+                }
+            }
+        }
+    }
 }
 
 /// Light that reaches faces turned away from the head-light.

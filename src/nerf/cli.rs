@@ -233,8 +233,7 @@ pub fn run(args: &[String]) -> Result<String> {
     let scene = if ngp_style {
         SceneBox::from_transforms_json(&json_path.display().to_string(), &text)?
     } else {
-        let sparse = json_path.parent().unwrap_or(Path::new(".")).join("sparse/0");
-        let points: Vec<nalgebra::Vector3<f64>> = crate::io::colmap::read_model_dir(&sparse).map(|r| r.points3d.values().map(|p| p.xyz).collect()).unwrap_or_default();
+        let points = sfm_points_beside(&json_path);
         let poses: Vec<_> = train_views.iter().map(|v| v.cam_from_world).collect();
         SceneBox::from_cameras_and_points(&poses, &points)?
     };
@@ -393,6 +392,18 @@ fn novel_views(views: &[TrainView], count: usize) -> Vec<(String, TrainView)> {
             (format!("between_{i}_{}", i + 2), TrainView { camera: a.camera.clone(), cam_from_world, image: a.image.clone() })
         })
         .collect()
+}
+
+/// The SfM points of the model beside a reconstruct folder's transforms.json:
+/// `sparse/` (what `instant3d reconstruct` writes) or `sparse/0` (COLMAP's
+/// layout); none when neither reads.
+pub(crate) fn sfm_points_beside(json_path: &Path) -> Vec<nalgebra::Vector3<f64>> {
+    let dir = json_path.parent().unwrap_or(Path::new("."));
+    ["sparse", "sparse/0"]
+        .iter()
+        .find_map(|sub| crate::io::colmap::read_model_dir(&dir.join(sub)).ok().filter(|r| !r.points3d.is_empty()))
+        .map(|r| r.points3d.values().map(|p| p.xyz).collect())
+        .unwrap_or_default()
 }
 
 /// A transforms.json's `aabb_scale` (1 when absent or unreadable).

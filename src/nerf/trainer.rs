@@ -26,6 +26,10 @@ use crate::synthetic::rng::Rng;
 
 /// The fewest rays a step takes under a sample budget.
 pub const MIN_RAYS_PER_BATCH: usize = 16;
+/// A sample budget for an object in its box (the mesh command uses it):
+/// 2048 rays a step once the grid prunes (lego: ~4 samples a ray), ~300
+/// before, instead of 2048 rays of ~200 samples.
+pub const OBJECT_SAMPLES_PER_BATCH: usize = 1 << 16;
 /// Scenes with background ([`TrainOptions::with_aabb_scale`]): samples a step aims at,
 const BACKGROUND_SAMPLES_PER_BATCH: usize = 1 << 14;
 /// the most rays a step takes,
@@ -52,6 +56,12 @@ pub struct TrainOptions {
     /// `[MIN_RAYS_PER_BATCH, rays_per_batch]`: early steps, before the
     /// occupancy grid skips anything, cost what late ones do.
     pub samples_per_batch: usize,
+    /// The colour behind every training ray; `None` (the default): a random
+    /// one per ray, so images with alpha teach empty space and opaque ones
+    /// must be explained by surfaces. A fixed colour suits photos taken
+    /// against a known backdrop (Middlebury's black): rays that see it may
+    /// stay empty instead of painting it into the box.
+    pub background: Option<[f32; 3]>,
     /// Adam's step size before decay (instant-ngp: 1e-2).
     pub learning_rate: f32,
     /// The rate is multiplied by `lr_decay_factor` every `lr_decay_interval`
@@ -76,6 +86,7 @@ impl Default for TrainOptions {
             occupancy: OccupancyOptions::default(),
             rays_per_batch: 2048,
             samples_per_batch: 0,
+            background: None,
             learning_rate: 1e-2,
             lr_decay_start: 1500,
             lr_decay_interval: 1500,
@@ -404,7 +415,9 @@ impl Trainer {
         let (x, y) = (self.rng.below(w as u64) as u32, self.rng.below(h as u64) as u32);
         let pixel = Vector2::new(x as f64 + self.rng.next_f64(), y as f64 + self.rng.next_f64());
         let ray = self.scene.ray_through_pixel(&view.camera, &view.cam_from_world, pixel);
-        let background = [0; 3].map(|_| self.rng.next_f64() as f32);
+        // Drawn even when fixed, so the rest of the batch is the same either way.
+        let random = [0; 3].map(|_| self.rng.next_f64() as f32);
+        let background = self.options.background.unwrap_or(random);
         let texel = &view.image.rgba[((y * w + x) * 4) as usize..((y * w + x) * 4 + 4) as usize];
         let alpha = texel[3] as f32 / 255.0;
         let target = [0, 1, 2].map(|k| texel[k] as f32 / 255.0 * alpha + background[k] * (1.0 - alpha));

@@ -29,7 +29,7 @@ usage: cargo xtask <command>
   bench features     our SIFT against COLMAP 3.8's on the Oxford graffiti and boat
                      sets: correct matches per pair with the same matcher, and times
   bench page         the page's wall time on the temple-ring photos in headless Chromium
-  bench mesh         iso-surface timing at 256^3, and lego-400 mesh silhouette IoU
+  bench mesh         iso-surface timing at 256^3, lego-400 mesh silhouette IoU, temple-ring cloud vs its box
   bench sfm          ours against COLMAP 3.8 on temple-ring and fox: registered, rotation
     [--threads N]    error, pose AUC@5/10, reprojection, points, wall time, peak memory
     [--only SET]
