@@ -31,7 +31,7 @@ const PROGRESS_EVERY: usize = 20;
 /// Evaluation background: white, as NeRF-synthetic scores are reported.
 const WHITE: [f32; 3] = [1.0; 3];
 
-pub const USAGE: &str = "nerf SCENE --out OUT_DIR [--seconds S | --steps N] [--max-side PX] [--test-views K] [--hold-out K] [--eval-at S1,S2,..] [--novel-views K] [--threads T] [--seed N]";
+pub const USAGE: &str = "nerf SCENE --out OUT_DIR [--seconds S | --steps N] [--max-side PX] [--test-views K] [--hold-out K] [--eval-at S1,S2,..] [--novel-views K] [--batch-samples N] [--threads T] [--seed N]";
 
 fn usage(detail: &str) -> Error {
     Error::InvalidInput { detail: format!("{detail}\nusage: instant3d {USAGE}") }
@@ -54,6 +54,8 @@ struct Args {
     eval_at: Vec<f64>,
     /// Novel views rendered after training, between training cameras.
     novel_views: usize,
+    /// Samples a step aims at (`TrainOptions::samples_per_batch`; 0 = fixed rays); the scene's default when absent.
+    batch_samples: Option<usize>,
     threads: usize,
     seed: u64,
 }
@@ -61,7 +63,7 @@ struct Args {
 fn parse(args: &[String]) -> Result<Args> {
     let mut it = args.iter();
     let mut scene = None;
-    let mut parsed = Args { scene: PathBuf::new(), out: PathBuf::new(), seconds: None, steps: None, max_side: DEFAULT_MAX_SIDE_PX, test_views: None, hold_out: None, eval_at: Vec::new(), novel_views: 0, threads: 0, seed: 1 };
+    let mut parsed = Args { scene: PathBuf::new(), out: PathBuf::new(), seconds: None, steps: None, max_side: DEFAULT_MAX_SIDE_PX, test_views: None, hold_out: None, eval_at: Vec::new(), novel_views: 0, batch_samples: None, threads: 0, seed: 1 };
     let mut out = None;
     while let Some(arg) = it.next() {
         let mut value = |name: &str| it.next().cloned().ok_or_else(|| usage(&format!("{name} needs a value")));
@@ -74,6 +76,7 @@ fn parse(args: &[String]) -> Result<Args> {
             "--test-views" => parsed.test_views = Some(number("--test-views", value("--test-views")?)? as usize),
             "--hold-out" => parsed.hold_out = Some((number("--hold-out", value("--hold-out")?)? as usize).max(2)),
             "--novel-views" => parsed.novel_views = number("--novel-views", value("--novel-views")?)? as usize,
+            "--batch-samples" => parsed.batch_samples = Some(number("--batch-samples", value("--batch-samples")?)? as usize),
             "--threads" => parsed.threads = number("--threads", value("--threads")?)? as usize,
             "--seed" => parsed.seed = number("--seed", value("--seed")?)? as u64,
             "--eval-at" => {
@@ -267,7 +270,10 @@ pub fn run(args: &[String]) -> Result<String> {
     for line in &log {
         eprintln!("{line}");
     }
-    let options = TrainOptions { threads: args.threads, seed: args.seed, ..TrainOptions::for_scene(scene_aabb_scale(&text)) };
+    let mut options = TrainOptions { threads: args.threads, seed: args.seed, ..TrainOptions::for_scene(scene_aabb_scale(&text)) };
+    if let Some(n) = args.batch_samples {
+        options.samples_per_batch = n;
+    }
     let mut trainer = Trainer::new(&options, scene, train_views)?;
     eprintln!(
         "training on {} views, {} test views, scene cube side {:.3} at {:?}, {} occupancy cascade(s)",
@@ -422,7 +428,8 @@ mod tests {
     #[test]
     fn arguments_parse_and_mistakes_say_what_is_wrong() {
         let args = parse(&strings(&["scene.json", "--out", "o", "--steps", "10"])).unwrap();
-        assert_eq!((args.steps, args.seconds, args.out.as_path()), (Some(10), None, Path::new("o")));
+        assert_eq!((args.steps, args.seconds, args.out.as_path(), args.batch_samples), (Some(10), None, Path::new("o"), None));
+        assert_eq!(parse(&strings(&["s", "--out", "o", "--batch-samples", "65536"])).unwrap().batch_samples, Some(65536));
         let err = parse(&strings(&["scene.json", "--steps", "10"])).unwrap_err();
         assert!(err.to_string().contains("--out"), "{err}");
         let err = parse(&strings(&["s", "--out", "o", "--steps", "1", "--seconds", "2"])).unwrap_err();
