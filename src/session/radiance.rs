@@ -32,13 +32,19 @@ pub const PAGE_MESH_FACES: usize = 80_000;
 
 /// The page's training settings: [`TrainOptions::browser`] with a march
 /// step matched to its 64^3 occupancy grid and 160 px photos (128 steps
-/// across the cube instead of 256), and the first occupancy pass after 4
-/// steps instead of 16, since until then every ray marches the whole cube.
+/// across the cube instead of 256), a budget of 2^14 samples a step (so
+/// the first steps, before the occupancy grid skips anything, take ~120
+/// rays instead of 512 at 140 samples each, and later ones up to 1024),
+/// the first occupancy pass after 4 steps and the first 4 passes over
+/// every cell.
 pub fn page_train_options() -> TrainOptions {
     let mut options = TrainOptions::browser();
     options.march.step = 3f32.sqrt() / 128.0;
     options.march.max_step = options.march.max_step.max(options.march.step);
+    options.samples_per_batch = 1 << 14;
+    options.rays_per_batch = 1024;
     options.occupancy.warmup_steps = 4;
+    options.occupancy.full_updates = 4;
     options
 }
 
