@@ -1,8 +1,16 @@
-// The field's two MLPs, forward, one invocation per sample: hash encoding
-// -> density MLP (E x 64 ReLU, 64 x 16; output 0 is log-density through
-// truncated exp) -> colour MLP on [SH degree 4 of the view direction, the
-// 16 density features] (32 x 64 ReLU, 64 x 64 ReLU, 64 x 3, sigmoid). No
-// biases; weights `[input][output]`. The record keeps what backward needs.
+// The field's two MLPs, forward, one invocation per sample and a
+// workgroup of 64 samples: hash encoding -> density MLP (E x 64 ReLU,
+// 64 x 16; output 0 is log-density through truncated exp) -> colour MLP on
+// [SH degree 4 of the view direction, the 16 density features] (32 x 64
+// ReLU, 64 x 64 ReLU, 64 x 3, sigmoid). No biases; weights
+// `[input][output]`. The record keeps what backward needs.
+//
+// Fused in workgroup memory: each layer's weights are staged 32 input rows
+// at a time (at most 32 x 64 floats, 8 KiB, under the downlevel 16352
+// bytes) by the whole group, and every sample of the group reads them from
+// there (the same address for all: a broadcast), while its activations stay
+// in private arrays. A group with no live sample (slots past every ray's
+// sample count) skips the network after one uniform check.
 // CPU twin: src/nerf/field.rs `Field::forward` (and mlp.rs, encoding.rs).
 
 struct Params {
@@ -56,81 +64,119 @@ fn sh4(d: vec3<f32>) -> array<f32, 16> {
     );
 }
 
+const TILE_ROWS: u32 = 32u;
+var<workgroup> tile: array<f32, 2048>; // TILE_ROWS x HIDDEN weights
+var<workgroup> live_flag: atomic<u32>;
+var<workgroup> live_count: u32;
+
+// out[o] = sum over i < n_in of w[first + i * n_out + o] * x[i], o < n_out,
+// summed in input order (as the CPU twin). Called by the whole group.
+fn dense(first: u32, n_in: u32, n_out: u32, x: ptr<function, array<f32, 64>>, out: ptr<function, array<f32, 64>>, lid: u32, live: bool) {
+    for (var o = 0u; o < n_out; o++) {
+        (*out)[o] = 0.0;
+    }
+    for (var r0 = 0u; r0 < n_in; r0 += TILE_ROWS) {
+        let count = min(TILE_ROWS, n_in - r0) * n_out;
+        workgroupBarrier(); // the last tile is read by everyone
+        for (var k = lid; k < count; k += 64u) {
+            tile[k] = weights[first + r0 * n_out + k];
+        }
+        workgroupBarrier();
+        if (live) {
+            let rows = count / n_out;
+            for (var i = 0u; i < rows; i++) {
+                let xi = (*x)[r0 + i];
+                if (xi != 0.0) { // ReLU zeros add nothing
+                    for (var o = 0u; o < n_out; o++) {
+                        (*out)[o] += tile[i * n_out + o] * xi;
+                    }
+                }
+            }
+        }
+    }
+}
+
 @compute @workgroup_size(64)
-fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
-    let s = id.x + id.y * groups.x * 64u;
-    if (s >= params.n_samples) {
+fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
+    // Whole groups past the end leave together (uniform: group id and params).
+    if ((wid.x + wid.y * groups.x) * 64u >= params.n_samples) {
         return;
     }
-    let dir_row = dirs[(s / params.dir_divisor) * params.dir_stride + params.dir_row];
-    if (params.dir_divisor > 1u && f32(s % params.dir_divisor) >= dir_row.w) {
-        return; // past the ray's sample count (the sampler wrote it into w)
+    let s = id.x + id.y * groups.x * 64u;
+    var live = s < params.n_samples;
+    var dir_row = vec4<f32>(0.0);
+    if (live) {
+        dir_row = dirs[(s / params.dir_divisor) * params.dir_stride + params.dir_row];
+        // past the ray's sample count (the sampler wrote it into w)
+        live = !(params.dir_divisor > 1u && f32(s % params.dir_divisor) >= dir_row.w);
+    }
+    if (live) {
+        atomicStore(&live_flag, 1u);
+    }
+    workgroupBarrier();
+    if (lid == 0u) {
+        live_count = atomicLoad(&live_flag);
+    }
+    if (workgroupUniformLoad(&live_count) == 0u) {
+        return;
     }
     let base = s * RECORD_LEN;
     var x: array<f32, 64>;
-    for (var i = 0u; i < params.enc_dim; i++) {
-        x[i] = enc[s * params.enc_stride + i];
+    var h: array<f32, 64>;
+    if (live) {
+        for (var i = 0u; i < params.enc_dim; i++) {
+            x[i] = enc[s * params.enc_stride + i];
+        }
     }
     // density hidden
-    var h: array<f32, 64>;
     let d0 = params.density_offset;
+    dense(d0, params.enc_dim, HIDDEN, &x, &h, lid, live);
     for (var o = 0u; o < HIDDEN; o++) {
-        var acc = 0.0;
-        for (var i = 0u; i < params.enc_dim; i++) {
-            acc += weights[d0 + i * HIDDEN + o] * x[i];
-        }
-        h[o] = max(acc, 0.0);
-        record[base + REC_DH + o] = h[o];
+        h[o] = max(h[o], 0.0);
     }
     // density out (16 features)
     let d1 = d0 + params.enc_dim * HIDDEN;
-    var cin: array<f32, 32>;
-    for (var o = 0u; o < FEATURES; o++) {
-        var acc = 0.0;
-        for (var i = 0u; i < HIDDEN; i++) {
-            acc += weights[d1 + i * FEATURES + o] * h[i];
-        }
-        cin[16u + o] = acc;
-        record[base + REC_DOUT + o] = acc;
-    }
-    let sigma = exp(clamp(cin[16], -15.0, 15.0));
-    let dir = dir_row.xyz;
-    let sh = sh4(dir);
+    var dout: array<f32, 64>;
+    dense(d1, HIDDEN, FEATURES, &h, &dout, lid, live);
+    // colour input: SH of the direction, then the 16 density features
+    let sh = sh4(dir_row.xyz);
+    var cin: array<f32, 64>;
     for (var i = 0u; i < 16u; i++) {
         cin[i] = sh[i];
-        record[base + REC_SH + i] = sh[i];
+        cin[16u + i] = dout[i];
+    }
+    if (live) {
+        for (var o = 0u; o < HIDDEN; o++) {
+            record[base + REC_DH + o] = h[o];
+        }
+        for (var i = 0u; i < 16u; i++) {
+            record[base + REC_DOUT + i] = dout[i];
+            record[base + REC_SH + i] = sh[i];
+        }
     }
     // colour hidden 1
     let c0 = params.colour_offset;
+    dense(c0, 32u, HIDDEN, &cin, &h, lid, live);
     for (var o = 0u; o < HIDDEN; o++) {
-        var acc = 0.0;
-        for (var i = 0u; i < 32u; i++) {
-            acc += weights[c0 + i * HIDDEN + o] * cin[i];
-        }
-        h[o] = max(acc, 0.0);
-        record[base + REC_CH1 + o] = h[o];
+        h[o] = max(h[o], 0.0);
     }
-    // colour hidden 2 (x reused as scratch)
+    // colour hidden 2 (x reused)
     let c1 = c0 + 32u * HIDDEN;
+    dense(c1, HIDDEN, HIDDEN, &h, &x, lid, live);
     for (var o = 0u; o < HIDDEN; o++) {
-        var acc = 0.0;
-        for (var i = 0u; i < HIDDEN; i++) {
-            acc += weights[c1 + i * HIDDEN + o] * h[i];
-        }
-        x[o] = max(acc, 0.0);
-        record[base + REC_CH2 + o] = x[o];
+        x[o] = max(x[o], 0.0);
     }
+    // colour out (dout reused)
     let c2 = c1 + HIDDEN * HIDDEN;
-    var rgb: vec3<f32>;
-    for (var o = 0u; o < 3u; o++) {
-        var acc = 0.0;
-        for (var i = 0u; i < HIDDEN; i++) {
-            acc += weights[c2 + i * 3u + o] * x[i];
+    dense(c2, HIDDEN, 3u, &x, &dout, lid, live);
+    if (live) {
+        for (var o = 0u; o < HIDDEN; o++) {
+            record[base + REC_CH1 + o] = h[o];
+            record[base + REC_CH2 + o] = x[o];
         }
-        rgb[o] = 1.0 / (1.0 + exp(-acc));
+        record[base] = exp(clamp(cin[16], -15.0, 15.0));
+        for (var o = 0u; o < 3u; o++) {
+            record[base + 1u + o] = 1.0 / (1.0 + exp(-dout[o]));
+        }
     }
-    record[base] = sigma;
-    record[base + 1u] = rgb.x;
-    record[base + 2u] = rgb.y;
-    record[base + 3u] = rgb.z;
 }

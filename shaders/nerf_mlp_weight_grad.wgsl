@@ -1,15 +1,20 @@
-// MLP weight gradients: one invocation per (output, block of 8 inputs)
-// of a layer sums input x output delta over every sample of the batch (`x_s[i] * delta_s[o]`), reading the
-// inputs from the forward's encoding and record and the deltas from the
-// backward's rows. A plain reduction per weight: no atomics, and the same
-// result on every run. CPU twin: src/nerf/mlp.rs `dense_backward`, summed
-// over samples.
+// MLP weight gradients, split over chunks of samples: invocation
+// (chunk, output, block of 8 inputs) of a layer sums input x output delta
+// (`x_s[i] * delta_s[o]`) over the chunk's samples into its row of
+// `partials`; nerf_mlp_weight_reduce then adds the chunks' rows in chunk
+// order. Inputs come from the forward's encoding and record, deltas from
+// the backward's rows. Chunks give a GPU thousands of invocations where one
+// sum over the whole batch per weight gave it about a thousand; plain
+// reductions, no atomics, and the same result on every run.
+// CPU twin: src/nerf/mlp.rs `dense_backward`, summed over samples.
 
 struct Params {
     n_samples: u32,
     enc_dim: u32,
     enc_stride: u32,
-    density_offset: u32, // where the MLP weights start in `grads`
+    chunk_len: u32,     // samples per chunk
+    per_chunk: u32,     // invocations per chunk (every layer's outputs x input blocks)
+    n_weights: u32,     // floats per row of `partials`
 }
 
 const HIDDEN: u32 = 64u;
@@ -31,13 +36,20 @@ const DELTA_LEN: u32 = 276u;
 @group(0) @binding(1) var<storage, read> enc: array<f32>;
 @group(0) @binding(2) var<storage, read> record: array<f32>;
 @group(0) @binding(3) var<storage, read> deltas: array<f32>;
-@group(0) @binding(4) var<storage, read_write> grads: array<f32>;
+@group(0) @binding(4) var<storage, read_write> partials: array<f32>;
 
 const BLOCK: u32 = 8u; // inputs per invocation: one delta load serves 8 weights
 
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
-    let t = id.x + id.y * groups.x * 64u;
+    let flat = id.x + id.y * groups.x * 64u;
+    let chunk = flat / params.per_chunk;
+    let t = flat % params.per_chunk;
+    let s0 = chunk * params.chunk_len;
+    if (s0 >= params.n_samples) {
+        return;
+    }
+    let s1 = min(s0 + params.chunk_len, params.n_samples);
     // Per layer: inputs, outputs, first weight, invocations (outputs x input blocks).
     let n_in = array<u32, 5>(params.enc_dim, HIDDEN, 32u, HIDDEN, HIDDEN);
     let n_out = array<u32, 5>(HIDDEN, FEATURES, HIDDEN, HIDDEN, 3u);
@@ -69,7 +81,7 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(num_workgroups) g
     }
     var acc = array<f32, 8>(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     let valid = min(BLOCK, ins - i0);
-    for (var s = 0u; s < params.n_samples; s++) {
+    for (var s = s0; s < s1; s++) {
         let delta = deltas[s * DELTA_LEN + delta_at];
         if (delta == 0.0) {
             continue;
@@ -85,6 +97,6 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(num_workgroups) g
         }
     }
     for (var j = 0u; j < valid; j++) {
-        grads[params.density_offset + first + (i0 + j) * outs + o] = acc[j];
+        partials[chunk * params.n_weights + first + (i0 + j) * outs + o] = acc[j];
     }
 }

@@ -15,6 +15,7 @@ pub const NERF_FIXED_TO_FLOAT: &str = include_str!("../../shaders/nerf_fixed_to_
 pub const NERF_MLP_FORWARD: &str = include_str!("../../shaders/nerf_mlp_forward.wgsl");
 pub const NERF_MLP_BACKWARD: &str = include_str!("../../shaders/nerf_mlp_backward.wgsl");
 pub const NERF_MLP_WEIGHT_GRAD: &str = include_str!("../../shaders/nerf_mlp_weight_grad.wgsl");
+pub const NERF_MLP_WEIGHT_REDUCE: &str = include_str!("../../shaders/nerf_mlp_weight_reduce.wgsl");
 pub const NERF_RAY_GEN: &str = include_str!("../../shaders/nerf_ray_gen.wgsl");
 pub const NERF_SAMPLER: &str = include_str!("../../shaders/nerf_sampler.wgsl");
 pub const NERF_COMPOSITE_FORWARD: &str = include_str!("../../shaders/nerf_composite_forward.wgsl");

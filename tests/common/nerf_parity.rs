@@ -143,7 +143,9 @@ pub async fn mlp_forward_and_backward_match_cpu(gpu: &GpuContext, kernels: &Nerf
 async fn check_mlp_parity(gpu: &GpuContext, kernels: &NerfKernels, field: &Field) {
     let (gpu, kernels) = (gpu.clone(), kernels);
     let mut rng = Rng::new(4);
-    let points = random_points(600, &mut rng);
+    // 2,100 samples: three chunks of the weight gradients (the last partial)
+    // and a last workgroup of 52.
+    let points = random_points(2100, &mut rng);
     let dirs = random_dirs(points.len(), &mut rng);
     let mut record = vec![0.0; field.record_len()];
     let cpu: Vec<(f32, [f32; 3])> = points.iter().zip(&dirs).map(|(p, d)| field.forward(*p, &view_encoding(*d), &mut record)).collect();
@@ -162,7 +164,15 @@ async fn check_mlp_parity(gpu: &GpuContext, kernels: &NerfKernels, field: &Field
     assert!(cpu.iter().map(|c| c.0).fold(0.0f32, f32::max) > 2.0 * cpu.iter().map(|c| c.0).fold(f32::MAX, f32::min));
 
     // Backward through both MLPs and the hash encoding, summed over samples.
-    let d_out: Vec<[f32; 4]> = (0..points.len()).map(|_| [0; 4].map(|_| rng.uniform(-1.0, 1.0) as f32 * 1e-2)).collect();
+    // Samples 128..320 (three whole workgroups) and every 7th have no
+    // gradient, as unused slots do: the groups skip the network, the rest
+    // mix live and dead samples.
+    let d_out: Vec<[f32; 4]> = (0..points.len())
+        .map(|i| {
+            let row = [0; 4].map(|_| rng.uniform(-1.0, 1.0) as f32 * 1e-2);
+            if (128..320).contains(&i) || i % 7 == 3 { [0.0; 4] } else { row }
+        })
+        .collect();
     let mut grads = field.zero_grads();
     for (i, (p, d)) in points.iter().zip(&dirs).enumerate() {
         field.forward(*p, &view_encoding(*d), &mut record);
@@ -179,7 +189,7 @@ async fn check_mlp_parity(gpu: &GpuContext, kernels: &NerfKernels, field: &Field
         let scale = max_abs(cpu_part);
         println!("{name} gradient: worst difference {worst:e}, {:e} of the largest ({scale:e})", worst / scale);
         assert!(scale > 1e-4, "{name}: gradients too small to compare");
-        // 600 samples summed in another order, each through 3-5 layers of
+        // 2,100 samples summed in another order, each through 3-5 layers of
         // f32 sums: ~1e-5 of the largest; the table adds the fixed-point quantum.
         assert!(worst <= 1e-4 * scale, "{name}: worst difference {worst} against largest {scale}");
     }

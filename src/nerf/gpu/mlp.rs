@@ -1,17 +1,19 @@
 //! The field's MLPs on the GPU: forward per sample (`nerf_mlp_forward`),
 //! backward per sample to layer deltas and d loss / d encoding
-//! (`nerf_mlp_backward`), and weight gradients summed over the batch, one
-//! invocation per output and block of 8 inputs (`nerf_mlp_weight_grad`). The widths are instant-ngp's and the
-//! CPU field's (density E x 64 x 16, colour 32 x 64 x 64 x 3); a field of
-//! other shape is refused.
+//! (`nerf_mlp_backward`), and weight gradients summed over the batch in
+//! two passes: per chunk of [`WEIGHT_CHUNK_LEN`] samples, one invocation per
+//! output and block of 8 inputs (`nerf_mlp_weight_grad`), then the chunks
+//! added in order (`nerf_mlp_weight_reduce`). The widths are instant-ngp's
+//! and the CPU field's (density E x 64 x 16, colour 32 x 64 x 64 x 3); a
+//! field of other shape is refused.
 //!
-//! Each invocation keeps its sample's activations in private arrays (64
-//! floats a layer), and the weights are read from the parameter buffer,
-//! which every invocation of a group walks in the same order (a broadcast
-//! load). Workgroup memory would not hold the colour net (25 KB of weights
-//! against the downlevel 16352 bytes), so the kernels use none.
+//! Forward and backward are fused in workgroup memory: a group of 64
+//! samples stages each layer's weights 32 input rows at a time (8 KiB; the
+//! whole colour net, 25 KB, would not fit the downlevel 16352 bytes) and
+//! every sample reads them from there, keeping its activations in private
+//! arrays (64 floats a layer). A group with no live sample skips the network.
 
-use super::field::{position_rows, record_backward as record_hash_backward, record_encode, GpuField};
+use super::field::{position_rows, ParamLayout, record_backward as record_hash_backward, record_encode, GpuField};
 use super::{read, storage_buffer, storage_from, uniform_words, NerfKernels};
 use crate::error::{Error, Result};
 use crate::gpu::{ErrorScope, GpuContext};
@@ -31,7 +33,21 @@ pub const DELTA_LEN: usize = 276;
 /// Inputs each weight-gradient invocation sums for (its block of one layer).
 const WEIGHT_GRAD_BLOCK: usize = 8;
 
-/// Invocations of `nerf_mlp_weight_grad`: per layer, outputs x blocks of inputs.
+/// Samples each chunk of the weight gradients sums over.
+pub const WEIGHT_CHUNK_LEN: u32 = 1024;
+
+/// Chunks of the weight gradients for `n` samples.
+pub fn weight_chunks(n: u32) -> u32 {
+    n.div_ceil(WEIGHT_CHUNK_LEN).max(1)
+}
+
+/// Bytes of the weight gradients' partial sums for `n` samples (one row of
+/// every MLP weight per chunk).
+pub fn weight_partials_bytes(layout: &ParamLayout, n: u32) -> u64 {
+    weight_chunks(n) as u64 * (layout.total - layout.density_offset) as u64 * 4
+}
+
+/// Invocations of `nerf_mlp_weight_grad` per chunk: per layer, outputs x blocks of inputs.
 fn weight_grad_invocations(encoding_dim: usize) -> u32 {
     let layers = [(encoding_dim, HIDDEN_WIDTH), (HIDDEN_WIDTH, DENSITY_FEATURES), (SH_DEGREE4_DIM + DENSITY_FEATURES, HIDDEN_WIDTH), (HIDDEN_WIDTH, HIDDEN_WIDTH), (HIDDEN_WIDTH, 3)];
     layers.iter().map(|(i, o)| o * i.div_ceil(WEIGHT_GRAD_BLOCK)).sum::<usize>() as u32
@@ -71,13 +87,20 @@ pub fn record_forward(gpu: &GpuContext, kernels: &NerfKernels, field: &GpuField,
 }
 
 /// Backward through both MLPs for `n` samples given d loss / d (sigma, rgb)
-/// rows, then the weight gradients into `field.grads`.
-pub fn record_backward(gpu: &GpuContext, kernels: &NerfKernels, field: &GpuField, encoder: &mut wgpu::CommandEncoder, enc: &wgpu::Buffer, enc_stride: u32, record: &wgpu::Buffer, d_out: &wgpu::Buffer, deltas: &wgpu::Buffer, n: u32) {
+/// rows, then the weight gradients into `field.grads`, by way of
+/// `partials` (at least [`weight_partials_bytes`] long).
+#[allow(clippy::too_many_arguments)]
+pub fn record_backward(gpu: &GpuContext, kernels: &NerfKernels, field: &GpuField, encoder: &mut wgpu::CommandEncoder, enc: &wgpu::Buffer, enc_stride: u32, record: &wgpu::Buffer, d_out: &wgpu::Buffer, deltas: &wgpu::Buffer, partials: &wgpu::Buffer, n: u32) {
     let l = field.layout;
     let uniform = uniform_words(&[n, l.encoding_dim as u32, l.density_offset as u32, l.colour_offset as u32]);
     kernels.mlp_backward.record(gpu, encoder, &uniform, &[&field.params, record, d_out, deltas], n);
-    let uniform = uniform_words(&[n, l.encoding_dim as u32, enc_stride, l.density_offset as u32]);
-    kernels.mlp_weight_grad.record(gpu, encoder, &uniform, &[enc, record, deltas, &field.grads], weight_grad_invocations(l.encoding_dim));
+    let per_chunk = weight_grad_invocations(l.encoding_dim);
+    let n_weights = (l.total - l.density_offset) as u32;
+    let chunks = weight_chunks(n);
+    let uniform = uniform_words(&[n, l.encoding_dim as u32, enc_stride, WEIGHT_CHUNK_LEN, per_chunk, n_weights]);
+    kernels.mlp_weight_grad.record(gpu, encoder, &uniform, &[enc, record, deltas, partials], per_chunk * chunks);
+    let uniform = uniform_words(&[n_weights, chunks, l.density_offset as u32]);
+    kernels.mlp_weight_reduce.record(gpu, encoder, &uniform, &[partials, &field.grads], n_weights);
 }
 
 /// The SH direction rows for per-sample directions.
@@ -121,11 +144,12 @@ pub async fn backward(gpu: &GpuContext, kernels: &NerfKernels, field: &Field, po
     let enc = storage_buffer(gpu, "nerf encoding", n as u64 * dim as u64 * 4)?;
     let record = storage_buffer(gpu, "nerf records", (n * RECORD_LEN * 4) as u64)?;
     let deltas = storage_buffer(gpu, "nerf deltas", (n * DELTA_LEN * 4) as u64)?;
+    let partials = storage_buffer(gpu, "nerf weight partials", weight_partials_bytes(&gpu_field.layout, n as u32))?;
     let scope = ErrorScope::push(&gpu.device);
     let mut encoder = gpu.device.create_command_encoder(&Default::default());
     record_encode(gpu, kernels, &gpu_field, &mut encoder, &positions, &enc, n as u32, dim);
     record_forward(gpu, kernels, &gpu_field, &mut encoder, &enc, dim, &dir_buffer, DirIndex::PER_SAMPLE, &record, n as u32);
-    record_backward(gpu, kernels, &gpu_field, &mut encoder, &enc, dim, &record, &d_out_buffer, &deltas, n as u32);
+    record_backward(gpu, kernels, &gpu_field, &mut encoder, &enc, dim, &record, &d_out_buffer, &deltas, &partials, n as u32);
     record_hash_backward(gpu, kernels, &gpu_field, &mut encoder, &positions, &deltas, n as u32, DELTA_LEN as u32);
     gpu.queue.submit([encoder.finish()]);
     scope.check("field backward").await?;

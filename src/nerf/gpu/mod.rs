@@ -11,14 +11,17 @@
 //!   `grads` has the same layout, `moments` holds Adam's (m, v) pairs.
 //! - per sample: a position (`vec4`, xyz), a record of what forward keeps
 //!   for backward ([`mlp::RECORD_LEN`] floats), and a delta row of the
-//!   backward pass ([`mlp::DELTA_LEN`] floats).
+//!   backward pass ([`mlp::DELTA_LEN`] floats); per chunk of samples, a
+//!   row of partial MLP weight gradients.
 //! - per ray: origin/dir/background/target, a sample count, an output row.
 //!
 //! Hash-table gradients are scattered by many samples into the same
 //! entries, and WGSL has no float atomics: [`field`] accumulates them as
 //! i32 fixed point (see [`field::HASH_GRAD_SCALE`]) and converts once per
-//! step. MLP weight gradients are reduced per weight over the samples,
-//! which needs no atomics and is deterministic.
+//! step. MLP weight gradients are reduced per weight, first within chunks
+//! of samples and then over the chunks in order, which needs no atomics and
+//! is deterministic. The MLP forward and backward stage their weights in
+//! workgroup memory, a tile of 32 input rows at a time ([`mlp`]).
 
 // Launchers take the buffers their kernel binds, one argument each.
 #![allow(clippy::too_many_arguments)]
@@ -93,6 +96,7 @@ pub struct NerfKernels {
     pub mlp_forward: Kernel,
     pub mlp_backward: Kernel,
     pub mlp_weight_grad: Kernel,
+    pub mlp_weight_reduce: Kernel,
     pub ray_gen: Kernel,
     pub sampler: Kernel,
     pub composite_forward: Kernel,
@@ -116,6 +120,7 @@ impl NerfKernels {
             mlp_forward: Kernel::new(d, "nerf_mlp_forward", shaders::NERF_MLP_FORWARD),
             mlp_backward: Kernel::new(d, "nerf_mlp_backward", shaders::NERF_MLP_BACKWARD),
             mlp_weight_grad: Kernel::new(d, "nerf_mlp_weight_grad", shaders::NERF_MLP_WEIGHT_GRAD),
+            mlp_weight_reduce: Kernel::new(d, "nerf_mlp_weight_reduce", shaders::NERF_MLP_WEIGHT_REDUCE),
             ray_gen: Kernel::new(d, "nerf_ray_gen", shaders::NERF_RAY_GEN),
             sampler: Kernel::new(d, "nerf_sampler", shaders::NERF_SAMPLER),
             composite_forward: Kernel::new(d, "nerf_composite_forward", shaders::NERF_COMPOSITE_FORWARD),

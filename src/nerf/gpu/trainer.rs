@@ -17,7 +17,8 @@ use super::optim::{self, adam_step_size, GpuOccupancy};
 use super::{read, storage_buffer, storage_from, NerfKernels};
 use crate::error::{Error, Result};
 use crate::gpu::{ErrorScope, GpuContext};
-use crate::nerf::field::Field;
+use crate::nerf::encoding::SH_DEGREE4_DIM;
+use crate::nerf::field::{Field, DENSITY_FEATURES, HIDDEN_WIDTH};
 use crate::nerf::scene::SceneBox;
 use crate::nerf::trainer::{StepReport, TrainOptions, TrainView};
 use crate::synthetic::rng::Rng;
@@ -32,6 +33,7 @@ struct Batch {
     enc: wgpu::Buffer,
     record: wgpu::Buffer,
     deltas: wgpu::Buffer,
+    weight_partials: wgpu::Buffer,
     d_samples: wgpu::Buffer,
     out: wgpu::Buffer,
 }
@@ -77,9 +79,13 @@ fn wait_idle(device: &wgpu::Device) {
     let _ = device;
 }
 
-/// Bytes each sample slot takes on the GPU: position, encoding, record, deltas, gradient row.
+/// Bytes each sample slot takes on the GPU: position, encoding, record,
+/// deltas, gradient row, and its share of the weight gradients' partial
+/// sums (every MLP weight once per chunk of slots).
 pub fn bytes_per_slot(encoding_dim: usize) -> u64 {
-    (16 + encoding_dim * 4 + RECORD_LEN * 4 + DELTA_LEN * 4 + 16) as u64
+    let mlp_weights = encoding_dim * HIDDEN_WIDTH + HIDDEN_WIDTH * DENSITY_FEATURES + (SH_DEGREE4_DIM + DENSITY_FEATURES) * HIDDEN_WIDTH + HIDDEN_WIDTH * HIDDEN_WIDTH + HIDDEN_WIDTH * 3;
+    let partials = (mlp_weights * 4).div_ceil(mlp::WEIGHT_CHUNK_LEN as usize);
+    (16 + encoding_dim * 4 + RECORD_LEN * 4 + DELTA_LEN * 4 + 16 + partials) as u64
 }
 
 impl GpuTrainer {
@@ -129,6 +135,7 @@ impl GpuTrainer {
             enc: sized("encodings", slots * dim * 4)?,
             record: sized("sample records", slots * RECORD_LEN as u64 * 4)?,
             deltas: sized("backward deltas", slots * DELTA_LEN as u64 * 4)?,
+            weight_partials: sized("weight-gradient partial sums", mlp::weight_partials_bytes(&field.layout, slots as u32))?,
             d_samples: sized("sample gradients", slots * 16)?,
             out: sized("ray colours", n * 32)?,
         };
@@ -225,7 +232,7 @@ impl GpuTrainer {
         march::record_composite_and_loss(gpu, k, &mut encoder, &self.spec, &b.rays, &b.counts, &b.record, &b.out, n32);
         march::record_composite_backward(gpu, k, &mut encoder, &self.spec, &b.counts, &b.record, &b.out, &b.d_samples, n32);
         stage("compositing, loss, backward", &mut encoder, profile);
-        mlp::record_backward(gpu, k, f, &mut encoder, &b.enc, dim, &b.record, &b.d_samples, &b.deltas, slots);
+        mlp::record_backward(gpu, k, f, &mut encoder, &b.enc, dim, &b.record, &b.d_samples, &b.deltas, &b.weight_partials, slots);
         stage("MLP backward + weight gradients", &mut encoder, profile);
         super::field::record_backward(gpu, k, f, &mut encoder, &b.positions, &b.deltas, slots, DELTA_LEN as u32);
         stage("hash backward", &mut encoder, profile);
