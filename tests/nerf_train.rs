@@ -5,10 +5,11 @@
 //! on white as the standard protocol does, past a PSNR threshold, far above
 //! what the untrained field scores. Also: a run is deterministic for a seed.
 
+mod common;
+
 use std::time::Instant;
 
-use instant3d::geometry::{Camera, Rigid3};
-use instant3d::io::image::DecodedImage;
+use instant3d::geometry::Rigid3;
 use instant3d::nerf::eval::{psnr, render_view, ssim, RgbImage};
 use instant3d::nerf::field::FieldOptions;
 use instant3d::nerf::hash_grid::HashGridOptions;
@@ -16,11 +17,8 @@ use instant3d::nerf::occupancy::OccupancyOptions;
 use instant3d::nerf::render::MarchOptions;
 use instant3d::nerf::{SceneBox, TrainOptions, TrainView, Trainer};
 use instant3d::synthetic::scene::camera_ring;
-use nalgebra::{Vector2, Vector3};
+use nalgebra::Vector3;
 
-const SIDE_PX: u32 = 40;
-const FOCAL_PX: f64 = 50.0;
-const SPHERE_RADIUS: f64 = 0.8;
 const TRAIN_STEPS: usize = 60;
 /// Held-out PSNR the trained field must beat on white: observed 27.8 dB
 /// after 60 steps (30.9 after 100), the untrained field 13.2 dB; the margin
@@ -29,50 +27,9 @@ const MIN_HELD_OUT_PSNR_DB: f64 = 24.0;
 /// Observed 0.94 after 60 steps.
 const MIN_HELD_OUT_SSIM: f64 = 0.85;
 
-/// Colour of the sphere's surface at unit normal `n`: smooth, varied.
-fn albedo(n: &Vector3<f64>) -> [f64; 3] {
-    [0.5 + 0.4 * n.x, 0.5 + 0.4 * n.y, 0.5 + 0.4 * n.z]
-}
-
-/// RGBA of a view, 3x3 supersampled so silhouette pixels get partial alpha.
-fn render_sphere(camera: &Camera, cam_from_world: &Rigid3) -> DecodedImage {
-    let world_from_cam = cam_from_world.inverse();
-    let origin = world_from_cam.translation;
-    let mut rgba = Vec::new();
-    for y in 0..camera.height {
-        for x in 0..camera.width {
-            let (mut sum, mut cover) = ([0.0f64; 3], 0.0);
-            for sy in 0..3 {
-                for sx in 0..3 {
-                    let pixel = Vector2::new(x as f64 + (sx as f64 + 0.5) / 3.0, y as f64 + (sy as f64 + 0.5) / 3.0);
-                    let dir = world_from_cam.transform_vector(&camera.ray_from_img(&pixel));
-                    // |o + t d|^2 = r^2
-                    let b = origin.dot(&dir);
-                    let disc = b * b - (origin.norm_squared() - SPHERE_RADIUS * SPHERE_RADIUS);
-                    if disc > 0.0 {
-                        let t = -b - disc.sqrt();
-                        let n = (origin + dir * t) / SPHERE_RADIUS;
-                        let c = albedo(&n);
-                        for k in 0..3 {
-                            sum[k] += c[k];
-                        }
-                        cover += 1.0;
-                    }
-                }
-            }
-            // Straight (not premultiplied) colour, as PNGs store it.
-            for k in 0..3 {
-                rgba.push(if cover > 0.0 { (sum[k] / cover * 255.0).round() as u8 } else { 0 });
-            }
-            rgba.push((cover / 9.0 * 255.0).round() as u8);
-        }
-    }
-    DecodedImage { width: camera.width, height: camera.height, rgba }
-}
-
-fn camera() -> Camera {
-    Camera::pinhole(FOCAL_PX, FOCAL_PX, SIDE_PX as f64 / 2.0, SIDE_PX as f64 / 2.0, SIDE_PX, SIDE_PX)
-}
+/// The scene (a sphere coloured by its normal, 40x40 views) is the one the
+/// GPU parity tests train on.
+use common::nerf_parity::sphere::{camera, render as render_sphere, SIDE_PX};
 
 fn train_views() -> Vec<TrainView> {
     camera_ring(12, 2.6, 1.2, &Vector3::zeros())

@@ -245,9 +245,51 @@ pub struct TrainReport {
     pub occupied_fraction: f64,
 }
 
+/// Steps added up into a [`TrainReport`]: what [`Trainer::step_for`] and
+/// the page's timed loops (CPU and GPU) share.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct TrainTally {
+    steps: usize,
+    loss_sum: f64,
+    rays: usize,
+    samples: usize,
+    learning_rate: f32,
+}
+
+impl TrainTally {
+    pub fn add(&mut self, step: &StepReport) {
+        self.steps += 1;
+        self.loss_sum += step.loss;
+        self.rays += step.rays;
+        self.samples += step.samples;
+        self.learning_rate = step.learning_rate;
+    }
+
+    pub fn steps(&self) -> usize {
+        self.steps
+    }
+
+    /// The report for steps that took `seconds` in all.
+    pub fn report(&self, seconds: f64, steps_done: usize, occupied_fraction: f64) -> TrainReport {
+        let per_second = |n: usize| n as f64 / seconds.max(1e-9);
+        TrainReport {
+            steps: self.steps,
+            steps_done,
+            loss: self.loss_sum / self.steps.max(1) as f64,
+            rays: self.rays,
+            samples: self.samples,
+            seconds,
+            rays_per_second: per_second(self.rays),
+            samples_per_second: per_second(self.samples),
+            learning_rate: self.learning_rate,
+            occupied_fraction,
+        }
+    }
+}
+
 /// Seconds since it was made: `std::time::Instant` natively, `Date.now()`
 /// under wasm32 (where `Instant` panics).
-struct Stopwatch {
+pub struct Stopwatch {
     #[cfg(not(target_arch = "wasm32"))]
     start: std::time::Instant,
     #[cfg(target_arch = "wasm32")]
@@ -256,22 +298,22 @@ struct Stopwatch {
 
 #[cfg(not(target_arch = "wasm32"))]
 impl Stopwatch {
-    fn start() -> Self {
+    pub fn start() -> Self {
         Self { start: std::time::Instant::now() }
     }
 
-    fn seconds(&self) -> f64 {
+    pub fn seconds(&self) -> f64 {
         self.start.elapsed().as_secs_f64()
     }
 }
 
 #[cfg(target_arch = "wasm32")]
 impl Stopwatch {
-    fn start() -> Self {
+    pub fn start() -> Self {
         Self { start_ms: js_sys::Date::now() }
     }
 
-    fn seconds(&self) -> f64 {
+    pub fn seconds(&self) -> f64 {
         (js_sys::Date::now() - self.start_ms) / 1000.0
     }
 }
@@ -339,29 +381,11 @@ impl Trainer {
     /// page's worker calls between progress messages and preview frames.
     pub fn step_for(&mut self, steps: usize) -> TrainReport {
         let clock = Stopwatch::start();
-        let (mut loss, mut rays, mut samples, mut learning_rate) = (0.0, 0, 0, 0.0);
-        let steps = steps.max(1);
-        for _ in 0..steps {
-            let report = self.step();
-            loss += report.loss;
-            rays += report.rays;
-            samples += report.samples;
-            learning_rate = report.learning_rate;
+        let mut tally = TrainTally::default();
+        for _ in 0..steps.max(1) {
+            tally.add(&self.step());
         }
-        let seconds = clock.seconds();
-        let per_second = |n: usize| n as f64 / seconds.max(1e-9);
-        TrainReport {
-            steps,
-            steps_done: self.step,
-            loss: loss / steps as f64,
-            rays,
-            samples,
-            seconds,
-            rays_per_second: per_second(rays),
-            samples_per_second: per_second(samples),
-            learning_rate,
-            occupied_fraction: self.occupancy.occupied_fraction(),
-        }
+        tally.report(clock.seconds(), self.step, self.occupancy.occupied_fraction())
     }
 
     /// A preview frame of the field as it is now, on white (the camera is

@@ -18,7 +18,7 @@ use crate::io::image::DecodedImage;
 use crate::mesh::{mesh_from_field, FieldMeshOptions, Mesh};
 use crate::nerf::eval::{psnr, RgbImage};
 use crate::nerf::scene::{views_from_reconstruction, SceneBox};
-use crate::nerf::trainer::{TrainOptions, TrainReport, TrainView, Trainer};
+use crate::nerf::trainer::{Stopwatch, TrainOptions, TrainReport, TrainTally, TrainView, Trainer};
 use crate::nerf::weights::{self, Model};
 use crate::view::model::DisplayFrame;
 
@@ -172,8 +172,9 @@ impl RadianceTrainer {
         self.trainer.steps_done()
     }
 
-    pub fn options(&self) -> &TrainOptions {
-        &self.trainer.options
+    /// Parameters of the field (hash table and both networks).
+    pub fn num_params(&self) -> usize {
+        self.trainer.field.num_params()
     }
 
     /// Exactly `steps` steps (at least one).
@@ -183,23 +184,12 @@ impl RadianceTrainer {
 
     /// Steps until about `seconds` have passed (at least one step).
     pub fn train_for(&mut self, seconds: f64) -> TrainReport {
-        let mut total = self.trainer.step_for(1);
-        let mut loss_sum = total.loss;
-        while total.seconds < seconds {
-            let next = self.trainer.step_for(1);
-            loss_sum += next.loss;
-            total.steps += next.steps;
-            total.steps_done = next.steps_done;
-            total.rays += next.rays;
-            total.samples += next.samples;
-            total.seconds += next.seconds;
-            total.learning_rate = next.learning_rate;
-            total.occupied_fraction = next.occupied_fraction;
+        let clock = Stopwatch::start();
+        let mut tally = TrainTally::default();
+        while tally.steps() == 0 || clock.seconds() < seconds {
+            tally.add(&self.trainer.step());
         }
-        total.loss = loss_sum / total.steps as f64;
-        total.rays_per_second = total.rays as f64 / total.seconds.max(1e-9);
-        total.samples_per_second = total.samples as f64 / total.seconds.max(1e-9);
-        total
+        tally.report(clock.seconds(), self.trainer.steps_done(), self.trainer.occupancy.occupied_fraction())
     }
 
     /// PSNR on the held-out view, when there is one.

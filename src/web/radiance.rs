@@ -19,7 +19,7 @@ use crate::io::image::DecodedImage;
 use crate::mesh::Mesh;
 use crate::nerf::gpu::limits::choose_table_size;
 use crate::nerf::gpu::trainer::GpuTrainer;
-use crate::nerf::trainer::{TrainReport, TrainView};
+use crate::nerf::trainer::{Stopwatch, TrainReport, TrainTally, TrainView};
 use crate::nerf::weights::{self, Model};
 use crate::session::radiance::{page_mesh, page_train_options, render_mesh, undistorted, OrbitShot, RadianceInputs, RadianceTrainer};
 use crate::view::model::DisplayFrame;
@@ -164,7 +164,7 @@ impl Radiance {
                         };
                         let options = page_train_options();
                         let trainer = RadianceTrainer::new(inputs, &options).map_err(js)?;
-                        let mb = (trainer.snapshot().map(|m| m.field.num_params()).unwrap_or(0) * 12) as f64 / 1e6;
+                        let mb = (trainer.num_params() * 12) as f64 / 1e6;
                         let note = format!("CPU, one thread: 2^{} table entries a level, {mb:.1} MB with Adam", options.field.grid.log2_table_size);
                         (Field::Cpu(trainer), "cpu", note, notice)
                     }
@@ -190,32 +190,14 @@ impl Radiance {
             let report = match &mut state.field {
                 Field::Cpu(t) => t.train_for(ms / 1000.0),
                 Field::Gpu(g) => {
-                    let clock = js_sys::Date::now();
-                    let (mut steps, mut loss, mut rays, mut samples) = (0usize, 0.0, 0usize, 0usize);
-                    loop {
-                        let r = g.trainer.step().await.map_err(js)?;
-                        steps += 1;
-                        loss += r.loss;
-                        rays += r.rays;
-                        samples += r.samples;
-                        if js_sys::Date::now() - clock >= ms {
-                            break;
-                        }
+                    let clock = Stopwatch::start();
+                    let mut tally = TrainTally::default();
+                    while tally.steps() == 0 || clock.seconds() * 1000.0 < ms {
+                        tally.add(&g.trainer.step().await.map_err(js)?);
                     }
-                    let seconds = (js_sys::Date::now() - clock) / 1000.0;
+                    let seconds = clock.seconds();
                     let occupied = g.trainer.occupied_fraction().await.unwrap_or(1.0);
-                    TrainReport {
-                        steps,
-                        steps_done: g.trainer.steps_done(),
-                        loss: loss / steps as f64,
-                        rays,
-                        samples,
-                        seconds,
-                        rays_per_second: rays as f64 / seconds.max(1e-9),
-                        samples_per_second: samples as f64 / seconds.max(1e-9),
-                        learning_rate: 0.0,
-                        occupied_fraction: occupied,
-                    }
+                    tally.report(seconds, g.trainer.steps_done(), occupied)
                 }
                 Field::Opened(..) => return Err(JsError::new("a field opened from a file is shown, not trained further").into()),
             };
@@ -330,10 +312,13 @@ impl Radiance {
                 state.mesh = Some(page_mesh(&model).map_err(js)?);
             }
             let bytes = match kind.as_str() {
-                "weights" => {
-                    let m = state.snapshot().await.map_err(js)?;
-                    weights::encode(&m.field, &m.field_options, &m.occupancy, &m.march, &m.scene, m.steps)
-                }
+                "weights" => match &state.field {
+                    Field::Cpu(t) => t.save_weights(),
+                    _ => {
+                        let m = state.snapshot().await.map_err(js)?;
+                        weights::encode(&m.field, &m.field_options, &m.occupancy, &m.march, &m.scene, m.steps)
+                    }
+                },
                 "mesh-ply" => crate::io::ply::write_ply_mesh(state.mesh.as_ref().expect("made above")),
                 "mesh-obj" => crate::io::obj::write_obj(state.mesh.as_ref().expect("made above")).into_bytes(),
                 "mesh-glb" => crate::io::gltf::write_glb_mesh(state.mesh.as_ref().expect("made above")).map_err(js)?,
