@@ -50,11 +50,14 @@ pub struct FieldMeshOptions {
     pub march: MarchOptions,
     /// Worker threads natively (0 = all cores).
     pub threads: usize,
+    /// The part of the scene cube to mesh (unit-cube min and max corners):
+    /// all of it by default, the innermost cascade for a scene with background.
+    pub bounds: ([f32; 3], [f32; 3]),
 }
 
 impl Default for FieldMeshOptions {
     fn default() -> Self {
-        Self { resolution: 256, density_threshold: 10.0, min_component_fraction: 0.01, target_faces: None, colour_offset: 0.02, colours: true, march: MarchOptions::default(), threads: 0 }
+        Self { resolution: 256, density_threshold: 10.0, min_component_fraction: 0.01, target_faces: None, colour_offset: 0.02, colours: true, march: MarchOptions::default(), threads: 0, bounds: ([0.0; 3], [1.0; 3]) }
     }
 }
 
@@ -90,7 +93,7 @@ pub fn mesh_from_field(field: &Field, occupancy: &OccupancyGrid, scene: &SceneBo
     }
     options.march.check()?;
     let density = masked_density(field, occupancy);
-    let grid = GridOptions { resolution: options.resolution, min: [0.0; 3], max: [1.0; 3], iso_level: options.density_threshold, threads: options.threads };
+    let grid = GridOptions { resolution: options.resolution, min: options.bounds.0, max: options.bounds.1, iso_level: options.density_threshold, threads: options.threads };
     let mut mesh = extract_isosurface(&density, &grid)?;
     if mesh.triangles.is_empty() {
         return Err(Error::InvalidInput { detail: format!("the field has no surface at density {}: train longer or lower the threshold", options.density_threshold) });

@@ -113,6 +113,25 @@ impl OccupancyGrid {
         1.0 / (1u32 << (self.options.cascades - 1 - k)) as f32
     }
 
+    /// The innermost cascade's cube in unit-cube coordinates (min, max):
+    /// the whole cube with one cascade, the object's box with several.
+    pub fn innermost_bounds(&self) -> ([f32; 3], [f32; 3]) {
+        let half = self.cascade_side(0) / 2.0;
+        ([0.5 - half; 3], [0.5 + half; 3])
+    }
+
+    /// A copy in which every cell of the outer cascades reads empty, so a
+    /// ray marched through it samples only the innermost cascade: the
+    /// object without the background around it (the page's orbit view and
+    /// mesh). With one cascade it is the same grid.
+    pub fn innermost_only(&self) -> OccupancyGrid {
+        let mut grid = self.clone();
+        for cell in self.cells_per_cascade()..self.num_cells() {
+            grid.bits[cell / 64] &= !(1u64 << (cell % 64));
+        }
+        grid
+    }
+
     /// The innermost cascade holding a point of the unit cube, `None` outside it.
     #[inline]
     pub fn cascade_of(&self, pos: [f32; 3]) -> Option<usize> {
@@ -296,6 +315,24 @@ impl OccupancyGrid {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn innermost_only_empties_the_outer_cascades_and_keeps_the_inner_one() {
+        let grid = OccupancyGrid::new(&OccupancyOptions { resolution: 8, cascades: 3, ..Default::default() }).unwrap();
+        // Every cell starts occupied.
+        let (inner, outer, outside) = ([0.45, 0.55, 0.5], [0.2, 0.5, 0.5], [0.02, 0.98, 0.5]);
+        assert!(grid.is_occupied(inner) && grid.is_occupied(outer) && grid.is_occupied(outside));
+        let clipped = grid.innermost_only();
+        assert!(clipped.is_occupied(inner));
+        assert!(!clipped.is_occupied(outer) && !clipped.is_occupied(outside));
+        assert_eq!(clipped.bits().iter().map(|w| w.count_ones() as usize).sum::<usize>(), 8 * 8 * 8);
+        assert_eq!(grid.innermost_bounds(), ([0.375; 3], [0.625; 3]));
+        // One cascade: the same grid, the whole cube.
+        let single = OccupancyGrid::new(&OccupancyOptions { resolution: 8, ..Default::default() }).unwrap();
+        assert_eq!(single.innermost_only().bits(), single.bits());
+        assert_eq!(single.innermost_bounds(), ([0.0; 3], [1.0; 3]));
+    }
+
     use super::*;
 
     fn ball(pos: [f32; 3]) -> f32 {

@@ -15,8 +15,10 @@ pub const WASM_LIMIT_BYTES: u64 = 4 << 30;
 pub const WARN_BYTES: u64 = 1 << 30;
 /// Above this the page stops taking photos: the worker would hit the wasm limit.
 pub const STOP_BYTES: u64 = 3 << 30;
-/// The radiance field on the CPU path (parameters, Adam, a gradient buffer, occupancy: see `TrainOptions::browser`).
-const RADIANCE_BYTES: u64 = 16 << 20;
+/// The radiance field on the CPU path (parameters, Adam, a gradient buffer,
+/// occupancy: see `TrainOptions::browser`; 15.9 MB with one cascade, and
+/// the page's 3 cascades add 2.1 MB).
+const RADIANCE_BYTES: u64 = 18 << 20;
 
 /// The estimate and what the page should do about it.
 #[derive(Debug, Clone, PartialEq)]

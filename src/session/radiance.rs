@@ -48,6 +48,22 @@ pub fn page_train_options() -> TrainOptions {
     options
 }
 
+/// How many times the object's box the CPU trainer's scene cube spans:
+/// photos see the ground and room beyond the points, and with occupancy
+/// cascades out there (instant-ngp's aabb_scale) the field puts that
+/// background outside the object instead of as haze inside its box. The
+/// orbit view and the mesh then show the innermost cascade only. Measured
+/// on the sample, natively: 20.15 dB on the held-out photo after 600 steps
+/// against 17.69 dB with the plain box, at 176k instead of 99k samples/s.
+/// (The WebGPU trainer has no cascades and trains on the object's box.)
+pub const PAGE_AABB_SCALE: f64 = 4.0;
+
+/// The CPU trainer's settings: [`page_train_options`] for a cube
+/// [`PAGE_AABB_SCALE`] times the object's box, with occupancy cascades.
+pub fn page_cpu_train_options() -> TrainOptions {
+    page_train_options().with_aabb_scale(PAGE_AABB_SCALE)
+}
+
 /// What training needs from a reconstruction.
 #[derive(Debug, Clone)]
 pub struct RadianceInputs {
@@ -57,6 +73,15 @@ pub struct RadianceInputs {
     pub held_out: Option<TrainView>,
     /// The frame the orbit view shows the model in.
     pub frame: DisplayFrame,
+}
+
+impl RadianceInputs {
+    /// The same inputs in a scene cube `aabb_scale` times as wide about the
+    /// same centre (the object's box becomes the innermost cascade).
+    pub fn with_background(self, aabb_scale: f64) -> Result<Self> {
+        let scene = SceneBox::new(self.scene.centre, self.scene.side * aabb_scale.max(1.0))?;
+        Ok(Self { scene, ..self })
+    }
 }
 
 impl Session {
@@ -143,9 +168,19 @@ pub fn score_held_out(view: &TrainView, render: impl FnOnce(&crate::geometry::Ca
 
 /// A mesh of a field for the page: [`PAGE_MESH_RESOLUTION`], decimated to
 /// [`PAGE_MESH_FACES`], one thread.
+/// Only the innermost cascade is meshed (the object, not its background).
 pub fn page_mesh(model: &Model) -> Result<Mesh> {
-    let options = FieldMeshOptions { resolution: PAGE_MESH_RESOLUTION, target_faces: Some(PAGE_MESH_FACES), threads: 1, march: model.march.clone(), ..Default::default() };
-    mesh_from_field(&model.field, &model.occupancy, &model.scene, &options)
+    let bounds = model.occupancy.innermost_bounds();
+    let options = FieldMeshOptions { resolution: PAGE_MESH_RESOLUTION, target_faces: Some(PAGE_MESH_FACES), threads: 1, march: model.march.clone(), bounds, ..Default::default() };
+    mesh_from_field(&model.field, &model.occupancy.innermost_only(), &model.scene, &options)
+}
+
+/// A model from the orbit camera, over `background`: the innermost
+/// cascade only, so the room around the object does not fill the view.
+pub fn render_model(model: &Model, frame: &DisplayFrame, shot: &OrbitShot, background: [f32; 3]) -> Result<DecodedImage> {
+    let (camera, pose) = frame.world_camera(shot.eye, shot.target, shot.fov_y, shot.width, shot.height);
+    let image = crate::nerf::eval::render_view(&model.field, &model.occupancy.innermost_only(), &model.scene, &camera, &pose, shot.width, shot.height, background, &model.march, 1)?;
+    Ok(image.to_rgba8())
 }
 
 /// A shaded picture of `mesh` from the orbit camera, over `background`.
@@ -200,10 +235,13 @@ impl RadianceTrainer {
         score_held_out(view, |camera, pose, w, h| self.trainer.render_over(camera, pose, w, h, [0.0; 3])).map(Some)
     }
 
-    /// The field from the orbit camera, over `background` (RGB in 0..1).
+    /// The field from the orbit camera, over `background` (RGB in 0..1):
+    /// the innermost cascade only, as [`render_model`].
     pub fn render(&self, shot: &OrbitShot, background: [f32; 3]) -> Result<DecodedImage> {
         let (camera, pose) = self.frame.world_camera(shot.eye, shot.target, shot.fov_y, shot.width, shot.height);
-        Ok(self.trainer.render_over(&camera, &pose, shot.width, shot.height, background)?.to_rgba8())
+        let t = &self.trainer;
+        let image = crate::nerf::eval::render_view(&t.field, &t.occupancy.innermost_only(), &t.scene, &camera, &pose, shot.width, shot.height, background, &t.options.march, t.options.threads)?;
+        Ok(image.to_rgba8())
     }
 
     /// The training views (for fusing depth into dense points).
@@ -236,7 +274,12 @@ mod tests {
         let inputs = radiance_inputs_of(&scene.truth, &images).unwrap();
         assert_eq!(inputs.views.len(), 11);
         assert_eq!((inputs.views[0].image.width, inputs.views[0].image.height), (160, 120));
-        let mut options = page_train_options();
+        // As the page's CPU path: a cube 4x the points' box, with cascades.
+        let object_box = inputs.scene;
+        let inputs = inputs.with_background(PAGE_AABB_SCALE).unwrap();
+        assert!((inputs.scene.side - 4.0 * object_box.side).abs() < 1e-9 && inputs.scene.centre == object_box.centre);
+        let mut options = page_cpu_train_options();
+        assert_eq!(options.occupancy.cascades, 3);
         options.threads = 2;
         let mut trainer = RadianceTrainer::new(inputs, &options).unwrap();
         let before = trainer.held_out_psnr().unwrap().unwrap();
@@ -244,16 +287,32 @@ mod tests {
         assert!(report.steps_done == 24 && report.samples > 0, "{report:?}");
         let after = trainer.held_out_psnr().unwrap().unwrap();
         eprintln!("held-out PSNR {before:.2} -> {after:.2} dB after {report:?}");
-        assert!(after > before + 3.0 && after > 15.0, "held-out PSNR {before:.2} -> {after:.2} dB after {} steps", report.steps);
+        // Observed 9.70 -> 15.35 dB. The plain box scores 17.97 after 24
+        // steps; the cascades pay off later (the page's 200 steps: 20.12
+        // against 17.91 dB).
+        assert!(after > before + 3.0 && after > 14.0, "held-out PSNR {before:.2} -> {after:.2} dB after {} steps", report.steps);
 
         // The orbit view at its home framing sees the scene: the render is not flat background.
         let shot = OrbitShot { eye: Vec3::new(0.0, 0.8, 3.5), target: Vec3::ZERO, fov_y: 50f32.to_radians(), width: 48, height: 36 };
         let image = trainer.render(&shot, [0.0; 3]).unwrap();
         let lit = image.rgba.chunks_exact(4).filter(|px| px[0] as u32 + px[1] as u32 + px[2] as u32 > 60).count();
         assert!(lit > 48 * 36 / 10, "{lit} lit pixels of {}", 48 * 36);
-        // A weight file opens as the same field.
+        // A weight file opens as the same field, and renders the same view.
         let model = trainer.snapshot().unwrap();
         assert_eq!(model.steps as usize, trainer.steps_done());
+        assert_eq!(render_model(&model, &trainer.frame, &shot, [0.0; 3]).unwrap(), image);
+
+        // The orbit view shows the innermost cascade only: a view that
+        // passes beside the object's box but through the outer cascades
+        // is plain background, though the whole field is not empty there.
+        let beside = OrbitShot { eye: Vec3::new(2.6, 0.3, 3.5), target: Vec3::new(2.6, 0.3, 0.0), fov_y: 10f32.to_radians(), width: 24, height: 24 };
+        let clipped = trainer.render(&beside, [0.0; 3]).unwrap();
+        let (camera, pose) = trainer.frame.world_camera(beside.eye, beside.target, beside.fov_y, beside.width, beside.height);
+        let whole = trainer.trainer.render_over(&camera, &pose, beside.width, beside.height, [0.0; 3]).unwrap().to_rgba8();
+        let lit = |im: &DecodedImage| im.rgba.chunks_exact(4).filter(|px| px[0] as u32 + px[1] as u32 + px[2] as u32 > 30).count();
+        eprintln!("beside the object's box: {} lit pixels clipped, {} in the whole field", lit(&clipped), lit(&whole));
+        assert_eq!(lit(&clipped), 0);
+        assert!(lit(&whole) > 24 * 24 / 4, "the view beside the box should cross the background the field learnt");
     }
 
     #[test]

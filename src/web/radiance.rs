@@ -21,7 +21,7 @@ use crate::nerf::gpu::limits::choose_table_size;
 use crate::nerf::gpu::trainer::GpuTrainer;
 use crate::nerf::trainer::{Stopwatch, TrainReport, TrainTally, TrainView};
 use crate::nerf::weights::{self, Model};
-use crate::session::radiance::{page_mesh, page_train_options, render_mesh, undistorted, OrbitShot, RadianceInputs, RadianceTrainer};
+use crate::session::radiance::{page_cpu_train_options, page_mesh, page_train_options, render_mesh, render_model, undistorted, OrbitShot, RadianceInputs, RadianceTrainer, PAGE_AABB_SCALE};
 use crate::view::model::DisplayFrame;
 
 /// GPU memory the page lets the field's state take (parameters, gradients
@@ -162,10 +162,10 @@ impl Radiance {
                             Some(Err(err)) => format!("The radiance field trains on the CPU: WebGPU could not take it ({}). It is slower, and works the same.", gpu_detail(&err)),
                             _ => "The radiance field trains on the CPU (no WebGPU here): slower, and it works the same.".to_string(),
                         };
-                        let options = page_train_options();
-                        let trainer = RadianceTrainer::new(inputs, &options).map_err(js)?;
+                        let options = page_cpu_train_options();
+                        let trainer = RadianceTrainer::new(inputs.with_background(PAGE_AABB_SCALE).map_err(js)?, &options).map_err(js)?;
                         let mb = (trainer.num_params() * 12) as f64 / 1e6;
-                        let note = format!("CPU, one thread: 2^{} table entries a level, {mb:.1} MB with Adam", options.field.grid.log2_table_size);
+                        let note = format!("CPU, one thread: 2^{} table entries a level, {mb:.1} MB with Adam, {} occupancy cascades over a cube {PAGE_AABB_SCALE} times the points' box", options.field.grid.log2_table_size, options.occupancy.cascades);
                         (Field::Cpu(trainer), "cpu", note, notice)
                     }
                 }
@@ -239,10 +239,7 @@ impl Radiance {
                     let (camera, pose) = g.frame.world_camera(shot.eye, shot.target, shot.fov_y, width, height);
                     g.trainer.render_view(&camera, &pose, width, height, background()).await.map_err(js)?.to_rgba8()
                 }
-                Field::Opened(model, frame) => {
-                    let (camera, pose) = frame.world_camera(shot.eye, shot.target, shot.fov_y, width, height);
-                    model.render(&camera, &pose, width, height, background(), 1).map_err(js)?.to_rgba8()
-                }
+                Field::Opened(model, frame) => render_model(model, frame, &shot, background()).map_err(js)?,
             };
             Ok(rgba_array(&image))
         })
