@@ -4,7 +4,8 @@
 // gradients need) and d loss / d encoding (what the hash backward needs),
 // in one delta row per sample.
 //
-// Fused in workgroup memory as the forward: each layer's weights are
+// Fused in workgroup memory (the tile and the live check are in
+// nerf_mlp_tiles.wgsl, prepended) as the forward: each layer's weights are
 // staged 32 input rows at a time by the whole group and read from there by
 // every sample; a row's delta is the dot product of that row with the
 // layer's output delta, so a tile of rows serves the transposed product
@@ -40,22 +41,13 @@ const DELTA_LEN: u32 = 276u;
 @group(0) @binding(3) var<storage, read> d_out: array<vec4<f32>>; // d sigma, d rgb
 @group(0) @binding(4) var<storage, read_write> deltas: array<f32>;
 
-const TILE_ROWS: u32 = 32u;
-var<workgroup> tile: array<f32, 2048>; // TILE_ROWS x HIDDEN weights
-var<workgroup> live_flag: atomic<u32>;
-var<workgroup> live_count: u32;
-
 // into[i - row0] = sum over o < n_out of w[first + i * n_out + o] * d[o],
 // for rows row0 <= i < row1, summed in output order (as the CPU twin).
 // Called by the whole group.
 fn dense_transposed(first: u32, row0: u32, row1: u32, n_out: u32, d: ptr<function, array<f32, 64>>, into: ptr<function, array<f32, 64>>, lid: u32, live: bool) {
     for (var r0 = row0; r0 < row1; r0 += TILE_ROWS) {
         let count = min(TILE_ROWS, row1 - r0) * n_out;
-        workgroupBarrier(); // the last tile is read by everyone
-        for (var k = lid; k < count; k += 64u) {
-            tile[k] = weights[first + r0 * n_out + k];
-        }
-        workgroupBarrier();
+        stage_tile(first + r0 * n_out, count, lid);
         if (live) {
             let rows = count / n_out;
             for (var i = 0u; i < rows; i++) {
@@ -88,14 +80,7 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(local_invocation_
             deltas[del + i] = 0.0;
         }
     }
-    if (live) {
-        atomicStore(&live_flag, 1u);
-    }
-    workgroupBarrier();
-    if (lid == 0u) {
-        live_count = atomicLoad(&live_flag);
-    }
-    if (workgroupUniformLoad(&live_count) == 0u) {
+    if (!group_has_live(live, lid)) {
         return;
     }
     let c0 = params.colour_offset;

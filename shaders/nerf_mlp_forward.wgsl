@@ -5,7 +5,8 @@
 // ReLU, 64 x 64 ReLU, 64 x 3, sigmoid). No biases; weights
 // `[input][output]`. The record keeps what backward needs.
 //
-// Fused in workgroup memory: each layer's weights are staged 32 input rows
+// Fused in workgroup memory (the tile and the live check are in
+// nerf_mlp_tiles.wgsl, prepended): each layer's weights are staged 32 input rows
 // at a time (at most 32 x 64 floats, 8 KiB, under the downlevel 16352
 // bytes) by the whole group, and every sample of the group reads them from
 // there (the same address for all: a broadcast), while its activations stay
@@ -64,11 +65,6 @@ fn sh4(d: vec3<f32>) -> array<f32, 16> {
     );
 }
 
-const TILE_ROWS: u32 = 32u;
-var<workgroup> tile: array<f32, 2048>; // TILE_ROWS x HIDDEN weights
-var<workgroup> live_flag: atomic<u32>;
-var<workgroup> live_count: u32;
-
 // out[o] = sum over i < n_in of w[first + i * n_out + o] * x[i], o < n_out,
 // summed in input order (as the CPU twin). Called by the whole group.
 fn dense(first: u32, n_in: u32, n_out: u32, x: ptr<function, array<f32, 64>>, out: ptr<function, array<f32, 64>>, lid: u32, live: bool) {
@@ -77,11 +73,7 @@ fn dense(first: u32, n_in: u32, n_out: u32, x: ptr<function, array<f32, 64>>, ou
     }
     for (var r0 = 0u; r0 < n_in; r0 += TILE_ROWS) {
         let count = min(TILE_ROWS, n_in - r0) * n_out;
-        workgroupBarrier(); // the last tile is read by everyone
-        for (var k = lid; k < count; k += 64u) {
-            tile[k] = weights[first + r0 * n_out + k];
-        }
-        workgroupBarrier();
+        stage_tile(first + r0 * n_out, count, lid);
         if (live) {
             let rows = count / n_out;
             for (var i = 0u; i < rows; i++) {
@@ -110,14 +102,7 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(local_invocation_
         // past the ray's sample count (the sampler wrote it into w)
         live = !(params.dir_divisor > 1u && f32(s % params.dir_divisor) >= dir_row.w);
     }
-    if (live) {
-        atomicStore(&live_flag, 1u);
-    }
-    workgroupBarrier();
-    if (lid == 0u) {
-        live_count = atomicLoad(&live_flag);
-    }
-    if (workgroupUniformLoad(&live_count) == 0u) {
+    if (!group_has_live(live, lid)) {
         return;
     }
     let base = s * RECORD_LEN;
