@@ -5,10 +5,12 @@
 
 pub mod budget;
 mod entry_codec;
+mod pairs;
 pub mod radiance;
 mod reconstruction;
 pub mod share;
 
+pub use pairs::PairWork;
 pub use reconstruction::{Progress, SessionModel};
 
 use glam::Vec3;
@@ -93,6 +95,8 @@ pub struct Session {
     rejected: Vec<(String, Error)>,
     /// The last reconstruction, if one was run.
     model: Option<SessionModel>,
+    /// Pairs planned for a pool of workers, and their results so far.
+    plan: Option<pairs::PairPlan>,
 }
 
 impl Session {

@@ -21,8 +21,9 @@ use crate::io::ply::{points_of, write_ply, OrientedPoint};
 use crate::io::transforms_json::write_transforms_json;
 use crate::io::zip::write_zip;
 use crate::sfm::mapper::MapperImage;
-use crate::sfm::matching::ImageFeatures;
-use crate::sfm::pipeline::{reconstruct_from_features, Observer, PipelineOptions, PipelineReport, Stage};
+use crate::sfm::mapper::MapperReport;
+use crate::sfm::matching::{ImageFeatures, VerifiedPair};
+use crate::sfm::pipeline::{map_models, reconstruct_from_features, Observer, PipelineOptions, PipelineReport, PipelineResult, Stage};
 
 /// What a front end hears while a reconstruction runs.
 pub trait Progress {
@@ -74,6 +75,16 @@ impl Session {
     /// distinct [`super::ImageEntry::camera_key`] (focal from EXIF, or a
     /// prior the bundle adjustment refines), features and keypoint colours.
     pub fn sfm_inputs(&self) -> (BTreeMap<CameraId, Camera>, BTreeMap<ImageId, ImageFeatures>, BTreeMap<ImageId, MapperImage>) {
+        self.inputs(true)
+    }
+
+    /// [`Session::sfm_inputs`] without the descriptors: what the mapper needs.
+    fn mapper_inputs(&self) -> (BTreeMap<CameraId, Camera>, BTreeMap<ImageId, MapperImage>) {
+        let (cameras, _, images) = self.inputs(false);
+        (cameras, images)
+    }
+
+    fn inputs(&self, with_features: bool) -> (BTreeMap<CameraId, Camera>, BTreeMap<ImageId, ImageFeatures>, BTreeMap<ImageId, MapperImage>) {
         let mut camera_of_key: BTreeMap<&str, CameraId> = BTreeMap::new();
         let mut cameras = BTreeMap::new();
         let mut features = BTreeMap::new();
@@ -92,14 +103,14 @@ impl Session {
             });
             let keypoints: Vec<Vector2<f64>> = entry.features.keypoints.iter().map(|k| Vector2::new(k.x as f64, k.y as f64)).collect();
             images.insert(image_id, MapperImage { name: entry.name.clone(), camera_id, keypoints: keypoints.clone(), colors: entry.keypoint_colors.clone() });
-            features.insert(image_id, ImageFeatures { camera_id, keypoints, descriptors: entry.features.descriptors.clone() });
+            if with_features {
+                features.insert(image_id, ImageFeatures { camera_id, keypoints, descriptors: entry.features.descriptors.clone() });
+            }
         }
         (cameras, features, images)
     }
 
-    /// Runs the sparse pipeline on every accepted photo. Needs two; photos
-    /// that do not register are listed with the reason, not an error.
-    pub fn reconstruct(&mut self, options: &PipelineOptions, progress: &mut dyn Progress) -> Result<&SessionModel> {
+    pub(super) fn check_enough_photos(&self) -> Result<()> {
         if self.images.len() < 2 {
             return Err(Error::InvalidInput {
                 detail: format!(
@@ -109,9 +120,46 @@ impl Session {
                 ),
             });
         }
+        Ok(())
+    }
+
+    /// Runs the sparse pipeline on every accepted photo. Needs two; photos
+    /// that do not register are listed with the reason, not an error.
+    pub fn reconstruct(&mut self, options: &PipelineOptions, progress: &mut dyn Progress) -> Result<&SessionModel> {
+        self.check_enough_photos()?;
         let (cameras, features, images) = self.sfm_inputs();
         let mut bridge = Bridge { progress, registered: Default::default() };
         let result = reconstruct_from_features(&cameras, &features, &images, options, &mut bridge)?;
+        drop(features);
+        Ok(self.keep_result(&cameras, &images, result))
+    }
+
+    /// The mapper (every model) on pairs matched and verified elsewhere, in
+    /// the planned order; the report as [`reconstruct_from_features`] makes it.
+    pub(super) fn reconstruct_from_verified(
+        &mut self,
+        options: &PipelineOptions,
+        verified: Vec<VerifiedPair>,
+        num_features: BTreeMap<ImageId, usize>,
+        num_pairs: usize,
+        progress: &mut dyn Progress,
+    ) -> Result<&SessionModel> {
+        self.check_enough_photos()?;
+        let (cameras, images) = self.mapper_inputs();
+        let mut bridge = Bridge { progress, registered: Default::default() };
+        let (models, reports, unregistered) = map_models(&cameras, &images, &verified, options, &mut bridge)?;
+        let report = PipelineReport {
+            num_features,
+            num_pairs,
+            num_verified_pairs: verified.iter().filter(|p| p.inlier_matches.len() >= options.matching.two_view.min_num_inliers).count(),
+            mapper: reports.first().cloned().unwrap_or_else(|| MapperReport { unregistered: unregistered.clone(), ..Default::default() }),
+            models: reports,
+            unregistered,
+        };
+        Ok(self.keep_result(&cameras, &images, PipelineResult { models, report }))
+    }
+
+    fn keep_result(&mut self, cameras: &BTreeMap<CameraId, Camera>, images: &BTreeMap<ImageId, MapperImage>, result: PipelineResult) -> &SessionModel {
         let mut models = result.models.into_iter();
         let recon = models.next().unwrap_or_else(|| Reconstruction { cameras: cameras.clone(), ..Default::default() });
         let other_models: Vec<Reconstruction> = models.collect();
@@ -125,7 +173,7 @@ impl Session {
             })
             .collect();
         self.model = Some(SessionModel { recon, other_models, unregistered, report: result.report });
-        Ok(self.model.as_ref().expect("just set"))
+        self.model.as_ref().expect("just set")
     }
 
     pub fn model(&self) -> Option<&SessionModel> {
