@@ -1,9 +1,12 @@
 // The compute worker, in one of two roles. The primary holds the session:
 // photos in, the reconstruction and the exports; long calls block only this
 // worker, and progress and the growing model are posted as they happen (the
-// page forwards clouds to the view worker). Pool workers only decode photos
+// page forwards clouds to the view worker). Pool workers decode photos
 // (here, or by the browser for HEIC/AVIF/WebP) and find their features, so
 // the per-image stage runs on every core; their results go to the primary.
+// For the per-pair stage the primary plans the pairs, and every worker,
+// the primary too, matches and verifies batches of them that the page
+// hands out; the results go back to the primary in pair order.
 
 import init, { Engine, Radiance, has_panicked } from './pkg/instant3d.js';
 import { serveMessages } from './worker-queue.js';
@@ -238,6 +241,68 @@ const worker = serveMessages(async (message) => {
         // Bad input (one photo, nothing overlaps) is a message, not a crash.
         if (has_panicked()) throw err;
         post({ type: 'reconstruct-failed', message: String((err && err.message) || err) });
+        break;
+      }
+      const { positions, colors } = engine.model_cloud();
+      post({ type: 'cloud', positions, colors, frame: true }, [positions.buffer, colors.buffer]);
+      post({ type: 'reconstructed', summary });
+      break;
+    }
+    // --- the per-pair stage, shared by the primary and the pool ---
+    case 'plan-pairs': {
+      // Primary: choose the pairs and hand out what the pool needs to match them.
+      nerf.paused = true;
+      nerf.field = null;
+      nerf.mesh = null;
+      let total;
+      let work = null;
+      try {
+        total = engine.plan_pairs(message.videoWindow || 0);
+        if (message.share && total > 0) work = engine.pair_work();
+      } catch (err) {
+        if (has_panicked()) throw err;
+        post({ type: 'reconstruct-failed', message: errorText(err) });
+        break;
+      }
+      post({ type: 'pairs-planned', run: message.run, total, work }, work ? [work.buffer] : []);
+      break;
+    }
+    case 'load-pairs':
+      // Pool: the planned pairs, every image's keypoints and descriptors, once a run.
+      engine.load_pair_work(new Uint8Array(message.work));
+      break;
+    case 'drop-pairs':
+      engine.drop_pair_work();
+      break;
+    case 'match-pairs': {
+      // Either role: one batch; the results go back to the page as checked bytes.
+      let bytes;
+      try {
+        bytes = engine.match_pairs(message.start, message.end, (stage, n) => post({ type: 'pair-step', run: message.run, stage, n }));
+      } catch (err) {
+        if (has_panicked()) throw err;
+        post({ type: 'pairs-failed', run: message.run, message: errorText(err) });
+        break;
+      }
+      post({ type: 'pairs-matched', run: message.run, start: message.start, end: message.end, bytes }, [bytes.buffer]);
+      break;
+    }
+    case 'pair-results':
+      // Primary: a batch from any worker, kept at its place in the pair list.
+      try {
+        engine.add_pair_results(new Uint8Array(message.bytes));
+      } catch (err) {
+        if (has_panicked()) throw err;
+        post({ type: 'pairs-failed', run: message.run, message: errorText(err) });
+      }
+      break;
+    case 'reconstruct-planned': {
+      let summary;
+      try {
+        summary = engine.reconstruct_planned();
+      } catch (err) {
+        if (has_panicked()) throw err;
+        post({ type: 'reconstruct-failed', message: errorText(err) });
         break;
       }
       const { positions, colors } = engine.model_cloud();

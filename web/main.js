@@ -26,6 +26,9 @@ const radianceDownloadsEl = document.getElementById('radiance-downloads');
 const params = new URLSearchParams(location.search);
 const NERF_MODE = params.get('nerf') || 'auto';
 const NERF_STEPS = Math.max(1, Number(params.get('nerfSteps')) || 3000);
+// ?pairs=primary matches and verifies every pair in the primary alone (the
+// path before the pool took the per-pair stage), for comparisons.
+const PAIRS_IN_POOL = params.get('pairs') !== 'primary';
 
 const state = {
   stage: 'loading', images: 0, rejected: 0, pending: 0, points: 0, registered: 0,
@@ -139,6 +142,8 @@ for (const member of pool) {
       log(`${data.name}: ${data.message}`, 'bad');
       forwardInOrder();
       maybeReady();
+    } else if (data.type === 'pair-step' || data.type === 'pairs-matched' || data.type === 'pairs-failed') {
+      onPairMessage(member, data);
     } else if (data.type === 'panic' || data.type === 'error') {
       fail(data.message);
     }
@@ -216,6 +221,7 @@ function resetRadiance() {
 }
 
 function cancel() {
+  stopPairRun();
   computeWorker.terminate();
   startPrimary();
   resetRadiance();
@@ -258,6 +264,14 @@ function onComputeMessage({ data }) {
         setState({ pending: state.pending - 1 });
         maybeReady();
       }
+      break;
+    case 'pairs-planned':
+      onPairsPlanned(data);
+      break;
+    case 'pair-step':
+    case 'pairs-matched':
+    case 'pairs-failed':
+      onPairMessage(computeWorker, data);
       break;
     case 'reconstructed':
       onReconstructed(data.summary);
@@ -397,7 +411,96 @@ function startReconstruction() {
   // order. Up to SEQUENTIAL_ABOVE frames all pairs are matched, which is
   // cheap there and closes loops (a walk around an object ends where it began).
   const videoWindow = videoFrames > SEQUENTIAL_ABOVE && videoFrames === state.images ? VIDEO_WINDOW : 0;
-  computeWorker.postMessage({ type: 'reconstruct', videoWindow });
+  if (PAIRS_IN_POOL) computeWorker.postMessage({ type: 'plan-pairs', videoWindow, run: ++pairRunId, share: pool.length > 0 });
+  else computeWorker.postMessage({ type: 'reconstruct', videoWindow });
+}
+
+// --- the per-pair stage over every worker -------------------------------------
+// The primary plans the pairs and sends what the pool needs to match them
+// (the pair list, each image's keypoints and descriptors) once; the page then
+// hands out batches of pairs to the pool and the primary alike, a few at a
+// time each, and forwards each batch's results to the primary, which keeps
+// them by their place in the pair list and maps them in that order: the same
+// photos give the same model, whichever worker did which batch.
+
+const PAIR_BATCH = 8;
+const BATCHES_AHEAD = 2;
+let pairRunId = 0;
+let pairRun = null;
+
+function stopPairRun() {
+  if (!pairRun) return;
+  pairRun = null;
+  for (const member of pool) member.postMessage({ type: 'drop-pairs' });
+}
+
+function feedPairs(worker) {
+  const run = pairRun;
+  while (run && run.next < run.total && (run.ahead.get(worker) || 0) < BATCHES_AHEAD) {
+    const start = run.next;
+    const end = Math.min(run.total, start + PAIR_BATCH);
+    run.next = end;
+    run.ahead.set(worker, (run.ahead.get(worker) || 0) + 1);
+    worker.postMessage({ type: 'match-pairs', run: run.id, start, end });
+  }
+}
+
+function showPairProgress() {
+  const { total, matched, verified } = pairRun;
+  for (const stage of ['matching', 'verification']) {
+    if ((stage === 'matching' ? matched : verified) > 0 && !loggedStages.has(stage)) {
+      log(`${STAGE_TEXT[stage]}…`);
+      loggedStages.add(stage);
+    }
+  }
+  const stage = matched < total ? 'matching' : 'verification';
+  progressEl.hidden = false;
+  progressEl.max = Math.max(1, total);
+  progressEl.value = stage === 'matching' ? matched : verified;
+  setState({ stage, pairs: total, matched, verified },
+    `${STAGE_TEXT.matching}: ${matched} of ${total}; checked against two-view geometry: ${verified} of ${total} (${pairRun.workers} workers)`);
+}
+
+function onPairsPlanned({ run: id, total, work }) {
+  if (id !== pairRunId) return;
+  const workers = [computeWorker, ...(work ? pool : [])];
+  pairRun = { id, total, next: 0, returned: 0, matched: 0, verified: 0, ahead: new Map(), workers: workers.length };
+  if (total === 0) {
+    pairRun = null;
+    computeWorker.postMessage({ type: 'reconstruct-planned' });
+    return;
+  }
+  if (work) pool.forEach((member, k) => {
+    const copy = k === pool.length - 1 ? work : work.slice(0);
+    member.postMessage({ type: 'load-pairs', work: copy.buffer }, [copy.buffer]);
+  });
+  showPairProgress();
+  for (const worker of workers) feedPairs(worker);
+}
+
+function onPairMessage(worker, data) {
+  const run = pairRun;
+  if (!run || data.run !== run.id) return;
+  if (data.type === 'pair-step') {
+    if (data.stage === 'matching') run.matched += data.n;
+    else if (data.stage === 'verification') run.verified += data.n;
+    showPairProgress();
+  } else if (data.type === 'pairs-matched') {
+    run.ahead.set(worker, run.ahead.get(worker) - 1);
+    run.returned += data.end - data.start;
+    computeWorker.postMessage({ type: 'pair-results', run: run.id, bytes: data.bytes.buffer }, [data.bytes.buffer]);
+    if (run.returned === run.total) {
+      stopPairRun();
+      computeWorker.postMessage({ type: 'reconstruct-planned' });
+    } else {
+      feedPairs(worker);
+    }
+  } else if (data.type === 'pairs-failed') {
+    stopPairRun();
+    setState({ stage: 'failed', error: data.message }, `Could not reconstruct: ${data.message}`);
+    showNotice(data.message, true);
+    log(data.message, 'bad');
+  }
 }
 
 function onReconstructed(summary) {

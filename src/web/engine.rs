@@ -20,6 +20,8 @@ pub struct Engine {
     on_event: js_sys::Function,
     /// The field a share file brought, until the worker starts showing it.
     opened_radiance: Option<crate::nerf::weights::Model>,
+    /// In a pool worker: the pairs another worker planned, to match in batches.
+    pair_work: Option<crate::session::PairWork>,
 }
 
 /// `{ positions: Float32Array (x, y, z per point), colors: Uint8Array (r, g, b, a) }`.
@@ -74,7 +76,7 @@ impl Engine {
     /// `on_event` hears every event as a plain object with a `type`.
     #[wasm_bindgen(constructor)]
     pub fn new(on_event: js_sys::Function) -> Engine {
-        Engine { session: Session::new(), on_event, opened_radiance: None }
+        Engine { session: Session::new(), on_event, opened_radiance: None, pair_work: None }
     }
 
     fn report(&self, event: Event) {
@@ -187,6 +189,14 @@ impl Engine {
         event_object("cloud", &[("positions", positions.into()), ("colors", colors.into())])
     }
 
+    fn options(video_window: usize) -> PipelineOptions {
+        let mut options = PipelineOptions::default();
+        if video_window > 0 {
+            options.pairs = crate::features::pairs::PairStrategy::Sequential { window: video_window };
+        }
+        options
+    }
+
     /// Runs the whole sparse reconstruction on the photos taken in so far.
     /// `video_window` above 0 matches each photo with the next that many
     /// only (frames of a video, in order); 0 chooses by the count.
@@ -194,12 +204,68 @@ impl Engine {
     /// registered, points, models, unregistered: [{ name, reason }] }`.
     pub fn reconstruct(&mut self, video_window: usize) -> Result<JsValue, JsError> {
         let mut progress = EventProgress { on_event: &self.on_event, last: (String::new(), usize::MAX) };
+        self.session.reconstruct(&Self::options(video_window), &mut progress).map_err(|e| JsError::new(&e.to_string()))?;
+        self.summary()
+    }
+
+    /// The per-pair stage for a pool: chooses the pairs (as
+    /// [`Engine::reconstruct`] would) and keeps the plan; returns how many.
+    /// Then [`Engine::pair_work`] goes to each pool worker once, batches of
+    /// pairs run anywhere ([`Engine::match_pairs`]), their results come back
+    /// through [`Engine::add_pair_results`], and
+    /// [`Engine::reconstruct_planned`] maps them in pair order.
+    pub fn plan_pairs(&mut self, video_window: usize) -> Result<usize, JsError> {
+        Ok(self.session.plan_pairs(&Self::options(video_window)).map_err(|e| JsError::new(&e.to_string()))?.pair_count())
+    }
+
+    /// The planned pairs with every image's keypoints and descriptors, as bytes.
+    pub fn pair_work(&self) -> Result<js_sys::Uint8Array, JsError> {
+        let work = self.session.pair_work().ok_or_else(|| JsError::new("no pairs are planned"))?;
+        Ok(js_sys::Uint8Array::from(work.to_bytes().as_slice()))
+    }
+
+    /// In a pool worker: takes in [`Engine::pair_work`] from the primary.
+    pub fn load_pair_work(&mut self, bytes: &[u8]) -> Result<usize, JsError> {
+        let work = crate::session::PairWork::from_bytes(bytes, &PipelineOptions::default().matching).map_err(|e| JsError::new(&e.to_string()))?;
+        let count = work.pair_count();
+        self.pair_work = Some(work);
+        Ok(count)
+    }
+
+    /// Lets the loaded pair work go (its descriptors are the bulk of a pool worker's memory).
+    pub fn drop_pair_work(&mut self) {
+        self.pair_work = None;
+    }
+
+    /// Matches and verifies planned pairs `start..end` (the loaded work in
+    /// a pool worker, the session's own plan in the primary);
+    /// `on_step(stage, pairs)` hears each finished step. Returns the
+    /// results as bytes for [`Engine::add_pair_results`].
+    pub fn match_pairs(&self, start: usize, end: usize, on_step: &js_sys::Function) -> Result<js_sys::Uint8Array, JsError> {
+        let work = self.pair_work.as_ref().or_else(|| self.session.pair_work()).ok_or_else(|| JsError::new("no pair work is loaded"))?;
+        let mut step = |stage: &str, n: usize| {
+            let _ = on_step.call2(&JsValue::NULL, &JsValue::from_str(stage), &JsValue::from_f64(n as f64));
+        };
+        let bytes = work.run(start, end, &mut step).map_err(|e| JsError::new(&e.to_string()))?;
+        Ok(js_sys::Uint8Array::from(bytes.as_slice()))
+    }
+
+    /// Takes in one batch of pair results; returns how many planned pairs have results now.
+    pub fn add_pair_results(&mut self, bytes: &[u8]) -> Result<usize, JsError> {
+        self.session.add_pair_results(bytes).map_err(|e| JsError::new(&e.to_string()))
+    }
+
+    /// [`Engine::reconstruct`] from the planned pairs' results: the same
+    /// model, events and summary.
+    pub fn reconstruct_planned(&mut self) -> Result<JsValue, JsError> {
+        let mut progress = EventProgress { on_event: &self.on_event, last: (String::new(), usize::MAX) };
+        self.session.reconstruct_planned(&mut progress).map_err(|e| JsError::new(&e.to_string()))?;
+        self.summary()
+    }
+
+    fn summary(&self) -> Result<JsValue, JsError> {
+        let model = self.session.model().ok_or_else(|| JsError::new("no reconstruction yet"))?;
         let images = self.session.images().len();
-        let mut options = PipelineOptions::default();
-        if video_window > 0 {
-            options.pairs = crate::features::pairs::PairStrategy::Sequential { window: video_window };
-        }
-        let model = self.session.reconstruct(&options, &mut progress).map_err(|e| JsError::new(&e.to_string()))?;
         let unregistered = js_sys::Array::new();
         for (name, reason) in &model.unregistered {
             unregistered.push(&event_object("unregistered", &[("name", name.into()), ("reason", reason.into())]));

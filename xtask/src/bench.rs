@@ -35,7 +35,7 @@ pub fn run(args: &[String]) -> Result {
         Some("features") => features(),
         // Only the wasm line of `bench features` (temple-ring).
         Some("features-wasm") => features_wasm(),
-        Some("page") => crate::bench_page::run(),
+        Some("page") => crate::bench_page::run(&args[1..]),
         Some("mesh") => crate::bench_mesh::run(),
         Some("sfm") => crate::bench_sfm::run(&args[1..]),
         Some("nerf") if args[1..] == ["--gpu".to_string()] => crate::bench_nerf_gpu::run(),

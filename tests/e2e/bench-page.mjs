@@ -1,0 +1,104 @@
+// `cargo xtask bench page [--only temple-ring|fox|sample] [--pairs primary]`:
+// the page's own wall time on a dataset in headless Chromium (CPU path, the
+// pool of workers on this machine's cores), from choosing the files to a
+// finished model, with the time of each stage as the status shows it, the
+// registered count, and a digest of the PLY and the COLMAP model so two
+// runs (the per-pair stage in the pool, or in the primary alone with
+// `--pairs primary`) can be compared. Prints one JSON line per dataset and
+// saves a screenshot; not part of the test suite (timings are not tests).
+//
+// INSTANT3D_BENCH_DATASETS: comma-separated datasets (default temple-ring);
+// INSTANT3D_BENCH_QUERY: the page's query string (default ?nerf=off).
+
+import { readFileSync, readdirSync } from 'node:fs';
+import { dataset, launch, openPage, saveScreenshot, status } from './support.mjs';
+
+const DATASETS = {
+  'temple-ring': { dir: 'temple-ring', ext: '.png', mimeType: 'image/png' },
+  fox: { dir: 'fox/images', ext: '.jpg', mimeType: 'image/jpeg' },
+  sample: null,
+};
+
+const names = (process.env.INSTANT3D_BENCH_DATASETS || 'temple-ring').split(',').filter(Boolean);
+const query = process.env.INSTANT3D_BENCH_QUERY || '?nerf=off';
+for (const name of names) {
+  if (!(name in DATASETS)) throw new Error(`unknown bench dataset ${name}: one of ${Object.keys(DATASETS).join(', ')}`);
+}
+
+// Records when each stage is first shown, and the largest count it reached.
+function watchStages() {
+  const status = document.getElementById('status');
+  window.__stages = [];
+  const seen = () => {
+    const stage = status.dataset.stage;
+    const last = window.__stages[window.__stages.length - 1];
+    if (!last || last.stage !== stage) window.__stages.push({ stage, at: performance.now() });
+  };
+  new MutationObserver(seen).observe(status, { attributes: true, attributeFilter: ['data-stage'] });
+  seen();
+}
+
+// Seconds per stage: from its first showing to the first showing of a stage
+// that comes after it; registration and bundle adjustment alternate, so they
+// are summed over their spells.
+function stageSeconds(stages, end) {
+  const out = {};
+  for (let i = 0; i < stages.length; i++) {
+    const next = i + 1 < stages.length ? stages[i + 1].at : end;
+    out[stages[i].stage] = (out[stages[i].stage] || 0) + (next - stages[i].at) / 1000;
+  }
+  for (const key of Object.keys(out)) out[key] = Number(out[key].toFixed(1));
+  return out;
+}
+
+const browser = await launch({ webgpu: process.env.INSTANT3D_BENCH_WEBGPU === '1' });
+try {
+  for (const name of names) {
+    const { page, errors } = await openPage(browser, query);
+    await page.evaluate(watchStages);
+    const started = Date.now();
+    const spec = DATASETS[name];
+    let images = 0;
+    if (spec) {
+      const dir = dataset(spec.dir);
+      const files = readdirSync(dir).filter((n) => n.toLowerCase().endsWith(spec.ext)).sort()
+        .map((file) => ({ name: file, mimeType: spec.mimeType, buffer: readFileSync(`${dir}/${file}`) }));
+      images = files.length;
+      await page.setInputFiles('#file-input', files);
+      await page.waitForFunction(() => ['ready', 'error'].includes(document.getElementById('status').dataset.stage), null, { timeout: 3_600_000 });
+      await page.click('#reconstruct');
+    } else {
+      await page.click('#sample');
+    }
+    await page.waitForFunction(() => ['done', 'failed', 'error'].includes(document.getElementById('status').dataset.stage), null, { timeout: 3_600_000 });
+    const done = Date.now();
+    const end = await page.evaluate(() => performance.now());
+    const stages = await page.evaluate(() => window.__stages);
+    const state = await status(page);
+    await page.waitForTimeout(800);
+    const shot = saveScreenshot(`bench-page-${name}${query.includes('pairs=primary') ? '-primary' : ''}.png`, await page.screenshot());
+    let ply = null;
+    let colmap = null;
+    let report = null;
+    if (state.stage === 'done') {
+      const hash = (kind) => page.evaluate(async (kind) => {
+        const bytes = await window.instant3d.exportFile(kind);
+        const sum = new Uint8Array(await crypto.subtle.digest('SHA-256', bytes));
+        return Array.from(sum.slice(0, 8), (b) => b.toString(16).padStart(2, '0')).join('');
+      }, kind);
+      ply = await hash('ply');
+      colmap = await hash('colmap');
+      report = JSON.parse(await page.evaluate(async () => new TextDecoder().decode(await window.instant3d.exportFile('report'))));
+    }
+    console.log(JSON.stringify({
+      dataset: name, query, images: Number(state.images) || images, registered: Number(state.registered), points: report && report.points,
+      models: report && report.models, stage: state.stage, error: state.error,
+      seconds_total: (done - started) / 1000, seconds_per_stage: stageSeconds(stages, end),
+      ply_sha256: ply, colmap_sha256: colmap, unregistered: report && report.unregistered.map((u) => `${u.image}: ${u.reason}`),
+      console_errors: errors, screenshot: shot,
+    }));
+    await page.close();
+  }
+} finally {
+  await browser.close();
+}
