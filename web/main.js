@@ -102,7 +102,7 @@ const kept = [];
 let sampleLoaded = false;
 
 // Photos are decoded and their features found by a pool of workers, one per
-// spare core (one wasm instance each), and handed to the primary in the
+// spare core (one wasm instance each), and the primary, and handed to it in the
 // order the files were given, so the same photos give the same model.
 const POOL_SIZE = Math.max(1, Math.min(4, (navigator.hardwareConcurrency || 2) - 1));
 const pool = Array.from({ length: POOL_SIZE }, () => new Worker(new URL('./compute-worker.js', import.meta.url), { type: 'module' }));
@@ -129,20 +129,36 @@ function forwardInOrder() {
   }
 }
 
+// A photo's features from any worker (the primary takes its share too, as
+// it waits for photos anyway); true when `data` was one.
+function onPrepared(data) {
+  if (data.type === 'prepared' || data.type === 'unprepared') {
+    finished.set(data.seq, data);
+    forwardInOrder();
+  } else if (data.type === 'unprepared-frame') {
+    // A video frame the core could not use: skip its place in the order.
+    finished.set(data.seq, { type: 'skip' });
+    setState({ pending: state.pending - 1, rejected: state.rejected + 1 });
+    log(`${data.name}: ${data.message}`, 'bad');
+    forwardInOrder();
+    maybeReady();
+  } else {
+    return false;
+  }
+  return true;
+}
+
+// The next worker to find a photo's features: the pool and the primary in turn.
+function featureWorker() {
+  const k = poolNext++ % (pool.length + 1);
+  return k < pool.length ? pool[k] : computeWorker;
+}
+
 for (const member of pool) {
   member.onerror = (event) => fail(`a feature worker could not start (${event.message || 'worker error'}).`);
   member.onmessage = ({ data }) => {
-    if (data.type === 'prepared' || data.type === 'unprepared') {
-      finished.set(data.seq, data);
-      forwardInOrder();
-    } else if (data.type === 'unprepared-frame') {
-      // A video frame the core could not use: skip its place in the order.
-      finished.set(data.seq, { type: 'skip' });
-      setState({ pending: state.pending - 1, rejected: state.rejected + 1 });
-      log(`${data.name}: ${data.message}`, 'bad');
-      forwardInOrder();
-      maybeReady();
-    } else if (data.type === 'pair-step' || data.type === 'pairs-matched' || data.type === 'pairs-failed') {
+    if (onPrepared(data)) return;
+    if (data.type === 'pair-step' || data.type === 'pairs-matched' || data.type === 'pairs-failed') {
       onPairMessage(member, data);
     } else if (data.type === 'panic' || data.type === 'error') {
       fail(data.message);
@@ -233,6 +249,7 @@ function cancel() {
 }
 
 function onComputeMessage({ data }) {
+  if (onPrepared(data)) return;
   switch (data.type) {
     case 'ready':
       onStarted('compute');
@@ -630,7 +647,7 @@ async function addFiles(files) {
         computeWorker.postMessage({ type: 'open-share', name, bytes }, [bytes]);
         continue;
       }
-      const member = pool[poolNext++ % pool.length];
+      const member = featureWorker();
       member.postMessage({ type: 'prepare', seq: nextSeq++, name, bytes }, [bytes]);
     } catch (err) {
       setState({ pending: state.pending - 1, rejected: state.rejected + 1 });
@@ -762,7 +779,7 @@ async function addVideo(file) {
       const frameName = `${name.replace(/\.[^.]+$/, '')}_${time.toFixed(2).padStart(7, '0')}s.png`;
       setState({ pending: state.pending + 1 });
       videoFrames++;
-      const member = pool[poolNext++ % pool.length];
+      const member = featureWorker();
       member.postMessage({ type: 'prepare-pixels', seq: nextSeq++, name: frameName, width: pixels.width, height: pixels.height, rgba: pixels.data.buffer }, [pixels.data.buffer]);
     });
     log(`${name}: ${count} frames sampled`);
