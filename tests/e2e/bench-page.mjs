@@ -5,13 +5,15 @@
 // registered count, and a digest of the PLY and the COLMAP model so two
 // runs (the per-pair stage in the pool, or in the primary alone with
 // `--pairs primary`) can be compared. Prints one JSON line per dataset and
-// saves a screenshot; not part of the test suite (timings are not tests).
+// saves a screenshot and the COLMAP model (target/bench/page/NAME/model.zip);
+// not part of the test suite (timings are not tests).
 //
 // INSTANT3D_BENCH_DATASETS: comma-separated datasets (default temple-ring);
 // INSTANT3D_BENCH_QUERY: the page's query string (default ?nerf=off).
 
-import { readFileSync, readdirSync } from 'node:fs';
-import { dataset, launch, openPage, saveScreenshot, status } from './support.mjs';
+import { mkdirSync, readFileSync, readdirSync, writeFileSync } from 'node:fs';
+import { join } from 'node:path';
+import { ROOT, dataset, launch, openPage, saveScreenshot, status } from './support.mjs';
 
 const DATASETS = {
   'temple-ring': { dir: 'temple-ring', ext: '.png', mimeType: 'image/png' },
@@ -89,6 +91,11 @@ try {
       ply = await hash('ply');
       colmap = await hash('colmap');
       report = JSON.parse(await page.evaluate(async () => new TextDecoder().decode(await window.instant3d.exportFile('report'))));
+      // The COLMAP model as the page's download gives it, for `instant3d eval-sfm` after unzipping.
+      const zip = await page.evaluate(async () => btoa(Array.from(await window.instant3d.exportFile('colmap'), (b) => String.fromCharCode(b)).join('')));
+      const out = join(ROOT, 'target/bench/page', `${name}${query.includes('pairs=primary') ? '-primary' : ''}`);
+      mkdirSync(out, { recursive: true });
+      writeFileSync(join(out, 'model.zip'), Buffer.from(zip, 'base64'));
     }
     console.log(JSON.stringify({
       dataset: name, query, images: Number(state.images) || images, registered: Number(state.registered), points: report && report.points,
