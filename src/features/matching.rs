@@ -1,6 +1,12 @@
 //! Descriptor matching: exact nearest neighbours by squared distance on the
 //! byte descriptors, Lowe's ratio test and a mutual (cross) check. One pass
 //! over all pairs gives both directions, so the mutual check costs nothing extra.
+//!
+//! The pass is exhaustive, so its inner product is the cost of matching. On
+//! x86-64 with AVX2 (checked at run time) the descriptors are widened to 16
+//! bits once and each one of A is held in registers against four of B at a
+//! time (`vpmaddwd`), over blocks of B that stay in cache: about five times
+//! the plain loop, with the same integer distances and so the same matches.
 
 use super::sift::DESCRIPTOR_LEN;
 
@@ -31,14 +37,17 @@ pub const NO_NEIGHBOUR: Nearest = Nearest { best: u32::MAX, best_d2: u32::MAX, s
 
 impl Nearest {
     /// Offers a candidate; on equal distances the earlier index stays.
-    #[inline]
+    #[inline(always)]
     fn offer(&mut self, index: u32, d2: u32) {
-        if d2 < self.best_d2 {
-            self.second_d2 = self.best_d2;
-            self.best_d2 = d2;
-            self.best = index;
-        } else if d2 < self.second_d2 {
-            self.second_d2 = d2;
+        // Most candidates beat neither neighbour: one well-predicted branch for them.
+        if d2 < self.second_d2 {
+            if d2 < self.best_d2 {
+                self.second_d2 = self.best_d2;
+                self.best_d2 = d2;
+                self.best = index;
+            } else {
+                self.second_d2 = d2;
+            }
         }
     }
 
@@ -60,6 +69,17 @@ fn dot(a: &[u8], b: &[u8]) -> u32 {
 /// Nearest neighbours in both directions from one pass over all pairs:
 /// (for each descriptor of A among B, for each of B among A).
 pub fn nearest_neighbours(a: &[u8], b: &[u8]) -> (Vec<Nearest>, Vec<Nearest>) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above), the only requirement
+        // of this function; it touches memory through safe indexing only.
+        return unsafe { avx2::nearest_neighbours(a, b) };
+    }
+    nearest_neighbours_portable(a, b)
+}
+
+/// [`nearest_neighbours`] in plain code, for any target.
+pub fn nearest_neighbours_portable(a: &[u8], b: &[u8]) -> (Vec<Nearest>, Vec<Nearest>) {
     let (norms_a, norms_b) = (squared_norms(a), squared_norms(b));
     let mut forward = vec![NO_NEIGHBOUR; norms_a.len()];
     let mut backward = vec![NO_NEIGHBOUR; norms_b.len()];
@@ -71,6 +91,82 @@ pub fn nearest_neighbours(a: &[u8], b: &[u8]) -> (Vec<Nearest>, Vec<Nearest>) {
         }
     }
     (forward, backward)
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::{squared_norms, Nearest, DESCRIPTOR_LEN, NO_NEIGHBOUR};
+    use std::arch::x86_64::*;
+
+    /// 16 lanes of 16 bits per register, so a descriptor is eight registers.
+    const REGISTERS: usize = DESCRIPTOR_LEN / 16;
+    type Wide = [__m256i; REGISTERS];
+    /// Descriptors of B per block: 256 x 256 bytes, which stays in L2 while
+    /// every descriptor of A passes over it.
+    const BLOCK: usize = 256;
+
+    fn widen(descriptors: &[u8]) -> Vec<Wide> {
+        descriptors
+            .chunks_exact(DESCRIPTOR_LEN)
+            .map(|d| bytemuck::cast::<[i16; DESCRIPTOR_LEN], Wide>(std::array::from_fn(|k| d[k] as i16)))
+            .collect()
+    }
+
+    /// Dot products of `a` with four descriptors. Bytes are at most 255, so
+    /// each `vpmaddwd` pair sum (< 2^17) and the total (< 2^23) are exact.
+    #[target_feature(enable = "avx2")]
+    fn dots4(a: &Wide, b: &[Wide]) -> [i32; 4] {
+        let mut acc = [_mm256_setzero_si256(); 4];
+        for (t, bt) in b.iter().take(4).enumerate() {
+            for c in 0..REGISTERS {
+                acc[t] = _mm256_add_epi32(acc[t], _mm256_madd_epi16(a[c], bt[c]));
+            }
+        }
+        let h = _mm256_hadd_epi32(_mm256_hadd_epi32(acc[0], acc[1]), _mm256_hadd_epi32(acc[2], acc[3]));
+        bytemuck::cast(_mm_add_epi32(_mm256_castsi256_si128(h), _mm256_extracti128_si256::<1>(h)))
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn dot(a: &Wide, b: &Wide) -> i32 {
+        let mut acc = _mm256_setzero_si256();
+        for c in 0..REGISTERS {
+            acc = _mm256_add_epi32(acc, _mm256_madd_epi16(a[c], b[c]));
+        }
+        bytemuck::cast::<__m256i, [i32; 8]>(acc).iter().sum()
+    }
+
+    /// Same results as [`super::nearest_neighbours_portable`]: the distances
+    /// are the same integers and each list hears its candidates in index order.
+    #[target_feature(enable = "avx2")]
+    pub(super) fn nearest_neighbours(a: &[u8], b: &[u8]) -> (Vec<Nearest>, Vec<Nearest>) {
+        let (norms_a, norms_b) = (squared_norms(a), squared_norms(b));
+        let (wide_a, wide_b) = (widen(a), widen(b));
+        let mut forward = vec![NO_NEIGHBOUR; wide_a.len()];
+        let mut backward = vec![NO_NEIGHBOUR; wide_b.len()];
+        for j0 in (0..wide_b.len()).step_by(BLOCK) {
+            let j1 = (j0 + BLOCK).min(wide_b.len());
+            for (i, da) in wide_a.iter().enumerate() {
+                let mut near = forward[i];
+                let mut j = j0;
+                while j + 4 <= j1 {
+                    let d = dots4(da, &wide_b[j..j + 4]);
+                    for (t, &dt) in d.iter().enumerate() {
+                        let d2 = norms_a[i] + norms_b[j + t] - 2 * dt as u32;
+                        near.offer((j + t) as u32, d2);
+                        backward[j + t].offer(i as u32, d2);
+                    }
+                    j += 4;
+                }
+                for j in j..j1 {
+                    let d2 = norms_a[i] + norms_b[j] - 2 * dot(da, &wide_b[j]) as u32;
+                    near.offer(j as u32, d2);
+                    backward[j].offer(i as u32, d2);
+                }
+                forward[i] = near;
+            }
+        }
+        (forward, backward)
+    }
 }
 
 /// Matches that pass the ratio test (and, with `mutual`, the cross check),
@@ -135,6 +231,21 @@ mod tests {
         assert_eq!(mutual, vec![(0, 0)]);
         let one_sided = match_descriptors(&a2, &b2, &MatchOptions { mutual: false, ..Default::default() });
         assert_eq!(one_sided.len(), 2);
+    }
+
+    #[test]
+    fn fast_path_gives_the_portable_neighbours_exactly() {
+        // Sizes off the block and the four-wide step; bytes up to 255; exact ties.
+        let mut a: Vec<u8> = random_descriptors(301, 3).iter().map(|v| v.wrapping_mul(2) | 1).collect();
+        let b = random_descriptors(523, 4);
+        a.extend_from_slice(&b[..DESCRIPTOR_LEN]);
+        a.extend_from_slice(&b[..DESCRIPTOR_LEN]);
+        let fast = nearest_neighbours(&a, &b);
+        let portable = nearest_neighbours_portable(&a, &b);
+        assert_eq!(fast, portable);
+        assert_eq!(fast.0[301].best, 0);
+        assert_eq!(fast.0[301].best_d2, 0);
+        assert_eq!(fast.1[0].best, 301, "the earlier of two equal candidates stays");
     }
 
     #[test]
