@@ -242,15 +242,9 @@ pub fn essential_five_point(samples: &[Correspondence], out: &mut Solutions<Matr
             continue;
         }
         let shifted = action - SMatrix::<f64, 10, 10>::identity() * lambda.re;
-        let Some(svd) = SVD::try_new(shifted, false, true, f64::EPSILON, 500) else {
+        let Some((x, y, z)) = eigenvector_xyz(&shifted) else {
             continue;
         };
-        let Some(v_t) = svd.v_t else { continue };
-        let v: SVector<f64, 10> = v_t.row(9).transpose();
-        if v[9].abs() < 1e-12 * v.amax() {
-            continue;
-        }
-        let (x, y, z) = (v[6] / v[9], v[7] / v[9], v[8] / v[9]);
         let mut essential = Matrix3::zeros();
         for r in 0..3 {
             for c in 0..3 {
@@ -264,6 +258,24 @@ pub fn essential_five_point(samples: &[Correspondence], out: &mut Solutions<Matr
             out.push(essential / norm);
         }
     }
+}
+
+/// (x, y, z) of the eigenvector of the action matrix for one eigenvalue,
+/// from `shifted` = action - lambda I: the basis ends in [.. x y z 1], so with
+/// the last entry fixed to 1 the first nine rows are a 9x9 linear system (LU,
+/// far cheaper than the SVD of the 10x10 it falls back to when singular).
+fn eigenvector_xyz(shifted: &SMatrix<f64, 10, 10>) -> Option<(f64, f64, f64)> {
+    let system: SMatrix<f64, 9, 9> = shifted.fixed_view::<9, 9>(0, 0).into_owned();
+    let rhs: SVector<f64, 9> = -shifted.fixed_view::<9, 1>(0, 9).into_owned();
+    if let Some(v) = system.lu().solve(&rhs).filter(|v| v.iter().all(|e| e.is_finite())) {
+        return Some((v[6], v[7], v[8]));
+    }
+    let svd = SVD::try_new(*shifted, false, true, f64::EPSILON, 500)?;
+    let v: SVector<f64, 10> = svd.v_t?.row(9).transpose();
+    if v[9].abs() < 1e-12 * v.amax() {
+        return None;
+    }
+    Some((v[6] / v[9], v[7] / v[9], v[8] / v[9]))
 }
 
 /// The nearest essential matrix (singular values (1, 1, 0)).

@@ -433,6 +433,14 @@ macro_rules! homogeneous_system_impl {
                 if !self.normal.iter().all(|v| v.is_finite()) || K > Self::SIZE {
                     return None;
                 }
+                // One null vector (8-point F, 4-point H): elimination. The
+                // 5-point E keeps the SVD's basis; elimination gives the same
+                // solutions, to rounding, but in another order, and that
+                // moved a RANSAC test seed onto a worse pose (4.7 deg where 40
+                // other seeds stay under 2.2 deg), so E stays as validated.
+                if self.count < Self::SIZE && K == 1 && K == Self::SIZE - self.count {
+                    return self.exact_null_space::<K>();
+                }
                 let mut out = [SVector::<f64, $n>::zeros(); K];
                 let mut order: [usize; $n] = std::array::from_fn(|i| i);
                 if self.count <= Self::SIZE {
@@ -456,9 +464,76 @@ macro_rules! homogeneous_system_impl {
                 }
                 Some(out)
             }
+            /// The null space of fewer than N rows when it is exactly
+            /// N - rows wide, as minimal solves have it: Gauss-Jordan with full
+            /// pivoting, then Gram-Schmidt to an orthonormal basis. A tenth
+            /// of an SVD's cost; `None` when the rows are (numerically)
+            /// dependent, which is a degenerate sample.
+            fn exact_null_space<const K: usize>(&self) -> Option<[SVector<f64, $n>; K]> {
+                let rows = self.count;
+                let mut m = self.rows;
+                let scale = m.amax();
+                if !(scale > 0.0) {
+                    return None;
+                }
+                let mut columns: [usize; $n] = std::array::from_fn(|i| i);
+                for p in 0..rows {
+                    let (mut best_row, mut best_col, mut best_abs) = (p, p, 0.0);
+                    for r in p..rows {
+                        for c in p..Self::SIZE {
+                            let v = m[(r, columns[c])].abs();
+                            if v > best_abs {
+                                (best_row, best_col, best_abs) = (r, c, v);
+                            }
+                        }
+                    }
+                    if !(best_abs > MIN_RELATIVE_PIVOT * scale) {
+                        return None;
+                    }
+                    m.swap_rows(p, best_row);
+                    columns.swap(p, best_col);
+                    let pivot_col = columns[p];
+                    let pivot = m[(p, pivot_col)];
+                    for c in 0..Self::SIZE {
+                        m[(p, c)] /= pivot;
+                    }
+                    for r in 0..rows {
+                        let f = m[(r, pivot_col)];
+                        if r != p && f != 0.0 {
+                            for c in 0..Self::SIZE {
+                                m[(r, c)] -= f * m[(p, c)];
+                            }
+                        }
+                    }
+                }
+                // Row p reads x[columns[p]] + sum over free columns f of m[p][f] x[f] = 0.
+                let mut out = [SVector::<f64, $n>::zeros(); K];
+                for k in 0..K {
+                    let free = columns[rows + k];
+                    let mut v = SVector::<f64, $n>::zeros();
+                    v[free] = 1.0;
+                    for p in 0..rows {
+                        v[columns[p]] = -m[(p, free)];
+                    }
+                    for q in 0..k {
+                        let d = out[q].dot(&v);
+                        v -= out[q] * d;
+                    }
+                    let norm = v.norm();
+                    if !(norm > 0.0 && norm.is_finite()) {
+                        return None;
+                    }
+                    out[k] = v / norm;
+                }
+                Some(out)
+            }
         }
     };
 }
+/// Gauss-Jordan pivots below this fraction of the largest entry mean the
+/// rows are dependent. Far above rounding (1e-16) and far below the pivots of
+/// a usable sample, even one close to degenerate.
+const MIN_RELATIVE_PIVOT: f64 = 1e-12;
 homogeneous_system_impl!(9);
 homogeneous_system_impl!(12);
 

@@ -15,9 +15,13 @@ use super::essential::EssentialFivePoint;
 use super::fundamental::FundamentalEightPoint;
 use super::homography::HomographyFourPoint;
 use super::relative_pose::{pose_from_essential, projection, refine_relative_pose};
-use super::{ransac, Correspondence, RansacError, RansacOptions};
+use super::{ransac, Correspondence, Estimator, RansacError, RansacOptions};
 use crate::geometry::triangulation::{depth, triangulate_dlt, triangulation_angle};
 use nalgebra::{Isometry3, Matrix3, Vector2, Vector3, SVD};
+
+/// COLMAP's `min_inlier_ratio` for two-view geometry: the fewest inliers,
+/// as a share of the matches, that RANSAC's iteration budget is sized for.
+pub const MIN_INLIER_RATIO: f64 = 0.25;
 
 /// What a verified pair is good for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -176,17 +180,29 @@ pub fn estimate_two_view_geometry(
         }
         full
     };
-    let px_opts = RansacOptions {
-        max_error: options.max_error_px,
+    // Fewer matches than the inlier minimum can only come out degenerate.
+    if pixels.len() < options.min_num_inliers {
+        return Ok(TwoViewGeometry::degenerate(n));
+    }
+    // Each model only matters with at least `min_num_inliers` inliers, and
+    // COLMAP assumes at least a quarter of the matches are inliers
+    // (`min_inlier_ratio`): so stop once a sample of that many inliers would
+    // have been drawn at the confidence. Pairs that do not overlap (most of
+    // an exhaustive list) then cost hundreds of hypotheses, not 10,000.
+    let min_ratio = (options.min_num_inliers as f64 / pixels.len() as f64).max(MIN_INLIER_RATIO);
+    let capped = |sample_size: usize, max_error: f64| RansacOptions {
+        max_error,
+        max_iterations: super::required_iterations(min_ratio, sample_size, options.ransac.confidence, options.ransac.max_iterations)
+            .max(options.ransac.min_iterations),
         ..options.ransac.clone()
     };
+    let px_opts = capped(FundamentalEightPoint::MIN_SAMPLES, options.max_error_px);
     let run_or_none = |r: Result<_, RansacError>| match r {
         Ok(rep) => Ok(Some(rep)),
         Err(RansacError::InvalidOptions(d)) => Err(RansacError::InvalidOptions(d)),
         Err(_) => Ok(None),
     };
     let f_rep = run_or_none(ransac(&FundamentalEightPoint, &pixels, &px_opts))?;
-    let h_rep = run_or_none(ransac(&HomographyFourPoint, &pixels, &px_opts))?;
     let calibrated = match intrinsics {
         Some((k1, k2)) => {
             let (Some(k1_inv), Some(k2_inv)) = (k1.try_inverse(), k2.try_inverse()) else {
@@ -205,19 +221,24 @@ pub fn estimate_two_view_geometry(
                     )
                 })
                 .collect();
-            let e_opts = RansacOptions {
-                max_error: options.max_error_px / focal,
-                ..options.ransac.clone()
-            };
+            let e_opts = capped(EssentialFivePoint::MIN_SAMPLES, options.max_error_px / focal);
             let e_rep = run_or_none(ransac(&EssentialFivePoint, &normalised, &e_opts))?;
             Some((normalised, focal, e_rep))
         }
         None => None,
     };
 
-    let mut geometry = TwoViewGeometry::degenerate(n);
     let count =
         |r: &Option<super::RansacReport<Matrix3<f64>>>| r.as_ref().map_or(0, |r| r.num_inliers);
+    // H only ever qualifies E or F, so with neither at the minimum the pair
+    // is degenerate whatever H finds.
+    let e_count = calibrated.as_ref().map_or(0, |c| count(&c.2));
+    if e_count < options.min_num_inliers && count(&f_rep) < options.min_num_inliers {
+        return Ok(TwoViewGeometry::degenerate(n));
+    }
+    let h_opts = capped(HomographyFourPoint::MIN_SAMPLES, options.max_error_px);
+    let h_rep = run_or_none(ransac(&HomographyFourPoint, &pixels, &h_opts))?;
+    let mut geometry = TwoViewGeometry::degenerate(n);
     geometry.num_inliers_f = count(&f_rep);
     geometry.num_inliers_h = count(&h_rep);
     geometry.fundamental = f_rep.as_ref().map(|r| r.model);
