@@ -145,7 +145,12 @@ pub fn run(args: &[String]) -> Result<String> {
         let (w, h) = size.ok_or_else(|| usage("--middlebury needs --size WxH"))?;
         middlebury_reconstruction(&read_middlebury_par(par, &read(Path::new(par))?)?, w, h)
     } else if let Some(json) = option("--transforms") {
-        reconstruction_from_transforms(&read_transforms_json(json, &read(Path::new(json))?, size)?, "")
+        let mut reference = reconstruction_from_transforms(&read_transforms_json(json, &read(Path::new(json))?, size)?, "");
+        // A transforms.json may list frames whose image is not shipped (fox lists
+        // 67, 50 exist): those are not part of the reference.
+        let folder = Path::new(json).parent().unwrap_or(Path::new("."));
+        reference.images.retain(|_, image| folder.join(&image.name).is_file());
+        reference
     } else {
         return Err(usage("name a reference"));
     };
