@@ -13,7 +13,7 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
-use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, UnitQuaternion, Vector2, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, RowVector3, UnitQuaternion, Vector2, Vector3};
 
 use crate::error::{Error, Result};
 use crate::estimators::skew;
@@ -75,6 +75,11 @@ pub struct BundleAdjustmentOptions {
     pub refine_focal_length: bool,
     /// Refine the first distortion parameter (k1) of cameras that have one.
     pub refine_extra_params: bool,
+    /// Up to this many variable poses the reduced camera system is solved by
+    /// dense Cholesky; above it by conjugate gradients with a block-Jacobi
+    /// preconditioner over its nonzero blocks (O(nonzeros) per iteration
+    /// rather than O(n^3), and a ring or a video has few nonzero blocks).
+    pub dense_max_images: usize,
 }
 
 impl Default for BundleAdjustmentOptions {
@@ -87,9 +92,14 @@ impl Default for BundleAdjustmentOptions {
             initial_lambda: 1e-4,
             refine_focal_length: false,
             refine_extra_params: false,
+            dense_max_images: DENSE_MAX_IMAGES,
         }
     }
 }
+
+/// Default of [`BundleAdjustmentOptions::dense_max_images`]: at 6 columns a
+/// pose, dense Cholesky of 600 columns is ~0.1 s, and CG wins from there on.
+pub const DENSE_MAX_IMAGES: usize = 100;
 
 impl BundleAdjustmentOptions {
     pub fn check(&self) -> Result<()> {
@@ -308,6 +318,96 @@ fn evaluate_cost(problem: &Problem, state: &State, loss: &LossFunction) -> (f64,
     (cost, error_sum)
 }
 
+/// The reduced system's columns grouped by what they belong to: each
+/// variable pose's (contiguous) columns, then each camera's intrinsics.
+/// The blocks are consecutive and cover every column once.
+fn camera_blocks(problem: &Problem) -> Vec<std::ops::Range<usize>> {
+    let mut blocks: Vec<std::ops::Range<usize>> = Vec::new();
+    let groups = problem.pose_columns.iter().map(|c| c.iter().flatten().copied().collect::<Vec<_>>()).chain(problem.camera_columns.iter().map(|c| c.iter().map(|(_, col)| *col).collect()));
+    for cols in groups {
+        if let (Some(&first), Some(&last)) = (cols.first(), cols.last()) {
+            blocks.push(first..last + 1);
+        }
+    }
+    blocks.sort_by_key(|b| b.start);
+    blocks
+}
+
+/// Relative residual at which CG stops: LM only needs a good step, and a
+/// tighter solve changes the accepted steps by less than their own noise.
+const PCG_TOLERANCE: f64 = 1e-10;
+
+/// Solves the (symmetric positive definite) reduced system `s x = b` by
+/// preconditioned conjugate gradients: block-Jacobi preconditioner (the
+/// inverse of each pose's or camera's diagonal block), products over the
+/// nonzero blocks only. `None` when a diagonal block is not positive
+/// definite or CG breaks down, so the caller damps more, as for Cholesky.
+fn solve_pcg(s: &DMatrix<f64>, b: &DVector<f64>, blocks: &[std::ops::Range<usize>]) -> Option<DVector<f64>> {
+    let n = b.len();
+    let mut inverses = Vec::with_capacity(blocks.len());
+    for block in blocks {
+        let diagonal = s.view((block.start, block.start), (block.len(), block.len())).into_owned();
+        inverses.push(diagonal.cholesky()?.inverse());
+    }
+    // For each block column, the block rows with a nonzero entry.
+    let nonzero: Vec<Vec<usize>> = blocks
+        .iter()
+        .map(|bj| (0..blocks.len()).filter(|&i| bj.clone().any(|c| s.column(c).rows_range(blocks[i].clone()).iter().any(|v| *v != 0.0))).collect())
+        .collect();
+    let multiply = |x: &DVector<f64>, out: &mut DVector<f64>| {
+        out.fill(0.0);
+        for (j, bj) in blocks.iter().enumerate() {
+            for c in bj.clone() {
+                let xc = x[c];
+                if xc == 0.0 {
+                    continue;
+                }
+                let column = s.column(c);
+                for &i in &nonzero[j] {
+                    for r in blocks[i].clone() {
+                        out[r] += column[r] * xc;
+                    }
+                }
+            }
+        }
+    };
+    let precondition = |r: &DVector<f64>, z: &mut DVector<f64>| {
+        for (block, inverse) in blocks.iter().zip(&inverses) {
+            z.rows_range_mut(block.clone()).copy_from(&(inverse * r.rows_range(block.clone())));
+        }
+    };
+    let b_norm = b.norm();
+    let mut x = DVector::zeros(n);
+    if b_norm == 0.0 {
+        return Some(x);
+    }
+    let mut r = b.clone();
+    let mut z = DVector::zeros(n);
+    precondition(&r, &mut z);
+    let mut p = z.clone();
+    let mut rz = r.dot(&z);
+    let mut sp = DVector::zeros(n);
+    // CG ends in n steps in exact arithmetic; a few times that covers rounding.
+    for _ in 0..4 * n.max(1) {
+        multiply(&p, &mut sp);
+        let curvature = p.dot(&sp);
+        if !(curvature > 0.0) {
+            return None;
+        }
+        let alpha = rz / curvature;
+        x.axpy(alpha, &p, 1.0);
+        r.axpy(-alpha, &sp, 1.0);
+        if r.norm() <= PCG_TOLERANCE * b_norm {
+            return Some(x);
+        }
+        precondition(&r, &mut z);
+        let rz_next = r.dot(&z);
+        p.axpy(1.0, &z, rz_next / rz);
+        rz = rz_next;
+    }
+    x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
 /// Adjusts `recon` in place. Observations whose keypoints or cameras are
 /// missing are skipped; an image named in the config but absent is an error.
 pub fn bundle_adjust(recon: &mut Reconstruction, config: &BundleAdjustmentConfig, options: &BundleAdjustmentOptions) -> Result<BundleAdjustmentReport> {
@@ -320,6 +420,8 @@ pub fn bundle_adjust(recon: &mut Reconstruction, config: &BundleAdjustmentConfig
     let mut iterations = 0;
     let mut converged = false;
     let nc = problem.num_columns;
+    let num_variable_poses = problem.pose_columns.iter().filter(|c| c.iter().any(|c| c.is_some())).count();
+    let blocks = camera_blocks(&problem);
     while iterations < options.max_iterations {
         iterations += 1;
         // Linearise: reduced-camera blocks, point blocks and the couplings.
@@ -386,6 +488,7 @@ pub fn bundle_adjust(recon: &mut Reconstruction, config: &BundleAdjustmentConfig
             }
             let mut rhs = -g_c.clone();
             let mut v_inv = vec![Matrix3::<f64>::zeros(); problem.point_ids.len()];
+            let (mut cols, mut rows, mut w_vinv): (Vec<usize>, Vec<RowVector3<f64>>, Vec<RowVector3<f64>>) = (Vec::new(), Vec::new(), Vec::new());
             for (p, obs_list) in problem.point_observations.iter().enumerate() {
                 if !problem.point_variable[p] {
                     continue;
@@ -397,8 +500,8 @@ pub fn bundle_adjust(recon: &mut Reconstruction, config: &BundleAdjustmentConfig
                 let Some(inv) = v.try_inverse() else { continue };
                 v_inv[p] = inv;
                 // W_p (the point's columns x 3), shared intrinsics columns merged.
-                let mut cols: Vec<usize> = Vec::new();
-                let mut rows: Vec<nalgebra::RowVector3<f64>> = Vec::new();
+                cols.clear();
+                rows.clear();
                 for &a in obs_list {
                     for (ca, wa) in &obs_cols[a] {
                         match cols.iter().position(|c| c == ca) {
@@ -410,19 +513,32 @@ pub fn bundle_adjust(recon: &mut Reconstruction, config: &BundleAdjustmentConfig
                         }
                     }
                 }
-                let w = DMatrix::from_fn(cols.len(), 3, |i, j| rows[i][j]);
-                let w_vinv = &w * inv;
-                let update = &w_vinv * w.transpose();
-                let rhs_update = &w_vinv * g_p[p];
+                // S -= W V^-1 W^T, rhs += W V^-1 g_p; a column of S at a time
+                // (column-major, so the writes of one column stay close).
+                w_vinv.clear();
+                w_vinv.extend(rows.iter().map(|w| w * inv));
                 for (i, ci) in cols.iter().enumerate() {
-                    rhs[*ci] += rhs_update[i];
-                    for (j, cj) in cols.iter().enumerate() {
-                        schur[(*ci, *cj)] -= update[(i, j)];
+                    rhs[*ci] += w_vinv[i].dot(&g_p[p].transpose());
+                }
+                let entries = schur.as_mut_slice();
+                for (j, cj) in cols.iter().enumerate() {
+                    let column = &mut entries[cj * nc..(cj + 1) * nc];
+                    let wj = rows[j];
+                    for (i, ci) in cols.iter().enumerate() {
+                        column[*ci] -= w_vinv[i].dot(&wj);
                     }
                 }
             }
             let delta_c = if nc == 0 {
                 DVector::zeros(0)
+            } else if num_variable_poses > options.dense_max_images {
+                match solve_pcg(&schur, &rhs, &blocks) {
+                    Some(x) => x,
+                    None => {
+                        lambda *= 10.0;
+                        continue;
+                    }
+                }
             } else {
                 match schur.cholesky() {
                     Some(chol) => chol.solve(&rhs),
@@ -511,7 +627,6 @@ pub fn bundle_adjust(recon: &mut Reconstruction, config: &BundleAdjustmentConfig
     for (slot, camera_id) in problem.camera_ids.iter().enumerate() {
         recon.cameras.insert(*camera_id, state.cameras[slot].clone());
     }
-    let num_variable_poses = problem.pose_columns.iter().filter(|c| c.iter().any(|c| c.is_some())).count();
     Ok(BundleAdjustmentReport {
         initial_cost,
         final_cost: cost,
@@ -685,6 +800,66 @@ mod tests {
         // The principal point is not refined.
         assert_eq!(camera.params[1], truth_camera.params[1]);
         eprintln!("BA intrinsics: focal {:.3} (true 500), k1 {:.4} (true -0.05), {} iterations", camera.params[0], camera.params[3], report.iterations);
+    }
+
+    #[test]
+    fn conjugate_gradients_reach_the_dense_minimum() {
+        let (truth, start) = perturbed_scene(Camera::new(CameraModel::SimpleRadial, 640, 480, vec![500.0, 320.0, 240.0, -0.05]).unwrap());
+        let config = BundleAdjustmentConfig::global(&start, 1, 2);
+        let dense_options = BundleAdjustmentOptions { refine_focal_length: true, refine_extra_params: true, ..Default::default() };
+        let pcg_options = BundleAdjustmentOptions { dense_max_images: 0, ..dense_options.clone() };
+        let (mut dense, mut pcg) = (start.clone(), start.clone());
+        let dense_report = bundle_adjust(&mut dense, &config, &dense_options).unwrap();
+        let pcg_report = bundle_adjust(&mut pcg, &config, &pcg_options).unwrap();
+        assert!(relative(pcg_report.final_cost, dense_report.final_cost) < SAME_MINIMUM_REL_COST, "{pcg_report:?} vs {dense_report:?}");
+        assert_recovered(&truth, &pcg);
+        // The same poses and intrinsics to well below their noise floor.
+        for (id, image) in &pcg.images {
+            let other = &dense.images[id].cam_from_world;
+            assert!(image.cam_from_world.rotation.angle_to(&other.rotation).to_degrees() < 1e-4, "image {id}");
+            assert!((image.cam_from_world.translation - other.translation).norm() < 1e-5, "image {id}");
+        }
+        assert!((pcg.cameras[&1].params[0] - dense.cameras[&1].params[0]).abs() < 1e-3);
+    }
+
+    #[test]
+    fn conjugate_gradients_bring_sixty_cameras_back_to_the_truth() {
+        let scene = synthetic_scene(&SyntheticSceneOptions {
+            seed: 23,
+            num_points: 150,
+            num_images: 60,
+            layout: CameraLayout::Ring { radius: 6.0, height: 2.0 },
+            camera: Camera::simple_pinhole(500.0, 640, 480),
+            point_half_extent: 1.5,
+            pixel_noise_sigma: 0.5,
+            outlier_fraction: 0.05,
+        })
+        .unwrap();
+        let mut recon = scene.observed.clone();
+        let mut rng = Rng::new(9);
+        for (id, image) in recon.images.iter_mut() {
+            if *id == 1 {
+                continue;
+            }
+            let dw = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 1.0f64.to_radians();
+            let dt = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.1;
+            image.cam_from_world = Rigid3::new(UnitQuaternion::from_scaled_axis(dw) * image.cam_from_world.rotation, image.cam_from_world.translation + dt);
+        }
+        for point in recon.points3d.values_mut() {
+            point.xyz += Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.05;
+        }
+        let before = pose_errors(&recon, &scene.truth).unwrap().max_rotation_error_deg();
+        assert!(before > 4.0 * MAX_ROTATION_ERROR_DEG, "the start must be far off: {before}");
+        let config = BundleAdjustmentConfig::global(&recon, 1, 2);
+        let options = BundleAdjustmentOptions { dense_max_images: 30, ..Default::default() };
+        let mut dense = recon.clone();
+        let report = bundle_adjust(&mut recon, &config, &options).unwrap();
+        let dense_report = bundle_adjust(&mut dense, &config, &BundleAdjustmentOptions::default()).unwrap();
+        assert!(relative(report.final_cost, dense_report.final_cost) < SAME_MINIMUM_REL_COST, "{report:?} vs {dense_report:?}");
+        assert_eq!(report.num_variable_poses, 59);
+        assert!(report.converged, "{report:?}");
+        let (rot, centre) = assert_recovered(&scene.truth, &recon);
+        eprintln!("PCG BA, 60 cameras: {report:?}; max rotation error {rot:.4} deg, max centre error {centre:.5}");
     }
 
     #[test]
