@@ -81,13 +81,16 @@ pub struct OccupancyGrid {
     initialised: bool,
     /// Updates done so far.
     updates: usize,
+    /// Bumped whenever the bits may have changed, so a copy made from them
+    /// (the display's innermost-only grid) knows when it is stale.
+    revision: u64,
 }
 
 impl OccupancyGrid {
     pub fn new(options: &OccupancyOptions) -> Result<Self> {
         options.check()?;
         let cells = options.resolution.pow(3) * options.cascades;
-        Ok(Self { options: options.clone(), values: vec![0.0; cells], bits: vec![u64::MAX; cells.div_ceil(64)], initialised: false, updates: 0 })
+        Ok(Self { options: options.clone(), values: vec![0.0; cells], bits: vec![u64::MAX; cells.div_ceil(64)], initialised: false, updates: 0, revision: 0 })
     }
 
     pub fn resolution(&self) -> usize {
@@ -172,6 +175,11 @@ impl OccupancyGrid {
     #[inline]
     pub fn is_occupied(&self, pos: [f32; 3]) -> bool {
         self.cell_of(pos).is_some_and(|cell| self.is_occupied_cell(cell))
+    }
+
+    /// Changes whenever the bits may have (an update, `set_all`, `set_bits`).
+    pub fn revision(&self) -> u64 {
+        self.revision
     }
 
     /// The occupancy bits, bit `cell % 64` of word `cell / 64` (for the GPU twin and weight files).
@@ -262,6 +270,7 @@ impl OccupancyGrid {
     }
 
     fn refresh_bits(&mut self) {
+        self.revision += 1;
         // As instant-ngp: the mean of the innermost cascade.
         let inner = &self.values[..self.cells_per_cascade()];
         let mean = (inner.iter().map(|v| *v as f64).sum::<f64>() / inner.len() as f64) as f32;
@@ -281,6 +290,7 @@ impl OccupancyGrid {
             return Err(Error::InvalidInput { detail: format!("occupancy bits: {} words for a grid of {}", bits.len(), self.bits.len()) });
         }
         self.bits.copy_from_slice(bits);
+        self.revision += 1;
         let on = self.options.threshold * 2.0;
         for cell in 0..self.values.len() {
             self.values[cell] = if self.is_occupied_cell(cell) { on } else { 0.0 };

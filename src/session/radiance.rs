@@ -7,6 +7,7 @@
 //! `crate::web` uses the same inputs and scoring.
 
 use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
 
 use glam::Vec3;
 
@@ -17,6 +18,9 @@ use crate::geometry::Reconstruction;
 use crate::io::image::DecodedImage;
 use crate::mesh::{mesh_from_field, FieldMeshOptions, Mesh};
 use crate::nerf::eval::{psnr, RgbImage};
+use crate::nerf::field::Field as NerfField;
+use crate::nerf::occupancy::OccupancyGrid;
+use crate::nerf::render::MarchOptions;
 use crate::nerf::scene::{views_from_reconstruction, SceneBox};
 use crate::nerf::trainer::{Stopwatch, TrainOptions, TrainReport, TrainTally, TrainView, Trainer};
 use crate::nerf::weights::{self, Model};
@@ -175,12 +179,44 @@ pub fn page_mesh(model: &Model) -> Result<Mesh> {
     mesh_from_field(&model.field, &model.occupancy.innermost_only(), &model.scene, &options)
 }
 
-/// A model from the orbit camera, over `background`: the innermost
-/// cascade only, so the room around the object does not fill the view.
-pub fn render_model(model: &Model, frame: &DisplayFrame, shot: &OrbitShot, background: [f32; 3]) -> Result<DecodedImage> {
+/// The innermost-only copy of an occupancy grid
+/// ([`OccupancyGrid::innermost_only`]) that the orbit view draws, kept
+/// until the grid's bits change ([`OccupancyGrid::revision`]), so frames
+/// between occupancy updates, and every frame of an opened file, share one
+/// copy instead of cloning the grid each.
+#[derive(Debug, Default)]
+pub struct InnermostGrid(Mutex<Option<(u64, Arc<OccupancyGrid>)>>);
+
+impl InnermostGrid {
+    /// The clipped copy of `grid`, made again only when `grid` changed
+    /// since the last call. One cache serves one grid.
+    pub fn of(&self, grid: &OccupancyGrid) -> Arc<OccupancyGrid> {
+        let mut cached = self.0.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        match &*cached {
+            Some((revision, clipped)) if *revision == grid.revision() => clipped.clone(),
+            _ => {
+                let clipped = Arc::new(grid.innermost_only());
+                *cached = Some((grid.revision(), clipped.clone()));
+                clipped
+            }
+        }
+    }
+}
+
+/// A field from the orbit camera over `background`, drawn through the
+/// innermost cascade only, so the room around the object does not fill
+/// the view (the trainer's view and an opened file's alike).
+#[allow(clippy::too_many_arguments)]
+fn render_innermost(field: &NerfField, occupancy: &OccupancyGrid, innermost: &InnermostGrid, scene: &SceneBox, march: &MarchOptions, frame: &DisplayFrame, shot: &OrbitShot, background: [f32; 3], threads: usize) -> Result<DecodedImage> {
     let (camera, pose) = frame.world_camera(shot.eye, shot.target, shot.fov_y, shot.width, shot.height);
-    let image = crate::nerf::eval::render_view(&model.field, &model.occupancy.innermost_only(), &model.scene, &camera, &pose, shot.width, shot.height, background, &model.march, 1)?;
+    let image = crate::nerf::eval::render_view(field, &innermost.of(occupancy), scene, &camera, &pose, shot.width, shot.height, background, march, threads)?;
     Ok(image.to_rgba8())
+}
+
+/// A model from the orbit camera, over `background`, on one thread;
+/// `innermost` is the model's display cache (one per model).
+pub fn render_model(model: &Model, innermost: &InnermostGrid, frame: &DisplayFrame, shot: &OrbitShot, background: [f32; 3]) -> Result<DecodedImage> {
+    render_innermost(&model.field, &model.occupancy, innermost, &model.scene, &model.march, frame, shot, background, 1)
 }
 
 /// A shaded picture of `mesh` from the orbit camera, over `background`.
@@ -195,12 +231,13 @@ pub struct RadianceTrainer {
     trainer: Trainer,
     held_out: Option<TrainView>,
     pub frame: DisplayFrame,
+    innermost: InnermostGrid,
 }
 
 impl RadianceTrainer {
     pub fn new(inputs: RadianceInputs, options: &TrainOptions) -> Result<Self> {
         let trainer = Trainer::new(options, inputs.scene, inputs.views)?;
-        Ok(Self { trainer, held_out: inputs.held_out, frame: inputs.frame })
+        Ok(Self { trainer, held_out: inputs.held_out, frame: inputs.frame, innermost: InnermostGrid::default() })
     }
 
     pub fn steps_done(&self) -> usize {
@@ -238,10 +275,8 @@ impl RadianceTrainer {
     /// The field from the orbit camera, over `background` (RGB in 0..1):
     /// the innermost cascade only, as [`render_model`].
     pub fn render(&self, shot: &OrbitShot, background: [f32; 3]) -> Result<DecodedImage> {
-        let (camera, pose) = self.frame.world_camera(shot.eye, shot.target, shot.fov_y, shot.width, shot.height);
         let t = &self.trainer;
-        let image = crate::nerf::eval::render_view(&t.field, &t.occupancy.innermost_only(), &t.scene, &camera, &pose, shot.width, shot.height, background, &t.options.march, t.options.threads)?;
-        Ok(image.to_rgba8())
+        render_innermost(&t.field, &t.occupancy, &self.innermost, &t.scene, &t.options.march, &self.frame, shot, background, t.options.threads)
     }
 
     /// The training views (for fusing depth into dense points).
@@ -300,7 +335,7 @@ mod tests {
         // A weight file opens as the same field, and renders the same view.
         let model = trainer.snapshot().unwrap();
         assert_eq!(model.steps as usize, trainer.steps_done());
-        assert_eq!(render_model(&model, &trainer.frame, &shot, [0.0; 3]).unwrap(), image);
+        assert_eq!(render_model(&model, &InnermostGrid::default(), &trainer.frame, &shot, [0.0; 3]).unwrap(), image);
 
         // The orbit view shows the innermost cascade only: a view that
         // passes beside the object's box but through the outer cascades
@@ -313,6 +348,22 @@ mod tests {
         eprintln!("beside the object's box: {} lit pixels clipped, {} in the whole field", lit(&clipped), lit(&whole));
         assert_eq!(lit(&clipped), 0);
         assert!(lit(&whole) > 24 * 24 / 4, "the view beside the box should cross the background the field learnt");
+    }
+
+    #[test]
+    fn the_display_grid_is_copied_once_per_change_of_the_grid() {
+        use crate::nerf::occupancy::OccupancyOptions;
+        let mut grid = OccupancyGrid::new(&OccupancyOptions { resolution: 8, cascades: 3, ..Default::default() }).unwrap();
+        let cache = InnermostGrid::default();
+        let first = cache.of(&grid);
+        assert!(Arc::ptr_eq(&first, &cache.of(&grid)), "an unchanged grid reuses its copy");
+        assert_eq!(first.bits(), grid.innermost_only().bits());
+        // Every cell empty now: the copy must follow.
+        grid.set_all(0.0);
+        let second = cache.of(&grid);
+        assert!(!Arc::ptr_eq(&first, &second), "a changed grid gets a new copy");
+        assert_eq!(second.bits(), grid.innermost_only().bits());
+        assert_ne!(first.bits(), second.bits());
     }
 
     #[test]

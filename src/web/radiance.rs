@@ -21,7 +21,7 @@ use crate::nerf::gpu::limits::choose_table_size;
 use crate::nerf::gpu::trainer::GpuTrainer;
 use crate::nerf::trainer::{Stopwatch, TrainReport, TrainTally, TrainView};
 use crate::nerf::weights::{self, Model};
-use crate::session::radiance::{page_cpu_train_options, page_mesh, page_train_options, render_mesh, render_model, undistorted, OrbitShot, RadianceInputs, RadianceTrainer, PAGE_AABB_SCALE};
+use crate::session::radiance::{page_cpu_train_options, page_mesh, page_train_options, render_mesh, render_model, undistorted, InnermostGrid, OrbitShot, RadianceInputs, RadianceTrainer, PAGE_AABB_SCALE};
 use crate::view::model::DisplayFrame;
 
 /// GPU memory the page lets the field's state take (parameters, gradients
@@ -54,7 +54,7 @@ struct GpuRadiance {
 enum Field {
     Cpu(RadianceTrainer),
     Gpu(Box<GpuRadiance>),
-    Opened(Box<Model>, DisplayFrame),
+    Opened(Box<Model>, DisplayFrame, InnermostGrid),
 }
 
 struct State {
@@ -125,7 +125,7 @@ impl State {
         match &self.field {
             Field::Cpu(t) => t.snapshot(),
             Field::Gpu(g) => g.trainer.snapshot().await,
-            Field::Opened(model, _) => Ok((**model).clone()),
+            Field::Opened(model, ..) => Ok((**model).clone()),
         }
     }
 
@@ -133,7 +133,7 @@ impl State {
         match &self.field {
             Field::Cpu(t) => t.frame,
             Field::Gpu(g) => g.frame,
-            Field::Opened(_, frame) => *frame,
+            Field::Opened(_, frame, _) => *frame,
         }
     }
 }
@@ -148,7 +148,7 @@ impl Radiance {
         let (field, backend, note, notice) = match from.inner {
             StartFrom::Open(model, frame) => {
                 let note = format!("opened from a file: {} training steps", model.steps);
-                (Field::Opened(model, frame), "file", note, String::new())
+                (Field::Opened(model, frame, InnermostGrid::default()), "file", note, String::new())
             }
             StartFrom::Train(inputs) => {
                 let gpu = if prefer_gpu { Some(start_gpu(&inputs).await) } else { None };
@@ -239,7 +239,7 @@ impl Radiance {
                     let (camera, pose) = g.frame.world_camera(shot.eye, shot.target, shot.fov_y, width, height);
                     g.trainer.render_view(&camera, &pose, width, height, background()).await.map_err(js)?.to_rgba8()
                 }
-                Field::Opened(model, frame) => render_model(model, frame, &shot, background()).map_err(js)?,
+                Field::Opened(model, frame, innermost) => render_model(model, innermost, frame, &shot, background()).map_err(js)?,
             };
             Ok(rgba_array(&image))
         })
@@ -287,7 +287,7 @@ impl Radiance {
                 let image = match &state.field {
                     Field::Cpu(t) => t.render(&shot, background()).map_err(js)?,
                     Field::Gpu(g) => g.trainer.render_view(&camera, &pose, width, height, background()).await.map_err(js)?.to_rgba8(),
-                    Field::Opened(model, _) => model.render(&camera, &pose, width, height, background(), 1).map_err(js)?.to_rgba8(),
+                    Field::Opened(model, frame, innermost) => render_model(model, innermost, frame, &shot, background()).map_err(js)?,
                 };
                 files.push((format!("frame_{k:03}.png"), crate::synthetic::render::encode_png(&image).map_err(js)?));
                 let _ = on_frame.call2(&JsValue::NULL, &(k + 1).into(), &frames.into());

@@ -89,7 +89,6 @@ pub fn record_forward(gpu: &GpuContext, kernels: &NerfKernels, field: &GpuField,
 /// Backward through both MLPs for `n` samples given d loss / d (sigma, rgb)
 /// rows, then the weight gradients into `field.grads`, by way of
 /// `partials` (at least [`weight_partials_bytes`] long).
-#[allow(clippy::too_many_arguments)]
 pub fn record_backward(gpu: &GpuContext, kernels: &NerfKernels, field: &GpuField, encoder: &mut wgpu::CommandEncoder, enc: &wgpu::Buffer, enc_stride: u32, record: &wgpu::Buffer, d_out: &wgpu::Buffer, deltas: &wgpu::Buffer, partials: &wgpu::Buffer, n: u32) {
     let l = field.layout;
     let uniform = uniform_words(&[n, l.encoding_dim as u32, l.density_offset as u32, l.colour_offset as u32]);

@@ -17,8 +17,7 @@ use super::optim::{self, adam_step_size, GpuOccupancy};
 use super::{read, storage_buffer, storage_from, NerfKernels};
 use crate::error::{Error, Result};
 use crate::gpu::{ErrorScope, GpuContext};
-use crate::nerf::encoding::SH_DEGREE4_DIM;
-use crate::nerf::field::{Field, DENSITY_FEATURES, HIDDEN_WIDTH};
+use crate::nerf::field::Field;
 use crate::nerf::scene::SceneBox;
 use crate::nerf::trainer::{StepReport, TrainOptions, TrainView};
 use crate::synthetic::rng::Rng;
@@ -77,15 +76,6 @@ fn wait_idle(device: &wgpu::Device) {
     let _ = device.poll(wgpu::PollType::wait_indefinitely());
     #[cfg(target_arch = "wasm32")]
     let _ = device;
-}
-
-/// Bytes each sample slot takes on the GPU: position, encoding, record,
-/// deltas, gradient row, and its share of the weight gradients' partial
-/// sums (every MLP weight once per chunk of slots).
-pub fn bytes_per_slot(encoding_dim: usize) -> u64 {
-    let mlp_weights = encoding_dim * HIDDEN_WIDTH + HIDDEN_WIDTH * DENSITY_FEATURES + (SH_DEGREE4_DIM + DENSITY_FEATURES) * HIDDEN_WIDTH + HIDDEN_WIDTH * HIDDEN_WIDTH + HIDDEN_WIDTH * 3;
-    let partials = (mlp_weights * 4).div_ceil(mlp::WEIGHT_CHUNK_LEN as usize);
-    (16 + encoding_dim * 4 + RECORD_LEN * 4 + DELTA_LEN * 4 + 16 + partials) as u64
 }
 
 impl GpuTrainer {
