@@ -103,6 +103,32 @@ fn sift_single_thread_time() {
     assert!(features.len() > 1000, "{} features", features.len());
 }
 
+/// The page's matcher (wasm SIMD, 8-lane 16-bit dot products) gives the
+/// portable loop's neighbours exactly: sizes off the four-wide step and
+/// the block, bytes up to 255, exact ties; and it times both.
+#[wasm_bindgen_test]
+fn simd_matcher_gives_the_portable_neighbours_exactly() {
+    use instant3d::features::matching::{nearest_neighbours, nearest_neighbours_portable};
+    let bytes = |count: usize, seed: u64| -> Vec<u8> {
+        let mut x = seed;
+        (0..count * 128).map(|_| { x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407); (x >> 56) as u8 }).collect()
+    };
+    let b = bytes(523, 4);
+    let mut a = bytes(301, 3);
+    a.extend_from_slice(&b[..128]);
+    a.extend_from_slice(&b[..128]);
+    let start = js_sys::Date::now();
+    let fast = nearest_neighbours(&a, &b);
+    let fast_ms = js_sys::Date::now() - start;
+    let start = js_sys::Date::now();
+    let portable = nearest_neighbours_portable(&a, &b);
+    let portable_ms = js_sys::Date::now() - start;
+    assert_eq!(fast, portable);
+    assert_eq!((fast.0[301].best, fast.0[301].best_d2), (0, 0));
+    assert_eq!(fast.1[0].best, 301, "the earlier of two equal candidates stays");
+    web_sys::console::log_1(&format!("simd_matcher: 303 x 523 descriptors in {fast_ms:.1} ms, portable loop {portable_ms:.1} ms (this build's profile)").into());
+}
+
 #[wasm_bindgen_test]
 fn session_decodes_in_the_browser_and_reports_bad_files() {
     let raster = image::RgbaImage::from_pixel(40, 30, image::Rgba([9, 8, 7, 255]));

@@ -7,6 +7,8 @@
 //! bits once and each one of A is held in registers against four of B at a
 //! time (`vpmaddwd`), over blocks of B that stay in cache: about five times
 //! the plain loop, with the same integer distances and so the same matches.
+//! wasm32 with SIMD (the page's build enables simd128) does the same with
+//! 8-lane `i32x4.dot_i16x8_s`.
 
 use super::sift::DESCRIPTOR_LEN;
 
@@ -75,6 +77,9 @@ pub fn nearest_neighbours(a: &[u8], b: &[u8]) -> (Vec<Nearest>, Vec<Nearest>) {
         // of this function; it touches memory through safe indexing only.
         return unsafe { avx2::nearest_neighbours(a, b) };
     }
+    #[cfg(all(target_arch = "wasm32", target_feature = "simd128"))]
+    return simd128::nearest_neighbours(a, b);
+    #[allow(unreachable_code)]
     nearest_neighbours_portable(a, b)
 }
 
@@ -138,6 +143,90 @@ mod avx2 {
     /// Same results as [`super::nearest_neighbours_portable`]: the distances
     /// are the same integers and each list hears its candidates in index order.
     #[target_feature(enable = "avx2")]
+    pub(super) fn nearest_neighbours(a: &[u8], b: &[u8]) -> (Vec<Nearest>, Vec<Nearest>) {
+        let (norms_a, norms_b) = (squared_norms(a), squared_norms(b));
+        let (wide_a, wide_b) = (widen(a), widen(b));
+        let mut forward = vec![NO_NEIGHBOUR; wide_a.len()];
+        let mut backward = vec![NO_NEIGHBOUR; wide_b.len()];
+        for j0 in (0..wide_b.len()).step_by(BLOCK) {
+            let j1 = (j0 + BLOCK).min(wide_b.len());
+            for (i, da) in wide_a.iter().enumerate() {
+                let mut near = forward[i];
+                let mut j = j0;
+                while j + 4 <= j1 {
+                    let d = dots4(da, &wide_b[j..j + 4]);
+                    for (t, &dt) in d.iter().enumerate() {
+                        let d2 = norms_a[i] + norms_b[j + t] - 2 * dt as u32;
+                        near.offer((j + t) as u32, d2);
+                        backward[j + t].offer(i as u32, d2);
+                    }
+                    j += 4;
+                }
+                for j in j..j1 {
+                    let d2 = norms_a[i] + norms_b[j] - 2 * dot(da, &wide_b[j]) as u32;
+                    near.offer(j as u32, d2);
+                    backward[j].offer(i as u32, d2);
+                }
+                forward[i] = near;
+            }
+        }
+        (forward, backward)
+    }
+}
+
+/// The AVX2 path's twin for wasm32 built with simd128 (every current
+/// browser runs it): descriptors widened to 16 bits once, each one of A
+/// against four of B at a time, blocks of B kept small.
+#[cfg(all(target_arch = "wasm32", target_feature = "simd128"))]
+mod simd128 {
+    use super::{squared_norms, Nearest, DESCRIPTOR_LEN, NO_NEIGHBOUR};
+    use core::arch::wasm32::*;
+
+    /// 8 lanes of 16 bits per register, so a descriptor is 16 registers.
+    const REGISTERS: usize = DESCRIPTOR_LEN / 8;
+    type Wide = [v128; REGISTERS];
+    /// Descriptors of B per block (64 KiB of widened descriptors).
+    const BLOCK: usize = 256;
+
+    fn widen(descriptors: &[u8]) -> Vec<Wide> {
+        descriptors
+            .chunks_exact(DESCRIPTOR_LEN)
+            .map(|d| std::array::from_fn(|c| {
+                let v = |k: usize| d[c * 8 + k] as i16;
+                i16x8(v(0), v(1), v(2), v(3), v(4), v(5), v(6), v(7))
+            }))
+            .collect()
+    }
+
+    #[inline(always)]
+    fn lanes_sum(v: v128) -> i32 {
+        i32x4_extract_lane::<0>(v) + i32x4_extract_lane::<1>(v) + i32x4_extract_lane::<2>(v) + i32x4_extract_lane::<3>(v)
+    }
+
+    /// Dot products of `a` with four descriptors. Bytes are at most 255, so
+    /// each lane's pair sum (< 2^17) and the total (< 2^23) are exact.
+    #[inline(always)]
+    fn dots4(a: &Wide, b: &[Wide]) -> [i32; 4] {
+        let mut acc = [i32x4_splat(0); 4];
+        for (t, bt) in b.iter().take(4).enumerate() {
+            for c in 0..REGISTERS {
+                acc[t] = i32x4_add(acc[t], i32x4_dot_i16x8(a[c], bt[c]));
+            }
+        }
+        acc.map(lanes_sum)
+    }
+
+    #[inline(always)]
+    fn dot(a: &Wide, b: &Wide) -> i32 {
+        let mut acc = i32x4_splat(0);
+        for c in 0..REGISTERS {
+            acc = i32x4_add(acc, i32x4_dot_i16x8(a[c], b[c]));
+        }
+        lanes_sum(acc)
+    }
+
+    /// Same results as [`super::nearest_neighbours_portable`]: the distances
+    /// are the same integers and each list hears its candidates in index order.
     pub(super) fn nearest_neighbours(a: &[u8], b: &[u8]) -> (Vec<Nearest>, Vec<Nearest>) {
         let (norms_a, norms_b) = (squared_norms(a), squared_norms(b));
         let (wide_a, wide_b) = (widen(a), widen(b));
