@@ -1,6 +1,8 @@
 //! The reconstruct command on the Middlebury temple ring, against the
-//! gantry's measured cameras. Slow (47 photos, exhaustive matching), so it
-//! is ignored by default: `cargo test --release --test sfm_temple_ring -- --ignored --nocapture`.
+//! gantry's measured cameras. The whole ring is slow (47 photos, exhaustive
+//! matching), so it is ignored by default: `cargo test --release --test
+//! sfm_temple_ring -- --ignored --nocapture`. The open arc of 24 photos runs
+//! by default (about 40 s of one core in a debug build).
 
 use std::path::Path;
 
@@ -50,4 +52,65 @@ fn temple_ring_reconstructs_close_to_the_gantry() {
     );
     assert!(registered as f64 >= MIN_REGISTERED_FRACTION * views.len() as f64);
     assert!(errors.median_rotation_error_deg() < MAX_MEDIAN_ROTATION_ERROR_DEG);
+}
+
+/// templeR0001..0024, exhaustive pairs, as a user who photographed part of
+/// the ring would give them. By the gantry's poses these are three stretches
+/// of the ring, 1-5, 6-12 and 13-24, with gaps of 46, 107 and 46 degrees
+/// between them (the file numbers jump around the ring); across each 46
+/// degree gap every single photo shares under 30 points with the model, so
+/// the mapper used to stop there and the pipeline gave 17 + 7 images in two
+/// models. The stretch beyond a gap now joins as a whole.
+const ARC_PHOTOS: usize = 24;
+const ARC_MIN_REGISTERED: usize = 22;
+/// Measured 0.93 degrees median, 1.02 max (the whole ring: 0.80 median).
+const ARC_MAX_MEDIAN_ROTATION_ERROR_DEG: f64 = 1.5;
+const ARC_MAX_ROTATION_ERROR_DEG: f64 = 3.0;
+
+#[test]
+fn an_open_arc_of_the_temple_ring_gives_one_model() {
+    use instant3d::io::image::{intake, share_cameras, GreyImage, IntakeOptions};
+    use instant3d::sfm::pipeline::{reconstruct_images, PipelineImage, PipelineOptions};
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join(DATA);
+    let par_path = data.join("templeR_par.txt");
+    let par = std::fs::read_to_string(&par_path).unwrap_or_else(|e| panic!("missing dataset {}: {e}", par_path.display()));
+    let started = std::time::Instant::now();
+    let mut intakes = Vec::new();
+    for i in 1..=ARC_PHOTOS {
+        let name = format!("templeR{i:04}.png");
+        let bytes = std::fs::read(data.join(&name)).unwrap_or_else(|e| panic!("missing photo {name}: {e}"));
+        intakes.push(intake(&name, &bytes, &IntakeOptions::default()).unwrap());
+    }
+    // One camera for all, as --single-camera.
+    let camera = share_cameras(&intakes).cameras.into_values().next().expect("a camera");
+    let cameras = [(1, camera)].into_iter().collect();
+    let images: Vec<PipelineImage> = intakes
+        .iter_mut()
+        .map(|im| PipelineImage { name: im.name.clone(), camera_id: 1, grey: std::mem::replace(&mut im.grey, GreyImage { width: 0, height: 0, pixels: Vec::new() }), rgba: im.rgba.clone() })
+        .collect();
+    let mut options = PipelineOptions::default();
+    options.sift.max_features = MAX_FEATURES.parse().unwrap();
+    let (estimate, report, _) = reconstruct_images(&cameras, &images, &options, &mut |stage| eprintln!("{stage} at {:.1} s", started.elapsed().as_secs_f64())).unwrap();
+    let views = read_middlebury_par("templeR_par.txt", &par).unwrap();
+    let truth_by_name = middlebury_reconstruction(&views, 640, 480);
+    let mut truth = Reconstruction::new();
+    truth.cameras = truth_by_name.cameras.clone();
+    for (id, image) in &estimate.images {
+        let t = truth_by_name.images.values().find(|t| t.name == image.name).expect("a temple photo");
+        truth.images.insert(*id, t.clone());
+    }
+    let errors = pose_errors(&estimate, &truth).expect("three or more registered images");
+    let model_sizes: Vec<usize> = report.models.iter().map(|m| m.num_registered).collect();
+    eprintln!(
+        "temple arc 1..{ARC_PHOTOS}: models {model_sizes:?}, {} points, median rotation error {:.3} deg, max {:.3} deg, max centre error {:.4}, {:.1} s",
+        estimate.points3d.len(),
+        errors.median_rotation_error_deg(),
+        errors.max_rotation_error_deg(),
+        errors.max_relative_centre_error(),
+        started.elapsed().as_secs_f64()
+    );
+    assert_eq!(model_sizes.len(), 1, "models {model_sizes:?}; left out: {:?}", report.unregistered);
+    assert!(estimate.images.len() >= ARC_MIN_REGISTERED, "{} of {ARC_PHOTOS} registered: {:?}", estimate.images.len(), report.unregistered);
+    assert!(errors.median_rotation_error_deg() < ARC_MAX_MEDIAN_ROTATION_ERROR_DEG, "median rotation error {}", errors.median_rotation_error_deg());
+    assert!(errors.max_rotation_error_deg() < ARC_MAX_ROTATION_ERROR_DEG, "max rotation error {}", errors.max_rotation_error_deg());
 }

@@ -12,7 +12,14 @@
 //!    neighbours, filter by reprojection error and triangulation angle;
 //! 5. global BA (with shared intrinsics refined) whenever the model has
 //!    grown by `global_ba_images_ratio`, then filter and retriangulate;
-//! 6. repeat 3-5 until no image registers; a final global BA.
+//! 6. repeat 3-5 until no image registers; then global BA, filter and
+//!    retriangulation, and (where that pass registered anything) try the
+//!    images left over once more, as COLMAP does;
+//! 7. where none registers, the images left over may still join as a whole:
+//!    map them on their own and move that model onto this one by the
+//!    similarity their shared points agree on (a wide gap between photos
+//!    leaves each photo beyond it too few points for PnP, but all of them
+//!    together enough), then go on with 3.
 //!
 //! One 3D point per track. Everything iterates over ordered maps and the
 //! RANSACs are seeded, so a seed gives the same model every run.
@@ -21,6 +28,7 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use nalgebra::{Isometry3, Matrix3x4, Vector2, Vector3};
 
+use super::alignment::{umeyama, Sim3};
 use super::bundle_adjustment::{bundle_adjust, BundleAdjustmentConfig, BundleAdjustmentOptions};
 use super::matching::VerifiedPair;
 use super::observer::{Observer, Stage};
@@ -28,7 +36,7 @@ use super::tracks::{build_tracks, TrackReport, Tracks};
 use crate::error::{Error, Result};
 use crate::estimators::pnp::{estimate_absolute_pose, refine_pnp, reprojection_residual, AbsolutePoseOptions, PointObservation};
 use crate::estimators::two_view::TwoViewConfiguration;
-use crate::estimators::RansacOptions;
+use crate::estimators::{RansacOptions, SplitMix64};
 use crate::geometry::reconstruction::{CameraId, ImageId, Point3DId};
 use crate::geometry::triangulation::{triangulate_checked, triangulation_angle, TriangulationOptions};
 use crate::geometry::{Camera, Image, Keypoint, Point3D, Reconstruction, Rigid3, TrackElement};
@@ -108,6 +116,11 @@ impl MapperOptions {
     }
 }
 
+/// Samples drawn when fitting a leftover model to this one: with a third of
+/// the shared points right, 1,000 three-point samples miss an all-inlier
+/// one with probability (1 - 1/27)^1000 < 1e-16.
+const MERGE_RANSAC_ITERATIONS: usize = 1000;
+
 /// One image as the mapper takes it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MapperImage {
@@ -130,6 +143,8 @@ pub struct MapperReport {
     pub mean_reprojection_error_px: f64,
     pub num_local_ba: usize,
     pub num_global_ba: usize,
+    /// Models of leftover images joined to this one ([`Mapper::merge_leftovers`]).
+    pub num_merged_models: usize,
 }
 
 struct Mapper<'a> {
@@ -505,6 +520,181 @@ impl<'a> Mapper<'a> {
         self.filter_points(Some(&touched));
         Ok(())
     }
+
+    /// Steps 3-5: registers the next best image, triangulates, local BA and
+    /// now and then global BA, until no image left registers.
+    fn grow(&mut self, reasons: &mut BTreeMap<ImageId, String>, last_global: &mut usize, observer: &mut dyn Observer, num_images: usize) -> Result<()> {
+        loop {
+            let mut candidates: Vec<(ImageId, usize)> = self.pending.keys().map(|id| (*id, self.visible_points(*id).len())).collect();
+            candidates.sort_by_key(|(id, n)| (std::cmp::Reverse(*n), *id));
+            let mut next = None;
+            for (id, _) in candidates {
+                match self.register_next(id) {
+                    Ok(()) => {
+                        next = Some(id);
+                        reasons.remove(&id);
+                        break;
+                    }
+                    Err(reason) => {
+                        reasons.insert(id, reason);
+                    }
+                }
+            }
+            let Some(image_id) = next else { return Ok(()) };
+            self.triangulate_images(&[image_id]);
+            self.local_ba(image_id)?;
+            observer.stage(Stage::Registration, self.registered.len(), num_images);
+            observer.model(&self.recon);
+            if self.registered.len() as f64 >= *last_global as f64 * self.options.global_ba_images_ratio {
+                observer.stage(Stage::BundleAdjustment, self.registered.len(), num_images);
+                self.global_ba()?;
+                self.filter_points(None);
+                let registered: Vec<ImageId> = self.registered.iter().copied().collect();
+                self.triangulate_images(&registered);
+                *last_global = self.registered.len();
+                observer.model(&self.recon);
+            }
+        }
+    }
+
+    /// Global BA, filter, retriangulate every registered image, global BA, filter.
+    fn refine(&mut self) -> Result<()> {
+        self.global_ba()?;
+        self.filter_points(None);
+        let registered: Vec<ImageId> = self.registered.iter().copied().collect();
+        self.triangulate_images(&registered);
+        self.global_ba()?;
+        self.filter_points(None);
+        Ok(())
+    }
+
+    /// Where no single image registers, the images left over may still join
+    /// as a whole: across a wide gap between photos each image on the far
+    /// side shares too few points with the model to pass PnP on its own
+    /// (`abs_pose_min_num_inliers`), while together they share plenty. So
+    /// the leftovers are mapped on their own (in this model's cameras), and
+    /// that model is moved into this one by the similarity that best
+    /// explains their shared points: RANSAC over three-point Umeyama fits of
+    /// shared 3D points, each correspondence scored by reprojecting this
+    /// model's point into the leftover image with its moved pose, the same
+    /// pixel limit and inlier counts as PnP. On success the images join
+    /// with their moved poses, the inliers are linked, their tracks are
+    /// triangulated and a global BA settles the seam. Returns whether it merged.
+    fn merge_leftovers(&mut self, pairs: &[VerifiedPair]) -> Result<bool> {
+        // The leftovers may form several models (stretches on either side of
+        // this one, or beyond further gaps): try each in turn.
+        let mut candidates: BTreeSet<ImageId> = self.pending.keys().copied().collect();
+        loop {
+            let seen: usize = candidates.iter().map(|id| self.visible_points(*id).len()).sum();
+            if candidates.len() < 2 || seen < self.options.abs_pose_min_num_inliers {
+                return Ok(false);
+            }
+            let leftover: BTreeMap<ImageId, MapperImage> = candidates.iter().filter_map(|id| self.images.get(id).map(|im| (*id, im.clone()))).collect();
+            let leftover_pairs: Vec<VerifiedPair> = pairs.iter().filter(|p| leftover.contains_key(&p.image_id1) && leftover.contains_key(&p.image_id2)).cloned().collect();
+            let (part, _) = run_mapper(&self.recon.cameras, &leftover, &leftover_pairs, self.options, &mut (), false)?;
+            if part.images.len() < 2 {
+                return Ok(false);
+            }
+            if self.merge_model(&part)? {
+                return Ok(true);
+            }
+            for id in part.images.keys() {
+                candidates.remove(id);
+            }
+        }
+    }
+
+    /// Joins `part` (a model of images not in this one) if a similarity
+    /// moves it onto this model's points; see [`Self::merge_leftovers`].
+    fn merge_model(&mut self, part: &Reconstruction) -> Result<bool> {
+        let min_inliers = self.options.abs_pose_min_num_inliers;
+        // (image, keypoint, this model's point, the leftover model's point).
+        let mut shared: Vec<(TrackElement, Point3DId, Vector3<f64>, Vector3<f64>)> = Vec::new();
+        for (image_id, image) in &part.images {
+            for (idx, kp) in image.keypoints.iter().enumerate() {
+                let Some(part_point) = kp.point3d_id.and_then(|q| part.points3d.get(&q)) else { continue };
+                let Some(point_id) = self.tracks.track_of(*image_id, idx as u32).and_then(|t| self.point_of_track[t]) else { continue };
+                let Some(point) = self.recon.points3d.get(&point_id) else { continue };
+                shared.push((TrackElement { image_id: *image_id, point2d_idx: idx as u32 }, point_id, point.xyz, part_point.xyz));
+            }
+        }
+        if shared.len() < min_inliers {
+            return Ok(false);
+        }
+        let inliers_of = |model_from_part: &Sim3| -> Vec<bool> {
+            shared
+                .iter()
+                .map(|(el, _, xyz, _)| {
+                    let (Some(image), Some(pixel)) = (part.images.get(&el.image_id), self.keypoint(el)) else { return false };
+                    let Some(camera) = part.cameras.get(&image.camera_id) else { return false };
+                    let pose = model_from_part.transform_pose(&image.cam_from_world);
+                    camera.img_from_cam(&pose.transform_point(xyz)).is_some_and(|p| (p - pixel).norm() < self.options.abs_pose_max_error_px)
+                })
+                .collect()
+        };
+        let fit = |mask: &[bool]| -> Option<Sim3> {
+            let (src, tgt): (Vec<Vector3<f64>>, Vec<Vector3<f64>>) = shared.iter().zip(mask).filter(|(_, m)| **m).map(|(c, _)| (c.3, c.2)).unzip();
+            umeyama(&src, &tgt).filter(|sim| sim.scale.is_finite() && sim.scale > 0.0)
+        };
+        let mut rng = SplitMix64::new(self.options.random_seed ^ 0x004D_4552_4745);
+        let mut best: Option<(Sim3, Vec<bool>, usize)> = None;
+        for _ in 0..MERGE_RANSAC_ITERATIONS {
+            let sample = [rng.below(shared.len()), rng.below(shared.len()), rng.below(shared.len())];
+            if sample[0] == sample[1] || sample[0] == sample[2] || sample[1] == sample[2] {
+                continue;
+            }
+            let mut mask = vec![false; shared.len()];
+            sample.iter().for_each(|&k| mask[k] = true);
+            let Some(sim) = fit(&mask) else { continue };
+            let mask = inliers_of(&sim);
+            let count = mask.iter().filter(|m| **m).count();
+            if best.as_ref().is_none_or(|b| count > b.2) {
+                best = Some((sim, mask, count));
+            }
+        }
+        let Some((mut sim, mut mask, mut count)) = best else { return Ok(false) };
+        // Refit on the inliers while that gains inliers.
+        for _ in 0..3 {
+            let Some(refit) = fit(&mask) else { break };
+            let refit_mask = inliers_of(&refit);
+            let refit_count = refit_mask.iter().filter(|m| **m).count();
+            if refit_count < count {
+                break;
+            }
+            (sim, mask, count) = (refit, refit_mask, refit_count);
+        }
+        if count < min_inliers || (count as f64) < self.options.abs_pose_min_inlier_ratio * shared.len() as f64 {
+            return Ok(false);
+        }
+        let joined: Vec<ImageId> = part.images.keys().copied().collect();
+        // The shared cameras' intrinsics from the larger of the two models
+        // (a small model may not have refined a guessed focal length yet).
+        if part.images.len() > self.registered.len() {
+            for (id, camera) in &part.cameras {
+                if let Some(mine) = self.recon.cameras.get_mut(id) {
+                    mine.params = camera.params.clone();
+                }
+            }
+        }
+        for (image_id, image) in &part.images {
+            self.add_registered(*image_id, sim.transform_pose(&image.cam_from_world));
+        }
+        for ((el, point_id, _, _), inlier) in shared.iter().zip(&mask) {
+            if *inlier {
+                self.set_link(el, Some(*point_id));
+                if let Some(point) = self.recon.points3d.get_mut(point_id) {
+                    point.track.push(*el);
+                }
+            }
+        }
+        self.triangulate_images(&joined);
+        self.global_ba()?;
+        self.filter_points(None);
+        let registered: Vec<ImageId> = self.registered.iter().copied().collect();
+        self.triangulate_images(&registered);
+        self.report.num_merged_models += 1;
+        Ok(true)
+    }
 }
 
 /// Runs the mapper. `cameras` and `images` describe the inputs; `pairs` are
@@ -530,6 +720,20 @@ pub fn reconstruct_observed(
     observer: &mut dyn Observer,
 ) -> Result<(Reconstruction, MapperReport)> {
     options.check()?;
+    run_mapper(cameras, images, pairs, options, observer, true)
+}
+
+/// The mapper proper; `allow_merge` lets it build a model of the images left
+/// over and join it to this one ([`Mapper::merge_leftovers`]); the leftover
+/// model is built without (one level deep).
+fn run_mapper(
+    cameras: &BTreeMap<CameraId, Camera>,
+    images: &BTreeMap<ImageId, MapperImage>,
+    pairs: &[VerifiedPair],
+    options: &MapperOptions,
+    observer: &mut dyn Observer,
+    allow_merge: bool,
+) -> Result<(Reconstruction, MapperReport)> {
     let mut recon = Reconstruction::new();
     recon.cameras = cameras.clone();
     let mut pending = BTreeMap::new();
@@ -604,45 +808,33 @@ pub fn reconstruct_observed(
 
     let mut reasons: BTreeMap<ImageId, String> = BTreeMap::new();
     let mut last_global = mapper.registered.len();
+    let mut first_pass = true;
     loop {
-        let mut candidates: Vec<(ImageId, usize)> = images.keys().filter(|id| !mapper.registered.contains(id)).map(|id| (*id, mapper.visible_points(*id).len())).collect();
-        candidates.sort_by_key(|(id, n)| (std::cmp::Reverse(*n), *id));
-        let mut next = None;
-        for (id, _) in candidates {
-            match mapper.register_next(id) {
-                Ok(()) => {
-                    next = Some(id);
-                    reasons.remove(&id);
-                    break;
-                }
-                Err(reason) => {
-                    reasons.insert(id, reason);
-                }
-            }
-        }
-        let Some(image_id) = next else { break };
-        mapper.triangulate_images(&[image_id]);
-        mapper.local_ba(image_id)?;
-        observer.stage(Stage::Registration, mapper.registered.len(), num_images);
-        observer.model(&mapper.recon);
-        if mapper.registered.len() as f64 >= last_global as f64 * options.global_ba_images_ratio {
+        let before = mapper.registered.len();
+        mapper.grow(&mut reasons, &mut last_global, observer, num_images)?;
+        let grew = mapper.registered.len() > before;
+        if grew || first_pass {
             observer.stage(Stage::BundleAdjustment, mapper.registered.len(), num_images);
-            mapper.global_ba()?;
-            mapper.filter_points(None);
-            let registered: Vec<ImageId> = mapper.registered.iter().copied().collect();
-            mapper.triangulate_images(&registered);
-            last_global = mapper.registered.len();
+            mapper.refine()?;
             observer.model(&mapper.recon);
         }
+        first_pass = false;
+        if mapper.pending.is_empty() {
+            break;
+        }
+        // As COLMAP: after the refinement (retriangulation included) try the
+        // images left over once more before giving up on them.
+        if grew {
+            continue;
+        }
+        if allow_merge && mapper.merge_leftovers(pairs)? {
+            observer.stage(Stage::Registration, mapper.registered.len(), num_images);
+            observer.model(&mapper.recon);
+            last_global = mapper.registered.len();
+            continue;
+        }
+        break;
     }
-    observer.stage(Stage::BundleAdjustment, mapper.registered.len(), num_images);
-    mapper.global_ba()?;
-    mapper.filter_points(None);
-    let registered: Vec<ImageId> = mapper.registered.iter().copied().collect();
-    mapper.triangulate_images(&registered);
-    mapper.global_ba()?;
-    mapper.filter_points(None);
-    observer.model(&mapper.recon);
 
     let mut recon = mapper.recon;
     let unregistered_ids: Vec<ImageId> = mapper.pending.keys().copied().collect();
@@ -773,6 +965,82 @@ mod tests {
         // The same seed gives the same model.
         let (again, _) = reconstruct(&cameras, &images, &pairs, &options).unwrap();
         assert_eq!(again, recon);
+    }
+
+    /// Images 1..16 of the ring as an open chain (the pairs that close the
+    /// ring dropped) with one weak link: across 8 | 9 only the pairs 8-9 and
+    /// 8-10 remain, `link` giving each pair's matches (20 of them), as a wide
+    /// gap between photos leaves few. Every point is seen from every image
+    /// here, so each image past the link sees the same ~40 linked points;
+    /// the tests ask PnP for [`WEAK_LINK_MIN_INLIERS`] so that no single
+    /// image can register across it, while the 8 images past it together
+    /// share ~320 observations of those points with the model.
+    fn weakly_linked_chain(pairs: Vec<VerifiedPair>, link: &dyn Fn(&VerifiedPair) -> Vec<(u32, u32)>) -> Vec<VerifiedPair> {
+        pairs
+            .into_iter()
+            .filter(|p| p.image_id2 - p.image_id1 <= RING_NEIGHBOURS as u32)
+            .filter_map(|mut p| match (p.image_id1, p.image_id2) {
+                (a, b) if a > LINK || b <= LINK => Some(p),
+                (LINK, b) if b <= LINK + 2 => {
+                    p.inlier_matches = link(&p);
+                    Some(p)
+                }
+                _ => None,
+            })
+            .collect()
+    }
+
+    const LINK: ImageId = 8;
+    const LINK_MATCHES: usize = 20;
+    /// Above the ~40 points a far image sees through the link, far below the
+    /// ~450 an image sees of a model that has its neighbours.
+    const WEAK_LINK_MIN_INLIERS: usize = 60;
+
+    fn weak_link_options() -> MapperOptions {
+        MapperOptions { abs_pose_min_num_inliers: WEAK_LINK_MIN_INLIERS, ..Default::default() }
+    }
+
+    /// The first 20 verified matches of 8-9, the next 20 of 8-10 (other points).
+    fn true_link(p: &VerifiedPair) -> Vec<(u32, u32)> {
+        let skip = if p.image_id2 == LINK + 1 { 0 } else { LINK_MATCHES };
+        p.inlier_matches.iter().skip(skip).take(LINK_MATCHES).copied().collect()
+    }
+
+    #[test]
+    fn a_weakly_linked_stretch_joins_the_model_as_a_whole() {
+        let scene = scene();
+        let (cameras, images, pairs) = inputs(&scene);
+        let chain = weakly_linked_chain(pairs, &true_link);
+        let options = weak_link_options();
+        let (recon, report) = reconstruct(&cameras, &images, &chain, &options).unwrap();
+        // Image by image the mapper stops at the link with half the chain.
+        assert_eq!(report.num_registered, 16, "{:?}", report.unregistered);
+        assert_eq!(report.num_merged_models, 1);
+        let errors = pose_errors(&recon, &scene.truth).unwrap();
+        let (rot, centre) = (errors.max_rotation_error_deg(), errors.max_relative_centre_error());
+        eprintln!("weakly linked chain: {report:?}; max rotation error {rot:.4} deg, max centre error {centre:.5}");
+        assert!(rot < MAX_ROTATION_ERROR_DEG, "max rotation error {rot} deg");
+        assert!(centre < MAX_RELATIVE_CENTRE_ERROR, "max centre error {centre}");
+        assert!(report.mean_reprojection_error_px < 1.0, "{report:?}");
+        let (again, _) = reconstruct(&cameras, &images, &chain, &options).unwrap();
+        assert_eq!(again, recon);
+    }
+
+    #[test]
+    fn a_stretch_linked_only_by_wrong_matches_stays_apart() {
+        let scene = scene();
+        let (cameras, images, pairs) = inputs(&scene);
+        // As many links, but each 8-side keypoint matched to the wrong keypoint of the far image.
+        let wrong = |p: &VerifiedPair| -> Vec<(u32, u32)> {
+            let right = true_link(p);
+            (0..right.len()).map(|k| (right[k].0, right[(k + 7) % right.len()].1)).collect()
+        };
+        let chain = weakly_linked_chain(pairs, &wrong);
+        let (recon, report) = reconstruct(&cameras, &images, &chain, &weak_link_options()).unwrap();
+        assert_eq!(report.num_merged_models, 0, "{report:?}");
+        assert_eq!(report.num_registered, 8, "{:?}", report.unregistered);
+        let errors = pose_errors(&recon, &scene.truth).unwrap();
+        assert!(errors.max_rotation_error_deg() < MAX_ROTATION_ERROR_DEG, "{}", errors.max_rotation_error_deg());
     }
 
     #[test]
