@@ -41,6 +41,9 @@ usage: instant3d <command> [arguments]
   sample OUT_DIR    write the built-in demo sample: rendered photos of a textured
                     scene (OUT_DIR/images) with their true cameras (OUT_DIR/sparse/0,
                     OUT_DIR/transforms.json)
+  sample OUT_DIR --views N [--size WxH] [--supersampling S] [--threads T]
+                    the same scene on a ring of N views (default 1600x1200, focal
+                    0.875 x width), rendered straight to disk (bench sfm-scale)
   match IMG_A IMG_B --json OUT [--max-image-size PX] [--max-features N]
                     SIFT-match two photos; OUT holds both sizes, the keypoints in pixels
                     of the original images (top-left pixel centre at (0, 0)) and the matches
@@ -61,6 +64,7 @@ usage: instant3d <command> [arguments]
             Some("inspect") if args.len() > 1 => inspect(&args[1..]),
             Some("gpu") => gpu(),
             Some("sample") if args.len() == 2 => sample(Path::new(&args[1])),
+            Some("sample") if args.len() > 2 => sample_ring(&args[1..]),
             Some("reconstruct") => instant3d::sfm::cli::main(&args[1..]),
             Some("nerf") if args.len() > 1 => match instant3d::nerf::cli::run(&args[1..]) {
                 Ok(summary) => {
@@ -274,6 +278,30 @@ usage: instant3d <command> [arguments]
         match written {
             Ok(views) => {
                 println!("wrote {views} views with their true cameras to {}", dir.display());
+                ExitCode::SUCCESS
+            }
+            Err(err) => {
+                eprintln!("{err}");
+                ExitCode::FAILURE
+            }
+        }
+    }
+
+    fn sample_ring(args: &[String]) -> ExitCode {
+        let option = |name: &str| args.iter().position(|a| a == name).and_then(|i| args.get(i + 1));
+        let number = |name: &str, default: usize| option(name).map_or(Some(default), |v| v.parse().ok());
+        let size = option("--size").map_or(Some((1600, 1200)), |s| s.split_once('x').and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?))));
+        let (Some(views), Some((width, height)), Some(supersampling), Some(threads)) = (number("--views", 0), size, number("--supersampling", 1), number("--threads", 1)) else {
+            return usage_error("sample: --views, --supersampling and --threads take whole numbers, --size takes WxH");
+        };
+        if views == 0 {
+            return usage_error("sample: name the number of views with --views N");
+        }
+        let options = instant3d::synthetic::render::RenderOptions { width, height, num_views: views, focal_px: 0.875 * width as f64, supersampling: supersampling as u32, ..Default::default() };
+        let dir = Path::new(&args[0]);
+        match instant3d::synthetic::render::write_ring_dir(&options, dir, threads) {
+            Ok(()) => {
+                println!("wrote {views} views of {width}x{height} with their true cameras to {}", dir.display());
                 ExitCode::SUCCESS
             }
             Err(err) => {

@@ -223,8 +223,7 @@ pub fn detect_and_describe(width: usize, height: usize, pixels: &[f32], options:
     if !check_input(width, height, pixels, options)? {
         return Ok(SiftFeatures::default());
     }
-    let plan = plan_scale_space(width, height, pixels, options);
-    Ok(detect_in_scale_space(&build_scale_space_cpu(&plan), options))
+    Ok(detect_streaming(plan_scale_space(width, height, pixels, options), options))
 }
 
 /// Checks the options and the image; Ok(false) when the image is too small
@@ -310,16 +309,81 @@ pub fn build_scale_space_cpu(plan: &ScaleSpacePlan) -> ScaleSpace {
     ScaleSpace { gaussians, dogs, image_per_octave0: plan.image_per_octave0 }
 }
 
-/// Keypoints and descriptors from a built scale space (CPU or GPU).
+/// The CPU detector in bounded memory, with the same keypoints and
+/// descriptors as building the whole [`ScaleSpace`] first: an octave's
+/// levels are blurred one after another, each DoG is taken as soon as its
+/// two levels exist, and a layer's extrema are found as soon as the DoGs
+/// below and above it exist (refinement stays on its layer), so at most
+/// three DoGs live at once. Only levels 1..=s, where candidates are
+/// described, outlive their octave, and each is dropped once its gradients
+/// are taken. At 1600x1200 (3200x2400 upsampled, 31 MB a plane) this holds
+/// about 8 planes at its peak instead of about 18.
+fn detect_streaming(plan: ScaleSpacePlan, options: &SiftOptions) -> SiftFeatures {
+    let ScaleSpacePlan { base, initial_blur, increments, octaves, image_per_octave0, octave_resolution: s } = plan;
+    let mut first = Some(base.blurred(initial_blur));
+    drop(base);
+    let (base_width, base_height) = first.as_ref().map_or((0, 0), |p| (p.width, p.height));
+    // kept[octave][level]: Some for the levels candidates are described at.
+    let mut kept: Vec<Vec<Option<Plane>>> = Vec::with_capacity(octaves);
+    let mut candidates = Vec::new();
+    for octave in 0..octaves {
+        let Some(level0) = first.take().filter(|p| octave_is_usable(p.width, p.height)) else { break };
+        let mut levels: Vec<Option<Plane>> = (0..s + 3).map(|_| None).collect();
+        let mut dogs: std::collections::VecDeque<Plane> = std::collections::VecDeque::with_capacity(3);
+        let mut previous = level0;
+        for (i, blur) in increments.iter().enumerate().map(|(i, b)| (i + 1, b)) {
+            let level = previous.blurred(*blur);
+            dogs.push_back(level.minus(&previous));
+            if (1..=s).contains(&(i - 1)) {
+                levels[i - 1] = Some(previous);
+            }
+            previous = level;
+            if dogs.len() == 3 {
+                // DoGs i-3, i-2, i-1 around layer i-2.
+                find_extrema_in_layer([&dogs[0], &dogs[1], &dogs[2]], octave, i - 2, options, &mut candidates);
+                dogs.pop_front();
+            }
+        }
+        drop(dogs);
+        drop(previous);
+        first = levels[s].as_ref().map(Plane::half);
+        kept.push(levels);
+    }
+    drop(first);
+    if kept.is_empty() {
+        return SiftFeatures::default();
+    }
+    let selected = select_candidates(candidates, options, base_width, base_height);
+    // Levels no selected candidate lies on go first.
+    let used: std::collections::BTreeSet<(usize, usize)> = selected.iter().map(|c| (c.octave, c.layer)).collect();
+    for (octave, levels) in kept.iter_mut().enumerate() {
+        for (layer, level) in levels.iter_mut().enumerate() {
+            if !used.contains(&(octave, layer)) {
+                *level = None;
+            }
+        }
+    }
+    let described = describe_all(&selected, options.max_orientations, |octave, layer| kept.get_mut(octave).and_then(|levels| levels.get_mut(layer)).and_then(Option::take));
+    collect_features(&selected, described, image_per_octave0)
+}
+
+/// Keypoints and descriptors from a whole built scale space (the shape the
+/// GPU builds); [`detect_and_describe`] finds the same in bounded memory.
 pub fn detect_in_scale_space(space: &ScaleSpace, options: &SiftOptions) -> SiftFeatures {
     let mut candidates = Vec::new();
     for (octave, dogs) in space.dogs.iter().enumerate() {
-        find_extrema(dogs, octave, options, &mut candidates);
+        for layer in 1..=options.octave_resolution {
+            find_extrema_in_layer([&dogs[layer - 1], &dogs[layer], &dogs[layer + 1]], octave, layer, options, &mut candidates);
+        }
     }
     let Some(base) = space.gaussians.first().and_then(|p| p.first()) else { return SiftFeatures::default() };
     let selected = select_candidates(candidates, options, base.width, base.height);
-    let image_per_octave0 = space.image_per_octave0;
-    let described = describe_all(&space.gaussians, &selected, options.max_orientations);
+    let described = describe_all(&selected, options.max_orientations, |octave, layer| space.gaussians.get(octave).and_then(|levels| levels.get(layer)));
+    collect_features(&selected, described, space.image_per_octave0)
+}
+
+/// Features in candidate order, one per orientation.
+fn collect_features(selected: &[Candidate], described: Vec<Vec<(f32, [u8; DESCRIPTOR_LEN])>>, image_per_octave0: f32) -> SiftFeatures {
     let mut features = SiftFeatures::default();
     for (candidate, orientations) in selected.iter().zip(described) {
         for (orientation, descriptor) in orientations {
@@ -345,14 +409,19 @@ pub(crate) fn to_keypoint(candidate: &Candidate, orientation: f32, image_per_oct
 /// Orientations and descriptors of every selected candidate, in order.
 /// Level by level: the level's gradients are computed once (VLFeat does
 /// the same), then its candidates are described, natively on threads.
-fn describe_all(pyramids: &[Vec<Plane>], selected: &[Candidate], max_orientations: usize) -> Vec<Vec<(f32, [u8; DESCRIPTOR_LEN])>> {
+/// `level(octave, layer)` gives the Gaussian level, asked once per level in
+/// (octave, layer) order; an owned one is dropped as soon as its gradients exist.
+fn describe_all<L: std::borrow::Borrow<Plane>>(selected: &[Candidate], max_orientations: usize, mut level: impl FnMut(usize, usize) -> Option<L>) -> Vec<Vec<(f32, [u8; DESCRIPTOR_LEN])>> {
     let mut results = vec![Vec::new(); selected.len()];
     let mut levels: std::collections::BTreeMap<(usize, usize), Vec<usize>> = Default::default();
     for (i, c) in selected.iter().enumerate() {
         levels.entry((c.octave, c.layer)).or_default().push(i);
     }
     for ((octave, layer), members) in levels {
-        let gradients = Gradients::of(&pyramids[octave][layer]);
+        // Candidates only lie on levels the scale space has.
+        let Some(plane) = level(octave, layer) else { continue };
+        let gradients = Gradients::of(plane.borrow());
+        drop(plane);
         let described = super::parallel::map_chunks(&members, |&i| {
             let candidate = &selected[i];
             let mut histogram = [0f32; ORIENTATION_BINS];
@@ -433,39 +502,38 @@ pub(crate) fn colmap_budget(candidates: &[Candidate], max_features: usize) -> us
     kept.max(max_features.min(candidates.len()))
 }
 
-/// Local extrema of the DoG stack over their 26 neighbours, refined.
-fn find_extrema(dogs: &[Plane], octave: usize, options: &SiftOptions, out: &mut Vec<Candidate>) {
+/// Local extrema of DoG layer `layer` over their 26 neighbours in the
+/// DoGs `[below, here, above]`, refined, in row-major order.
+fn find_extrema_in_layer(dogs: [&Plane; 3], octave: usize, layer: usize, options: &SiftOptions, out: &mut Vec<Candidate>) {
     let s = options.octave_resolution;
-    let (w, h) = (dogs[0].width, dogs[0].height);
+    let [below, here, above] = dogs;
+    let (w, h) = (here.width, here.height);
     let prefilter = 0.5 * options.contrast_threshold / s as f32;
-    for layer in 1..=s {
-        let (below, here, above) = (&dogs[layer - 1], &dogs[layer], &dogs[layer + 1]);
-        for row in BORDER..h - BORDER {
-            for col in BORDER..w - BORDER {
-                let v = here.at(col, row);
-                if v.abs() <= prefilter {
-                    continue;
-                }
-                let is_max = v > 0.0;
-                let mut extremum = true;
-                'neighbours: for plane in [below, here, above] {
-                    for dy in [row - 1, row, row + 1] {
-                        for dx in [col - 1, col, col + 1] {
-                            if std::ptr::eq(plane, here) && dy == row && dx == col {
-                                continue;
-                            }
-                            let n = plane.at(dx, dy);
-                            if (is_max && n >= v) || (!is_max && n <= v) {
-                                extremum = false;
-                                break 'neighbours;
-                            }
+    for row in BORDER..h - BORDER {
+        for col in BORDER..w - BORDER {
+            let v = here.at(col, row);
+            if v.abs() <= prefilter {
+                continue;
+            }
+            let is_max = v > 0.0;
+            let mut extremum = true;
+            'neighbours: for plane in [below, here, above] {
+                for dy in [row - 1, row, row + 1] {
+                    for dx in [col - 1, col, col + 1] {
+                        if std::ptr::eq(plane, here) && dy == row && dx == col {
+                            continue;
+                        }
+                        let n = plane.at(dx, dy);
+                        if (is_max && n >= v) || (!is_max && n <= v) {
+                            extremum = false;
+                            break 'neighbours;
                         }
                     }
                 }
-                if extremum {
-                    if let Some(candidate) = refine(dogs, octave, layer, col, row, options) {
-                        out.push(candidate);
-                    }
+            }
+            if extremum {
+                if let Some(candidate) = refine(dogs, octave, layer, col, row, options) {
+                    out.push(candidate);
                 }
             }
         }
@@ -477,10 +545,10 @@ fn find_extrema(dogs: &[Plane], octave: usize, options: &SiftOptions, out: &mut 
 /// pixel while the offset exceeds 0.6, the scale stays on its layer, and the
 /// result is kept when every offset is under 1.5 and the contrast and
 /// curvature tests pass.
-fn refine(dogs: &[Plane], octave: usize, layer: usize, mut col: usize, mut row: usize, options: &SiftOptions) -> Option<Candidate> {
+fn refine(dogs: [&Plane; 3], octave: usize, layer: usize, mut col: usize, mut row: usize, options: &SiftOptions) -> Option<Candidate> {
     let s = options.octave_resolution;
-    let (w, h) = (dogs[0].width, dogs[0].height);
-    let (prev, cur, next) = (&dogs[layer - 1], &dogs[layer], &dogs[layer + 1]);
+    let [prev, cur, next] = dogs;
+    let (w, h) = (cur.width, cur.height);
     let mut offset = [0f32; 3];
     let mut gradient = [0f32; 3];
     let (mut dxx, mut dyy, mut dxy) = (0f32, 0f32, 0f32);
@@ -959,6 +1027,32 @@ pub(crate) mod tests {
         let solved = solve3(a, b).unwrap();
         assert!((0..3).all(|i| (solved[i] - x[i]).abs() < 1e-5), "{solved:?}");
         assert!(solve3([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 0.0, 0.0]], [1.0, 2.0, 0.0]).is_none());
+    }
+
+    /// The streaming detector against the whole scale space, bit for bit.
+    fn assert_streaming_matches_whole(width: usize, height: usize, pixels: &[f32], options: &SiftOptions) -> usize {
+        let streamed = detect_and_describe(width, height, pixels, options).unwrap();
+        let whole = detect_in_scale_space(&build_scale_space_cpu(&plan_scale_space(width, height, pixels, options)), options);
+        assert_eq!(streamed.keypoints.len(), whole.keypoints.len());
+        assert!(streamed.keypoints == whole.keypoints, "keypoints differ");
+        assert!(streamed.descriptors == whole.descriptors, "descriptors differ");
+        streamed.len()
+    }
+
+    #[test]
+    fn bounded_memory_detection_equals_the_whole_scale_space() {
+        // Synthetic texture, with and without upsampling and with a budget
+        // that leaves some levels without a selected candidate.
+        let plane = texture(200, 150, 3);
+        for options in [SiftOptions::default(), SiftOptions { upsample_first_octave: false, ..Default::default() }, SiftOptions { max_features: 40, budget_like_colmap: false, ..Default::default() }] {
+            assert!(assert_streaming_matches_whole(plane.width, plane.height, &plane.data, &options) > 30);
+        }
+        // A real photo: temple-ring's first view (640x480).
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/temple-ring/templeR0001.png");
+        let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("missing test data {} ({e}): this test reads ../shared/data beside the repository", path.display()));
+        let grey = crate::io::image::grey_from_rgba(&crate::io::image::decode("templeR0001.png", &bytes).unwrap());
+        let count = assert_streaming_matches_whole(grey.width as usize, grey.height as usize, &grey.pixels, &SiftOptions::default());
+        assert!(count > 1000, "{count} features on a temple photo");
     }
 
     #[test]

@@ -350,22 +350,35 @@ impl TexturedScene {
     }
 }
 
-/// Renders a ring of views of the textured scene, with the exact cameras.
-pub fn render_textured_scene(options: &RenderOptions) -> Result<RenderedScene> {
+/// The scene and the true cameras of a ring render, without pixels: view
+/// `i` is image id `i + 1` of the reconstruction.
+fn textured_ring(options: &RenderOptions) -> Result<(TexturedScene, Reconstruction)> {
     options.check()?;
     let scene = TexturedScene::new(options.seed);
     let camera = Camera::pinhole(options.focal_px, options.focal_px, options.width as f64 / 2.0, options.height as f64 / 2.0, options.width, options.height);
     let target = Vector3::new(0.2, 0.3, 0.45);
     let poses = camera_ring(options.num_views, options.ring_radius, options.ring_height, &target);
     let mut truth = Reconstruction::new();
-    truth.cameras.insert(1, camera.clone());
-    let mut views = Vec::with_capacity(poses.len());
+    truth.cameras.insert(1, camera);
     for (i, cam_from_world) in poses.iter().enumerate() {
         let name = format!("synthetic_{:03}.png", i + 1);
-        let (image, depth) = scene.render(&camera, cam_from_world, options.supersampling);
-        truth.images.insert(i as ImageId + 1, Image { name: name.clone(), camera_id: 1, cam_from_world: *cam_from_world, keypoints: Vec::new() });
-        views.push(RenderedView { name, image, depth });
+        truth.images.insert(i as ImageId + 1, Image { name, camera_id: 1, cam_from_world: *cam_from_world, keypoints: Vec::new() });
     }
+    Ok((scene, truth))
+}
+
+/// Renders a ring of views of the textured scene, with the exact cameras.
+pub fn render_textured_scene(options: &RenderOptions) -> Result<RenderedScene> {
+    let (scene, truth) = textured_ring(options)?;
+    let camera = &truth.cameras[&1];
+    let views = truth
+        .images
+        .values()
+        .map(|image| {
+            let (picture, depth) = scene.render(camera, &image.cam_from_world, options.supersampling);
+            RenderedView { name: image.name.clone(), image: picture, depth }
+        })
+        .collect();
     Ok(RenderedScene { views, truth })
 }
 
@@ -391,6 +404,40 @@ pub fn write_sample_dir(scene: &RenderedScene, dir: &std::path::Path) -> Result<
     crate::io::colmap::write_model_dir(&scene.truth, &dir.join("sparse/0"), crate::io::colmap::ModelFormat::Text)?;
     let path = dir.join("transforms.json");
     std::fs::write(&path, crate::io::transforms_json::write_transforms_json(&scene.truth, "images/")?).map_err(|e| io_error(&path, e))
+}
+
+/// Renders a ring straight to a dataset folder in [`write_sample_dir`]'s
+/// layout, one view at a time on `threads` threads, so a large ring (200
+/// views at 1600 px for `cargo xtask bench sfm-scale`) never holds more
+/// than `threads` pictures. Views whose PNG already exists are kept.
+#[cfg(not(target_arch = "wasm32"))]
+pub fn write_ring_dir(options: &RenderOptions, dir: &std::path::Path, threads: usize) -> Result<()> {
+    let io_error = |path: &std::path::Path, e: std::io::Error| Error::Io { path: path.display().to_string(), detail: e.to_string() };
+    let (scene, truth) = textured_ring(options)?;
+    let images = dir.join("images");
+    std::fs::create_dir_all(&images).map_err(|e| io_error(&images, e))?;
+    let todo: Vec<&Image> = truth.images.values().filter(|image| !images.join(&image.name).is_file()).collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let camera = &truth.cameras[&1];
+    let results: Vec<Result<()>> = std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..threads.max(1))
+            .map(|_| {
+                scope.spawn(|| loop {
+                    let Some(image) = todo.get(next.fetch_add(1, std::sync::atomic::Ordering::Relaxed)) else { return Ok(()) };
+                    let (picture, _) = scene.render(camera, &image.cam_from_world, options.supersampling);
+                    // Written under a temporary name first, so an interrupted run leaves no half PNG to keep.
+                    let (part, path) = (images.join(format!("{}.part", image.name)), images.join(&image.name));
+                    std::fs::write(&part, encode_png(&picture)?).map_err(|e| io_error(&part, e))?;
+                    std::fs::rename(&part, &path).map_err(|e| io_error(&path, e))?;
+                })
+            })
+            .collect();
+        workers.into_iter().map(|w| w.join().unwrap_or_else(|_| Err(Error::InvalidInput { detail: "a render thread panicked".into() }))).collect()
+    });
+    results.into_iter().collect::<Result<Vec<()>>>()?;
+    crate::io::colmap::write_model_dir(&truth, &dir.join("sparse/0"), crate::io::colmap::ModelFormat::Text)?;
+    let path = dir.join("transforms.json");
+    std::fs::write(&path, crate::io::transforms_json::write_transforms_json(&truth, "images/")?).map_err(|e| io_error(&path, e))
 }
 
 /// PNG bytes of an RGBA8 image.
