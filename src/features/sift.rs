@@ -311,13 +311,15 @@ pub fn build_scale_space_cpu(plan: &ScaleSpacePlan) -> ScaleSpace {
 
 /// The CPU detector in bounded memory, with the same keypoints and
 /// descriptors as building the whole [`ScaleSpace`] first: an octave's
-/// levels are blurred one after another, each DoG is taken as soon as its
-/// two levels exist, and a layer's extrema are found as soon as the DoGs
-/// below and above it exist (refinement stays on its layer), so at most
-/// three DoGs live at once. Only levels 1..=s, where candidates are
-/// described, outlive their octave, and each is dropped once its gradients
-/// are taken. At 1600x1200 (3200x2400 upsampled, 31 MB a plane) this holds
-/// about 8 planes at its peak instead of about 18.
+/// levels are blurred one after another and a layer's extrema are found as
+/// soon as the levels of the DoGs below and above it exist (refinement
+/// stays on its layer), so at most
+/// four levels take part at once. DoGs are never stored: a DoG value is
+/// the difference of its two levels where it is read, the same f32
+/// subtraction [`Plane::minus`] does. Only levels 1..=s, where candidates
+/// are described, outlive their octave, and each is dropped once its
+/// gradients are taken. At 1600x1200 (3200x2400 upsampled, 31 MB a plane)
+/// this holds about 6 planes at its peak instead of about 18.
 fn detect_streaming(plan: ScaleSpacePlan, options: &SiftOptions) -> SiftFeatures {
     let ScaleSpacePlan { base, initial_blur, increments, octaves, image_per_octave0, octave_resolution: s } = plan;
     let mut first = Some(base.blurred(initial_blur));
@@ -329,23 +331,25 @@ fn detect_streaming(plan: ScaleSpacePlan, options: &SiftOptions) -> SiftFeatures
     for octave in 0..octaves {
         let Some(level0) = first.take().filter(|p| octave_is_usable(p.width, p.height)) else { break };
         let mut levels: Vec<Option<Plane>> = (0..s + 3).map(|_| None).collect();
-        let mut dogs: std::collections::VecDeque<Plane> = std::collections::VecDeque::with_capacity(3);
-        let mut previous = level0;
+        levels[0] = Some(level0);
         for (i, blur) in increments.iter().enumerate().map(|(i, b)| (i + 1, b)) {
-            let level = previous.blurred(*blur);
-            dogs.push_back(level.minus(&previous));
-            if (1..=s).contains(&(i - 1)) {
-                levels[i - 1] = Some(previous);
+            levels[i] = levels[i - 1].as_ref().map(|previous| previous.blurred(*blur));
+            if i < 3 {
+                continue;
             }
-            previous = level;
-            if dogs.len() == 3 {
-                // DoGs i-3, i-2, i-1 around layer i-2.
-                find_extrema_in_layer([&dogs[0], &dogs[1], &dogs[2]], octave, i - 2, options, &mut candidates);
-                dogs.pop_front();
+            // DoG layer l is level l+1 minus level l; layer i-2 lies between DoGs i-3 and i-1, which read levels i-3..=i.
+            if let [Some(l0), Some(l1), Some(l2), Some(l3)] = &levels[i - 3..=i] {
+                let dogs = [Difference { upper: l1, lower: l0 }, Difference { upper: l2, lower: l1 }, Difference { upper: l3, lower: l2 }];
+                find_extrema_in_layer(dogs, octave, i - 2, options, &mut candidates);
+            }
+            // No later layer reads level i-3; keep it only where candidates are described.
+            if !(1..=s).contains(&(i - 3)) {
+                levels[i - 3] = None;
             }
         }
-        drop(dogs);
-        drop(previous);
+        for level in levels.iter_mut().skip(s + 1) {
+            *level = None;
+        }
         first = levels[s].as_ref().map(Plane::half);
         kept.push(levels);
     }
@@ -502,12 +506,46 @@ pub(crate) fn colmap_budget(candidates: &[Candidate], max_features: usize) -> us
     kept.max(max_features.min(candidates.len()))
 }
 
+/// A DoG layer as the detector reads it: stored, or the difference of two
+/// Gaussian levels taken where it is read.
+trait Dog: Copy {
+    fn at(&self, x: usize, y: usize) -> f32;
+    fn size(&self) -> (usize, usize);
+}
+
+impl Dog for &Plane {
+    #[inline]
+    fn at(&self, x: usize, y: usize) -> f32 {
+        Plane::at(self, x, y)
+    }
+    fn size(&self) -> (usize, usize) {
+        (self.width, self.height)
+    }
+}
+
+/// `upper - lower`, pixel by pixel, as [`Plane::minus`] computes it.
+#[derive(Clone, Copy)]
+struct Difference<'a> {
+    upper: &'a Plane,
+    lower: &'a Plane,
+}
+
+impl Dog for Difference<'_> {
+    #[inline]
+    fn at(&self, x: usize, y: usize) -> f32 {
+        self.upper.at(x, y) - self.lower.at(x, y)
+    }
+    fn size(&self) -> (usize, usize) {
+        (self.upper.width, self.upper.height)
+    }
+}
+
 /// Local extrema of DoG layer `layer` over their 26 neighbours in the
 /// DoGs `[below, here, above]`, refined, in row-major order.
-fn find_extrema_in_layer(dogs: [&Plane; 3], octave: usize, layer: usize, options: &SiftOptions, out: &mut Vec<Candidate>) {
+fn find_extrema_in_layer<D: Dog>(dogs: [D; 3], octave: usize, layer: usize, options: &SiftOptions, out: &mut Vec<Candidate>) {
     let s = options.octave_resolution;
-    let [below, here, above] = dogs;
-    let (w, h) = (here.width, here.height);
+    let [_, here, _] = dogs;
+    let (w, h) = here.size();
     let prefilter = 0.5 * options.contrast_threshold / s as f32;
     for row in BORDER..h - BORDER {
         for col in BORDER..w - BORDER {
@@ -517,10 +555,10 @@ fn find_extrema_in_layer(dogs: [&Plane; 3], octave: usize, layer: usize, options
             }
             let is_max = v > 0.0;
             let mut extremum = true;
-            'neighbours: for plane in [below, here, above] {
+            'neighbours: for (k, plane) in dogs.iter().enumerate() {
                 for dy in [row - 1, row, row + 1] {
                     for dx in [col - 1, col, col + 1] {
-                        if std::ptr::eq(plane, here) && dy == row && dx == col {
+                        if k == 1 && dy == row && dx == col {
                             continue;
                         }
                         let n = plane.at(dx, dy);
@@ -545,10 +583,10 @@ fn find_extrema_in_layer(dogs: [&Plane; 3], octave: usize, layer: usize, options
 /// pixel while the offset exceeds 0.6, the scale stays on its layer, and the
 /// result is kept when every offset is under 1.5 and the contrast and
 /// curvature tests pass.
-fn refine(dogs: [&Plane; 3], octave: usize, layer: usize, mut col: usize, mut row: usize, options: &SiftOptions) -> Option<Candidate> {
+fn refine<D: Dog>(dogs: [D; 3], octave: usize, layer: usize, mut col: usize, mut row: usize, options: &SiftOptions) -> Option<Candidate> {
     let s = options.octave_resolution;
     let [prev, cur, next] = dogs;
-    let (w, h) = (cur.width, cur.height);
+    let (w, h) = cur.size();
     let mut offset = [0f32; 3];
     let mut gradient = [0f32; 3];
     let (mut dxx, mut dyy, mut dxy) = (0f32, 0f32, 0f32);
