@@ -38,9 +38,10 @@ pub fn run(args: &[String]) -> Result {
         Some("page") => crate::bench_page::run(&args[1..]),
         Some("mesh") => crate::bench_mesh::run(),
         Some("sfm") => crate::bench_sfm::run(&args[1..]),
+        Some("sfm-scale") => crate::bench_sfm_scale::run(&args[1..]),
         Some("nerf") if args[1..] == ["--gpu".to_string()] => crate::bench_nerf_gpu::run(),
         Some("nerf") => crate::bench_nerf::run(&args[1..]),
-        _ => Err("usage: cargo xtask bench features|features-wasm|page|mesh|nerf | bench sfm [--threads N] [--only temple-ring|fox]".into()),
+        _ => Err("usage: cargo xtask bench features|features-wasm|page|mesh|nerf | bench sfm [--threads N] [--only temple-ring|fox] | bench sfm-scale [--views 200] [--size 1600x1200] [--counts 50,100,200] [--cli PATH] [--colmap]".into()),
     }
 }
 

@@ -37,7 +37,7 @@ struct Run {
 }
 
 /// Runs `command` under /usr/bin/time -v; returns (wall seconds, peak RSS MiB).
-fn timed(command: &mut Command, log: &Path) -> Result<(f64, f64)> {
+pub(crate) fn timed(command: &mut Command, log: &Path) -> Result<(f64, f64)> {
     let program = command.get_program().to_os_string();
     let args: Vec<_> = command.get_args().map(|a| a.to_os_string()).collect();
     let mut wrapped = Command::new("/usr/bin/time");
@@ -97,7 +97,7 @@ fn ours(cli: &Path, images: &Path, work: &Path, threads: &str) -> Result<(f64, f
     Ok((s, m, out.join("sparse")))
 }
 
-fn colmap(images: &Path, work: &Path, threads: &str) -> Result<(f64, f64, PathBuf)> {
+pub(crate) fn colmap(images: &Path, work: &Path, threads: &str) -> Result<(f64, f64, PathBuf)> {
     let dir = work.join("colmap");
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(dir.join("sparse")).map_err(|e| e.to_string())?;

@@ -7,6 +7,7 @@ mod bench_features_wasm;
 mod bench_page;
 mod bench_mesh;
 mod bench_sfm;
+mod bench_sfm_scale;
 mod bench_nerf;
 mod bench_nerf_gpu;
 mod build;
@@ -36,6 +37,9 @@ usage: cargo xtask <command>
   bench sfm          ours against COLMAP 3.8 on temple-ring and fox: registered, rotation
     [--threads N]    error, pose AUC@5/10, reprojection, points, wall time, peak memory
     [--only SET]
+  bench sfm-scale    peak memory of reconstruct at 1600 px on a rendered ring (true cameras):
+    [--views 200]    50, 100 and 200 photos of it; registered, rotation error, points, wall,
+    [--cli PATH]     peak MiB (--cli: another build for a before/after; --colmap: COLMAP too)
   bench nerf --gpu   the CPU and GPU NeRF trainers side by side on lego-400 (lavapipe without a GPU)
   bench nerf         CPU NeRF on lego-400 (2 threads): rays/s, samples/s, test PSNR/SSIM
                      over the 20 test views after 1, 2 and 5 minutes of training
