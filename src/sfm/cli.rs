@@ -17,7 +17,7 @@ use crate::geometry::{Camera, CameraModel, Reconstruction};
 use crate::error::{Error, Result};
 use crate::features::pairs::PairStrategy;
 use crate::io::colmap::{write_model_dir, ModelFormat};
-use crate::io::image::{intake, share_cameras, GreyImage, IntakeOptions, DEFAULT_MAX_SIDE_PX};
+use crate::io::image::{intake, share_cameras, DecodedImage, GreyImage, IntakeOptions, DEFAULT_MAX_SIDE_PX};
 use crate::io::json::Json;
 use crate::io::ply::{points_of, write_ply};
 use crate::io::transforms_json::write_transforms_json;
@@ -185,10 +185,16 @@ fn with_model(camera: &Camera, model: CameraModel) -> Camera {
 /// Runs the command; see [`USAGE`].
 ///
 /// Memory: each photo is decoded, reduced to its features (keypoints,
-/// colours at them, descriptors: about 1.2 MB at 8192 features) and its
-/// pixels dropped before the next is read on that thread, so at most
-/// `--threads` decoded photos are held at once; 200 photos at 1600 px keep
-/// ~250 MB of features instead of ~2 GB of pixels.
+/// colours at them, descriptors: about 160 bytes a feature, 1.3 MB at 8192)
+/// and its pixels dropped before the next is read on that thread, so at
+/// most `--threads` decoded photos are held at once. What does not grow
+/// with the count is SIFT's working set on each thread: about 6 float
+/// planes of the 2x-upsampled photo (~185 MB at 1600x1200), which the
+/// allocator holds on to for about 100 MB more. Measured with
+/// `cargo xtask bench sfm-scale` on a rendered 1600x1200 ring with 2
+/// threads (~3,900 features a photo): 50 photos peak at 566 MiB over the
+/// whole run; 200 photos peak at 681 MiB by the end of feature extraction
+/// (the later stages at 200 were not measured).
 pub fn run(args: &[String]) -> Result<()> {
     let args = parse_args(args)?;
     let started = Instant::now();
@@ -216,10 +222,11 @@ pub fn run(args: &[String]) -> Result<()> {
             let path = &entries[i];
             let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
             let result = std::fs::read(path).map_err(|e| io_error(path, e)).and_then(|bytes| intake(&name, &bytes, &intake_options)).and_then(|mut image| {
-                let pipeline_image = PipelineImage { name: name.clone(), camera_id: 0, grey: std::mem::replace(&mut image.grey, GreyImage { width: 0, height: 0, pixels: Vec::new() }), rgba: image.rgba.clone() };
-                let (features, mapper_image) = image_features(&pipeline_image, &sift)?;
-                // Keep the sizes for camera sharing, drop the pixels.
-                image.rgba.rgba = Vec::new();
+                // The pixels move into the pipeline's image (no copy) and go with it;
+                // `image` keeps the sizes for camera sharing.
+                let grey = std::mem::replace(&mut image.grey, GreyImage { width: 0, height: 0, pixels: Vec::new() });
+                let rgba = DecodedImage { width: image.rgba.width, height: image.rgba.height, rgba: std::mem::take(&mut image.rgba.rgba) };
+                let (features, mapper_image) = image_features(&PipelineImage { name: name.clone(), camera_id: 0, grey, rgba }, &sift)?;
                 Ok((image, features, mapper_image))
             });
             (name, result)

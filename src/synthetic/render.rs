@@ -457,6 +457,27 @@ mod tests {
         RenderOptions { width: 160, height: 120, focal_px: 140.0, num_views: 8, ..Default::default() }
     }
 
+    #[cfg(not(target_arch = "wasm32"))]
+    #[test]
+    fn a_ring_written_to_disk_is_the_rendered_scene_and_kept_views_are_not_redrawn() {
+        let options = RenderOptions { width: 48, height: 36, focal_px: 42.0, num_views: 3, supersampling: 1, ..Default::default() };
+        let dir = std::env::temp_dir().join(format!("instant3d-ring-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        write_ring_dir(&options, &dir, 2).unwrap();
+        let scene = render_textured_scene(&options).unwrap();
+        for view in &scene.views {
+            let bytes = std::fs::read(dir.join("images").join(&view.name)).unwrap();
+            assert!(crate::io::image::decode(&view.name, &bytes).unwrap().rgba == view.image.rgba, "{} differs", view.name);
+        }
+        let truth = crate::io::colmap::read_model_dir(&dir.join("sparse/0")).unwrap();
+        assert_eq!(truth.images.len(), 3);
+        let first = dir.join("images/synthetic_001.png");
+        std::fs::write(&first, b"kept").unwrap();
+        write_ring_dir(&options, &dir, 1).unwrap();
+        assert_eq!(std::fs::read(&first).unwrap(), b"kept");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
     #[test]
     fn views_show_texture_not_a_flat_colour() {
         let scene = render_textured_scene(&small()).unwrap();
