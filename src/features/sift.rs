@@ -223,8 +223,7 @@ pub fn detect_and_describe(width: usize, height: usize, pixels: &[f32], options:
     if !check_input(width, height, pixels, options)? {
         return Ok(SiftFeatures::default());
     }
-    let plan = plan_scale_space(width, height, pixels, options);
-    Ok(detect_in_scale_space(&build_scale_space_cpu(&plan), options))
+    Ok(detect_streaming(plan_scale_space(width, height, pixels, options), options))
 }
 
 /// Checks the options and the image; Ok(false) when the image is too small
@@ -310,16 +309,85 @@ pub fn build_scale_space_cpu(plan: &ScaleSpacePlan) -> ScaleSpace {
     ScaleSpace { gaussians, dogs, image_per_octave0: plan.image_per_octave0 }
 }
 
-/// Keypoints and descriptors from a built scale space (CPU or GPU).
+/// The CPU detector in bounded memory, with the same keypoints and
+/// descriptors as building the whole [`ScaleSpace`] first: an octave's
+/// levels are blurred one after another and a layer's extrema are found as
+/// soon as the levels of the DoGs below and above it exist (refinement
+/// stays on its layer), so at most
+/// four levels take part at once. DoGs are never stored: a DoG value is
+/// the difference of its two levels where it is read, the same f32
+/// subtraction [`Plane::minus`] does. Only levels 1..=s, where candidates
+/// are described, outlive their octave, and each is dropped once its
+/// gradients are taken. At 1600x1200 (3200x2400 upsampled, 31 MB a plane)
+/// this holds about 6 planes at its peak instead of about 18.
+fn detect_streaming(plan: ScaleSpacePlan, options: &SiftOptions) -> SiftFeatures {
+    let ScaleSpacePlan { base, initial_blur, increments, octaves, image_per_octave0, octave_resolution: s } = plan;
+    let mut first = Some(base.blurred(initial_blur));
+    drop(base);
+    let (base_width, base_height) = first.as_ref().map_or((0, 0), |p| (p.width, p.height));
+    // kept[octave][level]: Some for the levels candidates are described at.
+    let mut kept: Vec<Vec<Option<Plane>>> = Vec::with_capacity(octaves);
+    let mut candidates = Vec::new();
+    for octave in 0..octaves {
+        let Some(level0) = first.take().filter(|p| octave_is_usable(p.width, p.height)) else { break };
+        let mut levels: Vec<Option<Plane>> = (0..s + 3).map(|_| None).collect();
+        levels[0] = Some(level0);
+        for (i, blur) in increments.iter().enumerate().map(|(i, b)| (i + 1, b)) {
+            levels[i] = levels[i - 1].as_ref().map(|previous| previous.blurred(*blur));
+            if i < 3 {
+                continue;
+            }
+            // DoG layer l is level l+1 minus level l; layer i-2 lies between DoGs i-3 and i-1, which read levels i-3..=i.
+            if let [Some(l0), Some(l1), Some(l2), Some(l3)] = &levels[i - 3..=i] {
+                let dogs = [Difference { upper: l1, lower: l0 }, Difference { upper: l2, lower: l1 }, Difference { upper: l3, lower: l2 }];
+                find_extrema_in_layer(dogs, octave, i - 2, options, &mut candidates);
+            }
+            // No later layer reads level i-3; keep it only where candidates are described.
+            if !(1..=s).contains(&(i - 3)) {
+                levels[i - 3] = None;
+            }
+        }
+        for level in levels.iter_mut().skip(s + 1) {
+            *level = None;
+        }
+        first = levels[s].as_ref().map(Plane::half);
+        kept.push(levels);
+    }
+    drop(first);
+    if kept.is_empty() {
+        return SiftFeatures::default();
+    }
+    let selected = select_candidates(candidates, options, base_width, base_height);
+    // Levels no selected candidate lies on go first.
+    let used: std::collections::BTreeSet<(usize, usize)> = selected.iter().map(|c| (c.octave, c.layer)).collect();
+    for (octave, levels) in kept.iter_mut().enumerate() {
+        for (layer, level) in levels.iter_mut().enumerate() {
+            if !used.contains(&(octave, layer)) {
+                *level = None;
+            }
+        }
+    }
+    let described = describe_all(&selected, options.max_orientations, |octave, layer| kept.get_mut(octave).and_then(|levels| levels.get_mut(layer)).and_then(Option::take));
+    collect_features(&selected, described, image_per_octave0)
+}
+
+/// Keypoints and descriptors from a whole built scale space (the shape the
+/// GPU builds); [`detect_and_describe`] finds the same in bounded memory.
 pub fn detect_in_scale_space(space: &ScaleSpace, options: &SiftOptions) -> SiftFeatures {
     let mut candidates = Vec::new();
     for (octave, dogs) in space.dogs.iter().enumerate() {
-        find_extrema(dogs, octave, options, &mut candidates);
+        for layer in 1..=options.octave_resolution {
+            find_extrema_in_layer([&dogs[layer - 1], &dogs[layer], &dogs[layer + 1]], octave, layer, options, &mut candidates);
+        }
     }
     let Some(base) = space.gaussians.first().and_then(|p| p.first()) else { return SiftFeatures::default() };
     let selected = select_candidates(candidates, options, base.width, base.height);
-    let image_per_octave0 = space.image_per_octave0;
-    let described = describe_all(&space.gaussians, &selected, options.max_orientations);
+    let described = describe_all(&selected, options.max_orientations, |octave, layer| space.gaussians.get(octave).and_then(|levels| levels.get(layer)));
+    collect_features(&selected, described, space.image_per_octave0)
+}
+
+/// Features in candidate order, one per orientation.
+fn collect_features(selected: &[Candidate], described: Vec<Vec<(f32, [u8; DESCRIPTOR_LEN])>>, image_per_octave0: f32) -> SiftFeatures {
     let mut features = SiftFeatures::default();
     for (candidate, orientations) in selected.iter().zip(described) {
         for (orientation, descriptor) in orientations {
@@ -345,14 +413,19 @@ pub(crate) fn to_keypoint(candidate: &Candidate, orientation: f32, image_per_oct
 /// Orientations and descriptors of every selected candidate, in order.
 /// Level by level: the level's gradients are computed once (VLFeat does
 /// the same), then its candidates are described, natively on threads.
-fn describe_all(pyramids: &[Vec<Plane>], selected: &[Candidate], max_orientations: usize) -> Vec<Vec<(f32, [u8; DESCRIPTOR_LEN])>> {
+/// `level(octave, layer)` gives the Gaussian level, asked once per level in
+/// (octave, layer) order; an owned one is dropped as soon as its gradients exist.
+fn describe_all<L: std::borrow::Borrow<Plane>>(selected: &[Candidate], max_orientations: usize, mut level: impl FnMut(usize, usize) -> Option<L>) -> Vec<Vec<(f32, [u8; DESCRIPTOR_LEN])>> {
     let mut results = vec![Vec::new(); selected.len()];
     let mut levels: std::collections::BTreeMap<(usize, usize), Vec<usize>> = Default::default();
     for (i, c) in selected.iter().enumerate() {
         levels.entry((c.octave, c.layer)).or_default().push(i);
     }
     for ((octave, layer), members) in levels {
-        let gradients = Gradients::of(&pyramids[octave][layer]);
+        // Candidates only lie on levels the scale space has.
+        let Some(plane) = level(octave, layer) else { continue };
+        let gradients = Gradients::of(plane.borrow());
+        drop(plane);
         let described = super::parallel::map_chunks(&members, |&i| {
             let candidate = &selected[i];
             let mut histogram = [0f32; ORIENTATION_BINS];
@@ -433,39 +506,72 @@ pub(crate) fn colmap_budget(candidates: &[Candidate], max_features: usize) -> us
     kept.max(max_features.min(candidates.len()))
 }
 
-/// Local extrema of the DoG stack over their 26 neighbours, refined.
-fn find_extrema(dogs: &[Plane], octave: usize, options: &SiftOptions, out: &mut Vec<Candidate>) {
+/// A DoG layer as the detector reads it: stored, or the difference of two
+/// Gaussian levels taken where it is read.
+trait Dog: Copy {
+    fn at(&self, x: usize, y: usize) -> f32;
+    fn size(&self) -> (usize, usize);
+}
+
+impl Dog for &Plane {
+    #[inline]
+    fn at(&self, x: usize, y: usize) -> f32 {
+        Plane::at(self, x, y)
+    }
+    fn size(&self) -> (usize, usize) {
+        (self.width, self.height)
+    }
+}
+
+/// `upper - lower`, pixel by pixel, as [`Plane::minus`] computes it.
+#[derive(Clone, Copy)]
+struct Difference<'a> {
+    upper: &'a Plane,
+    lower: &'a Plane,
+}
+
+impl Dog for Difference<'_> {
+    #[inline]
+    fn at(&self, x: usize, y: usize) -> f32 {
+        self.upper.at(x, y) - self.lower.at(x, y)
+    }
+    fn size(&self) -> (usize, usize) {
+        (self.upper.width, self.upper.height)
+    }
+}
+
+/// Local extrema of DoG layer `layer` over their 26 neighbours in the
+/// DoGs `[below, here, above]`, refined, in row-major order.
+fn find_extrema_in_layer<D: Dog>(dogs: [D; 3], octave: usize, layer: usize, options: &SiftOptions, out: &mut Vec<Candidate>) {
     let s = options.octave_resolution;
-    let (w, h) = (dogs[0].width, dogs[0].height);
+    let [_, here, _] = dogs;
+    let (w, h) = here.size();
     let prefilter = 0.5 * options.contrast_threshold / s as f32;
-    for layer in 1..=s {
-        let (below, here, above) = (&dogs[layer - 1], &dogs[layer], &dogs[layer + 1]);
-        for row in BORDER..h - BORDER {
-            for col in BORDER..w - BORDER {
-                let v = here.at(col, row);
-                if v.abs() <= prefilter {
-                    continue;
-                }
-                let is_max = v > 0.0;
-                let mut extremum = true;
-                'neighbours: for plane in [below, here, above] {
-                    for dy in [row - 1, row, row + 1] {
-                        for dx in [col - 1, col, col + 1] {
-                            if std::ptr::eq(plane, here) && dy == row && dx == col {
-                                continue;
-                            }
-                            let n = plane.at(dx, dy);
-                            if (is_max && n >= v) || (!is_max && n <= v) {
-                                extremum = false;
-                                break 'neighbours;
-                            }
+    for row in BORDER..h - BORDER {
+        for col in BORDER..w - BORDER {
+            let v = here.at(col, row);
+            if v.abs() <= prefilter {
+                continue;
+            }
+            let is_max = v > 0.0;
+            let mut extremum = true;
+            'neighbours: for (k, plane) in dogs.iter().enumerate() {
+                for dy in [row - 1, row, row + 1] {
+                    for dx in [col - 1, col, col + 1] {
+                        if k == 1 && dy == row && dx == col {
+                            continue;
+                        }
+                        let n = plane.at(dx, dy);
+                        if (is_max && n >= v) || (!is_max && n <= v) {
+                            extremum = false;
+                            break 'neighbours;
                         }
                     }
                 }
-                if extremum {
-                    if let Some(candidate) = refine(dogs, octave, layer, col, row, options) {
-                        out.push(candidate);
-                    }
+            }
+            if extremum {
+                if let Some(candidate) = refine(dogs, octave, layer, col, row, options) {
+                    out.push(candidate);
                 }
             }
         }
@@ -477,10 +583,10 @@ fn find_extrema(dogs: &[Plane], octave: usize, options: &SiftOptions, out: &mut 
 /// pixel while the offset exceeds 0.6, the scale stays on its layer, and the
 /// result is kept when every offset is under 1.5 and the contrast and
 /// curvature tests pass.
-fn refine(dogs: &[Plane], octave: usize, layer: usize, mut col: usize, mut row: usize, options: &SiftOptions) -> Option<Candidate> {
+fn refine<D: Dog>(dogs: [D; 3], octave: usize, layer: usize, mut col: usize, mut row: usize, options: &SiftOptions) -> Option<Candidate> {
     let s = options.octave_resolution;
-    let (w, h) = (dogs[0].width, dogs[0].height);
-    let (prev, cur, next) = (&dogs[layer - 1], &dogs[layer], &dogs[layer + 1]);
+    let [prev, cur, next] = dogs;
+    let (w, h) = cur.size();
     let mut offset = [0f32; 3];
     let mut gradient = [0f32; 3];
     let (mut dxx, mut dyy, mut dxy) = (0f32, 0f32, 0f32);
@@ -959,6 +1065,32 @@ pub(crate) mod tests {
         let solved = solve3(a, b).unwrap();
         assert!((0..3).all(|i| (solved[i] - x[i]).abs() < 1e-5), "{solved:?}");
         assert!(solve3([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 0.0, 0.0]], [1.0, 2.0, 0.0]).is_none());
+    }
+
+    /// The streaming detector against the whole scale space, bit for bit.
+    fn assert_streaming_matches_whole(width: usize, height: usize, pixels: &[f32], options: &SiftOptions) -> usize {
+        let streamed = detect_and_describe(width, height, pixels, options).unwrap();
+        let whole = detect_in_scale_space(&build_scale_space_cpu(&plan_scale_space(width, height, pixels, options)), options);
+        assert_eq!(streamed.keypoints.len(), whole.keypoints.len());
+        assert!(streamed.keypoints == whole.keypoints, "keypoints differ");
+        assert!(streamed.descriptors == whole.descriptors, "descriptors differ");
+        streamed.len()
+    }
+
+    #[test]
+    fn bounded_memory_detection_equals_the_whole_scale_space() {
+        // Synthetic texture, with and without upsampling and with a budget
+        // that leaves some levels without a selected candidate.
+        let plane = texture(200, 150, 3);
+        for options in [SiftOptions::default(), SiftOptions { upsample_first_octave: false, ..Default::default() }, SiftOptions { max_features: 40, budget_like_colmap: false, ..Default::default() }] {
+            assert!(assert_streaming_matches_whole(plane.width, plane.height, &plane.data, &options) > 30);
+        }
+        // A real photo: temple-ring's first view (640x480).
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/temple-ring/templeR0001.png");
+        let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("missing test data {} ({e}): this test reads ../shared/data beside the repository", path.display()));
+        let grey = crate::io::image::grey_from_rgba(&crate::io::image::decode("templeR0001.png", &bytes).unwrap());
+        let count = assert_streaming_matches_whole(grey.width as usize, grey.height as usize, &grey.pixels, &SiftOptions::default());
+        assert!(count > 1000, "{count} features on a temple photo");
     }
 
     #[test]
