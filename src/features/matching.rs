@@ -98,6 +98,46 @@ pub fn nearest_neighbours_portable(a: &[u8], b: &[u8]) -> (Vec<Nearest>, Vec<Nea
     (forward, backward)
 }
 
+/// The blocked pass both SIMD paths run: each descriptor of A against four
+/// of B at a time (`dots4`, then `dot` for the rest) over blocks of `BLOCK`
+/// descriptors of B. Written once as a macro so that it expands inside each
+/// path's own function: a shared generic function would not inherit
+/// `#[target_feature(enable = "avx2")]`, and its intrinsics would not inline.
+/// It uses the calling module's `widen`, `dots4`, `dot` and `BLOCK`.
+#[allow(unused_macros)]
+macro_rules! blocked_nearest_neighbours {
+    ($a:expr, $b:expr) => {{
+        let (a, b): (&[u8], &[u8]) = ($a, $b);
+        let (norms_a, norms_b) = (squared_norms(a), squared_norms(b));
+        let (wide_a, wide_b) = (widen(a), widen(b));
+        let mut forward = vec![NO_NEIGHBOUR; wide_a.len()];
+        let mut backward = vec![NO_NEIGHBOUR; wide_b.len()];
+        for j0 in (0..wide_b.len()).step_by(BLOCK) {
+            let j1 = (j0 + BLOCK).min(wide_b.len());
+            for (i, da) in wide_a.iter().enumerate() {
+                let mut near = forward[i];
+                let mut j = j0;
+                while j + 4 <= j1 {
+                    let d = dots4(da, &wide_b[j..j + 4]);
+                    for (t, &dt) in d.iter().enumerate() {
+                        let d2 = norms_a[i] + norms_b[j + t] - 2 * dt as u32;
+                        near.offer((j + t) as u32, d2);
+                        backward[j + t].offer(i as u32, d2);
+                    }
+                    j += 4;
+                }
+                for j in j..j1 {
+                    let d2 = norms_a[i] + norms_b[j] - 2 * dot(da, &wide_b[j]) as u32;
+                    near.offer(j as u32, d2);
+                    backward[j].offer(i as u32, d2);
+                }
+                forward[i] = near;
+            }
+        }
+        (forward, backward)
+    }};
+}
+
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use super::{squared_norms, Nearest, DESCRIPTOR_LEN, NO_NEIGHBOUR};
@@ -144,33 +184,7 @@ mod avx2 {
     /// are the same integers and each list hears its candidates in index order.
     #[target_feature(enable = "avx2")]
     pub(super) fn nearest_neighbours(a: &[u8], b: &[u8]) -> (Vec<Nearest>, Vec<Nearest>) {
-        let (norms_a, norms_b) = (squared_norms(a), squared_norms(b));
-        let (wide_a, wide_b) = (widen(a), widen(b));
-        let mut forward = vec![NO_NEIGHBOUR; wide_a.len()];
-        let mut backward = vec![NO_NEIGHBOUR; wide_b.len()];
-        for j0 in (0..wide_b.len()).step_by(BLOCK) {
-            let j1 = (j0 + BLOCK).min(wide_b.len());
-            for (i, da) in wide_a.iter().enumerate() {
-                let mut near = forward[i];
-                let mut j = j0;
-                while j + 4 <= j1 {
-                    let d = dots4(da, &wide_b[j..j + 4]);
-                    for (t, &dt) in d.iter().enumerate() {
-                        let d2 = norms_a[i] + norms_b[j + t] - 2 * dt as u32;
-                        near.offer((j + t) as u32, d2);
-                        backward[j + t].offer(i as u32, d2);
-                    }
-                    j += 4;
-                }
-                for j in j..j1 {
-                    let d2 = norms_a[i] + norms_b[j] - 2 * dot(da, &wide_b[j]) as u32;
-                    near.offer(j as u32, d2);
-                    backward[j].offer(i as u32, d2);
-                }
-                forward[i] = near;
-            }
-        }
-        (forward, backward)
+        blocked_nearest_neighbours!(a, b)
     }
 }
 
@@ -228,33 +242,7 @@ mod simd128 {
     /// Same results as [`super::nearest_neighbours_portable`]: the distances
     /// are the same integers and each list hears its candidates in index order.
     pub(super) fn nearest_neighbours(a: &[u8], b: &[u8]) -> (Vec<Nearest>, Vec<Nearest>) {
-        let (norms_a, norms_b) = (squared_norms(a), squared_norms(b));
-        let (wide_a, wide_b) = (widen(a), widen(b));
-        let mut forward = vec![NO_NEIGHBOUR; wide_a.len()];
-        let mut backward = vec![NO_NEIGHBOUR; wide_b.len()];
-        for j0 in (0..wide_b.len()).step_by(BLOCK) {
-            let j1 = (j0 + BLOCK).min(wide_b.len());
-            for (i, da) in wide_a.iter().enumerate() {
-                let mut near = forward[i];
-                let mut j = j0;
-                while j + 4 <= j1 {
-                    let d = dots4(da, &wide_b[j..j + 4]);
-                    for (t, &dt) in d.iter().enumerate() {
-                        let d2 = norms_a[i] + norms_b[j + t] - 2 * dt as u32;
-                        near.offer((j + t) as u32, d2);
-                        backward[j + t].offer(i as u32, d2);
-                    }
-                    j += 4;
-                }
-                for j in j..j1 {
-                    let d2 = norms_a[i] + norms_b[j] - 2 * dot(da, &wide_b[j]) as u32;
-                    near.offer(j as u32, d2);
-                    backward[j].offer(i as u32, d2);
-                }
-                forward[i] = near;
-            }
-        }
-        (forward, backward)
+        blocked_nearest_neighbours!(a, b)
     }
 }
 
