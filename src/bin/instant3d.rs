@@ -4,6 +4,9 @@
 
 #[cfg(not(target_arch = "wasm32"))]
 fn main() -> std::process::ExitCode {
+    // wgpu reports shader and validation errors through `log`; warnings and
+    // errors reach stderr by default, RUST_LOG=info (or debug) shows more.
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     cli::main()
 }
 

@@ -91,17 +91,16 @@ impl GpuContext {
             max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size as u64,
             max_compute_workgroups_per_dimension: limits.max_compute_workgroups_per_dimension,
         };
+        log::info!("GPU adapter: {} ({:?}, {:?}, software: {is_software})", report.name, info.backend, info.device_type);
         // Errors outside an ErrorScope would otherwise panic natively; log them instead.
         device.on_uncaptured_error(std::sync::Arc::new(|err| log_gpu_error(&err.to_string())));
         Ok(Self { instance, adapter, device, queue, report })
     }
 }
 
+/// Through `log`, which each front end routes (the page to the console, the CLI to stderr).
 fn log_gpu_error(message: &str) {
-    #[cfg(target_arch = "wasm32")]
-    web_sys::console::error_1(&format!("instant3d GPU error: {message}").into());
-    #[cfg(not(target_arch = "wasm32"))]
-    eprintln!("instant3d GPU error: {message}");
+    log::error!("instant3d GPU error: {message}");
 }
 
 /// Captures validation and out-of-memory errors of the GPU work between

@@ -19,9 +19,14 @@ use wasm_bindgen::prelude::*;
 
 static PANIC_MESSAGE: Mutex<Option<String>> = Mutex::new(None);
 
-/// Runs when the module is instantiated: route panics to a message the shell can show.
+/// Runs when the module is instantiated: route panics to a message the shell
+/// can show, and `log` records (wgpu's shader and validation errors among
+/// them) to the worker's console at warning level and above.
 #[wasm_bindgen(start)]
 pub fn start() {
+    // Each worker instantiates the module once; a second call finds the
+    // logger set and changes nothing.
+    let _ = console_log::init_with_level(log::Level::Warn);
     std::panic::set_hook(Box::new(|info| {
         let what = info
             .payload()
