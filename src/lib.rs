@@ -1,19 +1,24 @@
 //! Instant3D: 3D reconstruction from photos, natively and in the browser.
 //!
-//! The crate is one library with layers that point one way:
+//! The crate is one library with layers that point one way, lowest first
+//! (ARCHITECTURE.md says what each holds; `cargo xtask layers` checks it):
 //!
 //! ```text
-//! geometry -> estimators -> features / sfm -> nerf      (the numerical core, f64 SfM, f32 NeRF)
-//! nerf -> mesh                                         (iso-surfaces, dense points, mesh rasteriser)
-//! gpu                                                  (device selection, the one place shaders load)
-//! io                                                   (images, COLMAP, PLY, transforms.json: the edge)
-//! view                                                 (orbit camera and point-cloud rendering, GPU and CPU)
-//! session                                              (what a front end drives: images in, events out)
-//! web (wasm32 only), bin/instant3d (native CLI)         (front ends; nothing else touches js-sys/web-sys)
+//! error, limits                       (the one error type; what a file from outside may ask)
+//! geometry                            (cameras, Rigid3, reconstructions, triangulation, the mesh type)
+//! io                                  (images, COLMAP, PLY, transforms.json, glTF: the formats)
+//! gpu                                 (device selection, the one place shaders load)
+//! estimators                          (minimal solvers and the one RANSAC)
+//! synthetic                           (seeded scenes and the rendered sample)
+//! features -> sfm                     (SIFT and matching; mapping and bundle adjustment)
+//! nerf -> mesh                        (the radiance field; its surfaces)
+//! view                                (orbit camera and point-cloud rendering, GPU and CPU)
+//! session                             (what a front end drives: images in, events out)
+//! web (wasm32 only), bin/instant3d    (front ends; nothing else touches js-sys/web-sys)
 //! ```
 //!
-//! Lower layers never name higher ones. Every GPU kernel under `gpu` or `view`
-//! has a CPU twin in the same module and a parity test.
+//! Lower layers never name higher ones, and one module's files never name
+//! each other in a circle. Every GPU kernel has a CPU twin and a parity test.
 
 pub mod error;
 pub mod estimators;

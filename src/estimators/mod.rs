@@ -22,6 +22,7 @@ pub mod essential;
 pub mod fundamental;
 pub mod homography;
 pub mod p3p;
+pub mod point_observation;
 pub mod pnp;
 pub mod relative_pose;
 pub mod two_view;

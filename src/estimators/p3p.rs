@@ -16,7 +16,7 @@
 
 use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Schur, SVector, Translation3, UnitQuaternion, Vector3};
 
-use super::pnp::{reprojection_residual, PointObservation};
+use super::point_observation::{reprojection_residual, PointObservation};
 use super::{levenberg_marquardt, Estimator, Solutions};
 
 /// Coefficients are dropped as zero below this fraction of the largest one.

@@ -8,21 +8,15 @@
 //! therefore runs P3P (`super::p3p`) inside the RANSAC. Image points are normalised coordinates
 //! `K^-1 [u v 1]^T`; residuals are in the same units (pixel threshold / focal).
 
+pub use super::point_observation::{reprojection_residual, PointObservation};
 use super::{
     hartley_normalisation, levenberg_marquardt, ransac, Estimator, HomogeneousSystem, RansacError,
     RansacOptions, RansacReport, Solutions,
 };
 use nalgebra::{
-    Isometry3, Matrix3, Matrix3x4, Matrix4, Point3, Rotation3, SVector, Translation3,
+    Isometry3, Matrix3, Matrix3x4, Matrix4, Rotation3, SVector, Translation3,
     UnitQuaternion, Vector2, Vector3, SVD,
 };
-
-/// A 3D point and where it is seen, in normalised image coordinates.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct PointObservation {
-    pub point_world: Vector3<f64>,
-    pub point_image: Vector2<f64>,
-}
 
 /// The 6-point DLT estimator; model: `cam_from_world`. Residual: squared
 /// reprojection error in normalised units; infinite behind the camera.
@@ -43,15 +37,6 @@ impl Estimator for PnpDlt {
     fn residual_sq(&self, cam_from_world: &Isometry3<f64>, s: &PointObservation) -> f64 {
         reprojection_residual(cam_from_world, s).map_or(f64::INFINITY, |r| r.norm_squared())
     }
-}
-
-/// Observed minus projected, `None` behind the camera.
-pub fn reprojection_residual(
-    cam_from_world: &Isometry3<f64>,
-    s: &PointObservation,
-) -> Option<Vector2<f64>> {
-    let p = cam_from_world * Point3::from(s.point_world);
-    (p.z > 0.0).then(|| Vector2::new(p.x / p.z, p.y / p.z) - s.point_image)
 }
 
 /// The similarity moving 3D points' centroid to the origin and their mean
@@ -287,6 +272,7 @@ pub fn estimate_absolute_pose(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Point3;
     use crate::estimators::test_scenes::{gaussian, random_unit, rotation_error_deg, FOCAL_PX};
     use crate::estimators::{ransac, RansacOptions, SplitMix64};
 

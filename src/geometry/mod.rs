@@ -3,10 +3,12 @@
 //! becomes a pixel lives here.
 
 pub mod camera;
+pub mod mesh;
 pub mod reconstruction;
 pub mod rigid;
 pub mod triangulation;
 
 pub use camera::{Camera, CameraModel};
+pub use mesh::Mesh;
 pub use reconstruction::{Image, Keypoint, Point3D, Reconstruction, TrackElement};
 pub use rigid::{look_at, Rigid3};

@@ -6,16 +6,9 @@ use crate::error::{Error, Result};
 
 const WORKGROUP_SIZE: u32 = 64;
 
-/// One pixel's grey value; the exact formula of `shaders/rgba_to_grey.wgsl`.
-#[inline]
-pub fn luma(r: u8, g: u8, b: u8) -> f32 {
-    (0.299 * r as f32 + 0.587 * g as f32 + 0.114 * b as f32) / 255.0
-}
-
-/// CPU twin: grey values of RGBA8 pixels (alpha ignored).
-pub fn rgba_to_grey_cpu(rgba: &[u8]) -> Vec<f32> {
-    rgba.chunks_exact(4).map(|px| luma(px[0], px[1], px[2])).collect()
-}
+/// The CPU twin lives with the image types in `io` (photo intake makes grey
+/// copies without a GPU); it is the exact formula of `shaders/rgba_to_grey.wgsl`.
+pub use crate::io::image::{luma, rgba_to_grey as rgba_to_grey_cpu};
 
 /// GPU version of [`rgba_to_grey_cpu`].
 pub async fn rgba_to_grey_gpu(gpu: &GpuContext, rgba: &[u8]) -> Result<Vec<f32>> {

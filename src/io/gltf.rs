@@ -19,7 +19,7 @@ use super::json::Json;
 use super::ply::OrientedPoint;
 use crate::error::{Error, Result};
 use crate::geometry::{Camera, Rigid3};
-use crate::mesh::Mesh;
+use crate::geometry::Mesh;
 
 const GLB_MAGIC: u32 = 0x4654_6c67; // "glTF"
 const CHUNK_JSON: u32 = 0x4e4f_534a; // "JSON"

@@ -232,7 +232,19 @@ pub fn working_size(width: u32, height: u32, max_side_px: u32) -> (u32, u32) {
 /// Grey values in [0, 1] with the luma weights of the GPU kernel
 /// (`shaders/rgba_to_grey.wgsl`), so CPU and GPU features see the same image.
 pub fn grey_from_rgba(image: &DecodedImage) -> GreyImage {
-    GreyImage { width: image.width, height: image.height, pixels: crate::gpu::grey::rgba_to_grey_cpu(&image.rgba) }
+    GreyImage { width: image.width, height: image.height, pixels: rgba_to_grey(&image.rgba) }
+}
+
+/// One pixel's grey value; the exact formula of `shaders/rgba_to_grey.wgsl`.
+#[inline]
+pub fn luma(r: u8, g: u8, b: u8) -> f32 {
+    (0.299 * r as f32 + 0.587 * g as f32 + 0.114 * b as f32) / 255.0
+}
+
+/// Grey values of RGBA8 pixels (alpha ignored): the CPU twin of
+/// `gpu::grey::rgba_to_grey_gpu`.
+pub fn rgba_to_grey(rgba: &[u8]) -> Vec<f32> {
+    rgba.chunks_exact(4).map(|px| luma(px[0], px[1], px[2])).collect()
 }
 
 fn finish_intake(file_name: &str, mut image: DynamicImage, exif: Option<ExifData>, options: &IntakeOptions) -> Result<IntakeImage> {

@@ -5,7 +5,7 @@
 
 use std::fmt::Write as _;
 
-use crate::mesh::Mesh;
+use crate::geometry::Mesh;
 
 pub fn write_obj(mesh: &Mesh) -> String {
     let n = mesh.positions.len();

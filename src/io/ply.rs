@@ -244,7 +244,7 @@ pub fn write_ply_oriented(points: &[OrientedPoint]) -> Vec<u8> {
 /// Binary little-endian PLY of an indexed mesh: vertices with x, y, z,
 /// then nx, ny, nz and red, green, blue where the mesh has them, and faces
 /// as `list uchar int vertex_indices` (the layout MeshLab and Blender write).
-pub fn write_ply_mesh(mesh: &crate::mesh::Mesh) -> Vec<u8> {
+pub fn write_ply_mesh(mesh: &crate::geometry::Mesh) -> Vec<u8> {
     let n = mesh.positions.len();
     let (with_normals, with_colours) = (mesh.normals.len() == n, mesh.colours.len() == n);
     let mut header = format!("ply\nformat binary_little_endian 1.0\ncomment written by Instant3D\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\n");

@@ -12,12 +12,19 @@ use nalgebra::{Matrix3, Vector2, Vector3};
 use std::collections::BTreeMap;
 
 use super::render::Ray;
-use super::trainer::TrainView;
 use crate::error::{Error, Result};
 use crate::geometry::reconstruction::ImageId;
 use crate::geometry::{Camera, Reconstruction, Rigid3};
 use crate::io::image::DecodedImage;
 use crate::io::json::Json;
+
+/// One training image: its camera (any model `Camera` has), pose, and RGBA pixels.
+#[derive(Debug, Clone)]
+pub struct TrainView {
+    pub camera: Camera,
+    pub cam_from_world: Rigid3,
+    pub image: DecodedImage,
+}
 
 /// instant-ngp's default world-to-NeRF scale for transforms.json scenes.
 pub const NGP_DEFAULT_SCALE: f64 = 0.33;

@@ -17,11 +17,11 @@ use super::field::{Field, FieldGrads, FieldOptions};
 use super::occupancy::{OccupancyGrid, OccupancyOptions};
 use super::parallel;
 use super::render::{backward_ray, march_ray, MarchOptions, Ray, RayScratch};
+pub use super::scene::TrainView;
 use super::scene::SceneBox;
 use super::weights;
 use crate::error::{Error, Result};
 use crate::geometry::{Camera, Rigid3};
-use crate::io::image::DecodedImage;
 use crate::synthetic::rng::Rng;
 
 /// The fewest rays a step takes under a sample budget.
@@ -182,14 +182,6 @@ impl TrainOptions {
         let past = step.saturating_sub(self.lr_decay_start) as f32 / self.lr_decay_interval as f32;
         self.learning_rate * self.lr_decay_factor.powf(past)
     }
-}
-
-/// One training image: its camera (any model `Camera` has), pose, and RGBA pixels.
-#[derive(Debug, Clone)]
-pub struct TrainView {
-    pub camera: Camera,
-    pub cam_from_world: Rigid3,
-    pub image: DecodedImage,
 }
 
 /// Adam's moments for one parameter tensor.
@@ -575,6 +567,7 @@ fn trace_chunk(field: &Field, occupancy: &OccupancyGrid, march: &MarchOptions, n
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::io::image::DecodedImage;
 
     /// Parameters of [`TrainOptions::browser`]'s field, as its doc states.
     const BROWSER_PARAMS: usize = 924_876;

@@ -11,6 +11,7 @@ mod bench_sfm_scale;
 mod bench_nerf;
 mod bench_nerf_gpu;
 mod build;
+mod layers;
 mod serve;
 mod setup;
 mod test;
@@ -23,12 +24,16 @@ usage: cargo xtask <command>
 
   setup              install what building and testing need, where missing:
                      wasm32 target, wasm-bindgen-cli (the exact Cargo.lock version),
-                     Chromium + chromedriver, lavapipe, COLMAP, the npm tools in web/
+                     Chromium + chromedriver, lavapipe, the npm tools in web/ (the
+                     benches that run COLMAP 3.8 install it themselves)
   build              release wasm build into web/pkg (wasm-bindgen, wasm-opt when present)
   serve [--port N]   build, then serve the app on http://127.0.0.1:N (default 8080)
         [--no-build]
-  test               every test: native, wasm in headless Chromium with and without
-                     WebGPU, and the page end to end; ends with `N passed, N failed`
+  test               every test: the house rules (fmt, clippy, docs, layers), native,
+                     wasm in headless Chromium with and without WebGPU, and the page
+                     end to end; ends with `N passed, N failed`
+  layers             the layer rule of ARCHITECTURE.md: no upward `crate::` use, no
+                     circle among one module's files
   bench features     our SIFT against COLMAP 3.8's on the Oxford graffiti and boat
                      sets: correct matches per pair with the same matcher, and times
   bench features-wasm  the wasm single-thread SIFT time alone (Node, the page's release build)
@@ -52,6 +57,7 @@ fn main() -> ExitCode {
         Some("build") => build::run().map(|_| ()),
         Some("serve") => serve::run(&args[1..]),
         Some("test") => test::run(&args[1..]),
+        Some("layers") => layers::run(&args[1..]),
         Some("bench") => bench::run(&args[1..]),
         Some("help") | Some("--help") | Some("-h") | None => {
             print!("{USAGE}");
