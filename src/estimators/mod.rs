@@ -280,6 +280,44 @@ fn msac_score<E: Estimator>(
 /// RANSAC with MSAC scoring and LO-RANSAC local optimisation (Chum, Matas,
 /// Kittler 2003: on each new best model, refit on its inliers with the
 /// non-minimal solver and repeat while the score improves).
+///
+/// Any [`Estimator`] runs here. A line `y = a x + b` through points with
+/// two gross outliers among them:
+///
+/// ```
+/// use instant3d::estimators::{ransac, Estimator, RansacOptions, Solutions};
+///
+/// struct Line;
+/// impl Estimator for Line {
+///     type Sample = (f64, f64);
+///     type Model = (f64, f64); // (a, b)
+///     const MIN_SAMPLES: usize = 2;
+///     fn fit(&self, s: &[(f64, f64)], out: &mut Solutions<(f64, f64)>) {
+///         // Least squares through all the samples given (two for a minimal solve).
+///         let n = s.len() as f64;
+///         let (sx, sy) = s.iter().fold((0.0, 0.0), |(x, y), p| (x + p.0, y + p.1));
+///         let (mx, my) = (sx / n, sy / n);
+///         let sxx: f64 = s.iter().map(|p| (p.0 - mx).powi(2)).sum();
+///         if sxx > 1e-12 {
+///             let a = s.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum::<f64>() / sxx;
+///             out.push((a, my - a * mx));
+///         }
+///     }
+///     fn residual_sq(&self, &(a, b): &(f64, f64), &(x, y): &(f64, f64)) -> f64 {
+///         (y - (a * x + b)).powi(2)
+///     }
+/// }
+///
+/// let mut points: Vec<(f64, f64)> = (0..20).map(|i| (i as f64, 2.0 * i as f64 + 1.0)).collect();
+/// points[3].1 = 40.0;
+/// points[11].1 = -7.0;
+/// let options = RansacOptions { max_error: 0.1, ..Default::default() };
+/// let report = ransac(&Line, &points, &options).unwrap();
+/// let (a, b) = report.model;
+/// assert!((a - 2.0).abs() < 1e-9 && (b - 1.0).abs() < 1e-9);
+/// assert_eq!(report.num_inliers, 18);
+/// assert!(!report.inlier_mask[3] && !report.inlier_mask[11]);
+/// ```
 pub fn ransac<E: Estimator>(
     est: &E,
     samples: &[E::Sample],

@@ -12,7 +12,27 @@ use nalgebra::{Matrix3, Matrix3x4, Matrix4, Quaternion, Rotation3, UnitQuaternio
 /// and normalisations of f64 quaternions land within a few ulps.
 const UNIT_NORM_TOL: f64 = 8.0 * f64::EPSILON;
 
-/// `x_tgt = rotation * x_src + translation`.
+/// `x_tgt = rotation * x_src + translation`, named for what it maps:
+/// a `cam_from_world` takes world points into the camera's frame.
+///
+/// ```
+/// use instant3d::geometry::Rigid3;
+/// use nalgebra::{UnitQuaternion, Vector3};
+///
+/// // A camera 5 units back along z, turned a quarter turn about y.
+/// let world_from_cam = Rigid3::new(UnitQuaternion::from_euler_angles(0.0, std::f64::consts::FRAC_PI_2, 0.0), Vector3::new(0.0, 0.0, -5.0));
+/// let cam_from_world = world_from_cam.inverse();
+/// // The camera's centre is where `world_from_cam` puts the camera's origin.
+/// let centre = cam_from_world.origin_of_target_in_source();
+/// assert!((centre - Vector3::new(0.0, 0.0, -5.0)).norm() < 1e-12);
+/// // Products read like the names: cam_from_world * world_from_cam = cam_from_cam.
+/// let identity = cam_from_world * world_from_cam;
+/// let p = Vector3::new(1.0, 2.0, 3.0);
+/// assert!((identity.transform_point(&p) - p).norm() < 1e-12);
+/// // A world point in front of the camera lands on its +z axis.
+/// let ahead = world_from_cam.transform_point(&Vector3::new(0.0, 0.0, 2.0));
+/// assert!((cam_from_world.transform_point(&ahead) - Vector3::new(0.0, 0.0, 2.0)).norm() < 1e-12);
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Rigid3 {
     pub rotation: UnitQuaternion<f64>,
