@@ -289,7 +289,9 @@ mod tests {
     #[test]
     fn one_photo_is_told_to_add_more_and_no_model_means_no_export() {
         let mut session = Session::new();
-        let sample = demo_sample().unwrap();
+        // One view of the sample's scene at its size; rendering all 16 took most of this test's time.
+        let options = crate::synthetic::render::RenderOptions { width: 640, height: 480, focal_px: 560.0, num_views: 1, supersampling: 1, ..Default::default() };
+        let sample = crate::synthetic::render::render_textured_scene(&options).unwrap();
         let (name, png) = &sample.png_files().unwrap()[0];
         session.add_image(name, png);
         let err = session.reconstruct(&PipelineOptions::default(), &mut Recorder::default()).unwrap_err();
