@@ -46,7 +46,7 @@ pub fn run(args: &[String]) -> Result {
 }
 
 fn features() -> Result {
-    setup::ensure()?;
+    setup::ensure_peers()?;
     let root = root();
     if which("python3").is_none() {
         return Err("python3 is needed to read COLMAP's feature database (its sqlite3 module)".into());
@@ -89,7 +89,7 @@ fn features() -> Result {
 }
 
 fn features_wasm() -> Result {
-    setup::ensure()?;
+    setup::ensure_peers()?;
     let root = root();
     run_cmd(Command::new("cargo").args(["build", "--release", "--bin", "instant3d"]).current_dir(&root))?;
     let data = root.join("../shared/data/temple-ring");

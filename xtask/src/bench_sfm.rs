@@ -149,8 +149,9 @@ pub fn run(args: &[String]) -> Result {
     let option = |name: &str| args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).cloned();
     let threads = option("--threads").unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).to_string());
     let only = option("--only");
+    crate::setup::ensure_peers()?;
     if which("colmap").is_none() {
-        return Err("COLMAP is needed for the comparison: run `cargo xtask setup` (apt-get install colmap)".into());
+        return Err("COLMAP is needed for the comparison: install COLMAP 3.8 (Debian: apt-get install colmap)".into());
     }
     let root = root();
     crate::util::run(Command::new("cargo").args(["build", "--release", "--bin", "instant3d"]).current_dir(&root))?;

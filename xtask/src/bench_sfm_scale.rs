@@ -59,6 +59,7 @@ pub fn run(args: &[String]) -> Result {
         rows.push((count, "ours", seconds, peak, score));
     }
     if args.iter().any(|a| a == "--colmap") {
+        crate::setup::ensure_peers()?;
         let count = *counts.iter().max().unwrap_or(&views);
         let dir = work.join(format!("{tag}-{count}"));
         let (seconds, peak, model) = crate::bench_sfm::colmap(&dir.join("images"), &dir, &threads)?;

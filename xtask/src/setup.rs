@@ -13,8 +13,12 @@ const APT_PACKAGES: &[(&str, &str)] = &[
     ("chromium-driver", "lets wasm-bindgen-test drive Chromium"),
     ("mesa-vulkan-drivers", "lavapipe, a CPU Vulkan driver, so GPU kernels are tested without a GPU"),
     ("libvulkan1", "the Vulkan loader"),
-    ("colmap", "COLMAP 3.8, the peer our models and benchmarks are checked against"),
 ];
+
+/// Debian packages only the benchmarks need: the peers they run side by
+/// side with ours. Not part of `ensure`, so the test command does not pay
+/// for COLMAP's install (Qt, Ceres, Boost) that no test uses.
+const PEER_APT_PACKAGES: &[(&str, &str)] = &[("colmap", "COLMAP 3.8, the peer our models and benchmarks are checked against")];
 
 pub fn run() -> Result {
     ensure()
@@ -26,7 +30,7 @@ pub fn ensure() -> Result {
     let mut done = Vec::new();
     ensure_wasm_target(&mut done)?;
     ensure_wasm_bindgen_cli(&mut done)?;
-    ensure_apt_packages(&mut done)?;
+    ensure_apt_packages(APT_PACKAGES, &mut done)?;
     ensure_npm_tools(&mut done)?;
     if done.is_empty() {
         println!("setup: everything is in place ({})", secs(start));
@@ -79,8 +83,19 @@ fn ensure_wasm_bindgen_cli(done: &mut Vec<String>) -> Result {
     Ok(())
 }
 
-fn missing_apt_packages() -> Vec<&'static str> {
-    let names: Vec<&str> = APT_PACKAGES.iter().map(|(name, _)| *name).collect();
+/// [`ensure`], then the peers the benchmarks compare with (COLMAP 3.8).
+pub fn ensure_peers() -> Result {
+    ensure()?;
+    let mut done = Vec::new();
+    ensure_apt_packages(PEER_APT_PACKAGES, &mut done)?;
+    if !done.is_empty() {
+        println!("setup: installed {}", done.join(", "));
+    }
+    Ok(())
+}
+
+fn missing_apt_packages(packages: &[(&'static str, &str)]) -> Vec<&'static str> {
+    let names: Vec<&str> = packages.iter().map(|(name, _)| *name).collect();
     let out = Command::new("dpkg-query").args(["-W", "-f", "${Package} ${db:Status-Status}\\n"]).args(&names).output();
     let listed = out.map(|o| String::from_utf8_lossy(&o.stdout).to_string()).unwrap_or_default();
     names
@@ -89,7 +104,7 @@ fn missing_apt_packages() -> Vec<&'static str> {
         .collect()
 }
 
-fn ensure_apt_packages(done: &mut Vec<String>) -> Result {
+fn ensure_apt_packages(packages: &[(&'static str, &str)], done: &mut Vec<String>) -> Result {
     if which("dpkg-query").is_none() {
         // Not Debian: say what is needed and trust the user's own package manager.
         let tools = ["chromium", "chromedriver", "colmap"];
@@ -99,11 +114,11 @@ fn ensure_apt_packages(done: &mut Vec<String>) -> Result {
         }
         return Ok(());
     }
-    let missing = missing_apt_packages();
+    let missing = missing_apt_packages(packages);
     if missing.is_empty() {
         return Ok(());
     }
-    let explain: Vec<String> = APT_PACKAGES
+    let explain: Vec<String> = packages
         .iter()
         .filter(|(name, _)| missing.contains(name))
         .map(|(name, why)| format!("  {name}: {why}"))

@@ -1,5 +1,7 @@
 //! `cargo xtask test`: every test the project has, in the order a failure
-//! is cheapest to find: native tests (GPU kernels on lavapipe), the wasm
+//! is cheapest to find: the house rules (rustfmt, clippy natively and for
+//! wasm32, rustdoc, all warnings as errors), native tests and doctests
+//! (GPU kernels on lavapipe), the wasm
 //! build, the browser suite with WebGPU (SwiftShader) and without it
 //! (CPU fallback), then the page end to end in headless Chromium. Output of
 //! each runner streams through; the counts are summed into a last line
@@ -103,6 +105,33 @@ fn cargo(root: &Path) -> Command {
     command
 }
 
+/// The house rules the code keeps, cheapest first: formatting, clippy with
+/// warnings as errors natively and for wasm32 (the page's build has code
+/// the native one does not compile), and the docs without warnings. Clippy
+/// and rustdoc share the checked dependencies, so the second and third
+/// steps cost little beyond the first.
+fn house_rules(root: &Path, summary: &mut Vec<String>) -> Counts {
+    let mut total = Counts::default();
+    total += check("cargo fmt --check", cargo(root).args(["fmt", "--all", "--", "--check"]), summary);
+    total += check("layers (ARCHITECTURE.md)", cargo(root).args(["xtask", "layers"]), summary);
+    total += check(
+        "clippy, native (-D warnings)",
+        cargo(root).args(["clippy", "--workspace", "--all-targets", "--", "-D", "warnings"]),
+        summary,
+    );
+    total += check(
+        "clippy, wasm32 (-D warnings)",
+        cargo(root).args(["clippy", "--package", "instant3d", "--lib", "--test", "web", "--target", "wasm32-unknown-unknown", "--", "-D", "warnings"]),
+        summary,
+    );
+    total += check(
+        "cargo doc (warnings as errors)",
+        cargo(root).args(["doc", "--no-deps", "--package", "instant3d", "--lib"]).env("RUSTDOCFLAGS", "-D warnings"),
+        summary,
+    );
+    total
+}
+
 pub fn run(args: &[String]) -> Result {
     if let Some(other) = args.first() {
         return Err(format!("test: unknown option `{other}` (it takes none)"));
@@ -115,6 +144,7 @@ pub fn run(args: &[String]) -> Result {
     let mut total = Counts::default();
     let mut summary = Vec::new();
 
+    total += house_rules(&root, &mut summary);
     total += step(
         "native tests (GPU kernels on lavapipe)",
         cargo(&root)
