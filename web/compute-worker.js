@@ -149,7 +149,8 @@ function sendPreview() {
   post({ type: 'cloud', positions, colors, frame: false }, [positions.buffer, colors.buffer]);
 }
 
-// HEIC (Safari), AVIF and WebP: formats the core leaves to the browser.
+// HEIC (Safari) and AVIF: formats the core leaves to the browser (their
+// EXIF the core reads from the bytes).
 // Returns ImageData, or null when this browser cannot decode the file either.
 async function decodeInBrowser(bytes) {
   try {
@@ -181,7 +182,7 @@ const worker = serveMessages(async (message) => {
       try {
         if (Engine.browser_decodes(bytes)) {
           const pixels = await decodeInBrowser(bytes);
-          if (pixels) entry = engine.prepare_pixels(message.name, pixels.width, pixels.height, new Uint8Array(pixels.data.buffer));
+          if (pixels) entry = engine.prepare_photo_pixels(message.name, pixels.width, pixels.height, new Uint8Array(pixels.data.buffer), bytes);
         } else {
           entry = engine.prepare_file(message.name, bytes);
         }
@@ -215,7 +216,7 @@ const worker = serveMessages(async (message) => {
       const bytes = new Uint8Array(message.bytes);
       if (!engine.add_file(message.name, bytes)) {
         const pixels = await decodeInBrowser(bytes);
-        if (pixels) engine.add_pixels(message.name, pixels.width, pixels.height, new Uint8Array(pixels.data.buffer));
+        if (pixels) engine.add_photo_pixels(message.name, pixels.width, pixels.height, new Uint8Array(pixels.data.buffer), bytes);
         else engine.reject_file(message.name, bytes);
       }
       // The preview is redrawn once a batch of files is in, not per file.

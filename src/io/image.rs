@@ -2,13 +2,15 @@
 //! names the file and says what to do. Formats are recognised by their bytes,
 //! not by the file name, because phones and browsers get extensions wrong.
 //!
-//! JPEG, PNG (8/16-bit, grey, RGB, RGBA) and PGM/PPM decode here, natively
-//! and in wasm; EXIF orientation is applied. [`intake`] also makes the
-//! working copy the pipeline runs on: downscaled (Lanczos3, which
+//! JPEG, PNG (8/16-bit, grey, RGB, RGBA), WebP and PGM/PPM decode here,
+//! natively and in wasm; EXIF orientation is applied. [`intake`] also makes
+//! the working copy the pipeline runs on: downscaled (Lanczos3, which
 //! low-passes before it subsamples) so the longest side is at most
 //! [`IntakeOptions::max_side_px`], a float grey image for features, and the
 //! focal length from EXIF. HEIC/AVIF are for the browser to decode
-//! (`createImageBitmap`), whose pixels come in through [`intake_rgba`].
+//! (`createImageBitmap`), whose pixels come in through
+//! [`intake_browser_decoded`] with the EXIF of the original bytes
+//! ([`super::containers`]), or through [`intake_rgba`] with none (video frames).
 
 use std::collections::BTreeMap;
 use std::io::Cursor;
@@ -141,6 +143,7 @@ fn decode_dynamic(file_name: &str, bytes: &[u8]) -> Result<(DynamicImage, Option
         ContainerFormat::Jpeg => image::ImageFormat::Jpeg,
         ContainerFormat::Png => image::ImageFormat::Png,
         ContainerFormat::Pnm => image::ImageFormat::Pnm,
+        ContainerFormat::Webp => image::ImageFormat::WebP,
         ContainerFormat::Heic | ContainerFormat::Avif => {
             return Err(unsupported(
                 file_name,
@@ -148,7 +151,7 @@ fn decode_dynamic(file_name: &str, bytes: &[u8]) -> Result<(DynamicImage, Option
                 "Export the photo as JPEG (on iPhone: Settings > Camera > Formats > Most Compatible), or open the page in a browser that decodes HEIC.",
             ))
         }
-        other @ (ContainerFormat::Webp | ContainerFormat::Gif | ContainerFormat::Tiff) => {
+        other @ (ContainerFormat::Gif | ContainerFormat::Tiff) => {
             return Err(unsupported(file_name, &format!("{other:?}").to_uppercase(), "Convert it to JPEG or PNG."))
         }
         ContainerFormat::Unknown => {
@@ -210,7 +213,7 @@ fn to_decoded(image: &DynamicImage) -> DecodedImage {
 /// decodes HEIC, Chromium and Firefox decode AVIF, WebP and GIF): the page
 /// hands these to `createImageBitmap` before giving up on them.
 pub fn browser_may_decode(format: ContainerFormat) -> bool {
-    matches!(format, ContainerFormat::Heic | ContainerFormat::Avif | ContainerFormat::Webp | ContainerFormat::Gif | ContainerFormat::Tiff)
+    matches!(format, ContainerFormat::Heic | ContainerFormat::Avif | ContainerFormat::Gif | ContainerFormat::Tiff)
 }
 
 pub fn decode(file_name: &str, bytes: &[u8]) -> Result<DecodedImage> {
@@ -235,15 +238,28 @@ pub fn grey_from_rgba(image: &DecodedImage) -> GreyImage {
     GreyImage { width: image.width, height: image.height, pixels: crate::gpu::grey::rgba_to_grey_cpu(&image.rgba) }
 }
 
-fn finish_intake(file_name: &str, mut image: DynamicImage, exif: Option<ExifData>, options: &IntakeOptions) -> Result<IntakeImage> {
+fn finish_intake(file_name: &str, image: DynamicImage, exif: Option<ExifData>, options: &IntakeOptions) -> Result<IntakeImage> {
+    finish_intake_oriented(file_name, image, exif, false, options)
+}
+
+/// `upright`: the pixels are already turned as the photo is meant to be
+/// seen (the browser applied the orientation), so the EXIF orientation
+/// only says which way the sensor's axes lie.
+fn finish_intake_oriented(file_name: &str, mut image: DynamicImage, exif: Option<ExifData>, upright: bool, options: &IntakeOptions) -> Result<IntakeImage> {
     options.check()?;
     if image.width() == 0 || image.height() == 0 {
         return Err(Error::CorruptFile { file: file_name.to_string(), detail: "the image has no pixels".into() });
     }
     // Focal-plane tags refer to the stored (sensor) axes, so the focal
     // length is worked out before rotating; it does not change with it.
-    let focal_original = focal_from_exif(exif.as_ref(), image.width(), image.height());
-    apply_orientation(&mut image, exif.as_ref());
+    let focal_original = if upright && sensor_axes_swapped(exif.as_ref(), image.width(), image.height()) {
+        focal_from_exif(exif.as_ref(), image.height(), image.width())
+    } else {
+        focal_from_exif(exif.as_ref(), image.width(), image.height())
+    };
+    if !upright {
+        apply_orientation(&mut image, exif.as_ref());
+    }
     let (original_width, original_height) = (image.width(), image.height());
     let (w, h) = working_size(original_width, original_height, options.max_side_px);
     let working = if (w, h) == (original_width, original_height) { image } else { image.resize_exact(w, h, image::imageops::FilterType::Lanczos3) };
@@ -280,6 +296,33 @@ pub fn intake_rgba(file_name: &str, decoded: DecodedImage, options: &IntakeOptio
     let buffer = image::RgbaImage::from_raw(decoded.width, decoded.height, decoded.rgba)
         .ok_or_else(|| Error::InvalidInput { detail: format!("{file_name}: pixel buffer does not match its size") })?;
     finish_intake(file_name, DynamicImage::ImageRgba8(buffer), None, options)
+}
+
+/// Whether upright pixels of `width` x `height` lie across the sensor's
+/// axes: the EXIF pixel dimensions say so when they are there (HEIF
+/// writers differ on whether the EXIF orientation still applies after the
+/// container's own rotation), else an orientation of 5 to 8 (a quarter turn).
+fn sensor_axes_swapped(exif: Option<&ExifData>, width: u32, height: u32) -> bool {
+    let Some(exif) = exif else { return false };
+    match (exif.pixel_x_dimension, exif.pixel_y_dimension) {
+        (Some(x), Some(y)) if x != y && width != height => (x > y) != (width > height),
+        _ => matches!(exif.orientation, Some(5..=8)),
+    }
+}
+
+/// Prepares pixels the browser decoded from `original` (HEIC on Safari,
+/// AVIF), already upright, with the EXIF the container carries (see
+/// [`super::containers`]): the focal length from the 35 mm equivalent or
+/// the focal plane, as for a JPEG; the prior when there is none.
+pub fn intake_browser_decoded(file_name: &str, decoded: DecodedImage, original: &[u8], options: &IntakeOptions) -> Result<IntakeImage> {
+    let exif = super::containers::exif_block(original).and_then(|block| parse_exif(&block));
+    let expected = decoded.width as usize * decoded.height as usize * 4;
+    if decoded.rgba.len() != expected {
+        return Err(Error::InvalidInput { detail: format!("{file_name}: {} bytes of RGBA for {}x{} pixels (expected {expected})", decoded.rgba.len(), decoded.width, decoded.height) });
+    }
+    let buffer = image::RgbaImage::from_raw(decoded.width, decoded.height, decoded.rgba)
+        .ok_or_else(|| Error::InvalidInput { detail: format!("{file_name}: pixel buffer does not match its size") })?;
+    finish_intake_oriented(file_name, DynamicImage::ImageRgba8(buffer), exif, true, options)
 }
 
 /// Cameras for a set of photos: photos from the same camera make and model,

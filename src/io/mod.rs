@@ -2,6 +2,7 @@
 //! the field (COLMAP models, PLY, transforms.json, glTF).
 
 pub mod colmap;
+pub mod containers;
 pub mod exif;
 pub mod gltf;
 pub mod ground_truth;

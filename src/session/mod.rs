@@ -18,7 +18,7 @@ use glam::Vec3;
 use crate::error::Error;
 use crate::features::{detect_and_describe, SiftFeatures, SiftOptions};
 use crate::io::exif::FocalEstimate;
-use crate::io::image::{intake, intake_rgba, DecodedImage, IntakeImage, IntakeOptions};
+use crate::io::image::{intake, intake_browser_decoded, intake_rgba, DecodedImage, IntakeImage, IntakeOptions};
 use crate::view::PointCloud;
 
 /// Longest side of the thumbnail each photo keeps for the preview cloud.
@@ -143,11 +143,23 @@ impl Session {
     }
 
     pub fn prepare_decoded(&self, name: &str, image: DecodedImage) -> Result<ImageEntry, Error> {
-        if image.width == 0 || image.height == 0 || image.rgba.len() != image.width as usize * image.height as usize * 4 {
-            let detail = format!("{} bytes of pixels for a {}x{} image", image.rgba.len(), image.width, image.height);
-            return Err(Error::CorruptFile { file: name.to_string(), detail });
-        }
+        check_pixels(name, &image)?;
         self.prepare(intake_rgba(name, image, &self.options.intake)?)
+    }
+
+    /// Pixels the browser decoded from a photo's `original` bytes (HEIC,
+    /// AVIF): the EXIF (focal length) comes from those bytes.
+    pub fn prepare_browser_decoded(&self, name: &str, image: DecodedImage, original: &[u8]) -> Result<ImageEntry, Error> {
+        check_pixels(name, &image)?;
+        self.prepare(intake_browser_decoded(name, image, original, &self.options.intake)?)
+    }
+
+    /// [`Session::add_decoded`] with the photo's original bytes for its EXIF.
+    pub fn add_browser_decoded(&mut self, name: &str, image: DecodedImage, original: &[u8]) -> Event {
+        match self.prepare_browser_decoded(name, image, original) {
+            Ok(entry) => self.add_entry(entry),
+            Err(err) => self.reject(name, err),
+        }
     }
 
     fn prepare(&self, image: IntakeImage) -> Result<ImageEntry, Error> {
@@ -273,6 +285,14 @@ pub(crate) fn box_downscale(image: &DecodedImage, max_side: u32) -> DecodedImage
         }
     }
     DecodedImage { width: w, height: h, rgba }
+}
+
+fn check_pixels(name: &str, image: &DecodedImage) -> Result<(), Error> {
+    if image.width == 0 || image.height == 0 || image.rgba.len() != image.width as usize * image.height as usize * 4 {
+        let detail = format!("{} bytes of pixels for a {}x{} image", image.rgba.len(), image.width, image.height);
+        return Err(Error::CorruptFile { file: name.to_string(), detail });
+    }
+    Ok(())
 }
 
 #[cfg(test)]

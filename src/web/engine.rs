@@ -98,8 +98,8 @@ impl Engine {
 
     /// Decodes one dropped file and finds its features; a bad file is
     /// reported and skipped. Returns false, reporting nothing, for a format
-    /// the browser may decode better (HEIC, AVIF, WebP): the shell then tries
-    /// `createImageBitmap` and calls [`Engine::add_pixels`] or [`Engine::reject_file`].
+    /// the browser may decode better (HEIC, AVIF): the shell then tries
+    /// `createImageBitmap` and calls [`Engine::add_photo_pixels`] or [`Engine::reject_file`].
     pub fn add_file(&mut self, name: &str, bytes: &[u8]) -> bool {
         if browser_may_decode(sniff_format(bytes)) {
             return false;
@@ -115,6 +115,13 @@ impl Engine {
         self.report(event);
     }
 
+    /// A photo the browser decoded from `original` (HEIC, AVIF), whose
+    /// EXIF (focal length) the core reads from those bytes.
+    pub fn add_photo_pixels(&mut self, name: &str, width: u32, height: u32, rgba: &[u8], original: &[u8]) {
+        let event = self.session.add_browser_decoded(name, DecodedImage { width, height, rgba: rgba.to_vec() }, original);
+        self.report(event);
+    }
+
     /// A file the browser could not decode either: the core says why and what to do.
     pub fn reject_file(&mut self, name: &str, bytes: &[u8]) {
         let event = self.session.add_image(name, bytes);
@@ -122,7 +129,7 @@ impl Engine {
     }
 
     /// Whether the core leaves this file to the browser's decoder (HEIC,
-    /// AVIF, WebP): then call [`Engine::prepare_pixels`] with what
+    /// AVIF): then call [`Engine::prepare_photo_pixels`] with what
     /// `createImageBitmap` gives, or hand the bytes to [`Engine::reject_file`].
     pub fn browser_decodes(bytes: &[u8]) -> bool {
         browser_may_decode(sniff_format(bytes))
@@ -140,6 +147,13 @@ impl Engine {
     /// [`Engine::prepare_file`] for pixels the browser decoded.
     pub fn prepare_pixels(&self, name: &str, width: u32, height: u32, rgba: &[u8]) -> Result<js_sys::Uint8Array, JsError> {
         let entry = self.session.prepare_decoded(name, DecodedImage { width, height, rgba: rgba.to_vec() }).map_err(|e| JsError::new(&e.to_string()))?;
+        Ok(js_sys::Uint8Array::from(entry.to_bytes().as_slice()))
+    }
+
+    /// [`Engine::prepare_pixels`] for a photo the browser decoded from
+    /// `original`, whose EXIF the core reads.
+    pub fn prepare_photo_pixels(&self, name: &str, width: u32, height: u32, rgba: &[u8], original: &[u8]) -> Result<js_sys::Uint8Array, JsError> {
+        let entry = self.session.prepare_browser_decoded(name, DecodedImage { width, height, rgba: rgba.to_vec() }, original).map_err(|e| JsError::new(&e.to_string()))?;
         Ok(js_sys::Uint8Array::from(entry.to_bytes().as_slice()))
     }
 

@@ -14,6 +14,10 @@ const APT_PACKAGES: &[(&str, &str)] = &[
     ("mesa-vulkan-drivers", "lavapipe, a CPU Vulkan driver, so GPU kernels are tested without a GPU"),
     ("libvulkan1", "the Vulkan loader"),
     ("colmap", "COLMAP 3.8, the peer our models and benchmarks are checked against"),
+    ("libheif-examples", "heif-enc/heif-dec: the phone-photo test makes a HEIC with EXIF from a JPEG"),
+    ("webp", "cwebp: the phone-photo test makes a WebP with an EXIF chunk"),
+    ("libavif-bin", "avifenc: the phone-photo test makes an AVIF with an Exif item"),
+    ("libimage-exiftool-perl", "exiftool: the phone-photo test checks and writes the EXIF the encoders carry over"),
 ];
 
 pub fn run() -> Result {
