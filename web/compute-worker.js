@@ -169,7 +169,9 @@ const worker = serveMessages(async (message) => {
   if (message.type === 'init') {
     await init();
     engine = new Engine(onEngineEvent);
-    post({ type: 'ready', role: message.role || 'primary' });
+    // The device's memory plan (web/main.js sends the same to every worker).
+    const device = message.device ? engine.fit_device(message.device.memory, message.device.ios, message.device.workers) : null;
+    post({ type: 'ready', role: message.role || 'primary', device });
     return;
   }
   if (!engine) throw new Error('the engine is not ready yet');

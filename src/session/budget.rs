@@ -79,9 +79,132 @@ pub fn estimate(photos: &[(usize, u64)], device_memory_gib: f64) -> MemoryEstima
     MemoryEstimate { photos_bytes, decode_peak_bytes: decode, radiance_bytes: RADIANCE_BYTES, total_bytes: total, warning, stop }
 }
 
+/// What an iOS Safari tab may take: WebKit closes tabs near 1 to 1.5 GB
+/// and tells the page nothing (no `navigator.deviceMemory`), so the plan
+/// assumes the low end's middle.
+pub const IOS_TAB_BYTES: u64 = 1280 << 20;
+/// A phone photo as planned for: 12 MP (4032 x 3024).
+pub const PHONE_PHOTO: (u32, u32) = (4032, 3024);
+/// Working-copy sides tried, largest first. Not below 1024: smaller copies
+/// are upsampled for SIFT (`upsample_below_px`), which costs four times more.
+const WORKING_SIDES: [u32; 3] = [1600, 1280, 1024];
+/// The field's hash table on a small device (2^15 entries a level on the page).
+const SMALL_DEVICE_LOG2_TABLE: u32 = 14;
+/// At or below this a tab counts as small for the field.
+const SMALL_TAB_BYTES: u64 = 768 << 20;
+/// The page lets the field's GPU state take at most this share of the tab.
+const GPU_SHARE_OF_TAB: u64 = 8;
+
+/// How the page fits a device: the tab's budget, the working-copy size,
+/// how many workers decode at once, and the field's table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DevicePlan {
+    /// What one tab may use; `None` when the device does not say (a desktop
+    /// browser without `navigator.deviceMemory`): then only the wasm limits apply.
+    pub tab_bytes: Option<u64>,
+    pub max_side_px: u32,
+    /// Workers that decode photos at the same time.
+    pub decoders: usize,
+    /// The largest hash table (log2 entries a level) and GPU state the field may take.
+    pub max_log2_table: Option<u32>,
+    pub gpu_state_bytes: Option<u64>,
+    /// What was downsized and why, for the log; `None` when nothing was.
+    pub note: Option<String>,
+}
+
+/// What one tab may use: half of `navigator.deviceMemory` (GiB; Chromium
+/// reports 0.25 to 8), [`IOS_TAB_BYTES`] on iOS, `None` when unknown.
+pub fn tab_budget_bytes(device_memory_gib: f64, ios: bool) -> Option<u64> {
+    if ios {
+        return Some(IOS_TAB_BYTES);
+    }
+    (device_memory_gib.is_finite() && device_memory_gib > 0.0).then(|| ((device_memory_gib.min(64.0) * (1u64 << 30) as f64) as u64 / 2).min(WASM_LIMIT_BYTES))
+}
+
+/// The plan for a device with `device_memory_gib` (0 when unknown), on iOS
+/// or not, where the page would decode with `workers` workers at once.
+/// Decoding a 12 MP photo is the peak ([`decode_peak_bytes`], about 200 MB
+/// at 1600 px); the decoders together get half the tab, so the plan keeps
+/// 1600 px with fewer decoders, then takes smaller working copies.
+pub fn device_plan(device_memory_gib: f64, ios: bool, workers: usize) -> DevicePlan {
+    let workers = workers.max(1);
+    let Some(tab) = tab_budget_bytes(device_memory_gib, ios) else {
+        return DevicePlan { tab_bytes: None, max_side_px: WORKING_SIDES[0], decoders: workers, max_log2_table: None, gpu_state_bytes: None, note: None };
+    };
+    let (w, h) = PHONE_PHOTO;
+    // At 1024 px and up the working copy is not upsampled for SIFT.
+    let fits = |side: u32, n: usize| n as u64 * decode_peak_bytes(w, h, side, side) <= tab / 2;
+    let (side, decoders) = WORKING_SIDES
+        .iter()
+        .find_map(|&side| (1..=workers).rev().find(|&n| fits(side, n)).map(|n| (side, n)))
+        .unwrap_or((WORKING_SIDES[WORKING_SIDES.len() - 1], 1));
+    let small = tab <= SMALL_TAB_BYTES;
+    let max_log2_table = small.then_some(SMALL_DEVICE_LOG2_TABLE);
+    let mut changes = Vec::new();
+    if side < WORKING_SIDES[0] {
+        changes.push(format!("working copies of {side} px instead of {} px", WORKING_SIDES[0]));
+    }
+    if decoders < workers {
+        changes.push(format!("{decoders} photo{} decoded at a time instead of {workers}", if decoders == 1 { "" } else { "s" }));
+    }
+    if let Some(log2) = max_log2_table {
+        changes.push(format!("a radiance field of 2^{log2} table entries a level"));
+    }
+    let source = if ios { "an iOS tab, which Safari closes near 1 to 1.5 GB".to_string() } else { format!("{device_memory_gib} GB of device memory") };
+    let note = (!changes.is_empty()).then(|| format!("Fitting {source} (a budget of {:.0} MiB for this tab): {}.", tab as f64 / MIB, changes.join(", ")));
+    DevicePlan { tab_bytes: Some(tab), max_side_px: side, decoders, max_log2_table, gpu_state_bytes: Some(tab / GPU_SHARE_OF_TAB), note }
+}
+
+impl Session {
+    /// Takes the plan's working-copy size for the photos that come in from now on.
+    pub fn fit_device(&mut self, plan: &DevicePlan) {
+        self.options.intake.max_side_px = plan.max_side_px;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn phones_get_a_plan_and_desktops_keep_theirs() {
+        // A desktop browser that does not say: nothing changes.
+        let desktop = device_plan(0.0, false, 3);
+        assert_eq!((desktop.max_side_px, desktop.decoders, desktop.note.as_deref()), (1600, 3, None));
+        // 8 GB: 4 GiB for the tab, every worker decodes at 1600 px.
+        assert_eq!(device_plan(8.0, false, 3).note, None);
+        // iOS: 1280 MiB, 640 for decoding: three 12 MP decodes at 1600 px (about 200 MB each) fit, four do not.
+        let ios = device_plan(0.0, true, 4);
+        assert_eq!((ios.tab_bytes, ios.max_side_px, ios.decoders), (Some(IOS_TAB_BYTES), 1600, 3), "{ios:?}");
+        assert!(ios.note.as_deref().is_some_and(|n| n.contains("iOS") && n.contains("3 photos decoded at a time")), "{ios:?}");
+        assert_eq!(ios.max_log2_table, None);
+        // A 1 GB Android phone: 512 MiB for the tab, one decoder, a smaller table.
+        let small = device_plan(1.0, false, 3);
+        assert_eq!((small.max_side_px, small.decoders, small.max_log2_table), (1600, 1, Some(14)), "{small:?}");
+        // 0.5 GB: the working copies shrink until one decode fits 128 MiB.
+        let tiny = device_plan(0.5, false, 3);
+        assert!(tiny.max_side_px < 1600 && tiny.decoders == 1, "{tiny:?}");
+        assert!(decode_peak_bytes(4032, 3024, tiny.max_side_px, tiny.max_side_px) <= tiny.tab_bytes.unwrap() / 2);
+        assert!(tiny.note.as_deref().is_some_and(|n| n.contains(&format!("working copies of {} px", tiny.max_side_px))), "{tiny:?}");
+        // Whatever the plan, the decoders' peak fits half the tab (or it is the smallest plan).
+        for gib in [0.25, 0.5, 1.0, 2.0, 4.0, 8.0] {
+            let plan = device_plan(gib, false, 4);
+            let peak = plan.decoders as u64 * decode_peak_bytes(4032, 3024, plan.max_side_px, plan.max_side_px);
+            assert!(peak <= plan.tab_bytes.unwrap() / 2 || (plan.max_side_px, plan.decoders) == (1024, 1), "{gib} GB: {plan:?}");
+        }
+    }
+
+    #[test]
+    fn sixty_twelve_megapixel_photos_fit_an_ios_tab() {
+        // The reconstructing worker holds 60 photos' features (8192 a photo
+        // at most, the SIFT budget) and the field; the decoders' peak comes on top.
+        let plan = device_plan(0.0, true, 4);
+        let photo = decode_peak_bytes(4032, 3024, plan.max_side_px, 1024);
+        let e = estimate(&[(8192, photo); 60], 0.0);
+        let peak = e.total_bytes + plan.decoders as u64 * photo;
+        assert!(peak < IOS_TAB_BYTES, "{} MiB of {} MiB", peak >> 20, IOS_TAB_BYTES >> 20);
+        assert!(e.warning.is_none(), "{e:?}");
+    }
 
     #[test]
     fn a_50_megapixel_decode_is_counted_at_full_size_and_a_working_copy_is_bounded() {

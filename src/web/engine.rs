@@ -22,6 +22,8 @@ pub struct Engine {
     opened_radiance: Option<crate::nerf::weights::Model>,
     /// In a pool worker: the pairs another worker planned, to match in batches.
     pair_work: Option<crate::session::PairWork>,
+    /// How this device is fitted (see [`Engine::fit_device`]).
+    device: Option<crate::session::budget::DevicePlan>,
 }
 
 /// `{ positions: Float32Array (x, y, z per point), colors: Uint8Array (r, g, b, a) }`.
@@ -76,7 +78,7 @@ impl Engine {
     /// `on_event` hears every event as a plain object with a `type`.
     #[wasm_bindgen(constructor)]
     pub fn new(on_event: js_sys::Function) -> Engine {
-        Engine { session: Session::new(), on_event, opened_radiance: None, pair_work: None }
+        Engine { session: Session::new(), on_event, opened_radiance: None, pair_work: None, device: None }
     }
 
     fn report(&self, event: Event) {
@@ -175,6 +177,32 @@ impl Engine {
             self.report(event);
         }
         Ok(count)
+    }
+
+    /// Fits this device (see [`crate::session::budget::device_plan`]):
+    /// `device_memory_gib` is `navigator.deviceMemory` or 0, `ios` whether
+    /// the page runs on iOS, `workers` how many would decode photos at once.
+    /// Photos taken in from now on get the plan's working-copy size, and the
+    /// field its table. Returns `{ tabMiB (0 when unknown), maxSidePx, decoders, note (or null) }`.
+    pub fn fit_device(&mut self, device_memory_gib: f64, ios: bool, workers: usize) -> JsValue {
+        let plan = crate::session::budget::device_plan(device_memory_gib, ios, workers);
+        self.session.fit_device(&plan);
+        let object = event_object(
+            "device-plan",
+            &[
+                ("tabMiB", (plan.tab_bytes.unwrap_or(0) as f64 / (1u64 << 20) as f64).into()),
+                ("maxSidePx", plan.max_side_px.into()),
+                ("decoders", (plan.decoders as f64).into()),
+                ("note", plan.note.clone().map(JsValue::from).unwrap_or(JsValue::NULL)),
+            ],
+        );
+        self.device = Some(plan);
+        object
+    }
+
+    fn radiance_from(&self, inner: super::radiance::StartFrom) -> super::radiance::RadianceStart {
+        let plan = self.device.as_ref();
+        super::radiance::RadianceStart { inner, max_log2_table: plan.and_then(|p| p.max_log2_table), gpu_state_bytes: plan.and_then(|p| p.gpu_state_bytes) }
     }
 
     /// `{ totalMiB, decodeMiB, warning (null when all is well), stop }`
@@ -308,7 +336,7 @@ impl Engine {
     /// photos and cameras (see [`super::radiance::Radiance::start`]).
     pub fn radiance_start(&self) -> Result<super::radiance::RadianceStart, JsError> {
         let inputs = self.session.radiance_inputs().map_err(|e| JsError::new(&e.to_string()))?;
-        Ok(super::radiance::RadianceStart { inner: super::radiance::StartFrom::Train(inputs) })
+        Ok(self.radiance_from(super::radiance::StartFrom::Train(inputs)))
     }
 
     /// Whether these bytes are a share file (see [`crate::session::share`]).
@@ -338,7 +366,7 @@ impl Engine {
     pub fn opened_radiance(&mut self) -> Result<super::radiance::RadianceStart, JsError> {
         let model = self.opened_radiance.take().ok_or_else(|| JsError::new("the share file had no radiance field"))?;
         let frame = crate::view::DisplayFrame::of(&self.session.model().ok_or_else(|| JsError::new("no model is open"))?.recon);
-        Ok(super::radiance::RadianceStart { inner: super::radiance::StartFrom::Open(Box::new(model), frame) })
+        Ok(self.radiance_from(super::radiance::StartFrom::Open(Box::new(model), frame)))
     }
 
     /// The share file of this model, with the field's weight file when given.

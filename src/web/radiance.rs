@@ -38,6 +38,10 @@ const SOFTWARE_GPU_RAYS_PER_STEP: usize = 128;
 #[wasm_bindgen]
 pub struct RadianceStart {
     pub(super) inner: StartFrom,
+    /// The device's limits for the field (see [`crate::session::budget::device_plan`]):
+    /// the largest table (log2 entries a level) and GPU state in bytes.
+    pub(super) max_log2_table: Option<u32>,
+    pub(super) gpu_state_bytes: Option<u64>,
 }
 
 pub(super) enum StartFrom {
@@ -108,16 +112,24 @@ fn background() -> [f32; 3] {
     [r, g, b].map(|c| c as f32 / 255.0)
 }
 
-async fn start_gpu(inputs: &RadianceInputs) -> Result<(GpuRadiance, String, bool)> {
+async fn start_gpu(inputs: &RadianceInputs, max_log2_table: Option<u32>, gpu_state_bytes: Option<u64>) -> Result<(GpuRadiance, String, bool)> {
     let gpu = GpuContext::request().await?;
     let mut options = page_train_options();
-    let choice = choose_table_size(&gpu.report, &options.field.grid, GPU_STATE_BUDGET)?;
+    cap_table(&mut options, max_log2_table);
+    let choice = choose_table_size(&gpu.report, &options.field.grid, gpu_state_bytes.map_or(GPU_STATE_BUDGET, |b| b.min(GPU_STATE_BUDGET)))?;
     options.field.grid.log2_table_size = choice.log2_table_size;
     options.rays_per_batch = if gpu.report.is_software { SOFTWARE_GPU_RAYS_PER_STEP } else { GPU_RAYS_PER_STEP };
     let views: Vec<TrainView> = inputs.views.iter().map(undistorted).collect();
     let trainer = GpuTrainer::new(&gpu, &options, inputs.scene, views).await?;
     let note = format!("WebGPU, {} rays a step, {} on {}", options.rays_per_batch, choice, gpu.report);
     Ok((GpuRadiance { trainer, held_out: inputs.held_out.as_ref().map(undistorted), frame: inputs.frame }, note, gpu.report.is_software))
+}
+
+/// A smaller hash table on a small device (the plan says so in the log).
+fn cap_table(options: &mut crate::nerf::trainer::TrainOptions, max_log2_table: Option<u32>) {
+    if let Some(cap) = max_log2_table {
+        options.field.grid.log2_table_size = options.field.grid.log2_table_size.min(cap);
+    }
 }
 
 impl State {
@@ -145,13 +157,14 @@ impl Radiance {
     /// why); a field from a file is only shown.
     pub async fn start(from: RadianceStart, prefer_gpu: bool) -> std::result::Result<Radiance, JsValue> {
         let mut software = false;
+        let (max_log2_table, gpu_state_bytes) = (from.max_log2_table, from.gpu_state_bytes);
         let (field, backend, note, notice) = match from.inner {
             StartFrom::Open(model, frame) => {
                 let note = format!("opened from a file: {} training steps", model.steps);
                 (Field::Opened(model, frame, InnermostGrid::default()), "file", note, String::new())
             }
             StartFrom::Train(inputs) => {
-                let gpu = if prefer_gpu { Some(start_gpu(&inputs).await) } else { None };
+                let gpu = if prefer_gpu { Some(start_gpu(&inputs, max_log2_table, gpu_state_bytes).await) } else { None };
                 match gpu {
                     Some(Ok((g, note, is_software))) => {
                         software = is_software;
@@ -162,7 +175,8 @@ impl Radiance {
                             Some(Err(err)) => format!("The radiance field trains on the CPU: WebGPU could not take it ({}). It is slower, and works the same.", gpu_detail(&err)),
                             _ => "The radiance field trains on the CPU (no WebGPU here): slower, and it works the same.".to_string(),
                         };
-                        let options = page_cpu_train_options();
+                        let mut options = page_cpu_train_options();
+                        cap_table(&mut options, max_log2_table);
                         let trainer = RadianceTrainer::new(inputs.with_background(PAGE_AABB_SCALE).map_err(js)?, &options).map_err(js)?;
                         let mb = (trainer.num_params() * 12) as f64 / 1e6;
                         let note = format!("CPU, one thread: 2^{} table entries a level, {mb:.1} MB with Adam, {} occupancy cascades over a cube {PAGE_AABB_SCALE} times the points' box", options.field.grid.log2_table_size, options.occupancy.cascades);
