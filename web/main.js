@@ -19,6 +19,13 @@ const radianceStatusEl = document.getElementById('radiance-status');
 const radianceProgressEl = document.getElementById('radiance-progress');
 const pauseButton = document.getElementById('radiance-pause');
 const radianceDownloadsEl = document.getElementById('radiance-downloads');
+const cameraInput = document.getElementById('camera-input');
+const feedbackEl = document.getElementById('capture-feedback');
+
+// Phones and tablets: a coarse primary pointer shows the camera control and
+// the touch hint, and makes every control at least 44 px tall (web/style.css).
+const TOUCH = matchMedia('(pointer: coarse)').matches || (navigator.maxTouchPoints > 0 && matchMedia('(hover: none)').matches);
+document.documentElement.classList.toggle('touch', TOUCH);
 
 // Page options for automation and for people who want them:
 // ?nerf=cpu trains the radiance field on the CPU even with WebGPU,
@@ -29,6 +36,14 @@ const NERF_STEPS = Math.max(1, Number(params.get('nerfSteps')) || 3000);
 // ?pairs=primary matches and verifies every pair in the primary alone (the
 // path before the pool took the per-pair stage), for comparisons.
 const PAIRS_IN_POOL = params.get('pairs') !== 'primary';
+// The device's memory (src/session/budget.rs plans for it): Chromium's
+// navigator.deviceMemory, none on iOS (whose tabs Safari closes near 1 to
+// 1.5 GB: the plan assumes that). ?deviceMemory=GB and ?ios=1 stand in for
+// them, to measure and test the plans on a desktop.
+const IOS = params.get('ios') === '1' || /iPhone|iPad|iPod/.test(navigator.userAgent) || (navigator.platform === 'MacIntel' && navigator.maxTouchPoints > 1);
+const DEVICE_MEMORY = Number(params.get('deviceMemory')) || navigator.deviceMemory || 0;
+// What the memory estimate compares with: twice the tab's budget.
+const ESTIMATE_MEMORY = DEVICE_MEMORY || (IOS ? 2.5 : 0);
 
 const state = {
   stage: 'loading', images: 0, rejected: 0, pending: 0, points: 0, registered: 0,
@@ -63,6 +78,7 @@ function setState(changes, text) {
   cancelButton.hidden = !running || state.stage === 'loading' || state.stage === 'error' || state.stage === 'decoding';
   document.getElementById('file-input').disabled = running;
   document.getElementById('folder-input').disabled = running;
+  cameraInput.disabled = running;
 }
 
 function log(text, kind = 'good') {
@@ -70,8 +86,58 @@ function log(text, kind = 'good') {
   item.textContent = text;
   item.className = kind;
   logEl.appendChild(item);
-  item.scrollIntoView({ block: 'nearest' });
+  // On a touch screen the log is its own scroll box (web/style.css): keep
+  // it at its end without moving the sheet away from its buttons.
+  if (TOUCH) logEl.scrollTop = logEl.scrollHeight;
+  else item.scrollIntoView({ block: 'nearest' });
 }
+
+// --- capture feedback ---------------------------------------------------------
+// While photos arrive (from the camera on a phone, or any other way on a
+// touch screen): how many are in, which could not be used or look weak and
+// what to do, and after a reconstruction how many were placed. It reads the
+// session's own per-photo events and the summary's reasons.
+
+// Fewer SIFT features than this: the photo is probably blurred or of a plain surface.
+const FEW_FEATURES = 300;
+const capture = {
+  taken: 0, images: 0, placed: null, total: 0, problems: new Map(),
+  onTaken(count) { this.taken += count; this.render(); },
+  onDecoded({ name, features }) {
+    this.images += 1;
+    if (features < FEW_FEATURES) this.problems.set(name, `only ${features} features: blurred or a plain surface. Hold still for the shot, step closer, or frame more texture.`);
+    this.render();
+  },
+  onRejected({ name, message }) { this.problems.set(name, message); this.render(); },
+  onReconstructed(summary) {
+    this.placed = summary.registered;
+    this.total = summary.images;
+    for (const { name, reason } of summary.unregistered) this.problems.set(name, `not placed: ${reason}. Take one or two more photos between it and its neighbours, a smaller step apart.`);
+    this.render();
+  },
+  render() {
+    if (!(TOUCH || this.taken > 0) || this.images + this.problems.size === 0) return;
+    feedbackEl.hidden = false;
+    feedbackEl.dataset.taken = String(this.taken);
+    feedbackEl.dataset.images = String(this.images);
+    feedbackEl.dataset.problems = String(this.problems.size);
+    feedbackEl.dataset.placed = this.placed == null ? '' : String(this.placed);
+    const head = document.createElement('div');
+    const placed = this.placed == null ? '' : `, ${this.placed} of ${this.total} placed`;
+    const next = this.placed == null && this.images < 8 ? ' Keep going: the next photo a small step round (about 15°).' : '';
+    head.textContent = `${this.images} photo${this.images === 1 ? '' : 's'} in${placed}.${next}`;
+    const list = document.createElement('ul');
+    for (const [name, why] of this.problems) {
+      const item = document.createElement('li');
+      item.className = 'bad';
+      item.textContent = `${name}: ${why}`;
+      list.appendChild(item);
+    }
+    feedbackEl.replaceChildren(head, ...(this.problems.size ? [list] : []));
+  },
+};
+// A new run places the photos afresh.
+function resetPlacement() { capture.placed = null; for (const [name, why] of capture.problems) if (why.startsWith('not placed')) capture.problems.delete(name); }
 
 function showNotice(text, isError = false) {
   noticeEl.textContent = text;
@@ -107,6 +173,9 @@ let sampleLoaded = false;
 const POOL_SIZE = Math.max(1, Math.min(4, (navigator.hardwareConcurrency || 2) - 1));
 const pool = Array.from({ length: POOL_SIZE }, () => new Worker(new URL('./compute-worker.js', import.meta.url), { type: 'module' }));
 let poolNext = 0;
+// How many of the pool and the primary decode photos: all, unless the device plan says fewer.
+let decoders = POOL_SIZE + 1;
+const DEVICE = { memory: DEVICE_MEMORY, ios: IOS, workers: POOL_SIZE + 1 };
 let nextSeq = 0;
 let forwardSeq = 0;
 const finished = new Map();
@@ -122,7 +191,7 @@ function forwardInOrder() {
     finished.delete(forwardSeq);
     forwardSeq += 1;
     if (data.type === 'skip') continue;
-    const deviceMemory = navigator.deviceMemory || 0;
+    const deviceMemory = ESTIMATE_MEMORY;
     const message = data.type === 'prepared' ? { type: 'entry', name: data.name, entry: data.entry, deviceMemory } : { type: 'file', name: data.name, bytes: data.bytes, deviceMemory };
     kept.push(message);
     sendKept(message);
@@ -150,7 +219,7 @@ function onPrepared(data) {
 
 // The next worker to find a photo's features: the pool and the primary in turn.
 function featureWorker() {
-  const k = poolNext++ % (pool.length + 1);
+  const k = poolNext++ % Math.min(decoders, pool.length + 1);
   return k < pool.length ? pool[k] : computeWorker;
 }
 
@@ -164,7 +233,7 @@ for (const member of pool) {
       fail(data.message);
     }
   };
-  member.postMessage({ type: 'init', role: 'pool' });
+  member.postMessage({ type: 'init', role: 'pool', device: DEVICE });
 }
 
 function canvasSize() {
@@ -195,6 +264,7 @@ viewWorker.onmessage = ({ data }) => {
       break;
     case 'camera':
       lastCamera = data;
+      showCamera(data);
       computeWorker.postMessage({ type: 'view-camera', camera: data });
       break;
     case 'shown':
@@ -224,7 +294,7 @@ function startPrimary() {
   computeWorker = new Worker(new URL('./compute-worker.js', import.meta.url), { type: 'module' });
   computeWorker.onerror = (event) => fail(`the engine could not start (${event.message || 'worker error'}).`);
   computeWorker.onmessage = onComputeMessage;
-  computeWorker.postMessage({ type: 'init' });
+  computeWorker.postMessage({ type: 'init', device: DEVICE });
 }
 
 function resetRadiance() {
@@ -252,6 +322,12 @@ function onComputeMessage({ data }) {
   if (onPrepared(data)) return;
   switch (data.type) {
     case 'ready':
+      if (data.device && !ready.compute) {
+        decoders = Math.max(1, data.device.decoders);
+        statusEl.dataset.maxSide = String(data.device.maxSidePx);
+        statusEl.dataset.decoders = String(decoders);
+        if (data.device.note) log(data.device.note);
+      }
       onStarted('compute');
       break;
     case 'event':
@@ -271,17 +347,19 @@ function onComputeMessage({ data }) {
       }
       maybeReady();
       break;
-    case 'sample-done':
+    case 'sample-done': {
       sampleLoaded = true;
+      const views = data.images - state.images;
       setState({ images: data.images, rejected: data.rejected });
       if (data.start) {
-        log(`The sample: ${data.images} rendered views of a textured scene, made by Instant3D itself`);
+        log(`The sample: ${views} rendered views of a textured scene, made by Instant3D itself`);
         startReconstruction();
       } else {
         setState({ pending: state.pending - 1 });
         maybeReady();
       }
       break;
+    }
     case 'pairs-planned':
       onPairsPlanned(data);
       break;
@@ -392,9 +470,11 @@ function onCoreEvent(event) {
       break;
     case 'image-decoded':
       log(`${event.name}: ${event.width} × ${event.height}, ${event.features} features`);
+      capture.onDecoded(event);
       break;
     case 'image-rejected':
       log(event.message, 'bad');
+      capture.onRejected(event);
       break;
     case 'stage': {
       const text = STAGE_TEXT[event.stage] || event.stage;
@@ -423,6 +503,7 @@ function startReconstruction() {
   startedAt = performance.now();
   loggedStages.clear();
   resetRadiance();
+  resetPlacement();
   setState({ stage: 'matching', registered: 0, error: '', seconds: '' }, 'Starting the reconstruction…');
   // Only the frames of a long video: match each with the next few, in
   // order. Up to SEQUENTIAL_ABOVE frames all pairs are matched, which is
@@ -528,6 +609,7 @@ function onReconstructed(summary) {
     `Done: ${summary.registered} of ${summary.images} photos placed${models}, ${summary.points} points, ${seconds} s`);
   log(`Reconstructed ${summary.registered} of ${summary.images} photos, ${summary.points} points, in ${seconds} s`);
   for (const { name, reason } of summary.unregistered) log(`${name} was not placed: ${reason}`, 'bad');
+  capture.onReconstructed(summary);
   downloadsEl.hidden = false;
   if (NERF_MODE !== 'off' && summary.registered >= 2) {
     // A software WebGPU adapter (no GPU driver) trains far slower than the
@@ -807,6 +889,12 @@ async function filesFromEntry(entry) {
 
 document.getElementById('file-input').addEventListener('change', (e) => addFiles(e.target.files));
 document.getElementById('folder-input').addEventListener('change', (e) => addFiles(e.target.files));
+cameraInput.addEventListener('change', (e) => {
+  capture.onTaken(e.target.files.length);
+  addFiles(e.target.files);
+  // The same input takes the next shot: clear it so a repeat pick fires again.
+  e.target.value = '';
+});
 
 for (const target of [dropZone, canvas]) {
   target.addEventListener('dragover', (e) => { e.preventDefault(); dropZone.classList.add('dragover'); });
@@ -821,22 +909,93 @@ for (const target of [dropZone, canvas]) {
 }
 
 // --- orbit input -------------------------------------------------------------
+// Mouse: drag turns, shift- or right-drag pans, the wheel zooms, a double
+// click resets. Touch: one finger turns, two fingers pinch to zoom and
+// drag to pan, a double tap resets. Every pointer is followed by its id,
+// so two fingers no longer fight over the view.
 
-let last = null;
+// The view's zoom per wheel unit (src/view/orbit.rs ZOOM_PER_WHEEL_UNIT):
+// a pinch that spreads the fingers by a factor s zooms by 1/s.
+const ZOOM_PER_WHEEL_UNIT = 0.0015;
+const DOUBLE_TAP_MS = 350;
+const DOUBLE_TAP_PX = 30;
+const TAP_MOVE_PX = 10;
+const pointers = new Map();
+let pinch = null;
+let gestureFrame = 0;
+let lastTap = null;
+
+function pinchState() {
+  const [a, b] = [...pointers.values()];
+  return { distance: Math.max(1, Math.hypot(a.x - b.x, a.y - b.y)), x: (a.x + b.x) / 2, y: (a.y + b.y) / 2 };
+}
+
 canvas.addEventListener('pointerdown', (e) => {
-  last = { x: e.clientX, y: e.clientY };
+  pointers.set(e.pointerId, { x: e.clientX, y: e.clientY, startX: e.clientX, startY: e.clientY, at: performance.now(), type: e.pointerType });
   canvas.setPointerCapture(e.pointerId);
+  pinch = pointers.size === 2 ? pinchState() : null;
 });
 canvas.addEventListener('pointermove', (e) => {
-  if (!last) return;
-  const pan = e.shiftKey || (e.buttons & 2) !== 0 || (e.buttons & 4) !== 0;
-  viewWorker.postMessage({ type: 'drag', dx: e.clientX - last.x, dy: e.clientY - last.y, pan });
-  last = { x: e.clientX, y: e.clientY };
+  const pointer = pointers.get(e.pointerId);
+  if (!pointer) return;
+  const [dx, dy] = [e.clientX - pointer.x, e.clientY - pointer.y];
+  pointer.x = e.clientX;
+  pointer.y = e.clientY;
+  if (pointers.size === 1) {
+    const pan = e.shiftKey || (e.buttons & 2) !== 0 || (e.buttons & 4) !== 0;
+    // Panning is in the canvas's device pixels, so the scene follows the pointer at any pixel ratio.
+    const ratio = pan ? window.devicePixelRatio || 1 : 1;
+    viewWorker.postMessage({ type: 'drag', dx: dx * ratio, dy: dy * ratio, pan });
+  } else if (pointers.size === 2 && pinch && !gestureFrame) {
+    // Both fingers' moves of a frame make one step, so a pinch about a
+    // fixed middle does not pan back and forth as each finger reports.
+    gestureFrame = requestAnimationFrame(gestureStep);
+  }
 });
-for (const type of ['pointerup', 'pointercancel']) canvas.addEventListener(type, () => { last = null; });
+function gestureStep() {
+  gestureFrame = 0;
+  if (pointers.size !== 2 || !pinch) return;
+  const now = pinchState();
+  const spread = now.distance / pinch.distance;
+  if (Math.abs(spread - 1) > 1e-4) viewWorker.postMessage({ type: 'wheel', delta: -Math.log(spread) / ZOOM_PER_WHEEL_UNIT });
+  const ratio = window.devicePixelRatio || 1;
+  if (now.x !== pinch.x || now.y !== pinch.y) viewWorker.postMessage({ type: 'drag', dx: (now.x - pinch.x) * ratio, dy: (now.y - pinch.y) * ratio, pan: true });
+  pinch = now;
+}
+function pointerEnd(e) {
+  const pointer = pointers.get(e.pointerId);
+  if (!pointer) return;
+  const wasAlone = pointers.size === 1 && !pinch;
+  pointers.delete(e.pointerId);
+  // Back to one finger after a pinch: it turns the view from where it is now.
+  pinch = pointers.size === 2 ? pinchState() : null;
+  if (e.type !== 'pointerup' || pointer.type !== 'touch' || !wasAlone) return;
+  const now = performance.now();
+  const moved = Math.hypot(e.clientX - pointer.startX, e.clientY - pointer.startY);
+  if (moved > TAP_MOVE_PX || now - pointer.at > DOUBLE_TAP_MS) { lastTap = null; return; }
+  if (lastTap && now - lastTap.at < DOUBLE_TAP_MS && Math.hypot(e.clientX - lastTap.x, e.clientY - lastTap.y) < DOUBLE_TAP_PX) {
+    viewWorker.postMessage({ type: 'reset' });
+    lastTap = null;
+  } else {
+    lastTap = { at: now, x: e.clientX, y: e.clientY };
+  }
+}
+for (const type of ['pointerup', 'pointercancel']) canvas.addEventListener(type, pointerEnd);
 canvas.addEventListener('wheel', (e) => { e.preventDefault(); viewWorker.postMessage({ type: 'wheel', delta: e.deltaY }); }, { passive: false });
 canvas.addEventListener('dblclick', () => viewWorker.postMessage({ type: 'reset' }));
 canvas.addEventListener('contextmenu', (e) => e.preventDefault());
+// Safari's own pinch-zoom of the page (gesture events) must not start on the view.
+canvas.addEventListener('gesturestart', (e) => e.preventDefault());
+
+// The view as the orbit camera last reported it, for tests and bug reports:
+// where the eye is, what it looks at, and how far apart they are.
+function showCamera({ eye, target }) {
+  const round = (v) => v.map((x) => Number(x.toFixed(4))).join(',');
+  statusEl.dataset.eye = round(eye);
+  statusEl.dataset.target = round(target);
+  statusEl.dataset.distance = Math.hypot(eye[0] - target[0], eye[1] - target[1], eye[2] - target[2]).toFixed(4);
+}
+
 new ResizeObserver(() => viewWorker.postMessage({ type: 'resize', ...canvasSize() })).observe(canvas);
 
 // For automation and bug reports: state, a deliberate panic, and the exports as bytes.
