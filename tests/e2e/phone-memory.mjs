@@ -8,6 +8,15 @@
 // INSTANT3D_URL: the served page; PHONE_MEMORY_PHOTOS (default 60);
 // PHONE_MEMORY_RECONSTRUCT=0 to stop after the photos are in;
 // PHONE_MEMORY_QUERY (default ?nerf=off&ios=1).
+//
+// Measured once (2026-12-17, Chromium 156 headless, a shared 2-core machine,
+// so 2 decoders: the pool's one and the primary; ?ios=1 kept 1600 px there),
+// PHONE_MEMORY_RECONSTRUCT=0: 60 photos in after 159 s; the renderer at
+// 391 MiB idle, 955 MiB at its peak while the photos came in (this counts the
+// page making the 12 MP JPEGs itself), the core's estimate for the
+// reconstructing worker 82 MiB. Reconstructing 60 photos of 8k features
+// (1770 pairs) would take far longer than 10 minutes on 2 cores, so the
+// reconstruction's peak was not measured.
 
 import { execFileSync } from 'node:child_process';
 import { readFileSync, readdirSync } from 'node:fs';
