@@ -115,7 +115,7 @@ for (const webgpu of [true, false]) {
   });
 }
 
-test('formats the core leaves to the browser: WebP is decoded there, an undecodable HEIC is told to export JPEG', async () => {
+test('a WebP Chromium made is decoded (by the core since issue 22), an undecodable HEIC is told to export JPEG', async () => {
   const browser = await launch({ webgpu: false });
   try {
     const { page, errors } = await openPage(browser);
