@@ -149,7 +149,8 @@ function sendPreview() {
   post({ type: 'cloud', positions, colors, frame: false }, [positions.buffer, colors.buffer]);
 }
 
-// HEIC (Safari), AVIF and WebP: formats the core leaves to the browser.
+// HEIC (Safari) and AVIF: formats the core leaves to the browser (their
+// EXIF the core reads from the bytes).
 // Returns ImageData, or null when this browser cannot decode the file either.
 async function decodeInBrowser(bytes) {
   try {
@@ -168,7 +169,9 @@ const worker = serveMessages(async (message) => {
   if (message.type === 'init') {
     await init();
     engine = new Engine(onEngineEvent);
-    post({ type: 'ready', role: message.role || 'primary' });
+    // The device's memory plan (web/main.js sends the same to every worker).
+    const device = message.device ? engine.fit_device(message.device.memory, message.device.ios, message.device.workers) : null;
+    post({ type: 'ready', role: message.role || 'primary', device });
     return;
   }
   if (!engine) throw new Error('the engine is not ready yet');
@@ -181,7 +184,7 @@ const worker = serveMessages(async (message) => {
       try {
         if (Engine.browser_decodes(bytes)) {
           const pixels = await decodeInBrowser(bytes);
-          if (pixels) entry = engine.prepare_pixels(message.name, pixels.width, pixels.height, new Uint8Array(pixels.data.buffer));
+          if (pixels) entry = engine.prepare_photo_pixels(message.name, pixels.width, pixels.height, new Uint8Array(pixels.data.buffer), bytes);
         } else {
           entry = engine.prepare_file(message.name, bytes);
         }
@@ -215,7 +218,7 @@ const worker = serveMessages(async (message) => {
       const bytes = new Uint8Array(message.bytes);
       if (!engine.add_file(message.name, bytes)) {
         const pixels = await decodeInBrowser(bytes);
-        if (pixels) engine.add_pixels(message.name, pixels.width, pixels.height, new Uint8Array(pixels.data.buffer));
+        if (pixels) engine.add_photo_pixels(message.name, pixels.width, pixels.height, new Uint8Array(pixels.data.buffer), bytes);
         else engine.reject_file(message.name, bytes);
       }
       // The preview is redrawn once a batch of files is in, not per file.

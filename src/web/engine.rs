@@ -22,6 +22,8 @@ pub struct Engine {
     opened_radiance: Option<crate::nerf::weights::Model>,
     /// In a pool worker: the pairs another worker planned, to match in batches.
     pair_work: Option<crate::session::PairWork>,
+    /// How this device is fitted (see [`Engine::fit_device`]).
+    device: Option<crate::session::budget::DevicePlan>,
 }
 
 /// `{ positions: Float32Array (x, y, z per point), colors: Uint8Array (r, g, b, a) }`.
@@ -76,7 +78,7 @@ impl Engine {
     /// `on_event` hears every event as a plain object with a `type`.
     #[wasm_bindgen(constructor)]
     pub fn new(on_event: js_sys::Function) -> Engine {
-        Engine { session: Session::new(), on_event, opened_radiance: None, pair_work: None }
+        Engine { session: Session::new(), on_event, opened_radiance: None, pair_work: None, device: None }
     }
 
     fn report(&self, event: Event) {
@@ -98,8 +100,8 @@ impl Engine {
 
     /// Decodes one dropped file and finds its features; a bad file is
     /// reported and skipped. Returns false, reporting nothing, for a format
-    /// the browser may decode better (HEIC, AVIF, WebP): the shell then tries
-    /// `createImageBitmap` and calls [`Engine::add_pixels`] or [`Engine::reject_file`].
+    /// the browser may decode better (HEIC, AVIF): the shell then tries
+    /// `createImageBitmap` and calls [`Engine::add_photo_pixels`] or [`Engine::reject_file`].
     pub fn add_file(&mut self, name: &str, bytes: &[u8]) -> bool {
         if browser_may_decode(sniff_format(bytes)) {
             return false;
@@ -115,6 +117,13 @@ impl Engine {
         self.report(event);
     }
 
+    /// A photo the browser decoded from `original` (HEIC, AVIF), whose
+    /// EXIF (focal length) the core reads from those bytes.
+    pub fn add_photo_pixels(&mut self, name: &str, width: u32, height: u32, rgba: &[u8], original: &[u8]) {
+        let event = self.session.add_browser_decoded(name, DecodedImage { width, height, rgba: rgba.to_vec() }, original);
+        self.report(event);
+    }
+
     /// A file the browser could not decode either: the core says why and what to do.
     pub fn reject_file(&mut self, name: &str, bytes: &[u8]) {
         let event = self.session.add_image(name, bytes);
@@ -122,7 +131,7 @@ impl Engine {
     }
 
     /// Whether the core leaves this file to the browser's decoder (HEIC,
-    /// AVIF, WebP): then call [`Engine::prepare_pixels`] with what
+    /// AVIF): then call [`Engine::prepare_photo_pixels`] with what
     /// `createImageBitmap` gives, or hand the bytes to [`Engine::reject_file`].
     pub fn browser_decodes(bytes: &[u8]) -> bool {
         browser_may_decode(sniff_format(bytes))
@@ -140,6 +149,13 @@ impl Engine {
     /// [`Engine::prepare_file`] for pixels the browser decoded.
     pub fn prepare_pixels(&self, name: &str, width: u32, height: u32, rgba: &[u8]) -> Result<js_sys::Uint8Array, JsError> {
         let entry = self.session.prepare_decoded(name, DecodedImage { width, height, rgba: rgba.to_vec() }).map_err(|e| JsError::new(&e.to_string()))?;
+        Ok(js_sys::Uint8Array::from(entry.to_bytes().as_slice()))
+    }
+
+    /// [`Engine::prepare_pixels`] for a photo the browser decoded from
+    /// `original`, whose EXIF the core reads.
+    pub fn prepare_photo_pixels(&self, name: &str, width: u32, height: u32, rgba: &[u8], original: &[u8]) -> Result<js_sys::Uint8Array, JsError> {
+        let entry = self.session.prepare_browser_decoded(name, DecodedImage { width, height, rgba: rgba.to_vec() }, original).map_err(|e| JsError::new(&e.to_string()))?;
         Ok(js_sys::Uint8Array::from(entry.to_bytes().as_slice()))
     }
 
@@ -161,6 +177,32 @@ impl Engine {
             self.report(event);
         }
         Ok(count)
+    }
+
+    /// Fits this device (see [`crate::session::budget::device_plan`]):
+    /// `device_memory_gib` is `navigator.deviceMemory` or 0, `ios` whether
+    /// the page runs on iOS, `workers` how many would decode photos at once.
+    /// Photos taken in from now on get the plan's working-copy size, and the
+    /// field its table. Returns `{ tabMiB (0 when unknown), maxSidePx, decoders, note (or null) }`.
+    pub fn fit_device(&mut self, device_memory_gib: f64, ios: bool, workers: usize) -> JsValue {
+        let plan = crate::session::budget::device_plan(device_memory_gib, ios, workers);
+        self.session.fit_device(&plan);
+        let object = event_object(
+            "device-plan",
+            &[
+                ("tabMiB", (plan.tab_bytes.unwrap_or(0) as f64 / (1u64 << 20) as f64).into()),
+                ("maxSidePx", plan.max_side_px.into()),
+                ("decoders", (plan.decoders as f64).into()),
+                ("note", plan.note.clone().map(JsValue::from).unwrap_or(JsValue::NULL)),
+            ],
+        );
+        self.device = Some(plan);
+        object
+    }
+
+    fn radiance_from(&self, inner: super::radiance::StartFrom) -> super::radiance::RadianceStart {
+        let plan = self.device.as_ref();
+        super::radiance::RadianceStart { inner, max_log2_table: plan.and_then(|p| p.max_log2_table), gpu_state_bytes: plan.and_then(|p| p.gpu_state_bytes) }
     }
 
     /// `{ totalMiB, decodeMiB, warning (null when all is well), stop }`
@@ -294,7 +336,7 @@ impl Engine {
     /// photos and cameras (see [`super::radiance::Radiance::start`]).
     pub fn radiance_start(&self) -> Result<super::radiance::RadianceStart, JsError> {
         let inputs = self.session.radiance_inputs().map_err(|e| JsError::new(&e.to_string()))?;
-        Ok(super::radiance::RadianceStart { inner: super::radiance::StartFrom::Train(inputs) })
+        Ok(self.radiance_from(super::radiance::StartFrom::Train(inputs)))
     }
 
     /// Whether these bytes are a share file (see [`crate::session::share`]).
@@ -324,7 +366,7 @@ impl Engine {
     pub fn opened_radiance(&mut self) -> Result<super::radiance::RadianceStart, JsError> {
         let model = self.opened_radiance.take().ok_or_else(|| JsError::new("the share file had no radiance field"))?;
         let frame = crate::view::DisplayFrame::of(&self.session.model().ok_or_else(|| JsError::new("no model is open"))?.recon);
-        Ok(super::radiance::RadianceStart { inner: super::radiance::StartFrom::Open(Box::new(model), frame) })
+        Ok(self.radiance_from(super::radiance::StartFrom::Open(Box::new(model), frame)))
     }
 
     /// The share file of this model, with the field's weight file when given.

@@ -13,6 +13,10 @@ const APT_PACKAGES: &[(&str, &str)] = &[
     ("chromium-driver", "lets wasm-bindgen-test drive Chromium"),
     ("mesa-vulkan-drivers", "lavapipe, a CPU Vulkan driver, so GPU kernels are tested without a GPU"),
     ("libvulkan1", "the Vulkan loader"),
+    ("libheif-examples", "heif-enc/heif-dec: the phone-photo test makes a HEIC with EXIF from a JPEG"),
+    ("webp", "cwebp: the phone-photo test makes a WebP with an EXIF chunk"),
+    ("libavif-bin", "avifenc: the phone-photo test makes an AVIF with an Exif item"),
+    ("libimage-exiftool-perl", "exiftool: the phone-photo test checks and writes the EXIF the encoders carry over"),
 ];
 
 /// Debian packages only the benchmarks need: the peers they run side by
