@@ -30,48 +30,8 @@ pub struct DecodedImage {
     pub rgba: Vec<u8>,
 }
 
-/// What the first bytes of a file say it is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ContainerFormat {
-    Jpeg,
-    Png,
-    Heic,
-    Avif,
-    Webp,
-    Gif,
-    Tiff,
-    /// Netpbm: PBM/PGM/PPM/PAM (`P1`..`P7`).
-    Pnm,
-    Unknown,
-}
-
-/// Recognises a file by its magic bytes.
-pub fn sniff_format(bytes: &[u8]) -> ContainerFormat {
-    if bytes.starts_with(&[0xFF, 0xD8, 0xFF]) {
-        ContainerFormat::Jpeg
-    } else if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
-        ContainerFormat::Png
-    } else if bytes.len() >= 12 && &bytes[4..8] == b"ftyp" {
-        // ISO-BMFF: the major brand says HEIF (HEIC) or AVIF.
-        match &bytes[8..12] {
-            b"avif" | b"avis" => ContainerFormat::Avif,
-            b"heic" | b"heix" | b"hevc" | b"hevx" | b"heim" | b"heis" | b"mif1" | b"msf1" => {
-                ContainerFormat::Heic
-            }
-            _ => ContainerFormat::Unknown,
-        }
-    } else if bytes.len() >= 12 && &bytes[0..4] == b"RIFF" && &bytes[8..12] == b"WEBP" {
-        ContainerFormat::Webp
-    } else if bytes.starts_with(b"GIF8") {
-        ContainerFormat::Gif
-    } else if bytes.starts_with(b"II*\0") || bytes.starts_with(b"MM\0*") {
-        ContainerFormat::Tiff
-    } else if bytes.len() >= 3 && bytes[0] == b'P' && (b'1'..=b'7').contains(&bytes[1]) && bytes[2].is_ascii_whitespace() {
-        ContainerFormat::Pnm
-    } else {
-        ContainerFormat::Unknown
-    }
-}
+/// Sniffing lives with the containers' EXIF readers; re-exported here, where callers look for it.
+pub use super::containers::{sniff_format, ContainerFormat};
 
 /// Longest side of the working copy unless told otherwise.
 pub const DEFAULT_MAX_SIDE_PX: u32 = 1600;
