@@ -7,6 +7,7 @@
 //! nerf -> mesh                                         (iso-surfaces, dense points, mesh rasteriser)
 //! gpu                                                  (device selection, the one place shaders load)
 //! io                                                   (images, COLMAP, PLY, transforms.json: the edge)
+//! error, limits                                        (named by every layer: the error type, what a file may ask for)
 //! view                                                 (orbit camera and point-cloud rendering, GPU and CPU)
 //! session                                              (what a front end drives: images in, events out)
 //! web (wasm32 only), bin/instant3d (native CLI)         (front ends; nothing else touches js-sys/web-sys)
@@ -21,6 +22,7 @@ pub mod features;
 pub mod geometry;
 pub mod gpu;
 pub mod io;
+pub mod limits;
 pub mod mesh;
 pub mod nerf;
 pub mod session;

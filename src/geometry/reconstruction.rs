@@ -78,9 +78,22 @@ impl Reconstruction {
     /// element. COLMAP assumes all of this when it reads a model.
     pub fn check(&self) -> Result<()> {
         let invalid = |detail: String| Err(Error::InvalidInput { detail: format!("inconsistent reconstruction: {detail}") });
+        for (camera_id, camera) in &self.cameras {
+            if let Err(e) = camera.check() {
+                return invalid(format!("camera {camera_id}: {e}"));
+            }
+        }
         for (image_id, image) in &self.images {
             if !self.cameras.contains_key(&image.camera_id) {
                 return invalid(format!("image {image_id} uses camera {} which does not exist", image.camera_id));
+            }
+            let pose = &image.cam_from_world;
+            let q = pose.rotation.quaternion();
+            if !(q.coords.iter().all(|v| v.is_finite()) && (q.norm() - 1.0).abs() < 1e-6 && pose.translation.iter().all(|v| v.is_finite())) {
+                return invalid(format!("image {image_id} has pose {:?} / {:?}: a rotation needs a non-zero, finite quaternion and a finite translation", pose.wxyz(), pose.translation.as_slice()));
+            }
+            if let Some((idx, k)) = image.keypoints.iter().enumerate().find(|(_, k)| !k.xy.iter().all(|v| v.is_finite())) {
+                return invalid(format!("keypoint {idx} of image {image_id} is at {:?}, not a finite position", k.xy.as_slice()));
             }
             for (idx, keypoint) in image.keypoints.iter().enumerate() {
                 if let Some(point_id) = keypoint.point3d_id {
@@ -94,6 +107,9 @@ impl Reconstruction {
             }
         }
         for (point_id, point) in &self.points3d {
+            if !(point.xyz.iter().all(|v| v.is_finite()) && point.error.is_finite()) {
+                return invalid(format!("point {point_id} is at {:?} with error {}: both must be finite numbers", point.xyz.as_slice(), point.error));
+            }
             for el in &point.track {
                 let keypoint = self.images.get(&el.image_id).and_then(|image| image.keypoints.get(el.point2d_idx as usize));
                 if keypoint.and_then(|k| k.point3d_id) != Some(*point_id) {

@@ -15,6 +15,7 @@ use nalgebra::{Vector2, Vector3};
 use crate::error::{Error, Result};
 use crate::geometry::reconstruction::{CameraId, ImageId, Point3DId};
 use crate::geometry::{Camera, CameraModel, Image, Keypoint, Point3D, Reconstruction, Rigid3, TrackElement};
+use crate::limits::{MAX_CAMERAS, MAX_IMAGES, MAX_KEYPOINTS_PER_IMAGE, MAX_POINTS, MAX_TRACK_LENGTH};
 
 /// COLMAP's `kInvalidPoint3DId` in binary files (and -1 in text).
 const INVALID_POINT3D_ID: u64 = u64::MAX;
@@ -46,6 +47,13 @@ fn check_name(name: &str) -> Result<()> {
         });
     }
     Ok(())
+}
+
+/// A model read from a file must be whole: finite numbers, valid rotations
+/// and references that resolve (see [`Reconstruction::check`]).
+fn checked(file: &str, recon: Reconstruction) -> Result<Reconstruction> {
+    recon.check().map_err(|e| corrupt(file, e.to_string()))?;
+    Ok(recon)
 }
 
 // ---------------------------------------------------------------- text
@@ -110,6 +118,10 @@ pub fn write_text(recon: &Reconstruction) -> Result<TextModel> {
 /// Parses one whitespace-separated field, naming the file, line and field on failure.
 fn field<T: std::str::FromStr>(file: &str, line_no: usize, what: &str, token: Option<&str>) -> Result<T> {
     let token = token.ok_or_else(|| corrupt(file, format!("line {line_no}: {what} is missing")))?;
+    // Rust parses "nan", "inf" and "infinity" as floats; COLMAP never writes them.
+    if token.bytes().any(|b| b.is_ascii_alphabetic() && !matches!(b, b'e' | b'E')) {
+        return Err(corrupt(file, format!("line {line_no}: {what} {token:?} is not a finite number")));
+    }
     token.parse().map_err(|_| corrupt(file, format!("line {line_no}: {what} {token:?} is not a valid number")))
 }
 
@@ -133,7 +145,10 @@ pub fn read_text(cameras_txt: &str, images_txt: &str, points3d_txt: &str) -> Res
         let height = field(CAMERAS, line_no, "HEIGHT", tokens.next())?;
         let params = tokens.map(|t| field(CAMERAS, line_no, "PARAMS", Some(t))).collect::<Result<Vec<f64>>>()?;
         let camera = Camera::new(model, width, height, params).map_err(|e| corrupt(CAMERAS, format!("line {line_no}: {e}")))?;
-        recon.cameras.insert(id, camera);
+        if recon.cameras.insert(id, camera).is_some() {
+            return Err(corrupt(CAMERAS, format!("line {line_no}: camera {id} appears twice")));
+        }
+        crate::limits::at_most(CAMERAS, "cameras", recon.cameras.len() as u64, MAX_CAMERAS)?;
     }
 
     const IMAGES: &str = "images.txt";
@@ -158,6 +173,7 @@ pub fn read_text(cameras_txt: &str, images_txt: &str, points3d_txt: &str) -> Res
         let name = tokens.next().ok_or_else(|| corrupt(IMAGES, format!("line {line_no}: NAME is missing")))?.to_string();
         let (points_line_no, points_line) = lines.next().unwrap_or((line_no + 1, ""));
         let tokens: Vec<&str> = points_line.split_whitespace().collect();
+        crate::limits::at_most(IMAGES, "keypoints per image", tokens.len() as u64 / 3, MAX_KEYPOINTS_PER_IMAGE)?;
         if !tokens.len().is_multiple_of(3) {
             return Err(corrupt(IMAGES, format!("line {points_line_no}: POINTS2D must come in (X, Y, POINT3D_ID) triples")));
         }
@@ -171,7 +187,10 @@ pub fn read_text(cameras_txt: &str, images_txt: &str, points3d_txt: &str) -> Res
             })
             .collect::<Result<Vec<_>>>()?;
         let cam_from_world = Rigid3::from_wxyz(q, Vector3::from(t));
-        recon.images.insert(id, Image { name, camera_id, cam_from_world, keypoints });
+        if recon.images.insert(id, Image { name, camera_id, cam_from_world, keypoints }).is_some() {
+            return Err(corrupt(IMAGES, format!("line {line_no}: image {id} appears twice")));
+        }
+        crate::limits::at_most(IMAGES, "images", recon.images.len() as u64, MAX_IMAGES)?;
     }
 
     const POINTS: &str = "points3D.txt";
@@ -188,6 +207,7 @@ pub fn read_text(cameras_txt: &str, images_txt: &str, points3d_txt: &str) -> Res
         }
         let error = field(POINTS, line_no, "ERROR", tokens.next())?;
         let rest: Vec<&str> = tokens.collect();
+        crate::limits::at_most(POINTS, "observations in a track", rest.len() as u64 / 2, MAX_TRACK_LENGTH)?;
         if !rest.len().is_multiple_of(2) {
             return Err(corrupt(POINTS, format!("line {line_no}: TRACK must come in (IMAGE_ID, POINT2D_IDX) pairs")));
         }
@@ -195,9 +215,12 @@ pub fn read_text(cameras_txt: &str, images_txt: &str, points3d_txt: &str) -> Res
             .chunks(2)
             .map(|c| Ok(TrackElement { image_id: field(POINTS, line_no, "IMAGE_ID", Some(c[0]))?, point2d_idx: field(POINTS, line_no, "POINT2D_IDX", Some(c[1]))? }))
             .collect::<Result<Vec<_>>>()?;
-        recon.points3d.insert(id, Point3D { xyz: Vector3::from(xyz), rgb, error, track });
+        if recon.points3d.insert(id, Point3D { xyz: Vector3::from(xyz), rgb, error, track }).is_some() {
+            return Err(corrupt(POINTS, format!("line {line_no}: point {id} appears twice")));
+        }
+        crate::limits::at_most(POINTS, "3D points", recon.points3d.len() as u64, MAX_POINTS)?;
     }
-    Ok(recon)
+    checked("COLMAP text model", recon)
 }
 
 // ---------------------------------------------------------------- binary
@@ -310,6 +333,12 @@ impl<'a> Reader<'a> {
         }
         Ok(n as usize)
     }
+    /// [`Reader::count`], refused above `max` (a [`crate::limits`] limit named `limit`).
+    fn count_at_most(&mut self, min_bytes_each: usize, limit: &'static str, max: u64) -> Result<usize> {
+        let n = self.count(min_bytes_each)?;
+        crate::limits::at_most(self.file, limit, n as u64, max)?;
+        Ok(n)
+    }
     fn finish(&self) -> Result<()> {
         if self.pos != self.bytes.len() {
             return Err(corrupt(self.file, format!("{} unexpected bytes after the last record", self.bytes.len() - self.pos)));
@@ -323,7 +352,7 @@ pub fn read_binary(cameras_bin: &[u8], images_bin: &[u8], points3d_bin: &[u8]) -
     let mut recon = Reconstruction::new();
 
     let mut r = Reader { file: "cameras.bin", bytes: cameras_bin, pos: 0 };
-    for _ in 0..r.count(24)? {
+    for _ in 0..r.count_at_most(24, "cameras", MAX_CAMERAS)? {
         let id = r.u32()?;
         let model_id = r.i32()?;
         let model = CameraModel::from_id(model_id).ok_or_else(|| {
@@ -333,12 +362,14 @@ pub fn read_binary(cameras_bin: &[u8], images_bin: &[u8], points3d_bin: &[u8]) -
         let height = u32::try_from(r.u64()?).map_err(|_| corrupt("cameras.bin", format!("camera {id}: height out of range")))?;
         let params = (0..model.num_params()).map(|_| r.f64()).collect::<Result<Vec<_>>>()?;
         let camera = Camera::new(model, width, height, params).map_err(|e| corrupt("cameras.bin", format!("camera {id}: {e}")))?;
-        recon.cameras.insert(id, camera);
+        if recon.cameras.insert(id, camera).is_some() {
+            return Err(corrupt("cameras.bin", format!("camera {id} appears twice")));
+        }
     }
     r.finish()?;
 
     let mut r = Reader { file: "images.bin", bytes: images_bin, pos: 0 };
-    for _ in 0..r.count(69)? {
+    for _ in 0..r.count_at_most(69, "images", MAX_IMAGES)? {
         let id = r.u32()?;
         let q = [r.f64()?, r.f64()?, r.f64()?, r.f64()?];
         let t = Vector3::new(r.f64()?, r.f64()?, r.f64()?);
@@ -347,28 +378,32 @@ pub fn read_binary(cameras_bin: &[u8], images_bin: &[u8], points3d_bin: &[u8]) -
         let len = rest.iter().position(|b| *b == 0).ok_or_else(|| corrupt("images.bin", format!("image {id}: name is not terminated")))?;
         let name = String::from_utf8(r.take(len)?.to_vec()).map_err(|_| corrupt("images.bin", format!("image {id}: name is not UTF-8")))?;
         r.take(1)?;
-        let keypoints = (0..r.count(24)?)
+        let keypoints = (0..r.count_at_most(24, "keypoints per image", MAX_KEYPOINTS_PER_IMAGE)?)
             .map(|_| {
                 let xy = Vector2::new(r.f64()?, r.f64()?);
                 let pid = r.u64()?;
                 Ok(Keypoint { xy, point3d_id: (pid != INVALID_POINT3D_ID).then_some(pid) })
             })
             .collect::<Result<Vec<_>>>()?;
-        recon.images.insert(id, Image { name, camera_id, cam_from_world: Rigid3::from_wxyz(q, t), keypoints });
+        if recon.images.insert(id, Image { name, camera_id, cam_from_world: Rigid3::from_wxyz(q, t), keypoints }).is_some() {
+            return Err(corrupt("images.bin", format!("image {id} appears twice")));
+        }
     }
     r.finish()?;
 
     let mut r = Reader { file: "points3D.bin", bytes: points3d_bin, pos: 0 };
-    for _ in 0..r.count(51)? {
+    for _ in 0..r.count_at_most(51, "3D points", MAX_POINTS)? {
         let id = r.u64()?;
         let xyz = Vector3::new(r.f64()?, r.f64()?, r.f64()?);
         let rgb = r.array::<3>()?;
         let error = r.f64()?;
-        let track = (0..r.count(8)?).map(|_| Ok(TrackElement { image_id: r.u32()?, point2d_idx: r.u32()? })).collect::<Result<Vec<_>>>()?;
-        recon.points3d.insert(id, Point3D { xyz, rgb, error, track });
+        let track = (0..r.count_at_most(8, "observations in a track", MAX_TRACK_LENGTH)?).map(|_| Ok(TrackElement { image_id: r.u32()?, point2d_idx: r.u32()? })).collect::<Result<Vec<_>>>()?;
+        if recon.points3d.insert(id, Point3D { xyz, rgb, error, track }).is_some() {
+            return Err(corrupt("points3D.bin", format!("point {id} appears twice")));
+        }
     }
     r.finish()?;
-    Ok(recon)
+    checked("COLMAP binary model", recon)
 }
 
 // ---------------------------------------------------------------- folders (native)

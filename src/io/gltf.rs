@@ -199,19 +199,20 @@ pub fn read_glb(file_name: &str, bytes: &[u8]) -> Result<(Json, Vec<u8>)> {
     if word(4)? != 2 || word(8)? as usize != bytes.len() {
         return Err(corrupt(format!("GLB version {} with declared length {} for {} bytes", word(4)?, word(8)?, bytes.len())));
     }
-    let (json_len, json_type) = (word(12)? as usize, word(16)?);
-    if json_type != CHUNK_JSON || 20 + json_len > bytes.len() {
+    // Lengths are added in u64: `20 + json_len` wraps a 32-bit usize in wasm.
+    let (json_len, json_type) = (word(12)? as u64, word(16)?);
+    if json_type != CHUNK_JSON || 20 + json_len > bytes.len() as u64 {
         return Err(corrupt("the first chunk is not a complete JSON chunk".into()));
     }
-    let text = std::str::from_utf8(&bytes[20..20 + json_len]).map_err(|_| corrupt("the JSON chunk is not UTF-8".into()))?;
+    let at = 20 + json_len as usize;
+    let text = std::str::from_utf8(&bytes[20..at]).map_err(|_| corrupt("the JSON chunk is not UTF-8".into()))?;
     let json = Json::parse(text).map_err(|e| corrupt(format!("the JSON chunk is not JSON at {e}")))?;
-    let at = 20 + json_len;
     let bin = if at < bytes.len() {
-        let (bin_len, bin_type) = (word(at)? as usize, word(at + 4)?);
-        if bin_type != CHUNK_BIN || at + 8 + bin_len > bytes.len() {
+        let (bin_len, bin_type) = (word(at)? as u64, word(at + 4)?);
+        if bin_type != CHUNK_BIN || at as u64 + 8 + bin_len > bytes.len() as u64 {
             return Err(corrupt("the second chunk is not a complete BIN chunk".into()));
         }
-        bytes[at + 8..at + 8 + bin_len].to_vec()
+        bytes[at + 8..at + 8 + bin_len as usize].to_vec()
     } else {
         Vec::new()
     };

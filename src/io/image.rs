@@ -162,10 +162,41 @@ fn decode_dynamic(file_name: &str, bytes: &[u8]) -> Result<(DynamicImage, Option
         return Err(Error::CorruptFile { file: file_name.to_string(), detail: "the JPEG ends before its image data does (no end-of-image marker)".into() });
     }
     let mut decoder = image::ImageReader::with_format(Cursor::new(bytes), format).into_decoder().map_err(corrupt)?;
+    // `from_decoder` skips the reader's limits, so the header's size is
+    // checked here and the decoder given its own limits before it allocates
+    // (a 193 KB JPEG may say 65535 x 65535: 12.9 GB).
+    let (width, height) = decoder.dimensions();
+    check_photo_size(file_name, width, height)?;
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(crate::limits::MAX_PHOTO_SIDE as u32);
+    limits.max_image_height = Some(crate::limits::MAX_PHOTO_SIDE as u32);
+    limits.max_alloc = Some(crate::limits::MAX_PHOTO_DECODE_BYTES);
+    decoder.set_limits(limits).map_err(|e| refused(file_name, e, width, height))?;
     // Broken metadata must not cost the picture: it only loses its tags.
     let exif = decoder.exif_metadata().ok().flatten().and_then(|block| parse_exif(&block));
-    let decoded = DynamicImage::from_decoder(decoder).map_err(corrupt)?;
+    let decoded = DynamicImage::from_decoder(decoder).map_err(|e| refused(file_name, e, width, height))?;
     Ok((decoded, exif))
+}
+
+/// Refuses a photo whose declared size is over [`crate::limits`] (before
+/// anything is decoded), naming the limit and the size.
+pub fn check_photo_size(file_name: &str, width: u32, height: u32) -> Result<()> {
+    use crate::limits::{at_most, MAX_PHOTO_PIXELS, MAX_PHOTO_SIDE};
+    at_most(file_name, "pixels on a side", width.max(height) as u64, MAX_PHOTO_SIDE)?;
+    at_most(file_name, "photo pixels", width as u64 * height as u64, MAX_PHOTO_PIXELS)
+}
+
+/// The image crate's limit errors as our refusal; anything else is damage.
+fn refused(file_name: &str, err: image::ImageError, width: u32, height: u32) -> Error {
+    match err {
+        image::ImageError::Limits(_) => Error::LimitExceeded {
+            file: file_name.to_string(),
+            limit: "bytes of decoder memory",
+            value: (width as u64 * height as u64).saturating_mul(4),
+            max: crate::limits::MAX_PHOTO_DECODE_BYTES,
+        },
+        other => Error::CorruptFile { file: file_name.to_string(), detail: other.to_string() },
+    }
 }
 
 /// Whether an end-of-image marker follows the first scan. Inside
@@ -273,8 +304,9 @@ pub fn intake(file_name: &str, bytes: &[u8], options: &IntakeOptions) -> Result<
 /// `createImageBitmap`, already upright). There is no EXIF, so the focal
 /// length is the prior.
 pub fn intake_rgba(file_name: &str, decoded: DecodedImage, options: &IntakeOptions) -> Result<IntakeImage> {
-    let expected = decoded.width as usize * decoded.height as usize * 4;
-    if decoded.rgba.len() != expected {
+    check_photo_size(file_name, decoded.width, decoded.height)?;
+    let expected = decoded.width as u64 * decoded.height as u64 * 4;
+    if decoded.rgba.len() as u64 != expected {
         return Err(Error::InvalidInput { detail: format!("{file_name}: {} bytes of RGBA for {}x{} pixels (expected {expected})", decoded.rgba.len(), decoded.width, decoded.height) });
     }
     let buffer = image::RgbaImage::from_raw(decoded.width, decoded.height, decoded.rgba)

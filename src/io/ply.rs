@@ -140,7 +140,10 @@ pub fn read_ply(file_name: &str, bytes: &[u8]) -> Result<Vec<ColoredPoint>> {
             }
             ["element", name, count] => {
                 if *name == "vertex" && !seen_vertex {
-                    vertex_count = Some(count.parse::<usize>().map_err(|_| corrupt(format!("vertex count {count:?}")))?);
+                    // u64, not usize: the page (32-bit) and the CLI refuse the same counts.
+                    let n = count.parse::<u64>().map_err(|_| corrupt(format!("vertex count {count:?}")))?;
+                    crate::limits::at_most(file_name, "PLY vertices", n, crate::limits::MAX_PLY_VERTICES)?;
+                    vertex_count = Some(n as usize);
                     in_vertex = true;
                     seen_vertex = true;
                 } else if seen_vertex {
@@ -181,6 +184,10 @@ pub fn read_ply(file_name: &str, bytes: &[u8]) -> Result<Vec<ColoredPoint>> {
         xyz: [values[ix] as f32, values[iy] as f32, values[iz] as f32],
         rgb: colour.map(|c| [0, 1, 2].map(|k| to_u8(values[c[k]], properties[c[k]].scalar))).unwrap_or([255, 255, 255]),
     };
+    let finite = |i: usize, point: Option<&ColoredPoint>| match point {
+        Some(p) if !p.xyz.iter().all(|v| v.is_finite()) => Err(corrupt(format!("vertex {i} is at {:?}, not a finite position", p.xyz))),
+        _ => Ok(()),
+    };
     if encoding == Encoding::Ascii {
         let text = std::str::from_utf8(body).map_err(|_| corrupt("ascii body is not text".into()))?;
         let mut lines = text.lines().filter(|l| !l.trim().is_empty());
@@ -192,6 +199,7 @@ pub fn read_ply(file_name: &str, bytes: &[u8]) -> Result<Vec<ColoredPoint>> {
                 *slot = token.parse().map_err(|_| corrupt(format!("vertex {i}: {token:?} is not a number")))?;
             }
             out.push(make(&values));
+            finite(i, out.last())?;
         }
     } else {
         let stride: usize = properties.iter().map(|p| p.scalar.size()).sum();
@@ -207,6 +215,7 @@ pub fn read_ply(file_name: &str, bytes: &[u8]) -> Result<Vec<ColoredPoint>> {
                 offset += size;
             }
             out.push(make(&values));
+            finite(out.len() - 1, out.last())?;
         }
     }
     Ok(out)

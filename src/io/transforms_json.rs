@@ -164,7 +164,10 @@ impl PartialIntrinsics {
             return Err(Error::CorruptFile { file: file.to_string(), detail: format!("frame {frame}: focal lengths {fl_x}, {fl_y} must be positive") });
         }
         let [k1, k2, p1, p2] = self.k.map(|k| k.unwrap_or(0.0));
-        Ok(TransformsIntrinsics { fl_x, fl_y, cx: self.cx.unwrap_or(w as f64 / 2.0), cy: self.cy.unwrap_or(h as f64 / 2.0), w, h, k1, k2, p1, p2 })
+        let intrinsics = TransformsIntrinsics { fl_x, fl_y, cx: self.cx.unwrap_or(w as f64 / 2.0), cy: self.cy.unwrap_or(h as f64 / 2.0), w, h, k1, k2, p1, p2 };
+        // cx = 1e999 is infinity once parsed: it would train at 0 samples/s and still report a PSNR.
+        intrinsics.to_camera().check().map_err(|e| Error::CorruptFile { file: file.to_string(), detail: format!("frame {frame}: {e}") })?;
+        Ok(intrinsics)
     }
 }
 
@@ -196,6 +199,7 @@ pub fn read_transforms_json(file_name: &str, text: &str, fallback_size: Option<(
     }
     let global = PartialIntrinsics::of(&root);
     let frames_json = root.get("frames").and_then(Json::as_array).ok_or_else(|| Error::CorruptFile { file: file_name.to_string(), detail: "no \"frames\" array".into() })?;
+    crate::limits::at_most(file_name, "frames", frames_json.len() as u64, crate::limits::MAX_FRAMES)?;
     let mut frames = Vec::with_capacity(frames_json.len());
     for (i, frame) in frames_json.iter().enumerate() {
         let file_path = frame

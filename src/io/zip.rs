@@ -94,10 +94,15 @@ pub fn read_stored_zip(file_name: &str, bytes: &[u8]) -> Result<Vec<(String, Vec
         let crc = u32_at(at + 14)? as u32;
         let size = u32_at(at + 18)?;
         let (name_len, extra_len) = (u16_at(at + 26)?, u16_at(at + 28)?);
+        crate::limits::at_most(file_name, "ZIP entries", files.len() as u64 + 1, crate::limits::MAX_SHARE_ENTRIES)?;
+        // Offsets in u64: `data_at + size` wraps a 32-bit usize in wasm.
         let name_at = at + 30;
         let data_at = name_at + name_len + extra_len;
         let name = bytes.get(name_at..name_at + name_len).ok_or_else(|| corrupt("truncated name"))?;
-        let data = bytes.get(data_at..data_at + size).ok_or_else(|| corrupt("truncated entry"))?;
+        if data_at as u64 + size as u64 > bytes.len() as u64 {
+            return Err(corrupt("truncated entry"));
+        }
+        let data = &bytes[data_at..data_at + size];
         if crc32(data) != crc {
             return Err(corrupt("an entry's checksum does not match: the file is damaged"));
         }

@@ -51,12 +51,31 @@ impl HashGridOptions {
             && self.finest_resolution >= self.base_resolution
             && self.finest_resolution <= 1 << 16;
         if ok {
-            Ok(())
+            crate::limits::at_most("hash grid", "table parameters", self.table_params(), crate::limits::MAX_FIELD_PARAMS)
         } else {
             Err(Error::InvalidInput {
                 detail: format!("hash grid options {self:?}: need 1-32 levels, 2^4..2^24 entries, 2 <= base resolution <= finest resolution <= 65536"),
             })
         }
+    }
+
+    /// Each level's resolution and table entries, in u64 so that wasm32 and
+    /// native agree: `(N + 1)^3` of N = 2047 is 2^33, which wraps a 32-bit usize.
+    fn level_sizes(&self) -> impl Iterator<Item = (u32, u64, bool)> + '_ {
+        let scale = self.level_scale();
+        let hashed_size = 1u64 << self.log2_table_size.min(63);
+        (0..self.levels).map(move |l| {
+            // The nudge keeps N_min b^(L-1) = N_max from rounding down to N_max - 1.
+            let resolution = ((self.base_resolution as f64 * scale.powi(l as i32) + 1e-6).floor() as u32).clamp(self.base_resolution, self.finest_resolution);
+            let vertices = (resolution as u64 + 1).pow(3);
+            let dense = vertices <= hashed_size;
+            (resolution, if dense { vertices } else { hashed_size }, dense)
+        })
+    }
+
+    /// f32s of the table these options make, before any is allocated.
+    pub fn table_params(&self) -> u64 {
+        self.level_sizes().fold(0u64, |sum, (_, size, _)| sum.saturating_add(size)).saturating_mul(FEATURES_PER_LEVEL as u64)
     }
 
     /// Per-level growth factor `b = exp((ln N_max - ln N_min) / (L - 1))`.
@@ -96,16 +115,11 @@ struct Corners {
 impl HashGrid {
     pub fn new(options: &HashGridOptions, seed: u64) -> Result<Self> {
         options.check()?;
-        let scale = options.level_scale();
-        let hashed_size = 1usize << options.log2_table_size;
+        // check() bounded the total by MAX_FIELD_PARAMS, so every size fits a usize.
         let mut levels = Vec::with_capacity(options.levels);
         let mut offset = 0;
-        for l in 0..options.levels {
-            // The nudge keeps N_min b^(L-1) = N_max from rounding down to N_max - 1.
-            let resolution = ((options.base_resolution as f64 * scale.powi(l as i32) + 1e-6).floor() as u32).clamp(options.base_resolution, options.finest_resolution);
-            let vertices = (resolution as usize + 1).pow(3);
-            let dense = vertices <= hashed_size;
-            let size = if dense { vertices } else { hashed_size };
+        for (resolution, size, dense) in options.level_sizes() {
+            let size = size as usize;
             levels.push(Level { resolution, offset, size, dense });
             offset += size;
         }

@@ -63,7 +63,8 @@ impl OccupancyOptions {
         let ok = (2..=512).contains(&self.resolution) && self.decay > 0.0 && self.decay <= 1.0 && self.threshold > 0.0 && self.update_interval >= 1 && self.cells_per_update >= 1;
         let cascades_ok = (1..=MAX_CASCADES).contains(&self.cascades) && (self.cascades == 1 || self.resolution.is_multiple_of(4));
         if ok && cascades_ok {
-            Ok(())
+            let cells = crate::limits::product((self.resolution as u64).pow(3), self.cascades as u64);
+            crate::limits::at_most("occupancy grid", "occupancy cells", cells, crate::limits::MAX_OCCUPANCY_CELLS)
         } else {
             Err(Error::InvalidInput {
                 detail: format!("occupancy options {self:?}: need resolution 2-512 (a multiple of 4 with cascades), decay in (0, 1], a positive threshold, interval and cell count, 1-{MAX_CASCADES} cascades"),

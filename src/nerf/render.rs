@@ -50,6 +50,13 @@ impl MarchOptions {
     pub fn check(&self) -> Result<()> {
         let cone_ok = self.cone_angle >= 0.0 && self.cone_angle.is_finite() && (self.cone_angle == 0.0 || (self.max_step >= self.step && self.max_step.is_finite()));
         if self.step > 0.0 && self.step.is_finite() && self.max_samples >= 1 && (0.0..1.0).contains(&self.min_transmittance) && cone_ok {
+            use crate::limits::{at_most, MAX_SAMPLES_PER_RAY, MIN_MARCH_STEP};
+            at_most("march settings", "samples per ray", self.max_samples as u64, MAX_SAMPLES_PER_RAY)?;
+            if (self.step as f64) < MIN_MARCH_STEP {
+                return Err(Error::InvalidInput {
+                    detail: format!("march step {:e} is below the smallest march step {MIN_MARCH_STEP:e} (unit-cube units): a ray would never end", self.step),
+                });
+            }
             Ok(())
         } else {
             Err(Error::InvalidInput {
@@ -179,7 +186,10 @@ pub fn march_ray(field: &Field, occupancy: &OccupancyGrid, ray: &Ray, options: &
     let mut t = t_enter + jitter * options.step_at(t_enter);
     let mut transmittance = 1.0f32;
     let mut rgb = [0f32; 3];
-    while t < t_exit && scratch.sigmas.len() < options.max_samples && transmittance > options.min_transmittance {
+    // Every iteration counts, skips included, so a ray ends whatever the settings.
+    let mut iterations = 0u64;
+    while t < t_exit && scratch.sigmas.len() < options.max_samples && transmittance > options.min_transmittance && iterations < crate::limits::MAX_MARCH_ITERATIONS {
+        iterations += 1;
         let pos = [0, 1, 2].map(|k| ray.origin[k] + t * ray.dir[k]);
         let step = if coarse_outside { options.step_in_cascade(t, occupancy.cascade_of(pos).unwrap_or(0)) } else { options.step_at(t) };
         if !occupancy.is_occupied(pos) {

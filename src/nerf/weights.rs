@@ -110,6 +110,9 @@ impl Reader<'_> {
         }
         for v in into.iter_mut() {
             *v = self.f32()?;
+            if !v.is_finite() {
+                return Err(corrupt(format!("{what}: a value at byte {} is {v}, not a finite number", self.at - 4)));
+            }
         }
         Ok(())
     }
@@ -135,8 +138,18 @@ pub fn decode(bytes: &[u8]) -> Result<Model> {
     let march = MarchOptions { step: r.f32()?, max_samples: r.u32()? as usize, min_transmittance: r.f32()?, cone_angle: r.f32()?, max_step: r.f32()? };
     let scene = SceneBox::new(nalgebra::Vector3::new(r.f64()?, r.f64()?, r.f64()?), r.f64()?).map_err(|e| corrupt(e.to_string()))?;
     let steps = r.u64()?;
-    field_options.check().map_err(|e| corrupt(e.to_string()))?;
-    march.check().map_err(|e| corrupt(e.to_string()))?;
+    field_options.check().map_err(|e| if e.kind() == "limit-exceeded" { e } else { corrupt(e.to_string()) })?;
+    march.check().map_err(|e| if e.kind() == "limit-exceeded" { e } else { corrupt(e.to_string()) })?;
+    occupancy_options.check().map_err(|e| if e.kind() == "limit-exceeded" { e } else { corrupt(e.to_string()) })?;
+    // What the options make must be in the file before any of it is allocated:
+    // a 37 KB file must not cost 4 GiB to find out that it is short.
+    let left = (body.len() - r.at) as u64;
+    let table_bytes = field_options.grid.table_params().saturating_mul(4);
+    let cells = (occupancy_options.resolution as u64).pow(3).saturating_mul(occupancy_options.cascades as u64);
+    let bits_bytes = cells.div_ceil(64).saturating_mul(8);
+    if table_bytes.saturating_add(bits_bytes) > left {
+        return Err(corrupt(format!("its options make a {table_bytes}-byte hash table and {bits_bytes} bytes of occupancy bits, but only {left} bytes follow")));
+    }
     let mut field = Field::new(&field_options)?;
     r.f32s("hash table", &mut field.grid.table)?;
     r.f32s("density MLP", &mut field.density.weights)?;

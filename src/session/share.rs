@@ -75,7 +75,9 @@ impl Session {
         }
         let files = read_stored_zip(file_name, bytes)?;
         let find = |name: &str| files.iter().find(|(n, _)| n == name).map(|(_, b)| b.as_slice());
-        let manifest_text = std::str::from_utf8(find(MANIFEST).unwrap_or_default()).map_err(|_| bad("its manifest is not UTF-8".into()))?;
+        let manifest_bytes = find(MANIFEST).unwrap_or_default();
+        crate::limits::at_most(file_name, "manifest bytes", manifest_bytes.len() as u64, crate::limits::MAX_MANIFEST_BYTES)?;
+        let manifest_text = std::str::from_utf8(manifest_bytes).map_err(|_| bad("its manifest is not UTF-8".into()))?;
         let manifest = Json::parse(manifest_text).map_err(|e| bad(format!("its manifest is not JSON: {e:?}")))?;
         if manifest.get("format").and_then(Json::as_str) != Some(FORMAT) {
             return Err(bad("its manifest does not say it is an Instant3D share file".into()));
@@ -85,8 +87,14 @@ impl Session {
             return Err(bad(format!("it was written by a newer Instant3D (share format {version}; this page reads up to {VERSION}): reload the page to update it")));
         }
         let part = |name: &str| find(name).ok_or_else(|| bad(format!("it lacks {name}")));
-        let recon = read_binary(part("sparse/0/cameras.bin")?, part("sparse/0/images.bin")?, part("sparse/0/points3D.bin")?)?;
-        let radiance = find(WEIGHTS).map(weights::decode).transpose()?;
+        // Errors inside say which part was bad; the share file's name says where it was.
+        let inside = |e: Error| match e {
+            Error::CorruptFile { file, detail } => bad(format!("{file} inside it: {detail}")),
+            Error::LimitExceeded { file: part, limit, value, max } => Error::LimitExceeded { file: format!("{file_name} ({part})"), limit, value, max },
+            other => other,
+        };
+        let recon = read_binary(part("sparse/0/cameras.bin")?, part("sparse/0/images.bin")?, part("sparse/0/points3D.bin")?).map_err(inside)?;
+        let radiance = find(WEIGHTS).map(weights::decode).transpose().map_err(inside)?;
         let unregistered = manifest
             .get("unregistered")
             .and_then(Json::as_array)

@@ -104,11 +104,17 @@ pub fn model_cloud(recon: &Reconstruction, newest: Option<u32>) -> (PointCloud, 
         }
     }
     let depth = FRUSTUM_DEPTH * CAMERA_RADIUS;
+    // Past MAX_DRAWN_FRUSTA cameras each is one dot (a frustum is ~260 dots).
+    let dots_only = recon.images.len() as u64 > crate::limits::MAX_DRAWN_FRUSTA;
     for (id, image) in &recon.images {
         let Some(camera) = recon.cameras.get(&image.camera_id) else { continue };
         let color = if Some(*id) == newest { NEWEST_FRUSTUM_RGBA } else { FRUSTUM_RGBA };
         let world_from_cam = image.cam_from_world.inverse();
         let apex = frame.apply(&image.centre_in_world());
+        if dots_only && Some(*id) != newest {
+            cloud.push(apex, color);
+            continue;
+        }
         let (w, h) = (camera.width as f64, camera.height as f64);
         let corners: Vec<Vec3> = [(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)]
             .iter()
