@@ -182,6 +182,21 @@ fn with_model(camera: &Camera, model: CameraModel) -> Camera {
     Camera { model, params, ..camera.clone() }
 }
 
+/// A photo's file name must survive into the model: COLMAP's text files end
+/// a name at whitespace, and a name that is not UTF-8 would be stored as
+/// U+FFFD and no longer match its file. Such photos are skipped up front,
+/// with the reason, instead of failing the run after SfM.
+fn usable_name(path: &Path) -> Result<()> {
+    let name = path.file_name().unwrap_or_default();
+    let Some(text) = name.to_str() else {
+        return Err(Error::InvalidInput { detail: format!("the file name {name:?} is not valid UTF-8, so the model could not name it; rename the file") });
+    };
+    if text.chars().any(|c| c.is_whitespace() || c.is_control()) {
+        return Err(Error::InvalidInput { detail: format!("the file name {text:?} has a space or control character, which COLMAP model files cannot hold; rename it (e.g. with _ for spaces)") });
+    }
+    Ok(())
+}
+
 /// Runs the command; see [`USAGE`].
 ///
 /// Memory: each photo is decoded, reduced to its features (keypoints,
@@ -221,7 +236,7 @@ pub fn run(args: &[String]) -> Result<()> {
         &|i| {
             let path = &entries[i];
             let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-            let result = std::fs::read(path).map_err(|e| io_error(path, e)).and_then(|bytes| intake(&name, &bytes, &intake_options)).and_then(|mut image| {
+            let result = usable_name(path).and_then(|()| std::fs::read(path).map_err(|e| io_error(path, e))).and_then(|bytes| intake(&name, &bytes, &intake_options)).and_then(|mut image| {
                 // The pixels move into the pipeline's image (no copy) and go with it;
                 // `image` keeps the sizes for camera sharing.
                 let grey = std::mem::replace(&mut image.grey, GreyImage { width: 0, height: 0, pixels: Vec::new() });
@@ -271,8 +286,45 @@ pub fn run(args: &[String]) -> Result<()> {
     }
     let names: Vec<String> = intakes.iter().map(|im| im.name.clone()).collect();
     drop(intakes);
-    let result = reconstruct_from_features(&assignment.cameras, &features, &mapper_images, &options, &mut progress)?;
+    let outcome = reconstruct_from_features(&assignment.cameras, &features, &mapper_images, &options, &mut progress);
     progress.finish_stage();
+    let result = match outcome {
+        Ok(result) if !result.models.is_empty() => result,
+        // Nothing placed: report.json still says, photo by photo, why.
+        other => {
+            let reasons: Vec<(String, String)> = match &other {
+                Ok(result) => (1..=names.len() as ImageId)
+                    .map(|id| {
+                        let why = result.report.unregistered.iter().find(|(u, _)| **u == id).map(|(_, why)| why.clone());
+                        let why = why.unwrap_or_else(|| {
+                            format!("no model could start: {} of {} photo pairs passed the two-view check; take photos that overlap more, with texture", result.report.num_verified_pairs, result.report.num_pairs)
+                        });
+                        (names[id as usize - 1].clone(), why)
+                    })
+                    .collect(),
+                Err(err) => names.iter().map(|name| (name.clone(), err.to_string())).collect(),
+            };
+            let pairs = |list: &[(String, String)]| Json::Array(list.iter().map(|(name, why)| Json::object([("image", Json::String(name.clone())), ("reason", Json::String(why.clone()))])).collect());
+            let report_json = Json::object([
+                ("images", Json::Number(names.len() as f64)),
+                ("files_skipped", Json::Number(skipped.len() as f64)),
+                ("registered_images", Json::Number(0.0)),
+                ("models", Json::Array(Vec::new())),
+                ("unregistered", pairs(&reasons)),
+                ("skipped", pairs(&skipped)),
+                ("seconds_total", Json::Number(started.elapsed().as_secs_f64())),
+            ]);
+            std::fs::create_dir_all(&args.out_dir).map_err(|e| io_error(&args.out_dir, e))?;
+            let path = args.out_dir.join("report.json");
+            std::fs::write(&path, report_json.to_pretty_string()).map_err(|e| io_error(&path, e))?;
+            for (name, why) in reasons.iter().chain(&skipped) {
+                println!("not registered {name}: {why}");
+            }
+            return Err(Error::InvalidInput {
+                detail: format!("no photo could be placed ({} read, {} skipped); {} says why for each", names.len(), skipped.len(), path.display()),
+            });
+        }
+    };
     let report = &result.report;
     let recon = result.models.first().cloned().unwrap_or_else(|| Reconstruction { cameras: assignment.cameras.clone(), ..Reconstruction::new() });
     let sparse = args.out_dir.join("sparse");
