@@ -11,6 +11,7 @@ mod bench_sfm_scale;
 mod bench_nerf;
 mod bench_nerf_gpu;
 mod build;
+mod fuzz;
 mod serve;
 mod setup;
 mod test;
@@ -29,6 +30,9 @@ usage: cargo xtask <command>
         [--no-build]
   test               every test: native, wasm in headless Chromium with and without
                      WebGPU, and the page end to end; ends with `N passed, N failed`
+  fuzz               the fuzz targets in fuzz/ (share file, weights, COLMAP, PLY, glTF,
+    [--minutes N]    transforms.json, JSON, EXIF, photos) under a 3.5 GiB cap, N minutes
+    [--target NAME]  each (default 1); installs nightly and cargo-fuzz where missing
   bench features     our SIFT against COLMAP 3.8's on the Oxford graffiti and boat
                      sets: correct matches per pair with the same matcher, and times
   bench features-wasm  the wasm single-thread SIFT time alone (Node, the page's release build)
@@ -53,6 +57,7 @@ fn main() -> ExitCode {
         Some("serve") => serve::run(&args[1..]),
         Some("test") => test::run(&args[1..]),
         Some("bench") => bench::run(&args[1..]),
+        Some("fuzz") => fuzz::run(&args[1..]),
         Some("help") | Some("--help") | Some("-h") | None => {
             print!("{USAGE}");
             Ok(())

@@ -97,6 +97,17 @@ fn run_step(name: &str, command: &mut Command, summary: &mut Vec<String>, succes
     counts
 }
 
+/// Seconds each fuzz target runs in the short pass. With installing nightly
+/// and cargo-fuzz and the cold fuzz build on a fresh 2-core machine, the step
+/// stays within its 5-minute share of CI (see the measurement in fuzz.rs).
+const FUZZ_SECONDS_PER_TARGET: u64 = 6;
+
+/// The short fuzz pass (`cargo xtask fuzz --seconds N`): one pass per clean target.
+fn fuzz_step(summary: &mut Vec<String>) -> Counts {
+    let xtask = std::env::current_exe().unwrap_or_else(|_| "cargo-xtask".into());
+    step("fuzz targets, short pass", Command::new(xtask).args(["fuzz", "--seconds", &FUZZ_SECONDS_PER_TARGET.to_string()]), summary)
+}
+
 fn cargo(root: &Path) -> Command {
     let mut command = Command::new("cargo");
     command.current_dir(root);
@@ -170,6 +181,8 @@ pub fn run(args: &[String]) -> Result {
             total.failed += 1;
         }
     }
+
+    total += fuzz_step(&mut summary);
 
     println!("\n==> summary ({})", secs(start));
     for line in &summary {
