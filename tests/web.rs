@@ -169,3 +169,32 @@ nerf_parity_in_browser!(
     occupancy_update_matches_cpu,
     a_short_gpu_training_run_reaches_the_cpu_psnr,
 );
+
+#[path = "common/hostile.rs"]
+mod hostile;
+
+/// Issue 20's hostile files in the wasm build, where `usize` is 32 bits:
+/// each gets the same refusal as natively, in bounded time (no trap, no
+/// 4 GiB allocation, no march that never ends).
+#[wasm_bindgen_test]
+fn hostile_inputs_are_refused_by_name_in_wasm_as_natively() {
+    let mut failures = Vec::new();
+    for case in hostile::CASES {
+        let started = js_sys::Date::now();
+        match (case.run)() {
+            Err(err) if err.kind() == case.kind && err.to_string().contains(case.words) => {}
+            Err(err) => failures.push(format!("{}: wanted {} with {:?}, got {}: {err}", case.name, case.kind, case.words, err.kind())),
+            Ok(()) => failures.push(format!("{}: accepted", case.name)),
+        }
+        let took_ms = js_sys::Date::now() - started;
+        if took_ms > 20_000.0 {
+            failures.push(format!("{}: took {took_ms} ms", case.name));
+        }
+    }
+    assert!(failures.is_empty(), "{} of {} cases failed:\n{}", failures.len(), hostile::CASES.len(), failures.join("\n"));
+    // (N + 1)^3 at N = 2047 is 2^33: a hashed level here too, not a wrapped "dense" one of 0 entries.
+    let options = instant3d::nerf::hash_grid::HashGridOptions { levels: 2, log2_table_size: 24, base_resolution: 2047, finest_resolution: 2047 };
+    assert_eq!(options.table_params(), 2 * 2 * (1 << 24));
+    let mut session = Session::new();
+    assert!(session.open_share("friend.instant3d", &hostile::good_share_file()).unwrap().radiance.is_some(), "the valid share file still opens");
+}
