@@ -221,10 +221,40 @@ const STAGE_TEXT = {
 };
 
 function startPrimary() {
+  ready.compute = false;
   computeWorker = new Worker(new URL('./compute-worker.js', import.meta.url), { type: 'module' });
-  computeWorker.onerror = (event) => fail(`the engine could not start (${event.message || 'worker error'}).`);
+  computeWorker.onerror = (event) => primaryDied(event.message || 'worker error');
   computeWorker.onmessage = onComputeMessage;
   computeWorker.postMessage({ type: 'init' });
+}
+
+// A compute worker that dies after it started (out of memory, a trap, a
+// panic) is replaced and says so; the photos are sent to the new one. One
+// that cannot start, or dies again and again, stops the page as before.
+const MAX_PRIMARY_RESTARTS = 3;
+let primaryRestarts = 0;
+function primaryDied(why) {
+  if (!ready.compute || primaryRestarts >= MAX_PRIMARY_RESTARTS) {
+    fail(ready.compute ? `the engine stopped ${primaryRestarts + 1} times (${why}).` : `the engine could not start (${why}).`);
+    return;
+  }
+  primaryRestarts += 1;
+  restartPrimary();
+  const message = `The engine stopped (${why}) and was restarted; the ${state.images} photos are loaded again.`;
+  showNotice(message, false);
+  log(message, 'bad');
+  const pending = kept.length + (sampleLoaded ? 1 : 0);
+  // With nothing to send again, the new engine's 'ready' brings the page back to idle.
+  setState({ stage: pending ? 'decoding' : 'loading', pending, registered: 0 }, 'Restarted the engine: reloading the photos…');
+}
+
+function restartPrimary() {
+  stopPairRun();
+  computeWorker.terminate();
+  startPrimary();
+  resetRadiance();
+  for (const message of kept) sendKept(message);
+  if (sampleLoaded) computeWorker.postMessage({ type: 'sample', start: false });
 }
 
 function resetRadiance() {
@@ -237,12 +267,7 @@ function resetRadiance() {
 }
 
 function cancel() {
-  stopPairRun();
-  computeWorker.terminate();
-  startPrimary();
-  resetRadiance();
-  for (const message of kept) sendKept(message);
-  if (sampleLoaded) computeWorker.postMessage({ type: 'sample', start: false });
+  restartPrimary();
   progressEl.hidden = true;
   log(`Cancelled. The ${state.images} photos stay loaded; press Reconstruct to start again.`, 'bad');
   setState({ stage: 'decoding', pending: kept.length + (sampleLoaded ? 1 : 0), registered: 0 }, 'Cancelled: reloading the photos…');
@@ -372,7 +397,7 @@ function onComputeMessage({ data }) {
       break;
     case 'panic':
     case 'error':
-      fail(data.message);
+      primaryDied(data.message);
       break;
   }
 }

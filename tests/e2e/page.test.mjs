@@ -191,15 +191,14 @@ test('a 50-megapixel photo is taken in at working size, with its memory estimate
   }
 });
 
-test('a panic in the core is shown on the page, not a silent hang', async () => {
+test('a panic in the core is shown on the page, and the engine is restarted, not left hung', async () => {
   const browser = await launch({ webgpu: false });
   try {
     const { page } = await openPage(browser);
     await page.evaluate(() => window.instant3d.debugPanic());
-    await page.waitForFunction(() => document.getElementById('status').dataset.stage === 'error', null, { timeout: 30_000 });
-    const state = await status(page);
-    assert.match(state.error, /debug_panic was called/);
-    assert.match(await page.textContent('#notice'), /internal error.*Reload the page/s);
+    await page.waitForFunction(() => /restarted/.test(document.getElementById('notice').textContent), null, { timeout: 30_000 });
+    assert.match(await page.textContent('#notice'), /engine stopped \(.*debug_panic was called.*\) and was restarted/s);
+    await page.waitForFunction(() => document.getElementById('status').dataset.stage === 'idle', null, { timeout: 60_000 });
     saveScreenshot('page-panic.png', await page.screenshot());
   } finally {
     await browser.close();
