@@ -97,15 +97,21 @@ fn run_step(name: &str, command: &mut Command, summary: &mut Vec<String>, succes
     counts
 }
 
-/// Seconds each fuzz target runs in the short pass. With installing nightly
-/// and cargo-fuzz and the cold fuzz build on a fresh 2-core machine, the step
-/// stays within its 5-minute share of CI (see the measurement in fuzz.rs).
+/// Seconds each fuzz target runs in the short pass; `INSTANT3D_FUZZ_SECONDS`
+/// overrides it (0 skips the step). Measured on the 2-core machine under
+/// load: installing cargo-fuzz 83 s, the cold fuzz build 10 m 55 s (5 m 00 s
+/// when only the library changed), the 10 targets at 6 s each 82 s.
 const FUZZ_SECONDS_PER_TARGET: u64 = 6;
 
 /// The short fuzz pass (`cargo xtask fuzz --seconds N`): one pass per clean target.
 fn fuzz_step(summary: &mut Vec<String>) -> Counts {
+    let seconds = std::env::var("INSTANT3D_FUZZ_SECONDS").ok().and_then(|s| s.parse().ok()).unwrap_or(FUZZ_SECONDS_PER_TARGET);
+    if seconds == 0 {
+        summary.push("fuzz targets: skipped (INSTANT3D_FUZZ_SECONDS=0)".into());
+        return Counts::default();
+    }
     let xtask = std::env::current_exe().unwrap_or_else(|_| "cargo-xtask".into());
-    step("fuzz targets, short pass", Command::new(xtask).args(["fuzz", "--seconds", &FUZZ_SECONDS_PER_TARGET.to_string()]), summary)
+    step("fuzz targets, short pass", Command::new(xtask).args(["fuzz", "--seconds", &seconds.to_string()]), summary)
 }
 
 fn cargo(root: &Path) -> Command {
