@@ -26,6 +26,7 @@ pub mod features;
 pub mod geometry;
 pub mod gpu;
 pub mod io;
+pub mod limits;
 pub mod mesh;
 pub mod nerf;
 pub mod session;
