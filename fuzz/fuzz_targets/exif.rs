@@ -2,6 +2,4 @@
 //! An EXIF block alone, and inside a JPEG's APP1 segment through photo intake.
 use libfuzzer_sys::fuzz_target;
 
-fuzz_target!(|data: &[u8]| {
-    let _ = instant3d::io::exif::parse_exif(data);
-});
+fuzz_target!(|data: &[u8]| instant3d_fuzz::targets::exif(data));

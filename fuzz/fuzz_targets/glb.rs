@@ -1,6 +1,4 @@
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 
-fuzz_target!(|data: &[u8]| {
-    let _ = instant3d::io::gltf::read_glb("fuzz.glb", data);
-});
+fuzz_target!(|data: &[u8]| instant3d_fuzz::targets::glb(data));

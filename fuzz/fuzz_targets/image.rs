@@ -3,7 +3,4 @@
 //! that the fuzzer spends its time in the decoders).
 use libfuzzer_sys::fuzz_target;
 
-fuzz_target!(|data: &[u8]| {
-    let options = instant3d::io::image::IntakeOptions { max_side_px: 64 };
-    let _ = instant3d::io::image::intake("fuzz.jpg", data, &options);
-});
+fuzz_target!(|data: &[u8]| instant3d_fuzz::targets::image(data));

@@ -1,7 +1,8 @@
 //! `cargo xtask test`: every test the project has, in the order a failure
 //! is cheapest to find: native tests (GPU kernels on lavapipe), the wasm
 //! build, the browser suite with WebGPU (SwiftShader) and without it
-//! (CPU fallback), then the page end to end in headless Chromium. Output of
+//! (CPU fallback), then the page end to end in headless Chromium, and the
+//! libFuzzer short pass only when `INSTANT3D_FUZZ_SECONDS` asks. Output of
 //! each runner streams through; the counts are summed into a last line
 //! `N passed, N failed`, and any failure makes the exit code non-zero.
 
@@ -97,21 +98,25 @@ fn run_step(name: &str, command: &mut Command, summary: &mut Vec<String>, succes
     counts
 }
 
-/// Seconds each fuzz target runs in the short pass; `INSTANT3D_FUZZ_SECONDS`
-/// overrides it (0 skips the step). Measured on the 2-core machine under
-/// load: installing cargo-fuzz 83 s, the cold fuzz build 10 m 55 s (5 m 00 s
-/// when only the library changed), the 10 targets at 6 s each 82 s.
-const FUZZ_SECONDS_PER_TARGET: u64 = 6;
-
-/// The short fuzz pass (`cargo xtask fuzz --seconds N`): one pass per clean target.
+/// The libFuzzer short pass (`cargo xtask fuzz --seconds N`), opt-in: it runs
+/// only when `INSTANT3D_FUZZ_SECONDS` is a positive number of seconds per
+/// target. On a clean clone it costs about 14 minutes, measured on the 2-core
+/// machine under load: installing cargo-fuzz 83 s, the cold nightly ASan
+/// build of the fuzz crate 10 m 55 s (5 m 00 s when only the library
+/// changed), then the 10 targets at 6 s each 82 s; CI must stay under 25
+/// minutes in all. The stable replay of the same target bodies over the seed
+/// corpora and their mutations (`tests/fuzz_replay.rs`) needs no extra build
+/// and runs with the native tests above.
 fn fuzz_step(summary: &mut Vec<String>) -> Counts {
-    let seconds = std::env::var("INSTANT3D_FUZZ_SECONDS").ok().and_then(|s| s.parse().ok()).unwrap_or(FUZZ_SECONDS_PER_TARGET);
+    let seconds = std::env::var("INSTANT3D_FUZZ_SECONDS").ok().and_then(|s| s.trim().parse::<u64>().ok()).unwrap_or(0);
     if seconds == 0 {
-        summary.push("fuzz targets: skipped (INSTANT3D_FUZZ_SECONDS=0)".into());
+        let line = "libFuzzer pass skipped: set INSTANT3D_FUZZ_SECONDS=N or run cargo xtask fuzz; the stable replay ran in the native tests";
+        println!("\n==> {line}");
+        summary.push(line.into());
         return Counts::default();
     }
     let xtask = std::env::current_exe().unwrap_or_else(|_| "cargo-xtask".into());
-    step("fuzz targets, short pass", Command::new(xtask).args(["fuzz", "--seconds", &seconds.to_string()]), summary)
+    step("fuzz targets, libFuzzer short pass", Command::new(xtask).args(["fuzz", "--seconds", &seconds.to_string()]), summary)
 }
 
 fn cargo(root: &Path) -> Command {
