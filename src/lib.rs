@@ -20,6 +20,13 @@
 //! Lower layers never name higher ones, and one module's files never name
 //! each other in a circle. Every GPU kernel has a CPU twin and a parity test.
 
+// `!(x > 0.0)` is how this crate says "not positive, or NaN": the negated
+// comparison is the point, so the lint that asks for partial_cmp is off.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+// Index loops over small fixed-size matrices read like the equations they
+// implement (essential matrix, Gram matrices, SIFT histograms).
+#![allow(clippy::needless_range_loop)]
+
 pub mod error;
 pub mod estimators;
 pub mod features;

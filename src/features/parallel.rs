@@ -48,6 +48,8 @@ pub fn map_chunks<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> 
 
 /// Calls `f(index, row_chunk)` on disjoint chunks of `rows` rows of
 /// `width` values each, in parallel natively.
+// In wasm32 the threaded part below is compiled out, leaving the early return last.
+#[cfg_attr(target_arch = "wasm32", allow(clippy::needless_return))]
 pub fn for_row_chunks(data: &mut [f32], width: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
     let height = data.len() / width.max(1);
     let threads = threads().min(height / 8).max(1);

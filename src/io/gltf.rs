@@ -45,7 +45,7 @@ struct Builder {
 impl Builder {
     /// Appends one tightly packed bufferView; returns its accessor's index.
     fn add(&mut self, bytes: &[u8], target: u32, accessor: Vec<(&str, Json)>) -> u32 {
-        while self.bin.len() % 4 != 0 {
+        while !self.bin.len().is_multiple_of(4) {
             self.bin.push(0);
         }
         let view = self.views.len() as u32;
@@ -82,7 +82,7 @@ impl Builder {
 
     /// The document around `meshes`, `nodes` and `cameras`, as GLB bytes.
     fn finish(mut self, meshes: Vec<Json>, nodes: Vec<Json>, cameras: Vec<Json>) -> Vec<u8> {
-        while self.bin.len() % 4 != 0 {
+        while !self.bin.len().is_multiple_of(4) {
             self.bin.push(0);
         }
         let node_ids: Vec<Json> = (0..nodes.len()).map(|i| Json::from(i as u32)).collect();
@@ -100,7 +100,7 @@ impl Builder {
         root.push(("bufferViews", Json::Array(self.views)));
         root.push(("buffers", Json::Array(vec![Json::object([("byteLength", Json::from(self.bin.len() as f64))])])));
         let mut json = Json::object(root).to_compact_string().into_bytes();
-        while json.len() % 4 != 0 {
+        while !json.len().is_multiple_of(4) {
             json.push(b' ');
         }
         let total = 12 + 8 + json.len() + 8 + self.bin.len();

@@ -159,6 +159,7 @@ pub struct BundleAdjustmentReport {
 /// Residual (projected minus observed, pixels) of one observation and its
 /// Jacobians w.r.t. the pose increment `[dw, dt]` (2x6), the world point
 /// (2x3) and the camera parameters (2 x num_params). `None` behind the camera.
+#[allow(clippy::type_complexity)]
 pub fn residual_with_jacobians(
     camera: &Camera,
     cam_from_world: &Rigid3,

@@ -200,7 +200,7 @@ mod tests {
             let green: Vec<Vec3> = cloud.positions.iter().zip(&cloud.colors).filter(|(_, c)| **c == [10, 200, 30, 255]).map(|(p, _)| Vec3::from(*p)).collect();
             assert_eq!(green.len(), 50);
             assert!(green.iter().all(|p| p.length() < 0.3), "points are centred");
-            assert!(cloud.colors.iter().any(|c| *c == NEWEST_FRUSTUM_RGBA));
+            assert!(cloud.colors.contains(&NEWEST_FRUSTUM_RGBA));
             assert!(cloud.colors.iter().filter(|c| **c == FRUSTUM_RGBA).count() > 7 * 40, "seven dotted frusta");
         }
     }

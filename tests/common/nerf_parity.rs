@@ -91,7 +91,7 @@ pub async fn hash_encoding_forward_and_fixed_point_backward_match_cpu(gpu: &GpuC
     for (p, row) in points.iter().zip(cpu.chunks_exact_mut(dim)) {
         field.grid.encode(*p, row);
     }
-    let gpu_enc = nerf_gpu::field::encode(&gpu, &kernels, &field, &points).await.unwrap();
+    let gpu_enc = nerf_gpu::field::encode(gpu, kernels, &field, &points).await.unwrap();
     let worst = worst_abs(&cpu, &gpu_enc);
     println!("hash encoding forward: worst difference {worst:e} over {} values", cpu.len());
     assert!(worst <= ENCODING_TOL, "hash encoding: worst difference {worst}");
@@ -108,7 +108,7 @@ pub async fn hash_encoding_forward_and_fixed_point_backward_match_cpu(gpu: &GpuC
             field.grid.backward(*p, &d[i * dim..(i + 1) * dim], &mut cpu_grad);
             field.grid.backward(*p, &d_abs[i * dim..(i + 1) * dim], &mut abs_sum);
         }
-        let gpu_grad = nerf_gpu::field::encode_backward(&gpu, &kernels, &field, &points, &d).await.unwrap();
+        let gpu_grad = nerf_gpu::field::encode_backward(gpu, kernels, &field, &points, &d).await.unwrap();
         let touched = cpu_grad.iter().filter(|g| **g != 0.0).count();
         assert!(touched > 5000, "only {touched} entries touched");
         // Per entry: f32 summation-order error ~1e-6 of the sum of |contributions|,
@@ -216,7 +216,7 @@ pub async fn ray_generation_and_occupancy_sampler_match_cpu(gpu: &GpuContext, ke
             target: [0.0; 3],
         })
         .collect();
-    let gpu_rays = nerf_gpu::march::generate_rays(&gpu, &kernels, &rows, &jobs).await.unwrap();
+    let gpu_rays = nerf_gpu::march::generate_rays(gpu, kernels, &rows, &jobs).await.unwrap();
     let cpu_rays: Vec<Ray> = jobs
         .iter()
         .map(|j| {
@@ -239,7 +239,7 @@ pub async fn ray_generation_and_occupancy_sampler_match_cpu(gpu: &GpuContext, ke
     let march = MarchOptions { step: 3f32.sqrt() / 128.0, max_samples: 300, min_transmittance: 1e-4, ..Default::default() };
     let spec = nerf_gpu::march::SampleSpec { max_samples: 300, step: march.step, min_transmittance: march.min_transmittance, occupancy_resolution: 32 };
     let jitters: Vec<f32> = jobs.iter().map(|j| j.jitter).collect();
-    let gpu_samples = nerf_gpu::march::sample(&gpu, &kernels, &spec, &grid, &cpu_rays, &jitters).await.unwrap();
+    let gpu_samples = nerf_gpu::march::sample(gpu, kernels, &spec, &grid, &cpu_rays, &jitters).await.unwrap();
     let mut scratch = RayScratch::default();
     let (mut same, mut total_samples, mut worst) = (0, 0, 0.0f32);
     for ((ray, jitter), gpu_positions) in cpu_rays.iter().zip(&jitters).zip(&gpu_samples) {
@@ -278,7 +278,7 @@ pub async fn compositing_loss_and_backward_match_cpu(gpu: &GpuContext, kernels: 
         .collect();
     let backgrounds: Vec<[f32; 3]> = (0..n_rays).map(|_| [0; 3].map(|_| rng.next_f64() as f32)).collect();
     let targets: Vec<[f32; 3]> = (0..n_rays).map(|_| [0; 3].map(|_| rng.next_f64() as f32)).collect();
-    let gpu_out = nerf_gpu::march::composite(&gpu, &kernels, &spec, &samples, &backgrounds, &targets).await.unwrap();
+    let gpu_out = nerf_gpu::march::composite(gpu, kernels, &spec, &samples, &backgrounds, &targets).await.unwrap();
     let scale = 2.0 / (3.0 * n_rays as f32);
     let (mut worst_c, mut worst_d, mut stopped) = (0.0f32, 0.0f32, 0);
     for r in 0..n_rays {
@@ -338,7 +338,7 @@ pub async fn adam_matches_cpu(gpu: &GpuContext, kernels: &NerfKernels) {
     for t in 1..=3 {
         cpu_adam(&mut cpu, &mut m, &mut v, &grads, 1e-2, t);
     }
-    let gpu_params = nerf_gpu::optim::adam(&gpu, &kernels, &params, &grads, 1e-2, (0.9, 0.99), 1e-15, 3).await.unwrap();
+    let gpu_params = nerf_gpu::optim::adam(gpu, kernels, &params, &grads, 1e-2, (0.9, 0.99), 1e-15, 3).await.unwrap();
     let worst = worst_abs(&cpu, &gpu_params);
     let moved = worst_abs(&params, &cpu);
     println!("adam: worst difference {worst:e} after 3 steps that moved parameters by up to {moved:e}");
@@ -379,7 +379,7 @@ pub async fn occupancy_update_matches_cpu(gpu: &GpuContext, kernels: &NerfKernel
         updates.push((chosen, points));
         assert!(grid.maybe_update(step_index, &density, step, &mut cpu_rng, 1));
     }
-    let (values, bits) = nerf_gpu::optim::occupancy_updates(&gpu, &kernels, &field, resolution, &updates, step, options.decay, options.threshold).await.unwrap();
+    let (values, bits) = nerf_gpu::optim::occupancy_updates(gpu, kernels, &field, resolution, &updates, step, options.decay, options.threshold).await.unwrap();
     let gpu_occupied = |c: usize| bits[c / 32] >> (c % 32) & 1 == 1;
     let agree = (0..cells).filter(|c| gpu_occupied(*c) == grid.is_occupied_cell(*c)).count();
     let fraction = grid.occupied_fraction();
@@ -490,7 +490,7 @@ pub async fn a_short_gpu_training_run_reaches_the_cpu_psnr(gpu: &GpuContext, _ke
     let cpu_psnr = score(&cpu.field);
 
     let start = Clock::now();
-    let mut trainer = nerf_gpu::trainer::GpuTrainer::new(&gpu, &options, scene, views).await.unwrap();
+    let mut trainer = nerf_gpu::trainer::GpuTrainer::new(gpu, &options, scene, views).await.unwrap();
     let (mut gpu_samples, mut first_loss, mut last_loss) = (0, f64::NAN, f64::NAN);
     for i in 0..SPHERE_STEPS {
         let t0 = Clock::now();

@@ -30,7 +30,7 @@ pub fn run(args: &[String]) -> Result {
     }
     let default_counts = [views / 4, views / 2, views].map(|c| c.to_string()).join(",");
     let counts: Vec<usize> = option("--counts").unwrap_or(default_counts).split(',').map(|c| c.trim().parse().map_err(|_| bad("--counts takes whole numbers separated by commas"))).collect::<Result<_>>()?;
-    if let Some(c) = counts.iter().find(|c| **c < 2 || views % **c != 0) {
+    if let Some(c) = counts.iter().find(|c| **c < 2 || !views.is_multiple_of(**c)) {
         return Err(bad(&format!("{c} photos: each count must be at least 2 and divide --views {views}")));
     }
     let threads = option("--threads").unwrap_or_else(|| "2".into());
