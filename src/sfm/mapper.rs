@@ -143,7 +143,7 @@ pub struct MapperReport {
     pub mean_reprojection_error_px: f64,
     pub num_local_ba: usize,
     pub num_global_ba: usize,
-    /// Models of leftover images joined to this one ([`Mapper::merge_leftovers`]).
+    /// Models of leftover images joined to this one (`Mapper::merge_leftovers`).
     pub num_merged_models: usize,
 }
 
