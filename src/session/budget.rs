@@ -5,7 +5,7 @@
 //! addresses at most 4 GiB, and phones kill tabs far sooner (about 1 GiB of
 //! WebGPU buffers, a few hundred MB of page memory on small ones).
 
-use super::{Session, RADIANCE_PX};
+use super::Session;
 use crate::features::sift::DESCRIPTOR_LEN;
 
 const MIB: f64 = (1u64 << 20) as f64;
@@ -61,7 +61,9 @@ impl Session {
 
 /// The estimate for photos given as (features, decode peak bytes).
 pub fn estimate(photos: &[(usize, u64)], device_memory_gib: f64) -> MemoryEstimate {
-    let kept = |features: usize| (features * (DESCRIPTOR_LEN + 20 + 3 + 16)) as u64 + (RADIANCE_PX * RADIANCE_PX * 3 / 4 * 4) as u64 + 48 * 36 * 4;
+    // The training copy as a 4:3 photo at this device's size (see [`training_copy_px`]).
+    let copy_px = training_copy_px(device_memory_gib) as u64;
+    let kept = |features: usize| (features * (DESCRIPTOR_LEN + 20 + 3 + 16)) as u64 + copy_px * (copy_px * 3 / 4) * 4 + 48 * 36 * 4;
     let photos_bytes: u64 = photos.iter().map(|&(features, _)| kept(features)).sum();
     let decode = photos.iter().map(|&(_, peak)| peak).max().unwrap_or(0);
     // Matching holds two images' distance rows at a time and the verified
@@ -79,9 +81,83 @@ pub fn estimate(photos: &[(usize, u64)], device_memory_gib: f64) -> MemoryEstima
     MemoryEstimate { photos_bytes, decode_peak_bytes: decode, radiance_bytes: RADIANCE_BYTES, total_bytes: total, warning, stop }
 }
 
+/// The longest side of the training copy each photo keeps, by what the
+/// device says of its memory (`navigator.deviceMemory`, which browsers cap
+/// at 8; 0 when it does not say, as on a desktop Firefox or Safari): the
+/// photo's working resolution up to [`super::RADIANCE_PX`] where there is
+/// room (1024 x 768 RGBA is 3 MiB a photo), less on small devices. The copy
+/// is made when the photo comes in, before the count of photos is known;
+/// [`training_px`] steps it down again when the whole set would not fit.
+pub fn training_copy_px(device_memory_gib: f64) -> u32 {
+    match device_memory_gib {
+        g if !(g > 0.0) || g >= 8.0 => super::RADIANCE_PX,
+        g if g >= 4.0 => 800,
+        g if g >= 2.0 => 512,
+        _ => 320,
+    }
+}
+
+/// What the training copies of all the photos may hold together on a
+/// device with `device_memory_gib` (0: unknown, taken as a desktop).
+pub fn training_budget_bytes(device_memory_gib: f64) -> u64 {
+    if device_memory_gib > 0.0 && device_memory_gib < 8.0 {
+        ((device_memory_gib * (1u64 << 30) as f64) as u64 / 8).max(32 << 20)
+    } else {
+        768 << 20
+    }
+}
+
+/// Longest sides the training copies step down through.
+const TRAINING_STEPS_PX: [u32; 8] = [1600, 1024, 800, 640, 512, 400, 320, 160];
+
+/// The longest side to train at: the photos' own (`sizes`, as kept) when
+/// they fit `budget_bytes` as RGBA together, else the largest step of
+/// [`TRAINING_STEPS_PX`] at which they do (never below 160 px); with
+/// whether it stepped down.
+pub fn training_px(sizes: &[(u32, u32)], budget_bytes: u64) -> (u32, bool) {
+    let bytes_at = |px: u32| -> u64 {
+        sizes
+            .iter()
+            .map(|&(w, h)| {
+                let scale = (px as f64 / w.max(h).max(1) as f64).min(1.0);
+                ((w as f64 * scale).round() * (h as f64 * scale).round()) as u64 * 4
+            })
+            .sum()
+    };
+    let own = sizes.iter().map(|&(w, h)| w.max(h)).max().unwrap_or(0);
+    if bytes_at(own) <= budget_bytes {
+        return (own, false);
+    }
+    let px = TRAINING_STEPS_PX.iter().copied().filter(|&px| px < own).find(|&px| bytes_at(px) <= budget_bytes).unwrap_or(160);
+    (px, true)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_training_copy_is_the_working_resolution_on_a_desktop_and_smaller_on_small_devices() {
+        // A desktop (or a browser that does not say) keeps 1024 px, at least 800 as the issue asks.
+        assert_eq!(training_copy_px(0.0), 1024);
+        assert_eq!(training_copy_px(8.0), 1024);
+        assert!(training_copy_px(4.0) >= 800);
+        assert!(training_copy_px(2.0) < 800 && training_copy_px(0.5) < training_copy_px(2.0));
+        assert_eq!(training_copy_px(f64::NAN), 1024);
+        // 50 photos at 1024 x 768 (150 MiB) fit a desktop's budget as they are.
+        let fifty = vec![(1024, 768); 50];
+        assert_eq!(training_px(&fifty, training_budget_bytes(0.0)), (1024, false));
+        // 400 of them (1.2 GiB) do not: the largest step that fits 768 MiB is 800 px (400 x 800 x 600 x 4 = 732 MiB).
+        let many = vec![(1024, 768); 400];
+        assert_eq!(training_px(&many, training_budget_bytes(0.0)), (800, true));
+        // A 2 GiB phone has 256 MiB for them: 50 such photos fit, 400 step down to 400 px (183 MiB; 512 px would be 300 MiB).
+        assert_eq!(training_px(&fifty, training_budget_bytes(2.0)), (1024, false));
+        assert_eq!(training_px(&many, training_budget_bytes(2.0)), (400, true));
+        // Photos smaller than every step keep their size; nothing goes below 160 px.
+        assert_eq!(training_px(&[(640, 480); 16], training_budget_bytes(0.0)), (640, false));
+        assert_eq!(training_px(&vec![(1024, 768); 100_000], 1 << 20), (160, true));
+        assert_eq!(training_px(&[], 0), (0, false));
+    }
 
     #[test]
     fn a_50_megapixel_decode_is_counted_at_full_size_and_a_working_copy_is_bounded() {
@@ -103,10 +179,11 @@ mod tests {
         let two = session.memory_estimate(8.0);
         assert!(two.photos_bytes > 2 * 77_000 && two.warning.is_none() && !two.stop, "{two:?}");
         assert_eq!(two.decode_peak_bytes, decode_peak_bytes(160, 120, 1600, 1024));
-        // A long walk at 12k features a photo: 200 photos are fine on a
-        // desktop, not on a 1 GiB phone; 400 warn everywhere; 1200 stop.
+        // A long walk at 12k features a photo (and a 1024 px training copy
+        // on a desktop, 3 MiB): 100 photos are fine on a desktop, 200 not on
+        // a 1 GiB phone (320 px copies there); 400 warn everywhere; 1200 stop.
         let walk = |n: usize| vec![(12_000usize, 50u64 << 20); n];
-        assert_eq!(estimate(&walk(200), 8.0).warning, None);
+        assert_eq!(estimate(&walk(100), 8.0).warning, None);
         assert!(estimate(&walk(200), 1.0).warning.is_some());
         let many = estimate(&walk(400), 0.0);
         assert!(many.warning.as_deref().is_some_and(|w| w.contains("may close the tab")) && !many.stop, "{many:?}");

@@ -24,10 +24,12 @@ use crate::view::PointCloud;
 /// Longest side of the thumbnail each photo keeps for the preview cloud.
 const THUMBNAIL_PX: u32 = 48;
 /// Longest side of the copy each photo keeps for training the radiance
-/// field in the tab: 160 x 120 for a 4:3 photo, 77 KB; 150 photos hold
-/// 11.5 MB. A CPU tab trains a few thousand rays a second, so more pixels
-/// would only be seen once.
-pub const RADIANCE_PX: u32 = 160;
+/// field in the tab, on a desktop: the working copy itself up to 1024 x 768
+/// (3 MiB a photo; 150 photos hold 450 MiB); smaller devices keep less
+/// ([`budget::training_copy_px`]) and a set too large for the budget is
+/// stepped down when training starts ([`budget::training_px`]). Rays sample
+/// pixels of these copies, so detail finer than a thumbnail's reaches the field.
+pub const RADIANCE_PX: u32 = 1024;
 
 /// A photo the session accepted: its size as decoded, and what the later
 /// stages need from its working copy (features, the colour under each
@@ -49,7 +51,8 @@ pub struct ImageEntry {
     /// often than not (and bundle adjustment refines the shared focal).
     pub camera_key: String,
     thumbnail: DecodedImage,
-    /// The working copy downscaled to [`RADIANCE_PX`]: what the radiance field trains on.
+    /// The working copy downscaled to at most [`budget::training_copy_px`]
+    /// ([`RADIANCE_PX`] on a desktop): what the radiance field trains on.
     pub radiance_image: DecodedImage,
 }
 
@@ -63,11 +66,14 @@ pub struct SessionOptions {
     /// it (and it costs 4x in the tab), while a 640 px photo has 2-3x more
     /// with it.
     pub upsample_below_px: u32,
+    /// What the device says of its memory in GiB (`navigator.deviceMemory`;
+    /// 0 when unknown, taken as a desktop): sizes the training copies.
+    pub device_memory_gib: f64,
 }
 
 impl Default for SessionOptions {
     fn default() -> Self {
-        Self { intake: IntakeOptions::default(), sift: SiftOptions::default(), upsample_below_px: 1024 }
+        Self { intake: IntakeOptions::default(), sift: SiftOptions::default(), upsample_below_px: 1024, device_memory_gib: 0.0 }
     }
 }
 
@@ -106,6 +112,12 @@ impl Session {
 
     pub fn with_options(options: SessionOptions) -> Self {
         Self { options, ..Self::default() }
+    }
+
+    /// Sizes the training copies of the photos taken in from now on (and
+    /// the budget they are stepped down to) for a device with this much memory.
+    pub fn set_device_memory(&mut self, gib: f64) {
+        self.options.device_memory_gib = if gib.is_finite() && gib > 0.0 { gib } else { 0.0 };
     }
 
     pub fn images(&self) -> &[ImageEntry] {
@@ -172,7 +184,7 @@ impl Session {
         Ok(ImageEntry {
             camera_key: format!("{make}|{model}|{focal_mm}|{}x{}", working.width, working.height),
             thumbnail: box_downscale(working, THUMBNAIL_PX),
-            radiance_image: box_downscale(working, RADIANCE_PX),
+            radiance_image: box_downscale(working, budget::training_copy_px(self.options.device_memory_gib)),
             name: image.name,
             width: image.original_width,
             height: image.original_height,

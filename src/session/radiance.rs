@@ -11,7 +11,7 @@ use std::sync::{Arc, Mutex};
 
 use glam::Vec3;
 
-use super::Session;
+use super::{budget, Session};
 use crate::error::{Error, Result};
 use crate::geometry::reconstruction::ImageId;
 use crate::geometry::Reconstruction;
@@ -77,6 +77,11 @@ pub struct RadianceInputs {
     pub held_out: Option<TrainView>,
     /// The frame the orbit view shows the model in.
     pub frame: DisplayFrame,
+    /// At what size the photos train and why, for the log.
+    pub resolution: String,
+    /// The plain backdrop seen at the training photos' borders, if any
+    /// ([`border_backdrop`]): the background training holds fixed.
+    pub backdrop: Option<[f32; 3]>,
 }
 
 impl RadianceInputs {
@@ -89,12 +94,30 @@ impl RadianceInputs {
 }
 
 impl Session {
-    /// The training inputs of the last reconstruction's largest model.
+    /// The training inputs of the last reconstruction's largest model: each
+    /// placed photo's training copy, stepped down together when the set is
+    /// larger than this device's budget for them ([`budget::training_px`]).
     pub fn radiance_inputs(&self) -> Result<RadianceInputs> {
         let model = self.require_model()?;
-        let images: BTreeMap<ImageId, DecodedImage> =
-            model.recon.images.keys().filter_map(|&id| self.images.get((id as usize).checked_sub(1)?).map(|entry| (id, entry.radiance_image.clone()))).collect();
-        radiance_inputs_of(&model.recon, &images)
+        let entries: Vec<(ImageId, &super::ImageEntry)> = model.recon.images.keys().filter_map(|&id| self.images.get((id as usize).checked_sub(1)?).map(|entry| (id, entry))).collect();
+        let sizes: Vec<(u32, u32)> = entries.iter().map(|(_, e)| (e.radiance_image.width, e.radiance_image.height)).collect();
+        let gib = self.options.device_memory_gib;
+        let budget_bytes = budget::training_budget_bytes(gib);
+        let (px, stepped) = budget::training_px(&sizes, budget_bytes);
+        let images: BTreeMap<ImageId, DecodedImage> = entries.iter().map(|&(id, e)| (id, if stepped { super::box_downscale(&e.radiance_image, px) } else { e.radiance_image.clone() })).collect();
+        let mut inputs = radiance_inputs_of(&model.recon, &images)?;
+        let device = if gib > 0.0 { format!("this device reports {gib} GiB") } else { "a desktop (the browser does not say its memory)".to_string() };
+        let copy_px = budget::training_copy_px(gib);
+        let working_larger = entries.iter().any(|(_, e)| e.working_size.0.max(e.working_size.1) > copy_px);
+        let why = if stepped {
+            format!("stepped down from the photos' {}-px copies so that {} photos fit the {} MiB kept for them on {device}", sizes.iter().map(|&(w, h)| w.max(h)).max().unwrap_or(0), sizes.len(), budget_bytes >> 20)
+        } else if working_larger {
+            format!("the working copies downscaled to {copy_px} px for {device}")
+        } else {
+            format!("the photos' working resolution, on {device}")
+        };
+        inputs.resolution = format!("{} photos at {} x {} px ({why})", images.len(), inputs.views[0].image.width, inputs.views[0].image.height);
+        Ok(inputs)
     }
 }
 
@@ -107,7 +130,131 @@ pub fn radiance_inputs_of(recon: &Reconstruction, images: &BTreeMap<ImageId, Dec
     }
     let (scene, mut views) = views_from_reconstruction(recon, images)?;
     let held_out = (views.len() >= 4).then(|| views.remove(views.len() / 2));
-    Ok(RadianceInputs { scene, views, held_out, frame: DisplayFrame::of(recon) })
+    let resolution = format!("{} photos at {} x {} px", images.len(), views[0].image.width, views[0].image.height);
+    let backdrop = border_backdrop(&views.iter().map(|v| &v.image).collect::<Vec<_>>());
+    Ok(RadianceInputs { scene, views, held_out, frame: DisplayFrame::of(recon), resolution, backdrop })
+}
+
+/// Border pixels that must lie near their median colour for the photos to
+/// count as taken against a plain backdrop,
+const BACKDROP_SHARE: f64 = 0.75;
+/// and how near (per channel, of 255).
+const BACKDROP_TOLERANCE: i32 = 24;
+
+/// The colour of a plain backdrop the photos were taken against (black
+/// for Middlebury's temple, white for a studio), estimated from a band
+/// along each photo's border: when at least [`BACKDROP_SHARE`] of its
+/// opaque pixels lie within [`BACKDROP_TOLERANCE`] of their per-channel
+/// median, that median (RGB in 0..1); else `None`, for photos of a room or
+/// a street, whose borders see the world. Training then holds the
+/// background at that colour, as the CLI's `--background`, so rays that
+/// see the backdrop may stay empty instead of painting it into the scene.
+pub fn border_backdrop(images: &[&DecodedImage]) -> Option<[f32; 3]> {
+    let mut histogram = [[0u64; 256]; 3];
+    let mut pixels: Vec<[u8; 3]> = Vec::new();
+    for image in images {
+        let (w, h) = (image.width, image.height);
+        if w == 0 || h == 0 || image.rgba.len() != (w * h * 4) as usize {
+            continue;
+        }
+        let band = (w.min(h) / 40).max(1);
+        // Every other pixel of the band is plenty (a 1024 px photo gives ~20k).
+        for y in (0..h).step_by(2) {
+            for x in (0..w).step_by(2) {
+                if !(x < band || y < band || x >= w - band || y >= h - band) {
+                    continue;
+                }
+                let px = &image.rgba[((y * w + x) * 4) as usize..((y * w + x) * 4 + 4) as usize];
+                if px[3] < 250 {
+                    continue;
+                }
+                for k in 0..3 {
+                    histogram[k][px[k] as usize] += 1;
+                }
+                pixels.push([px[0], px[1], px[2]]);
+            }
+        }
+    }
+    if pixels.len() < 16 {
+        return None;
+    }
+    let median = histogram.map(|bins| {
+        let half = pixels.len() as u64 / 2;
+        let mut seen = 0;
+        bins.iter()
+            .position(|&n| {
+                seen += n;
+                seen > half
+            })
+            .unwrap_or(0) as i32
+    });
+    let near = pixels.iter().filter(|px| (0..3).all(|k| (px[k] as i32 - median[k]).abs() <= BACKDROP_TOLERANCE)).count();
+    (near as f64 >= BACKDROP_SHARE * pixels.len() as f64).then(|| median.map(|c| c as f32 / 255.0))
+}
+
+/// When training stops by itself: the held-out PSNR over training time,
+/// stalled once the best score of the last `window_seconds` of training is
+/// not `min_gain_db` above the best before them. "Train more" starts a new
+/// judgement ([`Plateau::restart`]); the curve is kept whole for the page.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plateau {
+    pub window_seconds: f64,
+    pub min_gain_db: f64,
+    points: Vec<(f64, f64)>,
+    since: usize,
+}
+
+impl Plateau {
+    /// The page's: 0.1 dB within two minutes of training.
+    pub fn page() -> Self {
+        Self::new(120.0, 0.1)
+    }
+
+    pub fn new(window_seconds: f64, min_gain_db: f64) -> Self {
+        Self { window_seconds, min_gain_db, points: Vec::new(), since: 0 }
+    }
+
+    /// A score (dB) after `seconds` of training in all; non-finite scores are left out.
+    pub fn record(&mut self, seconds: f64, psnr: f64) {
+        if seconds.is_finite() && psnr.is_finite() {
+            self.points.push((seconds, psnr));
+        }
+    }
+
+    /// Whether the scores since the last restart have stopped improving.
+    pub fn stalled(&self) -> bool {
+        let points = &self.points[self.since..];
+        let (Some(first), Some(last)) = (points.first(), points.last()) else {
+            return false;
+        };
+        let cut = last.0 - self.window_seconds;
+        if first.0 > cut {
+            return false;
+        }
+        let best = |keep: &dyn Fn(f64) -> bool| points.iter().filter(|p| keep(p.0)).map(|p| p.1).fold(f64::NEG_INFINITY, f64::max);
+        best(&|t| t > cut) < best(&|t| t <= cut) + self.min_gain_db
+    }
+
+    /// Judges only scores recorded from now on ("Train more").
+    pub fn restart(&mut self) {
+        self.since = self.points.len();
+    }
+
+    /// Every score recorded, as (training seconds, dB).
+    pub fn curve(&self) -> &[(f64, f64)] {
+        &self.points
+    }
+}
+
+/// The log's words for a backdrop choice.
+pub fn backdrop_note(backdrop: Option<[f32; 3]>) -> String {
+    match backdrop {
+        Some(c) => {
+            let [r, g, b] = c.map(|v| (v * 255.0).round() as u8);
+            format!("a plain backdrop ({r}, {g}, {b}) at the photos' borders, held as the background")
+        }
+        None => "no plain backdrop at the photos' borders: random backgrounds".to_string(),
+    }
 }
 
 /// A view to render from the orbit camera: where it is and what it looks
@@ -119,6 +266,52 @@ pub struct OrbitShot {
     pub fov_y: f32,
     pub width: u32,
     pub height: u32,
+}
+
+impl OrbitShot {
+    /// The camera and pose of this shot's `tile` (the whole frame: [`Tile::whole`]):
+    /// the full frame's pinhole with its principal point moved to the tile's corner.
+    pub fn camera(&self, frame: &DisplayFrame, tile: Tile) -> (crate::geometry::Camera, crate::geometry::Rigid3) {
+        let (camera, pose) = frame.world_camera(self.eye, self.target, self.fov_y, self.width, self.height);
+        if tile == Tile::whole(self.width, self.height) {
+            return (camera, pose);
+        }
+        let (f, c) = (camera.focal_xy(), camera.principal_point());
+        (crate::geometry::Camera::pinhole(f.x, f.y, c.x - tile.x as f64, c.y - tile.y as f64, tile.width, tile.height), pose)
+    }
+}
+
+/// A rectangle of a frame, in pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Tile {
+    pub x: u32,
+    pub y: u32,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl Tile {
+    pub fn whole(width: u32, height: u32) -> Self {
+        Self { x: 0, y: 0, width, height }
+    }
+}
+
+/// The tiles of `size` pixels (smaller at the right and bottom edges) that
+/// cover a `width` x `height` frame, each pixel once, nearest the centre
+/// first: the order the orbit view refines a resting frame in, so what a
+/// person looks at sharpens first.
+pub fn tiles_centre_first(width: u32, height: u32, size: u32) -> Vec<Tile> {
+    let size = size.max(1);
+    let mut tiles = Vec::new();
+    for y in (0..height).step_by(size as usize) {
+        for x in (0..width).step_by(size as usize) {
+            tiles.push(Tile { x, y, width: size.min(width - x), height: size.min(height - y) });
+        }
+    }
+    let (cx, cy) = (width as f64 / 2.0, height as f64 / 2.0);
+    let distance = |t: &Tile| (t.x as f64 + t.width as f64 / 2.0 - cx).powi(2) + (t.y as f64 + t.height as f64 / 2.0 - cy).powi(2);
+    tiles.sort_by(|a, b| distance(a).total_cmp(&distance(b)).then((a.y, a.x).cmp(&(b.y, b.x))));
+    tiles
 }
 
 /// The view as a pinhole camera with the same focal length and principal
@@ -205,18 +398,35 @@ impl InnermostGrid {
 
 /// A field from the orbit camera over `background`, drawn through the
 /// innermost cascade only, so the room around the object does not fill
-/// the view (the trainer's view and an opened file's alike).
+/// the view (the trainer's view and an opened file's alike): the frame's
+/// `tile` ([`Tile::whole`] for all of it).
 #[allow(clippy::too_many_arguments)]
-fn render_innermost(field: &NerfField, occupancy: &OccupancyGrid, innermost: &InnermostGrid, scene: &SceneBox, march: &MarchOptions, frame: &DisplayFrame, shot: &OrbitShot, background: [f32; 3], threads: usize) -> Result<DecodedImage> {
-    let (camera, pose) = frame.world_camera(shot.eye, shot.target, shot.fov_y, shot.width, shot.height);
-    let image = crate::nerf::eval::render_view(field, &innermost.of(occupancy), scene, &camera, &pose, shot.width, shot.height, background, march, threads)?;
+fn render_innermost(field: &NerfField, occupancy: &OccupancyGrid, innermost: &InnermostGrid, scene: &SceneBox, march: &MarchOptions, frame: &DisplayFrame, shot: &OrbitShot, tile: Tile, background: [f32; 3], threads: usize) -> Result<DecodedImage> {
+    check_tile(shot, tile)?;
+    let (camera, pose) = shot.camera(frame, tile);
+    let image = crate::nerf::eval::render_view(field, &innermost.of(occupancy), scene, &camera, &pose, tile.width, tile.height, background, march, threads)?;
     Ok(image.to_rgba8())
+}
+
+/// A tile must lie inside its frame and hold a pixel.
+pub fn check_tile(shot: &OrbitShot, tile: Tile) -> Result<()> {
+    let inside = tile.width >= 1 && tile.height >= 1 && tile.x.checked_add(tile.width).is_some_and(|r| r <= shot.width) && tile.y.checked_add(tile.height).is_some_and(|b| b <= shot.height);
+    if inside {
+        Ok(())
+    } else {
+        Err(Error::InvalidInput { detail: format!("a tile {tile:?} must hold a pixel and lie inside its {}x{} frame", shot.width, shot.height) })
+    }
 }
 
 /// A model from the orbit camera, over `background`, on one thread;
 /// `innermost` is the model's display cache (one per model).
 pub fn render_model(model: &Model, innermost: &InnermostGrid, frame: &DisplayFrame, shot: &OrbitShot, background: [f32; 3]) -> Result<DecodedImage> {
-    render_innermost(&model.field, &model.occupancy, innermost, &model.scene, &model.march, frame, shot, background, 1)
+    render_model_tile(model, innermost, frame, shot, Tile::whole(shot.width, shot.height), background)
+}
+
+/// [`render_model`] for one tile of the frame.
+pub fn render_model_tile(model: &Model, innermost: &InnermostGrid, frame: &DisplayFrame, shot: &OrbitShot, tile: Tile, background: [f32; 3]) -> Result<DecodedImage> {
+    render_innermost(&model.field, &model.occupancy, innermost, &model.scene, &model.march, frame, shot, tile, background, 1)
 }
 
 /// A shaded picture of `mesh` from the orbit camera, over `background`.
@@ -269,14 +479,21 @@ impl RadianceTrainer {
         let Some(view) = &self.held_out else {
             return Ok(None);
         };
-        score_held_out(view, |camera, pose, w, h| self.trainer.render_over(camera, pose, w, h, [0.0; 3])).map(Some)
+        // Over the backdrop training held fixed, if any (the photo shows it there).
+        let background = self.trainer.options.background.unwrap_or([0.0; 3]);
+        score_held_out(view, |camera, pose, w, h| self.trainer.render_over(camera, pose, w, h, background)).map(Some)
     }
 
     /// The field from the orbit camera, over `background` (RGB in 0..1):
     /// the innermost cascade only, as [`render_model`].
     pub fn render(&self, shot: &OrbitShot, background: [f32; 3]) -> Result<DecodedImage> {
+        self.render_tile(shot, Tile::whole(shot.width, shot.height), background)
+    }
+
+    /// One tile of [`RadianceTrainer::render`]'s frame.
+    pub fn render_tile(&self, shot: &OrbitShot, tile: Tile, background: [f32; 3]) -> Result<DecodedImage> {
         let t = &self.trainer;
-        render_innermost(&t.field, &t.occupancy, &self.innermost, &t.scene, &t.options.march, &self.frame, shot, background, t.options.threads)
+        render_innermost(&t.field, &t.occupancy, &self.innermost, &t.scene, &t.options.march, &self.frame, shot, tile, background, t.options.threads)
     }
 
     /// The training views (for fusing depth into dense points).
@@ -297,18 +514,121 @@ impl RadianceTrainer {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::session::RADIANCE_PX;
     use crate::synthetic::render::RenderOptions;
+
+    #[test]
+    fn tiles_cover_every_pixel_once_centre_first() {
+        for (w, h, size) in [(800, 600, 64), (97, 31, 16), (5, 5, 8), (1, 1, 1), (130, 70, 1000)] {
+            let tiles = tiles_centre_first(w, h, size);
+            let mut seen = vec![0u8; (w * h) as usize];
+            for t in &tiles {
+                assert!(t.width >= 1 && t.height >= 1 && t.width <= size && t.height <= size && t.x + t.width <= w && t.y + t.height <= h, "{t:?}");
+                for y in t.y..t.y + t.height {
+                    for x in t.x..t.x + t.width {
+                        seen[(y * w + x) as usize] += 1;
+                    }
+                }
+            }
+            assert!(seen.iter().all(|&n| n == 1), "{w}x{h} in {size} px tiles: every pixel exactly once");
+            // The first tile holds the centre; the last is a corner's.
+            let first = tiles[0];
+            assert!(first.x <= w / 2 && w / 2 <= first.x + first.width && first.y <= h / 2 && h / 2 <= first.y + first.height, "{first:?}");
+            let last = tiles[tiles.len() - 1];
+            assert!((last.x == 0 || last.x + last.width == w) && (last.y == 0 || last.y + last.height == h), "{last:?}");
+        }
+        let shot = OrbitShot { eye: Vec3::Z, target: Vec3::ZERO, fov_y: 1.0, width: 10, height: 8 };
+        assert!(check_tile(&shot, Tile { x: 4, y: 4, width: 6, height: 4 }).is_ok());
+        assert!(check_tile(&shot, Tile { x: 5, y: 0, width: 6, height: 4 }).is_err());
+        assert!(check_tile(&shot, Tile { x: u32::MAX, y: 0, width: 2, height: 4 }).is_err());
+        assert!(check_tile(&shot, Tile { x: 0, y: 0, width: 0, height: 4 }).is_err());
+    }
+
+    /// A photo of a textured blob on a backdrop of `backdrop`, with noise.
+    fn photo_on(backdrop: [u8; 3], width: u32, height: u32, seed: u64) -> DecodedImage {
+        let mut rng = crate::synthetic::rng::Rng::new(seed);
+        let mut rgba = Vec::with_capacity((width * height * 4) as usize);
+        for y in 0..height {
+            for x in 0..width {
+                let (u, v) = (x as f64 / width as f64 - 0.5, y as f64 / height as f64 - 0.5);
+                let inside = u * u + v * v < 0.12;
+                for k in 0..3 {
+                    let base = if inside { ((x * 7 + y * 13 + k * 50) % 256) as f64 } else { backdrop[k as usize] as f64 };
+                    rgba.push((base + (rng.next_f64() - 0.5) * 12.0).round().clamp(0.0, 255.0) as u8);
+                }
+                rgba.push(255);
+            }
+        }
+        DecodedImage { width, height, rgba }
+    }
+
+    #[test]
+    fn a_plain_backdrop_is_found_at_the_borders_and_a_room_is_not() {
+        for backdrop in [[0u8, 0, 0], [250, 250, 245], [40, 90, 160]] {
+            let photos: Vec<DecodedImage> = (0..5).map(|i| photo_on(backdrop, 160 + 40 * i, 120, i as u64)).collect();
+            let found = border_backdrop(&photos.iter().collect::<Vec<_>>()).unwrap_or_else(|| panic!("{backdrop:?} not found"));
+            for k in 0..3 {
+                assert!((found[k] * 255.0 - backdrop[k] as f32).abs() <= 4.0, "{found:?} for {backdrop:?}");
+            }
+        }
+        // The sample scene's photos see a textured room to their borders.
+        let scene = crate::synthetic::render::render_textured_scene(&RenderOptions { width: 160, height: 120, num_views: 4, ..Default::default() }).unwrap();
+        assert_eq!(border_backdrop(&scene.views.iter().map(|v| &v.image).collect::<Vec<_>>()), None);
+        // Half the photos on black, half on white: no single backdrop.
+        let mixed: Vec<DecodedImage> = (0..4).map(|i| photo_on(if i % 2 == 0 { [0; 3] } else { [255; 3] }, 160, 120, i)).collect();
+        assert_eq!(border_backdrop(&mixed.iter().collect::<Vec<_>>()), None);
+        // Transparent borders (a render with alpha) are left to random backgrounds.
+        let mut clear = photo_on([0; 3], 64, 64, 9);
+        clear.rgba.chunks_exact_mut(4).for_each(|px| px[3] = 0);
+        assert_eq!(border_backdrop(&[&clear]), None);
+        assert_eq!(border_backdrop(&[]), None);
+    }
+
+    #[test]
+    fn training_stops_on_a_plateau_and_train_more_starts_a_new_judgement() {
+        // A curve that climbs as 30 - 12 exp(-t / 60), scored every 8 s:
+        // its gain over two minutes, 76.7 exp(-t / 60) dB, falls below
+        // 0.1 dB near t = 400 s.
+        let mut plateau = Plateau::page();
+        let mut stopped_at = None;
+        for k in 0..200 {
+            let t = 8.0 * k as f64;
+            plateau.record(t, 30.0 - 12.0 * (-t / 60.0).exp());
+            if plateau.stalled() {
+                stopped_at = Some(t);
+                break;
+            }
+        }
+        let t = stopped_at.expect("the curve flattens, so training stops");
+        assert!((390.0..=420.0).contains(&t), "stopped at {t} s");
+        // No judgement before the window has passed, however flat.
+        let mut flat = Plateau::page();
+        for k in 0..15 {
+            flat.record(8.0 * k as f64, 20.0);
+        }
+        assert!(!flat.stalled(), "112 s of scores: too soon to say");
+        flat.record(121.0, 20.05);
+        assert!(flat.stalled());
+        // "Train more": judged afresh on what comes next; a steady climb does not stop.
+        flat.restart();
+        assert!(!flat.stalled());
+        for k in 0..40 {
+            flat.record(130.0 + 8.0 * k as f64, 20.0 + 0.01 * k as f64);
+            assert!(!flat.stalled(), "0.01 dB every 8 s is 0.15 dB in two minutes");
+        }
+        flat.record(500.0, f64::NAN);
+        assert_eq!(flat.curve().len(), 16 + 40);
+    }
 
     #[test]
     fn the_page_training_path_scores_better_than_untrained_and_renders_the_orbit_view() {
         // The sample's true cameras stand in for SfM (the page test runs SfM).
         let scene = crate::synthetic::render::render_textured_scene(&RenderOptions { width: 320, height: 240, num_views: 12, ..Default::default() }).unwrap();
-        let images: BTreeMap<ImageId, DecodedImage> =
-            scene.truth.images.iter().map(|(&id, im)| (id, crate::session::box_downscale(&scene.views.iter().find(|v| v.name == im.name).unwrap().image, RADIANCE_PX))).collect();
+        let images: BTreeMap<ImageId, DecodedImage> = scene.truth.images.iter().map(|(&id, im)| (id, crate::session::box_downscale(&scene.views.iter().find(|v| v.name == im.name).unwrap().image, budget::training_copy_px(0.0)))).collect();
         let inputs = radiance_inputs_of(&scene.truth, &images).unwrap();
         assert_eq!(inputs.views.len(), 11);
-        assert_eq!((inputs.views[0].image.width, inputs.views[0].image.height), (160, 120));
+        // The photos train at their own size (they are smaller than a desktop's 1024 px copies).
+        assert_eq!((inputs.views[0].image.width, inputs.views[0].image.height), (320, 240));
+        assert_eq!(inputs.backdrop, None, "the sample's photos see a room to their borders");
         // As the page's CPU path: a cube 4x the points' box, with cascades.
         let object_box = inputs.scene;
         let inputs = inputs.with_background(PAGE_AABB_SCALE).unwrap();
@@ -336,6 +656,18 @@ mod tests {
         let model = trainer.snapshot().unwrap();
         assert_eq!(model.steps as usize, trainer.steps_done());
         assert_eq!(render_model(&model, &InnermostGrid::default(), &trainer.frame, &shot, [0.0; 3]).unwrap(), image);
+        // The frame refined tile by tile is the frame rendered whole (to a unit of rounding).
+        let mut tiled = vec![0u8; image.rgba.len()];
+        for tile in tiles_centre_first(shot.width, shot.height, 20) {
+            let part = trainer.render_tile(&shot, tile, [0.0; 3]).unwrap();
+            assert_eq!((part.width, part.height), (tile.width, tile.height));
+            for row in 0..tile.height {
+                let at = (((tile.y + row) * shot.width + tile.x) * 4) as usize;
+                tiled[at..at + tile.width as usize * 4].copy_from_slice(&part.rgba[(row * tile.width * 4) as usize..((row + 1) * tile.width * 4) as usize]);
+            }
+        }
+        let worst = tiled.iter().zip(&image.rgba).map(|(a, b)| (*a as i32 - *b as i32).abs()).max().unwrap();
+        assert!(worst <= 1, "tiles differ from the whole frame by up to {worst}");
 
         // The orbit view shows the innermost cascade only: a view that
         // passes beside the object's box but through the outer cascades

@@ -170,7 +170,8 @@ impl GpuTrainer {
         let (w, h) = (view.image.width, view.image.height);
         let (x, y) = (self.rng.below(w as u64) as u32, self.rng.below(h as u64) as u32);
         let pixel = [(x as f64 + self.rng.next_f64()) as f32, (y as f64 + self.rng.next_f64()) as f32];
-        let background = [0; 3].map(|_| self.rng.next_f64() as f32);
+        let random = [0; 3].map(|_| self.rng.next_f64() as f32);
+        let background = self.options.background.unwrap_or(random);
         let texel = &view.image.rgba[((y * w + x) * 4) as usize..((y * w + x) * 4 + 4) as usize];
         let alpha = texel[3] as f32 / 255.0;
         let target = [0, 1, 2].map(|k| texel[k] as f32 / 255.0 * alpha + background[k] * (1.0 - alpha));
