@@ -8,28 +8,44 @@
 // the primary too, matches and verifies batches of them that the page
 // hands out; the results go back to the primary in pair order.
 
-import init, { Engine, Radiance, has_panicked } from './pkg/instant3d.js';
+import init, { Engine, Radiance, frame_tiles, has_panicked } from './pkg/instant3d.js';
 import { serveMessages } from './worker-queue.js';
 
 let engine = null;
 
 // --- the radiance field ------------------------------------------------------
 // After SfM the primary trains a radiance field in slices, and between
-// slices renders it (or its mesh) from the orbit camera the view reports:
-// small while the camera moves, larger once it rests. Every call on the
-// field goes through one chain, so a download or the mesh waits for the
-// slice in progress instead of colliding with it.
+// slices renders it (or its mesh) from the orbit camera the view reports.
+// While the camera moves, training waits and frames come as fast as they
+// can at a size that keeps them near 20 a second; once it rests, a quick
+// preview, then the canvas's full size a tile at a time, centre first
+// (training waits for that too). Training stops by itself when the
+// held-out score stops improving, or after a time budget; "Train more"
+// goes on. Every call on the field goes through one chain, so a download
+// or the mesh waits for the slice in progress instead of colliding with it.
 
 const SLICE_MS = 400;
 const SCORE_EVERY_MS = 8000;
 const REFRESH_EVERY_MS = 5000;
 const MOVING_PX = 64;
 const REST_AFTER_MS = 350;
+// A moving frame aims at this many milliseconds (20 frames a second).
+const MOVING_FRAME_MS = 50;
+const TILE_PX = 64;
+// Tiles rendered before queued messages are let in.
+const TILE_TURN_MS = 100;
+// Seconds of training before the field stops by itself, and what "Train more" adds.
+const TRAIN_BUDGET_S = 600;
+const TRAIN_MORE_S = 300;
+// Seconds of training before a resting frame is refined to full size.
+const REFINE_AFTER_S = 20;
 
 const nerf = {
   field: null, backend: '', note: '', running: false, paused: false, maxSteps: 0, stepsDone: 0,
-  mode: 'points', camera: null, cameraAt: 0, shownAt: 0, shownKey: '', restPx: 160, scoredAt: 0, psnr: null,
-  mesh: null, chain: Promise.resolve(),
+  mode: 'points', camera: null, cameraAt: 0, shownKey: '', restPx: 160, scoredAt: 0, psnr: null,
+  mesh: null, chain: Promise.resolve(), movingPx: MOVING_PX, pass: null, refinedKey: '', refinedAt: 0,
+  refreshMs: REFRESH_EVERY_MS, budgetSeconds: TRAIN_BUDGET_S, stopReason: '', viewLooping: false,
+  shownAt: 0, trainedSeconds: 0, refine: true, trainedAt: 0,
 };
 
 function withField(task) {
@@ -47,52 +63,153 @@ function cameraKey(size) {
   return c ? `${c.eye}|${c.target}|${c.fovY}|${c.width}x${c.height}|${size}|${nerf.mode}` : '';
 }
 
-// The frame to draw next for the view mode, or nothing when the last one still holds.
-async function drawView(force = false) {
-  if (!nerf.field || !nerf.camera || nerf.mode === 'points') return;
-  const c = nerf.camera;
-  const moving = performance.now() - nerf.cameraAt < REST_AFTER_MS;
-  const longest = nerf.mode === 'mesh' ? 480 : moving ? MOVING_PX : nerf.restPx;
+const sleep = (ms) => new Promise((resolve) => setTimeout(resolve, ms));
+const cameraMoving = () => performance.now() - nerf.cameraAt < REST_AFTER_MS;
+
+function scaled(c, longest) {
   const scale = Math.min(1, longest / Math.max(c.width, c.height));
-  const width = Math.max(1, Math.round(c.width * scale));
-  const height = Math.max(1, Math.round(c.height * scale));
-  const key = cameraKey(`${width}x${height}`);
-  const stale = nerf.mode === 'nerf' && nerf.running && performance.now() - nerf.shownAt > REFRESH_EVERY_MS;
-  if (!force && key === nerf.shownKey && !stale) return;
+  return [Math.max(1, Math.round(c.width * scale)), Math.max(1, Math.round(c.height * scale))];
+}
+
+// The next piece of the view for the view mode: a moving frame, a preview,
+// some tiles of the full-size frame, or nothing when what is shown holds.
+// Returns whether it drew anything.
+async function drawView(force = false) {
+  if (!nerf.field || !nerf.camera || nerf.mode === 'points') return false;
+  const c = nerf.camera;
   const mode = nerf.mode;
-  let rgba;
   if (mode === 'mesh') {
+    const [width, height] = scaled(c, 480);
+    const key = cameraKey(`${width}x${height}`);
+    if (!force && key === nerf.shownKey) return false;
     if (!nerf.mesh) {
       post({ type: 'mesh-making' });
       nerf.mesh = await nerf.field.make_mesh();
       post({ ...nerf.mesh, type: 'mesh-made' });
     }
-    rgba = nerf.field.render_mesh(c.eye, c.target, c.fovY, width, height);
-  } else {
-    rgba = await nerf.field.render(c.eye, c.target, c.fovY, width, height);
+    const rgba = nerf.field.render_mesh(c.eye, c.target, c.fovY, width, height);
+    nerf.shownKey = key;
+    post({ type: 'radiance-frame', mode, width, height, rgba }, [rgba.buffer]);
+    return true;
   }
-  nerf.shownKey = key;
-  nerf.shownAt = performance.now();
-  post({ type: 'radiance-frame', mode, width, height, rgba }, [rgba.buffer]);
+  const fullKey = cameraKey('full');
+  if (cameraMoving()) {
+    nerf.pass = null;
+    const [width, height] = scaled(c, nerf.movingPx);
+    const key = cameraKey(`${width}x${height}`);
+    if (!force && key === nerf.shownKey) return false;
+    const started = performance.now();
+    const rgba = await nerf.field.render(c.eye, c.target, c.fovY, width, height);
+    const ms = performance.now() - started;
+    // Keep moving frames near MOVING_FRAME_MS: cost goes with the pixel count.
+    const factor = Math.min(1.25, Math.max(0.7, Math.sqrt(MOVING_FRAME_MS / Math.max(1, ms))));
+    nerf.movingPx = Math.min(480, Math.max(32, Math.round(nerf.movingPx * factor)));
+    nerf.shownKey = key;
+    nerf.refinedKey = '';
+    post({ type: 'radiance-frame', mode, width, height, rgba, ms }, [rgba.buffer]);
+    return true;
+  }
+  if (nerf.pass && nerf.pass.key === fullKey) return refineTiles();
+  const now = performance.now();
+  // A field that has barely trained is mostly haze, slow to march and not
+  // worth full size: previews only, refreshed, until it has had a while.
+  const young = !nerf.refine || (nerf.running && nerf.trainedSeconds < REFINE_AFTER_S);
+  const [width, height] = scaled(c, nerf.restPx);
+  const previewKey = cameraKey(`${width}x${height}`);
+  const previewStale = young && nerf.running && now - nerf.shownAt > REFRESH_EVERY_MS;
+  if (force || previewStale || (nerf.refinedKey !== fullKey && nerf.shownKey !== previewKey)) {
+    // A quick preview first, then the tiles sharpen it in place.
+    const rgba = await nerf.field.render(c.eye, c.target, c.fovY, width, height);
+    nerf.shownKey = previewKey;
+    nerf.shownAt = performance.now();
+    nerf.refinedKey = '';
+    post({ type: 'radiance-frame', mode, width, height, rgba, ms: nerf.shownAt - now }, [rgba.buffer]);
+    if (!young) startPass(fullKey);
+    return true;
+  }
+  if (young) return false;
+  const stale = nerf.running && now - nerf.refinedAt > nerf.refreshMs;
+  if (nerf.refinedKey === fullKey && !stale) return false;
+  startPass(fullKey);
+  return true;
+}
+
+function startPass(key) {
+  const c = nerf.camera;
+  nerf.pass = { key, camera: { ...c }, tiles: frame_tiles(c.width, c.height, TILE_PX), next: 0, started: performance.now() };
+}
+
+// Renders tiles of the resting frame for about TILE_TURN_MS.
+async function refineTiles() {
+  const pass = nerf.pass;
+  const c = pass.camera;
+  const total = pass.tiles.length / 4;
+  const until = performance.now() + TILE_TURN_MS;
+  while (pass.next < total && performance.now() < until) {
+    const [x, y, w, h] = pass.tiles.subarray(pass.next * 4, pass.next * 4 + 4);
+    const rgba = await nerf.field.render_tile(c.eye, c.target, c.fovY, c.width, c.height, x, y, w, h);
+    pass.next += 1;
+    const done = pass.next === total;
+    const seconds = (performance.now() - pass.started) / 1000;
+    post({ type: 'radiance-tile', width: c.width, height: c.height, x, y, tileWidth: w, tileHeight: h, rgba, done, tiles: total, seconds }, [rgba.buffer]);
+  }
+  if (pass.next === total && nerf.pass === pass) {
+    nerf.pass = null;
+    nerf.refinedKey = pass.key;
+    nerf.refinedAt = performance.now();
+    // While training, refresh the sharp frame, but let training have most
+    // of the time (a pass of 30 s on the CPU: every 3 minutes).
+    nerf.refreshMs = Math.max(3 * REFRESH_EVERY_MS, 6 * (nerf.refinedAt - pass.started));
+  }
+  return true;
+}
+
+// Draws while training is not running (paused, trained, opened): until the
+// camera rests and the frame is sharp.
+async function viewLoop() {
+  if (nerf.viewLooping) return;
+  nerf.viewLooping = true;
+  try {
+    while (!nerf.running && nerf.field && nerf.mode !== 'points') {
+      const drew = await withField(() => drawView());
+      if (!drew && !cameraMoving()) break;
+      await sleep(drew ? 0 : 10);
+    }
+  } finally {
+    nerf.viewLooping = false;
+  }
 }
 
 async function trainLoop() {
   if (nerf.running) return;
   nerf.running = true;
+  nerf.stopReason = '';
   try {
     while (nerf.field && !nerf.paused && nerf.stepsDone < nerf.maxSteps) {
+      // The view first: while the camera moves or a frame sharpens, training waits.
+      const drew = await withField(() => drawView());
+      if (nerf.mode === 'nerf' && (cameraMoving() || nerf.pass)) {
+        await sleep(drew ? 0 : 10);
+        continue;
+      }
       const report = await withField(() => nerf.field.train(SLICE_MS));
       nerf.stepsDone = report.stepsDone;
       nerf.mesh = null;
       const now = performance.now();
+      nerf.trainedAt = now;
       if (now - nerf.scoredAt > SCORE_EVERY_MS || nerf.stepsDone >= nerf.maxSteps) {
         nerf.scoredAt = now;
         nerf.psnr = await withField(() => nerf.field.score());
       }
-      post({ ...report, type: 'radiance-progress', psnr: nerf.psnr, maxSteps: nerf.maxSteps });
-      await withField(() => drawView());
+      const progress = await withField(() => nerf.field.progress());
+      nerf.trainedSeconds = progress.trainedSeconds;
+      post({ ...report, type: 'radiance-progress', psnr: nerf.psnr, maxSteps: nerf.maxSteps, trainedSeconds: progress.trainedSeconds, budgetSeconds: nerf.budgetSeconds, curve: progress.curve });
+      if (nerf.stepsDone >= nerf.maxSteps) nerf.stopReason = 'steps';
+      else if (progress.stalled) nerf.stopReason = 'plateau';
+      else if (progress.trainedSeconds >= nerf.budgetSeconds) nerf.stopReason = 'budget';
+      if (nerf.stopReason) break;
       // Let queued messages (camera moves, pause, downloads) in.
-      await new Promise((resolve) => setTimeout(resolve, 0));
+      await sleep(0);
     }
   } catch (err) {
     if (has_panicked()) throw err;
@@ -101,29 +218,41 @@ async function trainLoop() {
     return;
   }
   nerf.running = false;
-  if (nerf.field && nerf.stepsDone >= nerf.maxSteps) post({ type: 'radiance-trained', stepsDone: nerf.stepsDone, psnr: nerf.psnr });
-  else if (nerf.paused) post({ type: 'radiance-paused', stepsDone: nerf.stepsDone });
+  if (nerf.field && nerf.stopReason) {
+    if (nerf.stopReason !== 'steps' || nerf.psnr == null) nerf.psnr = await withField(() => nerf.field.score());
+    post({ type: 'radiance-trained', stepsDone: nerf.stepsDone, psnr: nerf.psnr, reason: nerf.stopReason, trainedSeconds: nerf.trainedSeconds });
+  } else if (nerf.paused) post({ type: 'radiance-paused', stepsDone: nerf.stepsDone });
+  // The field as it stopped, sharp.
+  if (nerf.refinedAt < nerf.trainedAt) nerf.refinedKey = '';
+  viewLoop().catch((err) => worker.report(err));
 }
 
 async function startField(from, preferGpu, maxSteps) {
   nerf.field = null;
   nerf.mesh = null;
+  nerf.pass = null;
+  nerf.refinedKey = '';
   nerf.stepsDone = 0;
   nerf.psnr = null;
   nerf.scoredAt = 0;
   nerf.maxSteps = maxSteps;
+  nerf.budgetSeconds = TRAIN_BUDGET_S;
   post({ type: 'radiance-starting' });
   const field = await Radiance.start(from, preferGpu);
   const info = field.info();
   nerf.field = field;
   nerf.backend = info.backend;
   nerf.note = info.note;
-  // A software adapter renders a few thousand rays a second: keep its frames small.
+  // The preview before the tiles: a software adapter renders a few thousand rays a second.
   nerf.restPx = info.backend === 'webgpu' ? (info.software ? MOVING_PX : 256) : 160;
+  // Nor is a software adapter asked for full-size frames.
+  nerf.refine = !(info.backend === 'webgpu' && info.software);
+  nerf.trainedSeconds = 0;
   post({ type: 'radiance-started', backend: info.backend, note: info.note, notice: info.notice });
   if (info.backend === 'file') {
     post({ type: 'radiance-trained', stepsDone: 0, psnr: null, opened: true });
     await withField(() => drawView(true));
+    viewLoop().catch((err) => worker.report(err));
   } else {
     nerf.paused = false;
     trainLoop().catch((err) => worker.report(err));
@@ -168,6 +297,8 @@ const worker = serveMessages(async (message) => {
   if (message.type === 'init') {
     await init();
     engine = new Engine(onEngineEvent);
+    // Sizes the photos' training copies (1024 px where memory allows).
+    engine.set_device_memory((self.navigator && self.navigator.deviceMemory) || 0);
     post({ type: 'ready', role: message.role || 'primary' });
     return;
   }
@@ -312,7 +443,8 @@ const worker = serveMessages(async (message) => {
     }
     case 'radiance-start': {
       try {
-        await startField(engine.radiance_start(), Boolean(message.gpu), message.maxSteps || 3000);
+        // No step count: training stops on a plateau of the held-out score or its time budget.
+        await startField(engine.radiance_start(), Boolean(message.gpu), message.maxSteps || Infinity);
       } catch (err) {
         if (has_panicked()) throw err;
         post({ type: 'radiance-failed', message: errorText(err) });
@@ -327,22 +459,26 @@ const worker = serveMessages(async (message) => {
       if (nerf.field && nerf.backend !== 'file') {
         nerf.paused = false;
         nerf.maxSteps = Math.max(nerf.maxSteps, nerf.stepsDone + (message.moreSteps || 0));
+        if (message.more) {
+          // "Train more": judge the plateau afresh, and give it more time.
+          await withField(() => nerf.field.train_more());
+          nerf.budgetSeconds = nerf.trainedSeconds + TRAIN_MORE_S;
+        }
         trainLoop().catch((err) => worker.report(err));
       }
       break;
     case 'view-camera':
       nerf.camera = message.camera;
       nerf.cameraAt = performance.now();
-      // Draw at once when training is not going to (paused, trained, opened);
-      // a short wait lets the resting size follow the moving one.
-      if (!nerf.running && nerf.field) {
-        await withField(() => drawView());
-        setTimeout(() => withField(() => drawView()).catch((err) => post({ type: 'radiance-failed', message: errorText(err) })), REST_AFTER_MS + 20);
-      }
+      // Draw at once when training is not going to (paused, trained, opened):
+      // moving frames, then the resting one sharpens.
+      if (!nerf.running && nerf.field) viewLoop().catch((err) => post({ type: 'radiance-failed', message: errorText(err) }));
       break;
     case 'view-mode':
       nerf.mode = message.mode;
       nerf.shownKey = '';
+      nerf.refinedKey = '';
+      nerf.pass = null;
       if (nerf.field && nerf.mode !== 'points') {
         try {
           await withField(() => drawView(true));
@@ -350,6 +486,7 @@ const worker = serveMessages(async (message) => {
           if (has_panicked()) throw err;
           post({ type: 'radiance-failed', message: errorText(err), mode: nerf.mode });
         }
+        if (!nerf.running) viewLoop().catch((err) => post({ type: 'radiance-failed', message: errorText(err), mode: nerf.mode }));
       }
       break;
     case 'radiance-export': {

@@ -19,13 +19,15 @@ const radianceStatusEl = document.getElementById('radiance-status');
 const radianceProgressEl = document.getElementById('radiance-progress');
 const pauseButton = document.getElementById('radiance-pause');
 const radianceDownloadsEl = document.getElementById('radiance-downloads');
+const radianceCurveEl = document.getElementById('radiance-curve');
 
 // Page options for automation and for people who want them:
 // ?nerf=cpu trains the radiance field on the CPU even with WebGPU,
-// ?nerf=off skips it, ?nerfSteps=N trains N steps (default 3000).
+// ?nerf=off skips it, ?nerfSteps=N trains N steps (by default training
+// stops when the held-out score stops improving, or after ten minutes).
 const params = new URLSearchParams(location.search);
 const NERF_MODE = params.get('nerf') || 'auto';
-const NERF_STEPS = Math.max(1, Number(params.get('nerfSteps')) || 3000);
+const NERF_STEPS = Math.max(0, Number(params.get('nerfSteps')) || 0);
 // ?pairs=primary matches and verifies every pair in the primary alone (the
 // path before the pool took the per-pair stage), for comparisons.
 const PAIRS_IN_POOL = params.get('pairs') !== 'primary';
@@ -330,10 +332,13 @@ function onComputeMessage({ data }) {
     case 'radiance-progress': {
       const psnr = data.psnr == null ? '' : data.psnr.toFixed(2);
       setState({ nerfSteps: data.stepsDone, nerfPsnr: psnr, nerfSamplesPerSecond: Math.round(data.samplesPerSecond) });
-      radianceProgressEl.max = data.maxSteps;
-      radianceProgressEl.value = data.stepsDone;
       const score = psnr ? `, held-out view ${psnr} dB` : '';
-      radianceStatusEl.textContent = `Training on ${state.nerfBackend === 'webgpu' ? 'WebGPU' : 'the CPU'}: step ${data.stepsDone} of ${data.maxSteps}${score}, ${Math.round(data.samplesPerSecond).toLocaleString()} samples/s`;
+      const steps = Number.isFinite(data.maxSteps) ? `step ${data.stepsDone} of ${data.maxSteps}` : `step ${data.stepsDone}, ${Math.round(data.trainedSeconds)} of at most ${Math.round(data.budgetSeconds)} s`;
+      const [done, of] = Number.isFinite(data.maxSteps) ? [data.stepsDone, data.maxSteps] : [data.trainedSeconds, data.budgetSeconds];
+      radianceProgressEl.max = of;
+      radianceProgressEl.value = done;
+      radianceStatusEl.textContent = `Training on ${state.nerfBackend === 'webgpu' ? 'WebGPU' : 'the CPU'}: ${steps}${score}, ${Math.round(data.samplesPerSecond).toLocaleString()} samples/s`;
+      drawCurve(data.curve);
       break;
     }
     case 'radiance-paused':
@@ -345,8 +350,10 @@ function onComputeMessage({ data }) {
       const psnr = data.psnr == null ? state.nerfPsnr : data.psnr.toFixed(2);
       setState({ nerf: 'trained', nerfPsnr: psnr });
       pauseButton.textContent = 'Train more';
-      radianceStatusEl.textContent = data.opened ? 'Opened from the share file.' : `Trained: ${data.stepsDone} steps${psnr ? `, held-out view ${psnr} dB` : ''}.`;
-      if (!data.opened) log(`Radiance field trained: ${data.stepsDone} steps${psnr ? `, ${psnr} dB on a held-out photo` : ''}`);
+      const why = { plateau: 'it stopped improving', budget: 'its time budget is spent', steps: 'the steps asked for are done' }[data.reason];
+      radianceStatusEl.textContent = data.opened ? 'Opened from the share file.' : `Trained: ${data.stepsDone} steps${psnr ? `, held-out view ${psnr} dB` : ''}${why ? ` (${why}; Train more goes on)` : ''}.`;
+      if (!data.opened) log(`Radiance field trained: ${data.stepsDone} steps in ${Math.round(data.trainedSeconds || 0)} s${psnr ? `, ${psnr} dB on a held-out photo` : ''}${why ? `; ${why}` : ''}`);
+      statusEl.dataset.nerfStop = data.reason || '';
       break;
     }
     case 'radiance-failed':
@@ -369,6 +376,9 @@ function onComputeMessage({ data }) {
       break;
     case 'radiance-frame':
       if (data.mode === viewMode) drawFieldFrame(data);
+      break;
+    case 'radiance-tile':
+      if (viewMode === 'nerf') drawFieldTile(data);
       break;
     case 'panic':
     case 'error':
@@ -534,7 +544,7 @@ function onReconstructed(summary) {
     // CPU path, so it is used only when asked for (?nerf=gpu).
     const gpu = state.backend === 'webgpu' && (NERF_MODE === 'gpu' || (NERF_MODE === 'auto' && !softwareAdapter));
     if (state.backend === 'webgpu' && !gpu && softwareAdapter) log('WebGPU is a software adapter here, so the radiance field trains on the CPU, which is faster (add ?nerf=gpu to the address to use WebGPU anyway)');
-    computeWorker.postMessage({ type: 'radiance-start', gpu, maxSteps: NERF_STEPS });
+    computeWorker.postMessage({ type: 'radiance-start', gpu, maxSteps: NERF_STEPS || undefined });
   }
 }
 
@@ -561,13 +571,60 @@ function setViewMode(mode) {
 
 const fieldContext = fieldCanvas.getContext('2d');
 
-function drawFieldFrame({ width, height, rgba, mode }) {
+function drawFieldFrame(data) {
+  const { width, height, rgba, mode } = data;
   if (fieldCanvas.width !== width || fieldCanvas.height !== height) {
     fieldCanvas.width = width;
     fieldCanvas.height = height;
   }
   fieldContext.putImageData(new ImageData(new Uint8ClampedArray(rgba.buffer || rgba), width, height), 0, 0);
   statusEl.dataset.frame = `${mode} ${width}x${height}`;
+  if (data.ms != null) statusEl.dataset.frameMs = data.ms.toFixed(1);
+  statusEl.dataset.frames = String(Number(statusEl.dataset.frames || 0) + 1);
+}
+
+// A tile of the resting frame at the canvas's full size: the first one
+// puts the preview, scaled up, under the tiles to come.
+function drawFieldTile({ width, height, x, y, tileWidth, tileHeight, rgba, done, tiles, seconds }) {
+  if (fieldCanvas.width !== width || fieldCanvas.height !== height) {
+    const preview = document.createElement('canvas');
+    [preview.width, preview.height] = [fieldCanvas.width, fieldCanvas.height];
+    preview.getContext('2d').drawImage(fieldCanvas, 0, 0);
+    [fieldCanvas.width, fieldCanvas.height] = [width, height];
+    fieldContext.drawImage(preview, 0, 0, width, height);
+  }
+  fieldContext.putImageData(new ImageData(new Uint8ClampedArray(rgba.buffer || rgba), tileWidth, tileHeight), x, y);
+  if (done) {
+    statusEl.dataset.frame = `nerf ${width}x${height}`;
+    statusEl.dataset.refined = `${width}x${height} ${tiles} tiles ${seconds.toFixed(2)} s`;
+  }
+}
+
+// The held-out PSNR over training time, as a line with its last value.
+function drawCurve(curve) {
+  if (!radianceCurveEl || !curve || curve.length < 2) return;
+  radianceCurveEl.hidden = false;
+  const context = radianceCurveEl.getContext('2d');
+  const [w, h] = [radianceCurveEl.width, radianceCurveEl.height];
+  const points = [];
+  for (let i = 0; i + 1 < curve.length; i += 2) points.push([curve[i], curve[i + 1]]);
+  const tMax = Math.max(1, points[points.length - 1][0]);
+  const lo = Math.floor(Math.min(...points.map((p) => p[1])) - 0.5);
+  const hi = Math.ceil(Math.max(...points.map((p) => p[1])) + 0.5);
+  context.clearRect(0, 0, w, h);
+  context.strokeStyle = '#6aa9ff';
+  context.lineWidth = 2;
+  context.beginPath();
+  points.forEach(([t, p], i) => {
+    const [px, py] = [4 + (w - 8) * t / tMax, h - 4 - (h - 16) * (p - lo) / Math.max(1e-9, hi - lo)];
+    if (i === 0) context.moveTo(px, py);
+    else context.lineTo(px, py);
+  });
+  context.stroke();
+  context.fillStyle = '#9aa4b2';
+  context.font = '11px sans-serif';
+  context.fillText(`${points[points.length - 1][1].toFixed(2)} dB after ${Math.round(tMax)} s (held-out photo)`, 4, 11);
+  radianceCurveEl.dataset.points = String(points.length);
 }
 
 for (const button of modesEl.querySelectorAll('button')) button.addEventListener('click', () => setViewMode(button.dataset.mode));
@@ -577,9 +634,11 @@ pauseButton.addEventListener('click', () => {
     computeWorker.postMessage({ type: 'radiance-pause' });
     pauseButton.textContent = 'Pausing…';
   } else if (state.nerf === 'paused' || state.nerf === 'trained') {
+    // "Train more" after training stopped by itself (read before the state changes).
+    const more = state.nerf === 'trained';
     setState({ nerf: 'training' });
     pauseButton.textContent = 'Pause';
-    computeWorker.postMessage({ type: 'radiance-resume', moreSteps: state.nerf === 'trained' ? 1000 : 0 });
+    computeWorker.postMessage({ type: 'radiance-resume', more, moreSteps: more ? 1000 : 0 });
   }
 });
 

@@ -106,7 +106,7 @@ impl Session {
         let (px, stepped) = budget::training_px(&sizes, budget_bytes);
         let images: BTreeMap<ImageId, DecodedImage> = entries.iter().map(|&(id, e)| (id, if stepped { super::box_downscale(&e.radiance_image, px) } else { e.radiance_image.clone() })).collect();
         let mut inputs = radiance_inputs_of(&model.recon, &images)?;
-        let device = if gib > 0.0 { format!("this device reports {gib} GiB") } else { "a desktop (the browser does not say its memory)".to_string() };
+        let device = if gib > 0.0 { format!("a device that reports {gib} GiB") } else { "a desktop (the browser does not say its memory)".to_string() };
         let copy_px = budget::training_copy_px(gib);
         let working_larger = entries.iter().any(|(_, e)| e.working_size.0.max(e.working_size.1) > copy_px);
         let why = if stepped {

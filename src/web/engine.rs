@@ -79,6 +79,12 @@ impl Engine {
         Engine { session: Session::new(), on_event, opened_radiance: None, pair_work: None }
     }
 
+    /// Sizes the training copies of photos taken in from now on for a
+    /// device with this much memory (`navigator.deviceMemory`, or 0).
+    pub fn set_device_memory(&mut self, gib: f64) {
+        self.session.set_device_memory(gib);
+    }
+
     fn report(&self, event: Event) {
         let object = match event {
             Event::ImageDecoded { index, name, width, height, features } => event_object(

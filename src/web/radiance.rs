@@ -21,7 +21,7 @@ use crate::nerf::gpu::limits::choose_table_size;
 use crate::nerf::gpu::trainer::GpuTrainer;
 use crate::nerf::trainer::{Stopwatch, TrainReport, TrainTally, TrainView};
 use crate::nerf::weights::{self, Model};
-use crate::session::radiance::{page_cpu_train_options, page_mesh, page_train_options, render_mesh, render_model, undistorted, InnermostGrid, OrbitShot, RadianceInputs, RadianceTrainer, PAGE_AABB_SCALE};
+use crate::session::radiance::{backdrop_note, page_cpu_train_options, page_mesh, page_train_options, render_mesh, render_model, render_model_tile, undistorted, InnermostGrid, OrbitShot, Plateau, RadianceInputs, RadianceTrainer, Tile, PAGE_AABB_SCALE};
 use crate::view::model::DisplayFrame;
 
 /// GPU memory the page lets the field's state take (parameters, gradients
@@ -33,6 +33,14 @@ const GPU_RAYS_PER_STEP: usize = 1024;
 /// On a software adapter (SwiftShader, lavapipe) a step of that size takes
 /// minutes; this many rays keep a step to seconds there.
 const SOFTWARE_GPU_RAYS_PER_STEP: usize = 128;
+
+/// The tiles of `size` pixels that cover a `width` x `height` frame, centre
+/// first ([`crate::session::radiance::tiles_centre_first`]), as flat
+/// (x, y, width, height) quadruples: the order a resting view sharpens in.
+#[wasm_bindgen]
+pub fn frame_tiles(width: u32, height: u32, size: u32) -> Vec<u32> {
+    crate::session::radiance::tiles_centre_first(width.min(8192), height.min(8192), size.clamp(8, 1024)).iter().flat_map(|t| [t.x, t.y, t.width, t.height]).collect()
+}
 
 /// What [`Radiance::start`] begins from: a model to train on, or a field opened from a file.
 #[wasm_bindgen]
@@ -60,6 +68,9 @@ enum Field {
 struct State {
     field: Field,
     mesh: Option<Mesh>,
+    /// Seconds spent in training slices, and the held-out scores over them.
+    trained_seconds: f64,
+    plateau: Plateau,
 }
 
 #[wasm_bindgen]
@@ -111,12 +122,13 @@ fn background() -> [f32; 3] {
 async fn start_gpu(inputs: &RadianceInputs) -> Result<(GpuRadiance, String, bool)> {
     let gpu = GpuContext::request().await?;
     let mut options = page_train_options();
+    options.background = inputs.backdrop;
     let choice = choose_table_size(&gpu.report, &options.field.grid, GPU_STATE_BUDGET)?;
     options.field.grid.log2_table_size = choice.log2_table_size;
     options.rays_per_batch = if gpu.report.is_software { SOFTWARE_GPU_RAYS_PER_STEP } else { GPU_RAYS_PER_STEP };
     let views: Vec<TrainView> = inputs.views.iter().map(undistorted).collect();
     let trainer = GpuTrainer::new(&gpu, &options, inputs.scene, views).await?;
-    let note = format!("WebGPU, {} rays a step, {} on {}", options.rays_per_batch, choice, gpu.report);
+    let note = format!("WebGPU, {} rays a step, {} on {}; {}; {}", options.rays_per_batch, choice, gpu.report, inputs.resolution, backdrop_note(inputs.backdrop));
     Ok((GpuRadiance { trainer, held_out: inputs.held_out.as_ref().map(undistorted), frame: inputs.frame }, note, gpu.report.is_software))
 }
 
@@ -162,17 +174,19 @@ impl Radiance {
                             Some(Err(err)) => format!("The radiance field trains on the CPU: WebGPU could not take it ({}). It is slower, and works the same.", gpu_detail(&err)),
                             _ => "The radiance field trains on the CPU (no WebGPU here): slower, and it works the same.".to_string(),
                         };
-                        let options = page_cpu_train_options();
+                        let mut options = page_cpu_train_options();
+                        options.background = inputs.backdrop;
+                        let resolution = format!("{}; {}", inputs.resolution, backdrop_note(inputs.backdrop));
                         let trainer = RadianceTrainer::new(inputs.with_background(PAGE_AABB_SCALE).map_err(js)?, &options).map_err(js)?;
                         let mb = (trainer.num_params() * 12) as f64 / 1e6;
-                        let note = format!("CPU, one thread: 2^{} table entries a level, {mb:.1} MB with Adam, {} occupancy cascades over a cube {PAGE_AABB_SCALE} times the points' box", options.field.grid.log2_table_size, options.occupancy.cascades);
+                        let note = format!("CPU, one thread: 2^{} table entries a level, {mb:.1} MB with Adam, {} occupancy cascades over a cube {PAGE_AABB_SCALE} times the points' box; {resolution}", options.field.grid.log2_table_size, options.occupancy.cascades);
                         (Field::Cpu(trainer), "cpu", note, notice)
                     }
                 }
             }
         };
         let info = event_object("radiance", &[("backend", backend.into()), ("software", software.into()), ("note", note.into()), ("notice", notice.into())]);
-        Ok(Radiance { state: Rc::new(RefCell::new(State { field, mesh: None })), info })
+        Ok(Radiance { state: Rc::new(RefCell::new(State { field, mesh: None, trained_seconds: 0.0, plateau: Plateau::page() })), info })
     }
 
     /// `{ backend: "webgpu" | "cpu" | "file", software (a software GPU adapter), note, notice }`.
@@ -201,29 +215,51 @@ impl Radiance {
                 }
                 Field::Opened(..) => return Err(JsError::new("a field opened from a file is shown, not trained further").into()),
             };
+            state.trained_seconds += report.seconds;
             Ok(report_object(&report))
         })
     }
 
-    /// PSNR (dB) on the view held out of training, or null without one.
+    /// PSNR (dB) on the view held out of training, or null without one;
+    /// the score joins the curve [`Radiance::progress`] judges.
     pub fn score(&self) -> js_sys::Promise {
         let state = self.state.clone();
         wasm_bindgen_futures::future_to_promise(async move {
-            let state = state.try_borrow().map_err(|_| busy())?;
+            let mut state = state.try_borrow_mut().map_err(|_| busy())?;
             let psnr = match &state.field {
                 Field::Cpu(t) => t.held_out_psnr().map_err(js)?,
                 Field::Gpu(g) => match &g.held_out {
                     Some(view) => {
                         let (camera, target) = crate::session::radiance::score_view(view);
-                        let image = g.trainer.render_view(&camera, &view.cam_from_world, target.width, target.height, [0.0; 3]).await.map_err(js)?;
+                        let background = g.trainer.options.background.unwrap_or([0.0; 3]);
+                        let image = g.trainer.render_view(&camera, &view.cam_from_world, target.width, target.height, background).await.map_err(js)?;
                         Some(crate::nerf::eval::psnr(&image, &target).map_err(js)?)
                     }
                     None => None,
                 },
                 Field::Opened(..) => None,
             };
+            if let Some(p) = psnr {
+                let seconds = state.trained_seconds;
+                state.plateau.record(seconds, p);
+            }
             Ok(psnr.map(JsValue::from).unwrap_or(JsValue::NULL))
         })
+    }
+
+    /// `{ trainedSeconds, stalled, curve }`: the seconds spent training,
+    /// whether the held-out score has stopped improving (see [`Plateau`]),
+    /// and every score as flat (seconds, dB) pairs.
+    pub fn progress(&self) -> std::result::Result<JsValue, JsValue> {
+        let state = self.state.try_borrow().map_err(|_| busy())?;
+        let curve: Vec<f64> = state.plateau.curve().iter().flat_map(|&(t, p)| [t, p]).collect();
+        Ok(event_object("progress", &[("trainedSeconds", state.trained_seconds.into()), ("stalled", state.plateau.stalled().into()), ("curve", js_sys::Float64Array::from(curve.as_slice()).into())]))
+    }
+
+    /// "Train more": the plateau is judged afresh on the scores to come.
+    pub fn train_more(&self) -> std::result::Result<(), JsValue> {
+        self.state.try_borrow_mut().map_err(|_| busy())?.plateau.restart();
+        Ok(())
     }
 
     /// The field seen from the orbit camera (`eye`, `target` in display
@@ -240,6 +276,29 @@ impl Radiance {
                     g.trainer.render_view(&camera, &pose, width, height, background()).await.map_err(js)?.to_rgba8()
                 }
                 Field::Opened(model, frame, innermost) => render_model(model, innermost, frame, &shot, background()).map_err(js)?,
+            };
+            Ok(rgba_array(&image))
+        })
+    }
+
+    /// The `tile_width` x `tile_height` tile at (`x`, `y`) of
+    /// [`Radiance::render`]'s `width` x `height` frame, RGBA8: a resting
+    /// view is refined to full size a tile at a time, between other work.
+    #[allow(clippy::too_many_arguments)]
+    pub fn render_tile(&self, eye: Vec<f32>, target: Vec<f32>, fov_y: f32, width: u32, height: u32, x: u32, y: u32, tile_width: u32, tile_height: u32) -> js_sys::Promise {
+        let state = self.state.clone();
+        wasm_bindgen_futures::future_to_promise(async move {
+            let shot = shot(&eye, &target, fov_y, width, height).map_err(js)?;
+            let tile = Tile { x, y, width: tile_width, height: tile_height };
+            crate::session::radiance::check_tile(&shot, tile).map_err(js)?;
+            let state = state.try_borrow().map_err(|_| busy())?;
+            let image = match &state.field {
+                Field::Cpu(t) => t.render_tile(&shot, tile, background()).map_err(js)?,
+                Field::Gpu(g) => {
+                    let (camera, pose) = shot.camera(&g.frame, tile);
+                    g.trainer.render_view(&camera, &pose, tile.width, tile.height, background()).await.map_err(js)?.to_rgba8()
+                }
+                Field::Opened(model, frame, innermost) => render_model_tile(model, innermost, frame, &shot, tile, background()).map_err(js)?,
             };
             Ok(rgba_array(&image))
         })

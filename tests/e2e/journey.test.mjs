@@ -88,6 +88,41 @@ for (const webgpu of [true, false]) {
       assert.ok(weights > 1_000_000, `the weight file holds the field (${weights} bytes)`);
 
       if (!webgpu) {
+        // At rest the NeRF view sharpens to the canvas's full size, tile by tile, centre first.
+        await page.waitForFunction(() => Boolean(document.getElementById('status').dataset.refined), null, { timeout: 300_000 });
+        const refined = (await status(page)).refined;
+        const [, rw, rh] = refined.match(/^(\d+)x(\d+) /).map(Number);
+        const fieldSize = await page.evaluate(() => [document.getElementById('field-view').width, document.getElementById('field-view').height]);
+        assert.deepEqual(fieldSize, [rw, rh], `the sharp frame fills the field canvas (${refined})`);
+        assert.ok(rw >= 600, `the resting frame is the canvas's size, not a thumbnail's (${refined})`);
+        const sharpFile = saveScreenshot('journey-nerf-rest-cpu.png', await page.locator('#field-view').screenshot());
+        assert.ok(litPixels(decodePng(await page.locator('#field-view').screenshot())) > 0.05, `the sharp view shows the scene (see ${sharpFile})`);
+        console.log(`NeRF view at rest: ${refined} (see ${sharpFile})`);
+        // While the camera moves, frames come at a reduced size and a steady rate.
+        const box = await page.locator('#view').boundingBox();
+        const framesBefore = Number((await status(page)).frames || 0);
+        const dragStart = Date.now();
+        await page.mouse.move(box.x + box.width / 2, box.y + box.height / 2);
+        await page.mouse.down();
+        for (let k = 0; k < 100; k++) {
+          await page.mouse.move(box.x + box.width / 2 + 2 * k, box.y + box.height / 2, { steps: 1 });
+          await page.waitForTimeout(16);
+        }
+        await page.mouse.up();
+        const dragSeconds = (Date.now() - dragStart) / 1000;
+        const moved = await status(page);
+        const fps = (Number(moved.frames || 0) - framesBefore) / dragSeconds;
+        console.log(`NeRF view while moving: ${fps.toFixed(1)} frames/s over ${dragSeconds.toFixed(1)} s, last ${moved.frame} in ${moved.frameMs} ms`);
+        assert.ok(fps >= 10, `moving frames: ${fps.toFixed(1)} a second (last ${moved.frame}, ${moved.frameMs} ms)`);
+        // The held-out score over training time is drawn.
+        assert.ok(Number(await page.getAttribute('#radiance-curve', 'data-points')) >= 1, 'the PSNR curve has points');
+        // "Train more" goes on past the steps trained; Pause stops it again.
+        assert.equal(await page.textContent('#radiance-pause'), 'Train more');
+        await page.click('#radiance-pause');
+        await page.waitForFunction((done) => Number(document.getElementById('status').dataset.nerfSteps) > done, Number(trained.nerfSteps), { timeout: 120_000 });
+        await page.click('#radiance-pause');
+        await page.waitForFunction(() => ['paused', 'trained'].includes(document.getElementById('status').dataset.nerf), null, { timeout: 120_000 });
+
         // The mesh of the field, drawn from the orbit camera.
         await page.click('#view-modes button[data-mode="mesh"]');
         await page.waitForFunction(() => (document.getElementById('status').dataset.frame || '').startsWith('mesh') || document.getElementById('status').dataset.nerf === 'failed', null, { timeout: 300_000 });
