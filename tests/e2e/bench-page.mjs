@@ -9,7 +9,10 @@
 // not part of the test suite (timings are not tests).
 //
 // INSTANT3D_BENCH_DATASETS: comma-separated datasets (default temple-ring);
-// INSTANT3D_BENCH_QUERY: the page's query string (default ?nerf=off).
+// INSTANT3D_BENCH_QUERY: the page's query string (default ?nerf=off);
+// INSTANT3D_BENCH_NERF_MINUTES: with ?nerf=cpu, let the field train this
+// many minutes after SfM and report the held-out PSNR along the way
+// (`cargo xtask bench page --nerf --minutes N`).
 
 import { mkdirSync, readFileSync, readdirSync, writeFileSync } from 'node:fs';
 import { join } from 'node:path';
@@ -23,6 +26,47 @@ const DATASETS = {
 
 const names = (process.env.INSTANT3D_BENCH_DATASETS || 'temple-ring').split(',').filter(Boolean);
 const query = process.env.INSTANT3D_BENCH_QUERY || '?nerf=off';
+const nerfMinutes = Number(process.env.INSTANT3D_BENCH_NERF_MINUTES) || 0;
+
+// Follows the radiance field for `minutes` from its start: the held-out
+// PSNR at 2, 5 and 10 minutes (those within), the last, and how it ended;
+// then a screenshot of the NeRF view once the resting frame is sharp.
+async function followField(page, name, minutes) {
+  await page.waitForFunction(() => ['training', 'trained', 'failed'].includes(document.getElementById('status').dataset.nerf), null, { timeout: 600_000 });
+  const started = Date.now();
+  const marks = [2, 5, 10].filter((m) => m <= minutes);
+  const psnr = {};
+  const read = async () => status(page);
+  for (const mark of [...marks, minutes]) {
+    while (Date.now() - started < mark * 60_000) {
+      const s = await read();
+      if (['trained', 'failed'].includes(s.nerf)) break;
+      await page.waitForTimeout(2000);
+    }
+    const s = await read();
+    psnr[`${mark}min`] = s.nerfPsnr ? Number(s.nerfPsnr) : null;
+    if (['trained', 'failed'].includes(s.nerf)) break;
+  }
+  let s = await read();
+  if (s.nerf === 'training') {
+    await page.click('#radiance-pause');
+    await page.waitForFunction(() => ['paused', 'trained', 'failed'].includes(document.getElementById('status').dataset.nerf), null, { timeout: 120_000 });
+  }
+  s = await read();
+  const refinedBefore = s.refined || '';
+  // The resting frame sharpens tile by tile once training stops (a page
+  // from before the tiles, for a comparison, shows its last frame).
+  const tiles = await page.evaluate(() => Boolean(document.getElementById('radiance-curve')));
+  if (tiles) await page.waitForFunction((before) => (document.getElementById('status').dataset.refined || '') !== before || document.getElementById('status').dataset.nerf === 'failed', refinedBefore, { timeout: 300_000 }).catch(() => {});
+  else await page.waitForTimeout(3000);
+  s = await read();
+  const shot = saveScreenshot(`bench-page-nerf-${name}.png`, await page.locator('#field-view').screenshot());
+  const log = await page.evaluate(() => [...document.querySelectorAll('#log li')].map((li) => li.textContent).filter((t) => t.startsWith('Radiance field')));
+  return {
+    nerf_state: s.nerf, nerf_stop: s.nerfStop || null, nerf_steps: Number(s.nerfSteps), nerf_psnr: psnr, nerf_final_psnr: s.nerfPsnr ? Number(s.nerfPsnr) : null,
+    nerf_seconds: (Date.now() - started) / 1000, nerf_refined: s.refined || null, nerf_samples_per_second: Number(s.nerfSamplesPerSecond), nerf_log: log, nerf_screenshot: shot,
+  };
+}
 for (const name of names) {
   if (!(name in DATASETS)) throw new Error(`unknown bench dataset ${name}: one of ${Object.keys(DATASETS).join(', ')}`);
 }
@@ -97,12 +141,13 @@ try {
       mkdirSync(out, { recursive: true });
       writeFileSync(join(out, 'model.zip'), Buffer.from(zip, 'base64'));
     }
+    const field = state.stage === 'done' && nerfMinutes > 0 ? await followField(page, name, nerfMinutes) : {};
     console.log(JSON.stringify({
       dataset: name, query, images: Number(state.images) || images, registered: Number(state.registered), points: report && report.points,
       models: report && report.models, stage: state.stage, error: state.error,
       seconds_total: (done - started) / 1000, seconds_per_stage: stageSeconds(stages, end),
       ply_sha256: ply, colmap_sha256: colmap, unregistered: report && report.unregistered.map((u) => `${u.image}: ${u.reason}`),
-      console_errors: errors, screenshot: shot,
+      console_errors: errors, screenshot: shot, ...field,
     }));
     await page.close();
   }
