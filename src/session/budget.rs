@@ -90,7 +90,7 @@ pub fn estimate(photos: &[(usize, u64)], device_memory_gib: f64) -> MemoryEstima
 /// [`training_px`] steps it down again when the whole set would not fit.
 pub fn training_copy_px(device_memory_gib: f64) -> u32 {
     match device_memory_gib {
-        g if !(g > 0.0) || g >= 8.0 => super::RADIANCE_PX,
+        g if g.is_nan() || g <= 0.0 || g >= 8.0 => super::RADIANCE_PX,
         g if g >= 4.0 => 800,
         g if g >= 2.0 => 512,
         _ => 320,

@@ -584,6 +584,25 @@ mod tests {
     }
 
     #[test]
+    fn temple_ring_has_a_black_backdrop_and_fox_a_room() {
+        let load = |dir: &str, names: &[&str]| -> Vec<DecodedImage> {
+            names
+                .iter()
+                .map(|name| {
+                    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data").join(dir).join(name);
+                    let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("missing test data {} ({e}): this test reads ../shared/data beside the repository", path.display()));
+                    crate::io::image::decode(name, &bytes).unwrap()
+                })
+                .collect()
+        };
+        let temple = load("temple-ring", &["templeR0001.png", "templeR0012.png", "templeR0024.png", "templeR0036.png"]);
+        let found = border_backdrop(&temple.iter().collect::<Vec<_>>()).expect("temple-ring is shot against black");
+        assert!(found.iter().all(|&c| c < 0.06), "{found:?}");
+        let fox = load("fox/images", &["0001.jpg", "0014.jpg", "0031.jpg", "0052.jpg"]);
+        assert_eq!(border_backdrop(&fox.iter().collect::<Vec<_>>()), None, "fox's photos see a room to their borders");
+    }
+
+    #[test]
     fn training_stops_on_a_plateau_and_train_more_starts_a_new_judgement() {
         // A curve that climbs as 30 - 12 exp(-t / 60), scored every 8 s:
         // its gain over two minutes, 76.7 exp(-t / 60) dB, falls below
