@@ -385,7 +385,12 @@ impl Radiance {
                         Field::Opened(..) => return Err(JsError::new("a field opened from a file has no photos to fuse depth from; export its mesh instead").into()),
                     };
                     let m = state.snapshot().await.map_err(js)?;
-                    let options = crate::mesh::DensePointOptions { threads: 1, march: m.march.clone(), ..Default::default() };
+                    // About 80 x 60 rays a view, as with the 160 px copies the
+                    // page trained on before: full-size views at the default
+                    // stride of 2 would cast 16 times as many on one thread.
+                    let longest = views.iter().map(|v| v.image.width.max(v.image.height)).max().unwrap_or(0);
+                    let pixel_stride = longest.div_ceil(80).max(2);
+                    let options = crate::mesh::DensePointOptions { threads: 1, pixel_stride, march: m.march.clone(), ..Default::default() };
                     let points = crate::mesh::dense_points(&m.field, &m.occupancy, &m.scene, &views, &options).map_err(js)?;
                     crate::io::ply::write_ply_oriented(&points)
                 }
