@@ -342,6 +342,8 @@ function onComputeMessage({ data }) {
       break;
     }
     case 'radiance-paused':
+      // The field as it stopped is sharpened again: the last sharp frame is old.
+      delete statusEl.dataset.refined;
       setState({ nerf: 'paused' });
       pauseButton.textContent = 'Resume';
       radianceStatusEl.textContent = `Paused at step ${data.stepsDone}. Resume to train further; downloads work now.`;
@@ -354,6 +356,7 @@ function onComputeMessage({ data }) {
       radianceStatusEl.textContent = data.opened ? 'Opened from the share file.' : `Trained: ${data.stepsDone} steps${psnr ? `, held-out view ${psnr} dB` : ''}${why ? ` (${why}; Train more goes on)` : ''}.`;
       if (!data.opened) log(`Radiance field trained: ${data.stepsDone} steps in ${Math.round(data.trainedSeconds || 0)} s${psnr ? `, ${psnr} dB on a held-out photo` : ''}${why ? `; ${why}` : ''}`);
       statusEl.dataset.nerfStop = data.reason || '';
+      if (!data.opened) delete statusEl.dataset.refined;
       break;
     }
     case 'radiance-failed':
