@@ -45,7 +45,7 @@ struct EventProgress<'a> {
 impl Progress for EventProgress<'_> {
     fn stage(&mut self, stage: &str, done: usize, total: usize) {
         // One event per whole percent is plenty for a progress bar.
-        let percent = if total == 0 { 100 } else { done * 100 / total };
+        let percent = (done * 100).checked_div(total).unwrap_or(100);
         if self.last == (stage.to_string(), percent) && done != total {
             return;
         }

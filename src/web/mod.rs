@@ -9,6 +9,13 @@
 //! callback as plain JS objects whose `type` mirrors
 //! [`crate::session::Event::type_name`].
 
+// A handle's state is a RefCell borrowed with `try_borrow(_mut)` for the
+// whole of an async call, on purpose: JS is single-threaded, and a second
+// call while one is awaiting gets a "busy" error instead of seeing a state
+// half changed. The lint that warns of a RefCell held across an await is
+// therefore off for the wasm-bindgen surface.
+#![allow(clippy::await_holding_refcell_ref)]
+
 pub mod engine;
 pub mod radiance;
 pub mod view;

@@ -63,6 +63,8 @@ struct GpuRadiance {
     frame: DisplayFrame,
 }
 
+// One field per page for its whole life: boxing the CPU trainer would buy nothing.
+#[allow(clippy::large_enum_variant)]
 enum Field {
     Cpu(RadianceTrainer),
     Gpu(Box<GpuRadiance>),

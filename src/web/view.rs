@@ -15,6 +15,8 @@ use crate::view::{cpu_points, gpu_points::GpuPointRenderer, OrbitCamera, PointCl
 const NO_WEBGPU_MESSAGE: &str = "WebGPU is not available in this browser, so Instant3D works on the CPU: \
 everything still runs, only slower. For full speed use a current Chrome or Edge, or turn WebGPU on in Safari or Firefox.";
 
+// One renderer per view worker for its whole life: boxing the GPU variant would buy nothing.
+#[allow(clippy::large_enum_variant)]
 enum Renderer {
     Gpu { gpu: GpuContext, surface: wgpu::Surface<'static>, config: wgpu::SurfaceConfiguration, points: GpuPointRenderer },
     Cpu { context: OffscreenCanvasRenderingContext2d },
@@ -103,7 +105,7 @@ impl App {
     /// r, g, b, a per point. With `frame`, the view moves to take it all in
     /// (and that becomes the view double-click returns to).
     pub fn set_cloud(&mut self, positions: &[f32], colors: &[u8], frame: bool) -> Result<(), JsError> {
-        if positions.len() % 3 != 0 || colors.len() != positions.len() / 3 * 4 {
+        if !positions.len().is_multiple_of(3) || colors.len() != positions.len() / 3 * 4 {
             return Err(JsError::new(&format!("set_cloud: {} coordinates and {} colour bytes do not describe whole points", positions.len(), colors.len())));
         }
         let mut cloud = PointCloud::default();
