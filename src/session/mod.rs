@@ -94,6 +94,35 @@ impl Event {
     }
 }
 
+/// What a front end drives, the page's compute worker and the CLI alike:
+/// photos go in one at a time (a bad one is an event, not an error), then
+/// [`Session::reconstruct`] runs SfM with progress, then the exports.
+///
+/// ```
+/// use instant3d::geometry::{reconstruction::ImageId, Reconstruction};
+/// use instant3d::session::{Event, Progress, Session};
+/// use instant3d::sfm::pipeline::PipelineOptions;
+/// use instant3d::synthetic::render::{render_textured_scene, RenderOptions};
+///
+/// struct Quiet;
+/// impl Progress for Quiet {
+///     fn stage(&mut self, _stage: &str, _done: usize, _total: usize) {}
+///     fn model(&mut self, _model: &Reconstruction, _newest: Option<ImageId>) {}
+/// }
+///
+/// // Sixteen photos of the project's own textured scene on a ring, and a file that is not a photo.
+/// let scene = render_textured_scene(&RenderOptions { width: 640, height: 480, focal_px: 560.0, supersampling: 1, ..Default::default() })?;
+/// let mut session = Session::new();
+/// for (name, png) in scene.png_files()? {
+///     assert!(matches!(session.add_image(&name, &png), Event::ImageDecoded { .. }));
+/// }
+/// assert!(matches!(session.add_image("notes.txt", b"not a photo"), Event::ImageRejected { .. }));
+///
+/// let model = session.reconstruct(&PipelineOptions::default(), &mut Quiet)?;
+/// assert!(model.recon.images.len() >= 14, "{:?}", model.unregistered);
+/// assert!(session.export_ply()?.starts_with(b"ply"));
+/// # Ok::<(), instant3d::Error>(())
+/// ```
 #[derive(Debug, Default)]
 pub struct Session {
     options: SessionOptions,
