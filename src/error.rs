@@ -26,7 +26,10 @@ pub enum Error {
 /// asked for again from whoever made it.
 fn remedy(file: &str) -> &'static str {
     let ext = file.rsplit_once('.').map(|(_, e)| e.to_ascii_lowercase()).unwrap_or_default();
-    if matches!(ext.as_str(), "jpg" | "jpeg" | "png" | "heic" | "heif" | "avif" | "webp" | "pgm" | "ppm" | "pnm" | "tif" | "tiff" | "gif") {
+    if matches!(
+        ext.as_str(),
+        "jpg" | "jpeg" | "png" | "heic" | "heif" | "avif" | "webp" | "pgm" | "ppm" | "pnm" | "tif" | "tiff" | "gif"
+    ) {
         "Copy it again from the camera or re-export it."
     } else {
         "Ask whoever sent it for a fresh copy, or export it again."

@@ -60,12 +60,7 @@ pub fn at_most(file: &str, limit: &'static str, value: u64, max: u64) -> Result<
     if value <= max {
         Ok(())
     } else {
-        Err(Error::LimitExceeded {
-            file: file.to_string(),
-            limit,
-            value,
-            max,
-        })
+        Err(Error::LimitExceeded { file: file.to_string(), limit, value, max })
     }
 }
 

@@ -117,23 +117,43 @@ fn match_command_output_scores_against_the_graffiti_homography() {
     std::fs::create_dir_all(&out_dir).unwrap();
     for (max_side, min_correct) in [("1600", 600usize), ("400", 400)] {
         let out = out_dir.join(format!("graf-{max_side}.json"));
-        let args: Vec<String> = [dir.join("img1.png").display().to_string(), dir.join("img2.png").display().to_string()]
-            .into_iter()
-            .chain(["--json", out.to_str().unwrap(), "--max-image-size", max_side, "--max-features", "1500"].map(String::from))
-            .collect();
+        let args: Vec<String> =
+            [dir.join("img1.png").display().to_string(), dir.join("img2.png").display().to_string()]
+                .into_iter()
+                .chain(
+                    ["--json", out.to_str().unwrap(), "--max-image-size", max_side, "--max-features", "1500"]
+                        .map(String::from),
+                )
+                .collect();
         let summary = instant3d::features::cli::run(&args).unwrap();
         let json = Json::parse(&std::fs::read_to_string(&out).unwrap()).unwrap();
         let number = |v: &Json| v.as_f64().expect("a number");
         for side in ["image_a", "image_b"] {
             let size = json.get(side).unwrap();
-            assert_eq!((number(size.get("width").unwrap()), number(size.get("height").unwrap())), (800.0, 640.0), "{side} at {max_side}");
+            assert_eq!(
+                (number(size.get("width").unwrap()), number(size.get("height").unwrap())),
+                (800.0, 640.0),
+                "{side} at {max_side}"
+            );
         }
         let points = |key: &str| -> Vec<(f64, f64)> {
-            json.get(key).unwrap().as_array().unwrap().iter().map(|p| (number(&p.as_array().unwrap()[0]), number(&p.as_array().unwrap()[1]))).collect()
+            json.get(key)
+                .unwrap()
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|p| (number(&p.as_array().unwrap()[0]), number(&p.as_array().unwrap()[1])))
+                .collect()
         };
         let (a, b) = (points("keypoints_a"), points("keypoints_b"));
-        let matches: Vec<(usize, usize)> =
-            json.get("matches").unwrap().as_array().unwrap().iter().map(|m| (number(&m.as_array().unwrap()[0]) as usize, number(&m.as_array().unwrap()[1]) as usize)).collect();
+        let matches: Vec<(usize, usize)> = json
+            .get("matches")
+            .unwrap()
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|m| (number(&m.as_array().unwrap()[0]) as usize, number(&m.as_array().unwrap()[1]) as usize))
+            .collect();
         let correct = matches
             .iter()
             .filter(|&&(i, j)| {
@@ -143,8 +163,15 @@ fn match_command_output_scores_against_the_graffiti_homography() {
                 (u - b[j].0).hypot(v - b[j].1) <= TOLERANCE_PX
             })
             .count();
-        println!("match --max-image-size {max_side}: {summary}; {correct} of {} matches within {TOLERANCE_PX} px", matches.len());
-        assert!(correct >= min_correct && correct as f64 >= 0.8 * matches.len() as f64, "{correct} of {} correct at {max_side}", matches.len());
+        println!(
+            "match --max-image-size {max_side}: {summary}; {correct} of {} matches within {TOLERANCE_PX} px",
+            matches.len()
+        );
+        assert!(
+            correct >= min_correct && correct as f64 >= 0.8 * matches.len() as f64,
+            "{correct} of {} correct at {max_side}",
+            matches.len()
+        );
     }
     let _ = std::fs::remove_dir_all(&out_dir);
 }

@@ -17,8 +17,11 @@ use nalgebra::Vector2;
 const QUATERNION_TOL: f64 = 4.0 * f64::EPSILON;
 
 fn colmap_binary() -> PathBuf {
-    let found = std::env::var_os("PATH").and_then(|paths| std::env::split_paths(&paths).map(|p| p.join("colmap")).find(|p| p.is_file()));
-    found.unwrap_or_else(|| panic!("`colmap` is not on PATH; run `cargo xtask setup` (it installs COLMAP 3.8), then rerun this test"))
+    let found = std::env::var_os("PATH")
+        .and_then(|paths| std::env::split_paths(&paths).map(|p| p.join("colmap")).find(|p| p.is_file()));
+    found.unwrap_or_else(|| {
+        panic!("`colmap` is not on PATH; run `cargo xtask setup` (it installs COLMAP 3.8), then rerun this test")
+    })
 }
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -56,7 +59,12 @@ fn convert(input: &Path, output: &Path, output_type: &str) {
 }
 
 fn model() -> Reconstruction {
-    let options = SyntheticSceneOptions { num_points: 120, num_images: 6, layout: CameraLayout::Random { min_radius: 4.0, max_radius: 7.0 }, ..Default::default() };
+    let options = SyntheticSceneOptions {
+        num_points: 120,
+        num_images: 6,
+        layout: CameraLayout::Random { min_radius: 4.0, max_radius: 7.0 },
+        ..Default::default()
+    };
     let mut recon = synthetic_scene(&options).unwrap().observed;
     // Give each image a different camera model, with distortion.
     let first = recon.cameras.remove(&1).unwrap();
@@ -102,7 +110,10 @@ fn assert_same_numbers(ours: &Reconstruction, colmaps: &Reconstruction, via: &st
         let theirs = &colmaps.images[id];
         assert_eq!((&image.name, image.camera_id), (&theirs.name, theirs.camera_id), "{via}: image {id}");
         assert_eq!(image.keypoints, theirs.keypoints, "{via}: keypoints of image {id}");
-        assert_eq!(image.cam_from_world.translation, theirs.cam_from_world.translation, "{via}: translation of image {id}");
+        assert_eq!(
+            image.cam_from_world.translation, theirs.cam_from_world.translation,
+            "{via}: translation of image {id}"
+        );
         for (q, r) in image.cam_from_world.wxyz().iter().zip(theirs.cam_from_world.wxyz()) {
             assert!((q - r).abs() <= QUATERNION_TOL, "{via}: quaternion of image {id}: {q} vs {r}");
         }

@@ -18,7 +18,11 @@ const RING_REL_TOL: f64 = 0.005;
 
 fn data_path(relative: &str) -> PathBuf {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data").join(relative);
-    assert!(path.exists(), "test data missing: {} (the real datasets live in ../shared/data beside the project)", path.display());
+    assert!(
+        path.exists(),
+        "test data missing: {} (the real datasets live in ../shared/data beside the project)",
+        path.display()
+    );
     path
 }
 
@@ -29,7 +33,8 @@ fn read_text(relative: &str) -> String {
 
 #[test]
 fn lego_focal_is_555_6_px_and_cameras_look_at_the_object() {
-    let recon = read_nerf_synthetic("transforms_train.json", &read_text("lego-400/transforms_train.json"), 400).unwrap();
+    let recon =
+        read_nerf_synthetic("transforms_train.json", &read_text("lego-400/transforms_train.json"), 400).unwrap();
     assert_eq!(recon.images.len(), 100);
     assert_eq!(recon.cameras.len(), 1, "all lego frames share one camera");
     let camera = &recon.cameras[&1];
@@ -75,7 +80,8 @@ fn temple_camera_centres_lie_on_a_ring() {
     let radius = (cx * cx + cy * cy - sol[2]).sqrt();
 
     let out_of_plane = centres.iter().map(|c| (c - mean).dot(&normal).abs()).fold(0.0, f64::max);
-    let off_circle = planar.iter().map(|(x, y)| (((x - cx).powi(2) + (y - cy).powi(2)).sqrt() - radius).abs()).fold(0.0, f64::max);
+    let off_circle =
+        planar.iter().map(|(x, y)| (((x - cx).powi(2) + (y - cy).powi(2)).sqrt() - radius).abs()).fold(0.0, f64::max);
     println!("temple ring: radius {radius:.4}, max out of plane {out_of_plane:.2e}, max off circle {off_circle:.2e}");
     assert!(radius > 0.3 && radius < 1.0, "radius {radius}");
     assert!(out_of_plane < RING_REL_TOL * radius, "out of plane by {out_of_plane}, radius {radius}");

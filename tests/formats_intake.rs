@@ -10,7 +10,12 @@ use instant3d::io::image::{intake, IntakeOptions};
 
 fn data_file(relative: &str) -> (String, Vec<u8>) {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data").join(relative);
-    let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("test data missing: {} ({e}); the real datasets live in ../shared/data beside the project", path.display()));
+    let bytes = std::fs::read(&path).unwrap_or_else(|e| {
+        panic!(
+            "test data missing: {} ({e}); the real datasets live in ../shared/data beside the project",
+            path.display()
+        )
+    });
     (relative.to_string(), bytes)
 }
 

@@ -28,10 +28,7 @@ fn tool(name: &str) -> PathBuf {
 }
 
 fn run(name: &str, args: &[&str]) {
-    let out = Command::new(tool(name))
-        .args(args)
-        .output()
-        .unwrap_or_else(|e| panic!("{name}: {e}"));
+    let out = Command::new(tool(name)).args(args).output().unwrap_or_else(|e| panic!("{name}: {e}"));
     assert!(
         out.status.success(),
         "{name} {args:?} failed: {}{}",
@@ -42,8 +39,7 @@ fn run(name: &str, args: &[&str]) {
 
 /// A scratch folder of this test's own under target/.
 fn scratch() -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("formats_phone_{}", std::process::id()));
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("formats_phone_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     dir
 }
@@ -54,16 +50,10 @@ fn scratch() -> PathBuf {
 fn phone_jpeg(dir: &Path) -> PathBuf {
     let raster = image::RgbImage::from_fn(WIDTH, HEIGHT, |x, y| {
         let checker = ((x / 40 + y / 40) % 2) as u8 * 90;
-        image::Rgb([
-            (x * 255 / WIDTH) as u8 ^ checker,
-            (y * 255 / HEIGHT) as u8,
-            ((x * y) % 251) as u8,
-        ])
+        image::Rgb([(x * 255 / WIDTH) as u8 ^ checker, (y * 255 / HEIGHT) as u8, ((x * y) % 251) as u8])
     });
     let path = dir.join("phone.jpg");
-    raster
-        .save_with_format(&path, image::ImageFormat::Jpeg)
-        .unwrap();
+    raster.save_with_format(&path, image::ImageFormat::Jpeg).unwrap();
     let p = path.to_str().unwrap();
     run(
         "exiftool",
@@ -85,11 +75,7 @@ fn phone_jpeg(dir: &Path) -> PathBuf {
 }
 
 fn close(a: &IntakeImage, jpeg: &IntakeImage, what: &str) {
-    assert_eq!(
-        a.focal.source,
-        FocalSource::Equivalent35mm,
-        "{what}: the focal comes from the EXIF, not the prior"
-    );
+    assert_eq!(a.focal.source, FocalSource::Equivalent35mm, "{what}: the focal comes from the EXIF, not the prior");
     let rel = (a.focal.focal_px / jpeg.focal.focal_px - 1.0).abs();
     assert!(
         rel < 0.01,
@@ -99,11 +85,7 @@ fn close(a: &IntakeImage, jpeg: &IntakeImage, what: &str) {
         rel * 100.0
     );
     let exif = a.exif.as_ref().unwrap();
-    assert_eq!(
-        (exif.make.as_deref(), exif.model.as_deref()),
-        (Some("Apple"), Some("iPhone 12")),
-        "{what}"
-    );
+    assert_eq!((exif.make.as_deref(), exif.model.as_deref()), (Some("Apple"), Some("iPhone 12")), "{what}");
 }
 
 #[test]
@@ -114,11 +96,7 @@ fn heic_avif_and_webp_from_a_phone_jpeg_keep_its_focal_length() {
     let jpeg = intake("phone.jpg", &std::fs::read(&jpeg_path).unwrap(), &options).unwrap();
     // The JPEG path itself: 26 mm over the 1500 px diagonal, upright after the quarter turn.
     assert_eq!(jpeg.focal.source, FocalSource::Equivalent35mm);
-    assert!(
-        (jpeg.focal.focal_px - 26.0 * 1500.0 / 43.266_615).abs() < 0.5,
-        "{}",
-        jpeg.focal.focal_px
-    );
+    assert!((jpeg.focal.focal_px - 26.0 * 1500.0 / 43.266_615).abs() < 0.5, "{}", jpeg.focal.focal_px);
     assert_eq!((jpeg.rgba.width, jpeg.rgba.height), (HEIGHT, WIDTH));
     let j = jpeg_path.to_str().unwrap();
 
@@ -126,85 +104,37 @@ fn heic_avif_and_webp_from_a_phone_jpeg_keep_its_focal_length() {
     let heic = dir.join("phone.heic");
     run("heif-enc", &["-q", "85", j, "-o", heic.to_str().unwrap()]);
     let heic_png = dir.join("heic.png");
-    run(
-        "heif-convert",
-        &[heic.to_str().unwrap(), heic_png.to_str().unwrap()],
-    );
+    run("heif-convert", &[heic.to_str().unwrap(), heic_png.to_str().unwrap()]);
     let heic_bytes = std::fs::read(&heic).unwrap();
     let tags = parse_exif(&exif_block(&heic_bytes).expect("the HEIC's Exif item")).unwrap();
     assert_eq!(tags.orientation, Some(6));
     let pixels = decode("heic.png", &std::fs::read(&heic_png).unwrap()).unwrap();
-    close(
-        &intake_browser_decoded("phone.heic", pixels, &heic_bytes, &options).unwrap(),
-        &jpeg,
-        "HEIC",
-    );
+    close(&intake_browser_decoded("phone.heic", pixels, &heic_bytes, &options).unwrap(), &jpeg, "HEIC");
 
     // AVIF, decoded by libavif as Chromium would.
     let avif = dir.join("phone.avif");
     run("avifenc", &["-s", "10", j, avif.to_str().unwrap()]);
     let avif_png = dir.join("avif.png");
-    run(
-        "avifdec",
-        &[avif.to_str().unwrap(), avif_png.to_str().unwrap()],
-    );
+    run("avifdec", &[avif.to_str().unwrap(), avif_png.to_str().unwrap()]);
     let avif_bytes = std::fs::read(&avif).unwrap();
-    assert_eq!(
-        parse_exif(&exif_block(&avif_bytes).expect("the AVIF's Exif item"))
-            .unwrap()
-            .orientation,
-        Some(6)
-    );
+    assert_eq!(parse_exif(&exif_block(&avif_bytes).expect("the AVIF's Exif item")).unwrap().orientation, Some(6));
     let pixels = decode("avif.png", &std::fs::read(&avif_png).unwrap()).unwrap();
-    close(
-        &intake_browser_decoded("phone.avif", pixels, &avif_bytes, &options).unwrap(),
-        &jpeg,
-        "AVIF",
-    );
+    close(&intake_browser_decoded("phone.avif", pixels, &avif_bytes, &options).unwrap(), &jpeg, "AVIF");
 
     // WebP: the core decodes it (as the CLI does) and applies the orientation.
     let webp = dir.join("phone.webp");
-    run(
-        "cwebp",
-        &[
-            "-quiet",
-            "-q",
-            "85",
-            "-metadata",
-            "exif",
-            j,
-            "-o",
-            webp.to_str().unwrap(),
-        ],
-    );
+    run("cwebp", &["-quiet", "-q", "85", "-metadata", "exif", j, "-o", webp.to_str().unwrap()]);
     let webp_bytes = std::fs::read(&webp).unwrap();
-    assert_eq!(
-        parse_exif(&exif_block(&webp_bytes).expect("the WebP's EXIF chunk"))
-            .unwrap()
-            .orientation,
-        Some(6)
-    );
+    assert_eq!(parse_exif(&exif_block(&webp_bytes).expect("the WebP's EXIF chunk")).unwrap().orientation, Some(6));
     let core = intake("phone.webp", &webp_bytes, &options).unwrap();
     close(&core, &jpeg, "WebP decoded by the core");
-    assert_eq!(
-        (core.rgba.width, core.rgba.height),
-        (HEIGHT, WIDTH),
-        "the WebP's orientation is applied"
-    );
+    assert_eq!((core.rgba.width, core.rgba.height), (HEIGHT, WIDTH), "the WebP's orientation is applied");
     // Its pixels are the JPEG's, turned the same way: far closer to them
     // than to the JPEG's turned half round (a lossy re-encode of a busy raster differs some).
-    let mean_diff = |a: &[u8], b: &[u8]| {
-        a.iter()
-            .zip(b)
-            .map(|(a, b)| (*a as f64 - *b as f64).abs())
-            .sum::<f64>()
-            / a.len() as f64
-    };
+    let mean_diff =
+        |a: &[u8], b: &[u8]| a.iter().zip(b).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>() / a.len() as f64;
     let turned: Vec<u8> = jpeg.rgba.rgba.chunks(4).rev().flatten().copied().collect();
-    let (same, wrong) = (
-        mean_diff(&core.rgba.rgba, &jpeg.rgba.rgba),
-        mean_diff(&core.rgba.rgba, &turned),
-    );
+    let (same, wrong) = (mean_diff(&core.rgba.rgba, &jpeg.rgba.rgba), mean_diff(&core.rgba.rgba, &turned));
     assert!(
         same < 0.5 * wrong && same < 20.0,
         "mean WebP-JPEG difference {same:.1} levels, {wrong:.1} against the JPEG turned half round"

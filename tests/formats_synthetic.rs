@@ -14,9 +14,17 @@ const POSE_TOL: f64 = 1e-12;
 fn demo_sample_writes_images_and_true_cameras_that_read_back() {
     let start = std::time::Instant::now();
     let scene = demo_sample().unwrap();
-    println!("demo sample: {} views of {}x{} in {:.2} s", scene.views.len(), scene.views[0].image.width, scene.views[0].image.height, start.elapsed().as_secs_f64());
+    println!(
+        "demo sample: {} views of {}x{} in {:.2} s",
+        scene.views.len(),
+        scene.views[0].image.width,
+        scene.views[0].image.height,
+        start.elapsed().as_secs_f64()
+    );
     assert!((12..=24).contains(&scene.views.len()));
-    let dir = std::env::var_os("INSTANT3D_KEEP_SAMPLE").map(std::path::PathBuf::from).unwrap_or_else(|| std::env::temp_dir().join(format!("instant3d-demo-sample-{}", std::process::id())));
+    let dir = std::env::var_os("INSTANT3D_KEEP_SAMPLE")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| std::env::temp_dir().join(format!("instant3d-demo-sample-{}", std::process::id())));
     let _ = std::fs::remove_dir_all(&dir);
     write_sample_dir(&scene, &dir).unwrap();
 
@@ -28,7 +36,8 @@ fn demo_sample_writes_images_and_true_cameras_that_read_back() {
     assert_eq!(colmap, scene.truth, "COLMAP text model of the true cameras");
 
     let text = std::fs::read_to_string(dir.join("transforms.json")).unwrap();
-    let from_json = reconstruction_from_transforms(&read_transforms_json("transforms.json", &text, None).unwrap(), "images/");
+    let from_json =
+        reconstruction_from_transforms(&read_transforms_json("transforms.json", &text, None).unwrap(), "images/");
     assert_eq!(from_json.cameras, scene.truth.cameras);
     for (id, image) in &scene.truth.images {
         let theirs = &from_json.images[id];

@@ -156,15 +156,8 @@ fn mutate(rng: &mut Rng, seed: &[u8], other: &[u8], data: &mut Vec<u8>) -> Strin
                 let from = rng.below(other.len().max(1));
                 let len = rng.below((other.len() - from.min(other.len())).min(256) + 1);
                 let end = (at + len).min(data.len());
-                data.splice(
-                    at..end,
-                    other[from.min(other.len())..from.min(other.len()) + len]
-                        .iter()
-                        .copied(),
-                );
-                steps.push(format!(
-                    "splice {len} bytes of another seed from {from} over {at}..{end}"
-                ));
+                data.splice(at..end, other[from.min(other.len())..from.min(other.len()) + len].iter().copied());
+                steps.push(format!("splice {len} bytes of another seed from {from} over {at}..{end}"));
             }
             7 => {
                 let len = 1 + rng.below((data.len() - at).min(4096));
@@ -186,11 +179,7 @@ fn mutate(rng: &mut Rng, seed: &[u8], other: &[u8], data: &mut Vec<u8>) -> Strin
                     bytes[..width].reverse();
                 }
                 let value = u64::from_le_bytes(bytes);
-                let mask = if width == 8 {
-                    u64::MAX
-                } else {
-                    (1u64 << (8 * width)) - 1
-                };
+                let mask = if width == 8 { u64::MAX } else { (1u64 << (8 * width)) - 1 };
                 let new = match rng.below(6) {
                     0 => value.wrapping_add(1),
                     1 => value.wrapping_sub(1),
@@ -224,9 +213,7 @@ fn save_failure(what: &str, input: &[u8]) -> PathBuf {
     let dir = failures_dir();
     let _ = std::fs::create_dir_all(&dir);
     // FNV-1a of the input names it, so reruns do not pile up copies.
-    let hash = input.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-        (h ^ *b as u64).wrapping_mul(0x100_0000_01b3)
-    });
+    let hash = input.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ *b as u64).wrapping_mul(0x100_0000_01b3));
     let target = what.split(':').next().unwrap_or("input");
     let path = dir.join(format!("{target}-{hash:016x}.bin"));
     let _ = std::fs::write(&path, input);
@@ -249,9 +236,7 @@ fn run_one(target: Target, what: &str, input: &[u8]) -> Option<String> {
 }
 
 fn seeds(target: &str) -> Vec<(String, Vec<u8>)> {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("fuzz/corpus")
-        .join(target);
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus").join(target);
     let mut files: Vec<_> = std::fs::read_dir(&dir)
         .unwrap_or_else(|err| panic!("reading {}: {err}", dir.display()))
         .map(|entry| entry.expect("corpus entry").path())
@@ -276,10 +261,7 @@ fn every_fuzz_target_survives_its_seeds_and_their_mutations() {
         assert!(!seeds.is_empty(), "fuzz/corpus/{name}/ holds no seed");
         let mut failed = |what: String, input: &[u8], message: String| {
             let path = save_failure(&what, input);
-            failures.push(format!(
-                "{what}: panicked: {message} (input in {})",
-                path.display()
-            ));
+            failures.push(format!("{what}: panicked: {message} (input in {})", path.display()));
         };
         for (file, bytes) in &seeds {
             let what = format!("{name}: seed {file} unchanged");
@@ -296,9 +278,7 @@ fn every_fuzz_target_survives_its_seeds_and_their_mutations() {
             let (file, seed) = &seeds[rng.below(seeds.len())];
             let (_, other) = &seeds[rng.below(seeds.len())];
             let steps = mutate(&mut rng, seed, other, &mut input);
-            let what = format!(
-                "{name}: seed {file}, mutation {mutations} (generator seed {rng_seed:#x}): {steps}"
-            );
+            let what = format!("{name}: seed {file}, mutation {mutations} (generator seed {rng_seed:#x}): {steps}");
             mutations += 1;
             if let Some(message) = run_one(*target, &what, &input) {
                 failed(what, &input, message);
@@ -315,20 +295,12 @@ fn every_fuzz_target_survives_its_seeds_and_their_mutations() {
         );
     }
     println!("fuzz replay:\n  {}", report.join("\n  "));
-    assert!(
-        failures.is_empty(),
-        "{} input(s) panicked:\n{}",
-        failures.len(),
-        failures.join("\n")
-    );
+    assert!(failures.is_empty(), "{} input(s) panicked:\n{}", failures.len(), failures.join("\n"));
 }
 
 #[test]
 fn a_panicking_target_is_caught_and_reported() {
     let panicking: Target = |data| assert!(data.is_empty(), "the input was not empty");
-    assert_eq!(
-        run_one(panicking, "check: not empty", b"x").as_deref(),
-        Some("the input was not empty")
-    );
+    assert_eq!(run_one(panicking, "check: not empty", b"x").as_deref(), Some("the input was not empty"));
     assert_eq!(run_one(panicking, "check: empty", b""), None);
 }

@@ -19,15 +19,21 @@ fn downlevel_gpu_or_skip(test: &str) -> Option<(GpuContext, NerfKernels)> {
     let required = std::env::var("INSTANT3D_REQUIRE_GPU").as_deref() == Ok("1");
     let full = match pollster::block_on(GpuContext::request()) {
         Ok(gpu) => gpu,
-        Err(err) if required => panic!("{test}: INSTANT3D_REQUIRE_GPU=1 but {err} (install mesa-vulkan-drivers: `cargo xtask setup`)"),
+        Err(err) if required => {
+            panic!("{test}: INSTANT3D_REQUIRE_GPU=1 but {err} (install mesa-vulkan-drivers: `cargo xtask setup`)")
+        }
         Err(err) => {
             eprintln!("SKIPPED {test}: {err}");
             return None;
         }
     };
     let limits = wgpu::Limits::downlevel_defaults();
-    let (device, queue) = pollster::block_on(full.adapter.request_device(&wgpu::DeviceDescriptor { label: Some("downlevel"), required_limits: limits.clone(), ..Default::default() }))
-        .expect("an adapter offers at least the downlevel defaults");
+    let (device, queue) = pollster::block_on(full.adapter.request_device(&wgpu::DeviceDescriptor {
+        label: Some("downlevel"),
+        required_limits: limits.clone(),
+        ..Default::default()
+    }))
+    .expect("an adapter offers at least the downlevel defaults");
     let report = AdapterReport {
         max_buffer_size: limits.max_buffer_size,
         max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size,
@@ -42,7 +48,9 @@ fn downlevel_gpu_or_skip(test: &str) -> Option<(GpuContext, NerfKernels)> {
 
 #[test]
 fn hash_encoding_forward_and_fixed_point_backward_match_cpu() {
-    let Some((gpu, kernels)) = downlevel_gpu_or_skip("hash_encoding_forward_and_fixed_point_backward_match_cpu") else { return };
+    let Some((gpu, kernels)) = downlevel_gpu_or_skip("hash_encoding_forward_and_fixed_point_backward_match_cpu") else {
+        return;
+    };
     pollster::block_on(nerf_parity::hash_encoding_forward_and_fixed_point_backward_match_cpu(&gpu, &kernels));
 }
 
@@ -85,7 +93,10 @@ fn a_short_gpu_training_run_reaches_the_cpu_psnr() {
 #[test]
 fn the_adapter_gets_a_table_that_fits_and_the_bench_reports_throughput() {
     use instant3d::nerf::{SceneBox, TrainView};
-    let Some((gpu, _)) = downlevel_gpu_or_skip("the_adapter_gets_a_table_that_fits_and_the_bench_reports_throughput") else { return };
+    let Some((gpu, _)) = downlevel_gpu_or_skip("the_adapter_gets_a_table_that_fits_and_the_bench_reports_throughput")
+    else {
+        return;
+    };
     // The full adapter's limits, and the downlevel device's (what a browser guarantees).
     let full = pollster::block_on(GpuContext::request()).unwrap();
     let wish = HashGridOptions { log2_table_size: 19, ..Default::default() };
@@ -98,11 +109,20 @@ fn the_adapter_gets_a_table_that_fits_and_the_bench_reports_throughput() {
     let origin = nalgebra::Vector3::zeros();
     let views: Vec<TrainView> = instant3d::synthetic::scene::camera_ring(6, 2.6, 1.2, &origin)
         .into_iter()
-        .map(|cam_from_world| TrainView { camera: sphere::camera(), cam_from_world, image: sphere::render(&sphere::camera(), &cam_from_world) })
+        .map(|cam_from_world| TrainView {
+            camera: sphere::camera(),
+            cam_from_world,
+            image: sphere::render(&sphere::camera(), &cam_from_world),
+        })
         .collect();
     let options = instant3d::nerf::TrainOptions { rays_per_batch: 64, ..sphere_options() };
-    let report = pollster::block_on(nerf_gpu::bench::bench(&gpu, &options, SceneBox::new(origin, 2.0).unwrap(), views, 3)).unwrap();
-    println!("GPU bench on {}: {:.0} samples/s, {:.0} rays/s over {} steps, stages {:?}", report.adapter, report.samples_per_second, report.rays_per_second, report.steps, report.stages);
+    let report =
+        pollster::block_on(nerf_gpu::bench::bench(&gpu, &options, SceneBox::new(origin, 2.0).unwrap(), views, 3))
+            .unwrap();
+    println!(
+        "GPU bench on {}: {:.0} samples/s, {:.0} rays/s over {} steps, stages {:?}",
+        report.adapter, report.samples_per_second, report.rays_per_second, report.steps, report.stages
+    );
     assert_eq!(report.rays, 2 * 64);
     assert!(report.samples > 0 && report.samples_per_second > 0.0 && report.last_loss.is_finite());
     assert_eq!(report.stages.len(), 8);

@@ -48,7 +48,11 @@ fn descriptor_matcher_matches_cpu_twin() {
 fn a_broken_kernel_is_a_reported_error_not_a_panic() {
     if let Some(gpu) = gpu_or_skip("a_broken_kernel_is_a_reported_error_not_a_panic") {
         let scope = instant3d::gpu::ErrorScope::push(&gpu.device);
-        let _module = instant3d::gpu::shaders::module(&gpu.device, "broken", "@compute @workgroup_size(1) fn main() { let active = 1u; }");
+        let _module = instant3d::gpu::shaders::module(
+            &gpu.device,
+            "broken",
+            "@compute @workgroup_size(1) fn main() { let active = 1u; }",
+        );
         let err = pollster::block_on(scope.check("a broken kernel")).unwrap_err();
         assert_eq!(err.kind(), "gpu");
         assert!(err.to_string().contains("a broken kernel"), "{err}");

@@ -33,9 +33,7 @@ fn every_hostile_input_is_refused_by_name_in_bounded_time_and_memory() {
         match result {
             Err(err) if err.kind() == case.kind && err.to_string().contains(case.words) => {
                 let text = err.to_string();
-                if case.kind != "limit-exceeded"
-                    && !case.name.starts_with("photo")
-                    && text.contains("from the camera")
+                if case.kind != "limit-exceeded" && !case.name.starts_with("photo") && text.contains("from the camera")
                 {
                     failures.push(format!(
                         "{}: a file that is not a photo is told to copy it from the camera: {text}",
@@ -59,21 +57,13 @@ fn every_hostile_input_is_refused_by_name_in_bounded_time_and_memory() {
     if let Some(peak) = peak_rss_bytes() {
         assert!(peak < PEAK_RSS_LIMIT, "peak RSS {peak} bytes");
     }
-    assert!(
-        failures.is_empty(),
-        "{} of {} cases failed:\n{}",
-        failures.len(),
-        CASES.len(),
-        failures.join("\n")
-    );
+    assert!(failures.is_empty(), "{} of {} cases failed:\n{}", failures.len(), CASES.len(), failures.join("\n"));
 }
 
 #[test]
 fn the_valid_files_the_cases_start_from_are_read() {
     let mut session = instant3d::session::Session::new();
-    let opened = session
-        .open_share("friend.instant3d", &hostile::good_share_file())
-        .unwrap();
+    let opened = session.open_share("friend.instant3d", &hostile::good_share_file()).unwrap();
     assert_eq!(session.model().unwrap().recon, hostile::small_model());
     assert!(opened.radiance.is_some());
     instant3d::nerf::weights::decode(&hostile::tiny_weights()).unwrap();
@@ -86,12 +76,7 @@ fn the_valid_files_the_cases_start_from_are_read() {
     .is_ok());
     // A photo at the limit's edge is not refused for its size.
     assert!(instant3d::io::image::check_photo_size("wide.jpg", 20_000, 5_000).is_ok());
-    assert_eq!(
-        instant3d::io::image::check_photo_size("wide.jpg", 20_000, 5_001)
-            .unwrap_err()
-            .kind(),
-        "limit-exceeded"
-    );
+    assert_eq!(instant3d::io::image::check_photo_size("wide.jpg", 20_000, 5_001).unwrap_err().kind(), "limit-exceeded");
 }
 
 #[test]
@@ -99,20 +84,12 @@ fn table_sizes_are_worked_out_the_same_on_32_and_64_bits() {
     use instant3d::nerf::hash_grid::HashGridOptions;
     // N = 2047: (N + 1)^3 = 2^33 vertices, which wrapped to 0 in a 32-bit usize
     // and made a "dense" level of no entries; it is a hashed level of 2^24.
-    let options = HashGridOptions {
-        levels: 2,
-        log2_table_size: 24,
-        base_resolution: 2047,
-        finest_resolution: 2047,
-    };
+    let options = HashGridOptions { levels: 2, log2_table_size: 24, base_resolution: 2047, finest_resolution: 2047 };
     assert_eq!(options.table_params(), 2 * 2 * (1 << 24));
     let default = HashGridOptions::default();
     assert_eq!(
         default.table_params() as usize,
-        instant3d::nerf::hash_grid::HashGrid::new(&default, 1)
-            .unwrap()
-            .table
-            .len()
+        instant3d::nerf::hash_grid::HashGrid::new(&default, 1).unwrap().table.len()
     );
 }
 
@@ -121,24 +98,12 @@ fn a_huge_model_is_drawn_with_one_dot_a_camera() {
     let mut recon = hostile::small_model();
     let template = recon.images[&1].clone();
     for id in 10..5_010u32 {
-        recon.images.insert(
-            id,
-            instant3d::geometry::Image {
-                keypoints: vec![],
-                ..template.clone()
-            },
-        );
+        recon.images.insert(id, instant3d::geometry::Image { keypoints: vec![], ..template.clone() });
     }
     let (cloud, _) = instant3d::view::model_cloud(&recon, Some(10));
-    let few = instant3d::view::model_cloud(&hostile::small_model(), None)
-        .0
-        .len();
+    let few = instant3d::view::model_cloud(&hostile::small_model(), None).0.len();
     assert!(few > 3 * 100, "three frusta of dotted lines: {few}");
-    assert!(
-        cloud.len() < 5_003 + 1_000,
-        "{} dots for 5003 cameras",
-        cloud.len()
-    );
+    assert!(cloud.len() < 5_003 + 1_000, "{} dots for 5003 cameras", cloud.len());
 }
 
 fn scratch_dir(name: &str) -> std::path::PathBuf {
@@ -153,42 +118,25 @@ fn reconstruct_with_nothing_registered_still_writes_every_photos_reason() {
     use std::os::unix::ffi::OsStrExt;
     let photos = scratch_dir("photos");
     let out = scratch_dir("out");
-    let grey =
-        |path: std::path::PathBuf| image::DynamicImage::new_luma8(96, 64).save(path).unwrap();
+    let grey = |path: std::path::PathBuf| image::DynamicImage::new_luma8(96, 64).save(path).unwrap();
     grey(photos.join("flat_1.png"));
     grey(photos.join("flat_2.png"));
     grey(photos.join("with space.png"));
     grey(photos.join(std::ffi::OsStr::from_bytes(b"bad\xffname.png")));
     std::fs::write(photos.join("notes.png"), b"not a photo").unwrap();
-    let args: Vec<String> = [
-        photos.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--threads",
-        "1",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+    let args: Vec<String> = [photos.to_str().unwrap(), "--out", out.to_str().unwrap(), "--threads", "1"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
     let err = instant3d::sfm::cli::run(&args).unwrap_err();
-    assert!(
-        err.to_string().contains("no photo could be placed")
-            && err.to_string().contains("report.json"),
-        "{err}"
-    );
+    assert!(err.to_string().contains("no photo could be placed") && err.to_string().contains("report.json"), "{err}");
     let report = instant3d::io::json::Json::parse(
         &std::fs::read_to_string(out.join("report.json")).expect("report.json is written"),
     )
     .unwrap();
     let reasons: Vec<(String, String)> = ["unregistered", "skipped"]
         .iter()
-        .flat_map(|key| {
-            report
-                .get(key)
-                .and_then(|v| v.as_array())
-                .unwrap_or_default()
-                .to_vec()
-        })
+        .flat_map(|key| report.get(key).and_then(|v| v.as_array()).unwrap_or_default().to_vec())
         .map(|item| {
             (
                 item.get("image").unwrap().as_str().unwrap().to_string(),
@@ -197,19 +145,11 @@ fn reconstruct_with_nothing_registered_still_writes_every_photos_reason() {
         })
         .collect();
     assert_eq!(reasons.len(), 5, "{reasons:?}");
-    let reason_of = |start: &str| {
-        reasons
-            .iter()
-            .find(|(n, _)| n.starts_with(start))
-            .map(|(_, r)| r.clone())
-            .unwrap_or_default()
-    };
+    let reason_of =
+        |start: &str| reasons.iter().find(|(n, _)| n.starts_with(start)).map(|(_, r)| r.clone()).unwrap_or_default();
     assert!(reason_of("with space").contains("space"), "{reasons:?}");
     assert!(reason_of("bad").contains("UTF-8"), "{reasons:?}");
-    assert!(
-        !reason_of("flat_1").is_empty() && !reason_of("notes").is_empty(),
-        "{reasons:?}"
-    );
+    assert!(!reason_of("flat_1").is_empty() && !reason_of("notes").is_empty(), "{reasons:?}");
     std::fs::remove_dir_all(&photos).ok();
     std::fs::remove_dir_all(&out).ok();
 }
@@ -233,12 +173,7 @@ fn write_fuzz_seeds() {
     put(
         "share",
         "no-field.instant3d",
-        &hostile::share_file(
-            binary.cameras.clone(),
-            binary.images.clone(),
-            binary.points3d.clone(),
-            None,
-        ),
+        &hostile::share_file(binary.cameras.clone(), binary.images.clone(), binary.points3d.clone(), None),
     );
     put("weights", "tiny.i3dnerf", &hostile::tiny_weights());
     let mut joined = Vec::new();
@@ -250,58 +185,32 @@ fn write_fuzz_seeds() {
     joined.extend_from_slice(&binary.images);
     joined.extend_from_slice(&binary.points3d);
     put("colmap_binary", "small.bin3", &joined);
-    put(
-        "colmap_text",
-        "small.txt3",
-        format!("{}\0{}\0{}", text.cameras, text.images, text.points3d).as_bytes(),
-    );
+    put("colmap_text", "small.txt3", format!("{}\0{}\0{}", text.cameras, text.images, text.points3d).as_bytes());
     let points = instant3d::io::ply::points_of(&recon);
     put("ply", "points.ply", &instant3d::io::ply::write_ply(&points));
     put("ply", "ascii.ply", b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n0 0 0 255 0 0\n1 2 3 0 255 0\n");
-    let transforms =
-        instant3d::io::transforms_json::write_transforms_json(&recon, "images/").unwrap();
+    let transforms = instant3d::io::transforms_json::write_transforms_json(&recon, "images/").unwrap();
     put("transforms", "transforms.json", transforms.as_bytes());
-    put(
-        "transforms",
-        "synthetic.json",
-        hostile::transforms_json("32").as_bytes(),
-    );
+    put("transforms", "synthetic.json", hostile::transforms_json("32").as_bytes());
     put("json", "transforms.json", transforms.as_bytes());
     put("json", "manifest.json", br#"{"format": "instant3d-share", "version": 1, "unregistered": [{"image": "a.jpg", "reason": "too few matches"}], "x": [1e-5, -2.5E3, null, true, "\u00e9\n"]}"#);
     let glb_points: Vec<instant3d::io::ply::OrientedPoint> = points
         .iter()
-        .map(|p| instant3d::io::ply::OrientedPoint {
-            xyz: p.xyz,
-            normal: [0.0, 0.0, 1.0],
-            rgb: p.rgb,
-        })
+        .map(|p| instant3d::io::ply::OrientedPoint { xyz: p.xyz, normal: [0.0, 0.0, 1.0], rgb: p.rgb })
         .collect();
-    put(
-        "glb",
-        "points.glb",
-        &instant3d::io::gltf::write_glb_points(&glb_points, &[]).unwrap(),
-    );
+    put("glb", "points.glb", &instant3d::io::gltf::write_glb_points(&glb_points, &[]).unwrap());
     let mut png = Vec::new();
     image::DynamicImage::new_rgb8(24, 16)
         .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
         .unwrap();
     put("image", "small.png", &png);
     let mut jpeg = Vec::new();
-    let gradient = image::RgbImage::from_fn(24, 16, |x, y| {
-        image::Rgb([(x * 10) as u8, (y * 15) as u8, 128])
-    });
+    let gradient = image::RgbImage::from_fn(24, 16, |x, y| image::Rgb([(x * 10) as u8, (y * 15) as u8, 128]));
     image::DynamicImage::ImageRgb8(gradient)
-        .write_to(
-            &mut std::io::Cursor::new(&mut jpeg),
-            image::ImageFormat::Jpeg,
-        )
+        .write_to(&mut std::io::Cursor::new(&mut jpeg), image::ImageFormat::Jpeg)
         .unwrap();
     put("image", "small.jpg", &jpeg);
-    put(
-        "image",
-        "small.pgm",
-        b"P5\n4 2\n255\n\x00\x40\x80\xff\x10\x20\x30\x40",
-    );
+    put("image", "small.pgm", b"P5\n4 2\n255\n\x00\x40\x80\xff\x10\x20\x30\x40");
     // EXIF: the TIFF block a JPEG's APP1 carries, as the intake tests make it.
     put("exif", "orientation.tiff", &exif_block());
 
@@ -309,12 +218,7 @@ fn write_fuzz_seeds() {
     let e2e = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/e2e/hostile");
     std::fs::create_dir_all(&e2e).unwrap();
     let with_weights = |weights: Vec<u8>| {
-        hostile::share_file(
-            binary.cameras.clone(),
-            binary.images.clone(),
-            binary.points3d.clone(),
-            Some(weights),
-        )
+        hostile::share_file(binary.cameras.clone(), binary.images.clone(), binary.points3d.clone(), Some(weights))
     };
     use hostile::at;
     let mut zero_q = binary.images.clone();
@@ -333,22 +237,11 @@ fn write_fuzz_seeds() {
                 (at::FINEST_RES, 4096),
             ])),
         ),
-        (
-            "march-step-1e-30.instant3d",
-            with_weights(hostile::patched_weights(&[(at::STEP, 1e-30f32.to_bits())])),
-        ),
-        (
-            "samples-u32-max.instant3d",
-            with_weights(hostile::patched_weights(&[(at::MAX_SAMPLES, u32::MAX)])),
-        ),
+        ("march-step-1e-30.instant3d", with_weights(hostile::patched_weights(&[(at::STEP, 1e-30f32.to_bits())]))),
+        ("samples-u32-max.instant3d", with_weights(hostile::patched_weights(&[(at::MAX_SAMPLES, u32::MAX)]))),
         (
             "zero-quaternion.instant3d",
-            hostile::share_file(
-                binary.cameras.clone(),
-                zero_q,
-                binary.points3d.clone(),
-                None,
-            ),
+            hostile::share_file(binary.cameras.clone(), zero_q, binary.points3d.clone(), None),
         ),
         ("damaged.instant3d", damaged),
     ] {

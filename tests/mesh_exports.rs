@@ -14,7 +14,8 @@ use nalgebra::{UnitQuaternion, Vector2, Vector3};
 
 fn sphere_mesh(radius: f32, resolution: usize) -> Mesh {
     let options = GridOptions { resolution, min: [-1.0; 3], max: [1.0; 3], iso_level: 0.0, threads: 2 };
-    let mut mesh = extract_isosurface(&|p| radius - (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt(), &options).unwrap();
+    let mut mesh =
+        extract_isosurface(&|p| radius - (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt(), &options).unwrap();
     mesh.compute_normals();
     // Colour by height, so colours are not all the same.
     mesh.colours = mesh.positions.iter().map(|p| [((p[2] / radius * 0.5 + 0.5) * 255.0) as u8, 128, 30]).collect();
@@ -29,7 +30,8 @@ fn usize_of(json: &Json, key: &str) -> usize {
 fn accessor_bytes<'a>(doc: &Json, bin: &'a [u8], index: usize, element_size: usize) -> (&'a [u8], usize) {
     let accessor = &doc.get("accessors").and_then(Json::as_array).unwrap()[index];
     let view = &doc.get("bufferViews").and_then(Json::as_array).unwrap()[usize_of(accessor, "bufferView")];
-    let (offset, length, count) = (usize_of(view, "byteOffset"), usize_of(view, "byteLength"), usize_of(accessor, "count"));
+    let (offset, length, count) =
+        (usize_of(view, "byteOffset"), usize_of(view, "byteLength"), usize_of(accessor, "count"));
     assert_eq!(offset % 4, 0, "bufferView at {offset} is not 4-byte aligned");
     assert_eq!(length, count * element_size, "bufferView length for {count} elements of {element_size} bytes");
     assert!(offset + length <= bin.len());
@@ -48,7 +50,8 @@ fn glb_mesh_reads_back_as_the_mesh_written() {
     let (doc, bin) = read_glb("mesh.glb", &bytes).unwrap();
     assert_eq!(doc.get("asset").and_then(|a| a.get("version")).and_then(Json::as_str), Some("2.0"));
     assert_eq!(usize_of(&doc.get("buffers").and_then(Json::as_array).unwrap()[0], "byteLength"), bin.len());
-    let primitive = &doc.get("meshes").and_then(Json::as_array).unwrap()[0].get("primitives").and_then(Json::as_array).unwrap()[0];
+    let primitive =
+        &doc.get("meshes").and_then(Json::as_array).unwrap()[0].get("primitives").and_then(Json::as_array).unwrap()[0];
     assert_eq!(usize_of(primitive, "mode"), 4);
     let attributes = primitive.get("attributes").unwrap();
     let (positions, n) = accessor_bytes(&doc, &bin, usize_of(attributes, "POSITION"), 12);
@@ -57,7 +60,15 @@ fn glb_mesh_reads_back_as_the_mesh_written() {
     // POSITION carries the bounds glTF requires.
     let accessor = &doc.get("accessors").and_then(Json::as_array).unwrap()[usize_of(attributes, "POSITION")];
     let (lo, hi) = mesh.bounds().unwrap();
-    let bound = |key: &str| accessor.get(key).and_then(Json::as_array).unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect::<Vec<_>>();
+    let bound = |key: &str| {
+        accessor
+            .get(key)
+            .and_then(Json::as_array)
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap() as f32)
+            .collect::<Vec<_>>()
+    };
     assert_eq!((bound("min"), bound("max")), (lo.to_vec(), hi.to_vec()));
     let (normals, _) = accessor_bytes(&doc, &bin, usize_of(attributes, "NORMAL"), 12);
     assert_eq!(f32s(normals), mesh.normals.iter().flatten().copied().collect::<Vec<_>>());
@@ -77,13 +88,24 @@ fn glb_mesh_reads_back_as_the_mesh_written() {
 
 #[test]
 fn glb_points_carry_cameras_that_look_where_the_sfm_cameras_look() {
-    let points: Vec<OrientedPoint> = (0..50).map(|i| OrientedPoint { xyz: [i as f32 * 0.1, 0.0, 1.0], normal: [0.0, 0.0, 1.0], rgb: [i as u8, 0, 255] }).collect();
+    let points: Vec<OrientedPoint> = (0..50)
+        .map(|i| OrientedPoint { xyz: [i as f32 * 0.1, 0.0, 1.0], normal: [0.0, 0.0, 1.0], rgb: [i as u8, 0, 255] })
+        .collect();
     let target = Vector3::new(0.2, 0.1, 0.0);
     let eyes = [Vector3::new(3.0, 0.0, 1.0), Vector3::new(0.0, -4.0, 2.0)];
     let camera = Camera::pinhole(500.0, 400.0, 320.0, 240.0, 640, 480);
-    let cameras: Vec<GltfCamera> = eyes.iter().enumerate().map(|(i, eye)| GltfCamera { name: format!("c{i}"), camera: camera.clone(), cam_from_world: look_at(eye, &target, &Vector3::z()) }).collect();
+    let cameras: Vec<GltfCamera> = eyes
+        .iter()
+        .enumerate()
+        .map(|(i, eye)| GltfCamera {
+            name: format!("c{i}"),
+            camera: camera.clone(),
+            cam_from_world: look_at(eye, &target, &Vector3::z()),
+        })
+        .collect();
     let (doc, bin) = read_glb("points.glb", &write_glb_points(&points, &cameras).unwrap()).unwrap();
-    let primitive = &doc.get("meshes").and_then(Json::as_array).unwrap()[0].get("primitives").and_then(Json::as_array).unwrap()[0];
+    let primitive =
+        &doc.get("meshes").and_then(Json::as_array).unwrap()[0].get("primitives").and_then(Json::as_array).unwrap()[0];
     assert_eq!(usize_of(primitive, "mode"), 0);
     let (positions, n) = accessor_bytes(&doc, &bin, usize_of(primitive.get("attributes").unwrap(), "POSITION"), 12);
     assert_eq!(n, 50);
@@ -95,14 +117,17 @@ fn glb_points_carry_cameras_that_look_where_the_sfm_cameras_look() {
     assert!((yfov - 2.0 * (240.0f64 / 400.0).atan()).abs() < 1e-12);
     assert!((perspective.get("aspectRatio").and_then(Json::as_f64).unwrap() - 640.0 / 480.0).abs() < 1e-12);
     let nodes = doc.get("nodes").and_then(Json::as_array).unwrap();
-    let scene_nodes = doc.get("scenes").and_then(Json::as_array).unwrap()[0].get("nodes").and_then(Json::as_array).unwrap();
+    let scene_nodes =
+        doc.get("scenes").and_then(Json::as_array).unwrap()[0].get("nodes").and_then(Json::as_array).unwrap();
     assert_eq!(scene_nodes.len(), nodes.len());
     for (i, eye) in eyes.iter().enumerate() {
         let node = &nodes[i + 1];
         assert_eq!(usize_of(node, "camera"), i);
-        let t: Vec<f64> = node.get("translation").and_then(Json::as_array).unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let t: Vec<f64> =
+            node.get("translation").and_then(Json::as_array).unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
         assert!((Vector3::new(t[0], t[1], t[2]) - eye).norm() < 1e-9);
-        let q: Vec<f64> = node.get("rotation").and_then(Json::as_array).unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let q: Vec<f64> =
+            node.get("rotation").and_then(Json::as_array).unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
         let rotation = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[3], q[0], q[1], q[2]));
         // glTF cameras look down local -Z with +Y up.
         let forward = rotation * -Vector3::z();
@@ -165,7 +190,9 @@ fn splatted_points_land_where_the_camera_projects_them_and_the_nearest_wins() {
     let pose = look_at(&Vector3::new(0.0, -5.0, 0.0), &Vector3::zeros(), &Vector3::z());
     let point = |xyz: [f32; 3], rgb: [u8; 3]| OrientedPoint { xyz, normal: [0.0, -1.0, 0.0], rgb };
     let pixel_of = |xyz: [f32; 3]| {
-        let px = camera.img_from_cam(&pose.transform_point(&Vector3::new(xyz[0] as f64, xyz[1] as f64, xyz[2] as f64))).unwrap();
+        let px = camera
+            .img_from_cam(&pose.transform_point(&Vector3::new(xyz[0] as f64, xyz[1] as f64, xyz[2] as f64)))
+            .unwrap();
         (px.x.floor() as u32, px.y.floor() as u32)
     };
     let (near, far, off) = ([0.5f32, -1.0, 0.3], [0.75f32, 1.0, 0.45], [0.2f32, -9.0, 0.0]);
@@ -174,7 +201,9 @@ fn splatted_points_land_where_the_camera_projects_them_and_the_nearest_wins() {
     let points = [point(far, [0, 0, 255]), point(near, [255, 0, 0]), point(off, [0, 255, 0])];
     let (mut image, seen) = splat_points(&points, &camera, &pose, 0, [10, 10, 10]);
     assert_eq!(seen, 2, "the point behind the camera is not seen");
-    let at = |image: &instant3d::io::image::DecodedImage, (x, y): (u32, u32)| image.rgba[((y * image.width + x) * 4) as usize..][..3].to_vec();
+    let at = |image: &instant3d::io::image::DecodedImage, (x, y): (u32, u32)| {
+        image.rgba[((y * image.width + x) * 4) as usize..][..3].to_vec()
+    };
     assert_eq!(at(&image, pixel_of(near)), vec![255, 0, 0]);
     let drawn = image.rgba.chunks_exact(4).filter(|p| p[..3] != [10, 10, 10]).count();
     assert_eq!(drawn, 1);

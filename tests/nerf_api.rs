@@ -37,7 +37,8 @@ fn box_half(image: &DecodedImage) -> DecodedImage {
     for y in 0..h {
         for x in 0..w {
             for c in 0..4 {
-                let at = |dx: u32, dy: u32| image.rgba[(((2 * y + dy) * image.width + 2 * x + dx) * 4 + c) as usize] as u32;
+                let at =
+                    |dx: u32, dy: u32| image.rgba[(((2 * y + dy) * image.width + 2 * x + dx) * 4 + c) as usize] as u32;
                 rgba.push(((at(0, 0) + at(1, 0) + at(0, 1) + at(1, 1) + 2) / 4) as u8);
             }
         }
@@ -48,9 +49,18 @@ fn box_half(image: &DecodedImage) -> DecodedImage {
 /// Small enough to train in seconds at opt-level 1.
 fn options() -> TrainOptions {
     TrainOptions {
-        field: FieldOptions { grid: HashGridOptions { levels: 8, log2_table_size: 14, base_resolution: 4, finest_resolution: 128 }, seed: 3 },
+        field: FieldOptions {
+            grid: HashGridOptions { levels: 8, log2_table_size: 14, base_resolution: 4, finest_resolution: 128 },
+            seed: 3,
+        },
         march: MarchOptions { step: 3f32.sqrt() / 128.0, ..Default::default() },
-        occupancy: OccupancyOptions { resolution: 32, warmup_steps: 32, update_interval: 8, cells_per_update: 2048, ..Default::default() },
+        occupancy: OccupancyOptions {
+            resolution: 32,
+            warmup_steps: 32,
+            update_interval: 8,
+            cells_per_update: 2048,
+            ..Default::default()
+        },
         rays_per_batch: 512,
         threads: 2,
         seed: 5,
@@ -60,14 +70,24 @@ fn options() -> TrainOptions {
 
 #[test]
 fn an_sfm_result_trains_through_the_page_api_and_its_weights_round_trip() {
-    let scene = render_textured_scene(&RenderOptions { width: RENDER_W, height: RENDER_H, num_views: RING_VIEWS, focal_px: 84.0, supersampling: 1, ..Default::default() }).unwrap();
+    let scene = render_textured_scene(&RenderOptions {
+        width: RENDER_W,
+        height: RENDER_H,
+        num_views: RING_VIEWS,
+        focal_px: 84.0,
+        supersampling: 1,
+        ..Default::default()
+    })
+    .unwrap();
     let ids: Vec<ImageId> = scene.truth.images.keys().copied().collect();
-    let images: BTreeMap<ImageId, DecodedImage> = ids.iter().zip(&scene.views).step_by(2).map(|(id, view)| (*id, box_half(&view.image))).collect();
+    let images: BTreeMap<ImageId, DecodedImage> =
+        ids.iter().zip(&scene.views).step_by(2).map(|(id, view)| (*id, box_half(&view.image))).collect();
     let (scene_box, views) = views_from_reconstruction(&scene.truth, &images).unwrap();
     assert_eq!(views.len(), RING_VIEWS / 2);
     assert!(views.iter().all(|v| (v.camera.width, v.camera.height) == (RENDER_W / 2, RENDER_H / 2)));
     // Pictures whose aspect does not match the camera's are refused with a reason.
-    let squashed: BTreeMap<ImageId, DecodedImage> = [(ids[0], DecodedImage { width: 48, height: 20, rgba: vec![0; 48 * 20 * 4] })].into();
+    let squashed: BTreeMap<ImageId, DecodedImage> =
+        [(ids[0], DecodedImage { width: 48, height: 20, rgba: vec![0; 48 * 20 * 4] })].into();
     assert!(views_from_reconstruction(&scene.truth, &squashed).unwrap_err().to_string().contains("downscale"));
     assert!(views_from_reconstruction(&scene.truth, &BTreeMap::new()).is_err());
 
@@ -94,7 +114,10 @@ fn an_sfm_result_trains_through_the_page_api_and_its_weights_round_trip() {
     };
     let constant = psnr(&mean, &truth).unwrap();
     eprintln!("textured scene: {TRAIN_STEPS} steps, last report {last:?}; held-out PSNR {score:.2} dB (untrained {untrained:.2}, mean colour {constant:.2})");
-    assert!(score > MIN_HELD_OUT_PSNR_DB, "held-out PSNR {score:.2} dB (untrained {untrained:.2}, mean colour {constant:.2})");
+    assert!(
+        score > MIN_HELD_OUT_PSNR_DB,
+        "held-out PSNR {score:.2} dB (untrained {untrained:.2}, mean colour {constant:.2})"
+    );
     assert!(score > constant + 1.0);
     round_trip(&trainer, camera, &held_out.cam_from_world, &image, &scene.truth, &images);
 }
@@ -102,11 +125,30 @@ fn an_sfm_result_trains_through_the_page_api_and_its_weights_round_trip() {
 /// The weight file on a briefly trained field, quickly.
 #[test]
 fn weights_round_trip_bit_for_bit_and_damage_is_refused() {
-    let scene = render_textured_scene(&RenderOptions { width: RENDER_W, height: RENDER_H, num_views: RING_VIEWS, focal_px: 84.0, supersampling: 1, ..Default::default() }).unwrap();
+    let scene = render_textured_scene(&RenderOptions {
+        width: RENDER_W,
+        height: RENDER_H,
+        num_views: RING_VIEWS,
+        focal_px: 84.0,
+        supersampling: 1,
+        ..Default::default()
+    })
+    .unwrap();
     let ids: Vec<ImageId> = scene.truth.images.keys().copied().collect();
-    let images: BTreeMap<ImageId, DecodedImage> = ids.iter().zip(&scene.views).step_by(2).map(|(id, view)| (*id, box_half(&view.image))).collect();
+    let images: BTreeMap<ImageId, DecodedImage> =
+        ids.iter().zip(&scene.views).step_by(2).map(|(id, view)| (*id, box_half(&view.image))).collect();
     let (scene_box, views) = views_from_reconstruction(&scene.truth, &images).unwrap();
-    let options = TrainOptions { rays_per_batch: 64, occupancy: OccupancyOptions { resolution: 16, warmup_steps: 2, update_interval: 2, cells_per_update: 256, ..Default::default() }, ..options() };
+    let options = TrainOptions {
+        rays_per_batch: 64,
+        occupancy: OccupancyOptions {
+            resolution: 16,
+            warmup_steps: 2,
+            update_interval: 2,
+            cells_per_update: 256,
+            ..Default::default()
+        },
+        ..options()
+    };
     let mut trainer = Trainer::new(&options, scene_box, views).unwrap();
     trainer.step_for(TRAIN_STEPS_QUICK);
     let held_out = &scene.truth.images[&ids[5]];
@@ -117,7 +159,14 @@ fn weights_round_trip_bit_for_bit_and_damage_is_refused() {
 
 const TRAIN_STEPS_QUICK: usize = 6;
 
-fn round_trip(trainer: &Trainer, camera: &instant3d::geometry::Camera, pose: &instant3d::geometry::Rigid3, image: &RgbImage, recon: &instant3d::geometry::Reconstruction, images: &BTreeMap<ImageId, DecodedImage>) {
+fn round_trip(
+    trainer: &Trainer,
+    camera: &instant3d::geometry::Camera,
+    pose: &instant3d::geometry::Rigid3,
+    image: &RgbImage,
+    recon: &instant3d::geometry::Reconstruction,
+    images: &BTreeMap<ImageId, DecodedImage>,
+) {
     let (w, h) = (image.width, image.height);
     let steps = trainer.steps_done();
 

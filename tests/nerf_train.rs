@@ -34,7 +34,11 @@ use common::nerf_parity::sphere::{camera, render as render_sphere, SIDE_PX};
 fn train_views() -> Vec<TrainView> {
     camera_ring(12, 2.6, 1.2, &Vector3::zeros())
         .into_iter()
-        .map(|cam_from_world| TrainView { camera: camera(), cam_from_world, image: render_sphere(&camera(), &cam_from_world) })
+        .map(|cam_from_world| TrainView {
+            camera: camera(),
+            cam_from_world,
+            image: render_sphere(&camera(), &cam_from_world),
+        })
         .collect()
 }
 
@@ -42,9 +46,18 @@ fn train_views() -> Vec<TrainView> {
 /// 32^3 occupancy grid, 96 steps across the cube, 384 rays a step.
 fn options() -> TrainOptions {
     TrainOptions {
-        field: FieldOptions { grid: HashGridOptions { levels: 8, log2_table_size: 14, base_resolution: 4, finest_resolution: 96 }, seed: 5 },
+        field: FieldOptions {
+            grid: HashGridOptions { levels: 8, log2_table_size: 14, base_resolution: 4, finest_resolution: 96 },
+            seed: 5,
+        },
         march: MarchOptions { step: 3f32.sqrt() / 96.0, ..Default::default() },
-        occupancy: OccupancyOptions { resolution: 32, warmup_steps: 32, update_interval: 8, cells_per_update: 2048, ..Default::default() },
+        occupancy: OccupancyOptions {
+            resolution: 32,
+            warmup_steps: 32,
+            update_interval: 8,
+            cells_per_update: 2048,
+            ..Default::default()
+        },
         rays_per_batch: 384,
         threads: 2,
         seed: 11,
@@ -62,12 +75,29 @@ fn a_tiny_sphere_scene_trains_past_the_psnr_threshold() {
     // Held out: between two ring views, a little higher.
     let held_out = camera_ring(12, 2.6, 1.5, &Vector3::zeros())[0];
     let held_out = {
-        let turn = Rigid3::new(nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI / 12.0), Vector3::zeros());
+        let turn = Rigid3::new(
+            nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI / 12.0),
+            Vector3::zeros(),
+        );
         held_out * turn
     };
     let truth = RgbImage::from_rgba_over(&render_sphere(&camera(), &held_out), [1.0; 3]);
     let white = [1.0f32; 3];
-    let render = |trainer: &Trainer| render_view(&trainer.field, &trainer.occupancy, &trainer.scene, &camera(), &held_out, SIDE_PX, SIDE_PX, white, &trainer.options.march, 2).unwrap();
+    let render = |trainer: &Trainer| {
+        render_view(
+            &trainer.field,
+            &trainer.occupancy,
+            &trainer.scene,
+            &camera(),
+            &held_out,
+            SIDE_PX,
+            SIDE_PX,
+            white,
+            &trainer.options.march,
+            2,
+        )
+        .unwrap()
+    };
     let untrained = psnr(&render(&trainer), &truth).unwrap();
     let start = Instant::now();
     let mut samples = 0;
@@ -85,7 +115,10 @@ fn a_tiny_sphere_scene_trains_past_the_psnr_threshold() {
         samples as f64 / seconds,
         trainer.occupancy.occupied_fraction()
     );
-    assert!(score > MIN_HELD_OUT_PSNR_DB, "held-out PSNR {score:.2} dB <= {MIN_HELD_OUT_PSNR_DB} (untrained {untrained:.2})");
+    assert!(
+        score > MIN_HELD_OUT_PSNR_DB,
+        "held-out PSNR {score:.2} dB <= {MIN_HELD_OUT_PSNR_DB} (untrained {untrained:.2})"
+    );
     assert!(structure > MIN_HELD_OUT_SSIM, "held-out SSIM {structure:.3}");
     assert!(score > untrained + 8.0);
     // Empty space was found: the sphere fills 4/3 pi 0.4^3 = 27% of the unit cube.
@@ -95,14 +128,17 @@ fn a_tiny_sphere_scene_trains_past_the_psnr_threshold() {
 #[test]
 fn training_is_deterministic_for_a_seed() {
     let run = || {
-        let mut trainer = Trainer::new(&TrainOptions { rays_per_batch: 128, ..options() }, scene_box(), train_views()).unwrap();
+        let mut trainer =
+            Trainer::new(&TrainOptions { rays_per_batch: 128, ..options() }, scene_box(), train_views()).unwrap();
         let losses: Vec<f64> = (0..3).map(|_| trainer.step().loss).collect();
         (losses, trainer.field.grid.table.clone(), trainer.field.colour.weights.clone())
     };
     let (a, b) = (run(), run());
     assert_eq!(a, b);
     let other = {
-        let mut trainer = Trainer::new(&TrainOptions { rays_per_batch: 128, seed: 12, ..options() }, scene_box(), train_views()).unwrap();
+        let mut trainer =
+            Trainer::new(&TrainOptions { rays_per_batch: 128, seed: 12, ..options() }, scene_box(), train_views())
+                .unwrap();
         (0..3).map(|_| trainer.step().loss).collect::<Vec<f64>>()
     };
     assert_ne!(a.0, other, "another seed draws other rays");
@@ -127,20 +163,44 @@ const MIN_BOX_PSNR_DB: f64 = 22.0;
 /// sphere in a few seconds.
 #[test]
 fn a_sample_budget_keeps_steps_even_and_a_large_box_still_trains() {
-    let mut options = TrainOptions { samples_per_batch: BOX_SAMPLES_PER_STEP, rays_per_batch: 2048, ..options() }.with_aabb_scale(4.0);
+    let mut options = TrainOptions { samples_per_batch: BOX_SAMPLES_PER_STEP, rays_per_batch: 2048, ..options() }
+        .with_aabb_scale(4.0);
     // The test's grid is small: 3 cascades of 16^3 cells, updated every 8 steps.
-    options.occupancy = OccupancyOptions { resolution: 16, warmup_steps: 8, update_interval: 8, cells_per_update: 1024, full_updates: 3, ..options.occupancy };
+    options.occupancy = OccupancyOptions {
+        resolution: 16,
+        warmup_steps: 8,
+        update_interval: 8,
+        cells_per_update: 1024,
+        full_updates: 3,
+        ..options.occupancy
+    };
     options.samples_per_batch = BOX_SAMPLES_PER_STEP;
     options.rays_per_batch = 2048;
     assert_eq!(options.occupancy.cascades, 3);
     let scene = SceneBox::new(Vector3::zeros(), 8.0).unwrap();
     let mut trainer = Trainer::new(&options, scene, train_views()).unwrap();
-    let held_out = camera_ring(12, 2.6, 1.5, &Vector3::zeros())[0] * Rigid3::new(nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI / 12.0), Vector3::zeros());
+    let held_out = camera_ring(12, 2.6, 1.5, &Vector3::zeros())[0]
+        * Rigid3::new(
+            nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI / 12.0),
+            Vector3::zeros(),
+        );
     let truth = RgbImage::from_rgba_over(&render_sphere(&camera(), &held_out), [1.0; 3]);
     let start = Instant::now();
     let reports: Vec<_> = (0..BOX_STEPS).map(|_| trainer.step()).collect();
     let seconds = start.elapsed().as_secs_f64();
-    let image = render_view(&trainer.field, &trainer.occupancy, &trainer.scene, &camera(), &held_out, SIDE_PX, SIDE_PX, [1.0; 3], &trainer.options.march, 2).unwrap();
+    let image = render_view(
+        &trainer.field,
+        &trainer.occupancy,
+        &trainer.scene,
+        &camera(),
+        &held_out,
+        SIDE_PX,
+        SIDE_PX,
+        [1.0; 3],
+        &trainer.options.march,
+        2,
+    )
+    .unwrap();
     let score = psnr(&image, &truth).unwrap();
     let per_ray = |r: &instant3d::nerf::trainer::StepReport| r.samples as f64 / r.rays as f64;
     let (first, last) = (&reports[1], &reports[BOX_STEPS - 1]);
@@ -158,10 +218,17 @@ fn a_sample_budget_keeps_steps_even_and_a_large_box_still_trains() {
     // which change a little from step to step, except right after an
     // occupancy update (the grid that sized the batch was another). Seen:
     // 0.78..1.24 of the budget, mean 1.005, over 70 such steps.
-    let ratios: Vec<f64> = reports.windows(2).filter(|w| !w[0].occupancy_updated).map(|w| w[1].samples as f64 / BOX_SAMPLES_PER_STEP as f64).collect();
+    let ratios: Vec<f64> = reports
+        .windows(2)
+        .filter(|w| !w[0].occupancy_updated)
+        .map(|w| w[1].samples as f64 / BOX_SAMPLES_PER_STEP as f64)
+        .collect();
     let (low, high) = ratios.iter().fold((f64::INFINITY, 0f64), |(l, h), r| (l.min(*r), h.max(*r)));
     let mean = ratios.iter().sum::<f64>() / ratios.len() as f64;
-    eprintln!("samples over budget, {} steps not right after an update: {low:.2}..{high:.2}, mean {mean:.3}", ratios.len());
+    eprintln!(
+        "samples over budget, {} steps not right after an update: {low:.2}..{high:.2}, mean {mean:.3}",
+        ratios.len()
+    );
     assert!(ratios.len() >= BOX_STEPS - 12);
     assert!(low > 0.5 && high < 1.5, "a step's samples strayed from the budget: {low:.2}..{high:.2} of it");
     assert!((mean - 1.0).abs() < 0.1, "mean {mean:.3} of the budget a step");

@@ -35,19 +35,10 @@ unsafe impl GlobalAlloc for CountingAllocator {
 #[global_allocator]
 static GLOBAL: CountingAllocator = CountingAllocator;
 
-fn allocations_of<E: Estimator>(
-    est: &E,
-    samples: &[E::Sample],
-    max_error: f64,
-    iterations: usize,
-) -> usize {
+fn allocations_of<E: Estimator>(est: &E, samples: &[E::Sample], max_error: f64, iterations: usize) -> usize {
     // Fixed iteration count: min = max, so adaptive stopping cannot shorten it.
-    let opts = RansacOptions {
-        max_error,
-        min_iterations: iterations,
-        max_iterations: iterations,
-        ..Default::default()
-    };
+    let opts =
+        RansacOptions { max_error, min_iterations: iterations, max_iterations: iterations, ..Default::default() };
     let before = ALLOCATIONS.with(|c| c.get());
     let report = ransac(est, samples, &opts).expect("a model");
     let after = ALLOCATIONS.with(|c| c.get());
@@ -65,21 +56,14 @@ fn scene() -> (Vec<Correspondence>, Vec<PointObservation>) {
     let mut corrs = Vec::new();
     let mut obs = Vec::new();
     for i in 0..200 {
-        let x = Vector3::new(
-            4.0 * rng.unit_f64() - 2.0,
-            3.0 * rng.unit_f64() - 1.5,
-            4.0 + 4.0 * rng.unit_f64(),
-        );
+        let x = Vector3::new(4.0 * rng.unit_f64() - 2.0, 3.0 * rng.unit_f64() - 1.5, 4.0 + 4.0 * rng.unit_f64());
         let c2 = cam2_from_cam1 * Point3::from(x);
         let mut x2 = Vector2::new(c2.x / c2.z, c2.y / c2.z);
         if i % 3 == 0 {
             x2 = Vector2::new(rng.unit_f64() - 0.5, rng.unit_f64() - 0.5);
         }
         corrs.push(Correspondence::new(Vector2::new(x.x / x.z, x.y / x.z), x2));
-        obs.push(PointObservation {
-            point_world: x,
-            point_image: x2,
-        });
+        obs.push(PointObservation { point_world: x, point_image: x2 });
     }
     (corrs, obs)
 }
@@ -95,21 +79,13 @@ fn ransac_allocations_do_not_grow_with_iterations() {
             allocations_of(&FundamentalEightPoint, &corrs, t, 20),
             allocations_of(&FundamentalEightPoint, &corrs, t, 400),
         ),
-        (
-            "E",
-            allocations_of(&EssentialFivePoint, &corrs, t, 20),
-            allocations_of(&EssentialFivePoint, &corrs, t, 400),
-        ),
+        ("E", allocations_of(&EssentialFivePoint, &corrs, t, 20), allocations_of(&EssentialFivePoint, &corrs, t, 400)),
         (
             "H",
             allocations_of(&HomographyFourPoint, &corrs, t, 20),
             allocations_of(&HomographyFourPoint, &corrs, t, 400),
         ),
-        (
-            "PnP",
-            allocations_of(&PnpDlt, &obs, t, 20),
-            allocations_of(&PnpDlt, &obs, t, 400),
-        ),
+        ("PnP", allocations_of(&PnpDlt, &obs, t, 20), allocations_of(&PnpDlt, &obs, t, 400)),
     ] {
         println!("{name}: {few} allocations for 20 iterations, {many} for 400");
         assert_eq!(few, many, "{name}: the RANSAC loop allocates");

@@ -30,7 +30,12 @@ fn demo_sample_reconstructs_close_to_the_true_cameras() {
     let images: Vec<PipelineImage> = scene
         .views
         .iter()
-        .map(|view| PipelineImage { name: view.name.clone(), camera_id: 1, grey: grey_from_rgba(&view.image), rgba: view.image.clone() })
+        .map(|view| PipelineImage {
+            name: view.name.clone(),
+            camera_id: 1,
+            grey: grey_from_rgba(&view.image),
+            rgba: view.image.clone(),
+        })
         .collect();
     let mut options = PipelineOptions::default();
     options.sift.max_features = MAX_FEATURES;
@@ -41,18 +46,30 @@ fn demo_sample_reconstructs_close_to_the_true_cameras() {
     options.mapper.abs_pose_min_num_inliers = MIN_POSE_INLIERS;
     options.mapper.abs_pose_max_error_px = ABS_POSE_MAX_ERROR_PX;
     let mut stages = Vec::new();
-    let (recon, report, _) = reconstruct_images(&cameras, &images, &options, &mut |stage| stages.push(stage.to_string())).expect("pipeline runs");
+    let (recon, report, _) =
+        reconstruct_images(&cameras, &images, &options, &mut |stage| stages.push(stage.to_string()))
+            .expect("pipeline runs");
     assert_eq!(stages, ["features", "matching", "verification", "registration", "bundle-adjustment"]);
     let registered = report.mapper.num_registered as f64 / images.len() as f64;
-    eprintln!("demo sample: {} of {} registered, {} points, mean reprojection {:.3} px, unregistered {:?}", report.mapper.num_registered, images.len(), report.mapper.num_points, report.mapper.mean_reprojection_error_px, report.mapper.unregistered);
+    eprintln!(
+        "demo sample: {} of {} registered, {} points, mean reprojection {:.3} px, unregistered {:?}",
+        report.mapper.num_registered,
+        images.len(),
+        report.mapper.num_points,
+        report.mapper.mean_reprojection_error_px,
+        report.mapper.unregistered
+    );
     // Image ids are the input order plus one, as in the truth.
     let errors = pose_errors(&recon, truth).expect("at least three registered images");
     let median = errors.median_rotation_error_deg();
-    eprintln!("demo sample: median rotation error {median:.4} deg, max {:.4} deg, max centre error {:.4} of the extent", errors.max_rotation_error_deg(), errors.max_relative_centre_error());
+    eprintln!(
+        "demo sample: median rotation error {median:.4} deg, max {:.4} deg, max centre error {:.4} of the extent",
+        errors.max_rotation_error_deg(),
+        errors.max_relative_centre_error()
+    );
     assert!(registered >= MIN_REGISTERED_FRACTION, "{:?}", report.mapper);
     assert!(median < MAX_MEDIAN_ROTATION_ERROR_DEG, "median rotation error {median} deg");
     for (id, image) in &recon.images {
         assert_eq!(image.name, truth.images[id].name);
     }
 }
-

@@ -41,9 +41,20 @@ fn object(seed: u64) -> SyntheticScene {
 /// Each 3D point gets a random descriptor; each view of it a noisy copy.
 /// Outlier observations keep their descriptor (a wrong position, as a
 /// repeated texture would give), so verification must reject them.
-fn features_of(scene: &SyntheticScene, id_offset: ImageId, seed: u64, features: &mut BTreeMap<ImageId, ImageFeatures>, images: &mut BTreeMap<ImageId, MapperImage>) {
+fn features_of(
+    scene: &SyntheticScene,
+    id_offset: ImageId,
+    seed: u64,
+    features: &mut BTreeMap<ImageId, ImageFeatures>,
+    images: &mut BTreeMap<ImageId, MapperImage>,
+) {
     let mut rng = Rng::new(seed);
-    let base: BTreeMap<u64, Vec<u8>> = scene.observed.points3d.keys().map(|id| (*id, (0..DESCRIPTOR_LEN).map(|_| rng.below(120) as u8).collect())).collect();
+    let base: BTreeMap<u64, Vec<u8>> = scene
+        .observed
+        .points3d
+        .keys()
+        .map(|id| (*id, (0..DESCRIPTOR_LEN).map(|_| rng.below(120) as u8).collect()))
+        .collect();
     for (id, image) in &scene.observed.images {
         let mut descriptors = Vec::with_capacity(image.keypoints.len() * DESCRIPTOR_LEN);
         for kp in &image.keypoints {
@@ -52,7 +63,10 @@ fn features_of(scene: &SyntheticScene, id_offset: ImageId, seed: u64, features: 
         }
         let keypoints: Vec<_> = image.keypoints.iter().map(|k| k.xy).collect();
         features.insert(id + id_offset, ImageFeatures { camera_id: 1, keypoints: keypoints.clone(), descriptors });
-        images.insert(id + id_offset, MapperImage { name: format!("{}-{}", id_offset, image.name), camera_id: 1, keypoints, colors: Vec::new() });
+        images.insert(
+            id + id_offset,
+            MapperImage { name: format!("{}-{}", id_offset, image.name), camera_id: 1, keypoints, colors: Vec::new() },
+        );
     }
 }
 
@@ -96,7 +110,8 @@ fn two_separate_objects_give_two_models_close_to_the_truth() {
     let cameras: BTreeMap<u32, Camera> = a.observed.cameras.clone();
     let options = PipelineOptions { num_threads: 2, ..Default::default() };
     let mut recorder = Recorder::default();
-    let result = reconstruct_from_features(&cameras, &features, &images, &options, &mut recorder).expect("pipeline runs");
+    let result =
+        reconstruct_from_features(&cameras, &features, &images, &options, &mut recorder).expect("pipeline runs");
 
     assert_eq!(result.models.len(), 2, "report: {:?}", result.report.unregistered);
     assert!(result.report.unregistered.is_empty(), "{:?}", result.report.unregistered);
@@ -111,7 +126,11 @@ fn two_separate_objects_give_two_models_close_to_the_truth() {
         let truth = if from_a > 0 { truth_with_offset(&a, 0) } else { truth_with_offset(&b, offset) };
         let errors = pose_errors(model, &truth).expect("aligned");
         let rot = errors.max_rotation_error_deg();
-        eprintln!("model of {} images: max rotation error {rot:.4} deg, {} points", model.images.len(), model.points3d.len());
+        eprintln!(
+            "model of {} images: max rotation error {rot:.4} deg, {} points",
+            model.images.len(),
+            model.points3d.len()
+        );
         assert!(rot < MAX_ROTATION_ERROR_DEG, "max rotation error {rot} deg");
     }
     // The observer heard the stages in order, with full counts, and the model growing.
@@ -137,7 +156,8 @@ fn inconsistent_inputs_are_errors_that_say_what_to_give() {
     features_of(&a, 0, 103, &mut features, &mut images);
     let cameras = a.observed.cameras.clone();
     images.remove(&3);
-    let err = reconstruct_from_features(&cameras, &features, &images, &PipelineOptions::default(), &mut ()).unwrap_err();
+    let err =
+        reconstruct_from_features(&cameras, &features, &images, &PipelineOptions::default(), &mut ()).unwrap_err();
     assert!(err.to_string().contains("mapper image"), "{err}");
     let one: BTreeMap<_, _> = features.iter().take(1).map(|(k, v)| (*k, v.clone())).collect();
     let err = reconstruct_from_features(&cameras, &one, &images, &PipelineOptions::default(), &mut ()).unwrap_err();

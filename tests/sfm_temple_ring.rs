@@ -23,10 +23,21 @@ const MIN_REGISTERED_FRACTION: f64 = 0.9;
 fn temple_ring_reconstructs_close_to_the_gantry() {
     let data = Path::new(env!("CARGO_MANIFEST_DIR")).join(DATA);
     let par_path = data.join("templeR_par.txt");
-    let par = std::fs::read_to_string(&par_path).unwrap_or_else(|e| panic!("missing dataset {}: {e}", par_path.display()));
+    let par =
+        std::fs::read_to_string(&par_path).unwrap_or_else(|e| panic!("missing dataset {}: {e}", par_path.display()));
     let out = std::env::temp_dir().join("instant3d-temple-ring");
     let started = std::time::Instant::now();
-    let args: Vec<String> = [data.to_string_lossy().as_ref(), "--out", out.to_string_lossy().as_ref(), "--single-camera", "--max-features", MAX_FEATURES].iter().map(|s| s.to_string()).collect();
+    let args: Vec<String> = [
+        data.to_string_lossy().as_ref(),
+        "--out",
+        out.to_string_lossy().as_ref(),
+        "--single-camera",
+        "--max-features",
+        MAX_FEATURES,
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
     instant3d::sfm::cli::run(&args).expect("reconstruct runs");
     let seconds = started.elapsed().as_secs_f64();
     let estimate = read_model_dir(&out.join("sparse")).expect("model written");
@@ -73,7 +84,8 @@ fn an_open_arc_of_the_temple_ring_gives_one_model() {
     use instant3d::sfm::pipeline::{reconstruct_images, PipelineImage, PipelineOptions};
     let data = Path::new(env!("CARGO_MANIFEST_DIR")).join(DATA);
     let par_path = data.join("templeR_par.txt");
-    let par = std::fs::read_to_string(&par_path).unwrap_or_else(|e| panic!("missing dataset {}: {e}", par_path.display()));
+    let par =
+        std::fs::read_to_string(&par_path).unwrap_or_else(|e| panic!("missing dataset {}: {e}", par_path.display()));
     let started = std::time::Instant::now();
     let mut intakes = Vec::new();
     for i in 1..=ARC_PHOTOS {
@@ -86,11 +98,19 @@ fn an_open_arc_of_the_temple_ring_gives_one_model() {
     let cameras = [(1, camera)].into_iter().collect();
     let images: Vec<PipelineImage> = intakes
         .iter_mut()
-        .map(|im| PipelineImage { name: im.name.clone(), camera_id: 1, grey: std::mem::replace(&mut im.grey, GreyImage { width: 0, height: 0, pixels: Vec::new() }), rgba: im.rgba.clone() })
+        .map(|im| PipelineImage {
+            name: im.name.clone(),
+            camera_id: 1,
+            grey: std::mem::replace(&mut im.grey, GreyImage { width: 0, height: 0, pixels: Vec::new() }),
+            rgba: im.rgba.clone(),
+        })
         .collect();
     let mut options = PipelineOptions::default();
     options.sift.max_features = MAX_FEATURES.parse().unwrap();
-    let (estimate, report, _) = reconstruct_images(&cameras, &images, &options, &mut |stage| eprintln!("{stage} at {:.1} s", started.elapsed().as_secs_f64())).unwrap();
+    let (estimate, report, _) = reconstruct_images(&cameras, &images, &options, &mut |stage| {
+        eprintln!("{stage} at {:.1} s", started.elapsed().as_secs_f64())
+    })
+    .unwrap();
     let views = read_middlebury_par("templeR_par.txt", &par).unwrap();
     let truth_by_name = middlebury_reconstruction(&views, 640, 480);
     let mut truth = Reconstruction::new();
@@ -110,7 +130,20 @@ fn an_open_arc_of_the_temple_ring_gives_one_model() {
         started.elapsed().as_secs_f64()
     );
     assert_eq!(model_sizes.len(), 1, "models {model_sizes:?}; left out: {:?}", report.unregistered);
-    assert!(estimate.images.len() >= ARC_MIN_REGISTERED, "{} of {ARC_PHOTOS} registered: {:?}", estimate.images.len(), report.unregistered);
-    assert!(errors.median_rotation_error_deg() < ARC_MAX_MEDIAN_ROTATION_ERROR_DEG, "median rotation error {}", errors.median_rotation_error_deg());
-    assert!(errors.max_rotation_error_deg() < ARC_MAX_ROTATION_ERROR_DEG, "max rotation error {}", errors.max_rotation_error_deg());
+    assert!(
+        estimate.images.len() >= ARC_MIN_REGISTERED,
+        "{} of {ARC_PHOTOS} registered: {:?}",
+        estimate.images.len(),
+        report.unregistered
+    );
+    assert!(
+        errors.median_rotation_error_deg() < ARC_MAX_MEDIAN_ROTATION_ERROR_DEG,
+        "median rotation error {}",
+        errors.median_rotation_error_deg()
+    );
+    assert!(
+        errors.max_rotation_error_deg() < ARC_MAX_ROTATION_ERROR_DEG,
+        "max rotation error {}",
+        errors.max_rotation_error_deg()
+    );
 }

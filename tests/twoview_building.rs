@@ -11,12 +11,8 @@
 use instant3d::estimators::fundamental::FundamentalEightPoint;
 use instant3d::estimators::pnp::{estimate_absolute_pose, AbsolutePoseOptions, PointObservation};
 use instant3d::estimators::relative_pose::{pose_from_essential, refine_relative_pose};
-use instant3d::estimators::two_view::{
-    estimate_two_view_geometry, TwoViewConfiguration, TwoViewOptions,
-};
-use instant3d::estimators::{
-    essential::project_to_essential, ransac, Correspondence, RansacOptions,
-};
+use instant3d::estimators::two_view::{estimate_two_view_geometry, TwoViewConfiguration, TwoViewOptions};
+use instant3d::estimators::{essential::project_to_essential, ransac, Correspondence, RansacOptions};
 use instant3d::geometry::reconstruction::Keypoint as ReconKeypoint;
 use instant3d::geometry::triangulation::{depth, project, triangulate_dlt, triangulate_nonlinear};
 use instant3d::geometry::{Camera, CameraModel, Image, Point3D, Reconstruction, Rigid3, TrackElement};
@@ -40,11 +36,7 @@ fn read_calibration(text: &str) -> Matrix3<f64> {
         .split(|c: char| !(c.is_ascii_digit() || c == '.' || c == '-' || c == 'e'))
         .filter_map(|t| t.parse().ok())
         .collect();
-    assert_eq!(
-        numbers.len(),
-        9,
-        "calibration.txt: expected 9 numbers, got {numbers:?}"
-    );
+    assert_eq!(numbers.len(), 9, "calibration.txt: expected 9 numbers, got {numbers:?}");
     Matrix3::from_row_slice(&numbers)
 }
 
@@ -56,10 +48,7 @@ struct Track {
 
 impl Track {
     fn in_image(&self, image: usize) -> Option<Vector2<f64>> {
-        self.matches
-            .iter()
-            .find(|(i, _)| *i == image)
-            .map(|(_, p)| *p)
+        self.matches.iter().find(|(i, _)| *i == image).map(|(_, p)| *p)
     }
 }
 
@@ -68,26 +57,14 @@ fn read_matches(text: &str) -> Vec<Track> {
     text.lines()
         .skip(1)
         .filter_map(|line| {
-            let v: Vec<f64> = line
-                .split_whitespace()
-                .filter_map(|t| t.parse().ok())
-                .collect();
+            let v: Vec<f64> = line.split_whitespace().filter_map(|t| t.parse().ok()).collect();
             let n = *v.first()? as usize;
             if n < 1 || v.len() < 6 + 3 * (n - 1) {
                 return None;
             }
-            let matches = (0..n - 1)
-                .map(|k| {
-                    (
-                        v[6 + 3 * k] as usize,
-                        Vector2::new(v[7 + 3 * k], v[8 + 3 * k]),
-                    )
-                })
-                .collect();
-            Some(Track {
-                point: Vector2::new(v[4], v[5]),
-                matches,
-            })
+            let matches =
+                (0..n - 1).map(|k| (v[6 + 3 * k] as usize, Vector2::new(v[7 + 3 * k], v[8 + 3 * k]))).collect();
+            Some(Track { point: Vector2::new(v[4], v[5]), matches })
         })
         .collect()
 }
@@ -139,12 +116,9 @@ const MAX_MEAN_ERROR_PNP_PX: f64 = 2.0;
 #[test]
 fn building_p3_two_view_then_pnp() {
     let dir = data_dir();
-    let k = read_calibration(
-        &std::fs::read_to_string(dir.join("calibration.txt")).expect("calibration.txt"),
-    );
+    let k = read_calibration(&std::fs::read_to_string(dir.join("calibration.txt")).expect("calibration.txt"));
     let k_inv = k.try_inverse().expect("K is invertible");
-    let tracks =
-        read_matches(&std::fs::read_to_string(dir.join("matching1.txt")).expect("matching1.txt"));
+    let tracks = read_matches(&std::fs::read_to_string(dir.join("matching1.txt")).expect("matching1.txt"));
 
     // Image 1 <-> 2 matches, without exact duplicates (the file repeats a
     // feature when SIFT found two orientations for it).
@@ -159,17 +133,10 @@ fn building_p3_two_view_then_pnp() {
     }
     let pixels: Vec<Correspondence> = pairs.iter().map(|(_, c)| *c).collect();
     println!("images 1-2: {} matches", pixels.len());
-    assert!(
-        pixels.len() > 100,
-        "expected hundreds of 1-2 matches, got {}",
-        pixels.len()
-    );
+    assert!(pixels.len() > 100, "expected hundreds of 1-2 matches, got {}", pixels.len());
 
     // F by RANSAC (pixels, Sampson).
-    let opts = RansacOptions {
-        max_error: MAX_ERROR_PX,
-        ..Default::default()
-    };
+    let opts = RansacOptions { max_error: MAX_ERROR_PX, ..Default::default() };
     let f = ransac(&FundamentalEightPoint, &pixels, &opts).expect("F for images 1-2");
     println!(
         "F: {} of {} inliers after {} iterations ({} local optimisations)",
@@ -178,23 +145,14 @@ fn building_p3_two_view_then_pnp() {
         f.iterations,
         f.local_optimisations
     );
-    assert!(
-        f.num_inliers as f64 > 0.5 * pixels.len() as f64,
-        "F: only {} inliers",
-        f.num_inliers
-    );
+    assert!(f.num_inliers as f64 > 0.5 * pixels.len() as f64, "F: only {} inliers", f.num_inliers);
 
     // E from F and K, then the pose by cheirality.
     let e = project_to_essential(&(k.transpose() * f.model * k)).expect("E from F");
-    let normalised: Vec<Correspondence> = pixels
-        .iter()
-        .map(|c| Correspondence::new(normalise(&k_inv, &c.x1), normalise(&k_inv, &c.x2)))
-        .collect();
+    let normalised: Vec<Correspondence> =
+        pixels.iter().map(|c| Correspondence::new(normalise(&k_inv, &c.x1), normalise(&k_inv, &c.x2))).collect();
     let pose = pose_from_essential(&e, &normalised, Some(&f.inlier_mask)).expect("a pose from E");
-    println!(
-        "pose: {} of {} inliers in front of both cameras",
-        pose.num_in_front, f.num_inliers
-    );
+    println!("pose: {} of {} inliers in front of both cameras", pose.num_in_front, f.num_inliers);
     assert!(pose.num_in_front as f64 > 0.9 * f.num_inliers as f64);
     let refined = refine_relative_pose(&pose.cam2_from_cam1, &normalised, Some(&f.inlier_mask));
     println!(
@@ -227,10 +185,7 @@ fn building_p3_two_view_then_pnp() {
     // Two independent routes to the pose (F then E at 1.5 px; 5-point E at
     // 4 px), both refined, must agree.
     let five_point_pose = two_view.cam2_from_cam1.expect("a pose from the verifier");
-    let rotation_gap = five_point_pose
-        .rotation
-        .angle_to(&cam2_from_world.rotation)
-        .to_degrees();
+    let rotation_gap = five_point_pose.rotation.angle_to(&cam2_from_world.rotation).to_degrees();
     let direction_gap = five_point_pose
         .translation
         .vector
@@ -239,11 +194,10 @@ fn building_p3_two_view_then_pnp() {
         .clamp(-1.0, 1.0)
         .acos()
         .to_degrees();
-    println!("F->E pose vs 5-point pose: rotation {rotation_gap:.3} deg, translation direction {direction_gap:.3} deg apart");
-    assert!(
-        rotation_gap < MAX_POSE_GAP_DEG && direction_gap < MAX_POSE_GAP_DEG,
-        "the two poses disagree"
+    println!(
+        "F->E pose vs 5-point pose: rotation {rotation_gap:.3} deg, translation direction {direction_gap:.3} deg apart"
     );
+    assert!(rotation_gap < MAX_POSE_GAP_DEG && direction_gap < MAX_POSE_GAP_DEG, "the two poses disagree");
 
     // Linear, then nonlinear triangulation of F's inliers that land in front.
     let mut points: Vec<(usize, Vector3<f64>, Vector3<f64>, Correspondence)> = Vec::new();
@@ -269,50 +223,25 @@ fn building_p3_two_view_then_pnp() {
     };
     let linear_error = mean_error(points.iter().map(|(_, x, _, c)| reprojection(x, c)));
     let nonlinear_error = mean_error(points.iter().map(|(_, _, x, c)| reprojection(x, c)));
-    println!(
-        "linear triangulation: {} points, mean reprojection error {linear_error:.3} px",
-        points.len()
-    );
+    println!("linear triangulation: {} points, mean reprojection error {linear_error:.3} px", points.len());
     println!("nonlinear triangulation: mean reprojection error {nonlinear_error:.3} px");
-    assert!(
-        linear_error < MAX_MEAN_ERROR_TRIANGULATION_PX,
-        "linear triangulation: {linear_error} px"
-    );
-    assert!(
-        nonlinear_error < MAX_MEAN_ERROR_TRIANGULATION_PX,
-        "nonlinear triangulation: {nonlinear_error} px"
-    );
-    assert!(
-        nonlinear_error <= linear_error + 1e-9,
-        "nonlinear refinement made the error worse"
-    );
+    assert!(linear_error < MAX_MEAN_ERROR_TRIANGULATION_PX, "linear triangulation: {linear_error} px");
+    assert!(nonlinear_error < MAX_MEAN_ERROR_TRIANGULATION_PX, "nonlinear triangulation: {nonlinear_error} px");
+    assert!(nonlinear_error <= linear_error + 1e-9, "nonlinear refinement made the error worse");
 
     // Image 3: the triangulated points whose track reaches image 3.
     let observations: Vec<(PointObservation, Vector2<f64>)> = points
         .iter()
         .filter_map(|(t, _, x, _)| {
             let x3 = tracks[*t].in_image(3)?;
-            Some((
-                PointObservation {
-                    point_world: *x,
-                    point_image: normalise(&k_inv, &x3),
-                },
-                x3,
-            ))
+            Some((PointObservation { point_world: *x, point_image: normalise(&k_inv, &x3) }, x3))
         })
         .collect();
     println!("image 3: {} 2D-3D correspondences", observations.len());
-    assert!(
-        observations.len() >= 30,
-        "too few 2D-3D correspondences for image 3: {}",
-        observations.len()
-    );
+    assert!(observations.len() >= 30, "too few 2D-3D correspondences for image 3: {}", observations.len());
     let samples: Vec<PointObservation> = observations.iter().map(|(o, _)| *o).collect();
     let pnp_opts = AbsolutePoseOptions {
-        ransac: RansacOptions {
-            max_error: MAX_ERROR_PNP_PX / k[(0, 0)],
-            ..Default::default()
-        },
+        ransac: RansacOptions { max_error: MAX_ERROR_PNP_PX / k[(0, 0)], ..Default::default() },
         ..Default::default()
     };
     let pnp = estimate_absolute_pose(&samples, &pnp_opts).expect("PnP for image 3");
@@ -323,9 +252,7 @@ fn building_p3_two_view_then_pnp() {
                 .iter()
                 .zip(mask)
                 .filter(|(_, m)| **m)
-                .map(|((o, x3), _)| {
-                    project(&p3, &o.point_world).map_or(f64::INFINITY, |q| (q - x3).norm())
-                }),
+                .map(|((o, x3), _)| project(&p3, &o.point_world).map_or(f64::INFINITY, |q| (q - x3).norm())),
         )
     };
     let linear_pnp_error = pixel_error(&pnp.linear.model, &pnp.linear.inlier_mask);
@@ -342,23 +269,10 @@ fn building_p3_two_view_then_pnp() {
          ({nonlinear_on_linear_inliers:.3} px on the linear stage's inliers)",
         pnp.num_inliers
     );
-    assert!(
-        pnp.num_inliers as f64 > 0.5 * samples.len() as f64,
-        "PnP: only {} inliers",
-        pnp.num_inliers
-    );
-    assert!(
-        linear_pnp_error < MAX_MEAN_ERROR_PNP_PX,
-        "linear PnP: {linear_pnp_error} px"
-    );
-    assert!(
-        nonlinear_pnp_error < MAX_MEAN_ERROR_PNP_PX,
-        "nonlinear PnP: {nonlinear_pnp_error} px"
-    );
-    assert!(
-        nonlinear_on_linear_inliers <= linear_pnp_error + 1e-9,
-        "refinement made image 3 worse"
-    );
+    assert!(pnp.num_inliers as f64 > 0.5 * samples.len() as f64, "PnP: only {} inliers", pnp.num_inliers);
+    assert!(linear_pnp_error < MAX_MEAN_ERROR_PNP_PX, "linear PnP: {linear_pnp_error} px");
+    assert!(nonlinear_pnp_error < MAX_MEAN_ERROR_PNP_PX, "nonlinear PnP: {nonlinear_pnp_error} px");
+    assert!(nonlinear_on_linear_inliers <= linear_pnp_error + 1e-9, "refinement made image 3 worse");
 
     // With image 3 registered, re-triangulate its inlier tracks over all
     // three views (DLT over n views, then nonlinear): a consistent
@@ -378,30 +292,30 @@ fn building_p3_two_view_then_pnp() {
             let obs = [c.x1, c.x2, x3];
             let linear = triangulate_dlt(&views, &obs)?;
             let x = triangulate_nonlinear(&views, &obs, &linear)?;
-            let errors = views
-                .iter()
-                .zip(&obs)
-                .map(|(p, o)| project(p, &x).map_or(f64::INFINITY, |q| (q - o).norm()));
+            let errors = views.iter().zip(&obs).map(|(p, o)| project(p, &x).map_or(f64::INFINITY, |q| (q - o).norm()));
             Some(errors.sum::<f64>() / 3.0)
         })
         .collect();
     let three_view_error = mean_error(three_view.iter().copied());
-    println!("three-view triangulation of image 3's inliers: {} points, mean reprojection error {three_view_error:.3} px", three_view.len());
-    assert_eq!(three_view.len(), pnp.num_inliers);
-    assert!(
-        three_view_error < MAX_MEAN_ERROR_TRIANGULATION_PX,
-        "three-view triangulation: {three_view_error} px"
+    println!(
+        "three-view triangulation of image 3's inliers: {} points, mean reprojection error {three_view_error:.3} px",
+        three_view.len()
     );
+    assert_eq!(three_view.len(), pnp.num_inliers);
+    assert!(three_view_error < MAX_MEAN_ERROR_TRIANGULATION_PX, "three-view triangulation: {three_view_error} px");
 
     // Bundle adjustment over the three views: every point with its
     // observations in images 1 and 2, and in image 3 where PnP kept it.
     let mut inlier_in_three = pnp.inlier_mask.iter();
     let mut recon = Reconstruction::default();
-    let camera = Camera::new(CameraModel::Pinhole, 1280, 960, vec![k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)]]).expect("K is a valid PINHOLE camera");
+    let camera = Camera::new(CameraModel::Pinhole, 1280, 960, vec![k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)]])
+        .expect("K is a valid PINHOLE camera");
     recon.cameras.insert(1, camera);
     for (id, pose) in [(1u32, Isometry3::identity()), (2, cam2_from_world), (3, pnp.cam_from_world)] {
         let cam_from_world = Rigid3 { rotation: pose.rotation, translation: pose.translation.vector };
-        recon.images.insert(id, Image { name: format!("image{id}"), camera_id: 1, cam_from_world, keypoints: Vec::new() });
+        recon
+            .images
+            .insert(id, Image { name: format!("image{id}"), camera_id: 1, cam_from_world, keypoints: Vec::new() });
     }
     for (point_id, (t, _, xyz, c)) in points.iter().enumerate() {
         let mut observations = vec![(1u32, c.x1), (2, c.x2)];
@@ -419,8 +333,7 @@ fn building_p3_two_view_then_pnp() {
         recon.points3d.insert(point_id as u64, Point3D { xyz: *xyz, rgb: [0, 0, 0], error: 0.0, track });
     }
     let config = BundleAdjustmentConfig::global(&recon, 1, 2);
-    let ba = bundle_adjust(&mut recon, &config, &BundleAdjustmentOptions::default())
-        .expect("bundle adjustment runs");
+    let ba = bundle_adjust(&mut recon, &config, &BundleAdjustmentOptions::default()).expect("bundle adjustment runs");
     println!(
         "bundle adjustment (3 views, {} points, {} residuals, {} iterations): mean reprojection error {:.3} px -> {:.3} px",
         recon.points3d.len(),
@@ -429,13 +342,14 @@ fn building_p3_two_view_then_pnp() {
         ba.initial_mean_reprojection_error,
         ba.final_mean_reprojection_error
     );
-    assert!(ba.final_mean_reprojection_error < MAX_MEAN_ERROR_TRIANGULATION_PX, "after BA: {} px", ba.final_mean_reprojection_error);
+    assert!(
+        ba.final_mean_reprojection_error < MAX_MEAN_ERROR_TRIANGULATION_PX,
+        "after BA: {} px",
+        ba.final_mean_reprojection_error
+    );
     assert!(ba.final_mean_reprojection_error <= ba.initial_mean_reprojection_error + 1e-9, "BA made it worse");
 
     let c2 = cam2_from_world.inverse() * Point3::origin();
     let c3 = pnp.cam_from_world.inverse() * Point3::origin();
-    println!(
-        "camera centres in camera 1's frame (|c2| = 1): c2 = {:.3?}, c3 = {:.3?}",
-        c2.coords, c3.coords
-    );
+    println!("camera centres in camera 1's frame (|c2| = 1): c2 = {:.3?}, c3 = {:.3?}", c2.coords, c3.coords);
 }

@@ -85,7 +85,8 @@ async fn sift_matches_cpu_twin_or_cpu_detects() {
         Some(gpu) => common::check_sift_parity(&gpu).await,
         None => {
             let image = common::texture(128, 96, 17);
-            let features = instant3d::features::detect_and_describe(128, 96, &image.data, &Default::default()).expect("CPU SIFT");
+            let features =
+                instant3d::features::detect_and_describe(128, 96, &image.data, &Default::default()).expect("CPU SIFT");
             assert!(features.len() > 50, "{} keypoints", features.len());
         }
     }
@@ -97,7 +98,8 @@ async fn sift_matches_cpu_twin_or_cpu_detects() {
 fn sift_single_thread_time() {
     let image = common::texture(640, 480, 23);
     let start = js_sys::Date::now();
-    let features = instant3d::features::detect_and_describe(640, 480, &image.data, &Default::default()).expect("CPU SIFT");
+    let features =
+        instant3d::features::detect_and_describe(640, 480, &image.data, &Default::default()).expect("CPU SIFT");
     let seconds = (js_sys::Date::now() - start) / 1000.0;
     web_sys::console::log_1(&format!("sift_single_thread_time: {} features from 640x480 in {seconds:.2} s (wasm, one thread, this build's profile)", features.len()).into());
     assert!(features.len() > 1000, "{} features", features.len());
@@ -111,7 +113,12 @@ fn simd_matcher_gives_the_portable_neighbours_exactly() {
     use instant3d::features::matching::{nearest_neighbours, nearest_neighbours_portable};
     let bytes = |count: usize, seed: u64| -> Vec<u8> {
         let mut x = seed;
-        (0..count * 128).map(|_| { x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407); (x >> 56) as u8 }).collect()
+        (0..count * 128)
+            .map(|_| {
+                x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                (x >> 56) as u8
+            })
+            .collect()
     };
     let b = bytes(523, 4);
     let mut a = bytes(301, 3);
@@ -183,7 +190,13 @@ fn hostile_inputs_are_refused_by_name_in_wasm_as_natively() {
         let started = js_sys::Date::now();
         match (case.run)() {
             Err(err) if err.kind() == case.kind && err.to_string().contains(case.words) => {}
-            Err(err) => failures.push(format!("{}: wanted {} with {:?}, got {}: {err}", case.name, case.kind, case.words, err.kind())),
+            Err(err) => failures.push(format!(
+                "{}: wanted {} with {:?}, got {}: {err}",
+                case.name,
+                case.kind,
+                case.words,
+                err.kind()
+            )),
             Ok(()) => failures.push(format!("{}: accepted", case.name)),
         }
         let took_ms = js_sys::Date::now() - started;
@@ -191,10 +204,24 @@ fn hostile_inputs_are_refused_by_name_in_wasm_as_natively() {
             failures.push(format!("{}: took {took_ms} ms", case.name));
         }
     }
-    assert!(failures.is_empty(), "{} of {} cases failed:\n{}", failures.len(), hostile::CASES.len(), failures.join("\n"));
+    assert!(
+        failures.is_empty(),
+        "{} of {} cases failed:\n{}",
+        failures.len(),
+        hostile::CASES.len(),
+        failures.join("\n")
+    );
     // (N + 1)^3 at N = 2047 is 2^33: a hashed level here too, not a wrapped "dense" one of 0 entries.
-    let options = instant3d::nerf::hash_grid::HashGridOptions { levels: 2, log2_table_size: 24, base_resolution: 2047, finest_resolution: 2047 };
+    let options = instant3d::nerf::hash_grid::HashGridOptions {
+        levels: 2,
+        log2_table_size: 24,
+        base_resolution: 2047,
+        finest_resolution: 2047,
+    };
     assert_eq!(options.table_params(), 2 * 2 * (1 << 24));
     let mut session = Session::new();
-    assert!(session.open_share("friend.instant3d", &hostile::good_share_file()).unwrap().radiance.is_some(), "the valid share file still opens");
+    assert!(
+        session.open_share("friend.instant3d", &hostile::good_share_file()).unwrap().radiance.is_some(),
+        "the valid share file still opens"
+    );
 }

@@ -42,12 +42,7 @@ pub fn split_by_lengths<const N: usize>(data: &[u8]) -> [&[u8]; N] {
             *part = rest;
             break;
         }
-        let len = u32::from_le_bytes([
-            data[4 * i],
-            data[4 * i + 1],
-            data[4 * i + 2],
-            data[4 * i + 3],
-        ]) as usize;
+        let len = u32::from_le_bytes([data[4 * i], data[4 * i + 1], data[4 * i + 2], data[4 * i + 3]]) as usize;
         let len = len.min(rest.len());
         *part = &rest[..len];
         rest = &rest[len..];
@@ -70,10 +65,7 @@ pub fn join_by_lengths(parts: &[&[u8]]) -> Vec<u8> {
 /// A tiny 8 x 8 view, as the page renders an opened field at once.
 fn tiny_view() -> (instant3d::geometry::Camera, instant3d::geometry::Rigid3) {
     let camera = instant3d::geometry::Camera::pinhole(8.0, 8.0, 4.0, 4.0, 8, 8);
-    let pose = instant3d::geometry::Rigid3::from_wxyz(
-        [1.0, 0.0, 0.0, 0.0],
-        nalgebra::Vector3::new(0.0, 0.0, 4.0),
-    );
+    let pose = instant3d::geometry::Rigid3::from_wxyz([1.0, 0.0, 0.0, 0.0], nalgebra::Vector3::new(0.0, 0.0, 4.0));
     (camera, pose)
 }
 
@@ -112,11 +104,9 @@ pub fn colmap_binary(data: &[u8]) {
 /// cameras.txt, images.txt, points3D.txt as one input (split at NUL bytes).
 pub fn colmap_text(data: &[u8]) {
     let [cameras, images, points] = split::<3>(data);
-    let (Ok(cameras), Ok(images), Ok(points)) = (
-        std::str::from_utf8(cameras),
-        std::str::from_utf8(images),
-        std::str::from_utf8(points),
-    ) else {
+    let (Ok(cameras), Ok(images), Ok(points)) =
+        (std::str::from_utf8(cameras), std::str::from_utf8(images), std::str::from_utf8(points))
+    else {
         return;
     };
     if let Ok(recon) = instant3d::io::colmap::read_text(cameras, images, points) {
@@ -134,11 +124,7 @@ pub fn transforms(data: &[u8]) {
     let Ok(text) = std::str::from_utf8(data) else {
         return;
     };
-    if let Ok(dataset) = instant3d::io::transforms_json::read_transforms_json(
-        "transforms.json",
-        text,
-        Some((64, 48)),
-    ) {
+    if let Ok(dataset) = instant3d::io::transforms_json::read_transforms_json("transforms.json", text, Some((64, 48))) {
         let recon = instant3d::io::transforms_json::reconstruction_from_transforms(&dataset, "");
         let _ = instant3d::view::model::model_cloud(&recon, None);
     }
@@ -150,8 +136,7 @@ pub fn json(data: &[u8]) {
         return;
     };
     if let Ok(json) = instant3d::io::json::Json::parse(text) {
-        let _ = instant3d::io::json::Json::parse(&json.to_pretty_string())
-            .expect("what we write, we read");
+        let _ = instant3d::io::json::Json::parse(&json.to_pretty_string()).expect("what we write, we read");
     }
 }
 

@@ -79,12 +79,39 @@ usage: instant3d <command> [arguments]
                     ExitCode::FAILURE
                 }
             },
-            Some("nerf-compare") if args.len() > 1 => instant3d::nerf::gpu::compare::run(&args[1..]).map_or_else(|e| { eprintln!("{e}"); ExitCode::FAILURE }, |s| { print!("{s}"); ExitCode::SUCCESS }),
-            Some("mesh") if args.len() > 1 => instant3d::mesh::cli::run(&args[1..]).map_or_else(|e| { eprintln!("{e}"); ExitCode::FAILURE }, |s| { println!("{s}"); ExitCode::SUCCESS }),
+            Some("nerf-compare") if args.len() > 1 => instant3d::nerf::gpu::compare::run(&args[1..]).map_or_else(
+                |e| {
+                    eprintln!("{e}");
+                    ExitCode::FAILURE
+                },
+                |s| {
+                    print!("{s}");
+                    ExitCode::SUCCESS
+                },
+            ),
+            Some("mesh") if args.len() > 1 => instant3d::mesh::cli::run(&args[1..]).map_or_else(
+                |e| {
+                    eprintln!("{e}");
+                    ExitCode::FAILURE
+                },
+                |s| {
+                    println!("{s}");
+                    ExitCode::SUCCESS
+                },
+            ),
             Some("eval-features") if args.len() > 1 => eval_features(&args[1..]),
             Some("match") => instant3d::features::cli::main(&args[1..]),
             Some("extract") => instant3d::features::cli::extract_main(&args[1..]),
-            Some("eval-sfm") => instant3d::sfm::evaluation::run(&args[1..]).map_or_else(|e| { eprintln!("{e}"); ExitCode::FAILURE }, |line| { println!("{line}"); ExitCode::SUCCESS }),
+            Some("eval-sfm") => instant3d::sfm::evaluation::run(&args[1..]).map_or_else(
+                |e| {
+                    eprintln!("{e}");
+                    ExitCode::FAILURE
+                },
+                |line| {
+                    println!("{line}");
+                    ExitCode::SUCCESS
+                },
+            ),
             Some("--help") | Some("-h") | Some("help") => {
                 print!("{USAGE}");
                 ExitCode::SUCCESS
@@ -119,7 +146,9 @@ usage: instant3d <command> [arguments]
             let name = path.display().to_string();
             match std::fs::read(&path) {
                 Ok(bytes) => match session.add_image(&name, &bytes) {
-                    Event::ImageDecoded { width, height, features, .. } => println!("{name}: {width} x {height}, {features} features"),
+                    Event::ImageDecoded { width, height, features, .. } => {
+                        println!("{name}: {width} x {height}, {features} features")
+                    }
                     Event::ImageRejected { message, .. } => eprintln!("skipped {message}"),
                 },
                 Err(err) => eprintln!("skipped {name}: cannot read it ({err})"),
@@ -145,14 +174,20 @@ usage: instant3d <command> [arguments]
 
     fn read_peer_features(path: &Path) -> Result<FeatureSet, String> {
         let bytes = std::fs::read(path).map_err(|err| format!("{}: {err}", path.display()))?;
-        let count = u32::from_le_bytes(bytes.get(..4).ok_or("empty file")?.try_into().map_err(|_| "short header")?) as usize;
+        let count =
+            u32::from_le_bytes(bytes.get(..4).ok_or("empty file")?.try_into().map_err(|_| "short header")?) as usize;
         let (xy_end, total) = (4 + count * 8, 4 + count * 8 + count * 128);
         if bytes.len() != total {
             return Err(format!("{}: {} bytes, expected {total} for {count} features", path.display(), bytes.len()));
         }
         let positions = bytes[4..xy_end]
             .chunks_exact(8)
-            .map(|c| (f32::from_le_bytes(c[..4].try_into().unwrap_or_default()), f32::from_le_bytes(c[4..].try_into().unwrap_or_default())))
+            .map(|c| {
+                (
+                    f32::from_le_bytes(c[..4].try_into().unwrap_or_default()),
+                    f32::from_le_bytes(c[4..].try_into().unwrap_or_default()),
+                )
+            })
             .collect();
         Ok(FeatureSet { positions, descriptors: bytes[xy_end..].to_vec() })
     }
@@ -188,9 +223,10 @@ usage: instant3d <command> [arguments]
                 eprintln!("{}: no img{k}.png/.pgm/.ppm/.jpg", dir.display());
                 return ExitCode::FAILURE;
             };
-            let decoded = match std::fs::read(&path).map_err(|e| e.to_string()).and_then(|b| {
-                instant3d::io::image::decode(&path.display().to_string(), &b).map_err(|e| e.to_string())
-            }) {
+            let decoded = match std::fs::read(&path)
+                .map_err(|e| e.to_string())
+                .and_then(|b| instant3d::io::image::decode(&path.display().to_string(), &b).map_err(|e| e.to_string()))
+            {
                 Ok(d) => d,
                 Err(err) => {
                     eprintln!("{err}");
@@ -199,7 +235,8 @@ usage: instant3d <command> [arguments]
             };
             let grey = instant3d::io::image::grey_from_rgba(&decoded);
             let start = std::time::Instant::now();
-            let features = match detect_and_describe(grey.width as usize, grey.height as usize, &grey.pixels, &options) {
+            let features = match detect_and_describe(grey.width as usize, grey.height as usize, &grey.pixels, &options)
+            {
                 Ok(f) => f,
                 Err(err) => {
                     eprintln!("{err}");
@@ -208,7 +245,10 @@ usage: instant3d <command> [arguments]
             };
             detect_seconds += start.elapsed().as_secs_f64();
             sizes.push((grey.width, grey.height));
-            ours.push(FeatureSet { positions: features.keypoints.iter().map(|k| (k.x, k.y)).collect(), descriptors: features.descriptors });
+            ours.push(FeatureSet {
+                positions: features.keypoints.iter().map(|k| (k.x, k.y)).collect(),
+                descriptors: features.descriptors,
+            });
         }
         let peer: Option<Vec<FeatureSet>> = match &peer_dir {
             None => None,
@@ -220,7 +260,11 @@ usage: instant3d <command> [arguments]
                 }
             },
         };
-        println!("{}: ours {} features in img1, detection {detect_seconds:.2} s for 6 images (1 thread)", dir.display(), ours[0].positions.len());
+        println!(
+            "{}: ours {} features in img1, detection {detect_seconds:.2} s for 6 images (1 thread)",
+            dir.display(),
+            ours[0].positions.len()
+        );
         if let Some(peer) = &peer {
             println!("{}: peer {} features in img1", dir.display(), peer[0].positions.len());
         }
@@ -232,7 +276,8 @@ usage: instant3d <command> [arguments]
                 return ExitCode::FAILURE;
             };
             let score = |sets: &[FeatureSet]| {
-                let matches = match_descriptors(&sets[0].descriptors, &sets[k - 1].descriptors, &MatchOptions::default());
+                let matches =
+                    match_descriptors(&sets[0].descriptors, &sets[k - 1].descriptors, &MatchOptions::default());
                 score_pair(&sets[0].positions, &sets[k - 1].positions, &matches, &h, sizes[k - 1], EVAL_TOLERANCE_PX)
             };
             let mine = score(&ours);
@@ -293,14 +338,25 @@ usage: instant3d <command> [arguments]
     fn sample_ring(args: &[String]) -> ExitCode {
         let option = |name: &str| args.iter().position(|a| a == name).and_then(|i| args.get(i + 1));
         let number = |name: &str, default: usize| option(name).map_or(Some(default), |v| v.parse().ok());
-        let size = option("--size").map_or(Some((1600, 1200)), |s| s.split_once('x').and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?))));
-        let (Some(views), Some((width, height)), Some(supersampling), Some(threads)) = (number("--views", 0), size, number("--supersampling", 1), number("--threads", 1)) else {
+        let size = option("--size").map_or(Some((1600, 1200)), |s| {
+            s.split_once('x').and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
+        });
+        let (Some(views), Some((width, height)), Some(supersampling), Some(threads)) =
+            (number("--views", 0), size, number("--supersampling", 1), number("--threads", 1))
+        else {
             return usage_error("sample: --views, --supersampling and --threads take whole numbers, --size takes WxH");
         };
         if views == 0 {
             return usage_error("sample: name the number of views with --views N");
         }
-        let options = instant3d::synthetic::render::RenderOptions { width, height, num_views: views, focal_px: 0.875 * width as f64, supersampling: supersampling as u32, ..Default::default() };
+        let options = instant3d::synthetic::render::RenderOptions {
+            width,
+            height,
+            num_views: views,
+            focal_px: 0.875 * width as f64,
+            supersampling: supersampling as u32,
+            ..Default::default()
+        };
         let dir = Path::new(&args[0]);
         match instant3d::synthetic::render::write_ring_dir(&options, dir, threads) {
             Ok(()) => {

@@ -130,11 +130,7 @@ pub fn essential_five_point(samples: &[Correspondence], out: &mut Solutions<Matr
     // det E.
     let minor = |a: usize, b: usize, c: usize, d: usize| -> Poly {
         // e[1][a] e[2][b] - e[1][c] e[2][d]
-        poly_add(
-            &poly_mul(&e[1][a], &e[2][b]),
-            &poly_mul(&e[1][c], &e[2][d]),
-            -1.0,
-        )
+        poly_add(&poly_mul(&e[1][a], &e[2][b]), &poly_mul(&e[1][c], &e[2][d]), -1.0)
     };
     let det = {
         let t0 = poly_mul(&e[0][0], &minor(1, 2, 2, 1));
@@ -249,8 +245,7 @@ pub fn essential_five_point(samples: &[Correspondence], out: &mut Solutions<Matr
         for r in 0..3 {
             for c in 0..3 {
                 let k = 3 * r + c;
-                essential[(r, c)] =
-                    x * basis[0][k] + y * basis[1][k] + z * basis[2][k] + basis[3][k];
+                essential[(r, c)] = x * basis[0][k] + y * basis[1][k] + z * basis[2][k] + basis[3][k];
             }
         }
         let norm = essential.norm();
@@ -304,16 +299,9 @@ mod tests {
             let scene = two_view_scene(100 + seed, 5, 0.0, 0.0, Structure::General);
             let mut sols = Solutions::default();
             essential_five_point(&scene.normalised(), &mut sols);
-            assert!(
-                !sols.is_empty() && sols.len() <= 10,
-                "seed {seed}: {} solutions",
-                sols.len()
-            );
+            assert!(!sols.is_empty() && sols.len() <= 10, "seed {seed}: {} solutions", sols.len());
             let truth = true_essential(&scene);
-            let best = sols
-                .iter()
-                .map(|e| (e - truth).norm().min((e + truth).norm()))
-                .fold(f64::INFINITY, f64::min);
+            let best = sols.iter().map(|e| (e - truth).norm().min((e + truth).norm())).fold(f64::INFINITY, f64::min);
             // Round-off through null space, elimination and eigen-solve: 1e-6 is generous.
             assert!(best < 1e-6, "seed {seed}: nearest solution off by {best}");
             for e in sols.iter() {
@@ -333,16 +321,10 @@ mod tests {
         for (outliers, seed) in [(0.3, 31), (0.5, 32)] {
             let scene = two_view_scene(seed, 300, outliers, 1.0, Structure::General);
             // 2 px Sampson threshold, as for F, in normalised units.
-            let opts = RansacOptions {
-                max_error: 2.0 / FOCAL_PX,
-                ..Default::default()
-            };
+            let opts = RansacOptions { max_error: 2.0 / FOCAL_PX, ..Default::default() };
             let rep = ransac(&EssentialFivePoint, &scene.normalised(), &opts).expect("E");
             let (recall, precision) = scene.recall_precision(&rep.inlier_mask);
-            assert!(
-                recall > 0.85 && precision > 0.95,
-                "outliers {outliers}: recall {recall} precision {precision}"
-            );
+            assert!(recall > 0.85 && precision > 0.95, "outliers {outliers}: recall {recall} precision {precision}");
             let truth = true_essential(&scene);
             let diff = (rep.model - truth).norm().min((rep.model + truth).norm());
             // E is unit-norm; 1 px noise on 200 points at f = 800 moves it by ~1e-2.

@@ -5,8 +5,7 @@
 //! Convention: `x2^T F x1 = 0`, so `F x1` is the epipolar line in image 2.
 
 use super::{
-    epipolar_row, hartley_normalisation, sampson_error_sq, Correspondence, Estimator, HomogeneousSystem9,
-    Solutions,
+    epipolar_row, hartley_normalisation, sampson_error_sq, Correspondence, Estimator, HomogeneousSystem9, Solutions,
 };
 use nalgebra::{Matrix3, Vector3, SVD};
 
@@ -79,11 +78,7 @@ mod tests {
         let f = fundamental_eight_point(&scene.pixels()).expect("F");
         assert!(f.determinant().abs() < 1e-12);
         for c in scene.pixels() {
-            assert!(
-                sampson_error_sq(&f, &c) < 1e-16,
-                "{}",
-                sampson_error_sq(&f, &c)
-            );
+            assert!(sampson_error_sq(&f, &c) < 1e-16, "{}", sampson_error_sq(&f, &c));
         }
         // F agrees with the true K^-T [t]x R K^-1 up to scale.
         let e = crate::estimators::skew(&scene.cam2_from_cam1.translation.vector)
@@ -99,19 +94,13 @@ mod tests {
     fn ransac_fundamental_with_noise_and_outliers() {
         for (outliers, seed) in [(0.3, 11), (0.5, 12)] {
             let scene = two_view_scene(seed, 300, outliers, 1.0, Structure::General);
-            let opts = RansacOptions {
-                max_error: MAX_ERROR_PX,
-                ..Default::default()
-            };
+            let opts = RansacOptions { max_error: MAX_ERROR_PX, ..Default::default() };
             let rep = ransac(&FundamentalEightPoint, &scene.pixels(), &opts).expect("F");
             let (recall, precision) = scene.recall_precision(&rep.inlier_mask);
             // At 2 px on 1 px noise ~90 % of true inliers pass (the rest are
             // the Gaussian tail); random outliers fall near some epipolar line
             // with probability ~ 2*2px*line length / image area, a few %.
-            assert!(
-                recall > 0.85 && precision > 0.95,
-                "outliers {outliers}: recall {recall} precision {precision}"
-            );
+            assert!(recall > 0.85 && precision > 0.95, "outliers {outliers}: recall {recall} precision {precision}");
         }
     }
 

@@ -3,9 +3,7 @@
 //! 2n x 9 DLT system, denormalise. More than 4 points give the least-squares
 //! DLT used by local optimisation.
 
-use super::{
-    apply_h, hartley_normalisation, Correspondence, Estimator, HomogeneousSystem9, Solutions,
-};
+use super::{apply_h, hartley_normalisation, Correspondence, Estimator, HomogeneousSystem9, Solutions};
 use nalgebra::{Matrix3, Vector2, Vector3};
 
 /// The normalised 4-point estimator. Residual: squared transfer error in
@@ -56,8 +54,7 @@ pub fn homography_dlt(samples: &[Correspondence]) -> Option<Matrix3<f64>> {
     let h_normalised = Matrix3::from_row_slice(v.as_slice());
     let h = t2.try_inverse()? * h_normalised * t1;
     let norm = h.norm();
-    (norm > 0.0 && norm.is_finite() && h.determinant().abs() > 1e-14 * norm.powi(3))
-        .then(|| h / norm)
+    (norm > 0.0 && norm.is_finite() && h.determinant().abs() > 1e-14 * norm.powi(3)).then(|| h / norm)
 }
 
 /// A minimal sample with three collinear points (in either image) fixes no
@@ -102,28 +99,17 @@ mod tests {
     fn ransac_homography_with_noise_and_outliers() {
         for (outliers, seed) in [(0.3, 22), (0.5, 23)] {
             let scene = two_view_scene(seed, 300, outliers, 1.0, Structure::Planar);
-            let opts = RansacOptions {
-                max_error: MAX_ERROR_PX,
-                ..Default::default()
-            };
+            let opts = RansacOptions { max_error: MAX_ERROR_PX, ..Default::default() };
             let rep = ransac(&HomographyFourPoint, &scene.pixels(), &opts).expect("H");
             let (recall, precision) = scene.recall_precision(&rep.inlier_mask);
-            assert!(
-                recall > 0.9 && precision > 0.97,
-                "outliers {outliers}: recall {recall} precision {precision}"
-            );
+            assert!(recall > 0.9 && precision > 0.97, "outliers {outliers}: recall {recall} precision {precision}");
         }
     }
 
     #[test]
     fn collinear_and_duplicate_samples_are_rejected() {
         let line: Vec<Correspondence> = (0..4)
-            .map(|i| {
-                Correspondence::new(
-                    Vector2::new(i as f64, 2.0 * i as f64),
-                    Vector2::new(i as f64 + 1.0, 3.0),
-                )
-            })
+            .map(|i| Correspondence::new(Vector2::new(i as f64, 2.0 * i as f64), Vector2::new(i as f64 + 1.0, 3.0)))
             .collect();
         assert!(homography_dlt(&line).is_none());
         let dup = vec![line[0]; 6];

@@ -22,8 +22,8 @@ pub mod essential;
 pub mod fundamental;
 pub mod homography;
 pub mod p3p;
-pub mod point_observation;
 pub mod pnp;
+pub mod point_observation;
 pub mod relative_pose;
 pub mod two_view;
 
@@ -42,10 +42,7 @@ pub struct Solutions<M: Copy> {
 
 impl<M: Copy> Default for Solutions<M> {
     fn default() -> Self {
-        Self {
-            items: [None; MAX_SOLUTIONS],
-            len: 0,
-        }
+        Self { items: [None; MAX_SOLUTIONS], len: 0 }
     }
 }
 
@@ -211,14 +208,12 @@ impl fmt::Display for RansacError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             RansacError::InvalidOptions(d) => write!(f, "invalid RANSAC options: {d}"),
-            RansacError::TooFewSamples { needed, got } => write!(
-                f,
-                "{got} correspondences given but the solver needs at least {needed}; match more features"
-            ),
-            RansacError::NoModel => write!(
-                f,
-                "no model fits the correspondences (they are degenerate, e.g. all identical or collinear)"
-            ),
+            RansacError::TooFewSamples { needed, got } => {
+                write!(f, "{got} correspondences given but the solver needs at least {needed}; match more features")
+            }
+            RansacError::NoModel => {
+                write!(f, "no model fits the correspondences (they are degenerate, e.g. all identical or collinear)")
+            }
         }
     }
 }
@@ -227,20 +222,13 @@ impl std::error::Error for RansacError {}
 
 impl From<RansacError> for crate::Error {
     fn from(e: RansacError) -> Self {
-        crate::Error::InvalidInput {
-            detail: e.to_string(),
-        }
+        crate::Error::InvalidInput { detail: e.to_string() }
     }
 }
 
 /// Hypotheses needed so that an all-inlier minimal sample has been drawn with
 /// probability `confidence` (Fischler & Bolles 1981).
-pub fn required_iterations(
-    inlier_ratio: f64,
-    sample_size: usize,
-    confidence: f64,
-    max: usize,
-) -> usize {
+pub fn required_iterations(inlier_ratio: f64, sample_size: usize, confidence: f64, max: usize) -> usize {
     if inlier_ratio >= 1.0 {
         return 1;
     }
@@ -259,13 +247,7 @@ pub fn required_iterations(
 
 /// MSAC cost of `model` over all samples; stops early (returning infinity)
 /// once it exceeds `bound`, since the model can no longer win.
-fn msac_score<E: Estimator>(
-    est: &E,
-    model: &E::Model,
-    samples: &[E::Sample],
-    t2: f64,
-    bound: f64,
-) -> f64 {
+fn msac_score<E: Estimator>(est: &E, model: &E::Model, samples: &[E::Sample], t2: f64, bound: f64) -> f64 {
     let mut score = 0.0;
     for s in samples {
         let r2 = est.residual_sq(model, s);
@@ -342,11 +324,7 @@ pub fn ransac<E: Estimator>(
     let mut iterations = 0;
     let mut local_optimisations = 0;
     let mut needed = options.max_iterations;
-    while iterations
-        < needed
-            .max(options.min_iterations)
-            .min(options.max_iterations)
-    {
+    while iterations < needed.max(options.min_iterations).min(options.max_iterations) {
         iterations += 1;
         // Partial Fisher-Yates: the first s entries become a uniform sample
         // without replacement.
@@ -368,11 +346,7 @@ pub fn ransac<E: Estimator>(
             // Local optimisation.
             for _ in 0..options.local_optimisation_iterations {
                 inliers.clear();
-                inliers.extend(
-                    samples
-                        .iter()
-                        .filter(|x| est.residual_sq(&best_model, x) < t2),
-                );
+                inliers.extend(samples.iter().filter(|x| est.residual_sq(&best_model, x) < t2));
                 if inliers.len() < s {
                     break;
                 }
@@ -395,32 +369,14 @@ pub fn ransac<E: Estimator>(
                 local_optimisations += 1;
             }
             best = Some((best_model, best_score));
-            let num_inliers = samples
-                .iter()
-                .filter(|x| est.residual_sq(&best_model, x) < t2)
-                .count();
-            needed = required_iterations(
-                num_inliers as f64 / n as f64,
-                s,
-                options.confidence,
-                options.max_iterations,
-            );
+            let num_inliers = samples.iter().filter(|x| est.residual_sq(&best_model, x) < t2).count();
+            needed = required_iterations(num_inliers as f64 / n as f64, s, options.confidence, options.max_iterations);
         }
     }
     let (model, score) = best.ok_or(RansacError::NoModel)?;
-    let inlier_mask: Vec<bool> = samples
-        .iter()
-        .map(|x| est.residual_sq(&model, x) < t2)
-        .collect();
+    let inlier_mask: Vec<bool> = samples.iter().map(|x| est.residual_sq(&model, x) < t2).collect();
     let num_inliers = inlier_mask.iter().filter(|&&b| b).count();
-    Ok(RansacReport {
-        model,
-        inlier_mask,
-        num_inliers,
-        iterations,
-        score,
-        local_optimisations,
-    })
+    Ok(RansacReport { model, inlier_mask, num_inliers, iterations, score, local_optimisations })
 }
 
 // ---------------------------------------------------------------------------
@@ -452,11 +408,7 @@ macro_rules! homogeneous_system_impl {
         impl HomogeneousSystem<$n> {
             const SIZE: usize = $n;
             pub(crate) fn new() -> Self {
-                Self {
-                    rows: SMatrix::zeros(),
-                    normal: SMatrix::zeros(),
-                    count: 0,
-                }
+                Self { rows: SMatrix::zeros(), normal: SMatrix::zeros(), count: 0 }
             }
             pub(crate) fn push(&mut self, row: [f64; $n]) {
                 let r = SVector::<f64, $n>::from_row_slice(&row);
@@ -485,9 +437,7 @@ macro_rules! homogeneous_system_impl {
                 if self.count <= Self::SIZE {
                     let svd = SVD::try_new(self.rows, false, true, f64::EPSILON, 500)?;
                     let v_t = svd.v_t?;
-                    order.sort_by(|&a, &b| {
-                        svd.singular_values[b].total_cmp(&svd.singular_values[a])
-                    });
+                    order.sort_by(|&a, &b| svd.singular_values[b].total_cmp(&svd.singular_values[a]));
                     for k in 0..K {
                         out[k] = v_t.row(order[Self::SIZE - K + k]).transpose();
                     }
@@ -495,10 +445,7 @@ macro_rules! homogeneous_system_impl {
                     let eig = SymmetricEigen::try_new(self.normal, f64::EPSILON, 500)?;
                     order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
                     for k in 0..K {
-                        out[k] = eig
-                            .eigenvectors
-                            .column(order[Self::SIZE - K + k])
-                            .into_owned();
+                        out[k] = eig.eigenvectors.column(order[Self::SIZE - K + k]).into_owned();
                     }
                 }
                 Some(out)
@@ -579,9 +526,7 @@ homogeneous_system_impl!(12);
 /// Hartley's normalisation: the similarity that moves the points' centroid
 /// to the origin and their mean distance from it to sqrt(2). `None` when all
 /// points coincide (no scale to normalise) or any is non-finite.
-pub(crate) fn hartley_normalisation(
-    points: impl Iterator<Item = Vector2<f64>> + Clone,
-) -> Option<Matrix3<f64>> {
+pub(crate) fn hartley_normalisation(points: impl Iterator<Item = Vector2<f64>> + Clone) -> Option<Matrix3<f64>> {
     let mut count = 0usize;
     let mut centroid = Vector2::zeros();
     for p in points.clone() {
@@ -597,17 +542,7 @@ pub(crate) fn hartley_normalisation(
         return None;
     }
     let s = std::f64::consts::SQRT_2 / mean_dist;
-    Some(Matrix3::new(
-        s,
-        0.0,
-        -s * centroid.x,
-        0.0,
-        s,
-        -s * centroid.y,
-        0.0,
-        0.0,
-        1.0,
-    ))
+    Some(Matrix3::new(s, 0.0, -s * centroid.x, 0.0, s, -s * centroid.y, 0.0, 0.0, 1.0))
 }
 
 pub(crate) fn apply_h(t: &Matrix3<f64>, p: &Vector2<f64>) -> Vector2<f64> {
@@ -649,11 +584,7 @@ pub(crate) fn levenberg_marquardt<const P: usize, const R: usize>(
     /// Central-difference step: about cbrt(machine epsilon), the optimum for
     /// a central difference of a smooth function with O(1) parameters.
     const DIFF_STEP: f64 = 6e-6;
-    let cost = |x: &SVector<f64, P>| -> f64 {
-        (0..num_samples)
-            .map(|i| residual(x, i).norm_squared())
-            .sum()
-    };
+    let cost = |x: &SVector<f64, P>| -> f64 { (0..num_samples).map(|i| residual(x, i).norm_squared()).sum() };
     let mut x = initial;
     let mut current = cost(&x);
     if !current.is_finite() {
@@ -671,10 +602,7 @@ pub(crate) fn levenberg_marquardt<const P: usize, const R: usize>(
                 let mut xm = x;
                 xp[p] += DIFF_STEP;
                 xm[p] -= DIFF_STEP;
-                jac.set_column(
-                    p,
-                    &((residual(&xp, i) - residual(&xm, i)) / (2.0 * DIFF_STEP)),
-                );
+                jac.set_column(p, &((residual(&xp, i) - residual(&xm, i)) / (2.0 * DIFF_STEP)));
             }
             if !(jac.iter().all(|v| v.is_finite()) && r.iter().all(|v| v.is_finite())) {
                 continue;
@@ -769,32 +697,17 @@ mod tests {
         for i in 0..200 {
             let x = rng.unit_f64() * 10.0;
             if i % 2 == 0 {
-                pts.push(Vector2::new(
-                    x,
-                    2.0 * x + 1.0 + (rng.unit_f64() - 0.5) * 0.02,
-                ));
+                pts.push(Vector2::new(x, 2.0 * x + 1.0 + (rng.unit_f64() - 0.5) * 0.02));
                 truth.push(true);
             } else {
                 pts.push(Vector2::new(x, rng.unit_f64() * 40.0 - 10.0));
                 truth.push(false);
             }
         }
-        let opts = RansacOptions {
-            max_error: 0.05,
-            ..Default::default()
-        };
+        let opts = RansacOptions { max_error: 0.05, ..Default::default() };
         let rep = ransac(&LineEstimator, &pts, &opts).expect("a line");
-        assert!(
-            (rep.model.0 - 2.0).abs() < 1e-2 && (rep.model.1 - 1.0).abs() < 5e-2,
-            "{:?}",
-            rep.model
-        );
-        let recovered = rep
-            .inlier_mask
-            .iter()
-            .zip(&truth)
-            .filter(|(a, b)| **a && **b)
-            .count();
+        assert!((rep.model.0 - 2.0).abs() < 1e-2 && (rep.model.1 - 1.0).abs() < 5e-2, "{:?}", rep.model);
+        let recovered = rep.inlier_mask.iter().zip(&truth).filter(|(a, b)| **a && **b).count();
         assert_eq!(recovered, 100);
         // Random outliers within 0.05 of the line: a handful at most.
         assert!(rep.num_inliers <= 104, "{}", rep.num_inliers);
@@ -812,20 +725,11 @@ mod tests {
         let pts = [Vector2::new(0.0, 0.0)];
         let err = ransac(&LineEstimator, &pts, &RansacOptions::default()).unwrap_err();
         assert_eq!(err, RansacError::TooFewSamples { needed: 2, got: 1 });
-        let opts = RansacOptions {
-            confidence: 1.0,
-            ..Default::default()
-        };
-        assert!(matches!(
-            ransac(&LineEstimator, &pts, &opts),
-            Err(RansacError::InvalidOptions(_))
-        ));
+        let opts = RansacOptions { confidence: 1.0, ..Default::default() };
+        assert!(matches!(ransac(&LineEstimator, &pts, &opts), Err(RansacError::InvalidOptions(_))));
         // Duplicated points: every sample is degenerate.
         let same = [Vector2::new(1.0, 1.0); 10];
-        assert_eq!(
-            ransac(&LineEstimator, &same, &RansacOptions::default()).unwrap_err(),
-            RansacError::NoModel
-        );
+        assert_eq!(ransac(&LineEstimator, &same, &RansacOptions::default()).unwrap_err(), RansacError::NoModel);
     }
 
     #[test]
@@ -840,36 +744,23 @@ mod tests {
             name: &str,
             pts: &[Correspondence],
         ) {
-            let opts = RansacOptions {
-                max_error: 1e-2,
-                max_iterations: 200,
-                ..Default::default()
-            };
+            let opts = RansacOptions { max_error: 1e-2, max_iterations: 200, ..Default::default() };
             let few = ransac(est, &pts[..E::MIN_SAMPLES - 1], &opts);
             assert_eq!(
                 few.unwrap_err(),
-                RansacError::TooFewSamples {
-                    needed: E::MIN_SAMPLES,
-                    got: E::MIN_SAMPLES - 1
-                },
+                RansacError::TooFewSamples { needed: E::MIN_SAMPLES, got: E::MIN_SAMPLES - 1 },
                 "{name}"
             );
             // One point repeated: either no model, or a finite one.
             match ransac(est, &vec![pts[0]; 30], &opts) {
                 Err(e) => assert_eq!(e, RansacError::NoModel, "{name}"),
-                Ok(r) => assert!(
-                    r.model.iter().all(|v| v.is_finite()) && r.score.is_finite(),
-                    "{name}"
-                ),
+                Ok(r) => assert!(r.model.iter().all(|v| v.is_finite()) && r.score.is_finite(), "{name}"),
             }
             // Two distinct points, each repeated: still degenerate for every solver.
             let pairs: Vec<Correspondence> = (0..30).map(|i| pts[i % 2]).collect();
             match ransac(est, &pairs, &opts) {
                 Err(e) => assert_eq!(e, RansacError::NoModel, "{name}"),
-                Ok(r) => assert!(
-                    r.model.iter().all(|v| v.is_finite()) && r.score.is_finite(),
-                    "{name}"
-                ),
+                Ok(r) => assert!(r.model.iter().all(|v| v.is_finite()) && r.score.is_finite(), "{name}"),
             }
         }
         check(&FundamentalEightPoint, "F", &scene.pixels());

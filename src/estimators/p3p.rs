@@ -14,7 +14,7 @@
 //! Image points are normalised coordinates `K^-1 [u v 1]^T`; the residual is
 //! the reprojection error in the same units, as for [`super::pnp::PnpDlt`].
 
-use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Schur, SVector, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, SVector, Schur, Translation3, UnitQuaternion, Vector3};
 
 use super::point_observation::{reprojection_residual, PointObservation};
 use super::{levenberg_marquardt, Estimator, Solutions};
@@ -65,7 +65,12 @@ impl Estimator for P3p {
 /// LM on every sample's reprojection error (no heap: the samples are read in place).
 fn refine_on_all(pose: &Isometry3<f64>, samples: &[PointObservation]) -> Isometry3<f64> {
     let (r0, t0) = (pose.rotation, pose.translation.vector);
-    let pose_of = |p: &SVector<f64, 6>| Isometry3::from_parts(Translation3::from(t0 + Vector3::new(p[3], p[4], p[5])), UnitQuaternion::from_scaled_axis(Vector3::new(p[0], p[1], p[2])) * r0);
+    let pose_of = |p: &SVector<f64, 6>| {
+        Isometry3::from_parts(
+            Translation3::from(t0 + Vector3::new(p[3], p[4], p[5])),
+            UnitQuaternion::from_scaled_axis(Vector3::new(p[0], p[1], p[2])) * r0,
+        )
+    };
     /// Behind the camera during a trial step: about an image width off, so LM rejects the step.
     const BEHIND: f64 = 1.0;
     let (params, cost) = levenberg_marquardt::<6, 2>(SVector::zeros(), samples.len(), REFIT_ITERATIONS, |p, i| {
@@ -196,9 +201,15 @@ fn polish_depths(depths: [f64; 3], cosines: [f64; 3], squared_sides: [f64; 3]) -
     let mut r = residual(&s);
     for _ in 0..DEPTH_NEWTON_STEPS {
         let jacobian = Matrix3::new(
-            0.0, 2.0 * (s[1] - s[2] * ca), 2.0 * (s[2] - s[1] * ca),
-            2.0 * (s[0] - s[2] * cb), 0.0, 2.0 * (s[2] - s[0] * cb),
-            2.0 * (s[0] - s[1] * cg), 2.0 * (s[1] - s[0] * cg), 0.0,
+            0.0,
+            2.0 * (s[1] - s[2] * ca),
+            2.0 * (s[2] - s[1] * ca),
+            2.0 * (s[0] - s[2] * cb),
+            0.0,
+            2.0 * (s[2] - s[0] * cb),
+            2.0 * (s[0] - s[1] * cg),
+            2.0 * (s[1] - s[0] * cg),
+            0.0,
         );
         let Some(step) = jacobian.lu().solve(&r) else { break };
         let candidate = [s[0] - step[0], s[1] - step[1], s[2] - step[2]];
@@ -262,7 +273,11 @@ pub fn p3p(samples: &[PointObservation; 3], out: &mut Solutions<Isometry3<f64>>)
             continue;
         }
         let s1 = b_len / denom.sqrt();
-        let depths = polish_depths([s1, u * s1, v * s1], [cos_alpha, cos_beta, cos_gamma], [a2 * b_len * b_len, b_len * b_len, c2 * b_len * b_len]);
+        let depths = polish_depths(
+            [s1, u * s1, v * s1],
+            [cos_alpha, cos_beta, cos_gamma],
+            [a2 * b_len * b_len, b_len * b_len, c2 * b_len * b_len],
+        );
         let cam = [bearings[0] * depths[0], bearings[1] * depths[1], bearings[2] * depths[2]];
         let Some(cam_frame) = triangle_frame(&cam[0], &cam[1], &cam[2]) else { continue };
         let r = cam_frame * world_frame.transpose();
@@ -284,7 +299,13 @@ mod tests {
 
     /// Points in front of a camera at distance ~6 (in a 4x3x4 box, or on the
     /// plane z = 0 when `planar`), `noise_px` Gaussian noise, outliers anywhere in the image.
-    fn scene(seed: u64, n: usize, outlier_ratio: f64, noise_px: f64, planar: bool) -> (Isometry3<f64>, Vec<PointObservation>, Vec<bool>) {
+    fn scene(
+        seed: u64,
+        n: usize,
+        outlier_ratio: f64,
+        noise_px: f64,
+        planar: bool,
+    ) -> (Isometry3<f64>, Vec<PointObservation>, Vec<bool>) {
         let mut rng = SplitMix64::new(seed);
         let rotation = UnitQuaternion::from_scaled_axis(random_unit(&mut rng) * 0.3);
         let cam_from_world = Isometry3::from_parts(Translation3::new(0.3, -0.2, 6.0), rotation);
@@ -298,7 +319,11 @@ mod tests {
                 continue;
             }
             let outlier = rng.unit_f64() < outlier_ratio;
-            let point_image = if outlier { Vector2::new(0.8 * rng.unit_f64() - 0.4, 0.6 * rng.unit_f64() - 0.3) } else { img + Vector2::new(gaussian(&mut rng), gaussian(&mut rng)) * (noise_px / FOCAL_PX) };
+            let point_image = if outlier {
+                Vector2::new(0.8 * rng.unit_f64() - 0.4, 0.6 * rng.unit_f64() - 0.3)
+            } else {
+                img + Vector2::new(gaussian(&mut rng), gaussian(&mut rng)) * (noise_px / FOCAL_PX)
+            };
             samples.push(PointObservation { point_world: x, point_image });
             is_inlier.push(!outlier);
         }
@@ -320,11 +345,18 @@ mod tests {
             let mut out = Solutions::default();
             p3p(&[samples[0], samples[1], samples[2]], &mut out);
             assert!(out.len() <= 4);
-            let hit = out.iter().any(|pose| rotation_error_deg(&pose.rotation, &truth.rotation) < EXACT_ROTATION_DEG && (pose.translation.vector - truth.translation.vector).norm() < EXACT_TRANSLATION);
+            let hit = out.iter().any(|pose| {
+                rotation_error_deg(&pose.rotation, &truth.rotation) < EXACT_ROTATION_DEG
+                    && (pose.translation.vector - truth.translation.vector).norm() < EXACT_TRANSLATION
+            });
             // Every solution reprojects the three points exactly.
             for pose in out.iter() {
                 for s in &samples {
-                    assert!(reprojection_residual(&pose, s).is_some_and(|r| r.norm() < EXACT_REPROJECTION), "seed {seed}: {:?}", reprojection_residual(&pose, s));
+                    assert!(
+                        reprojection_residual(&pose, s).is_some_and(|r| r.norm() < EXACT_REPROJECTION),
+                        "seed {seed}: {:?}",
+                        reprojection_residual(&pose, s)
+                    );
                 }
             }
             found += hit as usize;
@@ -358,21 +390,31 @@ mod tests {
     fn ransac_p3p_with_noise_and_outliers_also_on_a_plane() {
         for (outliers, seed, planar) in [(0.3, 71, false), (0.6, 72, false), (0.5, 73, true)] {
             let (truth, samples, is_inlier) = scene(seed, 400, outliers, 1.0, planar);
-            let options = AbsolutePoseOptions { ransac: RansacOptions { max_error: 3.0 / FOCAL_PX, ..Default::default() }, ..Default::default() };
+            let options = AbsolutePoseOptions {
+                ransac: RansacOptions { max_error: 3.0 / FOCAL_PX, ..Default::default() },
+                ..Default::default()
+            };
             let report = estimate_absolute_pose(&samples, &options).unwrap();
             let p = report.cam_from_world;
             let rot = rotation_error_deg(&p.rotation, &truth.rotation);
             let centre = (p.inverse().translation.vector - truth.inverse().translation.vector).norm();
             let true_inliers = is_inlier.iter().filter(|b| **b).count();
             let found = report.inlier_mask.iter().zip(&is_inlier).filter(|(a, b)| **a && **b).count();
-            assert!(rot < MAX_ROTATION_ERROR_DEG && centre < MAX_CENTRE_ERROR, "outliers {outliers} planar {planar}: rot {rot} centre {centre}");
+            assert!(
+                rot < MAX_ROTATION_ERROR_DEG && centre < MAX_CENTRE_ERROR,
+                "outliers {outliers} planar {planar}: rot {rot} centre {centre}"
+            );
             assert!(found as f64 > 0.95 * true_inliers as f64, "{found} of {true_inliers} inliers found");
             // Few iterations: a 3-point sample is all inliers far more often than a 6-point one.
             assert!(report.linear.iterations < 300, "{} iterations", report.linear.iterations);
         }
         // On the plane the DLT is degenerate: it cannot find the pose there.
         let (truth, samples, _) = scene(73, 400, 0.5, 1.0, true);
-        let dlt = ransac(&PnpDlt, &samples, &RansacOptions { max_error: 3.0 / FOCAL_PX, max_iterations: 2000, ..Default::default() });
+        let dlt = ransac(
+            &PnpDlt,
+            &samples,
+            &RansacOptions { max_error: 3.0 / FOCAL_PX, max_iterations: 2000, ..Default::default() },
+        );
         let dlt_ok = dlt.is_ok_and(|r| rotation_error_deg(&r.model.rotation, &truth.rotation) < MAX_ROTATION_ERROR_DEG);
         assert!(!dlt_ok, "the planar case should defeat the DLT (else this test shows nothing)");
     }

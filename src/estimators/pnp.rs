@@ -10,12 +10,11 @@
 
 pub use super::point_observation::{reprojection_residual, PointObservation};
 use super::{
-    hartley_normalisation, levenberg_marquardt, ransac, Estimator, HomogeneousSystem, RansacError,
-    RansacOptions, RansacReport, Solutions,
+    hartley_normalisation, levenberg_marquardt, ransac, Estimator, HomogeneousSystem, RansacError, RansacOptions,
+    RansacReport, Solutions,
 };
 use nalgebra::{
-    Isometry3, Matrix3, Matrix3x4, Matrix4, Rotation3, SVector, Translation3,
-    UnitQuaternion, Vector2, Vector3, SVD,
+    Isometry3, Matrix3, Matrix3x4, Matrix4, Rotation3, SVector, Translation3, UnitQuaternion, Vector2, Vector3, SVD,
 };
 
 /// The 6-point DLT estimator; model: `cam_from_world`. Residual: squared
@@ -44,11 +43,7 @@ impl Estimator for PnpDlt {
 fn normalisation_3d(samples: &[PointObservation]) -> Option<Matrix4<f64>> {
     let n = samples.len() as f64;
     let centroid = samples.iter().map(|s| s.point_world).sum::<Vector3<f64>>() / n;
-    let mean = samples
-        .iter()
-        .map(|s| (s.point_world - centroid).norm())
-        .sum::<f64>()
-        / n;
+    let mean = samples.iter().map(|s| (s.point_world - centroid).norm()).sum::<f64>() / n;
     if !(mean.is_finite() && mean > 1e-12 * (1.0 + centroid.norm())) {
         return None;
     }
@@ -71,34 +66,8 @@ pub fn pnp_dlt(samples: &[PointObservation]) -> Option<Isometry3<f64>> {
         let x = t3 * s.point_world.push(1.0);
         let u = t2 * s.point_image.push(1.0);
         let (a, b) = (u.x / u.z, u.y / u.z);
-        system.push([
-            x[0],
-            x[1],
-            x[2],
-            x[3],
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            -a * x[0],
-            -a * x[1],
-            -a * x[2],
-            -a * x[3],
-        ]);
-        system.push([
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            x[0],
-            x[1],
-            x[2],
-            x[3],
-            -b * x[0],
-            -b * x[1],
-            -b * x[2],
-            -b * x[3],
-        ]);
+        system.push([x[0], x[1], x[2], x[3], 0.0, 0.0, 0.0, 0.0, -a * x[0], -a * x[1], -a * x[2], -a * x[3]]);
+        system.push([0.0, 0.0, 0.0, 0.0, x[0], x[1], x[2], x[3], -b * x[0], -b * x[1], -b * x[2], -b * x[3]]);
     }
     let [v] = system.null_space::<1>()?;
     let p_normalised = Matrix3x4::from_row_slice(v.as_slice());
@@ -146,19 +115,11 @@ pub fn refine_pnp(
         .collect();
     let rms = |pose: &Isometry3<f64>| -> f64 {
         let n = selected.len().max(1) as f64;
-        (selected
-            .iter()
-            .map(|s| reprojection_residual(pose, s).map_or(0.0, |r| r.norm_squared()))
-            .sum::<f64>()
-            / n)
+        (selected.iter().map(|s| reprojection_residual(pose, s).map_or(0.0, |r| r.norm_squared())).sum::<f64>() / n)
             .sqrt()
     };
     let initial_rms = rms(cam_from_world);
-    let unchanged = PnpRefinement {
-        cam_from_world: *cam_from_world,
-        initial_rms,
-        final_rms: initial_rms,
-    };
+    let unchanged = PnpRefinement { cam_from_world: *cam_from_world, initial_rms, final_rms: initial_rms };
     if selected.len() < 3 {
         return unchanged;
     }
@@ -173,20 +134,13 @@ pub fn refine_pnp(
     /// residual (normalised units, ~ a full image width) so LM rejects the step.
     const BEHIND_RESIDUAL: f64 = 1.0;
     let (params, _) = levenberg_marquardt::<6, 2>(SVector::zeros(), selected.len(), 30, |p, i| {
-        reprojection_residual(&pose_of(p), &selected[i])
-            .unwrap_or(Vector2::new(BEHIND_RESIDUAL, BEHIND_RESIDUAL))
+        reprojection_residual(&pose_of(p), &selected[i]).unwrap_or(Vector2::new(BEHIND_RESIDUAL, BEHIND_RESIDUAL))
     });
     let refined = pose_of(&params);
     let final_rms = rms(&refined);
-    let all_in_front = selected
-        .iter()
-        .all(|s| reprojection_residual(&refined, s).is_some());
+    let all_in_front = selected.iter().all(|s| reprojection_residual(&refined, s).is_some());
     if final_rms <= initial_rms && all_in_front {
-        PnpRefinement {
-            cam_from_world: refined,
-            initial_rms,
-            final_rms,
-        }
+        PnpRefinement { cam_from_world: refined, initial_rms, final_rms }
     } else {
         unchanged
     }
@@ -207,13 +161,7 @@ impl Default for AbsolutePoseOptions {
     fn default() -> Self {
         // 12 px at f = 1000 would be COLMAP's abs_pose_max_error; a mapper
         // sets its own. 4 px / 1000 as a neutral default.
-        Self {
-            ransac: RansacOptions {
-                max_error: 4e-3,
-                ..Default::default()
-            },
-            refinement_rounds: 5,
-        }
+        Self { ransac: RansacOptions { max_error: 4e-3, ..Default::default() }, refinement_rounds: 5 }
     }
 }
 
@@ -244,10 +192,7 @@ pub fn estimate_absolute_pose(
     let mut rms = refine_pnp(&pose, samples, Some(&mask)).initial_rms;
     for _ in 0..options.refinement_rounds {
         let refined = refine_pnp(&pose, samples, Some(&mask));
-        let new_mask: Vec<bool> = samples
-            .iter()
-            .map(|s| PnpDlt.residual_sq(&refined.cam_from_world, s) < t2)
-            .collect();
+        let new_mask: Vec<bool> = samples.iter().map(|s| PnpDlt.residual_sq(&refined.cam_from_world, s) < t2).collect();
         if new_mask.iter().filter(|m| **m).count() < PnpDlt::MIN_SAMPLES {
             break;
         }
@@ -260,21 +205,15 @@ pub fn estimate_absolute_pose(
         }
     }
     let num_inliers = mask.iter().filter(|m| **m).count();
-    Ok(AbsolutePoseReport {
-        linear,
-        cam_from_world: pose,
-        inlier_mask: mask,
-        num_inliers,
-        rms,
-    })
+    Ok(AbsolutePoseReport { linear, cam_from_world: pose, inlier_mask: mask, num_inliers, rms })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::Point3;
     use crate::estimators::test_scenes::{gaussian, random_unit, rotation_error_deg, FOCAL_PX};
     use crate::estimators::{ransac, RansacOptions, SplitMix64};
+    use nalgebra::Point3;
 
     struct Scene {
         cam_from_world: Isometry3<f64>,
@@ -291,11 +230,7 @@ mod tests {
         let mut samples = Vec::new();
         let mut is_inlier = Vec::new();
         while samples.len() < n {
-            let x = Vector3::new(
-                4.0 * rng.unit_f64() - 2.0,
-                3.0 * rng.unit_f64() - 1.5,
-                4.0 * rng.unit_f64() - 2.0,
-            );
+            let x = Vector3::new(4.0 * rng.unit_f64() - 2.0, 3.0 * rng.unit_f64() - 1.5, 4.0 * rng.unit_f64() - 2.0);
             let c = cam_from_world * Point3::from(x);
             let img = Vector2::new(c.x / c.z, c.y / c.z);
             // Inside a 640x480 image at f = 800.
@@ -308,17 +243,10 @@ mod tests {
             } else {
                 img + Vector2::new(gaussian(&mut rng), gaussian(&mut rng)) * (noise_px / FOCAL_PX)
             };
-            samples.push(PointObservation {
-                point_world: x,
-                point_image,
-            });
+            samples.push(PointObservation { point_world: x, point_image });
             is_inlier.push(!outlier);
         }
-        Scene {
-            cam_from_world,
-            samples,
-            is_inlier,
-        }
+        Scene { cam_from_world, samples, is_inlier }
     }
 
     #[test]
@@ -338,17 +266,9 @@ mod tests {
     fn ransac_pnp_with_noise_and_outliers_then_refinement() {
         for (outliers, seed) in [(0.3, 62), (0.5, 63)] {
             let s = scene(seed, 400, outliers, 1.0);
-            let opts = RansacOptions {
-                max_error: 3.0 / FOCAL_PX,
-                ..Default::default()
-            };
+            let opts = RansacOptions { max_error: 3.0 / FOCAL_PX, ..Default::default() };
             let rep = ransac(&PnpDlt, &s.samples, &opts).unwrap();
-            let tp = rep
-                .inlier_mask
-                .iter()
-                .zip(&s.is_inlier)
-                .filter(|(a, b)| **a && **b)
-                .count() as f64;
+            let tp = rep.inlier_mask.iter().zip(&s.is_inlier).filter(|(a, b)| **a && **b).count() as f64;
             let truth = s.is_inlier.iter().filter(|b| **b).count() as f64;
             assert!(
                 tp / truth > 0.95 && tp / rep.num_inliers as f64 > 0.95,
@@ -357,32 +277,16 @@ mod tests {
             );
             let refined = refine_pnp(&rep.model, &s.samples, Some(&rep.inlier_mask));
             assert!(refined.final_rms <= refined.initial_rms);
-            let full = estimate_absolute_pose(
-                &s.samples,
-                &AbsolutePoseOptions {
-                    ransac: opts.clone(),
-                    refinement_rounds: 5,
-                },
-            )
-            .unwrap();
-            assert!(
-                full.num_inliers >= rep.num_inliers.saturating_sub(2) && full.rms * FOCAL_PX < 1.45
-            );
+            let full =
+                estimate_absolute_pose(&s.samples, &AbsolutePoseOptions { ransac: opts.clone(), refinement_rounds: 5 })
+                    .unwrap();
+            assert!(full.num_inliers >= rep.num_inliers.saturating_sub(2) && full.rms * FOCAL_PX < 1.45);
             // RMS of 2D Gaussian noise with sd 1 px per axis is sqrt(2) px; the 3 px cut trims the tail.
-            assert!(
-                refined.final_rms * FOCAL_PX < 1.45,
-                "{}",
-                refined.final_rms * FOCAL_PX
-            );
+            assert!(refined.final_rms * FOCAL_PX < 1.45, "{}", refined.final_rms * FOCAL_PX);
             let p = refined.cam_from_world;
             let rot = rotation_error_deg(&p.rotation, &s.cam_from_world.rotation);
-            let center = (p.inverse().translation.vector
-                - s.cam_from_world.inverse().translation.vector)
-                .norm();
-            assert!(
-                rot < MAX_ROTATION_ERROR_DEG && center < MAX_CENTER_ERROR,
-                "{outliers}: rot {rot} centre {center}"
-            );
+            let center = (p.inverse().translation.vector - s.cam_from_world.inverse().translation.vector).norm();
+            assert!(rot < MAX_ROTATION_ERROR_DEG && center < MAX_CENTER_ERROR, "{outliers}: rot {rot} centre {center}");
         }
     }
 
@@ -392,10 +296,7 @@ mod tests {
         assert!(pnp_dlt(&s.samples[..5]).is_none());
         assert!(pnp_dlt(&[s.samples[0]; 8]).is_none());
         let err = ransac(&PnpDlt, &s.samples[..5], &RansacOptions::default()).unwrap_err();
-        assert!(matches!(
-            err,
-            crate::estimators::RansacError::TooFewSamples { needed: 6, got: 5 }
-        ));
+        assert!(matches!(err, crate::estimators::RansacError::TooFewSamples { needed: 6, got: 5 }));
         let mut nan = s.samples.clone();
         nan[2].point_world.x = f64::NAN;
         assert!(pnp_dlt(&nan).is_none());

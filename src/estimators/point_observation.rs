@@ -13,10 +13,7 @@ pub struct PointObservation {
 }
 
 /// Observed minus projected, `None` behind the camera.
-pub fn reprojection_residual(
-    cam_from_world: &Isometry3<f64>,
-    s: &PointObservation,
-) -> Option<Vector2<f64>> {
+pub fn reprojection_residual(cam_from_world: &Isometry3<f64>, s: &PointObservation) -> Option<Vector2<f64>> {
     let p = cam_from_world * Point3::from(s.point_world);
     (p.z > 0.0).then(|| Vector2::new(p.x / p.z, p.y / p.z) - s.point_image)
 }

@@ -10,8 +10,7 @@
 use super::{levenberg_marquardt, sampson_error_sq, skew, Correspondence};
 use crate::geometry::triangulation::{depth, triangulate_dlt};
 use nalgebra::{
-    Isometry3, Matrix3, Matrix3x4, Rotation3, SVector, Translation3, UnitQuaternion, Vector1,
-    Vector3, SVD,
+    Isometry3, Matrix3, Matrix3x4, Rotation3, SVector, Translation3, UnitQuaternion, Vector1, Vector3, SVD,
 };
 
 /// Points farther than this many baselines are left out of the cheirality
@@ -22,8 +21,7 @@ const MAX_DEPTH_IN_BASELINES: f64 = 100.0;
 
 /// `E = [t]x R` for a pose, unit Frobenius norm.
 pub fn essential_from_pose(cam2_from_cam1: &Isometry3<f64>) -> Matrix3<f64> {
-    let e = skew(&cam2_from_cam1.translation.vector)
-        * cam2_from_cam1.rotation.to_rotation_matrix().matrix();
+    let e = skew(&cam2_from_cam1.translation.vector) * cam2_from_cam1.rotation.to_rotation_matrix().matrix();
     let n = e.norm();
     if n > 0.0 {
         e / n
@@ -34,10 +32,7 @@ pub fn essential_from_pose(cam2_from_cam1: &Isometry3<f64>) -> Matrix3<f64> {
 
 /// `[R | t]` as a projection matrix on normalised coordinates.
 pub fn projection(cam_from_world: &Isometry3<f64>) -> Matrix3x4<f64> {
-    cam_from_world
-        .to_homogeneous()
-        .fixed_view::<3, 4>(0, 0)
-        .into_owned()
+    cam_from_world.to_homogeneous().fixed_view::<3, 4>(0, 0).into_owned()
 }
 
 /// The four poses `(U W V^T, +-u3)`, `(U W^T V^T, +-u3)`, unit translation.
@@ -58,21 +53,14 @@ pub fn decompose_essential(e: &Matrix3<f64>) -> Option<[Isometry3<f64>; 4]> {
     let r2 = Rotation3::from_matrix_unchecked(u * w.transpose() * v_t);
     let t: Vector3<f64> = u.column(2).into_owned();
     let iso = |r: Rotation3<f64>, t: Vector3<f64>| {
-        Isometry3::from_parts(
-            Translation3::from(t),
-            UnitQuaternion::from_rotation_matrix(&r),
-        )
+        Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_rotation_matrix(&r))
     };
     Some([iso(r1, t), iso(r1, -t), iso(r2, t), iso(r2, -t)])
 }
 
 /// Counts correspondences (of those `mask` selects) that triangulate in front
 /// of both cameras within `MAX_DEPTH_IN_BASELINES`.
-pub fn count_in_front(
-    cam2_from_cam1: &Isometry3<f64>,
-    corrs: &[Correspondence],
-    mask: Option<&[bool]>,
-) -> usize {
+pub fn count_in_front(cam2_from_cam1: &Isometry3<f64>, corrs: &[Correspondence], mask: Option<&[bool]>) -> usize {
     let p1 = projection(&Isometry3::identity());
     let p2 = projection(cam2_from_cam1);
     let max_depth = MAX_DEPTH_IN_BASELINES * cam2_from_cam1.translation.vector.norm();
@@ -99,18 +87,11 @@ pub struct RelativePose {
 /// The candidate of `E` that passes the cheirality test for most
 /// correspondences (normalised coordinates). `None` if E cannot be
 /// decomposed or no point lies in front of both cameras.
-pub fn pose_from_essential(
-    e: &Matrix3<f64>,
-    corrs: &[Correspondence],
-    mask: Option<&[bool]>,
-) -> Option<RelativePose> {
+pub fn pose_from_essential(e: &Matrix3<f64>, corrs: &[Correspondence], mask: Option<&[bool]>) -> Option<RelativePose> {
     let candidates = decompose_essential(e)?;
     let best = candidates
         .iter()
-        .map(|pose| RelativePose {
-            cam2_from_cam1: *pose,
-            num_in_front: count_in_front(pose, corrs, mask),
-        })
+        .map(|pose| RelativePose { cam2_from_cam1: *pose, num_in_front: count_in_front(pose, corrs, mask) })
         .max_by_key(|p| p.num_in_front)?;
     (best.num_in_front > 0).then_some(best)
 }
@@ -139,16 +120,8 @@ pub fn refine_relative_pose(
         .map(|(_, c)| *c)
         .collect();
     let r0 = cam2_from_cam1.rotation;
-    let t0 = cam2_from_cam1
-        .translation
-        .vector
-        .try_normalize(1e-300)
-        .unwrap_or_else(Vector3::x);
-    let helper = if t0.x.abs() < 0.9 {
-        Vector3::x()
-    } else {
-        Vector3::y()
-    };
+    let t0 = cam2_from_cam1.translation.vector.try_normalize(1e-300).unwrap_or_else(Vector3::x);
+    let helper = if t0.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
     let b1 = t0.cross(&helper).normalize();
     let b2 = t0.cross(&b1);
     let pose_of = |p: &SVector<f64, 5>| -> Isometry3<f64> {
@@ -169,42 +142,21 @@ pub fn refine_relative_pose(
     let rms = |pose: &Isometry3<f64>| -> f64 {
         let e = essential_from_pose(pose);
         let n = selected.len().max(1) as f64;
-        (selected
-            .iter()
-            .map(|c| sampson_error_sq(&e, c))
-            .filter(|v| v.is_finite())
-            .sum::<f64>()
-            / n)
-            .sqrt()
+        (selected.iter().map(|c| sampson_error_sq(&e, c)).filter(|v| v.is_finite()).sum::<f64>() / n).sqrt()
     };
     let initial_rms = rms(cam2_from_cam1);
     if selected.len() < 5 {
-        return RelativePoseRefinement {
-            cam2_from_cam1: *cam2_from_cam1,
-            initial_rms,
-            final_rms: initial_rms,
-        };
+        return RelativePoseRefinement { cam2_from_cam1: *cam2_from_cam1, initial_rms, final_rms: initial_rms };
     }
     let (params, _) = levenberg_marquardt::<5, 1>(SVector::zeros(), selected.len(), 30, |p, i| {
-        Vector1::new(signed_sampson(
-            &essential_from_pose(&pose_of(p)),
-            &selected[i],
-        ))
+        Vector1::new(signed_sampson(&essential_from_pose(&pose_of(p)), &selected[i]))
     });
     let refined = pose_of(&params);
     let final_rms = rms(&refined);
     if final_rms <= initial_rms {
-        RelativePoseRefinement {
-            cam2_from_cam1: refined,
-            initial_rms,
-            final_rms,
-        }
+        RelativePoseRefinement { cam2_from_cam1: refined, initial_rms, final_rms }
     } else {
-        RelativePoseRefinement {
-            cam2_from_cam1: *cam2_from_cam1,
-            initial_rms,
-            final_rms: initial_rms,
-        }
+        RelativePoseRefinement { cam2_from_cam1: *cam2_from_cam1, initial_rms, final_rms: initial_rms }
     }
 }
 
@@ -251,20 +203,13 @@ mod tests {
         for (outliers, seed) in [(0.3, 51), (0.5, 52)] {
             let scene = two_view_scene(seed, 300, outliers, 1.0, Structure::General);
             let corrs = scene.normalised();
-            let opts = RansacOptions {
-                max_error: 2.0 / FOCAL_PX,
-                ..Default::default()
-            };
+            let opts = RansacOptions { max_error: 2.0 / FOCAL_PX, ..Default::default() };
             let rep = ransac(&EssentialFivePoint, &corrs, &opts).unwrap();
             let pose = pose_from_essential(&rep.model, &corrs, Some(&rep.inlier_mask)).unwrap();
-            let refined =
-                refine_relative_pose(&pose.cam2_from_cam1, &corrs, Some(&rep.inlier_mask));
+            let refined = refine_relative_pose(&pose.cam2_from_cam1, &corrs, Some(&rep.inlier_mask));
             assert!(refined.final_rms <= refined.initial_rms);
             let truth = &scene.cam2_from_cam1;
-            for (stage, p) in [
-                ("ransac", pose.cam2_from_cam1),
-                ("refined", refined.cam2_from_cam1),
-            ] {
+            for (stage, p) in [("ransac", pose.cam2_from_cam1), ("refined", refined.cam2_from_cam1)] {
                 let rot = rotation_error_deg(&p.rotation, &truth.rotation);
                 let dir = direction_error_deg(&p.translation.vector, &truth.translation.vector);
                 assert!(

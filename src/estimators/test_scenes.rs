@@ -10,17 +10,7 @@ pub const HEIGHT: f64 = 480.0;
 pub const FOCAL_PX: f64 = 800.0;
 
 pub fn intrinsics() -> Matrix3<f64> {
-    Matrix3::new(
-        FOCAL_PX,
-        0.0,
-        WIDTH / 2.0,
-        0.0,
-        FOCAL_PX,
-        HEIGHT / 2.0,
-        0.0,
-        0.0,
-        1.0,
-    )
+    Matrix3::new(FOCAL_PX, 0.0, WIDTH / 2.0, 0.0, FOCAL_PX, HEIGHT / 2.0, 0.0, 0.0, 1.0)
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -70,13 +60,7 @@ pub fn inside(p: &Vector2<f64>) -> bool {
 
 /// A scene of `n` correspondences, `outlier_ratio` of them replaced by a
 /// random pixel in image 2, every pixel perturbed by N(0, noise_px^2).
-pub fn two_view_scene(
-    seed: u64,
-    n: usize,
-    outlier_ratio: f64,
-    noise_px: f64,
-    structure: Structure,
-) -> TwoViewScene {
+pub fn two_view_scene(seed: u64, n: usize, outlier_ratio: f64, noise_px: f64, structure: Structure) -> TwoViewScene {
     let mut rng = SplitMix64::new(seed);
     let k = intrinsics();
     let k_inv = k.try_inverse().expect("K is invertible");
@@ -88,14 +72,8 @@ pub fn two_view_scene(
     };
     let cam2_from_cam1 = Isometry3::from_parts(Translation3::from(translation), rotation);
     let num_outliers = (n as f64 * outlier_ratio).round() as usize;
-    let mut scene = TwoViewScene {
-        k,
-        cam2_from_cam1,
-        points: Vec::new(),
-        px1: Vec::new(),
-        px2: Vec::new(),
-        is_inlier: Vec::new(),
-    };
+    let mut scene =
+        TwoViewScene { k, cam2_from_cam1, points: Vec::new(), px1: Vec::new(), px2: Vec::new(), is_inlier: Vec::new() };
     while scene.points.len() < n {
         let pixel = Vector2::new(rng.unit_f64() * WIDTH, rng.unit_f64() * HEIGHT);
         let ray = k_inv * Vector3::new(pixel.x, pixel.y, 1.0);
@@ -120,12 +98,8 @@ pub fn two_view_scene(
             continue;
         }
         scene.points.push(point);
-        scene
-            .px1
-            .push(pixel + Vector2::new(gaussian(&mut rng), gaussian(&mut rng)) * noise_px);
-        scene
-            .px2
-            .push(p2 + Vector2::new(gaussian(&mut rng), gaussian(&mut rng)) * noise_px);
+        scene.px1.push(pixel + Vector2::new(gaussian(&mut rng), gaussian(&mut rng)) * noise_px);
+        scene.px2.push(p2 + Vector2::new(gaussian(&mut rng), gaussian(&mut rng)) * noise_px);
         scene.is_inlier.push(true);
     }
     // Outliers spread through the list, not bunched at the end.
@@ -143,11 +117,7 @@ pub fn two_view_scene(
 
 impl TwoViewScene {
     pub fn pixels(&self) -> Vec<Correspondence> {
-        self.px1
-            .iter()
-            .zip(&self.px2)
-            .map(|(a, b)| Correspondence::new(*a, *b))
-            .collect()
+        self.px1.iter().zip(&self.px2).map(|(a, b)| Correspondence::new(*a, *b)).collect()
     }
     pub fn normalised(&self) -> Vec<Correspondence> {
         let k_inv = self.k.try_inverse().expect("K is invertible");
@@ -155,19 +125,11 @@ impl TwoViewScene {
             let q = k_inv * Vector3::new(p.x, p.y, 1.0);
             Vector2::new(q.x / q.z, q.y / q.z)
         };
-        self.px1
-            .iter()
-            .zip(&self.px2)
-            .map(|(a, b)| Correspondence::new(n(a), n(b)))
-            .collect()
+        self.px1.iter().zip(&self.px2).map(|(a, b)| Correspondence::new(n(a), n(b))).collect()
     }
     /// Fraction of true inliers the mask recovered, and of the mask's inliers that are true.
     pub fn recall_precision(&self, mask: &[bool]) -> (f64, f64) {
-        let tp = mask
-            .iter()
-            .zip(&self.is_inlier)
-            .filter(|(m, t)| **m && **t)
-            .count() as f64;
+        let tp = mask.iter().zip(&self.is_inlier).filter(|(m, t)| **m && **t).count() as f64;
         let truth = self.is_inlier.iter().filter(|t| **t).count() as f64;
         let found = mask.iter().filter(|m| **m).count() as f64;
         (tp / truth.max(1.0), tp / found.max(1.0))

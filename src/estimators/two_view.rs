@@ -74,18 +74,14 @@ impl Default for TwoViewOptions {
 
 impl TwoViewOptions {
     pub fn check(&self) -> Result<(), RansacError> {
-        let ratios_ok = (0.0..=1.0).contains(&self.min_e_f_inlier_ratio)
-            && (0.0..=1.0).contains(&self.max_h_inlier_ratio);
+        let ratios_ok =
+            (0.0..=1.0).contains(&self.min_e_f_inlier_ratio) && (0.0..=1.0).contains(&self.max_h_inlier_ratio);
         if !ratios_ok || !(self.min_triangulation_angle_deg >= 0.0) {
             return Err(RansacError::InvalidOptions(
                 "two-view: inlier ratios must lie in [0, 1] and the triangulation angle must be >= 0".into(),
             ));
         }
-        RansacOptions {
-            max_error: self.max_error_px,
-            ..self.ransac.clone()
-        }
-        .check()
+        RansacOptions { max_error: self.max_error_px, ..self.ransac.clone() }.check()
     }
 }
 
@@ -128,9 +124,7 @@ impl TwoViewGeometry {
     pub fn can_initialise(&self, options: &TwoViewOptions) -> bool {
         self.configuration == TwoViewConfiguration::Calibrated
             && self.cam2_from_cam1.is_some()
-            && self
-                .median_triangulation_angle_deg
-                .is_some_and(|a| a >= options.min_triangulation_angle_deg)
+            && self.median_triangulation_angle_deg.is_some_and(|a| a >= options.min_triangulation_angle_deg)
     }
 }
 
@@ -161,18 +155,9 @@ pub fn estimate_two_view_geometry(
     let n = points1.len();
     // Non-finite points are dropped up front (they would poison every
     // normalisation) and simply count as outliers.
-    let finite: Vec<usize> = (0..n)
-        .filter(|&i| {
-            points1[i]
-                .iter()
-                .chain(points2[i].iter())
-                .all(|v| v.is_finite())
-        })
-        .collect();
-    let pixels: Vec<Correspondence> = finite
-        .iter()
-        .map(|&i| Correspondence::new(points1[i], points2[i]))
-        .collect();
+    let finite: Vec<usize> =
+        (0..n).filter(|&i| points1[i].iter().chain(points2[i].iter()).all(|v| v.is_finite())).collect();
+    let pixels: Vec<Correspondence> = finite.iter().map(|&i| Correspondence::new(points1[i], points2[i])).collect();
     let expand = |mask: &[bool]| -> Vec<bool> {
         let mut full = vec![false; n];
         for (k, &i) in finite.iter().enumerate() {
@@ -192,8 +177,13 @@ pub fn estimate_two_view_geometry(
     let min_ratio = (options.min_num_inliers as f64 / pixels.len() as f64).max(MIN_INLIER_RATIO);
     let capped = |sample_size: usize, max_error: f64| RansacOptions {
         max_error,
-        max_iterations: super::required_iterations(min_ratio, sample_size, options.ransac.confidence, options.ransac.max_iterations)
-            .max(options.ransac.min_iterations),
+        max_iterations: super::required_iterations(
+            min_ratio,
+            sample_size,
+            options.ransac.confidence,
+            options.ransac.max_iterations,
+        )
+        .max(options.ransac.min_iterations),
         ..options.ransac.clone()
     };
     let px_opts = capped(FundamentalEightPoint::MIN_SAMPLES, options.max_error_px);
@@ -206,20 +196,12 @@ pub fn estimate_two_view_geometry(
     let calibrated = match intrinsics {
         Some((k1, k2)) => {
             let (Some(k1_inv), Some(k2_inv)) = (k1.try_inverse(), k2.try_inverse()) else {
-                return Err(RansacError::InvalidOptions(
-                    "two-view: a calibration matrix is singular".into(),
-                ));
+                return Err(RansacError::InvalidOptions("two-view: a calibration matrix is singular".into()));
             };
-            let focal =
-                (k1[(0, 0)].abs() + k1[(1, 1)].abs() + k2[(0, 0)].abs() + k2[(1, 1)].abs()) / 4.0;
+            let focal = (k1[(0, 0)].abs() + k1[(1, 1)].abs() + k2[(0, 0)].abs() + k2[(1, 1)].abs()) / 4.0;
             let normalised: Vec<Correspondence> = pixels
                 .iter()
-                .map(|c| {
-                    Correspondence::new(
-                        to_normalised(&k1_inv, &c.x1),
-                        to_normalised(&k2_inv, &c.x2),
-                    )
-                })
+                .map(|c| Correspondence::new(to_normalised(&k1_inv, &c.x1), to_normalised(&k2_inv, &c.x2)))
                 .collect();
             let e_opts = capped(EssentialFivePoint::MIN_SAMPLES, options.max_error_px / focal);
             let e_rep = run_or_none(ransac(&EssentialFivePoint, &normalised, &e_opts))?;
@@ -228,8 +210,7 @@ pub fn estimate_two_view_geometry(
         None => None,
     };
 
-    let count =
-        |r: &Option<super::RansacReport<Matrix3<f64>>>| r.as_ref().map_or(0, |r| r.num_inliers);
+    let count = |r: &Option<super::RansacReport<Matrix3<f64>>>| r.as_ref().map_or(0, |r| r.num_inliers);
     // H only ever qualifies E or F, so with neither at the minimum the pair
     // is degenerate whatever H finds.
     let e_count = calibrated.as_ref().map_or(0, |c| count(&c.2));
@@ -246,40 +227,22 @@ pub fn estimate_two_view_geometry(
     let e_rep = calibrated.as_ref().and_then(|c| c.2.as_ref());
     geometry.num_inliers_e = e_rep.map_or(0, |r| r.num_inliers);
     geometry.essential = e_rep.map(|r| r.model);
-    let (ne, nf, nh) = (
-        geometry.num_inliers_e,
-        geometry.num_inliers_f,
-        geometry.num_inliers_h,
-    );
+    let (ne, nf, nh) = (geometry.num_inliers_e, geometry.num_inliers_f, geometry.num_inliers_h);
     let ratio = |a: usize, b: usize| if b > 0 { a as f64 / b as f64 } else { 0.0 };
     let min = options.min_num_inliers;
 
     use TwoViewConfiguration::*;
-    let (config, mask): (TwoViewConfiguration, &[bool]) = if let (Some(e), true) = (
-        e_rep,
-        ne >= min && ratio(ne, nf) > options.min_e_f_inlier_ratio,
-    ) {
+    let (config, mask): (TwoViewConfiguration, &[bool]) = if let (Some(e), true) =
+        (e_rep, ne >= min && ratio(ne, nf) > options.min_e_f_inlier_ratio)
+    {
         if ratio(nh, ne) > options.max_h_inlier_ratio {
-            let h = h_rep
-                .as_ref()
-                .map(|r| &r.inlier_mask[..])
-                .unwrap_or(&e.inlier_mask);
-            (
-                PlanarOrPureRotation,
-                if nh > ne { h } else { &e.inlier_mask },
-            )
+            let h = h_rep.as_ref().map(|r| &r.inlier_mask[..]).unwrap_or(&e.inlier_mask);
+            (PlanarOrPureRotation, if nh > ne { h } else { &e.inlier_mask })
         } else {
             (Calibrated, &e.inlier_mask)
         }
     } else if let (Some(f), true) = (f_rep.as_ref(), nf >= min) {
-        (
-            if ratio(nh, nf) > options.max_h_inlier_ratio {
-                PlanarOrPureRotation
-            } else {
-                Uncalibrated
-            },
-            &f.inlier_mask,
-        )
+        (if ratio(nh, nf) > options.max_h_inlier_ratio { PlanarOrPureRotation } else { Uncalibrated }, &f.inlier_mask)
     } else {
         return Ok(geometry);
     };
@@ -292,11 +255,7 @@ pub fn estimate_two_view_geometry(
     if config == PlanarOrPureRotation {
         let mask_h = h_rep.as_ref().map_or(&e.inlier_mask, |r| &r.inlier_mask);
         geometry.configuration =
-            if rotation_explains(normalised, mask_h, options.max_error_px / focal) {
-                PureRotation
-            } else {
-                Planar
-            };
+            if rotation_explains(normalised, mask_h, options.max_error_px / focal) { PureRotation } else { Planar };
     }
     // A pose only where E is the model that holds (not for pure rotation,
     // where E is arbitrary, nor when F fits better than E).
@@ -374,18 +333,12 @@ pub fn median_triangulation_angle_deg(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimators::test_scenes::{
-        direction_error_deg, rotation_error_deg, two_view_scene, Structure,
-    };
+    use crate::estimators::test_scenes::{direction_error_deg, rotation_error_deg, two_view_scene, Structure};
 
-    fn verify(
-        scene: &crate::estimators::test_scenes::TwoViewScene,
-        calibrated: bool,
-    ) -> TwoViewGeometry {
+    fn verify(scene: &crate::estimators::test_scenes::TwoViewScene, calibrated: bool) -> TwoViewGeometry {
         let k = scene.k;
         let intr = calibrated.then_some((&k, &k));
-        estimate_two_view_geometry(&scene.px1, &scene.px2, intr, &TwoViewOptions::default())
-            .unwrap()
+        estimate_two_view_geometry(&scene.px1, &scene.px2, intr, &TwoViewOptions::default()).unwrap()
     }
 
     /// Same noise floor as in relative_pose's tests (1 px at f = 800, 44 deg
@@ -411,28 +364,16 @@ mod tests {
             let (recall, precision) = scene.recall_precision(&g.inlier_mask);
             // 4 px on 1 px noise keeps ~all true inliers; outliers land within
             // 4 px of their epipolar line ~5 % of the time.
-            assert!(
-                recall > 0.97 && precision > 0.9,
-                "{outliers}: recall {recall} precision {precision}"
-            );
+            assert!(recall > 0.97 && precision > 0.9, "{outliers}: recall {recall} precision {precision}");
             let pose = g.cam2_from_cam1.unwrap();
             let rot = rotation_error_deg(&pose.rotation, &scene.cam2_from_cam1.rotation);
-            let dir = direction_error_deg(
-                &pose.translation.vector,
-                &scene.cam2_from_cam1.translation.vector,
-            );
-            assert!(
-                rot < MAX_ROTATION_ERROR_DEG && dir < MAX_DIRECTION_ERROR_DEG,
-                "{outliers}: rot {rot} dir {dir}"
-            );
+            let dir = direction_error_deg(&pose.translation.vector, &scene.cam2_from_cam1.translation.vector);
+            assert!(rot < MAX_ROTATION_ERROR_DEG && dir < MAX_DIRECTION_ERROR_DEG, "{outliers}: rot {rot} dir {dir}");
             // Baseline ~1 at depths 4..8: angles 7..14 deg.
             let angle = g.median_triangulation_angle_deg.unwrap();
             assert!((5.0..16.0).contains(&angle), "{angle}");
             // Without K the same pair is uncalibrated.
-            assert_eq!(
-                verify(&scene, false).configuration,
-                TwoViewConfiguration::Uncalibrated
-            );
+            assert_eq!(verify(&scene, false).configuration, TwoViewConfiguration::Uncalibrated);
         }
     }
 
@@ -449,10 +390,7 @@ mod tests {
             g.num_inliers_h
         );
         assert!(!g.can_initialise(&TwoViewOptions::default()));
-        assert_eq!(
-            verify(&scene, false).configuration,
-            TwoViewConfiguration::PlanarOrPureRotation
-        );
+        assert_eq!(verify(&scene, false).configuration, TwoViewConfiguration::PlanarOrPureRotation);
     }
 
     #[test]
@@ -476,16 +414,11 @@ mod tests {
         let scene = two_view_scene(75, 300, 0.0, 1.0, Structure::General);
         let k = scene.k;
         let opts = TwoViewOptions::default();
-        let run = |a: &[Vector2<f64>], b: &[Vector2<f64>]| {
-            estimate_two_view_geometry(a, b, Some((&k, &k)), &opts).unwrap()
-        };
+        let run =
+            |a: &[Vector2<f64>], b: &[Vector2<f64>]| estimate_two_view_geometry(a, b, Some((&k, &k)), &opts).unwrap();
         for n in [0, 3, 7, 12] {
             let g = run(&scene.px1[..n], &scene.px2[..n]);
-            assert_eq!(
-                g.configuration,
-                TwoViewConfiguration::Degenerate,
-                "{n} points"
-            );
+            assert_eq!(g.configuration, TwoViewConfiguration::Degenerate, "{n} points");
             assert_eq!(g.inlier_mask.len(), n);
         }
         let dup1 = vec![scene.px1[0]; 50];
@@ -500,13 +433,7 @@ mod tests {
         let g = run(&p1, &scene.px2);
         assert_eq!(g.configuration, TwoViewConfiguration::Calibrated);
         assert!(g.inlier_mask.iter().step_by(2).all(|m| !m));
-        assert!(g
-            .cam2_from_cam1
-            .unwrap()
-            .translation
-            .vector
-            .iter()
-            .all(|v| v.is_finite()));
+        assert!(g.cam2_from_cam1.unwrap().translation.vector.iter().all(|v| v.is_finite()));
         assert!(estimate_two_view_geometry(&scene.px1[..5], &scene.px2[..4], None, &opts).is_err());
     }
 }

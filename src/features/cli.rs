@@ -35,13 +35,21 @@ pub fn parse_args(args: &[String]) -> Result<MatchArgs> {
         let mut value = |name: &str| rest.next().cloned().ok_or_else(|| bad(format!("{name} needs a value")));
         match arg.as_str() {
             "--json" => json = Some(PathBuf::from(value("--json")?)),
-            "--max-image-size" => max_image_size = value("--max-image-size")?.parse().map_err(|_| bad("--max-image-size needs a whole number of pixels".into()))?,
-            "--max-features" => max_features = value("--max-features")?.parse().map_err(|_| bad("--max-features needs a whole number".into()))?,
+            "--max-image-size" => {
+                max_image_size = value("--max-image-size")?
+                    .parse()
+                    .map_err(|_| bad("--max-image-size needs a whole number of pixels".into()))?
+            }
+            "--max-features" => {
+                max_features =
+                    value("--max-features")?.parse().map_err(|_| bad("--max-features needs a whole number".into()))?
+            }
             flag if flag.starts_with("--") => return Err(bad(format!("unknown option {flag}"))),
             path => positional.push(PathBuf::from(path)),
         }
     }
-    let [image_a, image_b] = <[PathBuf; 2]>::try_from(positional).map_err(|p| bad(format!("expected two images, got {}", p.len())))?;
+    let [image_a, image_b] =
+        <[PathBuf; 2]>::try_from(positional).map_err(|p| bad(format!("expected two images, got {}", p.len())))?;
     let json = json.ok_or_else(|| bad("--json OUT is required".into()))?;
     Ok(MatchArgs { image_a, image_b, json, max_image_size, max_features })
 }
@@ -65,17 +73,25 @@ fn to_original(image: &IntakeImage, features: &SiftFeatures) -> Vec<[f64; 2]> {
 }
 
 fn load(path: &Path, intake_options: &IntakeOptions, sift: &SiftOptions) -> Result<Side> {
-    let bytes = std::fs::read(path).map_err(|e| Error::Io { path: path.display().to_string(), detail: e.to_string() })?;
+    let bytes =
+        std::fs::read(path).map_err(|e| Error::Io { path: path.display().to_string(), detail: e.to_string() })?;
     let image = intake(&path.display().to_string(), &bytes, intake_options)?;
     let grey = &image.grey;
     let features = detect_and_describe(grey.width as usize, grey.height as usize, &grey.pixels, sift)?;
-    Ok(Side { width: image.original_width, height: image.original_height, keypoints: to_original(&image, &features), features })
+    Ok(Side {
+        width: image.original_width,
+        height: image.original_height,
+        keypoints: to_original(&image, &features),
+        features,
+    })
 }
 
 fn points(keypoints: &[[f64; 2]]) -> Json {
     // Thousandths of a pixel are plenty and keep the file short.
     let round = |v: f64| (v * 1000.0).round() / 1000.0;
-    Json::Array(keypoints.iter().map(|p| Json::Array(vec![Json::Number(round(p[0])), Json::Number(round(p[1]))])).collect())
+    Json::Array(
+        keypoints.iter().map(|p| Json::Array(vec![Json::Number(round(p[0])), Json::Number(round(p[1]))])).collect(),
+    )
 }
 
 /// Runs the command; returns the summary line it prints.
@@ -88,19 +104,37 @@ pub fn run(args: &[String]) -> Result<String> {
     let a = load(&args.image_a, &intake_options, &sift)?;
     let b = load(&args.image_b, &intake_options, &sift)?;
     let matches = match_descriptors(&a.features.descriptors, &b.features.descriptors, &MatchOptions::default());
-    let size = |side: &Side| Json::object([("width", Json::Number(side.width as f64)), ("height", Json::Number(side.height as f64))]);
+    let size = |side: &Side| {
+        Json::object([("width", Json::Number(side.width as f64)), ("height", Json::Number(side.height as f64))])
+    };
     let json = Json::object([
         ("image_a", size(&a)),
         ("image_b", size(&b)),
         ("keypoints_a", points(&a.keypoints)),
         ("keypoints_b", points(&b.keypoints)),
-        ("matches", Json::Array(matches.iter().map(|&(i, j)| Json::Array(vec![Json::Number(i as f64), Json::Number(j as f64)])).collect())),
+        (
+            "matches",
+            Json::Array(
+                matches
+                    .iter()
+                    .map(|&(i, j)| Json::Array(vec![Json::Number(i as f64), Json::Number(j as f64)]))
+                    .collect(),
+            ),
+        ),
     ]);
-    std::fs::write(&args.json, json.to_compact_string() + "\n").map_err(|e| Error::Io { path: args.json.display().to_string(), detail: e.to_string() })?;
-    Ok(format!("{} and {} keypoints, {} matches; wrote {}", a.keypoints.len(), b.keypoints.len(), matches.len(), args.json.display()))
+    std::fs::write(&args.json, json.to_compact_string() + "\n")
+        .map_err(|e| Error::Io { path: args.json.display().to_string(), detail: e.to_string() })?;
+    Ok(format!(
+        "{} and {} keypoints, {} matches; wrote {}",
+        a.keypoints.len(),
+        b.keypoints.len(),
+        matches.len(),
+        args.json.display()
+    ))
 }
 
-pub const EXTRACT_USAGE: &str = "usage: instant3d extract IMAGES_DIR [--threads N] [--gpu] [--max-image-size PX] [--max-features N]";
+pub const EXTRACT_USAGE: &str =
+    "usage: instant3d extract IMAGES_DIR [--threads N] [--gpu] [--max-image-size PX] [--max-features N]";
 
 /// `instant3d extract IMAGES_DIR`: SIFT on every photo of a folder, timed
 /// (decoding included), for the benchmark against COLMAP's
@@ -110,7 +144,8 @@ pub const EXTRACT_USAGE: &str = "usage: instant3d extract IMAGES_DIR [--threads 
 pub fn extract(args: &[String]) -> Result<String> {
     let bad = |detail: String| Error::InvalidInput { detail: format!("{detail}\n{EXTRACT_USAGE}") };
     let mut dir = None;
-    let (mut threads, mut use_gpu, mut max_side, mut max_features) = (0usize, false, DEFAULT_MAX_SIDE_PX, SiftOptions::default().max_features);
+    let (mut threads, mut use_gpu, mut max_side, mut max_features) =
+        (0usize, false, DEFAULT_MAX_SIDE_PX, SiftOptions::default().max_features);
     let mut rest = args.iter();
     while let Some(arg) = rest.next() {
         let mut number = |name: &str| -> Result<usize> {
@@ -134,12 +169,18 @@ pub fn extract(args: &[String]) -> Result<String> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
         .map_err(|e| Error::Io { path: dir.display().to_string(), detail: e.to_string() })?
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_file() && p.extension().is_some_and(|e| ["png", "jpg", "jpeg", "pgm", "ppm"].contains(&e.to_string_lossy().to_lowercase().as_str())))
+        .filter(|p| {
+            p.is_file()
+                && p.extension().is_some_and(|e| {
+                    ["png", "jpg", "jpeg", "pgm", "ppm"].contains(&e.to_string_lossy().to_lowercase().as_str())
+                })
+        })
         .collect();
     files.sort();
     let started = std::time::Instant::now();
     let one = |path: &PathBuf| -> Result<usize> {
-        let bytes = std::fs::read(path).map_err(|e| Error::Io { path: path.display().to_string(), detail: e.to_string() })?;
+        let bytes =
+            std::fs::read(path).map_err(|e| Error::Io { path: path.display().to_string(), detail: e.to_string() })?;
         let image = intake(&path.display().to_string(), &bytes, &intake_options)?;
         Ok(detect_and_describe(image.grey.width as usize, image.grey.height as usize, &image.grey.pixels, &sift)?.len())
     };
@@ -147,10 +188,20 @@ pub fn extract(args: &[String]) -> Result<String> {
         let gpu = pollster::block_on(crate::gpu::GpuContext::request())?;
         let mut counts = Vec::new();
         for path in &files {
-            let bytes = std::fs::read(path).map_err(|e| Error::Io { path: path.display().to_string(), detail: e.to_string() })?;
+            let bytes = std::fs::read(path)
+                .map_err(|e| Error::Io { path: path.display().to_string(), detail: e.to_string() })?;
             let image = intake(&path.display().to_string(), &bytes, &intake_options)?;
             let g = &image.grey;
-            counts.push(pollster::block_on(super::gpu_sift::detect_and_describe_gpu(&gpu, g.width as usize, g.height as usize, &g.pixels, &sift))?.len());
+            counts.push(
+                pollster::block_on(super::gpu_sift::detect_and_describe_gpu(
+                    &gpu,
+                    g.width as usize,
+                    g.height as usize,
+                    &g.pixels,
+                    &sift,
+                ))?
+                .len(),
+            );
         }
         counts
     } else {
@@ -176,8 +227,16 @@ pub fn extract(args: &[String]) -> Result<String> {
     };
     let seconds = started.elapsed().as_secs_f64();
     let total: usize = counts.iter().sum();
-    let how = if use_gpu { "GPU".to_string() } else { format!("CPU, {} threads", if threads == 0 { super::parallel::threads() } else { threads }) };
-    Ok(format!("extracted {total} features from {} photos in {seconds:.2} s ({how}); mean {:.0} per photo", counts.len(), total as f64 / counts.len().max(1) as f64))
+    let how = if use_gpu {
+        "GPU".to_string()
+    } else {
+        format!("CPU, {} threads", if threads == 0 { super::parallel::threads() } else { threads })
+    };
+    Ok(format!(
+        "extracted {total} features from {} photos in {seconds:.2} s ({how}); mean {:.0} per photo",
+        counts.len(),
+        total as f64 / counts.len().max(1) as f64
+    ))
 }
 
 /// [`run`] for a `main`: prints the summary or the error; exit status 2
@@ -216,13 +275,25 @@ mod tests {
     #[test]
     fn arguments_parse_and_mistakes_are_usage_errors() {
         let parsed = parse_args(&strings(&["a.png", "b.jpg", "--json", "out.json", "--max-features", "500"])).unwrap();
-        assert_eq!((parsed.image_a.to_str(), parsed.image_b.to_str(), parsed.max_features), (Some("a.png"), Some("b.jpg"), 500));
+        assert_eq!(
+            (parsed.image_a.to_str(), parsed.image_b.to_str(), parsed.max_features),
+            (Some("a.png"), Some("b.jpg"), 500)
+        );
         assert_eq!(parsed.max_image_size, DEFAULT_MAX_SIDE_PX);
-        for bad in [&["a.png", "--json", "o"][..], &["a", "b"], &["a", "b", "--json"], &["a", "b", "--json", "o", "--max-features", "x"], &["a", "b", "--json", "o", "--fast"]] {
+        for bad in [
+            &["a.png", "--json", "o"][..],
+            &["a", "b"],
+            &["a", "b", "--json"],
+            &["a", "b", "--json", "o", "--max-features", "x"],
+            &["a", "b", "--json", "o", "--fast"],
+        ] {
             let err = parse_args(&strings(bad)).unwrap_err();
             assert!(err.to_string().contains(USAGE), "{bad:?}: {err}");
         }
         assert_eq!(main(&strings(&["a"])), std::process::ExitCode::from(2));
-        assert_eq!(main(&strings(&["/nonexistent/a.png", "/nonexistent/b.png", "--json", "/tmp/x.json"])), std::process::ExitCode::from(1));
+        assert_eq!(
+            main(&strings(&["/nonexistent/a.png", "/nonexistent/b.png", "--json", "/tmp/x.json"])),
+            std::process::ExitCode::from(1)
+        );
     }
 }

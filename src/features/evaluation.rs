@@ -29,7 +29,14 @@ pub struct PairScore {
 }
 
 /// Scores matches between keypoint positions `a` and `b` (image B is `size_b`).
-pub fn score_pair(a: &[(f32, f32)], b: &[(f32, f32)], matches: &[(u32, u32)], h: &Homography, size_b: (u32, u32), tolerance_px: f64) -> PairScore {
+pub fn score_pair(
+    a: &[(f32, f32)],
+    b: &[(f32, f32)],
+    matches: &[(u32, u32)],
+    h: &Homography,
+    size_b: (u32, u32),
+    tolerance_px: f64,
+) -> PairScore {
     let inside = |(x, y): (f64, f64)| x >= 0.0 && y >= 0.0 && x < size_b.0 as f64 && y < size_b.1 as f64;
     let near = |(x, y): (f64, f64), (bx, by): (f32, f32)| (bx as f64 - x).hypot(by as f64 - y) <= tolerance_px;
     let (mut visible, mut repeated) = (0usize, 0usize);
@@ -42,7 +49,8 @@ pub fn score_pair(a: &[(f32, f32)], b: &[(f32, f32)], matches: &[(u32, u32)], h:
             }
         }
     }
-    let correct_matches = matches.iter().filter(|(i, j)| near(map_point(h, a[*i as usize].0, a[*i as usize].1), b[*j as usize])).count();
+    let correct_matches =
+        matches.iter().filter(|(i, j)| near(map_point(h, a[*i as usize].0, a[*i as usize].1), b[*j as usize])).count();
     PairScore { repeatability: repeated as f64 / visible.max(1) as f64, correct_matches, matches: matches.len() }
 }
 

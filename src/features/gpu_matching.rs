@@ -29,19 +29,32 @@ pub async fn nearest_neighbours_gpu(gpu: &GpuContext, a: &[u8], b: &[u8]) -> Res
     }
     let device = &gpu.device;
     let params: [u32; 4] = [count_a, count_b, 0, 0];
-    let params_buffer = upload_buffer(device, &gpu.queue, "match params", bytemuck::cast_slice(&params), wgpu::BufferUsages::UNIFORM);
+    let params_buffer =
+        upload_buffer(device, &gpu.queue, "match params", bytemuck::cast_slice(&params), wgpu::BufferUsages::UNIFORM);
     let a_buffer = upload_buffer(device, &gpu.queue, "match descriptors a", a, wgpu::BufferUsages::STORAGE);
     let b_buffer = upload_buffer(device, &gpu.queue, "match descriptors b", b, wgpu::BufferUsages::STORAGE);
     let out_size = count_a as u64 * 16;
     let output = output_buffer(device, "match nearest", out_size);
-    run_kernel(gpu, "match_descriptors", shaders::MATCH_DESCRIPTORS, &[&params_buffer, &a_buffer, &b_buffer, &output], (groups, 1)).await?;
+    run_kernel(
+        gpu,
+        "match_descriptors",
+        shaders::MATCH_DESCRIPTORS,
+        &[&params_buffer, &a_buffer, &b_buffer, &output],
+        (groups, 1),
+    )
+    .await?;
     let bytes = readback::read_buffer(device, &gpu.queue, &output, out_size).await?;
     let words: &[u32] = bytemuck::cast_slice(&bytes);
     Ok(words.chunks_exact(4).map(|w| Nearest { best: w[0], best_d2: w[1], second_d2: w[2] }).collect())
 }
 
 /// GPU version of [`super::match_descriptors`].
-pub async fn match_descriptors_gpu(gpu: &GpuContext, a: &[u8], b: &[u8], options: &MatchOptions) -> Result<Vec<(u32, u32)>> {
+pub async fn match_descriptors_gpu(
+    gpu: &GpuContext,
+    a: &[u8],
+    b: &[u8],
+    options: &MatchOptions,
+) -> Result<Vec<(u32, u32)>> {
     let forward = nearest_neighbours_gpu(gpu, a, b).await?;
     let backward = if options.mutual { nearest_neighbours_gpu(gpu, b, a).await? } else { Vec::new() };
     Ok(matches_from_neighbours(&forward, &backward, options))

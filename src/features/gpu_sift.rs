@@ -10,8 +10,8 @@
 
 use super::plane::{gaussian_kernel, Plane};
 use super::sift::{
-    check_input, octave_is_usable, plan_scale_space, select_candidates, to_keypoint, Candidate, ScaleSpace, ScaleSpacePlan, SiftFeatures, SiftOptions,
-    DESCRIPTOR_LEN,
+    check_input, octave_is_usable, plan_scale_space, select_candidates, to_keypoint, Candidate, ScaleSpace,
+    ScaleSpacePlan, SiftFeatures, SiftOptions, DESCRIPTOR_LEN,
 };
 use crate::error::{Error, Result};
 use crate::gpu::{dispatch_grid, output_buffer, readback, shaders, upload_buffer, ErrorScope, GpuContext};
@@ -53,7 +53,11 @@ impl<'a> Kernels<'a> {
         let storage = |binding: u32, read_only: bool| wgpu::BindGroupLayoutEntry {
             binding,
             visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Storage { read_only }, has_dynamic_offset: false, min_binding_size: None },
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Storage { read_only },
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
             count: None,
         };
         let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
@@ -62,7 +66,11 @@ impl<'a> Kernels<'a> {
                 wgpu::BindGroupLayoutEntry {
                     binding: 0,
                     visibility: wgpu::ShaderStages::COMPUTE,
-                    ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Uniform, has_dynamic_offset: false, min_binding_size: None },
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
                     count: None,
                 },
                 storage(1, true),
@@ -87,7 +95,8 @@ impl<'a> Kernels<'a> {
                 cache: None,
             })
         };
-        let placeholder = upload_buffer(device, &gpu.queue, "scale_space placeholder", &[0u8; 4], wgpu::BufferUsages::STORAGE);
+        let placeholder =
+            upload_buffer(device, &gpu.queue, "scale_space placeholder", &[0u8; 4], wgpu::BufferUsages::STORAGE);
         Self {
             gpu,
             blur_rows: pipeline("blur_rows"),
@@ -128,7 +137,8 @@ impl<'a> Kernels<'a> {
         extra: (u32, u32),
     ) {
         let count = (output.width * output.height) as u32;
-        let (groups_x, groups_y) = dispatch_grid(count, WORKGROUP_SIZE, self.gpu.report.max_compute_workgroups_per_dimension);
+        let (groups_x, groups_y) =
+            dispatch_grid(count, WORKGROUP_SIZE, self.gpu.report.max_compute_workgroups_per_dimension);
         let params = Params {
             width: output.width as u32,
             height: output.height as u32,
@@ -137,19 +147,29 @@ impl<'a> Kernels<'a> {
             row_stride_source: extra.1,
             _pad: [0; 3],
         };
-        let params_buffer = upload_buffer(&self.gpu.device, &self.gpu.queue, "scale_space params", bytemuck::bytes_of(&params), wgpu::BufferUsages::UNIFORM);
+        let params_buffer = upload_buffer(
+            &self.gpu.device,
+            &self.gpu.queue,
+            "scale_space params",
+            bytemuck::bytes_of(&params),
+            wgpu::BufferUsages::UNIFORM,
+        );
         let bind_group = self.gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("scale_space"),
             layout: &self.layout,
             entries: &[
                 wgpu::BindGroupEntry { binding: 0, resource: params_buffer.as_entire_binding() },
                 wgpu::BindGroupEntry { binding: 1, resource: input.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 2, resource: subtrahend.unwrap_or(&self.placeholder).as_entire_binding() },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: subtrahend.unwrap_or(&self.placeholder).as_entire_binding(),
+                },
                 wgpu::BindGroupEntry { binding: 3, resource: weights.unwrap_or(&self.placeholder).as_entire_binding() },
                 wgpu::BindGroupEntry { binding: 4, resource: output.buffer.as_entire_binding() },
             ],
         });
-        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("scale_space"), timestamp_writes: None });
+        let mut pass = encoder
+            .begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("scale_space"), timestamp_writes: None });
         pass.set_pipeline(pipeline);
         pass.set_bind_group(0, &bind_group, &[]);
         pass.dispatch_workgroups(groups_x, groups_y, 1);
@@ -159,7 +179,13 @@ impl<'a> Kernels<'a> {
     fn blur(&self, encoder: &mut wgpu::CommandEncoder, input: &GpuPlane, sigma: f32) -> GpuPlane {
         let kernel = gaussian_kernel(sigma);
         let radius = (kernel.len() / 2) as u32;
-        let weights = upload_buffer(&self.gpu.device, &self.gpu.queue, "scale_space weights", bytemuck::cast_slice(&kernel), wgpu::BufferUsages::STORAGE);
+        let weights = upload_buffer(
+            &self.gpu.device,
+            &self.gpu.queue,
+            "scale_space weights",
+            bytemuck::cast_slice(&kernel),
+            wgpu::BufferUsages::STORAGE,
+        );
         let rows = self.plane(input.width, input.height);
         self.dispatch(encoder, &self.blur_rows, &input.buffer, None, Some(&weights), &rows, (radius, 0));
         let out = self.plane(input.width, input.height);
@@ -180,12 +206,23 @@ impl<'a> Kernels<'a> {
     }
 
     /// Submits `encoder`, checks it for errors, and reads `planes` back.
-    async fn finish(&self, encoder: wgpu::CommandEncoder, scope: ErrorScope, planes: &[&GpuPlane]) -> Result<Vec<Plane>> {
+    async fn finish(
+        &self,
+        encoder: wgpu::CommandEncoder,
+        scope: ErrorScope,
+        planes: &[&GpuPlane],
+    ) -> Result<Vec<Plane>> {
         self.gpu.queue.submit([encoder.finish()]);
         scope.check("scale space").await?;
         let mut out = Vec::with_capacity(planes.len());
         for plane in planes {
-            let bytes = readback::read_buffer(&self.gpu.device, &self.gpu.queue, &plane.buffer, (plane.width * plane.height * 4) as u64).await?;
+            let bytes = readback::read_buffer(
+                &self.gpu.device,
+                &self.gpu.queue,
+                &plane.buffer,
+                (plane.width * plane.height * 4) as u64,
+            )
+            .await?;
             out.push(Plane::from_pixels(plane.width, plane.height, bytemuck::cast_slice(&bytes).to_vec()));
         }
         Ok(out)
@@ -196,7 +233,9 @@ impl<'a> Kernels<'a> {
 pub async fn build_scale_space_gpu(gpu: &GpuContext, plan: &ScaleSpacePlan) -> Result<ScaleSpace> {
     let bytes = (plan.base.width * plan.base.height * 4) as u64;
     if bytes > gpu.report.max_storage_buffer_binding_size {
-        return Err(Error::Gpu { detail: format!("a {}x{} scale space exceeds this GPU's buffer limit", plan.base.width, plan.base.height) });
+        return Err(Error::Gpu {
+            detail: format!("a {}x{} scale space exceeds this GPU's buffer limit", plan.base.width, plan.base.height),
+        });
     }
     let kernels = Kernels::new(gpu);
     let s = plan.octave_resolution;
@@ -204,7 +243,8 @@ pub async fn build_scale_space_gpu(gpu: &GpuContext, plan: &ScaleSpacePlan) -> R
     let mut carried: Option<GpuPlane> = None;
     for _ in 0..plan.octaves {
         let scope = ErrorScope::push(&gpu.device);
-        let mut encoder = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("scale_space octave") });
+        let mut encoder =
+            gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("scale_space octave") });
         let first = match &carried {
             None => {
                 let base = kernels.upload(&plan.base);
@@ -220,7 +260,8 @@ pub async fn build_scale_space_gpu(gpu: &GpuContext, plan: &ScaleSpacePlan) -> R
         let mut previous = first;
         for (level, sigma) in plan.increments.iter().enumerate() {
             let scope = ErrorScope::push(&gpu.device);
-            let mut encoder = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("scale_space level") });
+            let mut encoder =
+                gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("scale_space level") });
             let next = kernels.blur(&mut encoder, &previous, *sigma);
             let dog = kernels.minus(&mut encoder, &next, &previous);
             let mut planes = kernels.finish(encoder, scope, &[&next, &dog]).await?;
@@ -312,12 +353,25 @@ impl<'a> Detector<'a> {
         }
     }
 
-    fn dispatch(&self, encoder: &mut wgpu::CommandEncoder, pipeline: &wgpu::ComputePipeline, buffers: &[&wgpu::Buffer], groups: (u32, u32)) {
-        let entries: Vec<wgpu::BindGroupEntry> =
-            buffers.iter().enumerate().map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() }).collect();
-        let bind_group =
-            self.gpu.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some("sift"), layout: &pipeline.get_bind_group_layout(0), entries: &entries });
-        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("sift"), timestamp_writes: None });
+    fn dispatch(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        pipeline: &wgpu::ComputePipeline,
+        buffers: &[&wgpu::Buffer],
+        groups: (u32, u32),
+    ) {
+        let entries: Vec<wgpu::BindGroupEntry> = buffers
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
+            .collect();
+        let bind_group = self.gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("sift"),
+            layout: &pipeline.get_bind_group_layout(0),
+            entries: &entries,
+        });
+        let mut pass =
+            encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("sift"), timestamp_writes: None });
         pass.set_pipeline(pipeline);
         pass.set_bind_group(0, &bind_group, &[]);
         pass.dispatch_workgroups(groups.0, groups.1, 1);
@@ -336,7 +390,8 @@ impl<'a> Detector<'a> {
     ) -> (wgpu::Buffer, wgpu::Buffer) {
         let (device, queue) = (&self.gpu.device, &self.gpu.queue);
         let (w, h) = (dogs[1].width, dogs[1].height);
-        let groups = dispatch_grid((w * h) as u32, WORKGROUP_SIZE, self.gpu.report.max_compute_workgroups_per_dimension);
+        let groups =
+            dispatch_grid((w * h) as u32, WORKGROUP_SIZE, self.gpu.report.max_compute_workgroups_per_dimension);
         let s = options.octave_resolution;
         let params = ExtremaParams {
             width: w as u32,
@@ -351,27 +406,59 @@ impl<'a> Detector<'a> {
             sigma: options.sigma,
             _pad: [0; 2],
         };
-        let params = upload_buffer(device, queue, "sift_extrema params", bytemuck::bytes_of(&params), wgpu::BufferUsages::UNIFORM);
+        let params = upload_buffer(
+            device,
+            queue,
+            "sift_extrema params",
+            bytemuck::bytes_of(&params),
+            wgpu::BufferUsages::UNIFORM,
+        );
         let found = output_buffer(device, "sift_extrema found", (capacity * std::mem::size_of::<Found>()) as u64);
-        let counter = upload_buffer(device, queue, "sift_extrema counter", &[0u8; 4], wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC);
-        self.dispatch(encoder, &self.extrema, &[&params, &dogs[0].buffer, &dogs[1].buffer, &dogs[2].buffer, &found, &counter], groups);
+        let counter = upload_buffer(
+            device,
+            queue,
+            "sift_extrema counter",
+            &[0u8; 4],
+            wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+        );
+        self.dispatch(
+            encoder,
+            &self.extrema,
+            &[&params, &dogs[0].buffer, &dogs[1].buffer, &dogs[2].buffer, &found, &counter],
+            groups,
+        );
         (found, counter)
     }
 }
 
 /// GPU version of [`super::detect_and_describe`]: the same keypoints and
 /// descriptors, computed on the GPU (see the module doc).
-pub async fn detect_and_describe_gpu(gpu: &GpuContext, width: usize, height: usize, pixels: &[f32], options: &SiftOptions) -> Result<SiftFeatures> {
+pub async fn detect_and_describe_gpu(
+    gpu: &GpuContext,
+    width: usize,
+    height: usize,
+    pixels: &[f32],
+    options: &SiftOptions,
+) -> Result<SiftFeatures> {
     if !check_input(width, height, pixels, options)? {
         return Ok(SiftFeatures::default());
     }
     if options.max_orientations > MAX_ORIENTATION_SLOTS {
-        return Err(Error::InvalidInput { detail: format!("the GPU SIFT keeps at most {MAX_ORIENTATION_SLOTS} orientations per keypoint; lower max_orientations") });
+        return Err(Error::InvalidInput {
+            detail: format!(
+                "the GPU SIFT keeps at most {MAX_ORIENTATION_SLOTS} orientations per keypoint; lower max_orientations"
+            ),
+        });
     }
     let plan = plan_scale_space(width, height, pixels, options);
     let bytes = (plan.base.width * plan.base.height * 4) as u64;
     if bytes > gpu.report.max_storage_buffer_binding_size {
-        return Err(Error::Gpu { detail: format!("a {}x{} scale space exceeds this GPU's buffer limit; lower the working size or turn off upsampling", plan.base.width, plan.base.height) });
+        return Err(Error::Gpu {
+            detail: format!(
+                "a {}x{} scale space exceeds this GPU's buffer limit; lower the working size or turn off upsampling",
+                plan.base.width, plan.base.height
+            ),
+        });
     }
     let kernels = Kernels::new(gpu);
     let detector = Detector::new(gpu);
@@ -382,7 +469,8 @@ pub async fn detect_and_describe_gpu(gpu: &GpuContext, width: usize, height: usi
     let mut carried: Option<GpuPlane> = None;
     for octave in 0..plan.octaves {
         let scope = ErrorScope::push(&gpu.device);
-        let mut encoder = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sift octave") });
+        let mut encoder =
+            gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sift octave") });
         let first = match &carried {
             None => kernels.blur(&mut encoder, &kernels.upload(&plan.base), plan.initial_blur),
             Some(previous) => kernels.half(&mut encoder, previous),
@@ -402,8 +490,17 @@ pub async fn detect_and_describe_gpu(gpu: &GpuContext, width: usize, height: usi
         // Typical layers hold well under 1 % of their pixels as extrema; a
         // layer that overflows is searched again with room for all of them.
         let mut capacity = vec![(w * h / 32).max(1024); s + 1];
-        let mut searches: Vec<(wgpu::Buffer, wgpu::Buffer)> =
-            (1..=s).map(|layer| detector.record_extrema(&mut encoder, [&dogs[layer - 1], &dogs[layer], &dogs[layer + 1]], layer, capacity[layer], options)).collect();
+        let mut searches: Vec<(wgpu::Buffer, wgpu::Buffer)> = (1..=s)
+            .map(|layer| {
+                detector.record_extrema(
+                    &mut encoder,
+                    [&dogs[layer - 1], &dogs[layer], &dogs[layer + 1]],
+                    layer,
+                    capacity[layer],
+                    options,
+                )
+            })
+            .collect();
         gpu.queue.submit([encoder.finish()]);
         scope.check("SIFT scale space and extrema").await?;
         for layer in 1..=s {
@@ -411,19 +508,40 @@ pub async fn detect_and_describe_gpu(gpu: &GpuContext, width: usize, height: usi
             if count > capacity[layer] {
                 capacity[layer] = count;
                 let scope = ErrorScope::push(&gpu.device);
-                let mut encoder = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sift extrema again") });
-                searches[layer - 1] = detector.record_extrema(&mut encoder, [&dogs[layer - 1], &dogs[layer], &dogs[layer + 1]], layer, count, options);
+                let mut encoder = gpu
+                    .device
+                    .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sift extrema again") });
+                searches[layer - 1] = detector.record_extrema(
+                    &mut encoder,
+                    [&dogs[layer - 1], &dogs[layer], &dogs[layer + 1]],
+                    layer,
+                    count,
+                    options,
+                );
                 gpu.queue.submit([encoder.finish()]);
                 scope.check("SIFT extrema").await?;
             }
             let mut found: Vec<Found> = if count == 0 {
                 Vec::new()
             } else {
-                let bytes = readback::read_buffer(&gpu.device, &gpu.queue, &searches[layer - 1].0, (count * std::mem::size_of::<Found>()) as u64).await?;
+                let bytes = readback::read_buffer(
+                    &gpu.device,
+                    &gpu.queue,
+                    &searches[layer - 1].0,
+                    (count * std::mem::size_of::<Found>()) as u64,
+                )
+                .await?;
                 bytemuck::pod_collect_to_vec(&bytes)
             };
             found.sort_by_key(|f| f.pixel);
-            candidates.extend(found.iter().map(|f| Candidate { octave, layer, x_octave: f.x, y_octave: f.y, sigma_octave: f.sigma, response: f.response }));
+            candidates.extend(found.iter().map(|f| Candidate {
+                octave,
+                layer,
+                x_octave: f.x,
+                y_octave: f.y,
+                sigma_octave: f.sigma,
+                response: f.response,
+            }));
         }
         carried = Some(GpuPlane { buffer: levels[s].buffer.clone(), width: w, height: h });
         kept.push(levels.drain(1..=s).collect());
@@ -451,7 +569,11 @@ async fn describe_on_gpu(
     }
     for ((octave, layer), members) in batches {
         let plane = &levels[octave][layer - 1];
-        let keypoints: Vec<[f32; 4]> = members.iter().map(|&i| selected[i]).map(|c| [c.x_octave, c.y_octave, c.sigma_octave, c.response]).collect();
+        let keypoints: Vec<[f32; 4]> = members
+            .iter()
+            .map(|&i| selected[i])
+            .map(|c| [c.x_octave, c.y_octave, c.sigma_octave, c.response])
+            .collect();
         let count = keypoints.len();
         let jobs = (count * max_orientations) as u32;
         let groups = dispatch_grid(jobs, WORKGROUP_SIZE, gpu.report.max_compute_workgroups_per_dimension);
@@ -464,19 +586,44 @@ async fn describe_on_gpu(
             _pad: [0; 3],
         };
         let scope = ErrorScope::push(device);
-        let params = upload_buffer(device, queue, "sift_describe params", bytemuck::bytes_of(&params), wgpu::BufferUsages::UNIFORM);
-        let keypoint_buffer = upload_buffer(device, queue, "sift_describe keypoints", bytemuck::cast_slice(&keypoints), wgpu::BufferUsages::STORAGE);
+        let params = upload_buffer(
+            device,
+            queue,
+            "sift_describe params",
+            bytemuck::bytes_of(&params),
+            wgpu::BufferUsages::UNIFORM,
+        );
+        let keypoint_buffer = upload_buffer(
+            device,
+            queue,
+            "sift_describe keypoints",
+            bytemuck::cast_slice(&keypoints),
+            wgpu::BufferUsages::STORAGE,
+        );
         let orientation_buffer = output_buffer(device, "sift orientations", (count * ORIENTATION_STRIDE * 4) as u64);
         let descriptor_buffer = output_buffer(device, "sift descriptors", jobs as u64 * DESCRIPTOR_LEN as u64);
-        let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sift describe") });
+        let mut encoder =
+            device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sift describe") });
         // The same grid covers the orientation pass (count <= jobs invocations).
-        detector.dispatch(&mut encoder, &detector.orientations, &[&params, &plane.buffer, &keypoint_buffer, &orientation_buffer], groups);
-        detector.dispatch(&mut encoder, &detector.describe, &[&params, &plane.buffer, &keypoint_buffer, &orientation_buffer, &descriptor_buffer], groups);
+        detector.dispatch(
+            &mut encoder,
+            &detector.orientations,
+            &[&params, &plane.buffer, &keypoint_buffer, &orientation_buffer],
+            groups,
+        );
+        detector.dispatch(
+            &mut encoder,
+            &detector.describe,
+            &[&params, &plane.buffer, &keypoint_buffer, &orientation_buffer, &descriptor_buffer],
+            groups,
+        );
         queue.submit([encoder.finish()]);
         scope.check("SIFT orientations and descriptors").await?;
-        let orientation_bytes = readback::read_buffer(device, queue, &orientation_buffer, (count * ORIENTATION_STRIDE * 4) as u64).await?;
+        let orientation_bytes =
+            readback::read_buffer(device, queue, &orientation_buffer, (count * ORIENTATION_STRIDE * 4) as u64).await?;
         let orientations: Vec<f32> = bytemuck::pod_collect_to_vec(&orientation_bytes);
-        let descriptors = readback::read_buffer(device, queue, &descriptor_buffer, jobs as u64 * DESCRIPTOR_LEN as u64).await?;
+        let descriptors =
+            readback::read_buffer(device, queue, &descriptor_buffer, jobs as u64 * DESCRIPTOR_LEN as u64).await?;
         for (k, &i) in members.iter().enumerate() {
             let found = (orientations[k * ORIENTATION_STRIDE] as usize).min(max_orientations);
             for slot in 0..found {

@@ -55,7 +55,9 @@ impl Nearest {
 
     fn passes_ratio(&self, max_ratio: f32) -> bool {
         // d1 < r * d2  <=>  d1^2 < r^2 * d2^2 ; with no second neighbour the ratio is 0.
-        self.best != u32::MAX && (self.second_d2 == u32::MAX || (self.best_d2 as f64) < (max_ratio as f64).powi(2) * self.second_d2 as f64)
+        self.best != u32::MAX
+            && (self.second_d2 == u32::MAX
+                || (self.best_d2 as f64) < (max_ratio as f64).powi(2) * self.second_d2 as f64)
     }
 }
 
@@ -205,16 +207,21 @@ mod simd128 {
     fn widen(descriptors: &[u8]) -> Vec<Wide> {
         descriptors
             .chunks_exact(DESCRIPTOR_LEN)
-            .map(|d| std::array::from_fn(|c| {
-                let v = |k: usize| d[c * 8 + k] as i16;
-                i16x8(v(0), v(1), v(2), v(3), v(4), v(5), v(6), v(7))
-            }))
+            .map(|d| {
+                std::array::from_fn(|c| {
+                    let v = |k: usize| d[c * 8 + k] as i16;
+                    i16x8(v(0), v(1), v(2), v(3), v(4), v(5), v(6), v(7))
+                })
+            })
             .collect()
     }
 
     #[inline(always)]
     fn lanes_sum(v: v128) -> i32 {
-        i32x4_extract_lane::<0>(v) + i32x4_extract_lane::<1>(v) + i32x4_extract_lane::<2>(v) + i32x4_extract_lane::<3>(v)
+        i32x4_extract_lane::<0>(v)
+            + i32x4_extract_lane::<1>(v)
+            + i32x4_extract_lane::<2>(v)
+            + i32x4_extract_lane::<3>(v)
     }
 
     /// Dot products of `a` with four descriptors. Bytes are at most 255, so
@@ -253,7 +260,9 @@ pub fn matches_from_neighbours(forward: &[Nearest], backward: &[Nearest], option
         .iter()
         .enumerate()
         .filter(|(_, near)| near.passes_ratio(options.max_ratio))
-        .filter(|(i, near)| !options.mutual || backward.get(near.best as usize).is_some_and(|back| back.best == *i as u32))
+        .filter(|(i, near)| {
+            !options.mutual || backward.get(near.best as usize).is_some_and(|back| back.best == *i as u32)
+        })
         .map(|(i, near)| (i as u32, near.best))
         .collect()
 }
@@ -280,7 +289,12 @@ mod tests {
         // B holds a noisy copy of the first 150 originals in reverse order, then 100 unrelated.
         let mut b = Vec::new();
         for i in (0..150).rev() {
-            b.extend(originals[i * DESCRIPTOR_LEN..(i + 1) * DESCRIPTOR_LEN].iter().enumerate().map(|(k, &v)| v.saturating_add((k % 3) as u8)));
+            b.extend(
+                originals[i * DESCRIPTOR_LEN..(i + 1) * DESCRIPTOR_LEN]
+                    .iter()
+                    .enumerate()
+                    .map(|(k, &v)| v.saturating_add((k % 3) as u8)),
+            );
         }
         b.extend(random_descriptors(100, 2));
         let matches = match_descriptors(&originals, &b, &MatchOptions::default());

@@ -19,9 +19,13 @@ pub enum PairStrategy {
     Auto,
     Exhaustive,
     /// Each image with the next `window` ones (frames of a video).
-    Sequential { window: usize },
+    Sequential {
+        window: usize,
+    },
     /// Each image with its `neighbours` most similar images by VLAD.
-    Retrieval { neighbours: usize },
+    Retrieval {
+        neighbours: usize,
+    },
 }
 
 /// Options of the VLAD vocabulary.
@@ -73,8 +77,12 @@ pub fn select_pairs(strategy: &PairStrategy, descriptors: &[&[u8]], retrieval: &
 pub fn shortlist(global: &[Vec<f32>], neighbours: usize) -> Vec<(u32, u32)> {
     let mut pairs = Vec::new();
     for (a, va) in global.iter().enumerate() {
-        let mut scored: Vec<(f32, usize)> =
-            global.iter().enumerate().filter(|(b, _)| *b != a).map(|(b, vb)| (va.iter().zip(vb).map(|(x, y)| x * y).sum(), b)).collect();
+        let mut scored: Vec<(f32, usize)> = global
+            .iter()
+            .enumerate()
+            .filter(|(b, _)| *b != a)
+            .map(|(b, vb)| (va.iter().zip(vb).map(|(x, y)| x * y).sum(), b))
+            .collect();
         scored.sort_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)));
         pairs.extend(scored.into_iter().take(neighbours).map(|(_, b)| ordered(a, b)));
     }
@@ -105,7 +113,12 @@ fn nearest(centres: &[[f32; DESCRIPTOR_LEN]], d: &[f32; DESCRIPTOR_LEN]) -> usiz
 }
 
 /// k-means++ seeding then Lloyd iterations, deterministic for a seed.
-fn kmeans(samples: &[[f32; DESCRIPTOR_LEN]], words: usize, iterations: usize, rng: &mut SplitMix64) -> Vec<[f32; DESCRIPTOR_LEN]> {
+fn kmeans(
+    samples: &[[f32; DESCRIPTOR_LEN]],
+    words: usize,
+    iterations: usize,
+    rng: &mut SplitMix64,
+) -> Vec<[f32; DESCRIPTOR_LEN]> {
     if samples.is_empty() {
         return Vec::new();
     }
@@ -118,11 +131,13 @@ fn kmeans(samples: &[[f32; DESCRIPTOR_LEN]], words: usize, iterations: usize, rn
             rng.below(samples.len())
         } else {
             let mut target = rng.unit_f64() * total;
-            closest.iter().position(|&d| {
-                target -= d as f64;
-                target <= 0.0
-            })
-            .unwrap_or(samples.len() - 1)
+            closest
+                .iter()
+                .position(|&d| {
+                    target -= d as f64;
+                    target <= 0.0
+                })
+                .unwrap_or(samples.len() - 1)
         };
         centres.push(samples[next]);
         let newest = centres[centres.len() - 1];
@@ -152,12 +167,8 @@ pub fn vlad_descriptors(descriptors: &[&[u8]], options: &RetrievalOptions) -> Ve
     let mut rng = SplitMix64::new(options.seed);
     let total: usize = descriptors.iter().map(|d| d.len() / DESCRIPTOR_LEN).sum();
     let stride = (total / options.training_descriptors.max(1)).max(1);
-    let samples: Vec<[f32; DESCRIPTOR_LEN]> = descriptors
-        .iter()
-        .flat_map(|d| d.chunks_exact(DESCRIPTOR_LEN))
-        .step_by(stride)
-        .map(as_floats)
-        .collect();
+    let samples: Vec<[f32; DESCRIPTOR_LEN]> =
+        descriptors.iter().flat_map(|d| d.chunks_exact(DESCRIPTOR_LEN)).step_by(stride).map(as_floats).collect();
     let centres = kmeans(&samples, options.words, options.kmeans_iterations, &mut rng);
     descriptors
         .iter()
@@ -166,7 +177,10 @@ pub fn vlad_descriptors(descriptors: &[&[u8]], options: &RetrievalOptions) -> Ve
             for d in image.chunks_exact(DESCRIPTOR_LEN) {
                 let d = as_floats(d);
                 let word = nearest(&centres, &d);
-                vlad[word * DESCRIPTOR_LEN..(word + 1) * DESCRIPTOR_LEN].iter_mut().zip(d.iter().zip(&centres[word])).for_each(|(v, (x, c))| *v += x - c);
+                vlad[word * DESCRIPTOR_LEN..(word + 1) * DESCRIPTOR_LEN]
+                    .iter_mut()
+                    .zip(d.iter().zip(&centres[word]))
+                    .for_each(|(v, (x, c))| *v += x - c);
             }
             for block in vlad.chunks_exact_mut(DESCRIPTOR_LEN) {
                 let norm = block.iter().map(|v| v * v).sum::<f32>().sqrt();
@@ -238,6 +252,9 @@ mod tests {
         // Each image's 5 neighbours are exactly the other 5 of its place: 3 places x 15 pairs.
         assert_eq!(pairs.len(), 45);
         // Deterministic for a seed.
-        assert_eq!(pairs, select_pairs(&PairStrategy::Retrieval { neighbours: 5 }, &views, &RetrievalOptions::default()));
+        assert_eq!(
+            pairs,
+            select_pairs(&PairStrategy::Retrieval { neighbours: 5 }, &views, &RetrievalOptions::default())
+        );
     }
 }

@@ -40,7 +40,8 @@ pub fn map_chunks<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> 
         let chunk = items.len().div_ceil(threads);
         let f = &f;
         std::thread::scope(|scope| {
-            let handles: Vec<_> = items.chunks(chunk).map(|part| scope.spawn(move || part.iter().map(f).collect::<Vec<R>>())).collect();
+            let handles: Vec<_> =
+                items.chunks(chunk).map(|part| scope.spawn(move || part.iter().map(f).collect::<Vec<R>>())).collect();
             handles.into_iter().flat_map(|h| h.join().expect("a feature worker thread panicked")).collect()
         })
     }

@@ -142,7 +142,10 @@ mod tests {
         let total: f32 = blurred.data.iter().sum();
         assert!((total - 1.0).abs() < 1e-4, "mass {total}");
         // Second moment along x equals sigma^2.
-        let var: f32 = (0..41).flat_map(|y| (0..41).map(move |x| (x, y))).map(|(x, y)| blurred.at(x, y) * (x as f32 - 20.0).powi(2)).sum();
+        let var: f32 = (0..41)
+            .flat_map(|y| (0..41).map(move |x| (x, y)))
+            .map(|(x, y)| blurred.at(x, y) * (x as f32 - 20.0).powi(2))
+            .sum();
         assert!((var - sigma * sigma).abs() < 0.02, "variance {var}");
     }
 

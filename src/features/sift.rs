@@ -231,7 +231,9 @@ pub fn detect_and_describe(width: usize, height: usize, pixels: &[f32], options:
 pub fn check_input(width: usize, height: usize, pixels: &[f32], options: &SiftOptions) -> Result<bool> {
     options.check()?;
     if pixels.len() != width * height {
-        return Err(Error::InvalidInput { detail: format!("a {width}x{height} image needs {} pixels, got {}", width * height, pixels.len()) });
+        return Err(Error::InvalidInput {
+            detail: format!("a {width}x{height} image needs {} pixels, got {}", width * height, pixels.len()),
+        });
     }
     Ok(width.min(height) >= 16)
 }
@@ -339,7 +341,11 @@ fn detect_streaming(plan: ScaleSpacePlan, options: &SiftOptions) -> SiftFeatures
             }
             // DoG layer l is level l+1 minus level l; layer i-2 lies between DoGs i-3 and i-1, which read levels i-3..=i.
             if let [Some(l0), Some(l1), Some(l2), Some(l3)] = &levels[i - 3..=i] {
-                let dogs = [Difference { upper: l1, lower: l0 }, Difference { upper: l2, lower: l1 }, Difference { upper: l3, lower: l2 }];
+                let dogs = [
+                    Difference { upper: l1, lower: l0 },
+                    Difference { upper: l2, lower: l1 },
+                    Difference { upper: l3, lower: l2 },
+                ];
                 find_extrema_in_layer(dogs, octave, i - 2, options, &mut candidates);
             }
             // No later layer reads level i-3; keep it only where candidates are described.
@@ -367,7 +373,9 @@ fn detect_streaming(plan: ScaleSpacePlan, options: &SiftOptions) -> SiftFeatures
             }
         }
     }
-    let described = describe_all(&selected, options.max_orientations, |octave, layer| kept.get_mut(octave).and_then(|levels| levels.get_mut(layer)).and_then(Option::take));
+    let described = describe_all(&selected, options.max_orientations, |octave, layer| {
+        kept.get_mut(octave).and_then(|levels| levels.get_mut(layer)).and_then(Option::take)
+    });
     collect_features(&selected, described, image_per_octave0)
 }
 
@@ -377,17 +385,29 @@ pub fn detect_in_scale_space(space: &ScaleSpace, options: &SiftOptions) -> SiftF
     let mut candidates = Vec::new();
     for (octave, dogs) in space.dogs.iter().enumerate() {
         for layer in 1..=options.octave_resolution {
-            find_extrema_in_layer([&dogs[layer - 1], &dogs[layer], &dogs[layer + 1]], octave, layer, options, &mut candidates);
+            find_extrema_in_layer(
+                [&dogs[layer - 1], &dogs[layer], &dogs[layer + 1]],
+                octave,
+                layer,
+                options,
+                &mut candidates,
+            );
         }
     }
     let Some(base) = space.gaussians.first().and_then(|p| p.first()) else { return SiftFeatures::default() };
     let selected = select_candidates(candidates, options, base.width, base.height);
-    let described = describe_all(&selected, options.max_orientations, |octave, layer| space.gaussians.get(octave).and_then(|levels| levels.get(layer)));
+    let described = describe_all(&selected, options.max_orientations, |octave, layer| {
+        space.gaussians.get(octave).and_then(|levels| levels.get(layer))
+    });
     collect_features(&selected, described, space.image_per_octave0)
 }
 
 /// Features in candidate order, one per orientation.
-fn collect_features(selected: &[Candidate], described: Vec<Vec<(f32, [u8; DESCRIPTOR_LEN])>>, image_per_octave0: f32) -> SiftFeatures {
+fn collect_features(
+    selected: &[Candidate],
+    described: Vec<Vec<(f32, [u8; DESCRIPTOR_LEN])>>,
+    image_per_octave0: f32,
+) -> SiftFeatures {
     let mut features = SiftFeatures::default();
     for (candidate, orientations) in selected.iter().zip(described) {
         for (orientation, descriptor) in orientations {
@@ -415,7 +435,11 @@ pub(crate) fn to_keypoint(candidate: &Candidate, orientation: f32, image_per_oct
 /// the same), then its candidates are described, natively on threads.
 /// `level(octave, layer)` gives the Gaussian level, asked once per level in
 /// (octave, layer) order; an owned one is dropped as soon as its gradients exist.
-fn describe_all<L: std::borrow::Borrow<Plane>>(selected: &[Candidate], max_orientations: usize, mut level: impl FnMut(usize, usize) -> Option<L>) -> Vec<Vec<(f32, [u8; DESCRIPTOR_LEN])>> {
+fn describe_all<L: std::borrow::Borrow<Plane>>(
+    selected: &[Candidate],
+    max_orientations: usize,
+    mut level: impl FnMut(usize, usize) -> Option<L>,
+) -> Vec<Vec<(f32, [u8; DESCRIPTOR_LEN])>> {
     let mut results = vec![Vec::new(); selected.len()];
     let mut levels: std::collections::BTreeMap<(usize, usize), Vec<usize>> = Default::default();
     for (i, c) in selected.iter().enumerate() {
@@ -479,8 +503,17 @@ impl Gradients {
 /// Candidates in the order the CPU finds them (octave, layer, row, column):
 /// the budget (see [`SiftOptions::budget_like_colmap`]) then keeps the
 /// strongest, spread over the image.
-pub(crate) fn select_candidates(candidates: Vec<Candidate>, options: &SiftOptions, base_width: usize, base_height: usize) -> Vec<Candidate> {
-    let budget = if options.budget_like_colmap { colmap_budget(&candidates, options.max_features) } else { options.max_features };
+pub(crate) fn select_candidates(
+    candidates: Vec<Candidate>,
+    options: &SiftOptions,
+    base_width: usize,
+    base_height: usize,
+) -> Vec<Candidate> {
+    let budget = if options.budget_like_colmap {
+        colmap_budget(&candidates, options.max_features)
+    } else {
+        options.max_features
+    };
     spread_strongest(candidates, budget, base_width, base_height)
 }
 
@@ -542,7 +575,13 @@ impl Dog for Difference<'_> {
 
 /// Local extrema of DoG layer `layer` over their 26 neighbours in the
 /// DoGs `[below, here, above]`, refined, in row-major order.
-fn find_extrema_in_layer<D: Dog>(dogs: [D; 3], octave: usize, layer: usize, options: &SiftOptions, out: &mut Vec<Candidate>) {
+fn find_extrema_in_layer<D: Dog>(
+    dogs: [D; 3],
+    octave: usize,
+    layer: usize,
+    options: &SiftOptions,
+    out: &mut Vec<Candidate>,
+) {
     let s = options.octave_resolution;
     let [_, here, _] = dogs;
     let (w, h) = here.size();
@@ -583,7 +622,14 @@ fn find_extrema_in_layer<D: Dog>(dogs: [D; 3], octave: usize, layer: usize, opti
 /// pixel while the offset exceeds 0.6, the scale stays on its layer, and the
 /// result is kept when every offset is under 1.5 and the contrast and
 /// curvature tests pass.
-fn refine<D: Dog>(dogs: [D; 3], octave: usize, layer: usize, mut col: usize, mut row: usize, options: &SiftOptions) -> Option<Candidate> {
+fn refine<D: Dog>(
+    dogs: [D; 3],
+    octave: usize,
+    layer: usize,
+    mut col: usize,
+    mut row: usize,
+    options: &SiftOptions,
+) -> Option<Candidate> {
     let s = options.octave_resolution;
     let [prev, cur, next] = dogs;
     let (w, h) = cur.size();
@@ -600,9 +646,13 @@ fn refine<D: Dog>(dogs: [D; 3], octave: usize, layer: usize, mut col: usize, mut
         dxx = cur.at(col + 1, row) + cur.at(col - 1, row) - 2.0 * v;
         dyy = cur.at(col, row + 1) + cur.at(col, row - 1) - 2.0 * v;
         let dss = next.at(col, row) + prev.at(col, row) - 2.0 * v;
-        dxy = (cur.at(col + 1, row + 1) - cur.at(col - 1, row + 1) - cur.at(col + 1, row - 1) + cur.at(col - 1, row - 1)) * 0.25;
-        let dxs = (next.at(col + 1, row) - next.at(col - 1, row) - prev.at(col + 1, row) + prev.at(col - 1, row)) * 0.25;
-        let dys = (next.at(col, row + 1) - next.at(col, row - 1) - prev.at(col, row + 1) + prev.at(col, row - 1)) * 0.25;
+        dxy = (cur.at(col + 1, row + 1) - cur.at(col - 1, row + 1) - cur.at(col + 1, row - 1)
+            + cur.at(col - 1, row - 1))
+            * 0.25;
+        let dxs =
+            (next.at(col + 1, row) - next.at(col - 1, row) - prev.at(col + 1, row) + prev.at(col - 1, row)) * 0.25;
+        let dys =
+            (next.at(col, row + 1) - next.at(col, row - 1) - prev.at(col, row + 1) + prev.at(col, row - 1)) * 0.25;
         let solved = solve3([[dxx, dxy, dxs], [dxy, dyy, dys], [dxs, dys, dss]], gradient)?;
         offset = [-solved[0], -solved[1], -solved[2]];
         if offset.iter().any(|o| !o.is_finite()) {
@@ -626,7 +676,8 @@ fn refine<D: Dog>(dogs: [D; 3], octave: usize, layer: usize, mut col: usize, mut
     if offset.iter().any(|o| o.abs() >= REFINE_MAX_OFFSET) {
         return None;
     }
-    let contrast = cur.at(col, row) + 0.5 * (gradient[0] * offset[0] + gradient[1] * offset[1] + gradient[2] * offset[2]);
+    let contrast =
+        cur.at(col, row) + 0.5 * (gradient[0] * offset[0] + gradient[1] * offset[1] + gradient[2] * offset[2]);
     if contrast.abs() * (s as f32) < options.contrast_threshold {
         return None;
     }
@@ -637,7 +688,13 @@ fn refine<D: Dog>(dogs: [D; 3], octave: usize, layer: usize, mut col: usize, mut
     }
     let (x_octave, y_octave) = (col as f32 + offset[0], row as f32 + offset[1]);
     let layer_refined = layer as f32 + offset[2];
-    if x_octave < 0.0 || y_octave < 0.0 || x_octave > (w - 1) as f32 || y_octave > (h - 1) as f32 || layer_refined < 0.0 || layer_refined > (s + 1) as f32 {
+    if x_octave < 0.0
+        || y_octave < 0.0
+        || x_octave > (w - 1) as f32
+        || y_octave > (h - 1) as f32
+        || layer_refined < 0.0
+        || layer_refined > (s + 1) as f32
+    {
         return None;
     }
     Some(Candidate {
@@ -653,7 +710,12 @@ fn refine<D: Dog>(dogs: [D; 3], octave: usize, layer: usize, mut col: usize, mut
 /// Keeps the `max` strongest candidates, spread over the image: candidates
 /// are bucketed into a 16-wide grid and taken round-robin, strongest first
 /// in each cell, so one busy corner cannot take the whole budget.
-fn spread_strongest(mut candidates: Vec<Candidate>, max: usize, base_width: usize, base_height: usize) -> Vec<Candidate> {
+fn spread_strongest(
+    mut candidates: Vec<Candidate>,
+    max: usize,
+    base_width: usize,
+    base_height: usize,
+) -> Vec<Candidate> {
     if candidates.len() <= max {
         candidates.sort_by(|a, b| b.response.total_cmp(&a.response));
         return candidates;
@@ -710,7 +772,10 @@ pub(crate) fn fast_atan2(y: f32, x: f32) -> f32 {
     let swap = ay > ax;
     let t = if swap { ax / ay } else { ay / ax };
     let t2 = t * t;
-    let mut a = t * (0.999_977_26 + t2 * (-0.332_623_47 + t2 * (0.193_543_46 + t2 * (-0.116_432_87 + t2 * (0.052_653_32 + t2 * -0.011_721_2)))));
+    let mut a = t
+        * (0.999_977_26
+            + t2 * (-0.332_623_47
+                + t2 * (0.193_543_46 + t2 * (-0.116_432_87 + t2 * (0.052_653_32 + t2 * -0.011_721_2)))));
     if swap {
         a = FRAC_PI_2 - a;
     }
@@ -737,7 +802,12 @@ fn fast_floor(v: f32) -> f32 {
 
 /// Peaks of the Gaussian-weighted gradient orientation histogram around a
 /// keypoint: the highest, then others within 80 % of it, strongest first.
-fn dominant_orientations(gaussian: &Gradients, candidate: &Candidate, max: usize, histogram: &mut [f32; ORIENTATION_BINS]) -> Vec<f32> {
+fn dominant_orientations(
+    gaussian: &Gradients,
+    candidate: &Candidate,
+    max: usize,
+    histogram: &mut [f32; ORIENTATION_BINS],
+) -> Vec<f32> {
     let sigma = ORIENTATION_SIGMA_FACTOR * candidate.sigma_octave;
     let radius = round_half_up(3.0 * sigma) as i64;
     let weight_scale = -1.0 / (2.0 * sigma * sigma);
@@ -917,7 +987,8 @@ pub(crate) mod tests {
         let mut noise = || (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32;
         let mut sum = Plane::new(width, height);
         for (sigma, amplitude) in [(1.5f32, 0.8f32), (3.0, 1.5), (6.0, 2.5)] {
-            let layer = Plane::from_pixels(width, height, (0..width * height).map(|_| noise()).collect()).blurred(sigma);
+            let layer =
+                Plane::from_pixels(width, height, (0..width * height).map(|_| noise()).collect()).blurred(sigma);
             sum.data.iter_mut().zip(&layer.data).for_each(|(s, l)| *s += amplitude * (l - 0.5));
         }
         sum.data.iter_mut().for_each(|v| *v = (0.5 + *v).clamp(0.0, 1.0));
@@ -925,7 +996,12 @@ pub(crate) mod tests {
     }
 
     /// Matches between two feature sets whose positions map by `truth` to within `tolerance_px`.
-    fn correct_matches(a: &SiftFeatures, b: &SiftFeatures, truth: impl Fn(f32, f32) -> (f32, f32), tolerance_px: f32) -> (usize, usize) {
+    fn correct_matches(
+        a: &SiftFeatures,
+        b: &SiftFeatures,
+        truth: impl Fn(f32, f32) -> (f32, f32),
+        tolerance_px: f32,
+    ) -> (usize, usize) {
         let matches = match_descriptors(&a.descriptors, &b.descriptors, &MatchOptions::default());
         let correct = matches
             .iter()
@@ -949,11 +1025,16 @@ pub(crate) mod tests {
             })
             .collect();
         let features = detect_and_describe(w, h, &pixels, &SiftOptions::default()).unwrap();
-        let strongest = features.keypoints.iter().max_by(|a, b| a.response.total_cmp(&b.response)).expect("the blob is detected");
+        let strongest =
+            features.keypoints.iter().max_by(|a, b| a.response.total_cmp(&b.response)).expect("the blob is detected");
         // Pixel (64, 60) has its centre at (64.5, 60.5) in keypoint coordinates.
         assert!((strongest.x - (cx + 0.5)).abs() < 0.3 && (strongest.y - (cy + 0.5)).abs() < 0.3, "{strongest:?}");
         // The scale-normalised Laplacian of a Gaussian blob peaks at sigma = blob sigma.
-        assert!((strongest.scale / blob_sigma - 1.0).abs() < 0.2, "scale {} for a blob of sigma {blob_sigma}", strongest.scale);
+        assert!(
+            (strongest.scale / blob_sigma - 1.0).abs() < 0.2,
+            "scale {} for a blob of sigma {blob_sigma}",
+            strongest.scale
+        );
     }
 
     #[test]
@@ -997,7 +1078,8 @@ pub(crate) mod tests {
         assert!(correct >= 40 && correct as f32 >= 0.85 * total as f32, "{correct} of {total} matches correct");
         // Matched keypoints report half the scale in the half-size image.
         let matches = match_descriptors(&a.descriptors, &b.descriptors, &MatchOptions::default());
-        let mut ratios: Vec<f32> = matches.iter().map(|(i, j)| b.keypoints[*j as usize].scale / a.keypoints[*i as usize].scale).collect();
+        let mut ratios: Vec<f32> =
+            matches.iter().map(|(i, j)| b.keypoints[*j as usize].scale / a.keypoints[*i as usize].scale).collect();
         ratios.sort_by(f32::total_cmp);
         let median = ratios[ratios.len() / 2];
         assert!((median - 0.5).abs() < 0.06, "median scale ratio {median}");
@@ -1008,13 +1090,20 @@ pub(crate) mod tests {
         let (w, h) = (256, 192);
         let image = texture(w, h, 3);
         let all = detect_and_describe(w, h, &image.data, &SiftOptions::default()).unwrap();
-        let few = detect_and_describe(w, h, &image.data, &SiftOptions { max_features: 40, budget_like_colmap: false, ..Default::default() }).unwrap();
+        let few = detect_and_describe(
+            w,
+            h,
+            &image.data,
+            &SiftOptions { max_features: 40, budget_like_colmap: false, ..Default::default() },
+        )
+        .unwrap();
         // 40 detections, each with one or two orientations.
         assert!(all.len() > 200 && (40..=80).contains(&few.len()), "{} and {}", all.len(), few.len());
         assert_eq!(few.descriptors.len(), few.len() * DESCRIPTOR_LEN);
         // Spread: the 40 kept points touch every quarter of the image.
         for (qx, qy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-            let inside = few.keypoints.iter().filter(|k| (k.x as usize * 2 / w) == qx && (k.y as usize * 2 / h) == qy).count();
+            let inside =
+                few.keypoints.iter().filter(|k| (k.x as usize * 2 / w) == qx && (k.y as usize * 2 / h) == qy).count();
             assert!(inside > 0, "quarter ({qx}, {qy}) has no keypoint");
         }
         // RootSIFT vectors are unit length; quantised by 512 their squared norm is near 512^2.
@@ -1027,7 +1116,8 @@ pub(crate) mod tests {
 
     #[test]
     fn colmap_budget_keeps_whole_levels_from_the_coarsest() {
-        let at = |octave, layer| Candidate { octave, layer, x_octave: 0.0, y_octave: 0.0, sigma_octave: 1.0, response: 1.0 };
+        let at =
+            |octave, layer| Candidate { octave, layer, x_octave: 0.0, y_octave: 0.0, sigma_octave: 1.0, response: 1.0 };
         // Levels (finest first): 50 at (0,1), 30 at (0,2), 20 at (1,1).
         let mut candidates = vec![at(0, 1); 50];
         candidates.extend(vec![at(0, 2); 30]);
@@ -1070,7 +1160,8 @@ pub(crate) mod tests {
     /// The streaming detector against the whole scale space, bit for bit.
     fn assert_streaming_matches_whole(width: usize, height: usize, pixels: &[f32], options: &SiftOptions) -> usize {
         let streamed = detect_and_describe(width, height, pixels, options).unwrap();
-        let whole = detect_in_scale_space(&build_scale_space_cpu(&plan_scale_space(width, height, pixels, options)), options);
+        let whole =
+            detect_in_scale_space(&build_scale_space_cpu(&plan_scale_space(width, height, pixels, options)), options);
         assert_eq!(streamed.keypoints.len(), whole.keypoints.len());
         assert!(streamed.keypoints == whole.keypoints, "keypoints differ");
         assert!(streamed.descriptors == whole.descriptors, "descriptors differ");
@@ -1082,14 +1173,25 @@ pub(crate) mod tests {
         // Synthetic texture, with and without upsampling and with a budget
         // that leaves some levels without a selected candidate.
         let plane = texture(200, 150, 3);
-        for options in [SiftOptions::default(), SiftOptions { upsample_first_octave: false, ..Default::default() }, SiftOptions { max_features: 40, budget_like_colmap: false, ..Default::default() }] {
+        for options in [
+            SiftOptions::default(),
+            SiftOptions { upsample_first_octave: false, ..Default::default() },
+            SiftOptions { max_features: 40, budget_like_colmap: false, ..Default::default() },
+        ] {
             assert!(assert_streaming_matches_whole(plane.width, plane.height, &plane.data, &options) > 30);
         }
         // A real photo: temple-ring's first view (640x480).
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/temple-ring/templeR0001.png");
-        let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("missing test data {} ({e}): this test reads ../shared/data beside the repository", path.display()));
+        let bytes = std::fs::read(&path).unwrap_or_else(|e| {
+            panic!("missing test data {} ({e}): this test reads ../shared/data beside the repository", path.display())
+        });
         let grey = crate::io::image::grey_from_rgba(&crate::io::image::decode("templeR0001.png", &bytes).unwrap());
-        let count = assert_streaming_matches_whole(grey.width as usize, grey.height as usize, &grey.pixels, &SiftOptions::default());
+        let count = assert_streaming_matches_whole(
+            grey.width as usize,
+            grey.height as usize,
+            &grey.pixels,
+            &SiftOptions::default(),
+        );
         assert!(count > 1000, "{count} features on a temple photo");
     }
 
@@ -1098,7 +1200,10 @@ pub(crate) mod tests {
         let flat = vec![0.5f32; 64 * 64];
         assert!(detect_and_describe(64, 64, &flat, &SiftOptions::default()).unwrap().is_empty());
         assert!(detect_and_describe(8, 8, &[0.0; 64], &SiftOptions::default()).unwrap().is_empty());
-        assert_eq!(detect_and_describe(10, 10, &[0.0; 3], &SiftOptions::default()).unwrap_err().kind(), "invalid-input");
+        assert_eq!(
+            detect_and_describe(10, 10, &[0.0; 3], &SiftOptions::default()).unwrap_err().kind(),
+            "invalid-input"
+        );
         let bad = SiftOptions { octave_resolution: 0, ..Default::default() };
         assert_eq!(detect_and_describe(64, 64, &flat, &bad).unwrap_err().kind(), "invalid-input");
     }

@@ -139,7 +139,11 @@ impl Camera {
         }
         if self.params.iter().any(|p| !p.is_finite()) || self.focal_xy().iter().any(|f| *f <= 0.0) {
             return Err(Error::InvalidInput {
-                detail: format!("{} camera parameters {:?} must be finite with positive focal lengths", self.model.name(), self.params),
+                detail: format!(
+                    "{} camera parameters {:?} must be finite with positive focal lengths",
+                    self.model.name(),
+                    self.params
+                ),
             });
         }
         Ok(())
@@ -228,7 +232,10 @@ impl Camera {
 
     /// The pixel, its Jacobian with respect to the camera-frame point (2x3),
     /// and with respect to the parameters (2 x `num_params`, in parameter order).
-    pub fn img_from_cam_with_jacobians(&self, point_cam: &Vector3<f64>) -> Option<(Vector2<f64>, Matrix2x3<f64>, Matrix2xX<f64>)> {
+    pub fn img_from_cam_with_jacobians(
+        &self,
+        point_cam: &Vector3<f64>,
+    ) -> Option<(Vector2<f64>, Matrix2x3<f64>, Matrix2xX<f64>)> {
         if point_cam.z < MIN_PROJECTION_DEPTH {
             return None;
         }
@@ -318,22 +325,32 @@ mod tests {
             Camera::new(CameraModel::Pinhole, 640, 480, vec![510.0, 490.0, 318.0, 242.0]).unwrap(),
             Camera::new(CameraModel::SimpleRadial, 640, 480, vec![505.0, 321.0, 239.0, -0.08]).unwrap(),
             Camera::new(CameraModel::Radial, 640, 480, vec![505.0, 321.0, 239.0, -0.1, 0.03]).unwrap(),
-            Camera::new(CameraModel::Opencv, 640, 480, vec![510.0, 495.0, 322.0, 238.0, -0.12, 0.04, 0.002, -0.0015]).unwrap(),
+            Camera::new(CameraModel::Opencv, 640, 480, vec![510.0, 495.0, 322.0, 238.0, -0.12, 0.04, 0.002, -0.0015])
+                .unwrap(),
         ]
     }
 
     fn points() -> Vec<Vector3<f64>> {
-        vec![Vector3::new(0.1, -0.2, 2.0), Vector3::new(-0.5, 0.3, 1.5), Vector3::new(0.02, 0.01, 4.0), Vector3::new(0.6, 0.4, 1.8)]
+        vec![
+            Vector3::new(0.1, -0.2, 2.0),
+            Vector3::new(-0.5, 0.3, 1.5),
+            Vector3::new(0.02, 0.01, 4.0),
+            Vector3::new(0.6, 0.4, 1.8),
+        ]
     }
 
     fn assert_close(analytic: f64, numeric: f64, what: &str) {
         let scale = analytic.abs().max(numeric.abs()).max(1.0);
-        assert!((analytic - numeric).abs() <= FD_REL_TOL * scale, "{what}: analytic {analytic} vs finite difference {numeric}");
+        assert!(
+            (analytic - numeric).abs() <= FD_REL_TOL * scale,
+            "{what}: analytic {analytic} vs finite difference {numeric}"
+        );
     }
 
     #[test]
     fn ids_names_and_parameter_counts_match_colmap() {
-        let expected = [(0, "SIMPLE_PINHOLE", 3), (1, "PINHOLE", 4), (2, "SIMPLE_RADIAL", 4), (3, "RADIAL", 5), (4, "OPENCV", 8)];
+        let expected =
+            [(0, "SIMPLE_PINHOLE", 3), (1, "PINHOLE", 4), (2, "SIMPLE_RADIAL", 4), (3, "RADIAL", 5), (4, "OPENCV", 8)];
         for (id, name, count) in expected {
             let model = CameraModel::from_id(id).unwrap();
             assert_eq!((model.name(), model.num_params()), (name, count));
@@ -361,7 +378,11 @@ mod tests {
                 let pixel = camera.img_from_cam(&point).unwrap();
                 let uv = camera.cam_from_img(&pixel);
                 let reprojected = camera.img_from_cam(&uv.push(1.0)).unwrap();
-                assert!((reprojected - pixel).norm() < ROUND_TRIP_PX_TOL, "{:?}: {pixel} -> {reprojected}", camera.model);
+                assert!(
+                    (reprojected - pixel).norm() < ROUND_TRIP_PX_TOL,
+                    "{:?}: {pixel} -> {reprojected}",
+                    camera.model
+                );
                 let expected = point.xy() / point.z;
                 assert!((uv - expected).norm() < ROUND_TRIP_PX_TOL / camera.focal_px(), "{:?}", camera.model);
             }
@@ -378,9 +399,14 @@ mod tests {
                     let mut minus = point;
                     plus[axis] += FD_STEP;
                     minus[axis] -= FD_STEP;
-                    let numeric = (camera.img_from_cam(&plus).unwrap() - camera.img_from_cam(&minus).unwrap()) / (2.0 * FD_STEP);
+                    let numeric =
+                        (camera.img_from_cam(&plus).unwrap() - camera.img_from_cam(&minus).unwrap()) / (2.0 * FD_STEP);
                     for row in 0..2 {
-                        assert_close(d_point[(row, axis)], numeric[row], &format!("{:?} d pixel[{row}] / d point[{axis}]", camera.model));
+                        assert_close(
+                            d_point[(row, axis)],
+                            numeric[row],
+                            &format!("{:?} d pixel[{row}] / d point[{axis}]", camera.model),
+                        );
                     }
                 }
             }
@@ -398,10 +424,15 @@ mod tests {
                     let mut minus = camera.clone();
                     plus.params[j] += FD_STEP;
                     minus.params[j] -= FD_STEP;
-                    let numeric = (plus.img_from_cam(&point).unwrap() - minus.img_from_cam(&point).unwrap()) / (2.0 * FD_STEP);
+                    let numeric =
+                        (plus.img_from_cam(&point).unwrap() - minus.img_from_cam(&point).unwrap()) / (2.0 * FD_STEP);
                     for row in 0..2 {
                         let name = camera.model.param_names()[j];
-                        assert_close(d_params[(row, j)], numeric[row], &format!("{:?} d pixel[{row}] / d {name}", camera.model));
+                        assert_close(
+                            d_params[(row, j)],
+                            numeric[row],
+                            &format!("{:?} d pixel[{row}] / d {name}", camera.model),
+                        );
                     }
                 }
             }

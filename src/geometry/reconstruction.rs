@@ -77,7 +77,8 @@ impl Reconstruction {
     /// keypoint that links back to its point, and every link has its track
     /// element. COLMAP assumes all of this when it reads a model.
     pub fn check(&self) -> Result<()> {
-        let invalid = |detail: String| Err(Error::InvalidInput { detail: format!("inconsistent reconstruction: {detail}") });
+        let invalid =
+            |detail: String| Err(Error::InvalidInput { detail: format!("inconsistent reconstruction: {detail}") });
         for (camera_id, camera) in &self.cameras {
             if let Err(e) = camera.check() {
                 return invalid(format!("camera {camera_id}: {e}"));
@@ -89,11 +90,19 @@ impl Reconstruction {
             }
             let pose = &image.cam_from_world;
             let q = pose.rotation.quaternion();
-            if !(q.coords.iter().all(|v| v.is_finite()) && (q.norm() - 1.0).abs() < 1e-6 && pose.translation.iter().all(|v| v.is_finite())) {
+            if !(q.coords.iter().all(|v| v.is_finite())
+                && (q.norm() - 1.0).abs() < 1e-6
+                && pose.translation.iter().all(|v| v.is_finite()))
+            {
                 return invalid(format!("image {image_id} has pose {:?} / {:?}: a rotation needs a non-zero, finite quaternion and a finite translation", pose.wxyz(), pose.translation.as_slice()));
             }
-            if let Some((idx, k)) = image.keypoints.iter().enumerate().find(|(_, k)| !k.xy.iter().all(|v| v.is_finite())) {
-                return invalid(format!("keypoint {idx} of image {image_id} is at {:?}, not a finite position", k.xy.as_slice()));
+            if let Some((idx, k)) =
+                image.keypoints.iter().enumerate().find(|(_, k)| !k.xy.iter().all(|v| v.is_finite()))
+            {
+                return invalid(format!(
+                    "keypoint {idx} of image {image_id} is at {:?}, not a finite position",
+                    k.xy.as_slice()
+                ));
             }
             for (idx, keypoint) in image.keypoints.iter().enumerate() {
                 if let Some(point_id) = keypoint.point3d_id {
@@ -101,19 +110,29 @@ impl Reconstruction {
                         point.track.iter().any(|el| el.image_id == *image_id && el.point2d_idx as usize == idx)
                     });
                     if !linked {
-                        return invalid(format!("keypoint {idx} of image {image_id} names point {point_id}, whose track does not list it"));
+                        return invalid(format!(
+                            "keypoint {idx} of image {image_id} names point {point_id}, whose track does not list it"
+                        ));
                     }
                 }
             }
         }
         for (point_id, point) in &self.points3d {
             if !(point.xyz.iter().all(|v| v.is_finite()) && point.error.is_finite()) {
-                return invalid(format!("point {point_id} is at {:?} with error {}: both must be finite numbers", point.xyz.as_slice(), point.error));
+                return invalid(format!(
+                    "point {point_id} is at {:?} with error {}: both must be finite numbers",
+                    point.xyz.as_slice(),
+                    point.error
+                ));
             }
             for el in &point.track {
-                let keypoint = self.images.get(&el.image_id).and_then(|image| image.keypoints.get(el.point2d_idx as usize));
+                let keypoint =
+                    self.images.get(&el.image_id).and_then(|image| image.keypoints.get(el.point2d_idx as usize));
                 if keypoint.and_then(|k| k.point3d_id) != Some(*point_id) {
-                    return invalid(format!("point {point_id} lists keypoint {} of image {} which does not link back", el.point2d_idx, el.image_id));
+                    return invalid(format!(
+                        "point {point_id} lists keypoint {} of image {} which does not link back",
+                        el.point2d_idx, el.image_id
+                    ));
                 }
             }
         }
@@ -140,9 +159,20 @@ mod tests {
         let mut recon = Reconstruction::new();
         recon.cameras.insert(1, Camera::simple_pinhole(100.0, 64, 48));
         let cam_from_world = Rigid3::new(Default::default(), Vector3::new(0.0, 0.0, 5.0));
-        let keypoints = vec![Keypoint { xy: Vector2::new(32.0, 24.0), point3d_id: Some(7) }, Keypoint { xy: Vector2::new(1.0, 2.0), point3d_id: None }];
+        let keypoints = vec![
+            Keypoint { xy: Vector2::new(32.0, 24.0), point3d_id: Some(7) },
+            Keypoint { xy: Vector2::new(1.0, 2.0), point3d_id: None },
+        ];
         recon.images.insert(3, Image { name: "a.png".into(), camera_id: 1, cam_from_world, keypoints });
-        recon.points3d.insert(7, Point3D { xyz: Vector3::zeros(), rgb: [1, 2, 3], error: 0.0, track: vec![TrackElement { image_id: 3, point2d_idx: 0 }] });
+        recon.points3d.insert(
+            7,
+            Point3D {
+                xyz: Vector3::zeros(),
+                rgb: [1, 2, 3],
+                error: 0.0,
+                track: vec![TrackElement { image_id: 3, point2d_idx: 0 }],
+            },
+        );
         recon
     }
 

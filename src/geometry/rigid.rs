@@ -60,7 +60,11 @@ impl Rigid3 {
     pub fn from_wxyz(qvec_wxyz: [f64; 4], translation: Vector3<f64>) -> Self {
         let [w, x, y, z] = qvec_wxyz;
         let q = Quaternion::new(w, x, y, z);
-        let rotation = if (q.norm() - 1.0).abs() <= UNIT_NORM_TOL { UnitQuaternion::new_unchecked(q) } else { UnitQuaternion::from_quaternion(q) };
+        let rotation = if (q.norm() - 1.0).abs() <= UNIT_NORM_TOL {
+            UnitQuaternion::new_unchecked(q)
+        } else {
+            UnitQuaternion::from_quaternion(q)
+        };
         Self { rotation, translation }
     }
 

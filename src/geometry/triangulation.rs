@@ -31,19 +31,13 @@ pub struct TriangulationOptions {
 
 impl Default for TriangulationOptions {
     fn default() -> Self {
-        Self {
-            min_angle_deg: 1.5,
-            max_reprojection_error: 4.0,
-            refine: true,
-        }
+        Self { min_angle_deg: 1.5, max_reprojection_error: 4.0, refine: true }
     }
 }
 
 impl TriangulationOptions {
     pub fn check(&self) -> crate::Result<()> {
-        if !(self.min_angle_deg >= 0.0 && self.min_angle_deg < 180.0)
-            || !(self.max_reprojection_error > 0.0)
-        {
+        if !(self.min_angle_deg >= 0.0 && self.min_angle_deg < 180.0) || !(self.max_reprojection_error > 0.0) {
             return Err(crate::Error::InvalidInput {
                 detail: "triangulation options: need 0 <= min_angle_deg < 180 and max_reprojection_error > 0".into(),
             });
@@ -80,10 +74,7 @@ pub struct TriangulatedPoint {
 /// Linear triangulation: the null vector of the 2n x 4 DLT system
 /// `x (P_3 X) - P_1 X = 0, y (P_3 X) - P_2 X = 0`, each row scaled to unit
 /// norm so that no view dominates by its units. `None` if degenerate.
-pub fn triangulate_dlt(
-    image_from_world: &[Matrix3x4<f64>],
-    points: &[Vector2<f64>],
-) -> Option<Vector3<f64>> {
+pub fn triangulate_dlt(image_from_world: &[Matrix3x4<f64>], points: &[Vector2<f64>]) -> Option<Vector3<f64>> {
     if image_from_world.len() < 2 || image_from_world.len() != points.len() {
         return None;
     }
@@ -119,10 +110,7 @@ pub fn triangulate_dlt(
 }
 
 /// Projects a world point; `None` if on the camera plane.
-pub fn project(
-    image_from_world: &Matrix3x4<f64>,
-    point_world: &Vector3<f64>,
-) -> Option<Vector2<f64>> {
+pub fn project(image_from_world: &Matrix3x4<f64>, point_world: &Vector3<f64>) -> Option<Vector2<f64>> {
     let q = image_from_world * point_world.push(1.0);
     (q.z.abs() > f64::MIN_POSITIVE).then(|| Vector2::new(q.x / q.z, q.y / q.z))
 }
@@ -142,11 +130,7 @@ pub fn camera_center(image_from_world: &Matrix3x4<f64>) -> Option<Vector3<f64>> 
 }
 
 /// Angle between the rays from two camera centres to a point, radians.
-pub fn triangulation_angle(
-    center1: &Vector3<f64>,
-    center2: &Vector3<f64>,
-    point: &Vector3<f64>,
-) -> f64 {
+pub fn triangulation_angle(center1: &Vector3<f64>, center2: &Vector3<f64>, point: &Vector3<f64>) -> f64 {
     let (a, b) = (center1 - point, center2 - point);
     let d = a.norm() * b.norm();
     if d <= 0.0 {
@@ -207,8 +191,7 @@ pub fn triangulate_nonlinear(
             let candidate = x + step;
             let c = cost(&candidate);
             if c < current {
-                let converged =
-                    current - c <= 1e-14 * current || step.norm() <= 1e-14 * (1.0 + x.norm());
+                let converged = current - c <= 1e-14 * current || step.norm() <= 1e-14 * (1.0 + x.norm());
                 x = candidate;
                 current = c;
                 lambda = (lambda * 0.1).max(1e-12);
@@ -236,14 +219,12 @@ pub fn triangulate_checked(
     if image_from_world.len() < 2 || image_from_world.len() != points.len() {
         return Err(TriangulationFailure::TooFewViews);
     }
-    let mut point =
-        triangulate_dlt(image_from_world, points).ok_or(TriangulationFailure::Degenerate)?;
+    let mut point = triangulate_dlt(image_from_world, points).ok_or(TriangulationFailure::Degenerate)?;
     if image_from_world.iter().any(|p| !(depth(p, &point) > 0.0)) {
         return Err(TriangulationFailure::BehindCamera);
     }
     if options.refine {
-        point = triangulate_nonlinear(image_from_world, points, &point)
-            .ok_or(TriangulationFailure::Degenerate)?;
+        point = triangulate_nonlinear(image_from_world, points, &point).ok_or(TriangulationFailure::Degenerate)?;
         if image_from_world.iter().any(|p| !(depth(p, &point) > 0.0)) {
             return Err(TriangulationFailure::BehindCamera);
         }
@@ -251,10 +232,7 @@ pub fn triangulate_checked(
     let mut angle: f64 = 0.0;
     for i in 0..image_from_world.len() {
         for j in i + 1..image_from_world.len() {
-            let (Some(a), Some(b)) = (
-                camera_center(&image_from_world[i]),
-                camera_center(&image_from_world[j]),
-            ) else {
+            let (Some(a), Some(b)) = (camera_center(&image_from_world[i]), camera_center(&image_from_world[j])) else {
                 return Err(TriangulationFailure::Degenerate);
             };
             angle = angle.max(triangulation_angle(&a, &b, &point));
@@ -274,11 +252,7 @@ pub fn triangulate_checked(
     if !(worst <= options.max_reprojection_error) {
         return Err(TriangulationFailure::LargeError(worst));
     }
-    Ok(TriangulatedPoint {
-        point_world: point,
-        angle_deg,
-        mean_reprojection_error: sum / points.len() as f64,
-    })
+    Ok(TriangulatedPoint { point_world: point, angle_deg, mean_reprojection_error: sum / points.len() as f64 })
 }
 
 #[cfg(test)]
@@ -309,13 +283,7 @@ mod tests {
     fn dlt_is_exact_without_noise_over_n_views() {
         let k = k();
         let cams: Vec<_> = (0..4)
-            .map(|i| {
-                camera(
-                    &k,
-                    Vector3::new(0.0, -0.05 * i as f64, 0.0),
-                    Vector3::new(0.5 * i as f64, 0.0, 0.0),
-                )
-            })
+            .map(|i| camera(&k, Vector3::new(0.0, -0.05 * i as f64, 0.0), Vector3::new(0.5 * i as f64, 0.0, 0.0)))
             .collect();
         let x = Vector3::new(0.3, -0.2, 6.0);
         let obs: Vec<_> = cams.iter().map(|p| project(p, &x).unwrap()).collect();
@@ -328,40 +296,24 @@ mod tests {
         let k = k();
         let cams = [
             camera(&k, Vector3::zeros(), Vector3::zeros()),
-            camera(
-                &k,
-                Vector3::new(0.0, -0.15, 0.0),
-                Vector3::new(1.0, 0.0, 0.0),
-            ),
-            camera(
-                &k,
-                Vector3::new(0.05, 0.1, 0.0),
-                Vector3::new(-0.8, 0.3, 0.0),
-            ),
+            camera(&k, Vector3::new(0.0, -0.15, 0.0), Vector3::new(1.0, 0.0, 0.0)),
+            camera(&k, Vector3::new(0.05, 0.1, 0.0), Vector3::new(-0.8, 0.3, 0.0)),
         ];
         let (mut dlt_sum, mut nl_sum, mut err_sum) = (0.0, 0.0, 0.0);
         for i in 0..50 {
-            let x = Vector3::new(
-                noise(3 * i),
-                noise(3 * i + 1) * 0.7,
-                6.0 + 2.0 * noise(3 * i + 2),
-            );
+            let x = Vector3::new(noise(3 * i), noise(3 * i + 1) * 0.7, 6.0 + 2.0 * noise(3 * i + 2));
             // Uniform noise in [-1.5, 1.5] px per coordinate (sd ~0.87 px).
             let obs: Vec<_> = cams
                 .iter()
                 .enumerate()
                 .map(|(v, p)| {
-                    project(p, &x).unwrap()
-                        + Vector2::new(noise(1000 + 7 * i + v), noise(2000 + 7 * i + v)) * 1.5
+                    project(p, &x).unwrap() + Vector2::new(noise(1000 + 7 * i + v), noise(2000 + 7 * i + v)) * 1.5
                 })
                 .collect();
             let dlt = triangulate_dlt(&cams, &obs).unwrap();
             let nl = triangulate_nonlinear(&cams, &obs, &dlt).unwrap();
             let reproj = |p: &Vector3<f64>| -> f64 {
-                cams.iter()
-                    .zip(&obs)
-                    .map(|(c, o)| (project(c, p).unwrap() - o).norm_squared())
-                    .sum()
+                cams.iter().zip(&obs).map(|(c, o)| (project(c, p).unwrap() - o).norm_squared()).sum()
             };
             // Nonlinear never worse than its start.
             assert!(reproj(&nl) <= reproj(&dlt) + 1e-12);
@@ -388,14 +340,8 @@ mod tests {
         assert!((ok.point_world - x).norm() < 1e-9 && (ok.angle_deg - 11.42).abs() < 0.01);
         // Behind both cameras: same pixels as a point at -z (mirror).
         let behind = Vector3::new(0.5, 0.0, -5.0);
-        let obs_b = [
-            project(&c1, &behind).unwrap(),
-            project(&c2, &behind).unwrap(),
-        ];
-        assert_eq!(
-            triangulate_checked(&[c1, c2], &obs_b, &opts),
-            Err(TriangulationFailure::BehindCamera)
-        );
+        let obs_b = [project(&c1, &behind).unwrap(), project(&c2, &behind).unwrap()];
+        assert_eq!(triangulate_checked(&[c1, c2], &obs_b, &opts), Err(TriangulationFailure::BehindCamera));
         // Far away: angle 1 / 200 rad ~ 0.29 deg < 1.5.
         let far = Vector3::new(0.5, 0.0, 200.0);
         let obs_f = [project(&c1, &far).unwrap(), project(&c2, &far).unwrap()];
@@ -405,10 +351,7 @@ mod tests {
         // Same camera twice: parallel rays, no finite point or tiny angle; never NaN, never Ok.
         let r = triangulate_checked(&[c1, c1], &[obs[0], obs[0]], &opts);
         assert!(r.is_err(), "{r:?}");
-        assert_eq!(
-            triangulate_checked(&[c1], &obs[..1], &opts),
-            Err(TriangulationFailure::TooFewViews)
-        );
+        assert_eq!(triangulate_checked(&[c1], &obs[..1], &opts), Err(TriangulationFailure::TooFewViews));
         let nan = [Vector2::new(f64::NAN, 0.0), obs[1]];
         assert!(triangulate_checked(&[c1, c2], &nan, &opts).is_err());
     }

@@ -23,7 +23,8 @@ pub async fn rgba_to_grey_gpu(gpu: &GpuContext, rgba: &[u8]) -> Result<Vec<f32>>
     let device = &gpu.device;
     let groups = dispatch_grid(count, WORKGROUP_SIZE, gpu.report.max_compute_workgroups_per_dimension);
     let params: [u32; 4] = [count, groups.0 * WORKGROUP_SIZE, 0, 0];
-    let params_buffer = upload_buffer(device, &gpu.queue, "grey params", bytemuck::cast_slice(&params), wgpu::BufferUsages::UNIFORM);
+    let params_buffer =
+        upload_buffer(device, &gpu.queue, "grey params", bytemuck::cast_slice(&params), wgpu::BufferUsages::UNIFORM);
     let input = upload_buffer(device, &gpu.queue, "grey input", rgba, wgpu::BufferUsages::STORAGE);
     let output = output_buffer(device, "grey output", out_size);
     run_kernel(gpu, "rgba_to_grey", shaders::RGBA_TO_GREY, &[&params_buffer, &input, &output], groups).await?;

@@ -91,7 +91,12 @@ impl GpuContext {
             max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size as u64,
             max_compute_workgroups_per_dimension: limits.max_compute_workgroups_per_dimension,
         };
-        log::info!("GPU adapter: {} ({:?}, {:?}, software: {is_software})", report.name, info.backend, info.device_type);
+        log::info!(
+            "GPU adapter: {} ({:?}, {:?}, software: {is_software})",
+            report.name,
+            info.backend,
+            info.device_type
+        );
         // Errors outside an ErrorScope would otherwise panic natively; log them instead.
         device.on_uncaptured_error(std::sync::Arc::new(|err| log_gpu_error(&err.to_string())));
         Ok(Self { instance, adapter, device, queue, report })
@@ -134,7 +139,13 @@ impl ErrorScope {
 /// `create_buffer_init`: Chromium refuses `mappedAtCreation` buffers of a
 /// few tens of KiB inside Web Workers ("too large for the implementation"),
 /// while queue writes of any size work everywhere.
-pub fn upload_buffer(device: &wgpu::Device, queue: &wgpu::Queue, label: &str, contents: &[u8], usage: wgpu::BufferUsages) -> wgpu::Buffer {
+pub fn upload_buffer(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    label: &str,
+    contents: &[u8],
+    usage: wgpu::BufferUsages,
+) -> wgpu::Buffer {
     let size = (contents.len() as u64).div_ceil(wgpu::COPY_BUFFER_ALIGNMENT).max(1) * wgpu::COPY_BUFFER_ALIGNMENT;
     let buffer = device.create_buffer(&wgpu::BufferDescriptor {
         label: Some(label),
@@ -167,7 +178,13 @@ pub fn output_buffer(device: &wgpu::Device, label: &str, size: u64) -> wgpu::Buf
 /// Compiles `source`, binds `buffers` to bindings 0, 1, ... of group 0 in
 /// order, and submits one dispatch of `groups`: the whole launch of a
 /// single-pass kernel, under an [`ErrorScope`] that names it `label`.
-pub async fn run_kernel(gpu: &GpuContext, label: &str, source: &str, buffers: &[&wgpu::Buffer], groups: (u32, u32)) -> Result<()> {
+pub async fn run_kernel(
+    gpu: &GpuContext,
+    label: &str,
+    source: &str,
+    buffers: &[&wgpu::Buffer],
+    groups: (u32, u32),
+) -> Result<()> {
     let device = &gpu.device;
     let scope = ErrorScope::push(device);
     let module = shaders::module(device, label, source);
@@ -179,12 +196,20 @@ pub async fn run_kernel(gpu: &GpuContext, label: &str, source: &str, buffers: &[
         compilation_options: Default::default(),
         cache: None,
     });
-    let entries: Vec<wgpu::BindGroupEntry> =
-        buffers.iter().enumerate().map(|(i, buffer)| wgpu::BindGroupEntry { binding: i as u32, resource: buffer.as_entire_binding() }).collect();
-    let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(label), layout: &pipeline.get_bind_group_layout(0), entries: &entries });
+    let entries: Vec<wgpu::BindGroupEntry> = buffers
+        .iter()
+        .enumerate()
+        .map(|(i, buffer)| wgpu::BindGroupEntry { binding: i as u32, resource: buffer.as_entire_binding() })
+        .collect();
+    let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some(label),
+        layout: &pipeline.get_bind_group_layout(0),
+        entries: &entries,
+    });
     let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(label) });
     {
-        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(label), timestamp_writes: None });
+        let mut pass =
+            encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(label), timestamp_writes: None });
         pass.set_pipeline(&pipeline);
         pass.set_bind_group(0, &bind_group, &[]);
         pass.dispatch_workgroups(groups.0, groups.1, 1);

@@ -33,7 +33,12 @@ impl Future for MapFuture {
 
 /// Copies `size` bytes of `source` (which needs COPY_SRC) into a fresh
 /// mappable buffer and returns them.
-pub async fn read_buffer(device: &wgpu::Device, queue: &wgpu::Queue, source: &wgpu::Buffer, size: u64) -> Result<Vec<u8>> {
+pub async fn read_buffer(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    source: &wgpu::Buffer,
+    size: u64,
+) -> Result<Vec<u8>> {
     let staging = device.create_buffer(&wgpu::BufferDescriptor {
         label: Some("readback staging"),
         size,

@@ -12,8 +12,10 @@ pub const MATCH_DESCRIPTORS: &str = include_str!("../../shaders/match_descriptor
 pub const NERF_HASH_ENCODE: &str = include_str!("../../shaders/nerf_hash_encode.wgsl");
 pub const NERF_HASH_BACKWARD: &str = include_str!("../../shaders/nerf_hash_backward.wgsl");
 pub const NERF_FIXED_TO_FLOAT: &str = include_str!("../../shaders/nerf_fixed_to_float.wgsl");
-pub const NERF_MLP_FORWARD: &str = concat!(include_str!("../../shaders/nerf_mlp_tiles.wgsl"), include_str!("../../shaders/nerf_mlp_forward.wgsl"));
-pub const NERF_MLP_BACKWARD: &str = concat!(include_str!("../../shaders/nerf_mlp_tiles.wgsl"), include_str!("../../shaders/nerf_mlp_backward.wgsl"));
+pub const NERF_MLP_FORWARD: &str =
+    concat!(include_str!("../../shaders/nerf_mlp_tiles.wgsl"), include_str!("../../shaders/nerf_mlp_forward.wgsl"));
+pub const NERF_MLP_BACKWARD: &str =
+    concat!(include_str!("../../shaders/nerf_mlp_tiles.wgsl"), include_str!("../../shaders/nerf_mlp_backward.wgsl"));
 pub const NERF_MLP_WEIGHT_GRAD: &str = include_str!("../../shaders/nerf_mlp_weight_grad.wgsl");
 pub const NERF_MLP_WEIGHT_REDUCE: &str = include_str!("../../shaders/nerf_mlp_weight_reduce.wgsl");
 pub const NERF_RAY_GEN: &str = include_str!("../../shaders/nerf_ray_gen.wgsl");

@@ -61,7 +61,8 @@ fn checked(file: &str, recon: Reconstruction) -> Result<Reconstruction> {
 /// Writes the three text files, with COLMAP's comment headers.
 pub fn write_text(recon: &Reconstruction) -> Result<TextModel> {
     let mut cameras = String::new();
-    cameras.push_str("# Camera list with one line of data per camera:\n#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n");
+    cameras
+        .push_str("# Camera list with one line of data per camera:\n#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n");
     let _ = writeln!(cameras, "# Number of cameras: {}", recon.cameras.len());
     for (id, camera) in &recon.cameras {
         camera.check()?;
@@ -74,7 +75,8 @@ pub fn write_text(recon: &Reconstruction) -> Result<TextModel> {
 
     let mut images = String::new();
     images.push_str("# Image list with two lines of data per image:\n#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n#   POINTS2D[] as (X, Y, POINT3D_ID)\n");
-    let mean_obs = if recon.images.is_empty() { 0.0 } else { recon.num_observations() as f64 / recon.images.len() as f64 };
+    let mean_obs =
+        if recon.images.is_empty() { 0.0 } else { recon.num_observations() as f64 / recon.images.len() as f64 };
     let _ = writeln!(images, "# Number of images: {}, mean observations per image: {mean_obs}", recon.images.len());
     for (id, image) in &recon.images {
         check_name(&image.name)?;
@@ -144,7 +146,8 @@ pub fn read_text(cameras_txt: &str, images_txt: &str, points3d_txt: &str) -> Res
         let width = field(CAMERAS, line_no, "WIDTH", tokens.next())?;
         let height = field(CAMERAS, line_no, "HEIGHT", tokens.next())?;
         let params = tokens.map(|t| field(CAMERAS, line_no, "PARAMS", Some(t))).collect::<Result<Vec<f64>>>()?;
-        let camera = Camera::new(model, width, height, params).map_err(|e| corrupt(CAMERAS, format!("line {line_no}: {e}")))?;
+        let camera =
+            Camera::new(model, width, height, params).map_err(|e| corrupt(CAMERAS, format!("line {line_no}: {e}")))?;
         if recon.cameras.insert(id, camera).is_some() {
             return Err(corrupt(CAMERAS, format!("line {line_no}: camera {id} appears twice")));
         }
@@ -170,12 +173,16 @@ pub fn read_text(cameras_txt: &str, images_txt: &str, points3d_txt: &str) -> Res
             *slot = field(IMAGES, line_no, name, tokens.next())?;
         }
         let camera_id = field(IMAGES, line_no, "CAMERA_ID", tokens.next())?;
-        let name = tokens.next().ok_or_else(|| corrupt(IMAGES, format!("line {line_no}: NAME is missing")))?.to_string();
+        let name =
+            tokens.next().ok_or_else(|| corrupt(IMAGES, format!("line {line_no}: NAME is missing")))?.to_string();
         let (points_line_no, points_line) = lines.next().unwrap_or((line_no + 1, ""));
         let tokens: Vec<&str> = points_line.split_whitespace().collect();
         crate::limits::at_most(IMAGES, "keypoints per image", tokens.len() as u64 / 3, MAX_KEYPOINTS_PER_IMAGE)?;
         if !tokens.len().is_multiple_of(3) {
-            return Err(corrupt(IMAGES, format!("line {points_line_no}: POINTS2D must come in (X, Y, POINT3D_ID) triples")));
+            return Err(corrupt(
+                IMAGES,
+                format!("line {points_line_no}: POINTS2D must come in (X, Y, POINT3D_ID) triples"),
+            ));
         }
         let keypoints = tokens
             .chunks(3)
@@ -213,7 +220,12 @@ pub fn read_text(cameras_txt: &str, images_txt: &str, points3d_txt: &str) -> Res
         }
         let track = rest
             .chunks(2)
-            .map(|c| Ok(TrackElement { image_id: field(POINTS, line_no, "IMAGE_ID", Some(c[0]))?, point2d_idx: field(POINTS, line_no, "POINT2D_IDX", Some(c[1]))? }))
+            .map(|c| {
+                Ok(TrackElement {
+                    image_id: field(POINTS, line_no, "IMAGE_ID", Some(c[0]))?,
+                    point2d_idx: field(POINTS, line_no, "POINT2D_IDX", Some(c[1]))?,
+                })
+            })
             .collect::<Result<Vec<_>>>()?;
         if recon.points3d.insert(id, Point3D { xyz: Vector3::from(xyz), rgb, error, track }).is_some() {
             return Err(corrupt(POINTS, format!("line {line_no}: point {id} appears twice")));
@@ -300,7 +312,10 @@ struct Reader<'a> {
 impl<'a> Reader<'a> {
     fn take(&mut self, n: usize) -> Result<&'a [u8]> {
         let end = self.pos.checked_add(n).filter(|end| *end <= self.bytes.len()).ok_or_else(|| {
-            corrupt(self.file, format!("truncated: needed {n} more bytes at offset {} of {}", self.pos, self.bytes.len()))
+            corrupt(
+                self.file,
+                format!("truncated: needed {n} more bytes at offset {} of {}", self.pos, self.bytes.len()),
+            )
         })?;
         let out = &self.bytes[self.pos..end];
         self.pos = end;
@@ -329,7 +344,10 @@ impl<'a> Reader<'a> {
         let n = self.u64()?;
         let left = (self.bytes.len() - self.pos) as u64;
         if n.saturating_mul(min_bytes_each as u64) > left {
-            return Err(corrupt(self.file, format!("a count of {n} at offset {} does not fit in the {left} bytes left", self.pos - 8)));
+            return Err(corrupt(
+                self.file,
+                format!("a count of {n} at offset {} does not fit in the {left} bytes left", self.pos - 8),
+            ));
         }
         Ok(n as usize)
     }
@@ -341,7 +359,10 @@ impl<'a> Reader<'a> {
     }
     fn finish(&self) -> Result<()> {
         if self.pos != self.bytes.len() {
-            return Err(corrupt(self.file, format!("{} unexpected bytes after the last record", self.bytes.len() - self.pos)));
+            return Err(corrupt(
+                self.file,
+                format!("{} unexpected bytes after the last record", self.bytes.len() - self.pos),
+            ));
         }
         Ok(())
     }
@@ -356,12 +377,18 @@ pub fn read_binary(cameras_bin: &[u8], images_bin: &[u8], points3d_bin: &[u8]) -
         let id = r.u32()?;
         let model_id = r.i32()?;
         let model = CameraModel::from_id(model_id).ok_or_else(|| {
-            corrupt("cameras.bin", format!("camera {id} has model id {model_id}, not one Instant3D reads (0-4: SIMPLE_PINHOLE to OPENCV)"))
+            corrupt(
+                "cameras.bin",
+                format!("camera {id} has model id {model_id}, not one Instant3D reads (0-4: SIMPLE_PINHOLE to OPENCV)"),
+            )
         })?;
-        let width = u32::try_from(r.u64()?).map_err(|_| corrupt("cameras.bin", format!("camera {id}: width out of range")))?;
-        let height = u32::try_from(r.u64()?).map_err(|_| corrupt("cameras.bin", format!("camera {id}: height out of range")))?;
+        let width =
+            u32::try_from(r.u64()?).map_err(|_| corrupt("cameras.bin", format!("camera {id}: width out of range")))?;
+        let height =
+            u32::try_from(r.u64()?).map_err(|_| corrupt("cameras.bin", format!("camera {id}: height out of range")))?;
         let params = (0..model.num_params()).map(|_| r.f64()).collect::<Result<Vec<_>>>()?;
-        let camera = Camera::new(model, width, height, params).map_err(|e| corrupt("cameras.bin", format!("camera {id}: {e}")))?;
+        let camera = Camera::new(model, width, height, params)
+            .map_err(|e| corrupt("cameras.bin", format!("camera {id}: {e}")))?;
         if recon.cameras.insert(id, camera).is_some() {
             return Err(corrupt("cameras.bin", format!("camera {id} appears twice")));
         }
@@ -375,8 +402,12 @@ pub fn read_binary(cameras_bin: &[u8], images_bin: &[u8], points3d_bin: &[u8]) -
         let t = Vector3::new(r.f64()?, r.f64()?, r.f64()?);
         let camera_id = r.u32()?;
         let rest = &r.bytes[r.pos..];
-        let len = rest.iter().position(|b| *b == 0).ok_or_else(|| corrupt("images.bin", format!("image {id}: name is not terminated")))?;
-        let name = String::from_utf8(r.take(len)?.to_vec()).map_err(|_| corrupt("images.bin", format!("image {id}: name is not UTF-8")))?;
+        let len = rest
+            .iter()
+            .position(|b| *b == 0)
+            .ok_or_else(|| corrupt("images.bin", format!("image {id}: name is not terminated")))?;
+        let name = String::from_utf8(r.take(len)?.to_vec())
+            .map_err(|_| corrupt("images.bin", format!("image {id}: name is not UTF-8")))?;
         r.take(1)?;
         let keypoints = (0..r.count_at_most(24, "keypoints per image", MAX_KEYPOINTS_PER_IMAGE)?)
             .map(|_| {
@@ -385,7 +416,11 @@ pub fn read_binary(cameras_bin: &[u8], images_bin: &[u8], points3d_bin: &[u8]) -
                 Ok(Keypoint { xy, point3d_id: (pid != INVALID_POINT3D_ID).then_some(pid) })
             })
             .collect::<Result<Vec<_>>>()?;
-        if recon.images.insert(id, Image { name, camera_id, cam_from_world: Rigid3::from_wxyz(q, t), keypoints }).is_some() {
+        if recon
+            .images
+            .insert(id, Image { name, camera_id, cam_from_world: Rigid3::from_wxyz(q, t), keypoints })
+            .is_some()
+        {
             return Err(corrupt("images.bin", format!("image {id} appears twice")));
         }
     }
@@ -397,7 +432,9 @@ pub fn read_binary(cameras_bin: &[u8], images_bin: &[u8], points3d_bin: &[u8]) -
         let xyz = Vector3::new(r.f64()?, r.f64()?, r.f64()?);
         let rgb = r.array::<3>()?;
         let error = r.f64()?;
-        let track = (0..r.count_at_most(8, "observations in a track", MAX_TRACK_LENGTH)?).map(|_| Ok(TrackElement { image_id: r.u32()?, point2d_idx: r.u32()? })).collect::<Result<Vec<_>>>()?;
+        let track = (0..r.count_at_most(8, "observations in a track", MAX_TRACK_LENGTH)?)
+            .map(|_| Ok(TrackElement { image_id: r.u32()?, point2d_idx: r.u32()? }))
+            .collect::<Result<Vec<_>>>()?;
         if recon.points3d.insert(id, Point3D { xyz, rgb, error, track }).is_some() {
             return Err(corrupt("points3D.bin", format!("point {id} appears twice")));
         }
@@ -427,7 +464,11 @@ pub fn write_model_dir(recon: &Reconstruction, dir: &std::path::Path, format: Mo
     let files: Vec<(&str, Vec<u8>)> = match format {
         ModelFormat::Text => {
             let m = write_text(recon)?;
-            vec![("cameras.txt", m.cameras.into_bytes()), ("images.txt", m.images.into_bytes()), ("points3D.txt", m.points3d.into_bytes())]
+            vec![
+                ("cameras.txt", m.cameras.into_bytes()),
+                ("images.txt", m.images.into_bytes()),
+                ("points3D.txt", m.points3d.into_bytes()),
+            ]
         }
         ModelFormat::Binary => {
             let m = write_binary(recon)?;
@@ -451,9 +492,7 @@ pub fn read_model_dir(dir: &std::path::Path) -> Result<Reconstruction> {
     if dir.join("cameras.bin").exists() {
         read_binary(&read("cameras.bin")?, &read("images.bin")?, &read("points3D.bin")?)
     } else {
-        let text = |name: &str| {
-            String::from_utf8(read(name)?).map_err(|_| corrupt(name, "not UTF-8 text"))
-        };
+        let text = |name: &str| String::from_utf8(read(name)?).map_err(|_| corrupt(name, "not UTF-8 text"));
         read_text(&text("cameras.txt")?, &text("images.txt")?, &text("points3D.txt")?)
     }
 }
@@ -466,15 +505,27 @@ mod tests {
     /// A model with every camera model, an image without keypoints, an
     /// unlinked keypoint, and awkward numbers (negative zero, tiny, huge).
     fn awkward_model() -> Reconstruction {
-        let mut recon = synthetic_scene(&SyntheticSceneOptions { num_points: 40, num_images: 4, ..Default::default() }).unwrap().observed;
+        let mut recon = synthetic_scene(&SyntheticSceneOptions { num_points: 40, num_images: 4, ..Default::default() })
+            .unwrap()
+            .observed;
         for (i, model) in CameraModel::ALL.into_iter().enumerate() {
-            let params: Vec<f64> = (0..model.num_params()).map(|j| if j == 0 { 400.5 + i as f64 } else { 1.0 / (3.0 + j as f64) }).collect();
+            let params: Vec<f64> = (0..model.num_params())
+                .map(|j| if j == 0 { 400.5 + i as f64 } else { 1.0 / (3.0 + j as f64) })
+                .collect();
             recon.cameras.insert(10 + i as u32, Camera::new(model, 640, 480, params).unwrap());
         }
         let image = recon.images.get_mut(&1).unwrap();
         image.keypoints.push(Keypoint { xy: Vector2::new(-0.0, 1e-300), point3d_id: None });
         image.keypoints.push(Keypoint { xy: Vector2::new(1e300, 0.1 + 0.2), point3d_id: None });
-        recon.images.insert(99, Image { name: "empty.jpg".into(), camera_id: 14, cam_from_world: Rigid3::from_wxyz([0.5, 0.5, -0.5, 0.5], Vector3::new(1.0, 2.0, 3.0)), keypoints: vec![] });
+        recon.images.insert(
+            99,
+            Image {
+                name: "empty.jpg".into(),
+                camera_id: 14,
+                cam_from_world: Rigid3::from_wxyz([0.5, 0.5, -0.5, 0.5], Vector3::new(1.0, 2.0, 3.0)),
+                keypoints: vec![],
+            },
+        );
         recon.check().unwrap();
         recon
     }
@@ -486,7 +537,9 @@ mod tests {
         for ((ia, a), (ib, b)) in a.images.iter().zip(&b.images) {
             assert_eq!((ia, &a.name, a.camera_id), (ib, &b.name, b.camera_id));
             // Bit-exact, -0.0 included.
-            let bits = |k: &[Keypoint]| k.iter().map(|k| (k.xy.x.to_bits(), k.xy.y.to_bits(), k.point3d_id)).collect::<Vec<_>>();
+            let bits = |k: &[Keypoint]| {
+                k.iter().map(|k| (k.xy.x.to_bits(), k.xy.y.to_bits(), k.point3d_id)).collect::<Vec<_>>()
+            };
             assert_eq!(bits(&a.keypoints), bits(&b.keypoints));
             assert_eq!(a.cam_from_world.wxyz(), b.cam_from_world.wxyz());
             assert_eq!(a.cam_from_world.translation, b.cam_from_world.translation);
@@ -529,7 +582,8 @@ mod tests {
     #[test]
     fn broken_files_are_named_with_what_is_wrong() {
         let text = write_text(&awkward_model()).unwrap();
-        let err = read_text(&text.cameras.replace("SIMPLE_RADIAL", "FISHEYE"), &text.images, &text.points3d).unwrap_err();
+        let err =
+            read_text(&text.cameras.replace("SIMPLE_RADIAL", "FISHEYE"), &text.images, &text.points3d).unwrap_err();
         assert!(err.to_string().starts_with("cameras.txt:") && err.to_string().contains("FISHEYE"), "{err}");
         let err = read_text(&text.cameras, &text.images, &text.points3d.replacen(" 0 ", " zero ", 1)).unwrap_err();
         assert!(err.to_string().starts_with("points3D.txt: ") && err.to_string().contains("line"), "{err}");

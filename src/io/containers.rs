@@ -34,9 +34,7 @@ pub fn sniff_format(bytes: &[u8]) -> ContainerFormat {
         // ISO-BMFF: the major brand says HEIF (HEIC) or AVIF.
         match &bytes[8..12] {
             b"avif" | b"avis" => ContainerFormat::Avif,
-            b"heic" | b"heix" | b"hevc" | b"hevx" | b"heim" | b"heis" | b"mif1" | b"msf1" => {
-                ContainerFormat::Heic
-            }
+            b"heic" | b"heix" | b"hevc" | b"hevx" | b"heim" | b"heis" | b"mif1" | b"msf1" => ContainerFormat::Heic,
             _ => ContainerFormat::Unknown,
         }
     } else if bytes.len() >= 12 && &bytes[0..4] == b"RIFF" && &bytes[8..12] == b"WEBP" {
@@ -45,7 +43,11 @@ pub fn sniff_format(bytes: &[u8]) -> ContainerFormat {
         ContainerFormat::Gif
     } else if bytes.starts_with(b"II*\0") || bytes.starts_with(b"MM\0*") {
         ContainerFormat::Tiff
-    } else if bytes.len() >= 3 && bytes[0] == b'P' && (b'1'..=b'7').contains(&bytes[1]) && bytes[2].is_ascii_whitespace() {
+    } else if bytes.len() >= 3
+        && bytes[0] == b'P'
+        && (b'1'..=b'7').contains(&bytes[1])
+        && bytes[2].is_ascii_whitespace()
+    {
         ContainerFormat::Pnm
     } else {
         ContainerFormat::Unknown
@@ -59,19 +61,13 @@ const MAX_EXIF_BYTES: u64 = 4 << 20;
 const MAX_CHILDREN: usize = 4096;
 
 fn be16(b: &[u8], at: usize) -> Option<u16> {
-    Some(u16::from_be_bytes(
-        b.get(at..at.checked_add(2)?)?.try_into().ok()?,
-    ))
+    Some(u16::from_be_bytes(b.get(at..at.checked_add(2)?)?.try_into().ok()?))
 }
 fn be32(b: &[u8], at: usize) -> Option<u32> {
-    Some(u32::from_be_bytes(
-        b.get(at..at.checked_add(4)?)?.try_into().ok()?,
-    ))
+    Some(u32::from_be_bytes(b.get(at..at.checked_add(4)?)?.try_into().ok()?))
 }
 fn be64(b: &[u8], at: usize) -> Option<u64> {
-    Some(u64::from_be_bytes(
-        b.get(at..at.checked_add(8)?)?.try_into().ok()?,
-    ))
+    Some(u64::from_be_bytes(b.get(at..at.checked_add(8)?)?.try_into().ok()?))
 }
 /// A big-endian unsigned of 0, 4 or 8 bytes (iloc's field sizes).
 fn be_sized(b: &[u8], at: usize, size: u8) -> Option<u64> {
@@ -119,22 +115,16 @@ fn child<'a>(bytes: &'a [u8], kind: &[u8; 4]) -> Option<&'a [u8]> {
 /// The item id of the first `infe` of type `Exif` in an `iinf` body.
 fn exif_item_id(iinf: &[u8]) -> Option<u32> {
     let version = *iinf.first()?;
-    let children = if version == 0 {
-        iinf.get(6..)?
-    } else {
-        iinf.get(8..)?
-    };
-    boxes(children)
-        .filter(|b| &b.kind == b"infe")
-        .find_map(|infe| {
-            let body = infe.body;
-            let (id, kind_at) = match *body.first()? {
-                2 => (u32::from(be16(body, 4)?), 8),
-                3 => (be32(body, 4)?, 10),
-                _ => return None, // versions 0 and 1 carry no item type
-            };
-            (body.get(kind_at..kind_at + 4)? == b"Exif").then_some(id)
-        })
+    let children = if version == 0 { iinf.get(6..)? } else { iinf.get(8..)? };
+    boxes(children).filter(|b| &b.kind == b"infe").find_map(|infe| {
+        let body = infe.body;
+        let (id, kind_at) = match *body.first()? {
+            2 => (u32::from(be16(body, 4)?), 8),
+            3 => (be32(body, 4)?, 10),
+            _ => return None, // versions 0 and 1 carry no item type
+        };
+        (body.get(kind_at..kind_at + 4)? == b"Exif").then_some(id)
+    })
 }
 
 /// Where an item's bytes are: construction method (0 file, 1 idat) and extents.
@@ -149,23 +139,11 @@ fn item_location(iloc: &[u8], item: u32) -> Option<Location> {
         return None;
     }
     let sizes = be16(iloc, 4)?;
-    let (offset_size, length_size, base_size) = (
-        (sizes >> 12) as u8,
-        (sizes >> 8 & 15) as u8,
-        (sizes >> 4 & 15) as u8,
-    );
+    let (offset_size, length_size, base_size) = ((sizes >> 12) as u8, (sizes >> 8 & 15) as u8, (sizes >> 4 & 15) as u8);
     let index_size = if version == 0 { 0 } else { (sizes & 15) as u8 };
-    let (count, mut at) = if version < 2 {
-        (u32::from(be16(iloc, 6)?), 8usize)
-    } else {
-        (be32(iloc, 6)?, 10usize)
-    };
+    let (count, mut at) = if version < 2 { (u32::from(be16(iloc, 6)?), 8usize) } else { (be32(iloc, 6)?, 10usize) };
     for _ in 0..(count as usize).min(MAX_CHILDREN) {
-        let id = if version < 2 {
-            u32::from(be16(iloc, at)?)
-        } else {
-            be32(iloc, at)?
-        };
+        let id = if version < 2 { u32::from(be16(iloc, at)?) } else { be32(iloc, at)? };
         at += if version < 2 { 2 } else { 4 };
         let method = if version == 0 {
             0
@@ -209,15 +187,8 @@ fn bmff_exif(bytes: &[u8]) -> Option<Vec<u8>> {
     let mut payload = Vec::new();
     for (offset, length) in location.extents {
         // Length 0 means "to the end of the source".
-        let end = if length == 0 {
-            source.len() as u64
-        } else {
-            offset.checked_add(length)?
-        };
-        if end > source.len() as u64
-            || offset > end
-            || payload.len() as u64 + (end - offset) > MAX_EXIF_BYTES
-        {
+        let end = if length == 0 { source.len() as u64 } else { offset.checked_add(length)? };
+        if end > source.len() as u64 || offset > end || payload.len() as u64 + (end - offset) > MAX_EXIF_BYTES {
             return None;
         }
         payload.extend_from_slice(&source[offset as usize..end as usize]);
@@ -286,28 +257,13 @@ mod tests {
     fn heic(in_idat: bool) -> Vec<u8> {
         let payload = [&6u32.to_be_bytes()[..], b"Exif\0\0", &tiff()].concat();
         let infe = |id: u16, kind: &[u8; 4]| {
-            bmff_box(
-                b"infe",
-                &[&[2, 0, 0, 0][..], &id.to_be_bytes(), &[0, 0], kind, b"\0"].concat(),
-            )
+            bmff_box(b"infe", &[&[2, 0, 0, 0][..], &id.to_be_bytes(), &[0, 0], kind, b"\0"].concat())
         };
-        let iinf = bmff_box(
-            b"iinf",
-            &[
-                &[0, 0, 0, 0][..],
-                &2u16.to_be_bytes(),
-                &infe(1, b"hvc1"),
-                &infe(7, b"Exif"),
-            ]
-            .concat(),
-        );
+        let iinf =
+            bmff_box(b"iinf", &[&[0, 0, 0, 0][..], &2u16.to_be_bytes(), &infe(1, b"hvc1"), &infe(7, b"Exif")].concat());
         let ftyp = bmff_box(b"ftyp", b"heic\0\0\0\0mif1heic");
         let hdlr = bmff_box(b"hdlr", &[&[0u8; 8][..], b"pict", &[0u8; 13]].concat());
-        let idat = if in_idat {
-            bmff_box(b"idat", &payload)
-        } else {
-            Vec::new()
-        };
+        let idat = if in_idat { bmff_box(b"idat", &payload) } else { Vec::new() };
         let iloc = |offset: u32| {
             let item = |id: u16, method: u16, offset: u32, length: u32| {
                 [
@@ -330,12 +286,7 @@ mod tests {
             .concat();
             bmff_box(b"iloc", &body)
         };
-        let meta = |offset: u32| {
-            bmff_box(
-                b"meta",
-                &[&[0, 0, 0, 0][..], &hdlr, &iinf, &iloc(offset), &idat].concat(),
-            )
-        };
+        let meta = |offset: u32| bmff_box(b"meta", &[&[0, 0, 0, 0][..], &hdlr, &iinf, &iloc(offset), &idat].concat());
         if in_idat {
             return [ftyp, meta(0)].concat();
         }
@@ -353,14 +304,9 @@ mod tests {
     #[test]
     fn finds_exif_in_heic_mdat_and_idat_and_in_webp() {
         for file in [heic(false), heic(true), webp()] {
-            let exif =
-                parse_exif(&exif_block(&file).expect("an EXIF block")).expect("a TIFF header");
+            let exif = parse_exif(&exif_block(&file).expect("an EXIF block")).expect("a TIFF header");
             assert_eq!(
-                (
-                    exif.model.as_deref(),
-                    exif.orientation,
-                    exif.focal_length_35mm
-                ),
+                (exif.model.as_deref(), exif.orientation, exif.focal_length_35mm),
                 (Some("Pixel 8"), Some(6), Some(24.0))
             );
         }

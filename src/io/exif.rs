@@ -139,7 +139,9 @@ pub fn parse_exif(block: &[u8]) -> Option<ExifData> {
         match entry.tag {
             0x010F => out.make = entry.ascii(tiff),
             0x0110 => out.model = entry.ascii(tiff),
-            0x0112 => out.orientation = entry.uint(tiff).and_then(|v| u16::try_from(v).ok()).filter(|v| (1..=8).contains(v)),
+            0x0112 => {
+                out.orientation = entry.uint(tiff).and_then(|v| u16::try_from(v).ok()).filter(|v| (1..=8).contains(v))
+            }
             0x8769 => exif_ifd = entry.uint(tiff).map(|v| v as usize),
             _ => {}
         }
@@ -217,7 +219,9 @@ pub fn focal_from_exif(exif: Option<&ExifData>, width: u32, height: u32) -> Foca
                 return FocalEstimate { focal_px, source: FocalSource::Equivalent35mm };
             }
         }
-        if let (Some(focal_mm), Some(resolution), Some(mm)) = (exif.focal_length_mm, exif.focal_plane_x_resolution, unit_mm(exif.focal_plane_resolution_unit)) {
+        if let (Some(focal_mm), Some(resolution), Some(mm)) =
+            (exif.focal_length_mm, exif.focal_plane_x_resolution, unit_mm(exif.focal_plane_resolution_unit))
+        {
             // The resolution refers to the image the camera wrote; scale it to this one.
             let resize = exif.pixel_x_dimension.filter(|w| *w > 0).map_or(1.0, |w| width as f64 / w as f64);
             let focal_px = focal_mm * resolution / mm * resize;
@@ -287,11 +291,23 @@ pub(crate) mod test_support {
         };
         let mut out = if big_endian { b"MM\0*".to_vec() } else { b"II*\0".to_vec() };
         out.extend_from_slice(&u32b(ifd0_at as u32));
-        let mut first: Vec<(u16, u16, u32, Vec<u8>)> = ifd0.iter().map(|(t, v)| { let (k, c, b) = kind_and_bytes(v, big_endian); (*t, k, c, b) }).collect();
+        let mut first: Vec<(u16, u16, u32, Vec<u8>)> = ifd0
+            .iter()
+            .map(|(t, v)| {
+                let (k, c, b) = kind_and_bytes(v, big_endian);
+                (*t, k, c, b)
+            })
+            .collect();
         first.push((0x8769, 4, 1, u32b(exif_at as u32).to_vec()));
         first.sort_by_key(|e| e.0);
         write_ifd(first, &mut out);
-        let second = exif_ifd.iter().map(|(t, v)| { let (k, c, b) = kind_and_bytes(v, big_endian); (*t, k, c, b) }).collect();
+        let second = exif_ifd
+            .iter()
+            .map(|(t, v)| {
+                let (k, c, b) = kind_and_bytes(v, big_endian);
+                (*t, k, c, b)
+            })
+            .collect();
         write_ifd(second, &mut out);
         out.extend_from_slice(&data);
         out
@@ -299,7 +315,9 @@ pub(crate) mod test_support {
 
     /// A JPEG of a horizontal gradient, with `tiff` in an APP1 segment right after SOI.
     pub fn jpeg_with_exif(width: u32, height: u32, tiff: Option<&[u8]>) -> Vec<u8> {
-        let raster = image::RgbImage::from_fn(width, height, |x, y| image::Rgb([(x * 255 / width.max(1)) as u8, (y * 255 / height.max(1)) as u8, 128]));
+        let raster = image::RgbImage::from_fn(width, height, |x, y| {
+            image::Rgb([(x * 255 / width.max(1)) as u8, (y * 255 / height.max(1)) as u8, 128])
+        });
         let mut jpeg = Vec::new();
         image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 95).encode_image(&raster).unwrap();
         let Some(tiff) = tiff else { return jpeg };
@@ -322,7 +340,12 @@ mod tests {
     fn phone(big_endian: bool) -> Vec<u8> {
         tiff_block(
             &[(0x010F, Value::Ascii("Apple")), (0x0110, Value::Ascii("iPhone 12")), (0x0112, Value::Short(6))],
-            &[(0x920A, Value::Rational(42, 10)), (0xA405, Value::Short(26)), (0xA002, Value::Long(4032)), (0xA003, Value::Long(3024))],
+            &[
+                (0x920A, Value::Rational(42, 10)),
+                (0xA405, Value::Short(26)),
+                (0xA002, Value::Long(4032)),
+                (0xA003, Value::Long(3024)),
+            ],
             big_endian,
         )
     }
@@ -360,7 +383,12 @@ mod tests {
 
     #[test]
     fn focal_35mm_branch_scales_by_the_diagonal() {
-        let exif = ExifData { focal_length_35mm: Some(26.0), focal_length_mm: Some(4.2), focal_plane_x_resolution: Some(1000.0), ..Default::default() };
+        let exif = ExifData {
+            focal_length_35mm: Some(26.0),
+            focal_length_mm: Some(4.2),
+            focal_plane_x_resolution: Some(1000.0),
+            ..Default::default()
+        };
         let estimate = focal_from_exif(Some(&exif), 4032, 3024);
         assert_eq!(estimate.source, FocalSource::Equivalent35mm);
         // 26 mm * 5040 px / 43.2666 mm = 3028.6 px.
@@ -371,7 +399,13 @@ mod tests {
     #[test]
     fn focal_plane_branch_uses_the_unit_and_the_resize() {
         // A DSLR: 50 mm lens, 6000 px across a 23.5 mm sensor = 255.32 px/mm, written per cm (unit 3).
-        let exif = ExifData { focal_length_mm: Some(50.0), focal_plane_x_resolution: Some(2553.2), focal_plane_resolution_unit: Some(3), pixel_x_dimension: Some(6000), ..Default::default() };
+        let exif = ExifData {
+            focal_length_mm: Some(50.0),
+            focal_plane_x_resolution: Some(2553.2),
+            focal_plane_resolution_unit: Some(3),
+            pixel_x_dimension: Some(6000),
+            ..Default::default()
+        };
         let full = focal_from_exif(Some(&exif), 6000, 4000);
         assert_eq!(full.source, FocalSource::FocalPlaneResolution);
         assert!((full.focal_px - 50.0 * 255.32).abs() < FOCAL_TOL_PX * 1e4);
@@ -386,7 +420,13 @@ mod tests {
     #[test]
     fn absurd_values_fall_through_to_the_prior() {
         // A 35 mm focal of 1 (seen in the wild), then an absurd plane resolution.
-        let exif = ExifData { focal_length_35mm: Some(1.0), focal_length_mm: Some(4.0), focal_plane_x_resolution: Some(1e6), focal_plane_resolution_unit: Some(4), ..Default::default() };
+        let exif = ExifData {
+            focal_length_35mm: Some(1.0),
+            focal_length_mm: Some(4.0),
+            focal_plane_x_resolution: Some(1e6),
+            focal_plane_resolution_unit: Some(4),
+            ..Default::default()
+        };
         let estimate = focal_from_exif(Some(&exif), 1600, 1200);
         assert_eq!(estimate.source, FocalSource::Prior);
         assert!(estimate.is_guess());

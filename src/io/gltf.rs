@@ -18,8 +18,8 @@ use nalgebra::{UnitQuaternion, Vector3};
 use super::json::Json;
 use super::ply::OrientedPoint;
 use crate::error::{Error, Result};
-use crate::geometry::{Camera, Rigid3};
 use crate::geometry::Mesh;
+use crate::geometry::{Camera, Rigid3};
 
 const GLB_MAGIC: u32 = 0x4654_6c67; // "glTF"
 const CHUNK_JSON: u32 = 0x4e4f_534a; // "JSON"
@@ -49,7 +49,12 @@ impl Builder {
             self.bin.push(0);
         }
         let view = self.views.len() as u32;
-        self.views.push(Json::object([("buffer", Json::from(0u32)), ("byteOffset", Json::from(self.bin.len() as f64)), ("byteLength", Json::from(bytes.len() as f64)), ("target", Json::from(target))]));
+        self.views.push(Json::object([
+            ("buffer", Json::from(0u32)),
+            ("byteOffset", Json::from(self.bin.len() as f64)),
+            ("byteLength", Json::from(bytes.len() as f64)),
+            ("target", Json::from(target)),
+        ]));
         self.bin.extend_from_slice(bytes);
         let mut entries = vec![("bufferView".to_string(), Json::from(view))];
         entries.extend(accessor.into_iter().map(|(k, v)| (k.to_string(), v)));
@@ -59,7 +64,11 @@ impl Builder {
 
     fn vec3_f32(&mut self, values: &[[f32; 3]], with_bounds: bool) -> u32 {
         let bytes: Vec<u8> = values.iter().flatten().flat_map(|c| c.to_le_bytes()).collect();
-        let mut accessor = vec![("componentType", Json::from(FLOAT)), ("count", Json::from(values.len() as f64)), ("type", Json::from("VEC3"))];
+        let mut accessor = vec![
+            ("componentType", Json::from(FLOAT)),
+            ("count", Json::from(values.len() as f64)),
+            ("type", Json::from("VEC3")),
+        ];
         if with_bounds {
             // glTF requires min and max on POSITION.
             let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
@@ -77,7 +86,16 @@ impl Builder {
 
     fn colours(&mut self, values: &[[u8; 3]]) -> u32 {
         let bytes: Vec<u8> = values.iter().flat_map(|c| [c[0], c[1], c[2], 255]).collect();
-        self.add(&bytes, ARRAY_BUFFER, vec![("componentType", Json::from(UNSIGNED_BYTE)), ("normalized", Json::Bool(true)), ("count", Json::from(values.len() as f64)), ("type", Json::from("VEC4"))])
+        self.add(
+            &bytes,
+            ARRAY_BUFFER,
+            vec![
+                ("componentType", Json::from(UNSIGNED_BYTE)),
+                ("normalized", Json::Bool(true)),
+                ("count", Json::from(values.len() as f64)),
+                ("type", Json::from("VEC4")),
+            ],
+        )
     }
 
     /// The document around `meshes`, `nodes` and `cameras`, as GLB bytes.
@@ -136,8 +154,20 @@ pub fn write_glb_mesh(mesh: &Mesh) -> Result<Vec<u8>> {
         attributes.push(("COLOR_0", Json::from(builder.colours(&mesh.colours))));
     }
     let indices: Vec<u8> = mesh.triangles.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
-    let index_accessor = builder.add(&indices, ELEMENT_ARRAY_BUFFER, vec![("componentType", Json::from(UNSIGNED_INT)), ("count", Json::from((mesh.triangles.len() * 3) as f64)), ("type", Json::from("SCALAR"))]);
-    let primitive = Json::object([("attributes", Json::object(attributes)), ("indices", Json::from(index_accessor)), ("mode", Json::from(MODE_TRIANGLES))]);
+    let index_accessor = builder.add(
+        &indices,
+        ELEMENT_ARRAY_BUFFER,
+        vec![
+            ("componentType", Json::from(UNSIGNED_INT)),
+            ("count", Json::from((mesh.triangles.len() * 3) as f64)),
+            ("type", Json::from("SCALAR")),
+        ],
+    );
+    let primitive = Json::object([
+        ("attributes", Json::object(attributes)),
+        ("indices", Json::from(index_accessor)),
+        ("mode", Json::from(MODE_TRIANGLES)),
+    ]);
     let meshes = vec![Json::object([("name", Json::from("surface")), ("primitives", Json::Array(vec![primitive]))])];
     let nodes = vec![Json::object([("name", Json::from("surface")), ("mesh", Json::from(0u32))])];
     Ok(builder.finish(meshes, nodes, Vec::new()))
@@ -162,7 +192,11 @@ pub fn write_glb_points(points: &[OrientedPoint], cameras: &[GltfCamera]) -> Res
     let positions: Vec<[f32; 3]> = points.iter().map(|p| p.xyz).collect();
     let normals: Vec<[f32; 3]> = points.iter().map(|p| p.normal).collect();
     let colours: Vec<[u8; 3]> = points.iter().map(|p| p.rgb).collect();
-    let attributes = vec![("POSITION", Json::from(builder.vec3_f32(&positions, true))), ("NORMAL", Json::from(builder.vec3_f32(&normals, false))), ("COLOR_0", Json::from(builder.colours(&colours)))];
+    let attributes = vec![
+        ("POSITION", Json::from(builder.vec3_f32(&positions, true))),
+        ("NORMAL", Json::from(builder.vec3_f32(&normals, false))),
+        ("COLOR_0", Json::from(builder.colours(&colours))),
+    ];
     let primitive = Json::object([("attributes", Json::object(attributes)), ("mode", Json::from(MODE_POINTS))]);
     let meshes = vec![Json::object([("name", Json::from("points")), ("primitives", Json::Array(vec![primitive]))])];
     let mut nodes = vec![Json::object([("name", Json::from("points")), ("mesh", Json::from(0u32))])];
@@ -172,10 +206,23 @@ pub fn write_glb_points(points: &[OrientedPoint], cameras: &[GltfCamera]) -> Res
         let focal = cam.camera.focal_xy();
         let (w, h) = (cam.camera.width as f64, cam.camera.height as f64);
         if !(focal.y > 0.0 && w > 0.0 && h > 0.0) {
-            return Err(Error::InvalidInput { detail: format!("camera {} has no usable focal length or size", cam.name) });
+            return Err(Error::InvalidInput {
+                detail: format!("camera {} has no usable focal length or size", cam.name),
+            });
         }
         let yfov = 2.0 * (0.5 * h / focal.y).atan();
-        gltf_cameras.push(Json::object([("name", Json::from(cam.name.as_str())), ("type", Json::from("perspective")), ("perspective", Json::object([("yfov", Json::from(yfov)), ("aspectRatio", Json::from(w / h)), ("znear", Json::from(CAMERA_ZNEAR))]))]));
+        gltf_cameras.push(Json::object([
+            ("name", Json::from(cam.name.as_str())),
+            ("type", Json::from("perspective")),
+            (
+                "perspective",
+                Json::object([
+                    ("yfov", Json::from(yfov)),
+                    ("aspectRatio", Json::from(w / h)),
+                    ("znear", Json::from(CAMERA_ZNEAR)),
+                ]),
+            ),
+        ]));
         let world_from_cam = cam.cam_from_world.inverse();
         let q = world_from_cam.rotation * half_turn_x;
         let t = world_from_cam.translation;
@@ -192,12 +239,26 @@ pub fn write_glb_points(points: &[OrientedPoint], cameras: &[GltfCamera]) -> Res
 /// The JSON document and BIN chunk of a GLB file; `file_name` labels errors.
 pub fn read_glb(file_name: &str, bytes: &[u8]) -> Result<(Json, Vec<u8>)> {
     let corrupt = |detail: String| Error::CorruptFile { file: file_name.to_string(), detail };
-    let word = |at: usize| -> Result<u32> { bytes.get(at..at + 4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])).ok_or_else(|| corrupt(format!("ends at byte {} inside a header", bytes.len()))) };
+    let word = |at: usize| -> Result<u32> {
+        bytes
+            .get(at..at + 4)
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .ok_or_else(|| corrupt(format!("ends at byte {} inside a header", bytes.len())))
+    };
     if word(0)? != GLB_MAGIC {
-        return Err(Error::UnsupportedFormat { file: file_name.to_string(), format: "this file".into(), hint: "It is not a binary glTF (.glb) file.".into() });
+        return Err(Error::UnsupportedFormat {
+            file: file_name.to_string(),
+            format: "this file".into(),
+            hint: "It is not a binary glTF (.glb) file.".into(),
+        });
     }
     if word(4)? != 2 || word(8)? as usize != bytes.len() {
-        return Err(corrupt(format!("GLB version {} with declared length {} for {} bytes", word(4)?, word(8)?, bytes.len())));
+        return Err(corrupt(format!(
+            "GLB version {} with declared length {} for {} bytes",
+            word(4)?,
+            word(8)?,
+            bytes.len()
+        )));
     }
     // Lengths are added in u64: `20 + json_len` wraps a 32-bit usize in wasm.
     let (json_len, json_type) = (word(12)? as u64, word(16)?);

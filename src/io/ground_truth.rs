@@ -30,12 +30,17 @@ pub fn read_middlebury_par(file_name: &str, text: &str) -> Result<Vec<Middlebury
     let corrupt = |detail: String| Error::CorruptFile { file: file_name.to_string(), detail };
     let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
     let (_, first) = lines.next().ok_or_else(|| corrupt("empty file".into()))?;
-    let count: usize = first.trim().parse().map_err(|_| corrupt(format!("first line {first:?} should be the number of views")))?;
+    let count: usize =
+        first.trim().parse().map_err(|_| corrupt(format!("first line {first:?} should be the number of views")))?;
     let mut views = Vec::with_capacity(count.min(10_000));
     for (i, line) in lines {
         let tokens: Vec<&str> = line.split_whitespace().collect();
         if tokens.len() != 22 {
-            return Err(corrupt(format!("line {}: expected a name and 21 numbers (K, R, t), found {} fields", i + 1, tokens.len())));
+            return Err(corrupt(format!(
+                "line {}: expected a name and 21 numbers (K, R, t), found {} fields",
+                i + 1,
+                tokens.len()
+            )));
         }
         let numbers = tokens[1..]
             .iter()
@@ -47,7 +52,11 @@ pub fn read_middlebury_par(file_name: &str, text: &str) -> Result<Vec<Middlebury
         }
         let rotation = Matrix3::from_row_slice(&numbers[9..18]);
         let translation = Vector3::new(numbers[18], numbers[19], numbers[20]);
-        views.push(MiddleburyView { name: tokens[0].to_string(), calibration, cam_from_world: Rigid3::from_matrix_translation(&rotation, translation) });
+        views.push(MiddleburyView {
+            name: tokens[0].to_string(),
+            calibration,
+            cam_from_world: Rigid3::from_matrix_translation(&rotation, translation),
+        });
     }
     if views.len() != count {
         return Err(corrupt(format!("the header says {count} views but {} are listed", views.len())));
@@ -67,8 +76,14 @@ pub fn middlebury_reconstruction(views: &[MiddleburyView], width: u32, height: u
         });
         let camera_id = index as CameraId + 1;
         let k = &view.calibration;
-        recon.cameras.entry(camera_id).or_insert_with(|| Camera::pinhole(k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)], width, height));
-        recon.images.insert(i as ImageId + 1, Image { name: view.name.clone(), camera_id, cam_from_world: view.cam_from_world, keypoints: Vec::new() });
+        recon
+            .cameras
+            .entry(camera_id)
+            .or_insert_with(|| Camera::pinhole(k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)], width, height));
+        recon.images.insert(
+            i as ImageId + 1,
+            Image { name: view.name.clone(), camera_id, cam_from_world: view.cam_from_world, keypoints: Vec::new() },
+        );
     }
     recon
 }

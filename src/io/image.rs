@@ -54,7 +54,9 @@ impl Default for IntakeOptions {
 impl IntakeOptions {
     pub fn check(&self) -> Result<()> {
         if self.max_side_px < MIN_MAX_SIDE_PX {
-            return Err(Error::InvalidInput { detail: format!("max_side_px is {}; use at least {MIN_MAX_SIDE_PX} px", self.max_side_px) });
+            return Err(Error::InvalidInput {
+                detail: format!("max_side_px is {}; use at least {MIN_MAX_SIDE_PX} px", self.max_side_px),
+            });
         }
         Ok(())
     }
@@ -122,7 +124,10 @@ fn decode_dynamic(file_name: &str, bytes: &[u8]) -> Result<(DynamicImage, Option
     // The JPEG decoder is lenient and fills a cut-off image with grey; a
     // photo cut short in a copy should be reported, not reconstructed from.
     if format == image::ImageFormat::Jpeg && !jpeg_has_end_marker(bytes) {
-        return Err(Error::CorruptFile { file: file_name.to_string(), detail: "the JPEG ends before its image data does (no end-of-image marker)".into() });
+        return Err(Error::CorruptFile {
+            file: file_name.to_string(),
+            detail: "the JPEG ends before its image data does (no end-of-image marker)".into(),
+        });
     }
     let mut decoder = image::ImageReader::with_format(Cursor::new(bytes), format).into_decoder().map_err(corrupt)?;
     // `from_decoder` skips the reader's limits, so the header's size is
@@ -188,7 +193,9 @@ fn jpeg_has_end_marker(bytes: &[u8]) -> bool {
 }
 
 fn apply_orientation(image: &mut DynamicImage, exif: Option<&ExifData>) {
-    if let Some(orientation) = exif.and_then(|e| e.orientation).and_then(|o| image::metadata::Orientation::from_exif(o as u8)) {
+    if let Some(orientation) =
+        exif.and_then(|e| e.orientation).and_then(|o| image::metadata::Orientation::from_exif(o as u8))
+    {
         image.apply_orientation(orientation);
     }
 }
@@ -241,14 +248,25 @@ pub fn rgba_to_grey(rgba: &[u8]) -> Vec<f32> {
     rgba.chunks_exact(4).map(|px| luma(px[0], px[1], px[2])).collect()
 }
 
-fn finish_intake(file_name: &str, image: DynamicImage, exif: Option<ExifData>, options: &IntakeOptions) -> Result<IntakeImage> {
+fn finish_intake(
+    file_name: &str,
+    image: DynamicImage,
+    exif: Option<ExifData>,
+    options: &IntakeOptions,
+) -> Result<IntakeImage> {
     finish_intake_oriented(file_name, image, exif, false, options)
 }
 
 /// `upright`: the pixels are already turned as the photo is meant to be
 /// seen (the browser applied the orientation), so the EXIF orientation
 /// only says which way the sensor's axes lie.
-fn finish_intake_oriented(file_name: &str, mut image: DynamicImage, exif: Option<ExifData>, upright: bool, options: &IntakeOptions) -> Result<IntakeImage> {
+fn finish_intake_oriented(
+    file_name: &str,
+    mut image: DynamicImage,
+    exif: Option<ExifData>,
+    upright: bool,
+    options: &IntakeOptions,
+) -> Result<IntakeImage> {
     options.check()?;
     if image.width() == 0 || image.height() == 0 {
         return Err(Error::CorruptFile { file: file_name.to_string(), detail: "the image has no pixels".into() });
@@ -265,7 +283,11 @@ fn finish_intake_oriented(file_name: &str, mut image: DynamicImage, exif: Option
     }
     let (original_width, original_height) = (image.width(), image.height());
     let (w, h) = working_size(original_width, original_height, options.max_side_px);
-    let working = if (w, h) == (original_width, original_height) { image } else { image.resize_exact(w, h, image::imageops::FilterType::Lanczos3) };
+    let working = if (w, h) == (original_width, original_height) {
+        image
+    } else {
+        image.resize_exact(w, h, image::imageops::FilterType::Lanczos3)
+    };
     let scale = w as f64 / original_width as f64;
     let grey_buffer = working.to_luma32f();
     let grey = GreyImage { width: w, height: h, pixels: grey_buffer.into_raw() };
@@ -295,7 +317,14 @@ pub fn intake_rgba(file_name: &str, decoded: DecodedImage, options: &IntakeOptio
     check_photo_size(file_name, decoded.width, decoded.height)?;
     let expected = decoded.width as u64 * decoded.height as u64 * 4;
     if decoded.rgba.len() as u64 != expected {
-        return Err(Error::InvalidInput { detail: format!("{file_name}: {} bytes of RGBA for {}x{} pixels (expected {expected})", decoded.rgba.len(), decoded.width, decoded.height) });
+        return Err(Error::InvalidInput {
+            detail: format!(
+                "{file_name}: {} bytes of RGBA for {}x{} pixels (expected {expected})",
+                decoded.rgba.len(),
+                decoded.width,
+                decoded.height
+            ),
+        });
     }
     let buffer = image::RgbaImage::from_raw(decoded.width, decoded.height, decoded.rgba)
         .ok_or_else(|| Error::InvalidInput { detail: format!("{file_name}: pixel buffer does not match its size") })?;
@@ -318,11 +347,23 @@ fn sensor_axes_swapped(exif: Option<&ExifData>, width: u32, height: u32) -> bool
 /// AVIF), already upright, with the EXIF the container carries (see
 /// [`super::containers`]): the focal length from the 35 mm equivalent or
 /// the focal plane, as for a JPEG; the prior when there is none.
-pub fn intake_browser_decoded(file_name: &str, decoded: DecodedImage, original: &[u8], options: &IntakeOptions) -> Result<IntakeImage> {
+pub fn intake_browser_decoded(
+    file_name: &str,
+    decoded: DecodedImage,
+    original: &[u8],
+    options: &IntakeOptions,
+) -> Result<IntakeImage> {
     let exif = super::containers::exif_block(original).and_then(|block| parse_exif(&block));
     let expected = decoded.width as usize * decoded.height as usize * 4;
     if decoded.rgba.len() != expected {
-        return Err(Error::InvalidInput { detail: format!("{file_name}: {} bytes of RGBA for {}x{} pixels (expected {expected})", decoded.rgba.len(), decoded.width, decoded.height) });
+        return Err(Error::InvalidInput {
+            detail: format!(
+                "{file_name}: {} bytes of RGBA for {}x{} pixels (expected {expected})",
+                decoded.rgba.len(),
+                decoded.width,
+                decoded.height
+            ),
+        });
     }
     let buffer = image::RgbaImage::from_raw(decoded.width, decoded.height, decoded.rgba)
         .ok_or_else(|| Error::InvalidInput { detail: format!("{file_name}: pixel buffer does not match its size") })?;
@@ -400,7 +441,10 @@ mod tests {
         let decoded = decode("c16.png", &encode(DynamicImage::ImageRgb16(rgb16), image::ImageFormat::Png)).unwrap();
         assert_eq!(&decoded.rgba[..4], &[255, 0, 128, 255]);
         let rgba = image::RgbaImage::from_pixel(2, 1, image::Rgba([1, 2, 3, 4]));
-        assert_eq!(decode("a.png", &encode(DynamicImage::ImageRgba8(rgba), image::ImageFormat::Png)).unwrap().rgba, vec![1, 2, 3, 4, 1, 2, 3, 4]);
+        assert_eq!(
+            decode("a.png", &encode(DynamicImage::ImageRgba8(rgba), image::ImageFormat::Png)).unwrap().rgba,
+            vec![1, 2, 3, 4, 1, 2, 3, 4]
+        );
     }
 
     #[test]
@@ -424,7 +468,9 @@ mod tests {
         assert!(red(&upright, 60, 16) - red(&upright, 3, 16) > 150);
 
         // 6: the stored image is to be turned 90 degrees clockwise.
-        let rotated = decode("rot.jpg", &jpeg_with_exif(64, 32, Some(&tiff_block(&[(0x0112, Value::Short(6))], &[], false)))).unwrap();
+        let rotated =
+            decode("rot.jpg", &jpeg_with_exif(64, 32, Some(&tiff_block(&[(0x0112, Value::Short(6))], &[], false))))
+                .unwrap();
         assert_eq!((rotated.width, rotated.height), (32, 64));
         // The stored left column is now the top row: red rises downwards,
         // and the stored top row is the right column: green rises to the left.
@@ -432,31 +478,60 @@ mod tests {
         assert!(green(&rotated, 2, 32) - green(&rotated, 29, 32) > 150);
 
         // 3: turned half way round.
-        let flipped = decode("180.jpg", &jpeg_with_exif(64, 32, Some(&tiff_block(&[(0x0112, Value::Short(3))], &[], true)))).unwrap();
+        let flipped =
+            decode("180.jpg", &jpeg_with_exif(64, 32, Some(&tiff_block(&[(0x0112, Value::Short(3))], &[], true))))
+                .unwrap();
         assert_eq!((flipped.width, flipped.height), (64, 32));
         assert!(red(&flipped, 3, 16) - red(&flipped, 60, 16) > 150);
     }
 
     #[test]
     fn exif_focal_chain_branch_by_branch_on_jpeg_bytes() {
-        let exif_jpeg = |ifd0: &[(u16, Value)], exif: &[(u16, Value)]| jpeg_with_exif(400, 300, Some(&tiff_block(ifd0, exif, false)));
+        let exif_jpeg = |ifd0: &[(u16, Value)], exif: &[(u16, Value)]| {
+            jpeg_with_exif(400, 300, Some(&tiff_block(ifd0, exif, false)))
+        };
         // 35 mm-equivalent: 28 mm * 500 px / 43.27 mm = 323.5 px.
-        let a = intake_default("a.jpg", &exif_jpeg(&[(0x0110, Value::Ascii("X100"))], &[(0xA405, Value::Short(28)), (0x920A, Value::Rational(23, 1))]));
+        let a = intake_default(
+            "a.jpg",
+            &exif_jpeg(
+                &[(0x0110, Value::Ascii("X100"))],
+                &[(0xA405, Value::Short(28)), (0x920A, Value::Rational(23, 1))],
+            ),
+        );
         assert_eq!(a.focal.source, FocalSource::Equivalent35mm);
         assert!((a.focal.focal_px - 28.0 * 500.0 / 43.266_615_305_567_87).abs() < 1e-9);
         // FocalLength + FocalPlaneXResolution (px per mm, unit 4): 5 mm * 80 px/mm = 400 px.
-        let b = intake_default("b.jpg", &exif_jpeg(&[], &[(0x920A, Value::Rational(5, 1)), (0xA20E, Value::Rational(80, 1)), (0xA210, Value::Short(4))]));
+        let b = intake_default(
+            "b.jpg",
+            &exif_jpeg(
+                &[],
+                &[(0x920A, Value::Rational(5, 1)), (0xA20E, Value::Rational(80, 1)), (0xA210, Value::Short(4))],
+            ),
+        );
         assert_eq!(b.focal.source, FocalSource::FocalPlaneResolution);
         assert!((b.focal.focal_px - 400.0).abs() < 1e-9);
         // A 35 mm focal of 1 is absurd: the focal-plane branch answers.
-        let c = intake_default("c.jpg", &exif_jpeg(&[], &[(0xA405, Value::Short(1)), (0x920A, Value::Rational(5, 1)), (0xA20E, Value::Rational(80, 1)), (0xA210, Value::Short(4))]));
+        let c = intake_default(
+            "c.jpg",
+            &exif_jpeg(
+                &[],
+                &[
+                    (0xA405, Value::Short(1)),
+                    (0x920A, Value::Rational(5, 1)),
+                    (0xA20E, Value::Rational(80, 1)),
+                    (0xA210, Value::Short(4)),
+                ],
+            ),
+        );
         assert_eq!(c.focal.source, FocalSource::FocalPlaneResolution);
         // Nothing usable: the prior, 1.2 x 400 px, marked as a guess.
         let d = intake_default("d.jpg", &jpeg_with_exif(400, 300, None));
         assert_eq!((d.focal.source, d.focal.focal_px), (FocalSource::Prior, 480.0));
         assert!(d.focal.is_guess() && d.exif.is_none());
         // Downscaled to 200 px: the focal length halves with the image.
-        let small = intake("a.jpg", &exif_jpeg(&[], &[(0xA405, Value::Short(28))]), &IntakeOptions { max_side_px: 200 }).unwrap();
+        let small =
+            intake("a.jpg", &exif_jpeg(&[], &[(0xA405, Value::Short(28))]), &IntakeOptions { max_side_px: 200 })
+                .unwrap();
         assert_eq!((small.rgba.width, small.rgba.height, small.scale), (200, 150, 0.5));
         assert!((small.focal.focal_px - a.focal.focal_px / 2.0).abs() < 1e-9);
     }
@@ -464,10 +539,21 @@ mod tests {
     #[test]
     fn same_camera_model_at_the_same_size_shares_a_camera() {
         let with_model = |model: &'static str, w: u32| {
-            let tiff = tiff_block(&[(0x010F, Value::Ascii("Canon")), (0x0110, Value::Ascii(model))], &[(0x920A, Value::Rational(18, 1)), (0xA405, Value::Short(29))], false);
+            let tiff = tiff_block(
+                &[(0x010F, Value::Ascii("Canon")), (0x0110, Value::Ascii(model))],
+                &[(0x920A, Value::Rational(18, 1)), (0xA405, Value::Short(29))],
+                false,
+            );
             intake_default("x.jpg", &jpeg_with_exif(w, 200, Some(&tiff)))
         };
-        let images = vec![with_model("EOS 80D", 300), with_model("EOS 80D", 300), with_model("EOS R5", 300), with_model("EOS 80D", 320), intake_default("n.jpg", &jpeg_with_exif(300, 200, None)), intake_default("m.jpg", &jpeg_with_exif(300, 200, None))];
+        let images = vec![
+            with_model("EOS 80D", 300),
+            with_model("EOS 80D", 300),
+            with_model("EOS R5", 300),
+            with_model("EOS 80D", 320),
+            intake_default("n.jpg", &jpeg_with_exif(300, 200, None)),
+            intake_default("m.jpg", &jpeg_with_exif(300, 200, None)),
+        ];
         let assignment = share_cameras(&images);
         assert_eq!(assignment.camera_of_image, vec![1, 1, 2, 3, 4, 5]);
         let shared = &assignment.cameras[&1];
@@ -517,9 +603,8 @@ mod tests {
     }
 
     fn png_bytes(width: u32, height: u32) -> Vec<u8> {
-        let raster = image::RgbaImage::from_fn(width, height, |x, y| {
-            image::Rgba([(x * 40) as u8, (y * 60) as u8, 7, 255])
-        });
+        let raster =
+            image::RgbaImage::from_fn(width, height, |x, y| image::Rgba([(x * 40) as u8, (y * 60) as u8, 7, 255]));
         let mut out = std::io::Cursor::new(Vec::new());
         raster.write_to(&mut out, image::ImageFormat::Png).unwrap();
         out.into_inner()

@@ -369,7 +369,8 @@ impl Parser<'_> {
                         b't' => '\t',
                         b'u' => {
                             let high = self.hex4()?;
-                            let code = if (0xD800..0xDC00).contains(&high) && self.bytes[self.pos..].starts_with(b"\\u") {
+                            let code = if (0xD800..0xDC00).contains(&high) && self.bytes[self.pos..].starts_with(b"\\u")
+                            {
                                 self.pos += 2;
                                 let low = self.hex4()?;
                                 0x10000 + ((high - 0xD800) << 10) + (low.wrapping_sub(0xDC00) & 0x3FF)
@@ -398,7 +399,10 @@ mod tests {
 
     #[test]
     fn parses_every_kind_of_value() {
-        let value = Json::parse(r#" {"a": [1, -2.5e3, 0.1], "b": {"c": null, "d": true}, "e": "x\"\u00e9\ud83d\ude00\n", "f": false} "#).unwrap();
+        let value = Json::parse(
+            r#" {"a": [1, -2.5e3, 0.1], "b": {"c": null, "d": true}, "e": "x\"\u00e9\ud83d\ude00\n", "f": false} "#,
+        )
+        .unwrap();
         assert_eq!(value.get("a").unwrap().as_array().unwrap()[1].as_f64(), Some(-2500.0));
         assert_eq!(value.get("b").unwrap().get("c"), Some(&Json::Null));
         assert_eq!(value.get("b").unwrap().get("d").unwrap().as_bool(), Some(true));
@@ -417,7 +421,15 @@ mod tests {
         for text in [value.to_pretty_string(), value.to_compact_string()] {
             let back = Json::parse(&text).unwrap();
             assert_eq!(back, value, "{text}");
-            let bits = |j: &Json| j.get("numbers").unwrap().as_array().unwrap().iter().map(|n| n.as_f64().unwrap().to_bits()).collect::<Vec<_>>();
+            let bits = |j: &Json| {
+                j.get("numbers")
+                    .unwrap()
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|n| n.as_f64().unwrap().to_bits())
+                    .collect::<Vec<_>>()
+            };
             assert_eq!(bits(&back), bits(&value));
         }
     }

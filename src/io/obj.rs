@@ -28,7 +28,8 @@ pub fn write_obj(mesh: &Mesh) -> String {
     }
     for tri in &mesh.triangles {
         let [a, b, c] = tri.map(|v| v + 1);
-        let _ = if with_normals { writeln!(out, "f {a}//{a} {b}//{b} {c}//{c}") } else { writeln!(out, "f {a} {b} {c}") };
+        let _ =
+            if with_normals { writeln!(out, "f {a}//{a} {b}//{b} {c}//{c}") } else { writeln!(out, "f {a} {b} {c}") };
     }
     out
 }
@@ -39,7 +40,12 @@ mod tests {
 
     #[test]
     fn vertices_carry_colours_and_faces_are_one_based() {
-        let mesh = Mesh { positions: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.5, 0.0]], normals: vec![], colours: vec![[255, 0, 0], [0, 255, 0], [0, 0, 51]], triangles: vec![[0, 1, 2]] };
+        let mesh = Mesh {
+            positions: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.5, 0.0]],
+            normals: vec![],
+            colours: vec![[255, 0, 0], [0, 255, 0], [0, 0, 51]],
+            triangles: vec![[0, 1, 2]],
+        };
         let text = write_obj(&mesh);
         let lines: Vec<&str> = text.lines().collect();
         assert_eq!(lines[1], "v 0 0 0 1.0000 0.0000 0.0000");

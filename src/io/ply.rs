@@ -90,7 +90,11 @@ impl ScalarType {
             ($t:ty) => {{
                 let mut raw = [0u8; std::mem::size_of::<$t>()];
                 raw.copy_from_slice(bytes);
-                if encoding == Encoding::BigEndian { <$t>::from_be_bytes(raw) as f64 } else { <$t>::from_le_bytes(raw) as f64 }
+                if encoding == Encoding::BigEndian {
+                    <$t>::from_be_bytes(raw) as f64
+                } else {
+                    <$t>::from_le_bytes(raw) as f64
+                }
             }};
         }
         match self {
@@ -115,11 +119,19 @@ struct Property {
 pub fn read_ply(file_name: &str, bytes: &[u8]) -> Result<Vec<ColoredPoint>> {
     let corrupt = |detail: String| Error::CorruptFile { file: file_name.to_string(), detail };
     if !bytes.starts_with(b"ply") {
-        return Err(Error::UnsupportedFormat { file: file_name.to_string(), format: "this file".into(), hint: "It is not a PLY file (it does not start with \"ply\").".into() });
+        return Err(Error::UnsupportedFormat {
+            file: file_name.to_string(),
+            format: "this file".into(),
+            hint: "It is not a PLY file (it does not start with \"ply\").".into(),
+        });
     }
     const END: &[u8] = b"end_header";
     let end = bytes.windows(END.len()).position(|w| w == END).ok_or_else(|| corrupt("no end_header line".into()))?;
-    let body_start = bytes[end..].iter().position(|b| *b == b'\n').map(|i| end + i + 1).ok_or_else(|| corrupt("header does not end with a newline".into()))?;
+    let body_start = bytes[end..]
+        .iter()
+        .position(|b| *b == b'\n')
+        .map(|i| end + i + 1)
+        .ok_or_else(|| corrupt("header does not end with a newline".into()))?;
     let header = std::str::from_utf8(&bytes[..end]).map_err(|_| corrupt("header is not text".into()))?;
 
     let mut encoding = None;
@@ -153,7 +165,9 @@ pub fn read_ply(file_name: &str, bytes: &[u8]) -> Result<Vec<ColoredPoint>> {
                     return Err(corrupt(format!("element {name} comes before the vertices; Instant3D reads point clouds whose first element is vertex")));
                 }
             }
-            ["property", "list", ..] if in_vertex => return Err(corrupt("vertex has a list property; expected scalar properties only".into())),
+            ["property", "list", ..] if in_vertex => {
+                return Err(corrupt("vertex has a list property; expected scalar properties only".into()))
+            }
             ["property", kind, name] if in_vertex => {
                 let scalar = ScalarType::parse(kind).ok_or_else(|| corrupt(format!("unknown property type {kind}")))?;
                 properties.push(Property { name: name.to_string(), scalar });
@@ -185,14 +199,17 @@ pub fn read_ply(file_name: &str, bytes: &[u8]) -> Result<Vec<ColoredPoint>> {
         rgb: colour.map(|c| [0, 1, 2].map(|k| to_u8(values[c[k]], properties[c[k]].scalar))).unwrap_or([255, 255, 255]),
     };
     let finite = |i: usize, point: Option<&ColoredPoint>| match point {
-        Some(p) if !p.xyz.iter().all(|v| v.is_finite()) => Err(corrupt(format!("vertex {i} is at {:?}, not a finite position", p.xyz))),
+        Some(p) if !p.xyz.iter().all(|v| v.is_finite()) => {
+            Err(corrupt(format!("vertex {i} is at {:?}, not a finite position", p.xyz)))
+        }
         _ => Ok(()),
     };
     if encoding == Encoding::Ascii {
         let text = std::str::from_utf8(body).map_err(|_| corrupt("ascii body is not text".into()))?;
         let mut lines = text.lines().filter(|l| !l.trim().is_empty());
         for i in 0..count {
-            let line = lines.next().ok_or_else(|| corrupt(format!("truncated: {count} vertices declared, {i} found")))?;
+            let line =
+                lines.next().ok_or_else(|| corrupt(format!("truncated: {count} vertices declared, {i} found")))?;
             let mut tokens = line.split_whitespace();
             for slot in values.iter_mut() {
                 let token = tokens.next().ok_or_else(|| corrupt(format!("vertex {i} has too few values")))?;
@@ -263,7 +280,10 @@ pub fn write_ply_mesh(mesh: &crate::geometry::Mesh) -> Vec<u8> {
     if with_colours {
         header.push_str("property uchar red\nproperty uchar green\nproperty uchar blue\n");
     }
-    header.push_str(&format!("element face {}\nproperty list uchar int vertex_indices\nend_header\n", mesh.triangles.len()));
+    header.push_str(&format!(
+        "element face {}\nproperty list uchar int vertex_indices\nend_header\n",
+        mesh.triangles.len()
+    ));
     let mut out = Vec::with_capacity(header.len() + n * 27 + mesh.triangles.len() * 13);
     out.extend_from_slice(header.as_bytes());
     for i in 0..n {
@@ -321,13 +341,22 @@ mod tests {
                      property uchar red\nproperty uchar green\nproperty uchar blue\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n\
                      1 2 3 0.5 10 20 30\n-1 -2 -3 0.5 40 50 60\n3 0 1 1\n";
         let points = read_ply("a.ply", ascii.as_bytes()).unwrap();
-        assert_eq!(points, vec![ColoredPoint { xyz: [1.0, 2.0, 3.0], rgb: [10, 20, 30] }, ColoredPoint { xyz: [-1.0, -2.0, -3.0], rgb: [40, 50, 60] }]);
+        assert_eq!(
+            points,
+            vec![
+                ColoredPoint { xyz: [1.0, 2.0, 3.0], rgb: [10, 20, 30] },
+                ColoredPoint { xyz: [-1.0, -2.0, -3.0], rgb: [40, 50, 60] }
+            ]
+        );
 
         let mut big = b"ply\nformat binary_big_endian 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n".to_vec();
         for c in [1.5f32, -2.0, 4.0] {
             big.extend_from_slice(&c.to_be_bytes());
         }
-        assert_eq!(read_ply("b.ply", &big).unwrap(), vec![ColoredPoint { xyz: [1.5, -2.0, 4.0], rgb: [255, 255, 255] }]);
+        assert_eq!(
+            read_ply("b.ply", &big).unwrap(),
+            vec![ColoredPoint { xyz: [1.5, -2.0, 4.0], rgb: [255, 255, 255] }]
+        );
     }
 
     #[test]

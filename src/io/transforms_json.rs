@@ -36,7 +36,13 @@ impl TransformsIntrinsics {
         if [self.k1, self.k2, self.p1, self.p2].iter().all(|k| *k == 0.0) {
             Camera::pinhole(fx, fy, cx, cy, self.w, self.h)
         } else {
-            Camera { model: CameraModel::Opencv, width: self.w, height: self.h, params: vec![fx, fy, cx, cy, self.k1, self.k2, self.p1, self.p2], focal_is_prior: false }
+            Camera {
+                model: CameraModel::Opencv,
+                width: self.w,
+                height: self.h,
+                params: vec![fx, fy, cx, cy, self.k1, self.k2, self.p1, self.p2],
+                focal_is_prior: false,
+            }
         }
     }
 
@@ -146,33 +152,59 @@ impl PartialIntrinsics {
     fn resolve(&self, file: &str, frame: usize, fallback_size: Option<(u32, u32)>) -> Result<TransformsIntrinsics> {
         let missing = |what: &str| Error::CorruptFile {
             file: file.to_string(),
-            detail: format!("frame {frame}: {what} is missing; give the image size for files that only carry camera_angle_x"),
+            detail: format!(
+                "frame {frame}: {what} is missing; give the image size for files that only carry camera_angle_x"
+            ),
         };
         let size = |v: Option<f64>, fallback: Option<u32>, what: &str| -> Result<u32> {
             match v {
                 Some(x) if x >= 1.0 && x <= u32::MAX as f64 && x.fract() == 0.0 => Ok(x as u32),
-                Some(x) => Err(Error::CorruptFile { file: file.to_string(), detail: format!("frame {frame}: {what} = {x} is not an image size") }),
+                Some(x) => Err(Error::CorruptFile {
+                    file: file.to_string(),
+                    detail: format!("frame {frame}: {what} = {x} is not an image size"),
+                }),
                 None => fallback.ok_or_else(|| missing(what)),
             }
         };
         let w = size(self.w, fallback_size.map(|s| s.0), "w")?;
         let h = size(self.h, fallback_size.map(|s| s.1), "h")?;
         let from_angle = |angle: f64, side: u32| 0.5 * side as f64 / (0.5 * angle).tan();
-        let fl_x = self.fl_x.or(self.angle_x.map(|a| from_angle(a, w))).ok_or_else(|| missing("fl_x (or camera_angle_x)"))?;
+        let fl_x =
+            self.fl_x.or(self.angle_x.map(|a| from_angle(a, w))).ok_or_else(|| missing("fl_x (or camera_angle_x)"))?;
         let fl_y = self.fl_y.or(self.angle_y.map(|a| from_angle(a, h))).unwrap_or(fl_x);
         if !(fl_x > 0.0 && fl_y > 0.0 && fl_x.is_finite() && fl_y.is_finite()) {
-            return Err(Error::CorruptFile { file: file.to_string(), detail: format!("frame {frame}: focal lengths {fl_x}, {fl_y} must be positive") });
+            return Err(Error::CorruptFile {
+                file: file.to_string(),
+                detail: format!("frame {frame}: focal lengths {fl_x}, {fl_y} must be positive"),
+            });
         }
         let [k1, k2, p1, p2] = self.k.map(|k| k.unwrap_or(0.0));
-        let intrinsics = TransformsIntrinsics { fl_x, fl_y, cx: self.cx.unwrap_or(w as f64 / 2.0), cy: self.cy.unwrap_or(h as f64 / 2.0), w, h, k1, k2, p1, p2 };
+        let intrinsics = TransformsIntrinsics {
+            fl_x,
+            fl_y,
+            cx: self.cx.unwrap_or(w as f64 / 2.0),
+            cy: self.cy.unwrap_or(h as f64 / 2.0),
+            w,
+            h,
+            k1,
+            k2,
+            p1,
+            p2,
+        };
         // cx = 1e999 is infinity once parsed: it would train at 0 samples/s and still report a PSNR.
-        intrinsics.to_camera().check().map_err(|e| Error::CorruptFile { file: file.to_string(), detail: format!("frame {frame}: {e}") })?;
+        intrinsics
+            .to_camera()
+            .check()
+            .map_err(|e| Error::CorruptFile { file: file.to_string(), detail: format!("frame {frame}: {e}") })?;
         Ok(intrinsics)
     }
 }
 
 fn matrix4(file: &str, frame: usize, value: Option<&Json>) -> Result<Matrix4<f64>> {
-    let bad = || Error::CorruptFile { file: file.to_string(), detail: format!("frame {frame}: transform_matrix must be 4 rows of 4 numbers") };
+    let bad = || Error::CorruptFile {
+        file: file.to_string(),
+        detail: format!("frame {frame}: transform_matrix must be 4 rows of 4 numbers"),
+    };
     let rows = value.and_then(Json::as_array).filter(|r| r.len() == 4).ok_or_else(bad)?;
     let mut out = Matrix4::zeros();
     for (i, row) in rows.iter().enumerate() {
@@ -186,8 +218,13 @@ fn matrix4(file: &str, frame: usize, value: Option<&Json>) -> Result<Matrix4<f64
 
 /// Reads a transforms.json. `fallback_size` is the image size (w, h) for
 /// files that do not say it (NeRF-synthetic: 800x800, or 400x400 downscaled).
-pub fn read_transforms_json(file_name: &str, text: &str, fallback_size: Option<(u32, u32)>) -> Result<TransformsDataset> {
-    let root = Json::parse(text).map_err(|e| Error::CorruptFile { file: file_name.to_string(), detail: format!("not valid JSON at {e}") })?;
+pub fn read_transforms_json(
+    file_name: &str,
+    text: &str,
+    fallback_size: Option<(u32, u32)>,
+) -> Result<TransformsDataset> {
+    let root = Json::parse(text)
+        .map_err(|e| Error::CorruptFile { file: file_name.to_string(), detail: format!("not valid JSON at {e}") })?;
     if let Some(model) = root.get("camera_model").and_then(Json::as_str) {
         if model != "OPENCV" && model != "PINHOLE" && model != "SIMPLE_PINHOLE" {
             return Err(Error::UnsupportedFormat {
@@ -198,18 +235,28 @@ pub fn read_transforms_json(file_name: &str, text: &str, fallback_size: Option<(
         }
     }
     let global = PartialIntrinsics::of(&root);
-    let frames_json = root.get("frames").and_then(Json::as_array).ok_or_else(|| Error::CorruptFile { file: file_name.to_string(), detail: "no \"frames\" array".into() })?;
+    let frames_json = root
+        .get("frames")
+        .and_then(Json::as_array)
+        .ok_or_else(|| Error::CorruptFile { file: file_name.to_string(), detail: "no \"frames\" array".into() })?;
     crate::limits::at_most(file_name, "frames", frames_json.len() as u64, crate::limits::MAX_FRAMES)?;
     let mut frames = Vec::with_capacity(frames_json.len());
     for (i, frame) in frames_json.iter().enumerate() {
         let file_path = frame
             .get("file_path")
             .and_then(Json::as_str)
-            .ok_or_else(|| Error::CorruptFile { file: file_name.to_string(), detail: format!("frame {i}: no file_path") })?
+            .ok_or_else(|| Error::CorruptFile {
+                file: file_name.to_string(),
+                detail: format!("frame {i}: no file_path"),
+            })?
             .to_string();
         let world_from_cam_opengl = matrix4(file_name, i, frame.get("transform_matrix"))?;
         let intrinsics = PartialIntrinsics::of(frame).over(global).resolve(file_name, i, fallback_size)?;
-        let image_id = frame.get("colmap_im_id").and_then(Json::as_f64).filter(|v| *v >= 0.0 && v.fract() == 0.0).map(|v| v as ImageId);
+        let image_id = frame
+            .get("colmap_im_id")
+            .and_then(Json::as_f64)
+            .filter(|v| *v >= 0.0 && v.fract() == 0.0)
+            .map(|v| v as ImageId);
         frames.push(TransformsFrame { file_path, world_from_cam_opengl, intrinsics, image_id });
     }
     Ok(TransformsDataset { frames })
@@ -220,12 +267,10 @@ pub fn read_transforms_json(file_name: &str, text: &str, fallback_size: Option<(
 /// frames whose camera differs carry their own (what nerfstudio reads).
 /// `image_dir` is prefixed to each image name (e.g. `"images/"`).
 pub fn write_transforms_json(recon: &Reconstruction, image_dir: &str) -> Result<String> {
-    let first_camera = recon
-        .images
-        .values()
-        .next()
-        .and_then(|image| recon.cameras.get(&image.camera_id))
-        .ok_or_else(|| Error::InvalidInput { detail: "transforms.json needs at least one image with its camera".into() })?;
+    let first_camera =
+        recon.images.values().next().and_then(|image| recon.cameras.get(&image.camera_id)).ok_or_else(|| {
+            Error::InvalidInput { detail: "transforms.json needs at least one image with its camera".into() }
+        })?;
     let global = TransformsIntrinsics::from_camera(first_camera);
     let mut root: Vec<(String, Json)> = vec![("camera_model".into(), "OPENCV".into())];
     root.push(("camera_angle_x".into(), (2.0 * (0.5 * global.w as f64 / global.fl_x).atan()).into()));
@@ -233,9 +278,12 @@ pub fn write_transforms_json(recon: &Reconstruction, image_dir: &str) -> Result<
     root.extend(global.entries().into_iter().map(|(k, v)| (k.to_string(), v)));
     let mut frames = Vec::with_capacity(recon.images.len());
     for (image_id, image) in &recon.images {
-        let camera = recon.cameras.get(&image.camera_id).ok_or_else(|| Error::InvalidInput { detail: format!("image {image_id} uses camera {} which does not exist", image.camera_id) })?;
+        let camera = recon.cameras.get(&image.camera_id).ok_or_else(|| Error::InvalidInput {
+            detail: format!("image {image_id} uses camera {} which does not exist", image.camera_id),
+        })?;
         let world_from_cam_opengl = image.cam_from_world.inverse().matrix4() * flip_yz();
-        let rows = (0..4).map(|i| Json::Array((0..4).map(|j| world_from_cam_opengl[(i, j)].into()).collect())).collect();
+        let rows =
+            (0..4).map(|i| Json::Array((0..4).map(|j| world_from_cam_opengl[(i, j)].into()).collect())).collect();
         let mut frame: Vec<(String, Json)> = vec![
             ("file_path".into(), format!("{image_dir}{}", image.name).into()),
             ("transform_matrix".into(), Json::Array(rows)),
@@ -277,7 +325,9 @@ pub fn reconstruction_from_transforms(dataset: &TransformsDataset, strip_prefix:
         recon.cameras.entry(camera_id).or_insert_with(|| frame.intrinsics.to_camera());
         let name = frame.file_path.strip_prefix(strip_prefix).unwrap_or(&frame.file_path).to_string();
         let image_id = image_id.unwrap_or(0);
-        recon.images.insert(image_id, Image { name, camera_id, cam_from_world: frame.cam_from_world(), keypoints: Vec::new() });
+        recon
+            .images
+            .insert(image_id, Image { name, camera_id, cam_from_world: frame.cam_from_world(), keypoints: Vec::new() });
     }
     recon
 }
@@ -291,13 +341,19 @@ mod tests {
     const POSE_TOL: f64 = 1e-12;
 
     fn model() -> Reconstruction {
-        let mut recon = synthetic_scene(&SyntheticSceneOptions { num_points: 10, num_images: 5, ..Default::default() }).unwrap().truth;
+        let mut recon = synthetic_scene(&SyntheticSceneOptions { num_points: 10, num_images: 5, ..Default::default() })
+            .unwrap()
+            .truth;
         recon.points3d.clear();
         for image in recon.images.values_mut() {
             image.keypoints.clear();
         }
         recon.cameras.insert(1, Camera::pinhole(500.0, 505.0, 320.5, 240.25, 640, 480));
-        recon.cameras.insert(2, Camera::new(CameraModel::Opencv, 800, 600, vec![700.0, 701.0, 400.0, 300.0, -0.1, 0.02, 0.001, -0.002]).unwrap());
+        recon.cameras.insert(
+            2,
+            Camera::new(CameraModel::Opencv, 800, 600, vec![700.0, 701.0, 400.0, 300.0, -0.1, 0.02, 0.001, -0.002])
+                .unwrap(),
+        );
         recon.images.get_mut(&3).unwrap().camera_id = 2;
         recon
     }
@@ -343,9 +399,15 @@ mod tests {
         let k = dataset.frames[0].intrinsics;
         // 90 degrees across 400 px: f = 200 / tan(45 deg) = 200.
         assert!((k.fl_x - 200.0).abs() < 1e-9 && k.fl_y == k.fl_x && (k.cx, k.cy) == (200.0, 200.0));
-        let bad = read_transforms_json("t.json", r#"{"frames": [{"file_path": "a", "transform_matrix": [[1,0,0]]}]}"#, Some((4, 4))).unwrap_err();
+        let bad = read_transforms_json(
+            "t.json",
+            r#"{"frames": [{"file_path": "a", "transform_matrix": [[1,0,0]]}]}"#,
+            Some((4, 4)),
+        )
+        .unwrap_err();
         assert!(bad.to_string().contains("transform_matrix"), "{bad}");
-        let fisheye = read_transforms_json("t.json", r#"{"camera_model": "OPENCV_FISHEYE", "frames": []}"#, None).unwrap_err();
+        let fisheye =
+            read_transforms_json("t.json", r#"{"camera_model": "OPENCV_FISHEYE", "frames": []}"#, None).unwrap_err();
         assert_eq!(fisheye.kind(), "unsupported-format");
     }
 }

@@ -29,11 +29,17 @@ pub fn write_zip(files: &[(String, Vec<u8>)]) -> Result<Vec<u8>> {
     let mut out = Vec::new();
     let mut central = Vec::new();
     for (name, data) in files {
-        if name.is_empty() || name.starts_with('/') || name.split('/').any(|part| part == "..") || name.len() > u16::MAX as usize {
+        if name.is_empty()
+            || name.starts_with('/')
+            || name.split('/').any(|part| part == "..")
+            || name.len() > u16::MAX as usize
+        {
             return Err(Error::InvalidInput { detail: format!("zip entry name {name:?} must be a relative path") });
         }
         if data.len() >= u32::MAX as usize || out.len() >= u32::MAX as usize {
-            return Err(Error::InvalidInput { detail: format!("zip entry {name} is too large for a ZIP without ZIP64 (4 GiB)") });
+            return Err(Error::InvalidInput {
+                detail: format!("zip entry {name} is too large for a ZIP without ZIP64 (4 GiB)"),
+            });
         }
         let crc = crc32(data);
         let offset = out.len() as u32;
@@ -65,7 +71,9 @@ pub fn write_zip(files: &[(String, Vec<u8>)]) -> Result<Vec<u8>> {
         central.extend_from_slice(name.as_bytes());
     }
     if files.len() > u16::MAX as usize {
-        return Err(Error::InvalidInput { detail: format!("{} zip entries; at most 65535 without ZIP64", files.len()) });
+        return Err(Error::InvalidInput {
+            detail: format!("{} zip entries; at most 65535 without ZIP64", files.len()),
+        });
     }
     let central_offset = out.len() as u32;
     out.extend_from_slice(&central);
@@ -83,8 +91,15 @@ pub fn write_zip(files: &[(String, Vec<u8>)]) -> Result<Vec<u8>> {
 /// for the page's own share files and for tests.
 pub fn read_stored_zip(file_name: &str, bytes: &[u8]) -> Result<Vec<(String, Vec<u8>)>> {
     let corrupt = |detail: &str| Error::CorruptFile { file: file_name.to_string(), detail: detail.to_string() };
-    let u16_at = |at: usize| bytes.get(at..at + 2).map(|b| u16::from_le_bytes([b[0], b[1]]) as usize).ok_or_else(|| corrupt("truncated"));
-    let u32_at = |at: usize| bytes.get(at..at + 4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize).ok_or_else(|| corrupt("truncated"));
+    let u16_at = |at: usize| {
+        bytes.get(at..at + 2).map(|b| u16::from_le_bytes([b[0], b[1]]) as usize).ok_or_else(|| corrupt("truncated"))
+    };
+    let u32_at = |at: usize| {
+        bytes
+            .get(at..at + 4)
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
+            .ok_or_else(|| corrupt("truncated"))
+    };
     let mut files = Vec::new();
     let mut at = 0;
     while bytes.get(at..at + 4) == Some(&0x0403_4b50u32.to_le_bytes()) {
@@ -127,7 +142,10 @@ mod tests {
 
     #[test]
     fn archives_round_trip_and_damage_is_caught() {
-        let files = vec![("sparse/cameras.txt".to_string(), b"# cameras\n".to_vec()), ("points.ply".to_string(), vec![0u8, 1, 2, 255])];
+        let files = vec![
+            ("sparse/cameras.txt".to_string(), b"# cameras\n".to_vec()),
+            ("points.ply".to_string(), vec![0u8, 1, 2, 255]),
+        ];
         let zip = write_zip(&files).unwrap();
         assert_eq!(&zip[..4], b"PK\x03\x04");
         assert_eq!(read_stored_zip("m.zip", &zip).unwrap(), files);

@@ -37,7 +37,9 @@ impl MeshStats {
             let c = triangle_cross(&mesh.positions, tri);
             area += 0.5 * ((c[0] as f64).powi(2) + (c[1] as f64).powi(2) + (c[2] as f64).powi(2)).sqrt();
             let [a, b, d] = tri.map(|v| mesh.positions[v as usize].map(|x| x as f64));
-            volume += (a[0] * (b[1] * d[2] - b[2] * d[1]) - a[1] * (b[0] * d[2] - b[2] * d[0]) + a[2] * (b[0] * d[1] - b[1] * d[0])) / 6.0;
+            volume += (a[0] * (b[1] * d[2] - b[2] * d[1]) - a[1] * (b[0] * d[2] - b[2] * d[0])
+                + a[2] * (b[0] * d[1] - b[1] * d[0]))
+                / 6.0;
             for k in 0..3 {
                 let (u, v) = (tri[k], tri[(k + 1) % 3]);
                 *edges.entry((u.min(v), u.max(v))).or_insert(0) += 1;
@@ -46,7 +48,15 @@ impl MeshStats {
         let boundary_edges = edges.values().filter(|c| **c == 1).count();
         let non_manifold_edges = edges.values().filter(|c| **c > 2).count();
         let components = component_labels(mesh).1.len();
-        Self { vertices: mesh.positions.len(), triangles: mesh.triangles.len(), area, volume, boundary_edges, non_manifold_edges, components }
+        Self {
+            vertices: mesh.positions.len(),
+            triangles: mesh.triangles.len(),
+            area,
+            volume,
+            boundary_edges,
+            non_manifold_edges,
+            components,
+        }
     }
 }
 
@@ -115,7 +125,9 @@ const DECIMATE_BISECTIONS: usize = 16;
 /// left as it is.
 pub fn decimate(mesh: &Mesh, target_faces: usize) -> Result<Mesh> {
     if target_faces < 4 {
-        return Err(Error::InvalidInput { detail: format!("a decimation target of {target_faces} faces is too small; ask for at least 4") });
+        return Err(Error::InvalidInput {
+            detail: format!("a decimation target of {target_faces} faces is too small; ask for at least 4"),
+        });
     }
     if mesh.triangles.len() <= target_faces {
         return Ok(mesh.clone());
@@ -158,7 +170,10 @@ fn cluster(mesh: &Mesh, origin: [f32; 3], cell: f64) -> Mesh {
             id
         })
         .collect();
-    let mut out = Mesh { positions: sums.iter().zip(&members).map(|(s, &m)| s.map(|v| (v / m as f64) as f32)).collect(), ..Default::default() };
+    let mut out = Mesh {
+        positions: sums.iter().zip(&members).map(|(s, &m)| s.map(|v| (v / m as f64) as f32)).collect(),
+        ..Default::default()
+    };
     let average = |values: &[[f32; 3]]| -> Vec<[f32; 3]> {
         let mut acc = vec![[0f32; 3]; members.len()];
         for (v, &c) in values.iter().zip(&vertex_cluster) {
@@ -169,14 +184,25 @@ fn cluster(mesh: &Mesh, origin: [f32; 3], cell: f64) -> Mesh {
         acc
     };
     if mesh.normals.len() == mesh.positions.len() {
-        out.normals = average(&mesh.normals).into_iter().map(|n| {
-            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-            if len > 0.0 { n.map(|c| c / len) } else { n }
-        }).collect();
+        out.normals = average(&mesh.normals)
+            .into_iter()
+            .map(|n| {
+                let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+                if len > 0.0 {
+                    n.map(|c| c / len)
+                } else {
+                    n
+                }
+            })
+            .collect();
     }
     if mesh.colours.len() == mesh.positions.len() {
         let as_f32: Vec<[f32; 3]> = mesh.colours.iter().map(|c| c.map(|v| v as f32)).collect();
-        out.colours = average(&as_f32).into_iter().zip(&members).map(|(s, &m)| s.map(|v| (v / m as f32).round().clamp(0.0, 255.0) as u8)).collect();
+        out.colours = average(&as_f32)
+            .into_iter()
+            .zip(&members)
+            .map(|(s, &m)| s.map(|v| (v / m as f32).round().clamp(0.0, 255.0) as u8))
+            .collect();
     }
     let mut seen: HashSet<[u32; 3]> = HashSet::new();
     for tri in &mesh.triangles {

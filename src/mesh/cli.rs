@@ -21,9 +21,9 @@ use crate::io::image::{decode, DecodedImage};
 use crate::io::json::Json;
 use crate::io::obj::write_obj;
 use crate::io::ply::{write_ply_mesh, write_ply_oriented, OrientedPoint};
-use crate::sfm::alignment::{umeyama, Sim3};
 use crate::nerf::scene::SceneBox;
 use crate::nerf::trainer::{TrainOptions, TrainView, Trainer};
+use crate::sfm::alignment::{umeyama, Sim3};
 
 pub const USAGE: &str = "mesh (SCENE | --analytic) --out OUT_DIR [--seconds S | --steps N] [--resolution R] [--threshold T] [--faces N (0: all)] [--reference-box x0,y0,z0,x1,y1,z1] [--align-middlebury PAR_FILE] [--background R,G,B] [--no-mesh] [--sweep T1,T2,..] [--max-side PX] [--test-views K] [--no-points] [--threads T] [--seed N]";
 
@@ -77,10 +77,33 @@ struct Args {
 fn parse(args: &[String]) -> Result<Args> {
     let mut it = args.iter();
     let (mut scene, mut out) = (None, None);
-    let mut parsed = Args { scene: PathBuf::new(), out: PathBuf::new(), seconds: None, steps: None, mesh: FieldMeshOptions::default(), sweep: Vec::new(), max_side: 800, test_views: None, points: true, analytic: false, reference_box: None, align_middlebury: None, mesh_wanted: true, background: None, threshold_given: false, threads: 0, seed: 1 };
+    let mut parsed = Args {
+        scene: PathBuf::new(),
+        out: PathBuf::new(),
+        seconds: None,
+        steps: None,
+        mesh: FieldMeshOptions::default(),
+        sweep: Vec::new(),
+        max_side: 800,
+        test_views: None,
+        points: true,
+        analytic: false,
+        reference_box: None,
+        align_middlebury: None,
+        mesh_wanted: true,
+        background: None,
+        threshold_given: false,
+        threads: 0,
+        seed: 1,
+    };
     while let Some(arg) = it.next() {
         let mut value = |name: &str| it.next().cloned().ok_or_else(|| usage(&format!("{name} needs a value")));
-        let number = |name: &str, v: String| v.parse::<f64>().ok().filter(|x| x.is_finite() && *x >= 0.0).ok_or_else(|| usage(&format!("{name} needs a non-negative number, got {v}")));
+        let number = |name: &str, v: String| {
+            v.parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite() && *x >= 0.0)
+                .ok_or_else(|| usage(&format!("{name} needs a non-negative number, got {v}")))
+        };
         match arg.as_str() {
             "--out" => out = Some(PathBuf::from(value("--out")?)),
             "--seconds" => parsed.seconds = Some(number("--seconds", value("--seconds")?)?),
@@ -99,8 +122,14 @@ fn parse(args: &[String]) -> Result<Args> {
             "--no-mesh" => parsed.mesh_wanted = false,
             "--background" => {
                 let list = value("--background")?;
-                let v: Vec<f32> = list.split(',').filter_map(|s| s.trim().parse::<f32>().ok()).filter(|c| (0.0..=255.0).contains(c)).collect();
-                let &[r, g, b] = &v[..] else { return Err(usage("--background needs three numbers 0-255: R,G,B (0,0,0 for a black backdrop)")) };
+                let v: Vec<f32> = list
+                    .split(',')
+                    .filter_map(|s| s.trim().parse::<f32>().ok())
+                    .filter(|c| (0.0..=255.0).contains(c))
+                    .collect();
+                let &[r, g, b] = &v[..] else {
+                    return Err(usage("--background needs three numbers 0-255: R,G,B (0,0,0 for a black backdrop)"));
+                };
                 parsed.background = Some([r, g, b].map(|c| c / 255.0));
             }
             "--align-middlebury" => parsed.align_middlebury = Some(PathBuf::from(value("--align-middlebury")?)),
@@ -108,12 +137,17 @@ fn parse(args: &[String]) -> Result<Args> {
             "--reference-box" => {
                 let list = value("--reference-box")?;
                 let v: Vec<f32> = list.split(',').filter_map(|s| s.trim().parse::<f32>().ok()).collect();
-                let &[x0, y0, z0, x1, y1, z1] = &v[..] else { return Err(usage("--reference-box needs six numbers: x0,y0,z0,x1,y1,z1")) };
+                let &[x0, y0, z0, x1, y1, z1] = &v[..] else {
+                    return Err(usage("--reference-box needs six numbers: x0,y0,z0,x1,y1,z1"));
+                };
                 parsed.reference_box = Some([x0, y0, z0, x1, y1, z1]);
             }
             "--sweep" => {
                 let list = value("--sweep")?;
-                parsed.sweep = list.split(',').map(|s| number("--sweep", s.to_string()).map(|v| v as f32)).collect::<Result<_>>()?;
+                parsed.sweep = list
+                    .split(',')
+                    .map(|s| number("--sweep", s.to_string()).map(|v| v as f32))
+                    .collect::<Result<_>>()?;
             }
             other if other.starts_with("--") => return Err(usage(&format!("unknown option {other}"))),
             other if scene.is_none() => scene = Some(PathBuf::from(other)),
@@ -225,7 +259,13 @@ fn run_analytic(args: &Args) -> Result<String> {
 
 /// The sweep (levels scored on training views), the mesh at the chosen
 /// level, its exports, previews and test-view silhouette IoU; returns the summary line.
-fn write_mesh(args: &Args, trainer: &Trainer, test_views: &[TrainView], test_names: &[String], report: &mut Vec<(&'static str, Json)>) -> Result<String> {
+fn write_mesh(
+    args: &Args,
+    trainer: &Trainer,
+    test_views: &[TrainView],
+    test_names: &[String],
+    report: &mut Vec<(&'static str, Json)>,
+) -> Result<String> {
     // The sweep scores levels on training views (every tenth), never on the
     // test views the final IoU is reported on; the best level is used unless
     // --threshold was given.
@@ -238,10 +278,18 @@ fn write_mesh(args: &Args, trainer: &Trainer, test_views: &[TrainView], test_nam
         match mesh_from_field(&trainer.field, &trainer.occupancy, &trainer.scene, &options) {
             Ok(mesh) => {
                 let (mean, _) = silhouette_iou(&mesh, &sweep_views)?;
-                let line = format!("threshold {level}: {} faces, training-view silhouette IoU {}", mesh.num_triangles(), mean.map_or("n/a".to_string(), |v| format!("{v:.4}")));
+                let line = format!(
+                    "threshold {level}: {} faces, training-view silhouette IoU {}",
+                    mesh.num_triangles(),
+                    mean.map_or("n/a".to_string(), |v| format!("{v:.4}"))
+                );
                 eprintln!("{line}");
                 sweep_lines.push(line);
-                sweep_json.push(Json::object([("threshold", Json::from(level as f64)), ("faces", Json::from(mesh.num_triangles() as f64)), ("train_iou", mean.map_or(Json::Null, Json::from))]));
+                sweep_json.push(Json::object([
+                    ("threshold", Json::from(level as f64)),
+                    ("faces", Json::from(mesh.num_triangles() as f64)),
+                    ("train_iou", mean.map_or(Json::Null, Json::from)),
+                ]));
                 if let Some(m) = mean {
                     if best.is_none_or(|(b, _)| m > b) {
                         best = Some((m, level));
@@ -333,7 +381,17 @@ fn align_to_middlebury(par_path: &Path, views: &[TrainView], names: &[String]) -
             tgt.push(truth.cam_from_world.origin_of_target_in_source());
             if first.is_none() {
                 let k = truth.calibration;
-                first = Some((Camera::pinhole(k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)], views[i].camera.width, views[i].camera.height), truth.cam_from_world));
+                first = Some((
+                    Camera::pinhole(
+                        k[(0, 0)],
+                        k[(1, 1)],
+                        k[(0, 2)],
+                        k[(1, 2)],
+                        views[i].camera.width,
+                        views[i].camera.height,
+                    ),
+                    truth.cam_from_world,
+                ));
             }
         }
     }
@@ -342,7 +400,10 @@ fn align_to_middlebury(par_path: &Path, views: &[TrainView], names: &[String]) -
     })?;
     let mean = tgt.iter().sum::<nalgebra::Vector3<f64>>() / tgt.len() as f64;
     let extent = tgt.iter().map(|t| (t - mean).norm()).fold(0.0, f64::max).max(f64::MIN_POSITIVE);
-    let rms = (src.iter().zip(&tgt).map(|(s, t)| (reference_from_nerf.transform_point(s) - t).norm_squared()).sum::<f64>() / src.len() as f64).sqrt();
+    let rms =
+        (src.iter().zip(&tgt).map(|(s, t)| (reference_from_nerf.transform_point(s) - t).norm_squared()).sum::<f64>()
+            / src.len() as f64)
+            .sqrt();
     let (camera, cam_from_reference) = first.expect("umeyama succeeded, so some camera matched");
     Ok(Alignment { reference_from_nerf, matched: src.len(), relative_rms: rms / extent, camera, cam_from_reference })
 }
@@ -352,7 +413,8 @@ fn axis_quantiles(points: &[OrientedPoint], low: f64, high: f64) -> [[f32; 2]; 3
     [0, 1, 2].map(|k| {
         let mut values: Vec<f32> = points.iter().map(|p| p.xyz[k]).collect();
         values.sort_by(f32::total_cmp);
-        let at = |q: f64| values.get(((values.len().max(1) - 1) as f64 * q).round() as usize).copied().unwrap_or(f32::NAN);
+        let at =
+            |q: f64| values.get(((values.len().max(1) - 1) as f64 * q).round() as usize).copied().unwrap_or(f32::NAN);
         [at(low), at(high)]
     })
 }
@@ -361,12 +423,32 @@ fn axis_quantiles(points: &[OrientedPoint], low: f64, high: f64) -> [[f32; 2]; 3
 /// `--align-middlebury` points_aligned.ply in the ground truth's frame, the
 /// box comparison with `--reference-box`, and points_view.png (the cloud
 /// through a camera, the box drawn over it). Returns the summary's part.
-fn write_dense_cloud(args: &Args, trainer: &Trainer, names: &[String], report: &mut Vec<(&'static str, Json)>) -> Result<String> {
+fn write_dense_cloud(
+    args: &Args,
+    trainer: &Trainer,
+    names: &[String],
+    report: &mut Vec<(&'static str, Json)>,
+) -> Result<String> {
     let start = Instant::now();
-    let points = dense_points(&trainer.field, &trainer.occupancy, &trainer.scene, trainer.views(), &DensePointOptions { threads: args.threads, ..Default::default() })?;
+    let points = dense_points(
+        &trainer.field,
+        &trainer.occupancy,
+        &trainer.scene,
+        trainer.views(),
+        &DensePointOptions { threads: args.threads, ..Default::default() },
+    )?;
     let points_seconds = start.elapsed().as_secs_f64();
     write(&args.out.join("points.ply"), &write_ply_oriented(&points))?;
-    let cameras: Vec<GltfCamera> = trainer.views().iter().enumerate().map(|(i, v)| GltfCamera { name: format!("camera_{i}"), camera: v.camera.clone(), cam_from_world: v.cam_from_world }).collect();
+    let cameras: Vec<GltfCamera> = trainer
+        .views()
+        .iter()
+        .enumerate()
+        .map(|(i, v)| GltfCamera {
+            name: format!("camera_{i}"),
+            camera: v.camera.clone(),
+            cam_from_world: v.cam_from_world,
+        })
+        .collect();
     write(&args.out.join("points.glb"), &write_glb_points(&points, &cameras)?)?;
     let mut summary = format!("; dense cloud {} points in {points_seconds:.1} s", points.len());
     report.extend([("points", Json::from(points.len() as f64)), ("points_seconds", Json::from(points_seconds))]);
@@ -378,9 +460,15 @@ fn write_dense_cloud(args: &Args, trainer: &Trainer, names: &[String], report: &
             let moved: Vec<OrientedPoint> = points
                 .iter()
                 .map(|p| {
-                    let xyz = sim.transform_point(&nalgebra::Vector3::new(p.xyz[0] as f64, p.xyz[1] as f64, p.xyz[2] as f64));
-                    let normal = sim.rotation * nalgebra::Vector3::new(p.normal[0] as f64, p.normal[1] as f64, p.normal[2] as f64);
-                    OrientedPoint { xyz: [xyz.x as f32, xyz.y as f32, xyz.z as f32], normal: [normal.x as f32, normal.y as f32, normal.z as f32], rgb: p.rgb }
+                    let xyz =
+                        sim.transform_point(&nalgebra::Vector3::new(p.xyz[0] as f64, p.xyz[1] as f64, p.xyz[2] as f64));
+                    let normal = sim.rotation
+                        * nalgebra::Vector3::new(p.normal[0] as f64, p.normal[1] as f64, p.normal[2] as f64);
+                    OrientedPoint {
+                        xyz: [xyz.x as f32, xyz.y as f32, xyz.z as f32],
+                        normal: [normal.x as f32, normal.y as f32, normal.z as f32],
+                        rgb: p.rgb,
+                    }
                 })
                 .collect();
             write(&args.out.join("points_aligned.ply"), &write_ply_oriented(&moved))?;
@@ -400,31 +488,53 @@ fn write_dense_cloud(args: &Args, trainer: &Trainer, names: &[String], report: &
         }
         None => (points, first.camera.clone(), first.cam_from_world),
     };
-    let (lo, hi) = cloud.iter().fold(([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]), |(lo, hi), p| ([0, 1, 2].map(|k| lo[k].min(p.xyz[k])), [0, 1, 2].map(|k| hi[k].max(p.xyz[k]))));
-    report.extend([("points_min", Json::Array(lo.iter().map(|v| Json::from(*v as f64)).collect())), ("points_max", Json::Array(hi.iter().map(|v| Json::from(*v as f64)).collect()))]);
+    let (lo, hi) = cloud.iter().fold(([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]), |(lo, hi), p| {
+        ([0, 1, 2].map(|k| lo[k].min(p.xyz[k])), [0, 1, 2].map(|k| hi[k].max(p.xyz[k])))
+    });
+    report.extend([
+        ("points_min", Json::Array(lo.iter().map(|v| Json::from(*v as f64)).collect())),
+        ("points_max", Json::Array(hi.iter().map(|v| Json::from(*v as f64)).collect())),
+    ]);
     summary.push_str(&format!("; bounds {lo:?} to {hi:?}"));
     let (mut picture, seen) = splat_points(&cloud, &camera, &cam_from_world, 1, [0, 0, 0]);
     if let Some(b) = args.reference_box {
         // Share of the cloud inside the published box, and inside it grown by 10% of its size.
         let inside = |margin: f32| {
             let grow = [0, 1, 2].map(|k| margin * (b[3 + k] - b[k]));
-            cloud.iter().filter(|p| (0..3).all(|k| p.xyz[k] >= b[k] - grow[k] && p.xyz[k] <= b[3 + k] + grow[k])).count() as f64 / cloud.len().max(1) as f64
+            cloud
+                .iter()
+                .filter(|p| (0..3).all(|k| p.xyz[k] >= b[k] - grow[k] && p.xyz[k] <= b[3 + k] + grow[k]))
+                .count() as f64
+                / cloud.len().max(1) as f64
         };
         let (strict, loose) = (inside(0.0), inside(0.1));
         let q = axis_quantiles(&cloud, 0.01, 0.99);
         // Each axis' 1-99% extent over the box's side, and how far its ends lie outside the box (in box sides).
         let ratio = [0, 1, 2].map(|k| (q[k][1] - q[k][0]) / (b[3 + k] - b[k]));
-        let overhang = [0, 1, 2].map(|k| [(b[k] - q[k][0]) / (b[3 + k] - b[k]), (q[k][1] - b[3 + k]) / (b[3 + k] - b[k])]);
+        let overhang =
+            [0, 1, 2].map(|k| [(b[k] - q[k][0]) / (b[3 + k] - b[k]), (q[k][1] - b[3 + k]) / (b[3 + k] - b[k])]);
         report.push(("inside_reference_box", Json::from(strict)));
         report.push(("inside_reference_box_plus_10_percent", Json::from(loose)));
-        report.push(("points_1_99_percent_bounds", Json::Array(q.iter().map(|q| Json::Array(vec![Json::from(q[0] as f64), Json::from(q[1] as f64)])).collect())));
+        report.push((
+            "points_1_99_percent_bounds",
+            Json::Array(
+                q.iter().map(|q| Json::Array(vec![Json::from(q[0] as f64), Json::from(q[1] as f64)])).collect(),
+            ),
+        ));
         report.push(("extent_over_box_per_axis", Json::Array(ratio.iter().map(|r| Json::from(*r as f64)).collect())));
         summary.push_str(&format!(
             "; {:.1}% inside the reference box ({:.1}% within 10% of it); 1-99% bounds per axis {q:?}, extent / box side {ratio:.2?}, ends outside the box (box sides, low/high) {overhang:.2?}",
             strict * 100.0,
             loose * 100.0
         ));
-        draw_box(&mut picture, &camera, &cam_from_world, [b[0], b[1], b[2]].map(f64::from), [b[3], b[4], b[5]].map(f64::from), [0, 255, 0]);
+        draw_box(
+            &mut picture,
+            &camera,
+            &cam_from_world,
+            [b[0], b[1], b[2]].map(f64::from),
+            [b[3], b[4], b[5]].map(f64::from),
+            [0, 255, 0],
+        );
     }
     write(&args.out.join("points_view.png"), &crate::synthetic::render::encode_png(&picture)?)?;
     summary.push_str(&format!("; points_view.png shows {seen} points"));
@@ -451,7 +561,11 @@ pub fn run(args: &[String]) -> Result<String> {
         (views, names, scene)
     };
     let test_path = json_path.with_file_name("transforms_test.json");
-    let (mut test_views, mut test_names) = if !middlebury && test_path.is_file() && test_path != json_path { load_transforms_views(&test_path, args.max_side).map(|(v, n, _)| (v, n))? } else { (Vec::new(), Vec::new()) };
+    let (mut test_views, mut test_names) = if !middlebury && test_path.is_file() && test_path != json_path {
+        load_transforms_views(&test_path, args.max_side).map(|(v, n, _)| (v, n))?
+    } else {
+        (Vec::new(), Vec::new())
+    };
     if let Some(k) = args.test_views {
         test_views.truncate(k);
         test_names.truncate(k);
@@ -459,21 +573,45 @@ pub fn run(args: &[String]) -> Result<String> {
     std::fs::create_dir_all(&args.out).map_err(|e| io_error(&args.out, e))?;
     // A sample budget a step: before the occupancy grid prunes, 2048 rays
     // through the whole cube cost a CPU seconds a step (temple-ring: ~10 s).
-    let options = TrainOptions { threads: args.threads, seed: args.seed, samples_per_batch: crate::nerf::trainer::OBJECT_SAMPLES_PER_BATCH, background: args.background, ..Default::default() };
+    let options = TrainOptions {
+        threads: args.threads,
+        seed: args.seed,
+        samples_per_batch: crate::nerf::trainer::OBJECT_SAMPLES_PER_BATCH,
+        background: args.background,
+        ..Default::default()
+    };
     let mut trainer = Trainer::new(&options, scene, train_views)?;
-    eprintln!("training on {} views ({} test views), scene cube side {:.3}", trainer.views().len(), test_views.len(), scene.side);
+    eprintln!(
+        "training on {} views ({} test views), scene cube side {:.3}",
+        trainer.views().len(),
+        test_views.len(),
+        scene.side
+    );
     let seconds_limit = args.seconds.unwrap_or(if args.steps.is_some() { f64::INFINITY } else { DEFAULT_SECONDS });
     let steps_limit = args.steps.unwrap_or(usize::MAX);
     let start = Instant::now();
     while trainer.steps_done() < steps_limit && start.elapsed().as_secs_f64() < seconds_limit {
         let report = trainer.step();
         if report.step % 100 == 0 {
-            eprintln!("step {:5}  loss {:.5}  {} rays x {:.1} samples  occupied {:.3}  {:.0} s", report.step, report.loss, report.rays, report.samples as f64 / report.rays.max(1) as f64, trainer.occupancy.occupied_fraction(), start.elapsed().as_secs_f64());
+            eprintln!(
+                "step {:5}  loss {:.5}  {} rays x {:.1} samples  occupied {:.3}  {:.0} s",
+                report.step,
+                report.loss,
+                report.rays,
+                report.samples as f64 / report.rays.max(1) as f64,
+                trainer.occupancy.occupied_fraction(),
+                start.elapsed().as_secs_f64()
+            );
         }
     }
     let train_seconds = start.elapsed().as_secs_f64();
 
-    let mut report = vec![("train_steps", Json::from(trainer.steps_done() as f64)), ("train_seconds", Json::from(train_seconds)), ("resolution", Json::from(args.mesh.resolution as f64)), ("density_threshold", Json::from(args.mesh.density_threshold as f64))];
+    let mut report = vec![
+        ("train_steps", Json::from(trainer.steps_done() as f64)),
+        ("train_seconds", Json::from(train_seconds)),
+        ("resolution", Json::from(args.mesh.resolution as f64)),
+        ("density_threshold", Json::from(args.mesh.density_threshold as f64)),
+    ];
     let mut summary = String::new();
     if args.mesh_wanted {
         // A field with no surface at the level is reported, not fatal: the dense cloud below is still written.
@@ -505,14 +643,37 @@ mod tests {
 
     #[test]
     fn arguments_parse_and_mistakes_say_what_is_wrong() {
-        let args = parse(&strings(&["s", "--out", "o", "--resolution", "128", "--faces", "5000", "--sweep", "2.5,10"])).unwrap();
-        assert_eq!((args.mesh.resolution, args.mesh.target_faces, args.sweep.clone()), (128, Some(5000), vec![2.5, 10.0]));
+        let args = parse(&strings(&["s", "--out", "o", "--resolution", "128", "--faces", "5000", "--sweep", "2.5,10"]))
+            .unwrap();
+        assert_eq!(
+            (args.mesh.resolution, args.mesh.target_faces, args.sweep.clone()),
+            (128, Some(5000), vec![2.5, 10.0])
+        );
         assert_eq!((args.background, args.mesh_wanted, args.align_middlebury.is_some()), (None, true, false));
-        let args = parse(&strings(&["s", "--out", "o", "--background", "0,0,255", "--no-mesh", "--align-middlebury", "p_par.txt"])).unwrap();
-        assert_eq!((args.background, args.mesh_wanted, args.align_middlebury), (Some([0.0, 0.0, 1.0]), false, Some(PathBuf::from("p_par.txt"))));
-        assert!(parse(&strings(&["s", "--out", "o", "--background", "0,0"])).unwrap_err().to_string().contains("R,G,B"));
+        let args = parse(&strings(&[
+            "s",
+            "--out",
+            "o",
+            "--background",
+            "0,0,255",
+            "--no-mesh",
+            "--align-middlebury",
+            "p_par.txt",
+        ]))
+        .unwrap();
+        assert_eq!(
+            (args.background, args.mesh_wanted, args.align_middlebury),
+            (Some([0.0, 0.0, 1.0]), false, Some(PathBuf::from("p_par.txt")))
+        );
+        assert!(parse(&strings(&["s", "--out", "o", "--background", "0,0"]))
+            .unwrap_err()
+            .to_string()
+            .contains("R,G,B"));
         assert!(parse(&strings(&["s"])).unwrap_err().to_string().contains("--out"));
-        assert!(parse(&strings(&["s", "--out", "o", "--steps", "1", "--seconds", "1"])).unwrap_err().to_string().contains("not both"));
+        assert!(parse(&strings(&["s", "--out", "o", "--steps", "1", "--seconds", "1"]))
+            .unwrap_err()
+            .to_string()
+            .contains("not both"));
         assert!(run(&strings(&["/nonexistent/scene", "--out", "/tmp/mesh-cli-none"])).is_err());
     }
 }

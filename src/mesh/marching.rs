@@ -64,7 +64,8 @@ impl GridOptions {
 
 /// The six tetrahedra of a cube, as corner bitmasks (x = 1, y = 2, z = 4):
 /// one per order in which the path from corner 0 to corner 7 adds the axes.
-const KUHN_TETRAHEDRA: [[u8; 4]; 6] = [[0, 1, 3, 7], [0, 1, 5, 7], [0, 2, 3, 7], [0, 2, 6, 7], [0, 4, 5, 7], [0, 4, 6, 7]];
+const KUHN_TETRAHEDRA: [[u8; 4]; 6] =
+    [[0, 1, 3, 7], [0, 1, 5, 7], [0, 2, 3, 7], [0, 2, 6, 7], [0, 4, 5, 7], [0, 4, 6, 7]];
 const EDGE_KINDS: usize = 7;
 const NO_VERTEX: u32 = u32::MAX;
 
@@ -85,7 +86,8 @@ pub fn extract_isosurface(density: &(dyn Fn([f32; 3]) -> f32 + Sync), options: &
     options.check()?;
     let n = options.resolution;
     let cube_layers = n - 1;
-    let slabs: Vec<(usize, usize)> = (0..cube_layers).step_by(LAYERS_PER_SLAB).map(|z0| (z0, (z0 + LAYERS_PER_SLAB).min(cube_layers))).collect();
+    let slabs: Vec<(usize, usize)> =
+        (0..cube_layers).step_by(LAYERS_PER_SLAB).map(|z0| (z0, (z0 + LAYERS_PER_SLAB).min(cube_layers))).collect();
     let outputs: Vec<Mutex<Option<SlabOutput>>> = slabs.iter().map(|_| Mutex::new(None)).collect();
     let next = AtomicUsize::new(0);
     let work = || loop {
@@ -108,23 +110,39 @@ pub fn extract_isosurface(density: &(dyn Fn([f32; 3]) -> f32 + Sync), options: &
     if threads <= 1 {
         work();
     }
-    let outputs: Vec<SlabOutput> = outputs.into_iter().map(|m| m.into_inner().ok().flatten()).collect::<Option<_>>().ok_or_else(|| Error::InvalidInput { detail: "a worker thread of the iso-surface extraction stopped early (the density function panicked?)".into() })?;
+    let outputs: Vec<SlabOutput> =
+        outputs.into_iter().map(|m| m.into_inner().ok().flatten()).collect::<Option<_>>().ok_or_else(|| {
+            Error::InvalidInput {
+                detail: "a worker thread of the iso-surface extraction stopped early (the density function panicked?)"
+                    .into(),
+            }
+        })?;
     Ok(merge_slabs(outputs))
 }
 
 fn merge_slabs(outputs: Vec<SlabOutput>) -> Mesh {
     let last = outputs.len() - 1;
     // Vertices a slab contributes: all but its top layer, which the next slab owns.
-    let body: Vec<usize> = outputs.iter().enumerate().map(|(i, o)| if i == last { o.positions.len() } else { o.positions.len() - o.top_layer_vertices }).collect();
+    let body: Vec<usize> = outputs
+        .iter()
+        .enumerate()
+        .map(|(i, o)| if i == last { o.positions.len() } else { o.positions.len() - o.top_layer_vertices })
+        .collect();
     let mut offsets = vec![0usize; outputs.len() + 1];
     for i in 0..outputs.len() {
         offsets[i + 1] = offsets[i] + body[i];
     }
-    let mut mesh = Mesh { positions: Vec::with_capacity(offsets[outputs.len()]), triangles: Vec::with_capacity(outputs.iter().map(|o| o.triangles.len()).sum()), ..Default::default() };
+    let mut mesh = Mesh {
+        positions: Vec::with_capacity(offsets[outputs.len()]),
+        triangles: Vec::with_capacity(outputs.iter().map(|o| o.triangles.len()).sum()),
+        ..Default::default()
+    };
     for (i, out) in outputs.into_iter().enumerate() {
         let (own, offset, next_offset) = (body[i] as u32, offsets[i] as u32, offsets[i + 1] as u32);
         mesh.positions.extend_from_slice(&out.positions[..body[i]]);
-        mesh.triangles.extend(out.triangles.iter().map(|tri| tri.map(|v| if v < own { offset + v } else { next_offset + (v - own) })));
+        mesh.triangles.extend(
+            out.triangles.iter().map(|tri| tri.map(|v| if v < own { offset + v } else { next_offset + (v - own) })),
+        );
     }
     mesh
 }
@@ -133,7 +151,13 @@ fn merge_slabs(outputs: Vec<SlabOutput>) -> Mesh {
 fn extract_slab(density: &(dyn Fn([f32; 3]) -> f32 + Sync), options: &GridOptions, z0: usize, z1: usize) -> SlabOutput {
     let n = options.resolution;
     let spacing = options.spacing();
-    let point = |x: usize, y: usize, z: usize| [options.min[0] + x as f32 * spacing[0], options.min[1] + y as f32 * spacing[1], options.min[2] + z as f32 * spacing[2]];
+    let point = |x: usize, y: usize, z: usize| {
+        [
+            options.min[0] + x as f32 * spacing[0],
+            options.min[1] + y as f32 * spacing[1],
+            options.min[2] + z as f32 * spacing[2],
+        ]
+    };
     let sample_layer = |z: usize, layer: &mut Vec<f32>| {
         layer.clear();
         if z < n {
@@ -199,7 +223,16 @@ fn extract_slab(density: &(dyn Fn([f32; 3]) -> f32 + Sync), options: &GridOption
 /// Triangles of every cube of one layer (corners on density layers `lo`
 /// and `hi`, vertices on origin layers with indices `index_lo`, `index_hi`).
 #[allow(clippy::too_many_arguments)]
-fn cut_cube_layer(n: usize, iso: f32, lo: &[f32], hi: &[f32], index_lo: &[u32], index_hi: &[u32], positions: &[[f32; 3]], triangles: &mut Vec<[u32; 3]>) {
+fn cut_cube_layer(
+    n: usize,
+    iso: f32,
+    lo: &[f32],
+    hi: &[f32],
+    index_lo: &[u32],
+    index_hi: &[u32],
+    positions: &[[f32; 3]],
+    triangles: &mut Vec<[u32; 3]>,
+) {
     for y in 0..n - 1 {
         for x in 0..n - 1 {
             let mut corner = [0f32; 8];
@@ -261,7 +294,12 @@ fn cut_cube_layer(n: usize, iso: f32, lo: &[f32], hi: &[f32], index_lo: &[u32], 
                     (3, 1) => emit([edge(outs[0], ins[0]), edge(outs[0], ins[1]), edge(outs[0], ins[2])]),
                     _ => {
                         // Two in (a, b), two out (c, d): the cut is the quad ac, ad, bd, bc.
-                        let (ac, ad, bd, bc) = (edge(ins[0], outs[0]), edge(ins[0], outs[1]), edge(ins[1], outs[1]), edge(ins[1], outs[0]));
+                        let (ac, ad, bd, bc) = (
+                            edge(ins[0], outs[0]),
+                            edge(ins[0], outs[1]),
+                            edge(ins[1], outs[1]),
+                            edge(ins[1], outs[0]),
+                        );
                         emit([ac, ad, bd]);
                         emit([ac, bd, bc]);
                     }
@@ -352,7 +390,13 @@ mod tests {
 
     #[test]
     fn floaters_are_removed_and_the_surface_stays() {
-        let density = |p: [f32; 3]| sphere(p, [0.4, 0.5, 0.5], 0.25).max(sphere(p, [0.85, 0.85, 0.85], 0.04)).max(sphere(p, [0.1, 0.9, 0.1], 0.03));
+        let density = |p: [f32; 3]| {
+            sphere(p, [0.4, 0.5, 0.5], 0.25).max(sphere(p, [0.85, 0.85, 0.85], 0.04)).max(sphere(
+                p,
+                [0.1, 0.9, 0.1],
+                0.03,
+            ))
+        };
         let mut mesh = extract_isosurface(&density, &grid(RES, 2)).unwrap();
         assert_eq!(MeshStats::of(&mesh).components, 3);
         let removed = remove_small_components(&mut mesh, 0.05);
@@ -369,7 +413,12 @@ mod tests {
         let full = MeshStats::of(&mesh);
         let small = decimate(&mesh, 2000).unwrap();
         let stats = MeshStats::of(&small);
-        assert!(stats.triangles <= 2000 && stats.triangles >= 1000, "{} faces from {}", stats.triangles, full.triangles);
+        assert!(
+            stats.triangles <= 2000 && stats.triangles >= 1000,
+            "{} faces from {}",
+            stats.triangles,
+            full.triangles
+        );
         assert_eq!(small.normals.len(), small.positions.len());
         assert_close("area", stats.area, full.area, 0.05);
         for p in &small.positions {
@@ -381,7 +430,9 @@ mod tests {
     #[test]
     fn bad_grids_are_refused() {
         assert!(extract_isosurface(&|_| 0.0, &GridOptions { resolution: 1, ..Default::default() }).is_err());
-        assert!(extract_isosurface(&|_| 0.0, &GridOptions { min: [1.0; 3], max: [0.0; 3], ..Default::default() }).is_err());
+        assert!(
+            extract_isosurface(&|_| 0.0, &GridOptions { min: [1.0; 3], max: [0.0; 3], ..Default::default() }).is_err()
+        );
         // No crossing: an empty mesh, not an error.
         assert_eq!(extract_isosurface(&|_| -1.0, &grid(8, 1)).unwrap().num_triangles(), 0);
     }

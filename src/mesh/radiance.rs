@@ -57,7 +57,17 @@ pub struct FieldMeshOptions {
 
 impl Default for FieldMeshOptions {
     fn default() -> Self {
-        Self { resolution: 256, density_threshold: 10.0, min_component_fraction: 0.01, target_faces: None, colour_offset: 0.02, colours: true, march: MarchOptions::default(), threads: 0, bounds: ([0.0; 3], [1.0; 3]) }
+        Self {
+            resolution: 256,
+            density_threshold: 10.0,
+            min_component_fraction: 0.01,
+            target_faces: None,
+            colour_offset: 0.02,
+            colours: true,
+            march: MarchOptions::default(),
+            threads: 0,
+            bounds: ([0.0; 3], [1.0; 3]),
+        }
     }
 }
 
@@ -87,16 +97,35 @@ pub fn masked_density<'a>(field: &'a Field, occupancy: &'a OccupancyGrid) -> imp
 }
 
 /// The cleaned, coloured mesh of the field's surface, in world coordinates.
-pub fn mesh_from_field(field: &Field, occupancy: &OccupancyGrid, scene: &SceneBox, options: &FieldMeshOptions) -> Result<Mesh> {
-    if !(options.density_threshold > 0.0 && options.colour_offset > 0.0 && (0.0..=1.0).contains(&options.min_component_fraction)) {
+pub fn mesh_from_field(
+    field: &Field,
+    occupancy: &OccupancyGrid,
+    scene: &SceneBox,
+    options: &FieldMeshOptions,
+) -> Result<Mesh> {
+    if !(options.density_threshold > 0.0
+        && options.colour_offset > 0.0
+        && (0.0..=1.0).contains(&options.min_component_fraction))
+    {
         return Err(Error::InvalidInput { detail: format!("mesh options {options:?}: need a positive density threshold and colour offset, a component fraction in [0, 1]") });
     }
     options.march.check()?;
     let density = masked_density(field, occupancy);
-    let grid = GridOptions { resolution: options.resolution, min: options.bounds.0, max: options.bounds.1, iso_level: options.density_threshold, threads: options.threads };
+    let grid = GridOptions {
+        resolution: options.resolution,
+        min: options.bounds.0,
+        max: options.bounds.1,
+        iso_level: options.density_threshold,
+        threads: options.threads,
+    };
     let mut mesh = extract_isosurface(&density, &grid)?;
     if mesh.triangles.is_empty() {
-        return Err(Error::InvalidInput { detail: format!("the field has no surface at density {}: train longer or lower the threshold", options.density_threshold) });
+        return Err(Error::InvalidInput {
+            detail: format!(
+                "the field has no surface at density {}: train longer or lower the threshold",
+                options.density_threshold
+            ),
+        });
     }
     remove_small_components(&mut mesh, options.min_component_fraction);
     if let Some(target) = options.target_faces {
@@ -161,7 +190,16 @@ pub struct DensePointOptions {
 
 impl Default for DensePointOptions {
     fn default() -> Self {
-        Self { pixel_stride: 2, max_views: 16, min_opacity: 0.8, voxel_scale: 2.0, min_views: 2, min_neighbours: 4, march: MarchOptions::default(), threads: 0 }
+        Self {
+            pixel_stride: 2,
+            max_views: 16,
+            min_opacity: 0.8,
+            voxel_scale: 2.0,
+            min_views: 2,
+            min_neighbours: 4,
+            march: MarchOptions::default(),
+            threads: 0,
+        }
     }
 }
 
@@ -201,12 +239,29 @@ fn density_normal(field: &Field, p: [f32; 3], towards: [f32; 3]) -> [f32; 3] {
 /// A dense cloud (world coordinates) from expected-termination depth at
 /// the views: every ray's point is kept when its voxel was seen by
 /// `min_views` views and enough voxels around it were too.
-pub fn dense_points(field: &Field, occupancy: &OccupancyGrid, scene: &SceneBox, views: &[TrainView], options: &DensePointOptions) -> Result<Vec<OrientedPoint>> {
-    if views.is_empty() || options.pixel_stride == 0 || options.max_views == 0 || !(options.voxel_scale > 0.0) || options.min_views == 0 {
-        return Err(Error::InvalidInput { detail: format!("dense points need views, a pixel stride, a voxel scale and a view count of at least one ({options:?})") });
+pub fn dense_points(
+    field: &Field,
+    occupancy: &OccupancyGrid,
+    scene: &SceneBox,
+    views: &[TrainView],
+    options: &DensePointOptions,
+) -> Result<Vec<OrientedPoint>> {
+    if views.is_empty()
+        || options.pixel_stride == 0
+        || options.max_views == 0
+        || !(options.voxel_scale > 0.0)
+        || options.min_views == 0
+    {
+        return Err(Error::InvalidInput {
+            detail: format!(
+                "dense points need views, a pixel stride, a voxel scale and a view count of at least one ({options:?})"
+            ),
+        });
     }
     options.march.check()?;
-    let used: Vec<&TrainView> = (0..options.max_views.min(views.len())).map(|v| &views[v * views.len() / options.max_views.min(views.len())]).collect();
+    let used: Vec<&TrainView> = (0..options.max_views.min(views.len()))
+        .map(|v| &views[v * views.len() / options.max_views.min(views.len())])
+        .collect();
     // Ray spacing on the object: distance to the cube's centre over the focal length, times the stride.
     let mut spacing: Vec<f64> = used
         .iter()
@@ -230,7 +285,8 @@ pub fn dense_points(field: &Field, occupancy: &OccupancyGrid, scene: &SceneBox, 
             for (k, out) in chunk.iter_mut().enumerate() {
                 let y = rows[first + k] as f64 + 0.5;
                 for x in (0..w).step_by(options.pixel_stride as usize) {
-                    let ray = scene.ray_through_pixel(&view.camera, &view.cam_from_world, Vector2::new(x as f64 + 0.5, y));
+                    let ray =
+                        scene.ray_through_pixel(&view.camera, &view.cam_from_world, Vector2::new(x as f64 + 0.5, y));
                     if let Some(point) = termination_point(field, occupancy, &ray, options, &mut scratch) {
                         out.push(point);
                     }
@@ -247,13 +303,16 @@ pub fn dense_points(field: &Field, occupancy: &OccupancyGrid, scene: &SceneBox, 
             points.push((point, key));
         }
     }
-    let consistent: HashSet<[i32; 3]> = voxels.iter().filter(|(_, e)| e.0 as usize >= options.min_views).map(|(k, _)| *k).collect();
+    let consistent: HashSet<[i32; 3]> =
+        voxels.iter().filter(|(_, e)| e.0 as usize >= options.min_views).map(|(k, _)| *k).collect();
     let supported = |key: &[i32; 3]| {
         let mut neighbours = 0;
         for dz in -1..=1 {
             for dy in -1..=1 {
                 for dx in -1..=1 {
-                    neighbours += ((dx, dy, dz) != (0, 0, 0) && consistent.contains(&[key[0] + dx, key[1] + dy, key[2] + dz])) as usize;
+                    neighbours += ((dx, dy, dz) != (0, 0, 0)
+                        && consistent.contains(&[key[0] + dx, key[1] + dy, key[2] + dz]))
+                        as usize;
                 }
             }
         }
@@ -265,14 +324,25 @@ pub fn dense_points(field: &Field, occupancy: &OccupancyGrid, scene: &SceneBox, 
         .filter(|(_, key)| kept_voxels.contains(key))
         .map(|(point, _)| {
             let u = point.pos;
-            let world = scene.centre + (Vector3::new(u[0] as f64, u[1] as f64, u[2] as f64) - Vector3::repeat(0.5)) * scene.side;
-            OrientedPoint { xyz: [world.x as f32, world.y as f32, world.z as f32], normal: point.normal, rgb: point.rgb.map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8) }
+            let world = scene.centre
+                + (Vector3::new(u[0] as f64, u[1] as f64, u[2] as f64) - Vector3::repeat(0.5)) * scene.side;
+            OrientedPoint {
+                xyz: [world.x as f32, world.y as f32, world.z as f32],
+                normal: point.normal,
+                rgb: point.rgb.map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8),
+            }
         })
         .collect())
 }
 
 /// The expected termination point of a ray, its colour and the density's normal there.
-fn termination_point(field: &Field, occupancy: &OccupancyGrid, ray: &Ray, options: &DensePointOptions, scratch: &mut RayScratch) -> Option<RayPoint> {
+fn termination_point(
+    field: &Field,
+    occupancy: &OccupancyGrid,
+    ray: &Ray,
+    options: &DensePointOptions,
+    scratch: &mut RayScratch,
+) -> Option<RayPoint> {
     let shown = march_ray(field, occupancy, ray, &options.march, 0.5, [0.0; 3], scratch);
     let opacity = 1.0 - shown.transmittance;
     if opacity < options.min_opacity {

@@ -48,9 +48,18 @@ pub fn rasterize(mesh: &Mesh, camera: &Camera, cam_from_world: &Rigid3) -> Resul
             camera.img_from_cam(&cam).map(|px| (px.x, px.y, cam.z))
         })
         .collect();
-    let mut raster = Raster { width: w, height: h, triangle: vec![NO_TRIANGLE; (w * h) as usize], depth: vec![f32::INFINITY; (w * h) as usize] };
+    let mut raster = Raster {
+        width: w,
+        height: h,
+        triangle: vec![NO_TRIANGLE; (w * h) as usize],
+        depth: vec![f32::INFINITY; (w * h) as usize],
+    };
     for (t, tri) in mesh.triangles.iter().enumerate() {
-        let (Some(a), Some(b), Some(c)) = (projected[tri[0] as usize], projected[tri[1] as usize], projected[tri[2] as usize]) else { continue };
+        let (Some(a), Some(b), Some(c)) =
+            (projected[tri[0] as usize], projected[tri[1] as usize], projected[tri[2] as usize])
+        else {
+            continue;
+        };
         let area = (b.0 - a.0) * (c.1 - a.1) - (b.1 - a.1) * (c.0 - a.0);
         if area.abs() < 1e-12 {
             continue;
@@ -101,7 +110,13 @@ pub fn alpha_mask(image: &DecodedImage) -> Vec<bool> {
 /// `background`: each point covers the `radius`-pixel square around its
 /// projection, the nearest point winning a pixel. Returns the picture and
 /// how many points fell inside the frame in front of the camera.
-pub fn splat_points(points: &[crate::io::ply::OrientedPoint], camera: &Camera, cam_from_world: &Rigid3, radius: u32, background: [u8; 3]) -> (DecodedImage, usize) {
+pub fn splat_points(
+    points: &[crate::io::ply::OrientedPoint],
+    camera: &Camera,
+    cam_from_world: &Rigid3,
+    radius: u32,
+    background: [u8; 3],
+) -> (DecodedImage, usize) {
     let (w, h) = (camera.width, camera.height);
     let mut depth = vec![f32::INFINITY; (w * h) as usize];
     let mut rgba: Vec<u8> = (0..w * h).flat_map(|_| [background[0], background[1], background[2], 255]).collect();
@@ -131,8 +146,21 @@ pub fn splat_points(points: &[crate::io::ply::OrientedPoint], camera: &Camera, c
 /// Draws the 12 edges of the axis-aligned box `[lo, hi]` (world
 /// coordinates) into `image` as seen through the camera, in `colour`; the
 /// parts behind the camera are left out.
-pub fn draw_box(image: &mut DecodedImage, camera: &Camera, cam_from_world: &Rigid3, lo: [f64; 3], hi: [f64; 3], colour: [u8; 3]) {
-    let corner = |i: usize| Vector3::new(if i & 1 == 0 { lo[0] } else { hi[0] }, if i & 2 == 0 { lo[1] } else { hi[1] }, if i & 4 == 0 { lo[2] } else { hi[2] });
+pub fn draw_box(
+    image: &mut DecodedImage,
+    camera: &Camera,
+    cam_from_world: &Rigid3,
+    lo: [f64; 3],
+    hi: [f64; 3],
+    colour: [u8; 3],
+) {
+    let corner = |i: usize| {
+        Vector3::new(
+            if i & 1 == 0 { lo[0] } else { hi[0] },
+            if i & 2 == 0 { lo[1] } else { hi[1] },
+            if i & 4 == 0 { lo[2] } else { hi[2] },
+        )
+    };
     for a in 0..8usize {
         for bit in [1, 2, 4] {
             if a & bit != 0 {
@@ -160,7 +188,13 @@ const AMBIENT: f32 = 0.2;
 
 /// A shaded preview on `background`: vertex colour (grey without colours)
 /// times ambient plus head-light Lambert on the face normal.
-pub fn shade(mesh: &Mesh, raster: &Raster, camera: &Camera, cam_from_world: &Rigid3, background: [u8; 3]) -> DecodedImage {
+pub fn shade(
+    mesh: &Mesh,
+    raster: &Raster,
+    camera: &Camera,
+    cam_from_world: &Rigid3,
+    background: [u8; 3],
+) -> DecodedImage {
     let rotation = cam_from_world.rotation;
     let mut rgba = Vec::with_capacity(raster.triangle.len() * 4);
     let with_colours = mesh.colours.len() == mesh.positions.len();
@@ -172,7 +206,8 @@ pub fn shade(mesh: &Mesh, raster: &Raster, camera: &Camera, cam_from_world: &Rig
         let tri = &mesh.triangles[t as usize];
         let n = triangle_cross(&mesh.positions, tri);
         let n_cam = rotation * Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64);
-        let pixel = nalgebra::Vector2::new((i as u32 % raster.width) as f64 + 0.5, (i as u32 / raster.width) as f64 + 0.5);
+        let pixel =
+            nalgebra::Vector2::new((i as u32 % raster.width) as f64 + 0.5, (i as u32 / raster.width) as f64 + 0.5);
         let ray = camera.ray_from_img(&pixel);
         let lambert = (-n_cam.dot(&ray) / n_cam.norm().max(1e-30)).max(0.0) as f32;
         let light = AMBIENT + (1.0 - AMBIENT) * lambert;

@@ -63,11 +63,29 @@ struct Args {
 fn parse(args: &[String]) -> Result<Args> {
     let mut it = args.iter();
     let mut scene = None;
-    let mut parsed = Args { scene: PathBuf::new(), out: PathBuf::new(), seconds: None, steps: None, max_side: DEFAULT_MAX_SIDE_PX, test_views: None, hold_out: None, eval_at: Vec::new(), novel_views: 0, batch_samples: None, threads: 0, seed: 1 };
+    let mut parsed = Args {
+        scene: PathBuf::new(),
+        out: PathBuf::new(),
+        seconds: None,
+        steps: None,
+        max_side: DEFAULT_MAX_SIDE_PX,
+        test_views: None,
+        hold_out: None,
+        eval_at: Vec::new(),
+        novel_views: 0,
+        batch_samples: None,
+        threads: 0,
+        seed: 1,
+    };
     let mut out = None;
     while let Some(arg) = it.next() {
         let mut value = |name: &str| it.next().cloned().ok_or_else(|| usage(&format!("{name} needs a value")));
-        let number = |name: &str, v: String| v.parse::<f64>().ok().filter(|x| x.is_finite() && *x >= 0.0).ok_or_else(|| usage(&format!("{name} needs a non-negative number, got {v}")));
+        let number = |name: &str, v: String| {
+            v.parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite() && *x >= 0.0)
+                .ok_or_else(|| usage(&format!("{name} needs a non-negative number, got {v}")))
+        };
         match arg.as_str() {
             "--out" => out = Some(PathBuf::from(value("--out")?)),
             "--seconds" => parsed.seconds = Some(number("--seconds", value("--seconds")?)?),
@@ -76,7 +94,9 @@ fn parse(args: &[String]) -> Result<Args> {
             "--test-views" => parsed.test_views = Some(number("--test-views", value("--test-views")?)? as usize),
             "--hold-out" => parsed.hold_out = Some((number("--hold-out", value("--hold-out")?)? as usize).max(2)),
             "--novel-views" => parsed.novel_views = number("--novel-views", value("--novel-views")?)? as usize,
-            "--batch-samples" => parsed.batch_samples = Some(number("--batch-samples", value("--batch-samples")?)? as usize),
+            "--batch-samples" => {
+                parsed.batch_samples = Some(number("--batch-samples", value("--batch-samples")?)? as usize)
+            }
             "--threads" => parsed.threads = number("--threads", value("--threads")?)? as usize,
             "--seed" => parsed.seed = number("--seed", value("--seed")?)? as u64,
             "--eval-at" => {
@@ -122,12 +142,23 @@ fn downscale(image: DecodedImage, factor: u32) -> DecodedImage {
 }
 
 /// The frames of one transforms file whose images exist, as training views.
-pub(crate) fn load_views(json_path: &Path, max_side: u32, log: &mut Vec<String>) -> Result<(Vec<TrainView>, Vec<String>, String)> {
+pub(crate) fn load_views(
+    json_path: &Path,
+    max_side: u32,
+    log: &mut Vec<String>,
+) -> Result<(Vec<TrainView>, Vec<String>, String)> {
     let text = std::fs::read_to_string(json_path).map_err(|e| io_error(json_path, e))?;
     let file_name = json_path.display().to_string();
     let base = json_path.parent().unwrap_or(Path::new("."));
-    let root = Json::parse(&text).map_err(|e| Error::CorruptFile { file: file_name.clone(), detail: format!("not valid JSON at {e}") })?;
-    let paths: Vec<String> = root.get("frames").and_then(Json::as_array).unwrap_or(&[]).iter().filter_map(|f| f.get("file_path").and_then(Json::as_str).map(str::to_string)).collect();
+    let root = Json::parse(&text)
+        .map_err(|e| Error::CorruptFile { file: file_name.clone(), detail: format!("not valid JSON at {e}") })?;
+    let paths: Vec<String> = root
+        .get("frames")
+        .and_then(Json::as_array)
+        .unwrap_or(&[])
+        .iter()
+        .filter_map(|f| f.get("file_path").and_then(Json::as_str).map(str::to_string))
+        .collect();
     // NeRF-synthetic paths have no extension; try ".png" when the bare path is not a file.
     let resolve = |p: &str| -> Option<PathBuf> {
         let direct = base.join(p);
@@ -137,7 +168,9 @@ pub(crate) fn load_views(json_path: &Path, max_side: u32, log: &mut Vec<String>)
         let png = base.join(format!("{p}.png"));
         png.is_file().then_some(png)
     };
-    let first = paths.iter().find_map(|p| resolve(p)).ok_or_else(|| Error::InvalidInput { detail: format!("{file_name}: none of its {} frames' images exist next to it", paths.len()) })?;
+    let first = paths.iter().find_map(|p| resolve(p)).ok_or_else(|| Error::InvalidInput {
+        detail: format!("{file_name}: none of its {} frames' images exist next to it", paths.len()),
+    })?;
     let bytes = std::fs::read(&first).map_err(|e| io_error(&first, e))?;
     let size = decode(&first.display().to_string(), &bytes)?;
     let dataset = read_transforms_json(&file_name, &text, Some((size.width, size.height)))?;
@@ -162,7 +195,10 @@ pub(crate) fn load_views(json_path: &Path, max_side: u32, log: &mut Vec<String>)
         views.push(TrainView { camera, cam_from_world: frame.cam_from_world(), image });
     }
     if missing > 0 {
-        log.push(format!("{file_name}: skipped {missing} of {} frames whose image file is missing", dataset.frames.len()));
+        log.push(format!(
+            "{file_name}: skipped {missing} of {} frames whose image file is missing",
+            dataset.frames.len()
+        ));
     }
     Ok((views, names, text))
 }
@@ -173,7 +209,18 @@ fn evaluate(trainer: &Trainer, views: &[TrainView], names: &[String], out_dir: O
     let (mut total_psnr, mut total_ssim) = (0.0, 0.0);
     for (view, name) in views.iter().zip(names) {
         let (w, h) = (view.image.width, view.image.height);
-        let image = render_view(&trainer.field, &trainer.occupancy, &trainer.scene, &view.camera, &view.cam_from_world, w, h, WHITE, &trainer.options.march, trainer.options.threads)?;
+        let image = render_view(
+            &trainer.field,
+            &trainer.occupancy,
+            &trainer.scene,
+            &view.camera,
+            &view.cam_from_world,
+            w,
+            h,
+            WHITE,
+            &trainer.options.march,
+            trainer.options.threads,
+        )?;
         let truth = RgbImage::from_rgba_over(&view.image, WHITE);
         let (view_psnr, view_ssim) = (psnr(&image, &truth)?, ssim(&image, &truth)?);
         eprintln!("  {name}: PSNR {view_psnr:.2} dB, SSIM {view_ssim:.3}");
@@ -181,8 +228,11 @@ fn evaluate(trainer: &Trainer, views: &[TrainView], names: &[String], out_dir: O
         total_ssim += view_ssim;
         if let Some(dir) = out_dir {
             // The render, and the photo it is scored against beside it (as PNG, on white).
-            for (path, picture) in [(dir.join(format!("{name}.png")), &image), (dir.join(format!("{name}.truth.png")), &truth)] {
-                std::fs::write(&path, crate::synthetic::render::encode_png(&picture.to_rgba8())?).map_err(|e| io_error(&path, e))?;
+            for (path, picture) in
+                [(dir.join(format!("{name}.png")), &image), (dir.join(format!("{name}.truth.png")), &truth)]
+            {
+                std::fs::write(&path, crate::synthetic::render::encode_png(&picture.to_rgba8())?)
+                    .map_err(|e| io_error(&path, e))?;
             }
         }
     }
@@ -215,7 +265,10 @@ impl Checkpoint {
     }
 
     fn row(&self) -> String {
-        format!("{:>9.0} {:>7} {:>9.0} {:>11.0} {:>9.2} {:>7.3}", self.seconds, self.steps, self.rays_per_second, self.samples_per_second, self.psnr, self.ssim)
+        format!(
+            "{:>9.0} {:>7} {:>9.0} {:>11.0} {:>9.2} {:>7.3}",
+            self.seconds, self.steps, self.rays_per_second, self.samples_per_second, self.psnr, self.ssim
+        )
     }
 }
 
@@ -270,7 +323,8 @@ pub fn run(args: &[String]) -> Result<String> {
     for line in &log {
         eprintln!("{line}");
     }
-    let mut options = TrainOptions { threads: args.threads, seed: args.seed, ..TrainOptions::for_scene(scene_aabb_scale(&text)) };
+    let mut options =
+        TrainOptions { threads: args.threads, seed: args.seed, ..TrainOptions::for_scene(scene_aabb_scale(&text)) };
     if let Some(n) = args.batch_samples {
         options.samples_per_batch = n;
     }
@@ -326,7 +380,10 @@ pub fn run(args: &[String]) -> Result<String> {
             let at = eval_at.remove(0);
             let scores = evaluate(&trainer, &test_views, &test_names, None)?;
             let point = checkpoint(&trainer, trained_seconds, rays, samples, scores);
-            eprintln!("after {at:.0} s ({} steps): test PSNR {:.2} dB, SSIM {:.3}", point.steps, point.psnr, point.ssim);
+            eprintln!(
+                "after {at:.0} s ({} steps): test PSNR {:.2} dB, SSIM {:.3}",
+                point.steps, point.psnr, point.ssim
+            );
             checkpoints.push(point);
             window = (Instant::now(), 0);
         }
@@ -346,9 +403,21 @@ pub fn run(args: &[String]) -> Result<String> {
         std::fs::create_dir_all(&novel_dir).map_err(|e| io_error(&novel_dir, e))?;
         for (name, view) in novel_views(trainer.views(), args.novel_views) {
             let (w, h) = (view.image.width, view.image.height);
-            let image = render_view(&trainer.field, &trainer.occupancy, &trainer.scene, &view.camera, &view.cam_from_world, w, h, WHITE, &trainer.options.march, trainer.options.threads)?;
+            let image = render_view(
+                &trainer.field,
+                &trainer.occupancy,
+                &trainer.scene,
+                &view.camera,
+                &view.cam_from_world,
+                w,
+                h,
+                WHITE,
+                &trainer.options.march,
+                trainer.options.threads,
+            )?;
             let path = novel_dir.join(format!("{name}.png"));
-            std::fs::write(&path, crate::synthetic::render::encode_png(&image.to_rgba8())?).map_err(|e| io_error(&path, e))?;
+            std::fs::write(&path, crate::synthetic::render::encode_png(&image.to_rgba8())?)
+                .map_err(|e| io_error(&path, e))?;
             eprintln!("novel view {name} (no photo to score it against) in {}", path.display());
         }
     }
@@ -393,9 +462,13 @@ fn novel_views(views: &[TrainView], count: usize) -> Vec<(String, TrainView)> {
         .map(|i| {
             let (a, b) = (&views[i], &views[i + 2]);
             let rotation = a.cam_from_world.rotation.slerp(&b.cam_from_world.rotation, 0.5);
-            let centre = (a.cam_from_world.origin_of_target_in_source() + b.cam_from_world.origin_of_target_in_source()) / 2.0;
+            let centre =
+                (a.cam_from_world.origin_of_target_in_source() + b.cam_from_world.origin_of_target_in_source()) / 2.0;
             let cam_from_world = crate::geometry::Rigid3::new(rotation, -(rotation * centre));
-            (format!("between_{i}_{}", i + 2), TrainView { camera: a.camera.clone(), cam_from_world, image: a.image.clone() })
+            (
+                format!("between_{i}_{}", i + 2),
+                TrainView { camera: a.camera.clone(), cam_from_world, image: a.image.clone() },
+            )
         })
         .collect()
 }
@@ -428,8 +501,14 @@ mod tests {
     #[test]
     fn arguments_parse_and_mistakes_say_what_is_wrong() {
         let args = parse(&strings(&["scene.json", "--out", "o", "--steps", "10"])).unwrap();
-        assert_eq!((args.steps, args.seconds, args.out.as_path(), args.batch_samples), (Some(10), None, Path::new("o"), None));
-        assert_eq!(parse(&strings(&["s", "--out", "o", "--batch-samples", "65536"])).unwrap().batch_samples, Some(65536));
+        assert_eq!(
+            (args.steps, args.seconds, args.out.as_path(), args.batch_samples),
+            (Some(10), None, Path::new("o"), None)
+        );
+        assert_eq!(
+            parse(&strings(&["s", "--out", "o", "--batch-samples", "65536"])).unwrap().batch_samples,
+            Some(65536)
+        );
         let err = parse(&strings(&["scene.json", "--steps", "10"])).unwrap_err();
         assert!(err.to_string().contains("--out"), "{err}");
         let err = parse(&strings(&["s", "--out", "o", "--steps", "1", "--seconds", "2"])).unwrap_err();
@@ -440,7 +519,11 @@ mod tests {
 
     #[test]
     fn box_downscale_averages_blocks() {
-        let image = DecodedImage { width: 2, height: 2, rgba: vec![0, 0, 0, 255, 255, 255, 255, 255, 0, 0, 0, 255, 255, 255, 255, 255] };
+        let image = DecodedImage {
+            width: 2,
+            height: 2,
+            rgba: vec![0, 0, 0, 255, 255, 255, 255, 255, 0, 0, 0, 255, 255, 255, 255, 255],
+        };
         let small = downscale(image, 2);
         assert_eq!((small.width, small.height), (1, 1));
         assert_eq!(small.rgba, vec![128, 128, 128, 255]);

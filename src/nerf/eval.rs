@@ -46,7 +46,11 @@ impl RgbImage {
 
     /// Opaque RGBA8, rounded.
     pub fn to_rgba8(&self) -> DecodedImage {
-        let rgba = self.rgb.chunks_exact(3).flat_map(|px| [px[0], px[1], px[2], 1.0].map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)).collect();
+        let rgba = self
+            .rgb
+            .chunks_exact(3)
+            .flat_map(|px| [px[0], px[1], px[2], 1.0].map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8))
+            .collect();
         DecodedImage { width: self.width, height: self.height, rgba }
     }
 }
@@ -54,7 +58,18 @@ impl RgbImage {
 /// Renders the view of `camera` at `cam_from_world`, at `width` x `height`
 /// (the camera is scaled to that size), over `background`.
 #[allow(clippy::too_many_arguments)]
-pub fn render_view(field: &Field, occupancy: &OccupancyGrid, scene: &SceneBox, camera: &Camera, cam_from_world: &Rigid3, width: u32, height: u32, background: [f32; 3], march: &MarchOptions, threads: usize) -> Result<RgbImage> {
+pub fn render_view(
+    field: &Field,
+    occupancy: &OccupancyGrid,
+    scene: &SceneBox,
+    camera: &Camera,
+    cam_from_world: &Rigid3,
+    width: u32,
+    height: u32,
+    background: [f32; 3],
+    march: &MarchOptions,
+    threads: usize,
+) -> Result<RgbImage> {
     if width == 0 || height == 0 {
         return Err(Error::InvalidInput { detail: format!("cannot render a {width}x{height} view") });
     }
@@ -77,7 +92,12 @@ pub fn render_view(field: &Field, occupancy: &OccupancyGrid, scene: &SceneBox, c
 
 fn same_size(a: &RgbImage, b: &RgbImage) -> Result<()> {
     if a.width != b.width || a.height != b.height || a.rgb.len() != b.rgb.len() || a.rgb.is_empty() {
-        return Err(Error::InvalidInput { detail: format!("comparing a {}x{} image with a {}x{} one; render at the test image's size", a.width, a.height, b.width, b.height) });
+        return Err(Error::InvalidInput {
+            detail: format!(
+                "comparing a {}x{} image with a {}x{} one; render at the test image's size",
+                a.width, a.height, b.width, b.height
+            ),
+        });
     }
     Ok(())
 }
@@ -122,7 +142,9 @@ pub fn ssim(a: &RgbImage, b: &RgbImage) -> Result<f64> {
     same_size(a, b)?;
     let (w, h) = (a.width as usize, a.height as usize);
     if w < SSIM_WINDOW || h < SSIM_WINDOW {
-        return Err(Error::InvalidInput { detail: format!("SSIM needs images of at least {SSIM_WINDOW}x{SSIM_WINDOW} pixels, got {w}x{h}") });
+        return Err(Error::InvalidInput {
+            detail: format!("SSIM needs images of at least {SSIM_WINDOW}x{SSIM_WINDOW} pixels, got {w}x{h}"),
+        });
     }
     let window = gaussian_window();
     let (c1, c2) = ((SSIM_K1).powi(2), (SSIM_K2).powi(2));

@@ -62,7 +62,9 @@ impl FieldGrads {
 
     /// `self += other`.
     pub fn add(&mut self, other: &FieldGrads) {
-        for (a, b) in [(&mut self.grid, &other.grid), (&mut self.density, &other.density), (&mut self.colour, &other.colour)] {
+        for (a, b) in
+            [(&mut self.grid, &other.grid), (&mut self.density, &other.density), (&mut self.colour, &other.colour)]
+        {
             for (x, y) in a.iter_mut().zip(b.iter()) {
                 *x += y;
             }
@@ -85,7 +87,8 @@ impl Field {
         options.check()?;
         let grid = HashGrid::new(&options.grid, options.seed)?;
         let density = Mlp::new(&[grid.output_dim(), HIDDEN_WIDTH, DENSITY_FEATURES], options.seed ^ 0x0de5)?;
-        let colour = Mlp::new(&[SH_DEGREE4_DIM + DENSITY_FEATURES, HIDDEN_WIDTH, HIDDEN_WIDTH, 3], options.seed ^ 0xc010)?;
+        let colour =
+            Mlp::new(&[SH_DEGREE4_DIM + DENSITY_FEATURES, HIDDEN_WIDTH, HIDDEN_WIDTH, 3], options.seed ^ 0xc010)?;
         Ok(Self { grid, density, colour })
     }
 
@@ -99,7 +102,11 @@ impl Field {
     }
 
     pub fn zero_grads(&self) -> FieldGrads {
-        FieldGrads { grid: vec![0.0; self.grid.num_params()], density: vec![0.0; self.density.num_params()], colour: vec![0.0; self.colour.num_params()] }
+        FieldGrads {
+            grid: vec![0.0; self.grid.num_params()],
+            density: vec![0.0; self.density.num_params()],
+            colour: vec![0.0; self.colour.num_params()],
+        }
     }
 
     fn layout(&self) -> RecordLayout {
@@ -191,7 +198,11 @@ mod tests {
         assert_eq!(field.grid.num_params(), 3_295_214);
         assert_eq!(field.density.num_params() + field.colour.num_params(), 9_408);
         assert_eq!(field.training_state_bytes(), 3_304_622 * 12);
-        assert!(field.training_state_bytes() + OCCUPANCY_BYTES <= BUDGET_BYTES, "{} bytes", field.training_state_bytes() + OCCUPANCY_BYTES);
+        assert!(
+            field.training_state_bytes() + OCCUPANCY_BYTES <= BUDGET_BYTES,
+            "{} bytes",
+            field.training_state_bytes() + OCCUPANCY_BYTES
+        );
     }
 
     /// Steps on table entries, weights of order 0.1-1; the loss below is a
@@ -213,7 +224,10 @@ mod tests {
 
     #[test]
     fn sample_gradient_matches_finite_differences_through_every_part() {
-        let options = FieldOptions { grid: HashGridOptions { levels: 4, log2_table_size: 8, base_resolution: 2, finest_resolution: 16 }, seed: 3 };
+        let options = FieldOptions {
+            grid: HashGridOptions { levels: 4, log2_table_size: 8, base_resolution: 2, finest_resolution: 16 },
+            seed: 3,
+        };
         let mut field = Field::new(&options).unwrap();
         let mut rng = Rng::new(8);
         for v in &mut field.grid.table {
@@ -248,7 +262,10 @@ mod tests {
                 let minus = loss(&field);
                 *param_mut(&mut field, part, i) = original;
                 let numeric = (plus - minus) / (2.0 * FD_STEP);
-                assert!((analytic - numeric).abs() <= FD_REL_TOL * numeric.abs() + FD_ABS_FLOOR, "part {part} param {i}: analytic {analytic} vs finite difference {numeric}");
+                assert!(
+                    (analytic - numeric).abs() <= FD_REL_TOL * numeric.abs() + FD_ABS_FLOOR,
+                    "part {part} param {i}: analytic {analytic} vs finite difference {numeric}"
+                );
                 checked[part] += 1;
             }
         }

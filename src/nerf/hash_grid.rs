@@ -51,7 +51,12 @@ impl HashGridOptions {
             && self.finest_resolution >= self.base_resolution
             && self.finest_resolution <= 1 << 16;
         if ok {
-            crate::limits::at_most("hash grid", "table parameters", self.table_params(), crate::limits::MAX_FIELD_PARAMS)
+            crate::limits::at_most(
+                "hash grid",
+                "table parameters",
+                self.table_params(),
+                crate::limits::MAX_FIELD_PARAMS,
+            )
         } else {
             Err(Error::InvalidInput {
                 detail: format!("hash grid options {self:?}: need 1-32 levels, 2^4..2^24 entries, 2 <= base resolution <= finest resolution <= 65536"),
@@ -66,7 +71,8 @@ impl HashGridOptions {
         let hashed_size = 1u64 << self.log2_table_size.min(63);
         (0..self.levels).map(move |l| {
             // The nudge keeps N_min b^(L-1) = N_max from rounding down to N_max - 1.
-            let resolution = ((self.base_resolution as f64 * scale.powi(l as i32) + 1e-6).floor() as u32).clamp(self.base_resolution, self.finest_resolution);
+            let resolution = ((self.base_resolution as f64 * scale.powi(l as i32) + 1e-6).floor() as u32)
+                .clamp(self.base_resolution, self.finest_resolution);
             let vertices = (resolution as u64 + 1).pow(3);
             let dense = vertices <= hashed_size;
             (resolution, if dense { vertices } else { hashed_size }, dense)
@@ -75,7 +81,9 @@ impl HashGridOptions {
 
     /// f32s of the table these options make, before any is allocated.
     pub fn table_params(&self) -> u64 {
-        self.level_sizes().fold(0u64, |sum, (_, size, _)| sum.saturating_add(size)).saturating_mul(FEATURES_PER_LEVEL as u64)
+        self.level_sizes()
+            .fold(0u64, |sum, (_, size, _)| sum.saturating_add(size))
+            .saturating_mul(FEATURES_PER_LEVEL as u64)
     }
 
     /// Per-level growth factor `b = exp((ln N_max - ln N_min) / (L - 1))`.
@@ -124,7 +132,9 @@ impl HashGrid {
             offset += size;
         }
         let mut rng = Rng::new(seed);
-        let table = (0..offset * FEATURES_PER_LEVEL).map(|_| rng.uniform(-INIT_RANGE as f64, INIT_RANGE as f64) as f32).collect();
+        let table = (0..offset * FEATURES_PER_LEVEL)
+            .map(|_| rng.uniform(-INIT_RANGE as f64, INIT_RANGE as f64) as f32)
+            .collect();
         Ok(Self { options: options.clone(), levels, table })
     }
 
@@ -171,7 +181,8 @@ impl HashGrid {
             let local = if level.dense {
                 v[0] as usize + side * (v[1] as usize + side * v[2] as usize)
             } else {
-                ((v[0].wrapping_mul(PRIMES[0]) ^ v[1].wrapping_mul(PRIMES[1]) ^ v[2].wrapping_mul(PRIMES[2])) as usize) & (level.size - 1)
+                ((v[0].wrapping_mul(PRIMES[0]) ^ v[1].wrapping_mul(PRIMES[1]) ^ v[2].wrapping_mul(PRIMES[2])) as usize)
+                    & (level.size - 1)
             };
             out.index[corner] = level.offset + local;
             out.weight[corner] = weight;
@@ -306,7 +317,11 @@ mod tests {
             let minus = loss(&grid);
             grid.table[i] = original;
             let numeric = (plus - minus) / (2.0 * FD_STEP as f64);
-            assert!((grad[i] as f64 - numeric).abs() < FD_ABS_TOL, "entry {i}: analytic {} vs finite difference {numeric}", grad[i]);
+            assert!(
+                (grad[i] as f64 - numeric).abs() < FD_ABS_TOL,
+                "entry {i}: analytic {} vs finite difference {numeric}",
+                grad[i]
+            );
             checked += 1;
         }
         assert!(checked > 30);
@@ -319,7 +334,8 @@ mod tests {
         // The vertex (3, 5, 7) is the low corner of the cell a point just above it falls in.
         let r = level.resolution as f32;
         let corners = HashGrid::corners(&level, [3.0 / r + 1e-4, 5.0 / r + 1e-4, 7.0 / r + 1e-4]);
-        let expected = ((3u32 ^ 5u32.wrapping_mul(2_654_435_761) ^ 7u32.wrapping_mul(805_459_861)) as usize) & (level.size - 1);
+        let expected =
+            ((3u32 ^ 5u32.wrapping_mul(2_654_435_761) ^ 7u32.wrapping_mul(805_459_861)) as usize) & (level.size - 1);
         assert_eq!(corners.index[0], level.offset + expected);
         assert!(corners.weight[0] > 0.99);
     }

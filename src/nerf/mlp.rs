@@ -30,7 +30,13 @@ pub fn dense_forward(weights: &[f32], input: &[f32], out: &mut [f32]) {
 /// Backward of [`dense_forward`]: adds `x dy^T` to `grad_weights` and, when
 /// asked, writes `d_input = W dy`.
 #[inline]
-pub fn dense_backward(weights: &[f32], input: &[f32], d_out: &[f32], grad_weights: &mut [f32], d_input: Option<&mut [f32]>) {
+pub fn dense_backward(
+    weights: &[f32],
+    input: &[f32],
+    d_out: &[f32],
+    grad_weights: &mut [f32],
+    d_input: Option<&mut [f32]>,
+) {
     let n_out = d_out.len();
     for (grad_row, x) in grad_weights.chunks_exact_mut(n_out).zip(input) {
         if *x == 0.0 {
@@ -77,7 +83,9 @@ impl Mlp {
     /// ReLU activations at unit scale through the layers.
     pub fn new(dims: &[usize], seed: u64) -> Result<Self> {
         if dims.len() < 2 || dims.iter().any(|d| *d == 0 || *d > MAX_WIDTH) {
-            return Err(Error::InvalidInput { detail: format!("MLP widths {dims:?}: need an input and an output, each layer 1..={MAX_WIDTH} wide") });
+            return Err(Error::InvalidInput {
+                detail: format!("MLP widths {dims:?}: need an input and an output, each layer 1..={MAX_WIDTH} wide"),
+            });
         }
         let mut rng = Rng::new(seed);
         let mut weights = Vec::new();
@@ -137,7 +145,14 @@ impl Mlp {
 
     /// Adds d loss / d weights to `grad_weights` given d loss / d output,
     /// and writes d loss / d input when asked.
-    pub fn backward(&self, input: &[f32], activations: &[f32], d_output: &[f32], grad_weights: &mut [f32], mut d_input: Option<&mut [f32]>) {
+    pub fn backward(
+        &self,
+        input: &[f32],
+        activations: &[f32],
+        d_output: &[f32],
+        grad_weights: &mut [f32],
+        mut d_input: Option<&mut [f32]>,
+    ) {
         let layers = self.dims.len() - 1;
         let mut d_current = [0f32; MAX_WIDTH];
         let mut d_next = [0f32; MAX_WIDTH];
@@ -150,7 +165,13 @@ impl Mlp {
             let x = if layer == 0 { input } else { &activations[start - in_width..start] };
             let grad = &mut grad_weights[self.offsets[layer]..self.offsets[layer + 1]];
             let wants_input = layer > 0 || d_input.is_some();
-            let d_in: Option<&mut [f32]> = if layer == 0 { d_input.as_deref_mut() } else if wants_input { Some(&mut d_next[..in_width]) } else { None };
+            let d_in: Option<&mut [f32]> = if layer == 0 {
+                d_input.as_deref_mut()
+            } else if wants_input {
+                Some(&mut d_next[..in_width])
+            } else {
+                None
+            };
             dense_backward(self.layer_weights(layer), x, &d_current[..width], grad, d_in);
             if layer > 0 {
                 relu_backward_in_place(x, &mut d_next[..in_width]);
@@ -260,7 +281,10 @@ mod tests {
                 assert!((grad_w[i] as f64 - numeric).abs() < FD_ABS_TOL, "{dims:?} w[{i}]: {} vs {numeric}", grad_w[i]);
                 nonzero += (numeric.abs() > 1e-3) as usize;
             }
-            assert!(nonzero > mlp.num_params() / 12, "{dims:?}: only {nonzero} weights matter; the check would be vacuous");
+            assert!(
+                nonzero > mlp.num_params() / 12,
+                "{dims:?}: only {nonzero} weights matter; the check would be vacuous"
+            );
             for i in 0..dims[0] {
                 let original = input[i];
                 input[i] = original + FD_STEP as f32;

@@ -54,14 +54,29 @@ pub struct OccupancyOptions {
 
 impl Default for OccupancyOptions {
     fn default() -> Self {
-        Self { resolution: 128, decay: 0.95, threshold: 0.01, update_interval: 16, warmup_steps: 16, cells_per_update: 1 << 16, full_updates: 1, cascades: 1 }
+        Self {
+            resolution: 128,
+            decay: 0.95,
+            threshold: 0.01,
+            update_interval: 16,
+            warmup_steps: 16,
+            cells_per_update: 1 << 16,
+            full_updates: 1,
+            cascades: 1,
+        }
     }
 }
 
 impl OccupancyOptions {
     pub fn check(&self) -> Result<()> {
-        let ok = (2..=512).contains(&self.resolution) && self.decay > 0.0 && self.decay <= 1.0 && self.threshold > 0.0 && self.update_interval >= 1 && self.cells_per_update >= 1;
-        let cascades_ok = (1..=MAX_CASCADES).contains(&self.cascades) && (self.cascades == 1 || self.resolution.is_multiple_of(4));
+        let ok = (2..=512).contains(&self.resolution)
+            && self.decay > 0.0
+            && self.decay <= 1.0
+            && self.threshold > 0.0
+            && self.update_interval >= 1
+            && self.cells_per_update >= 1;
+        let cascades_ok =
+            (1..=MAX_CASCADES).contains(&self.cascades) && (self.cascades == 1 || self.resolution.is_multiple_of(4));
         if ok && cascades_ok {
             let cells = crate::limits::product((self.resolution as u64).pow(3), self.cascades as u64);
             crate::limits::at_most("occupancy grid", "occupancy cells", cells, crate::limits::MAX_OCCUPANCY_CELLS)
@@ -91,7 +106,14 @@ impl OccupancyGrid {
     pub fn new(options: &OccupancyOptions) -> Result<Self> {
         options.check()?;
         let cells = options.resolution.pow(3) * options.cascades;
-        Ok(Self { options: options.clone(), values: vec![0.0; cells], bits: vec![u64::MAX; cells.div_ceil(64)], initialised: false, updates: 0, revision: 0 })
+        Ok(Self {
+            options: options.clone(),
+            values: vec![0.0; cells],
+            bits: vec![u64::MAX; cells.div_ceil(64)],
+            initialised: false,
+            updates: 0,
+            revision: 0,
+        })
     }
 
     pub fn resolution(&self) -> usize {
@@ -226,8 +248,18 @@ impl OccupancyGrid {
     /// partial updates after.
     /// `density` is the field's density at a unit-cube point; `step_size`
     /// the march step in unit-cube units.
-    pub fn maybe_update(&mut self, step: usize, density: &(dyn Fn([f32; 3]) -> f32 + Sync), step_size: f32, rng: &mut Rng, threads: usize) -> bool {
-        if step + 1 < self.options.warmup_steps || (self.initialised && !(step + 1 - self.options.warmup_steps).is_multiple_of(self.options.update_interval)) {
+    pub fn maybe_update(
+        &mut self,
+        step: usize,
+        density: &(dyn Fn([f32; 3]) -> f32 + Sync),
+        step_size: f32,
+        rng: &mut Rng,
+        threads: usize,
+    ) -> bool {
+        if step + 1 < self.options.warmup_steps
+            || (self.initialised
+                && !(step + 1 - self.options.warmup_steps).is_multiple_of(self.options.update_interval))
+        {
             return false;
         }
         let cells: Vec<usize> = if !self.initialised || self.updates < self.options.full_updates {
@@ -235,7 +267,8 @@ impl OccupancyGrid {
         } else {
             let occupied: Vec<usize> = (0..self.num_cells()).filter(|c| self.is_occupied_cell(*c)).collect();
             let n = self.options.cells_per_update;
-            let mut cells: Vec<usize> = (0..n).map(|_| rng.below(self.num_cells() as u64) as usize).filter(|c| !self.is_shadowed(*c)).collect();
+            let mut cells: Vec<usize> =
+                (0..n).map(|_| rng.below(self.num_cells() as u64) as usize).filter(|c| !self.is_shadowed(*c)).collect();
             if !occupied.is_empty() {
                 cells.extend((0..n).map(|_| occupied[rng.below(occupied.len() as u64) as usize]));
             }
@@ -288,7 +321,9 @@ impl OccupancyGrid {
     /// cells get twice the threshold), so rendering skips what training skipped.
     pub fn set_bits(&mut self, bits: &[u64]) -> Result<()> {
         if bits.len() != self.bits.len() {
-            return Err(Error::InvalidInput { detail: format!("occupancy bits: {} words for a grid of {}", bits.len(), self.bits.len()) });
+            return Err(Error::InvalidInput {
+                detail: format!("occupancy bits: {} words for a grid of {}", bits.len(), self.bits.len()),
+            });
         }
         self.bits.copy_from_slice(bits);
         self.revision += 1;
@@ -348,12 +383,22 @@ mod tests {
 
     fn ball(pos: [f32; 3]) -> f32 {
         let d2: f32 = pos.iter().map(|p| (p - 0.5) * (p - 0.5)).sum();
-        if d2 < 0.2 * 0.2 { 50.0 } else { 0.0 }
+        if d2 < 0.2 * 0.2 {
+            50.0
+        } else {
+            0.0
+        }
     }
 
     #[test]
     fn the_grid_finds_a_ball_and_frees_the_rest() {
-        let options = OccupancyOptions { resolution: 32, warmup_steps: 4, update_interval: 2, cells_per_update: 256, ..Default::default() };
+        let options = OccupancyOptions {
+            resolution: 32,
+            warmup_steps: 4,
+            update_interval: 2,
+            cells_per_update: 256,
+            ..Default::default()
+        };
         let mut grid = OccupancyGrid::new(&options).unwrap();
         let mut rng = Rng::new(1);
         assert!(grid.is_occupied([0.01, 0.01, 0.01]), "before warm-up ends every cell is occupied");
@@ -370,7 +415,13 @@ mod tests {
 
     #[test]
     fn decay_frees_cells_whose_density_went_away() {
-        let options = OccupancyOptions { resolution: 8, warmup_steps: 1, update_interval: 1, cells_per_update: 4096, ..Default::default() };
+        let options = OccupancyOptions {
+            resolution: 8,
+            warmup_steps: 1,
+            update_interval: 1,
+            cells_per_update: 4096,
+            ..Default::default()
+        };
         let mut grid = OccupancyGrid::new(&options).unwrap();
         let mut rng = Rng::new(2);
         grid.maybe_update(0, &|_| 10.0, 0.01, &mut rng, 1);
@@ -387,7 +438,14 @@ mod tests {
     #[test]
     fn the_first_updates_evaluate_every_cell() {
         let occupied_after = |full_updates: usize| {
-            let options = OccupancyOptions { resolution: 8, warmup_steps: 1, update_interval: 1, cells_per_update: 4, full_updates, ..Default::default() };
+            let options = OccupancyOptions {
+                resolution: 8,
+                warmup_steps: 1,
+                update_interval: 1,
+                cells_per_update: 4,
+                full_updates,
+                ..Default::default()
+            };
             let mut grid = OccupancyGrid::new(&options).unwrap();
             let mut rng = Rng::new(4);
             grid.maybe_update(0, &|_| 0.0, 0.01, &mut rng, 1);
@@ -455,17 +513,33 @@ mod tests {
         let scene = |pos: [f32; 3]| {
             let d2: f32 = pos.iter().map(|p| (p - 0.5) * (p - 0.5)).sum();
             let wall = pos.iter().any(|p| (p - 0.5).abs() > 0.45);
-            if d2 < RADIUS * RADIUS || wall { 50.0 } else { 0.0 }
+            if d2 < RADIUS * RADIUS || wall {
+                50.0
+            } else {
+                0.0
+            }
         };
         let occupied_volume_near_centre = |cascades: usize| {
             // No decay and many updates: a cell ends occupied when any of its samples hit.
-            let options = OccupancyOptions { resolution: 32, warmup_steps: 1, update_interval: 1, decay: 1.0, cells_per_update: 32 * 32 * 32 * cascades, cascades, ..Default::default() };
+            let options = OccupancyOptions {
+                resolution: 32,
+                warmup_steps: 1,
+                update_interval: 1,
+                decay: 1.0,
+                cells_per_update: 32 * 32 * 32 * cascades,
+                cascades,
+                ..Default::default()
+            };
             let mut grid = OccupancyGrid::new(&options).unwrap();
             let mut rng = Rng::new(5);
             for step in 0..UPDATES {
                 grid.maybe_update(step, &scene, 0.01, &mut rng, 2);
             }
-            assert!(grid.is_occupied([0.5, 0.5, 0.5]) && grid.is_occupied([0.02, 0.5, 0.5]) && grid.is_occupied([0.5, 0.97, 0.3]));
+            assert!(
+                grid.is_occupied([0.5, 0.5, 0.5])
+                    && grid.is_occupied([0.02, 0.5, 0.5])
+                    && grid.is_occupied([0.5, 0.97, 0.3])
+            );
             assert!(!grid.is_occupied([0.5, 0.3, 0.5]) && !grid.is_occupied([0.2, 0.2, 0.8]));
             // Occupied volume within the innermost quarter-side cube around the centre.
             let mut volume = 0.0f64;
@@ -483,6 +557,9 @@ mod tests {
         // touches a block of 4^3 cells of 1/32, 2.16 x its volume; cells of
         // 1/128 hug it within about one cell, (0.06 + 0.008)^3 / 0.06^3 = 1.46.
         assert!(three < 1.46 * ball && three > 0.9 * ball, "3 cascades: {three:.2e} for a ball of {ball:.2e}");
-        assert!(one > 1.6 * ball && three < 0.75 * one, "1 cascade: {one:.2e}, 3 cascades {three:.2e} for a ball of {ball:.2e}");
+        assert!(
+            one > 1.6 * ball && three < 0.75 * one,
+            "1 cascade: {one:.2e}, 3 cascades {three:.2e} for a ball of {ball:.2e}"
+        );
     }
 }

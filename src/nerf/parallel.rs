@@ -43,7 +43,11 @@ pub fn for_each_chunk<T: Send>(items: &mut [T], threads: usize, f: impl Fn(usize
 
 /// Like [`for_each_chunk`], with one mutable state per chunk (e.g. a
 /// gradient buffer): `states.len()` chunks, chunk `i` gets `states[i]`.
-pub fn for_each_chunk_with<T: Send, S: Send>(items: &mut [T], states: &mut [S], f: impl Fn(usize, &mut [T], &mut S) + Sync) {
+pub fn for_each_chunk_with<T: Send, S: Send>(
+    items: &mut [T],
+    states: &mut [S],
+    f: impl Fn(usize, &mut [T], &mut S) + Sync,
+) {
     if items.is_empty() || states.is_empty() {
         return;
     }

@@ -42,14 +42,27 @@ pub struct MarchOptions {
 
 impl Default for MarchOptions {
     fn default() -> Self {
-        Self { step: 3f32.sqrt() / 256.0, max_samples: 1024, min_transmittance: 1e-4, cone_angle: 0.0, max_step: 3f32.sqrt() / 256.0 }
+        Self {
+            step: 3f32.sqrt() / 256.0,
+            max_samples: 1024,
+            min_transmittance: 1e-4,
+            cone_angle: 0.0,
+            max_step: 3f32.sqrt() / 256.0,
+        }
     }
 }
 
 impl MarchOptions {
     pub fn check(&self) -> Result<()> {
-        let cone_ok = self.cone_angle >= 0.0 && self.cone_angle.is_finite() && (self.cone_angle == 0.0 || (self.max_step >= self.step && self.max_step.is_finite()));
-        if self.step > 0.0 && self.step.is_finite() && self.max_samples >= 1 && (0.0..1.0).contains(&self.min_transmittance) && cone_ok {
+        let cone_ok = self.cone_angle >= 0.0
+            && self.cone_angle.is_finite()
+            && (self.cone_angle == 0.0 || (self.max_step >= self.step && self.max_step.is_finite()));
+        if self.step > 0.0
+            && self.step.is_finite()
+            && self.max_samples >= 1
+            && (0.0..1.0).contains(&self.min_transmittance)
+            && cone_ok
+        {
             use crate::limits::{at_most, MAX_SAMPLES_PER_RAY, MIN_MARCH_STEP};
             at_most("march settings", "samples per ray", self.max_samples as u64, MAX_SAMPLES_PER_RAY)?;
             if (self.step as f64) < MIN_MARCH_STEP {
@@ -131,7 +144,15 @@ pub fn composite(sigmas: &[f32], rgbs: &[[f32; 3]], dts: &[f32], background: [f3
 
 /// Backward of [`composite`]: given d loss / d rgb of the result `out`,
 /// writes d loss / d sigma_i and d loss / d c_i.
-pub fn composite_backward(sigmas: &[f32], rgbs: &[[f32; 3]], dts: &[f32], out: &Composite, d_rgb: [f32; 3], d_sigmas: &mut [f32], d_rgbs: &mut [[f32; 3]]) {
+pub fn composite_backward(
+    sigmas: &[f32],
+    rgbs: &[[f32; 3]],
+    dts: &[f32],
+    out: &Composite,
+    d_rgb: [f32; 3],
+    d_sigmas: &mut [f32],
+    d_rgbs: &mut [[f32; 3]],
+) {
     let mut transmittance = 1.0f32;
     let mut prefix = [0f32; 3];
     for i in 0..sigmas.len() {
@@ -171,7 +192,15 @@ impl RayScratch {
 /// Marches `ray` and composites it over `background`. `jitter` in [0, 1)
 /// offsets the first sample (training draws it at random, rendering uses
 /// 0.5). Records for [`backward_ray`] stay in `scratch`.
-pub fn march_ray(field: &Field, occupancy: &OccupancyGrid, ray: &Ray, options: &MarchOptions, jitter: f32, background: [f32; 3], scratch: &mut RayScratch) -> Composite {
+pub fn march_ray(
+    field: &Field,
+    occupancy: &OccupancyGrid,
+    ray: &Ray,
+    options: &MarchOptions,
+    jitter: f32,
+    background: [f32; 3],
+    scratch: &mut RayScratch,
+) -> Composite {
     scratch.positions.clear();
     scratch.sigmas.clear();
     scratch.rgbs.clear();
@@ -188,10 +217,18 @@ pub fn march_ray(field: &Field, occupancy: &OccupancyGrid, ray: &Ray, options: &
     let mut rgb = [0f32; 3];
     // Every iteration counts, skips included, so a ray ends whatever the settings.
     let mut iterations = 0u64;
-    while t < t_exit && scratch.sigmas.len() < options.max_samples && transmittance > options.min_transmittance && iterations < crate::limits::MAX_MARCH_ITERATIONS {
+    while t < t_exit
+        && scratch.sigmas.len() < options.max_samples
+        && transmittance > options.min_transmittance
+        && iterations < crate::limits::MAX_MARCH_ITERATIONS
+    {
         iterations += 1;
         let pos = [0, 1, 2].map(|k| ray.origin[k] + t * ray.dir[k]);
-        let step = if coarse_outside { options.step_in_cascade(t, occupancy.cascade_of(pos).unwrap_or(0)) } else { options.step_at(t) };
+        let step = if coarse_outside {
+            options.step_in_cascade(t, occupancy.cascade_of(pos).unwrap_or(0))
+        } else {
+            options.step_at(t)
+        };
         if !occupancy.is_occupied(pos) {
             // Jump to the cell's exit, staying on the ray's lattice of steps.
             let skip = occupancy.distance_to_cell_exit(pos, inv_dir);
@@ -227,10 +264,24 @@ pub fn backward_ray(field: &Field, out: &Composite, d_rgb: [f32; 3], scratch: &m
     let n = scratch.num_samples();
     scratch.d_sigmas.resize(n, 0.0);
     scratch.d_rgbs.resize(n, [0.0; 3]);
-    composite_backward(&scratch.sigmas, &scratch.rgbs, &scratch.dts, out, d_rgb, &mut scratch.d_sigmas, &mut scratch.d_rgbs);
+    composite_backward(
+        &scratch.sigmas,
+        &scratch.rgbs,
+        &scratch.dts,
+        out,
+        d_rgb,
+        &mut scratch.d_sigmas,
+        &mut scratch.d_rgbs,
+    );
     let record_len = field.record_len();
     for i in 0..n {
-        field.backward(scratch.positions[i], &scratch.records[i * record_len..(i + 1) * record_len], scratch.d_sigmas[i], scratch.d_rgbs[i], grads);
+        field.backward(
+            scratch.positions[i],
+            &scratch.records[i * record_len..(i + 1) * record_len],
+            scratch.d_sigmas[i],
+            scratch.d_rgbs[i],
+            grads,
+        );
     }
 }
 
@@ -284,7 +335,11 @@ mod tests {
                 let minus = loss(&sigmas, &rgbs);
                 rgbs[i][k] = original;
                 let numeric = (plus - minus) / (2.0 * FD_STEP);
-                assert!((d_rgbs[i][k] as f64 - numeric).abs() < FD_ABS_TOL, "d c[{i}][{k}]: {} vs {numeric}", d_rgbs[i][k]);
+                assert!(
+                    (d_rgbs[i][k] as f64 - numeric).abs() < FD_ABS_TOL,
+                    "d c[{i}][{k}]: {} vs {numeric}",
+                    d_rgbs[i][k]
+                );
             }
         }
         // The early samples hide the later ones: the check saw real occlusion.
@@ -311,7 +366,10 @@ mod tests {
     /// differences of the marched colour, on a few density-MLP weights.
     #[test]
     fn marched_ray_gradient_matches_finite_differences() {
-        let options = FieldOptions { grid: HashGridOptions { levels: 4, log2_table_size: 10, base_resolution: 4, finest_resolution: 32 }, seed: 2 };
+        let options = FieldOptions {
+            grid: HashGridOptions { levels: 4, log2_table_size: 10, base_resolution: 4, finest_resolution: 32 },
+            seed: 2,
+        };
         let mut field = Field::new(&options).unwrap();
         // Table entries of order 1 (the init's 1e-4 would leave the density
         // weights with gradients too small to check).

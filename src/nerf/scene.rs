@@ -42,21 +42,41 @@ const MIN_POINTS: usize = 16;
 /// whose aspect must match the camera's within a pixel), and the scene box
 /// its points bound ([`SceneBox::from_reconstruction`]). What the page calls
 /// after SfM, before [`super::trainer::Trainer::new`].
-pub fn views_from_reconstruction(recon: &Reconstruction, images: &BTreeMap<ImageId, DecodedImage>) -> Result<(SceneBox, Vec<TrainView>)> {
+pub fn views_from_reconstruction(
+    recon: &Reconstruction,
+    images: &BTreeMap<ImageId, DecodedImage>,
+) -> Result<(SceneBox, Vec<TrainView>)> {
     let mut views = Vec::new();
     for (id, image) in &recon.images {
         let Some(pixels) = images.get(id) else { continue };
-        let camera = recon.cameras.get(&image.camera_id).ok_or_else(|| Error::InvalidInput { detail: format!("image {} ({}) names camera {}, which the reconstruction lacks", id, image.name, image.camera_id) })?;
+        let camera = recon.cameras.get(&image.camera_id).ok_or_else(|| Error::InvalidInput {
+            detail: format!(
+                "image {} ({}) names camera {}, which the reconstruction lacks",
+                id, image.name, image.camera_id
+            ),
+        })?;
         let scale = pixels.width as f64 / camera.width as f64;
         if (camera.height as f64 * scale - pixels.height as f64).abs() > 1.0 || pixels.width == 0 {
             return Err(Error::InvalidInput {
-                detail: format!("image {} ({}) is {}x{} but its camera is {}x{}: downscale both sides by the same factor", id, image.name, pixels.width, pixels.height, camera.width, camera.height),
+                detail: format!(
+                    "image {} ({}) is {}x{} but its camera is {}x{}: downscale both sides by the same factor",
+                    id, image.name, pixels.width, pixels.height, camera.width, camera.height
+                ),
             });
         }
-        views.push(TrainView { camera: camera.scaled(scale, pixels.width, pixels.height), cam_from_world: image.cam_from_world, image: pixels.clone() });
+        views.push(TrainView {
+            camera: camera.scaled(scale, pixels.width, pixels.height),
+            cam_from_world: image.cam_from_world,
+            image: pixels.clone(),
+        });
     }
     if views.is_empty() {
-        return Err(Error::InvalidInput { detail: format!("none of the reconstruction's {} registered images was given pixels; pass them keyed by image id", recon.images.len()) });
+        return Err(Error::InvalidInput {
+            detail: format!(
+                "none of the reconstruction's {} registered images was given pixels; pass them keyed by image id",
+                recon.images.len()
+            ),
+        });
     }
     Ok((SceneBox::from_reconstruction(recon)?, views))
 }
@@ -71,7 +91,9 @@ pub struct SceneBox {
 impl SceneBox {
     pub fn new(centre: Vector3<f64>, side: f64) -> Result<Self> {
         if !(side > 0.0 && side.is_finite() && centre.iter().all(|c| c.is_finite())) {
-            return Err(Error::InvalidInput { detail: format!("scene box at {centre:?} with side {side}: the side must be positive and finite") });
+            return Err(Error::InvalidInput {
+                detail: format!("scene box at {centre:?} with side {side}: the side must be positive and finite"),
+            });
         }
         Ok(Self { centre, side })
     }
@@ -80,17 +102,23 @@ impl SceneBox {
     /// the world origin, one NeRF unit being `1 / scale` world units.
     pub fn from_aabb_scale(aabb_scale: f64, scale: f64) -> Result<Self> {
         if !(aabb_scale > 0.0 && scale > 0.0) {
-            return Err(Error::InvalidInput { detail: format!("aabb_scale {aabb_scale} and scale {scale} must be positive") });
+            return Err(Error::InvalidInput {
+                detail: format!("aabb_scale {aabb_scale} and scale {scale} must be positive"),
+            });
         }
         Self::new(Vector3::zeros(), aabb_scale / scale)
     }
 
     /// From a transforms.json's `aabb_scale` (default 1) and `scale` (default 0.33).
     pub fn from_transforms_json(file_name: &str, text: &str) -> Result<Self> {
-        let root = Json::parse(text).map_err(|e| Error::CorruptFile { file: file_name.to_string(), detail: format!("not valid JSON at {e}") })?;
+        let root = Json::parse(text).map_err(|e| Error::CorruptFile {
+            file: file_name.to_string(),
+            detail: format!("not valid JSON at {e}"),
+        })?;
         let aabb_scale = root.get("aabb_scale").and_then(Json::as_f64).unwrap_or(1.0);
         let scale = root.get("scale").and_then(Json::as_f64).unwrap_or(NGP_DEFAULT_SCALE);
-        Self::from_aabb_scale(aabb_scale, scale).map_err(|e| Error::CorruptFile { file: file_name.to_string(), detail: e.to_string() })
+        Self::from_aabb_scale(aabb_scale, scale)
+            .map_err(|e| Error::CorruptFile { file: file_name.to_string(), detail: e.to_string() })
     }
 
     /// From SfM: the bulk of the points (2-98% per axis, 30% margin) when
@@ -103,7 +131,12 @@ impl SceneBox {
             for axis in 0..3 {
                 let mut values: Vec<f64> = points.iter().map(|p| p[axis]).filter(|v| v.is_finite()).collect();
                 if values.len() < MIN_POINTS {
-                    return Err(Error::InvalidInput { detail: format!("only {} SfM points have a finite coordinate on axis {axis}; the scene cannot be bounded", values.len()) });
+                    return Err(Error::InvalidInput {
+                        detail: format!(
+                            "only {} SfM points have a finite coordinate on axis {axis}; the scene cannot be bounded",
+                            values.len()
+                        ),
+                    });
                 }
                 values.sort_by(f64::total_cmp);
                 let at = |q: f64| values[((values.len() - 1) as f64 * q).round() as usize];
@@ -114,7 +147,9 @@ impl SceneBox {
             return Self::new((lo + hi) / 2.0, side);
         }
         if cam_from_worlds.len() < 2 {
-            return Err(Error::InvalidInput { detail: "a scene needs 16 or more SfM points or at least two cameras to be bounded".into() });
+            return Err(Error::InvalidInput {
+                detail: "a scene needs 16 or more SfM points or at least two cameras to be bounded".into(),
+            });
         }
         // Least squares: sum (I - d d^T) (c - o) = 0 over the optical axes.
         let mut a = Matrix3::zeros();
@@ -128,7 +163,9 @@ impl SceneBox {
             b += projector * origin;
             centres.push(origin);
         }
-        let centre = a.try_inverse().map(|inv| inv * b).ok_or_else(|| Error::InvalidInput { detail: "the cameras all look the same way; give SfM points to bound the scene".into() })?;
+        let centre = a.try_inverse().map(|inv| inv * b).ok_or_else(|| Error::InvalidInput {
+            detail: "the cameras all look the same way; give SfM points to bound the scene".into(),
+        })?;
         let side = centres.iter().map(|c| (c - centre).norm()).sum::<f64>() / centres.len() as f64;
         Self::new(centre, side)
     }
@@ -149,7 +186,10 @@ impl SceneBox {
     pub fn ray_through_pixel(&self, camera: &Camera, cam_from_world: &Rigid3, pixel: Vector2<f64>) -> Ray {
         let dir_world = cam_from_world.rotation.inverse() * camera.ray_from_img(&pixel);
         let origin_world = cam_from_world.origin_of_target_in_source();
-        Ray { origin: self.unit_from_world(&origin_world), dir: [dir_world.x as f32, dir_world.y as f32, dir_world.z as f32] }
+        Ray {
+            origin: self.unit_from_world(&origin_world),
+            dir: [dir_world.x as f32, dir_world.y as f32, dir_world.z as f32],
+        }
     }
 }
 
@@ -190,7 +230,9 @@ mod tests {
 
     #[test]
     fn points_bound_the_box_and_outliers_do_not() {
-        let mut points: Vec<Vector3<f64>> = (0..200).map(|i| Vector3::new((i % 10) as f64 * 0.1, (i / 10 % 10) as f64 * 0.1, (i / 100) as f64)).collect();
+        let mut points: Vec<Vector3<f64>> = (0..200)
+            .map(|i| Vector3::new((i % 10) as f64 * 0.1, (i / 10 % 10) as f64 * 0.1, (i / 100) as f64))
+            .collect();
         points.push(Vector3::new(1e6, 0.0, 0.0));
         let scene = SceneBox::from_cameras_and_points(&[], &points).unwrap();
         assert!((scene.centre - Vector3::new(0.45, 0.45, 0.5)).norm() < 0.06, "{:?}", scene.centre);

@@ -17,8 +17,8 @@ use super::field::{Field, FieldGrads, FieldOptions};
 use super::occupancy::{OccupancyGrid, OccupancyOptions};
 use super::parallel;
 use super::render::{backward_ray, march_ray, MarchOptions, Ray, RayScratch};
-pub use super::scene::TrainView;
 use super::scene::SceneBox;
+pub use super::scene::TrainView;
 use super::weights;
 use crate::error::{Error, Result};
 use crate::geometry::{Camera, Rigid3};
@@ -126,7 +126,12 @@ impl TrainOptions {
     /// 3.7 MB, occupancy 1.1 MB: 15.9 MB in all (the `browser_*` test checks it).
     pub fn browser() -> Self {
         let mut options = Self::default();
-        options.field.grid = super::hash_grid::HashGridOptions { levels: 16, log2_table_size: 15, base_resolution: 16, finest_resolution: 512 };
+        options.field.grid = super::hash_grid::HashGridOptions {
+            levels: 16,
+            log2_table_size: 15,
+            base_resolution: 16,
+            finest_resolution: 512,
+        };
         options.occupancy.resolution = 64;
         options.occupancy.cells_per_update = 1 << 13;
         options.rays_per_batch = 512;
@@ -153,7 +158,8 @@ impl TrainOptions {
         options.rays_per_batch = BACKGROUND_MAX_RAYS;
         options.occupancy.resolution = BACKGROUND_OCCUPANCY_RESOLUTION;
         options.occupancy.full_updates = BACKGROUND_FULL_UPDATES;
-        options.occupancy.cells_per_update = options.occupancy.cells_per_update.min(BACKGROUND_OCCUPANCY_RESOLUTION.pow(3) / 4);
+        options.occupancy.cells_per_update =
+            options.occupancy.cells_per_update.min(BACKGROUND_OCCUPANCY_RESOLUTION.pow(3) / 4);
         let grid = &mut options.field.grid;
         grid.finest_resolution = (grid.finest_resolution * inner as u32).clamp(grid.base_resolution, 4096);
         options
@@ -351,7 +357,9 @@ impl Trainer {
         for view in &mut views {
             let (w, h) = (view.image.width, view.image.height);
             if view.image.rgba.len() != (w * h * 4) as usize || w == 0 || h == 0 {
-                return Err(Error::InvalidInput { detail: format!("a {w}x{h} training image has {} bytes of RGBA", view.image.rgba.len()) });
+                return Err(Error::InvalidInput {
+                    detail: format!("a {w}x{h} training image has {} bytes of RGBA", view.image.rgba.len()),
+                });
             }
             if (view.camera.width, view.camera.height) != (w, h) {
                 view.camera = view.camera.scaled(w as f64 / view.camera.width as f64, w, h);
@@ -359,10 +367,32 @@ impl Trainer {
         }
         let field = Field::new(&options.field)?;
         let occupancy = OccupancyGrid::new(&options.occupancy)?;
-        let adam = [Adam::new(field.grid.num_params()), Adam::new(field.density.num_params()), Adam::new(field.colour.num_params())];
+        let adam = [
+            Adam::new(field.grid.num_params()),
+            Adam::new(field.density.num_params()),
+            Adam::new(field.colour.num_params()),
+        ];
         let threads = parallel::resolve_threads(options.threads).clamp(1, options.rays_per_batch);
-        let workers = (0..threads).map(|_| Worker { grads: field.zero_grads(), scratch: RayScratch::default(), squared_error: 0.0, samples: 0 }).collect();
-        Ok(Self { options: options.clone(), field, occupancy, scene, views, adam, workers, rng: Rng::new(options.seed), step: 0, samples_per_ray: options.march.max_samples as f64 })
+        let workers = (0..threads)
+            .map(|_| Worker {
+                grads: field.zero_grads(),
+                scratch: RayScratch::default(),
+                squared_error: 0.0,
+                samples: 0,
+            })
+            .collect();
+        Ok(Self {
+            options: options.clone(),
+            field,
+            occupancy,
+            scene,
+            views,
+            adam,
+            workers,
+            rng: Rng::new(options.seed),
+            step: 0,
+            samples_per_ray: options.march.max_samples as f64,
+        })
     }
 
     pub fn steps_done(&self) -> usize {
@@ -387,14 +417,39 @@ impl Trainer {
     }
 
     /// Like [`Trainer::render`] over another background colour.
-    pub fn render_over(&self, camera: &Camera, cam_from_world: &Rigid3, width: u32, height: u32, background: [f32; 3]) -> Result<RgbImage> {
-        render_view(&self.field, &self.occupancy, &self.scene, camera, cam_from_world, width, height, background, &self.options.march, self.options.threads)
+    pub fn render_over(
+        &self,
+        camera: &Camera,
+        cam_from_world: &Rigid3,
+        width: u32,
+        height: u32,
+        background: [f32; 3],
+    ) -> Result<RgbImage> {
+        render_view(
+            &self.field,
+            &self.occupancy,
+            &self.scene,
+            camera,
+            cam_from_world,
+            width,
+            height,
+            background,
+            &self.options.march,
+            self.options.threads,
+        )
     }
 
     /// The field, its occupancy bits, scene box and shaping options as one
     /// binary (see [`super::weights`]): the page's download and share file.
     pub fn save_weights(&self) -> Vec<u8> {
-        weights::encode(&self.field, &self.options.field, &self.occupancy, &self.options.march, &self.scene, self.step as u64)
+        weights::encode(
+            &self.field,
+            &self.options.field,
+            &self.occupancy,
+            &self.options.march,
+            &self.scene,
+            self.step as u64,
+        )
     }
 
     /// Replaces the field, occupancy bits, scene box and the options that
@@ -413,7 +468,11 @@ impl Trainer {
         self.scene = model.scene;
         self.field = model.field;
         self.occupancy = occupancy;
-        self.adam = [Adam::new(self.field.grid.num_params()), Adam::new(self.field.density.num_params()), Adam::new(self.field.colour.num_params())];
+        self.adam = [
+            Adam::new(self.field.grid.num_params()),
+            Adam::new(self.field.density.num_params()),
+            Adam::new(self.field.colour.num_params()),
+        ];
         for worker in &mut self.workers {
             worker.grads = self.field.zero_grads();
         }
@@ -456,7 +515,9 @@ impl Trainer {
         let n = self.rays_next_step();
         let mut jobs: Vec<RayJob> = (0..n).map(|_| self.draw_ray()).collect();
         let (field, occupancy, march) = (&self.field, &self.occupancy, &self.options.march);
-        parallel::for_each_chunk_with(&mut jobs, &mut self.workers, |_, chunk, worker| trace_chunk(field, occupancy, march, n, chunk, worker));
+        parallel::for_each_chunk_with(&mut jobs, &mut self.workers, |_, chunk, worker| {
+            trace_chunk(field, occupancy, march, n, chunk, worker)
+        });
         // Small batches may fill fewer chunks than there are workers; the
         // others did not run this step and hold stale sums.
         let used = n.div_ceil(n.div_ceil(self.workers.len()));
@@ -480,8 +541,21 @@ impl Trainer {
         self.adam[2].step(&mut self.field.colour.weights, &grads.colour, lr, t, &self.options);
         let field = &self.field;
         let density = |pos: [f32; 3]| field.density_at(pos);
-        let occupancy_updated = self.occupancy.maybe_update(self.step, &density, self.options.march.step, &mut self.rng, self.workers.len());
-        let report = StepReport { step: self.step, loss: squared_error / (3 * n) as f64, rays: n, samples, learning_rate: lr, occupancy_updated };
+        let occupancy_updated = self.occupancy.maybe_update(
+            self.step,
+            &density,
+            self.options.march.step,
+            &mut self.rng,
+            self.workers.len(),
+        );
+        let report = StepReport {
+            step: self.step,
+            loss: squared_error / (3 * n) as f64,
+            rays: n,
+            samples,
+            learning_rate: lr,
+            occupancy_updated,
+        };
         self.step += 1;
         report
     }
@@ -520,7 +594,13 @@ impl Trainer {
         let grads = &mut self.workers[0].grads;
         let (a, b) = (grads.grid.len(), grads.density.len());
         if summed.values.len() != a + b + grads.colour.len() {
-            return Err(Error::InvalidInput { detail: format!("{} gradient values for a field of {} parameters: were they made with the same options?", summed.values.len(), a + b + grads.colour.len()) });
+            return Err(Error::InvalidInput {
+                detail: format!(
+                    "{} gradient values for a field of {} parameters: were they made with the same options?",
+                    summed.values.len(),
+                    a + b + grads.colour.len()
+                ),
+            });
         }
         grads.grid.copy_from_slice(&summed.values[..a]);
         grads.density.copy_from_slice(&summed.values[a..a + b]);
@@ -549,7 +629,14 @@ impl PartialGradients {
 }
 
 /// Renders and back-propagates `chunk` of a batch of `n` rays into `worker`.
-fn trace_chunk(field: &Field, occupancy: &OccupancyGrid, march: &MarchOptions, n: usize, chunk: &mut [RayJob], worker: &mut Worker) {
+fn trace_chunk(
+    field: &Field,
+    occupancy: &OccupancyGrid,
+    march: &MarchOptions,
+    n: usize,
+    chunk: &mut [RayJob],
+    worker: &mut Worker,
+) {
     // d mean / d rgb of one ray: 2 (c - target) / (3 n).
     let scale = 2.0 / (3.0 * n as f32);
     worker.grads.zero();
@@ -590,9 +677,20 @@ mod tests {
         let camera = Camera::simple_pinhole(20.0, 16, 16);
         let image = DecodedImage { width: 16, height: 16, rgba: vec![200; 16 * 16 * 4] };
         let poses = crate::synthetic::scene::camera_ring(4, 3.0, 1.0, &nalgebra::Vector3::zeros());
-        let views: Vec<TrainView> = poses.iter().map(|p| TrainView { camera: camera.clone(), cam_from_world: *p, image: image.clone() }).collect();
+        let views: Vec<TrainView> = poses
+            .iter()
+            .map(|p| TrainView { camera: camera.clone(), cam_from_world: *p, image: image.clone() })
+            .collect();
         let small = |rays, threads| TrainOptions {
-            field: FieldOptions { grid: crate::nerf::hash_grid::HashGridOptions { levels: 2, log2_table_size: 8, base_resolution: 4, finest_resolution: 8 }, seed: 1 },
+            field: FieldOptions {
+                grid: crate::nerf::hash_grid::HashGridOptions {
+                    levels: 2,
+                    log2_table_size: 8,
+                    base_resolution: 4,
+                    finest_resolution: 8,
+                },
+                seed: 1,
+            },
             occupancy: OccupancyOptions { resolution: 4, ..Default::default() },
             march: MarchOptions { step: 0.1, ..Default::default() },
             rays_per_batch: rays,
@@ -621,7 +719,11 @@ mod tests {
         let occupancy = OccupancyGrid::new(&options.occupancy).unwrap();
         let occupancy_bytes = occupancy.num_cells() * 4 + occupancy.bits().len() * 8;
         let grads_bytes = field.num_params() * 4;
-        eprintln!("browser: {} parameters, {} bytes with Adam, {grads_bytes} of gradients, {occupancy_bytes} of occupancy", field.num_params(), field.training_state_bytes());
+        eprintln!(
+            "browser: {} parameters, {} bytes with Adam, {grads_bytes} of gradients, {occupancy_bytes} of occupancy",
+            field.num_params(),
+            field.training_state_bytes()
+        );
         assert_eq!(field.num_params(), BROWSER_PARAMS);
         assert_eq!(options.threads, 1);
         assert!(field.training_state_bytes() + grads_bytes + occupancy_bytes < 20_000_000);
@@ -636,7 +738,10 @@ mod tests {
         assert_eq!(fox.march.step * 4.0, TrainOptions::default().march.step);
         assert_eq!((fox.march.max_step, fox.march.cone_angle), (TrainOptions::default().march.step, 1.0 / 256.0));
         assert_eq!(fox.field.grid.finest_resolution, 4096);
-        assert_eq!((fox.samples_per_batch, fox.rays_per_batch, fox.occupancy.resolution, fox.occupancy.full_updates), (1 << 14, 4096, 64, 4));
+        assert_eq!(
+            (fox.samples_per_batch, fox.rays_per_batch, fox.occupancy.resolution, fox.occupancy.full_updates),
+            (1 << 14, 4096, 64, 4)
+        );
         assert_eq!(TrainOptions::default().samples_per_batch, 0, "objects in a box keep a fixed ray count");
         let field = Field::new(&fox.field).unwrap();
         assert!(field.training_state_bytes() <= 64_000_000, "{} bytes", field.training_state_bytes());
@@ -654,10 +759,26 @@ mod tests {
         let mut rng = Rng::new(9);
         let views: Vec<TrainView> = poses
             .iter()
-            .map(|p| TrainView { camera: camera.clone(), cam_from_world: *p, image: DecodedImage { width: 16, height: 16, rgba: (0..16 * 16 * 4).map(|_| rng.below(256) as u8).collect() } })
+            .map(|p| TrainView {
+                camera: camera.clone(),
+                cam_from_world: *p,
+                image: DecodedImage {
+                    width: 16,
+                    height: 16,
+                    rgba: (0..16 * 16 * 4).map(|_| rng.below(256) as u8).collect(),
+                },
+            })
             .collect();
         let options = |threads| TrainOptions {
-            field: FieldOptions { grid: crate::nerf::hash_grid::HashGridOptions { levels: 2, log2_table_size: 8, base_resolution: 4, finest_resolution: 8 }, seed: 1 },
+            field: FieldOptions {
+                grid: crate::nerf::hash_grid::HashGridOptions {
+                    levels: 2,
+                    log2_table_size: 8,
+                    base_resolution: 4,
+                    finest_resolution: 8,
+                },
+                seed: 1,
+            },
             occupancy: OccupancyOptions { resolution: 4, warmup_steps: 2, update_interval: 1, ..Default::default() },
             march: MarchOptions { step: 0.1, ..Default::default() },
             rays_per_batch: 37,
@@ -666,10 +787,14 @@ mod tests {
         };
         let scene = SceneBox::new(nalgebra::Vector3::zeros(), 2.0).unwrap();
         let mut threaded = Trainer::new(&options(2), scene, views.clone()).unwrap();
-        let mut workers = [Trainer::new(&options(1), scene, views.clone()).unwrap(), Trainer::new(&options(1), scene, views).unwrap()];
+        let mut workers = [
+            Trainer::new(&options(1), scene, views.clone()).unwrap(),
+            Trainer::new(&options(1), scene, views).unwrap(),
+        ];
         for _ in 0..4 {
             let expected = threaded.step();
-            let parts: Vec<PartialGradients> = workers.iter_mut().enumerate().map(|(i, w)| w.partial_gradients(i, 2).unwrap()).collect();
+            let parts: Vec<PartialGradients> =
+                workers.iter_mut().enumerate().map(|(i, w)| w.partial_gradients(i, 2).unwrap()).collect();
             let mut sum = parts[0].clone();
             sum.add(&parts[1]);
             for worker in &mut workers {
@@ -682,7 +807,9 @@ mod tests {
             assert_eq!(worker.occupancy.bits(), threaded.occupancy.bits());
         }
         assert!(workers[0].partial_gradients(2, 2).is_err());
-        assert!(workers[0].apply_gradients(&PartialGradients { values: vec![0.0; 3], squared_error: 0.0, samples: 0 }).is_err());
+        assert!(workers[0]
+            .apply_gradients(&PartialGradients { values: vec![0.0; 3], squared_error: 0.0, samples: 0 })
+            .is_err());
     }
 
     #[test]

@@ -44,7 +44,14 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 }
 
 /// Serialises a field with the options that shape it.
-pub fn encode(field: &Field, field_options: &FieldOptions, occupancy: &OccupancyGrid, march: &MarchOptions, scene: &SceneBox, steps: u64) -> Vec<u8> {
+pub fn encode(
+    field: &Field,
+    field_options: &FieldOptions,
+    occupancy: &OccupancyGrid,
+    march: &MarchOptions,
+    scene: &SceneBox,
+    steps: u64,
+) -> Vec<u8> {
     let mut out = Vec::with_capacity(128 + field.num_params() * 4 + occupancy.bits().len() * 8);
     out.extend_from_slice(MAGIC);
     let u32s = |out: &mut Vec<u8>, values: &[u32]| values.iter().for_each(|v| out.extend_from_slice(&v.to_le_bytes()));
@@ -86,7 +93,10 @@ struct Reader<'a> {
 impl Reader<'_> {
     fn take<const N: usize>(&mut self) -> Result<[u8; N]> {
         let end = self.at + N;
-        let slice = self.bytes.get(self.at..end).ok_or_else(|| corrupt(format!("ends at byte {} inside a field", self.bytes.len())))?;
+        let slice = self
+            .bytes
+            .get(self.at..end)
+            .ok_or_else(|| corrupt(format!("ends at byte {} inside a field", self.bytes.len())))?;
         self.at = end;
         Ok(slice.try_into().expect("slice of length N"))
     }
@@ -132,11 +142,29 @@ pub fn decode(bytes: &[u8]) -> Result<Model> {
     if version != VERSION {
         return Err(corrupt(format!("version {version}; this build reads version {VERSION}")));
     }
-    let grid = HashGridOptions { levels: r.u32()? as usize, log2_table_size: r.u32()?, base_resolution: r.u32()?, finest_resolution: r.u32()? };
+    let grid = HashGridOptions {
+        levels: r.u32()? as usize,
+        log2_table_size: r.u32()?,
+        base_resolution: r.u32()?,
+        finest_resolution: r.u32()?,
+    };
     let field_options = FieldOptions { grid, seed: r.u64()? };
-    let occupancy_options = OccupancyOptions { resolution: r.u32()? as usize, cascades: r.u32()? as usize, threshold: r.f32()?, decay: r.f32()?, ..Default::default() };
-    let march = MarchOptions { step: r.f32()?, max_samples: r.u32()? as usize, min_transmittance: r.f32()?, cone_angle: r.f32()?, max_step: r.f32()? };
-    let scene = SceneBox::new(nalgebra::Vector3::new(r.f64()?, r.f64()?, r.f64()?), r.f64()?).map_err(|e| corrupt(e.to_string()))?;
+    let occupancy_options = OccupancyOptions {
+        resolution: r.u32()? as usize,
+        cascades: r.u32()? as usize,
+        threshold: r.f32()?,
+        decay: r.f32()?,
+        ..Default::default()
+    };
+    let march = MarchOptions {
+        step: r.f32()?,
+        max_samples: r.u32()? as usize,
+        min_transmittance: r.f32()?,
+        cone_angle: r.f32()?,
+        max_step: r.f32()?,
+    };
+    let scene = SceneBox::new(nalgebra::Vector3::new(r.f64()?, r.f64()?, r.f64()?), r.f64()?)
+        .map_err(|e| corrupt(e.to_string()))?;
     let steps = r.u64()?;
     field_options.check().map_err(|e| if e.kind() == "limit-exceeded" { e } else { corrupt(e.to_string()) })?;
     march.check().map_err(|e| if e.kind() == "limit-exceeded" { e } else { corrupt(e.to_string()) })?;
@@ -170,7 +198,26 @@ pub fn decode(bytes: &[u8]) -> Result<Model> {
 impl Model {
     /// Renders a view (see [`super::eval::render_view`]); `threads` 0 = all cores, one in wasm.
     #[allow(clippy::too_many_arguments)]
-    pub fn render(&self, camera: &crate::geometry::Camera, cam_from_world: &crate::geometry::Rigid3, width: u32, height: u32, background: [f32; 3], threads: usize) -> Result<super::eval::RgbImage> {
-        super::eval::render_view(&self.field, &self.occupancy, &self.scene, camera, cam_from_world, width, height, background, &self.march, threads)
+    pub fn render(
+        &self,
+        camera: &crate::geometry::Camera,
+        cam_from_world: &crate::geometry::Rigid3,
+        width: u32,
+        height: u32,
+        background: [f32; 3],
+        threads: usize,
+    ) -> Result<super::eval::RgbImage> {
+        super::eval::render_view(
+            &self.field,
+            &self.occupancy,
+            &self.scene,
+            camera,
+            cam_from_world,
+            width,
+            height,
+            background,
+            &self.march,
+            threads,
+        )
     }
 }

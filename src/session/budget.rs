@@ -54,7 +54,11 @@ impl Session {
     /// `device_memory_gib` (`navigator.deviceMemory`; 0 when the browser does not say).
     pub fn memory_estimate(&self, device_memory_gib: f64) -> MemoryEstimate {
         let max_side = self.options.intake.max_side_px;
-        let photos: Vec<(usize, u64)> = self.images.iter().map(|e| (e.features.len(), decode_peak_bytes(e.width, e.height, max_side, self.options.upsample_below_px))).collect();
+        let photos: Vec<(usize, u64)> = self
+            .images
+            .iter()
+            .map(|e| (e.features.len(), decode_peak_bytes(e.width, e.height, max_side, self.options.upsample_below_px)))
+            .collect();
         estimate(&photos, device_memory_gib)
     }
 }
@@ -63,7 +67,9 @@ impl Session {
 pub fn estimate(photos: &[(usize, u64)], device_memory_gib: f64) -> MemoryEstimate {
     // The training copy as a 4:3 photo at this device's size (see [`training_copy_px`]).
     let copy_px = training_copy_px(device_memory_gib) as u64;
-    let kept = |features: usize| (features * (DESCRIPTOR_LEN + 20 + 3 + 16)) as u64 + copy_px * (copy_px * 3 / 4) * 4 + 48 * 36 * 4;
+    let kept = |features: usize| {
+        (features * (DESCRIPTOR_LEN + 20 + 3 + 16)) as u64 + copy_px * (copy_px * 3 / 4) * 4 + 48 * 36 * 4
+    };
     let photos_bytes: u64 = photos.iter().map(|&(features, _)| kept(features)).sum();
     let decode = photos.iter().map(|&(_, peak)| peak).max().unwrap_or(0);
     // Matching holds two images' distance rows at a time and the verified
@@ -78,7 +84,14 @@ pub fn estimate(photos: &[(usize, u64)], device_memory_gib: f64) -> MemoryEstima
     } else {
         (None, false)
     };
-    MemoryEstimate { photos_bytes, decode_peak_bytes: decode, radiance_bytes: RADIANCE_BYTES, total_bytes: total, warning, stop }
+    MemoryEstimate {
+        photos_bytes,
+        decode_peak_bytes: decode,
+        radiance_bytes: RADIANCE_BYTES,
+        total_bytes: total,
+        warning,
+        stop,
+    }
 }
 
 /// What an iOS Safari tab may take: WebKit closes tabs near 1 to 1.5 GB
@@ -120,7 +133,8 @@ pub fn tab_budget_bytes(device_memory_gib: f64, ios: bool) -> Option<u64> {
     if ios {
         return Some(IOS_TAB_BYTES);
     }
-    (device_memory_gib.is_finite() && device_memory_gib > 0.0).then(|| ((device_memory_gib.min(64.0) * (1u64 << 30) as f64) as u64 / 2).min(WASM_LIMIT_BYTES))
+    (device_memory_gib.is_finite() && device_memory_gib > 0.0)
+        .then(|| ((device_memory_gib.min(64.0) * (1u64 << 30) as f64) as u64 / 2).min(WASM_LIMIT_BYTES))
 }
 
 /// The plan for a device with `device_memory_gib` (0 when unknown), on iOS
@@ -131,7 +145,14 @@ pub fn tab_budget_bytes(device_memory_gib: f64, ios: bool) -> Option<u64> {
 pub fn device_plan(device_memory_gib: f64, ios: bool, workers: usize) -> DevicePlan {
     let workers = workers.max(1);
     let Some(tab) = tab_budget_bytes(device_memory_gib, ios) else {
-        return DevicePlan { tab_bytes: None, max_side_px: WORKING_SIDES[0], decoders: workers, max_log2_table: None, gpu_state_bytes: None, note: None };
+        return DevicePlan {
+            tab_bytes: None,
+            max_side_px: WORKING_SIDES[0],
+            decoders: workers,
+            max_log2_table: None,
+            gpu_state_bytes: None,
+            note: None,
+        };
     };
     let (w, h) = PHONE_PHOTO;
     // At 1024 px and up the working copy is not upsampled for SIFT.
@@ -147,14 +168,30 @@ pub fn device_plan(device_memory_gib: f64, ios: bool, workers: usize) -> DeviceP
         changes.push(format!("working copies of {side} px instead of {} px", WORKING_SIDES[0]));
     }
     if decoders < workers {
-        changes.push(format!("{decoders} photo{} decoded at a time instead of {workers}", if decoders == 1 { "" } else { "s" }));
+        changes.push(format!(
+            "{decoders} photo{} decoded at a time instead of {workers}",
+            if decoders == 1 { "" } else { "s" }
+        ));
     }
     if let Some(log2) = max_log2_table {
         changes.push(format!("a radiance field of 2^{log2} table entries a level"));
     }
-    let source = if ios { "an iOS tab, which Safari closes near 1 to 1.5 GB".to_string() } else { format!("{device_memory_gib} GB of device memory") };
-    let note = (!changes.is_empty()).then(|| format!("Fitting {source} (a budget of {:.0} MiB for this tab): {}.", tab as f64 / MIB, changes.join(", ")));
-    DevicePlan { tab_bytes: Some(tab), max_side_px: side, decoders, max_log2_table, gpu_state_bytes: Some(tab / GPU_SHARE_OF_TAB), note }
+    let source = if ios {
+        "an iOS tab, which Safari closes near 1 to 1.5 GB".to_string()
+    } else {
+        format!("{device_memory_gib} GB of device memory")
+    };
+    let note = (!changes.is_empty()).then(|| {
+        format!("Fitting {source} (a budget of {:.0} MiB for this tab): {}.", tab as f64 / MIB, changes.join(", "))
+    });
+    DevicePlan {
+        tab_bytes: Some(tab),
+        max_side_px: side,
+        decoders,
+        max_log2_table,
+        gpu_state_bytes: Some(tab / GPU_SHARE_OF_TAB),
+        note,
+    }
 }
 
 impl Session {
@@ -211,7 +248,12 @@ pub fn training_px(sizes: &[(u32, u32)], budget_bytes: u64) -> (u32, bool) {
     if bytes_at(own) <= budget_bytes {
         return (own, false);
     }
-    let px = TRAINING_STEPS_PX.iter().copied().filter(|&px| px < own).find(|&px| bytes_at(px) <= budget_bytes).unwrap_or(160);
+    let px = TRAINING_STEPS_PX
+        .iter()
+        .copied()
+        .filter(|&px| px < own)
+        .find(|&px| bytes_at(px) <= budget_bytes)
+        .unwrap_or(160);
     (px, true)
 }
 
@@ -229,7 +271,10 @@ mod tests {
         // iOS: 1280 MiB, 640 for decoding: three 12 MP decodes at 1600 px (about 200 MB each) fit, four do not.
         let ios = device_plan(0.0, true, 4);
         assert_eq!((ios.tab_bytes, ios.max_side_px, ios.decoders), (Some(IOS_TAB_BYTES), 1600, 3), "{ios:?}");
-        assert!(ios.note.as_deref().is_some_and(|n| n.contains("iOS") && n.contains("3 photos decoded at a time")), "{ios:?}");
+        assert!(
+            ios.note.as_deref().is_some_and(|n| n.contains("iOS") && n.contains("3 photos decoded at a time")),
+            "{ios:?}"
+        );
         assert_eq!(ios.max_log2_table, None);
         // A 1 GB Android phone: 512 MiB for the tab, one decoder, a smaller table.
         let small = device_plan(1.0, false, 3);
@@ -238,12 +283,18 @@ mod tests {
         let tiny = device_plan(0.5, false, 3);
         assert!(tiny.max_side_px < 1600 && tiny.decoders == 1, "{tiny:?}");
         assert!(decode_peak_bytes(4032, 3024, tiny.max_side_px, tiny.max_side_px) <= tiny.tab_bytes.unwrap() / 2);
-        assert!(tiny.note.as_deref().is_some_and(|n| n.contains(&format!("working copies of {} px", tiny.max_side_px))), "{tiny:?}");
+        assert!(
+            tiny.note.as_deref().is_some_and(|n| n.contains(&format!("working copies of {} px", tiny.max_side_px))),
+            "{tiny:?}"
+        );
         // Whatever the plan, the decoders' peak fits half the tab (or it is the smallest plan).
         for gib in [0.25, 0.5, 1.0, 2.0, 4.0, 8.0] {
             let plan = device_plan(gib, false, 4);
             let peak = plan.decoders as u64 * decode_peak_bytes(4032, 3024, plan.max_side_px, plan.max_side_px);
-            assert!(peak <= plan.tab_bytes.unwrap() / 2 || (plan.max_side_px, plan.decoders) == (1024, 1), "{gib} GB: {plan:?}");
+            assert!(
+                peak <= plan.tab_bytes.unwrap() / 2 || (plan.max_side_px, plan.decoders) == (1024, 1),
+                "{gib} GB: {plan:?}"
+            );
         }
     }
 
@@ -293,7 +344,13 @@ mod tests {
 
     #[test]
     fn the_estimate_grows_with_the_photos_and_warns_then_stops() {
-        let scene = crate::synthetic::render::render_textured_scene(&crate::synthetic::render::RenderOptions { width: 160, height: 120, num_views: 2, ..Default::default() }).unwrap();
+        let scene = crate::synthetic::render::render_textured_scene(&crate::synthetic::render::RenderOptions {
+            width: 160,
+            height: 120,
+            num_views: 2,
+            ..Default::default()
+        })
+        .unwrap();
         let mut session = Session::new();
         assert_eq!(session.memory_estimate(0.0).warning, None);
         for view in &scene.views {

@@ -36,7 +36,11 @@ pub(super) struct Reader<'a> {
 
 impl<'a> Reader<'a> {
     pub(super) fn take(&mut self, n: usize) -> Result<&'a [u8]> {
-        let end = self.at.checked_add(n).filter(|&end| end <= self.bytes.len()).ok_or_else(|| Error::InvalidInput { detail: "image entry message is truncated".into() })?;
+        let end = self
+            .at
+            .checked_add(n)
+            .filter(|&end| end <= self.bytes.len())
+            .ok_or_else(|| Error::InvalidInput { detail: "image entry message is truncated".into() })?;
         let out = &self.bytes[self.at..end];
         self.at = end;
         Ok(out)
@@ -55,7 +59,8 @@ impl<'a> Reader<'a> {
         self.take(n)
     }
     pub(super) fn string(&mut self) -> Result<String> {
-        String::from_utf8(self.bytes()?.to_vec()).map_err(|_| Error::InvalidInput { detail: "image entry message holds a name that is not UTF-8".into() })
+        String::from_utf8(self.bytes()?.to_vec())
+            .map_err(|_| Error::InvalidInput { detail: "image entry message holds a name that is not UTF-8".into() })
     }
 }
 
@@ -108,12 +113,22 @@ impl ImageEntry {
             0 => FocalSource::Equivalent35mm,
             1 => FocalSource::FocalPlaneResolution,
             2 => FocalSource::Prior,
-            other => return Err(Error::InvalidInput { detail: format!("image entry message: unknown focal source {other}") }),
+            other => {
+                return Err(Error::InvalidInput {
+                    detail: format!("image entry message: unknown focal source {other}"),
+                })
+            }
         };
         let n = r.u32()? as usize;
         let mut keypoints = Vec::with_capacity(n.min(bytes.len() / 20));
         for _ in 0..n {
-            keypoints.push(Keypoint { x: r.f32()?, y: r.f32()?, scale: r.f32()?, orientation: r.f32()?, response: r.f32()? });
+            keypoints.push(Keypoint {
+                x: r.f32()?,
+                y: r.f32()?,
+                scale: r.f32()?,
+                orientation: r.f32()?,
+                response: r.f32()?,
+            });
         }
         let descriptors = r.bytes()?.to_vec();
         let colors = r.bytes()?;
@@ -121,7 +136,12 @@ impl ImageEntry {
         let thumb = r.bytes()?.to_vec();
         let (rw, rh) = (r.u32()?, r.u32()?);
         let radiance = r.bytes()?.to_vec();
-        if descriptors.len() != n * DESCRIPTOR_LEN || colors.len() != n * 3 || thumb.len() != tw as usize * th as usize * 4 || radiance.len() != rw as usize * rh as usize * 4 || r.at != bytes.len() {
+        if descriptors.len() != n * DESCRIPTOR_LEN
+            || colors.len() != n * 3
+            || thumb.len() != tw as usize * th as usize * 4
+            || radiance.len() != rw as usize * rh as usize * 4
+            || r.at != bytes.len()
+        {
             return Err(Error::InvalidInput { detail: "image entry message: its parts do not agree in size".into() });
         }
         Ok(ImageEntry {
@@ -146,7 +166,9 @@ mod tests {
 
     #[test]
     fn entries_round_trip_exactly_and_damage_is_an_error() {
-        let scene = render_textured_scene(&RenderOptions { num_views: 1, width: 160, height: 120, ..Default::default() }).unwrap();
+        let scene =
+            render_textured_scene(&RenderOptions { num_views: 1, width: 160, height: 120, ..Default::default() })
+                .unwrap();
         let mut session = Session::new();
         let view = scene.views.into_iter().next().unwrap();
         assert!(matches!(session.add_decoded(&view.name, view.image), Event::ImageDecoded { .. }));

@@ -73,7 +73,12 @@ pub struct SessionOptions {
 
 impl Default for SessionOptions {
     fn default() -> Self {
-        Self { intake: IntakeOptions::default(), sift: SiftOptions::default(), upsample_below_px: 1024, device_memory_gib: 0.0 }
+        Self {
+            intake: IntakeOptions::default(),
+            sift: SiftOptions::default(),
+            upsample_below_px: 1024,
+            device_memory_gib: 0.0,
+        }
     }
 }
 
@@ -190,7 +195,12 @@ impl Session {
 
     /// Pixels the browser decoded from a photo's `original` bytes (HEIC,
     /// AVIF): the EXIF (focal length) comes from those bytes.
-    pub fn prepare_browser_decoded(&self, name: &str, image: DecodedImage, original: &[u8]) -> Result<ImageEntry, Error> {
+    pub fn prepare_browser_decoded(
+        &self,
+        name: &str,
+        image: DecodedImage,
+        original: &[u8],
+    ) -> Result<ImageEntry, Error> {
         check_pixels(name, &image)?;
         self.prepare(intake_browser_decoded(name, image, original, &self.options.intake)?)
     }
@@ -205,7 +215,10 @@ impl Session {
 
     fn prepare(&self, image: IntakeImage) -> Result<ImageEntry, Error> {
         let grey = &image.grey;
-        let sift = SiftOptions { upsample_first_octave: grey.width.max(grey.height) < self.options.upsample_below_px, ..self.options.sift.clone() };
+        let sift = SiftOptions {
+            upsample_first_octave: grey.width.max(grey.height) < self.options.upsample_below_px,
+            ..self.options.sift.clone()
+        };
         let features = detect_and_describe(grey.width as usize, grey.height as usize, &grey.pixels, &sift)?;
         let working = &image.rgba;
         let keypoint_colors = features
@@ -219,7 +232,11 @@ impl Session {
             })
             .collect();
         let (make, model, focal_mm) = match &image.exif {
-            Some(e) => (e.make.clone().unwrap_or_default(), e.model.clone().unwrap_or_default(), e.focal_length_mm.unwrap_or(0.0)),
+            Some(e) => (
+                e.make.clone().unwrap_or_default(),
+                e.model.clone().unwrap_or_default(),
+                e.focal_length_mm.unwrap_or(0.0),
+            ),
             None => (String::new(), String::new(), 0.0),
         };
         Ok(ImageEntry {
@@ -308,7 +325,8 @@ fn ground_grid() -> PointCloud {
 pub(crate) fn box_downscale(image: &DecodedImage, max_side: u32) -> DecodedImage {
     let longest = image.width.max(image.height).max(1);
     let scale = (max_side as f32 / longest as f32).min(1.0);
-    let (w, h) = (((image.width as f32 * scale).round() as u32).max(1), ((image.height as f32 * scale).round() as u32).max(1));
+    let (w, h) =
+        (((image.width as f32 * scale).round() as u32).max(1), ((image.height as f32 * scale).round() as u32).max(1));
     let mut rgba = Vec::with_capacity((w * h * 4) as usize);
     for y in 0..h {
         let (y0, y1) = (y * image.height / h, ((y + 1) * image.height / h).max(y * image.height / h + 1));
@@ -386,17 +404,25 @@ mod tests {
         // A dark disc on a light ground: a blob SIFT must find.
         let raster = image::RgbaImage::from_fn(96, 96, |x, y| {
             let d2 = (x as f32 - 48.0).powi(2) + (y as f32 - 40.0).powi(2);
-            if d2 < 64.0 { image::Rgba([20, 40, 200, 255]) } else { image::Rgba([230, 230, 230, 255]) }
+            if d2 < 64.0 {
+                image::Rgba([20, 40, 200, 255])
+            } else {
+                image::Rgba([230, 230, 230, 255])
+            }
         });
         let mut png = std::io::Cursor::new(Vec::new());
         raster.write_to(&mut png, image::ImageFormat::Png).unwrap();
         let mut session = Session::new();
-        let Event::ImageDecoded { features, .. } = session.add_image("disc.png", png.get_ref()) else { panic!("rejected") };
+        let Event::ImageDecoded { features, .. } = session.add_image("disc.png", png.get_ref()) else {
+            panic!("rejected")
+        };
         let entry = &session.images()[0];
         assert!(features > 0 && features == entry.features.len(), "{features} features");
         assert_eq!(entry.keypoint_colors.len(), features);
         // The strongest keypoint sits on the disc and takes its blue.
-        let strongest = (0..features).max_by(|&a, &b| entry.features.keypoints[a].response.total_cmp(&entry.features.keypoints[b].response)).unwrap();
+        let strongest = (0..features)
+            .max_by(|&a, &b| entry.features.keypoints[a].response.total_cmp(&entry.features.keypoints[b].response))
+            .unwrap();
         assert_eq!(entry.keypoint_colors[strongest], [20, 40, 200]);
         assert_eq!(entry.working_size, (96, 96));
     }

@@ -166,10 +166,19 @@ impl PairWork {
     /// results as a message for [`Session::add_pair_results`].
     pub fn run(&self, start: usize, end: usize, on_step: &mut dyn FnMut(&str, usize)) -> Result<Vec<u8>> {
         if start > end || end > self.pairs.len() {
-            return Err(Error::InvalidInput { detail: format!("pairs {start}..{end} asked for, but {} are planned", self.pairs.len()) });
+            return Err(Error::InvalidInput {
+                detail: format!("pairs {start}..{end} asked for, but {} are planned", self.pairs.len()),
+            });
         }
         let mut steps = Steps { on_step, last: BTreeMap::new() };
-        let verified = match_and_verify_observed(&self.cameras, &self.features, &self.pairs[start..end], &self.matching, 1, &mut steps)?;
+        let verified = match_and_verify_observed(
+            &self.cameras,
+            &self.features,
+            &self.pairs[start..end],
+            &self.matching,
+            1,
+            &mut steps,
+        )?;
         Ok(encode_results(start, &verified))
     }
 }
@@ -226,7 +235,8 @@ fn encode_results(start: usize, verified: &[VerifiedPair]) -> Vec<u8> {
             w.u32(a);
             w.u32(b);
         }
-        let configuration = CONFIGURATIONS.iter().position(|c| *c == g.configuration).expect("every configuration is listed");
+        let configuration =
+            CONFIGURATIONS.iter().position(|c| *c == g.configuration).expect("every configuration is listed");
         w.u32(configuration as u32);
         write_matrix(&mut w, &g.essential);
         write_matrix(&mut w, &g.fundamental);
@@ -264,7 +274,8 @@ fn decode_results(bytes: &[u8]) -> Result<(usize, Vec<VerifiedPair>)> {
             return Err(damaged("more inliers than the message holds"));
         }
         let inlier_matches = (0..n).map(|_| Ok((r.u32()?, r.u32()?))).collect::<Result<Vec<_>>>()?;
-        let configuration = *CONFIGURATIONS.get(r.u32()? as usize).ok_or_else(|| damaged("unknown two-view configuration"))?;
+        let configuration =
+            *CONFIGURATIONS.get(r.u32()? as usize).ok_or_else(|| damaged("unknown two-view configuration"))?;
         let (essential, fundamental, homography) = (read_matrix(&mut r)?, read_matrix(&mut r)?, read_matrix(&mut r)?);
         let (num_inliers_e, num_inliers_f, num_inliers_h) = (r.u32()? as usize, r.u32()? as usize, r.u32()? as usize);
         let mask = r.bytes()?;
@@ -324,7 +335,10 @@ impl Session {
     /// of the planned pairs have results now. A batch that does not fit the
     /// plan is an error and changes nothing.
     pub fn add_pair_results(&mut self, bytes: &[u8]) -> Result<usize> {
-        let plan = self.plan.as_mut().ok_or_else(|| Error::InvalidInput { detail: "pair results arrived, but no pairs are planned".into() })?;
+        let plan = self
+            .plan
+            .as_mut()
+            .ok_or_else(|| Error::InvalidInput { detail: "pair results arrived, but no pairs are planned".into() })?;
         let (start, verified) = decode_results(bytes)?;
         let fits = start + verified.len() <= plan.work.pairs.len()
             && verified.iter().enumerate().all(|(k, p)| plan.work.pairs[start + k] == (p.image_id1, p.image_id2));
@@ -340,10 +354,14 @@ impl Session {
     /// The mapper on the planned pairs once every one has its result;
     /// the plan is used up.
     pub fn reconstruct_planned(&mut self, progress: &mut dyn Progress) -> Result<&SessionModel> {
-        let plan = self.plan.as_ref().ok_or_else(|| Error::InvalidInput { detail: "no pairs are planned: plan the pairs before reconstructing from them".into() })?;
+        let plan = self.plan.as_ref().ok_or_else(|| Error::InvalidInput {
+            detail: "no pairs are planned: plan the pairs before reconstructing from them".into(),
+        })?;
         let missing = plan.results.iter().filter(|r| r.is_none()).count();
         if missing > 0 {
-            return Err(Error::InvalidInput { detail: format!("{missing} of {} planned pairs have no result yet", plan.results.len()) });
+            return Err(Error::InvalidInput {
+                detail: format!("{missing} of {} planned pairs have no result yet", plan.results.len()),
+            });
         }
         let plan = self.plan.take().expect("checked above");
         let verified: Vec<VerifiedPair> = plan.results.into_iter().flatten().collect();
@@ -358,7 +376,7 @@ impl Session {
 mod tests {
     use super::*;
     use crate::geometry::Reconstruction;
-    
+
     struct Quiet;
     impl Progress for Quiet {
         fn stage(&mut self, _stage: &str, _done: usize, _total: usize) {}
@@ -369,7 +387,11 @@ mod tests {
     /// features for the mapper to keep a model, which is fine here, since
     /// what is compared is everything the mapper is given and gives back.
     fn session(views: usize) -> Session {
-        let scene = crate::synthetic::render::render_textured_scene(&crate::synthetic::render::RenderOptions { num_views: views, ..Default::default() }).unwrap();
+        let scene = crate::synthetic::render::render_textured_scene(&crate::synthetic::render::RenderOptions {
+            num_views: views,
+            ..Default::default()
+        })
+        .unwrap();
         let mut session = Session::new();
         for view in scene.views {
             session.add_decoded(&view.name, view.image);
@@ -397,19 +419,29 @@ mod tests {
         // Every pair matched and verified in one call, for comparison bit for bit.
         let (cameras, features, _) = single.sfm_inputs();
         let pairs = select_image_pairs(&features, &options.pairs, &options.retrieval);
-        let direct = encode_results(0, &match_and_verify_observed(&cameras, &features, &pairs, &options.matching, 1, &mut ()).unwrap());
+        let direct = encode_results(
+            0,
+            &match_and_verify_observed(&cameras, &features, &pairs, &options.matching, 1, &mut ()).unwrap(),
+        );
         let bytes = primary.plan_pairs(&options).unwrap().to_bytes();
         let total = primary.pair_work().unwrap().pair_count();
         assert_eq!(total, 45, "all pairs of 10 photos");
         // Two "workers", each with its own copy of the work; batches of 10
         // come back in reverse order.
-        let workers = [PairWork::from_bytes(&bytes, &options.matching).unwrap(), PairWork::from_bytes(&bytes, &options.matching).unwrap()];
+        let workers = [
+            PairWork::from_bytes(&bytes, &options.matching).unwrap(),
+            PairWork::from_bytes(&bytes, &options.matching).unwrap(),
+        ];
         let mut steps = BTreeMap::<String, usize>::new();
         let starts: Vec<usize> = (0..total).step_by(10).collect();
         let mut batches = Vec::new();
         for (k, &start) in starts.iter().enumerate() {
             let end = (start + 10).min(total);
-            batches.push(workers[k % 2].run(start, end, &mut |stage, n| *steps.entry(stage.to_string()).or_default() += n).unwrap());
+            batches.push(
+                workers[k % 2]
+                    .run(start, end, &mut |stage, n| *steps.entry(stage.to_string()).or_default() += n)
+                    .unwrap(),
+            );
         }
         assert_eq!(steps.get("matching"), Some(&total));
         assert_eq!(steps.get("verification"), Some(&total));

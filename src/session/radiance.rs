@@ -99,24 +99,49 @@ impl Session {
     /// larger than this device's budget for them ([`budget::training_px`]).
     pub fn radiance_inputs(&self) -> Result<RadianceInputs> {
         let model = self.require_model()?;
-        let entries: Vec<(ImageId, &super::ImageEntry)> = model.recon.images.keys().filter_map(|&id| self.images.get((id as usize).checked_sub(1)?).map(|entry| (id, entry))).collect();
-        let sizes: Vec<(u32, u32)> = entries.iter().map(|(_, e)| (e.radiance_image.width, e.radiance_image.height)).collect();
+        let entries: Vec<(ImageId, &super::ImageEntry)> = model
+            .recon
+            .images
+            .keys()
+            .filter_map(|&id| self.images.get((id as usize).checked_sub(1)?).map(|entry| (id, entry)))
+            .collect();
+        let sizes: Vec<(u32, u32)> =
+            entries.iter().map(|(_, e)| (e.radiance_image.width, e.radiance_image.height)).collect();
         let gib = self.options.device_memory_gib;
         let budget_bytes = budget::training_budget_bytes(gib);
         let (px, stepped) = budget::training_px(&sizes, budget_bytes);
-        let images: BTreeMap<ImageId, DecodedImage> = entries.iter().map(|&(id, e)| (id, if stepped { super::box_downscale(&e.radiance_image, px) } else { e.radiance_image.clone() })).collect();
+        let images: BTreeMap<ImageId, DecodedImage> = entries
+            .iter()
+            .map(|&(id, e)| {
+                (id, if stepped { super::box_downscale(&e.radiance_image, px) } else { e.radiance_image.clone() })
+            })
+            .collect();
         let mut inputs = radiance_inputs_of(&model.recon, &images)?;
-        let device = if gib > 0.0 { format!("a device that reports {gib} GiB") } else { "a desktop (the browser does not say its memory)".to_string() };
+        let device = if gib > 0.0 {
+            format!("a device that reports {gib} GiB")
+        } else {
+            "a desktop (the browser does not say its memory)".to_string()
+        };
         let copy_px = budget::training_copy_px(gib);
         let working_larger = entries.iter().any(|(_, e)| e.working_size.0.max(e.working_size.1) > copy_px);
         let why = if stepped {
-            format!("stepped down from the photos' {}-px copies so that {} photos fit the {} MiB kept for them on {device}", sizes.iter().map(|&(w, h)| w.max(h)).max().unwrap_or(0), sizes.len(), budget_bytes >> 20)
+            format!(
+                "stepped down from the photos' {}-px copies so that {} photos fit the {} MiB kept for them on {device}",
+                sizes.iter().map(|&(w, h)| w.max(h)).max().unwrap_or(0),
+                sizes.len(),
+                budget_bytes >> 20
+            )
         } else if working_larger {
             format!("the working copies downscaled to {copy_px} px for {device}")
         } else {
             format!("the photos' working resolution, on {device}")
         };
-        inputs.resolution = format!("{} photos at {} x {} px ({why})", images.len(), inputs.views[0].image.width, inputs.views[0].image.height);
+        inputs.resolution = format!(
+            "{} photos at {} x {} px ({why})",
+            images.len(),
+            inputs.views[0].image.width,
+            inputs.views[0].image.height
+        );
         Ok(inputs)
     }
 }
@@ -188,7 +213,8 @@ pub fn border_backdrop(images: &[&DecodedImage]) -> Option<[f32; 3]> {
             })
             .unwrap_or(0) as i32
     });
-    let near = pixels.iter().filter(|px| (0..3).all(|k| (px[k] as i32 - median[k]).abs() <= BACKDROP_TOLERANCE)).count();
+    let near =
+        pixels.iter().filter(|px| (0..3).all(|k| (px[k] as i32 - median[k]).abs() <= BACKDROP_TOLERANCE)).count();
     (near as f64 >= BACKDROP_SHARE * pixels.len() as f64).then(|| median.map(|c| c as f32 / 255.0))
 }
 
@@ -231,7 +257,9 @@ impl Plateau {
         if first.0 > cut {
             return false;
         }
-        let best = |keep: &dyn Fn(f64) -> bool| points.iter().filter(|p| keep(p.0)).map(|p| p.1).fold(f64::NEG_INFINITY, f64::max);
+        let best = |keep: &dyn Fn(f64) -> bool| {
+            points.iter().filter(|p| keep(p.0)).map(|p| p.1).fold(f64::NEG_INFINITY, f64::max)
+        };
         best(&|t| t > cut) < best(&|t| t <= cut) + self.min_gain_db
     }
 
@@ -277,7 +305,17 @@ impl OrbitShot {
             return (camera, pose);
         }
         let (f, c) = (camera.focal_xy(), camera.principal_point());
-        (crate::geometry::Camera::pinhole(f.x, f.y, c.x - tile.x as f64, c.y - tile.y as f64, tile.width, tile.height), pose)
+        (
+            crate::geometry::Camera::pinhole(
+                f.x,
+                f.y,
+                c.x - tile.x as f64,
+                c.y - tile.y as f64,
+                tile.width,
+                tile.height,
+            ),
+            pose,
+        )
     }
 }
 
@@ -309,7 +347,8 @@ pub fn tiles_centre_first(width: u32, height: u32, size: u32) -> Vec<Tile> {
         }
     }
     let (cx, cy) = (width as f64 / 2.0, height as f64 / 2.0);
-    let distance = |t: &Tile| (t.x as f64 + t.width as f64 / 2.0 - cx).powi(2) + (t.y as f64 + t.height as f64 / 2.0 - cy).powi(2);
+    let distance =
+        |t: &Tile| (t.x as f64 + t.width as f64 / 2.0 - cx).powi(2) + (t.y as f64 + t.height as f64 / 2.0 - cy).powi(2);
     tiles.sort_by(|a, b| distance(a).total_cmp(&distance(b)).then((a.y, a.x).cmp(&(b.y, b.x))));
     tiles
 }
@@ -328,12 +367,16 @@ pub fn undistorted(view: &TrainView) -> TrainView {
         return TrainView { camera: pinhole, ..view.clone() };
     }
     let src = &view.image;
-    let texel = |x: i64, y: i64, k: usize| src.rgba[((y.clamp(0, h as i64 - 1) as u32 * w + x.clamp(0, w as i64 - 1) as u32) * 4) as usize + k] as f64;
+    let texel = |x: i64, y: i64, k: usize| {
+        src.rgba[((y.clamp(0, h as i64 - 1) as u32 * w + x.clamp(0, w as i64 - 1) as u32) * 4) as usize + k] as f64
+    };
     let mut rgba = Vec::with_capacity(src.rgba.len());
     for y in 0..h {
         for x in 0..w {
             let uv = pinhole.cam_from_img(&nalgebra::Vector2::new(x as f64 + 0.5, y as f64 + 0.5));
-            let p = camera.img_from_cam(&nalgebra::Vector3::new(uv.x, uv.y, 1.0)).unwrap_or(nalgebra::Vector2::new(x as f64 + 0.5, y as f64 + 0.5));
+            let p = camera
+                .img_from_cam(&nalgebra::Vector3::new(uv.x, uv.y, 1.0))
+                .unwrap_or(nalgebra::Vector2::new(x as f64 + 0.5, y as f64 + 0.5));
             let (px, py) = (p.x - 0.5, p.y - 0.5);
             let (x0, y0) = (px.floor(), py.floor());
             let (fx, fy) = (px - x0, py - y0);
@@ -345,7 +388,11 @@ pub fn undistorted(view: &TrainView) -> TrainView {
             }
         }
     }
-    TrainView { camera: pinhole, cam_from_world: view.cam_from_world, image: DecodedImage { width: w, height: h, rgba } }
+    TrainView {
+        camera: pinhole,
+        cam_from_world: view.cam_from_world,
+        image: DecodedImage { width: w, height: h, rgba },
+    }
 }
 
 /// The held-out view's camera at scoring size and its pixels there.
@@ -357,7 +404,10 @@ pub fn score_view(view: &TrainView) -> (crate::geometry::Camera, RgbImage) {
 
 /// PSNR of a render of `view` against its pixels, both at scoring size;
 /// `render` draws a camera and pose at a size over black.
-pub fn score_held_out(view: &TrainView, render: impl FnOnce(&crate::geometry::Camera, &crate::geometry::Rigid3, u32, u32) -> Result<RgbImage>) -> Result<f64> {
+pub fn score_held_out(
+    view: &TrainView,
+    render: impl FnOnce(&crate::geometry::Camera, &crate::geometry::Rigid3, u32, u32) -> Result<RgbImage>,
+) -> Result<f64> {
     let (camera, target) = score_view(view);
     let image = render(&camera, &view.cam_from_world, target.width, target.height)?;
     psnr(&image, &target)
@@ -368,7 +418,14 @@ pub fn score_held_out(view: &TrainView, render: impl FnOnce(&crate::geometry::Ca
 /// Only the innermost cascade is meshed (the object, not its background).
 pub fn page_mesh(model: &Model) -> Result<Mesh> {
     let bounds = model.occupancy.innermost_bounds();
-    let options = FieldMeshOptions { resolution: PAGE_MESH_RESOLUTION, target_faces: Some(PAGE_MESH_FACES), threads: 1, march: model.march.clone(), bounds, ..Default::default() };
+    let options = FieldMeshOptions {
+        resolution: PAGE_MESH_RESOLUTION,
+        target_faces: Some(PAGE_MESH_FACES),
+        threads: 1,
+        march: model.march.clone(),
+        bounds,
+        ..Default::default()
+    };
     mesh_from_field(&model.field, &model.occupancy.innermost_only(), &model.scene, &options)
 }
 
@@ -401,32 +458,86 @@ impl InnermostGrid {
 /// the view (the trainer's view and an opened file's alike): the frame's
 /// `tile` ([`Tile::whole`] for all of it).
 #[allow(clippy::too_many_arguments)]
-fn render_innermost(field: &NerfField, occupancy: &OccupancyGrid, innermost: &InnermostGrid, scene: &SceneBox, march: &MarchOptions, frame: &DisplayFrame, shot: &OrbitShot, tile: Tile, background: [f32; 3], threads: usize) -> Result<DecodedImage> {
+fn render_innermost(
+    field: &NerfField,
+    occupancy: &OccupancyGrid,
+    innermost: &InnermostGrid,
+    scene: &SceneBox,
+    march: &MarchOptions,
+    frame: &DisplayFrame,
+    shot: &OrbitShot,
+    tile: Tile,
+    background: [f32; 3],
+    threads: usize,
+) -> Result<DecodedImage> {
     check_tile(shot, tile)?;
     let (camera, pose) = shot.camera(frame, tile);
-    let image = crate::nerf::eval::render_view(field, &innermost.of(occupancy), scene, &camera, &pose, tile.width, tile.height, background, march, threads)?;
+    let image = crate::nerf::eval::render_view(
+        field,
+        &innermost.of(occupancy),
+        scene,
+        &camera,
+        &pose,
+        tile.width,
+        tile.height,
+        background,
+        march,
+        threads,
+    )?;
     Ok(image.to_rgba8())
 }
 
 /// A tile must lie inside its frame and hold a pixel.
 pub fn check_tile(shot: &OrbitShot, tile: Tile) -> Result<()> {
-    let inside = tile.width >= 1 && tile.height >= 1 && tile.x.checked_add(tile.width).is_some_and(|r| r <= shot.width) && tile.y.checked_add(tile.height).is_some_and(|b| b <= shot.height);
+    let inside = tile.width >= 1
+        && tile.height >= 1
+        && tile.x.checked_add(tile.width).is_some_and(|r| r <= shot.width)
+        && tile.y.checked_add(tile.height).is_some_and(|b| b <= shot.height);
     if inside {
         Ok(())
     } else {
-        Err(Error::InvalidInput { detail: format!("a tile {tile:?} must hold a pixel and lie inside its {}x{} frame", shot.width, shot.height) })
+        Err(Error::InvalidInput {
+            detail: format!(
+                "a tile {tile:?} must hold a pixel and lie inside its {}x{} frame",
+                shot.width, shot.height
+            ),
+        })
     }
 }
 
 /// A model from the orbit camera, over `background`, on one thread;
 /// `innermost` is the model's display cache (one per model).
-pub fn render_model(model: &Model, innermost: &InnermostGrid, frame: &DisplayFrame, shot: &OrbitShot, background: [f32; 3]) -> Result<DecodedImage> {
+pub fn render_model(
+    model: &Model,
+    innermost: &InnermostGrid,
+    frame: &DisplayFrame,
+    shot: &OrbitShot,
+    background: [f32; 3],
+) -> Result<DecodedImage> {
     render_model_tile(model, innermost, frame, shot, Tile::whole(shot.width, shot.height), background)
 }
 
 /// [`render_model`] for one tile of the frame.
-pub fn render_model_tile(model: &Model, innermost: &InnermostGrid, frame: &DisplayFrame, shot: &OrbitShot, tile: Tile, background: [f32; 3]) -> Result<DecodedImage> {
-    render_innermost(&model.field, &model.occupancy, innermost, &model.scene, &model.march, frame, shot, tile, background, 1)
+pub fn render_model_tile(
+    model: &Model,
+    innermost: &InnermostGrid,
+    frame: &DisplayFrame,
+    shot: &OrbitShot,
+    tile: Tile,
+    background: [f32; 3],
+) -> Result<DecodedImage> {
+    render_innermost(
+        &model.field,
+        &model.occupancy,
+        innermost,
+        &model.scene,
+        &model.march,
+        frame,
+        shot,
+        tile,
+        background,
+        1,
+    )
 }
 
 /// A shaded picture of `mesh` from the orbit camera, over `background`.
@@ -493,7 +604,18 @@ impl RadianceTrainer {
     /// One tile of [`RadianceTrainer::render`]'s frame.
     pub fn render_tile(&self, shot: &OrbitShot, tile: Tile, background: [f32; 3]) -> Result<DecodedImage> {
         let t = &self.trainer;
-        render_innermost(&t.field, &t.occupancy, &self.innermost, &t.scene, &t.options.march, &self.frame, shot, tile, background, t.options.threads)
+        render_innermost(
+            &t.field,
+            &t.occupancy,
+            &self.innermost,
+            &t.scene,
+            &t.options.march,
+            &self.frame,
+            shot,
+            tile,
+            background,
+            t.options.threads,
+        )
     }
 
     /// The training views (for fusing depth into dense points).
@@ -522,7 +644,15 @@ mod tests {
             let tiles = tiles_centre_first(w, h, size);
             let mut seen = vec![0u8; (w * h) as usize];
             for t in &tiles {
-                assert!(t.width >= 1 && t.height >= 1 && t.width <= size && t.height <= size && t.x + t.width <= w && t.y + t.height <= h, "{t:?}");
+                assert!(
+                    t.width >= 1
+                        && t.height >= 1
+                        && t.width <= size
+                        && t.height <= size
+                        && t.x + t.width <= w
+                        && t.y + t.height <= h,
+                    "{t:?}"
+                );
                 for y in t.y..t.y + t.height {
                     for x in t.x..t.x + t.width {
                         seen[(y * w + x) as usize] += 1;
@@ -532,9 +662,18 @@ mod tests {
             assert!(seen.iter().all(|&n| n == 1), "{w}x{h} in {size} px tiles: every pixel exactly once");
             // The first tile holds the centre; the last is a corner's.
             let first = tiles[0];
-            assert!(first.x <= w / 2 && w / 2 <= first.x + first.width && first.y <= h / 2 && h / 2 <= first.y + first.height, "{first:?}");
+            assert!(
+                first.x <= w / 2
+                    && w / 2 <= first.x + first.width
+                    && first.y <= h / 2
+                    && h / 2 <= first.y + first.height,
+                "{first:?}"
+            );
             let last = tiles[tiles.len() - 1];
-            assert!((last.x == 0 || last.x + last.width == w) && (last.y == 0 || last.y + last.height == h), "{last:?}");
+            assert!(
+                (last.x == 0 || last.x + last.width == w) && (last.y == 0 || last.y + last.height == h),
+                "{last:?}"
+            );
         }
         let shot = OrbitShot { eye: Vec3::Z, target: Vec3::ZERO, fov_y: 1.0, width: 10, height: 8 };
         assert!(check_tile(&shot, Tile { x: 4, y: 4, width: 6, height: 4 }).is_ok());
@@ -552,7 +691,8 @@ mod tests {
                 let (u, v) = (x as f64 / width as f64 - 0.5, y as f64 / height as f64 - 0.5);
                 let inside = u * u + v * v < 0.12;
                 for k in 0..3 {
-                    let base = if inside { ((x * 7 + y * 13 + k * 50) % 256) as f64 } else { backdrop[k as usize] as f64 };
+                    let base =
+                        if inside { ((x * 7 + y * 13 + k * 50) % 256) as f64 } else { backdrop[k as usize] as f64 };
                     rgba.push((base + (rng.next_f64() - 0.5) * 12.0).round().clamp(0.0, 255.0) as u8);
                 }
                 rgba.push(255);
@@ -565,16 +705,24 @@ mod tests {
     fn a_plain_backdrop_is_found_at_the_borders_and_a_room_is_not() {
         for backdrop in [[0u8, 0, 0], [250, 250, 245], [40, 90, 160]] {
             let photos: Vec<DecodedImage> = (0..5).map(|i| photo_on(backdrop, 160 + 40 * i, 120, i as u64)).collect();
-            let found = border_backdrop(&photos.iter().collect::<Vec<_>>()).unwrap_or_else(|| panic!("{backdrop:?} not found"));
+            let found =
+                border_backdrop(&photos.iter().collect::<Vec<_>>()).unwrap_or_else(|| panic!("{backdrop:?} not found"));
             for k in 0..3 {
                 assert!((found[k] * 255.0 - backdrop[k] as f32).abs() <= 4.0, "{found:?} for {backdrop:?}");
             }
         }
         // The sample scene's photos see a textured room to their borders.
-        let scene = crate::synthetic::render::render_textured_scene(&RenderOptions { width: 160, height: 120, num_views: 4, ..Default::default() }).unwrap();
+        let scene = crate::synthetic::render::render_textured_scene(&RenderOptions {
+            width: 160,
+            height: 120,
+            num_views: 4,
+            ..Default::default()
+        })
+        .unwrap();
         assert_eq!(border_backdrop(&scene.views.iter().map(|v| &v.image).collect::<Vec<_>>()), None);
         // Half the photos on black, half on white: no single backdrop.
-        let mixed: Vec<DecodedImage> = (0..4).map(|i| photo_on(if i % 2 == 0 { [0; 3] } else { [255; 3] }, 160, 120, i)).collect();
+        let mixed: Vec<DecodedImage> =
+            (0..4).map(|i| photo_on(if i % 2 == 0 { [0; 3] } else { [255; 3] }, 160, 120, i)).collect();
         assert_eq!(border_backdrop(&mixed.iter().collect::<Vec<_>>()), None);
         // Transparent borders (a render with alpha) are left to random backgrounds.
         let mut clear = photo_on([0; 3], 64, 64, 9);
@@ -589,8 +737,14 @@ mod tests {
             names
                 .iter()
                 .map(|name| {
-                    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data").join(dir).join(name);
-                    let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("missing test data {} ({e}): this test reads ../shared/data beside the repository", path.display()));
+                    let path =
+                        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data").join(dir).join(name);
+                    let bytes = std::fs::read(&path).unwrap_or_else(|e| {
+                        panic!(
+                            "missing test data {} ({e}): this test reads ../shared/data beside the repository",
+                            path.display()
+                        )
+                    });
                     crate::io::image::decode(name, &bytes).unwrap()
                 })
                 .collect()
@@ -641,8 +795,27 @@ mod tests {
     #[test]
     fn the_page_training_path_scores_better_than_untrained_and_renders_the_orbit_view() {
         // The sample's true cameras stand in for SfM (the page test runs SfM).
-        let scene = crate::synthetic::render::render_textured_scene(&RenderOptions { width: 320, height: 240, num_views: 12, ..Default::default() }).unwrap();
-        let images: BTreeMap<ImageId, DecodedImage> = scene.truth.images.iter().map(|(&id, im)| (id, crate::session::box_downscale(&scene.views.iter().find(|v| v.name == im.name).unwrap().image, budget::training_copy_px(0.0)))).collect();
+        let scene = crate::synthetic::render::render_textured_scene(&RenderOptions {
+            width: 320,
+            height: 240,
+            num_views: 12,
+            ..Default::default()
+        })
+        .unwrap();
+        let images: BTreeMap<ImageId, DecodedImage> = scene
+            .truth
+            .images
+            .iter()
+            .map(|(&id, im)| {
+                (
+                    id,
+                    crate::session::box_downscale(
+                        &scene.views.iter().find(|v| v.name == im.name).unwrap().image,
+                        budget::training_copy_px(0.0),
+                    ),
+                )
+            })
+            .collect();
         let inputs = radiance_inputs_of(&scene.truth, &images).unwrap();
         assert_eq!(inputs.views.len(), 11);
         // The photos train at their own size (they are smaller than a desktop's 1024 px copies).
@@ -664,10 +837,20 @@ mod tests {
         // Observed 9.70 -> 15.35 dB. The plain box scores 17.97 after 24
         // steps; the cascades pay off later (the page's 200 steps: 20.12
         // against 17.91 dB).
-        assert!(after > before + 3.0 && after > 14.0, "held-out PSNR {before:.2} -> {after:.2} dB after {} steps", report.steps);
+        assert!(
+            after > before + 3.0 && after > 14.0,
+            "held-out PSNR {before:.2} -> {after:.2} dB after {} steps",
+            report.steps
+        );
 
         // The orbit view at its home framing sees the scene: the render is not flat background.
-        let shot = OrbitShot { eye: Vec3::new(0.0, 0.8, 3.5), target: Vec3::ZERO, fov_y: 50f32.to_radians(), width: 48, height: 36 };
+        let shot = OrbitShot {
+            eye: Vec3::new(0.0, 0.8, 3.5),
+            target: Vec3::ZERO,
+            fov_y: 50f32.to_radians(),
+            width: 48,
+            height: 36,
+        };
         let image = trainer.render(&shot, [0.0; 3]).unwrap();
         let lit = image.rgba.chunks_exact(4).filter(|px| px[0] as u32 + px[1] as u32 + px[2] as u32 > 60).count();
         assert!(lit > 48 * 36 / 10, "{lit} lit pixels of {}", 48 * 36);
@@ -682,7 +865,9 @@ mod tests {
             assert_eq!((part.width, part.height), (tile.width, tile.height));
             for row in 0..tile.height {
                 let at = (((tile.y + row) * shot.width + tile.x) * 4) as usize;
-                tiled[at..at + tile.width as usize * 4].copy_from_slice(&part.rgba[(row * tile.width * 4) as usize..((row + 1) * tile.width * 4) as usize]);
+                tiled[at..at + tile.width as usize * 4].copy_from_slice(
+                    &part.rgba[(row * tile.width * 4) as usize..((row + 1) * tile.width * 4) as usize],
+                );
             }
         }
         let worst = tiled.iter().zip(&image.rgba).map(|(a, b)| (*a as i32 - *b as i32).abs()).max().unwrap();
@@ -691,11 +876,21 @@ mod tests {
         // The orbit view shows the innermost cascade only: a view that
         // passes beside the object's box but through the outer cascades
         // is plain background, though the whole field is not empty there.
-        let beside = OrbitShot { eye: Vec3::new(2.6, 0.3, 3.5), target: Vec3::new(2.6, 0.3, 0.0), fov_y: 10f32.to_radians(), width: 24, height: 24 };
+        let beside = OrbitShot {
+            eye: Vec3::new(2.6, 0.3, 3.5),
+            target: Vec3::new(2.6, 0.3, 0.0),
+            fov_y: 10f32.to_radians(),
+            width: 24,
+            height: 24,
+        };
         let clipped = trainer.render(&beside, [0.0; 3]).unwrap();
-        let (camera, pose) = trainer.frame.world_camera(beside.eye, beside.target, beside.fov_y, beside.width, beside.height);
-        let whole = trainer.trainer.render_over(&camera, &pose, beside.width, beside.height, [0.0; 3]).unwrap().to_rgba8();
-        let lit = |im: &DecodedImage| im.rgba.chunks_exact(4).filter(|px| px[0] as u32 + px[1] as u32 + px[2] as u32 > 30).count();
+        let (camera, pose) =
+            trainer.frame.world_camera(beside.eye, beside.target, beside.fov_y, beside.width, beside.height);
+        let whole =
+            trainer.trainer.render_over(&camera, &pose, beside.width, beside.height, [0.0; 3]).unwrap().to_rgba8();
+        let lit = |im: &DecodedImage| {
+            im.rgba.chunks_exact(4).filter(|px| px[0] as u32 + px[1] as u32 + px[2] as u32 > 30).count()
+        };
         eprintln!("beside the object's box: {} lit pixels clipped, {} in the whole field", lit(&clipped), lit(&whole));
         assert_eq!(lit(&clipped), 0);
         assert!(lit(&whole) > 24 * 24 / 4, "the view beside the box should cross the background the field learnt");
@@ -704,7 +899,8 @@ mod tests {
     #[test]
     fn the_display_grid_is_copied_once_per_change_of_the_grid() {
         use crate::nerf::occupancy::OccupancyOptions;
-        let mut grid = OccupancyGrid::new(&OccupancyOptions { resolution: 8, cascades: 3, ..Default::default() }).unwrap();
+        let mut grid =
+            OccupancyGrid::new(&OccupancyOptions { resolution: 8, cascades: 3, ..Default::default() }).unwrap();
         let cache = InnermostGrid::default();
         let first = cache.of(&grid);
         assert!(Arc::ptr_eq(&first, &cache.of(&grid)), "an unchanged grid reuses its copy");
@@ -729,7 +925,11 @@ mod tests {
             let d2 = (x - seen.x).powi(2) + (y - seen.y).powi(2);
             px.copy_from_slice(&[(255.0 * (-d2 / 4.0).exp()) as u8, 0, 0, 255]);
         }
-        let view = TrainView { camera, cam_from_world: Rigid3::identity(), image: DecodedImage { width: 160, height: 120, rgba } };
+        let view = TrainView {
+            camera,
+            cam_from_world: Rigid3::identity(),
+            image: DecodedImage { width: 160, height: 120, rgba },
+        };
         let flat = undistorted(&view);
         assert_eq!(flat.camera.model, CameraModel::Pinhole);
         let (mut sum, mut sx, mut sy) = (0.0, 0.0, 0.0);
@@ -741,7 +941,10 @@ mod tests {
         }
         let expected = flat.camera.img_from_cam(&nalgebra::Vector3::new(0.45, 0.3, 1.0)).unwrap();
         let (cx, cy) = (sx / sum, sy / sum);
-        assert!((cx - expected.x).abs() < 0.3 && (cy - expected.y).abs() < 0.3, "dot at ({cx:.2}, {cy:.2}), pinhole sees it at {expected:?}; the lens put it at {seen:?}");
+        assert!(
+            (cx - expected.x).abs() < 0.3 && (cy - expected.y).abs() < 0.3,
+            "dot at ({cx:.2}, {cy:.2}), pinhole sees it at {expected:?}; the lens put it at {seen:?}"
+        );
         assert!((expected - seen).norm() > 5.0, "the distortion must move the dot for this test to mean anything");
     }
 }

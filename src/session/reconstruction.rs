@@ -23,7 +23,9 @@ use crate::io::zip::write_zip;
 use crate::sfm::mapper::MapperImage;
 use crate::sfm::mapper::MapperReport;
 use crate::sfm::matching::{ImageFeatures, VerifiedPair};
-use crate::sfm::pipeline::{map_models, reconstruct_from_features, Observer, PipelineOptions, PipelineReport, PipelineResult, Stage};
+use crate::sfm::pipeline::{
+    map_models, reconstruct_from_features, Observer, PipelineOptions, PipelineReport, PipelineResult, Stage,
+};
 
 /// What a front end hears while a reconstruction runs.
 pub trait Progress {
@@ -74,7 +76,9 @@ impl Session {
     /// The SfM inputs for the accepted photos: one SIMPLE_RADIAL camera per
     /// distinct [`super::ImageEntry::camera_key`] (focal from EXIF, or a
     /// prior the bundle adjustment refines), features and keypoint colours.
-    pub fn sfm_inputs(&self) -> (BTreeMap<CameraId, Camera>, BTreeMap<ImageId, ImageFeatures>, BTreeMap<ImageId, MapperImage>) {
+    pub fn sfm_inputs(
+        &self,
+    ) -> (BTreeMap<CameraId, Camera>, BTreeMap<ImageId, ImageFeatures>, BTreeMap<ImageId, MapperImage>) {
         self.inputs(true)
     }
 
@@ -84,7 +88,10 @@ impl Session {
         (cameras, images)
     }
 
-    fn inputs(&self, with_features: bool) -> (BTreeMap<CameraId, Camera>, BTreeMap<ImageId, ImageFeatures>, BTreeMap<ImageId, MapperImage>) {
+    fn inputs(
+        &self,
+        with_features: bool,
+    ) -> (BTreeMap<CameraId, Camera>, BTreeMap<ImageId, ImageFeatures>, BTreeMap<ImageId, MapperImage>) {
         let mut camera_of_key: BTreeMap<&str, CameraId> = BTreeMap::new();
         let mut cameras = BTreeMap::new();
         let mut features = BTreeMap::new();
@@ -101,10 +108,22 @@ impl Session {
                 params: vec![entry.focal.focal_px, w as f64 / 2.0, h as f64 / 2.0, 0.0],
                 focal_is_prior: entry.focal.is_guess(),
             });
-            let keypoints: Vec<Vector2<f64>> = entry.features.keypoints.iter().map(|k| Vector2::new(k.x as f64, k.y as f64)).collect();
-            images.insert(image_id, MapperImage { name: entry.name.clone(), camera_id, keypoints: keypoints.clone(), colors: entry.keypoint_colors.clone() });
+            let keypoints: Vec<Vector2<f64>> =
+                entry.features.keypoints.iter().map(|k| Vector2::new(k.x as f64, k.y as f64)).collect();
+            images.insert(
+                image_id,
+                MapperImage {
+                    name: entry.name.clone(),
+                    camera_id,
+                    keypoints: keypoints.clone(),
+                    colors: entry.keypoint_colors.clone(),
+                },
+            );
             if with_features {
-                features.insert(image_id, ImageFeatures { camera_id, keypoints, descriptors: entry.features.descriptors.clone() });
+                features.insert(
+                    image_id,
+                    ImageFeatures { camera_id, keypoints, descriptors: entry.features.descriptors.clone() },
+                );
             }
         }
         (cameras, features, images)
@@ -151,24 +170,41 @@ impl Session {
         let report = PipelineReport {
             num_features,
             num_pairs,
-            num_verified_pairs: verified.iter().filter(|p| p.inlier_matches.len() >= options.matching.two_view.min_num_inliers).count(),
-            mapper: reports.first().cloned().unwrap_or_else(|| MapperReport { unregistered: unregistered.clone(), ..Default::default() }),
+            num_verified_pairs: verified
+                .iter()
+                .filter(|p| p.inlier_matches.len() >= options.matching.two_view.min_num_inliers)
+                .count(),
+            mapper: reports
+                .first()
+                .cloned()
+                .unwrap_or_else(|| MapperReport { unregistered: unregistered.clone(), ..Default::default() }),
             models: reports,
             unregistered,
         };
         Ok(self.keep_result(&cameras, &images, PipelineResult { models, report }))
     }
 
-    fn keep_result(&mut self, cameras: &BTreeMap<CameraId, Camera>, images: &BTreeMap<ImageId, MapperImage>, result: PipelineResult) -> &SessionModel {
+    fn keep_result(
+        &mut self,
+        cameras: &BTreeMap<CameraId, Camera>,
+        images: &BTreeMap<ImageId, MapperImage>,
+        result: PipelineResult,
+    ) -> &SessionModel {
         let mut models = result.models.into_iter();
         let recon = models.next().unwrap_or_else(|| Reconstruction { cameras: cameras.clone(), ..Default::default() });
         let other_models: Vec<Reconstruction> = models.collect();
-        let in_a_model = |id: &ImageId| recon.images.contains_key(id) || other_models.iter().any(|m| m.images.contains_key(id));
+        let in_a_model =
+            |id: &ImageId| recon.images.contains_key(id) || other_models.iter().any(|m| m.images.contains_key(id));
         let unregistered = images
             .iter()
             .filter(|(id, _)| !in_a_model(id))
             .map(|(id, image)| {
-                let reason = result.report.unregistered.get(id).cloned().unwrap_or_else(|| "it shares too few features with the other photos".into());
+                let reason = result
+                    .report
+                    .unregistered
+                    .get(id)
+                    .cloned()
+                    .unwrap_or_else(|| "it shares too few features with the other photos".into());
                 (image.name.clone(), reason)
             })
             .collect();
@@ -218,15 +254,30 @@ impl Session {
             .points3d
             .values()
             .map(|p| {
-                let towards: nalgebra::Vector3<f64> = p.track.iter().filter_map(|el| recon.images.get(&el.image_id)).map(|im| (im.centre_in_world() - p.xyz).normalize()).sum();
+                let towards: nalgebra::Vector3<f64> = p
+                    .track
+                    .iter()
+                    .filter_map(|el| recon.images.get(&el.image_id))
+                    .map(|im| (im.centre_in_world() - p.xyz).normalize())
+                    .sum();
                 let n = towards.try_normalize(1e-12).unwrap_or_else(nalgebra::Vector3::z);
-                OrientedPoint { xyz: [p.xyz.x as f32, p.xyz.y as f32, p.xyz.z as f32], normal: [n.x as f32, n.y as f32, n.z as f32], rgb: p.rgb }
+                OrientedPoint {
+                    xyz: [p.xyz.x as f32, p.xyz.y as f32, p.xyz.z as f32],
+                    normal: [n.x as f32, n.y as f32, n.z as f32],
+                    rgb: p.rgb,
+                }
             })
             .collect();
         let cameras: Vec<GltfCamera> = recon
             .images
             .values()
-            .filter_map(|im| Some(GltfCamera { name: im.name.clone(), camera: recon.cameras.get(&im.camera_id)?.clone(), cam_from_world: im.cam_from_world }))
+            .filter_map(|im| {
+                Some(GltfCamera {
+                    name: im.name.clone(),
+                    camera: recon.cameras.get(&im.camera_id)?.clone(),
+                    cam_from_world: im.cam_from_world,
+                })
+            })
             .collect();
         write_glb_points(&points, &cameras)
     }
@@ -241,7 +292,8 @@ impl Session {
         let model = self.require_model()?;
         let recon = &model.recon;
         let observations = recon.points3d.values().map(|p| p.track.len()).sum::<usize>().max(1);
-        let mean_error = recon.points3d.values().map(|p| p.error * p.track.len() as f64).sum::<f64>() / observations as f64;
+        let mean_error =
+            recon.points3d.values().map(|p| p.error * p.track.len() as f64).sum::<f64>() / observations as f64;
         let json = Json::object([
             ("images", Json::Number(self.images.len() as f64)),
             ("files_skipped", Json::Number(self.rejected.len() as f64)),
@@ -252,11 +304,29 @@ impl Session {
             ("verified_pairs", Json::Number(model.report.num_verified_pairs as f64)),
             (
                 "unregistered",
-                Json::Array(model.unregistered.iter().map(|(name, why)| Json::object([("image", Json::String(name.clone())), ("reason", Json::String(why.clone()))])).collect()),
+                Json::Array(
+                    model
+                        .unregistered
+                        .iter()
+                        .map(|(name, why)| {
+                            Json::object([("image", Json::String(name.clone())), ("reason", Json::String(why.clone()))])
+                        })
+                        .collect(),
+                ),
             ),
             (
                 "skipped",
-                Json::Array(self.rejected.iter().map(|(name, err)| Json::object([("image", Json::String(name.clone())), ("reason", Json::String(err.to_string()))])).collect()),
+                Json::Array(
+                    self.rejected
+                        .iter()
+                        .map(|(name, err)| {
+                            Json::object([
+                                ("image", Json::String(name.clone())),
+                                ("reason", Json::String(err.to_string())),
+                            ])
+                        })
+                        .collect(),
+                ),
             ),
         ]);
         Ok(json.to_pretty_string())
@@ -290,7 +360,14 @@ mod tests {
     fn one_photo_is_told_to_add_more_and_no_model_means_no_export() {
         let mut session = Session::new();
         // One view of the sample's scene at its size; rendering all 16 took most of this test's time.
-        let options = crate::synthetic::render::RenderOptions { width: 640, height: 480, focal_px: 560.0, num_views: 1, supersampling: 1, ..Default::default() };
+        let options = crate::synthetic::render::RenderOptions {
+            width: 640,
+            height: 480,
+            focal_px: 560.0,
+            num_views: 1,
+            supersampling: 1,
+            ..Default::default()
+        };
         let sample = crate::synthetic::render::render_textured_scene(&options).unwrap();
         let (name, png) = &sample.png_files().unwrap()[0];
         session.add_image(name, png);
@@ -313,7 +390,12 @@ mod tests {
         let mut recorder = Recorder::default();
         let n = session.images().len();
         let model = session.reconstruct(&PipelineOptions::default(), &mut recorder).unwrap();
-        assert!(model.recon.images.len() >= n - 1, "registered {} of {n}: {:?}", model.recon.images.len(), model.unregistered);
+        assert!(
+            model.recon.images.len() >= n - 1,
+            "registered {} of {n}: {:?}",
+            model.recon.images.len(),
+            model.unregistered
+        );
         assert!(model.recon.points3d.len() > 200);
         // Features were found as the photos came in; the run starts at matching.
         for stage in ["matching", "verification", "registration", "bundle-adjustment"] {
@@ -330,7 +412,12 @@ mod tests {
             assert!(names.contains(&expected), "{names:?}");
         }
         let find = |name: &str| &zip.iter().find(|(n, _)| n == name).unwrap().1;
-        let back = crate::io::colmap::read_binary(find("sparse/0/cameras.bin"), find("sparse/0/images.bin"), find("sparse/0/points3D.bin")).unwrap();
+        let back = crate::io::colmap::read_binary(
+            find("sparse/0/cameras.bin"),
+            find("sparse/0/images.bin"),
+            find("sparse/0/points3D.bin"),
+        )
+        .unwrap();
         assert_eq!(back.images.len(), session.model().unwrap().recon.images.len());
         let ply = crate::io::ply::read_ply("points.ply", &session.export_ply().unwrap()).unwrap();
         assert_eq!(ply.len(), back.points3d.len());

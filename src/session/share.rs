@@ -23,7 +23,10 @@ pub const EXTENSION: &str = "instant3d";
 /// Whether `bytes` look like a share file (a ZIP whose first entry is the manifest).
 pub fn is_share_file(bytes: &[u8]) -> bool {
     let name = MANIFEST.as_bytes();
-    bytes.len() > 30 + name.len() && bytes[..4] == 0x0403_4b50u32.to_le_bytes() && u16::from_le_bytes([bytes[26], bytes[27]]) as usize == name.len() && &bytes[30..30 + name.len()] == name
+    bytes.len() > 30 + name.len()
+        && bytes[..4] == 0x0403_4b50u32.to_le_bytes()
+        && u16::from_le_bytes([bytes[26], bytes[27]]) as usize == name.len()
+        && &bytes[30..30 + name.len()] == name
 }
 
 /// What a share file held besides the model the session now has.
@@ -49,7 +52,18 @@ impl Session {
             ("points", Json::Number(recon.points3d.len() as f64)),
             ("radiance", Json::Bool(radiance.is_some())),
             ("radiance_settings", Json::String(settings.into())),
-            ("unregistered", Json::Array(model.unregistered.iter().map(|(name, why)| Json::object([("image", Json::String(name.clone())), ("reason", Json::String(why.clone()))])).collect())),
+            (
+                "unregistered",
+                Json::Array(
+                    model
+                        .unregistered
+                        .iter()
+                        .map(|(name, why)| {
+                            Json::object([("image", Json::String(name.clone())), ("reason", Json::String(why.clone()))])
+                        })
+                        .collect(),
+                ),
+            ),
         ]);
         let binary = write_binary(recon)?;
         let mut files = vec![
@@ -76,7 +90,12 @@ impl Session {
         let files = read_stored_zip(file_name, bytes)?;
         let find = |name: &str| files.iter().find(|(n, _)| n == name).map(|(_, b)| b.as_slice());
         let manifest_bytes = find(MANIFEST).unwrap_or_default();
-        crate::limits::at_most(file_name, "manifest bytes", manifest_bytes.len() as u64, crate::limits::MAX_MANIFEST_BYTES)?;
+        crate::limits::at_most(
+            file_name,
+            "manifest bytes",
+            manifest_bytes.len() as u64,
+            crate::limits::MAX_MANIFEST_BYTES,
+        )?;
         let manifest_text = std::str::from_utf8(manifest_bytes).map_err(|_| bad("its manifest is not UTF-8".into()))?;
         let manifest = Json::parse(manifest_text).map_err(|e| bad(format!("its manifest is not JSON: {e:?}")))?;
         if manifest.get("format").and_then(Json::as_str) != Some(FORMAT) {
@@ -90,20 +109,27 @@ impl Session {
         // Errors inside say which part was bad; the share file's name says where it was.
         let inside = |e: Error| match e {
             Error::CorruptFile { file, detail } => bad(format!("{file} inside it: {detail}")),
-            Error::LimitExceeded { file: part, limit, value, max } => Error::LimitExceeded { file: format!("{file_name} ({part})"), limit, value, max },
+            Error::LimitExceeded { file: part, limit, value, max } => {
+                Error::LimitExceeded { file: format!("{file_name} ({part})"), limit, value, max }
+            }
             other => other,
         };
-        let recon = read_binary(part("sparse/0/cameras.bin")?, part("sparse/0/images.bin")?, part("sparse/0/points3D.bin")?).map_err(inside)?;
+        let recon =
+            read_binary(part("sparse/0/cameras.bin")?, part("sparse/0/images.bin")?, part("sparse/0/points3D.bin")?)
+                .map_err(inside)?;
         let radiance = find(WEIGHTS).map(weights::decode).transpose().map_err(inside)?;
         let unregistered = manifest
             .get("unregistered")
             .and_then(Json::as_array)
             .unwrap_or_default()
             .iter()
-            .filter_map(|item| Some((item.get("image")?.as_str()?.to_string(), item.get("reason")?.as_str()?.to_string())))
+            .filter_map(|item| {
+                Some((item.get("image")?.as_str()?.to_string(), item.get("reason")?.as_str()?.to_string()))
+            })
             .collect();
         let settings = manifest.get("radiance_settings").and_then(Json::as_str).unwrap_or_default().to_string();
-        self.model = Some(SessionModel { recon, other_models: Vec::new(), unregistered, report: PipelineReport::default() });
+        self.model =
+            Some(SessionModel { recon, other_models: Vec::new(), unregistered, report: PipelineReport::default() });
         Ok(Opened { radiance, settings })
     }
 }
@@ -116,10 +142,20 @@ mod tests {
 
     #[test]
     fn a_share_file_opens_as_the_same_model_and_field_and_damage_is_an_error() {
-        let scene = crate::synthetic::render::render_textured_scene(&crate::synthetic::render::RenderOptions { width: 64, height: 48, num_views: 4, ..Default::default() }).unwrap();
+        let scene = crate::synthetic::render::render_textured_scene(&crate::synthetic::render::RenderOptions {
+            width: 64,
+            height: 48,
+            num_views: 4,
+            ..Default::default()
+        })
+        .unwrap();
         let mut session = Session::new();
-        session.model =
-            Some(SessionModel { recon: scene.truth.clone(), other_models: Vec::new(), unregistered: vec![("blurry.jpg".into(), "too few matches".into())], report: PipelineReport::default() });
+        session.model = Some(SessionModel {
+            recon: scene.truth.clone(),
+            other_models: Vec::new(),
+            unregistered: vec![("blurry.jpg".into(), "too few matches".into())],
+            report: PipelineReport::default(),
+        });
         assert!(session.export_share(Some(b"not weights"), "").is_err(), "a broken weight file is refused, not shared");
         let view = &scene.views[0];
         let image = &scene.truth.images[&1];
@@ -142,16 +178,33 @@ mod tests {
             assert_eq!(back.images[id].name, im.name);
             assert!((back.images[id].cam_from_world.translation - im.cam_from_world.translation).norm() < 1e-12);
         }
-        assert_eq!(other.model().unwrap().unregistered, vec![("blurry.jpg".to_string(), "too few matches".to_string())]);
+        assert_eq!(
+            other.model().unwrap().unregistered,
+            vec![("blurry.jpg".to_string(), "too few matches".to_string())]
+        );
         assert_eq!(opened.settings, "cpu, 2^15");
         let field = opened.radiance.expect("the field came along");
-        assert_eq!(crate::nerf::weights::encode(&field.field, &field.field_options, &field.occupancy, &field.march, &field.scene, field.steps), weights);
+        assert_eq!(
+            crate::nerf::weights::encode(
+                &field.field,
+                &field.field_options,
+                &field.occupancy,
+                &field.march,
+                &field.scene,
+                field.steps
+            ),
+            weights
+        );
         // The model exports again as if it had been reconstructed here.
         assert!(other.export_ply().unwrap().len() > 100);
 
         for cut in [10, bytes.len() / 2, bytes.len() - 1000] {
             assert!(Session::new().open_share("cut.instant3d", &bytes[..cut]).is_err(), "cut at {cut}");
         }
-        assert!(Session::new().open_share("photo.png", b"\x89PNG\r\n\x1a\n....").unwrap_err().to_string().contains("not an Instant3D share file"));
+        assert!(Session::new()
+            .open_share("photo.png", b"\x89PNG\r\n\x1a\n....")
+            .unwrap_err()
+            .to_string()
+            .contains("not an Instant3D share file"));
     }
 }

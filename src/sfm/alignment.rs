@@ -127,8 +127,13 @@ mod tests {
 
     #[test]
     fn umeyama_recovers_a_known_similarity() {
-        let truth = Sim3 { scale: 2.5, rotation: UnitQuaternion::from_scaled_axis(Vector3::new(0.3, -0.2, 0.9)), translation: Vector3::new(1.0, -2.0, 0.5) };
-        let src: Vec<Vector3<f64>> = (0..10).map(|i| Vector3::new((i as f64).sin(), (i as f64 * 0.7).cos(), i as f64 * 0.1)).collect();
+        let truth = Sim3 {
+            scale: 2.5,
+            rotation: UnitQuaternion::from_scaled_axis(Vector3::new(0.3, -0.2, 0.9)),
+            translation: Vector3::new(1.0, -2.0, 0.5),
+        };
+        let src: Vec<Vector3<f64>> =
+            (0..10).map(|i| Vector3::new((i as f64).sin(), (i as f64 * 0.7).cos(), i as f64 * 0.1)).collect();
         let tgt: Vec<Vector3<f64>> = src.iter().map(|p| truth.transform_point(p)).collect();
         let sim = umeyama(&src, &tgt).unwrap();
         assert!((sim.scale - truth.scale).abs() < EXACT_TOL);
@@ -139,8 +144,13 @@ mod tests {
 
     #[test]
     fn transformed_poses_see_transformed_points_identically() {
-        let sim = Sim3 { scale: 0.5, rotation: UnitQuaternion::from_scaled_axis(Vector3::new(0.1, 0.4, -0.3)), translation: Vector3::new(0.2, 0.0, 3.0) };
-        let pose = Rigid3::new(UnitQuaternion::from_scaled_axis(Vector3::new(-0.5, 0.2, 0.1)), Vector3::new(0.3, 0.1, 4.0));
+        let sim = Sim3 {
+            scale: 0.5,
+            rotation: UnitQuaternion::from_scaled_axis(Vector3::new(0.1, 0.4, -0.3)),
+            translation: Vector3::new(0.2, 0.0, 3.0),
+        };
+        let pose =
+            Rigid3::new(UnitQuaternion::from_scaled_axis(Vector3::new(-0.5, 0.2, 0.1)), Vector3::new(0.3, 0.1, 4.0));
         let point = Vector3::new(0.4, -0.7, 1.1);
         let before = pose.transform_point(&point);
         let after = sim.transform_pose(&pose).transform_point(&sim.transform_point(&point));

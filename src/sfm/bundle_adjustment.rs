@@ -35,9 +35,13 @@ const MIN_LAMBDA: f64 = 1e-12;
 pub enum LossFunction {
     Trivial,
     /// `c^2 log(1 + s / c^2)`, `scale` = c in pixels.
-    Cauchy { scale: f64 },
+    Cauchy {
+        scale: f64,
+    },
     /// `2 c^2 (sqrt(1 + s / c^2) - 1)`, `scale` = c in pixels.
-    SoftL1 { scale: f64 },
+    SoftL1 {
+        scale: f64,
+    },
 }
 
 impl LossFunction {
@@ -107,7 +111,12 @@ impl BundleAdjustmentOptions {
             LossFunction::Trivial => true,
             LossFunction::Cauchy { scale } | LossFunction::SoftL1 { scale } => scale > 0.0,
         };
-        if !scale_ok || self.max_iterations == 0 || !(self.function_tolerance >= 0.0) || !(self.parameter_tolerance >= 0.0) || !(self.initial_lambda > 0.0) {
+        if !scale_ok
+            || self.max_iterations == 0
+            || !(self.function_tolerance >= 0.0)
+            || !(self.parameter_tolerance >= 0.0)
+            || !(self.initial_lambda > 0.0)
+        {
             return Err(Error::InvalidInput {
                 detail: "bundle adjustment options: need a positive loss scale, at least one iteration, tolerances >= 0 and initial_lambda > 0".into(),
             });
@@ -135,7 +144,8 @@ impl BundleAdjustmentConfig {
         let mut config = Self { variable_images: recon.images.keys().copied().collect(), ..Default::default() };
         config.constant_poses.insert(first);
         if let (Some(a), Some(b)) = (recon.images.get(&first), recon.images.get(&second)) {
-            let baseline = b.cam_from_world.translation - b.cam_from_world.rotation * a.cam_from_world.rotation.inverse() * a.cam_from_world.translation;
+            let baseline = b.cam_from_world.translation
+                - b.cam_from_world.rotation * a.cam_from_world.rotation.inverse() * a.cam_from_world.translation;
             config.constant_translation_coordinate = Some((second, baseline.iamax()));
         }
         config
@@ -181,7 +191,10 @@ pub fn residual_with_jacobians(
 /// Applies a pose increment `[dw, dt]` the way the Jacobians assume.
 pub fn apply_pose_increment(cam_from_world: &Rigid3, delta: &[f64; 6]) -> Rigid3 {
     let dw = Vector3::new(delta[0], delta[1], delta[2]);
-    Rigid3::new(UnitQuaternion::from_scaled_axis(dw) * cam_from_world.rotation, cam_from_world.translation + Vector3::new(delta[3], delta[4], delta[5]))
+    Rigid3::new(
+        UnitQuaternion::from_scaled_axis(dw) * cam_from_world.rotation,
+        cam_from_world.translation + Vector3::new(delta[3], delta[4], delta[5]),
+    )
 }
 
 /// COLMAP's parameter order: focal length(s), principal point, distortion.
@@ -229,10 +242,16 @@ struct State {
     cameras: Vec<Camera>,
 }
 
-fn build_problem(recon: &Reconstruction, config: &BundleAdjustmentConfig, options: &BundleAdjustmentOptions) -> Result<(Problem, State)> {
+fn build_problem(
+    recon: &Reconstruction,
+    config: &BundleAdjustmentConfig,
+    options: &BundleAdjustmentOptions,
+) -> Result<(Problem, State)> {
     let mut point_set: BTreeSet<Point3DId> = BTreeSet::new();
     for image_id in &config.variable_images {
-        let image = recon.images.get(image_id).ok_or_else(|| Error::InvalidInput { detail: format!("bundle adjustment: image {image_id} is not in the reconstruction") })?;
+        let image = recon.images.get(image_id).ok_or_else(|| Error::InvalidInput {
+            detail: format!("bundle adjustment: image {image_id} is not in the reconstruction"),
+        })?;
         point_set.extend(image.keypoints.iter().filter_map(|k| k.point3d_id));
     }
     let point_ids: Vec<Point3DId> = point_set.into_iter().filter(|id| recon.points3d.contains_key(id)).collect();
@@ -250,7 +269,12 @@ fn build_problem(recon: &Reconstruction, config: &BundleAdjustmentConfig, option
             let Some(image) = recon.images.get(&el.image_id) else { continue };
             let Some(keypoint) = image.keypoints.get(el.point2d_idx as usize) else { continue };
             let Some(camera) = recon.cameras.get(&image.camera_id) else {
-                return Err(Error::InvalidInput { detail: format!("bundle adjustment: image {} names missing camera {}", el.image_id, image.camera_id) });
+                return Err(Error::InvalidInput {
+                    detail: format!(
+                        "bundle adjustment: image {} names missing camera {}",
+                        el.image_id, image.camera_id
+                    ),
+                });
             };
             let next_pose = image_slot.len();
             let pose_slot = *image_slot.entry(el.image_id).or_insert_with(|| {
@@ -299,7 +323,20 @@ fn build_problem(recon: &Reconstruction, config: &BundleAdjustmentConfig, option
         camera_columns.push(cols);
     }
     let point_variable = point_ids.iter().map(|id| !config.constant_points.contains(id)).collect();
-    Ok((Problem { image_ids, point_ids, camera_ids, pose_columns, camera_columns, point_variable, observations, point_observations, num_columns }, state))
+    Ok((
+        Problem {
+            image_ids,
+            point_ids,
+            camera_ids,
+            pose_columns,
+            camera_columns,
+            point_variable,
+            observations,
+            point_observations,
+            num_columns,
+        },
+        state,
+    ))
 }
 
 /// Total robust cost and the sum of reprojection errors (pixels).
@@ -324,7 +361,11 @@ fn evaluate_cost(problem: &Problem, state: &State, loss: &LossFunction) -> (f64,
 /// The blocks are consecutive and cover every column once.
 fn camera_blocks(problem: &Problem) -> Vec<std::ops::Range<usize>> {
     let mut blocks: Vec<std::ops::Range<usize>> = Vec::new();
-    let groups = problem.pose_columns.iter().map(|c| c.iter().flatten().copied().collect::<Vec<_>>()).chain(problem.camera_columns.iter().map(|c| c.iter().map(|(_, col)| *col).collect()));
+    let groups = problem
+        .pose_columns
+        .iter()
+        .map(|c| c.iter().flatten().copied().collect::<Vec<_>>())
+        .chain(problem.camera_columns.iter().map(|c| c.iter().map(|(_, col)| *col).collect()));
     for cols in groups {
         if let (Some(&first), Some(&last)) = (cols.first(), cols.last()) {
             blocks.push(first..last + 1);
@@ -353,7 +394,11 @@ fn solve_pcg(s: &DMatrix<f64>, b: &DVector<f64>, blocks: &[std::ops::Range<usize
     // For each block column, the block rows with a nonzero entry.
     let nonzero: Vec<Vec<usize>> = blocks
         .iter()
-        .map(|bj| (0..blocks.len()).filter(|&i| bj.clone().any(|c| s.column(c).rows_range(blocks[i].clone()).iter().any(|v| *v != 0.0))).collect())
+        .map(|bj| {
+            (0..blocks.len())
+                .filter(|&i| bj.clone().any(|c| s.column(c).rows_range(blocks[i].clone()).iter().any(|v| *v != 0.0)))
+                .collect()
+        })
         .collect();
     let multiply = |x: &DVector<f64>, out: &mut DVector<f64>| {
         out.fill(0.0);
@@ -411,7 +456,11 @@ fn solve_pcg(s: &DMatrix<f64>, b: &DVector<f64>, blocks: &[std::ops::Range<usize
 
 /// Adjusts `recon` in place. Observations whose keypoints or cameras are
 /// missing are skipped; an image named in the config but absent is an error.
-pub fn bundle_adjust(recon: &mut Reconstruction, config: &BundleAdjustmentConfig, options: &BundleAdjustmentOptions) -> Result<BundleAdjustmentReport> {
+pub fn bundle_adjust(
+    recon: &mut Reconstruction,
+    config: &BundleAdjustmentConfig,
+    options: &BundleAdjustmentOptions,
+) -> Result<BundleAdjustmentReport> {
     options.check()?;
     let (problem, mut state) = build_problem(recon, config, options)?;
     let num_obs = problem.observations.len().max(1) as f64;
@@ -435,7 +484,9 @@ pub fn bundle_adjust(recon: &mut Reconstruction, config: &BundleAdjustmentConfig
         for obs in &problem.observations {
             let camera = &state.cameras[obs.camera_slot];
             let pose = &state.poses[obs.pose_slot];
-            let Some((residual, d_pose, d_point, d_params)) = residual_with_jacobians(camera, pose, &state.points[obs.point_slot], &obs.xy) else {
+            let Some((residual, d_pose, d_point, d_params)) =
+                residual_with_jacobians(camera, pose, &state.points[obs.point_slot], &obs.xy)
+            else {
                 obs_cols.push(Vec::new());
                 continue;
             };
@@ -453,7 +504,9 @@ pub fn bundle_adjust(recon: &mut Reconstruction, config: &BundleAdjustmentConfig
                 let derivative = match which {
                     Intrinsic::Param(param) => d_params.column(*param).into_owned(),
                     // d pixel / d s for fx(1+s), fy(1+s) at s = 0.
-                    Intrinsic::FocalScale => d_params.column(0) * camera.params[0] + d_params.column(1) * camera.params[1],
+                    Intrinsic::FocalScale => {
+                        d_params.column(0) * camera.params[0] + d_params.column(1) * camera.params[1]
+                    }
                 };
                 columns.push((*col, derivative * sqrt_w));
             }
@@ -489,7 +542,8 @@ pub fn bundle_adjust(recon: &mut Reconstruction, config: &BundleAdjustmentConfig
             }
             let mut rhs = -g_c.clone();
             let mut v_inv = vec![Matrix3::<f64>::zeros(); problem.point_ids.len()];
-            let (mut cols, mut rows, mut w_vinv): (Vec<usize>, Vec<RowVector3<f64>>, Vec<RowVector3<f64>>) = (Vec::new(), Vec::new(), Vec::new());
+            let (mut cols, mut rows, mut w_vinv): (Vec<usize>, Vec<RowVector3<f64>>, Vec<RowVector3<f64>>) =
+                (Vec::new(), Vec::new(), Vec::new());
             for (p, obs_list) in problem.point_observations.iter().enumerate() {
                 if !problem.point_variable[p] {
                     continue;
@@ -596,8 +650,12 @@ pub fn bundle_adjust(recon: &mut Reconstruction, config: &BundleAdjustmentConfig
                 cost = trial_cost;
                 lambda = (lambda / 10.0).max(MIN_LAMBDA);
                 accepted = true;
-                let param_scale = state.points.iter().map(|p| p.norm_squared()).sum::<f64>() + state.poses.iter().map(|p| p.translation.norm_squared()).sum::<f64>() + 1.0;
-                if relative_decrease < options.function_tolerance || step_sq < options.parameter_tolerance * options.parameter_tolerance * param_scale {
+                let param_scale = state.points.iter().map(|p| p.norm_squared()).sum::<f64>()
+                    + state.poses.iter().map(|p| p.translation.norm_squared()).sum::<f64>()
+                    + 1.0;
+                if relative_decrease < options.function_tolerance
+                    || step_sq < options.parameter_tolerance * options.parameter_tolerance * param_scale
+                {
                     converged = true;
                 }
                 break;
@@ -675,24 +733,34 @@ mod tests {
     #[test]
     fn residual_jacobian_matches_finite_differences() {
         let camera = Camera::new(CameraModel::SimpleRadial, 640, 480, vec![520.0, 318.0, 242.0, -0.12]).unwrap();
-        let pose = Rigid3::new(UnitQuaternion::from_scaled_axis(Vector3::new(0.2, -0.3, 0.1)), Vector3::new(0.1, -0.2, 4.0));
+        let pose =
+            Rigid3::new(UnitQuaternion::from_scaled_axis(Vector3::new(0.2, -0.3, 0.1)), Vector3::new(0.1, -0.2, 4.0));
         let point = Vector3::new(0.5, -0.4, 0.8);
         let observed = Vector2::new(300.0, 200.0);
         let (r0, d_pose, d_point, d_params) = residual_with_jacobians(&camera, &pose, &point, &observed).unwrap();
-        let residual = |camera: &Camera, pose: &Rigid3, point: &Vector3<f64>| residual_with_jacobians(camera, pose, point, &observed).unwrap().0;
+        let residual = |camera: &Camera, pose: &Rigid3, point: &Vector3<f64>| {
+            residual_with_jacobians(camera, pose, point, &observed).unwrap().0
+        };
         assert!((residual(&camera, &pose, &point) - r0).norm() < 1e-12);
         for k in 0..6 {
             let mut plus = [0.0; 6];
             plus[k] = FD_STEP;
             let mut minus = [0.0; 6];
             minus[k] = -FD_STEP;
-            let fd = (residual(&camera, &apply_pose_increment(&pose, &plus), &point) - residual(&camera, &apply_pose_increment(&pose, &minus), &point)) / (2.0 * FD_STEP);
-            assert!((fd - d_pose.column(k)).norm() < FD_TOL * fd.norm().max(1.0), "pose column {k}: {fd} vs {}", d_pose.column(k));
+            let fd = (residual(&camera, &apply_pose_increment(&pose, &plus), &point)
+                - residual(&camera, &apply_pose_increment(&pose, &minus), &point))
+                / (2.0 * FD_STEP);
+            assert!(
+                (fd - d_pose.column(k)).norm() < FD_TOL * fd.norm().max(1.0),
+                "pose column {k}: {fd} vs {}",
+                d_pose.column(k)
+            );
         }
         for k in 0..3 {
             let mut step = Vector3::zeros();
             step[k] = FD_STEP;
-            let fd = (residual(&camera, &pose, &(point + step)) - residual(&camera, &pose, &(point - step))) / (2.0 * FD_STEP);
+            let fd = (residual(&camera, &pose, &(point + step)) - residual(&camera, &pose, &(point - step)))
+                / (2.0 * FD_STEP);
             assert!((fd - d_point.column(k)).norm() < FD_TOL * fd.norm().max(1.0), "point column {k}");
         }
         for k in 0..camera.params.len() {
@@ -737,7 +805,10 @@ mod tests {
             }
             let dw = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 1.0f64.to_radians();
             let dt = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.1;
-            image.cam_from_world = Rigid3::new(UnitQuaternion::from_scaled_axis(dw) * image.cam_from_world.rotation, image.cam_from_world.translation + dt);
+            image.cam_from_world = Rigid3::new(
+                UnitQuaternion::from_scaled_axis(dw) * image.cam_from_world.rotation,
+                image.cam_from_world.translation + dt,
+            );
         }
         for point in start.points3d.values_mut() {
             point.xyz += Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.05;
@@ -771,11 +842,20 @@ mod tests {
         assert!(report.final_cost < 0.5 * report.initial_cost, "{report:?}");
         assert_eq!(report.num_variable_poses, 9);
         let truth_report = bundle_adjust(&mut from_truth, &config, &BundleAdjustmentOptions::default()).unwrap();
-        assert!(relative(report.final_cost, truth_report.final_cost) < SAME_MINIMUM_REL_COST, "{} vs {}", report.final_cost, truth_report.final_cost);
+        assert!(
+            relative(report.final_cost, truth_report.final_cost) < SAME_MINIMUM_REL_COST,
+            "{} vs {}",
+            report.final_cost,
+            truth_report.final_cost
+        );
         let (rot, centre) = assert_recovered(&truth, &recon);
         // Inlier points end up within a few centimetres of the truth (the scene is 4 m across).
         let sim = pose_errors(&recon, &truth).unwrap().reference_from_estimate;
-        let point_errors: Vec<f64> = recon.points3d.iter().map(|(id, p)| (sim.transform_point(&p.xyz) - truth.points3d[id].xyz).norm()).collect();
+        let point_errors: Vec<f64> = recon
+            .points3d
+            .iter()
+            .map(|(id, p)| (sim.transform_point(&p.xyz) - truth.points3d[id].xyz).norm())
+            .collect();
         let median_point_error = crate::sfm::alignment::median(point_errors);
         assert!(median_point_error < 0.01, "median point error {median_point_error}");
         eprintln!("BA: {report:?}; max rotation error {rot:.4} deg, max centre error {centre:.5}, median point error {median_point_error:.5}");
@@ -789,7 +869,8 @@ mod tests {
             camera.params[0] *= 1.04;
             camera.params[3] = 0.03;
         }
-        let options = BundleAdjustmentOptions { refine_focal_length: true, refine_extra_params: true, ..Default::default() };
+        let options =
+            BundleAdjustmentOptions { refine_focal_length: true, refine_extra_params: true, ..Default::default() };
         let config = BundleAdjustmentConfig::global(&recon, 1, 2);
         let report = bundle_adjust(&mut recon, &config, &options).unwrap();
         assert_recovered(&truth, &recon);
@@ -800,19 +881,28 @@ mod tests {
         assert!(k1_error < MAX_K1_ERROR, "k1 {}", camera.params[3]);
         // The principal point is not refined.
         assert_eq!(camera.params[1], truth_camera.params[1]);
-        eprintln!("BA intrinsics: focal {:.3} (true 500), k1 {:.4} (true -0.05), {} iterations", camera.params[0], camera.params[3], report.iterations);
+        eprintln!(
+            "BA intrinsics: focal {:.3} (true 500), k1 {:.4} (true -0.05), {} iterations",
+            camera.params[0], camera.params[3], report.iterations
+        );
     }
 
     #[test]
     fn conjugate_gradients_reach_the_dense_minimum() {
-        let (truth, start) = perturbed_scene(Camera::new(CameraModel::SimpleRadial, 640, 480, vec![500.0, 320.0, 240.0, -0.05]).unwrap());
+        let (truth, start) = perturbed_scene(
+            Camera::new(CameraModel::SimpleRadial, 640, 480, vec![500.0, 320.0, 240.0, -0.05]).unwrap(),
+        );
         let config = BundleAdjustmentConfig::global(&start, 1, 2);
-        let dense_options = BundleAdjustmentOptions { refine_focal_length: true, refine_extra_params: true, ..Default::default() };
+        let dense_options =
+            BundleAdjustmentOptions { refine_focal_length: true, refine_extra_params: true, ..Default::default() };
         let pcg_options = BundleAdjustmentOptions { dense_max_images: 0, ..dense_options.clone() };
         let (mut dense, mut pcg) = (start.clone(), start.clone());
         let dense_report = bundle_adjust(&mut dense, &config, &dense_options).unwrap();
         let pcg_report = bundle_adjust(&mut pcg, &config, &pcg_options).unwrap();
-        assert!(relative(pcg_report.final_cost, dense_report.final_cost) < SAME_MINIMUM_REL_COST, "{pcg_report:?} vs {dense_report:?}");
+        assert!(
+            relative(pcg_report.final_cost, dense_report.final_cost) < SAME_MINIMUM_REL_COST,
+            "{pcg_report:?} vs {dense_report:?}"
+        );
         assert_recovered(&truth, &pcg);
         // The same poses and intrinsics to well below their noise floor.
         for (id, image) in &pcg.images {
@@ -844,7 +934,10 @@ mod tests {
             }
             let dw = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 1.0f64.to_radians();
             let dt = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.1;
-            image.cam_from_world = Rigid3::new(UnitQuaternion::from_scaled_axis(dw) * image.cam_from_world.rotation, image.cam_from_world.translation + dt);
+            image.cam_from_world = Rigid3::new(
+                UnitQuaternion::from_scaled_axis(dw) * image.cam_from_world.rotation,
+                image.cam_from_world.translation + dt,
+            );
         }
         for point in recon.points3d.values_mut() {
             point.xyz += Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.05;
@@ -856,7 +949,10 @@ mod tests {
         let mut dense = recon.clone();
         let report = bundle_adjust(&mut recon, &config, &options).unwrap();
         let dense_report = bundle_adjust(&mut dense, &config, &BundleAdjustmentOptions::default()).unwrap();
-        assert!(relative(report.final_cost, dense_report.final_cost) < SAME_MINIMUM_REL_COST, "{report:?} vs {dense_report:?}");
+        assert!(
+            relative(report.final_cost, dense_report.final_cost) < SAME_MINIMUM_REL_COST,
+            "{report:?} vs {dense_report:?}"
+        );
         assert_eq!(report.num_variable_poses, 59);
         assert!(report.converged, "{report:?}");
         let (rot, centre) = assert_recovered(&scene.truth, &recon);
@@ -873,7 +969,8 @@ mod tests {
         let mut config = config;
         config.constant_points.insert(1);
         let point1 = recon.points3d[&1].xyz;
-        bundle_adjust(&mut recon, &config, &BundleAdjustmentOptions { max_iterations: 5, ..Default::default() }).unwrap();
+        bundle_adjust(&mut recon, &config, &BundleAdjustmentOptions { max_iterations: 5, ..Default::default() })
+            .unwrap();
         assert_eq!(recon.images[&1].cam_from_world, first);
         assert_eq!(recon.images[&second].cam_from_world.translation[axis], fixed_coordinate);
         assert_eq!(recon.points3d[&1].xyz, point1);

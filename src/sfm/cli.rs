@@ -11,11 +11,14 @@ use std::time::Instant;
 use std::collections::BTreeMap;
 use std::io::{IsTerminal, Write};
 
-use super::pipeline::{image_features, parallel_map, reconstruct_from_features, thread_count, Observer, PipelineImage, PipelineOptions, Stage};
-use crate::geometry::reconstruction::ImageId;
-use crate::geometry::{Camera, CameraModel, Reconstruction};
+use super::pipeline::{
+    image_features, parallel_map, reconstruct_from_features, thread_count, Observer, PipelineImage, PipelineOptions,
+    Stage,
+};
 use crate::error::{Error, Result};
 use crate::features::pairs::PairStrategy;
+use crate::geometry::reconstruction::ImageId;
+use crate::geometry::{Camera, CameraModel, Reconstruction};
 use crate::io::colmap::{write_model_dir, ModelFormat};
 use crate::io::image::{intake, share_cameras, DecodedImage, GreyImage, IntakeOptions, DEFAULT_MAX_SIDE_PX};
 use crate::io::json::Json;
@@ -52,18 +55,44 @@ pub fn parse_args(args: &[String]) -> Result<ReconstructArgs> {
     }
     let mut images_dir = None;
     let mut out_dir = None;
-    let mut parsed = ReconstructArgs { images_dir: PathBuf::new(), out_dir: PathBuf::new(), max_image_size: DEFAULT_MAX_SIDE_PX, single_camera: false, seed: PipelineOptions::default().mapper.random_seed, max_features: PipelineOptions::default().sift.max_features, threads: 0, camera_model: None, pairs: PairStrategy::Auto };
+    let mut parsed = ReconstructArgs {
+        images_dir: PathBuf::new(),
+        out_dir: PathBuf::new(),
+        max_image_size: DEFAULT_MAX_SIDE_PX,
+        single_camera: false,
+        seed: PipelineOptions::default().mapper.random_seed,
+        max_features: PipelineOptions::default().sift.max_features,
+        threads: 0,
+        camera_model: None,
+        pairs: PairStrategy::Auto,
+    };
     while let Some(arg) = args.next() {
         let mut value = |name: &str| args.next().cloned().ok_or_else(|| usage_error(&format!("{name} needs a value")));
         match arg.as_str() {
             "--out" => out_dir = Some(PathBuf::from(value("--out")?)),
-            "--max-image-size" => parsed.max_image_size = value("--max-image-size")?.parse().map_err(|_| usage_error("--max-image-size takes a whole number of pixels"))?,
-            "--seed" => parsed.seed = value("--seed")?.parse().map_err(|_| usage_error("--seed takes a whole number"))?,
-            "--max-features" => parsed.max_features = value("--max-features")?.parse().map_err(|_| usage_error("--max-features takes a whole number"))?,
-            "--threads" => parsed.threads = value("--threads")?.parse().map_err(|_| usage_error("--threads takes a whole number (0 = all cores)"))?,
+            "--max-image-size" => {
+                parsed.max_image_size = value("--max-image-size")?
+                    .parse()
+                    .map_err(|_| usage_error("--max-image-size takes a whole number of pixels"))?
+            }
+            "--seed" => {
+                parsed.seed = value("--seed")?.parse().map_err(|_| usage_error("--seed takes a whole number"))?
+            }
+            "--max-features" => {
+                parsed.max_features =
+                    value("--max-features")?.parse().map_err(|_| usage_error("--max-features takes a whole number"))?
+            }
+            "--threads" => {
+                parsed.threads = value("--threads")?
+                    .parse()
+                    .map_err(|_| usage_error("--threads takes a whole number (0 = all cores)"))?
+            }
             "--camera-model" => {
                 let name = value("--camera-model")?;
-                parsed.camera_model = Some(CameraModel::from_name(&name).ok_or_else(|| usage_error(&format!("unknown camera model {name}")))?);
+                parsed.camera_model = Some(
+                    CameraModel::from_name(&name)
+                        .ok_or_else(|| usage_error(&format!("unknown camera model {name}")))?,
+                );
             }
             "--pairs" => parsed.pairs = parse_pairs(&value("--pairs")?)?,
             "--single-camera" => parsed.single_camera = true,
@@ -119,7 +148,13 @@ struct Progress {
 
 impl Progress {
     fn new() -> Self {
-        Self { terminal: std::io::stdout().is_terminal(), current: None, last_tenth: BTreeMap::new(), seconds: BTreeMap::new(), announced: Default::default() }
+        Self {
+            terminal: std::io::stdout().is_terminal(),
+            current: None,
+            last_tenth: BTreeMap::new(),
+            seconds: BTreeMap::new(),
+            announced: Default::default(),
+        }
     }
 
     fn finish_stage(&mut self) {
@@ -169,7 +204,9 @@ impl Observer for Progress {
 fn with_model(camera: &Camera, model: CameraModel) -> Camera {
     let f = camera.focal_px();
     let (cx, cy) = match camera.model {
-        CameraModel::SimplePinhole | CameraModel::SimpleRadial | CameraModel::Radial => (camera.params[1], camera.params[2]),
+        CameraModel::SimplePinhole | CameraModel::SimpleRadial | CameraModel::Radial => {
+            (camera.params[1], camera.params[2])
+        }
         CameraModel::Pinhole | CameraModel::Opencv => (camera.params[2], camera.params[3]),
     };
     let params = match model {
@@ -189,7 +226,11 @@ fn with_model(camera: &Camera, model: CameraModel) -> Camera {
 fn usable_name(path: &Path) -> Result<()> {
     let name = path.file_name().unwrap_or_default();
     let Some(text) = name.to_str() else {
-        return Err(Error::InvalidInput { detail: format!("the file name {name:?} is not valid UTF-8, so the model could not name it; rename the file") });
+        return Err(Error::InvalidInput {
+            detail: format!(
+                "the file name {name:?} is not valid UTF-8, so the model could not name it; rename the file"
+            ),
+        });
     };
     if text.chars().any(|c| c.is_whitespace() || c.is_control()) {
         return Err(Error::InvalidInput { detail: format!("the file name {text:?} has a space or control character, which COLMAP model files cannot hold; rename it (e.g. with _ for spaces)") });
@@ -236,14 +277,23 @@ pub fn run(args: &[String]) -> Result<()> {
         &|i| {
             let path = &entries[i];
             let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-            let result = usable_name(path).and_then(|()| std::fs::read(path).map_err(|e| io_error(path, e))).and_then(|bytes| intake(&name, &bytes, &intake_options)).and_then(|mut image| {
-                // The pixels move into the pipeline's image (no copy) and go with it;
-                // `image` keeps the sizes for camera sharing.
-                let grey = std::mem::replace(&mut image.grey, GreyImage { width: 0, height: 0, pixels: Vec::new() });
-                let rgba = DecodedImage { width: image.rgba.width, height: image.rgba.height, rgba: std::mem::take(&mut image.rgba.rgba) };
-                let (features, mapper_image) = image_features(&PipelineImage { name: name.clone(), camera_id: 0, grey, rgba }, &sift)?;
-                Ok((image, features, mapper_image))
-            });
+            let result = usable_name(path)
+                .and_then(|()| std::fs::read(path).map_err(|e| io_error(path, e)))
+                .and_then(|bytes| intake(&name, &bytes, &intake_options))
+                .and_then(|mut image| {
+                    // The pixels move into the pipeline's image (no copy) and go with it;
+                    // `image` keeps the sizes for camera sharing.
+                    let grey =
+                        std::mem::replace(&mut image.grey, GreyImage { width: 0, height: 0, pixels: Vec::new() });
+                    let rgba = DecodedImage {
+                        width: image.rgba.width,
+                        height: image.rgba.height,
+                        rgba: std::mem::take(&mut image.rgba.rgba),
+                    };
+                    let (features, mapper_image) =
+                        image_features(&PipelineImage { name: name.clone(), camera_id: 0, grey, rgba }, &sift)?;
+                    Ok((image, features, mapper_image))
+                });
             (name, result)
         },
         &mut |done| progress.stage(Stage::Features, done, entries.len()),
@@ -304,7 +354,15 @@ pub fn run(args: &[String]) -> Result<()> {
                     .collect(),
                 Err(err) => names.iter().map(|name| (name.clone(), err.to_string())).collect(),
             };
-            let pairs = |list: &[(String, String)]| Json::Array(list.iter().map(|(name, why)| Json::object([("image", Json::String(name.clone())), ("reason", Json::String(why.clone()))])).collect());
+            let pairs = |list: &[(String, String)]| {
+                Json::Array(
+                    list.iter()
+                        .map(|(name, why)| {
+                            Json::object([("image", Json::String(name.clone())), ("reason", Json::String(why.clone()))])
+                        })
+                        .collect(),
+                )
+            };
             let report_json = Json::object([
                 ("images", Json::Number(names.len() as f64)),
                 ("files_skipped", Json::Number(skipped.len() as f64)),
@@ -321,12 +379,21 @@ pub fn run(args: &[String]) -> Result<()> {
                 println!("not registered {name}: {why}");
             }
             return Err(Error::InvalidInput {
-                detail: format!("no photo could be placed ({} read, {} skipped); {} says why for each", names.len(), skipped.len(), path.display()),
+                detail: format!(
+                    "no photo could be placed ({} read, {} skipped); {} says why for each",
+                    names.len(),
+                    skipped.len(),
+                    path.display()
+                ),
             });
         }
     };
     let report = &result.report;
-    let recon = result.models.first().cloned().unwrap_or_else(|| Reconstruction { cameras: assignment.cameras.clone(), ..Reconstruction::new() });
+    let recon = result
+        .models
+        .first()
+        .cloned()
+        .unwrap_or_else(|| Reconstruction { cameras: assignment.cameras.clone(), ..Reconstruction::new() });
     let sparse = args.out_dir.join("sparse");
     write_model_dir(&recon, &sparse, ModelFormat::Text)?;
     write_model_dir(&recon, &sparse, ModelFormat::Binary)?;
@@ -355,9 +422,33 @@ pub fn run(args: &[String]) -> Result<()> {
         ("verified_pairs", Json::Number(report.num_verified_pairs as f64)),
         ("models", Json::Array(result.models.iter().map(|m| Json::Number(m.images.len() as f64)).collect())),
         ("threads", Json::Number(threads as f64)),
-        ("unregistered", Json::Array(report.unregistered.iter().map(|(id, why)| Json::object([("image", Json::String(name_of(*id))), ("reason", Json::String(why.clone()))])).collect())),
-        ("skipped", Json::Array(skipped.iter().map(|(name, why)| Json::object([("image", Json::String(name.clone())), ("reason", Json::String(why.clone()))])).collect())),
-        ("seconds_per_stage", Json::object(progress.seconds.iter().map(|(stage, s)| (stage.name().to_string(), Json::Number(*s))))),
+        (
+            "unregistered",
+            Json::Array(
+                report
+                    .unregistered
+                    .iter()
+                    .map(|(id, why)| {
+                        Json::object([("image", Json::String(name_of(*id))), ("reason", Json::String(why.clone()))])
+                    })
+                    .collect(),
+            ),
+        ),
+        (
+            "skipped",
+            Json::Array(
+                skipped
+                    .iter()
+                    .map(|(name, why)| {
+                        Json::object([("image", Json::String(name.clone())), ("reason", Json::String(why.clone()))])
+                    })
+                    .collect(),
+            ),
+        ),
+        (
+            "seconds_per_stage",
+            Json::object(progress.seconds.iter().map(|(stage, s)| (stage.name().to_string(), Json::Number(*s)))),
+        ),
         ("seconds_total", Json::Number(total)),
     ]);
     write("report.json", report_json.to_pretty_string().as_bytes())?;
@@ -390,9 +481,27 @@ mod tests {
 
     #[test]
     fn parses_the_documented_arguments() {
-        let args = parse_args(&strings(&["reconstruct", "photos", "--out", "model", "--single-camera", "--seed", "7", "--max-image-size", "800", "--threads", "3", "--camera-model", "PINHOLE"])).unwrap();
+        let args = parse_args(&strings(&[
+            "reconstruct",
+            "photos",
+            "--out",
+            "model",
+            "--single-camera",
+            "--seed",
+            "7",
+            "--max-image-size",
+            "800",
+            "--threads",
+            "3",
+            "--camera-model",
+            "PINHOLE",
+        ]))
+        .unwrap();
         assert_eq!((args.threads, args.camera_model), (3, Some(CameraModel::Pinhole)));
-        assert_eq!(parse_args(&strings(&["photos", "--out", "m", "--pairs", "sequential:5"])).unwrap().pairs, PairStrategy::Sequential { window: 5 });
+        assert_eq!(
+            parse_args(&strings(&["photos", "--out", "m", "--pairs", "sequential:5"])).unwrap().pairs,
+            PairStrategy::Sequential { window: 5 }
+        );
         assert_eq!(args.images_dir, PathBuf::from("photos"));
         assert_eq!(args.out_dir, PathBuf::from("model"));
         assert!(args.single_camera);
@@ -401,13 +510,24 @@ mod tests {
 
     #[test]
     fn bad_arguments_say_what_to_do() {
-        for bad in [&["photos"][..], &["--out", "x"], &["photos", "--out"], &["photos", "--out", "x", "--bogus"], &["photos", "--out", "x", "--seed", "many"], &["photos", "--out", "x", "--camera-model", "FISHEYE9"], &["photos", "--out", "x", "--pairs", "sequential:0"]] {
+        for bad in [
+            &["photos"][..],
+            &["--out", "x"],
+            &["photos", "--out"],
+            &["photos", "--out", "x", "--bogus"],
+            &["photos", "--out", "x", "--seed", "many"],
+            &["photos", "--out", "x", "--camera-model", "FISHEYE9"],
+            &["photos", "--out", "x", "--pairs", "sequential:0"],
+        ] {
             let err = parse_args(&strings(bad)).unwrap_err();
             assert!(err.to_string().contains("usage: instant3d reconstruct"), "{err}");
         }
         let missing = run(&strings(&["/nonexistent/instant3d-photos", "--out", "/tmp/x"])).unwrap_err();
         assert_eq!(missing.kind(), "io");
         assert_eq!(main(&strings(&["photos"])), std::process::ExitCode::from(2));
-        assert_eq!(main(&strings(&["/nonexistent/instant3d-photos", "--out", "/tmp/x"])), std::process::ExitCode::from(1));
+        assert_eq!(
+            main(&strings(&["/nonexistent/instant3d-photos", "--out", "/tmp/x"])),
+            std::process::ExitCode::from(1)
+        );
     }
 }

@@ -90,13 +90,20 @@ pub fn evaluate(estimate: &Reconstruction, reference: &Reconstruction) -> Result
         }
         reference_poses.push((id, image.cam_from_world));
     }
-    let errors = pose_errors(estimate, &keyed).ok_or_else(|| Error::InvalidInput { detail: "fewer than three registered images match the reference by name; nothing to align".into() })?;
+    let errors = pose_errors(estimate, &keyed).ok_or_else(|| Error::InvalidInput {
+        detail: "fewer than three registered images match the reference by name; nothing to align".into(),
+    })?;
     let mut pair_errors = Vec::new();
     let n = reference_poses.len();
     for i in 0..n {
         for j in i + 1..n {
             if let ((Some(a), ref_a), (Some(b), ref_b)) = (reference_poses[i], reference_poses[j]) {
-                pair_errors.push(relative_pose_error_deg(&estimate.images[&a].cam_from_world, &estimate.images[&b].cam_from_world, &ref_a, &ref_b));
+                pair_errors.push(relative_pose_error_deg(
+                    &estimate.images[&a].cam_from_world,
+                    &estimate.images[&b].cam_from_world,
+                    &ref_a,
+                    &ref_b,
+                ));
             }
         }
     }
@@ -128,7 +135,8 @@ fn read(path: &Path) -> Result<String> {
     std::fs::read_to_string(path).map_err(|e| Error::Io { path: path.display().to_string(), detail: e.to_string() })
 }
 
-pub const USAGE: &str = "usage: instant3d eval-sfm MODEL_DIR (--middlebury PAR_FILE --size WxH | --transforms TRANSFORMS_JSON)";
+pub const USAGE: &str =
+    "usage: instant3d eval-sfm MODEL_DIR (--middlebury PAR_FILE --size WxH | --transforms TRANSFORMS_JSON)";
 
 /// `eval-sfm`: reads a COLMAP model folder and a reference, prints [`SfmScore::line`].
 #[cfg(not(target_arch = "wasm32"))]
@@ -140,12 +148,15 @@ pub fn run(args: &[String]) -> Result<String> {
     let model = args.first().ok_or_else(|| usage("name the model folder"))?;
     let estimate = read_model_dir(Path::new(model))?;
     let option = |name: &str| args.iter().position(|a| a == name).and_then(|i| args.get(i + 1));
-    let size = option("--size").and_then(|s| s.split_once('x')).and_then(|(w, h)| Some((w.parse::<u32>().ok()?, h.parse::<u32>().ok()?)));
+    let size = option("--size")
+        .and_then(|s| s.split_once('x'))
+        .and_then(|(w, h)| Some((w.parse::<u32>().ok()?, h.parse::<u32>().ok()?)));
     let reference = if let Some(par) = option("--middlebury") {
         let (w, h) = size.ok_or_else(|| usage("--middlebury needs --size WxH"))?;
         middlebury_reconstruction(&read_middlebury_par(par, &read(Path::new(par))?)?, w, h)
     } else if let Some(json) = option("--transforms") {
-        let mut reference = reconstruction_from_transforms(&read_transforms_json(json, &read(Path::new(json))?, size)?, "");
+        let mut reference =
+            reconstruction_from_transforms(&read_transforms_json(json, &read(Path::new(json))?, size)?, "");
         // A transforms.json may list frames whose image is not shipped (fox lists
         // 67, 50 exist): those are not part of the reference.
         let folder = Path::new(json).parent().unwrap_or(Path::new("."));
@@ -177,7 +188,11 @@ mod tests {
         let scene = synthetic_scene(&SyntheticSceneOptions::default()).unwrap();
         let truth = &scene.truth;
         let mut moved = truth.clone();
-        let sim = super::super::alignment::Sim3 { scale: 3.0, rotation: UnitQuaternion::from_scaled_axis(Vector3::new(0.2, 0.5, -0.1)), translation: Vector3::new(1.0, 2.0, 3.0) };
+        let sim = super::super::alignment::Sim3 {
+            scale: 3.0,
+            rotation: UnitQuaternion::from_scaled_axis(Vector3::new(0.2, 0.5, -0.1)),
+            translation: Vector3::new(1.0, 2.0, 3.0),
+        };
         for image in moved.images.values_mut() {
             image.cam_from_world = sim.transform_pose(&image.cam_from_world);
         }
@@ -190,7 +205,8 @@ mod tests {
         assert!((score.auc5 - 55.0 / 66.0).abs() < 1e-5, "{}", score.auc5);
         let mut tilted = moved.clone();
         if let Some(image) = tilted.images.get_mut(&2) {
-            image.cam_from_world.rotation = UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.1, 0.0)) * image.cam_from_world.rotation;
+            image.cam_from_world.rotation =
+                UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.1, 0.0)) * image.cam_from_world.rotation;
         }
         let worse = evaluate(&tilted, truth).unwrap();
         assert!(worse.max_rotation_error_deg > 5.0 && worse.auc5 < score.auc5);

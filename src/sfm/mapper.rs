@@ -34,7 +34,9 @@ use super::matching::VerifiedPair;
 use super::observer::{Observer, Stage};
 use super::tracks::{build_tracks, TrackReport, Tracks};
 use crate::error::{Error, Result};
-use crate::estimators::pnp::{estimate_absolute_pose, refine_pnp, reprojection_residual, AbsolutePoseOptions, PointObservation};
+use crate::estimators::pnp::{
+    estimate_absolute_pose, refine_pnp, reprojection_residual, AbsolutePoseOptions, PointObservation,
+};
 use crate::estimators::two_view::TwoViewConfiguration;
 use crate::estimators::{RansacOptions, SplitMix64};
 use crate::geometry::reconstruction::{CameraId, ImageId, Point3DId};
@@ -92,7 +94,12 @@ impl Default for MapperOptions {
             global_ba_images_ratio: 1.1,
             refine_intrinsics_min_images: 6,
             local_ba: BundleAdjustmentOptions { max_iterations: 25, ..Default::default() },
-            global_ba: BundleAdjustmentOptions { max_iterations: 50, refine_focal_length: true, refine_extra_params: true, ..Default::default() },
+            global_ba: BundleAdjustmentOptions {
+                max_iterations: 50,
+                refine_focal_length: true,
+                refine_extra_params: true,
+                ..Default::default()
+            },
             random_seed: 0x5EED,
         }
     }
@@ -108,7 +115,10 @@ impl MapperOptions {
             && self.global_ba_images_ratio >= 1.0
             && self.init_max_tries > 0;
         if !ok {
-            return Err(Error::InvalidInput { detail: "mapper options: thresholds must be positive, ratios in [0, 1], global_ba_images_ratio >= 1".into() });
+            return Err(Error::InvalidInput {
+                detail: "mapper options: thresholds must be positive, ratios in [0, 1], global_ba_images_ratio >= 1"
+                    .into(),
+            });
         }
         self.triangulation.check()?;
         self.local_ba.check()?;
@@ -171,7 +181,11 @@ fn to_rigid(iso: &Isometry3<f64>) -> Rigid3 {
 
 impl<'a> Mapper<'a> {
     fn camera_of(&self, image_id: ImageId) -> Option<&Camera> {
-        self.recon.images.get(&image_id).or_else(|| self.pending.get(&image_id)).and_then(|image| self.recon.cameras.get(&image.camera_id))
+        self.recon
+            .images
+            .get(&image_id)
+            .or_else(|| self.pending.get(&image_id))
+            .and_then(|image| self.recon.cameras.get(&image.camera_id))
     }
 
     /// Moves an image into the model with its pose.
@@ -201,7 +215,9 @@ impl<'a> Mapper<'a> {
     }
 
     fn set_link(&mut self, el: &TrackElement, point_id: Option<Point3DId>) {
-        if let Some(kp) = self.recon.images.get_mut(&el.image_id).and_then(|image| image.keypoints.get_mut(el.point2d_idx as usize)) {
+        if let Some(kp) =
+            self.recon.images.get_mut(&el.image_id).and_then(|image| image.keypoints.get_mut(el.point2d_idx as usize))
+        {
             kp.point3d_id = point_id;
         }
     }
@@ -221,16 +237,26 @@ impl<'a> Mapper<'a> {
     /// or else the best-supported pair and its inliers), or, when it already
     /// has a point, adds the registered observations that agree with it.
     fn triangulate_track(&mut self, track_idx: usize) -> bool {
-        let observations: Vec<TrackElement> = self.tracks.tracks[track_idx].iter().filter(|el| self.registered.contains(&el.image_id)).copied().collect();
+        let observations: Vec<TrackElement> =
+            self.tracks.tracks[track_idx].iter().filter(|el| self.registered.contains(&el.image_id)).copied().collect();
         if let Some(point_id) = self.point_of_track[track_idx] {
             let Some(xyz) = self.recon.points3d.get(&point_id).map(|p| p.xyz) else { return false };
             let mut added = false;
             for el in observations {
-                let linked = self.recon.images.get(&el.image_id).and_then(|im| im.keypoints.get(el.point2d_idx as usize)).and_then(|k| k.point3d_id).is_some();
+                let linked = self
+                    .recon
+                    .images
+                    .get(&el.image_id)
+                    .and_then(|im| im.keypoints.get(el.point2d_idx as usize))
+                    .and_then(|k| k.point3d_id)
+                    .is_some();
                 if linked {
                     continue;
                 }
-                if self.reprojection_error_px(&el, &xyz).is_some_and(|e| e < self.options.triangulation.max_reprojection_error) {
+                if self
+                    .reprojection_error_px(&el, &xyz)
+                    .is_some_and(|e| e < self.options.triangulation.max_reprojection_error)
+                {
                     self.set_link(&el, Some(point_id));
                     if let Some(point) = self.recon.points3d.get_mut(&point_id) {
                         point.track.push(el);
@@ -247,13 +273,22 @@ impl<'a> Mapper<'a> {
         let mut normalised = Vec::with_capacity(observations.len());
         let mut max_focal: f64 = 1.0;
         for el in &observations {
-            let (Some(camera), Some(pose), Some(pixel)) = (self.camera_of(el.image_id), self.pose(el.image_id), self.keypoint(el)) else { return false };
+            let (Some(camera), Some(pose), Some(pixel)) =
+                (self.camera_of(el.image_id), self.pose(el.image_id), self.keypoint(el))
+            else {
+                return false;
+            };
             max_focal = max_focal.max(camera.focal_px());
             projections.push(pose.matrix3x4());
             normalised.push(camera.cam_from_img(&pixel));
         }
-        let options = TriangulationOptions { max_reprojection_error: self.options.triangulation.max_reprojection_error / max_focal, ..self.options.triangulation.clone() };
-        let mut chosen: Option<(Vector3<f64>, Vec<usize>)> = triangulate_checked(&projections, &normalised, &options).ok().map(|p| (p.point_world, (0..observations.len()).collect()));
+        let options = TriangulationOptions {
+            max_reprojection_error: self.options.triangulation.max_reprojection_error / max_focal,
+            ..self.options.triangulation.clone()
+        };
+        let mut chosen: Option<(Vector3<f64>, Vec<usize>)> = triangulate_checked(&projections, &normalised, &options)
+            .ok()
+            .map(|p| (p.point_world, (0..observations.len()).collect()));
         if chosen.is_none() && observations.len() > 2 {
             // A wrong observation spoils the joint solution: try pairs, keep the best supported.
             let n = observations.len().min(8);
@@ -261,9 +296,14 @@ impl<'a> Mapper<'a> {
             for i in 0..n {
                 for j in i + 1..n {
                     let pair_proj: [Matrix3x4<f64>; 2] = [projections[i], projections[j]];
-                    let Ok(point) = triangulate_checked(&pair_proj, &[normalised[i], normalised[j]], &options) else { continue };
+                    let Ok(point) = triangulate_checked(&pair_proj, &[normalised[i], normalised[j]], &options) else {
+                        continue;
+                    };
                     let inliers: Vec<usize> = (0..observations.len())
-                        .filter(|&k| self.reprojection_error_px(&observations[k], &point.point_world).is_some_and(|e| e < self.options.triangulation.max_reprojection_error))
+                        .filter(|&k| {
+                            self.reprojection_error_px(&observations[k], &point.point_world)
+                                .is_some_and(|e| e < self.options.triangulation.max_reprojection_error)
+                        })
                         .collect();
                     if inliers.len() >= 2 && best.as_ref().is_none_or(|b| inliers.len() > b.1.len()) {
                         best = Some((point.point_world, inliers));
@@ -279,7 +319,12 @@ impl<'a> Mapper<'a> {
         let Some((xyz, inliers)) = chosen else { return false };
         let track: Vec<TrackElement> = inliers.iter().map(|&k| observations[k]).collect();
         let first = track[0];
-        let rgb = self.images.get(&first.image_id).and_then(|im| im.colors.get(first.point2d_idx as usize)).copied().unwrap_or([128, 128, 128]);
+        let rgb = self
+            .images
+            .get(&first.image_id)
+            .and_then(|im| im.colors.get(first.point2d_idx as usize))
+            .copied()
+            .unwrap_or([128, 128, 128]);
         let point_id = self.next_point_id;
         self.next_point_id += 1;
         for el in &track {
@@ -316,12 +361,24 @@ impl<'a> Mapper<'a> {
         let mut removed = 0;
         for point_id in ids {
             let Some(point) = self.recon.points3d.get(&point_id).cloned() else { continue };
-            let keep: Vec<TrackElement> = point.track.iter().filter(|el| self.reprojection_error_px(el, &point.xyz).is_some_and(|e| e <= self.options.filter_max_reproj_error_px)).copied().collect();
+            let keep: Vec<TrackElement> = point
+                .track
+                .iter()
+                .filter(|el| {
+                    self.reprojection_error_px(el, &point.xyz)
+                        .is_some_and(|e| e <= self.options.filter_max_reproj_error_px)
+                })
+                .copied()
+                .collect();
             for el in point.track.iter().filter(|el| !keep.contains(el)) {
                 self.set_link(el, None);
                 removed += 1;
             }
-            let centres: Vec<Vector3<f64>> = keep.iter().filter_map(|el| self.recon.images.get(&el.image_id)).map(|im| im.centre_in_world()).collect();
+            let centres: Vec<Vector3<f64>> = keep
+                .iter()
+                .filter_map(|el| self.recon.images.get(&el.image_id))
+                .map(|im| im.centre_in_world())
+                .collect();
             let mut max_angle: f64 = 0.0;
             for i in 0..centres.len() {
                 for j in i + 1..centres.len() {
@@ -375,14 +432,20 @@ impl<'a> Mapper<'a> {
     fn visible_points(&self, image_id: ImageId) -> Vec<(u32, Point3DId)> {
         let Some(image) = self.images.get(&image_id) else { return Vec::new() };
         (0..image.keypoints.len() as u32)
-            .filter_map(|idx| self.tracks.track_of(image_id, idx).and_then(|t| self.point_of_track[t]).map(|p| (idx, p)))
+            .filter_map(|idx| {
+                self.tracks.track_of(image_id, idx).and_then(|t| self.point_of_track[t]).map(|p| (idx, p))
+            })
             .collect()
     }
 
     fn register_next(&mut self, image_id: ImageId) -> std::result::Result<(), String> {
         let visible = self.visible_points(image_id);
         if visible.len() < self.options.abs_pose_min_num_inliers {
-            return Err(format!("sees only {} points of the model (needs {})", visible.len(), self.options.abs_pose_min_num_inliers));
+            return Err(format!(
+                "sees only {} points of the model (needs {})",
+                visible.len(),
+                self.options.abs_pose_min_num_inliers
+            ));
         }
         let camera = self.camera_of(image_id).ok_or("its camera is missing")?.clone();
         let image = self.images.get(&image_id).ok_or("no features")?;
@@ -390,15 +453,23 @@ impl<'a> Mapper<'a> {
             .iter()
             .filter_map(|(idx, pid)| {
                 let xyz = self.recon.points3d.get(pid)?.xyz;
-                Some(PointObservation { point_world: xyz, point_image: camera.cam_from_img(image.keypoints.get(*idx as usize)?) })
+                Some(PointObservation {
+                    point_world: xyz,
+                    point_image: camera.cam_from_img(image.keypoints.get(*idx as usize)?),
+                })
             })
             .collect();
         let options = AbsolutePoseOptions {
-            ransac: RansacOptions { max_error: self.options.abs_pose_max_error_px / camera.focal_px(), random_seed: self.options.random_seed ^ u64::from(image_id), ..Default::default() },
+            ransac: RansacOptions {
+                max_error: self.options.abs_pose_max_error_px / camera.focal_px(),
+                random_seed: self.options.random_seed ^ u64::from(image_id),
+                ..Default::default()
+            },
             ..Default::default()
         };
         let max_error = options.ransac.max_error;
-        let mut best: Option<(Isometry3<f64>, Vec<bool>, usize)> = estimate_absolute_pose(&samples, &options).ok().map(|r| (r.cam_from_world, r.inlier_mask, r.num_inliers));
+        let mut best: Option<(Isometry3<f64>, Vec<bool>, usize)> =
+            estimate_absolute_pose(&samples, &options).ok().map(|r| (r.cam_from_world, r.inlier_mask, r.num_inliers));
         // The DLT degenerates when the points seen are (nearly) coplanar, as
         // on a ground plane; the verified relative pose to a registered
         // neighbour gives the rotation and the translation's direction, so
@@ -415,7 +486,13 @@ impl<'a> Mapper<'a> {
         };
         let ratio = num_inliers as f64 / samples.len().max(1) as f64;
         if num_inliers < self.options.abs_pose_min_num_inliers || ratio < self.options.abs_pose_min_inlier_ratio {
-            return Err(format!("absolute pose has {} inliers of {} (needs {} and ratio {})", num_inliers, samples.len(), self.options.abs_pose_min_num_inliers, self.options.abs_pose_min_inlier_ratio));
+            return Err(format!(
+                "absolute pose has {} inliers of {} (needs {} and ratio {})",
+                num_inliers,
+                samples.len(),
+                self.options.abs_pose_min_num_inliers,
+                self.options.abs_pose_min_inlier_ratio
+            ));
         }
         self.add_registered(image_id, to_rigid(&cam_from_world));
         for ((idx, pid), inlier) in visible.iter().zip(&inlier_mask) {
@@ -432,13 +509,23 @@ impl<'a> Mapper<'a> {
 
     /// Pose of `image_id` from each registered neighbour's relative pose, the
     /// scale by exhaustive one-point consensus, then refined on the inliers.
-    fn pose_from_neighbours(&self, image_id: ImageId, samples: &[PointObservation], max_error: f64) -> Option<(Isometry3<f64>, Vec<bool>, usize)> {
-        let inliers_of = |pose: &Isometry3<f64>| -> Vec<bool> { samples.iter().map(|s| reprojection_residual(pose, s).is_some_and(|r| r.norm() < max_error)).collect() };
+    fn pose_from_neighbours(
+        &self,
+        image_id: ImageId,
+        samples: &[PointObservation],
+        max_error: f64,
+    ) -> Option<(Isometry3<f64>, Vec<bool>, usize)> {
+        let inliers_of = |pose: &Isometry3<f64>| -> Vec<bool> {
+            samples.iter().map(|s| reprojection_residual(pose, s).is_some_and(|r| r.norm() < max_error)).collect()
+        };
         let mut best: Option<(Isometry3<f64>, Vec<bool>, usize)> = None;
         for neighbour in &self.registered {
             let Some(new_from_neighbour) = self.relative_poses.get(&(*neighbour, image_id)) else { continue };
             let Some(neighbour_pose) = self.pose(*neighbour) else { continue };
-            let neighbour_from_world = Isometry3::from_parts(nalgebra::Translation3::from(neighbour_pose.translation), neighbour_pose.rotation);
+            let neighbour_from_world = Isometry3::from_parts(
+                nalgebra::Translation3::from(neighbour_pose.translation),
+                neighbour_pose.rotation,
+            );
             let rotated = new_from_neighbour.rotation * neighbour_from_world; // translation still unscaled
             let direction = new_from_neighbour.translation.vector;
             for sample in samples {
@@ -446,11 +533,18 @@ impl<'a> Mapper<'a> {
                 let base = rotated.transform_point(&nalgebra::Point3::from(sample.point_world)).coords;
                 let (u, v) = (sample.point_image.x, sample.point_image.y);
                 let (den_u, den_v) = (direction.x - u * direction.z, direction.y - v * direction.z);
-                let scale = if den_u.abs() >= den_v.abs() { (u * base.z - base.x) / den_u } else { (v * base.z - base.y) / den_v };
+                let scale = if den_u.abs() >= den_v.abs() {
+                    (u * base.z - base.x) / den_u
+                } else {
+                    (v * base.z - base.y) / den_v
+                };
                 if !(scale.is_finite() && scale > 0.0) {
                     continue;
                 }
-                let pose = Isometry3::from_parts(nalgebra::Translation3::from(rotated.translation.vector + scale * direction), rotated.rotation);
+                let pose = Isometry3::from_parts(
+                    nalgebra::Translation3::from(rotated.translation.vector + scale * direction),
+                    rotated.rotation,
+                );
                 let mask = inliers_of(&pose);
                 let count = mask.iter().filter(|m| **m).count();
                 if best.as_ref().is_none_or(|b| count > b.2) {
@@ -506,7 +600,8 @@ impl<'a> Mapper<'a> {
         }
         let mut ranked: Vec<(ImageId, usize)> = shared.into_iter().collect();
         ranked.sort_by_key(|(id, n)| (std::cmp::Reverse(*n), *id));
-        let mut variable: BTreeSet<ImageId> = ranked.iter().take(self.options.local_ba_num_images).map(|(id, _)| *id).collect();
+        let mut variable: BTreeSet<ImageId> =
+            ranked.iter().take(self.options.local_ba_num_images).map(|(id, _)| *id).collect();
         variable.insert(image_id);
         let config = self.gauge_config(variable.clone());
         bundle_adjust(&mut self.recon, &config, &self.options.local_ba)?;
@@ -523,9 +618,16 @@ impl<'a> Mapper<'a> {
 
     /// Steps 3-5: registers the next best image, triangulates, local BA and
     /// now and then global BA, until no image left registers.
-    fn grow(&mut self, reasons: &mut BTreeMap<ImageId, String>, last_global: &mut usize, observer: &mut dyn Observer, num_images: usize) -> Result<()> {
+    fn grow(
+        &mut self,
+        reasons: &mut BTreeMap<ImageId, String>,
+        last_global: &mut usize,
+        observer: &mut dyn Observer,
+        num_images: usize,
+    ) -> Result<()> {
         loop {
-            let mut candidates: Vec<(ImageId, usize)> = self.pending.keys().map(|id| (*id, self.visible_points(*id).len())).collect();
+            let mut candidates: Vec<(ImageId, usize)> =
+                self.pending.keys().map(|id| (*id, self.visible_points(*id).len())).collect();
             candidates.sort_by_key(|(id, n)| (std::cmp::Reverse(*n), *id));
             let mut next = None;
             for (id, _) in candidates {
@@ -589,8 +691,13 @@ impl<'a> Mapper<'a> {
             if candidates.len() < 2 || seen < self.options.abs_pose_min_num_inliers {
                 return Ok(false);
             }
-            let leftover: BTreeMap<ImageId, MapperImage> = candidates.iter().filter_map(|id| self.images.get(id).map(|im| (*id, im.clone()))).collect();
-            let leftover_pairs: Vec<VerifiedPair> = pairs.iter().filter(|p| leftover.contains_key(&p.image_id1) && leftover.contains_key(&p.image_id2)).cloned().collect();
+            let leftover: BTreeMap<ImageId, MapperImage> =
+                candidates.iter().filter_map(|id| self.images.get(id).map(|im| (*id, im.clone()))).collect();
+            let leftover_pairs: Vec<VerifiedPair> = pairs
+                .iter()
+                .filter(|p| leftover.contains_key(&p.image_id1) && leftover.contains_key(&p.image_id2))
+                .cloned()
+                .collect();
             let (part, _) = run_mapper(&self.recon.cameras, &leftover, &leftover_pairs, self.options, &mut (), false)?;
             if part.images.len() < 2 {
                 return Ok(false);
@@ -613,9 +720,17 @@ impl<'a> Mapper<'a> {
         for (image_id, image) in &part.images {
             for (idx, kp) in image.keypoints.iter().enumerate() {
                 let Some(part_point) = kp.point3d_id.and_then(|q| part.points3d.get(&q)) else { continue };
-                let Some(point_id) = self.tracks.track_of(*image_id, idx as u32).and_then(|t| self.point_of_track[t]) else { continue };
+                let Some(point_id) = self.tracks.track_of(*image_id, idx as u32).and_then(|t| self.point_of_track[t])
+                else {
+                    continue;
+                };
                 let Some(point) = self.recon.points3d.get(&point_id) else { continue };
-                shared.push((TrackElement { image_id: *image_id, point2d_idx: idx as u32 }, point_id, point.xyz, part_point.xyz));
+                shared.push((
+                    TrackElement { image_id: *image_id, point2d_idx: idx as u32 },
+                    point_id,
+                    point.xyz,
+                    part_point.xyz,
+                ));
             }
         }
         if shared.len() < min_inliers {
@@ -625,15 +740,20 @@ impl<'a> Mapper<'a> {
             shared
                 .iter()
                 .map(|(el, _, xyz, _)| {
-                    let (Some(image), Some(pixel)) = (part.images.get(&el.image_id), self.keypoint(el)) else { return false };
+                    let (Some(image), Some(pixel)) = (part.images.get(&el.image_id), self.keypoint(el)) else {
+                        return false;
+                    };
                     let Some(camera) = part.cameras.get(&image.camera_id) else { return false };
                     let pose = model_from_part.transform_pose(&image.cam_from_world);
-                    camera.img_from_cam(&pose.transform_point(xyz)).is_some_and(|p| (p - pixel).norm() < self.options.abs_pose_max_error_px)
+                    camera
+                        .img_from_cam(&pose.transform_point(xyz))
+                        .is_some_and(|p| (p - pixel).norm() < self.options.abs_pose_max_error_px)
                 })
                 .collect()
         };
         let fit = |mask: &[bool]| -> Option<Sim3> {
-            let (src, tgt): (Vec<Vector3<f64>>, Vec<Vector3<f64>>) = shared.iter().zip(mask).filter(|(_, m)| **m).map(|(c, _)| (c.3, c.2)).unzip();
+            let (src, tgt): (Vec<Vector3<f64>>, Vec<Vector3<f64>>) =
+                shared.iter().zip(mask).filter(|(_, m)| **m).map(|(c, _)| (c.3, c.2)).unzip();
             umeyama(&src, &tgt).filter(|sim| sim.scale.is_finite() && sim.scale > 0.0)
         };
         let mut rng = SplitMix64::new(self.options.random_seed ^ 0x004D_4552_4745);
@@ -739,13 +859,27 @@ fn run_mapper(
     let mut pending = BTreeMap::new();
     for (id, image) in images {
         if !cameras.contains_key(&image.camera_id) {
-            return Err(Error::InvalidInput { detail: format!("image {} ({}) names camera {}, which is not given", id, image.name, image.camera_id) });
+            return Err(Error::InvalidInput {
+                detail: format!("image {} ({}) names camera {}, which is not given", id, image.name, image.camera_id),
+            });
         }
         let keypoints = image.keypoints.iter().map(|xy| Keypoint { xy: *xy, point3d_id: None }).collect();
-        pending.insert(*id, Image { name: image.name.clone(), camera_id: image.camera_id, cam_from_world: Rigid3::identity(), keypoints });
+        pending.insert(
+            *id,
+            Image {
+                name: image.name.clone(),
+                camera_id: image.camera_id,
+                cam_from_world: Rigid3::identity(),
+                keypoints,
+            },
+        );
     }
     let num_images = images.len();
-    let pair_matches: Vec<_> = pairs.iter().filter(|p| images.contains_key(&p.image_id1) && images.contains_key(&p.image_id2)).map(|p| p.as_pair_matches()).collect();
+    let pair_matches: Vec<_> = pairs
+        .iter()
+        .filter(|p| images.contains_key(&p.image_id1) && images.contains_key(&p.image_id2))
+        .map(|p| p.as_pair_matches())
+        .collect();
     let (tracks, track_report) = build_tracks(&pair_matches, 2);
     let num_tracks = tracks.tracks.len();
     let mut mapper = Mapper {
@@ -777,7 +911,9 @@ fn run_mapper(
                 p.geometry.configuration == TwoViewConfiguration::Calibrated
                     && p.geometry.cam2_from_cam1.is_some()
                     && p.inlier_matches.len() as f64 >= options.init_min_num_inliers as f64 * relax
-                    && p.geometry.median_triangulation_angle_deg.is_some_and(|a| a >= options.init_min_tri_angle_deg * relax)
+                    && p.geometry
+                        .median_triangulation_angle_deg
+                        .is_some_and(|a| a >= options.init_min_tri_angle_deg * relax)
             })
             .collect();
         candidates.sort_by_key(|p| (std::cmp::Reverse(p.inlier_matches.len()), p.image_id1, p.image_id2));
@@ -849,7 +985,11 @@ fn run_mapper(
         .points3d
         .iter()
         .map(|(pid, point)| {
-            let errs: Vec<f64> = point.track.iter().filter_map(|el| recon.reprojection_error(el.image_id, el.point2d_idx as usize, *pid)).collect();
+            let errs: Vec<f64> = point
+                .track
+                .iter()
+                .filter_map(|el| recon.reprojection_error(el.image_id, el.point2d_idx as usize, *pid))
+                .collect();
             (*pid, errs.iter().sum::<f64>() / errs.len().max(1) as f64)
         })
         .collect();
@@ -870,9 +1010,9 @@ fn run_mapper(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::estimators::two_view::TwoViewOptions;
     use crate::sfm::alignment::pose_errors;
     use crate::sfm::matching::verify_matches;
-    use crate::estimators::two_view::TwoViewOptions;
     use crate::synthetic::scene::{synthetic_scene, CameraLayout, SyntheticScene, SyntheticSceneOptions};
 
     /// 0.5 px noise on a 2 m scene seen from 6 m at f = 500 gives BA-limited
@@ -916,7 +1056,17 @@ mod tests {
         let images: BTreeMap<ImageId, MapperImage> = observed
             .images
             .iter()
-            .map(|(id, image)| (*id, MapperImage { name: image.name.clone(), camera_id: image.camera_id, keypoints: image.keypoints.iter().map(|k| k.xy).collect(), colors: Vec::new() }))
+            .map(|(id, image)| {
+                (
+                    *id,
+                    MapperImage {
+                        name: image.name.clone(),
+                        camera_id: image.camera_id,
+                        keypoints: image.keypoints.iter().map(|k| k.xy).collect(),
+                        colors: Vec::new(),
+                    },
+                )
+            })
             .collect();
         let ids: Vec<ImageId> = images.keys().copied().collect();
         let camera = &observed.cameras[&1];
@@ -939,8 +1089,22 @@ mod tests {
                 if matches.len() < 15 {
                     continue;
                 }
-                let (inlier_matches, geometry) = verify_matches(camera, &images[&a].keypoints, camera, &images[&b].keypoints, &matches, &TwoViewOptions::default()).unwrap();
-                pairs.push(VerifiedPair { image_id1: a, image_id2: b, num_raw_matches: matches.len(), inlier_matches, geometry });
+                let (inlier_matches, geometry) = verify_matches(
+                    camera,
+                    &images[&a].keypoints,
+                    camera,
+                    &images[&b].keypoints,
+                    &matches,
+                    &TwoViewOptions::default(),
+                )
+                .unwrap();
+                pairs.push(VerifiedPair {
+                    image_id1: a,
+                    image_id2: b,
+                    num_raw_matches: matches.len(),
+                    inlier_matches,
+                    geometry,
+                });
             }
         }
         (observed.cameras.clone(), images, pairs)
@@ -975,7 +1139,10 @@ mod tests {
     /// the tests ask PnP for [`WEAK_LINK_MIN_INLIERS`] so that no single
     /// image can register across it, while the 8 images past it together
     /// share ~320 observations of those points with the model.
-    fn weakly_linked_chain(pairs: Vec<VerifiedPair>, link: &dyn Fn(&VerifiedPair) -> Vec<(u32, u32)>) -> Vec<VerifiedPair> {
+    fn weakly_linked_chain(
+        pairs: Vec<VerifiedPair>,
+        link: &dyn Fn(&VerifiedPair) -> Vec<(u32, u32)>,
+    ) -> Vec<VerifiedPair> {
         pairs
             .into_iter()
             .filter(|p| p.image_id2 - p.image_id1 <= RING_NEIGHBOURS as u32)
@@ -1047,10 +1214,22 @@ mod tests {
     fn an_image_without_matches_is_listed_with_a_reason() {
         let scene = scene();
         let (cameras, mut images, pairs) = inputs(&scene);
-        images.insert(99, MapperImage { name: "stray.png".into(), camera_id: 1, keypoints: vec![Vector2::new(10.0, 10.0)], colors: Vec::new() });
+        images.insert(
+            99,
+            MapperImage {
+                name: "stray.png".into(),
+                camera_id: 1,
+                keypoints: vec![Vector2::new(10.0, 10.0)],
+                colors: Vec::new(),
+            },
+        );
         let (recon, report) = reconstruct(&cameras, &images, &pairs, &MapperOptions::default()).unwrap();
         assert!(!recon.images.contains_key(&99));
-        assert!(report.unregistered.get(&99).is_some_and(|reason| reason.contains("points of the model")), "{:?}", report.unregistered);
+        assert!(
+            report.unregistered.get(&99).is_some_and(|reason| reason.contains("points of the model")),
+            "{:?}",
+            report.unregistered
+        );
         assert_eq!(report.num_registered, 16);
     }
 

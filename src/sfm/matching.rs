@@ -77,7 +77,9 @@ pub fn verify_matches(
     let mut points2 = Vec::with_capacity(matches.len());
     for &(a, b) in matches {
         let (Some(p1), Some(p2)) = (keypoints1.get(a as usize), keypoints2.get(b as usize)) else {
-            return Err(Error::InvalidInput { detail: format!("match ({a}, {b}) names a keypoint that does not exist") });
+            return Err(Error::InvalidInput {
+                detail: format!("match ({a}, {b}) names a keypoint that does not exist"),
+            });
         };
         points1.push(ideal_pixel(camera1, p1));
         points2.push(ideal_pixel(camera2, p2));
@@ -98,13 +100,20 @@ pub fn match_and_verify(
 ) -> Result<Vec<VerifiedPair>> {
     let mut out = Vec::with_capacity(pairs.len());
     for &(id1, id2) in pairs {
-        let missing = |id: ImageId| Error::InvalidInput { detail: format!("pair ({id1}, {id2}) names image {id}, which has no features") };
+        let missing = |id: ImageId| Error::InvalidInput {
+            detail: format!("pair ({id1}, {id2}) names image {id}, which has no features"),
+        };
         let image1 = images.get(&id1).ok_or_else(|| missing(id1))?;
         let image2 = images.get(&id2).ok_or_else(|| missing(id2))?;
-        let camera_of = |image: &ImageFeatures| cameras.get(&image.camera_id).ok_or_else(|| Error::InvalidInput { detail: format!("camera {} is missing", image.camera_id) });
+        let camera_of = |image: &ImageFeatures| {
+            cameras
+                .get(&image.camera_id)
+                .ok_or_else(|| Error::InvalidInput { detail: format!("camera {} is missing", image.camera_id) })
+        };
         let (camera1, camera2) = (camera_of(image1)?, camera_of(image2)?);
         let raw = match_descriptors(&image1.descriptors, &image2.descriptors, &options.matching);
-        let (inlier_matches, geometry) = verify_matches(camera1, &image1.keypoints, camera2, &image2.keypoints, &raw, &options.two_view)?;
+        let (inlier_matches, geometry) =
+            verify_matches(camera1, &image1.keypoints, camera2, &image2.keypoints, &raw, &options.two_view)?;
         out.push(VerifiedPair { image_id1: id1, image_id2: id2, num_raw_matches: raw.len(), inlier_matches, geometry });
     }
     Ok(out)
@@ -123,7 +132,8 @@ mod tests {
     #[test]
     fn unknown_images_and_keypoints_are_errors() {
         let cameras: BTreeMap<CameraId, Camera> = [(1, Camera::simple_pinhole(100.0, 64, 48))].into_iter().collect();
-        let images: BTreeMap<ImageId, ImageFeatures> = [(1, ImageFeatures { camera_id: 1, keypoints: vec![], descriptors: vec![] })].into_iter().collect();
+        let images: BTreeMap<ImageId, ImageFeatures> =
+            [(1, ImageFeatures { camera_id: 1, keypoints: vec![], descriptors: vec![] })].into_iter().collect();
         assert!(match_and_verify(&cameras, &images, &[(1, 2)], &PairMatchingOptions::default()).is_err());
         let camera = &cameras[&1];
         assert!(verify_matches(camera, &[], camera, &[], &[(0, 0)], &TwoViewOptions::default()).is_err());

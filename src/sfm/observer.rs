@@ -16,7 +16,8 @@ pub enum Stage {
 }
 
 impl Stage {
-    pub const ALL: [Stage; 5] = [Stage::Features, Stage::Matching, Stage::Verification, Stage::Registration, Stage::BundleAdjustment];
+    pub const ALL: [Stage; 5] =
+        [Stage::Features, Stage::Matching, Stage::Verification, Stage::Registration, Stage::BundleAdjustment];
 
     /// A stable lower-case name (used in events and report.json).
     pub fn name(&self) -> &'static str {

@@ -70,10 +70,14 @@ impl Default for PipelineOptions {
 impl PipelineOptions {
     pub fn check(&self) -> Result<()> {
         if self.min_model_images < 2 || self.max_models == 0 {
-            return Err(Error::InvalidInput { detail: "pipeline options: min_model_images must be at least 2 and max_models at least 1".into() });
+            return Err(Error::InvalidInput {
+                detail: "pipeline options: min_model_images must be at least 2 and max_models at least 1".into(),
+            });
         }
         if let PairStrategy::Sequential { window: 0 } | PairStrategy::Retrieval { neighbours: 0 } = self.pairs {
-            return Err(Error::InvalidInput { detail: "pipeline options: a sequential window or a retrieval shortlist needs at least 1 image".into() });
+            return Err(Error::InvalidInput {
+                detail: "pipeline options: a sequential window or a retrieval shortlist needs at least 1 image".into(),
+            });
         }
         self.mapper.check()
     }
@@ -118,7 +122,8 @@ pub fn image_features(image: &PipelineImage, options: &SiftOptions) -> Result<(I
     let sift = detect_and_describe(image.grey.width as usize, image.grey.height as usize, &image.grey.pixels, options)?;
     let keypoints: Vec<Vector2<f64>> = sift.keypoints.iter().map(|k| Vector2::new(k.x as f64, k.y as f64)).collect();
     let colors = keypoints.iter().map(|xy| color_at(&image.rgba, xy)).collect();
-    let mapper_image = MapperImage { name: image.name.clone(), camera_id: image.camera_id, keypoints: keypoints.clone(), colors };
+    let mapper_image =
+        MapperImage { name: image.name.clone(), camera_id: image.camera_id, keypoints: keypoints.clone(), colors };
     Ok((ImageFeatures { camera_id: image.camera_id, keypoints, descriptors: sift.descriptors }, mapper_image))
 }
 
@@ -141,7 +146,12 @@ pub fn thread_count(requested: usize) -> usize {
 
 /// `work` over `0..count` on `threads` threads, results in index order;
 /// `done` hears each finished item on the calling thread (for progress).
-pub(crate) fn parallel_map<R: Send>(count: usize, threads: usize, work: &(dyn Fn(usize) -> R + Sync), done: &mut dyn FnMut(usize)) -> Vec<R> {
+pub(crate) fn parallel_map<R: Send>(
+    count: usize,
+    threads: usize,
+    work: &(dyn Fn(usize) -> R + Sync),
+    done: &mut dyn FnMut(usize),
+) -> Vec<R> {
     #[cfg(not(target_arch = "wasm32"))]
     if threads > 1 && count > 1 {
         use std::sync::atomic::{AtomicUsize, Ordering};
@@ -181,7 +191,10 @@ pub(crate) fn parallel_map<R: Send>(count: usize, threads: usize, work: &(dyn Fn
 }
 
 /// SIFT on every image; image ids are the input order plus one.
-pub fn extract_features(images: &[PipelineImage], options: &SiftOptions) -> Result<(BTreeMap<ImageId, ImageFeatures>, BTreeMap<ImageId, MapperImage>)> {
+pub fn extract_features(
+    images: &[PipelineImage],
+    options: &SiftOptions,
+) -> Result<(BTreeMap<ImageId, ImageFeatures>, BTreeMap<ImageId, MapperImage>)> {
     extract_features_observed(images, options, 1, &mut ())
 }
 
@@ -193,11 +206,14 @@ pub fn extract_features_observed(
     observer: &mut dyn Observer,
 ) -> Result<(BTreeMap<ImageId, ImageFeatures>, BTreeMap<ImageId, MapperImage>)> {
     observer.stage(Stage::Features, 0, images.len());
-    let results = parallel_map(images.len(), threads, &|i| image_features(&images[i], options), &mut |done| observer.stage(Stage::Features, done, images.len()));
+    let results = parallel_map(images.len(), threads, &|i| image_features(&images[i], options), &mut |done| {
+        observer.stage(Stage::Features, done, images.len())
+    });
     let mut features = BTreeMap::new();
     let mut mapper_images = BTreeMap::new();
     for (i, result) in results.into_iter().enumerate() {
-        let (f, m) = result.map_err(|e| Error::InvalidInput { detail: format!("features of {}: {e}", images[i].name) })?;
+        let (f, m) =
+            result.map_err(|e| Error::InvalidInput { detail: format!("features of {}: {e}", images[i].name) })?;
         features.insert(i as ImageId + 1, f);
         mapper_images.insert(i as ImageId + 1, m);
     }
@@ -205,14 +221,27 @@ pub fn extract_features_observed(
 }
 
 /// The image pairs to match under `strategy` (ids in ascending order, each pair (lower, higher)).
-pub fn select_image_pairs(features: &BTreeMap<ImageId, ImageFeatures>, strategy: &PairStrategy, retrieval: &RetrievalOptions) -> Vec<(ImageId, ImageId)> {
+pub fn select_image_pairs(
+    features: &BTreeMap<ImageId, ImageFeatures>,
+    strategy: &PairStrategy,
+    retrieval: &RetrievalOptions,
+) -> Vec<(ImageId, ImageId)> {
     let ids: Vec<ImageId> = features.keys().copied().collect();
     let descriptors: Vec<&[u8]> = features.values().map(|f| f.descriptors.as_slice()).collect();
-    select_pairs(strategy, &descriptors, retrieval).into_iter().map(|(a, b)| (ids[a as usize], ids[b as usize])).collect()
+    select_pairs(strategy, &descriptors, retrieval)
+        .into_iter()
+        .map(|(a, b)| (ids[a as usize], ids[b as usize]))
+        .collect()
 }
 
-fn camera_for<'a>(cameras: &'a BTreeMap<CameraId, Camera>, image_id: ImageId, features: &ImageFeatures) -> Result<&'a Camera> {
-    cameras.get(&features.camera_id).ok_or_else(|| Error::InvalidInput { detail: format!("image {image_id} names camera {}, which is not given", features.camera_id) })
+fn camera_for<'a>(
+    cameras: &'a BTreeMap<CameraId, Camera>,
+    image_id: ImageId,
+    features: &ImageFeatures,
+) -> Result<&'a Camera> {
+    cameras.get(&features.camera_id).ok_or_else(|| Error::InvalidInput {
+        detail: format!("image {image_id} names camera {}, which is not given", features.camera_id),
+    })
 }
 
 /// Matches the descriptors of every listed pair (stage `Matching`), then
@@ -227,23 +256,29 @@ pub fn match_and_verify_observed(
 ) -> Result<Vec<VerifiedPair>> {
     let mut inputs = Vec::with_capacity(pairs.len());
     for &(id1, id2) in pairs {
-        let missing = |id: ImageId| Error::InvalidInput { detail: format!("pair ({id1}, {id2}) names image {id}, which has no features") };
+        let missing = |id: ImageId| Error::InvalidInput {
+            detail: format!("pair ({id1}, {id2}) names image {id}, which has no features"),
+        };
         let f1 = features.get(&id1).ok_or_else(|| missing(id1))?;
         let f2 = features.get(&id2).ok_or_else(|| missing(id2))?;
         inputs.push((id1, f1, camera_for(cameras, id1, f1)?, id2, f2, camera_for(cameras, id2, f2)?));
     }
     let total = inputs.len();
     observer.stage(Stage::Matching, 0, total);
-    let raw: Vec<Vec<(u32, u32)>> = parallel_map(total, threads, &|i| match_descriptors(&inputs[i].1.descriptors, &inputs[i].4.descriptors, &options.matching), &mut |done| {
-        observer.stage(Stage::Matching, done, total)
-    });
+    let raw: Vec<Vec<(u32, u32)>> = parallel_map(
+        total,
+        threads,
+        &|i| match_descriptors(&inputs[i].1.descriptors, &inputs[i].4.descriptors, &options.matching),
+        &mut |done| observer.stage(Stage::Matching, done, total),
+    );
     observer.stage(Stage::Verification, 0, total);
     let verified = parallel_map(
         total,
         threads,
         &|i| {
             let (id1, f1, c1, id2, f2, c2) = inputs[i];
-            let (inlier_matches, geometry) = verify_matches(c1, &f1.keypoints, c2, &f2.keypoints, &raw[i], &options.two_view)?;
+            let (inlier_matches, geometry) =
+                verify_matches(c1, &f1.keypoints, c2, &f2.keypoints, &raw[i], &options.two_view)?;
             Ok(VerifiedPair { image_id1: id1, image_id2: id2, num_raw_matches: raw[i].len(), inlier_matches, geometry })
         },
         &mut |done| observer.stage(Stage::Verification, done, total),
@@ -272,10 +307,19 @@ fn run_from_features(
 ) -> Result<(PipelineResult, Vec<VerifiedPair>)> {
     options.check()?;
     if features.len() < 2 {
-        return Err(Error::InvalidInput { detail: format!("{} image(s) given; a reconstruction needs at least two overlapping photos", features.len()) });
+        return Err(Error::InvalidInput {
+            detail: format!(
+                "{} image(s) given; a reconstruction needs at least two overlapping photos",
+                features.len()
+            ),
+        });
     }
     if let Some(id) = features.keys().find(|id| !images.contains_key(id)) {
-        return Err(Error::InvalidInput { detail: format!("image {id} has features but no mapper image (keypoints and colours); give both for every image") });
+        return Err(Error::InvalidInput {
+            detail: format!(
+                "image {id} has features but no mapper image (keypoints and colours); give both for every image"
+            ),
+        });
     }
     let threads = thread_count(options.num_threads);
     let pairs = select_image_pairs(features, &options.pairs, &options.retrieval);
@@ -284,8 +328,14 @@ fn run_from_features(
     let report = PipelineReport {
         num_features: features.iter().map(|(id, f)| (*id, f.keypoints.len())).collect(),
         num_pairs: pairs.len(),
-        num_verified_pairs: verified.iter().filter(|p| p.inlier_matches.len() >= options.matching.two_view.min_num_inliers).count(),
-        mapper: reports.first().cloned().unwrap_or_else(|| MapperReport { unregistered: unregistered.clone(), ..Default::default() }),
+        num_verified_pairs: verified
+            .iter()
+            .filter(|p| p.inlier_matches.len() >= options.matching.two_view.min_num_inliers)
+            .count(),
+        mapper: reports
+            .first()
+            .cloned()
+            .unwrap_or_else(|| MapperReport { unregistered: unregistered.clone(), ..Default::default() }),
         models: reports,
         unregistered,
     };
@@ -307,13 +357,24 @@ pub fn map_models(
     let mut models: Vec<(Reconstruction, MapperReport)> = Vec::new();
     let mut unregistered: BTreeMap<ImageId, String> = BTreeMap::new();
     while models.len() < options.max_models && remaining.len() >= options.min_model_images {
-        let pairs: Vec<VerifiedPair> = verified.iter().filter(|p| remaining.contains_key(&p.image_id1) && remaining.contains_key(&p.image_id2)).cloned().collect();
+        let pairs: Vec<VerifiedPair> = verified
+            .iter()
+            .filter(|p| remaining.contains_key(&p.image_id1) && remaining.contains_key(&p.image_id2))
+            .cloned()
+            .collect();
         observer.new_model(models.len());
         let (recon, report) = reconstruct_observed(cameras, &remaining, &pairs, &options.mapper, observer)?;
         unregistered.extend(report.unregistered.iter().map(|(id, why)| (*id, why.clone())));
         if recon.images.len() < options.min_model_images {
             for id in recon.images.keys() {
-                unregistered.insert(*id, format!("in a model of only {} images (a model needs {})", recon.images.len(), options.min_model_images));
+                unregistered.insert(
+                    *id,
+                    format!(
+                        "in a model of only {} images (a model needs {})",
+                        recon.images.len(),
+                        options.min_model_images
+                    ),
+                );
             }
             break;
         }
@@ -338,7 +399,9 @@ pub fn reconstruct_images(
     progress: &mut dyn FnMut(&str),
 ) -> Result<(Reconstruction, PipelineReport, Vec<VerifiedPair>)> {
     if images.len() < 2 {
-        return Err(Error::InvalidInput { detail: format!("{} image(s) given; a reconstruction needs at least two overlapping photos", images.len()) });
+        return Err(Error::InvalidInput {
+            detail: format!("{} image(s) given; a reconstruction needs at least two overlapping photos", images.len()),
+        });
     }
     /// Forwards the first report of each stage as one line.
     struct Lines<'a> {

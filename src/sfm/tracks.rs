@@ -106,7 +106,8 @@ pub fn build_tracks(pairs: &[ImagePairMatches], min_track_length: usize) -> (Tra
             edges.push((na, nb));
         }
     }
-    let mut uf = UnionFind { parent: (0..nodes.len()).collect(), images: nodes.iter().map(|(id, _)| vec![*id]).collect() };
+    let mut uf =
+        UnionFind { parent: (0..nodes.len()).collect(), images: nodes.iter().map(|(id, _)| vec![*id]).collect() };
     let mut report = TrackReport::default();
     for (a, b) in edges {
         if uf.union(a, b) == Some(false) {
@@ -165,11 +166,7 @@ mod tests {
     fn a_track_never_holds_two_keypoints_of_one_image() {
         // 1:0 - 2:0 - 3:0 - 1:7 would put keypoints 0 and 7 of image 1 in one
         // track; the weakest link (the pair with fewest matches) is refused.
-        let pairs = [
-            pair(1, 2, &[(0, 0), (1, 1), (2, 2)]),
-            pair(2, 3, &[(0, 0), (1, 1)]),
-            pair(3, 1, &[(0, 7)]),
-        ];
+        let pairs = [pair(1, 2, &[(0, 0), (1, 1), (2, 2)]), pair(2, 3, &[(0, 0), (1, 1)]), pair(3, 1, &[(0, 7)])];
         let (tracks, report) = build_tracks(&pairs, 2);
         assert_eq!(report.num_conflicting_links, 1);
         for track in &tracks.tracks {

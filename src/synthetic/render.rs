@@ -43,18 +43,36 @@ pub struct RenderOptions {
 
 impl Default for RenderOptions {
     fn default() -> Self {
-        Self { width: 320, height: 240, num_views: 16, focal_px: 280.0, ring_radius: 5.5, ring_height: 2.6, seed: 7, supersampling: 2 }
+        Self {
+            width: 320,
+            height: 240,
+            num_views: 16,
+            focal_px: 280.0,
+            ring_radius: 5.5,
+            ring_height: 2.6,
+            seed: 7,
+            supersampling: 2,
+        }
     }
 }
 
 impl RenderOptions {
     pub fn check(&self) -> Result<()> {
-        let ok = self.width >= 8 && self.height >= 8 && self.num_views >= 1 && self.focal_px > 0.0 && self.ring_radius > 0.0 && (1..=8).contains(&self.supersampling);
+        let ok = self.width >= 8
+            && self.height >= 8
+            && self.num_views >= 1
+            && self.focal_px > 0.0
+            && self.ring_radius > 0.0
+            && (1..=8).contains(&self.supersampling);
         if !ok {
             return Err(Error::InvalidInput { detail: format!("render options {self:?}: need at least 8x8 pixels, one view, positive focal and radius, supersampling 1-8") });
         }
         if self.ring_radius <= MIN_RING_RADIUS {
-            return Err(Error::InvalidInput { detail: format!("ring_radius must exceed {MIN_RING_RADIUS} m, or cameras stand among the boxes and panels") });
+            return Err(Error::InvalidInput {
+                detail: format!(
+                    "ring_radius must exceed {MIN_RING_RADIUS} m, or cameras stand among the boxes and panels"
+                ),
+            });
         }
         Ok(())
     }
@@ -172,8 +190,16 @@ impl TexturedScene {
             boxes.push(SceneBox { centre, half, world_from_box });
         }
         let panels = vec![
-            Panel { corner: Vector3::new(-2.6, 2.4, 0.0), edge_u: Vector3::new(2.4, 0.4, 0.0), edge_v: Vector3::new(0.0, 0.0, 1.0) },
-            Panel { corner: Vector3::new(2.6, -2.2, 0.0), edge_u: Vector3::new(-0.6, -1.8, 0.0), edge_v: Vector3::new(0.0, 0.0, 0.9) },
+            Panel {
+                corner: Vector3::new(-2.6, 2.4, 0.0),
+                edge_u: Vector3::new(2.4, 0.4, 0.0),
+                edge_v: Vector3::new(0.0, 0.0, 1.0),
+            },
+            Panel {
+                corner: Vector3::new(2.6, -2.2, 0.0),
+                edge_u: Vector3::new(-0.6, -1.8, 0.0),
+                edge_v: Vector3::new(0.0, 0.0, 0.9),
+            },
         ];
         Self { seed, boxes, panels, light_dir: Vector3::new(0.4, 0.3, 0.85).normalize() }
     }
@@ -226,7 +252,13 @@ impl TexturedScene {
             // Face coordinates: the two other axes, metric.
             let (a, c) = ((axis + 1) % 3, (axis + 2) % 3);
             let face = 1 + i as u64 * 6 + axis as u64 * 2 + (sign > 0.0) as u64;
-            consider(Hit { distance: t_near, point: origin + direction * t_near, normal: b.world_from_box * normal_local, surface: face, uv: Vector2::new(local[a], local[c]) });
+            consider(Hit {
+                distance: t_near,
+                point: origin + direction * t_near,
+                normal: b.world_from_box * normal_local,
+                surface: face,
+                uv: Vector2::new(local[a], local[c]),
+            });
         }
         for (i, p) in self.panels.iter().enumerate() {
             let normal = p.edge_u.cross(&p.edge_v).normalize();
@@ -272,7 +304,10 @@ impl TexturedScene {
                 if unit(h) > 0.7 {
                     continue;
                 }
-                let centre = Vector2::new((cx as f64 + unit(h.rotate_left(9))) * DISC_CELL, (cy as f64 + unit(h.rotate_left(21))) * DISC_CELL);
+                let centre = Vector2::new(
+                    (cx as f64 + unit(h.rotate_left(9))) * DISC_CELL,
+                    (cy as f64 + unit(h.rotate_left(21))) * DISC_CELL,
+                );
                 let radius = DISC_CELL * (0.08 + 0.3 * unit(h.rotate_left(33)));
                 let d = (uv - centre).norm();
                 if d < radius {
@@ -288,7 +323,10 @@ impl TexturedScene {
             for dx in -1..=1 {
                 let (cx, cy) = (cell.x as i64 + dx, cell.y as i64 + dy);
                 let h = hash3(cx, cy, seed ^ 0x5EC7);
-                let a = Vector2::new((cx as f64 + unit(h)) * STROKE_CELL, (cy as f64 + unit(h.rotate_left(13))) * STROKE_CELL);
+                let a = Vector2::new(
+                    (cx as f64 + unit(h)) * STROKE_CELL,
+                    (cy as f64 + unit(h.rotate_left(13))) * STROKE_CELL,
+                );
                 let angle = unit(h.rotate_left(27)) * std::f64::consts::TAU;
                 let length = STROKE_CELL * (0.4 + 0.8 * unit(h.rotate_left(39)));
                 let b = a + Vector2::new(angle.cos(), angle.sin()) * length;
@@ -325,19 +363,23 @@ impl TexturedScene {
         let mut rgba = Vec::with_capacity((w * h * 4) as usize);
         let mut depth = Vec::with_capacity((w * h) as usize);
         let n = supersampling.max(1);
-        let ray = |px: f64, py: f64| world_from_cam.transform_vector(&camera.cam_from_img(&Vector2::new(px, py)).push(1.0));
+        let ray =
+            |px: f64, py: f64| world_from_cam.transform_vector(&camera.cam_from_img(&Vector2::new(px, py)).push(1.0));
         for row in 0..h {
             for col in 0..w {
                 let mut sum = Vector3::zeros();
                 for sy in 0..n {
                     for sx in 0..n {
-                        let (px, py) = (col as f64 + (sx as f64 + 0.5) / n as f64, row as f64 + (sy as f64 + 0.5) / n as f64);
+                        let (px, py) =
+                            (col as f64 + (sx as f64 + 0.5) / n as f64, row as f64 + (sy as f64 + 0.5) / n as f64);
                         sum += self.shade(&origin, &ray(px, py)).0;
                     }
                 }
                 let colour = sum / (n * n) as f64;
                 // Camera-frame rays have z = 1, so the hit distance is the depth.
-                let centre_depth = self.cast(&origin, &ray(col as f64 + 0.5, row as f64 + 0.5)).map_or(f32::INFINITY, |hit| hit.distance as f32);
+                let centre_depth = self
+                    .cast(&origin, &ray(col as f64 + 0.5, row as f64 + 0.5))
+                    .map_or(f32::INFINITY, |hit| hit.distance as f32);
                 depth.push(centre_depth);
                 for c in 0..3 {
                     // sRGB-ish gamma so the picture looks like a photo.
@@ -355,14 +397,24 @@ impl TexturedScene {
 fn textured_ring(options: &RenderOptions) -> Result<(TexturedScene, Reconstruction)> {
     options.check()?;
     let scene = TexturedScene::new(options.seed);
-    let camera = Camera::pinhole(options.focal_px, options.focal_px, options.width as f64 / 2.0, options.height as f64 / 2.0, options.width, options.height);
+    let camera = Camera::pinhole(
+        options.focal_px,
+        options.focal_px,
+        options.width as f64 / 2.0,
+        options.height as f64 / 2.0,
+        options.width,
+        options.height,
+    );
     let target = Vector3::new(0.2, 0.3, 0.45);
     let poses = camera_ring(options.num_views, options.ring_radius, options.ring_height, &target);
     let mut truth = Reconstruction::new();
     truth.cameras.insert(1, camera);
     for (i, cam_from_world) in poses.iter().enumerate() {
         let name = format!("synthetic_{:03}.png", i + 1);
-        truth.images.insert(i as ImageId + 1, Image { name, camera_id: 1, cam_from_world: *cam_from_world, keypoints: Vec::new() });
+        truth.images.insert(
+            i as ImageId + 1,
+            Image { name, camera_id: 1, cam_from_world: *cam_from_world, keypoints: Vec::new() },
+        );
     }
     Ok((scene, truth))
 }
@@ -394,7 +446,10 @@ pub fn demo_sample() -> Result<RenderedScene> {
 /// `sparse/0/` (no points), and `transforms.json` (instant-ngp / nerfstudio).
 #[cfg(not(target_arch = "wasm32"))]
 pub fn write_sample_dir(scene: &RenderedScene, dir: &std::path::Path) -> Result<()> {
-    let io_error = |path: &std::path::Path, e: std::io::Error| Error::Io { path: path.display().to_string(), detail: e.to_string() };
+    let io_error = |path: &std::path::Path, e: std::io::Error| Error::Io {
+        path: path.display().to_string(),
+        detail: e.to_string(),
+    };
     let images = dir.join("images");
     std::fs::create_dir_all(&images).map_err(|e| io_error(&images, e))?;
     for view in &scene.views {
@@ -403,7 +458,8 @@ pub fn write_sample_dir(scene: &RenderedScene, dir: &std::path::Path) -> Result<
     }
     crate::io::colmap::write_model_dir(&scene.truth, &dir.join("sparse/0"), crate::io::colmap::ModelFormat::Text)?;
     let path = dir.join("transforms.json");
-    std::fs::write(&path, crate::io::transforms_json::write_transforms_json(&scene.truth, "images/")?).map_err(|e| io_error(&path, e))
+    std::fs::write(&path, crate::io::transforms_json::write_transforms_json(&scene.truth, "images/")?)
+        .map_err(|e| io_error(&path, e))
 }
 
 /// Renders a ring straight to a dataset folder in [`write_sample_dir`]'s
@@ -412,7 +468,10 @@ pub fn write_sample_dir(scene: &RenderedScene, dir: &std::path::Path) -> Result<
 /// than `threads` pictures. Views whose PNG already exists are kept.
 #[cfg(not(target_arch = "wasm32"))]
 pub fn write_ring_dir(options: &RenderOptions, dir: &std::path::Path, threads: usize) -> Result<()> {
-    let io_error = |path: &std::path::Path, e: std::io::Error| Error::Io { path: path.display().to_string(), detail: e.to_string() };
+    let io_error = |path: &std::path::Path, e: std::io::Error| Error::Io {
+        path: path.display().to_string(),
+        detail: e.to_string(),
+    };
     let (scene, truth) = textured_ring(options)?;
     let images = dir.join("images");
     std::fs::create_dir_all(&images).map_err(|e| io_error(&images, e))?;
@@ -423,7 +482,9 @@ pub fn write_ring_dir(options: &RenderOptions, dir: &std::path::Path, threads: u
         let workers: Vec<_> = (0..threads.max(1))
             .map(|_| {
                 scope.spawn(|| loop {
-                    let Some(image) = todo.get(next.fetch_add(1, std::sync::atomic::Ordering::Relaxed)) else { return Ok(()) };
+                    let Some(image) = todo.get(next.fetch_add(1, std::sync::atomic::Ordering::Relaxed)) else {
+                        return Ok(());
+                    };
                     let (picture, _) = scene.render(camera, &image.cam_from_world, options.supersampling);
                     // Written under a temporary name first, so an interrupted run leaves no half PNG to keep.
                     let (part, path) = (images.join(format!("{}.part", image.name)), images.join(&image.name));
@@ -432,20 +493,31 @@ pub fn write_ring_dir(options: &RenderOptions, dir: &std::path::Path, threads: u
                 })
             })
             .collect();
-        workers.into_iter().map(|w| w.join().unwrap_or_else(|_| Err(Error::InvalidInput { detail: "a render thread panicked".into() }))).collect()
+        workers
+            .into_iter()
+            .map(|w| {
+                w.join().unwrap_or_else(|_| Err(Error::InvalidInput { detail: "a render thread panicked".into() }))
+            })
+            .collect()
     });
     results.into_iter().collect::<Result<Vec<()>>>()?;
     crate::io::colmap::write_model_dir(&truth, &dir.join("sparse/0"), crate::io::colmap::ModelFormat::Text)?;
     let path = dir.join("transforms.json");
-    std::fs::write(&path, crate::io::transforms_json::write_transforms_json(&truth, "images/")?).map_err(|e| io_error(&path, e))
+    std::fs::write(&path, crate::io::transforms_json::write_transforms_json(&truth, "images/")?)
+        .map_err(|e| io_error(&path, e))
 }
 
 /// PNG bytes of an RGBA8 image.
 pub fn encode_png(image: &DecodedImage) -> Result<Vec<u8>> {
-    let buffer = image::RgbaImage::from_raw(image.width, image.height, image.rgba.clone())
-        .ok_or_else(|| Error::InvalidInput { detail: format!("{}x{} image with {} bytes of RGBA", image.width, image.height, image.rgba.len()) })?;
+    let buffer = image::RgbaImage::from_raw(image.width, image.height, image.rgba.clone()).ok_or_else(|| {
+        Error::InvalidInput {
+            detail: format!("{}x{} image with {} bytes of RGBA", image.width, image.height, image.rgba.len()),
+        }
+    })?;
     let mut out = std::io::Cursor::new(Vec::new());
-    buffer.write_to(&mut out, image::ImageFormat::Png).map_err(|e| Error::InvalidInput { detail: format!("PNG encoding failed: {e}") })?;
+    buffer
+        .write_to(&mut out, image::ImageFormat::Png)
+        .map_err(|e| Error::InvalidInput { detail: format!("PNG encoding failed: {e}") })?;
     Ok(out.into_inner())
 }
 
@@ -460,14 +532,25 @@ mod tests {
     #[cfg(not(target_arch = "wasm32"))]
     #[test]
     fn a_ring_written_to_disk_is_the_rendered_scene_and_kept_views_are_not_redrawn() {
-        let options = RenderOptions { width: 48, height: 36, focal_px: 42.0, num_views: 3, supersampling: 1, ..Default::default() };
+        let options = RenderOptions {
+            width: 48,
+            height: 36,
+            focal_px: 42.0,
+            num_views: 3,
+            supersampling: 1,
+            ..Default::default()
+        };
         let dir = std::env::temp_dir().join(format!("instant3d-ring-test-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         write_ring_dir(&options, &dir, 2).unwrap();
         let scene = render_textured_scene(&options).unwrap();
         for view in &scene.views {
             let bytes = std::fs::read(dir.join("images").join(&view.name)).unwrap();
-            assert!(crate::io::image::decode(&view.name, &bytes).unwrap().rgba == view.image.rgba, "{} differs", view.name);
+            assert!(
+                crate::io::image::decode(&view.name, &bytes).unwrap().rgba == view.image.rgba,
+                "{} differs",
+                view.name
+            );
         }
         let truth = crate::io::colmap::read_model_dir(&dir.join("sparse/0")).unwrap();
         assert_eq!(truth.images.len(), 3);
@@ -484,7 +567,8 @@ mod tests {
         assert_eq!(scene.views.len(), 8);
         scene.truth.check().unwrap();
         for view in &scene.views {
-            let grey: Vec<f64> = view.image.rgba.chunks_exact(4).map(|p| (p[0] as f64 + p[1] as f64 + p[2] as f64) / 3.0).collect();
+            let grey: Vec<f64> =
+                view.image.rgba.chunks_exact(4).map(|p| (p[0] as f64 + p[1] as f64 + p[2] as f64) / 3.0).collect();
             let mean = grey.iter().sum::<f64>() / grey.len() as f64;
             let sd = (grey.iter().map(|g| (g - mean).powi(2)).sum::<f64>() / grey.len() as f64).sqrt();
             // Mostly surfaces, with strong contrast (texture), some sky.
@@ -493,7 +577,9 @@ mod tests {
             assert!(surface > 0.6, "{}: {surface} of pixels on surfaces", view.name);
             // Neighbouring pixels differ: fine texture, not smooth shading.
             let w = view.image.width as usize;
-            let gradient = (0..grey.len() - 1).filter(|i| (i + 1) % w != 0).map(|i| (grey[i + 1] - grey[i]).abs()).sum::<f64>() / grey.len() as f64;
+            let gradient =
+                (0..grey.len() - 1).filter(|i| (i + 1) % w != 0).map(|i| (grey[i + 1] - grey[i]).abs()).sum::<f64>()
+                    / grey.len() as f64;
             assert!(gradient > 4.0, "{}: mean gradient {gradient}", view.name);
         }
     }
@@ -511,7 +597,9 @@ mod tests {
         let mut rng = Rng::new(3);
         let (mut consistent, mut tested, mut colour_diff) = (0, 0, 0.0);
         let (w, h) = (camera.width as i64, camera.height as i64);
-        let rgb = |view: &RenderedView, i: usize| Vector3::from_iterator(view.image.rgba[4 * i..4 * i + 3].iter().map(|c| *c as f64));
+        let rgb = |view: &RenderedView, i: usize| {
+            Vector3::from_iterator(view.image.rgba[4 * i..4 * i + 3].iter().map(|c| *c as f64))
+        };
         for _ in 0..2000 {
             let (col, row) = (rng.below(w as u64) as i64, rng.below(h as u64) as i64);
             let d = va.depth[(row * w + col) as usize] as f64;
@@ -528,12 +616,16 @@ mod tests {
             }
             // Points hidden from view 2 are not a test of its camera.
             let centre_b = cam_from_world_b.origin_of_target_in_source();
-            let visible = TexturedScene::new(RenderOptions::default().seed).cast(&centre_b, &(world - centre_b)).is_some_and(|hit| hit.distance > 0.999);
+            let visible = TexturedScene::new(RenderOptions::default().seed)
+                .cast(&centre_b, &(world - centre_b))
+                .is_some_and(|hit| hit.distance > 0.999);
             if !visible {
                 continue;
             }
             tested += 1;
-            let around = (-1..=1).flat_map(|dy| (-1..=1).map(move |dx| ((cy + dy) * w + cx + dx) as usize)).map(|i| vb.depth[i] as f64);
+            let around = (-1..=1)
+                .flat_map(|dy| (-1..=1).map(move |dx| ((cy + dy) * w + cx + dx) as usize))
+                .map(|i| vb.depth[i] as f64);
             let (lo, hi) = around.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), d| (lo.min(d), hi.max(d)));
             if in_b.z > lo * 0.99 && in_b.z < hi * 1.01 {
                 consistent += 1;
@@ -552,10 +644,16 @@ mod tests {
         assert!(tested > 800 && fraction > 0.97, "{fraction} of {tested} consistent with the true camera");
         // Lambertian shading: the same surface point has the same colour in
         // both views, up to resampling. A camera 1 degree off sees other texture.
-        let nudge = Rigid3::new(nalgebra::UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 1f64.to_radians()), Vector3::zeros());
+        let nudge = Rigid3::new(
+            nalgebra::UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 1f64.to_radians()),
+            Vector3::zeros(),
+        );
         let (_, colour_perturbed, _) = depth_consistency(&scene, &(nudge * true_b));
         println!("depth-consistent {fraction:.3}; colour difference {colour_true:.1} true vs {colour_perturbed:.1} perturbed");
-        assert!(colour_true < 0.5 * colour_perturbed, "colour difference {colour_true} (true) vs {colour_perturbed} (1 degree off)");
+        assert!(
+            colour_true < 0.5 * colour_perturbed,
+            "colour difference {colour_true} (true) vs {colour_perturbed} (1 degree off)"
+        );
     }
 
     #[test]

@@ -79,9 +79,18 @@ mod tests {
 
     #[test]
     fn same_seed_same_stream_and_different_seeds_differ() {
-        let a: Vec<u64> = { let mut r = Rng::new(7); (0..5).map(|_| r.next_u64()).collect() };
-        let b: Vec<u64> = { let mut r = Rng::new(7); (0..5).map(|_| r.next_u64()).collect() };
-        let c: Vec<u64> = { let mut r = Rng::new(8); (0..5).map(|_| r.next_u64()).collect() };
+        let a: Vec<u64> = {
+            let mut r = Rng::new(7);
+            (0..5).map(|_| r.next_u64()).collect()
+        };
+        let b: Vec<u64> = {
+            let mut r = Rng::new(7);
+            (0..5).map(|_| r.next_u64()).collect()
+        };
+        let c: Vec<u64> = {
+            let mut r = Rng::new(8);
+            (0..5).map(|_| r.next_u64()).collect()
+        };
         assert_eq!(a, b);
         assert_ne!(a, c);
     }
@@ -106,7 +115,10 @@ mod tests {
         let mean = normal.iter().sum::<f64>() / N as f64;
         let var = normal.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / N as f64;
         assert!(mean.abs() < MOMENT_TOL && (var - 1.0).abs() < MOMENT_TOL, "{mean} {var}");
-        let counts = (0..N).fold([0usize; 3], |mut c, _| { c[rng.below(3) as usize] += 1; c });
+        let counts = (0..N).fold([0usize; 3], |mut c, _| {
+            c[rng.below(3) as usize] += 1;
+            c
+        });
         assert!(counts.iter().all(|&c| (c as f64 / N as f64 - 1.0 / 3.0).abs() < MOMENT_TOL), "{counts:?}");
     }
 }

@@ -95,7 +95,13 @@ pub fn camera_ring(count: usize, radius: f64, height: f64, target: &Vector3<f64>
 
 /// `cam_from_world` for `count` cameras at random around `target`, above its
 /// horizon (elevation 10 to 70 degrees) so the up vector is never the view direction.
-pub fn random_cameras(rng: &mut Rng, count: usize, min_radius: f64, max_radius: f64, target: &Vector3<f64>) -> Vec<Rigid3> {
+pub fn random_cameras(
+    rng: &mut Rng,
+    count: usize,
+    min_radius: f64,
+    max_radius: f64,
+    target: &Vector3<f64>,
+) -> Vec<Rigid3> {
     (0..count)
         .map(|_| {
             let azimuth = rng.uniform(0.0, std::f64::consts::TAU);
@@ -110,7 +116,13 @@ pub fn random_cameras(rng: &mut Rng, count: usize, min_radius: f64, max_radius: 
 /// Points uniform in the cube [-half_extent, half_extent]^3.
 pub fn random_points(rng: &mut Rng, count: usize, half_extent: f64) -> Vec<Vector3<f64>> {
     (0..count)
-        .map(|_| Vector3::new(rng.uniform(-half_extent, half_extent), rng.uniform(-half_extent, half_extent), rng.uniform(-half_extent, half_extent)))
+        .map(|_| {
+            Vector3::new(
+                rng.uniform(-half_extent, half_extent),
+                rng.uniform(-half_extent, half_extent),
+                rng.uniform(-half_extent, half_extent),
+            )
+        })
         .collect()
 }
 
@@ -127,7 +139,9 @@ pub fn synthetic_scene(options: &SyntheticSceneOptions) -> Result<SyntheticScene
     let target = Vector3::zeros();
     let poses = match options.layout {
         CameraLayout::Ring { radius, height } => camera_ring(options.num_images, radius, height, &target),
-        CameraLayout::Random { min_radius, max_radius } => random_cameras(&mut rng, options.num_images, min_radius, max_radius, &target),
+        CameraLayout::Random { min_radius, max_radius } => {
+            random_cameras(&mut rng, options.num_images, min_radius, max_radius, &target)
+        }
     };
     let points = random_points(&mut rng, options.num_points, options.point_half_extent);
     let camera = &options.camera;
@@ -136,7 +150,15 @@ pub fn synthetic_scene(options: &SyntheticSceneOptions) -> Result<SyntheticScene
     truth.cameras.insert(1, camera.clone());
     for (i, cam_from_world) in poses.iter().enumerate() {
         let image_id = i as ImageId + 1;
-        truth.images.insert(image_id, Image { name: format!("synthetic_{image_id:03}.png"), camera_id: 1, cam_from_world: *cam_from_world, keypoints: Vec::new() });
+        truth.images.insert(
+            image_id,
+            Image {
+                name: format!("synthetic_{image_id:03}.png"),
+                camera_id: 1,
+                cam_from_world: *cam_from_world,
+                keypoints: Vec::new(),
+            },
+        );
     }
     let mut observed = truth.clone();
     let mut outlier_mask: BTreeMap<ImageId, Vec<bool>> = truth.images.keys().map(|id| (*id, Vec::new())).collect();
@@ -207,7 +229,12 @@ mod tests {
 
     #[test]
     fn noise_has_the_chosen_sigma_and_outliers_the_chosen_fraction() {
-        let options = SyntheticSceneOptions { num_points: 600, pixel_noise_sigma: 1.5, outlier_fraction: 0.2, ..Default::default() };
+        let options = SyntheticSceneOptions {
+            num_points: 600,
+            pixel_noise_sigma: 1.5,
+            outlier_fraction: 0.2,
+            ..Default::default()
+        };
         let scene = synthetic_scene(&options).unwrap();
         let (mut inlier_sq, mut inliers, mut outliers, mut total) = (0.0, 0usize, 0usize, 0usize);
         for (image_id, mask) in &scene.outlier_mask {
@@ -235,9 +262,14 @@ mod tests {
         let ring = camera_ring(8, 5.0, 1.0, &Vector3::zeros());
         for pose in &ring {
             let centre = pose.origin_of_target_in_source();
-            assert!(((centre.x.powi(2) + centre.y.powi(2)).sqrt() - 5.0).abs() < 1e-12 && (centre.z - 1.0).abs() < 1e-12);
+            assert!(
+                ((centre.x.powi(2) + centre.y.powi(2)).sqrt() - 5.0).abs() < 1e-12 && (centre.z - 1.0).abs() < 1e-12
+            );
         }
-        let options = SyntheticSceneOptions { layout: CameraLayout::Random { min_radius: 4.0, max_radius: 8.0 }, ..Default::default() };
+        let options = SyntheticSceneOptions {
+            layout: CameraLayout::Random { min_radius: 4.0, max_radius: 8.0 },
+            ..Default::default()
+        };
         let a = synthetic_scene(&options).unwrap();
         let b = synthetic_scene(&options).unwrap();
         assert_eq!(a.observed, b.observed);

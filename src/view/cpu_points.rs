@@ -22,7 +22,14 @@ pub fn project_to_pixels(clip_from_world: &Mat4, p: [f32; 3], width: u32, height
 }
 
 /// Renders `cloud` into a new `width` x `height` RGBA8 image.
-pub fn render(cloud: &PointCloud, clip_from_world: &Mat4, width: u32, height: u32, point_px: f32, background: [u8; 4]) -> Vec<u8> {
+pub fn render(
+    cloud: &PointCloud,
+    clip_from_world: &Mat4,
+    width: u32,
+    height: u32,
+    point_px: f32,
+    background: [u8; 4],
+) -> Vec<u8> {
     let (w, h) = (width as usize, height as usize);
     let mut rgba: Vec<u8> = background.iter().copied().cycle().take(w * h * 4).collect();
     // Reversed depth (see OrbitCamera::clip_from_world): larger is nearer.

@@ -48,7 +48,11 @@ impl GpuPointRenderer {
                     attributes: &attributes,
                 })],
             },
-            primitive: wgpu::PrimitiveState { topology: wgpu::PrimitiveTopology::TriangleList, cull_mode: None, ..Default::default() },
+            primitive: wgpu::PrimitiveState {
+                topology: wgpu::PrimitiveTopology::TriangleList,
+                cull_mode: None,
+                ..Default::default()
+            },
             depth_stencil: Some(wgpu::DepthStencilState {
                 format: DEPTH_FORMAT,
                 depth_write_enabled: Some(true),
@@ -84,7 +88,13 @@ impl GpuPointRenderer {
     pub fn set_cloud(&mut self, device: &wgpu::Device, queue: &wgpu::Queue, cloud: &PointCloud) {
         self.points = (!cloud.is_empty()).then(|| {
             let vertices = cloud.gpu_vertices();
-            let buffer = upload_buffer(device, queue, "point_splat points", bytemuck::cast_slice(&vertices), wgpu::BufferUsages::VERTEX);
+            let buffer = upload_buffer(
+                device,
+                queue,
+                "point_splat points",
+                bytemuck::cast_slice(&vertices),
+                wgpu::BufferUsages::VERTEX,
+            );
             (buffer, cloud.len() as u32)
         });
     }
@@ -185,7 +195,15 @@ pub async fn render_to_rgba(
     });
     let mut renderer = GpuPointRenderer::new(device, format);
     renderer.set_cloud(device, &gpu.queue, cloud);
-    renderer.draw(device, &gpu.queue, &texture.create_view(&Default::default()), (width, height), clip_from_world, point_px, background);
+    renderer.draw(
+        device,
+        &gpu.queue,
+        &texture.create_view(&Default::default()),
+        (width, height),
+        clip_from_world,
+        point_px,
+        background,
+    );
 
     // Rows of a texture copy are padded to 256 bytes.
     let row_bytes = width * 4;
@@ -196,12 +214,22 @@ pub async fn render_to_rgba(
         usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
         mapped_at_creation: false,
     });
-    let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("offscreen readback") });
+    let mut encoder =
+        device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("offscreen readback") });
     encoder.copy_texture_to_buffer(
-        wgpu::TexelCopyTextureInfo { texture: &texture, mip_level: 0, origin: wgpu::Origin3d::ZERO, aspect: wgpu::TextureAspect::All },
+        wgpu::TexelCopyTextureInfo {
+            texture: &texture,
+            mip_level: 0,
+            origin: wgpu::Origin3d::ZERO,
+            aspect: wgpu::TextureAspect::All,
+        },
         wgpu::TexelCopyBufferInfo {
             buffer: &staging,
-            layout: wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(padded_row), rows_per_image: Some(height) },
+            layout: wgpu::TexelCopyBufferLayout {
+                offset: 0,
+                bytes_per_row: Some(padded_row),
+                rows_per_image: Some(height),
+            },
         },
         wgpu::Extent3d { width, height, depth_or_array_layers: 1 },
     );
@@ -211,9 +239,5 @@ pub async fn render_to_rgba(
     if padded.len() < (padded_row * height) as usize {
         return Err(Error::Gpu { detail: "offscreen readback came back short".into() });
     }
-    Ok(padded
-        .chunks_exact(padded_row as usize)
-        .flat_map(|row| &row[..row_bytes as usize])
-        .copied()
-        .collect())
+    Ok(padded.chunks_exact(padded_row as usize).flat_map(|row| &row[..row_bytes as usize]).copied().collect())
 }

@@ -40,14 +40,23 @@ impl DisplayFrame {
 
     /// World (SfM) coordinates of a display point: the inverse of [`DisplayFrame::apply`].
     pub fn world_of(&self, display: Vec3) -> Vector3<f64> {
-        self.centre + self.rotation.transpose() * Vector3::new(display.x as f64, display.y as f64, display.z as f64) / self.scale
+        self.centre
+            + self.rotation.transpose() * Vector3::new(display.x as f64, display.y as f64, display.z as f64)
+                / self.scale
     }
 
     /// The pinhole camera and `cam_from_world` pose (COLMAP axes) that see
     /// the world as the orbit view does from `eye` looking at `target` (both
     /// in display units, display +y up) with vertical field of view `fov_y`,
     /// `width` x `height` pixels: pixel (x, y) of a render is the canvas's.
-    pub fn world_camera(&self, eye: Vec3, target: Vec3, fov_y: f32, width: u32, height: u32) -> (crate::geometry::Camera, crate::geometry::Rigid3) {
+    pub fn world_camera(
+        &self,
+        eye: Vec3,
+        target: Vec3,
+        fov_y: f32,
+        width: u32,
+        height: u32,
+    ) -> (crate::geometry::Camera, crate::geometry::Rigid3) {
         let (eye, target) = (self.world_of(eye), self.world_of(target));
         let up = self.rotation.transpose() * Vector3::y();
         let pose = crate::geometry::rigid::look_at(&eye, &target, &up);
@@ -62,16 +71,24 @@ impl DisplayFrame {
         let centres: Vec<Vector3<f64>> = recon.images.values().map(|im| im.centre_in_world()).collect();
         let points: Vec<Vector3<f64>> = recon.points3d.values().map(|p| p.xyz).collect();
         let basis = if points.len() >= 8 { &points } else { &centres };
-        let centre = if basis.is_empty() { Vector3::zeros() } else { Vector3::from_fn(|axis, _| median(basis.iter().map(|p| p[axis]).collect())) };
+        let centre = if basis.is_empty() {
+            Vector3::zeros()
+        } else {
+            Vector3::from_fn(|axis, _| median(basis.iter().map(|p| p[axis]).collect()))
+        };
         // COLMAP cameras look down +z with +y down in the image, so a camera's
         // up in the world is minus its second row of cam_from_world's rotation.
-        let up: Vector3<f64> = recon.images.values().map(|im| -im.cam_from_world.rotation_matrix().row(1).transpose()).sum();
+        let up: Vector3<f64> =
+            recon.images.values().map(|im| -im.cam_from_world.rotation_matrix().row(1).transpose()).sum();
         let rotation = match up.try_normalize(1e-9) {
-            Some(up) => Rotation3::rotation_between(&up, &Vector3::y()).map(|r| *r.matrix()).unwrap_or_else(|| Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0))),
+            Some(up) => Rotation3::rotation_between(&up, &Vector3::y())
+                .map(|r| *r.matrix())
+                .unwrap_or_else(|| Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0))),
             None => Matrix3::identity(),
         };
         let spread = median(centres.iter().map(|c| (c - centre).norm()).collect());
-        let spread = if spread > 1e-9 { spread } else { median(points.iter().map(|p| (p - centre).norm()).collect()).max(1e-9) };
+        let spread =
+            if spread > 1e-9 { spread } else { median(points.iter().map(|p| (p - centre).norm()).collect()).max(1e-9) };
         Self { centre, rotation, scale: CAMERA_RADIUS as f64 / spread }
     }
 }
@@ -154,7 +171,10 @@ mod tests {
             // cam_from_world = cam_from_truth * truth_from_world, with the world scaled.
             let composed = cam_from_truth * truth_from_world;
             let cam_from_world = Rigid3::new(composed.rotation, composed.translation * scale);
-            recon.images.insert(i as u32 + 1, Image { name: format!("{i}.png"), camera_id: 1, cam_from_world, keypoints: vec![] });
+            recon.images.insert(
+                i as u32 + 1,
+                Image { name: format!("{i}.png"), camera_id: 1, cam_from_world, keypoints: vec![] },
+            );
         }
         for k in 0..50 {
             let t = k as f64 / 50.0;
@@ -167,7 +187,8 @@ mod tests {
 
     #[test]
     fn world_camera_sees_each_point_where_the_orbit_view_draws_it() {
-        let twist = Rigid3::new(nalgebra::UnitQuaternion::from_euler_angles(0.3, 1.1, -0.8), Vector3::new(3.0, 1.0, -2.0));
+        let twist =
+            Rigid3::new(nalgebra::UnitQuaternion::from_euler_angles(0.3, 1.1, -0.8), Vector3::new(3.0, 1.0, -2.0));
         let recon = ring_model(&twist, 7.0);
         let frame = DisplayFrame::of(&recon);
         let orbit = crate::view::OrbitCamera::new(Vec3::new(0.1, 0.2, -0.1), 3.0);
@@ -187,7 +208,8 @@ mod tests {
 
     #[test]
     fn any_world_frame_displays_upright_centred_and_at_the_ring_radius() {
-        let twist = Rigid3::new(nalgebra::UnitQuaternion::from_euler_angles(0.7, -1.9, 2.4), Vector3::new(30.0, -4.0, 12.0));
+        let twist =
+            Rigid3::new(nalgebra::UnitQuaternion::from_euler_angles(0.7, -1.9, 2.4), Vector3::new(30.0, -4.0, 12.0));
         for (world_from_truth, scale) in [(Rigid3::identity(), 1.0), (twist, 0.01), (twist, 250.0)] {
             let recon = ring_model(&world_from_truth, scale);
             let (cloud, frame) = model_cloud(&recon, Some(3));
@@ -197,7 +219,13 @@ mod tests {
                 // The ring's cameras sit 1 unit above the points' plane in truth: above in the display too.
                 assert!(c.y > 0.2, "camera below the scene: {c}");
             }
-            let green: Vec<Vec3> = cloud.positions.iter().zip(&cloud.colors).filter(|(_, c)| **c == [10, 200, 30, 255]).map(|(p, _)| Vec3::from(*p)).collect();
+            let green: Vec<Vec3> = cloud
+                .positions
+                .iter()
+                .zip(&cloud.colors)
+                .filter(|(_, c)| **c == [10, 200, 30, 255])
+                .map(|(p, _)| Vec3::from(*p))
+                .collect();
             assert_eq!(green.len(), 50);
             assert!(green.iter().all(|p| p.length() < 0.3), "points are centred");
             assert!(cloud.colors.contains(&NEWEST_FRUSTUM_RGBA));
@@ -208,7 +236,9 @@ mod tests {
     #[test]
     fn a_stray_point_far_away_is_not_drawn() {
         let mut recon = ring_model(&Rigid3::identity(), 1.0);
-        recon.points3d.insert(999, Point3D { xyz: Vector3::new(1e4, 0.0, 0.0), rgb: [1, 2, 3], error: 1.0, track: vec![] });
+        recon
+            .points3d
+            .insert(999, Point3D { xyz: Vector3::new(1e4, 0.0, 0.0), rgb: [1, 2, 3], error: 1.0, track: vec![] });
         let (cloud, _) = model_cloud(&recon, None);
         assert!(!cloud.colors.contains(&[1, 2, 3, 255]));
         assert!(cloud.positions.iter().all(|p| p.iter().all(|v| v.is_finite())));

@@ -52,7 +52,8 @@ impl OrbitCamera {
     pub fn clip_from_world(&self, aspect: f32) -> Mat4 {
         let near = (self.distance * 0.01).max(1e-4);
         // WebGPU's NDC is DirectX's: y up, z in 0..1.
-        glam::camera::rh::proj::directx::perspective_infinite_reverse(self.fov_y, aspect.max(1e-3), near) * self.view_from_world()
+        glam::camera::rh::proj::directx::perspective_infinite_reverse(self.fov_y, aspect.max(1e-3), near)
+            * self.view_from_world()
     }
 
     /// Drag by (dx, dy) pixels: turn around the target.

@@ -50,13 +50,20 @@ impl Progress for EventProgress<'_> {
             return;
         }
         self.last = (stage.to_string(), percent);
-        emit(self.on_event, event_object("stage", &[("stage", stage.into()), ("done", (done as f64).into()), ("total", (total as f64).into())]));
+        emit(
+            self.on_event,
+            event_object(
+                "stage",
+                &[("stage", stage.into()), ("done", (done as f64).into()), ("total", (total as f64).into())],
+            ),
+        );
     }
 
     fn model(&mut self, model: &Reconstruction, newest: Option<ImageId>) {
         let (cloud, _) = model_cloud(model, newest);
         let (positions, colors) = cloud_arrays(&cloud);
-        let newest_name = newest.and_then(|id| model.images.get(&id)).map(|im| JsValue::from_str(&im.name)).unwrap_or(JsValue::NULL);
+        let newest_name =
+            newest.and_then(|id| model.images.get(&id)).map(|im| JsValue::from_str(&im.name)).unwrap_or(JsValue::NULL);
         emit(
             self.on_event,
             event_object(
@@ -99,7 +106,10 @@ impl Engine {
                     ("features", (features as f64).into()),
                 ],
             ),
-            Event::ImageRejected { name, kind, message } => event_object("image-rejected", &[("name", name.into()), ("kind", kind.into()), ("message", message.into())]),
+            Event::ImageRejected { name, kind, message } => event_object(
+                "image-rejected",
+                &[("name", name.into()), ("kind", kind.into()), ("message", message.into())],
+            ),
         };
         emit(&self.on_event, object);
     }
@@ -126,7 +136,8 @@ impl Engine {
     /// A photo the browser decoded from `original` (HEIC, AVIF), whose
     /// EXIF (focal length) the core reads from those bytes.
     pub fn add_photo_pixels(&mut self, name: &str, width: u32, height: u32, rgba: &[u8], original: &[u8]) {
-        let event = self.session.add_browser_decoded(name, DecodedImage { width, height, rgba: rgba.to_vec() }, original);
+        let event =
+            self.session.add_browser_decoded(name, DecodedImage { width, height, rgba: rgba.to_vec() }, original);
         self.report(event);
     }
 
@@ -153,15 +164,34 @@ impl Engine {
     }
 
     /// [`Engine::prepare_file`] for pixels the browser decoded.
-    pub fn prepare_pixels(&self, name: &str, width: u32, height: u32, rgba: &[u8]) -> Result<js_sys::Uint8Array, JsError> {
-        let entry = self.session.prepare_decoded(name, DecodedImage { width, height, rgba: rgba.to_vec() }).map_err(|e| JsError::new(&e.to_string()))?;
+    pub fn prepare_pixels(
+        &self,
+        name: &str,
+        width: u32,
+        height: u32,
+        rgba: &[u8],
+    ) -> Result<js_sys::Uint8Array, JsError> {
+        let entry = self
+            .session
+            .prepare_decoded(name, DecodedImage { width, height, rgba: rgba.to_vec() })
+            .map_err(|e| JsError::new(&e.to_string()))?;
         Ok(js_sys::Uint8Array::from(entry.to_bytes().as_slice()))
     }
 
     /// [`Engine::prepare_pixels`] for a photo the browser decoded from
     /// `original`, whose EXIF the core reads.
-    pub fn prepare_photo_pixels(&self, name: &str, width: u32, height: u32, rgba: &[u8], original: &[u8]) -> Result<js_sys::Uint8Array, JsError> {
-        let entry = self.session.prepare_browser_decoded(name, DecodedImage { width, height, rgba: rgba.to_vec() }, original).map_err(|e| JsError::new(&e.to_string()))?;
+    pub fn prepare_photo_pixels(
+        &self,
+        name: &str,
+        width: u32,
+        height: u32,
+        rgba: &[u8],
+        original: &[u8],
+    ) -> Result<js_sys::Uint8Array, JsError> {
+        let entry = self
+            .session
+            .prepare_browser_decoded(name, DecodedImage { width, height, rgba: rgba.to_vec() }, original)
+            .map_err(|e| JsError::new(&e.to_string()))?;
         Ok(js_sys::Uint8Array::from(entry.to_bytes().as_slice()))
     }
 
@@ -208,7 +238,11 @@ impl Engine {
 
     fn radiance_from(&self, inner: super::radiance::StartFrom) -> super::radiance::RadianceStart {
         let plan = self.device.as_ref();
-        super::radiance::RadianceStart { inner, max_log2_table: plan.and_then(|p| p.max_log2_table), gpu_state_bytes: plan.and_then(|p| p.gpu_state_bytes) }
+        super::radiance::RadianceStart {
+            inner,
+            max_log2_table: plan.and_then(|p| p.max_log2_table),
+            gpu_state_bytes: plan.and_then(|p| p.gpu_state_bytes),
+        }
     }
 
     /// `{ totalMiB, decodeMiB, warning (null when all is well), stop }`
@@ -219,7 +253,12 @@ impl Engine {
         let mib = |b: u64| (b as f64 / (1u64 << 20) as f64).into();
         event_object(
             "memory",
-            &[("totalMiB", mib(e.total_bytes)), ("decodeMiB", mib(e.decode_peak_bytes)), ("warning", e.warning.map(JsValue::from).unwrap_or(JsValue::NULL)), ("stop", e.stop.into())],
+            &[
+                ("totalMiB", mib(e.total_bytes)),
+                ("decodeMiB", mib(e.decode_peak_bytes)),
+                ("warning", e.warning.map(JsValue::from).unwrap_or(JsValue::NULL)),
+                ("stop", e.stop.into()),
+            ],
         )
     }
 
@@ -252,7 +291,9 @@ impl Engine {
     /// registered, points, models, unregistered: [{ name, reason }] }`.
     pub fn reconstruct(&mut self, video_window: usize) -> Result<JsValue, JsError> {
         let mut progress = EventProgress { on_event: &self.on_event, last: (String::new(), usize::MAX) };
-        self.session.reconstruct(&Self::options(video_window), &mut progress).map_err(|e| JsError::new(&e.to_string()))?;
+        self.session
+            .reconstruct(&Self::options(video_window), &mut progress)
+            .map_err(|e| JsError::new(&e.to_string()))?;
         self.summary()
     }
 
@@ -263,7 +304,11 @@ impl Engine {
     /// through [`Engine::add_pair_results`], and
     /// [`Engine::reconstruct_planned`] maps them in pair order.
     pub fn plan_pairs(&mut self, video_window: usize) -> Result<usize, JsError> {
-        Ok(self.session.plan_pairs(&Self::options(video_window)).map_err(|e| JsError::new(&e.to_string()))?.pair_count())
+        Ok(self
+            .session
+            .plan_pairs(&Self::options(video_window))
+            .map_err(|e| JsError::new(&e.to_string()))?
+            .pair_count())
     }
 
     /// The planned pairs with every image's keypoints and descriptors, as bytes.
@@ -274,7 +319,8 @@ impl Engine {
 
     /// In a pool worker: takes in [`Engine::pair_work`] from the primary.
     pub fn load_pair_work(&mut self, bytes: &[u8]) -> Result<usize, JsError> {
-        let work = crate::session::PairWork::from_bytes(bytes, &PipelineOptions::default().matching).map_err(|e| JsError::new(&e.to_string()))?;
+        let work = crate::session::PairWork::from_bytes(bytes, &PipelineOptions::default().matching)
+            .map_err(|e| JsError::new(&e.to_string()))?;
         let count = work.pair_count();
         self.pair_work = Some(work);
         Ok(count)
@@ -289,8 +335,17 @@ impl Engine {
     /// a pool worker, the session's own plan in the primary);
     /// `on_step(stage, pairs)` hears each finished step. Returns the
     /// results as bytes for [`Engine::add_pair_results`].
-    pub fn match_pairs(&self, start: usize, end: usize, on_step: &js_sys::Function) -> Result<js_sys::Uint8Array, JsError> {
-        let work = self.pair_work.as_ref().or_else(|| self.session.pair_work()).ok_or_else(|| JsError::new("no pair work is loaded"))?;
+    pub fn match_pairs(
+        &self,
+        start: usize,
+        end: usize,
+        on_step: &js_sys::Function,
+    ) -> Result<js_sys::Uint8Array, JsError> {
+        let work = self
+            .pair_work
+            .as_ref()
+            .or_else(|| self.session.pair_work())
+            .ok_or_else(|| JsError::new("no pair work is loaded"))?;
         let mut step = |stage: &str, n: usize| {
             let _ = on_step.call2(&JsValue::NULL, &JsValue::from_str(stage), &JsValue::from_f64(n as f64));
         };
@@ -371,13 +426,15 @@ impl Engine {
     /// The field the last share file brought, to show (once).
     pub fn opened_radiance(&mut self) -> Result<super::radiance::RadianceStart, JsError> {
         let model = self.opened_radiance.take().ok_or_else(|| JsError::new("the share file had no radiance field"))?;
-        let frame = crate::view::DisplayFrame::of(&self.session.model().ok_or_else(|| JsError::new("no model is open"))?.recon);
+        let frame =
+            crate::view::DisplayFrame::of(&self.session.model().ok_or_else(|| JsError::new("no model is open"))?.recon);
         Ok(self.radiance_from(super::radiance::StartFrom::Open(Box::new(model), frame)))
     }
 
     /// The share file of this model, with the field's weight file when given.
     pub fn export_share(&self, weights: Option<Vec<u8>>, settings: &str) -> Result<js_sys::Uint8Array, JsError> {
-        let bytes = self.session.export_share(weights.as_deref(), settings).map_err(|e| JsError::new(&e.to_string()))?;
+        let bytes =
+            self.session.export_share(weights.as_deref(), settings).map_err(|e| JsError::new(&e.to_string()))?;
         Ok(js_sys::Uint8Array::from(bytes.as_slice()))
     }
 
@@ -390,7 +447,11 @@ impl Engine {
             "glb" => self.session.export_glb(),
             "transforms" => self.session.export_transforms_json().map(String::into_bytes),
             "report" => self.session.report_json().map(String::into_bytes),
-            other => return Err(JsError::new(&format!("unknown export {other:?}; one of colmap, ply, glb, transforms, report"))),
+            other => {
+                return Err(JsError::new(&format!(
+                    "unknown export {other:?}; one of colmap, ply, glb, transforms, report"
+                )))
+            }
         }
         .map_err(|e| JsError::new(&e.to_string()))?;
         Ok(js_sys::Uint8Array::from(bytes.as_slice()))

@@ -85,4 +85,3 @@ pub(crate) fn event_object(kind: &str, fields: &[(&str, JsValue)]) -> JsValue {
     }
     object.into()
 }
-

@@ -21,7 +21,10 @@ use crate::nerf::gpu::limits::choose_table_size;
 use crate::nerf::gpu::trainer::GpuTrainer;
 use crate::nerf::trainer::{Stopwatch, TrainReport, TrainTally, TrainView};
 use crate::nerf::weights::{self, Model};
-use crate::session::radiance::{backdrop_note, page_cpu_train_options, page_mesh, page_train_options, render_mesh, render_model, render_model_tile, undistorted, InnermostGrid, OrbitShot, Plateau, RadianceInputs, RadianceTrainer, Tile, PAGE_AABB_SCALE};
+use crate::session::radiance::{
+    backdrop_note, page_cpu_train_options, page_mesh, page_train_options, render_mesh, render_model, render_model_tile,
+    undistorted, InnermostGrid, OrbitShot, Plateau, RadianceInputs, RadianceTrainer, Tile, PAGE_AABB_SCALE,
+};
 use crate::view::model::DisplayFrame;
 
 /// GPU memory the page lets the field's state take (parameters, gradients
@@ -39,7 +42,10 @@ const SOFTWARE_GPU_RAYS_PER_STEP: usize = 128;
 /// (x, y, width, height) quadruples: the order a resting view sharpens in.
 #[wasm_bindgen]
 pub fn frame_tiles(width: u32, height: u32, size: u32) -> Vec<u32> {
-    crate::session::radiance::tiles_centre_first(width.min(8192), height.min(8192), size.clamp(8, 1024)).iter().flat_map(|t| [t.x, t.y, t.width, t.height]).collect()
+    crate::session::radiance::tiles_centre_first(width.min(8192), height.min(8192), size.clamp(8, 1024))
+        .iter()
+        .flat_map(|t| [t.x, t.y, t.width, t.height])
+        .collect()
 }
 
 /// What [`Radiance::start`] begins from: a model to train on, or a field opened from a file.
@@ -125,18 +131,37 @@ fn background() -> [f32; 3] {
     [r, g, b].map(|c| c as f32 / 255.0)
 }
 
-async fn start_gpu(inputs: &RadianceInputs, max_log2_table: Option<u32>, gpu_state_bytes: Option<u64>) -> Result<(GpuRadiance, String, bool)> {
+async fn start_gpu(
+    inputs: &RadianceInputs,
+    max_log2_table: Option<u32>,
+    gpu_state_bytes: Option<u64>,
+) -> Result<(GpuRadiance, String, bool)> {
     let gpu = GpuContext::request().await?;
     let mut options = page_train_options();
     cap_table(&mut options, max_log2_table);
     options.background = inputs.backdrop;
-    let choice = choose_table_size(&gpu.report, &options.field.grid, gpu_state_bytes.map_or(GPU_STATE_BUDGET, |b| b.min(GPU_STATE_BUDGET)))?;
+    let choice = choose_table_size(
+        &gpu.report,
+        &options.field.grid,
+        gpu_state_bytes.map_or(GPU_STATE_BUDGET, |b| b.min(GPU_STATE_BUDGET)),
+    )?;
     options.field.grid.log2_table_size = choice.log2_table_size;
     options.rays_per_batch = if gpu.report.is_software { SOFTWARE_GPU_RAYS_PER_STEP } else { GPU_RAYS_PER_STEP };
     let views: Vec<TrainView> = inputs.views.iter().map(undistorted).collect();
     let trainer = GpuTrainer::new(&gpu, &options, inputs.scene, views).await?;
-    let note = format!("WebGPU, {} rays a step, {} on {}; {}; {}", options.rays_per_batch, choice, gpu.report, inputs.resolution, backdrop_note(inputs.backdrop));
-    Ok((GpuRadiance { trainer, held_out: inputs.held_out.as_ref().map(undistorted), frame: inputs.frame }, note, gpu.report.is_software))
+    let note = format!(
+        "WebGPU, {} rays a step, {} on {}; {}; {}",
+        options.rays_per_batch,
+        choice,
+        gpu.report,
+        inputs.resolution,
+        backdrop_note(inputs.backdrop)
+    );
+    Ok((
+        GpuRadiance { trainer, held_out: inputs.held_out.as_ref().map(undistorted), frame: inputs.frame },
+        note,
+        gpu.report.is_software,
+    ))
 }
 
 /// A smaller hash table on a small device (the plan says so in the log).
@@ -178,7 +203,8 @@ impl Radiance {
                 (Field::Opened(model, frame, InnermostGrid::default()), "file", note, String::new())
             }
             StartFrom::Train(inputs) => {
-                let gpu = if prefer_gpu { Some(start_gpu(&inputs, max_log2_table, gpu_state_bytes).await) } else { None };
+                let gpu =
+                    if prefer_gpu { Some(start_gpu(&inputs, max_log2_table, gpu_state_bytes).await) } else { None };
                 match gpu {
                     Some(Ok((g, note, is_software))) => {
                         software = is_software;
@@ -193,7 +219,9 @@ impl Radiance {
                         cap_table(&mut options, max_log2_table);
                         options.background = inputs.backdrop;
                         let resolution = format!("{}; {}", inputs.resolution, backdrop_note(inputs.backdrop));
-                        let trainer = RadianceTrainer::new(inputs.with_background(PAGE_AABB_SCALE).map_err(js)?, &options).map_err(js)?;
+                        let trainer =
+                            RadianceTrainer::new(inputs.with_background(PAGE_AABB_SCALE).map_err(js)?, &options)
+                                .map_err(js)?;
                         let mb = (trainer.num_params() * 12) as f64 / 1e6;
                         let note = format!("CPU, one thread: 2^{} table entries a level, {mb:.1} MB with Adam, {} occupancy cascades over a cube {PAGE_AABB_SCALE} times the points' box; {resolution}", options.field.grid.log2_table_size, options.occupancy.cascades);
                         (Field::Cpu(trainer), "cpu", note, notice)
@@ -201,8 +229,19 @@ impl Radiance {
                 }
             }
         };
-        let info = event_object("radiance", &[("backend", backend.into()), ("software", software.into()), ("note", note.into()), ("notice", notice.into())]);
-        Ok(Radiance { state: Rc::new(RefCell::new(State { field, mesh: None, trained_seconds: 0.0, plateau: Plateau::page() })), info })
+        let info = event_object(
+            "radiance",
+            &[
+                ("backend", backend.into()),
+                ("software", software.into()),
+                ("note", note.into()),
+                ("notice", notice.into()),
+            ],
+        );
+        Ok(Radiance {
+            state: Rc::new(RefCell::new(State { field, mesh: None, trained_seconds: 0.0, plateau: Plateau::page() })),
+            info,
+        })
     }
 
     /// `{ backend: "webgpu" | "cpu" | "file", software (a software GPU adapter), note, notice }`.
@@ -229,7 +268,9 @@ impl Radiance {
                     let occupied = g.trainer.occupied_fraction().await.unwrap_or(1.0);
                     tally.report(seconds, g.trainer.steps_done(), occupied)
                 }
-                Field::Opened(..) => return Err(JsError::new("a field opened from a file is shown, not trained further").into()),
+                Field::Opened(..) => {
+                    return Err(JsError::new("a field opened from a file is shown, not trained further").into())
+                }
             };
             state.trained_seconds += report.seconds;
             Ok(report_object(&report))
@@ -248,7 +289,11 @@ impl Radiance {
                     Some(view) => {
                         let (camera, target) = crate::session::radiance::score_view(view);
                         let background = g.trainer.options.background.unwrap_or([0.0; 3]);
-                        let image = g.trainer.render_view(&camera, &view.cam_from_world, target.width, target.height, background).await.map_err(js)?;
+                        let image = g
+                            .trainer
+                            .render_view(&camera, &view.cam_from_world, target.width, target.height, background)
+                            .await
+                            .map_err(js)?;
                         Some(crate::nerf::eval::psnr(&image, &target).map_err(js)?)
                     }
                     None => None,
@@ -269,7 +314,14 @@ impl Radiance {
     pub fn progress(&self) -> std::result::Result<JsValue, JsValue> {
         let state = self.state.try_borrow().map_err(|_| busy())?;
         let curve: Vec<f64> = state.plateau.curve().iter().flat_map(|&(t, p)| [t, p]).collect();
-        Ok(event_object("progress", &[("trainedSeconds", state.trained_seconds.into()), ("stalled", state.plateau.stalled().into()), ("curve", js_sys::Float64Array::from(curve.as_slice()).into())]))
+        Ok(event_object(
+            "progress",
+            &[
+                ("trainedSeconds", state.trained_seconds.into()),
+                ("stalled", state.plateau.stalled().into()),
+                ("curve", js_sys::Float64Array::from(curve.as_slice()).into()),
+            ],
+        ))
     }
 
     /// "Train more": the plateau is judged afresh on the scores to come.
@@ -291,7 +343,9 @@ impl Radiance {
                     let (camera, pose) = g.frame.world_camera(shot.eye, shot.target, shot.fov_y, width, height);
                     g.trainer.render_view(&camera, &pose, width, height, background()).await.map_err(js)?.to_rgba8()
                 }
-                Field::Opened(model, frame, innermost) => render_model(model, innermost, frame, &shot, background()).map_err(js)?,
+                Field::Opened(model, frame, innermost) => {
+                    render_model(model, innermost, frame, &shot, background()).map_err(js)?
+                }
             };
             Ok(rgba_array(&image))
         })
@@ -301,7 +355,18 @@ impl Radiance {
     /// [`Radiance::render`]'s `width` x `height` frame, RGBA8: a resting
     /// view is refined to full size a tile at a time, between other work.
     #[allow(clippy::too_many_arguments)]
-    pub fn render_tile(&self, eye: Vec<f32>, target: Vec<f32>, fov_y: f32, width: u32, height: u32, x: u32, y: u32, tile_width: u32, tile_height: u32) -> js_sys::Promise {
+    pub fn render_tile(
+        &self,
+        eye: Vec<f32>,
+        target: Vec<f32>,
+        fov_y: f32,
+        width: u32,
+        height: u32,
+        x: u32,
+        y: u32,
+        tile_width: u32,
+        tile_height: u32,
+    ) -> js_sys::Promise {
         let state = self.state.clone();
         wasm_bindgen_futures::future_to_promise(async move {
             let shot = shot(&eye, &target, fov_y, width, height).map_err(js)?;
@@ -312,9 +377,15 @@ impl Radiance {
                 Field::Cpu(t) => t.render_tile(&shot, tile, background()).map_err(js)?,
                 Field::Gpu(g) => {
                     let (camera, pose) = shot.camera(&g.frame, tile);
-                    g.trainer.render_view(&camera, &pose, tile.width, tile.height, background()).await.map_err(js)?.to_rgba8()
+                    g.trainer
+                        .render_view(&camera, &pose, tile.width, tile.height, background())
+                        .await
+                        .map_err(js)?
+                        .to_rgba8()
                 }
-                Field::Opened(model, frame, innermost) => render_model_tile(model, innermost, frame, &shot, tile, background()).map_err(js)?,
+                Field::Opened(model, frame, innermost) => {
+                    render_model_tile(model, innermost, frame, &shot, tile, background()).map_err(js)?
+                }
             };
             Ok(rgba_array(&image))
         })
@@ -328,17 +399,28 @@ impl Radiance {
             let mut state = state.try_borrow_mut().map_err(|_| busy())?;
             let model = state.snapshot().await.map_err(js)?;
             let mesh = page_mesh(&model).map_err(js)?;
-            let out = event_object("mesh", &[("vertices", (mesh.num_vertices() as f64).into()), ("faces", (mesh.num_triangles() as f64).into())]);
+            let out = event_object(
+                "mesh",
+                &[("vertices", (mesh.num_vertices() as f64).into()), ("faces", (mesh.num_triangles() as f64).into())],
+            );
             state.mesh = Some(mesh);
             Ok(out)
         })
     }
 
     /// The mesh from the orbit camera, shaded, RGBA8 (call [`Radiance::make_mesh`] first).
-    pub fn render_mesh(&self, eye: Vec<f32>, target: Vec<f32>, fov_y: f32, width: u32, height: u32) -> std::result::Result<js_sys::Uint8Array, JsValue> {
+    pub fn render_mesh(
+        &self,
+        eye: Vec<f32>,
+        target: Vec<f32>,
+        fov_y: f32,
+        width: u32,
+        height: u32,
+    ) -> std::result::Result<js_sys::Uint8Array, JsValue> {
         let shot = shot(&eye, &target, fov_y, width, height).map_err(js)?;
         let state = self.state.try_borrow().map_err(|_| busy())?;
-        let mesh = state.mesh.as_ref().ok_or_else(|| JsValue::from(JsError::new("there is no mesh yet: make one first")))?;
+        let mesh =
+            state.mesh.as_ref().ok_or_else(|| JsValue::from(JsError::new("there is no mesh yet: make one first")))?;
         let [r, g, b, _] = crate::view::BACKGROUND_RGBA;
         let image = render_mesh(mesh, &state.frame(), &shot, [r, g, b]).map_err(js)?;
         Ok(js_sys::Uint8Array::from(image.rgba.as_slice()))
@@ -348,7 +430,16 @@ impl Radiance {
     /// at the camera's distance and height, as PNG frames in a ZIP
     /// (`frame_000.png`, ...); `on_frame(done, total)` hears each one.
     #[allow(clippy::too_many_arguments)]
-    pub fn turntable(&self, eye: Vec<f32>, target: Vec<f32>, fov_y: f32, width: u32, height: u32, frames: u32, on_frame: js_sys::Function) -> js_sys::Promise {
+    pub fn turntable(
+        &self,
+        eye: Vec<f32>,
+        target: Vec<f32>,
+        fov_y: f32,
+        width: u32,
+        height: u32,
+        frames: u32,
+        on_frame: js_sys::Function,
+    ) -> js_sys::Promise {
         let state = self.state.clone();
         wasm_bindgen_futures::future_to_promise(async move {
             let first = shot(&eye, &target, fov_y, width, height).map_err(js)?;
@@ -361,8 +452,12 @@ impl Radiance {
                 let (camera, pose) = state.frame().world_camera(shot.eye, shot.target, shot.fov_y, width, height);
                 let image = match &state.field {
                     Field::Cpu(t) => t.render(&shot, background()).map_err(js)?,
-                    Field::Gpu(g) => g.trainer.render_view(&camera, &pose, width, height, background()).await.map_err(js)?.to_rgba8(),
-                    Field::Opened(model, frame, innermost) => render_model(model, innermost, frame, &shot, background()).map_err(js)?,
+                    Field::Gpu(g) => {
+                        g.trainer.render_view(&camera, &pose, width, height, background()).await.map_err(js)?.to_rgba8()
+                    }
+                    Field::Opened(model, frame, innermost) => {
+                        render_model(model, innermost, frame, &shot, background()).map_err(js)?
+                    }
                 };
                 files.push((format!("frame_{k:03}.png"), crate::synthetic::render::encode_png(&image).map_err(js)?));
                 let _ = on_frame.call2(&JsValue::NULL, &(k + 1).into(), &frames.into());
@@ -395,22 +490,37 @@ impl Radiance {
                 "mesh-obj" => crate::io::obj::write_obj(state.mesh.as_ref().expect("made above")).into_bytes(),
                 "mesh-glb" => crate::io::gltf::write_glb_mesh(state.mesh.as_ref().expect("made above")).map_err(js)?,
                 "dense-ply" => {
-                    let views: Vec<TrainView> = match &state.field {
-                        Field::Cpu(t) => t.views().to_vec(),
-                        Field::Gpu(g) => g.trainer.views().to_vec(),
-                        Field::Opened(..) => return Err(JsError::new("a field opened from a file has no photos to fuse depth from; export its mesh instead").into()),
-                    };
+                    let views: Vec<TrainView> =
+                        match &state.field {
+                            Field::Cpu(t) => t.views().to_vec(),
+                            Field::Gpu(g) => g.trainer.views().to_vec(),
+                            Field::Opened(..) => return Err(JsError::new(
+                                "a field opened from a file has no photos to fuse depth from; export its mesh instead",
+                            )
+                            .into()),
+                        };
                     let m = state.snapshot().await.map_err(js)?;
                     // About 80 x 60 rays a view, as with the 160 px copies the
                     // page trained on before: full-size views at the default
                     // stride of 2 would cast 16 times as many on one thread.
                     let longest = views.iter().map(|v| v.image.width.max(v.image.height)).max().unwrap_or(0);
                     let pixel_stride = longest.div_ceil(80).max(2);
-                    let options = crate::mesh::DensePointOptions { threads: 1, pixel_stride, march: m.march.clone(), ..Default::default() };
-                    let points = crate::mesh::dense_points(&m.field, &m.occupancy, &m.scene, &views, &options).map_err(js)?;
+                    let options = crate::mesh::DensePointOptions {
+                        threads: 1,
+                        pixel_stride,
+                        march: m.march.clone(),
+                        ..Default::default()
+                    };
+                    let points =
+                        crate::mesh::dense_points(&m.field, &m.occupancy, &m.scene, &views, &options).map_err(js)?;
                     crate::io::ply::write_ply_oriented(&points)
                 }
-                other => return Err(JsError::new(&format!("unknown radiance export {other:?}; one of weights, mesh-ply, mesh-obj, mesh-glb, dense-ply")).into()),
+                other => {
+                    return Err(JsError::new(&format!(
+                        "unknown radiance export {other:?}; one of weights, mesh-ply, mesh-obj, mesh-glb, dense-ply"
+                    ))
+                    .into())
+                }
             };
             Ok(js_sys::Uint8Array::from(bytes.as_slice()).into())
         })

@@ -9,7 +9,9 @@ use web_sys::{OffscreenCanvas, OffscreenCanvasRenderingContext2d};
 
 use super::{event_object, gpu_detail, js_error};
 use crate::gpu::GpuContext;
-use crate::view::{cpu_points, gpu_points::GpuPointRenderer, OrbitCamera, PointCloud, BACKGROUND_RGBA, DEFAULT_POINT_PX};
+use crate::view::{
+    cpu_points, gpu_points::GpuPointRenderer, OrbitCamera, PointCloud, BACKGROUND_RGBA, DEFAULT_POINT_PX,
+};
 
 /// What the page tells a person whose browser has no WebGPU.
 const NO_WEBGPU_MESSAGE: &str = "WebGPU is not available in this browser, so Instant3D works on the CPU: \
@@ -18,8 +20,15 @@ everything still runs, only slower. For full speed use a current Chrome or Edge,
 // One renderer per view worker for its whole life: boxing the GPU variant would buy nothing.
 #[allow(clippy::large_enum_variant)]
 enum Renderer {
-    Gpu { gpu: GpuContext, surface: wgpu::Surface<'static>, config: wgpu::SurfaceConfiguration, points: GpuPointRenderer },
-    Cpu { context: OffscreenCanvasRenderingContext2d },
+    Gpu {
+        gpu: GpuContext,
+        surface: wgpu::Surface<'static>,
+        config: wgpu::SurfaceConfiguration,
+        points: GpuPointRenderer,
+    },
+    Cpu {
+        context: OffscreenCanvasRenderingContext2d,
+    },
 }
 
 #[wasm_bindgen]
@@ -84,7 +93,14 @@ impl App {
             }
         };
         let cloud = crate::session::Session::new().preview_cloud();
-        let app = App { camera: OrbitCamera::new(glam::Vec3::new(0.0, 0.4, 0.0), 5.5), renderer, canvas, cloud, cloud_changed: true, on_event };
+        let app = App {
+            camera: OrbitCamera::new(glam::Vec3::new(0.0, 0.4, 0.0), 5.5),
+            renderer,
+            canvas,
+            cloud,
+            cloud_changed: true,
+            on_event,
+        };
         app.emit(backend_event);
         Ok(app)
     }
@@ -106,7 +122,11 @@ impl App {
     /// (and that becomes the view double-click returns to).
     pub fn set_cloud(&mut self, positions: &[f32], colors: &[u8], frame: bool) -> Result<(), JsError> {
         if !positions.len().is_multiple_of(3) || colors.len() != positions.len() / 3 * 4 {
-            return Err(JsError::new(&format!("set_cloud: {} coordinates and {} colour bytes do not describe whole points", positions.len(), colors.len())));
+            return Err(JsError::new(&format!(
+                "set_cloud: {} coordinates and {} colour bytes do not describe whole points",
+                positions.len(),
+                colors.len()
+            )));
         }
         let mut cloud = PointCloud::default();
         for (p, c) in positions.chunks_exact(3).zip(colors.chunks_exact(4)) {
@@ -186,7 +206,9 @@ impl App {
                     self.cloud_changed = false;
                 }
                 let frame = match surface.get_current_texture() {
-                    wgpu::CurrentSurfaceTexture::Success(frame) | wgpu::CurrentSurfaceTexture::Suboptimal(frame) => frame,
+                    wgpu::CurrentSurfaceTexture::Success(frame) | wgpu::CurrentSurfaceTexture::Suboptimal(frame) => {
+                        frame
+                    }
                     _ => {
                         // Lost or outdated: configure again and skip this frame.
                         surface.configure(&gpu.device, config);
@@ -194,13 +216,23 @@ impl App {
                     }
                 };
                 let view = frame.texture.create_view(&Default::default());
-                points.draw(&gpu.device, &gpu.queue, &view, (config.width, config.height), &clip_from_world, DEFAULT_POINT_PX, BACKGROUND_RGBA);
+                points.draw(
+                    &gpu.device,
+                    &gpu.queue,
+                    &view,
+                    (config.width, config.height),
+                    &clip_from_world,
+                    DEFAULT_POINT_PX,
+                    BACKGROUND_RGBA,
+                );
                 gpu.queue.present(frame);
             }
             Renderer::Cpu { context } => {
-                let rgba = cpu_points::render(&self.cloud, &clip_from_world, width, height, DEFAULT_POINT_PX, BACKGROUND_RGBA);
-                let image = web_sys::ImageData::new_with_u8_clamped_array_and_sh(wasm_bindgen::Clamped(&rgba), width, height)
-                    .map_err(|_| JsError::new("could not wrap the frame as ImageData"))?;
+                let rgba =
+                    cpu_points::render(&self.cloud, &clip_from_world, width, height, DEFAULT_POINT_PX, BACKGROUND_RGBA);
+                let image =
+                    web_sys::ImageData::new_with_u8_clamped_array_and_sh(wasm_bindgen::Clamped(&rgba), width, height)
+                        .map_err(|_| JsError::new("could not wrap the frame as ImageData"))?;
                 context.put_image_data(&image, 0.0, 0.0).map_err(|_| JsError::new("could not draw the frame"))?;
             }
         }

@@ -28,48 +28,23 @@ pub struct Case {
 /// A small model: two cameras, three images, points seen by all of them.
 pub fn small_model() -> Reconstruction {
     let mut recon = Reconstruction::new();
-    recon
-        .cameras
-        .insert(1, Camera::pinhole(50.0, 50.0, 32.0, 24.0, 64, 48));
-    recon
-        .cameras
-        .insert(2, Camera::pinhole(60.0, 61.0, 32.0, 24.0, 64, 48));
+    recon.cameras.insert(1, Camera::pinhole(50.0, 50.0, 32.0, 24.0, 64, 48));
+    recon.cameras.insert(2, Camera::pinhole(60.0, 61.0, 32.0, 24.0, 64, 48));
     for id in 1..=3u32 {
         let keypoints = (0..4)
-            .map(|k| Keypoint {
-                xy: Vector2::new(10.0 + k as f64, 20.0),
-                point3d_id: Some(k as u64 + 1),
-            })
+            .map(|k| Keypoint { xy: Vector2::new(10.0 + k as f64, 20.0), point3d_id: Some(k as u64 + 1) })
             .collect();
-        let pose = Rigid3::from_wxyz(
-            [1.0, 0.0, 0.0, 0.0],
-            Vector3::new(id as f64 * 0.3, 0.0, 4.0),
-        );
+        let pose = Rigid3::from_wxyz([1.0, 0.0, 0.0, 0.0], Vector3::new(id as f64 * 0.3, 0.0, 4.0));
         recon.images.insert(
             id,
-            Image {
-                name: format!("photo_{id}.jpg"),
-                camera_id: 1 + id % 2,
-                cam_from_world: pose,
-                keypoints,
-            },
+            Image { name: format!("photo_{id}.jpg"), camera_id: 1 + id % 2, cam_from_world: pose, keypoints },
         );
     }
     for k in 0..4u64 {
-        let track = (1..=3)
-            .map(|id| TrackElement {
-                image_id: id,
-                point2d_idx: k as u32,
-            })
-            .collect();
+        let track = (1..=3).map(|id| TrackElement { image_id: id, point2d_idx: k as u32 }).collect();
         recon.points3d.insert(
             k + 1,
-            Point3D {
-                xyz: Vector3::new(k as f64 * 0.1, 0.2, 0.3),
-                rgb: [200, 100, 50],
-                error: 0.5,
-                track,
-            },
+            Point3D { xyz: Vector3::new(k as f64 * 0.1, 0.2, 0.3), rgb: [200, 100, 50], error: 0.5, track },
         );
     }
     recon.check().expect("the small model is whole");
@@ -79,38 +54,24 @@ pub fn small_model() -> Reconstruction {
 /// A tiny field's weight file (about 35 KB): 2 levels, 2^8 entries, 8^3 occupancy.
 pub fn tiny_weights() -> Vec<u8> {
     let field_options = FieldOptions {
-        grid: HashGridOptions {
-            levels: 2,
-            log2_table_size: 8,
-            base_resolution: 2,
-            finest_resolution: 4,
-        },
+        grid: HashGridOptions { levels: 2, log2_table_size: 8, base_resolution: 2, finest_resolution: 4 },
         seed: 7,
     };
     let field = Field::new(&field_options).unwrap();
-    let occupancy = OccupancyGrid::new(&OccupancyOptions {
-        resolution: 8,
-        ..Default::default()
-    })
-    .unwrap();
+    let occupancy = OccupancyGrid::new(&OccupancyOptions { resolution: 8, ..Default::default() }).unwrap();
     let scene = SceneBox::new(Vector3::zeros(), 4.0).unwrap();
     instant3d::nerf::weights::encode(
         &field,
         &field_options,
         &occupancy,
-        &MarchOptions {
-            step: 0.05,
-            ..Default::default()
-        },
+        &MarchOptions { step: 0.05, ..Default::default() },
         &scene,
         3,
     )
 }
 
 fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-        (h ^ *b as u64).wrapping_mul(0x0000_0100_0000_01b3)
-    })
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ *b as u64).wrapping_mul(0x0000_0100_0000_01b3))
 }
 
 /// A weight file with u32 header words replaced (byte offset, value), its checksum made good again.
@@ -138,12 +99,7 @@ pub mod at {
 }
 
 /// A share file as `Session::export_share` writes it, from these parts.
-pub fn share_file(
-    cameras: Vec<u8>,
-    images: Vec<u8>,
-    points: Vec<u8>,
-    weights: Option<Vec<u8>>,
-) -> Vec<u8> {
+pub fn share_file(cameras: Vec<u8>, images: Vec<u8>, points: Vec<u8>, weights: Option<Vec<u8>>) -> Vec<u8> {
     let manifest = Json::object([
         ("format", Json::String("instant3d-share".into())),
         ("version", Json::Number(1.0)),
@@ -152,10 +108,7 @@ pub fn share_file(
         ("unregistered", Json::Array(vec![])),
     ]);
     let mut files = vec![
-        (
-            "instant3d-share.json".to_string(),
-            manifest.to_pretty_string().into_bytes(),
-        ),
+        ("instant3d-share.json".to_string(), manifest.to_pretty_string().into_bytes()),
         ("sparse/0/cameras.bin".to_string(), cameras),
         ("sparse/0/images.bin".to_string(), images),
         ("sparse/0/points3D.bin".to_string(), points),
@@ -172,23 +125,14 @@ pub fn good_share_file() -> Vec<u8> {
 }
 
 fn open_share(bytes: &[u8]) -> instant3d::Result<()> {
-    Session::new()
-        .open_share("stranger.instant3d", bytes)
-        .map(|_| ())
+    Session::new().open_share("stranger.instant3d", bytes).map(|_| ())
 }
 
 fn render_weights(bytes: &[u8]) -> instant3d::Result<()> {
     let model = instant3d::nerf::weights::decode(bytes)?;
     let camera = Camera::pinhole(8.0, 8.0, 4.0, 4.0, 8, 8);
     model
-        .render(
-            &camera,
-            &Rigid3::from_wxyz([1.0, 0.0, 0.0, 0.0], Vector3::new(0.0, 0.0, 4.0)),
-            8,
-            8,
-            [0.0; 3],
-            1,
-        )
+        .render(&camera, &Rigid3::from_wxyz([1.0, 0.0, 0.0, 0.0], Vector3::new(0.0, 0.0, 4.0)), 8, 8, [0.0; 3], 1)
         .map(|_| ())
 }
 
@@ -209,10 +153,7 @@ fn colmap_binary_with_images(images: Vec<u8>) -> instant3d::Result<()> {
 pub fn png_claiming(width: u32, height: u32) -> Vec<u8> {
     let mut bytes = Vec::new();
     image::DynamicImage::new_luma8(8, 8)
-        .write_to(
-            &mut std::io::Cursor::new(&mut bytes),
-            image::ImageFormat::Png,
-        )
+        .write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
         .unwrap();
     // signature 8 | length 4 | "IHDR" 4 | width 4 | height 4 ... | crc over "IHDR" + 13 bytes
     bytes[16..20].copy_from_slice(&width.to_be_bytes());
@@ -226,15 +167,9 @@ pub fn png_claiming(width: u32, height: u32) -> Vec<u8> {
 pub fn jpeg_claiming(width: u16, height: u16) -> Vec<u8> {
     let mut bytes = Vec::new();
     image::DynamicImage::new_rgb8(16, 16)
-        .write_to(
-            &mut std::io::Cursor::new(&mut bytes),
-            image::ImageFormat::Jpeg,
-        )
+        .write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Jpeg)
         .unwrap();
-    let sof = bytes
-        .windows(2)
-        .position(|w| w == [0xFF, 0xC0])
-        .expect("a baseline frame header");
+    let sof = bytes.windows(2).position(|w| w == [0xFF, 0xC0]).expect("a baseline frame header");
     // FF C0 | length 2 | precision 1 | height 2 | width 2
     bytes[sof + 5..sof + 7].copy_from_slice(&height.to_be_bytes());
     bytes[sof + 7..sof + 9].copy_from_slice(&width.to_be_bytes());
@@ -391,31 +326,19 @@ pub const CASES: &[Case] = &[
         name: "colmap binary: zero quaternion",
         kind: "corrupt-file",
         words: "quaternion",
-        run: || {
-            colmap_binary_with_images(images_bin_with(|b| {
-                b[12..20].copy_from_slice(&0f64.to_le_bytes())
-            }))
-        },
+        run: || colmap_binary_with_images(images_bin_with(|b| b[12..20].copy_from_slice(&0f64.to_le_bytes()))),
     },
     Case {
         name: "colmap binary: NaN translation",
         kind: "corrupt-file",
         words: "finite",
-        run: || {
-            colmap_binary_with_images(images_bin_with(|b| {
-                b[44..52].copy_from_slice(&f64::NAN.to_le_bytes())
-            }))
-        },
+        run: || colmap_binary_with_images(images_bin_with(|b| b[44..52].copy_from_slice(&f64::NAN.to_le_bytes()))),
     },
     Case {
         name: "colmap binary: image of a missing camera",
         kind: "corrupt-file",
         words: "does not exist",
-        run: || {
-            colmap_binary_with_images(images_bin_with(|b| {
-                b[68..72].copy_from_slice(&99u32.to_le_bytes())
-            }))
-        },
+        run: || colmap_binary_with_images(images_bin_with(|b| b[68..72].copy_from_slice(&99u32.to_le_bytes()))),
     },
     Case {
         name: "colmap binary: NaN point",
@@ -443,12 +366,8 @@ pub const CASES: &[Case] = &[
         words: "not a finite number",
         run: || {
             let t = instant3d::io::colmap::write_text(&small_model()).unwrap();
-            instant3d::io::colmap::read_text(
-                &t.cameras,
-                &t.images,
-                &t.points3d.replacen(" 0.2 ", " nan ", 1),
-            )
-            .map(|_| ())
+            instant3d::io::colmap::read_text(&t.cameras, &t.images, &t.points3d.replacen(" 0.2 ", " nan ", 1))
+                .map(|_| ())
         },
     },
     Case {
@@ -457,12 +376,8 @@ pub const CASES: &[Case] = &[
         words: "not a finite number",
         run: || {
             let t = instant3d::io::colmap::write_text(&small_model()).unwrap();
-            instant3d::io::colmap::read_text(
-                &t.cameras.replacen(" 50 ", " inf ", 1),
-                &t.images,
-                &t.points3d,
-            )
-            .map(|_| ())
+            instant3d::io::colmap::read_text(&t.cameras.replacen(" 50 ", " inf ", 1), &t.images, &t.points3d)
+                .map(|_| ())
         },
     },
     Case {
@@ -471,12 +386,8 @@ pub const CASES: &[Case] = &[
         words: "does not link back",
         run: || {
             let t = instant3d::io::colmap::write_text(&small_model()).unwrap();
-            instant3d::io::colmap::read_text(
-                &t.cameras,
-                &t.images,
-                &format!("{}77 0 0 0 1 2 3 0.5 3 9\n", t.points3d),
-            )
-            .map(|_| ())
+            instant3d::io::colmap::read_text(&t.cameras, &t.images, &format!("{}77 0 0 0 1 2 3 0.5 3 9\n", t.points3d))
+                .map(|_| ())
         },
     },
     Case {
@@ -484,12 +395,8 @@ pub const CASES: &[Case] = &[
         kind: "corrupt-file",
         words: "finite",
         run: || {
-            instant3d::io::transforms_json::read_transforms_json(
-                "transforms.json",
-                &transforms_json("1e999"),
-                None,
-            )
-            .map(|_| ())
+            instant3d::io::transforms_json::read_transforms_json("transforms.json", &transforms_json("1e999"), None)
+                .map(|_| ())
         },
     },
     Case {
@@ -539,11 +446,7 @@ pub const CASES: &[Case] = &[
         kind: "limit-exceeded",
         words: "pixels on a side",
         run: || {
-            let decoded = instant3d::io::image::DecodedImage {
-                width: 70_000,
-                height: 70_000,
-                rgba: vec![0; 16],
-            };
+            let decoded = instant3d::io::image::DecodedImage { width: 70_000, height: 70_000, rgba: vec![0; 16] };
             instant3d::io::image::intake_rgba("big.heic", decoded, &Default::default()).map(|_| ())
         },
     },

@@ -171,7 +171,9 @@ pub async fn check_sift_parity(gpu: &GpuContext) {
     let gpu_space = build_scale_space_gpu(gpu, &plan).await.expect("GPU scale space");
     assert_eq!(cpu_space.gaussians.len(), gpu_space.gaussians.len(), "octaves");
     let mut worst = 0f32;
-    for (cpu_octave, gpu_octave) in cpu_space.gaussians.iter().chain(&cpu_space.dogs).zip(gpu_space.gaussians.iter().chain(&gpu_space.dogs)) {
+    for (cpu_octave, gpu_octave) in
+        cpu_space.gaussians.iter().chain(&cpu_space.dogs).zip(gpu_space.gaussians.iter().chain(&gpu_space.dogs))
+    {
         assert_eq!(cpu_octave.len(), gpu_octave.len());
         for (c, g) in cpu_octave.iter().zip(gpu_octave) {
             assert_eq!((c.width, c.height), (g.width, g.height));
@@ -196,7 +198,13 @@ pub async fn check_sift_parity(gpu: &GpuContext) {
     let mut close = 0usize;
     for (i, twin) in twins.iter().enumerate() {
         if let Some(j) = twin {
-            let d = cpu.descriptor(i).iter().zip(gpu_features.descriptor(*j)).map(|(&a, &b)| (a as i32 - b as i32).abs()).max().unwrap_or(0);
+            let d = cpu
+                .descriptor(i)
+                .iter()
+                .zip(gpu_features.descriptor(*j))
+                .map(|(&a, &b)| (a as i32 - b as i32).abs())
+                .max()
+                .unwrap_or(0);
             worst_byte = worst_byte.max(d);
             close += usize::from(d <= DESCRIPTOR_TOLERANCE_BYTES);
         }
@@ -214,10 +222,16 @@ pub async fn check_sift_parity(gpu: &GpuContext) {
     // Matches: the image against itself shifted by (5, 3) px and brightened,
     // matched on each path; at least 99 % of the CPU's matches are the GPU's
     // (compared by keypoint position, since indices may differ).
-    let shifted = Plane::from_pixels(w, h, (0..w * h).map(|i| {
-        let (x, y) = ((i % w).saturating_sub(5), (i / w).saturating_sub(3));
-        (image.data[y * w + x] * 0.9 + 0.08).min(1.0)
-    }).collect());
+    let shifted = Plane::from_pixels(
+        w,
+        h,
+        (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w).saturating_sub(5), (i / w).saturating_sub(3));
+                (image.data[y * w + x] * 0.9 + 0.08).min(1.0)
+            })
+            .collect(),
+    );
     let cpu_b = detect_and_describe(w, h, &shifted.data, &options).expect("CPU SIFT");
     let gpu_b = detect_and_describe_gpu(gpu, w, h, &shifted.data, &options).await.expect("GPU SIFT");
     let options_m = MatchOptions::default();
@@ -238,6 +252,10 @@ pub async fn check_sift_parity(gpu: &GpuContext) {
         .count();
     let correct = cpu_matches.iter().filter(|m| ((m[0] + 5.0 - m[2]).hypot(m[1] + 3.0 - m[3])) <= 1.0).count();
     println!("SIFT match parity: {same} of {} CPU matches are GPU matches ({} GPU matches); {correct} CPU matches within 1 px of the true shift", cpu_matches.len(), gpu_matches.len());
-    assert!(cpu_matches.len() > 50 && correct as f64 >= 0.9 * cpu_matches.len() as f64, "{correct} of {} matches are right", cpu_matches.len());
+    assert!(
+        cpu_matches.len() > 50 && correct as f64 >= 0.9 * cpu_matches.len() as f64,
+        "{correct} of {} matches are right",
+        cpu_matches.len()
+    );
     assert!(same as f64 >= 0.99 * cpu_matches.len() as f64, "{same} of {} matches agree", cpu_matches.len());
 }

@@ -41,7 +41,10 @@ fn test_field(seed: u64) -> Field {
 }
 
 fn test_field_with_levels(seed: u64, levels: usize) -> Field {
-    let options = FieldOptions { grid: HashGridOptions { levels, log2_table_size: 12, base_resolution: 4, finest_resolution: 96 }, seed };
+    let options = FieldOptions {
+        grid: HashGridOptions { levels, log2_table_size: 12, base_resolution: 4, finest_resolution: 96 },
+        seed,
+    };
     let mut field = Field::new(&options).unwrap();
     let mut rng = Rng::new(seed + 100);
     for v in &mut field.grid.table {
@@ -123,7 +126,10 @@ pub async fn hash_encoding_forward_and_fixed_point_backward_match_cpu(gpu: &GpuC
         }
         let rel = worst / max_abs(&cpu_grad);
         println!("hash backward at |d| ~ {magnitude:e}: worst difference {worst:e} ({rel:e} of the largest gradient), {:.2} of the tolerance", worst_excess);
-        assert!(worst_excess <= 1.0, "hash backward at {magnitude}: worst difference {worst} exceeds the tolerance by {worst_excess}x");
+        assert!(
+            worst_excess <= 1.0,
+            "hash backward at {magnitude}: worst difference {worst} exceeds the tolerance by {worst_excess}x"
+        );
         // Relative to the largest gradient: f32 order effects at order-1
         // gradients (~1e-6); at 1e-4 the quantum (6e-8 against contributions
         // of ~1e-5) dominates, measured 1.9e-3.
@@ -148,7 +154,8 @@ async fn check_mlp_parity(gpu: &GpuContext, kernels: &NerfKernels, field: &Field
     let points = random_points(2100, &mut rng);
     let dirs = random_dirs(points.len(), &mut rng);
     let mut record = vec![0.0; field.record_len()];
-    let cpu: Vec<(f32, [f32; 3])> = points.iter().zip(&dirs).map(|(p, d)| field.forward(*p, &view_encoding(*d), &mut record)).collect();
+    let cpu: Vec<(f32, [f32; 3])> =
+        points.iter().zip(&dirs).map(|(p, d)| field.forward(*p, &view_encoding(*d), &mut record)).collect();
     let gpu_out = nerf_gpu::mlp::forward(&gpu, kernels, field, &points, &dirs).await.unwrap();
     let (mut worst_sigma, mut worst_rgb) = (0.0f32, 0.0f32);
     for ((cs, crgb), (gs, grgb)) in cpu.iter().zip(&gpu_out) {
@@ -170,7 +177,11 @@ async fn check_mlp_parity(gpu: &GpuContext, kernels: &NerfKernels, field: &Field
     let d_out: Vec<[f32; 4]> = (0..points.len())
         .map(|i| {
             let row = [0; 4].map(|_| rng.uniform(-1.0, 1.0) as f32 * 1e-2);
-            if (128..320).contains(&i) || i % 7 == 3 { [0.0; 4] } else { row }
+            if (128..320).contains(&i) || i % 7 == 3 {
+                [0.0; 4]
+            } else {
+                row
+            }
         })
         .collect();
     let mut grads = field.zero_grads();
@@ -195,7 +206,9 @@ async fn check_mlp_parity(gpu: &GpuContext, kernels: &NerfKernels, field: &Field
     }
 }
 
-fn ring_views(n: usize) -> (Vec<(instant3d::geometry::Camera, instant3d::geometry::Rigid3)>, instant3d::nerf::SceneBox) {
+fn ring_views(
+    n: usize,
+) -> (Vec<(instant3d::geometry::Camera, instant3d::geometry::Rigid3)>, instant3d::nerf::SceneBox) {
     let camera = instant3d::geometry::Camera::pinhole(40.0, 42.0, 16.5, 15.5, 32, 32);
     let centre = nalgebra::Vector3::new(0.2, -0.1, 0.3);
     let poses = instant3d::synthetic::scene::camera_ring(n, 3.0, 1.0, &centre);
@@ -224,20 +237,35 @@ pub async fn ray_generation_and_occupancy_sampler_match_cpu(gpu: &GpuContext, ke
             scene.ray_through_pixel(camera, pose, nalgebra::Vector2::new(j.pixel[0] as f64, j.pixel[1] as f64))
         })
         .collect();
-    let worst = cpu_rays.iter().zip(&gpu_rays).map(|(c, g)| worst_abs(&c.origin, &g.origin).max(worst_abs(&c.dir, &g.dir))).fold(0.0, f32::max);
+    let worst = cpu_rays
+        .iter()
+        .zip(&gpu_rays)
+        .map(|(c, g)| worst_abs(&c.origin, &g.origin).max(worst_abs(&c.dir, &g.dir)))
+        .fold(0.0, f32::max);
     println!("ray generation: worst difference {worst:e}");
     // f32 pinhole maths against the CPU's f64: a few ulp of order-1 values.
     assert!(worst <= 2e-6, "rays: worst difference {worst}");
 
     // A ball of density in a 32^3 occupancy grid; the sampler must skip the rest.
-    let mut grid = OccupancyGrid::new(&OccupancyOptions { resolution: 32, warmup_steps: 1, ..Default::default() }).unwrap();
+    let mut grid =
+        OccupancyGrid::new(&OccupancyOptions { resolution: 32, warmup_steps: 1, ..Default::default() }).unwrap();
     let ball = |p: [f32; 3]| if p.iter().map(|x| (x - 0.5) * (x - 0.5)).sum::<f32>() < 0.09 { 50.0 } else { 0.0 };
     grid.maybe_update(0, &ball, 0.01, &mut rng, 1);
     let occupied = grid.occupied_fraction();
     assert!((0.05..0.3).contains(&occupied), "ball occupies {occupied}");
-    let field = Field::new(&FieldOptions { grid: HashGridOptions { levels: 4, log2_table_size: 10, base_resolution: 4, finest_resolution: 32 }, seed: 1 }).unwrap();
-    let march = MarchOptions { step: 3f32.sqrt() / 128.0, max_samples: 300, min_transmittance: 1e-4, ..Default::default() };
-    let spec = nerf_gpu::march::SampleSpec { max_samples: 300, step: march.step, min_transmittance: march.min_transmittance, occupancy_resolution: 32 };
+    let field = Field::new(&FieldOptions {
+        grid: HashGridOptions { levels: 4, log2_table_size: 10, base_resolution: 4, finest_resolution: 32 },
+        seed: 1,
+    })
+    .unwrap();
+    let march =
+        MarchOptions { step: 3f32.sqrt() / 128.0, max_samples: 300, min_transmittance: 1e-4, ..Default::default() };
+    let spec = nerf_gpu::march::SampleSpec {
+        max_samples: 300,
+        step: march.step,
+        min_transmittance: march.min_transmittance,
+        occupancy_resolution: 32,
+    };
     let jitters: Vec<f32> = jobs.iter().map(|j| j.jitter).collect();
     let gpu_samples = nerf_gpu::march::sample(gpu, kernels, &spec, &grid, &cpu_rays, &jitters).await.unwrap();
     let mut scratch = RayScratch::default();
@@ -267,7 +295,8 @@ pub async fn ray_generation_and_occupancy_sampler_match_cpu(gpu: &GpuContext, ke
 pub async fn compositing_loss_and_backward_match_cpu(gpu: &GpuContext, kernels: &NerfKernels) {
     let mut rng = Rng::new(6);
     let n_rays = 300;
-    let spec = nerf_gpu::march::SampleSpec { max_samples: 48, step: 0.05, min_transmittance: 1e-4, occupancy_resolution: 1 };
+    let spec =
+        nerf_gpu::march::SampleSpec { max_samples: 48, step: 0.05, min_transmittance: 1e-4, occupancy_resolution: 1 };
     // Every third ray is nearly opaque, so compositing must stop where the CPU marcher does.
     let samples: Vec<Vec<(f32, [f32; 3])>> = (0..n_rays)
         .map(|r| {
@@ -303,7 +332,10 @@ pub async fn compositing_loss_and_backward_match_cpu(gpu: &GpuContext, kernels: 
         let (mut d_sigmas, mut d_rgbs) = (vec![0.0; used], vec![[0.0; 3]; used]);
         composite_backward(&sigmas, &rgbs, &dts, &out, d_rgb, &mut d_sigmas, &mut d_rgbs);
         let g = &gpu_out[r];
-        worst_c = worst_c.max(worst_abs(&out.rgb, &g.rgb)).max((out.transmittance - g.transmittance).abs()).max((sq - g.squared_error).abs());
+        worst_c = worst_c
+            .max(worst_abs(&out.rgb, &g.rgb))
+            .max((out.transmittance - g.transmittance).abs())
+            .max((sq - g.squared_error).abs());
         worst_d = worst_d.max(worst_abs(&d_rgb, &g.d_rgb) / scale);
         for i in 0..samples[r].len() {
             let cpu_row = if i < used { [d_sigmas[i], d_rgbs[i][0], d_rgbs[i][1], d_rgbs[i][2]] } else { [0.0; 4] };
@@ -333,7 +365,9 @@ pub async fn adam_matches_cpu(gpu: &GpuContext, kernels: &NerfKernels) {
     let n = 5000;
     let params: Vec<f32> = (0..n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
     // Gradients over eight orders of magnitude, and some exact zeros.
-    let grads: Vec<f32> = (0..n).map(|i| if i % 50 == 0 { 0.0 } else { (rng.uniform(-1.0, 1.0) * 10f64.powf(rng.uniform(-8.0, 0.0))) as f32 }).collect();
+    let grads: Vec<f32> = (0..n)
+        .map(|i| if i % 50 == 0 { 0.0 } else { (rng.uniform(-1.0, 1.0) * 10f64.powf(rng.uniform(-8.0, 0.0))) as f32 })
+        .collect();
     let (mut cpu, mut m, mut v) = (params.clone(), vec![0.0; n], vec![0.0; n]);
     for t in 1..=3 {
         cpu_adam(&mut cpu, &mut m, &mut v, &grads, 1e-2, t);
@@ -357,14 +391,25 @@ pub async fn occupancy_update_matches_cpu(gpu: &GpuContext, kernels: &NerfKernel
     let mut densities: Vec<f32> = (0..400).map(|_| field.density_at([0; 3].map(|_| probe.next_f64() as f32))).collect();
     densities.sort_by(f32::total_cmp);
     let step = 0.01 / densities[200];
-    let options = OccupancyOptions { resolution, warmup_steps: 1, update_interval: 1, cells_per_update: 700, decay: 0.6, threshold: 0.01, ..Default::default() };
+    let options = OccupancyOptions {
+        resolution,
+        warmup_steps: 1,
+        update_interval: 1,
+        cells_per_update: 700,
+        decay: 0.6,
+        threshold: 0.01,
+        ..Default::default()
+    };
     let mut grid = OccupancyGrid::new(&options).unwrap();
     let density = |p: [f32; 3]| field.density_at(p);
     let seed = 10;
     let mut cpu_rng = Rng::new(seed);
     // The same draws as `maybe_update`, replayed: a full pass, then two partial updates.
     let mut draws = Rng::new(seed);
-    let point_in = |c: usize, rng: &mut Rng| [c % resolution, c / resolution % resolution, c / (resolution * resolution)].map(|k| ((k as f64 + rng.next_f64()) / resolution as f64) as f32);
+    let point_in = |c: usize, rng: &mut Rng| {
+        [c % resolution, c / resolution % resolution, c / (resolution * resolution)]
+            .map(|k| ((k as f64 + rng.next_f64()) / resolution as f64) as f32)
+    };
     let mut updates = Vec::new();
     let all: Vec<usize> = (0..cells).collect();
     let points = all.iter().map(|c| point_in(*c, &mut draws)).collect();
@@ -373,18 +418,33 @@ pub async fn occupancy_update_matches_cpu(gpu: &GpuContext, kernels: &NerfKernel
     let after_full = grid.occupied_fraction();
     for step_index in 1..3 {
         let occupied: Vec<usize> = (0..cells).filter(|c| grid.is_occupied_cell(*c)).collect();
-        let mut chosen: Vec<usize> = (0..options.cells_per_update).map(|_| draws.below(cells as u64) as usize).collect();
+        let mut chosen: Vec<usize> =
+            (0..options.cells_per_update).map(|_| draws.below(cells as u64) as usize).collect();
         chosen.extend((0..options.cells_per_update).map(|_| occupied[draws.below(occupied.len() as u64) as usize]));
         let points = chosen.iter().map(|c| point_in(*c, &mut draws)).collect();
         updates.push((chosen, points));
         assert!(grid.maybe_update(step_index, &density, step, &mut cpu_rng, 1));
     }
-    let (values, bits) = nerf_gpu::optim::occupancy_updates(gpu, kernels, &field, resolution, &updates, step, options.decay, options.threshold).await.unwrap();
+    let (values, bits) = nerf_gpu::optim::occupancy_updates(
+        gpu,
+        kernels,
+        &field,
+        resolution,
+        &updates,
+        step,
+        options.decay,
+        options.threshold,
+    )
+    .await
+    .unwrap();
     let gpu_occupied = |c: usize| bits[c / 32] >> (c % 32) & 1 == 1;
     let agree = (0..cells).filter(|c| gpu_occupied(*c) == grid.is_occupied_cell(*c)).count();
     let fraction = grid.occupied_fraction();
     println!("occupancy: {agree} of {cells} cells agree; occupied {after_full:.3} after the full pass, {fraction:.3} after two partial updates; values up to {:e}", max_abs(&values));
-    assert!((0.2..0.8).contains(&after_full) && fraction < after_full, "the update did not decay anything ({after_full} -> {fraction})");
+    assert!(
+        (0.2..0.8).contains(&after_full) && fraction < after_full,
+        "the update did not decay anything ({after_full} -> {fraction})"
+    );
     // A value within f32 error of the threshold may fall either side.
     assert!(agree >= cells - 2, "only {agree} of {cells} cells agree");
 }
@@ -415,7 +475,8 @@ pub mod sphere {
                 let (mut sum, mut cover) = ([0.0f64; 3], 0.0);
                 for sy in 0..3 {
                     for sx in 0..3 {
-                        let pixel = Vector2::new(x as f64 + (sx as f64 + 0.5) / 3.0, y as f64 + (sy as f64 + 0.5) / 3.0);
+                        let pixel =
+                            Vector2::new(x as f64 + (sx as f64 + 0.5) / 3.0, y as f64 + (sy as f64 + 0.5) / 3.0);
                         let dir = world_from_cam.transform_vector(&camera.ray_from_img(&pixel));
                         let b = origin.dot(&dir);
                         let disc = b * b - (origin.norm_squared() - RADIUS * RADIUS);
@@ -440,9 +501,18 @@ pub mod sphere {
 
 pub fn sphere_options() -> instant3d::nerf::TrainOptions {
     instant3d::nerf::TrainOptions {
-        field: FieldOptions { grid: HashGridOptions { levels: 8, log2_table_size: 14, base_resolution: 4, finest_resolution: 96 }, seed: 5 },
+        field: FieldOptions {
+            grid: HashGridOptions { levels: 8, log2_table_size: 14, base_resolution: 4, finest_resolution: 96 },
+            seed: 5,
+        },
         march: MarchOptions { step: 3f32.sqrt() / 40.0, ..Default::default() },
-        occupancy: OccupancyOptions { resolution: 32, warmup_steps: 4, update_interval: 2, cells_per_update: 2048, ..Default::default() },
+        occupancy: OccupancyOptions {
+            resolution: 32,
+            warmup_steps: 4,
+            update_interval: 2,
+            cells_per_update: 2048,
+            ..Default::default()
+        },
         rays_per_batch: 128,
         threads: 2,
         seed: 11,
@@ -463,11 +533,18 @@ pub async fn a_short_gpu_training_run_reaches_the_cpu_psnr(gpu: &GpuContext, _ke
     let origin = nalgebra::Vector3::zeros();
     let views: Vec<TrainView> = instant3d::synthetic::scene::camera_ring(12, 2.6, 1.2, &origin)
         .into_iter()
-        .map(|cam_from_world| TrainView { camera: sphere::camera(), cam_from_world, image: sphere::render(&sphere::camera(), &cam_from_world) })
+        .map(|cam_from_world| TrainView {
+            camera: sphere::camera(),
+            cam_from_world,
+            image: sphere::render(&sphere::camera(), &cam_from_world),
+        })
         .collect();
     let scene = SceneBox::new(origin, 2.0).unwrap();
     let held_out = instant3d::synthetic::scene::camera_ring(12, 2.6, 1.5, &origin)[0]
-        * instant3d::geometry::Rigid3::new(nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Vector3::z_axis(), std::f64::consts::PI / 12.0), nalgebra::Vector3::zeros());
+        * instant3d::geometry::Rigid3::new(
+            nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Vector3::z_axis(), std::f64::consts::PI / 12.0),
+            nalgebra::Vector3::zeros(),
+        );
     let truth = RgbImage::from_rgba_over(&sphere::render(&sphere::camera(), &held_out), [1.0; 3]);
     let options = sphere_options();
     // Both fields are rendered by the same CPU renderer through an all-occupied
@@ -475,7 +552,19 @@ pub async fn a_short_gpu_training_run_reaches_the_cpu_psnr(gpu: &GpuContext, _ke
     let mut everywhere = OccupancyGrid::new(&OccupancyOptions { resolution: 8, ..Default::default() }).unwrap();
     everywhere.set_all(1.0);
     let score = |field: &Field| {
-        let image = render_view(field, &everywhere, &scene, &sphere::camera(), &held_out, sphere::SIDE_PX, sphere::SIDE_PX, [1.0; 3], &options.march, 2).unwrap();
+        let image = render_view(
+            field,
+            &everywhere,
+            &scene,
+            &sphere::camera(),
+            &held_out,
+            sphere::SIDE_PX,
+            sphere::SIDE_PX,
+            [1.0; 3],
+            &options.march,
+            2,
+        )
+        .unwrap();
         psnr(&image, &truth).unwrap()
     };
 
@@ -509,7 +598,8 @@ pub async fn a_short_gpu_training_run_reaches_the_cpu_psnr(gpu: &GpuContext, _ke
     let gpu_field = trainer.download_field().await.unwrap();
     let gpu_psnr = score(&gpu_field);
     // The same view rendered on the GPU, through the GPU's occupancy grid.
-    let gpu_image = trainer.render_view(&sphere::camera(), &held_out, sphere::SIDE_PX, sphere::SIDE_PX, [1.0; 3]).await.unwrap();
+    let gpu_image =
+        trainer.render_view(&sphere::camera(), &held_out, sphere::SIDE_PX, sphere::SIDE_PX, [1.0; 3]).await.unwrap();
     let gpu_render_psnr = psnr(&gpu_image, &truth).unwrap();
     let occupied = trainer.occupied_fraction().await.unwrap();
     println!(
@@ -523,13 +613,27 @@ pub async fn a_short_gpu_training_run_reaches_the_cpu_psnr(gpu: &GpuContext, _ke
     // takes the CPU render's samples: the images agree to f32 rounding.
     println!("GPU render of the held-out view: {gpu_render_psnr:.3} dB, CPU render of the GPU field {gpu_psnr:.3} dB");
     if occupied == 1.0 {
-        let cpu_image = render_view(&gpu_field, &everywhere, &scene, &sphere::camera(), &held_out, sphere::SIDE_PX, sphere::SIDE_PX, [1.0; 3], &options.march, 2).unwrap();
+        let cpu_image = render_view(
+            &gpu_field,
+            &everywhere,
+            &scene,
+            &sphere::camera(),
+            &held_out,
+            sphere::SIDE_PX,
+            sphere::SIDE_PX,
+            [1.0; 3],
+            &options.march,
+            2,
+        )
+        .unwrap();
         let worst = worst_abs(&cpu_image.rgb, &gpu_image.rgb);
         println!("GPU vs CPU render: worst pixel difference {worst:e}");
         assert!(worst <= 1e-4, "renders differ by {worst}");
     }
-    assert!((gpu_render_psnr - gpu_psnr).abs() <= 0.05, "GPU render {gpu_render_psnr:.3} dB vs CPU render {gpu_psnr:.3} dB of the same field");
+    assert!(
+        (gpu_render_psnr - gpu_psnr).abs() <= 0.05,
+        "GPU render {gpu_render_psnr:.3} dB vs CPU render {gpu_psnr:.3} dB of the same field"
+    );
     let cpu_occupied = cpu.occupancy.occupied_fraction();
     assert!((occupied - cpu_occupied).abs() < 0.02, "occupied: GPU {occupied}, CPU {cpu_occupied}");
 }
-

@@ -76,7 +76,14 @@ fn features() -> Result {
                 .arg(&database)
                 .arg("--image_path")
                 .arg(&images)
-                .args(["--SiftExtraction.use_gpu", "0", "--SiftExtraction.num_threads", "1", "--ImageReader.single_camera", "1"])
+                .args([
+                    "--SiftExtraction.use_gpu",
+                    "0",
+                    "--SiftExtraction.num_threads",
+                    "1",
+                    "--ImageReader.single_camera",
+                    "1",
+                ])
                 .env("QT_QPA_PLATFORM", "offscreen"),
         )?;
         let colmap_seconds = start.elapsed().as_secs_f64();
@@ -93,11 +100,19 @@ fn features_wasm() -> Result {
     let root = root();
     run_cmd(Command::new("cargo").args(["build", "--release", "--bin", "instant3d"]).current_dir(&root))?;
     let data = root.join("../shared/data/temple-ring");
-    let mut photos: Vec<std::path::PathBuf> =
-        std::fs::read_dir(&data).map_err(|e| format!("{}: {e}", data.display()))?.flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|e| e == "png")).collect();
+    let mut photos: Vec<std::path::PathBuf> = std::fs::read_dir(&data)
+        .map_err(|e| format!("{}: {e}", data.display()))?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|e| e == "png"))
+        .collect();
     photos.sort();
     println!("temple-ring:");
-    crate::bench_features_wasm::time(&root.join("target/release/instant3d"), &photos, &root.join("target/bench/features-wasm"))
+    crate::bench_features_wasm::time(
+        &root.join("target/release/instant3d"),
+        &photos,
+        &root.join("target/bench/features-wasm"),
+    )
 }
 
 /// Photo sets timed for extraction speed: (name, folder of photos, photos
@@ -129,7 +144,8 @@ fn extraction_speed(cli: &std::path::Path, work: &std::path::Path) -> Result {
         let _ = std::fs::remove_dir_all(work.join(name));
         std::fs::create_dir_all(&images).map_err(|e| e.to_string())?;
         for photo in &photos {
-            std::os::unix::fs::symlink(photo, images.join(photo.file_name().unwrap_or_default())).map_err(|e| e.to_string())?;
+            std::os::unix::fs::symlink(photo, images.join(photo.file_name().unwrap_or_default()))
+                .map_err(|e| e.to_string())?;
         }
         let database = work.join(name).join("colmap.db");
         let start = Instant::now();
@@ -139,20 +155,33 @@ fn extraction_speed(cli: &std::path::Path, work: &std::path::Path) -> Result {
                 .arg(&database)
                 .arg("--image_path")
                 .arg(&images)
-                .args(["--SiftExtraction.use_gpu", "0", "--SiftExtraction.num_threads", &threads, "--SiftExtraction.max_image_size", "1600"])
+                .args([
+                    "--SiftExtraction.use_gpu",
+                    "0",
+                    "--SiftExtraction.num_threads",
+                    &threads,
+                    "--SiftExtraction.max_image_size",
+                    "1600",
+                ])
                 .args(["--ImageReader.single_camera", "1"])
                 .env("QT_QPA_PLATFORM", "offscreen"),
         )?;
         let colmap_seconds = start.elapsed().as_secs_f64();
         let start = Instant::now();
-        let ours = output_of(Command::new(cli).arg("extract").arg(&images).args(["--threads", &threads, "--max-image-size", "1600"]))?;
+        let ours = output_of(Command::new(cli).arg("extract").arg(&images).args([
+            "--threads",
+            &threads,
+            "--max-image-size",
+            "1600",
+        ]))?;
         let our_seconds = start.elapsed().as_secs_f64();
         println!("  {name}: {} photos; COLMAP 3.8 {colmap_seconds:.2} s, ours {our_seconds:.2} s: ours/COLMAP {:.2} (target <= 0.5)", photos.len(), our_seconds / colmap_seconds);
         println!("    ours: {}", ours.trim());
         let gpu_dir = work.join(name).join("gpu-images");
         std::fs::create_dir_all(&gpu_dir).map_err(|e| e.to_string())?;
         for photo in photos.iter().take(gpu_photos) {
-            std::os::unix::fs::symlink(photo, gpu_dir.join(photo.file_name().unwrap_or_default())).map_err(|e| e.to_string())?;
+            std::os::unix::fs::symlink(photo, gpu_dir.join(photo.file_name().unwrap_or_default()))
+                .map_err(|e| e.to_string())?;
         }
         match output_of(Command::new(cli).arg("extract").arg(&gpu_dir).args(["--gpu", "--max-image-size", "1600"])) {
             Ok(line) => println!("    GPU path on its first {gpu_photos} photos: {}", line.trim()),
@@ -176,7 +205,11 @@ pub(crate) fn output_of(command: &mut Command) -> std::result::Result<String, St
     if out.status.success() {
         Ok(String::from_utf8_lossy(&out.stdout).to_string())
     } else {
-        Err(format!("{shown} failed:\n{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)))
+        Err(format!(
+            "{shown} failed:\n{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        ))
     }
 }
 
@@ -187,6 +220,10 @@ fn run_quiet(command: &mut Command) -> Result {
     if out.status.success() {
         Ok(())
     } else {
-        Err(format!("{shown} failed:\n{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)))
+        Err(format!(
+            "{shown} failed:\n{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        ))
     }
 }

@@ -47,7 +47,8 @@ pub fn time(cli: &Path, photos: &[PathBuf], work: &Path) -> Result {
     let _ = std::fs::remove_dir_all(&photos_dir);
     std::fs::create_dir_all(&photos_dir).map_err(|e| e.to_string())?;
     for photo in photos {
-        std::os::unix::fs::symlink(photo, photos_dir.join(photo.file_name().unwrap_or_default())).map_err(|e| e.to_string())?;
+        std::os::unix::fs::symlink(photo, photos_dir.join(photo.file_name().unwrap_or_default()))
+            .map_err(|e| e.to_string())?;
     }
     let root = root();
     run_cmd(
@@ -71,13 +72,22 @@ pub fn time(cli: &Path, photos: &[PathBuf], work: &Path) -> Result {
         .output()
         .map_err(|e| format!("could not start node: {e}"))?;
     if !out.status.success() {
-        return Err(format!("the wasm timing in node failed:\n{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)));
+        return Err(format!(
+            "the wasm timing in node failed:\n{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        ));
     }
     let text = String::from_utf8_lossy(&out.stdout).to_string();
     let seconds = parse_seconds(&text).ok_or_else(|| format!("unexpected output from the node timer: {text}"))?;
     let wasm_total: f64 = seconds.iter().sum();
     let start = std::time::Instant::now();
-    let native = crate::bench::output_of(Command::new(cli).arg("extract").arg(&photos_dir).args(["--threads", "1", "--max-image-size", "1600"]))?;
+    let native = crate::bench::output_of(Command::new(cli).arg("extract").arg(&photos_dir).args([
+        "--threads",
+        "1",
+        "--max-image-size",
+        "1600",
+    ]))?;
     let native_total = start.elapsed().as_secs_f64();
     let shown: Vec<String> = seconds.iter().map(|s| format!("{s:.2}")).collect();
     println!(

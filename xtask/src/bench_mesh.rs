@@ -33,7 +33,13 @@ pub fn run() -> Result {
     let analytic = work.join("analytic");
     let lego_out = work.join("lego-400");
     run_cmd(Command::new(&cli).args(["mesh", "--analytic", "--resolution", "256", "--out"]).arg(&analytic))?;
-    run_cmd(Command::new(&cli).arg("mesh").arg(&lego).args(["--seconds", LEGO_TRAIN_SECONDS, "--resolution", "256", "--out"]).arg(&lego_out))?;
+    run_cmd(
+        Command::new(&cli)
+            .arg("mesh")
+            .arg(&lego)
+            .args(["--seconds", LEGO_TRAIN_SECONDS, "--resolution", "256", "--out"])
+            .arg(&lego_out),
+    )?;
     run_temple(&cli, &root.join("../shared/data/temple-ring"), &work.join("temple-ring"))?;
     println!("bench mesh: meshes, previews and report.json in {}", work.display());
     Ok(())
@@ -52,7 +58,8 @@ fn run_temple(cli: &std::path::Path, data: &std::path::Path, work: &std::path::P
     // reconstruct's transforms.json names images/NAME beside it; the photos stay where they are.
     let images = recon.join("images");
     if !images.exists() {
-        std::os::unix::fs::symlink(data.canonicalize().map_err(|e| format!("{}: {e}", data.display()))?, &images).map_err(|e| format!("could not link {}: {e}", images.display()))?;
+        std::os::unix::fs::symlink(data.canonicalize().map_err(|e| format!("{}: {e}", data.display()))?, &images)
+            .map_err(|e| format!("could not link {}: {e}", images.display()))?;
     }
     run_cmd(
         Command::new(cli)

@@ -41,7 +41,11 @@ pub fn run(args: &[String]) -> Result {
     let _ = std::fs::create_dir_all(&out);
     let _ = std::fs::write(&log, &result.stderr);
     if !result.status.success() {
-        return Err(format!("instant3d nerf failed ({}): {}", result.status, String::from_utf8_lossy(&result.stderr).lines().last().unwrap_or("")));
+        return Err(format!(
+            "instant3d nerf failed ({}): {}",
+            result.status,
+            String::from_utf8_lossy(&result.stderr).lines().last().unwrap_or("")
+        ));
     }
     println!("\nlego-400, {THREADS} threads, all test views that ship, composited on white (log: {}):", log.display());
     print!("{}", String::from_utf8_lossy(&result.stdout));

@@ -27,7 +27,11 @@ pub fn run() -> Result {
         .output()
         .map_err(|e| format!("could not run target/release/instant3d: {e}"))?;
     if !result.status.success() {
-        return Err(format!("instant3d nerf-compare failed ({}): {}", result.status, String::from_utf8_lossy(&result.stderr).lines().last().unwrap_or("")));
+        return Err(format!(
+            "instant3d nerf-compare failed ({}): {}",
+            result.status,
+            String::from_utf8_lossy(&result.stderr).lines().last().unwrap_or("")
+        ));
     }
     println!("\nlego-400, CPU then GPU, {SECONDS} s of training each, 100 px views:");
     print!("{}", String::from_utf8_lossy(&result.stdout));

@@ -25,7 +25,10 @@ pub fn run(args: &[String]) -> Result {
     while let Some(arg) = rest.next() {
         match arg.as_str() {
             "--only" => {
-                let name = rest.next().filter(|n| DATASETS.contains(&n.as_str())).ok_or_else(|| format!("--only needs one of {}", DATASETS.join(", ")))?;
+                let name = rest
+                    .next()
+                    .filter(|n| DATASETS.contains(&n.as_str()))
+                    .ok_or_else(|| format!("--only needs one of {}", DATASETS.join(", ")))?;
                 datasets = vec![name.clone()];
             }
             "--pairs" => match rest.next().map(String::as_str) {
@@ -35,10 +38,19 @@ pub fn run(args: &[String]) -> Result {
             },
             "--nerf" => nerf_minutes = nerf_minutes.or(Some(10.0)),
             "--minutes" => {
-                let minutes = rest.next().and_then(|m| m.parse::<f64>().ok()).filter(|m| *m > 0.0 && *m <= 120.0).ok_or("--minutes needs a number of minutes in (0, 120]")?;
+                let minutes = rest
+                    .next()
+                    .and_then(|m| m.parse::<f64>().ok())
+                    .filter(|m| *m > 0.0 && *m <= 120.0)
+                    .ok_or("--minutes needs a number of minutes in (0, 120]")?;
                 nerf_minutes = Some(minutes);
             }
-            other => return Err(format!("bench page: unknown option `{other}` (options: --only {}, --pairs pool|primary, --nerf, --minutes N)", DATASETS.join("|"))),
+            other => {
+                return Err(format!(
+                "bench page: unknown option `{other}` (options: --only {}, --pairs pool|primary, --nerf, --minutes N)",
+                DATASETS.join("|")
+            ))
+            }
         }
     }
     if let Some(_minutes) = nerf_minutes {

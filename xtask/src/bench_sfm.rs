@@ -50,7 +50,11 @@ pub(crate) fn timed(command: &mut Command, log: &Path) -> Result<(f64, f64)> {
     if !out.status.success() {
         return Err(format!("{command:?} failed; its output is in {}", log.display()));
     }
-    let peak_kib: f64 = stderr.lines().find_map(|l| l.trim().strip_prefix("Maximum resident set size (kbytes):")).and_then(|v| v.trim().parse().ok()).unwrap_or(f64::NAN);
+    let peak_kib: f64 = stderr
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("Maximum resident set size (kbytes):"))
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or(f64::NAN);
     Ok((seconds, peak_kib / 1024.0))
 }
 
@@ -91,7 +95,15 @@ fn ours(cli: &Path, images: &Path, work: &Path, threads: &str) -> Result<(f64, f
     let out = work.join("ours");
     let _ = std::fs::remove_dir_all(&out);
     let (s, m) = timed(
-        Command::new(cli).arg("reconstruct").arg(images).arg("--out").arg(&out).args(["--single-camera", "--threads", threads, "--max-image-size", MAX_IMAGE_SIZE, "--max-features", MAX_FEATURES]),
+        Command::new(cli).arg("reconstruct").arg(images).arg("--out").arg(&out).args([
+            "--single-camera",
+            "--threads",
+            threads,
+            "--max-image-size",
+            MAX_IMAGE_SIZE,
+            "--max-features",
+            MAX_FEATURES,
+        ]),
         &work.join("ours.log"),
     )?;
     Ok((s, m, out.join("sparse")))
@@ -108,19 +120,41 @@ pub(crate) fn colmap(images: &Path, work: &Path, threads: &str) -> Result<(f64, 
         ("feature_extractor", {
             let mut c = Command::new("colmap");
             c.arg("feature_extractor").arg("--database_path").arg(&db).arg("--image_path").arg(images).args([
-                "--ImageReader.single_camera", "1", "--ImageReader.camera_model", "SIMPLE_RADIAL", "--SiftExtraction.use_gpu", "0",
-                "--SiftExtraction.num_threads", threads, "--SiftExtraction.max_image_size", MAX_IMAGE_SIZE, "--SiftExtraction.max_num_features", MAX_FEATURES,
+                "--ImageReader.single_camera",
+                "1",
+                "--ImageReader.camera_model",
+                "SIMPLE_RADIAL",
+                "--SiftExtraction.use_gpu",
+                "0",
+                "--SiftExtraction.num_threads",
+                threads,
+                "--SiftExtraction.max_image_size",
+                MAX_IMAGE_SIZE,
+                "--SiftExtraction.max_num_features",
+                MAX_FEATURES,
             ]);
             c
         }),
         ("exhaustive_matcher", {
             let mut c = Command::new("colmap");
-            c.arg("exhaustive_matcher").arg("--database_path").arg(&db).args(["--SiftMatching.use_gpu", "0", "--SiftMatching.num_threads", threads]);
+            c.arg("exhaustive_matcher").arg("--database_path").arg(&db).args([
+                "--SiftMatching.use_gpu",
+                "0",
+                "--SiftMatching.num_threads",
+                threads,
+            ]);
             c
         }),
         ("mapper", {
             let mut c = Command::new("colmap");
-            c.arg("mapper").arg("--database_path").arg(&db).arg("--image_path").arg(images).arg("--output_path").arg(dir.join("sparse")).args(["--Mapper.num_threads", threads]);
+            c.arg("mapper")
+                .arg("--database_path")
+                .arg(&db)
+                .arg("--image_path")
+                .arg(images)
+                .arg("--output_path")
+                .arg(dir.join("sparse"))
+                .args(["--Mapper.num_threads", threads]);
             c
         }),
     ];
@@ -141,13 +175,23 @@ pub(crate) fn colmap(images: &Path, work: &Path, threads: &str) -> Result<(f64, 
     let model = best.ok_or("COLMAP's mapper wrote no model")?.1;
     let text = dir.join("model-txt");
     std::fs::create_dir_all(&text).map_err(|e| e.to_string())?;
-    crate::util::run(Command::new("colmap").arg("model_converter").arg("--input_path").arg(&model).arg("--output_path").arg(&text).args(["--output_type", "TXT"]).env("QT_QPA_PLATFORM", "offscreen"))?;
+    crate::util::run(
+        Command::new("colmap")
+            .arg("model_converter")
+            .arg("--input_path")
+            .arg(&model)
+            .arg("--output_path")
+            .arg(&text)
+            .args(["--output_type", "TXT"])
+            .env("QT_QPA_PLATFORM", "offscreen"),
+    )?;
     Ok((seconds, peak, text))
 }
 
 pub fn run(args: &[String]) -> Result {
     let option = |name: &str| args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).cloned();
-    let threads = option("--threads").unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).to_string());
+    let threads = option("--threads")
+        .unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).to_string());
     let only = option("--only");
     crate::setup::ensure_peers()?;
     if which("colmap").is_none() {
@@ -178,10 +222,24 @@ pub fn run(args: &[String]) -> Result {
     println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for (name, count, ours_run, colmap_run) in &table {
         for (tool, r) in [("ours", ours_run), ("COLMAP 3.8", colmap_run)] {
-            let get = |key: &str| r.score.split_whitespace().find_map(|kv| kv.strip_prefix(key).and_then(|v| v.strip_prefix('='))).unwrap_or("?").to_string();
+            let get = |key: &str| {
+                r.score
+                    .split_whitespace()
+                    .find_map(|kv| kv.strip_prefix(key).and_then(|v| v.strip_prefix('=')))
+                    .unwrap_or("?")
+                    .to_string()
+            };
             println!(
                 "| {name} | {tool} | {}/{count} | {} | {} | {} | {} | {} | {} | {:.1} | {:.0} |",
-                get("registered"), get("median_rot_deg"), get("max_rot_deg"), get("auc5"), get("auc10"), get("reproj_px"), get("points"), r.seconds, r.peak_mib
+                get("registered"),
+                get("median_rot_deg"),
+                get("max_rot_deg"),
+                get("auc5"),
+                get("auc10"),
+                get("reproj_px"),
+                get("points"),
+                r.seconds,
+                r.peak_mib
             );
         }
         println!("| {name} | ratio ours/COLMAP wall | | | | | | | | {:.2} | |", ours_run.seconds / colmap_run.seconds);

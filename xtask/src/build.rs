@@ -55,7 +55,13 @@ pub fn build_pkg() -> Result<PathBuf> {
     } else {
         println!("build: wasm-opt not found (cargo xtask setup installs it); shipping the unoptimised module");
     }
-    println!("build: {} is {} raw, {} gzipped ({})", rel(&wasm), mib(file_size(&wasm)), mib(gzipped_size(&wasm)), secs(start));
+    println!(
+        "build: {} is {} raw, {} gzipped ({})",
+        rel(&wasm),
+        mib(file_size(&wasm)),
+        mib(gzipped_size(&wasm)),
+        secs(start)
+    );
     Ok(wasm)
 }
 
@@ -68,12 +74,7 @@ fn file_size(path: &std::path::Path) -> u64 {
 }
 
 fn gzipped_size(path: &std::path::Path) -> u64 {
-    Command::new("gzip")
-        .args(["-9", "-c"])
-        .arg(path)
-        .output()
-        .map(|out| out.stdout.len() as u64)
-        .unwrap_or(0)
+    Command::new("gzip").args(["-9", "-c"]).arg(path).output().map(|out| out.stdout.len() as u64).unwrap_or(0)
 }
 
 fn mib(bytes: u64) -> String {

@@ -12,18 +12,8 @@ use std::time::Instant;
 
 use crate::util::{root, secs, Result};
 
-pub const TARGETS: &[&str] = &[
-    "share",
-    "weights",
-    "colmap_binary",
-    "colmap_text",
-    "ply",
-    "transforms",
-    "json",
-    "exif",
-    "glb",
-    "image",
-];
+pub const TARGETS: &[&str] =
+    &["share", "weights", "colmap_binary", "colmap_text", "ply", "transforms", "json", "exif", "glb", "image"];
 /// The tab: a wasm32 instance addresses 4 GiB; the cap leaves room for the page.
 const MEMORY_CAP_MB: u32 = 3584;
 /// One input taking longer than this is a hang (the march settings that never ended).
@@ -35,29 +25,18 @@ pub fn run(args: &[String]) -> Result {
     let mut args = args.iter();
     while let Some(arg) = args.next() {
         let mut number = |what: &str| -> Result<u64> {
-            args.next()
-                .and_then(|v| v.parse().ok())
-                .ok_or_else(|| format!("fuzz: {what} takes a whole number"))
+            args.next().and_then(|v| v.parse().ok()).ok_or_else(|| format!("fuzz: {what} takes a whole number"))
         };
         match arg.as_str() {
             "--minutes" => seconds = number("--minutes")? * 60,
             "--seconds" => seconds = number("--seconds")?,
             "--target" => only = Some(args.next().cloned().ok_or("fuzz: --target takes a name")?),
-            other => {
-                return Err(format!(
-                    "fuzz: unknown option `{other}` (--minutes N, --seconds N, --target NAME)"
-                ))
-            }
+            other => return Err(format!("fuzz: unknown option `{other}` (--minutes N, --seconds N, --target NAME)")),
         }
     }
     let targets: Vec<&str> = match &only {
         Some(name) if TARGETS.contains(&name.as_str()) => vec![name.as_str()],
-        Some(name) => {
-            return Err(format!(
-                "fuzz: no target `{name}`; the targets are {}",
-                TARGETS.join(", ")
-            ))
-        }
+        Some(name) => return Err(format!("fuzz: no target `{name}`; the targets are {}", TARGETS.join(", "))),
         None => TARGETS.to_vec(),
     };
     fuzz(&targets, seconds)
@@ -68,11 +47,7 @@ fn fuzz(targets: &[&str], seconds: u64) -> Result {
     crate::setup::ensure_fuzz_tools()?;
     let fuzz_dir = root().join("fuzz");
     let build = Instant::now();
-    crate::util::run(
-        Command::new("cargo")
-            .args(["+nightly", "fuzz", "build", "-O"])
-            .current_dir(&fuzz_dir),
-    )?;
+    crate::util::run(Command::new("cargo").args(["+nightly", "fuzz", "build", "-O"]).current_dir(&fuzz_dir))?;
     println!("fuzz: built {} targets ({})", TARGETS.len(), secs(build));
     let mut passed = 0;
     let mut failed = Vec::new();
@@ -111,14 +86,7 @@ fn fuzz(targets: &[&str], seconds: u64) -> Result {
             passed += 1;
             println!("fuzz {target}: clean, {runs} inputs in {seconds} s, peak RSS {peak} MB");
         } else {
-            let tail: Vec<&str> = log
-                .lines()
-                .rev()
-                .take(40)
-                .collect::<Vec<_>>()
-                .into_iter()
-                .rev()
-                .collect();
+            let tail: Vec<&str> = log.lines().rev().take(40).collect::<Vec<_>>().into_iter().rev().collect();
             println!(
                 "fuzz {target}: FAILED after {runs} inputs (crash input in {}):\n{}",
                 artifacts.display(),
@@ -127,11 +95,7 @@ fn fuzz(targets: &[&str], seconds: u64) -> Result {
             failed.push(*target);
         }
     }
-    println!(
-        "fuzz: {} targets, {seconds} s each, {}",
-        targets.len(),
-        secs(start)
-    );
+    println!("fuzz: {} targets, {seconds} s each, {}", targets.len(), secs(start));
     println!(
         "test result: {}. {passed} passed; {} failed; 0 ignored",
         if failed.is_empty() { "ok" } else { "FAILED" },
@@ -140,9 +104,6 @@ fn fuzz(targets: &[&str], seconds: u64) -> Result {
     if failed.is_empty() {
         Ok(())
     } else {
-        Err(format!(
-            "fuzz: {} found a crash: make each input in fuzz/artifacts/ a regression test",
-            failed.join(", ")
-        ))
+        Err(format!("fuzz: {} found a crash: make each input in fuzz/artifacts/ a regression test", failed.join(", ")))
     }
 }

@@ -12,8 +12,22 @@ use crate::util::{root, Result};
 
 /// The library's top-level modules, lowest layer first. A module may name
 /// those before it, never those after it.
-pub const LAYERS: &[&str] =
-    &["error", "limits", "geometry", "io", "gpu", "estimators", "synthetic", "features", "sfm", "nerf", "mesh", "view", "session", "web"];
+pub const LAYERS: &[&str] = &[
+    "error",
+    "limits",
+    "geometry",
+    "io",
+    "gpu",
+    "estimators",
+    "synthetic",
+    "features",
+    "sfm",
+    "nerf",
+    "mesh",
+    "view",
+    "session",
+    "web",
+];
 
 pub fn run(args: &[String]) -> Result {
     if let Some(other) = args.first() {
@@ -49,11 +63,18 @@ pub fn check(src: &Path) -> Result<Vec<String>> {
         let text = std::fs::read_to_string(file).map_err(|err| format!("reading {}: {err}", file.display()))?;
         let code = strip_tests(&strip_comments_and_strings(&text));
         let Some(rank) = LAYERS.iter().position(|layer| *layer == top) else {
-            problems.push(format!("{}: top-level module `{top}` has no layer in LAYERS (xtask/src/layers.rs)", rel.display()));
+            problems.push(format!(
+                "{}: top-level module `{top}` has no layer in LAYERS (xtask/src/layers.rs)",
+                rel.display()
+            ));
             continue;
         };
         // The file's node inside its module: `mod` for src/X/mod.rs or src/X.rs, else the first part below X.
-        let node = if parts.len() <= 1 || (parts.len() == 2 && parts[1] == "mod") { "mod".to_string() } else { parts[1].clone() };
+        let node = if parts.len() <= 1 || (parts.len() == 2 && parts[1] == "mod") {
+            "mod".to_string()
+        } else {
+            parts[1].clone()
+        };
         // How many `super::` hops lead to the module's root from this file.
         let depth_below_top = match parts.len() {
             0 | 1 => 0,
@@ -63,7 +84,9 @@ pub fn check(src: &Path) -> Result<Vec<String>> {
         for (line, path) in crate_paths(&code, depth_below_top) {
             let place = format!("{}:{line}", rel.display());
             let path: Vec<String> = match path.first() {
-                Some(first) if first == "super" => std::iter::once(top.clone()).chain(path[1..].iter().cloned()).collect(),
+                Some(first) if first == "super" => {
+                    std::iter::once(top.clone()).chain(path[1..].iter().cloned()).collect()
+                }
                 Some(_) => path,
                 None => continue,
             };
@@ -71,20 +94,29 @@ pub fn check(src: &Path) -> Result<Vec<String>> {
             if first == &top {
                 if let Some(sibling) = path.get(1) {
                     if node != "mod" && sibling != &node && is_module_file(src, &top, sibling) {
-                        inner.entry(top.clone()).or_default().entry(node.clone()).or_default().entry(sibling.clone()).or_insert(place);
+                        inner
+                            .entry(top.clone())
+                            .or_default()
+                            .entry(node.clone())
+                            .or_default()
+                            .entry(sibling.clone())
+                            .or_insert(place);
                     }
                 }
                 continue;
             }
             match LAYERS.iter().position(|layer| layer == first) {
-                Some(target) if target > rank => problems.push(format!("{place}: `{top}` names `crate::{first}`, a higher layer")),
+                Some(target) if target > rank => {
+                    problems.push(format!("{place}: `{top}` names `crate::{first}`, a higher layer"))
+                }
                 _ => {}
             }
         }
     }
     for (top, graph) in &inner {
         for cycle in cycles(graph) {
-            let places: Vec<String> = cycle.windows(2).map(|w| format!("{} -> {} ({})", w[0], w[1], graph[&w[0]][&w[1]])).collect();
+            let places: Vec<String> =
+                cycle.windows(2).map(|w| format!("{} -> {} ({})", w[0], w[1], graph[&w[0]][&w[1]])).collect();
             problems.push(format!("`{top}`'s files name each other in a circle: {}", places.join(", ")));
         }
     }
@@ -139,7 +171,10 @@ pub fn strip_comments_and_strings(text: &str) -> String {
                     i += 1;
                 }
             }
-        } else if c == 'r' && (next == Some('"') || next == Some('#')) && !chars.get(i.wrapping_sub(1)).is_some_and(|p| p.is_alphanumeric() || *p == '_') {
+        } else if c == 'r'
+            && (next == Some('"') || next == Some('#'))
+            && !chars.get(i.wrapping_sub(1)).is_some_and(|p| p.is_alphanumeric() || *p == '_')
+        {
             // A raw string r"..." or r#"..."#.
             let mut j = i + 1;
             let mut hashes = 0;
@@ -178,7 +213,10 @@ pub fn strip_comments_and_strings(text: &str) -> String {
                 i += 1;
             }
             i += 1;
-        } else if c == '\'' && (chars.get(i + 2) == Some(&'\'') || (next == Some('\\') && chars[i..].iter().skip(2).take(10).any(|&c| c == '\''))) {
+        } else if c == '\''
+            && (chars.get(i + 2) == Some(&'\'')
+                || (next == Some('\\') && chars[i..].iter().skip(2).take(10).any(|&c| c == '\'')))
+        {
             // A char literal ('x' or an escape); lifetimes ('a) are left alone.
             let mut j = i + 1;
             if chars[j] == '\\' {
@@ -247,7 +285,8 @@ pub fn crate_paths(code: &str, depth: usize) -> Vec<(usize, Vec<String>)> {
     let mut i = 0;
     while i < bytes.len() {
         let starts_word = i == 0 || !is_ident(bytes[i - 1]);
-        let word_at = |w: &str, at: usize| bytes.len() >= at + w.len() && bytes[at..at + w.len()].iter().copied().eq(w.chars());
+        let word_at =
+            |w: &str, at: usize| bytes.len() >= at + w.len() && bytes[at..at + w.len()].iter().copied().eq(w.chars());
         if starts_word && word_at("crate::", i) {
             let (paths, end) = parse_tree(&bytes, i + "crate::".len());
             out.extend(paths.into_iter().map(|p| (line_of(i), p)));
@@ -265,7 +304,9 @@ pub fn crate_paths(code: &str, depth: usize) -> Vec<(usize, Vec<String>)> {
             // unknown to this function, so as `super` first. Climbing past
             // the module's root (hops > depth) names another top-level module.
             if hops == depth {
-                out.extend(paths.into_iter().map(|p| (line_of(i), std::iter::once("super".to_string()).chain(p).collect())));
+                out.extend(
+                    paths.into_iter().map(|p| (line_of(i), std::iter::once("super".to_string()).chain(p).collect())),
+                );
             } else if hops > depth {
                 out.extend(paths.into_iter().map(|p| (line_of(i), p)));
             }
@@ -362,13 +403,19 @@ mod tests {
     use super::*;
 
     fn paths(code: &str, depth: usize) -> Vec<String> {
-        crate_paths(&strip_tests(&strip_comments_and_strings(code)), depth).into_iter().map(|(_, p)| p.join("::")).collect()
+        crate_paths(&strip_tests(&strip_comments_and_strings(code)), depth)
+            .into_iter()
+            .map(|(_, p)| p.join("::"))
+            .collect()
     }
 
     #[test]
     fn reads_plain_grouped_and_nested_uses() {
         assert_eq!(paths("use crate::io::ply::write;", 1), ["io::ply::write"]);
-        assert_eq!(paths("use crate::{io::{ply, obj::Obj}, mesh::Mesh};", 1), ["io::ply", "io::obj::Obj", "mesh::Mesh"]);
+        assert_eq!(
+            paths("use crate::{io::{ply, obj::Obj}, mesh::Mesh};", 1),
+            ["io::ply", "io::obj::Obj", "mesh::Mesh"]
+        );
         assert_eq!(paths("let m = crate::mesh::Mesh::default();", 1), ["mesh::Mesh::default"]);
         // `super::` inside src/X/Y.rs stays in X; `super::super::` leaves it.
         assert_eq!(paths("use super::pnp::Obs;", 1), ["super::pnp::Obs"]);
@@ -400,5 +447,4 @@ mod tests {
         let found = cycles(&graph);
         assert_eq!(found, vec![vec!["p3p", "pnp", "p3p"], vec!["scene", "trainer", "weights", "scene"]]);
     }
-
 }

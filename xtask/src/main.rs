@@ -4,12 +4,12 @@
 
 mod bench;
 mod bench_features_wasm;
-mod bench_page;
 mod bench_mesh;
-mod bench_sfm;
-mod bench_sfm_scale;
 mod bench_nerf;
 mod bench_nerf_gpu;
+mod bench_page;
+mod bench_sfm;
+mod bench_sfm_scale;
 mod build;
 mod fuzz;
 mod layers;

@@ -21,10 +21,8 @@ pub fn run(args: &[String]) -> Result {
     while let Some(arg) = args.next() {
         match arg.as_str() {
             "--port" => {
-                port = args
-                    .next()
-                    .and_then(|p| p.parse().ok())
-                    .ok_or("--port needs a number, for example --port 8080")?;
+                port =
+                    args.next().and_then(|p| p.parse().ok()).ok_or("--port needs a number, for example --port 8080")?;
             }
             "--no-build" => no_build = true,
             other => return Err(format!("serve: unknown option `{other}` (options: --port N, --no-build)")),
@@ -38,7 +36,11 @@ pub fn run(args: &[String]) -> Result {
     }
     let listener = TcpListener::bind(("127.0.0.1", port))
         .map_err(|err| format!("cannot listen on 127.0.0.1:{port} ({err}); choose another with --port N"))?;
-    println!("serving {} at http://127.0.0.1:{}/  (Ctrl-C stops)", root().display(), listener.local_addr().map(|a| a.port()).unwrap_or(port));
+    println!(
+        "serving {} at http://127.0.0.1:{}/  (Ctrl-C stops)",
+        root().display(),
+        listener.local_addr().map(|a| a.port()).unwrap_or(port)
+    );
     serve_forever(listener, root());
     Ok(())
 }
@@ -51,7 +53,14 @@ fn run_cli_on_sample() -> Result {
     let cli = root.join("target/release/instant3d");
     let sample = root.join("target/sample");
     run_cmd(Command::new(&cli).arg("sample").arg(&sample))?;
-    run_cmd(Command::new(&cli).arg("reconstruct").arg(sample.join("images")).arg("--out").arg(sample.join("reconstruction")).arg("--single-camera"))
+    run_cmd(
+        Command::new(&cli)
+            .arg("reconstruct")
+            .arg(sample.join("images"))
+            .arg("--out")
+            .arg(sample.join("reconstruction"))
+            .arg("--single-camera"),
+    )
 }
 
 /// Binds an ephemeral port and serves `dir` on a background thread; returns the base URL.
@@ -142,11 +151,23 @@ fn handle(stream: TcpStream, dir: &Path) -> std::io::Result<()> {
     }
     match resolve(dir, url_path).and_then(|path| std::fs::read(&path).ok().map(|body| (path, body))) {
         Some((path, body)) => respond(&mut stream, "200 OK", mime_type(&path), &body, method == "HEAD"),
-        None => respond(&mut stream, "404 Not Found", "text/plain", format!("not found: {url_path}\n").as_bytes(), method == "HEAD"),
+        None => respond(
+            &mut stream,
+            "404 Not Found",
+            "text/plain",
+            format!("not found: {url_path}\n").as_bytes(),
+            method == "HEAD",
+        ),
     }
 }
 
-fn respond(stream: &mut TcpStream, status: &str, content_type: &str, body: &[u8], head_only: bool) -> std::io::Result<()> {
+fn respond(
+    stream: &mut TcpStream,
+    status: &str,
+    content_type: &str,
+    body: &[u8],
+    head_only: bool,
+) -> std::io::Result<()> {
     let header = format!(
         "HTTP/1.1 {status}\r\nContent-Type: {content_type}\r\nContent-Length: {}\r\nCache-Control: no-store\r\nConnection: close\r\n\r\n",
         body.len()

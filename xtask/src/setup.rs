@@ -22,7 +22,8 @@ const APT_PACKAGES: &[(&str, &str)] = &[
 /// Debian packages only the benchmarks need: the peers they run side by
 /// side with ours. Not part of `ensure`, so the test command does not pay
 /// for COLMAP's install (Qt, Ceres, Boost) that no test uses.
-const PEER_APT_PACKAGES: &[(&str, &str)] = &[("colmap", "COLMAP 3.8, the peer our models and benchmarks are checked against")];
+const PEER_APT_PACKAGES: &[(&str, &str)] =
+    &[("colmap", "COLMAP 3.8, the peer our models and benchmarks are checked against")];
 
 pub fn run() -> Result {
     ensure()
@@ -57,7 +58,8 @@ fn ensure_wasm_target(done: &mut Vec<String>) -> Result {
 
 /// The wasm-bindgen version Cargo.lock pins; the CLI must match it exactly.
 pub fn locked_wasm_bindgen_version() -> Result<String> {
-    let lock = std::fs::read_to_string(root().join("Cargo.lock")).map_err(|err| format!("reading Cargo.lock: {err}"))?;
+    let lock =
+        std::fs::read_to_string(root().join("Cargo.lock")).map_err(|err| format!("reading Cargo.lock: {err}"))?;
     let mut lines = lock.lines();
     while let Some(line) = lines.next() {
         if line.trim() == "name = \"wasm-bindgen\"" {
@@ -102,10 +104,7 @@ fn missing_apt_packages(packages: &[(&'static str, &str)]) -> Vec<&'static str> 
     let names: Vec<&str> = packages.iter().map(|(name, _)| *name).collect();
     let out = Command::new("dpkg-query").args(["-W", "-f", "${Package} ${db:Status-Status}\\n"]).args(&names).output();
     let listed = out.map(|o| String::from_utf8_lossy(&o.stdout).to_string()).unwrap_or_default();
-    names
-        .into_iter()
-        .filter(|name| !listed.lines().any(|line| line == format!("{name} installed")))
-        .collect()
+    names.into_iter().filter(|name| !listed.lines().any(|line| line == format!("{name} installed"))).collect()
 }
 
 fn ensure_apt_packages(packages: &[(&'static str, &str)], done: &mut Vec<String>) -> Result {
@@ -138,10 +137,7 @@ fn ensure_apt_packages(packages: &[(&'static str, &str)], done: &mut Vec<String>
     println!("setup: installing {} with apt-get", missing.join(" "));
     run_cmd(Command::new("apt-get").args(["update", "-qq"]))?;
     run_cmd(
-        Command::new("apt-get")
-            .args(["install", "-y", "-qq"])
-            .args(&missing)
-            .env("DEBIAN_FRONTEND", "noninteractive"),
+        Command::new("apt-get").args(["install", "-y", "-qq"]).args(&missing).env("DEBIAN_FRONTEND", "noninteractive"),
     )?;
     done.extend(missing.iter().map(|name| name.to_string()));
     Ok(())
@@ -150,7 +146,9 @@ fn ensure_apt_packages(packages: &[(&'static str, &str)], done: &mut Vec<String>
 /// playwright-core (page tests) and binaryen's wasm-opt, pinned in web/package-lock.json.
 fn ensure_npm_tools(done: &mut Vec<String>) -> Result {
     let web = root().join("web");
-    let have = ["playwright-core", "binaryen"].iter().all(|pkg| web.join("node_modules").join(pkg).join("package.json").is_file());
+    let have = ["playwright-core", "binaryen"]
+        .iter()
+        .all(|pkg| web.join("node_modules").join(pkg).join("package.json").is_file());
     if have {
         return Ok(());
     }
@@ -169,7 +167,8 @@ fn ensure_npm_tools(done: &mut Vec<String>) -> Result {
 pub fn ensure_fuzz_tools() -> Result {
     let start = Instant::now();
     let mut done = Vec::new();
-    let toolchains = output("rustup", &["toolchain", "list"]).ok_or("rustup is not on PATH: install Rust with rustup (https://rustup.rs)")?;
+    let toolchains = output("rustup", &["toolchain", "list"])
+        .ok_or("rustup is not on PATH: install Rust with rustup (https://rustup.rs)")?;
     if !toolchains.lines().any(|line| line.starts_with("nightly")) {
         println!("setup: installing the nightly toolchain (cargo-fuzz needs it)");
         run_cmd(Command::new("rustup").args(["toolchain", "install", "nightly", "--profile", "minimal"]))?;

@@ -37,7 +37,9 @@ pub fn parse_counts(line: &str) -> Option<Counts> {
     if let Some(rest) = line.strip_prefix("test result: ") {
         let number_before = |word: &str| -> u64 {
             rest.split(';')
-                .find_map(|part| part.trim().trim_start_matches("ok.").trim_start_matches("FAILED.").trim().strip_suffix(word))
+                .find_map(|part| {
+                    part.trim().trim_start_matches("ok.").trim_start_matches("FAILED.").trim().strip_suffix(word)
+                })
                 .and_then(|n| n.trim().parse().ok())
                 .unwrap_or(0)
         };
@@ -69,20 +71,16 @@ fn run_step(name: &str, command: &mut Command, summary: &mut Vec<String>, succes
     println!("\n==> {name}");
     let start = Instant::now();
     let mut counts = Counts::default();
-    let status = command
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .and_then(|mut child| {
-            let stdout = child.stdout.take().expect("stdout is piped");
-            for line in BufReader::new(stdout).lines().map_while(|l| l.ok()) {
-                println!("{line}");
-                if let Some(c) = parse_counts(&line) {
-                    counts += c;
-                }
+    let status = command.stdout(Stdio::piped()).stderr(Stdio::inherit()).spawn().and_then(|mut child| {
+        let stdout = child.stdout.take().expect("stdout is piped");
+        for line in BufReader::new(stdout).lines().map_while(|l| l.ok()) {
+            println!("{line}");
+            if let Some(c) = parse_counts(&line) {
+                counts += c;
             }
-            child.wait()
-        });
+        }
+        child.wait()
+    });
     let ok = matches!(&status, Ok(s) if s.success());
     if ok && success_is_a_pass {
         counts.passed += 1;
@@ -118,7 +116,11 @@ fn fuzz_step(summary: &mut Vec<String>) -> Counts {
         return Counts::default();
     }
     let xtask = std::env::current_exe().unwrap_or_else(|_| "cargo-xtask".into());
-    step("fuzz targets, libFuzzer short pass", Command::new(xtask).args(["fuzz", "--seconds", &seconds.to_string()]), summary)
+    step(
+        "fuzz targets, libFuzzer short pass",
+        Command::new(xtask).args(["fuzz", "--seconds", &seconds.to_string()]),
+        summary,
+    )
 }
 
 fn cargo(root: &Path) -> Command {
@@ -143,7 +145,19 @@ fn house_rules(root: &Path, summary: &mut Vec<String>) -> Counts {
     );
     total += check(
         "clippy, wasm32 (-D warnings)",
-        cargo(root).args(["clippy", "--package", "instant3d", "--lib", "--test", "web", "--target", "wasm32-unknown-unknown", "--", "-D", "warnings"]),
+        cargo(root).args([
+            "clippy",
+            "--package",
+            "instant3d",
+            "--lib",
+            "--test",
+            "web",
+            "--target",
+            "wasm32-unknown-unknown",
+            "--",
+            "-D",
+            "warnings",
+        ]),
         summary,
     );
     total += check(
@@ -169,10 +183,7 @@ pub fn run(args: &[String]) -> Result {
     total += house_rules(&root, &mut summary);
     total += step(
         "native tests (GPU kernels on lavapipe)",
-        cargo(&root)
-            .args(["test", "--workspace"])
-            .env("INSTANT3D_REQUIRE_GPU", "1")
-            .env("XDG_RUNTIME_DIR", &xdg),
+        cargo(&root).args(["test", "--workspace"]).env("INSTANT3D_REQUIRE_GPU", "1").env("XDG_RUNTIME_DIR", &xdg),
         &mut summary,
     );
     // A build, not a check: the browser suite below reuses these artifacts.
@@ -184,10 +195,16 @@ pub fn run(args: &[String]) -> Result {
 
     let webdriver_dir = root.join("target/xtask");
     let _ = std::fs::create_dir_all(&webdriver_dir);
-    for (mode, flags) in [("required", r#"["--no-sandbox", "--enable-unsafe-webgpu"]"#), ("absent", r#"["--no-sandbox"]"#)] {
+    for (mode, flags) in
+        [("required", r#"["--no-sandbox", "--enable-unsafe-webgpu"]"#), ("absent", r#"["--no-sandbox"]"#)]
+    {
         let config = webdriver_dir.join(format!("webdriver-webgpu-{mode}.json"));
         let _ = std::fs::write(&config, format!(r#"{{"goog:chromeOptions": {{"args": {flags}}}}}"#));
-        let label = if mode == "required" { "browser tests with WebGPU (SwiftShader)" } else { "browser tests without WebGPU (CPU fallback)" };
+        let label = if mode == "required" {
+            "browser tests with WebGPU (SwiftShader)"
+        } else {
+            "browser tests without WebGPU (CPU fallback)"
+        };
         total += step(
             label,
             cargo(&root)
@@ -212,7 +229,12 @@ pub fn run(args: &[String]) -> Result {
             tests.sort();
             total += step(
                 "page end to end (headless Chromium)",
-                Command::new("node").arg("--test").arg("--test-reporter=tap").args(&tests).current_dir(&root).env("INSTANT3D_URL", &url),
+                Command::new("node")
+                    .arg("--test")
+                    .arg("--test-reporter=tap")
+                    .args(&tests)
+                    .current_dir(&root)
+                    .env("INSTANT3D_URL", &url),
                 &mut summary,
             );
         }
@@ -243,7 +265,9 @@ mod tests {
     #[test]
     fn reads_cargo_wasm_and_node_counts() {
         assert_eq!(
-            parse_counts("test result: ok. 14 passed; 0 failed; 0 ignored; 0 measured; 0 filtered out; finished in 0.01s"),
+            parse_counts(
+                "test result: ok. 14 passed; 0 failed; 0 ignored; 0 measured; 0 filtered out; finished in 0.01s"
+            ),
             Some(Counts { passed: 14, failed: 0 })
         );
         assert_eq!(

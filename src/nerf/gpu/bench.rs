@@ -25,7 +25,13 @@ pub struct BenchReport {
 }
 
 /// Trains `steps` (at least 2) steps on the GPU and measures them.
-pub async fn bench(gpu: &GpuContext, options: &TrainOptions, scene: SceneBox, views: Vec<TrainView>, steps: usize) -> Result<BenchReport> {
+pub async fn bench(
+    gpu: &GpuContext,
+    options: &TrainOptions,
+    scene: SceneBox,
+    views: Vec<TrainView>,
+    steps: usize,
+) -> Result<BenchReport> {
     let steps = steps.max(2);
     let mut trainer = GpuTrainer::new(gpu, options, scene, views).await?;
     trainer.step().await?;

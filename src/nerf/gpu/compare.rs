@@ -35,7 +35,12 @@ fn parse(args: &[String]) -> Result<Args> {
     let mut parsed = Args { scene: PathBuf::new(), seconds: 60.0, max_side: 100, test_views: 4, rays: 256, threads: 2 };
     let mut it = args.iter();
     while let Some(arg) = it.next() {
-        let mut value = |name: &str| it.next().and_then(|v| v.parse::<f64>().ok()).filter(|v| *v > 0.0).ok_or_else(|| usage(&format!("{name} takes a positive number")));
+        let mut value = |name: &str| {
+            it.next()
+                .and_then(|v| v.parse::<f64>().ok())
+                .filter(|v| *v > 0.0)
+                .ok_or_else(|| usage(&format!("{name} takes a positive number")))
+        };
         match arg.as_str() {
             "--seconds" => parsed.seconds = value("--seconds")?,
             "--max-side" => parsed.max_side = value("--max-side")? as u32,
@@ -54,11 +59,28 @@ fn parse(args: &[String]) -> Result<Args> {
 }
 
 /// Mean PSNR over the test views of `field` seen through `occupancy`.
-fn score(field: &Field, occupancy: &OccupancyGrid, scene: &SceneBox, views: &[TrainView], options: &TrainOptions) -> Result<f64> {
+fn score(
+    field: &Field,
+    occupancy: &OccupancyGrid,
+    scene: &SceneBox,
+    views: &[TrainView],
+    options: &TrainOptions,
+) -> Result<f64> {
     let mut total = 0.0;
     for view in views {
         let (w, h) = (view.image.width, view.image.height);
-        let image = render_view(field, occupancy, scene, &view.camera, &view.cam_from_world, w, h, WHITE, &options.march, options.threads)?;
+        let image = render_view(
+            field,
+            occupancy,
+            scene,
+            &view.camera,
+            &view.cam_from_world,
+            w,
+            h,
+            WHITE,
+            &options.march,
+            options.threads,
+        )?;
         total += psnr(&image, &RgbImage::from_rgba_over(&view.image, WHITE))?;
     }
     Ok(total / views.len().max(1) as f64)
@@ -77,7 +99,11 @@ pub fn run(args: &[String]) -> Result<String> {
     let mut log = Vec::new();
     let (train, _, text) = crate::nerf::cli::load_views(&args.scene, args.max_side, &mut log)?;
     let test_path = args.scene.with_file_name("transforms_test.json");
-    let (mut test, _, _) = if test_path.is_file() { crate::nerf::cli::load_views(&test_path, args.max_side, &mut log)? } else { (train.clone(), Vec::new(), String::new()) };
+    let (mut test, _, _) = if test_path.is_file() {
+        crate::nerf::cli::load_views(&test_path, args.max_side, &mut log)?
+    } else {
+        (train.clone(), Vec::new(), String::new())
+    };
     test.truncate(args.test_views);
     for line in &log {
         eprintln!("{line}");
@@ -89,13 +115,25 @@ pub fn run(args: &[String]) -> Result<String> {
 
     let mut cpu = Trainer::new(&options, scene, train.clone())?;
     let (mut trained, mut samples, mut next) = (0.0, 0usize, 0);
-    rows.push(Row { path: "CPU", seconds: 0.0, steps: 0, samples_per_second: 0.0, psnr: score(&cpu.field, &cpu.occupancy, &scene, &test, &options)? });
+    rows.push(Row {
+        path: "CPU",
+        seconds: 0.0,
+        steps: 0,
+        samples_per_second: 0.0,
+        psnr: score(&cpu.field, &cpu.occupancy, &scene, &test, &options)?,
+    });
     while next < marks.len() {
         let clock = Instant::now();
         samples += cpu.step().samples;
         trained += clock.elapsed().as_secs_f64();
         if trained >= marks[next] {
-            rows.push(Row { path: "CPU", seconds: trained, steps: cpu.steps_done(), samples_per_second: samples as f64 / trained, psnr: score(&cpu.field, &cpu.occupancy, &scene, &test, &options)? });
+            rows.push(Row {
+                path: "CPU",
+                seconds: trained,
+                steps: cpu.steps_done(),
+                samples_per_second: samples as f64 / trained,
+                psnr: score(&cpu.field, &cpu.occupancy, &scene, &test, &options)?,
+            });
             next += 1;
         }
     }
@@ -110,7 +148,13 @@ pub fn run(args: &[String]) -> Result<String> {
         trained += clock.elapsed().as_secs_f64();
         if trained >= marks[next] {
             let model = pollster::block_on(trainer.snapshot())?;
-            rows.push(Row { path: "GPU", seconds: trained, steps: trainer.steps_done(), samples_per_second: samples as f64 / trained, psnr: score(&model.field, &model.occupancy, &scene, &test, &options)? });
+            rows.push(Row {
+                path: "GPU",
+                seconds: trained,
+                steps: trainer.steps_done(),
+                samples_per_second: samples as f64 / trained,
+                psnr: score(&model.field, &model.occupancy, &scene, &test, &options)?,
+            });
             next += 1;
         }
     }
@@ -124,7 +168,10 @@ pub fn run(args: &[String]) -> Result<String> {
         args.threads
     );
     for row in &rows {
-        out.push_str(&format!("{:<4} {:>8.1} {:>7} {:>11.0} {:>9.2}\n", row.path, row.seconds, row.steps, row.samples_per_second, row.psnr));
+        out.push_str(&format!(
+            "{:<4} {:>8.1} {:>7} {:>11.0} {:>9.2}\n",
+            row.path, row.seconds, row.steps, row.samples_per_second, row.psnr
+        ));
     }
     Ok(out)
 }

@@ -54,7 +54,13 @@ impl ParamLayout {
         let table_len = field.grid.num_params();
         let density_offset = table_len;
         let colour_offset = density_offset + field.density.num_params();
-        Self { table_len, density_offset, colour_offset, total: colour_offset + field.colour.num_params(), encoding_dim: field.grid.output_dim() }
+        Self {
+            table_len,
+            density_offset,
+            colour_offset,
+            total: colour_offset + field.colour.num_params(),
+            encoding_dim: field.grid.output_dim(),
+        }
     }
 }
 
@@ -71,7 +77,9 @@ pub fn flatten_params(field: &Field) -> Vec<f32> {
 pub fn unflatten_params(flat: &[f32], field: &mut Field) -> Result<()> {
     let layout = ParamLayout::of(field);
     if flat.len() != layout.total {
-        return Err(Error::InvalidInput { detail: format!("{} parameters do not fit a field of {}", flat.len(), layout.total) });
+        return Err(Error::InvalidInput {
+            detail: format!("{} parameters do not fit a field of {}", flat.len(), layout.total),
+        });
     }
     field.grid.table.copy_from_slice(&flat[..layout.density_offset]);
     field.density.weights.copy_from_slice(&flat[layout.density_offset..layout.colour_offset]);
@@ -93,10 +101,17 @@ impl GpuField {
     pub fn upload(gpu: &GpuContext, field: &Field) -> Result<Self> {
         let layout = ParamLayout::of(field);
         if field.grid.options.levels > MAX_LEVELS || layout.encoding_dim > MAX_ENCODING {
-            return Err(Error::InvalidInput { detail: format!("the GPU NeRF holds at most {MAX_LEVELS} levels; this grid has {}", field.grid.options.levels) });
+            return Err(Error::InvalidInput {
+                detail: format!(
+                    "the GPU NeRF holds at most {MAX_LEVELS} levels; this grid has {}",
+                    field.grid.options.levels
+                ),
+            });
         }
         if field.grid.options.log2_table_size > 24 {
-            return Err(Error::InvalidInput { detail: "the GPU NeRF's hash table is at most 2^24 entries a level".into() });
+            return Err(Error::InvalidInput {
+                detail: "the GPU NeRF's hash table is at most 2^24 entries a level".into(),
+            });
         }
         let params = storage_from(gpu, "nerf params", &flatten_params(field))?;
         let grads = storage_buffer(gpu, "nerf grads", layout.total as u64 * 4)?;
@@ -124,7 +139,16 @@ impl GpuField {
 
 /// Records the hash encoding of `n` positions (`vec4` rows) into `enc`
 /// (rows of `enc_stride` floats, the `L * 2` features first).
-pub fn record_encode(gpu: &GpuContext, kernels: &NerfKernels, field: &GpuField, encoder: &mut wgpu::CommandEncoder, positions: &wgpu::Buffer, enc: &wgpu::Buffer, n: u32, enc_stride: u32) {
+pub fn record_encode(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    field: &GpuField,
+    encoder: &mut wgpu::CommandEncoder,
+    positions: &wgpu::Buffer,
+    enc: &wgpu::Buffer,
+    n: u32,
+    enc_stride: u32,
+) {
     let uniform = field.hash_uniform(n, enc_stride, 0);
     kernels.hash_encode.record(gpu, encoder, &uniform, &[&field.params, positions, enc], n * field.levels.len() as u32);
 }
@@ -132,11 +156,32 @@ pub fn record_encode(gpu: &GpuContext, kernels: &NerfKernels, field: &GpuField, 
 /// Records the table backward for `n` samples whose d loss / d encoding
 /// starts each `d_stride`-float row of `deltas`, accumulating in
 /// `field.grad_fixed`, then the conversion into the start of `field.grads`.
-pub fn record_backward(gpu: &GpuContext, kernels: &NerfKernels, field: &GpuField, encoder: &mut wgpu::CommandEncoder, positions: &wgpu::Buffer, deltas: &wgpu::Buffer, n: u32, d_stride: u32) {
+pub fn record_backward(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    field: &GpuField,
+    encoder: &mut wgpu::CommandEncoder,
+    positions: &wgpu::Buffer,
+    deltas: &wgpu::Buffer,
+    n: u32,
+    d_stride: u32,
+) {
     let uniform = field.hash_uniform(n, d_stride, HASH_GRAD_SCALE.to_bits());
-    kernels.hash_backward.record(gpu, encoder, &uniform, &[positions, deltas, &field.grad_fixed], n * field.levels.len() as u32);
+    kernels.hash_backward.record(
+        gpu,
+        encoder,
+        &uniform,
+        &[positions, deltas, &field.grad_fixed],
+        n * field.levels.len() as u32,
+    );
     let convert = uniform_words(&[field.layout.table_len as u32, (1.0 / HASH_GRAD_SCALE).to_bits()]);
-    kernels.fixed_to_float.record(gpu, encoder, &convert, &[&field.grad_fixed, &field.grads], field.layout.table_len as u32);
+    kernels.fixed_to_float.record(
+        gpu,
+        encoder,
+        &convert,
+        &[&field.grad_fixed, &field.grads],
+        field.layout.table_len as u32,
+    );
 }
 
 /// Positions as the kernels read them (`vec4`, w unused).
@@ -160,10 +205,18 @@ pub async fn encode(gpu: &GpuContext, kernels: &NerfKernels, field: &Field, poin
 
 /// GPU twin of summing [`HashGrid::backward`] over many points:
 /// d loss / d table given per-point d loss / d encoding (rows of `L * 2`).
-pub async fn encode_backward(gpu: &GpuContext, kernels: &NerfKernels, field: &Field, points: &[[f32; 3]], d_encoding: &[f32]) -> Result<Vec<f32>> {
+pub async fn encode_backward(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    field: &Field,
+    points: &[[f32; 3]],
+    d_encoding: &[f32],
+) -> Result<Vec<f32>> {
     let dim = field.grid.output_dim();
     if d_encoding.len() != points.len() * dim {
-        return Err(Error::InvalidInput { detail: format!("{} encoding gradients for {} points of {dim} features", d_encoding.len(), points.len()) });
+        return Err(Error::InvalidInput {
+            detail: format!("{} encoding gradients for {} points of {dim} features", d_encoding.len(), points.len()),
+        });
     }
     let gpu_field = GpuField::upload(gpu, field)?;
     let positions = storage_from(gpu, "nerf positions", &position_rows(points))?;

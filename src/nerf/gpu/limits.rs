@@ -26,7 +26,8 @@ pub fn table_params(grid: &HashGridOptions) -> u64 {
     let hashed = 1u64 << grid.log2_table_size;
     (0..grid.levels)
         .map(|l| {
-            let res = ((grid.base_resolution as f64 * scale.powi(l as i32) + 1e-6).floor() as u32).clamp(grid.base_resolution, grid.finest_resolution) as u64;
+            let res = ((grid.base_resolution as f64 * scale.powi(l as i32) + 1e-6).floor() as u32)
+                .clamp(grid.base_resolution, grid.finest_resolution) as u64;
             (res + 1).pow(3).min(hashed)
         })
         .sum::<u64>()
@@ -98,7 +99,10 @@ mod tests {
 
     #[test]
     fn table_params_match_the_hash_grid_layout() {
-        for options in [HashGridOptions::default(), HashGridOptions { levels: 8, log2_table_size: 14, base_resolution: 4, finest_resolution: 96 }] {
+        for options in [
+            HashGridOptions::default(),
+            HashGridOptions { levels: 8, log2_table_size: 14, base_resolution: 4, finest_resolution: 96 },
+        ] {
             assert_eq!(table_params(&options), HashGrid::new(&options, 1).unwrap().num_params() as u64);
         }
     }

@@ -20,7 +20,11 @@ pub fn view_rows(camera: &Camera, cam_from_world: &Rigid3, scene: &SceneBox) -> 
         CameraModel::SimplePinhole => (p[0], p[0], p[1], p[2]),
         CameraModel::Pinhole => (p[0], p[1], p[2], p[3]),
         other => {
-            return Err(Error::InvalidInput { detail: format!("the GPU NeRF takes pinhole cameras; undistort {other:?} images first or train on the CPU") });
+            return Err(Error::InvalidInput {
+                detail: format!(
+                    "the GPU NeRF takes pinhole cameras; undistort {other:?} images first or train on the CPU"
+                ),
+            });
         }
     };
     let origin = scene.unit_from_world(&cam_from_world.origin_of_target_in_source());
@@ -78,7 +82,16 @@ pub fn occupancy_words(grid: &OccupancyGrid) -> Vec<u32> {
     words
 }
 
-pub fn record_ray_gen(gpu: &GpuContext, kernels: &NerfKernels, encoder: &mut wgpu::CommandEncoder, views: &wgpu::Buffer, n_views: u32, jobs: &wgpu::Buffer, rays: &wgpu::Buffer, n_rays: u32) {
+pub fn record_ray_gen(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    encoder: &mut wgpu::CommandEncoder,
+    views: &wgpu::Buffer,
+    n_views: u32,
+    jobs: &wgpu::Buffer,
+    rays: &wgpu::Buffer,
+    n_rays: u32,
+) {
     kernels.ray_gen.record(gpu, encoder, &uniform_words(&[n_rays, n_views]), &[views, jobs, rays], n_rays);
 }
 
@@ -91,7 +104,17 @@ pub struct SampleSpec {
     pub occupancy_resolution: u32,
 }
 
-pub fn record_sampler(gpu: &GpuContext, kernels: &NerfKernels, encoder: &mut wgpu::CommandEncoder, spec: &SampleSpec, rays: &wgpu::Buffer, bits: &wgpu::Buffer, positions: &wgpu::Buffer, counts: &wgpu::Buffer, n_rays: u32) {
+pub fn record_sampler(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    encoder: &mut wgpu::CommandEncoder,
+    spec: &SampleSpec,
+    rays: &wgpu::Buffer,
+    bits: &wgpu::Buffer,
+    positions: &wgpu::Buffer,
+    counts: &wgpu::Buffer,
+    n_rays: u32,
+) {
     let uniform = uniform_words(&[n_rays, spec.max_samples, spec.occupancy_resolution, spec.step.to_bits()]);
     kernels.sampler.record(gpu, encoder, &uniform, &[rays, bits, positions, counts], n_rays);
 }
@@ -101,33 +124,89 @@ fn composite_uniform(spec: &SampleSpec, n_rays: u32) -> Vec<u8> {
 }
 
 /// Compositing forward then the loss (scale 2 / (3 n), the mean's) into `out`.
-pub fn record_composite_and_loss(gpu: &GpuContext, kernels: &NerfKernels, encoder: &mut wgpu::CommandEncoder, spec: &SampleSpec, rays: &wgpu::Buffer, counts: &wgpu::Buffer, record: &wgpu::Buffer, out: &wgpu::Buffer, n_rays: u32) {
-    kernels.composite_forward.record(gpu, encoder, &composite_uniform(spec, n_rays), &[rays, counts, record, out], n_rays);
+pub fn record_composite_and_loss(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    encoder: &mut wgpu::CommandEncoder,
+    spec: &SampleSpec,
+    rays: &wgpu::Buffer,
+    counts: &wgpu::Buffer,
+    record: &wgpu::Buffer,
+    out: &wgpu::Buffer,
+    n_rays: u32,
+) {
+    kernels.composite_forward.record(
+        gpu,
+        encoder,
+        &composite_uniform(spec, n_rays),
+        &[rays, counts, record, out],
+        n_rays,
+    );
     let scale = 2.0 / (3.0 * n_rays as f32);
     kernels.loss.record(gpu, encoder, &uniform_words(&[n_rays, scale.to_bits()]), &[rays, out], n_rays);
 }
 
-pub fn record_composite_backward(gpu: &GpuContext, kernels: &NerfKernels, encoder: &mut wgpu::CommandEncoder, spec: &SampleSpec, counts: &wgpu::Buffer, record: &wgpu::Buffer, out: &wgpu::Buffer, d_samples: &wgpu::Buffer, n_rays: u32) {
-    kernels.composite_backward.record(gpu, encoder, &composite_uniform(spec, n_rays), &[counts, record, out, d_samples], n_rays);
+pub fn record_composite_backward(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    encoder: &mut wgpu::CommandEncoder,
+    spec: &SampleSpec,
+    counts: &wgpu::Buffer,
+    record: &wgpu::Buffer,
+    out: &wgpu::Buffer,
+    d_samples: &wgpu::Buffer,
+    n_rays: u32,
+) {
+    kernels.composite_backward.record(
+        gpu,
+        encoder,
+        &composite_uniform(spec, n_rays),
+        &[counts, record, out, d_samples],
+        n_rays,
+    );
 }
 
 /// GPU twin of [`SceneBox::ray_through_pixel`] for pinhole views.
-pub async fn generate_rays(gpu: &GpuContext, kernels: &NerfKernels, views: &[[[f32; 4]; 5]], jobs: &[RayJob]) -> Result<Vec<Ray>> {
+pub async fn generate_rays(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    views: &[[[f32; 4]; 5]],
+    jobs: &[RayJob],
+) -> Result<Vec<Ray>> {
     let flat: Vec<[f32; 4]> = views.iter().flatten().copied().collect();
     let views_buffer = storage_from(gpu, "nerf views", &flat)?;
     let jobs_buffer = storage_from(gpu, "nerf jobs", &job_rows(jobs))?;
     let rays = storage_buffer(gpu, "nerf rays", (jobs.len() * 64) as u64)?;
     let scope = ErrorScope::push(&gpu.device);
     let mut encoder = gpu.device.create_command_encoder(&Default::default());
-    record_ray_gen(gpu, kernels, &mut encoder, &views_buffer, views.len() as u32, &jobs_buffer, &rays, jobs.len() as u32);
+    record_ray_gen(
+        gpu,
+        kernels,
+        &mut encoder,
+        &views_buffer,
+        views.len() as u32,
+        &jobs_buffer,
+        &rays,
+        jobs.len() as u32,
+    );
     gpu.queue.submit([encoder.finish()]);
     scope.check("ray generation").await?;
     let rows: Vec<[f32; 4]> = read(gpu, &rays, jobs.len() * 4).await?;
-    Ok(rows.chunks_exact(4).map(|r| Ray { origin: [r[0][0], r[0][1], r[0][2]], dir: [r[1][0], r[1][1], r[1][2]] }).collect())
+    Ok(rows
+        .chunks_exact(4)
+        .map(|r| Ray { origin: [r[0][0], r[0][1], r[0][2]], dir: [r[1][0], r[1][1], r[1][2]] })
+        .collect())
 }
 
 /// GPU twin of the sampling part of `march_ray`: each ray's sample positions.
-pub async fn sample(gpu: &GpuContext, kernels: &NerfKernels, spec: &SampleSpec, grid: &OccupancyGrid, rays: &[Ray], jitters: &[f32]) -> Result<Vec<Vec<[f32; 3]>>> {
+pub async fn sample(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    spec: &SampleSpec,
+    grid: &OccupancyGrid,
+    rays: &[Ray],
+    jitters: &[f32],
+) -> Result<Vec<Vec<[f32; 3]>>> {
     let n = rays.len();
     let rays_buffer = storage_from(gpu, "nerf rays", &ray_rows(rays, jitters, &[], &[]))?;
     let bits = storage_from(gpu, "nerf occupancy bits", &occupancy_words(grid))?;
@@ -140,7 +219,11 @@ pub async fn sample(gpu: &GpuContext, kernels: &NerfKernels, spec: &SampleSpec, 
     scope.check("sampler").await?;
     let counts: Vec<u32> = read(gpu, &counts, n).await?;
     let rows: Vec<[f32; 4]> = read(gpu, &positions, n * spec.max_samples as usize).await?;
-    Ok(counts.iter().enumerate().map(|(r, &c)| rows[r * spec.max_samples as usize..][..c as usize].iter().map(|p| [p[0], p[1], p[2]]).collect()).collect())
+    Ok(counts
+        .iter()
+        .enumerate()
+        .map(|(r, &c)| rows[r * spec.max_samples as usize..][..c as usize].iter().map(|p| [p[0], p[1], p[2]]).collect())
+        .collect())
 }
 
 /// What compositing a ray gave: colour, transmittance, squared error,
@@ -156,11 +239,20 @@ pub struct CompositedRay {
 
 /// GPU twin of compositing, the loss and compositing backward for given
 /// per-ray samples `(sigma, rgb)`, backgrounds and targets.
-pub async fn composite(gpu: &GpuContext, kernels: &NerfKernels, spec: &SampleSpec, samples: &[Vec<(f32, [f32; 3])>], backgrounds: &[[f32; 3]], targets: &[[f32; 3]]) -> Result<Vec<CompositedRay>> {
+pub async fn composite(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    spec: &SampleSpec,
+    samples: &[Vec<(f32, [f32; 3])>],
+    backgrounds: &[[f32; 3]],
+    targets: &[[f32; 3]],
+) -> Result<Vec<CompositedRay>> {
     let n = samples.len();
     let max = spec.max_samples as usize;
     if samples.iter().any(|s| s.len() > max) || backgrounds.len() != n || targets.len() != n {
-        return Err(Error::InvalidInput { detail: format!("{n} rays need as many backgrounds and targets and at most {max} samples each") });
+        return Err(Error::InvalidInput {
+            detail: format!("{n} rays need as many backgrounds and targets and at most {max} samples each"),
+        });
     }
     let dummy = vec![Ray { origin: [0.0; 3], dir: [0.0, 0.0, 1.0] }; n];
     let rays = storage_from(gpu, "nerf rays", &ray_rows(&dummy, &[], backgrounds, targets))?;

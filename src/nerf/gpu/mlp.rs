@@ -13,7 +13,7 @@
 //! every sample reads them from there, keeping its activations in private
 //! arrays (64 floats a layer). A group with no live sample skips the network.
 
-use super::field::{position_rows, ParamLayout, record_backward as record_hash_backward, record_encode, GpuField};
+use super::field::{position_rows, record_backward as record_hash_backward, record_encode, GpuField, ParamLayout};
 use super::{read, storage_buffer, storage_from, uniform_words, NerfKernels};
 use crate::error::{Error, Result};
 use crate::gpu::{ErrorScope, GpuContext};
@@ -49,7 +49,13 @@ pub fn weight_partials_bytes(layout: &ParamLayout, n: u32) -> u64 {
 
 /// Invocations of `nerf_mlp_weight_grad` per chunk: per layer, outputs x blocks of inputs.
 fn weight_grad_invocations(encoding_dim: usize) -> u32 {
-    let layers = [(encoding_dim, HIDDEN_WIDTH), (HIDDEN_WIDTH, DENSITY_FEATURES), (SH_DEGREE4_DIM + DENSITY_FEATURES, HIDDEN_WIDTH), (HIDDEN_WIDTH, HIDDEN_WIDTH), (HIDDEN_WIDTH, 3)];
+    let layers = [
+        (encoding_dim, HIDDEN_WIDTH),
+        (HIDDEN_WIDTH, DENSITY_FEATURES),
+        (SH_DEGREE4_DIM + DENSITY_FEATURES, HIDDEN_WIDTH),
+        (HIDDEN_WIDTH, HIDDEN_WIDTH),
+        (HIDDEN_WIDTH, 3),
+    ];
     layers.iter().map(|(i, o)| o * i.div_ceil(WEIGHT_GRAD_BLOCK)).sum::<usize>() as u32
 }
 
@@ -62,7 +68,12 @@ pub fn check_shape(field: &Field) -> Result<()> {
     if ok {
         Ok(())
     } else {
-        Err(Error::InvalidInput { detail: format!("the GPU NeRF implements density {e}x64x16 and colour 32x64x64x3 networks, not {:?} and {:?}", field.density.dims, field.colour.dims) })
+        Err(Error::InvalidInput {
+            detail: format!(
+                "the GPU NeRF implements density {e}x64x16 and colour 32x64x64x3 networks, not {:?} and {:?}",
+                field.density.dims, field.colour.dims
+            ),
+        })
     }
 }
 
@@ -80,16 +91,48 @@ impl DirIndex {
     pub const PER_SAMPLE: Self = Self { divisor: 1, stride: 1, row: 0 };
 }
 
-pub fn record_forward(gpu: &GpuContext, kernels: &NerfKernels, field: &GpuField, encoder: &mut wgpu::CommandEncoder, enc: &wgpu::Buffer, enc_stride: u32, dirs: &wgpu::Buffer, dir: DirIndex, record: &wgpu::Buffer, n: u32) {
+pub fn record_forward(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    field: &GpuField,
+    encoder: &mut wgpu::CommandEncoder,
+    enc: &wgpu::Buffer,
+    enc_stride: u32,
+    dirs: &wgpu::Buffer,
+    dir: DirIndex,
+    record: &wgpu::Buffer,
+    n: u32,
+) {
     let l = field.layout;
-    let uniform = uniform_words(&[n, l.encoding_dim as u32, enc_stride, l.density_offset as u32, l.colour_offset as u32, dir.divisor, dir.stride, dir.row]);
+    let uniform = uniform_words(&[
+        n,
+        l.encoding_dim as u32,
+        enc_stride,
+        l.density_offset as u32,
+        l.colour_offset as u32,
+        dir.divisor,
+        dir.stride,
+        dir.row,
+    ]);
     kernels.mlp_forward.record(gpu, encoder, &uniform, &[&field.params, enc, dirs, record], n);
 }
 
 /// Backward through both MLPs for `n` samples given d loss / d (sigma, rgb)
 /// rows, then the weight gradients into `field.grads`, by way of
 /// `partials` (at least [`weight_partials_bytes`] long).
-pub fn record_backward(gpu: &GpuContext, kernels: &NerfKernels, field: &GpuField, encoder: &mut wgpu::CommandEncoder, enc: &wgpu::Buffer, enc_stride: u32, record: &wgpu::Buffer, d_out: &wgpu::Buffer, deltas: &wgpu::Buffer, partials: &wgpu::Buffer, n: u32) {
+pub fn record_backward(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    field: &GpuField,
+    encoder: &mut wgpu::CommandEncoder,
+    enc: &wgpu::Buffer,
+    enc_stride: u32,
+    record: &wgpu::Buffer,
+    d_out: &wgpu::Buffer,
+    deltas: &wgpu::Buffer,
+    partials: &wgpu::Buffer,
+    n: u32,
+) {
     let l = field.layout;
     let uniform = uniform_words(&[n, l.encoding_dim as u32, l.density_offset as u32, l.colour_offset as u32]);
     kernels.mlp_backward.record(gpu, encoder, &uniform, &[&field.params, record, d_out, deltas], n);
@@ -108,7 +151,13 @@ fn dir_rows(dirs: &[[f32; 3]]) -> Vec<[f32; 4]> {
 }
 
 /// GPU twin of [`Field::forward`] over many samples: `(sigma, rgb)` each.
-pub async fn forward(gpu: &GpuContext, kernels: &NerfKernels, field: &Field, points: &[[f32; 3]], dirs: &[[f32; 3]]) -> Result<Vec<(f32, [f32; 3])>> {
+pub async fn forward(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    field: &Field,
+    points: &[[f32; 3]],
+    dirs: &[[f32; 3]],
+) -> Result<Vec<(f32, [f32; 3])>> {
     check_shape(field)?;
     let n = points.len();
     let gpu_field = GpuField::upload(gpu, field)?;
@@ -120,7 +169,18 @@ pub async fn forward(gpu: &GpuContext, kernels: &NerfKernels, field: &Field, poi
     let scope = ErrorScope::push(&gpu.device);
     let mut encoder = gpu.device.create_command_encoder(&Default::default());
     record_encode(gpu, kernels, &gpu_field, &mut encoder, &positions, &enc, n as u32, dim);
-    record_forward(gpu, kernels, &gpu_field, &mut encoder, &enc, dim, &dir_buffer, DirIndex::PER_SAMPLE, &record, n as u32);
+    record_forward(
+        gpu,
+        kernels,
+        &gpu_field,
+        &mut encoder,
+        &enc,
+        dim,
+        &dir_buffer,
+        DirIndex::PER_SAMPLE,
+        &record,
+        n as u32,
+    );
     gpu.queue.submit([encoder.finish()]);
     scope.check("field forward").await?;
     let rec: Vec<f32> = read(gpu, &record, n * RECORD_LEN).await?;
@@ -129,11 +189,20 @@ pub async fn forward(gpu: &GpuContext, kernels: &NerfKernels, field: &Field, poi
 
 /// GPU twin of summing [`Field::backward`] over many samples: the flat
 /// gradient (table, density, colour) for per-sample d loss / d sigma, d rgb.
-pub async fn backward(gpu: &GpuContext, kernels: &NerfKernels, field: &Field, points: &[[f32; 3]], dirs: &[[f32; 3]], d_out: &[[f32; 4]]) -> Result<Vec<f32>> {
+pub async fn backward(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    field: &Field,
+    points: &[[f32; 3]],
+    dirs: &[[f32; 3]],
+    d_out: &[[f32; 4]],
+) -> Result<Vec<f32>> {
     check_shape(field)?;
     let n = points.len();
     if dirs.len() != n || d_out.len() != n {
-        return Err(Error::InvalidInput { detail: format!("{n} points, {} directions and {} output gradients", dirs.len(), d_out.len()) });
+        return Err(Error::InvalidInput {
+            detail: format!("{n} points, {} directions and {} output gradients", dirs.len(), d_out.len()),
+        });
     }
     let gpu_field = GpuField::upload(gpu, field)?;
     let dim = field.grid.output_dim() as u32;
@@ -147,8 +216,31 @@ pub async fn backward(gpu: &GpuContext, kernels: &NerfKernels, field: &Field, po
     let scope = ErrorScope::push(&gpu.device);
     let mut encoder = gpu.device.create_command_encoder(&Default::default());
     record_encode(gpu, kernels, &gpu_field, &mut encoder, &positions, &enc, n as u32, dim);
-    record_forward(gpu, kernels, &gpu_field, &mut encoder, &enc, dim, &dir_buffer, DirIndex::PER_SAMPLE, &record, n as u32);
-    record_backward(gpu, kernels, &gpu_field, &mut encoder, &enc, dim, &record, &d_out_buffer, &deltas, &partials, n as u32);
+    record_forward(
+        gpu,
+        kernels,
+        &gpu_field,
+        &mut encoder,
+        &enc,
+        dim,
+        &dir_buffer,
+        DirIndex::PER_SAMPLE,
+        &record,
+        n as u32,
+    );
+    record_backward(
+        gpu,
+        kernels,
+        &gpu_field,
+        &mut encoder,
+        &enc,
+        dim,
+        &record,
+        &d_out_buffer,
+        &deltas,
+        &partials,
+        n as u32,
+    );
     record_hash_backward(gpu, kernels, &gpu_field, &mut encoder, &positions, &deltas, n as u32, DELTA_LEN as u32);
     gpu.queue.submit([encoder.finish()]);
     scope.check("field backward").await?;

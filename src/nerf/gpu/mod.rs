@@ -65,23 +65,47 @@ impl Kernel {
     /// Records one dispatch covering `invocations` threads (flat index
     /// `id.x + id.y * num_workgroups.x * 64` in the kernel). `uniform` is
     /// uploaded as binding 0; `buffers` follow as bindings 1, 2, ...
-    pub fn record(&self, gpu: &GpuContext, encoder: &mut wgpu::CommandEncoder, uniform: &[u8], buffers: &[&wgpu::Buffer], invocations: u32) {
+    pub fn record(
+        &self,
+        gpu: &GpuContext,
+        encoder: &mut wgpu::CommandEncoder,
+        uniform: &[u8],
+        buffers: &[&wgpu::Buffer],
+        invocations: u32,
+    ) {
         let device = &gpu.device;
         let uniform = upload_buffer(device, &gpu.queue, self.label, uniform, wgpu::BufferUsages::UNIFORM);
         let mut entries = vec![wgpu::BindGroupEntry { binding: 0, resource: uniform.as_entire_binding() }];
-        entries.extend(buffers.iter().enumerate().map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32 + 1, resource: b.as_entire_binding() }));
-        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(self.label), layout: &self.pipeline.get_bind_group_layout(0), entries: &entries });
+        entries.extend(
+            buffers
+                .iter()
+                .enumerate()
+                .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32 + 1, resource: b.as_entire_binding() }),
+        );
+        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(self.label),
+            layout: &self.pipeline.get_bind_group_layout(0),
+            entries: &entries,
+        });
         let groups = dispatch_grid(invocations, WORKGROUP_SIZE, gpu.report.max_compute_workgroups_per_dimension);
-        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(self.label), timestamp_writes: None });
+        let mut pass = encoder
+            .begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(self.label), timestamp_writes: None });
         pass.set_pipeline(&self.pipeline);
         pass.set_bind_group(0, &bind_group, &[]);
         pass.dispatch_workgroups(groups.0, groups.1, 1);
     }
 
     /// One dispatch, submitted and checked on its own (what parity tests use).
-    pub async fn run(&self, gpu: &GpuContext, uniform: &[u8], buffers: &[&wgpu::Buffer], invocations: u32) -> Result<()> {
+    pub async fn run(
+        &self,
+        gpu: &GpuContext,
+        uniform: &[u8],
+        buffers: &[&wgpu::Buffer],
+        invocations: u32,
+    ) -> Result<()> {
         let scope = ErrorScope::push(&gpu.device);
-        let mut encoder = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(self.label) });
+        let mut encoder =
+            gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(self.label) });
         self.record(gpu, &mut encoder, uniform, buffers, invocations);
         gpu.queue.submit([encoder.finish()]);
         scope.check(self.label).await

@@ -16,21 +16,54 @@ pub fn adam_step_size(lr: f32, beta1: f32, beta2: f32, t: i32) -> f32 {
     lr * (1.0 - beta2.powi(t)).sqrt() / (1.0 - beta1.powi(t))
 }
 
-pub fn record_adam(gpu: &GpuContext, kernels: &NerfKernels, encoder: &mut wgpu::CommandEncoder, params: &wgpu::Buffer, moments: &wgpu::Buffer, grads: &wgpu::Buffer, count: u32, lr_t: f32, beta1: f32, beta2: f32, eps: f32) {
+pub fn record_adam(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    encoder: &mut wgpu::CommandEncoder,
+    params: &wgpu::Buffer,
+    moments: &wgpu::Buffer,
+    grads: &wgpu::Buffer,
+    count: u32,
+    lr_t: f32,
+    beta1: f32,
+    beta2: f32,
+    eps: f32,
+) {
     let uniform = uniform_words(&[count, lr_t.to_bits(), beta1.to_bits(), beta2.to_bits(), eps.to_bits()]);
     kernels.adam.record(gpu, encoder, &uniform, &[params, moments, grads], count);
 }
 
 /// GPU twin of `Adam::step` for `steps` steps with the same gradients each
 /// step: returns the parameters after them.
-pub async fn adam(gpu: &GpuContext, kernels: &NerfKernels, params: &[f32], grads: &[f32], lr: f32, betas: (f32, f32), eps: f32, steps: i32) -> Result<Vec<f32>> {
+pub async fn adam(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    params: &[f32],
+    grads: &[f32],
+    lr: f32,
+    betas: (f32, f32),
+    eps: f32,
+    steps: i32,
+) -> Result<Vec<f32>> {
     let p = storage_from(gpu, "nerf params", params)?;
     let m = storage_buffer(gpu, "nerf moments", params.len() as u64 * 8)?;
     let g = storage_from(gpu, "nerf grads", grads)?;
     let scope = ErrorScope::push(&gpu.device);
     let mut encoder = gpu.device.create_command_encoder(&Default::default());
     for t in 1..=steps {
-        record_adam(gpu, kernels, &mut encoder, &p, &m, &g, params.len() as u32, adam_step_size(lr, betas.0, betas.1, t), betas.0, betas.1, eps);
+        record_adam(
+            gpu,
+            kernels,
+            &mut encoder,
+            &p,
+            &m,
+            &g,
+            params.len() as u32,
+            adam_step_size(lr, betas.0, betas.1, t),
+            betas.0,
+            betas.1,
+            eps,
+        );
     }
     gpu.queue.submit([encoder.finish()]);
     scope.check("adam").await?;
@@ -67,17 +100,46 @@ impl GpuOccupancy {
 
 /// Records one grid update: decay (unless `first`), density at `points`
 /// (rows: xyz, cell index bits in w) maxed into their cells, then mean and bits.
-pub fn record_occupancy_update(gpu: &GpuContext, kernels: &NerfKernels, field: &GpuField, grid: &GpuOccupancy, encoder: &mut wgpu::CommandEncoder, points: &wgpu::Buffer, n_points: u32, step: f32, decay: Option<f32>, threshold: f32) {
+pub fn record_occupancy_update(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    field: &GpuField,
+    grid: &GpuOccupancy,
+    encoder: &mut wgpu::CommandEncoder,
+    points: &wgpu::Buffer,
+    n_points: u32,
+    step: f32,
+    decay: Option<f32>,
+    threshold: f32,
+) {
     if let Some(decay) = decay {
-        kernels.occupancy_decay.record(gpu, encoder, &uniform_words(&[grid.cells, decay.to_bits()]), &[&grid.values], grid.cells);
+        kernels.occupancy_decay.record(
+            gpu,
+            encoder,
+            &uniform_words(&[grid.cells, decay.to_bits()]),
+            &[&grid.values],
+            grid.cells,
+        );
     }
     let mut words = vec![n_points, field.levels.len() as u32, field.layout.density_offset as u32, step.to_bits()];
     for l in 0..MAX_LEVELS {
         words.extend_from_slice(field.levels.get(l).unwrap_or(&[0; 4]));
     }
     kernels.density_max.record(gpu, encoder, &uniform_words(&words), &[&field.params, points, &grid.values], n_points);
-    kernels.occupancy_bits.record(gpu, encoder, &uniform_words(&[grid.cells, 0, threshold.to_bits()]), &[&grid.values, &grid.stats, &grid.bits], 64);
-    kernels.occupancy_bits.record(gpu, encoder, &uniform_words(&[grid.cells, 1, threshold.to_bits()]), &[&grid.values, &grid.stats, &grid.bits], grid.cells.div_ceil(32));
+    kernels.occupancy_bits.record(
+        gpu,
+        encoder,
+        &uniform_words(&[grid.cells, 0, threshold.to_bits()]),
+        &[&grid.values, &grid.stats, &grid.bits],
+        64,
+    );
+    kernels.occupancy_bits.record(
+        gpu,
+        encoder,
+        &uniform_words(&[grid.cells, 1, threshold.to_bits()]),
+        &[&grid.values, &grid.stats, &grid.bits],
+        grid.cells.div_ceil(32),
+    );
 }
 
 /// Rows for [`record_occupancy_update`]: each point with its cell.
@@ -88,7 +150,16 @@ pub fn occupancy_points(cells: &[usize], points: &[[f32; 3]]) -> Vec<[f32; 4]> {
 /// GPU twin of a sequence of grid updates on a fixed field: each update is
 /// (cells, points in them); the first starts from zero values (no decay).
 /// Returns the final values and bits.
-pub async fn occupancy_updates(gpu: &GpuContext, kernels: &NerfKernels, field: &Field, resolution: usize, updates: &[(Vec<usize>, Vec<[f32; 3]>)], step: f32, decay: f32, threshold: f32) -> Result<(Vec<f32>, Vec<u32>)> {
+pub async fn occupancy_updates(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    field: &Field,
+    resolution: usize,
+    updates: &[(Vec<usize>, Vec<[f32; 3]>)],
+    step: f32,
+    decay: f32,
+    threshold: f32,
+) -> Result<(Vec<f32>, Vec<u32>)> {
     let gpu_field = GpuField::upload(gpu, field)?;
     let grid = GpuOccupancy::new(gpu, resolution)?;
     let scope = ErrorScope::push(&gpu.device);
@@ -96,7 +167,18 @@ pub async fn occupancy_updates(gpu: &GpuContext, kernels: &NerfKernels, field: &
     let mut encoder = gpu.device.create_command_encoder(&Default::default());
     for (i, (cells, points)) in updates.iter().enumerate() {
         let rows = storage_from(gpu, "nerf occupancy points", &occupancy_points(cells, points))?;
-        record_occupancy_update(gpu, kernels, &gpu_field, &grid, &mut encoder, &rows, cells.len() as u32, step, (i > 0).then_some(decay), threshold);
+        record_occupancy_update(
+            gpu,
+            kernels,
+            &gpu_field,
+            &grid,
+            &mut encoder,
+            &rows,
+            cells.len() as u32,
+            step,
+            (i > 0).then_some(decay),
+            threshold,
+        );
         buffers.push(rows);
     }
     gpu.queue.submit([encoder.finish()]);

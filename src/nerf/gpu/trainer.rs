@@ -79,7 +79,12 @@ fn wait_idle(device: &wgpu::Device) {
 }
 
 impl GpuTrainer {
-    pub async fn new(gpu: &GpuContext, options: &TrainOptions, scene: SceneBox, mut views: Vec<TrainView>) -> Result<Self> {
+    pub async fn new(
+        gpu: &GpuContext,
+        options: &TrainOptions,
+        scene: SceneBox,
+        mut views: Vec<TrainView>,
+    ) -> Result<Self> {
         options.check()?;
         if views.is_empty() {
             return Err(Error::InvalidInput { detail: "NeRF training needs at least one image with a camera".into() });
@@ -87,7 +92,9 @@ impl GpuTrainer {
         for view in &mut views {
             let (w, h) = (view.image.width, view.image.height);
             if view.image.rgba.len() != (w * h * 4) as usize || w == 0 || h == 0 {
-                return Err(Error::InvalidInput { detail: format!("a {w}x{h} training image has {} bytes of RGBA", view.image.rgba.len()) });
+                return Err(Error::InvalidInput {
+                    detail: format!("a {w}x{h} training image has {} bytes of RGBA", view.image.rgba.len()),
+                });
             }
             if (view.camera.width, view.camera.height) != (w, h) {
                 view.camera = view.camera.scaled(w as f64 / view.camera.width as f64, w, h);
@@ -102,11 +109,22 @@ impl GpuTrainer {
         // A ray crosses the cube in at most sqrt(3) / step steps (plus the jitter's one).
         let crossing = (3f32.sqrt() / options.march.step).ceil() as usize + 2;
         let max_samples = crossing.min(options.march.max_samples) as u32;
-        let spec = SampleSpec { max_samples, step: options.march.step, min_transmittance: options.march.min_transmittance, occupancy_resolution: options.occupancy.resolution as u32 };
+        let spec = SampleSpec {
+            max_samples,
+            step: options.march.step,
+            min_transmittance: options.march.min_transmittance,
+            occupancy_resolution: options.occupancy.resolution as u32,
+        };
         let n = options.rays_per_batch as u64;
         let slots = n * max_samples as u64;
         let dim = field.layout.encoding_dim as u64;
-        let rows: Vec<[f32; 4]> = views.iter().map(|v| march::view_rows(&v.camera, &v.cam_from_world, &scene)).collect::<Result<Vec<_>>>()?.into_iter().flatten().collect();
+        let rows: Vec<[f32; 4]> = views
+            .iter()
+            .map(|v| march::view_rows(&v.camera, &v.cam_from_world, &scene))
+            .collect::<Result<Vec<_>>>()?
+            .into_iter()
+            .flatten()
+            .collect();
         let sized = |label: &str, bytes: u64| {
             storage_buffer(gpu, label, bytes).map_err(|_| Error::Gpu {
                 detail: format!(
@@ -125,7 +143,10 @@ impl GpuTrainer {
             enc: sized("encodings", slots * dim * 4)?,
             record: sized("sample records", slots * RECORD_LEN as u64 * 4)?,
             deltas: sized("backward deltas", slots * DELTA_LEN as u64 * 4)?,
-            weight_partials: sized("weight-gradient partial sums", mlp::weight_partials_bytes(&field.layout, slots as u32))?,
+            weight_partials: sized(
+                "weight-gradient partial sums",
+                mlp::weight_partials_bytes(&field.layout, slots as u32),
+            )?,
             d_samples: sized("sample gradients", slots * 16)?,
             out: sized("ray colours", n * 32)?,
         };
@@ -197,23 +218,35 @@ impl GpuTrainer {
         let t = (self.step + 1).min(i32::MAX as usize) as i32;
         let (b1, b2) = (self.options.adam_beta1, self.options.adam_beta2);
         let scope = ErrorScope::push(&gpu.device);
-        let mut encoder = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("nerf training step") });
+        let mut encoder =
+            gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("nerf training step") });
         let mut stage_start = web_time_now();
         // With profiling on, each stage is submitted and waited for on its own.
-        let mut stage = |name: &'static str, encoder: &mut wgpu::CommandEncoder, profile: &mut Option<Vec<(&'static str, f64)>>| {
-            if let Some(times) = profile.as_mut() {
-                let done = std::mem::replace(encoder, gpu.device.create_command_encoder(&Default::default()));
-                gpu.queue.submit([done.finish()]);
-                wait_idle(&gpu.device);
-                let now = web_time_now();
-                times.push((name, now - stage_start));
-                stage_start = now;
-            }
-        };
+        let mut stage =
+            |name: &'static str, encoder: &mut wgpu::CommandEncoder, profile: &mut Option<Vec<(&'static str, f64)>>| {
+                if let Some(times) = profile.as_mut() {
+                    let done = std::mem::replace(encoder, gpu.device.create_command_encoder(&Default::default()));
+                    gpu.queue.submit([done.finish()]);
+                    wait_idle(&gpu.device);
+                    let now = web_time_now();
+                    times.push((name, now - stage_start));
+                    stage_start = now;
+                }
+            };
         let profile = &mut self.profile;
         march::record_ray_gen(gpu, k, &mut encoder, &b.views, self.views.len() as u32, &b.jobs, &b.rays, n32);
         stage("ray generation", &mut encoder, profile);
-        march::record_sampler(gpu, k, &mut encoder, &self.spec, &b.rays, &self.occupancy.bits, &b.positions, &b.counts, n32);
+        march::record_sampler(
+            gpu,
+            k,
+            &mut encoder,
+            &self.spec,
+            &b.rays,
+            &self.occupancy.bits,
+            &b.positions,
+            &b.counts,
+            n32,
+        );
         stage("sampler", &mut encoder, profile);
         super::field::record_encode(gpu, k, f, &mut encoder, &b.positions, &b.enc, slots, dim);
         stage("hash encode", &mut encoder, profile);
@@ -221,13 +254,47 @@ impl GpuTrainer {
         mlp::record_forward(gpu, k, f, &mut encoder, &b.enc, dim, &b.rays, dirs, &b.record, slots);
         stage("MLP forward", &mut encoder, profile);
         march::record_composite_and_loss(gpu, k, &mut encoder, &self.spec, &b.rays, &b.counts, &b.record, &b.out, n32);
-        march::record_composite_backward(gpu, k, &mut encoder, &self.spec, &b.counts, &b.record, &b.out, &b.d_samples, n32);
+        march::record_composite_backward(
+            gpu,
+            k,
+            &mut encoder,
+            &self.spec,
+            &b.counts,
+            &b.record,
+            &b.out,
+            &b.d_samples,
+            n32,
+        );
         stage("compositing, loss, backward", &mut encoder, profile);
-        mlp::record_backward(gpu, k, f, &mut encoder, &b.enc, dim, &b.record, &b.d_samples, &b.deltas, &b.weight_partials, slots);
+        mlp::record_backward(
+            gpu,
+            k,
+            f,
+            &mut encoder,
+            &b.enc,
+            dim,
+            &b.record,
+            &b.d_samples,
+            &b.deltas,
+            &b.weight_partials,
+            slots,
+        );
         stage("MLP backward + weight gradients", &mut encoder, profile);
         super::field::record_backward(gpu, k, f, &mut encoder, &b.positions, &b.deltas, slots, DELTA_LEN as u32);
         stage("hash backward", &mut encoder, profile);
-        optim::record_adam(gpu, k, &mut encoder, &f.params, &self.moments, &f.grads, f.layout.total as u32, adam_step_size(lr, b1, b2, t), b1, b2, self.options.adam_eps);
+        optim::record_adam(
+            gpu,
+            k,
+            &mut encoder,
+            &f.params,
+            &self.moments,
+            &f.grads,
+            f.layout.total as u32,
+            adam_step_size(lr, b1, b2, t),
+            b1,
+            b2,
+            self.options.adam_eps,
+        );
         stage("adam", &mut encoder, profile);
         gpu.queue.submit([encoder.finish()]);
         scope.check("a NeRF training step").await?;
@@ -235,7 +302,14 @@ impl GpuTrainer {
         let counts: Vec<u32> = read(gpu, &b.counts, n).await?;
         let squared_error: f64 = out.chunks_exact(2).map(|r| r[1][3] as f64).sum();
         let occupancy_updated = self.maybe_update_occupancy().await?;
-        let report = StepReport { step: self.step, loss: squared_error / (3 * n) as f64, rays: n, samples: counts.iter().map(|c| *c as usize).sum(), learning_rate: lr, occupancy_updated };
+        let report = StepReport {
+            step: self.step,
+            loss: squared_error / (3 * n) as f64,
+            rays: n,
+            samples: counts.iter().map(|c| *c as usize).sum(),
+            learning_rate: lr,
+            occupancy_updated,
+        };
         self.step += 1;
         Ok(report)
     }
@@ -244,7 +318,9 @@ impl GpuTrainer {
     async fn maybe_update_occupancy(&mut self) -> Result<bool> {
         let o = &self.options.occupancy;
         let step = self.step;
-        if step + 1 < o.warmup_steps || (self.occupancy_initialised && !(step + 1 - o.warmup_steps).is_multiple_of(o.update_interval)) {
+        if step + 1 < o.warmup_steps
+            || (self.occupancy_initialised && !(step + 1 - o.warmup_steps).is_multiple_of(o.update_interval))
+        {
             return Ok(false);
         }
         let cells = self.occupancy.cells as usize;
@@ -261,12 +337,26 @@ impl GpuTrainer {
             chosen
         };
         let r = o.resolution;
-        let points: Vec<[f32; 3]> = chosen.iter().map(|&c| [c % r, c / r % r, c / (r * r)].map(|k| ((k as f64 + self.rng.next_f64()) / r as f64) as f32)).collect();
+        let points: Vec<[f32; 3]> = chosen
+            .iter()
+            .map(|&c| [c % r, c / r % r, c / (r * r)].map(|k| ((k as f64 + self.rng.next_f64()) / r as f64) as f32))
+            .collect();
         let rows = storage_from(&self.gpu, "nerf occupancy points", &optim::occupancy_points(&chosen, &points))?;
         let scope = ErrorScope::push(&self.gpu.device);
         let mut encoder = self.gpu.device.create_command_encoder(&Default::default());
         let decay = self.occupancy_initialised.then_some(o.decay);
-        optim::record_occupancy_update(&self.gpu, &self.kernels, &self.field, &self.occupancy, &mut encoder, &rows, chosen.len() as u32, self.options.march.step, decay, o.threshold);
+        optim::record_occupancy_update(
+            &self.gpu,
+            &self.kernels,
+            &self.field,
+            &self.occupancy,
+            &mut encoder,
+            &rows,
+            chosen.len() as u32,
+            self.options.march.step,
+            decay,
+            o.threshold,
+        );
         self.gpu.queue.submit([encoder.finish()]);
         scope.check("the occupancy-grid update").await?;
         self.occupancy_initialised = true;
@@ -277,12 +367,20 @@ impl GpuTrainer {
     /// [`crate::nerf::eval::render_view`] (pixel centres, jitter 0.5, the
     /// camera scaled to `width`), through the GPU occupancy grid, in chunks
     /// of the training batch's size (reusing its buffers).
-    pub async fn render_view(&self, camera: &crate::geometry::Camera, cam_from_world: &crate::geometry::Rigid3, width: u32, height: u32, background: [f32; 3]) -> Result<crate::nerf::eval::RgbImage> {
+    pub async fn render_view(
+        &self,
+        camera: &crate::geometry::Camera,
+        cam_from_world: &crate::geometry::Rigid3,
+        width: u32,
+        height: u32,
+        background: [f32; 3],
+    ) -> Result<crate::nerf::eval::RgbImage> {
         if width == 0 || height == 0 {
             return Err(Error::InvalidInput { detail: format!("cannot render a {width}x{height} view") });
         }
         let camera = camera.scaled(width as f64 / camera.width as f64, width, height);
-        let view = storage_from(&self.gpu, "nerf render view", &march::view_rows(&camera, cam_from_world, &self.scene)?)?;
+        let view =
+            storage_from(&self.gpu, "nerf render view", &march::view_rows(&camera, cam_from_world, &self.scene)?)?;
         let (gpu, k, b, f) = (&self.gpu, &self.kernels, &self.batch, &self.field);
         let chunk = self.options.rays_per_batch;
         let pixels = (width * height) as usize;
@@ -291,19 +389,46 @@ impl GpuTrainer {
         for first in (0..pixels).step_by(chunk) {
             let count = chunk.min(pixels - first);
             let jobs: Vec<RayJob> = (first..first + count)
-                .map(|p| RayJob { pixel: [(p as u32 % width) as f32 + 0.5, (p as u32 / width) as f32 + 0.5], view: 0, jitter: 0.5, background, target: [0.0; 3] })
+                .map(|p| RayJob {
+                    pixel: [(p as u32 % width) as f32 + 0.5, (p as u32 / width) as f32 + 0.5],
+                    view: 0,
+                    jitter: 0.5,
+                    background,
+                    target: [0.0; 3],
+                })
                 .collect();
             gpu.queue.write_buffer(&b.jobs, 0, bytemuck::cast_slice(&march::job_rows(&jobs)));
             let n = count as u32;
             let slots = n * self.spec.max_samples;
             let scope = ErrorScope::push(&gpu.device);
-            let mut encoder = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("nerf render") });
+            let mut encoder =
+                gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("nerf render") });
             march::record_ray_gen(gpu, k, &mut encoder, &view, 1, &b.jobs, &b.rays, n);
-            march::record_sampler(gpu, k, &mut encoder, &self.spec, &b.rays, &self.occupancy.bits, &b.positions, &b.counts, n);
+            march::record_sampler(
+                gpu,
+                k,
+                &mut encoder,
+                &self.spec,
+                &b.rays,
+                &self.occupancy.bits,
+                &b.positions,
+                &b.counts,
+                n,
+            );
             super::field::record_encode(gpu, k, f, &mut encoder, &b.positions, &b.enc, slots, dim);
             let dirs = DirIndex { divisor: self.spec.max_samples, stride: 4, row: 1 };
             mlp::record_forward(gpu, k, f, &mut encoder, &b.enc, dim, &b.rays, dirs, &b.record, slots);
-            march::record_composite_and_loss(gpu, k, &mut encoder, &self.spec, &b.rays, &b.counts, &b.record, &b.out, n);
+            march::record_composite_and_loss(
+                gpu,
+                k,
+                &mut encoder,
+                &self.spec,
+                &b.rays,
+                &b.counts,
+                &b.record,
+                &b.out,
+                n,
+            );
             gpu.queue.submit([encoder.finish()]);
             scope.check("rendering a NeRF view").await?;
             let out: Vec<[f32; 4]> = read(gpu, &b.out, count * 2).await?;
@@ -331,7 +456,14 @@ impl GpuTrainer {
             bits[c / 64] |= 1 << (c % 64);
         }
         occupancy.set_bits(&bits)?;
-        Ok(crate::nerf::weights::Model { field_options: self.options.field.clone(), field, occupancy, march: self.options.march.clone(), scene: self.scene, steps: self.step as u64 })
+        Ok(crate::nerf::weights::Model {
+            field_options: self.options.field.clone(),
+            field,
+            occupancy,
+            march: self.options.march.clone(),
+            scene: self.scene,
+            steps: self.step as u64,
+        })
     }
 
     pub fn views(&self) -> &[TrainView] {
