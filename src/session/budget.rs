@@ -232,7 +232,7 @@ const TRAINING_STEPS_PX: [u32; 8] = [1600, 1024, 800, 640, 512, 400, 320, 160];
 
 /// The longest side to train at: the photos' own (`sizes`, as kept) when
 /// they fit `budget_bytes` as RGBA together, else the largest step of
-/// [`TRAINING_STEPS_PX`] at which they do (never below 160 px); with
+/// `TRAINING_STEPS_PX` at which they do (never below 160 px); with
 /// whether it stepped down.
 pub fn training_px(sizes: &[(u32, u32)], budget_bytes: u64) -> (u32, bool) {
     let bytes_at = |px: u32| -> u64 {

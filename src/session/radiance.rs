@@ -168,8 +168,8 @@ const BACKDROP_TOLERANCE: i32 = 24;
 
 /// The colour of a plain backdrop the photos were taken against (black
 /// for Middlebury's temple, white for a studio), estimated from a band
-/// along each photo's border: when at least [`BACKDROP_SHARE`] of its
-/// opaque pixels lie within [`BACKDROP_TOLERANCE`] of their per-channel
+/// along each photo's border: when at least `BACKDROP_SHARE` of its
+/// opaque pixels lie within `BACKDROP_TOLERANCE` of their per-channel
 /// median, that median (RGB in 0..1); else `None`, for photos of a room or
 /// a street, whose borders see the world. Training then holds the
 /// background at that colour, as the CLI's `--background`, so rays that
