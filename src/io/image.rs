@@ -314,6 +314,14 @@ pub fn intake(file_name: &str, bytes: &[u8], options: &IntakeOptions) -> Result<
 /// `createImageBitmap`, already upright). There is no EXIF, so the focal
 /// length is the prior.
 pub fn intake_rgba(file_name: &str, decoded: DecodedImage, options: &IntakeOptions) -> Result<IntakeImage> {
+    let buffer = checked_rgba(file_name, decoded)?;
+    finish_intake(file_name, DynamicImage::ImageRgba8(buffer), None, options)
+}
+
+/// RGBA pixels from outside the core (the browser's decoder) as an image,
+/// once their size is within the photo limits and their byte count agrees
+/// with it (in u64, the same on wasm32 as natively).
+fn checked_rgba(file_name: &str, decoded: DecodedImage) -> Result<image::RgbaImage> {
     check_photo_size(file_name, decoded.width, decoded.height)?;
     let expected = decoded.width as u64 * decoded.height as u64 * 4;
     if decoded.rgba.len() as u64 != expected {
@@ -326,9 +334,8 @@ pub fn intake_rgba(file_name: &str, decoded: DecodedImage, options: &IntakeOptio
             ),
         });
     }
-    let buffer = image::RgbaImage::from_raw(decoded.width, decoded.height, decoded.rgba)
-        .ok_or_else(|| Error::InvalidInput { detail: format!("{file_name}: pixel buffer does not match its size") })?;
-    finish_intake(file_name, DynamicImage::ImageRgba8(buffer), None, options)
+    image::RgbaImage::from_raw(decoded.width, decoded.height, decoded.rgba)
+        .ok_or_else(|| Error::InvalidInput { detail: format!("{file_name}: pixel buffer does not match its size") })
 }
 
 /// Whether upright pixels of `width` x `height` lie across the sensor's
@@ -353,20 +360,8 @@ pub fn intake_browser_decoded(
     original: &[u8],
     options: &IntakeOptions,
 ) -> Result<IntakeImage> {
+    let buffer = checked_rgba(file_name, decoded)?;
     let exif = super::containers::exif_block(original).and_then(|block| parse_exif(&block));
-    let expected = decoded.width as usize * decoded.height as usize * 4;
-    if decoded.rgba.len() != expected {
-        return Err(Error::InvalidInput {
-            detail: format!(
-                "{file_name}: {} bytes of RGBA for {}x{} pixels (expected {expected})",
-                decoded.rgba.len(),
-                decoded.width,
-                decoded.height
-            ),
-        });
-    }
-    let buffer = image::RgbaImage::from_raw(decoded.width, decoded.height, decoded.rgba)
-        .ok_or_else(|| Error::InvalidInput { detail: format!("{file_name}: pixel buffer does not match its size") })?;
     finish_intake_oriented(file_name, DynamicImage::ImageRgba8(buffer), exif, true, options)
 }
 

@@ -450,4 +450,14 @@ pub const CASES: &[Case] = &[
             instant3d::io::image::intake_rgba("big.heic", decoded, &Default::default()).map(|_| ())
         },
     },
+    Case {
+        name: "photo: RGBA from the browser with its HEIC bytes, claiming 70000 x 70000",
+        kind: "limit-exceeded",
+        words: "pixels on a side",
+        run: || {
+            let decoded = instant3d::io::image::DecodedImage { width: 70_000, height: 70_000, rgba: vec![0; 16] };
+            let original = b"\0\0\0\x18ftypheic\0\0\0\0mif1heic";
+            instant3d::io::image::intake_browser_decoded("big.heic", decoded, original, &Default::default()).map(|_| ())
+        },
+    },
 ];
