@@ -34,6 +34,7 @@ pub fn ensure() -> Result {
     let start = Instant::now();
     let mut done = Vec::new();
     ensure_wasm_target(&mut done)?;
+    ensure_components(&mut done)?;
     ensure_wasm_bindgen_cli(&mut done)?;
     ensure_apt_packages(APT_PACKAGES, &mut done)?;
     ensure_npm_tools(&mut done)?;
@@ -41,6 +42,20 @@ pub fn ensure() -> Result {
         println!("setup: everything is in place ({})", secs(start));
     } else {
         println!("setup: installed {} ({})", done.join(", "), secs(start));
+    }
+    Ok(())
+}
+
+/// rustfmt and clippy, which the test command's house rules run.
+fn ensure_components(done: &mut Vec<String>) -> Result {
+    let installed = output("rustup", &["component", "list", "--installed"])
+        .ok_or("rustup is not on PATH: install Rust with rustup (https://rustup.rs) and run this again")?;
+    for component in ["rustfmt", "clippy"] {
+        if !installed.lines().any(|line| line.trim().starts_with(&format!("{component}-"))) {
+            println!("setup: adding the {component} component");
+            run_cmd(Command::new("rustup").args(["component", "add", component]))?;
+            done.push(component.into());
+        }
     }
     Ok(())
 }
