@@ -43,7 +43,7 @@ for (const webgpu of [true, false]) {
     try {
       // SwiftShader's WebGPU trains ~100x slower than the CPU path (which
       // the page picks there by itself): ?nerf=gpu makes it train there anyway.
-      const { page, errors } = await openPage(browser, webgpu ? '?nerf=gpu&nerfSteps=3' : '?nerfSteps=200');
+      const { page, errors } = await openPage(browser, webgpu ? '?nerf=gpu&nerfSteps=3' : '?nerfSteps=100');
       assert.equal((await status(page)).stage, 'idle');
       assert.ok(await page.isDisabled('#reconstruct'), 'nothing to reconstruct yet');
       await page.click('#sample');

@@ -1,9 +1,9 @@
 //! `cargo xtask test`: every test the project has, in the order a failure
 //! is cheapest to find: the house rules (rustfmt, clippy natively and for
 //! wasm32, rustdoc, all warnings as errors), native tests and doctests
-//! (GPU kernels on lavapipe), the wasm
-//! build, the browser suite with WebGPU (SwiftShader) and without it
-//! (CPU fallback), then the page end to end in headless Chromium, and the
+//! (GPU kernels on lavapipe), the page's release build, the browser suite
+//! on that build with WebGPU (SwiftShader) and without it (CPU fallback),
+//! then the page end to end in headless Chromium, and the
 //! libFuzzer short pass only when `INSTANT3D_FUZZ_SECONDS` asks. Output of
 //! each runner streams through; the counts are summed into a last line
 //! `N passed, N failed`, and any failure makes the exit code non-zero.
@@ -186,12 +186,19 @@ pub fn run(args: &[String]) -> Result {
         cargo(&root).args(["test", "--workspace"]).env("INSTANT3D_REQUIRE_GPU", "1").env("XDG_RUNTIME_DIR", &xdg),
         &mut summary,
     );
-    // A build, not a check: the browser suite below reuses these artifacts.
-    total += check(
-        "wasm32 build",
-        cargo(&root).args(["build", "--lib", "--package", "instant3d", "--target", "wasm32-unknown-unknown"]),
-        &mut summary,
-    );
+    // The page's release build comes first: the browser suite below runs in
+    // the same profile, so it reuses the page's compiled crates (only
+    // tests/web.rs is compiled on top) and tests the code the page ships.
+    println!("\n==> release build of the page");
+    let page_built = match build::build_pkg() {
+        Ok(_) => true,
+        Err(err) => {
+            println!("==> release build of the page failed: {err}");
+            summary.push("release build of the page: 0 passed, 1 failed".into());
+            total.failed += 1;
+            false
+        }
+    };
 
     let webdriver_dir = root.join("target/xtask");
     let _ = std::fs::create_dir_all(&webdriver_dir);
@@ -208,7 +215,16 @@ pub fn run(args: &[String]) -> Result {
         total += step(
             label,
             cargo(&root)
-                .args(["test", "--package", "instant3d", "--target", "wasm32-unknown-unknown", "--test", "web"])
+                .args([
+                    "test",
+                    "--release",
+                    "--package",
+                    "instant3d",
+                    "--target",
+                    "wasm32-unknown-unknown",
+                    "--test",
+                    "web",
+                ])
                 .env("INSTANT3D_WEBGPU", mode)
                 .env("WASM_BINDGEN_TEST_WEBDRIVER_JSON", &config)
                 .env("WASM_BINDGEN_TEST_TIMEOUT", "180")
@@ -217,32 +233,27 @@ pub fn run(args: &[String]) -> Result {
         );
     }
 
-    println!("\n==> release build of the page");
-    match build::build_pkg() {
-        Ok(_) => {
-            let url = serve::spawn(root.clone())?;
-            let mut tests: Vec<_> = std::fs::read_dir(root.join("tests/e2e"))
-                .map_err(|err| format!("reading tests/e2e: {err}"))?
-                .filter_map(|entry| entry.ok().map(|e| e.path()))
-                .filter(|path| path.to_string_lossy().ends_with(".test.mjs"))
-                .collect();
-            tests.sort();
-            total += step(
-                "page end to end (headless Chromium)",
-                Command::new("node")
-                    .arg("--test")
-                    .arg("--test-reporter=tap")
-                    .args(&tests)
-                    .current_dir(&root)
-                    .env("INSTANT3D_URL", &url),
-                &mut summary,
-            );
-        }
-        Err(err) => {
-            println!("==> release build of the page failed: {err}");
-            summary.push("page end to end: not run, the release build failed: 0 passed, 1 failed".into());
-            total.failed += 1;
-        }
+    if page_built {
+        let url = serve::spawn(root.clone())?;
+        let mut tests: Vec<_> = std::fs::read_dir(root.join("tests/e2e"))
+            .map_err(|err| format!("reading tests/e2e: {err}"))?
+            .filter_map(|entry| entry.ok().map(|e| e.path()))
+            .filter(|path| path.to_string_lossy().ends_with(".test.mjs"))
+            .collect();
+        tests.sort();
+        total += step(
+            "page end to end (headless Chromium)",
+            Command::new("node")
+                .arg("--test")
+                .arg("--test-reporter=tap")
+                .args(&tests)
+                .current_dir(&root)
+                .env("INSTANT3D_URL", &url),
+            &mut summary,
+        );
+    } else {
+        summary.push("page end to end: not run, the release build failed: 0 passed, 1 failed".into());
+        total.failed += 1;
     }
 
     total += fuzz_step(&mut summary);
