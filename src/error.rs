@@ -38,6 +38,14 @@ fn remedy(file: &str) -> &'static str {
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
+impl Error {
+    /// Reading or writing `path` failed with `err`: the one way an
+    /// [`Error::Io`] is made, so every front end words it the same.
+    pub fn io(path: impl AsRef<std::path::Path>, err: std::io::Error) -> Self {
+        Error::Io { path: path.as_ref().display().to_string(), detail: err.to_string() }
+    }
+}
+
 impl fmt::Display for Error {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {

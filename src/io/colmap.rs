@@ -452,15 +452,10 @@ pub enum ModelFormat {
     Binary,
 }
 
-#[cfg(not(target_arch = "wasm32"))]
-fn io_error(path: &std::path::Path, err: std::io::Error) -> Error {
-    Error::Io { path: path.display().to_string(), detail: err.to_string() }
-}
-
 /// Writes a model into `dir` (created if needed) as COLMAP would lay it out.
 #[cfg(not(target_arch = "wasm32"))]
 pub fn write_model_dir(recon: &Reconstruction, dir: &std::path::Path, format: ModelFormat) -> Result<()> {
-    std::fs::create_dir_all(dir).map_err(|e| io_error(dir, e))?;
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let files: Vec<(&str, Vec<u8>)> = match format {
         ModelFormat::Text => {
             let m = write_text(recon)?;
@@ -477,7 +472,7 @@ pub fn write_model_dir(recon: &Reconstruction, dir: &std::path::Path, format: Mo
     };
     for (name, bytes) in files {
         let path = dir.join(name);
-        std::fs::write(&path, bytes).map_err(|e| io_error(&path, e))?;
+        std::fs::write(&path, bytes).map_err(|e| Error::io(&path, e))?;
     }
     Ok(())
 }
@@ -487,7 +482,7 @@ pub fn write_model_dir(recon: &Reconstruction, dir: &std::path::Path, format: Mo
 pub fn read_model_dir(dir: &std::path::Path) -> Result<Reconstruction> {
     let read = |name: &str| {
         let path = dir.join(name);
-        std::fs::read(&path).map_err(|e| io_error(&path, e))
+        std::fs::read(&path).map_err(|e| Error::io(&path, e))
     };
     if dir.join("cameras.bin").exists() {
         read_binary(&read("cameras.bin")?, &read("images.bin")?, &read("points3D.bin")?)

@@ -38,7 +38,7 @@ fn usage(detail: &str) -> Error {
 }
 
 fn io_error(path: &Path, e: std::io::Error) -> Error {
-    Error::Io { path: path.display().to_string(), detail: e.to_string() }
+    Error::io(path, e)
 }
 
 #[derive(Debug)]

@@ -132,7 +132,7 @@ pub fn evaluate(estimate: &Reconstruction, reference: &Reconstruction) -> Result
 
 #[cfg(not(target_arch = "wasm32"))]
 fn read(path: &Path) -> Result<String> {
-    std::fs::read_to_string(path).map_err(|e| Error::Io { path: path.display().to_string(), detail: e.to_string() })
+    std::fs::read_to_string(path).map_err(|e| Error::io(path, e))
 }
 
 pub const USAGE: &str =

@@ -446,20 +446,16 @@ pub fn demo_sample() -> Result<RenderedScene> {
 /// `sparse/0/` (no points), and `transforms.json` (instant-ngp / nerfstudio).
 #[cfg(not(target_arch = "wasm32"))]
 pub fn write_sample_dir(scene: &RenderedScene, dir: &std::path::Path) -> Result<()> {
-    let io_error = |path: &std::path::Path, e: std::io::Error| Error::Io {
-        path: path.display().to_string(),
-        detail: e.to_string(),
-    };
     let images = dir.join("images");
-    std::fs::create_dir_all(&images).map_err(|e| io_error(&images, e))?;
+    std::fs::create_dir_all(&images).map_err(|e| Error::io(&images, e))?;
     for view in &scene.views {
         let path = images.join(&view.name);
-        std::fs::write(&path, encode_png(&view.image)?).map_err(|e| io_error(&path, e))?;
+        std::fs::write(&path, encode_png(&view.image)?).map_err(|e| Error::io(&path, e))?;
     }
     crate::io::colmap::write_model_dir(&scene.truth, &dir.join("sparse/0"), crate::io::colmap::ModelFormat::Text)?;
     let path = dir.join("transforms.json");
     std::fs::write(&path, crate::io::transforms_json::write_transforms_json(&scene.truth, "images/")?)
-        .map_err(|e| io_error(&path, e))
+        .map_err(|e| Error::io(&path, e))
 }
 
 /// Renders a ring straight to a dataset folder in [`write_sample_dir`]'s
@@ -468,13 +464,9 @@ pub fn write_sample_dir(scene: &RenderedScene, dir: &std::path::Path) -> Result<
 /// than `threads` pictures. Views whose PNG already exists are kept.
 #[cfg(not(target_arch = "wasm32"))]
 pub fn write_ring_dir(options: &RenderOptions, dir: &std::path::Path, threads: usize) -> Result<()> {
-    let io_error = |path: &std::path::Path, e: std::io::Error| Error::Io {
-        path: path.display().to_string(),
-        detail: e.to_string(),
-    };
     let (scene, truth) = textured_ring(options)?;
     let images = dir.join("images");
-    std::fs::create_dir_all(&images).map_err(|e| io_error(&images, e))?;
+    std::fs::create_dir_all(&images).map_err(|e| Error::io(&images, e))?;
     let todo: Vec<&Image> = truth.images.values().filter(|image| !images.join(&image.name).is_file()).collect();
     let next = std::sync::atomic::AtomicUsize::new(0);
     let camera = &truth.cameras[&1];
@@ -488,8 +480,8 @@ pub fn write_ring_dir(options: &RenderOptions, dir: &std::path::Path, threads: u
                     let (picture, _) = scene.render(camera, &image.cam_from_world, options.supersampling);
                     // Written under a temporary name first, so an interrupted run leaves no half PNG to keep.
                     let (part, path) = (images.join(format!("{}.part", image.name)), images.join(&image.name));
-                    std::fs::write(&part, encode_png(&picture)?).map_err(|e| io_error(&part, e))?;
-                    std::fs::rename(&part, &path).map_err(|e| io_error(&path, e))?;
+                    std::fs::write(&part, encode_png(&picture)?).map_err(|e| Error::io(&part, e))?;
+                    std::fs::rename(&part, &path).map_err(|e| Error::io(&path, e))?;
                 })
             })
             .collect();
@@ -504,7 +496,7 @@ pub fn write_ring_dir(options: &RenderOptions, dir: &std::path::Path, threads: u
     crate::io::colmap::write_model_dir(&truth, &dir.join("sparse/0"), crate::io::colmap::ModelFormat::Text)?;
     let path = dir.join("transforms.json");
     std::fs::write(&path, crate::io::transforms_json::write_transforms_json(&truth, "images/")?)
-        .map_err(|e| io_error(&path, e))
+        .map_err(|e| Error::io(&path, e))
 }
 
 /// PNG bytes of an RGBA8 image.
