@@ -105,33 +105,8 @@ impl Correspondence {
     }
 }
 
-/// SplitMix64 (Steele, Lea, Flood 2014): tiny, fast, good enough to draw
-/// RANSAC samples, and identical on every target so a seed repeats a run.
-#[derive(Clone, Debug)]
-pub struct SplitMix64 {
-    state: u64,
-}
-
-impl SplitMix64 {
-    pub fn new(seed: u64) -> Self {
-        Self { state: seed }
-    }
-    pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in `0..n` (n > 0), by Lemire's multiply-shift (bias < 2^-32 for our n).
-    pub fn below(&mut self, n: usize) -> usize {
-        ((self.next_u64() >> 32).wrapping_mul(n as u64) >> 32) as usize
-    }
-    /// Uniform in [0, 1).
-    pub fn unit_f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
-    }
-}
+/// RANSAC's generator: the crate's one SplitMix64 ([`crate::rng`]).
+pub use crate::rng::SplitMix64;
 
 /// Options of [`ransac`]. Defaults follow COLMAP's `RANSACOptions` where it
 /// has one.
@@ -572,8 +547,10 @@ pub fn skew(t: &Vector3<f64>) -> Matrix3<f64> {
 }
 
 /// Levenberg-Marquardt over `P` parameters with a central-difference
-/// Jacobian, for the small refinements (relative pose, PnP).
-/// `residual(params, i)` is sample i's residual vector. Returns the final
+/// Jacobian, for the small refinements (relative pose, PnP), on the one
+/// dense loop ([`crate::geometry::least_squares`]). `residual(params, i)`
+/// is sample i's residual vector; samples whose residual or Jacobian is not
+/// finite are left out of the normal equations. Returns the final
 /// parameters and their cost (sum of squared residuals).
 pub(crate) fn levenberg_marquardt<const P: usize, const R: usize>(
     initial: SVector<f64, P>,
@@ -581,25 +558,20 @@ pub(crate) fn levenberg_marquardt<const P: usize, const R: usize>(
     max_iterations: usize,
     residual: impl Fn(&SVector<f64, P>, usize) -> SVector<f64, R>,
 ) -> (SVector<f64, P>, f64) {
+    use crate::geometry::least_squares::{levenberg_marquardt, Tolerances};
     /// Central-difference step: about cbrt(machine epsilon), the optimum for
     /// a central difference of a smooth function with O(1) parameters.
     const DIFF_STEP: f64 = 6e-6;
     let cost = |x: &SVector<f64, P>| -> f64 { (0..num_samples).map(|i| residual(x, i).norm_squared()).sum() };
-    let mut x = initial;
-    let mut current = cost(&x);
-    if !current.is_finite() {
-        return (x, current);
-    }
-    let mut lambda = 1e-3;
-    for _ in 0..max_iterations {
+    let normal_equations = |x: &SVector<f64, P>| {
         let mut jtj = SMatrix::<f64, P, P>::zeros();
         let mut jtr = SVector::<f64, P>::zeros();
         for i in 0..num_samples {
-            let r = residual(&x, i);
+            let r = residual(x, i);
             let mut jac = SMatrix::<f64, R, P>::zeros();
             for p in 0..P {
-                let mut xp = x;
-                let mut xm = x;
+                let mut xp = *x;
+                let mut xm = *x;
                 xp[p] += DIFF_STEP;
                 xm[p] -= DIFF_STEP;
                 jac.set_column(p, &((residual(&xp, i) - residual(&xm, i)) / (2.0 * DIFF_STEP)));
@@ -610,36 +582,10 @@ pub(crate) fn levenberg_marquardt<const P: usize, const R: usize>(
             jtj += jac.transpose() * jac;
             jtr += jac.transpose() * r;
         }
-        let mut stepped = false;
-        for _ in 0..10 {
-            let mut damped = jtj;
-            for p in 0..P {
-                damped[(p, p)] += lambda * (1.0 + jtj[(p, p)]);
-            }
-            let Some(step) = damped.cholesky().map(|c| c.solve(&(-jtr))) else {
-                lambda *= 10.0;
-                continue;
-            };
-            let candidate = x + step;
-            let c = cost(&candidate);
-            if c < current {
-                let converged = (current - c) <= 1e-12 * current || step.norm() < 1e-12;
-                x = candidate;
-                current = c;
-                lambda = (lambda * 0.1).max(1e-12);
-                stepped = true;
-                if converged {
-                    return (x, current);
-                }
-                break;
-            }
-            lambda *= 10.0;
-        }
-        if !stepped {
-            break;
-        }
-    }
-    (x, current)
+        (jtj, jtr)
+    };
+    let tolerances = Tolerances { relative_cost: 1e-12, step: 1e-12, step_scale_by_x: false };
+    levenberg_marquardt(initial, max_iterations, tolerances, cost, normal_equations)
 }
 
 #[cfg(test)]

@@ -3,6 +3,7 @@
 //! becomes a pixel lives here.
 
 pub mod camera;
+pub mod least_squares;
 pub mod mesh;
 pub mod reconstruction;
 pub mod rigid;

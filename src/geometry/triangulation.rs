@@ -13,6 +13,7 @@
 // `!(x > 0.0)` is used on purpose: it is true for NaN, so bad input fails.
 #![allow(clippy::neg_cmp_op_on_partial_ord, clippy::nonminimal_bool)]
 
+use super::least_squares::{levenberg_marquardt, Tolerances};
 use nalgebra::{Matrix3, Matrix3x4, Matrix4, SymmetricEigen, Vector2, Vector3, Vector4};
 
 /// Options of [`triangulate_checked`]. Defaults as COLMAP's triangulator.
@@ -156,13 +157,10 @@ pub fn triangulate_nonlinear(
             .map(|(p, o)| project(p, x).map_or(f64::INFINITY, |q| (q - o).norm_squared()))
             .sum()
     };
-    let mut x = *initial;
-    let mut current = cost(&x);
-    if !current.is_finite() {
+    if !cost(initial).is_finite() {
         return None;
     }
-    let mut lambda = 1e-3;
-    for _ in 0..50 {
+    let normal_equations = |x: &Vector3<f64>| {
         let mut jtj = Matrix3::<f64>::zeros();
         let mut jtr = Vector3::<f64>::zeros();
         for (p, o) in image_from_world.iter().zip(points) {
@@ -178,35 +176,10 @@ pub fn triangulate_nonlinear(
             jtj += jac.transpose() * jac;
             jtr += jac.transpose() * r;
         }
-        let mut stepped = false;
-        for _ in 0..10 {
-            let mut damped = jtj;
-            for i in 0..3 {
-                damped[(i, i)] += lambda * (1.0 + jtj[(i, i)]);
-            }
-            let Some(step) = damped.cholesky().map(|c| c.solve(&(-jtr))) else {
-                lambda *= 10.0;
-                continue;
-            };
-            let candidate = x + step;
-            let c = cost(&candidate);
-            if c < current {
-                let converged = current - c <= 1e-14 * current || step.norm() <= 1e-14 * (1.0 + x.norm());
-                x = candidate;
-                current = c;
-                lambda = (lambda * 0.1).max(1e-12);
-                stepped = true;
-                if converged {
-                    return Some(x);
-                }
-                break;
-            }
-            lambda *= 10.0;
-        }
-        if !stepped {
-            break;
-        }
-    }
+        (jtj, jtr)
+    };
+    let tolerances = Tolerances { relative_cost: 1e-14, step: 1e-14, step_scale_by_x: true };
+    let (x, _) = levenberg_marquardt(*initial, 50, tolerances, cost, normal_equations);
     Some(x)
 }
 

@@ -17,6 +17,7 @@ use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, RowVector3, UnitQuaternion,
 
 use crate::error::{Error, Result};
 use crate::estimators::skew;
+use crate::geometry::least_squares::Damping;
 use crate::geometry::reconstruction::{CameraId, ImageId, Point3DId};
 use crate::geometry::{Camera, Reconstruction, Rigid3};
 
@@ -26,7 +27,7 @@ const BEHIND_CAMERA_RESIDUAL_PX: f64 = 1.0e3;
 /// Diagonal entries of the damped system never fall below this (a parameter
 /// no residual touches would otherwise make the system singular).
 const MIN_DIAGONAL: f64 = 1e-9;
-/// Levenberg-Marquardt damping bounds.
+/// Levenberg-Marquardt damping bounds (the policy is [`Damping`], shared with the dense refinements).
 const MAX_LAMBDA: f64 = 1e16;
 const MIN_LAMBDA: f64 = 1e-12;
 
@@ -466,7 +467,7 @@ pub fn bundle_adjust(
     let num_obs = problem.observations.len().max(1) as f64;
     let (initial_cost, initial_error_sum) = evaluate_cost(&problem, &state, &options.loss);
     let mut cost = initial_cost;
-    let mut lambda = options.initial_lambda;
+    let mut damping = Damping::new(options.initial_lambda, MIN_LAMBDA, MAX_LAMBDA);
     let mut iterations = 0;
     let mut converged = false;
     let nc = problem.num_columns;
@@ -535,10 +536,10 @@ pub fn bundle_adjust(
         }
         // Try steps with growing damping until the cost falls.
         let mut accepted = false;
-        while lambda < MAX_LAMBDA {
+        while !damping.exhausted() {
             let mut schur = h_cc.clone();
             for i in 0..nc {
-                schur[(i, i)] += lambda * h_cc[(i, i)].max(MIN_DIAGONAL);
+                schur[(i, i)] += damping.lambda * h_cc[(i, i)].max(MIN_DIAGONAL);
             }
             let mut rhs = -g_c.clone();
             let mut v_inv = vec![Matrix3::<f64>::zeros(); problem.point_ids.len()];
@@ -550,7 +551,7 @@ pub fn bundle_adjust(
                 }
                 let mut v = v_pp[p];
                 for k in 0..3 {
-                    v[(k, k)] += lambda * v[(k, k)].max(MIN_DIAGONAL) + MIN_DIAGONAL;
+                    v[(k, k)] += damping.lambda * v[(k, k)].max(MIN_DIAGONAL) + MIN_DIAGONAL;
                 }
                 let Some(inv) = v.try_inverse() else { continue };
                 v_inv[p] = inv;
@@ -590,7 +591,7 @@ pub fn bundle_adjust(
                 match solve_pcg(&schur, &rhs, &blocks) {
                     Some(x) => x,
                     None => {
-                        lambda *= 10.0;
+                        damping.reject();
                         continue;
                     }
                 }
@@ -598,7 +599,7 @@ pub fn bundle_adjust(
                 match schur.cholesky() {
                     Some(chol) => chol.solve(&rhs),
                     None => {
-                        lambda *= 10.0;
+                        damping.reject();
                         continue;
                     }
                 }
@@ -648,7 +649,7 @@ pub fn bundle_adjust(
                 let relative_decrease = (cost - trial_cost) / cost.max(f64::MIN_POSITIVE);
                 state = trial;
                 cost = trial_cost;
-                lambda = (lambda / 10.0).max(MIN_LAMBDA);
+                damping.accept();
                 accepted = true;
                 let param_scale = state.points.iter().map(|p| p.norm_squared()).sum::<f64>()
                     + state.poses.iter().map(|p| p.translation.norm_squared()).sum::<f64>()
@@ -660,7 +661,7 @@ pub fn bundle_adjust(
                 }
                 break;
             }
-            lambda *= 10.0;
+            damping.reject();
         }
         if !accepted {
             // No damping gives a decrease: a (local) minimum to rounding.

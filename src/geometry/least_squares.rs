@@ -1,0 +1,147 @@
+//! The one Levenberg-Marquardt: the damping policy every refinement shares
+//! ([`Damping`]: start, x0.1 on an accepted step, x10 on a rejected one,
+//! within bounds), and the dense loop over a few parameters that point
+//! triangulation, relative pose and PnP run on it. Bundle adjustment keeps
+//! its own sparse (Schur complement) solve and uses the same [`Damping`].
+
+use nalgebra::{SMatrix, SVector};
+
+/// Levenberg-Marquardt's damping factor lambda and how it moves.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Damping {
+    pub lambda: f64,
+    /// Lambda never falls below this after an accepted step.
+    pub min: f64,
+    /// Past this, no damping gives a decrease: a (local) minimum to rounding.
+    pub max: f64,
+}
+
+impl Damping {
+    /// Multiplier on lambda for a rejected step (its inverse for an accepted one).
+    pub const FACTOR: f64 = 10.0;
+
+    pub fn new(initial: f64, min: f64, max: f64) -> Self {
+        Self { lambda: initial, min, max }
+    }
+
+    /// A step was accepted: trust the quadratic model more.
+    pub fn accept(&mut self) {
+        self.lambda = (self.lambda / Self::FACTOR).max(self.min);
+    }
+
+    /// A step failed (no decrease, or a singular system): damp harder.
+    pub fn reject(&mut self) {
+        self.lambda *= Self::FACTOR;
+    }
+
+    /// Lambda has grown past its bound: give up on this iteration.
+    pub fn exhausted(&self) -> bool {
+        self.lambda >= self.max
+    }
+}
+
+/// When [`levenberg_marquardt`] stops early after an accepted step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tolerances {
+    /// The cost fell by at most this fraction of itself.
+    pub relative_cost: f64,
+    /// The step's norm is at most `step * (step_scale_by_x ? 1 + |x| : 1)`.
+    pub step: f64,
+    pub step_scale_by_x: bool,
+}
+
+/// Tries with growing damping per iteration before giving up.
+const TRIES_PER_ITERATION: usize = 10;
+
+/// Levenberg-Marquardt over `P` parameters: `normal_equations(x)` gives
+/// J^T J and J^T r at `x`, `cost(x)` the sum of squared residuals. Each
+/// iteration solves (J^T J + lambda (1 + diag J^T J)) step = -J^T r by
+/// Cholesky, with up to ten tries of growing damping, and takes the first
+/// step that lowers the cost. Stops after `max_iterations`, when no try
+/// lowers the cost, or at `tolerances`. Returns the final parameters and
+/// cost; a start whose cost is not finite comes back unchanged.
+pub fn levenberg_marquardt<const P: usize>(
+    initial: SVector<f64, P>,
+    max_iterations: usize,
+    tolerances: Tolerances,
+    cost: impl Fn(&SVector<f64, P>) -> f64,
+    normal_equations: impl Fn(&SVector<f64, P>) -> (SMatrix<f64, P, P>, SVector<f64, P>),
+) -> (SVector<f64, P>, f64) {
+    let mut x = initial;
+    let mut current = cost(&x);
+    if !current.is_finite() {
+        return (x, current);
+    }
+    let mut damping = Damping::new(1e-3, 1e-12, f64::INFINITY);
+    for _ in 0..max_iterations {
+        let (jtj, jtr) = normal_equations(&x);
+        let mut stepped = false;
+        for _ in 0..TRIES_PER_ITERATION {
+            let mut damped = jtj;
+            for p in 0..P {
+                damped[(p, p)] += damping.lambda * (1.0 + jtj[(p, p)]);
+            }
+            let Some(step) = damped.cholesky().map(|c| c.solve(&(-jtr))) else {
+                damping.reject();
+                continue;
+            };
+            let candidate = x + step;
+            let c = cost(&candidate);
+            if c < current {
+                let step_bound = tolerances.step * if tolerances.step_scale_by_x { 1.0 + x.norm() } else { 1.0 };
+                let converged = current - c <= tolerances.relative_cost * current || step.norm() <= step_bound;
+                x = candidate;
+                current = c;
+                damping.accept();
+                stepped = true;
+                if converged {
+                    return (x, current);
+                }
+                break;
+            }
+            damping.reject();
+        }
+        if !stepped {
+            break;
+        }
+    }
+    (x, current)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Matrix2, Vector2};
+
+    /// Rosenbrock's valley as residuals (1 - x, 10 (y - x^2)): minimum 0 at (1, 1).
+    #[test]
+    fn finds_the_rosenbrock_minimum_from_a_far_start() {
+        let residual = |v: &Vector2<f64>| Vector2::new(1.0 - v.x, 10.0 * (v.y - v.x * v.x));
+        let cost = |v: &Vector2<f64>| residual(v).norm_squared();
+        let normal = |v: &Vector2<f64>| {
+            let j = Matrix2::new(-1.0, 0.0, -20.0 * v.x, 10.0);
+            (j.transpose() * j, j.transpose() * residual(v))
+        };
+        let tol = Tolerances { relative_cost: 1e-15, step: 1e-15, step_scale_by_x: false };
+        let (x, c) = levenberg_marquardt(Vector2::new(-1.2, 1.0), 200, tol, cost, normal);
+        assert!((x - Vector2::new(1.0, 1.0)).norm() < 1e-6 && c < 1e-12, "{x} {c}");
+        // A start with an infinite cost comes back as it was.
+        let (y, c) = levenberg_marquardt(Vector2::new(0.5, 0.5), 10, tol, |_| f64::INFINITY, normal);
+        assert_eq!(y, Vector2::new(0.5, 0.5));
+        assert!(c.is_infinite());
+    }
+
+    #[test]
+    fn damping_moves_by_ten_within_its_bounds() {
+        let mut d = Damping::new(1e-4, 1e-12, 1e16);
+        d.accept();
+        assert_eq!(d.lambda, 1e-5);
+        for _ in 0..20 {
+            d.reject();
+        }
+        assert!(d.exhausted());
+        let mut low = Damping::new(1e-12, 1e-12, 1e16);
+        low.accept();
+        assert_eq!(low.lambda, 1e-12);
+    }
+}
