@@ -5,7 +5,7 @@
 //!
 //! ```text
 //! error, limits                       (the one error type; what a file from outside may ask)
-//! rng                                 (the one seeded generator family)
+//! parallel, rng                       (the one thread pool rule and parallel map; the one seeded generator)
 //! geometry                            (cameras, Rigid3, reconstructions, triangulation, the mesh type)
 //! io                                  (images, COLMAP, PLY, transforms.json, glTF: the formats)
 //! gpu                                 (device selection, the one place shaders load)
@@ -37,6 +37,7 @@ pub mod io;
 pub mod limits;
 pub mod mesh;
 pub mod nerf;
+pub mod parallel;
 pub mod rng;
 pub mod session;
 pub mod sfm;

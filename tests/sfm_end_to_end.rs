@@ -73,3 +73,36 @@ fn demo_sample_reconstructs_close_to_the_true_cameras() {
         assert_eq!(image.name, truth.images[id].name);
     }
 }
+
+/// The per-image and per-pair stages (and SIFT's rows inside them) share
+/// one pool whose size never changes the work's cut: 1, 2 and 4 threads
+/// give the same model, bit for bit, from the same seed.
+#[test]
+fn the_model_does_not_depend_on_the_threads() {
+    let scene = demo_sample().expect("demo sample renders");
+    let cameras: BTreeMap<u32, _> = scene.truth.cameras.clone();
+    let images: Vec<PipelineImage> = scene
+        .views
+        .iter()
+        .take(6)
+        .map(|view| PipelineImage {
+            name: view.name.clone(),
+            camera_id: 1,
+            grey: grey_from_rgba(&view.image),
+            rgba: view.image.clone(),
+        })
+        .collect();
+    let run = |threads| {
+        let mut options = PipelineOptions::default();
+        options.sift.max_features = MAX_FEATURES;
+        options.mapper.init_min_num_inliers = MIN_INIT_INLIERS;
+        options.mapper.abs_pose_min_num_inliers = MIN_POSE_INLIERS;
+        options.mapper.abs_pose_max_error_px = ABS_POSE_MAX_ERROR_PX;
+        options.num_threads = threads;
+        reconstruct_images(&cameras, &images, &options, &mut |_| {}).expect("pipeline runs").0
+    };
+    let one = run(1);
+    assert!(one.points3d.len() > 100, "{} points", one.points3d.len());
+    assert!(run(2) == one, "2 threads");
+    assert!(run(4) == one, "4 threads");
+}

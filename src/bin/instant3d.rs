@@ -200,8 +200,8 @@ usage: instant3d <command> [arguments]
         use instant3d::features::evaluation::{parse_homography, score_pair};
         use instant3d::features::{detect_and_describe, match_descriptors, MatchOptions, SiftOptions};
         let dir = PathBuf::from(&args[0]);
-        // The detection time below is printed as one thread's.
-        instant3d::features::parallel::set_threads(1);
+        // The detection time below is printed as one thread's (a pool of one).
+        let one_thread = instant3d::parallel::Pool::new(1);
         let mut peer_dir = None;
         let mut options = SiftOptions::default();
         let mut rest = args[1..].iter();
@@ -235,7 +235,8 @@ usage: instant3d <command> [arguments]
             };
             let grey = instant3d::io::image::grey_from_rgba(&decoded);
             let start = std::time::Instant::now();
-            let features = match detect_and_describe(grey.width as usize, grey.height as usize, &grey.pixels, &options)
+            let features = match one_thread
+                .install(|| detect_and_describe(grey.width as usize, grey.height as usize, &grey.pixels, &options))
             {
                 Ok(f) => f,
                 Err(err) => {

@@ -73,8 +73,7 @@ fn to_original(image: &IntakeImage, features: &SiftFeatures) -> Vec<[f64; 2]> {
 }
 
 fn load(path: &Path, intake_options: &IntakeOptions, sift: &SiftOptions) -> Result<Side> {
-    let bytes =
-        std::fs::read(path).map_err(|e| Error::Io { path: path.display().to_string(), detail: e.to_string() })?;
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let image = intake(&path.display().to_string(), &bytes, intake_options)?;
     let grey = &image.grey;
     let features = detect_and_describe(grey.width as usize, grey.height as usize, &grey.pixels, sift)?;
@@ -122,8 +121,7 @@ pub fn run(args: &[String]) -> Result<String> {
             ),
         ),
     ]);
-    std::fs::write(&args.json, json.to_compact_string() + "\n")
-        .map_err(|e| Error::Io { path: args.json.display().to_string(), detail: e.to_string() })?;
+    std::fs::write(&args.json, json.to_compact_string() + "\n").map_err(|e| Error::io(&args.json, e))?;
     Ok(format!(
         "{} and {} keypoints, {} matches; wrote {}",
         a.keypoints.len(),
@@ -167,7 +165,7 @@ pub fn extract(args: &[String]) -> Result<String> {
     let sift = SiftOptions { max_features, ..Default::default() };
     sift.check()?;
     let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .map_err(|e| Error::Io { path: dir.display().to_string(), detail: e.to_string() })?
+        .map_err(|e| Error::io(dir, e))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| {
             p.is_file()
@@ -179,8 +177,7 @@ pub fn extract(args: &[String]) -> Result<String> {
     files.sort();
     let started = std::time::Instant::now();
     let one = |path: &PathBuf| -> Result<usize> {
-        let bytes =
-            std::fs::read(path).map_err(|e| Error::Io { path: path.display().to_string(), detail: e.to_string() })?;
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
         let image = intake(&path.display().to_string(), &bytes, &intake_options)?;
         Ok(detect_and_describe(image.grey.width as usize, image.grey.height as usize, &image.grey.pixels, &sift)?.len())
     };
@@ -188,8 +185,7 @@ pub fn extract(args: &[String]) -> Result<String> {
         let gpu = pollster::block_on(crate::gpu::GpuContext::request())?;
         let mut counts = Vec::new();
         for path in &files {
-            let bytes = std::fs::read(path)
-                .map_err(|e| Error::Io { path: path.display().to_string(), detail: e.to_string() })?;
+            let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
             let image = intake(&path.display().to_string(), &bytes, &intake_options)?;
             let g = &image.grey;
             counts.push(
@@ -205,33 +201,14 @@ pub fn extract(args: &[String]) -> Result<String> {
         }
         counts
     } else {
-        let workers = if threads == 0 { super::parallel::threads() } else { threads }.max(1);
-        // Photo-level parallelism: each worker runs its photo single-threaded.
-        super::parallel::set_threads(1);
-        let next = std::sync::atomic::AtomicUsize::new(0);
-        let results = std::sync::Mutex::new(Vec::new());
-        std::thread::scope(|scope| {
-            for _ in 0..workers.min(files.len().max(1)) {
-                scope.spawn(|| loop {
-                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    let Some(path) = files.get(i) else { break };
-                    let result = one(path);
-                    results.lock().unwrap_or_else(|e| e.into_inner()).push((i, result));
-                });
-            }
-        });
-        super::parallel::set_threads(threads);
-        let mut results = results.into_inner().unwrap_or_else(|e| e.into_inner());
-        results.sort_by_key(|(i, _)| *i);
-        results.into_iter().map(|(_, r)| r).collect::<Result<_>>()?
+        // Photos and each photo's rows share one pool of `threads`.
+        crate::parallel::with_threads(threads, || crate::parallel::map(&files, one))
+            .into_iter()
+            .collect::<Result<_>>()?
     };
     let seconds = started.elapsed().as_secs_f64();
     let total: usize = counts.iter().sum();
-    let how = if use_gpu {
-        "GPU".to_string()
-    } else {
-        format!("CPU, {} threads", if threads == 0 { super::parallel::threads() } else { threads })
-    };
+    let how = if use_gpu { "GPU".to_string() } else { format!("CPU, {} threads", crate::parallel::resolve(threads)) };
     Ok(format!(
         "extracted {total} features from {} photos in {seconds:.2} s ({how}); mean {:.0} per photo",
         counts.len(),

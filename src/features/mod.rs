@@ -13,7 +13,6 @@ pub mod gpu_matching;
 pub mod gpu_sift;
 pub mod matching;
 pub mod pairs;
-pub mod parallel;
 pub mod plane;
 pub mod sift;
 

@@ -50,7 +50,7 @@ impl Plane {
         // Rows, then columns; both passes sum the taps in the same order as
         // the GPU kernel, and run on row bands in parallel natively.
         let mut horizontal = Plane::new(w, h);
-        super::parallel::for_row_chunks(&mut horizontal.data, w, |first_row, band| {
+        crate::parallel::for_row_bands(&mut horizontal.data, w, |first_row, band| {
             let mut row = vec![0.0f32; w + 2 * radius];
             for (r, dst) in band.chunks_exact_mut(w).enumerate() {
                 let y = first_row + r;
@@ -69,7 +69,7 @@ impl Plane {
         });
         // Vertical pass over whole rows, which keeps memory access linear.
         let mut out = Plane::new(w, h);
-        super::parallel::for_row_chunks(&mut out.data, w, |first_row, band| {
+        crate::parallel::for_row_bands(&mut out.data, w, |first_row, band| {
             for (r, dst) in band.chunks_exact_mut(w).enumerate() {
                 let y = first_row + r;
                 for (i, k) in kernel.iter().enumerate() {

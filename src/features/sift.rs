@@ -450,7 +450,7 @@ fn describe_all<L: std::borrow::Borrow<Plane>>(
         let Some(plane) = level(octave, layer) else { continue };
         let gradients = Gradients::of(plane.borrow());
         drop(plane);
-        let described = super::parallel::map_chunks(&members, |&i| {
+        let described = crate::parallel::map(&members, |&i| {
             let candidate = &selected[i];
             let mut histogram = [0f32; ORIENTATION_BINS];
             dominant_orientations(&gradients, candidate, max_orientations, &mut histogram)
@@ -477,7 +477,7 @@ impl Gradients {
     fn of(plane: &Plane) -> Self {
         let (w, h) = (plane.width, plane.height);
         let mut values = vec![0f32; 2 * w * h];
-        super::parallel::for_row_chunks(&mut values, 2 * w, |first_row, band| {
+        crate::parallel::for_row_bands(&mut values, 2 * w, |first_row, band| {
             for (r, row) in band.chunks_exact_mut(2 * w).enumerate() {
                 let y = first_row + r;
                 if y == 0 || y + 1 >= h {
@@ -1035,6 +1035,23 @@ pub(crate) mod tests {
             "scale {} for a blob of sigma {blob_sigma}",
             strongest.scale
         );
+    }
+
+    /// Row bands and per-candidate maps are cut by the data, not the pool:
+    /// 1, 2 and 4 threads find the same keypoints and descriptors, bit for bit.
+    #[test]
+    fn features_do_not_depend_on_the_threads() {
+        let (w, h) = (200, 150);
+        let image = texture(w, h, 12);
+        let run = |threads| {
+            crate::parallel::with_threads(threads, || {
+                detect_and_describe(w, h, &image.data, &SiftOptions::default()).unwrap()
+            })
+        };
+        let one = run(1);
+        assert!(one.len() > 100, "{} keypoints", one.len());
+        assert!(run(2) == one, "2 threads");
+        assert!(run(4) == one, "4 threads");
     }
 
     #[test]

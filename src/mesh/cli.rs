@@ -41,7 +41,7 @@ fn usage(detail: &str) -> Error {
 }
 
 fn io_error(path: &Path, e: std::io::Error) -> Error {
-    Error::Io { path: path.display().to_string(), detail: e.to_string() }
+    Error::io(path, e)
 }
 
 fn write(path: &Path, bytes: &[u8]) -> Result<()> {
@@ -248,7 +248,7 @@ fn run_analytic(args: &Args) -> Result<String> {
     small.compute_normals();
     std::fs::create_dir_all(&args.out).map_err(|e| io_error(&args.out, e))?;
     write(&args.out.join("analytic.glb"), &write_glb_mesh(&small)?)?;
-    let threads = crate::nerf::parallel::resolve_threads(args.threads);
+    let threads = crate::parallel::resolve(args.threads);
     Ok(format!(
         "analytic surface at {r}^3 on {threads} threads: extraction {extract_seconds:.2} s ({faces} faces, {v} vertices), components {clean_seconds:.2} s, decimation to {} faces {decimate_seconds:.2} s",
         small.num_triangles(),

@@ -16,9 +16,6 @@
 //! Neighbouring slabs both create the vertices of the layer they share, in
 //! the same order, so the merge maps one onto the other without a hash.
 
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
-
 use super::Mesh;
 use crate::error::{Error, Result};
 
@@ -30,7 +27,7 @@ pub struct GridOptions {
     pub min: [f32; 3],
     pub max: [f32; 3],
     pub iso_level: f32,
-    /// Worker threads natively (0 = all cores); one under wasm32.
+    /// Threads natively (a pool of this size; 0 = the caller's pool, all cores unless it chose fewer); one under wasm32.
     pub threads: usize,
 }
 
@@ -88,35 +85,10 @@ pub fn extract_isosurface(density: &(dyn Fn([f32; 3]) -> f32 + Sync), options: &
     let cube_layers = n - 1;
     let slabs: Vec<(usize, usize)> =
         (0..cube_layers).step_by(LAYERS_PER_SLAB).map(|z0| (z0, (z0 + LAYERS_PER_SLAB).min(cube_layers))).collect();
-    let outputs: Vec<Mutex<Option<SlabOutput>>> = slabs.iter().map(|_| Mutex::new(None)).collect();
-    let next = AtomicUsize::new(0);
-    let work = || loop {
-        let i = next.fetch_add(1, Ordering::Relaxed);
-        let Some(&(z0, z1)) = slabs.get(i) else { break };
-        let out = extract_slab(density, options, z0, z1);
-        if let Ok(mut slot) = outputs[i].lock() {
-            *slot = Some(out);
-        }
-    };
-    let threads = crate::nerf::parallel::resolve_threads(options.threads).clamp(1, slabs.len());
-    #[cfg(not(target_arch = "wasm32"))]
-    if threads > 1 {
-        std::thread::scope(|scope| {
-            for _ in 0..threads {
-                scope.spawn(work);
-            }
-        });
-    }
-    if threads <= 1 {
-        work();
-    }
-    let outputs: Vec<SlabOutput> =
-        outputs.into_iter().map(|m| m.into_inner().ok().flatten()).collect::<Option<_>>().ok_or_else(|| {
-            Error::InvalidInput {
-                detail: "a worker thread of the iso-surface extraction stopped early (the density function panicked?)"
-                    .into(),
-            }
-        })?;
+    // One task per slab on a pool of `options.threads` (0: the caller's), in slab order.
+    let outputs: Vec<SlabOutput> = crate::parallel::with_threads(options.threads, || {
+        crate::parallel::map(&slabs, |&(z0, z1)| extract_slab(density, options, z0, z1))
+    });
     Ok(merge_slabs(outputs))
 }
 

@@ -25,10 +25,10 @@ use crate::error::{Error, Result};
 use crate::io::ply::OrientedPoint;
 use crate::nerf::field::{view_encoding, Field};
 use crate::nerf::occupancy::OccupancyGrid;
-use crate::nerf::parallel;
 use crate::nerf::render::{march_ray, MarchOptions, Ray, RayScratch};
 use crate::nerf::scene::SceneBox;
 use crate::nerf::trainer::TrainView;
+use crate::parallel;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct FieldMeshOptions {
@@ -148,22 +148,24 @@ const MIN_COLOUR_OPACITY: f32 = 0.05;
 /// colour at the vertex itself seen from outside.
 fn vertex_colours(field: &Field, occupancy: &OccupancyGrid, mesh: &Mesh, options: &FieldMeshOptions) -> Vec<[u8; 3]> {
     let mut colours = vec![[0u8; 3]; mesh.positions.len()];
-    parallel::for_each_chunk(&mut colours, options.threads, |first, chunk| {
-        let mut scratch = RayScratch::default();
-        let mut record = vec![0.0; field.record_len()];
-        for (k, out) in chunk.iter_mut().enumerate() {
-            let (p, n) = (mesh.positions[first + k], mesh.normals[first + k]);
-            let dir = n.map(|c| -c);
-            let ray = Ray { origin: [0, 1, 2].map(|a| p[a] + n[a] * options.colour_offset), dir };
-            let shown = march_ray(field, occupancy, &ray, &options.march, 0.5, [0.0; 3], &mut scratch);
-            let opacity = 1.0 - shown.transmittance;
-            let rgb = if opacity >= MIN_COLOUR_OPACITY && n != [0.0; 3] {
-                shown.rgb.map(|c| c / opacity)
-            } else {
-                field.forward(p, &view_encoding(if n == [0.0; 3] { [0.0, 0.0, 1.0] } else { dir }), &mut record).1
-            };
-            *out = rgb.map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8);
-        }
+    parallel::with_threads(options.threads, || {
+        parallel::for_each_chunk_mut(&mut colours, 256, |first, chunk| {
+            let mut scratch = RayScratch::default();
+            let mut record = vec![0.0; field.record_len()];
+            for (k, out) in chunk.iter_mut().enumerate() {
+                let (p, n) = (mesh.positions[first + k], mesh.normals[first + k]);
+                let dir = n.map(|c| -c);
+                let ray = Ray { origin: [0, 1, 2].map(|a| p[a] + n[a] * options.colour_offset), dir };
+                let shown = march_ray(field, occupancy, &ray, &options.march, 0.5, [0.0; 3], &mut scratch);
+                let opacity = 1.0 - shown.transmittance;
+                let rgb = if opacity >= MIN_COLOUR_OPACITY && n != [0.0; 3] {
+                    shown.rgb.map(|c| c / opacity)
+                } else {
+                    field.forward(p, &view_encoding(if n == [0.0; 3] { [0.0, 0.0, 1.0] } else { dir }), &mut record).1
+                };
+                *out = rgb.map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8);
+            }
+        })
     });
     colours
 }
@@ -276,22 +278,28 @@ pub fn dense_points(
     let mut points: Vec<(RayPoint, [i32; 3])> = Vec::new();
     // voxel -> (distinct views, last view that put a point there)
     let mut voxels: HashMap<[i32; 3], (u32, usize)> = HashMap::new();
+    let pool = parallel::Pool::new(options.threads);
     for (v, view) in used.iter().enumerate() {
         let (w, h) = (view.camera.width, view.camera.height);
         let rows: Vec<u32> = (0..h).step_by(options.pixel_stride as usize).collect();
         let mut per_row: Vec<Vec<RayPoint>> = vec![Vec::new(); rows.len()];
-        parallel::for_each_chunk(&mut per_row, options.threads, |first, chunk| {
-            let mut scratch = RayScratch::default();
-            for (k, out) in chunk.iter_mut().enumerate() {
-                let y = rows[first + k] as f64 + 0.5;
-                for x in (0..w).step_by(options.pixel_stride as usize) {
-                    let ray =
-                        scene.ray_through_pixel(&view.camera, &view.cam_from_world, Vector2::new(x as f64 + 0.5, y));
-                    if let Some(point) = termination_point(field, occupancy, &ray, options, &mut scratch) {
-                        out.push(point);
+        pool.install(|| {
+            parallel::for_each_chunk_mut(&mut per_row, 1, |first, chunk| {
+                let mut scratch = RayScratch::default();
+                for (k, out) in chunk.iter_mut().enumerate() {
+                    let y = rows[first + k] as f64 + 0.5;
+                    for x in (0..w).step_by(options.pixel_stride as usize) {
+                        let ray = scene.ray_through_pixel(
+                            &view.camera,
+                            &view.cam_from_world,
+                            Vector2::new(x as f64 + 0.5, y),
+                        );
+                        if let Some(point) = termination_point(field, occupancy, &ray, options, &mut scratch) {
+                            out.push(point);
+                        }
                     }
                 }
-            }
+            })
         });
         for point in per_row.into_iter().flatten() {
             let key = point.pos.map(|c| (c / voxel).floor() as i32);

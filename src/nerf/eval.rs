@@ -8,12 +8,12 @@ use nalgebra::Vector2;
 
 use super::field::Field;
 use super::occupancy::OccupancyGrid;
-use super::parallel;
 use super::render::{march_ray, MarchOptions, RayScratch};
 use super::scene::SceneBox;
 use crate::error::{Error, Result};
 use crate::geometry::{Camera, Rigid3};
 use crate::io::image::DecodedImage;
+use crate::parallel;
 
 const SSIM_WINDOW: usize = 11;
 const SSIM_SIGMA: f64 = 1.5;
@@ -75,17 +75,20 @@ pub fn render_view(
     }
     let camera = camera.scaled(width as f64 / camera.width as f64, width, height);
     let mut rows: Vec<Vec<f32>> = vec![Vec::new(); height as usize];
-    parallel::for_each_chunk(&mut rows, threads, |first, chunk| {
-        let mut scratch = RayScratch::default();
-        for (k, row) in chunk.iter_mut().enumerate() {
-            let y = (first + k) as f64 + 0.5;
-            row.reserve(width as usize * 3);
-            for x in 0..width {
-                let ray = scene.ray_through_pixel(&camera, cam_from_world, Vector2::new(x as f64 + 0.5, y));
-                let out = march_ray(field, occupancy, &ray, march, 0.5, background, &mut scratch);
-                row.extend_from_slice(&out.rgb);
+    // Bands of 4 rows over a pool of `threads` (0: the caller's pool).
+    parallel::with_threads(threads, || {
+        parallel::for_each_chunk_mut(&mut rows, 4, |first, chunk| {
+            let mut scratch = RayScratch::default();
+            for (k, row) in chunk.iter_mut().enumerate() {
+                let y = (first + k) as f64 + 0.5;
+                row.reserve(width as usize * 3);
+                for x in 0..width {
+                    let ray = scene.ray_through_pixel(&camera, cam_from_world, Vector2::new(x as f64 + 0.5, y));
+                    let out = march_ray(field, occupancy, &ray, march, 0.5, background, &mut scratch);
+                    row.extend_from_slice(&out.rgb);
+                }
             }
-        }
+        })
     });
     Ok(RgbImage { width, height, rgb: rows.concat() })
 }

@@ -33,7 +33,6 @@ pub mod gpu;
 pub mod hash_grid;
 pub mod mlp;
 pub mod occupancy;
-pub mod parallel;
 pub mod render;
 pub mod scene;
 pub mod trainer;

@@ -16,8 +16,8 @@
 //! cascade that an inner one covers are never looked up or evaluated.
 //! Cell indices run cascade after cascade (`k * resolution^3 + local`).
 
-use super::parallel;
 use crate::error::{Error, Result};
+use crate::parallel;
 use crate::synthetic::rng::Rng;
 
 /// Cascades at most: the outermost then spans 2^7 = 128 times the innermost.
@@ -275,10 +275,13 @@ impl OccupancyGrid {
             cells
         };
         let mut points: Vec<([f32; 3], f32)> = cells.iter().map(|c| (self.point_in_cell(*c, rng), 0.0)).collect();
-        parallel::for_each_chunk(&mut points, threads, |_, chunk| {
-            for (pos, value) in chunk.iter_mut() {
-                *value = density(*pos) * step_size;
-            }
+        // `threads`: a pool of that size, 0 the caller's; each point is its own, so any split gives one result.
+        parallel::with_threads(threads, || {
+            parallel::for_each_chunk_mut(&mut points, 256, |_, chunk| {
+                for (pos, value) in chunk.iter_mut() {
+                    *value = density(*pos) * step_size;
+                }
+            })
         });
         if self.initialised {
             for v in &mut self.values {

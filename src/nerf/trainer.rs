@@ -4,25 +4,32 @@
 //! the field cannot paint the background into empty space), renders them,
 //! and takes one Adam step (beta 0.9 / 0.99, eps 1e-15, as instant-ngp) on
 //! the mean squared colour error. The occupancy grid follows its own
-//! schedule. Natively the batch is split into one contiguous chunk per
-//! thread (`std::thread::scope`), each with its own gradient buffer, summed
-//! in thread order; under wasm32 it runs on one thread. All randomness comes
-//! from one seeded generator drawn on the calling thread, so a run is
-//! deterministic for a seed and a thread count.
+//! schedule. The batch is cut into [`TrainOptions::gradient_chunks`]
+//! contiguous chunks, each with its own gradient buffer, summed in chunk
+//! order; natively the chunks run on the trainer's thread pool (built once,
+//! [`crate::parallel::Pool`]), under wasm32 one after another. All
+//! randomness comes from one seeded generator drawn on the calling thread,
+//! and the cut does not depend on the threads, so a run is deterministic
+//! for a seed whatever the thread count.
 
 use nalgebra::Vector2;
 
 use super::eval::{render_view, RgbImage};
 use super::field::{Field, FieldGrads, FieldOptions};
 use super::occupancy::{OccupancyGrid, OccupancyOptions};
-use super::parallel;
 use super::render::{backward_ray, march_ray, MarchOptions, Ray, RayScratch};
 use super::scene::SceneBox;
 pub use super::scene::TrainView;
 use super::weights;
 use crate::error::{Error, Result};
 use crate::geometry::{Camera, Rigid3};
+use crate::parallel;
 use crate::synthetic::rng::Rng;
+
+/// [`TrainOptions::gradient_chunks`] by default: enough for the cores of a
+/// desktop, few enough that zeroing and summing the buffers stays a small
+/// share of a step.
+pub const DEFAULT_GRADIENT_CHUNKS: usize = 8;
 
 /// The fewest rays a step takes under a sample budget.
 pub const MIN_RAYS_PER_BATCH: usize = 16;
@@ -73,8 +80,15 @@ pub struct TrainOptions {
     pub adam_beta1: f32,
     pub adam_beta2: f32,
     pub adam_eps: f32,
-    /// Worker threads natively; 0 = all cores. Ignored (one) in wasm.
+    /// Threads natively: a pool of this size, built once per trainer; 0 =
+    /// the pool the caller runs in (all cores unless it chose fewer). Does
+    /// not change the result. Ignored (one) in wasm.
     pub threads: usize,
+    /// Chunks each batch is cut into, each traced into its own gradient
+    /// buffer and summed in order: the most threads a step can use, fixed
+    /// so that a seed gives one field on any number of threads. Each costs
+    /// a gradient buffer (zeroed and summed every step).
+    pub gradient_chunks: usize,
     pub seed: u64,
 }
 
@@ -95,6 +109,7 @@ impl Default for TrainOptions {
             adam_beta2: 0.99,
             adam_eps: 1e-15,
             threads: 0,
+            gradient_chunks: DEFAULT_GRADIENT_CHUNKS,
             seed: 1,
         }
     }
@@ -136,6 +151,7 @@ impl TrainOptions {
         options.occupancy.cells_per_update = 1 << 13;
         options.rays_per_batch = 512;
         options.threads = 1;
+        options.gradient_chunks = 1;
         options
     }
 
@@ -170,6 +186,7 @@ impl TrainOptions {
         self.march.check()?;
         self.occupancy.check()?;
         let ok = self.rays_per_batch >= 1
+            && self.gradient_chunks >= 1
             && self.learning_rate > 0.0
             && self.lr_decay_interval >= 1
             && self.lr_decay_factor > 0.0
@@ -179,7 +196,7 @@ impl TrainOptions {
         if ok {
             Ok(())
         } else {
-            Err(Error::InvalidInput { detail: format!("training options: need rays per batch >= 1, a positive learning rate and decay, Adam betas in [0, 1) and a positive eps ({self:?})") })
+            Err(Error::InvalidInput { detail: format!("training options: need rays per batch >= 1, at least one gradient chunk, a positive learning rate and decay, Adam betas in [0, 1) and a positive eps ({self:?})") })
         }
     }
 
@@ -341,6 +358,7 @@ pub struct Trainer {
     views: Vec<TrainView>,
     adam: [Adam; 3],
     workers: Vec<Worker>,
+    pool: crate::parallel::Pool,
     rng: Rng,
     step: usize,
     /// Mean samples a ray of the last step took (before the first, the most a ray may take).
@@ -372,8 +390,8 @@ impl Trainer {
             Adam::new(field.density.num_params()),
             Adam::new(field.colour.num_params()),
         ];
-        let threads = parallel::resolve_threads(options.threads).clamp(1, options.rays_per_batch);
-        let workers = (0..threads)
+        let chunks = options.gradient_chunks.clamp(1, options.rays_per_batch);
+        let workers = (0..chunks)
             .map(|_| Worker {
                 grads: field.zero_grads(),
                 scratch: RayScratch::default(),
@@ -389,6 +407,7 @@ impl Trainer {
             views,
             adam,
             workers,
+            pool: crate::parallel::Pool::new(options.threads),
             rng: Rng::new(options.seed),
             step: 0,
             samples_per_ray: options.march.max_samples as f64,
@@ -425,18 +444,20 @@ impl Trainer {
         height: u32,
         background: [f32; 3],
     ) -> Result<RgbImage> {
-        render_view(
-            &self.field,
-            &self.occupancy,
-            &self.scene,
-            camera,
-            cam_from_world,
-            width,
-            height,
-            background,
-            &self.options.march,
-            self.options.threads,
-        )
+        self.pool.install(|| {
+            render_view(
+                &self.field,
+                &self.occupancy,
+                &self.scene,
+                camera,
+                cam_from_world,
+                width,
+                height,
+                background,
+                &self.options.march,
+                0,
+            )
+        })
     }
 
     /// The field, its occupancy bits, scene box and shaping options as one
@@ -514,9 +535,11 @@ impl Trainer {
     pub fn step(&mut self) -> StepReport {
         let n = self.rays_next_step();
         let mut jobs: Vec<RayJob> = (0..n).map(|_| self.draw_ray()).collect();
-        let (field, occupancy, march) = (&self.field, &self.occupancy, &self.options.march);
-        parallel::for_each_chunk_with(&mut jobs, &mut self.workers, |_, chunk, worker| {
-            trace_chunk(field, occupancy, march, n, chunk, worker)
+        let (field, occupancy, march, workers) = (&self.field, &self.occupancy, &self.options.march, &mut self.workers);
+        self.pool.install(|| {
+            parallel::for_each_chunk_with(&mut jobs, workers, |_, chunk, worker| {
+                trace_chunk(field, occupancy, march, n, chunk, worker)
+            })
         });
         // Small batches may fill fewer chunks than there are workers; the
         // others did not run this step and hold stale sums.
@@ -541,13 +564,9 @@ impl Trainer {
         self.adam[2].step(&mut self.field.colour.weights, &grads.colour, lr, t, &self.options);
         let field = &self.field;
         let density = |pos: [f32; 3]| field.density_at(pos);
-        let occupancy_updated = self.occupancy.maybe_update(
-            self.step,
-            &density,
-            self.options.march.step,
-            &mut self.rng,
-            self.workers.len(),
-        );
+        let (occupancy, rng, step, march_step) =
+            (&mut self.occupancy, &mut self.rng, self.step, self.options.march.step);
+        let occupancy_updated = self.pool.install(|| occupancy.maybe_update(step, &density, march_step, rng, 0));
         let report = StepReport {
             step: self.step,
             loss: squared_error / (3 * n) as f64,
@@ -567,7 +586,8 @@ impl Trainer {
     /// contiguous share of it and return its gradient, flat: hash table,
     /// density MLP, colour MLP (the layout [`Trainer::apply_gradients`]
     /// takes; 4 bytes a parameter, 3.7 MB with [`TrainOptions::browser`]).
-    /// The shares are the chunks [`Trainer::step`] gives `parts` threads.
+    /// The shares are the chunks [`Trainer::step`] cuts with
+    /// `gradient_chunks` = `parts`.
     pub fn partial_gradients(&mut self, part: usize, parts: usize) -> Result<PartialGradients> {
         if parts == 0 || part >= parts {
             return Err(Error::InvalidInput { detail: format!("part {part} of {parts}: need 0 <= part < parts") });
@@ -670,8 +690,8 @@ mod tests {
         assert!(Trainer::new(&options, SceneBox::new(nalgebra::Vector3::zeros(), 1.0).unwrap(), vec![]).is_err());
     }
 
-    /// Five rays over four workers fill three chunks (2, 2, 1): the fourth
-    /// worker must not add what it held from an earlier, larger step.
+    /// Five rays in four gradient chunks fill three (2, 2, 1): the fourth
+    /// buffer must not add what it held from an earlier, larger step.
     #[test]
     fn a_batch_smaller_than_the_workers_uses_only_the_workers_that_ran() {
         let camera = Camera::simple_pinhole(20.0, 16, 16);
@@ -681,7 +701,7 @@ mod tests {
             .iter()
             .map(|p| TrainView { camera: camera.clone(), cam_from_world: *p, image: image.clone() })
             .collect();
-        let small = |rays, threads| TrainOptions {
+        let small = |rays, gradient_chunks| TrainOptions {
             field: FieldOptions {
                 grid: crate::nerf::hash_grid::HashGridOptions {
                     levels: 2,
@@ -694,7 +714,8 @@ mod tests {
             occupancy: OccupancyOptions { resolution: 4, ..Default::default() },
             march: MarchOptions { step: 0.1, ..Default::default() },
             rays_per_batch: rays,
-            threads,
+            gradient_chunks,
+            threads: 2,
             ..Default::default()
         };
         let scene = SceneBox::new(nalgebra::Vector3::zeros(), 2.0).unwrap();
@@ -705,7 +726,7 @@ mod tests {
         }
         let report = four.step();
         assert!(report.loss < 1.0, "stale worker tallies leaked into the loss: {}", report.loss);
-        // Three workers cut the batch the same way (chunks of 2, 2, 1) and start clean.
+        // Three chunks cut the batch the same way (2, 2, 1) and start clean.
         let mut three = Trainer::new(&small(5, 3), scene, views).unwrap();
         assert_eq!(three.step().loss, report.loss);
         assert_eq!(three.field.grid.table, four.field.grid.table);
@@ -725,7 +746,7 @@ mod tests {
             field.training_state_bytes()
         );
         assert_eq!(field.num_params(), BROWSER_PARAMS);
-        assert_eq!(options.threads, 1);
+        assert_eq!((options.threads, options.gradient_chunks), (1, 1), "one gradient buffer");
         assert!(field.training_state_bytes() + grads_bytes + occupancy_bytes < 20_000_000);
     }
 
@@ -751,7 +772,7 @@ mod tests {
 
     /// The Web Worker protocol: two single-thread trainers, each tracing
     /// its half of every batch and applying the sum of both halves, end
-    /// with exactly the field one trainer gets from two threads.
+    /// with exactly the field one trainer gets from two gradient chunks.
     #[test]
     fn a_step_split_across_workers_equals_the_threaded_step() {
         let camera = Camera::simple_pinhole(20.0, 16, 16);
@@ -769,7 +790,7 @@ mod tests {
                 },
             })
             .collect();
-        let options = |threads| TrainOptions {
+        let options = |gradient_chunks| TrainOptions {
             field: FieldOptions {
                 grid: crate::nerf::hash_grid::HashGridOptions {
                     levels: 2,
@@ -782,7 +803,7 @@ mod tests {
             occupancy: OccupancyOptions { resolution: 4, warmup_steps: 2, update_interval: 1, ..Default::default() },
             march: MarchOptions { step: 0.1, ..Default::default() },
             rays_per_batch: 37,
-            threads,
+            gradient_chunks,
             ..Default::default()
         };
         let scene = SceneBox::new(nalgebra::Vector3::zeros(), 2.0).unwrap();
@@ -810,6 +831,60 @@ mod tests {
         assert!(workers[0]
             .apply_gradients(&PartialGradients { values: vec![0.0; 3], squared_error: 0.0, samples: 0 })
             .is_err());
+    }
+
+    /// The batch's cut is the options', not the pool's: one, two and four
+    /// threads (and a caller's pool of three) train the same field, bit for
+    /// bit, through occupancy updates.
+    #[test]
+    fn the_field_after_steps_does_not_depend_on_the_threads() {
+        let camera = Camera::simple_pinhole(20.0, 16, 16);
+        let poses = crate::synthetic::scene::camera_ring(4, 3.0, 1.0, &nalgebra::Vector3::zeros());
+        let mut rng = Rng::new(4);
+        let views: Vec<TrainView> = poses
+            .iter()
+            .map(|p| TrainView {
+                camera: camera.clone(),
+                cam_from_world: *p,
+                image: DecodedImage {
+                    width: 16,
+                    height: 16,
+                    rgba: (0..16 * 16 * 4).map(|_| rng.below(256) as u8).collect(),
+                },
+            })
+            .collect();
+        let options = |threads| TrainOptions {
+            field: FieldOptions {
+                grid: crate::nerf::hash_grid::HashGridOptions {
+                    levels: 4,
+                    log2_table_size: 10,
+                    base_resolution: 4,
+                    finest_resolution: 16,
+                },
+                seed: 2,
+            },
+            occupancy: OccupancyOptions { resolution: 8, warmup_steps: 2, update_interval: 2, ..Default::default() },
+            march: MarchOptions { step: 0.05, ..Default::default() },
+            rays_per_batch: 203,
+            threads,
+            ..Default::default()
+        };
+        let scene = SceneBox::new(nalgebra::Vector3::zeros(), 2.0).unwrap();
+        let train = |threads| {
+            let mut trainer = Trainer::new(&options(threads), scene, views.clone()).unwrap();
+            let losses: Vec<f64> = (0..6).map(|_| trainer.step().loss).collect();
+            (
+                losses,
+                trainer.field.grid.table.clone(),
+                trainer.field.colour.weights.clone(),
+                trainer.occupancy.bits().to_vec(),
+            )
+        };
+        let one = train(1);
+        assert!(one.0.iter().all(|l| l.is_finite()) && one.0[5] != one.0[0], "it trains: {:?}", one.0);
+        assert!(train(2) == one, "2 threads");
+        assert!(train(4) == one, "4 threads");
+        assert!(crate::parallel::with_threads(3, || train(0)) == one, "the caller's pool of 3");
     }
 
     #[test]

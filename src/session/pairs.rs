@@ -176,7 +176,8 @@ impl PairWork {
             &self.features,
             &self.pairs[start..end],
             &self.matching,
-            1,
+            // The caller's pool (one thread in the page's worker); a fixed 1 would build a pool per batch natively.
+            0,
             &mut steps,
         )?;
         Ok(encode_results(start, &verified))

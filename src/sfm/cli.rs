@@ -11,10 +11,7 @@ use std::time::Instant;
 use std::collections::BTreeMap;
 use std::io::{IsTerminal, Write};
 
-use super::pipeline::{
-    image_features, parallel_map, reconstruct_from_features, thread_count, Observer, PipelineImage, PipelineOptions,
-    Stage,
-};
+use super::pipeline::{image_features, reconstruct_from_features, Observer, PipelineImage, PipelineOptions, Stage};
 use crate::error::{Error, Result};
 use crate::features::pairs::PairStrategy;
 use crate::geometry::reconstruction::ImageId;
@@ -120,7 +117,7 @@ fn parse_pairs(text: &str) -> Result<PairStrategy> {
 }
 
 fn io_error(path: &Path, err: std::io::Error) -> Error {
-    Error::Io { path: path.display().to_string(), detail: err.to_string() }
+    Error::io(path, err)
 }
 
 /// [`run`] for a `main`: prints the error, exit status 2 for bad
@@ -267,14 +264,14 @@ pub fn run(args: &[String]) -> Result<()> {
     options.mapper.random_seed = args.seed;
     options.num_threads = args.threads;
     options.pairs = args.pairs.clone();
-    let threads = thread_count(args.threads);
+    let threads = crate::parallel::resolve(args.threads);
     let mut progress = Progress::new();
     progress.stage(Stage::Features, 0, entries.len());
     let sift = options.sift.clone();
-    let per_file = parallel_map(
-        entries.len(),
+    let per_file = crate::parallel::map_index_observed(
         threads,
-        &|i| {
+        entries.len(),
+        |i| {
             let path = &entries[i];
             let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
             let result = usable_name(path)

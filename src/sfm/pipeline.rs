@@ -6,7 +6,8 @@
 //! as files arrive and hands them in; progress and the growing model come
 //! back through an [`Observer`]. Nothing here touches files or clocks, so it
 //! runs in the page as it does natively; natively the per-image and per-pair
-//! stages spread over `num_threads` scoped threads (on wasm32 they run on
+//! stages spread over the thread pool ([`crate::parallel`]; `num_threads`
+//! picks its size), with SIFT's own rows sharing it (on wasm32 they run on
 //! the calling thread; the page spreads them over workers itself).
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -42,8 +43,9 @@ pub struct PipelineOptions {
     pub retrieval: RetrievalOptions,
     pub matching: PairMatchingOptions,
     pub mapper: MapperOptions,
-    /// Threads for the per-image and per-pair stages natively; 0 = all cores.
-    /// Ignored on wasm32 (one thread).
+    /// Threads for the per-image and per-pair stages natively (a pool of
+    /// this size; 0 = the pool the caller runs in, all cores unless it chose
+    /// fewer). The model does not depend on it. Ignored on wasm32 (one thread).
     pub num_threads: usize,
     /// A model needs this many registered images to be kept (COLMAP `min_model_size` = 10;
     /// smaller here, as a phone capture of a small object may have a dozen photos).
@@ -127,69 +129,6 @@ pub fn image_features(image: &PipelineImage, options: &SiftOptions) -> Result<(I
     Ok((ImageFeatures { camera_id: image.camera_id, keypoints, descriptors: sift.descriptors }, mapper_image))
 }
 
-/// Threads to use for `options.num_threads` (always 1 on wasm32).
-pub fn thread_count(requested: usize) -> usize {
-    #[cfg(target_arch = "wasm32")]
-    {
-        let _ = requested;
-        1
-    }
-    #[cfg(not(target_arch = "wasm32"))]
-    {
-        if requested > 0 {
-            requested
-        } else {
-            std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
-        }
-    }
-}
-
-/// `work` over `0..count` on `threads` threads, results in index order;
-/// `done` hears each finished item on the calling thread (for progress).
-pub(crate) fn parallel_map<R: Send>(
-    count: usize,
-    threads: usize,
-    work: &(dyn Fn(usize) -> R + Sync),
-    done: &mut dyn FnMut(usize),
-) -> Vec<R> {
-    #[cfg(not(target_arch = "wasm32"))]
-    if threads > 1 && count > 1 {
-        use std::sync::atomic::{AtomicUsize, Ordering};
-        let next = AtomicUsize::new(0);
-        let mut out: Vec<Option<R>> = (0..count).map(|_| None).collect();
-        std::thread::scope(|scope| {
-            let (sender, receiver) = std::sync::mpsc::channel::<(usize, R)>();
-            for _ in 0..threads.min(count) {
-                let sender = sender.clone();
-                let next = &next;
-                scope.spawn(move || loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    if i >= count || sender.send((i, work(i))).is_err() {
-                        break;
-                    }
-                });
-            }
-            drop(sender);
-            let mut finished = 0;
-            for (i, result) in receiver {
-                out[i] = Some(result);
-                finished += 1;
-                done(finished);
-            }
-        });
-        // Every index was sent once, unless a worker panicked (which the scope re-raises).
-        return out.into_iter().flatten().collect();
-    }
-    let _ = threads;
-    (0..count)
-        .map(|i| {
-            let r = work(i);
-            done(i + 1);
-            r
-        })
-        .collect()
-}
-
 /// SIFT on every image; image ids are the input order plus one.
 pub fn extract_features(
     images: &[PipelineImage],
@@ -206,9 +145,12 @@ pub fn extract_features_observed(
     observer: &mut dyn Observer,
 ) -> Result<(BTreeMap<ImageId, ImageFeatures>, BTreeMap<ImageId, MapperImage>)> {
     observer.stage(Stage::Features, 0, images.len());
-    let results = parallel_map(images.len(), threads, &|i| image_features(&images[i], options), &mut |done| {
-        observer.stage(Stage::Features, done, images.len())
-    });
+    let results = crate::parallel::map_index_observed(
+        threads,
+        images.len(),
+        |i| image_features(&images[i], options),
+        &mut |done| observer.stage(Stage::Features, done, images.len()),
+    );
     let mut features = BTreeMap::new();
     let mut mapper_images = BTreeMap::new();
     for (i, result) in results.into_iter().enumerate() {
@@ -265,17 +207,17 @@ pub fn match_and_verify_observed(
     }
     let total = inputs.len();
     observer.stage(Stage::Matching, 0, total);
-    let raw: Vec<Vec<(u32, u32)>> = parallel_map(
-        total,
+    let raw: Vec<Vec<(u32, u32)>> = crate::parallel::map_index_observed(
         threads,
-        &|i| match_descriptors(&inputs[i].1.descriptors, &inputs[i].4.descriptors, &options.matching),
+        total,
+        |i| match_descriptors(&inputs[i].1.descriptors, &inputs[i].4.descriptors, &options.matching),
         &mut |done| observer.stage(Stage::Matching, done, total),
     );
     observer.stage(Stage::Verification, 0, total);
-    let verified = parallel_map(
-        total,
+    let verified = crate::parallel::map_index_observed(
         threads,
-        &|i| {
+        total,
+        |i| {
             let (id1, f1, c1, id2, f2, c2) = inputs[i];
             let (inlier_matches, geometry) =
                 verify_matches(c1, &f1.keypoints, c2, &f2.keypoints, &raw[i], &options.two_view)?;
@@ -321,7 +263,7 @@ fn run_from_features(
             ),
         });
     }
-    let threads = thread_count(options.num_threads);
+    let threads = options.num_threads;
     let pairs = select_image_pairs(features, &options.pairs, &options.retrieval);
     let verified = match_and_verify_observed(cameras, features, &pairs, &options.matching, threads, observer)?;
     let (models, reports, unregistered) = map_models(cameras, images, &verified, options, observer)?;
@@ -416,7 +358,7 @@ pub fn reconstruct_images(
         }
     }
     let mut lines = Lines { progress, seen: BTreeSet::new() };
-    let threads = thread_count(options.num_threads);
+    let threads = options.num_threads;
     let (features, mapper_images) = extract_features_observed(images, &options.sift, threads, &mut lines)?;
     let (result, verified) = run_from_features(cameras, &features, &mapper_images, options, &mut lines)?;
     let recon = result.models.into_iter().next().unwrap_or_else(|| {

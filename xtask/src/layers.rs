@@ -15,6 +15,7 @@ use crate::util::{root, Result};
 pub const LAYERS: &[&str] = &[
     "error",
     "limits",
+    "parallel",
     "rng",
     "geometry",
     "io",
