@@ -468,29 +468,16 @@ pub fn write_ring_dir(options: &RenderOptions, dir: &std::path::Path, threads: u
     let images = dir.join("images");
     std::fs::create_dir_all(&images).map_err(|e| Error::io(&images, e))?;
     let todo: Vec<&Image> = truth.images.values().filter(|image| !images.join(&image.name).is_file()).collect();
-    let next = std::sync::atomic::AtomicUsize::new(0);
     let camera = &truth.cameras[&1];
-    let results: Vec<Result<()>> = std::thread::scope(|scope| {
-        let workers: Vec<_> = (0..threads.max(1))
-            .map(|_| {
-                scope.spawn(|| loop {
-                    let Some(image) = todo.get(next.fetch_add(1, std::sync::atomic::Ordering::Relaxed)) else {
-                        return Ok(());
-                    };
-                    let (picture, _) = scene.render(camera, &image.cam_from_world, options.supersampling);
-                    // Written under a temporary name first, so an interrupted run leaves no half PNG to keep.
-                    let (part, path) = (images.join(format!("{}.part", image.name)), images.join(&image.name));
-                    std::fs::write(&part, encode_png(&picture)?).map_err(|e| Error::io(&part, e))?;
-                    std::fs::rename(&part, &path).map_err(|e| Error::io(&path, e))?;
-                })
-            })
-            .collect();
-        workers
-            .into_iter()
-            .map(|w| {
-                w.join().unwrap_or_else(|_| Err(Error::InvalidInput { detail: "a render thread panicked".into() }))
-            })
-            .collect()
+    // One view per task on a pool of `threads`: at most that many pictures at once.
+    let results: Vec<Result<()>> = crate::parallel::with_threads(threads.max(1), || {
+        crate::parallel::map(&todo, |image| {
+            let (picture, _) = scene.render(camera, &image.cam_from_world, options.supersampling);
+            // Written under a temporary name first, so an interrupted run leaves no half PNG to keep.
+            let (part, path) = (images.join(format!("{}.part", image.name)), images.join(&image.name));
+            std::fs::write(&part, encode_png(&picture)?).map_err(|e| Error::io(&part, e))?;
+            std::fs::rename(&part, &path).map_err(|e| Error::io(&path, e))
+        })
     });
     results.into_iter().collect::<Result<Vec<()>>>()?;
     crate::io::colmap::write_model_dir(&truth, &dir.join("sparse/0"), crate::io::colmap::ModelFormat::Text)?;
