@@ -166,7 +166,8 @@ impl Session {
         self.check_enough_photos()?;
         let (cameras, images) = self.mapper_inputs();
         let mut bridge = Bridge { progress, registered: Default::default() };
-        let (models, reports, unregistered) = map_models(&cameras, &images, &verified, options, &mut bridge)?;
+        let (models, reports, unregistered, focal_estimates) =
+            map_models(&cameras, &images, &verified, options, &mut bridge)?;
         let report = PipelineReport {
             num_features,
             num_pairs,
@@ -180,6 +181,7 @@ impl Session {
                 .unwrap_or_else(|| MapperReport { unregistered: unregistered.clone(), ..Default::default() }),
             models: reports,
             unregistered,
+            focal_estimates,
         };
         Ok(self.keep_result(&cameras, &images, PipelineResult { models, report }))
     }
@@ -302,6 +304,45 @@ impl Session {
             ("mean_reprojection_error_px", Json::Number(mean_error)),
             ("models", Json::Number(1.0 + model.other_models.len() as f64)),
             ("verified_pairs", Json::Number(model.report.num_verified_pairs as f64)),
+            (
+                // Whether the model passed the sanity checks (`sfm::sanity`); when not, `message` is for the page.
+                "reliability",
+                Json::object([
+                    ("reliable", Json::Bool(model.report.mapper.reliability.is_reliable())),
+                    ("message", Json::String(model.report.mapper.reliability.message())),
+                    (
+                        "reasons",
+                        Json::Array(
+                            model.report.mapper.reliability.reasons.iter().map(|r| Json::String(r.clone())).collect(),
+                        ),
+                    ),
+                ]),
+            ),
+            (
+                "intrinsics",
+                Json::Array(
+                    recon
+                        .cameras
+                        .iter()
+                        .filter(|(id, _)| recon.images.values().any(|im| im.camera_id == **id))
+                        .map(|(id, camera)| {
+                            let pp = model.report.mapper.principal_points.get(id);
+                            let focal = model.report.focal_estimates.get(id);
+                            Json::object([
+                                ("camera", Json::Number(f64::from(*id))),
+                                ("focal_px", Json::Number(camera.focal_px())),
+                                ("focal_from_data", Json::Bool(focal.is_some_and(|f| f.adopted))),
+                                ("focal_reason", Json::String(focal.map(|f| f.reason.clone()).unwrap_or_default())),
+                                ("principal_point_refined", Json::Bool(pp.is_some_and(|c| c.refined))),
+                                (
+                                    "principal_point_reason",
+                                    Json::String(pp.map(|c| c.reason.clone()).unwrap_or_default()),
+                                ),
+                            ])
+                        })
+                        .collect(),
+                ),
+            ),
             (
                 "unregistered",
                 Json::Array(

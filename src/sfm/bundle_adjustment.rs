@@ -79,6 +79,10 @@ pub struct BundleAdjustmentOptions {
     pub refine_focal_length: bool,
     /// Refine the first distortion parameter (k1) of cameras that have one.
     pub refine_extra_params: bool,
+    /// Refine the principal point (cx, cy) of every camera used, except those
+    /// in [`BundleAdjustmentConfig::constant_principal_points`]. Only well
+    /// constrained with many views spread over the image (the mapper decides).
+    pub refine_principal_point: bool,
     /// Up to this many variable poses the reduced camera system is solved by
     /// dense Cholesky; above it by conjugate gradients with a block-Jacobi
     /// preconditioner over its nonzero blocks (O(nonzeros) per iteration
@@ -96,6 +100,7 @@ impl Default for BundleAdjustmentOptions {
             initial_lambda: 1e-4,
             refine_focal_length: false,
             refine_extra_params: false,
+            refine_principal_point: false,
             dense_max_images: DENSE_MAX_IMAGES,
         }
     }
@@ -135,6 +140,9 @@ pub struct BundleAdjustmentConfig {
     /// `(image, axis)`: that translation coordinate is held constant (fixes the scale).
     pub constant_translation_coordinate: Option<(ImageId, usize)>,
     pub constant_points: BTreeSet<Point3DId>,
+    /// Cameras whose principal point stays put even when
+    /// [`BundleAdjustmentOptions::refine_principal_point`] is on.
+    pub constant_principal_points: BTreeSet<CameraId>,
 }
 
 impl BundleAdjustmentConfig {
@@ -308,12 +316,19 @@ fn build_problem(
         pose_columns.push(cols);
     }
     let mut camera_columns = Vec::with_capacity(camera_ids.len());
-    for camera in &state.cameras {
+    for (cols_camera_slot, camera) in state.cameras.iter().enumerate() {
         let mut cols = Vec::new();
         if options.refine_focal_length {
             let which = if num_focal_params(camera) == 1 { Intrinsic::Param(0) } else { Intrinsic::FocalScale };
             cols.push((which, num_columns));
             num_columns += 1;
+        }
+        let first_pp = num_focal_params(camera);
+        if options.refine_principal_point && !config.constant_principal_points.contains(&camera_ids[cols_camera_slot]) {
+            for k in 0..2 {
+                cols.push((Intrinsic::Param(first_pp + k), num_columns));
+                num_columns += 1;
+            }
         }
         let first_k = num_focal_params(camera) + 2;
         if options.refine_extra_params && first_k < camera.model.num_params() {
@@ -885,6 +900,39 @@ mod tests {
             "BA intrinsics: focal {:.3} (true 500), k1 {:.4} (true -0.05), {} iterations",
             camera.params[0], camera.params[3], report.iterations
         );
+    }
+
+    /// A principal point 18 px off the image centre (as temple-ring's): BA
+    /// started at the centre finds it when asked to, and leaves it when told
+    /// to hold it. The error of 1 px is ~0.04 degrees at f = 500.
+    #[test]
+    fn refines_the_principal_point_unless_held() {
+        let truth_camera = Camera::new(CameraModel::SimpleRadial, 640, 480, vec![500.0, 302.0, 247.0, -0.05]).unwrap();
+        let (truth, start) = perturbed_scene(truth_camera.clone());
+        let mut recon = start.clone();
+        recon.cameras.get_mut(&1).unwrap().params[1..3].copy_from_slice(&[320.0, 240.0]);
+        let held = recon.clone();
+        let options = BundleAdjustmentOptions {
+            refine_focal_length: true,
+            refine_extra_params: true,
+            refine_principal_point: true,
+            ..Default::default()
+        };
+        let config = BundleAdjustmentConfig::global(&recon, 1, 2);
+        bundle_adjust(&mut recon, &config, &options).unwrap();
+        assert_recovered(&truth, &recon);
+        let camera = &recon.cameras[&1];
+        let pp_error = (camera.principal_point() - truth_camera.principal_point()).norm();
+        assert!(pp_error < 1.0, "principal point {} vs (302, 247)", camera.principal_point());
+        let mut held = held;
+        let mut config = config;
+        config.constant_principal_points.insert(1);
+        bundle_adjust(&mut held, &config, &options).unwrap();
+        assert_eq!(held.cameras[&1].principal_point(), nalgebra::Vector2::new(320.0, 240.0));
+        let held_rot = pose_errors(&held, &truth).unwrap().max_rotation_error_deg();
+        let rot = pose_errors(&recon, &truth).unwrap().max_rotation_error_deg();
+        eprintln!("principal point refined to {} ({pp_error:.3} px off), max rotation error {rot:.4} deg; held at the centre {held_rot:.4} deg", camera.principal_point());
+        assert!(held_rot > 2.0 * rot, "holding a wrong principal point must cost accuracy: {held_rot} vs {rot}");
     }
 
     #[test]

@@ -32,6 +32,7 @@ use super::alignment::{umeyama, Sim3};
 use super::bundle_adjustment::{bundle_adjust, BundleAdjustmentConfig, BundleAdjustmentOptions};
 use super::matching::VerifiedPair;
 use super::observer::{Observer, Stage};
+use super::sanity::{check_model, Reliability, SanityOptions};
 use super::tracks::{build_tracks, TrackReport, Tracks};
 use crate::error::{Error, Result};
 use crate::estimators::pnp::{
@@ -72,9 +73,23 @@ pub struct MapperOptions {
     pub global_ba_images_ratio: f64,
     /// Refine focal length (where it is a guess) and k1 in global BA once this many images are registered.
     pub refine_intrinsics_min_images: usize,
+    /// Whether global BA refines each camera's principal point.
+    pub principal_point: PrincipalPointMode,
+    /// [`PrincipalPointMode::Auto`] refines a camera's principal point once
+    /// this many registered images use it (COLMAP leaves it to the user;
+    /// with fewer, it trades off against the poses' rotations).
+    pub principal_point_min_images: usize,
+    /// ... and once their observations span at least this fraction of the
+    /// image's width and of its height (5th to 95th percentile), ...
+    pub principal_point_min_image_span: f64,
+    /// ... and the images' optical axes span at least this angle (degrees):
+    /// from one viewing direction a shift of the principal point is a rotation.
+    pub principal_point_min_view_spread_deg: f64,
     pub local_ba: BundleAdjustmentOptions,
     pub global_ba: BundleAdjustmentOptions,
     pub random_seed: u64,
+    /// Checks the finished model must pass to be called reliable.
+    pub sanity: SanityOptions,
 }
 
 impl Default for MapperOptions {
@@ -93,6 +108,10 @@ impl Default for MapperOptions {
             local_ba_num_images: 6,
             global_ba_images_ratio: 1.1,
             refine_intrinsics_min_images: 6,
+            principal_point: PrincipalPointMode::Auto,
+            principal_point_min_images: 10,
+            principal_point_min_image_span: 0.3,
+            principal_point_min_view_spread_deg: 30.0,
             local_ba: BundleAdjustmentOptions { max_iterations: 25, ..Default::default() },
             global_ba: BundleAdjustmentOptions {
                 max_iterations: 50,
@@ -101,6 +120,7 @@ impl Default for MapperOptions {
                 ..Default::default()
             },
             random_seed: 0x5EED,
+            sanity: SanityOptions::default(),
         }
     }
 }
@@ -124,6 +144,29 @@ impl MapperOptions {
         self.local_ba.check()?;
         self.global_ba.check()
     }
+}
+
+/// Whether bundle adjustment refines the principal point.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PrincipalPointMode {
+    /// Refine it where the data constrain it (see the `principal_point_*` options), keep it fixed elsewhere.
+    Auto,
+    /// Keep it where the camera says (the image centre for a guessed camera).
+    Fixed,
+    /// Refine it in every global BA once intrinsics are refined.
+    Refined,
+}
+
+/// A refined principal point further than this fraction of the image's
+/// width (height) from the centre is not believed: lenses put it within a
+/// few percent, so the data did not constrain it after all and it goes back.
+const MAX_PRINCIPAL_POINT_OFFSET: f64 = 0.15;
+
+/// What the mapper chose for one camera's principal point, and why.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PrincipalPointChoice {
+    pub refined: bool,
+    pub reason: String,
 }
 
 /// Samples drawn when fitting a leftover model to this one: with a third of
@@ -155,6 +198,10 @@ pub struct MapperReport {
     pub num_global_ba: usize,
     /// Models of leftover images joined to this one (`Mapper::merge_leftovers`).
     pub num_merged_models: usize,
+    /// Per camera of the model: whether its principal point was refined, and why.
+    pub principal_points: BTreeMap<CameraId, PrincipalPointChoice>,
+    /// The sanity checks on the finished model ([`super::sanity::check_model`]).
+    pub reliability: Reliability,
 }
 
 struct Mapper<'a> {
@@ -172,6 +219,8 @@ struct Mapper<'a> {
     gauge: (ImageId, ImageId),
     /// `cam_b_from_cam_a` (unit translation) of each calibrated verified pair, keyed (a, b), both orders.
     relative_poses: BTreeMap<(ImageId, ImageId), Isometry3<f64>>,
+    /// Cameras whose refined principal point strayed and was put back (kept fixed from then on).
+    pinned_principal_points: BTreeSet<CameraId>,
     report: MapperReport,
 }
 
@@ -581,9 +630,150 @@ impl<'a> Mapper<'a> {
         if !self.recon.cameras.values().any(|c| c.focal_is_prior) {
             options.refine_focal_length = false;
         }
+        let mut config = config;
+        if self.registered.len() >= self.options.refine_intrinsics_min_images {
+            let camera_ids: BTreeSet<CameraId> = self.recon.images.values().map(|im| im.camera_id).collect();
+            for camera_id in camera_ids {
+                let choice = self.principal_point_choice(camera_id);
+                if !choice.refined {
+                    config.constant_principal_points.insert(camera_id);
+                }
+                options.refine_principal_point |= choice.refined;
+                self.report.principal_points.insert(camera_id, choice);
+            }
+        }
         bundle_adjust(&mut self.recon, &config, &options)?;
         self.report.num_global_ba += 1;
+        if options.refine_principal_point && self.pin_stray_principal_points(&config) {
+            config.constant_principal_points.extend(self.pinned_principal_points.iter().copied());
+            bundle_adjust(&mut self.recon, &config, &options)?;
+            self.report.num_global_ba += 1;
+        }
         Ok(())
+    }
+
+    /// Whether the data constrain `camera_id`'s principal point, and why:
+    /// enough registered photos of it, their points spread over the image
+    /// and their optical axes over directions.
+    fn principal_point_choice(&self, camera_id: CameraId) -> PrincipalPointChoice {
+        let choice = |refined: bool, reason: String| PrincipalPointChoice { refined, reason };
+        match self.options.principal_point {
+            PrincipalPointMode::Fixed => return choice(false, "kept fixed, as the options ask".into()),
+            PrincipalPointMode::Refined => return choice(true, "refined, as the options ask".into()),
+            PrincipalPointMode::Auto => {}
+        }
+        if self.pinned_principal_points.contains(&camera_id) {
+            return choice(
+                false,
+                format!(
+                    "kept at the image centre: refined, it moved more than {:.0} % of the image from it",
+                    100.0 * MAX_PRINCIPAL_POINT_OFFSET
+                ),
+            );
+        }
+        let Some(camera) = self.recon.cameras.get(&camera_id) else {
+            return choice(false, "kept fixed: the camera is missing".into());
+        };
+        let images: Vec<&Image> = self.recon.images.values().filter(|im| im.camera_id == camera_id).collect();
+        if images.len() < self.options.principal_point_min_images {
+            return choice(
+                false,
+                format!(
+                    "kept fixed: {} registered photos of this camera, {} needed to constrain it",
+                    images.len(),
+                    self.options.principal_point_min_images
+                ),
+            );
+        }
+        let (mut xs, mut ys) = (Vec::new(), Vec::new());
+        for image in &images {
+            for kp in image.keypoints.iter().filter(|k| k.point3d_id.is_some()) {
+                xs.push(kp.xy.x);
+                ys.push(kp.xy.y);
+            }
+        }
+        let span = |mut v: Vec<f64>, size: u32| -> f64 {
+            if v.len() < 2 {
+                return 0.0;
+            }
+            v.sort_by(f64::total_cmp);
+            let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+            (at(0.95) - at(0.05)) / f64::from(size.max(1))
+        };
+        let (span_x, span_y) = (span(xs, camera.width), span(ys, camera.height));
+        let min_span = self.options.principal_point_min_image_span;
+        if span_x < min_span || span_y < min_span {
+            return choice(
+                false,
+                format!(
+                    "kept fixed: the points seen span {:.0} % x {:.0} % of the image, {:.0} % needed",
+                    100.0 * span_x,
+                    100.0 * span_y,
+                    100.0 * min_span
+                ),
+            );
+        }
+        let axes: Vec<Vector3<f64>> =
+            images.iter().map(|im| im.cam_from_world.rotation.inverse() * Vector3::z()).collect();
+        let mut spread: f64 = 0.0;
+        for (i, a) in axes.iter().enumerate() {
+            for b in &axes[i + 1..] {
+                spread = spread.max(a.angle(b).to_degrees());
+            }
+        }
+        if spread < self.options.principal_point_min_view_spread_deg {
+            return choice(
+                false,
+                format!(
+                    "kept fixed: the photos' viewing directions span {spread:.0} degrees, {:.0} needed",
+                    self.options.principal_point_min_view_spread_deg
+                ),
+            );
+        }
+        choice(
+            true,
+            format!(
+                "refined: {} photos, points over {:.0} % x {:.0} % of the image, viewing directions {spread:.0} degrees apart",
+                images.len(),
+                100.0 * span_x,
+                100.0 * span_y
+            ),
+        )
+    }
+
+    /// Puts back at the image centre every refined principal point that
+    /// strayed beyond [`MAX_PRINCIPAL_POINT_OFFSET`]; whether any did.
+    fn pin_stray_principal_points(&mut self, config: &BundleAdjustmentConfig) -> bool {
+        let mut any = false;
+        for (id, camera) in self.recon.cameras.iter_mut() {
+            if config.constant_principal_points.contains(id) || camera.params.len() < 3 {
+                continue;
+            }
+            let first = if camera.model.param_names().first() == Some(&"f") { 1 } else { 2 };
+            let centre = (f64::from(camera.width) / 2.0, f64::from(camera.height) / 2.0);
+            let off_x = (camera.params[first] - centre.0).abs() / f64::from(camera.width.max(1));
+            let off_y = (camera.params[first + 1] - centre.1).abs() / f64::from(camera.height.max(1));
+            if off_x > MAX_PRINCIPAL_POINT_OFFSET || off_y > MAX_PRINCIPAL_POINT_OFFSET {
+                camera.params[first] = centre.0;
+                camera.params[first + 1] = centre.1;
+                self.pinned_principal_points.insert(*id);
+                any = true;
+            }
+        }
+        if any {
+            for id in &self.pinned_principal_points {
+                if let Some(choice) = self.report.principal_points.get_mut(id) {
+                    *choice = PrincipalPointChoice {
+                        refined: false,
+                        reason: format!(
+                            "kept at the image centre: refined, it moved more than {:.0} % of the image from it",
+                            100.0 * MAX_PRINCIPAL_POINT_OFFSET
+                        ),
+                    };
+                }
+            }
+        }
+        any
     }
 
     fn local_ba(&mut self, image_id: ImageId) -> Result<()> {
@@ -899,6 +1089,7 @@ fn run_mapper(
             .filter_map(|p| p.geometry.cam2_from_cam1.map(|pose| (p, pose)))
             .flat_map(|(p, pose)| [((p.image_id1, p.image_id2), pose), ((p.image_id2, p.image_id1), pose.inverse())])
             .collect(),
+        pinned_principal_points: BTreeSet::new(),
         report: MapperReport { tracks: track_report, ..Default::default() },
     };
 
@@ -939,6 +1130,7 @@ fn run_mapper(
         }
         let mut empty = Reconstruction::new();
         empty.cameras = cameras.clone();
+        report.reliability = check_model(&empty, &options.sanity);
         return Ok((empty, report));
     }
 
@@ -1003,6 +1195,7 @@ fn run_mapper(
     report.num_registered = recon.images.len();
     report.num_points = recon.points3d.len();
     report.mean_reprojection_error_px = error_sum / error_count.max(1) as f64;
+    report.reliability = check_model(&recon, &options.sanity);
     recon.check()?;
     Ok((recon, report))
 }
@@ -1231,6 +1424,28 @@ mod tests {
             report.unregistered
         );
         assert_eq!(report.num_registered, 16);
+    }
+
+    #[test]
+    fn the_principal_point_is_refined_only_where_the_data_constrain_it() {
+        let scene = scene();
+        let (cameras, images, pairs) = inputs(&scene);
+        let (recon, report) = reconstruct(&cameras, &images, &pairs, &MapperOptions::default()).unwrap();
+        let choice = &report.principal_points[&1];
+        // 16 photos all round, points over most of the image.
+        assert!(choice.refined, "{choice:?}");
+        let pp = recon.cameras[&1].principal_point();
+        assert!((pp - nalgebra::Vector2::new(320.0, 240.0)).norm() < 2.0, "{pp}");
+        assert!(report.reliability.is_reliable(), "{:?}", report.reliability);
+        // With more photos asked for than there are, it stays where it was.
+        let options = MapperOptions { principal_point_min_images: 17, ..Default::default() };
+        let (recon, report) = reconstruct(&cameras, &images, &pairs, &options).unwrap();
+        let choice = &report.principal_points[&1];
+        assert!(!choice.refined && choice.reason.contains("16 registered photos"), "{choice:?}");
+        assert_eq!(recon.cameras[&1].principal_point(), cameras[&1].principal_point());
+        let options = MapperOptions { principal_point_min_view_spread_deg: 181.0, ..Default::default() };
+        let (_, report) = reconstruct(&cameras, &images, &pairs, &options).unwrap();
+        assert!(report.principal_points[&1].reason.contains("viewing directions"), "{:?}", report.principal_points);
     }
 
     #[test]

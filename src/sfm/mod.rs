@@ -9,6 +9,10 @@ pub mod mapper;
 pub mod matching;
 pub mod observer;
 pub mod pipeline;
+pub mod sanity;
+pub mod self_calibration;
+#[cfg(test)]
+pub(crate) mod test_support;
 pub mod tracks;
 
 #[cfg(not(target_arch = "wasm32"))]

@@ -15,6 +15,7 @@ use nalgebra::Vector2;
 
 use super::mapper::{reconstruct_observed, MapperImage, MapperOptions, MapperReport};
 use super::matching::{verify_matches, ImageFeatures, PairMatchingOptions, VerifiedPair};
+use super::self_calibration::{self_calibrate, FocalEstimate, SelfCalibrationOptions};
 use crate::error::{Error, Result};
 use crate::features::matching::match_descriptors;
 use crate::features::pairs::{select_pairs, PairStrategy, RetrievalOptions};
@@ -42,6 +43,8 @@ pub struct PipelineOptions {
     pub retrieval: RetrievalOptions,
     pub matching: PairMatchingOptions,
     pub mapper: MapperOptions,
+    /// Focal lengths from the verified pairs for cameras whose focal is a guess.
+    pub self_calibration: SelfCalibrationOptions,
     /// Threads for the per-image and per-pair stages natively; 0 = all cores.
     /// Ignored on wasm32 (one thread).
     pub num_threads: usize,
@@ -60,6 +63,7 @@ impl Default for PipelineOptions {
             retrieval: RetrievalOptions::default(),
             matching: PairMatchingOptions::default(),
             mapper: MapperOptions::default(),
+            self_calibration: SelfCalibrationOptions::default(),
             num_threads: 0,
             min_model_images: 3,
             max_models: 8,
@@ -95,6 +99,8 @@ pub struct PipelineReport {
     pub models: Vec<MapperReport>,
     /// Every image in no kept model, with why (the last reason it was given).
     pub unregistered: BTreeMap<ImageId, String>,
+    /// Per camera whose focal was a guess: what self-calibration made of it.
+    pub focal_estimates: BTreeMap<CameraId, FocalEstimate>,
 }
 
 /// What [`reconstruct_from_features`] returns.
@@ -324,7 +330,7 @@ fn run_from_features(
     let threads = thread_count(options.num_threads);
     let pairs = select_image_pairs(features, &options.pairs, &options.retrieval);
     let verified = match_and_verify_observed(cameras, features, &pairs, &options.matching, threads, observer)?;
-    let (models, reports, unregistered) = map_models(cameras, images, &verified, options, observer)?;
+    let (models, reports, unregistered, focal_estimates) = map_models(cameras, images, &verified, options, observer)?;
     let report = PipelineReport {
         num_features: features.iter().map(|(id, f)| (*id, f.keypoints.len())).collect(),
         num_pairs: pairs.len(),
@@ -338,14 +344,16 @@ fn run_from_features(
             .unwrap_or_else(|| MapperReport { unregistered: unregistered.clone(), ..Default::default() }),
         models: reports,
         unregistered,
+        focal_estimates,
     };
     Ok((PipelineResult { models, report }, verified))
 }
 
-type Models = (Vec<Reconstruction>, Vec<MapperReport>, BTreeMap<ImageId, String>);
+type Models = (Vec<Reconstruction>, Vec<MapperReport>, BTreeMap<ImageId, String>, BTreeMap<CameraId, FocalEstimate>);
 
-/// The mapper over all images, then again over those left out while a new
-/// model of at least `min_model_images` forms; largest model first.
+/// Self-calibration of guessed focal lengths ([`self_calibrate`]), then the
+/// mapper over all images, then again over those left out while a new model
+/// of at least `min_model_images` forms; largest model first.
 pub fn map_models(
     cameras: &BTreeMap<CameraId, Camera>,
     images: &BTreeMap<ImageId, MapperImage>,
@@ -353,6 +361,9 @@ pub fn map_models(
     options: &PipelineOptions,
     observer: &mut dyn Observer,
 ) -> Result<Models> {
+    let (cameras, verified, focal_estimates) =
+        self_calibrate(cameras, images, verified, &options.self_calibration, &options.matching.two_view)?;
+    let (cameras, verified) = (&cameras, verified.as_slice());
     let mut remaining: BTreeMap<ImageId, MapperImage> = images.clone();
     let mut models: Vec<(Reconstruction, MapperReport)> = Vec::new();
     let mut unregistered: BTreeMap<ImageId, String> = BTreeMap::new();
@@ -387,7 +398,7 @@ pub fn map_models(
     }
     models.sort_by_key(|(recon, _)| std::cmp::Reverse(recon.images.len()));
     let (recons, reports) = models.into_iter().unzip();
-    Ok((recons, reports, unregistered))
+    Ok((recons, reports, unregistered, focal_estimates))
 }
 
 /// Features, pair selection, matching and verification, mapping; the
