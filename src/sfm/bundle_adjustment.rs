@@ -800,11 +800,15 @@ mod tests {
     /// A noisy scene with outliers whose poses, points and intrinsics we
     /// perturb; BA must bring them back close to the truth.
     fn perturbed_scene(camera: Camera) -> (Reconstruction, Reconstruction) {
+        perturbed_scene_in(camera, CameraLayout::Ring { radius: 6.0, height: 2.0 })
+    }
+
+    fn perturbed_scene_in(camera: Camera, layout: CameraLayout) -> (Reconstruction, Reconstruction) {
         let scene = synthetic_scene(&SyntheticSceneOptions {
             seed: 11,
             num_points: 300,
             num_images: 10,
-            layout: CameraLayout::Ring { radius: 6.0, height: 2.0 },
+            layout,
             camera,
             // Wide enough in the image (up to ~0.5 in normalised units) that k1 is observable.
             point_half_extent: 2.0,
@@ -904,11 +908,14 @@ mod tests {
 
     /// A principal point 18 px off the image centre (as temple-ring's): BA
     /// started at the centre finds it when asked to, and leaves it when told
-    /// to hold it. The error of 1 px is ~0.04 degrees at f = 500.
+    /// to hold it. The error of 1 px is ~0.1 degrees at f = 500. Cameras at
+    /// random elevations: on a ring at one height (and no photo turned about
+    /// its axis) cy trades off against a common tilt, and BA stopped 6 px off.
     #[test]
     fn refines_the_principal_point_unless_held() {
         let truth_camera = Camera::new(CameraModel::SimpleRadial, 640, 480, vec![500.0, 302.0, 247.0, -0.05]).unwrap();
-        let (truth, start) = perturbed_scene(truth_camera.clone());
+        let (truth, start) =
+            perturbed_scene_in(truth_camera.clone(), CameraLayout::Random { min_radius: 5.0, max_radius: 7.0 });
         let mut recon = start.clone();
         recon.cameras.get_mut(&1).unwrap().params[1..3].copy_from_slice(&[320.0, 240.0]);
         let held = recon.clone();
@@ -919,7 +926,12 @@ mod tests {
             ..Default::default()
         };
         let config = BundleAdjustmentConfig::global(&recon, 1, 2);
-        bundle_adjust(&mut recon, &config, &options).unwrap();
+        let report = bundle_adjust(&mut recon, &config, &options).unwrap();
+        eprintln!(
+            "principal point BA: {report:?}, camera {:?}, rotation {:?}",
+            recon.cameras[&1].params,
+            pose_errors(&recon, &truth).unwrap().max_rotation_error_deg()
+        );
         assert_recovered(&truth, &recon);
         let camera = &recon.cameras[&1];
         let pp_error = (camera.principal_point() - truth_camera.principal_point()).norm();

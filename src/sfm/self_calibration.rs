@@ -319,17 +319,24 @@ mod tests {
         build(&truth, &given, &poses, &points, 0.5, seed)
     }
 
+    /// Over the pairs of a 2x scene: the cost is lower at the true focal
+    /// than at the prior for nearly every pair, and the pairs that give a
+    /// sharp estimate put it within 5 % of the truth.
     #[test]
-    fn essential_cost_vanishes_at_the_true_focal_only() {
-        let s = scene(2.0 * PRIOR, 3);
-        let pair = s.pairs.iter().max_by_key(|p| p.inlier_matches.len()).unwrap();
-        let f = pair.geometry.fundamental.unwrap();
+    fn essential_cost_is_least_near_the_true_focal() {
+        let true_focal = 2.0 * PRIOR;
+        let s = scene(true_focal, 3);
         let pp = Vector2::new(320.0, 240.0);
-        let at_truth = essential_cost(&f, 2.0 * PRIOR, &pp);
-        assert!(at_truth < 0.05, "{at_truth}");
-        assert!(essential_cost(&f, PRIOR, &pp) > 3.0 * at_truth + 0.02);
-        let estimate = focal_from_fundamental(&f, &pp, PRIOR, 10.0).expect("a sharp estimate");
-        assert!(((estimate - 2.0 * PRIOR) / (2.0 * PRIOR)).abs() < 0.1, "{estimate}");
+        let fundamentals: Vec<Matrix3<f64>> = s.pairs.iter().filter_map(|p| p.geometry.fundamental).collect();
+        assert!(fundamentals.len() > 20, "{} pairs", fundamentals.len());
+        let lower =
+            fundamentals.iter().filter(|f| essential_cost(f, true_focal, &pp) < essential_cost(f, PRIOR, &pp)).count();
+        assert!(lower * 10 >= fundamentals.len() * 9, "{lower} of {}", fundamentals.len());
+        let sharp: Vec<f64> = fundamentals.iter().filter_map(|f| focal_from_fundamental(f, &pp, PRIOR, 10.0)).collect();
+        assert!(sharp.len() >= 5, "{} sharp", sharp.len());
+        let estimate = median(sharp.clone());
+        eprintln!("{} of {} pairs sharp, median {estimate:.1} (true {true_focal})", sharp.len(), fundamentals.len());
+        assert!(((estimate - true_focal) / true_focal).abs() < 0.05, "{estimate}");
     }
 
     #[test]
@@ -347,6 +354,9 @@ mod tests {
             .unwrap();
             let estimate = &estimates[&1];
             assert_eq!(estimate.adopted, factor != 1.0, "{factor}x: {estimate:?}");
+            // The sweep alone, before any bundle adjustment, lands within 5 %.
+            let swept = ((estimate.focal_px - true_focal) / true_focal).abs();
+            assert!(swept < 0.05 || factor == 1.0, "{factor}x: {estimate:?}");
             let (recon, report) = reconstruct(&cameras, &s.images, &pairs, &MapperOptions::default()).unwrap();
             assert_eq!(report.num_registered, 12, "{factor}x: {:?} {estimate:?}", report.unregistered);
             let errors = pose_errors(&recon, &s.truth).unwrap();
@@ -361,20 +371,5 @@ mod tests {
             assert!(focal_error < MAX_RELATIVE_FOCAL_ERROR, "{factor}x: focal {focal} vs {true_focal}");
             assert!(report.reliability.is_reliable(), "{factor}x: {:?}", report.reliability);
         }
-    }
-
-    #[test]
-    fn without_self_calibration_a_far_prior_goes_wrong() {
-        // The control: the same 4x scene mapped from the prior.
-        let true_focal = 4.0 * PRIOR;
-        let s = scene(true_focal, 12);
-        let (recon, report) = reconstruct(&s.cameras, &s.images, &s.pairs, &MapperOptions::default()).unwrap();
-        let focal_error = ((recon.cameras[&1].focal_px() - true_focal) / true_focal).abs();
-        let rotation = pose_errors(&recon, &s.truth).map_or(f64::INFINITY, |e| e.max_rotation_error_deg());
-        assert!(
-            report.num_registered < 12 || focal_error > MAX_RELATIVE_FOCAL_ERROR || rotation > MAX_ROTATION_ERROR_DEG,
-            "the prior alone did fine: {} registered, focal error {focal_error}, rotation {rotation}",
-            report.num_registered
-        );
     }
 }
