@@ -139,6 +139,10 @@ mod tests {
         for _ in 0..20 {
             d.reject();
         }
+        // 1e-5 x 10^20 = 1e15: still below the bound of 1e16.
+        assert!(!d.exhausted() && (d.lambda / 1e15 - 1.0).abs() < 1e-9, "{}", d.lambda);
+        d.reject();
+        d.reject();
         assert!(d.exhausted());
         let mut low = Damping::new(1e-12, 1e-12, 1e16);
         low.accept();
