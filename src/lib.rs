@@ -14,7 +14,8 @@
 //! nerf -> mesh                        (the radiance field; its surfaces)
 //! view                                (orbit camera and point-cloud rendering, GPU and CPU)
 //! session                             (what a front end drives: images in, events out)
-//! web (wasm32 only), bin/instant3d    (front ends; nothing else touches js-sys/web-sys)
+//! web (wasm32 only), cli (native only) (front ends: web alone touches js-sys/web-sys,
+//!                                      cli alone parses arguments and prints; bin/instant3d calls cli)
 //! ```
 //!
 //! Lower layers never name higher ones, and one module's files never name
@@ -41,6 +42,8 @@ pub mod sfm;
 pub mod synthetic;
 pub mod view;
 
+#[cfg(not(target_arch = "wasm32"))]
+pub mod cli;
 #[cfg(target_arch = "wasm32")]
 pub mod web;
 

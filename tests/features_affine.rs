@@ -117,15 +117,15 @@ fn match_command_output_scores_against_the_graffiti_homography() {
     std::fs::create_dir_all(&out_dir).unwrap();
     for (max_side, min_correct) in [("1600", 600usize), ("400", 400)] {
         let out = out_dir.join(format!("graf-{max_side}.json"));
-        let args: Vec<String> =
-            [dir.join("img1.png").display().to_string(), dir.join("img2.png").display().to_string()]
-                .into_iter()
-                .chain(
-                    ["--json", out.to_str().unwrap(), "--max-image-size", max_side, "--max-features", "1500"]
-                        .map(String::from),
-                )
-                .collect();
-        let summary = instant3d::features::cli::run(&args).unwrap();
+        let args: Vec<String> = ["instant3d".to_string(), "match".to_string()]
+            .into_iter()
+            .chain([dir.join("img1.png").display().to_string(), dir.join("img2.png").display().to_string()])
+            .chain(
+                ["--json", out.to_str().unwrap(), "--max-image-size", max_side, "--max-features", "1500"]
+                    .map(String::from),
+            )
+            .collect();
+        let summary = instant3d::cli::run_from(args).unwrap();
         let json = Json::parse(&std::fs::read_to_string(&out).unwrap()).unwrap();
         let number = |v: &Json| v.as_f64().expect("a number");
         for side in ["image_a", "image_b"] {

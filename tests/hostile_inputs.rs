@@ -124,11 +124,9 @@ fn reconstruct_with_nothing_registered_still_writes_every_photos_reason() {
     grey(photos.join("with space.png"));
     grey(photos.join(std::ffi::OsStr::from_bytes(b"bad\xffname.png")));
     std::fs::write(photos.join("notes.png"), b"not a photo").unwrap();
-    let args: Vec<String> = [photos.to_str().unwrap(), "--out", out.to_str().unwrap(), "--threads", "1"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-    let err = instant3d::sfm::cli::run(&args).unwrap_err();
+    let args = ["instant3d", "reconstruct", photos.to_str().unwrap(), "--out", out.to_str().unwrap(), "--threads", "1"];
+    let err = instant3d::cli::run_from(args).unwrap_err();
+    assert_eq!(instant3d::cli::exit_code(&err), 2, "{err}");
     assert!(err.to_string().contains("no photo could be placed") && err.to_string().contains("report.json"), "{err}");
     let report = instant3d::io::json::Json::parse(
         &std::fs::read_to_string(out.join("report.json")).expect("report.json is written"),

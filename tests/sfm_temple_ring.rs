@@ -27,18 +27,18 @@ fn temple_ring_reconstructs_close_to_the_gantry() {
         std::fs::read_to_string(&par_path).unwrap_or_else(|e| panic!("missing dataset {}: {e}", par_path.display()));
     let out = std::env::temp_dir().join("instant3d-temple-ring");
     let started = std::time::Instant::now();
-    let args: Vec<String> = [
-        data.to_string_lossy().as_ref(),
-        "--out",
-        out.to_string_lossy().as_ref(),
-        "--single-camera",
-        "--max-features",
-        MAX_FEATURES,
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    instant3d::sfm::cli::run(&args).expect("reconstruct runs");
+    let args = [
+        "instant3d".as_ref(),
+        "reconstruct".as_ref(),
+        data.as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+        "--single-camera".as_ref(),
+        "--max-features".as_ref(),
+        MAX_FEATURES.as_ref(),
+    ];
+    let args: Vec<&std::ffi::OsStr> = args.to_vec();
+    instant3d::cli::run_from(args).expect("reconstruct runs");
     let seconds = started.elapsed().as_secs_f64();
     let estimate = read_model_dir(&out.join("sparse")).expect("model written");
     let views = read_middlebury_par("templeR_par.txt", &par).unwrap();
@@ -80,7 +80,7 @@ const ARC_MAX_ROTATION_ERROR_DEG: f64 = 3.0;
 
 #[test]
 fn an_open_arc_of_the_temple_ring_gives_one_model() {
-    use instant3d::io::image::{intake, share_cameras, GreyImage, IntakeOptions};
+    use instant3d::io::image::{intake, GreyImage, IntakeOptions};
     use instant3d::sfm::pipeline::{reconstruct_images, PipelineImage, PipelineOptions};
     let data = Path::new(env!("CARGO_MANIFEST_DIR")).join(DATA);
     let par_path = data.join("templeR_par.txt");
@@ -93,8 +93,16 @@ fn an_open_arc_of_the_temple_ring_gives_one_model() {
         let bytes = std::fs::read(data.join(&name)).unwrap_or_else(|e| panic!("missing photo {name}: {e}"));
         intakes.push(intake(&name, &bytes, &IntakeOptions::default()).unwrap());
     }
-    // One camera for all, as --single-camera.
-    let camera = share_cameras(&intakes).cameras.into_values().next().expect("a camera");
+    // One camera for all, as --single-camera: SIMPLE_RADIAL from the first photo's focal prior.
+    let first = &intakes[0];
+    let (w, h) = (first.rgba.width, first.rgba.height);
+    let camera = instant3d::geometry::Camera {
+        model: instant3d::geometry::CameraModel::SimpleRadial,
+        width: w,
+        height: h,
+        params: vec![first.focal.focal_px, w as f64 / 2.0, h as f64 / 2.0, 0.0],
+        focal_is_prior: first.focal.is_guess(),
+    };
     let cameras = [(1, camera)].into_iter().collect();
     let images: Vec<PipelineImage> = intakes
         .iter_mut()

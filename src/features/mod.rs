@@ -6,8 +6,6 @@
 //! Keypoint coordinates follow COLMAP: the centre of the top-left pixel is
 //! (0.5, 0.5), so they go straight into the camera models.
 
-#[cfg(not(target_arch = "wasm32"))]
-pub mod cli;
 pub mod evaluation;
 pub mod gpu_matching;
 pub mod gpu_sift;

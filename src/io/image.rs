@@ -12,15 +12,12 @@
 //! [`intake_browser_decoded`] with the EXIF of the original bytes
 //! ([`super::containers`]), or through [`intake_rgba`] with none (video frames).
 
-use std::collections::BTreeMap;
 use std::io::Cursor;
 
 use image::{DynamicImage, ImageDecoder};
 
 use super::exif::{focal_from_exif, parse_exif, ExifData, FocalEstimate};
 use crate::error::{Error, Result};
-use crate::geometry::reconstruction::CameraId;
-use crate::geometry::{Camera, CameraModel};
 
 /// A decoded image in row-major RGBA8, top row first.
 #[derive(Debug, Clone, PartialEq)]
@@ -365,47 +362,6 @@ pub fn intake_browser_decoded(
     finish_intake_oriented(file_name, DynamicImage::ImageRgba8(buffer), exif, true, options)
 }
 
-/// Cameras for a set of photos: photos from the same camera make and model,
-/// at the same working size and the same EXIF focal length (a zoom lens at
-/// two settings is two cameras), share one. Photos without a camera model
-/// in EXIF each get their own, since nothing says they share a lens.
-#[derive(Debug, Clone, PartialEq)]
-pub struct CameraAssignment {
-    pub cameras: BTreeMap<CameraId, Camera>,
-    /// Per input photo, in order.
-    pub camera_of_image: Vec<CameraId>,
-}
-
-/// SIMPLE_RADIAL cameras (f, cx, cy, k = 0), as COLMAP starts from; the
-/// focal length is flagged as a prior where EXIF gave none.
-pub fn share_cameras(images: &[IntakeImage]) -> CameraAssignment {
-    type Key = (String, String, u64, u32, u32);
-    let mut by_key: BTreeMap<Key, CameraId> = BTreeMap::new();
-    let mut cameras = BTreeMap::new();
-    let mut camera_of_image = Vec::with_capacity(images.len());
-    for image in images {
-        let (w, h) = (image.rgba.width, image.rgba.height);
-        let key = image.exif.as_ref().and_then(|e| {
-            let model = e.model.clone()?;
-            Some((e.make.clone().unwrap_or_default(), model, e.focal_length_mm.unwrap_or(0.0).to_bits(), w, h))
-        });
-        let next_id = cameras.len() as CameraId + 1;
-        let id = match key {
-            Some(key) => *by_key.entry(key).or_insert(next_id),
-            None => next_id,
-        };
-        cameras.entry(id).or_insert_with(|| Camera {
-            model: CameraModel::SimpleRadial,
-            width: w,
-            height: h,
-            params: vec![image.focal.focal_px, w as f64 / 2.0, h as f64 / 2.0, 0.0],
-            focal_is_prior: image.focal.is_guess(),
-        });
-        camera_of_image.push(id);
-    }
-    CameraAssignment { cameras, camera_of_image }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -529,31 +485,6 @@ mod tests {
                 .unwrap();
         assert_eq!((small.rgba.width, small.rgba.height, small.scale), (200, 150, 0.5));
         assert!((small.focal.focal_px - a.focal.focal_px / 2.0).abs() < 1e-9);
-    }
-
-    #[test]
-    fn same_camera_model_at_the_same_size_shares_a_camera() {
-        let with_model = |model: &'static str, w: u32| {
-            let tiff = tiff_block(
-                &[(0x010F, Value::Ascii("Canon")), (0x0110, Value::Ascii(model))],
-                &[(0x920A, Value::Rational(18, 1)), (0xA405, Value::Short(29))],
-                false,
-            );
-            intake_default("x.jpg", &jpeg_with_exif(w, 200, Some(&tiff)))
-        };
-        let images = vec![
-            with_model("EOS 80D", 300),
-            with_model("EOS 80D", 300),
-            with_model("EOS R5", 300),
-            with_model("EOS 80D", 320),
-            intake_default("n.jpg", &jpeg_with_exif(300, 200, None)),
-            intake_default("m.jpg", &jpeg_with_exif(300, 200, None)),
-        ];
-        let assignment = share_cameras(&images);
-        assert_eq!(assignment.camera_of_image, vec![1, 1, 2, 3, 4, 5]);
-        let shared = &assignment.cameras[&1];
-        assert_eq!((shared.model, shared.width, shared.height), (CameraModel::SimpleRadial, 300, 200));
-        assert!(!shared.focal_is_prior && assignment.cameras[&4].focal_is_prior);
     }
 
     #[test]

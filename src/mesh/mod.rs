@@ -9,8 +9,6 @@
 //! over threads; under wasm32 it runs on the calling thread.
 
 pub mod clean;
-#[cfg(not(target_arch = "wasm32"))]
-pub mod cli;
 pub mod marching;
 pub mod radiance;
 pub mod raster;

@@ -24,8 +24,6 @@
 //! checks it), so any worker can render or save.
 
 pub mod activations;
-#[cfg(not(target_arch = "wasm32"))]
-pub mod cli;
 pub mod encoding;
 pub mod eval;
 pub mod field;

@@ -17,6 +17,7 @@ use glam::Vec3;
 
 use crate::error::Error;
 use crate::features::{detect_and_describe, SiftFeatures, SiftOptions};
+use crate::geometry::CameraModel;
 use crate::io::exif::FocalEstimate;
 use crate::io::image::{intake, intake_browser_decoded, intake_rgba, DecodedImage, IntakeImage, IntakeOptions};
 use crate::view::PointCloud;
@@ -56,6 +57,23 @@ pub struct ImageEntry {
     pub radiance_image: DecodedImage,
 }
 
+/// Which photos share one camera (one focal length and distortion for
+/// bundle adjustment to refine).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum CameraSharing {
+    /// One camera per distinct EXIF make, model and focal length and
+    /// working size ([`ImageEntry::camera_key`]); photos without EXIF share
+    /// one per size.
+    #[default]
+    ByKey,
+    /// Every photo one camera (the first photo's), as a user who knows the
+    /// photos came from one fixed camera says.
+    Single,
+    /// A camera of its own for every photo (zoom lenses, mixed devices
+    /// without EXIF).
+    PerImage,
+}
+
 /// How photos are taken in.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SessionOptions {
@@ -69,6 +87,15 @@ pub struct SessionOptions {
     /// What the device says of its memory in GiB (`navigator.deviceMemory`;
     /// 0 when unknown, taken as a desktop): sizes the training copies.
     pub device_memory_gib: f64,
+    /// Which photos share a camera.
+    pub cameras: CameraSharing,
+    /// Every camera in this model instead of SIMPLE_RADIAL (focal length and
+    /// principal point kept, new distortion terms at zero).
+    pub camera_model: Option<CameraModel>,
+    /// Whether each photo keeps its training copy for the radiance field
+    /// (up to 3 MiB a photo); a front end that only reconstructs, like the
+    /// CLI's `reconstruct`, saves that memory.
+    pub keep_training_copies: bool,
 }
 
 impl Default for SessionOptions {
@@ -78,6 +105,9 @@ impl Default for SessionOptions {
             sift: SiftOptions::default(),
             upsample_below_px: 1024,
             device_memory_gib: 0.0,
+            cameras: CameraSharing::ByKey,
+            camera_model: None,
+            keep_training_copies: true,
         }
     }
 }
@@ -146,6 +176,10 @@ impl Session {
 
     pub fn with_options(options: SessionOptions) -> Self {
         Self { options, ..Self::default() }
+    }
+
+    pub fn options(&self) -> &SessionOptions {
+        &self.options
     }
 
     /// Sizes the training copies of the photos taken in from now on (and
@@ -242,7 +276,11 @@ impl Session {
         Ok(ImageEntry {
             camera_key: format!("{make}|{model}|{focal_mm}|{}x{}", working.width, working.height),
             thumbnail: box_downscale(working, THUMBNAIL_PX),
-            radiance_image: box_downscale(working, budget::training_copy_px(self.options.device_memory_gib)),
+            radiance_image: if self.options.keep_training_copies {
+                box_downscale(working, budget::training_copy_px(self.options.device_memory_gib))
+            } else {
+                DecodedImage { width: 0, height: 0, rgba: Vec::new() }
+            },
             name: image.name,
             width: image.original_width,
             height: image.original_height,
@@ -266,7 +304,9 @@ impl Session {
         event
     }
 
-    fn reject(&mut self, name: &str, err: Error) -> Event {
+    /// Records a file the front end could not hand in (unreadable, or a
+    /// name the model could not hold), as a bad photo is recorded.
+    pub fn reject(&mut self, name: &str, err: Error) -> Event {
         let event = Event::ImageRejected { name: name.to_string(), kind: err.kind(), message: err.to_string() };
         self.rejected.push((name.to_string(), err));
         event

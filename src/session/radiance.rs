@@ -105,6 +105,11 @@ impl Session {
             .keys()
             .filter_map(|&id| self.images.get((id as usize).checked_sub(1)?).map(|entry| (id, entry)))
             .collect();
+        if entries.iter().any(|(_, e)| e.radiance_image.width == 0) {
+            return Err(Error::InvalidInput {
+                detail: "these photos were taken in without training copies (SessionOptions::keep_training_copies), so there are no pixels to train a radiance field on".into(),
+            });
+        }
         let sizes: Vec<(u32, u32)> =
             entries.iter().map(|(_, e)| (e.radiance_image.width, e.radiance_image.height)).collect();
         let gib = self.options.device_memory_gib;

@@ -9,7 +9,7 @@ use std::collections::BTreeMap;
 
 use nalgebra::Vector2;
 
-use super::Session;
+use super::{CameraSharing, Session};
 use crate::error::{Error, Result};
 use crate::geometry::camera::CameraModel;
 use crate::geometry::reconstruction::{CameraId, ImageId};
@@ -35,6 +35,8 @@ pub trait Progress {
     /// The model so far, after an image registered (`newest`) or a global
     /// bundle adjustment (`None`).
     fn model(&mut self, model: &Reconstruction, newest: Option<ImageId>);
+    /// Model `index` (from 0) starts on the photos the earlier ones left over.
+    fn new_model(&mut self, _index: usize) {}
 }
 
 /// A finished reconstruction.
@@ -67,15 +69,18 @@ impl Observer for Bridge<'_> {
         self.progress.model(model, newest);
     }
 
-    fn new_model(&mut self, _index: usize) {
+    fn new_model(&mut self, index: usize) {
         self.registered.clear();
+        self.progress.new_model(index);
     }
 }
 
 impl Session {
-    /// The SfM inputs for the accepted photos: one SIMPLE_RADIAL camera per
-    /// distinct [`super::ImageEntry::camera_key`] (focal from EXIF, or a
-    /// prior the bundle adjustment refines), features and keypoint colours.
+    /// The SfM inputs for the accepted photos: one SIMPLE_RADIAL camera (or
+    /// [`super::SessionOptions::camera_model`]) per distinct
+    /// [`super::ImageEntry::camera_key`] (focal from EXIF, or a prior the
+    /// bundle adjustment refines), or as [`super::SessionOptions::cameras`]
+    /// says otherwise; features and keypoint colours.
     pub fn sfm_inputs(
         &self,
     ) -> (BTreeMap<CameraId, Camera>, BTreeMap<ImageId, ImageFeatures>, BTreeMap<ImageId, MapperImage>) {
@@ -99,14 +104,24 @@ impl Session {
         for (i, entry) in self.images.iter().enumerate() {
             let image_id = i as ImageId + 1;
             let next = cameras.len() as CameraId + 1;
-            let camera_id = *camera_of_key.entry(entry.camera_key.as_str()).or_insert(next);
+            let camera_id = match self.options.cameras {
+                CameraSharing::ByKey => *camera_of_key.entry(entry.camera_key.as_str()).or_insert(next),
+                CameraSharing::Single => 1,
+                CameraSharing::PerImage => next,
+            };
             let (w, h) = entry.working_size;
-            cameras.entry(camera_id).or_insert_with(|| Camera {
-                model: CameraModel::SimpleRadial,
-                width: w,
-                height: h,
-                params: vec![entry.focal.focal_px, w as f64 / 2.0, h as f64 / 2.0, 0.0],
-                focal_is_prior: entry.focal.is_guess(),
+            cameras.entry(camera_id).or_insert_with(|| {
+                let camera = Camera {
+                    model: CameraModel::SimpleRadial,
+                    width: w,
+                    height: h,
+                    params: vec![entry.focal.focal_px, w as f64 / 2.0, h as f64 / 2.0, 0.0],
+                    focal_is_prior: entry.focal.is_guess(),
+                };
+                match self.options.camera_model {
+                    Some(model) => with_model(&camera, model),
+                    None => camera,
+                }
             });
             let keypoints: Vec<Vector2<f64>> =
                 entry.features.keypoints.iter().map(|k| Vector2::new(k.x as f64, k.y as f64)).collect();
@@ -195,16 +210,17 @@ impl Session {
         let other_models: Vec<Reconstruction> = models.collect();
         let in_a_model =
             |id: &ImageId| recon.images.contains_key(id) || other_models.iter().any(|m| m.images.contains_key(id));
+        let report = &result.report;
+        let fallback = if recon.images.is_empty() {
+            format!("no model could start: {} of {} photo pairs passed the two-view check; take photos that overlap more, with texture", report.num_verified_pairs, report.num_pairs)
+        } else {
+            "it shares too few features with the other photos".to_string()
+        };
         let unregistered = images
             .iter()
             .filter(|(id, _)| !in_a_model(id))
             .map(|(id, image)| {
-                let reason = result
-                    .report
-                    .unregistered
-                    .get(id)
-                    .cloned()
-                    .unwrap_or_else(|| "it shares too few features with the other photos".into());
+                let reason = report.unregistered.get(id).cloned().unwrap_or_else(|| fallback.clone());
                 (image.name.clone(), reason)
             })
             .collect();
@@ -289,6 +305,12 @@ impl Session {
 
     /// What was registered, what was not and why, and the sizes.
     pub fn report_json(&self) -> Result<String> {
+        Ok(self.report()?.to_pretty_string())
+    }
+
+    /// [`Session::report_json`] as a JSON value, for a front end to add its
+    /// own entries (the CLI adds its clock).
+    pub fn report(&self) -> Result<Json> {
         let model = self.require_model()?;
         let recon = &model.recon;
         let observations = recon.points3d.values().map(|p| p.track.len()).sum::<usize>().max(1);
@@ -301,6 +323,16 @@ impl Session {
             ("points", Json::Number(recon.points3d.len() as f64)),
             ("mean_reprojection_error_px", Json::Number(mean_error)),
             ("models", Json::Number(1.0 + model.other_models.len() as f64)),
+            (
+                "model_sizes",
+                Json::Array(
+                    std::iter::once(&model.recon)
+                        .chain(&model.other_models)
+                        .map(|m| Json::Number(m.images.len() as f64))
+                        .collect(),
+                ),
+            ),
+            ("pairs", Json::Number(model.report.num_pairs as f64)),
             ("verified_pairs", Json::Number(model.report.num_verified_pairs as f64)),
             (
                 "unregistered",
@@ -329,8 +361,28 @@ impl Session {
                 ),
             ),
         ]);
-        Ok(json.to_pretty_string())
+        Ok(json)
     }
+}
+
+/// The same camera in another model, keeping focal length and principal
+/// point; new distortion terms start at zero.
+fn with_model(camera: &Camera, model: CameraModel) -> Camera {
+    let f = camera.focal_px();
+    let (cx, cy) = match camera.model {
+        CameraModel::SimplePinhole | CameraModel::SimpleRadial | CameraModel::Radial => {
+            (camera.params[1], camera.params[2])
+        }
+        CameraModel::Pinhole | CameraModel::Opencv => (camera.params[2], camera.params[3]),
+    };
+    let params = match model {
+        CameraModel::SimplePinhole => vec![f, cx, cy],
+        CameraModel::Pinhole => vec![f, f, cx, cy],
+        CameraModel::SimpleRadial => vec![f, cx, cy, 0.0],
+        CameraModel::Radial => vec![f, cx, cy, 0.0, 0.0],
+        CameraModel::Opencv => vec![f, f, cx, cy, 0.0, 0.0, 0.0, 0.0],
+    };
+    Camera { model, params, ..camera.clone() }
 }
 
 #[cfg(test)]
@@ -354,6 +406,56 @@ mod tests {
         fn model(&mut self, model: &Reconstruction, newest: Option<ImageId>) {
             self.models.push((model.images.len(), newest));
         }
+    }
+
+    /// The one camera-sharing rule, the page's and the CLI's: one camera per
+    /// EXIF make, model and focal length and size; photos without EXIF
+    /// share one per size. `--single-camera` and `--camera-per-image` override it.
+    #[test]
+    fn photos_share_cameras_by_exif_and_size_unless_told_otherwise() {
+        use super::super::SessionOptions;
+        use crate::io::exif::test_support::{jpeg_with_exif, tiff_block, Value};
+        let with_model = |model: &'static str, w: u32| {
+            let tiff = tiff_block(
+                &[(0x010F, Value::Ascii("Canon")), (0x0110, Value::Ascii(model))],
+                &[(0x920A, Value::Rational(18, 1)), (0xA405, Value::Short(29))],
+                false,
+            );
+            jpeg_with_exif(w, 200, Some(&tiff))
+        };
+        let photos = [
+            with_model("EOS 80D", 300),
+            with_model("EOS 80D", 300),
+            with_model("EOS R5", 300),
+            with_model("EOS 80D", 320),
+            jpeg_with_exif(300, 200, None),
+            jpeg_with_exif(300, 200, None),
+            jpeg_with_exif(320, 200, None),
+        ];
+        let camera_ids = |options: SessionOptions| {
+            let mut session = Session::with_options(options);
+            for (i, jpeg) in photos.iter().enumerate() {
+                assert!(matches!(
+                    session.add_image(&format!("{i}.jpg"), jpeg),
+                    super::super::Event::ImageDecoded { .. }
+                ));
+            }
+            let (cameras, images) = session.mapper_inputs();
+            (images.values().map(|im| im.camera_id).collect::<Vec<_>>(), cameras)
+        };
+        let (ids, cameras) = camera_ids(SessionOptions::default());
+        assert_eq!(ids, [1, 1, 2, 3, 4, 4, 5]);
+        let shared = &cameras[&1];
+        assert_eq!((shared.model, shared.width, shared.height), (CameraModel::SimpleRadial, 300, 200));
+        assert!(!shared.focal_is_prior && cameras[&4].focal_is_prior);
+        let (ids, cameras) = camera_ids(SessionOptions { cameras: CameraSharing::Single, ..Default::default() });
+        assert_eq!((ids, cameras.len()), (vec![1; 7], 1));
+        let (ids, _) = camera_ids(SessionOptions { cameras: CameraSharing::PerImage, ..Default::default() });
+        assert_eq!(ids, [1, 2, 3, 4, 5, 6, 7]);
+        let (_, cameras) = camera_ids(SessionOptions { camera_model: Some(CameraModel::Opencv), ..Default::default() });
+        let opencv = &cameras[&1];
+        assert_eq!((opencv.model, opencv.params.len()), (CameraModel::Opencv, 8));
+        assert_eq!((opencv.params[0], opencv.params[2]), (shared.params[0], shared.params[1]), "focal and cx kept");
     }
 
     #[test]

@@ -4,12 +4,10 @@
 //! all reference image pairs (an unregistered image's pairs count as
 //! failures, as the image-matching benchmarks count them), mean
 //! reprojection error and points. Images are matched by file name.
-//! `instant3d eval-sfm MODEL_DIR (--middlebury PAR | --transforms JSON)`
-//! prints the figures as one `key=value` line for the bench to read.
+//! `instant3d eval-sfm` (`cli::eval_sfm`) prints [`SfmScore::line`] for
+//! the bench to read.
 
 use std::collections::BTreeMap;
-#[cfg(not(target_arch = "wasm32"))]
-use std::path::Path;
 
 use super::alignment::{median, pose_errors};
 use crate::error::{Error, Result};
@@ -128,44 +126,6 @@ pub fn evaluate(estimate: &Reconstruction, reference: &Reconstruction) -> Result
         mean_reprojection_error_px: error_sum / count.max(1) as f64,
         points: estimate.points3d.len(),
     })
-}
-
-#[cfg(not(target_arch = "wasm32"))]
-fn read(path: &Path) -> Result<String> {
-    std::fs::read_to_string(path).map_err(|e| Error::Io { path: path.display().to_string(), detail: e.to_string() })
-}
-
-pub const USAGE: &str =
-    "usage: instant3d eval-sfm MODEL_DIR (--middlebury PAR_FILE --size WxH | --transforms TRANSFORMS_JSON)";
-
-/// `eval-sfm`: reads a COLMAP model folder and a reference, prints [`SfmScore::line`].
-#[cfg(not(target_arch = "wasm32"))]
-pub fn run(args: &[String]) -> Result<String> {
-    use crate::io::colmap::read_model_dir;
-    use crate::io::ground_truth::{middlebury_reconstruction, read_middlebury_par};
-    use crate::io::transforms_json::{read_transforms_json, reconstruction_from_transforms};
-    let usage = |detail: &str| Error::InvalidInput { detail: format!("{detail}\n{USAGE}") };
-    let model = args.first().ok_or_else(|| usage("name the model folder"))?;
-    let estimate = read_model_dir(Path::new(model))?;
-    let option = |name: &str| args.iter().position(|a| a == name).and_then(|i| args.get(i + 1));
-    let size = option("--size")
-        .and_then(|s| s.split_once('x'))
-        .and_then(|(w, h)| Some((w.parse::<u32>().ok()?, h.parse::<u32>().ok()?)));
-    let reference = if let Some(par) = option("--middlebury") {
-        let (w, h) = size.ok_or_else(|| usage("--middlebury needs --size WxH"))?;
-        middlebury_reconstruction(&read_middlebury_par(par, &read(Path::new(par))?)?, w, h)
-    } else if let Some(json) = option("--transforms") {
-        let mut reference =
-            reconstruction_from_transforms(&read_transforms_json(json, &read(Path::new(json))?, size)?, "");
-        // A transforms.json may list frames whose image is not shipped (fox lists
-        // 67, 50 exist): those are not part of the reference.
-        let folder = Path::new(json).parent().unwrap_or(Path::new("."));
-        reference.images.retain(|_, image| folder.join(&image.name).is_file());
-        reference
-    } else {
-        return Err(usage("name a reference"));
-    };
-    Ok(evaluate(&estimate, &reference)?.line())
 }
 
 #[cfg(test)]

@@ -10,6 +10,3 @@ pub mod matching;
 pub mod observer;
 pub mod pipeline;
 pub mod tracks;
-
-#[cfg(not(target_arch = "wasm32"))]
-pub mod cli;

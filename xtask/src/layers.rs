@@ -27,6 +27,7 @@ pub const LAYERS: &[&str] = &[
     "view",
     "session",
     "web",
+    "cli",
 ];
 
 pub fn run(args: &[String]) -> Result {

@@ -27,8 +27,6 @@
 #![allow(clippy::too_many_arguments)]
 
 pub mod bench;
-#[cfg(not(target_arch = "wasm32"))]
-pub mod compare;
 pub mod field;
 pub mod limits;
 pub mod march;

@@ -3,59 +3,44 @@
 //! same options and seed, one after the other for the same training time,
 //! scored at a third, two thirds and all of it on the same test views by
 //! the same CPU renderer (on white), so the table compares the two paths
-//! and nothing else. What `cargo xtask bench nerf --gpu` prints. Native only.
+//! and nothing else. What `cargo xtask bench nerf --gpu` prints.
 
 use std::path::PathBuf;
 use std::time::Instant;
 
-use super::trainer::GpuTrainer;
-use crate::error::{Error, Result};
+use clap::Args;
+
+use crate::error::Result;
 use crate::gpu::GpuContext;
 use crate::nerf::eval::{psnr, render_view, RgbImage};
 use crate::nerf::field::Field;
+use crate::nerf::gpu::trainer::GpuTrainer;
 use crate::nerf::occupancy::OccupancyGrid;
 use crate::nerf::scene::SceneBox;
 use crate::nerf::trainer::{TrainOptions, TrainView, Trainer};
 
-pub const USAGE: &str = "nerf-compare SCENE [--seconds S] [--max-side PX] [--test-views K] [--rays N] [--threads T]";
-
 const WHITE: [f32; 3] = [1.0; 3];
 
-struct Args {
-    scene: PathBuf,
-    seconds: f64,
-    max_side: u32,
-    test_views: usize,
-    rays: usize,
-    threads: usize,
-}
-
-fn parse(args: &[String]) -> Result<Args> {
-    let usage = |detail: &str| Error::InvalidInput { detail: format!("{detail}\nusage: instant3d {USAGE}") };
-    let mut parsed = Args { scene: PathBuf::new(), seconds: 60.0, max_side: 100, test_views: 4, rays: 256, threads: 2 };
-    let mut it = args.iter();
-    while let Some(arg) = it.next() {
-        let mut value = |name: &str| {
-            it.next()
-                .and_then(|v| v.parse::<f64>().ok())
-                .filter(|v| *v > 0.0)
-                .ok_or_else(|| usage(&format!("{name} takes a positive number")))
-        };
-        match arg.as_str() {
-            "--seconds" => parsed.seconds = value("--seconds")?,
-            "--max-side" => parsed.max_side = value("--max-side")? as u32,
-            "--test-views" => parsed.test_views = value("--test-views")? as usize,
-            "--rays" => parsed.rays = value("--rays")? as usize,
-            "--threads" => parsed.threads = value("--threads")? as usize,
-            other if other.starts_with("--") => return Err(usage(&format!("unknown option {other}"))),
-            other if parsed.scene.as_os_str().is_empty() => parsed.scene = PathBuf::from(other),
-            other => return Err(usage(&format!("unexpected argument {other}"))),
-        }
-    }
-    if parsed.scene.as_os_str().is_empty() {
-        return Err(usage("name a transforms.json"));
-    }
-    Ok(parsed)
+/// The CPU and the GPU NeRF trainer on one scene.
+#[derive(Args, Debug, Clone, PartialEq)]
+pub struct CompareArgs {
+    /// A transforms.json (with transforms_test.json beside it for the test views).
+    pub scene: PathBuf,
+    /// Training time of each trainer.
+    #[arg(long, value_name = "S", default_value_t = 60.0, value_parser = super::positive)]
+    pub seconds: f64,
+    /// Images are downscaled to at most this side.
+    #[arg(long, value_name = "PX", default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..))]
+    pub max_side: u32,
+    /// Test views scored.
+    #[arg(long, value_name = "K", default_value_t = 4, value_parser = super::at_least_one())]
+    pub test_views: usize,
+    /// Rays a step.
+    #[arg(long, value_name = "N", default_value_t = 256, value_parser = super::at_least_one())]
+    pub rays: usize,
+    /// CPU threads.
+    #[arg(long, value_name = "T", default_value_t = 2, value_parser = super::at_least_one())]
+    pub threads: usize,
 }
 
 /// Mean PSNR over the test views of `field` seen through `occupancy`.
@@ -94,13 +79,12 @@ struct Row {
     psnr: f64,
 }
 
-pub fn run(args: &[String]) -> Result<String> {
-    let args = parse(args)?;
+pub fn run(args: &CompareArgs) -> Result<String> {
     let mut log = Vec::new();
-    let (train, _, text) = crate::nerf::cli::load_views(&args.scene, args.max_side, &mut log)?;
+    let (train, _, text) = super::nerf::load_views(&args.scene, args.max_side, &mut log)?;
     let test_path = args.scene.with_file_name("transforms_test.json");
     let (mut test, _, _) = if test_path.is_file() {
-        crate::nerf::cli::load_views(&test_path, args.max_side, &mut log)?
+        super::nerf::load_views(&test_path, args.max_side, &mut log)?
     } else {
         (train.clone(), Vec::new(), String::new())
     };

@@ -6,14 +6,13 @@
 //! test views, and report.json: timings, counts and, where the test
 //! images have alpha, the silhouette IoU per view and its mean. With
 //! `--sweep T1,T2,..` the IoU is also reported for other density levels
-//! (at the same resolution) so the level can be chosen on data. Native only.
+//! (at the same resolution) so the level can be chosen on data.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use super::radiance::{dense_points, mesh_from_field, DensePointOptions, FieldMeshOptions};
-use super::raster::{alpha_mask, draw_box, iou, rasterize, shade, splat_points};
-use super::Mesh;
+use clap::Args;
+
 use crate::error::{Error, Result};
 use crate::geometry::Camera;
 use crate::io::gltf::{write_glb_mesh, write_glb_points, GltfCamera};
@@ -21,11 +20,12 @@ use crate::io::image::{decode, DecodedImage};
 use crate::io::json::Json;
 use crate::io::obj::write_obj;
 use crate::io::ply::{write_ply_mesh, write_ply_oriented, OrientedPoint};
+use crate::mesh::radiance::{dense_points, mesh_from_field, DensePointOptions, FieldMeshOptions};
+use crate::mesh::raster::{alpha_mask, draw_box, iou, rasterize, shade, splat_points};
+use crate::mesh::Mesh;
 use crate::nerf::scene::SceneBox;
 use crate::nerf::trainer::{TrainOptions, TrainView, Trainer};
 use crate::sfm::alignment::{umeyama, Sim3};
-
-pub const USAGE: &str = "mesh (SCENE | --analytic) --out OUT_DIR [--seconds S | --steps N] [--resolution R] [--threshold T] [--faces N (0: all)] [--reference-box x0,y0,z0,x1,y1,z1] [--align-middlebury PAR_FILE] [--background R,G,B] [--no-mesh] [--sweep T1,T2,..] [--max-side PX] [--test-views K] [--no-points] [--threads T] [--seed N]";
 
 /// Training time when neither `--seconds` nor `--steps` is given.
 const DEFAULT_SECONDS: f64 = 120.0;
@@ -36,10 +36,6 @@ const DEFAULT_FACES: usize = 300_000;
 const PREVIEWS: usize = 4;
 const PREVIEW_BACKGROUND: [u8; 3] = [255, 255, 255];
 
-fn usage(detail: &str) -> Error {
-    Error::InvalidInput { detail: format!("{detail}\nusage: instant3d {USAGE}") }
-}
-
 fn io_error(path: &Path, e: std::io::Error) -> Error {
     Error::Io { path: path.display().to_string(), detail: e.to_string() }
 }
@@ -48,8 +44,88 @@ fn write(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::write(path, bytes).map_err(|e| io_error(path, e))
 }
 
+/// Train the NeRF, then write its surface, a dense cloud and the silhouette IoU.
+#[derive(Args, Debug, Clone, PartialEq)]
+pub struct MeshArgs {
+    /// A transforms.json, a folder holding one, or a Middlebury `*_par.txt`.
+    #[arg(required_unless_present = "analytic")]
+    pub scene: Option<PathBuf>,
+    /// The folder for the meshes, clouds, previews and report.json.
+    #[arg(long, value_name = "OUT_DIR")]
+    pub out: PathBuf,
+    /// Training time (120 s when neither this nor --steps is given).
+    #[arg(long, value_name = "S", value_parser = super::non_negative, conflicts_with = "steps")]
+    pub seconds: Option<f64>,
+    /// Training steps instead of a time.
+    #[arg(long, value_name = "N")]
+    pub steps: Option<usize>,
+    /// Cells of the iso-surface grid along the scene cube's side.
+    #[arg(long, value_name = "R")]
+    pub resolution: Option<usize>,
+    /// Density level of the surface.
+    #[arg(long, value_name = "T", value_parser = super::non_negative)]
+    pub threshold: Option<f64>,
+    /// Faces the mesh is decimated to (0: all; 300000 when absent).
+    #[arg(long, value_name = "N")]
+    pub faces: Option<usize>,
+    /// A box the dense cloud is compared with: x0,y0,z0,x1,y1,z1.
+    #[arg(long, value_name = "x0,y0,z0,x1,y1,z1", value_parser = six_numbers)]
+    pub reference_box: Option<[f32; 6]>,
+    /// Ground-truth cameras (Middlebury `*_par.txt`) to align the dense cloud to first.
+    #[arg(long, value_name = "PAR_FILE")]
+    pub align_middlebury: Option<PathBuf>,
+    /// A fixed training background, 0-255 per channel (0,0,0 for a black backdrop).
+    #[arg(long, value_name = "R,G,B", value_parser = rgb)]
+    pub background: Option<[f32; 3]>,
+    /// Write no mesh (the dense cloud only).
+    #[arg(long)]
+    pub no_mesh: bool,
+    /// Also report the IoU at these density levels, comma-separated.
+    #[arg(long, value_name = "T1,T2,..", value_delimiter = ',', value_parser = super::non_negative)]
+    pub sweep: Vec<f64>,
+    /// Images are downscaled to at most this side.
+    #[arg(long, value_name = "PX", default_value_t = 800, value_parser = clap::value_parser!(u32).range(8..))]
+    pub max_side: u32,
+    /// Test views used (all when absent).
+    #[arg(long, value_name = "K")]
+    pub test_views: Option<usize>,
+    /// Write no dense cloud.
+    #[arg(long)]
+    pub no_points: bool,
+    /// Mesh an analytic field instead of training one (a check of the mesher).
+    #[arg(long)]
+    pub analytic: bool,
+    /// CPU threads; 0 = all cores.
+    #[arg(long, value_name = "T", default_value_t = 0)]
+    pub threads: usize,
+    /// Seed of the training.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+fn numbers(text: &str) -> std::result::Result<Vec<f32>, String> {
+    text.split(',')
+        .map(|s| s.trim().parse::<f32>().ok().filter(|v| v.is_finite()).ok_or_else(|| format!("{s:?} is not a number")))
+        .collect()
+}
+
+fn six_numbers(text: &str) -> std::result::Result<[f32; 6], String> {
+    numbers(text)?.try_into().map_err(|_| "needs six numbers: x0,y0,z0,x1,y1,z1".to_string())
+}
+
+fn rgb(text: &str) -> std::result::Result<[f32; 3], String> {
+    let v: [f32; 3] = numbers(text)?
+        .try_into()
+        .map_err(|_| "needs three numbers 0-255: R,G,B (0,0,0 for a black backdrop)".to_string())?;
+    if v.iter().any(|c| !(0.0..=255.0).contains(c)) {
+        return Err("needs three numbers 0-255: R,G,B (0,0,0 for a black backdrop)".into());
+    }
+    Ok(v.map(|c| c / 255.0))
+}
+
+/// What the command works with, from its arguments.
 #[derive(Debug)]
-struct Args {
+struct Settings {
     scene: PathBuf,
     out: PathBuf,
     seconds: Option<f64>,
@@ -74,105 +150,42 @@ struct Args {
     seed: u64,
 }
 
-fn parse(args: &[String]) -> Result<Args> {
-    let mut it = args.iter();
-    let (mut scene, mut out) = (None, None);
-    let mut parsed = Args {
-        scene: PathBuf::new(),
-        out: PathBuf::new(),
-        seconds: None,
-        steps: None,
-        mesh: FieldMeshOptions::default(),
-        sweep: Vec::new(),
-        max_side: 800,
-        test_views: None,
-        points: true,
-        analytic: false,
-        reference_box: None,
-        align_middlebury: None,
-        mesh_wanted: true,
-        background: None,
-        threshold_given: false,
-        threads: 0,
-        seed: 1,
-    };
-    while let Some(arg) = it.next() {
-        let mut value = |name: &str| it.next().cloned().ok_or_else(|| usage(&format!("{name} needs a value")));
-        let number = |name: &str, v: String| {
-            v.parse::<f64>()
-                .ok()
-                .filter(|x| x.is_finite() && *x >= 0.0)
-                .ok_or_else(|| usage(&format!("{name} needs a non-negative number, got {v}")))
-        };
-        match arg.as_str() {
-            "--out" => out = Some(PathBuf::from(value("--out")?)),
-            "--seconds" => parsed.seconds = Some(number("--seconds", value("--seconds")?)?),
-            "--steps" => parsed.steps = Some(number("--steps", value("--steps")?)? as usize),
-            "--resolution" => parsed.mesh.resolution = number("--resolution", value("--resolution")?)? as usize,
-            "--threshold" => {
-                parsed.mesh.density_threshold = number("--threshold", value("--threshold")?)? as f32;
-                parsed.threshold_given = true;
-            }
-            "--faces" => parsed.mesh.target_faces = Some(number("--faces", value("--faces")?)? as usize),
-            "--max-side" => parsed.max_side = (number("--max-side", value("--max-side")?)? as u32).max(8),
-            "--test-views" => parsed.test_views = Some(number("--test-views", value("--test-views")?)? as usize),
-            "--threads" => parsed.threads = number("--threads", value("--threads")?)? as usize,
-            "--seed" => parsed.seed = number("--seed", value("--seed")?)? as u64,
-            "--no-points" => parsed.points = false,
-            "--no-mesh" => parsed.mesh_wanted = false,
-            "--background" => {
-                let list = value("--background")?;
-                let v: Vec<f32> = list
-                    .split(',')
-                    .filter_map(|s| s.trim().parse::<f32>().ok())
-                    .filter(|c| (0.0..=255.0).contains(c))
-                    .collect();
-                let &[r, g, b] = &v[..] else {
-                    return Err(usage("--background needs three numbers 0-255: R,G,B (0,0,0 for a black backdrop)"));
-                };
-                parsed.background = Some([r, g, b].map(|c| c / 255.0));
-            }
-            "--align-middlebury" => parsed.align_middlebury = Some(PathBuf::from(value("--align-middlebury")?)),
-            "--analytic" => parsed.analytic = true,
-            "--reference-box" => {
-                let list = value("--reference-box")?;
-                let v: Vec<f32> = list.split(',').filter_map(|s| s.trim().parse::<f32>().ok()).collect();
-                let &[x0, y0, z0, x1, y1, z1] = &v[..] else {
-                    return Err(usage("--reference-box needs six numbers: x0,y0,z0,x1,y1,z1"));
-                };
-                parsed.reference_box = Some([x0, y0, z0, x1, y1, z1]);
-            }
-            "--sweep" => {
-                let list = value("--sweep")?;
-                parsed.sweep = list
-                    .split(',')
-                    .map(|s| number("--sweep", s.to_string()).map(|v| v as f32))
-                    .collect::<Result<_>>()?;
-            }
-            other if other.starts_with("--") => return Err(usage(&format!("unknown option {other}"))),
-            other if scene.is_none() => scene = Some(PathBuf::from(other)),
-            other => return Err(usage(&format!("unexpected argument {other}"))),
-        }
+fn settings(cli: &MeshArgs) -> Settings {
+    let mut mesh = FieldMeshOptions::default();
+    if let Some(r) = cli.resolution {
+        mesh.resolution = r;
     }
-    parsed.scene = match scene {
-        Some(scene) => scene,
-        None if parsed.analytic => PathBuf::new(),
-        None => return Err(usage("SCENE is missing")),
-    };
-    parsed.out = out.ok_or_else(|| usage("--out OUT_DIR is missing"))?;
-    if parsed.seconds.is_some() && parsed.steps.is_some() {
-        return Err(usage("give --seconds or --steps, not both"));
+    if let Some(t) = cli.threshold {
+        mesh.density_threshold = t as f32;
     }
-    parsed.mesh.threads = parsed.threads;
-    parsed.mesh.target_faces = parsed.mesh.target_faces.or(Some(DEFAULT_FACES)).filter(|f| *f > 0);
-    Ok(parsed)
+    mesh.threads = cli.threads;
+    mesh.target_faces = Some(cli.faces.unwrap_or(DEFAULT_FACES)).filter(|f| *f > 0);
+    Settings {
+        scene: cli.scene.clone().unwrap_or_default(),
+        out: cli.out.clone(),
+        seconds: cli.seconds,
+        steps: cli.steps,
+        mesh,
+        sweep: cli.sweep.iter().map(|v| *v as f32).collect(),
+        max_side: cli.max_side,
+        test_views: cli.test_views,
+        points: !cli.no_points,
+        analytic: cli.analytic,
+        reference_box: cli.reference_box,
+        align_middlebury: cli.align_middlebury.clone(),
+        mesh_wanted: !cli.no_mesh,
+        background: cli.background,
+        threshold_given: cli.threshold.is_some(),
+        threads: cli.threads,
+        seed: cli.seed,
+    }
 }
 
 /// The frames of a transforms file whose images exist, as the nerf command
 /// loads them; the skipped-frames line is printed.
 fn load_transforms_views(json_path: &Path, max_side: u32) -> Result<(Vec<TrainView>, Vec<String>, String)> {
     let mut log = Vec::new();
-    let loaded = crate::nerf::cli::load_views(json_path, max_side, &mut log);
+    let loaded = super::nerf::load_views(json_path, max_side, &mut log);
     log.iter().for_each(|line| println!("{line}"));
     loaded
 }
@@ -200,7 +213,7 @@ fn scene_box(json_path: &Path, text: &str, views: &[TrainView]) -> Result<SceneB
     if root.as_ref().is_some_and(|r| r.get("aabb_scale").is_some() || r.get("fl_x").is_none()) {
         return SceneBox::from_transforms_json(&json_path.display().to_string(), text);
     }
-    let points = crate::nerf::cli::sfm_points_beside(json_path);
+    let points = super::nerf::sfm_points_beside(json_path);
     let poses: Vec<_> = views.iter().map(|v| v.cam_from_world).collect();
     SceneBox::from_cameras_and_points(&poses, &points)
 }
@@ -226,7 +239,7 @@ const ANALYTIC_TARGET_FACES: usize = 100_000;
 /// `--analytic`: times the grid stages alone on a known surface (a torus
 /// linked with a sphere, rippled), without a NeRF: extraction at the
 /// chosen resolution, component removal, decimation. Writes analytic.glb.
-fn run_analytic(args: &Args) -> Result<String> {
+fn run_analytic(args: &Settings) -> Result<String> {
     let density = |p: [f32; 3]| {
         let (x, y, z) = (p[0] - 0.5, p[1] - 0.5, p[2] - 0.5);
         let ring = (x * x + y * y).sqrt() - 0.3;
@@ -234,16 +247,17 @@ fn run_analytic(args: &Args) -> Result<String> {
         let ball = 0.15 - (x * x + (y - 0.3) * (y - 0.3) + z * z).sqrt();
         torus.max(ball) + 0.004 * (p[0] * 61.0).sin() * (p[1] * 53.0).sin() * (p[2] * 47.0).sin()
     };
-    let grid = super::GridOptions { resolution: args.mesh.resolution, threads: args.threads, ..Default::default() };
+    let grid =
+        crate::mesh::GridOptions { resolution: args.mesh.resolution, threads: args.threads, ..Default::default() };
     let start = Instant::now();
-    let mut mesh = super::extract_isosurface(&density, &grid)?;
+    let mut mesh = crate::mesh::extract_isosurface(&density, &grid)?;
     let extract_seconds = start.elapsed().as_secs_f64();
     let faces = mesh.num_triangles();
     let start = Instant::now();
-    super::remove_small_components(&mut mesh, args.mesh.min_component_fraction);
+    crate::mesh::remove_small_components(&mut mesh, args.mesh.min_component_fraction);
     let clean_seconds = start.elapsed().as_secs_f64();
     let start = Instant::now();
-    let mut small = super::decimate(&mesh, args.mesh.target_faces.unwrap_or(ANALYTIC_TARGET_FACES))?;
+    let mut small = crate::mesh::decimate(&mesh, args.mesh.target_faces.unwrap_or(ANALYTIC_TARGET_FACES))?;
     let decimate_seconds = start.elapsed().as_secs_f64();
     small.compute_normals();
     std::fs::create_dir_all(&args.out).map_err(|e| io_error(&args.out, e))?;
@@ -260,7 +274,7 @@ fn run_analytic(args: &Args) -> Result<String> {
 /// The sweep (levels scored on training views), the mesh at the chosen
 /// level, its exports, previews and test-view silhouette IoU; returns the summary line.
 fn write_mesh(
-    args: &Args,
+    args: &Settings,
     trainer: &Trainer,
     test_views: &[TrainView],
     test_names: &[String],
@@ -424,7 +438,7 @@ fn axis_quantiles(points: &[OrientedPoint], low: f64, high: f64) -> [[f32; 2]; 3
 /// box comparison with `--reference-box`, and points_view.png (the cloud
 /// through a camera, the box drawn over it). Returns the summary's part.
 fn write_dense_cloud(
-    args: &Args,
+    args: &Settings,
     trainer: &Trainer,
     names: &[String],
     report: &mut Vec<(&'static str, Json)>,
@@ -542,8 +556,8 @@ fn write_dense_cloud(
 }
 
 /// Runs the command; returns the summary it also writes to report.json.
-pub fn run(args: &[String]) -> Result<String> {
-    let args = parse(args)?;
+pub fn run(args: &MeshArgs) -> Result<String> {
+    let args = settings(args);
     if args.analytic {
         return run_analytic(&args);
     }
@@ -636,44 +650,41 @@ pub fn run(args: &[String]) -> Result<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::cli::{parse, Command};
 
-    fn strings(args: &[&str]) -> Vec<String> {
-        args.iter().map(|s| s.to_string()).collect()
+    fn parsed(list: &[&str]) -> std::result::Result<Settings, clap::Error> {
+        match parse(["instant3d", "mesh"].iter().chain(list))?.command {
+            Command::Mesh(args) => Ok(settings(&args)),
+            other => panic!("parsed as {other:?}"),
+        }
     }
 
     #[test]
     fn arguments_parse_and_mistakes_say_what_is_wrong() {
-        let args = parse(&strings(&["s", "--out", "o", "--resolution", "128", "--faces", "5000", "--sweep", "2.5,10"]))
-            .unwrap();
+        let args = parsed(&["s", "--out", "o", "--resolution", "128", "--faces", "5000", "--sweep", "2.5,10"]).unwrap();
         assert_eq!(
             (args.mesh.resolution, args.mesh.target_faces, args.sweep.clone()),
             (128, Some(5000), vec![2.5, 10.0])
         );
         assert_eq!((args.background, args.mesh_wanted, args.align_middlebury.is_some()), (None, true, false));
-        let args = parse(&strings(&[
-            "s",
-            "--out",
-            "o",
-            "--background",
-            "0,0,255",
-            "--no-mesh",
-            "--align-middlebury",
-            "p_par.txt",
-        ]))
-        .unwrap();
+        assert_eq!(parsed(&["s", "--out", "o", "--faces", "0"]).unwrap().mesh.target_faces, None);
+        assert_eq!(parsed(&["s", "--out", "o"]).unwrap().mesh.target_faces, Some(DEFAULT_FACES));
+        let args =
+            parsed(&["s", "--out", "o", "--background", "0,0,255", "--no-mesh", "--align-middlebury", "p_par.txt"])
+                .unwrap();
         assert_eq!(
             (args.background, args.mesh_wanted, args.align_middlebury),
             (Some([0.0, 0.0, 1.0]), false, Some(PathBuf::from("p_par.txt")))
         );
-        assert!(parse(&strings(&["s", "--out", "o", "--background", "0,0"]))
+        assert!(parsed(&["s", "--out", "o", "--background", "0,0"]).unwrap_err().to_string().contains("R,G,B"));
+        assert!(parsed(&["s"]).unwrap_err().to_string().contains("--out"));
+        assert!(parsed(&["--out", "o", "--analytic"]).is_ok(), "--analytic needs no scene");
+        assert!(parsed(&["--out", "o"]).is_err(), "a scene or --analytic");
+        assert!(parsed(&["s", "--out", "o", "--steps", "1", "--seconds", "1"])
             .unwrap_err()
             .to_string()
-            .contains("R,G,B"));
-        assert!(parse(&strings(&["s"])).unwrap_err().to_string().contains("--out"));
-        assert!(parse(&strings(&["s", "--out", "o", "--steps", "1", "--seconds", "1"]))
-            .unwrap_err()
-            .to_string()
-            .contains("not both"));
-        assert!(run(&strings(&["/nonexistent/scene", "--out", "/tmp/mesh-cli-none"])).is_err());
+            .contains("cannot be used with"));
+        let none = parse(["instant3d", "mesh", "/nonexistent/scene", "--out", "/tmp/mesh-cli-none"]).unwrap();
+        assert!(crate::cli::run(&none.command).is_err());
     }
 }

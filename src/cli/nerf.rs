@@ -1,5 +1,4 @@
-//! `instant3d nerf SCENE --out OUT_DIR [--seconds S | --steps N]` as a
-//! library function, so the CLI's match needs one line. SCENE is a
+//! `instant3d nerf SCENE --out OUT_DIR [--seconds S | --steps N]`. SCENE is a
 //! transforms.json (instant-ngp, or NeRF-synthetic with
 //! transforms_test.json beside it for evaluation) or a folder holding one
 //! (the output of `instant3d reconstruct`, whose `sparse/0` points bound
@@ -7,19 +6,21 @@
 //! one line saying how many. Training prints progress (step, loss,
 //! samples/s) to stderr; the test views are rendered to OUT_DIR/test/*.png
 //! on white (the NeRF-synthetic protocol), and OUT_DIR/metrics.json gets
-//! `psnr`, `ssim`, `steps`, `seconds`, `samples_per_second`. Native only.
+//! `psnr`, `ssim`, `steps`, `seconds`, `samples_per_second`.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use super::eval::{psnr, render_view, ssim, RgbImage};
-use super::scene::SceneBox;
-use super::trainer::{TrainOptions, TrainView, Trainer};
+use clap::Args;
+
 use crate::error::{Error, Result};
 use crate::geometry::Camera;
 use crate::io::image::{decode, DecodedImage};
 use crate::io::json::Json;
 use crate::io::transforms_json::read_transforms_json;
+use crate::nerf::eval::{psnr, render_view, ssim, RgbImage};
+use crate::nerf::scene::SceneBox;
+use crate::nerf::trainer::{TrainOptions, TrainView, Trainer};
 
 /// Training time when neither `--seconds` nor `--steps` is given.
 const DEFAULT_SECONDS: f64 = 60.0;
@@ -31,89 +32,48 @@ const PROGRESS_EVERY: usize = 20;
 /// Evaluation background: white, as NeRF-synthetic scores are reported.
 const WHITE: [f32; 3] = [1.0; 3];
 
-pub const USAGE: &str = "nerf SCENE --out OUT_DIR [--seconds S | --steps N] [--max-side PX] [--test-views K] [--hold-out K] [--eval-at S1,S2,..] [--novel-views K] [--batch-samples N] [--threads T] [--seed N]";
-
-fn usage(detail: &str) -> Error {
-    Error::InvalidInput { detail: format!("{detail}\nusage: instant3d {USAGE}") }
-}
-
 fn io_error(path: &Path, e: std::io::Error) -> Error {
     Error::Io { path: path.display().to_string(), detail: e.to_string() }
 }
 
-#[derive(Debug)]
-struct Args {
-    scene: PathBuf,
-    out: PathBuf,
-    seconds: Option<f64>,
-    steps: Option<usize>,
-    max_side: u32,
-    test_views: Option<usize>,
+/// Train the hash-grid NeRF on a transforms.json scene.
+#[derive(Args, Debug, Clone, PartialEq)]
+pub struct NerfArgs {
+    /// A transforms.json, or a folder holding one (the output of `reconstruct`).
+    pub scene: PathBuf,
+    /// The folder for test/*.png and metrics.json.
+    #[arg(long, value_name = "OUT_DIR")]
+    pub out: PathBuf,
+    /// Training time (60 s when neither this nor --steps is given).
+    #[arg(long, value_name = "S", value_parser = super::non_negative, conflicts_with = "steps")]
+    pub seconds: Option<f64>,
+    /// Training steps instead of a time.
+    #[arg(long, value_name = "N")]
+    pub steps: Option<usize>,
+    /// Images are box-downscaled by a whole factor to at most this side.
+    #[arg(long, value_name = "PX", default_value_t = DEFAULT_MAX_SIDE_PX, value_parser = clap::value_parser!(u32).range(8..))]
+    pub max_side: u32,
+    /// Test views scored (all when absent).
+    #[arg(long, value_name = "K")]
+    pub test_views: Option<usize>,
     /// Every K-th training frame is held out for evaluation (scenes without transforms_test.json).
-    hold_out: Option<usize>,
-    eval_at: Vec<f64>,
+    #[arg(long, value_name = "K", value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(2..))]
+    pub hold_out: Option<usize>,
+    /// Training times (seconds) at which to score as well, comma-separated.
+    #[arg(long, value_name = "S1,S2,..", value_delimiter = ',', value_parser = super::non_negative)]
+    pub eval_at: Vec<f64>,
     /// Novel views rendered after training, between training cameras.
-    novel_views: usize,
-    /// Samples a step aims at (`TrainOptions::samples_per_batch`; 0 = fixed rays); the scene's default when absent.
-    batch_samples: Option<usize>,
-    threads: usize,
-    seed: u64,
-}
-
-fn parse(args: &[String]) -> Result<Args> {
-    let mut it = args.iter();
-    let mut scene = None;
-    let mut parsed = Args {
-        scene: PathBuf::new(),
-        out: PathBuf::new(),
-        seconds: None,
-        steps: None,
-        max_side: DEFAULT_MAX_SIDE_PX,
-        test_views: None,
-        hold_out: None,
-        eval_at: Vec::new(),
-        novel_views: 0,
-        batch_samples: None,
-        threads: 0,
-        seed: 1,
-    };
-    let mut out = None;
-    while let Some(arg) = it.next() {
-        let mut value = |name: &str| it.next().cloned().ok_or_else(|| usage(&format!("{name} needs a value")));
-        let number = |name: &str, v: String| {
-            v.parse::<f64>()
-                .ok()
-                .filter(|x| x.is_finite() && *x >= 0.0)
-                .ok_or_else(|| usage(&format!("{name} needs a non-negative number, got {v}")))
-        };
-        match arg.as_str() {
-            "--out" => out = Some(PathBuf::from(value("--out")?)),
-            "--seconds" => parsed.seconds = Some(number("--seconds", value("--seconds")?)?),
-            "--steps" => parsed.steps = Some(number("--steps", value("--steps")?)? as usize),
-            "--max-side" => parsed.max_side = (number("--max-side", value("--max-side")?)? as u32).max(8),
-            "--test-views" => parsed.test_views = Some(number("--test-views", value("--test-views")?)? as usize),
-            "--hold-out" => parsed.hold_out = Some((number("--hold-out", value("--hold-out")?)? as usize).max(2)),
-            "--novel-views" => parsed.novel_views = number("--novel-views", value("--novel-views")?)? as usize,
-            "--batch-samples" => {
-                parsed.batch_samples = Some(number("--batch-samples", value("--batch-samples")?)? as usize)
-            }
-            "--threads" => parsed.threads = number("--threads", value("--threads")?)? as usize,
-            "--seed" => parsed.seed = number("--seed", value("--seed")?)? as u64,
-            "--eval-at" => {
-                let list = value("--eval-at")?;
-                parsed.eval_at = list.split(',').map(|s| number("--eval-at", s.to_string())).collect::<Result<_>>()?;
-            }
-            other if other.starts_with("--") => return Err(usage(&format!("unknown option {other}"))),
-            other if scene.is_none() => scene = Some(PathBuf::from(other)),
-            other => return Err(usage(&format!("unexpected argument {other}"))),
-        }
-    }
-    parsed.scene = scene.ok_or_else(|| usage("SCENE is missing"))?;
-    parsed.out = out.ok_or_else(|| usage("--out OUT_DIR is missing"))?;
-    if parsed.seconds.is_some() && parsed.steps.is_some() {
-        return Err(usage("give --seconds or --steps, not both"));
-    }
-    Ok(parsed)
+    #[arg(long, value_name = "K", default_value_t = 0)]
+    pub novel_views: usize,
+    /// Samples a step aims at (0 = fixed rays); the scene's default when absent.
+    #[arg(long, value_name = "N")]
+    pub batch_samples: Option<usize>,
+    /// CPU threads; 0 = all cores.
+    #[arg(long, value_name = "T", default_value_t = 0)]
+    pub threads: usize,
+    /// Seed of the field's initial weights and the ray sampling.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
 }
 
 /// Box-downscales by `factor` (1 = unchanged), averaging colour weighted by alpha.
@@ -277,8 +237,7 @@ const TABLE_HEADER: &str = "train s   steps    rays/s   samples/s  PSNR dB    SS
 /// Runs the command; returns the summary it also writes to metrics.json:
 /// a table with one row per `--eval-at` checkpoint and one for the end
 /// (training time only; evaluation is not counted), then a line of totals.
-pub fn run(args: &[String]) -> Result<String> {
-    let args = parse(args)?;
+pub fn run(args: &NerfArgs) -> Result<String> {
     let mut log = Vec::new();
     let json_path = if args.scene.is_dir() { args.scene.join("transforms.json") } else { args.scene.clone() };
     let (mut train_views, mut train_names, text) = load_views(&json_path, args.max_side, &mut log)?;
@@ -493,28 +452,40 @@ fn scene_aabb_scale(text: &str) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::cli::{parse, Command};
 
-    fn strings(args: &[&str]) -> Vec<String> {
-        args.iter().map(|s| s.to_string()).collect()
+    fn args(list: &[&str]) -> std::result::Result<NerfArgs, clap::Error> {
+        match parse(["instant3d", "nerf"].iter().chain(list))?.command {
+            Command::Nerf(args) => Ok(args),
+            other => panic!("parsed as {other:?}"),
+        }
     }
 
     #[test]
     fn arguments_parse_and_mistakes_say_what_is_wrong() {
-        let args = parse(&strings(&["scene.json", "--out", "o", "--steps", "10"])).unwrap();
+        let parsed = args(&["scene.json", "--out", "o", "--steps", "10", "--eval-at", "5,10.5"]).unwrap();
         assert_eq!(
-            (args.steps, args.seconds, args.out.as_path(), args.batch_samples),
+            (parsed.steps, parsed.seconds, parsed.out.as_path(), parsed.batch_samples),
             (Some(10), None, Path::new("o"), None)
         );
-        assert_eq!(
-            parse(&strings(&["s", "--out", "o", "--batch-samples", "65536"])).unwrap().batch_samples,
-            Some(65536)
-        );
-        let err = parse(&strings(&["scene.json", "--steps", "10"])).unwrap_err();
+        assert_eq!(parsed.eval_at, vec![5.0, 10.5]);
+        assert_eq!(args(&["s", "--out", "o", "--batch-samples", "65536"]).unwrap().batch_samples, Some(65536));
+        let err = args(&["scene.json", "--steps", "10"]).unwrap_err();
         assert!(err.to_string().contains("--out"), "{err}");
-        let err = parse(&strings(&["s", "--out", "o", "--steps", "1", "--seconds", "2"])).unwrap_err();
-        assert!(err.to_string().contains("not both"), "{err}");
-        assert!(parse(&strings(&["s", "--out", "o", "--seconds", "abc"])).is_err());
-        assert!(run(&strings(&["/nonexistent/transforms.json", "--out", "/tmp/x"])).is_err());
+        let err = args(&["s", "--out", "o", "--steps", "1", "--seconds", "2"]).unwrap_err();
+        assert!(err.to_string().contains("cannot be used with"), "{err}");
+        for bad in [
+            &["--seconds", "abc"][..],
+            &["--seconds", "-1"],
+            &["--steps", "1.5"],
+            &["--eval-at", "5,x"],
+            &["--max-side", "4"],
+        ] {
+            let mut list = vec!["s", "--out", "o"];
+            list.extend_from_slice(bad);
+            assert_eq!(args(&list).unwrap_err().exit_code(), 2, "{bad:?}");
+        }
+        assert!(run(&args(&["/nonexistent/transforms.json", "--out", "/tmp/x"]).unwrap()).is_err());
     }
 
     #[test]
