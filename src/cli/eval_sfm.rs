@@ -30,7 +30,7 @@ pub struct EvalSfmArgs {
 }
 
 fn read(path: &Path) -> Result<String> {
-    std::fs::read_to_string(path).map_err(|e| super::io_error(path, e))
+    std::fs::read_to_string(path).map_err(|e| Error::io(path, e))
 }
 
 pub fn run(args: &EvalSfmArgs) -> Result<String> {

@@ -50,7 +50,7 @@ fn to_original(image: &IntakeImage, features: &SiftFeatures) -> Vec<[f64; 2]> {
 
 fn load(path: &Path, intake_options: &IntakeOptions, sift: &SiftOptions) -> Result<Side> {
     let bytes =
-        std::fs::read(path).map_err(|e| Error::Io { path: path.display().to_string(), detail: e.to_string() })?;
+        std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let image = intake(&path.display().to_string(), &bytes, intake_options)?;
     let grey = &image.grey;
     let features = detect_and_describe(grey.width as usize, grey.height as usize, &grey.pixels, sift)?;
@@ -98,7 +98,7 @@ pub fn run_match(args: &MatchArgs) -> Result<String> {
         ),
     ]);
     std::fs::write(&args.json, json.to_compact_string() + "\n")
-        .map_err(|e| Error::Io { path: args.json.display().to_string(), detail: e.to_string() })?;
+        .map_err(|e| Error::io(&args.json, e))?;
     Ok(format!(
         "{} and {} keypoints, {} matches; wrote {}",
         a.keypoints.len(),
@@ -139,7 +139,7 @@ pub fn extract(args: &ExtractArgs) -> Result<String> {
     let sift = SiftOptions { max_features, ..Default::default() };
     sift.check()?;
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|e| Error::Io { path: dir.display().to_string(), detail: e.to_string() })?
+        .map_err(|e| Error::io(dir, e))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| {
             p.is_file()
@@ -152,7 +152,7 @@ pub fn extract(args: &ExtractArgs) -> Result<String> {
     let started = std::time::Instant::now();
     let one = |path: &PathBuf| -> Result<usize> {
         let bytes =
-            std::fs::read(path).map_err(|e| Error::Io { path: path.display().to_string(), detail: e.to_string() })?;
+            std::fs::read(path).map_err(|e| Error::io(path, e))?;
         let image = intake(&path.display().to_string(), &bytes, &intake_options)?;
         Ok(detect_and_describe(image.grey.width as usize, image.grey.height as usize, &image.grey.pixels, &sift)?.len())
     };
@@ -161,7 +161,7 @@ pub fn extract(args: &ExtractArgs) -> Result<String> {
         let mut counts = Vec::new();
         for path in &files {
             let bytes = std::fs::read(path)
-                .map_err(|e| Error::Io { path: path.display().to_string(), detail: e.to_string() })?;
+                .map_err(|e| Error::io(path, e))?;
             let image = intake(&path.display().to_string(), &bytes, &intake_options)?;
             let g = &image.grey;
             counts.push(
@@ -177,33 +177,12 @@ pub fn extract(args: &ExtractArgs) -> Result<String> {
         }
         counts
     } else {
-        let workers = if threads == 0 { crate::features::parallel::threads() } else { threads }.max(1);
-        // Photo-level parallelism: each worker runs its photo single-threaded.
-        crate::features::parallel::set_threads(1);
-        let next = std::sync::atomic::AtomicUsize::new(0);
-        let results = std::sync::Mutex::new(Vec::new());
-        std::thread::scope(|scope| {
-            for _ in 0..workers.min(files.len().max(1)) {
-                scope.spawn(|| loop {
-                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    let Some(path) = files.get(i) else { break };
-                    let result = one(path);
-                    results.lock().unwrap_or_else(|e| e.into_inner()).push((i, result));
-                });
-            }
-        });
-        crate::features::parallel::set_threads(threads);
-        let mut results = results.into_inner().unwrap_or_else(|e| e.into_inner());
-        results.sort_by_key(|(i, _)| *i);
-        results.into_iter().map(|(_, r)| r).collect::<Result<_>>()?
+        // Photos and each photo's rows share one pool of `threads`.
+        crate::parallel::with_threads(threads, || crate::parallel::map(&files, one)).into_iter().collect::<Result<_>>()?
     };
     let seconds = started.elapsed().as_secs_f64();
     let total: usize = counts.iter().sum();
-    let how = if use_gpu {
-        "GPU".to_string()
-    } else {
-        format!("CPU, {} threads", if threads == 0 { crate::features::parallel::threads() } else { threads })
-    };
+    let how = if use_gpu { "GPU".to_string() } else { format!("CPU, {} threads", crate::parallel::resolve(threads)) };
     Ok(format!(
         "extracted {total} features from {} photos in {seconds:.2} s ({how}); mean {:.0} per photo",
         counts.len(),
@@ -238,7 +217,7 @@ struct FeatureSet {
 fn read_peer_features(path: &Path) -> Result<FeatureSet> {
     let file = path.display().to_string();
     let corrupt = |detail: String| Error::CorruptFile { file: file.clone(), detail };
-    let bytes = std::fs::read(path).map_err(|e| super::io_error(path, e))?;
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let count = u32::from_le_bytes(
         bytes
             .get(..4)
@@ -274,9 +253,8 @@ fn find_image(dir: &Path, stem: &str) -> Option<PathBuf> {
 pub fn eval_features(args: &EvalFeaturesArgs) -> Result<String> {
     use crate::features::evaluation::{parse_homography, score_pair};
     let dir = &args.dir;
-    // The detection time below is printed as one thread's. (The lead adapts
-    // this call when the THREADS global gives way to rayon.)
-    crate::features::parallel::set_threads(1);
+    // The detection time below is printed as one thread's (a pool of one).
+    let one_thread = crate::parallel::Pool::new(1);
     let options = SiftOptions { max_features: args.max_features, ..SiftOptions::default() };
     options.check()?;
     let mut ours = Vec::new();
@@ -287,11 +265,12 @@ pub fn eval_features(args: &EvalFeaturesArgs) -> Result<String> {
             path: dir.display().to_string(),
             detail: format!("no img{k}.png/.pgm/.ppm/.jpg"),
         })?;
-        let bytes = std::fs::read(&path).map_err(|e| super::io_error(&path, e))?;
+        let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
         let decoded = crate::io::image::decode(&path.display().to_string(), &bytes)?;
         let grey = crate::io::image::grey_from_rgba(&decoded);
         let start = std::time::Instant::now();
-        let features = detect_and_describe(grey.width as usize, grey.height as usize, &grey.pixels, &options)?;
+        let features = one_thread
+            .install(|| detect_and_describe(grey.width as usize, grey.height as usize, &grey.pixels, &options))?;
         detect_seconds += start.elapsed().as_secs_f64();
         sizes.push((grey.width, grey.height));
         ours.push(FeatureSet {
@@ -314,7 +293,7 @@ pub fn eval_features(args: &EvalFeaturesArgs) -> Result<String> {
     let mut missed = Vec::new();
     for k in 2..=6 {
         let h_path = dir.join(format!("H1to{k}p"));
-        let text = std::fs::read_to_string(&h_path).map_err(|e| super::io_error(&h_path, e))?;
+        let text = std::fs::read_to_string(&h_path).map_err(|e| Error::io(&h_path, e))?;
         let h = parse_homography(&text).ok_or_else(|| Error::CorruptFile {
             file: h_path.display().to_string(),
             detail: "not a 3 x 3 homography".into(),

@@ -36,12 +36,9 @@ const DEFAULT_FACES: usize = 300_000;
 const PREVIEWS: usize = 4;
 const PREVIEW_BACKGROUND: [u8; 3] = [255, 255, 255];
 
-fn io_error(path: &Path, e: std::io::Error) -> Error {
-    Error::Io { path: path.display().to_string(), detail: e.to_string() }
-}
 
 fn write(path: &Path, bytes: &[u8]) -> Result<()> {
-    std::fs::write(path, bytes).map_err(|e| io_error(path, e))
+    std::fs::write(path, bytes).map_err(|e| Error::io(path, e))
 }
 
 /// Train the NeRF, then write its surface, a dense cloud and the silhouette IoU.
@@ -192,12 +189,12 @@ fn load_transforms_views(json_path: &Path, max_side: u32) -> Result<(Vec<TrainVi
 
 /// The views of a Middlebury `*_par.txt` (images beside it), with their names.
 fn load_middlebury(par_path: &Path) -> Result<(Vec<TrainView>, Vec<String>)> {
-    let text = std::fs::read_to_string(par_path).map_err(|e| io_error(par_path, e))?;
+    let text = std::fs::read_to_string(par_path).map_err(|e| Error::io(par_path, e))?;
     let base = par_path.parent().unwrap_or(Path::new("."));
     let (mut views, mut names) = (Vec::new(), Vec::new());
     for view in crate::io::ground_truth::read_middlebury_par(&par_path.display().to_string(), &text)? {
         let path = base.join(&view.name);
-        let bytes = std::fs::read(&path).map_err(|e| io_error(&path, e))?;
+        let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
         let image = decode(&path.display().to_string(), &bytes)?;
         let k = view.calibration;
         let camera = Camera::pinhole(k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)], image.width, image.height);
@@ -260,9 +257,9 @@ fn run_analytic(args: &Settings) -> Result<String> {
     let mut small = crate::mesh::decimate(&mesh, args.mesh.target_faces.unwrap_or(ANALYTIC_TARGET_FACES))?;
     let decimate_seconds = start.elapsed().as_secs_f64();
     small.compute_normals();
-    std::fs::create_dir_all(&args.out).map_err(|e| io_error(&args.out, e))?;
+    std::fs::create_dir_all(&args.out).map_err(|e| Error::io(&args.out, e))?;
     write(&args.out.join("analytic.glb"), &write_glb_mesh(&small)?)?;
-    let threads = crate::nerf::parallel::resolve_threads(args.threads);
+    let threads = crate::parallel::resolve(args.threads);
     Ok(format!(
         "analytic surface at {r}^3 on {threads} threads: extraction {extract_seconds:.2} s ({faces} faces, {v} vertices), components {clean_seconds:.2} s, decimation to {} faces {decimate_seconds:.2} s",
         small.num_triangles(),
@@ -330,7 +327,7 @@ fn write_mesh(
     write(&args.out.join("mesh.glb"), &write_glb_mesh(&mesh)?)?;
     let (mean_iou, scores) = silhouette_iou(&mesh, test_views)?;
     let previews = args.out.join("previews");
-    std::fs::create_dir_all(&previews).map_err(|e| io_error(&previews, e))?;
+    std::fs::create_dir_all(&previews).map_err(|e| Error::io(&previews, e))?;
     for (view, name) in test_views.iter().zip(test_names).take(PREVIEWS) {
         let raster = rasterize(&mesh, &view.camera, &view.cam_from_world)?;
         let shaded = shade(&mesh, &raster, &view.camera, &view.cam_from_world, PREVIEW_BACKGROUND);
@@ -385,7 +382,7 @@ struct Alignment {
 /// The similarity taking the training cameras' centres onto the Middlebury
 /// ones of the same file name (Umeyama, as `eval-sfm` aligns).
 fn align_to_middlebury(par_path: &Path, views: &[TrainView], names: &[String]) -> Result<Alignment> {
-    let text = std::fs::read_to_string(par_path).map_err(|e| io_error(par_path, e))?;
+    let text = std::fs::read_to_string(par_path).map_err(|e| Error::io(par_path, e))?;
     let reference = crate::io::ground_truth::read_middlebury_par(&par_path.display().to_string(), &text)?;
     let stem = |name: &str| Path::new(name).file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
     let (mut src, mut tgt, mut first) = (Vec::new(), Vec::new(), None);
@@ -584,7 +581,7 @@ pub fn run(args: &MeshArgs) -> Result<String> {
         test_views.truncate(k);
         test_names.truncate(k);
     }
-    std::fs::create_dir_all(&args.out).map_err(|e| io_error(&args.out, e))?;
+    std::fs::create_dir_all(&args.out).map_err(|e| Error::io(&args.out, e))?;
     // A sample budget a step: before the occupancy grid prunes, 2048 rays
     // through the whole cube cost a CPU seconds a step (temple-ring: ~10 s).
     let options = TrainOptions {

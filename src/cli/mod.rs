@@ -13,7 +13,7 @@ pub mod reconstruct;
 pub mod sample;
 
 use std::ffi::OsString;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
@@ -204,9 +204,6 @@ fn gpu() -> String {
     }
 }
 
-fn io_error(path: &Path, err: std::io::Error) -> Error {
-    Error::Io { path: path.display().to_string(), detail: err.to_string() }
-}
 
 /// A non-negative finite number of seconds (or any such value).
 fn non_negative(text: &str) -> std::result::Result<f64, String> {

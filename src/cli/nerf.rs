@@ -32,9 +32,6 @@ const PROGRESS_EVERY: usize = 20;
 /// Evaluation background: white, as NeRF-synthetic scores are reported.
 const WHITE: [f32; 3] = [1.0; 3];
 
-fn io_error(path: &Path, e: std::io::Error) -> Error {
-    Error::Io { path: path.display().to_string(), detail: e.to_string() }
-}
 
 /// Train the hash-grid NeRF on a transforms.json scene.
 #[derive(Args, Debug, Clone, PartialEq)]
@@ -107,7 +104,7 @@ pub(crate) fn load_views(
     max_side: u32,
     log: &mut Vec<String>,
 ) -> Result<(Vec<TrainView>, Vec<String>, String)> {
-    let text = std::fs::read_to_string(json_path).map_err(|e| io_error(json_path, e))?;
+    let text = std::fs::read_to_string(json_path).map_err(|e| Error::io(json_path, e))?;
     let file_name = json_path.display().to_string();
     let base = json_path.parent().unwrap_or(Path::new("."));
     let root = Json::parse(&text)
@@ -131,7 +128,7 @@ pub(crate) fn load_views(
     let first = paths.iter().find_map(|p| resolve(p)).ok_or_else(|| Error::InvalidInput {
         detail: format!("{file_name}: none of its {} frames' images exist next to it", paths.len()),
     })?;
-    let bytes = std::fs::read(&first).map_err(|e| io_error(&first, e))?;
+    let bytes = std::fs::read(&first).map_err(|e| Error::io(&first, e))?;
     let size = decode(&first.display().to_string(), &bytes)?;
     let dataset = read_transforms_json(&file_name, &text, Some((size.width, size.height)))?;
     let mut views = Vec::new();
@@ -142,7 +139,7 @@ pub(crate) fn load_views(
             missing += 1;
             continue;
         };
-        let bytes = std::fs::read(&path).map_err(|e| io_error(&path, e))?;
+        let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
         let image = decode(&path.display().to_string(), &bytes)?;
         let mut camera: Camera = frame.intrinsics.to_camera();
         if (camera.width, camera.height) != (image.width, image.height) {
@@ -192,7 +189,7 @@ fn evaluate(trainer: &Trainer, views: &[TrainView], names: &[String], out_dir: O
                 [(dir.join(format!("{name}.png")), &image), (dir.join(format!("{name}.truth.png")), &truth)]
             {
                 std::fs::write(&path, crate::synthetic::render::encode_png(&picture.to_rgba8())?)
-                    .map_err(|e| io_error(&path, e))?;
+                    .map_err(|e| Error::io(&path, e))?;
             }
         }
     }
@@ -348,7 +345,7 @@ pub fn run(args: &NerfArgs) -> Result<String> {
         }
     }
     let test_dir = args.out.join("test");
-    std::fs::create_dir_all(&test_dir).map_err(|e| io_error(&test_dir, e))?;
+    std::fs::create_dir_all(&test_dir).map_err(|e| Error::io(&test_dir, e))?;
     let scores = if test_views.is_empty() {
         // No test views: render the first training view so there is something to look at.
         let first = [trainer.views()[0].clone()];
@@ -359,7 +356,7 @@ pub fn run(args: &NerfArgs) -> Result<String> {
     };
     if args.novel_views > 0 {
         let novel_dir = args.out.join("novel");
-        std::fs::create_dir_all(&novel_dir).map_err(|e| io_error(&novel_dir, e))?;
+        std::fs::create_dir_all(&novel_dir).map_err(|e| Error::io(&novel_dir, e))?;
         for (name, view) in novel_views(trainer.views(), args.novel_views) {
             let (w, h) = (view.image.width, view.image.height);
             let image = render_view(
@@ -376,7 +373,7 @@ pub fn run(args: &NerfArgs) -> Result<String> {
             )?;
             let path = novel_dir.join(format!("{name}.png"));
             std::fs::write(&path, crate::synthetic::render::encode_png(&image.to_rgba8())?)
-                .map_err(|e| io_error(&path, e))?;
+                .map_err(|e| Error::io(&path, e))?;
             eprintln!("novel view {name} (no photo to score it against) in {}", path.display());
         }
     }
@@ -389,7 +386,7 @@ pub fn run(args: &NerfArgs) -> Result<String> {
     metrics.push(("test_views".into(), Json::from(test_views.len() as f64)));
     metrics.push(("checkpoints".into(), Json::Array(checkpoints.iter().map(Checkpoint::json).collect())));
     let metrics_path = args.out.join("metrics.json");
-    std::fs::write(&metrics_path, Json::Object(metrics).to_pretty_string()).map_err(|e| io_error(&metrics_path, e))?;
+    std::fs::write(&metrics_path, Json::Object(metrics).to_pretty_string()).map_err(|e| Error::io(&metrics_path, e))?;
     let mut summary = format!("{TABLE_HEADER}\n");
     for point in &checkpoints {
         summary.push_str(&point.row());

@@ -22,7 +22,7 @@ use crate::io::colmap::{write_model_dir, ModelFormat};
 use crate::io::image::{IntakeOptions, DEFAULT_MAX_SIDE_PX};
 use crate::io::json::Json;
 use crate::session::{CameraSharing, Progress, Session, SessionOptions};
-use crate::sfm::pipeline::{parallel_map, thread_count, PipelineOptions};
+use crate::sfm::pipeline::PipelineOptions;
 
 /// Structure-from-Motion on a folder of photos.
 #[derive(Args, Debug, Clone, PartialEq)]
@@ -113,9 +113,6 @@ impl ReconstructArgs {
     }
 }
 
-fn io_error(path: &Path, err: std::io::Error) -> Error {
-    Error::Io { path: path.display().to_string(), detail: err.to_string() }
-}
 
 /// The session's events as lines: a bar per stage on a terminal, a plain
 /// line per stage (and per tenth of it) otherwise; sums the wall time spent
@@ -220,7 +217,7 @@ fn usable_name(path: &Path) -> Result<&str> {
 /// are held at once; no training copies are kept.
 pub fn load_photos(args: &ReconstructArgs, progress: &mut dyn Progress) -> Result<Session> {
     let mut entries: Vec<PathBuf> = std::fs::read_dir(&args.images_dir)
-        .map_err(|e| io_error(&args.images_dir, e))?
+        .map_err(|e| Error::io(&args.images_dir, e))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.is_file())
         .collect();
@@ -228,18 +225,18 @@ pub fn load_photos(args: &ReconstructArgs, progress: &mut dyn Progress) -> Resul
     let options = args.session_options();
     options.intake.check()?;
     let mut session = Session::with_options(options);
-    let threads = thread_count(args.threads);
+    let threads = crate::parallel::resolve(args.threads);
     progress.stage("features", 0, entries.len());
     let prepared = {
         let session = &session;
-        parallel_map(
-            entries.len(),
+        crate::parallel::map_index_observed(
             threads,
-            &|i| {
+            entries.len(),
+            |i| {
                 let path = &entries[i];
                 let lossy = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
                 let entry = usable_name(path).and_then(|name| {
-                    let bytes = std::fs::read(path).map_err(|e| io_error(path, e))?;
+                    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
                     session.prepare_image(name, &bytes)
                 });
                 (lossy, entry)
@@ -272,13 +269,13 @@ pub fn run(args: &ReconstructArgs) -> Result<String> {
         session.rejected().len(),
         started.elapsed().as_secs_f64()
     );
-    let threads = thread_count(args.threads);
+    let threads = crate::parallel::resolve(args.threads);
     let outcome = session.reconstruct(&args.pipeline_options(), &mut printer).map(|_| ());
     printer.finish_stage();
-    std::fs::create_dir_all(&args.out).map_err(|e| io_error(&args.out, e))?;
+    std::fs::create_dir_all(&args.out).map_err(|e| Error::io(&args.out, e))?;
     let write = |name: &str, bytes: &[u8]| -> Result<PathBuf> {
         let path = args.out.join(name);
-        std::fs::write(&path, bytes).map_err(|e| io_error(&path, e))?;
+        std::fs::write(&path, bytes).map_err(|e| Error::io(&path, e))?;
         Ok(path)
     };
     let clock = |printer: &Printer| {
