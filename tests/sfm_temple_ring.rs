@@ -2,7 +2,9 @@
 //! gantry's measured cameras. The whole ring is slow (47 photos, exhaustive
 //! matching), so it is ignored by default: `cargo test --release --test
 //! sfm_temple_ring -- --ignored --nocapture`. The open arc of 24 photos runs
-//! by default (about 40 s of one core in a debug build).
+//! by default (about 40 s of one core in a debug build). The whole ring runs
+//! with the default camera rule (these PNGs have no EXIF and one size, so
+//! they share one camera, as in the page).
 
 use std::path::Path;
 
@@ -33,7 +35,6 @@ fn temple_ring_reconstructs_close_to_the_gantry() {
         data.as_os_str(),
         "--out".as_ref(),
         out.as_os_str(),
-        "--single-camera".as_ref(),
         "--max-features".as_ref(),
         MAX_FEATURES.as_ref(),
     ];

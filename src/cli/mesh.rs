@@ -66,7 +66,7 @@ pub struct MeshArgs {
     #[arg(long, value_name = "N")]
     pub faces: Option<usize>,
     /// A box the dense cloud is compared with: x0,y0,z0,x1,y1,z1.
-    #[arg(long, value_name = "x0,y0,z0,x1,y1,z1", value_parser = six_numbers)]
+    #[arg(long, value_name = "x0,y0,z0,x1,y1,z1", value_parser = six_numbers, allow_hyphen_values = true)]
     pub reference_box: Option<[f32; 6]>,
     /// Ground-truth cameras (Middlebury `*_par.txt`) to align the dense cloud to first.
     #[arg(long, value_name = "PAR_FILE")]

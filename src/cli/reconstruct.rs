@@ -27,7 +27,7 @@ use crate::sfm::pipeline::PipelineOptions;
 /// Structure-from-Motion on a folder of photos.
 #[derive(Args, Debug, Clone, PartialEq)]
 #[command(
-    after_help = "Writes OUT_DIR/sparse (COLMAP text + binary), OUT_DIR/points.ply, OUT_DIR/transforms.json and OUT_DIR/report.json (what was registered, and why the rest was not); photos that form a separate group go to OUT_DIR/models/1, 2, ...\n\nCameras: photos with the same EXIF make, model and focal length and the same size share one camera; photos without EXIF share one per size. --single-camera and --camera-per-image override that."
+    after_help = "Writes OUT_DIR/sparse (COLMAP text + binary), OUT_DIR/points.ply, OUT_DIR/transforms.json and OUT_DIR/report.json (what was registered, and why the rest was not); photos that form a separate group go to OUT_DIR/models/1, 2, ...\n\nCameras: photos with the same EXIF make, model and focal length and the same size share one camera; photos without EXIF share one per size. --single-camera and --camera-per-photo override that."
 )]
 pub struct ReconstructArgs {
     /// The folder of photos (its files, in name order; subfolders are not read).
@@ -38,12 +38,13 @@ pub struct ReconstructArgs {
     /// Photos are reduced to at most this longest side before features are found.
     #[arg(long, value_name = "PX", default_value_t = DEFAULT_MAX_SIDE_PX)]
     pub max_image_size: u32,
-    /// All photos come from one camera (one focal length and distortion for all).
-    #[arg(long, conflicts_with = "camera_per_image")]
+    /// All photos come from one camera (one focal length and distortion for
+    /// all, also where their EXIF differs); the photos must be of one size.
+    #[arg(long, conflicts_with = "camera_per_photo")]
     pub single_camera: bool,
     /// Every photo gets a camera of its own (zoom lenses, mixed devices).
     #[arg(long)]
-    pub camera_per_image: bool,
+    pub camera_per_photo: bool,
     /// Seed of the mapper's random choices: the same seed repeats a run.
     #[arg(long, default_value_t = PipelineOptions::default().mapper.random_seed)]
     pub seed: u64,
@@ -91,8 +92,8 @@ impl ReconstructArgs {
             sift: SiftOptions { max_features: self.max_features, ..SiftOptions::default() },
             cameras: if self.single_camera {
                 CameraSharing::Single
-            } else if self.camera_per_image {
-                CameraSharing::PerImage
+            } else if self.camera_per_photo {
+                CameraSharing::PerPhoto
             } else {
                 CameraSharing::ByKey
             },
@@ -263,6 +264,20 @@ pub fn run(args: &ReconstructArgs) -> Result<String> {
         println!("skipped {err}");
     }
     let names: Vec<String> = session.images().iter().map(|im| im.name.clone()).collect();
+    if args.single_camera {
+        let mut sizes: Vec<(u32, u32)> = session.images().iter().map(|im| im.working_size).collect();
+        sizes.sort();
+        sizes.dedup();
+        if sizes.len() > 1 {
+            return Err(Error::InvalidInput {
+                detail: format!(
+                    "--single-camera: these photos come in {} sizes ({}), so they cannot share one camera; leave the flag out (photos share a camera per size and EXIF camera)",
+                    sizes.len(),
+                    sizes.iter().map(|(w, h)| format!("{w}x{h}")).collect::<Vec<_>>().join(", ")
+                ),
+            });
+        }
+    }
     println!(
         "read {} images ({} skipped) in {:.1} s",
         names.len(),
@@ -408,7 +423,7 @@ mod tests {
         assert_eq!((parsed.threads, parsed.camera_model), (3, Some(CameraModel::Pinhole)));
         assert_eq!(parsed.pairs, PairStrategy::Sequential { window: 5 });
         assert_eq!((&parsed.images_dir, &parsed.out), (&PathBuf::from("photos"), &PathBuf::from("model")));
-        assert!(parsed.single_camera && !parsed.camera_per_image);
+        assert!(parsed.single_camera && !parsed.camera_per_photo);
         assert_eq!((parsed.seed, parsed.max_image_size), (7, 800));
         assert_eq!(parsed.session_options().cameras, CameraSharing::Single);
         // The defaults are the page's.
@@ -418,8 +433,8 @@ mod tests {
         assert_eq!((session.intake, session.sift, session.cameras), (page.intake, page.sift, page.cameras));
         assert_eq!(plain.pipeline_options(), PipelineOptions::default());
         assert_eq!(
-            args(&["p", "--out", "m", "--camera-per-image"]).unwrap().session_options().cameras,
-            CameraSharing::PerImage
+            args(&["p", "--out", "m", "--camera-per-photo"]).unwrap().session_options().cameras,
+            CameraSharing::PerPhoto
         );
     }
 
@@ -436,7 +451,7 @@ mod tests {
             &["photos", "--out", "x", "--threads", "1.5"],
             &["photos", "--out", "x", "--camera-model", "FISHEYE9"],
             &["photos", "--out", "x", "--pairs", "sequential:0"],
-            &["photos", "--out", "x", "--single-camera", "--camera-per-image"],
+            &["photos", "--out", "x", "--single-camera", "--camera-per-photo"],
         ] {
             let err = args(bad).unwrap_err();
             assert_ne!(err.kind(), ErrorKind::DisplayHelp, "{bad:?}");
@@ -447,6 +462,26 @@ mod tests {
         assert!(help.to_string().contains("--single-camera"), "{help}");
         let missing = run(&args(&["/nonexistent/instant3d-photos", "--out", "/tmp/x"]).unwrap()).unwrap_err();
         assert_eq!((missing.kind(), crate::cli::exit_code(&missing)), ("io", 3));
+    }
+
+    /// `--single-camera` on photos of two sizes is refused before SfM
+    /// (one camera has one size), with exit status 2; without the flag the
+    /// same photos are read (and found unplaceable: they are flat grey).
+    #[test]
+    fn one_camera_for_photos_of_two_sizes_is_refused() {
+        let dir = std::env::temp_dir().join(format!("instant3d-cli-sizes-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        image::DynamicImage::new_luma8(96, 64).save(dir.join("a.png")).unwrap();
+        image::DynamicImage::new_luma8(64, 96).save(dir.join("b.png")).unwrap();
+        let out = dir.join("out");
+        let (photos, out) = (dir.to_str().unwrap(), out.to_str().unwrap());
+        let err = run(&args(&[photos, "--out", out, "--single-camera", "--threads", "1"]).unwrap()).unwrap_err();
+        assert!(err.to_string().contains("2 sizes"), "{err}");
+        assert_eq!(crate::cli::exit_code(&err), 2);
+        let err = run(&args(&[photos, "--out", out, "--threads", "1"]).unwrap()).unwrap_err();
+        assert!(err.to_string().contains("no photo could be placed (2 read, 0 skipped)"), "{err}");
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     /// Poses and points of the two runs agree to this (the scene is a few units across).

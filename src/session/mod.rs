@@ -71,7 +71,7 @@ pub enum CameraSharing {
     Single,
     /// A camera of its own for every photo (zoom lenses, mixed devices
     /// without EXIF).
-    PerImage,
+    PerPhoto,
 }
 
 /// How photos are taken in.

@@ -107,7 +107,7 @@ impl Session {
             let camera_id = match self.options.cameras {
                 CameraSharing::ByKey => *camera_of_key.entry(entry.camera_key.as_str()).or_insert(next),
                 CameraSharing::Single => 1,
-                CameraSharing::PerImage => next,
+                CameraSharing::PerPhoto => next,
             };
             let (w, h) = entry.working_size;
             cameras.entry(camera_id).or_insert_with(|| {
@@ -410,7 +410,7 @@ mod tests {
 
     /// The one camera-sharing rule, the page's and the CLI's: one camera per
     /// EXIF make, model and focal length and size; photos without EXIF
-    /// share one per size. `--single-camera` and `--camera-per-image` override it.
+    /// share one per size. `--single-camera` and `--camera-per-photo` override it.
     #[test]
     fn photos_share_cameras_by_exif_and_size_unless_told_otherwise() {
         use super::super::SessionOptions;
@@ -450,7 +450,7 @@ mod tests {
         assert!(!shared.focal_is_prior && cameras[&4].focal_is_prior);
         let (ids, cameras) = camera_ids(SessionOptions { cameras: CameraSharing::Single, ..Default::default() });
         assert_eq!((ids, cameras.len()), (vec![1; 7], 1));
-        let (ids, _) = camera_ids(SessionOptions { cameras: CameraSharing::PerImage, ..Default::default() });
+        let (ids, _) = camera_ids(SessionOptions { cameras: CameraSharing::PerPhoto, ..Default::default() });
         assert_eq!(ids, [1, 2, 3, 4, 5, 6, 7]);
         let (_, cameras) = camera_ids(SessionOptions { camera_model: Some(CameraModel::Opencv), ..Default::default() });
         let opencv = &cameras[&1];
