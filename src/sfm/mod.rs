@@ -14,6 +14,3 @@ pub mod self_calibration;
 #[cfg(test)]
 pub(crate) mod test_support;
 pub mod tracks;
-
-#[cfg(not(target_arch = "wasm32"))]
-pub mod cli;

@@ -29,6 +29,7 @@ pub const LAYERS: &[&str] = &[
     "view",
     "session",
     "web",
+    "cli",
 ];
 
 pub fn run(args: &[String]) -> Result {
