@@ -9,6 +9,7 @@ mod pairs;
 pub mod radiance;
 mod reconstruction;
 pub mod share;
+pub mod video;
 
 pub use pairs::PairWork;
 pub use reconstruction::{Progress, SessionModel};
