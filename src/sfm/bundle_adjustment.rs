@@ -17,6 +17,7 @@ use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, RowVector3, UnitQuaternion,
 
 use crate::error::{Error, Result};
 use crate::estimators::skew;
+use crate::geometry::least_squares::Damping;
 use crate::geometry::reconstruction::{CameraId, ImageId, Point3DId};
 use crate::geometry::{Camera, Reconstruction, Rigid3};
 
@@ -26,7 +27,7 @@ const BEHIND_CAMERA_RESIDUAL_PX: f64 = 1.0e3;
 /// Diagonal entries of the damped system never fall below this (a parameter
 /// no residual touches would otherwise make the system singular).
 const MIN_DIAGONAL: f64 = 1e-9;
-/// Levenberg-Marquardt damping bounds.
+/// Levenberg-Marquardt damping bounds (the policy is [`Damping`], shared with the dense refinements).
 const MAX_LAMBDA: f64 = 1e16;
 const MIN_LAMBDA: f64 = 1e-12;
 
@@ -79,6 +80,10 @@ pub struct BundleAdjustmentOptions {
     pub refine_focal_length: bool,
     /// Refine the first distortion parameter (k1) of cameras that have one.
     pub refine_extra_params: bool,
+    /// Refine the principal point (cx, cy) of every camera used, except those
+    /// in [`BundleAdjustmentConfig::constant_principal_points`]. Only well
+    /// constrained with many views spread over the image (the mapper decides).
+    pub refine_principal_point: bool,
     /// Up to this many variable poses the reduced camera system is solved by
     /// dense Cholesky; above it by conjugate gradients with a block-Jacobi
     /// preconditioner over its nonzero blocks (O(nonzeros) per iteration
@@ -96,6 +101,7 @@ impl Default for BundleAdjustmentOptions {
             initial_lambda: 1e-4,
             refine_focal_length: false,
             refine_extra_params: false,
+            refine_principal_point: false,
             dense_max_images: DENSE_MAX_IMAGES,
         }
     }
@@ -135,6 +141,9 @@ pub struct BundleAdjustmentConfig {
     /// `(image, axis)`: that translation coordinate is held constant (fixes the scale).
     pub constant_translation_coordinate: Option<(ImageId, usize)>,
     pub constant_points: BTreeSet<Point3DId>,
+    /// Cameras whose principal point stays put even when
+    /// [`BundleAdjustmentOptions::refine_principal_point`] is on.
+    pub constant_principal_points: BTreeSet<CameraId>,
 }
 
 impl BundleAdjustmentConfig {
@@ -308,12 +317,19 @@ fn build_problem(
         pose_columns.push(cols);
     }
     let mut camera_columns = Vec::with_capacity(camera_ids.len());
-    for camera in &state.cameras {
+    for (cols_camera_slot, camera) in state.cameras.iter().enumerate() {
         let mut cols = Vec::new();
         if options.refine_focal_length {
             let which = if num_focal_params(camera) == 1 { Intrinsic::Param(0) } else { Intrinsic::FocalScale };
             cols.push((which, num_columns));
             num_columns += 1;
+        }
+        let first_pp = num_focal_params(camera);
+        if options.refine_principal_point && !config.constant_principal_points.contains(&camera_ids[cols_camera_slot]) {
+            for k in 0..2 {
+                cols.push((Intrinsic::Param(first_pp + k), num_columns));
+                num_columns += 1;
+            }
         }
         let first_k = num_focal_params(camera) + 2;
         if options.refine_extra_params && first_k < camera.model.num_params() {
@@ -466,7 +482,7 @@ pub fn bundle_adjust(
     let num_obs = problem.observations.len().max(1) as f64;
     let (initial_cost, initial_error_sum) = evaluate_cost(&problem, &state, &options.loss);
     let mut cost = initial_cost;
-    let mut lambda = options.initial_lambda;
+    let mut damping = Damping::new(options.initial_lambda, MIN_LAMBDA, MAX_LAMBDA);
     let mut iterations = 0;
     let mut converged = false;
     let nc = problem.num_columns;
@@ -535,10 +551,10 @@ pub fn bundle_adjust(
         }
         // Try steps with growing damping until the cost falls.
         let mut accepted = false;
-        while lambda < MAX_LAMBDA {
+        while !damping.exhausted() {
             let mut schur = h_cc.clone();
             for i in 0..nc {
-                schur[(i, i)] += lambda * h_cc[(i, i)].max(MIN_DIAGONAL);
+                schur[(i, i)] += damping.lambda * h_cc[(i, i)].max(MIN_DIAGONAL);
             }
             let mut rhs = -g_c.clone();
             let mut v_inv = vec![Matrix3::<f64>::zeros(); problem.point_ids.len()];
@@ -550,7 +566,7 @@ pub fn bundle_adjust(
                 }
                 let mut v = v_pp[p];
                 for k in 0..3 {
-                    v[(k, k)] += lambda * v[(k, k)].max(MIN_DIAGONAL) + MIN_DIAGONAL;
+                    v[(k, k)] += damping.lambda * v[(k, k)].max(MIN_DIAGONAL) + MIN_DIAGONAL;
                 }
                 let Some(inv) = v.try_inverse() else { continue };
                 v_inv[p] = inv;
@@ -590,7 +606,7 @@ pub fn bundle_adjust(
                 match solve_pcg(&schur, &rhs, &blocks) {
                     Some(x) => x,
                     None => {
-                        lambda *= 10.0;
+                        damping.reject();
                         continue;
                     }
                 }
@@ -598,7 +614,7 @@ pub fn bundle_adjust(
                 match schur.cholesky() {
                     Some(chol) => chol.solve(&rhs),
                     None => {
-                        lambda *= 10.0;
+                        damping.reject();
                         continue;
                     }
                 }
@@ -648,7 +664,7 @@ pub fn bundle_adjust(
                 let relative_decrease = (cost - trial_cost) / cost.max(f64::MIN_POSITIVE);
                 state = trial;
                 cost = trial_cost;
-                lambda = (lambda / 10.0).max(MIN_LAMBDA);
+                damping.accept();
                 accepted = true;
                 let param_scale = state.points.iter().map(|p| p.norm_squared()).sum::<f64>()
                     + state.poses.iter().map(|p| p.translation.norm_squared()).sum::<f64>()
@@ -660,7 +676,7 @@ pub fn bundle_adjust(
                 }
                 break;
             }
-            lambda *= 10.0;
+            damping.reject();
         }
         if !accepted {
             // No damping gives a decrease: a (local) minimum to rounding.
@@ -785,11 +801,15 @@ mod tests {
     /// A noisy scene with outliers whose poses, points and intrinsics we
     /// perturb; BA must bring them back close to the truth.
     fn perturbed_scene(camera: Camera) -> (Reconstruction, Reconstruction) {
+        perturbed_scene_in(camera, CameraLayout::Ring { radius: 6.0, height: 2.0 })
+    }
+
+    fn perturbed_scene_in(camera: Camera, layout: CameraLayout) -> (Reconstruction, Reconstruction) {
         let scene = synthetic_scene(&SyntheticSceneOptions {
             seed: 11,
             num_points: 300,
             num_images: 10,
-            layout: CameraLayout::Ring { radius: 6.0, height: 2.0 },
+            layout,
             camera,
             // Wide enough in the image (up to ~0.5 in normalised units) that k1 is observable.
             point_half_extent: 2.0,
@@ -885,6 +905,47 @@ mod tests {
             "BA intrinsics: focal {:.3} (true 500), k1 {:.4} (true -0.05), {} iterations",
             camera.params[0], camera.params[3], report.iterations
         );
+    }
+
+    /// A principal point 18 px off the image centre (as temple-ring's): BA
+    /// started at the centre finds it when asked to, and leaves it when told
+    /// to hold it. The error of 1 px is ~0.1 degrees at f = 500. Cameras at
+    /// random elevations: on a ring at one height (and no photo turned about
+    /// its axis) cy trades off against a common tilt, and BA stopped 6 px off.
+    #[test]
+    fn refines_the_principal_point_unless_held() {
+        let truth_camera = Camera::new(CameraModel::SimpleRadial, 640, 480, vec![500.0, 302.0, 247.0, -0.05]).unwrap();
+        let (truth, start) =
+            perturbed_scene_in(truth_camera.clone(), CameraLayout::Random { min_radius: 5.0, max_radius: 7.0 });
+        let mut recon = start.clone();
+        recon.cameras.get_mut(&1).unwrap().params[1..3].copy_from_slice(&[320.0, 240.0]);
+        let held = recon.clone();
+        let options = BundleAdjustmentOptions {
+            refine_focal_length: true,
+            refine_extra_params: true,
+            refine_principal_point: true,
+            ..Default::default()
+        };
+        let config = BundleAdjustmentConfig::global(&recon, 1, 2);
+        let report = bundle_adjust(&mut recon, &config, &options).unwrap();
+        eprintln!(
+            "principal point BA: {report:?}, camera {:?}, rotation {:?}",
+            recon.cameras[&1].params,
+            pose_errors(&recon, &truth).unwrap().max_rotation_error_deg()
+        );
+        assert_recovered(&truth, &recon);
+        let camera = &recon.cameras[&1];
+        let pp_error = (camera.principal_point() - truth_camera.principal_point()).norm();
+        assert!(pp_error < 1.0, "principal point {} vs (302, 247)", camera.principal_point());
+        let mut held = held;
+        let mut config = config;
+        config.constant_principal_points.insert(1);
+        bundle_adjust(&mut held, &config, &options).unwrap();
+        assert_eq!(held.cameras[&1].principal_point(), nalgebra::Vector2::new(320.0, 240.0));
+        let held_rot = pose_errors(&held, &truth).unwrap().max_rotation_error_deg();
+        let rot = pose_errors(&recon, &truth).unwrap().max_rotation_error_deg();
+        eprintln!("principal point refined to {} ({pp_error:.3} px off), max rotation error {rot:.4} deg; held at the centre {held_rot:.4} deg", camera.principal_point());
+        assert!(held_rot > 2.0 * rot, "holding a wrong principal point must cost accuracy: {held_rot} vs {rot}");
     }
 
     #[test]

@@ -6,7 +6,8 @@
 //! as files arrive and hands them in; progress and the growing model come
 //! back through an [`Observer`]. Nothing here touches files or clocks, so it
 //! runs in the page as it does natively; natively the per-image and per-pair
-//! stages spread over `num_threads` scoped threads (on wasm32 they run on
+//! stages spread over the thread pool ([`crate::parallel`]; `num_threads`
+//! picks its size), with SIFT's own rows sharing it (on wasm32 they run on
 //! the calling thread; the page spreads them over workers itself).
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -15,6 +16,7 @@ use nalgebra::Vector2;
 
 use super::mapper::{reconstruct_observed, MapperImage, MapperOptions, MapperReport};
 use super::matching::{verify_matches, ImageFeatures, PairMatchingOptions, VerifiedPair};
+use super::self_calibration::{self_calibrate, FocalEstimate, SelfCalibrationOptions};
 use crate::error::{Error, Result};
 use crate::features::matching::match_descriptors;
 use crate::features::pairs::{select_pairs, PairStrategy, RetrievalOptions};
@@ -42,8 +44,11 @@ pub struct PipelineOptions {
     pub retrieval: RetrievalOptions,
     pub matching: PairMatchingOptions,
     pub mapper: MapperOptions,
-    /// Threads for the per-image and per-pair stages natively; 0 = all cores.
-    /// Ignored on wasm32 (one thread).
+    /// Focal lengths from the verified pairs for cameras whose focal is a guess.
+    pub self_calibration: SelfCalibrationOptions,
+    /// Threads for the per-image and per-pair stages natively (a pool of
+    /// this size; 0 = the pool the caller runs in, all cores unless it chose
+    /// fewer). The model does not depend on it. Ignored on wasm32 (one thread).
     pub num_threads: usize,
     /// A model needs this many registered images to be kept (COLMAP `min_model_size` = 10;
     /// smaller here, as a phone capture of a small object may have a dozen photos).
@@ -60,6 +65,7 @@ impl Default for PipelineOptions {
             retrieval: RetrievalOptions::default(),
             matching: PairMatchingOptions::default(),
             mapper: MapperOptions::default(),
+            self_calibration: SelfCalibrationOptions::default(),
             num_threads: 0,
             min_model_images: 3,
             max_models: 8,
@@ -95,6 +101,8 @@ pub struct PipelineReport {
     pub models: Vec<MapperReport>,
     /// Every image in no kept model, with why (the last reason it was given).
     pub unregistered: BTreeMap<ImageId, String>,
+    /// Per camera whose focal was a guess: what self-calibration made of it.
+    pub focal_estimates: BTreeMap<CameraId, FocalEstimate>,
 }
 
 /// What [`reconstruct_from_features`] returns.
@@ -127,69 +135,6 @@ pub fn image_features(image: &PipelineImage, options: &SiftOptions) -> Result<(I
     Ok((ImageFeatures { camera_id: image.camera_id, keypoints, descriptors: sift.descriptors }, mapper_image))
 }
 
-/// Threads to use for `options.num_threads` (always 1 on wasm32).
-pub fn thread_count(requested: usize) -> usize {
-    #[cfg(target_arch = "wasm32")]
-    {
-        let _ = requested;
-        1
-    }
-    #[cfg(not(target_arch = "wasm32"))]
-    {
-        if requested > 0 {
-            requested
-        } else {
-            std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
-        }
-    }
-}
-
-/// `work` over `0..count` on `threads` threads, results in index order;
-/// `done` hears each finished item on the calling thread (for progress).
-pub(crate) fn parallel_map<R: Send>(
-    count: usize,
-    threads: usize,
-    work: &(dyn Fn(usize) -> R + Sync),
-    done: &mut dyn FnMut(usize),
-) -> Vec<R> {
-    #[cfg(not(target_arch = "wasm32"))]
-    if threads > 1 && count > 1 {
-        use std::sync::atomic::{AtomicUsize, Ordering};
-        let next = AtomicUsize::new(0);
-        let mut out: Vec<Option<R>> = (0..count).map(|_| None).collect();
-        std::thread::scope(|scope| {
-            let (sender, receiver) = std::sync::mpsc::channel::<(usize, R)>();
-            for _ in 0..threads.min(count) {
-                let sender = sender.clone();
-                let next = &next;
-                scope.spawn(move || loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    if i >= count || sender.send((i, work(i))).is_err() {
-                        break;
-                    }
-                });
-            }
-            drop(sender);
-            let mut finished = 0;
-            for (i, result) in receiver {
-                out[i] = Some(result);
-                finished += 1;
-                done(finished);
-            }
-        });
-        // Every index was sent once, unless a worker panicked (which the scope re-raises).
-        return out.into_iter().flatten().collect();
-    }
-    let _ = threads;
-    (0..count)
-        .map(|i| {
-            let r = work(i);
-            done(i + 1);
-            r
-        })
-        .collect()
-}
-
 /// SIFT on every image; image ids are the input order plus one.
 pub fn extract_features(
     images: &[PipelineImage],
@@ -206,9 +151,12 @@ pub fn extract_features_observed(
     observer: &mut dyn Observer,
 ) -> Result<(BTreeMap<ImageId, ImageFeatures>, BTreeMap<ImageId, MapperImage>)> {
     observer.stage(Stage::Features, 0, images.len());
-    let results = parallel_map(images.len(), threads, &|i| image_features(&images[i], options), &mut |done| {
-        observer.stage(Stage::Features, done, images.len())
-    });
+    let results = crate::parallel::map_index_observed(
+        threads,
+        images.len(),
+        |i| image_features(&images[i], options),
+        &mut |done| observer.stage(Stage::Features, done, images.len()),
+    );
     let mut features = BTreeMap::new();
     let mut mapper_images = BTreeMap::new();
     for (i, result) in results.into_iter().enumerate() {
@@ -265,17 +213,17 @@ pub fn match_and_verify_observed(
     }
     let total = inputs.len();
     observer.stage(Stage::Matching, 0, total);
-    let raw: Vec<Vec<(u32, u32)>> = parallel_map(
-        total,
+    let raw: Vec<Vec<(u32, u32)>> = crate::parallel::map_index_observed(
         threads,
-        &|i| match_descriptors(&inputs[i].1.descriptors, &inputs[i].4.descriptors, &options.matching),
+        total,
+        |i| match_descriptors(&inputs[i].1.descriptors, &inputs[i].4.descriptors, &options.matching),
         &mut |done| observer.stage(Stage::Matching, done, total),
     );
     observer.stage(Stage::Verification, 0, total);
-    let verified = parallel_map(
-        total,
+    let verified = crate::parallel::map_index_observed(
         threads,
-        &|i| {
+        total,
+        |i| {
             let (id1, f1, c1, id2, f2, c2) = inputs[i];
             let (inlier_matches, geometry) =
                 verify_matches(c1, &f1.keypoints, c2, &f2.keypoints, &raw[i], &options.two_view)?;
@@ -321,10 +269,10 @@ fn run_from_features(
             ),
         });
     }
-    let threads = thread_count(options.num_threads);
+    let threads = options.num_threads;
     let pairs = select_image_pairs(features, &options.pairs, &options.retrieval);
     let verified = match_and_verify_observed(cameras, features, &pairs, &options.matching, threads, observer)?;
-    let (models, reports, unregistered) = map_models(cameras, images, &verified, options, observer)?;
+    let (models, reports, unregistered, focal_estimates) = map_models(cameras, images, &verified, options, observer)?;
     let report = PipelineReport {
         num_features: features.iter().map(|(id, f)| (*id, f.keypoints.len())).collect(),
         num_pairs: pairs.len(),
@@ -338,14 +286,16 @@ fn run_from_features(
             .unwrap_or_else(|| MapperReport { unregistered: unregistered.clone(), ..Default::default() }),
         models: reports,
         unregistered,
+        focal_estimates,
     };
     Ok((PipelineResult { models, report }, verified))
 }
 
-type Models = (Vec<Reconstruction>, Vec<MapperReport>, BTreeMap<ImageId, String>);
+type Models = (Vec<Reconstruction>, Vec<MapperReport>, BTreeMap<ImageId, String>, BTreeMap<CameraId, FocalEstimate>);
 
-/// The mapper over all images, then again over those left out while a new
-/// model of at least `min_model_images` forms; largest model first.
+/// Self-calibration of guessed focal lengths ([`self_calibrate`]), then the
+/// mapper over all images, then again over those left out while a new model
+/// of at least `min_model_images` forms; largest model first.
 pub fn map_models(
     cameras: &BTreeMap<CameraId, Camera>,
     images: &BTreeMap<ImageId, MapperImage>,
@@ -353,6 +303,9 @@ pub fn map_models(
     options: &PipelineOptions,
     observer: &mut dyn Observer,
 ) -> Result<Models> {
+    let (cameras, verified, focal_estimates) =
+        self_calibrate(cameras, images, verified, &options.self_calibration, &options.matching.two_view)?;
+    let (cameras, verified) = (&cameras, verified.as_slice());
     let mut remaining: BTreeMap<ImageId, MapperImage> = images.clone();
     let mut models: Vec<(Reconstruction, MapperReport)> = Vec::new();
     let mut unregistered: BTreeMap<ImageId, String> = BTreeMap::new();
@@ -387,7 +340,7 @@ pub fn map_models(
     }
     models.sort_by_key(|(recon, _)| std::cmp::Reverse(recon.images.len()));
     let (recons, reports) = models.into_iter().unzip();
-    Ok((recons, reports, unregistered))
+    Ok((recons, reports, unregistered, focal_estimates))
 }
 
 /// Features, pair selection, matching and verification, mapping; the
@@ -416,7 +369,7 @@ pub fn reconstruct_images(
         }
     }
     let mut lines = Lines { progress, seen: BTreeSet::new() };
-    let threads = thread_count(options.num_threads);
+    let threads = options.num_threads;
     let (features, mapper_images) = extract_features_observed(images, &options.sift, threads, &mut lines)?;
     let (result, verified) = run_from_features(cameras, &features, &mapper_images, options, &mut lines)?;
     let recon = result.models.into_iter().next().unwrap_or_else(|| {
