@@ -1,4 +1,5 @@
-// The compute worker, in one of two roles. The primary holds the session:
+// The compute worker, in one of two roles. Its messages, both ways, are
+// typed in protocol.js (mirroring src/session/protocol.rs). The primary holds the session:
 // photos in, the reconstruction and the exports; long calls block only this
 // worker, and progress and the growing model are posted as they happen (the
 // page forwards clouds to the view worker). Pool workers decode photos
@@ -10,6 +11,7 @@
 
 import init, { Engine, Radiance, frame_tiles, has_panicked } from './pkg/instant3d.js';
 import { serveMessages } from './worker-queue.js';
+import { reportUnknown } from './protocol.js';
 
 let engine = null;
 
@@ -259,6 +261,10 @@ async function startField(from, preferGpu, maxSteps) {
   }
 }
 
+/**
+ * @param {import('./protocol.js').FromCompute} message
+ * @param {Transferable[]} [transfer]
+ */
 function post(message, transfer = []) {
   self.postMessage(message, transfer);
 }
@@ -294,7 +300,7 @@ async function decodeInBrowser(bytes) {
   }
 }
 
-const worker = serveMessages(async (message) => {
+const worker = serveMessages(async (/** @type {import('./protocol.js').ToCompute} */ message) => {
   if (message.type === 'init') {
     await init();
     engine = new Engine(onEngineEvent);
@@ -370,7 +376,7 @@ const worker = serveMessages(async (message) => {
       nerf.mesh = null;
       let summary;
       try {
-        summary = engine.reconstruct(message.videoWindow || 0);
+        summary = engine.reconstruct(message.videoFrames || 0);
       } catch (err) {
         // Bad input (one photo, nothing overlaps) is a message, not a crash.
         if (has_panicked()) throw err;
@@ -391,7 +397,7 @@ const worker = serveMessages(async (message) => {
       let total;
       let work = null;
       try {
-        total = engine.plan_pairs(message.videoWindow || 0);
+        total = engine.plan_pairs(message.videoFrames || 0);
         if (message.share && total > 0) work = engine.pair_work();
       } catch (err) {
         if (has_panicked()) throw err;
@@ -558,6 +564,7 @@ const worker = serveMessages(async (message) => {
       engine.debug_panic();
       break;
     default:
-      throw new Error(`unknown compute message ${message.type}`);
+      // A bug in the page, not in this photo set: say so and go on.
+      reportUnknown('the compute worker', message);
   }
 });

@@ -1,6 +1,12 @@
 // The page shell: DOM, files, the two workers and pointer input. The view
 // worker draws; the compute worker decodes, reconstructs and exports. Both
-// are the same Rust core; this file only routes messages and shows state.
+// are the same Rust core; this file only routes messages (typed in
+// protocol.js) and shows state. Policy lives in the core: even for a video,
+// played here where the browser can decode it, the core says which frames
+// to keep (its module is loaded on this thread only when a video comes).
+
+import initCore, { VideoSampler, video_frame_size, video_frames_per_second, video_probe_px, video_sharpness } from './pkg/instant3d.js';
+import { unknownMessage } from './protocol.js';
 
 const statusEl = document.getElementById('status');
 const noticeEl = document.getElementById('notice');
@@ -227,12 +233,25 @@ function featureWorker() {
 
 for (const member of pool) {
   member.onerror = (event) => fail(`a feature worker could not start (${event.message || 'worker error'}).`);
-  member.onmessage = ({ data }) => {
+  member.onmessage = (/** @type {MessageEvent<import('./protocol.js').FromCompute>} */ { data }) => {
     if (onPrepared(data)) return;
-    if (data.type === 'pair-step' || data.type === 'pairs-matched' || data.type === 'pairs-failed') {
-      onPairMessage(member, data);
-    } else if (data.type === 'panic' || data.type === 'error') {
-      fail(data.message);
+    switch (data.type) {
+      case 'ready':
+        break;
+      case 'pair-step':
+      case 'pairs-matched':
+      case 'pairs-failed':
+        onPairMessage(member, data);
+        break;
+      case 'panic':
+      case 'error':
+        fail(data.message);
+        break;
+      case 'protocol-error':
+        log(data.message, 'bad');
+        break;
+      default:
+        log(unknownMessage('the page (from a feature worker)', data), 'bad');
     }
   };
   member.postMessage({ type: 'init', role: 'pool', device: DEVICE });
@@ -258,7 +277,7 @@ function onStarted(which) {
 
 viewWorker.onerror = (event) => fail(`the view could not start (${event.message || 'worker error'}).`);
 
-viewWorker.onmessage = ({ data }) => {
+viewWorker.onmessage = (/** @type {MessageEvent<import('./protocol.js').FromView>} */ { data }) => {
   switch (data.type) {
     case 'ready':
       setState({ backend: data.backend, points: data.points });
@@ -281,6 +300,11 @@ viewWorker.onmessage = ({ data }) => {
     case 'error':
       fail(data.message);
       break;
+    case 'protocol-error':
+      log(data.message, 'bad');
+      break;
+    default:
+      log(unknownMessage('the page (from the view worker)', data), 'bad');
   }
 };
 
@@ -345,6 +369,7 @@ function cancel() {
   setState({ stage: 'decoding', pending: kept.length + (sampleLoaded ? 1 : 0), registered: 0 }, 'Cancelled: reloading the photos…');
 }
 
+/** @param {MessageEvent<import('./protocol.js').FromCompute>} event */
 function onComputeMessage({ data }) {
   if (onPrepared(data)) return;
   switch (data.type) {
@@ -352,6 +377,7 @@ function onComputeMessage({ data }) {
       if (data.device && !ready.compute) {
         decoders = Math.max(1, data.device.decoders);
         statusEl.dataset.maxSide = String(data.device.maxSidePx);
+        workingSide = data.device.maxSidePx;
         statusEl.dataset.decoders = String(decoders);
         if (data.device.note) log(data.device.note);
       }
@@ -490,9 +516,15 @@ function onComputeMessage({ data }) {
     case 'error':
       primaryDied(data.message);
       break;
+    case 'protocol-error':
+      log(data.message, 'bad');
+      break;
+    default:
+      log(unknownMessage('the page (from the compute worker)', data), 'bad');
   }
 }
 
+/** @param {import('./protocol.js').CoreEvent} event */
 function onCoreEvent(event) {
   switch (event.type) {
     case 'backend':
@@ -529,6 +561,8 @@ function onCoreEvent(event) {
     case 'model':
       setState({ registered: event.registered }, `Placing cameras: ${event.registered} of ${state.images} registered, ${event.points} points`);
       break;
+    default:
+      log(unknownMessage('the page (a core event)', event), 'bad');
   }
 }
 
@@ -543,12 +577,10 @@ function startReconstruction() {
   resetRadiance();
   resetPlacement();
   setState({ stage: 'matching', registered: 0, error: '', seconds: '' }, 'Starting the reconstruction…');
-  // Only the frames of a long video: match each with the next few, in
-  // order. Up to SEQUENTIAL_ABOVE frames all pairs are matched, which is
-  // cheap there and closes loops (a walk around an object ends where it began).
-  const videoWindow = videoFrames > SEQUENTIAL_ABOVE && videoFrames === state.images ? VIDEO_WINDOW : 0;
-  if (PAIRS_IN_POOL) computeWorker.postMessage({ type: 'plan-pairs', videoWindow, run: ++pairRunId, share: pool.length > 0 });
-  else computeWorker.postMessage({ type: 'reconstruct', videoWindow });
+  // How many photos are frames of a video: the core matches the frames of a
+  // long one in sequence (src/session/video.rs, pair_window).
+  if (PAIRS_IN_POOL) computeWorker.postMessage({ type: 'plan-pairs', videoFrames, run: ++pairRunId, share: pool.length > 0 });
+  else computeWorker.postMessage({ type: 'reconstruct', videoFrames });
 }
 
 // --- the per-pair stage over every worker -------------------------------------
@@ -828,45 +860,37 @@ async function addFiles(files) {
 
 // --- video ------------------------------------------------------------------
 // A dropped video is sampled here, where the browser can decode it: played
-// muted and fast, each frame is scored for sharpness (variance of the
-// Laplacian on a small grey copy) and the sharpest frame of every half
-// second is kept (at most MAX_VIDEO_FRAMES, spread over the video), unless
-// it is much blurrier than the frames before it. Frames go to the feature
-// pool as pixels; they share one camera (same size, no EXIF) and are
-// matched in sequence.
+// muted and fast, each frame is scored for sharpness on a small grey copy,
+// and the core (src/session/video.rs) says which to keep: the sharpest of
+// every half second (fewer for a long video), unless it is much blurrier
+// than the frames before it. Frames are drawn at the device's working size
+// and go to the feature pool as pixels; they share one camera (same size,
+// no EXIF), and the core matches a long video's frames in sequence.
 
 const VIDEO_EXTENSIONS = /\.(mp4|m4v|mov|webm|mkv|ogv)$/i;
-const FRAMES_PER_SECOND = 2;
-const MAX_VIDEO_FRAMES = 150;
-const VIDEO_WINDOW = 12;
-const SEQUENTIAL_ABOVE = 40;
-const BLURRY_FRACTION = 0.35;
-const WORKING_SIDE = 1600;
 let videoFrames = 0;
+// The longest side of a working copy on this device (the device plan's; 0 until it comes).
+let workingSide = 0;
+let coreLoaded = null;
+// The core's module on this thread, loaded once, for the video policy.
+function coreReady() {
+  coreLoaded ||= initCore();
+  return coreLoaded;
+}
 
 function isVideo(file) {
   return (file.type || '').startsWith('video/') || VIDEO_EXTENSIONS.test(file.name);
 }
 
-const probe = new OffscreenCanvas(160, 160);
-const probeContext = probe.getContext('2d', { willReadFrequently: true });
+let probe = null;
 
 function sharpness(source, width, height) {
-  const scale = Math.min(1, 160 / Math.max(width, height));
+  const side = video_probe_px();
+  probe ||= new OffscreenCanvas(side, side).getContext('2d', { willReadFrequently: true });
+  const scale = Math.min(1, side / Math.max(width, height));
   const [w, h] = [Math.max(3, Math.round(width * scale)), Math.max(3, Math.round(height * scale))];
-  probeContext.drawImage(source, 0, 0, w, h);
-  const px = probeContext.getImageData(0, 0, w, h).data;
-  const grey = new Float32Array(w * h);
-  for (let i = 0; i < w * h; i++) grey[i] = 0.299 * px[i * 4] + 0.587 * px[i * 4 + 1] + 0.114 * px[i * 4 + 2];
-  let sum = 0, sum2 = 0, n = 0;
-  for (let y = 1; y < h - 1; y++) {
-    for (let x = 1; x < w - 1; x++) {
-      const i = y * w + x;
-      const lap = grey[i - 1] + grey[i + 1] + grey[i - w] + grey[i + w] - 4 * grey[i];
-      sum += lap; sum2 += lap * lap; n++;
-    }
-  }
-  return sum2 / n - (sum / n) ** 2;
+  probe.drawImage(source, 0, 0, w, h);
+  return video_sharpness(probe.getImageData(0, 0, w, h).data, w, h);
 }
 
 async function sampleVideo(file, onFrame) {
@@ -876,53 +900,37 @@ async function sampleVideo(file, onFrame) {
   video.playsInline = true;
   video.preload = 'auto';
   video.src = url;
+  let sampler = null;
   try {
     await new Promise((resolve, reject) => {
       video.onloadeddata = resolve;
       video.onerror = () => reject(new Error('this browser cannot decode the video; export it as MP4 (H.264) or WebM, or drop photos instead'));
     });
     const duration = Number.isFinite(video.duration) && video.duration > 0 ? video.duration : 0;
-    const rate = duration ? Math.min(FRAMES_PER_SECOND, MAX_VIDEO_FRAMES / duration) : FRAMES_PER_SECOND;
-    const scale = Math.min(1, WORKING_SIDE / Math.max(video.videoWidth, video.videoHeight));
-    const [width, height] = [Math.round(video.videoWidth * scale), Math.round(video.videoHeight * scale)];
+    sampler = new VideoSampler(duration);
+    const [width, height] = video_frame_size(video.videoWidth, video.videoHeight, workingSide);
     const canvas = new OffscreenCanvas(width, height);
     const context = canvas.getContext('2d', { willReadFrequently: true });
+    // The pixels of the current slot's sharpest frame, until the core's verdict on it.
     let best = null;
-    let slot = -1;
-    let kept = 0;
-    const scores = [];
-    const flush = () => {
-      if (!best || kept >= MAX_VIDEO_FRAMES) return;
-      const sorted = [...scores].sort((a, b) => a - b);
-      const median = sorted.length >= 3 ? sorted[Math.floor(sorted.length / 2)] : 0;
-      scores.push(best.score);
-      if (best.score < BLURRY_FRACTION * median) {
-        log(`${file.name}: skipped a blurred frame at ${best.time.toFixed(1)} s`, 'bad');
-      } else {
-        kept++;
-        onFrame(best.pixels, best.time);
-      }
-      best = null;
+    const settle = ({ closed, time }) => {
+      if (closed === 'kept') onFrame(best, time);
+      else if (closed === 'blurred') log(`${file.name}: skipped a blurred frame at ${time.toFixed(1)} s`, 'bad');
     };
     await new Promise((resolve, reject) => {
       let stalled = setTimeout(() => reject(new Error('the video stopped playing')), 20_000);
       const onVideoFrame = (_, metadata) => {
         clearTimeout(stalled);
         stalled = setTimeout(() => reject(new Error('the video stopped playing')), 20_000);
-        const time = metadata.mediaTime;
-        const at = Math.floor(time * rate);
-        if (at !== slot) {
-          flush();
-          slot = at;
-        }
-        const score = sharpness(video, video.videoWidth, video.videoHeight);
-        if (!best || score > best.score) {
+        const offer = sampler.offer(metadata.mediaTime, sharpness(video, video.videoWidth, video.videoHeight));
+        settle(offer);
+        if (offer.capture) {
           context.drawImage(video, 0, 0, width, height);
-          best = { score, time, pixels: context.getImageData(0, 0, width, height) };
+          best = context.getImageData(0, 0, width, height);
         }
-        if (kept < MAX_VIDEO_FRAMES && !video.ended) video.requestVideoFrameCallback(onVideoFrame);
+        if (!sampler.full() && !video.ended) video.requestVideoFrameCallback(onVideoFrame);
       };
-      video.onended = () => { clearTimeout(stalled); flush(); resolve(); };
+      video.onended = () => { clearTimeout(stalled); settle(sampler.finish()); resolve(); };
       if (!video.requestVideoFrameCallback) {
         reject(new Error('this browser cannot read video frames (no requestVideoFrameCallback); use a current Chrome, Edge or Safari, or drop photos'));
         return;
@@ -931,8 +939,9 @@ async function sampleVideo(file, onFrame) {
       video.playbackRate = 2;
       video.play().catch(reject);
     });
-    return kept;
+    return sampler.kept();
   } finally {
+    if (sampler) sampler.free();
     video.removeAttribute('src');
     video.load();
     URL.revokeObjectURL(url);
@@ -941,9 +950,11 @@ async function sampleVideo(file, onFrame) {
 
 async function addVideo(file) {
   const name = file.name;
-  log(`${name}: sampling frames (${FRAMES_PER_SECOND} a second, the sharpest of each half second)…`);
   setState({ stage: 'decoding', pending: state.pending + 1 }, `Sampling frames from ${name}…`);
   try {
+    await coreReady();
+    const perSecond = video_frames_per_second();
+    log(`${name}: sampling frames (${perSecond} a second, the sharpest of each ${perSecond === 2 ? 'half second' : `${1 / perSecond} s`})…`);
     const count = await sampleVideo(file, (pixels, time) => {
       const frameName = `${name.replace(/\.[^.]+$/, '')}_${time.toFixed(2).padStart(7, '0')}s.png`;
       setState({ pending: state.pending + 1 });
@@ -1089,6 +1100,8 @@ new ResizeObserver(() => viewWorker.postMessage({ type: 'resize', ...canvasSize(
 window.instant3d = {
   state,
   debugPanic: () => computeWorker.postMessage({ type: 'debug-panic' }),
+  // Any message, to a worker ('compute' or 'view'): tests of the protocol's unknown-type branches.
+  debugMessage: (to, message) => (to === 'view' ? viewWorker : computeWorker).postMessage(message),
   exportBytes: (kind) => new Promise((resolve) => {
     const listener = ({ data }) => {
       if (data.type === 'export' && data.kind === kind) {

@@ -1,10 +1,12 @@
 // The view worker: owns the canvas (WebGPU, or 2D on the CPU) and the orbit
 // camera, and draws at most once per animation frame. It never computes
 // anything heavy, so the view turns smoothly while the compute worker
-// reconstructs; clouds arrive as flat arrays.
+// reconstructs; clouds arrive as flat arrays. Its messages are typed in
+// protocol.js.
 
 import init, { App } from './pkg/instant3d.js';
 import { serveMessages } from './worker-queue.js';
+import { reportUnknown } from './protocol.js';
 
 let app = null;
 let frameRequested = false;
@@ -20,7 +22,7 @@ function reportCamera() {
   self.postMessage({ type: 'camera', eye: [...camera.eye], target: [...camera.target], fovY: camera.fovY, width: camera.width, height: camera.height });
 }
 
-const worker = serveMessages(async (message) => {
+const worker = serveMessages(async (/** @type {import('./protocol.js').ToView} */ message) => {
   if (message.type === 'init') {
     await init();
     app = await App.create(message.canvas, (event) => self.postMessage({ type: 'event', event }));
@@ -48,7 +50,8 @@ const worker = serveMessages(async (message) => {
       app.resize(message.width, message.height);
       break;
     default:
-      throw new Error(`unknown view message ${message.type}`);
+      reportUnknown('the view worker', message);
+      return;
   }
   requestFrame();
 });

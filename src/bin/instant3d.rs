@@ -150,6 +150,8 @@ usage: instant3d <command> [arguments]
                         println!("{name}: {width} x {height}, {features} features")
                     }
                     Event::ImageRejected { message, .. } => eprintln!("skipped {message}"),
+                    // A photo's intake reports only the two above; the others are the pipeline's.
+                    other => eprintln!("{name}: {}", other.to_json().to_compact_string()),
                 },
                 Err(err) => eprintln!("skipped {name}: cannot read it ({err})"),
             }

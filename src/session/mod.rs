@@ -6,6 +6,7 @@
 pub mod budget;
 mod entry_codec;
 mod pairs;
+pub mod protocol;
 pub mod radiance;
 mod reconstruction;
 pub mod share;
@@ -83,20 +84,26 @@ impl Default for SessionOptions {
     }
 }
 
-/// What happened, for progress panels and automation. Names mirror the JS
-/// event `type` strings ([`Event::type_name`]).
-#[derive(Debug, Clone, PartialEq)]
-pub enum Event {
-    ImageDecoded { index: usize, name: String, width: u32, height: u32, features: usize },
-    ImageRejected { name: String, kind: &'static str, message: String },
-}
-
-impl Event {
-    pub fn type_name(&self) -> &'static str {
-        match self {
-            Event::ImageDecoded { .. } => "image-decoded",
-            Event::ImageRejected { .. } => "image-rejected",
-        }
+protocol::messages! {
+    /// What happened, for progress panels and automation: the core's part of
+    /// the page's protocol ([`protocol`]), as the `event` of an `event`
+    /// message. [`Event::type_name`] is the JS `type`, [`Event::to_json`] the
+    /// object the page reads.
+    #[derive(Debug, Clone, PartialEq)]
+    pub enum Event {
+        ImageDecoded = "image-decoded" {
+            index "index": usize, name "name": String, width "width": u32, height "height": u32, features "features": usize,
+        },
+        ImageRejected = "image-rejected" { name "name": String, kind "kind": &'static str, message "message": String },
+        /// A pipeline stage's progress ([`Progress::stage`]).
+        Stage = "stage" { stage "stage": String, done "done": usize, total "total": usize },
+        /// The model grew ([`Progress::model`]): how many photos are placed, and the newest one's name.
+        Model = "model" { registered "registered": usize, points "points": usize, newest "newest": Option<String> },
+        /// What the view draws with: `webgpu` (with the adapter) or `cpu` (with why, and the adapter request's words).
+        Backend = "backend" {
+            backend "backend": &'static str, adapter "adapter": Option<String>, software "software": Option<bool>,
+            max_buffer_mib "maxBufferMiB": Option<f64>, message "message": Option<String>, detail "detail": Option<String>,
+        },
     }
 }
 

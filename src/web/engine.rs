@@ -6,7 +6,7 @@
 
 use wasm_bindgen::prelude::*;
 
-use super::{event_object, js_error};
+use super::{event_object, js_error, js_value};
 use crate::geometry::reconstruction::ImageId;
 use crate::geometry::Reconstruction;
 use crate::io::image::{browser_may_decode, sniff_format, DecodedImage};
@@ -50,33 +50,23 @@ impl Progress for EventProgress<'_> {
             return;
         }
         self.last = (stage.to_string(), percent);
-        emit(
-            self.on_event,
-            event_object(
-                "stage",
-                &[("stage", stage.into()), ("done", (done as f64).into()), ("total", (total as f64).into())],
-            ),
-        );
+        let event = Event::Stage { stage: stage.to_string(), done, total };
+        emit(self.on_event, js_value(&event.to_json()));
     }
 
     fn model(&mut self, model: &Reconstruction, newest: Option<ImageId>) {
         let (cloud, _) = model_cloud(model, newest);
         let (positions, colors) = cloud_arrays(&cloud);
-        let newest_name =
-            newest.and_then(|id| model.images.get(&id)).map(|im| JsValue::from_str(&im.name)).unwrap_or(JsValue::NULL);
-        emit(
-            self.on_event,
-            event_object(
-                "model",
-                &[
-                    ("registered", (model.images.len() as f64).into()),
-                    ("points", (model.points3d.len() as f64).into()),
-                    ("newest", newest_name),
-                    ("positions", positions.into()),
-                    ("colors", colors.into()),
-                ],
-            ),
-        );
+        let event = Event::Model {
+            registered: model.images.len(),
+            points: model.points3d.len(),
+            newest: newest.and_then(|id| model.images.get(&id)).map(|im| im.name.clone()),
+        };
+        // The cloud rides along; the worker moves it to a `cloud` message for the view.
+        let object = js_value(&event.to_json());
+        let _ = js_sys::Reflect::set(&object, &"positions".into(), &positions);
+        let _ = js_sys::Reflect::set(&object, &"colors".into(), &colors);
+        emit(self.on_event, object);
     }
 }
 
@@ -95,23 +85,7 @@ impl Engine {
     }
 
     fn report(&self, event: Event) {
-        let object = match event {
-            Event::ImageDecoded { index, name, width, height, features } => event_object(
-                "image-decoded",
-                &[
-                    ("index", (index as f64).into()),
-                    ("name", name.into()),
-                    ("width", width.into()),
-                    ("height", height.into()),
-                    ("features", (features as f64).into()),
-                ],
-            ),
-            Event::ImageRejected { name, kind, message } => event_object(
-                "image-rejected",
-                &[("name", name.into()), ("kind", kind.into()), ("message", message.into())],
-            ),
-        };
-        emit(&self.on_event, object);
+        emit(&self.on_event, js_value(&event.to_json()));
     }
 
     /// Decodes one dropped file and finds its features; a bad file is
@@ -276,24 +250,26 @@ impl Engine {
         event_object("cloud", &[("positions", positions.into()), ("colors", colors.into())])
     }
 
-    fn options(video_window: usize) -> PipelineOptions {
+    /// The pipeline's options for these photos, `video_frames` of which
+    /// were sampled from one video ([`crate::session::video::pair_strategy`]).
+    fn options(&self, video_frames: usize) -> PipelineOptions {
         let mut options = PipelineOptions::default();
-        if video_window > 0 {
-            options.pairs = crate::features::pairs::PairStrategy::Sequential { window: video_window };
+        if let Some(pairs) = crate::session::video::pair_strategy(video_frames, self.session.images().len()) {
+            options.pairs = pairs;
         }
         options
     }
 
     /// Runs the whole sparse reconstruction on the photos taken in so far.
-    /// `video_window` above 0 matches each photo with the next that many
-    /// only (frames of a video, in order); 0 chooses by the count.
+    /// `video_frames`: how many of the photos were sampled from a video;
+    /// when all are, and many, each is matched with the next few only
+    /// ([`crate::session::video::pair_window`]); else the count chooses.
     /// Emits `stage` and `model` events as it goes; returns `{ images,
     /// registered, points, models, unregistered: [{ name, reason }] }`.
-    pub fn reconstruct(&mut self, video_window: usize) -> Result<JsValue, JsError> {
+    pub fn reconstruct(&mut self, video_frames: usize) -> Result<JsValue, JsError> {
+        let options = self.options(video_frames);
         let mut progress = EventProgress { on_event: &self.on_event, last: (String::new(), usize::MAX) };
-        self.session
-            .reconstruct(&Self::options(video_window), &mut progress)
-            .map_err(|e| JsError::new(&e.to_string()))?;
+        self.session.reconstruct(&options, &mut progress).map_err(|e| JsError::new(&e.to_string()))?;
         self.summary()
     }
 
@@ -303,12 +279,9 @@ impl Engine {
     /// pairs run anywhere ([`Engine::match_pairs`]), their results come back
     /// through [`Engine::add_pair_results`], and
     /// [`Engine::reconstruct_planned`] maps them in pair order.
-    pub fn plan_pairs(&mut self, video_window: usize) -> Result<usize, JsError> {
-        Ok(self
-            .session
-            .plan_pairs(&Self::options(video_window))
-            .map_err(|e| JsError::new(&e.to_string()))?
-            .pair_count())
+    pub fn plan_pairs(&mut self, video_frames: usize) -> Result<usize, JsError> {
+        let options = self.options(video_frames);
+        Ok(self.session.plan_pairs(&options).map_err(|e| JsError::new(&e.to_string()))?.pair_count())
     }
 
     /// The planned pairs with every image's keypoints and descriptors, as bytes.

@@ -18,6 +18,7 @@
 
 pub mod engine;
 pub mod radiance;
+pub mod video;
 pub mod view;
 
 use std::sync::Mutex;
@@ -74,6 +75,26 @@ pub(crate) fn gpu_detail(err: &crate::Error) -> String {
 
 pub(crate) fn js_error(context: &str, err: impl std::fmt::Display) -> JsError {
     JsError::new(&format!("{context}: {err}"))
+}
+
+/// The JS value of a message or event the core builds
+/// ([`crate::session::protocol`]): objects keep their key order.
+pub(crate) fn js_value(json: &crate::io::json::Json) -> JsValue {
+    use crate::io::json::Json;
+    match json {
+        Json::Null => JsValue::NULL,
+        Json::Bool(b) => (*b).into(),
+        Json::Number(n) => (*n).into(),
+        Json::String(s) => s.into(),
+        Json::Array(items) => items.iter().map(js_value).collect::<js_sys::Array>().into(),
+        Json::Object(fields) => {
+            let object = js_sys::Object::new();
+            for (key, value) in fields {
+                let _ = js_sys::Reflect::set(&object, &key.into(), &js_value(value));
+            }
+            object.into()
+        }
+    }
 }
 
 /// Builds `{ type, ...fields }` for the shell.

@@ -7,8 +7,9 @@ use wasm_bindgen::prelude::*;
 use wasm_bindgen::JsCast;
 use web_sys::{OffscreenCanvas, OffscreenCanvasRenderingContext2d};
 
-use super::{event_object, gpu_detail, js_error};
+use super::{event_object, gpu_detail, js_error, js_value};
 use crate::gpu::GpuContext;
+use crate::session::Event;
 use crate::view::{
     cpu_points, gpu_points::GpuPointRenderer, OrbitCamera, PointCloud, BACKGROUND_RGBA, DEFAULT_POINT_PX,
 };
@@ -63,15 +64,14 @@ impl App {
                     .ok_or_else(|| JsError::new("WebGPU canvas: the adapter cannot present to this canvas"))?;
                 surface.configure(&gpu.device, &config);
                 let points = GpuPointRenderer::new(&gpu.device, config.format);
-                let event = event_object(
-                    "backend",
-                    &[
-                        ("backend", "webgpu".into()),
-                        ("adapter", gpu.report.to_string().into()),
-                        ("software", gpu.report.is_software.into()),
-                        ("maxBufferMiB", ((gpu.report.max_buffer_size >> 20) as f64).into()),
-                    ],
-                );
+                let event = Event::Backend {
+                    backend: "webgpu",
+                    adapter: Some(gpu.report.to_string()),
+                    software: Some(gpu.report.is_software),
+                    max_buffer_mib: Some((gpu.report.max_buffer_size >> 20) as f64),
+                    message: None,
+                    detail: None,
+                };
                 (Renderer::Gpu { gpu, surface, config, points }, event)
             }
             Err(err) => {
@@ -81,14 +81,14 @@ impl App {
                     .ok_or_else(|| JsError::new("the canvas has no 2D context"))?
                     .dyn_into::<OffscreenCanvasRenderingContext2d>()
                     .map_err(|_| JsError::new("the canvas's 2D context has an unexpected type"))?;
-                let event = event_object(
-                    "backend",
-                    &[
-                        ("backend", "cpu".into()),
-                        ("message", NO_WEBGPU_MESSAGE.into()),
-                        ("detail", gpu_detail(&err).into()),
-                    ],
-                );
+                let event = Event::Backend {
+                    backend: "cpu",
+                    adapter: None,
+                    software: None,
+                    max_buffer_mib: None,
+                    message: Some(NO_WEBGPU_MESSAGE.to_string()),
+                    detail: Some(gpu_detail(&err)),
+                };
                 (Renderer::Cpu { context }, event)
             }
         };
@@ -101,7 +101,7 @@ impl App {
             cloud_changed: true,
             on_event,
         };
-        app.emit(backend_event);
+        app.emit(js_value(&backend_event.to_json()));
         Ok(app)
     }
 

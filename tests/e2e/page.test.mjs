@@ -204,3 +204,26 @@ test('a panic in the core is shown on the page, and the engine is restarted, not
     await browser.close();
   }
 });
+
+test('a message of a type no worker knows is reported on the page, and the work goes on', async () => {
+  const browser = await launch({ webgpu: false });
+  try {
+    const { page, errors } = await openPage(browser);
+    await page.evaluate(() => {
+      window.instant3d.debugMessage('compute', { type: 'no-such-message' });
+      window.instant3d.debugMessage('view', { type: 'nor-this-one' });
+    });
+    await page.waitForFunction(() => (document.getElementById('log').textContent.match(/unknown type/g) || []).length >= 2, null, { timeout: 30_000 });
+    const log = await page.textContent('#log');
+    assert.match(log, /the compute worker got a message of unknown type "no-such-message"/);
+    assert.match(log, /the view worker got a message of unknown type "nor-this-one"/);
+    // Neither worker stopped: the engine was not restarted, and photos still load.
+    assert.doesNotMatch(await page.textContent('#notice'), /restarted/);
+    await page.setInputFiles('#file-input', [fileFrom(dataset('temple-ring/templeR0001.png'), 'image/png')]);
+    await page.waitForFunction(() => document.getElementById('status').dataset.stage === 'ready', null, { timeout: 60_000 });
+    assert.equal((await status(page)).images, '1');
+    assert.deepEqual(errors.filter((e) => !/unknown type/.test(e)), [], 'no other errors in the console');
+  } finally {
+    await browser.close();
+  }
+});
