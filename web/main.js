@@ -56,6 +56,8 @@ const ESTIMATE_MEMORY = DEVICE_MEMORY || (IOS ? 2.5 : 0);
 const state = {
   stage: 'loading', images: 0, rejected: 0, pending: 0, points: 0, registered: 0,
   backend: '', error: '', seconds: '',
+  // Whether the last model passed the core's sanity checks: yes, no, or '' before one.
+  reliable: '',
   // The radiance field: off, starting, training, paused, trained, failed.
   nerf: 'off', nerfBackend: '', nerfSteps: 0, nerfPsnr: '', nerfSamplesPerSecond: 0, mesh: 0,
   memoryMiB: 0,
@@ -576,7 +578,7 @@ function startReconstruction() {
   loggedStages.clear();
   resetRadiance();
   resetPlacement();
-  setState({ stage: 'matching', registered: 0, error: '', seconds: '' }, 'Starting the reconstruction…');
+  setState({ stage: 'matching', registered: 0, error: '', seconds: '', reliable: '' }, 'Starting the reconstruction…');
   // How many photos are frames of a video: the core matches the frames of a
   // long one in sequence (src/session/video.rs, pair_window).
   if (PAIRS_IN_POOL) computeWorker.postMessage({ type: 'plan-pairs', videoFrames, run: ++pairRunId, share: pool.length > 0 });
@@ -676,9 +678,15 @@ function onReconstructed(summary) {
   progressEl.hidden = true;
   const models = summary.models > 1 ? ` in ${summary.models} separate models` : '';
   setState({ stage: 'done', registered: summary.registered, seconds },
-    `Done: ${summary.registered} of ${summary.images} photos placed${models}, ${summary.points} points, ${seconds} s`);
+    `Done: ${summary.registered} of ${summary.images} photos placed${models}, ${summary.points} points, ${seconds} s${summary.reliable ? '' : ' (unreliable: see the notice)'}`);
   log(`Reconstructed ${summary.registered} of ${summary.images} photos, ${summary.points} points, in ${seconds} s`);
   for (const { name, reason } of summary.unregistered) log(`${name} was not placed: ${reason}`, 'bad');
+  // A model that failed the core's sanity checks is shown, and said to be unreliable, with why.
+  setState({ reliable: summary.reliable ? 'yes' : 'no' });
+  if (!summary.reliable) {
+    showNotice(summary.reliability, false);
+    log(summary.reliability, 'bad');
+  }
   capture.onReconstructed(summary);
   downloadsEl.hidden = false;
   if (NERF_MODE !== 'off' && summary.registered >= 2) {

@@ -4,7 +4,7 @@
 // and not there, or there and not here. Keep one typedef a line.
 //
 // Types JS alone builds: ArrayBuffer (a transferred buffer), OffscreenCanvas,
-// and the objects wasm calls return (DevicePlan, MemoryEstimate, Summary),
+// and the objects wasm calls return (DevicePlan, MemoryEstimate, the opened summary),
 // passed on as they are.
 
 /** @typedef {{ memory: number, ios: boolean, workers: number }} DeviceFacts */
@@ -50,7 +50,8 @@
 /** @typedef {{ type: 'pair-step', run: number, stage: string, n: number }} PairStep */
 /** @typedef {{ type: 'pairs-matched', run: number, start: number, end: number, bytes: Uint8Array }} PairsMatched */
 /** @typedef {{ type: 'pairs-failed', run: number, message: string }} PairsFailed */
-/** @typedef {{ type: 'reconstructed', summary: Object }} Reconstructed */
+/** @typedef {{ images: number, registered: number, points: number, models: number, unregistered: Array<{name: string, reason: string}>, reliable: boolean, reasons: string[], reliability: string }} Summary */
+/** @typedef {{ type: 'reconstructed', summary: Summary }} Reconstructed */
 /** @typedef {{ type: 'reconstruct-failed', message: string }} ReconstructFailed */
 /** @typedef {{ type: 'export', kind: string, silent: boolean, bytes: Uint8Array }} ExportReply */
 /** @typedef {{ type: 'export-failed', kind: string, message: string }} ExportFailed */

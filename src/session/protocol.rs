@@ -156,6 +156,44 @@ impl ToJson for DeviceFacts {
     }
 }
 
+/// What a finished reconstruction comes to ([`super::Session::summary`]),
+/// the `summary` of a `reconstructed` message: the counts, the photos left
+/// out with the reason, and whether the model passed the sanity checks
+/// (`sfm::sanity`): when not, `reliability` says why, for the page to show.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Summary {
+    pub images: usize,
+    pub registered: usize,
+    pub points: usize,
+    pub models: usize,
+    /// Each photo in no model, with why: `{ name, reason }` in JS.
+    pub unregistered: Vec<(String, String)>,
+    /// Every reason the model is not to be trusted; empty when it passed.
+    pub reasons: Vec<String>,
+    /// One sentence of the reasons for the page; empty when reliable.
+    pub reliability: String,
+}
+
+impl ToJson for Summary {
+    fn to_json(&self) -> Json {
+        let unregistered = self
+            .unregistered
+            .iter()
+            .map(|(name, reason)| Json::object([("name", name.to_json()), ("reason", reason.to_json())]))
+            .collect();
+        Json::object([
+            ("images", self.images.to_json()),
+            ("registered", self.registered.to_json()),
+            ("points", self.points.to_json()),
+            ("models", self.models.to_json()),
+            ("unregistered", Json::Array(unregistered)),
+            ("reliable", self.reasons.is_empty().to_json()),
+            ("reasons", self.reasons.to_json()),
+            ("reliability", self.reliability.to_json()),
+        ])
+    }
+}
+
 messages! {
     /// The page to a compute worker (the primary, or one of the pool).
     #[derive(Debug, Clone, PartialEq)]
@@ -222,8 +260,7 @@ messages! {
         PairStep = "pair-step" { run "run": usize, stage "stage": String, n "n": usize },
         PairsMatched = "pairs-matched" { run "run": usize, start "start": usize, end "end": usize, bytes "bytes": Bytes },
         PairsFailed = "pairs-failed" { run "run": usize, message "message": String },
-        /// `summary` is `Engine.reconstruct`'s.
-        Reconstructed = "reconstructed" { summary "summary": JsOnly },
+        Reconstructed = "reconstructed" { summary "summary": Summary },
         ReconstructFailed = "reconstruct-failed" { message "message": String },
         Export = "export" { kind "kind": String, silent "silent": bool, bytes "bytes": Bytes },
         ExportFailed = "export-failed" { kind "kind": String, message "message": String },
@@ -511,6 +548,40 @@ mod tests {
                 "session::protocol has 'mesh-making', which no shell file builds or reads",
             ]
         );
+    }
+
+    /// The fields of a typedef without a `type` (a message's payload) in `text`.
+    fn js_payload(text: &str, name: &str) -> Option<BTreeSet<String>> {
+        let line =
+            text.lines().find(|l| l.contains("@typedef {{") && l.trim_end().ends_with(&format!("}} {name} */")))?;
+        let body = &line[line.find("{{")? + 2..line.rfind("}}")?];
+        Some(keys(body).into_iter().collect())
+    }
+
+    /// Where the payload typedefs of `text` differ from what Rust writes.
+    fn payload_differences(text: &str) -> Vec<String> {
+        let rust = [("Summary", Summary::default().to_json()), ("DeviceFacts", DeviceFacts::default().to_json())];
+        let mut out = Vec::new();
+        for (name, json) in rust {
+            let Json::Object(fields) = json else { unreachable!("payloads are objects") };
+            let fields: BTreeSet<String> = fields.into_iter().map(|(k, _)| k).collect();
+            match js_payload(text, name) {
+                None => out.push(format!("web/protocol.js has no @typedef {name}")),
+                Some(js) if js != fields => {
+                    out.push(format!("{name}: Rust writes fields {fields:?}, web/protocol.js has {js:?}"))
+                }
+                Some(_) => {}
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn payloads_rust_writes_are_typed_in_protocol_js_field_for_field() {
+        assert_eq!(payload_differences(PROTOCOL_JS), Vec::<String>::new());
+        let renamed = PROTOCOL_JS.replace("reliable: boolean", "trusted: boolean");
+        assert_eq!(payload_differences(&renamed).len(), 1, "{:?}", payload_differences(&renamed));
+        assert!(payload_differences(&renamed)[0].starts_with("Summary: Rust writes fields"));
     }
 
     #[test]

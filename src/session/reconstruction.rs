@@ -9,6 +9,7 @@ use std::collections::BTreeMap;
 
 use nalgebra::Vector2;
 
+use super::protocol::Summary;
 use super::Session;
 use crate::error::{Error, Result};
 use crate::geometry::camera::CameraModel;
@@ -218,6 +219,22 @@ impl Session {
         self.model.as_ref()
     }
 
+    /// The last reconstruction in a few figures, with whether it is to be
+    /// trusted: what the page says when it is done.
+    pub fn summary(&self) -> Result<Summary> {
+        let model = self.require_model()?;
+        let reliability = &model.report.mapper.reliability;
+        Ok(Summary {
+            images: self.images.len(),
+            registered: model.recon.images.len(),
+            points: model.recon.points3d.len(),
+            models: 1 + model.other_models.len(),
+            unregistered: model.unregistered.clone(),
+            reasons: reliability.reasons.clone(),
+            reliability: reliability.message(),
+        })
+    }
+
     pub(super) fn require_model(&self) -> Result<&SessionModel> {
         self.model.as_ref().ok_or_else(|| Error::InvalidInput { detail: NO_MODEL.into() })
     }
@@ -378,6 +395,7 @@ impl Session {
 mod tests {
     use super::*;
     use crate::io::zip::read_stored_zip;
+    use crate::session::protocol::ToJson;
     use crate::synthetic::render::demo_sample;
 
     #[derive(Default)]
@@ -469,5 +487,21 @@ mod tests {
         assert!(transforms.contains("transform_matrix"));
         let report = session.report_json().unwrap();
         assert!(report.contains("\"files_skipped\": 1") || report.contains("\"files_skipped\":1"), "{report}");
+
+        // The page's summary: the same counts, and the sample passes the sanity checks.
+        let summary = session.summary().unwrap();
+        let recon = &session.model().unwrap().recon;
+        assert_eq!((summary.images, summary.registered, summary.points), (n, recon.images.len(), recon.points3d.len()));
+        assert_eq!(summary.unregistered, session.model().unwrap().unregistered);
+        assert!(summary.reasons.is_empty() && summary.reliability.is_empty(), "{summary:?}");
+        assert_eq!(summary.to_json().get("reliable"), Some(&Json::Bool(true)));
+        // A model that failed them says so, and why, in the summary as in the report.
+        let why = "the cameras do not look at a common scene".to_string();
+        session.model.as_mut().unwrap().report.mapper.reliability.reasons.push(why.clone());
+        let summary = session.summary().unwrap();
+        assert_eq!(summary.reasons, [why.clone()]);
+        assert_eq!(summary.to_json().get("reliable"), Some(&Json::Bool(false)));
+        assert!(summary.reliability.contains("unreliable") && summary.reliability.contains(&why), "{summary:?}");
+        assert!(session.report_json().unwrap().contains(&why));
     }
 }

@@ -10,6 +10,7 @@ use super::{event_object, js_error, js_value};
 use crate::geometry::reconstruction::ImageId;
 use crate::geometry::Reconstruction;
 use crate::io::image::{browser_may_decode, sniff_format, DecodedImage};
+use crate::session::protocol::ToJson;
 use crate::session::{Event, Progress, Session};
 use crate::sfm::pipeline::PipelineOptions;
 use crate::view::{model_cloud, PointCloud};
@@ -264,8 +265,9 @@ impl Engine {
     /// `video_frames`: how many of the photos were sampled from a video;
     /// when all are, and many, each is matched with the next few only
     /// ([`crate::session::video::pair_window`]); else the count chooses.
-    /// Emits `stage` and `model` events as it goes; returns `{ images,
-    /// registered, points, models, unregistered: [{ name, reason }] }`.
+    /// Emits `stage` and `model` events as it goes; returns the summary
+    /// ([`crate::session::protocol::Summary`]: the counts, the photos left
+    /// out and why, and whether the model is reliable).
     pub fn reconstruct(&mut self, video_frames: usize) -> Result<JsValue, JsError> {
         let options = self.options(video_frames);
         let mut progress = EventProgress { on_event: &self.on_event, last: (String::new(), usize::MAX) };
@@ -340,22 +342,8 @@ impl Engine {
     }
 
     fn summary(&self) -> Result<JsValue, JsError> {
-        let model = self.session.model().ok_or_else(|| JsError::new("no reconstruction yet"))?;
-        let images = self.session.images().len();
-        let unregistered = js_sys::Array::new();
-        for (name, reason) in &model.unregistered {
-            unregistered.push(&event_object("unregistered", &[("name", name.into()), ("reason", reason.into())]));
-        }
-        Ok(event_object(
-            "reconstructed",
-            &[
-                ("images", (images as f64).into()),
-                ("registered", (model.recon.images.len() as f64).into()),
-                ("points", (model.recon.points3d.len() as f64).into()),
-                ("models", (1.0 + model.other_models.len() as f64).into()),
-                ("unregistered", unregistered.into()),
-            ],
-        ))
+        let summary = self.session.summary().map_err(|e| JsError::new(&e.to_string()))?;
+        Ok(js_value(&summary.to_json()))
     }
 
     /// The final model as the view shows it.
