@@ -49,8 +49,7 @@ fn to_original(image: &IntakeImage, features: &SiftFeatures) -> Vec<[f64; 2]> {
 }
 
 fn load(path: &Path, intake_options: &IntakeOptions, sift: &SiftOptions) -> Result<Side> {
-    let bytes =
-        std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let image = intake(&path.display().to_string(), &bytes, intake_options)?;
     let grey = &image.grey;
     let features = detect_and_describe(grey.width as usize, grey.height as usize, &grey.pixels, sift)?;
@@ -97,8 +96,7 @@ pub fn run_match(args: &MatchArgs) -> Result<String> {
             ),
         ),
     ]);
-    std::fs::write(&args.json, json.to_compact_string() + "\n")
-        .map_err(|e| Error::io(&args.json, e))?;
+    std::fs::write(&args.json, json.to_compact_string() + "\n").map_err(|e| Error::io(&args.json, e))?;
     Ok(format!(
         "{} and {} keypoints, {} matches; wrote {}",
         a.keypoints.len(),
@@ -151,8 +149,7 @@ pub fn extract(args: &ExtractArgs) -> Result<String> {
     files.sort();
     let started = std::time::Instant::now();
     let one = |path: &PathBuf| -> Result<usize> {
-        let bytes =
-            std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
         let image = intake(&path.display().to_string(), &bytes, &intake_options)?;
         Ok(detect_and_describe(image.grey.width as usize, image.grey.height as usize, &image.grey.pixels, &sift)?.len())
     };
@@ -160,8 +157,7 @@ pub fn extract(args: &ExtractArgs) -> Result<String> {
         let gpu = pollster::block_on(crate::gpu::GpuContext::request())?;
         let mut counts = Vec::new();
         for path in &files {
-            let bytes = std::fs::read(path)
-                .map_err(|e| Error::io(path, e))?;
+            let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
             let image = intake(&path.display().to_string(), &bytes, &intake_options)?;
             let g = &image.grey;
             counts.push(
@@ -178,7 +174,9 @@ pub fn extract(args: &ExtractArgs) -> Result<String> {
         counts
     } else {
         // Photos and each photo's rows share one pool of `threads`.
-        crate::parallel::with_threads(threads, || crate::parallel::map(&files, one)).into_iter().collect::<Result<_>>()?
+        crate::parallel::with_threads(threads, || crate::parallel::map(&files, one))
+            .into_iter()
+            .collect::<Result<_>>()?
     };
     let seconds = started.elapsed().as_secs_f64();
     let total: usize = counts.iter().sum();

@@ -36,7 +36,6 @@ const DEFAULT_FACES: usize = 300_000;
 const PREVIEWS: usize = 4;
 const PREVIEW_BACKGROUND: [u8; 3] = [255, 255, 255];
 
-
 fn write(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::write(path, bytes).map_err(|e| Error::io(path, e))
 }

@@ -206,7 +206,6 @@ fn gpu() -> String {
     }
 }
 
-
 /// A non-negative finite number of seconds (or any such value).
 fn non_negative(text: &str) -> std::result::Result<f64, String> {
     text.parse::<f64>().ok().filter(|x| x.is_finite() && *x >= 0.0).ok_or_else(|| "takes a number, 0 or more".into())
@@ -279,7 +278,19 @@ mod tests {
     fn the_command_lines_xtask_runs_still_parse() {
         let lines: &[&[&str]] = &[
             &["nerf", "lego", "--out", "o", "--seconds", "60", "--eval-at", "10,30", "--threads", "2"],
-            &["reconstruct", "i", "--out", "o", "--single-camera", "--threads", "2", "--max-image-size", "1600", "--max-features", "8192"],
+            &[
+                "reconstruct",
+                "i",
+                "--out",
+                "o",
+                "--single-camera",
+                "--threads",
+                "2",
+                "--max-image-size",
+                "1600",
+                "--max-features",
+                "8192",
+            ],
             &["reconstruct", "i", "--threads", "2", "--out", "o"],
             &["eval-sfm", "m", "--middlebury", "templeR_par.txt", "--size", "640x480"],
             &["eval-sfm", "m", "--transforms", "t.json", "--size", "1600x1200"],
@@ -287,11 +298,39 @@ mod tests {
             &["sample", "s"],
             &["mesh", "--analytic", "--resolution", "256", "--out", "o"],
             &["mesh", "lego", "--seconds", "60", "--resolution", "256", "--out", "o"],
-            &["mesh", "r", "--seconds", "60", "--threads", "2", "--align-middlebury", "p.txt", "--reference-box", "-0.023121,-0.038009,-0.091940,0.078626,0.121636,-0.017395", "--background", "0,0,0", "--out", "o"],
+            &[
+                "mesh",
+                "r",
+                "--seconds",
+                "60",
+                "--threads",
+                "2",
+                "--align-middlebury",
+                "p.txt",
+                "--reference-box",
+                "-0.023121,-0.038009,-0.091940,0.078626,0.121636,-0.017395",
+                "--background",
+                "0,0,0",
+                "--out",
+                "o",
+            ],
             &["eval-features", "graf", "--peer", "peer"],
             &["extract", "i", "--threads", "2", "--max-image-size", "1600"],
             &["extract", "i", "--gpu", "--max-image-size", "1600"],
-            &["nerf-compare", "lego", "--seconds", "20", "--max-side", "100", "--test-views", "4", "--rays", "256", "--threads", "2"],
+            &[
+                "nerf-compare",
+                "lego",
+                "--seconds",
+                "20",
+                "--max-side",
+                "100",
+                "--test-views",
+                "4",
+                "--rays",
+                "256",
+                "--threads",
+                "2",
+            ],
         ];
         for line in lines {
             parse(std::iter::once("instant3d").chain(line.iter().copied())).unwrap_or_else(|e| panic!("{line:?}: {e}"));

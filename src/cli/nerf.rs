@@ -32,7 +32,6 @@ const PROGRESS_EVERY: usize = 20;
 /// Evaluation background: white, as NeRF-synthetic scores are reported.
 const WHITE: [f32; 3] = [1.0; 3];
 
-
 /// Train the hash-grid NeRF on a transforms.json scene.
 #[derive(Args, Debug, Clone, PartialEq)]
 pub struct NerfArgs {

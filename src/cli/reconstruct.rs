@@ -114,7 +114,6 @@ impl ReconstructArgs {
     }
 }
 
-
 /// The session's events as lines: a bar per stage on a terminal, a plain
 /// line per stage (and per tenth of it) otherwise; sums the wall time spent
 /// in each stage, in the order the stages first ran.
