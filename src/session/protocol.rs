@@ -328,6 +328,9 @@ messages! {
     }
 }
 
+/// A channel's message types, each with its field names as JS spells them.
+pub type ChannelTypes = &'static [(&'static str, &'static [&'static str])];
+
 /// Every message of the page, by the channel it travels.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Message {
@@ -339,7 +342,7 @@ pub enum Message {
 
 impl Message {
     /// Each channel's name in `web/protocol.js` with its types.
-    pub const CHANNELS: [(&'static str, &'static [(&'static str, &'static [&'static str])]); 5] = [
+    pub const CHANNELS: [(&'static str, ChannelTypes); 5] = [
         ("ToCompute", ToCompute::TYPES),
         ("FromCompute", FromCompute::TYPES),
         ("ToView", ToView::TYPES),

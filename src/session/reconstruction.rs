@@ -601,7 +601,7 @@ mod tests {
         let why = "the cameras do not look at a common scene".to_string();
         session.model.as_mut().unwrap().report.mapper.reliability.reasons.push(why.clone());
         let summary = session.summary().unwrap();
-        assert_eq!(summary.reasons, [why.clone()]);
+        assert_eq!(summary.reasons, std::slice::from_ref(&why));
         assert_eq!(summary.to_json().get("reliable"), Some(&Json::Bool(false)));
         assert!(summary.reliability.contains("unreliable") && summary.reliability.contains(&why), "{summary:?}");
         assert!(session.report_json().unwrap().contains(&why));
