@@ -17,13 +17,9 @@ const APT_PACKAGES: &[(&str, &str)] = &[
     ("webp", "cwebp: the phone-photo test makes a WebP with an EXIF chunk"),
     ("libavif-bin", "avifenc: the phone-photo test makes an AVIF with an Exif item"),
     ("libimage-exiftool-perl", "exiftool: the phone-photo test checks and writes the EXIF the encoders carry over"),
+    ("colmap", "COLMAP 3.8: tests/formats_colmap.rs has it read the models we write (26 MB, about 25 s to install)"),
 ];
 
-/// Debian packages only the benchmarks need: the peers they run side by
-/// side with ours. Not part of `ensure`, so the test command does not pay
-/// for COLMAP's install (Qt, Ceres, Boost) that no test uses.
-const PEER_APT_PACKAGES: &[(&str, &str)] =
-    &[("colmap", "COLMAP 3.8, the peer our models and benchmarks are checked against")];
 
 pub fn run() -> Result {
     ensure()
@@ -104,15 +100,10 @@ fn ensure_wasm_bindgen_cli(done: &mut Vec<String>) -> Result {
     Ok(())
 }
 
-/// [`ensure`], then the peers the benchmarks compare with (COLMAP 3.8).
+/// What the benchmarks need: [`ensure`] already installs their apt peer,
+/// COLMAP 3.8 (a test runs it too).
 pub fn ensure_peers() -> Result {
-    ensure()?;
-    let mut done = Vec::new();
-    ensure_apt_packages(PEER_APT_PACKAGES, &mut done)?;
-    if !done.is_empty() {
-        println!("setup: installed {}", done.join(", "));
-    }
-    Ok(())
+    ensure()
 }
 
 fn missing_apt_packages(packages: &[(&'static str, &str)]) -> Vec<&'static str> {
