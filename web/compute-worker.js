@@ -104,8 +104,10 @@ async function drawView(force = false) {
     const rgba = await nerf.field.render(c.eye, c.target, c.fovY, width, height);
     const ms = performance.now() - started;
     // Keep moving frames near MOVING_FRAME_MS: cost goes with the pixel count.
+    // The floor is 16 px: on a 2-core machine a 32 px frame of the CPU field
+    // took 67 ms, and the drag fell to 9.4 frames a second.
     const factor = Math.min(1.25, Math.max(0.7, Math.sqrt(MOVING_FRAME_MS / Math.max(1, ms))));
-    nerf.movingPx = Math.min(480, Math.max(32, Math.round(nerf.movingPx * factor)));
+    nerf.movingPx = Math.min(480, Math.max(16, Math.round(nerf.movingPx * factor)));
     nerf.shownKey = key;
     nerf.refinedKey = '';
     post({ type: 'radiance-frame', mode, width, height, rgba, ms }, [rgba.buffer]);

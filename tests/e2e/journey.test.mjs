@@ -40,16 +40,21 @@ for (const webgpu of [true, false]) {
 
   test(`journey ${mode}: the sample button reconstructs, the view shows points and frusta, a radiance field trains, downloads work`, { timeout: 900_000 }, async () => {
     const browser = await launch({ webgpu });
+    const started = Date.now();
+    // Where the time goes, for the suite's budget: each phase's end, in seconds from the start.
+    const phase = (what) => console.log(`journey ${mode}: ${what} at ${((Date.now() - started) / 1000).toFixed(1)} s`);
     try {
       // SwiftShader's WebGPU trains ~100x slower than the CPU path (which
       // the page picks there by itself): ?nerf=gpu makes it train there anyway.
-      const { page, errors } = await openPage(browser, webgpu ? '?nerf=gpu&nerfSteps=3' : '?nerfSteps=100');
+      const { page, errors } = await openPage(browser, webgpu ? '?nerf=gpu&nerfSteps=3' : '?nerfSteps=40');
       assert.equal((await status(page)).stage, 'idle');
       assert.ok(await page.isDisabled('#reconstruct'), 'nothing to reconstruct yet');
       await page.click('#sample');
       // The model grows while it registers: catch it part way.
       await page.waitForFunction(() => Number(document.getElementById('status').dataset.registered) >= 3, null, { timeout: 300_000 });
+      phase('3 registered');
       await waitForStage(page, ['done', 'error', 'failed'], 300_000);
+      phase('reconstructed');
       const state = await status(page);
       assert.equal(state.stage, 'done', `the sample failed: ${state.error}`);
       assert.equal(state.images, '16');
@@ -68,15 +73,21 @@ for (const webgpu of [true, false]) {
       const download = page.waitForEvent('download');
       await page.click('#downloads button[data-kind="ply"]');
       assert.equal((await download).suggestedFilename(), 'points.ply');
+      phase('downloads checked');
 
       // The radiance field starts by itself, the view switches to it and it trains to the step budget.
-      await waitForNerf(page, 600_000);
+      const ticker = setInterval(() => status(page).then((d) => phase(`field ${d.nerf}, ${d.nerfSteps} steps, ${d.nerfPsnr} dB, view ${d.frame}`)).catch(() => {}), 15_000);
+      await waitForNerf(page, 600_000).finally(() => clearInterval(ticker));
+      phase('field trained');
       const trained = await status(page);
       assert.equal(trained.nerf, 'trained', await page.textContent('#radiance-status'));
       assert.equal(trained.nerfBackend, webgpu ? 'webgpu' : 'cpu');
       assert.equal(trained.view, 'nerf');
       const psnr = Number(trained.nerfPsnr);
-      // Measured: CPU 17.6 dB after 60 steps (the untrained field scores about 10 dB);
+      phase(`${trained.nerfSteps} steps, held-out ${trained.nerfPsnr} dB, ${trained.nerfSamplesPerSecond} samples/s`);
+      // Measured in the page: CPU 17.95 dB after 33 steps and 18.9 dB after 100 (the
+      // untrained field scores about 10 dB; 40 steps end before the first full-size
+      // resting frame, which training waits for: 100 cost the suite 75 s more);
       // 3 steps of 128 rays on SwiftShader about 13 dB.
       assert.ok(webgpu ? psnr > 10 : psnr > 15, `held-out PSNR ${trained.nerfPsnr} dB`);
       assert.match(await page.textContent('#radiance-status'), /Trained: \d+ steps, held-out view/);
@@ -86,10 +97,12 @@ for (const webgpu of [true, false]) {
       assert.ok(litPixels(fieldShot) > 0.05, `the NeRF view shows the scene (see ${nerfFile})`);
       const weights = await page.evaluate(() => window.instant3d.exportBytes('weights'));
       assert.ok(weights > 1_000_000, `the weight file holds the field (${weights} bytes)`);
+      phase('field drawn');
 
       if (!webgpu) {
         // At rest the NeRF view sharpens to the canvas's full size, tile by tile, centre first.
         await page.waitForFunction(() => Boolean(document.getElementById('status').dataset.refined), null, { timeout: 300_000 });
+        phase('view refined');
         const refined = (await status(page)).refined;
         const [, rw, rh] = refined.match(/^(\d+)x(\d+) /).map(Number);
         const fieldSize = await page.evaluate(() => [document.getElementById('field-view').width, document.getElementById('field-view').height]);
@@ -122,12 +135,14 @@ for (const webgpu of [true, false]) {
         await page.waitForFunction((done) => Number(document.getElementById('status').dataset.nerfSteps) > done, Number(trained.nerfSteps), { timeout: 120_000 });
         await page.click('#radiance-pause');
         await page.waitForFunction(() => ['paused', 'trained'].includes(document.getElementById('status').dataset.nerf), null, { timeout: 120_000 });
+        phase('trained more');
 
         // The mesh of the field, drawn from the orbit camera.
         await page.click('#view-modes button[data-mode="mesh"]');
         await page.waitForFunction(() => (document.getElementById('status').dataset.frame || '').startsWith('mesh') || document.getElementById('status').dataset.nerf === 'failed', null, { timeout: 300_000 });
         const meshed = await status(page);
         assert.ok(Number(meshed.mesh) > 1000, `mesh faces: ${meshed.mesh} (${await page.textContent('#radiance-status')})`);
+        phase('meshed');
         const meshFile = saveScreenshot('journey-mesh-cpu.png', await page.screenshot());
         assert.ok(litPixels(decodePng(await page.locator('#field-view').screenshot())) > 0.02, `the mesh is drawn (see ${meshFile})`);
         for (const kind of ['mesh-glb', 'mesh-obj', 'dense-ply']) {
@@ -149,6 +164,7 @@ for (const webgpu of [true, false]) {
         const reopenFile = saveScreenshot('journey-share-reopened-cpu.png', await fresh.page.screenshot());
         assert.ok(litPixels(decodePng(await fresh.page.locator('#field-view').screenshot())) > 0.05, `the opened field is drawn (see ${reopenFile})`);
         assert.deepEqual(fresh.errors, [], 'no errors in the console of the page that opened the share file');
+        phase('share file reopened');
       }
       assert.deepEqual(errors, [], 'no errors in the console');
     } finally {
@@ -157,7 +173,7 @@ for (const webgpu of [true, false]) {
   });
 }
 
-test('journey: a single photo is told to add more; junk files are reported while the temple ring reconstructs', { timeout: 900_000 }, async () => {
+test('journey: a single photo is told to add more; junk files are reported, Cancel keeps the photos, and the temple ring reconstructs', { timeout: 900_000 }, async () => {
   const browser = await launch({ webgpu: false });
   try {
     const { page, errors } = await openPage(browser, '?nerf=off');
@@ -186,6 +202,26 @@ test('journey: a single photo is told to add more; junk files are reported while
     const log = await page.textContent('#log');
     assert.match(log, /notes\.txt: .*not a photo Instant3D can read/);
     assert.match(log, /broken\.png: /);
+
+    // Cancel stops the reconstruction at once and keeps the photos (on these
+    // photos rather than the sample, whose views are rendered again after a
+    // cancel: that cost the suite a minute).
+    await page.click('#reconstruct');
+    await waitForStage(page, ['matching', 'verification', 'registration', 'bundle-adjustment'], 300_000);
+    assert.ok(await page.isVisible('#cancel'), 'Cancel shows while the work runs');
+    const cancelledAt = Date.now();
+    await page.click('#cancel');
+    await waitForStage(page, ['ready', 'error'], 120_000);
+    state = await status(page);
+    assert.equal(state.stage, 'ready', state.error);
+    assert.equal(state.images, '25', 'the photos are still loaded');
+    assert.ok(Date.now() - cancelledAt < 60_000, 'cancelling does not wait for the work to finish');
+    assert.ok(!(await page.isDisabled('#reconstruct')), 'Reconstruct can start again');
+    assert.ok(!(await page.isVisible('#cancel')));
+    assert.match(await page.textContent('#log'), /Cancelled\. The 25 photos stay loaded/);
+    saveScreenshot('journey-cancel-cpu.png', await page.screenshot());
+
+    // Started again, the same photos reconstruct.
     await page.click('#reconstruct');
     await waitForStage(page, ['done', 'error', 'failed'], 700_000);
     state = await status(page);
@@ -266,30 +302,6 @@ test('journey: a video walking around the temple is sampled into frames that rec
       return text.slice(at, at + 40);
     });
     assert.match(cameras, /# Number of cameras: 1\b/);
-    assert.deepEqual(errors, [], 'no errors in the console');
-  } finally {
-    await browser.close();
-  }
-});
-
-test('journey: Cancel stops a reconstruction at once and keeps the photos', { timeout: 600_000 }, async () => {
-  const browser = await launch({ webgpu: false });
-  try {
-    const { page, errors } = await openPage(browser);
-    await page.click('#sample');
-    await waitForStage(page, ['matching', 'verification', 'registration', 'bundle-adjustment'], 300_000);
-    assert.ok(await page.isVisible('#cancel'), 'Cancel shows while the work runs');
-    const cancelledAt = Date.now();
-    await page.click('#cancel');
-    await waitForStage(page, ['ready', 'error'], 120_000);
-    const state = await status(page);
-    assert.equal(state.stage, 'ready', state.error);
-    assert.equal(state.images, '16', 'the photos are still loaded');
-    assert.ok(Date.now() - cancelledAt < 60_000, 'cancelling does not wait for the work to finish');
-    assert.ok(!(await page.isDisabled('#reconstruct')), 'Reconstruct can start again');
-    assert.ok(!(await page.isVisible('#cancel')));
-    assert.match(await page.textContent('#log'), /Cancelled\. The 16 photos stay loaded/);
-    saveScreenshot('journey-cancel-cpu.png', await page.screenshot());
     assert.deepEqual(errors, [], 'no errors in the console');
   } finally {
     await browser.close();
