@@ -18,7 +18,7 @@ use crate::geometry::Camera;
 use crate::io::image::{decode, DecodedImage};
 use crate::io::json::Json;
 use crate::io::transforms_json::read_transforms_json;
-use crate::nerf::eval::{psnr, render_view, ssim, RgbImage};
+use crate::nerf::eval::{psnr, ssim, RgbImage};
 use crate::nerf::scene::SceneBox;
 use crate::nerf::trainer::{TrainOptions, TrainView, Trainer};
 
@@ -165,18 +165,7 @@ fn evaluate(trainer: &Trainer, views: &[TrainView], names: &[String], out_dir: O
     let (mut total_psnr, mut total_ssim) = (0.0, 0.0);
     for (view, name) in views.iter().zip(names) {
         let (w, h) = (view.image.width, view.image.height);
-        let image = render_view(
-            &trainer.field,
-            &trainer.occupancy,
-            &trainer.scene,
-            &view.camera,
-            &view.cam_from_world,
-            w,
-            h,
-            WHITE,
-            &trainer.options.march,
-            trainer.options.threads,
-        )?;
+        let image = trainer.render_over(&view.camera, &view.cam_from_world, w, h, WHITE)?;
         let truth = RgbImage::from_rgba_over(&view.image, WHITE);
         let (view_psnr, view_ssim) = (psnr(&image, &truth)?, ssim(&image, &truth)?);
         eprintln!("  {name}: PSNR {view_psnr:.2} dB, SSIM {view_ssim:.3}");
@@ -358,18 +347,7 @@ pub fn run(args: &NerfArgs) -> Result<String> {
         std::fs::create_dir_all(&novel_dir).map_err(|e| Error::io(&novel_dir, e))?;
         for (name, view) in novel_views(trainer.views(), args.novel_views) {
             let (w, h) = (view.image.width, view.image.height);
-            let image = render_view(
-                &trainer.field,
-                &trainer.occupancy,
-                &trainer.scene,
-                &view.camera,
-                &view.cam_from_world,
-                w,
-                h,
-                WHITE,
-                &trainer.options.march,
-                trainer.options.threads,
-            )?;
+            let image = trainer.render_over(&view.camera, &view.cam_from_world, w, h, WHITE)?;
             let path = novel_dir.join(format!("{name}.png"));
             std::fs::write(&path, crate::synthetic::render::encode_png(&image.to_rgba8())?)
                 .map_err(|e| Error::io(&path, e))?;

@@ -770,15 +770,12 @@ mod tests {
         assert_eq!(TrainOptions::for_scene(3.0).occupancy.cascades, 3);
     }
 
-    /// The Web Worker protocol: two single-thread trainers, each tracing
-    /// its half of every batch and applying the sum of both halves, end
-    /// with exactly the field one trainer gets from two gradient chunks.
-    #[test]
-    fn a_step_split_across_workers_equals_the_threaded_step() {
+    /// Four 16 x 16 views of random pixels on a ring round the origin.
+    fn noise_views(seed: u64) -> Vec<TrainView> {
         let camera = Camera::simple_pinhole(20.0, 16, 16);
         let poses = crate::synthetic::scene::camera_ring(4, 3.0, 1.0, &nalgebra::Vector3::zeros());
-        let mut rng = Rng::new(9);
-        let views: Vec<TrainView> = poses
+        let mut rng = Rng::new(seed);
+        poses
             .iter()
             .map(|p| TrainView {
                 camera: camera.clone(),
@@ -789,7 +786,15 @@ mod tests {
                     rgba: (0..16 * 16 * 4).map(|_| rng.below(256) as u8).collect(),
                 },
             })
-            .collect();
+            .collect()
+    }
+
+    /// The Web Worker protocol: two single-thread trainers, each tracing
+    /// its half of every batch and applying the sum of both halves, end
+    /// with exactly the field one trainer gets from two gradient chunks.
+    #[test]
+    fn a_step_split_across_workers_equals_the_threaded_step() {
+        let views = noise_views(9);
         let options = |gradient_chunks| TrainOptions {
             field: FieldOptions {
                 grid: crate::nerf::hash_grid::HashGridOptions {
@@ -838,21 +843,7 @@ mod tests {
     /// bit, through occupancy updates.
     #[test]
     fn the_field_after_steps_does_not_depend_on_the_threads() {
-        let camera = Camera::simple_pinhole(20.0, 16, 16);
-        let poses = crate::synthetic::scene::camera_ring(4, 3.0, 1.0, &nalgebra::Vector3::zeros());
-        let mut rng = Rng::new(4);
-        let views: Vec<TrainView> = poses
-            .iter()
-            .map(|p| TrainView {
-                camera: camera.clone(),
-                cam_from_world: *p,
-                image: DecodedImage {
-                    width: 16,
-                    height: 16,
-                    rgba: (0..16 * 16 * 4).map(|_| rng.below(256) as u8).collect(),
-                },
-            })
-            .collect();
+        let views = noise_views(4);
         let options = |threads| TrainOptions {
             field: FieldOptions {
                 grid: crate::nerf::hash_grid::HashGridOptions {

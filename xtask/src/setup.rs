@@ -20,7 +20,6 @@ const APT_PACKAGES: &[(&str, &str)] = &[
     ("colmap", "COLMAP 3.8: tests/formats_colmap.rs has it read the models we write (26 MB, about 25 s to install)"),
 ];
 
-
 pub fn run() -> Result {
     ensure()
 }

@@ -183,7 +183,10 @@ pub fn run(args: &[String]) -> Result {
     total += house_rules(&root, &mut summary);
     total += step(
         "native tests (GPU kernels on lavapipe)",
-        cargo(&root).args(["test", "--workspace", "--no-fail-fast"]).env("INSTANT3D_REQUIRE_GPU", "1").env("XDG_RUNTIME_DIR", &xdg),
+        cargo(&root)
+            .args(["test", "--workspace", "--no-fail-fast"])
+            .env("INSTANT3D_REQUIRE_GPU", "1")
+            .env("XDG_RUNTIME_DIR", &xdg),
         &mut summary,
     );
     // The page's release build comes first: the browser suite below runs in
