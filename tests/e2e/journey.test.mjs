@@ -46,7 +46,7 @@ for (const webgpu of [true, false]) {
     try {
       // SwiftShader's WebGPU trains ~100x slower than the CPU path (which
       // the page picks there by itself): ?nerf=gpu makes it train there anyway.
-      const { page, errors } = await openPage(browser, webgpu ? '?nerf=gpu&nerfSteps=3' : '?nerfSteps=40');
+      const { page, errors } = await openPage(browser, webgpu ? '?nerf=gpu&nerfSteps=1' : '?nerfSteps=40');
       assert.equal((await status(page)).stage, 'idle');
       assert.ok(await page.isDisabled('#reconstruct'), 'nothing to reconstruct yet');
       await page.click('#sample');
@@ -88,7 +88,8 @@ for (const webgpu of [true, false]) {
       // Measured in the page: CPU 17.95 dB after 33 steps and 18.9 dB after 100 (the
       // untrained field scores about 10 dB; 40 steps end before the first full-size
       // resting frame, which training waits for: 100 cost the suite 75 s more);
-      // 3 steps of 128 rays on SwiftShader about 13 dB.
+      // on SwiftShader a step takes about 45 s (3,050 samples/s): 1 step scored 11.5 dB,
+      // 3 steps 12.5 dB and 140 s.
       assert.ok(webgpu ? psnr > 10 : psnr > 15, `held-out PSNR ${trained.nerfPsnr} dB`);
       assert.match(await page.textContent('#radiance-status'), /Trained: \d+ steps, held-out view/);
       await page.waitForFunction(() => (document.getElementById('status').dataset.frame || '').startsWith('nerf'), null, { timeout: 120_000 });
