@@ -31,8 +31,9 @@ const SCORE_EVERY_MS = 8000;
 const REFRESH_EVERY_MS = 5000;
 const MOVING_PX = 64;
 const REST_AFTER_MS = 350;
-// A moving frame aims at this many milliseconds (20 frames a second).
-const MOVING_FRAME_MS = 50;
+// A moving frame aims at this many milliseconds: with the camera hops and
+// the drawing around it, 15 frames a second or more on 2 busy cores.
+const MOVING_FRAME_MS = 35;
 const TILE_PX = 64;
 // Tiles rendered before queued messages are let in.
 const TILE_TURN_MS = 100;
@@ -47,7 +48,7 @@ const nerf = {
   mode: 'points', camera: null, cameraAt: 0, shownKey: '', restPx: 160, scoredAt: 0, psnr: null,
   mesh: null, chain: Promise.resolve(), movingPx: MOVING_PX, pass: null, refinedKey: '', refinedAt: 0,
   refreshMs: REFRESH_EVERY_MS, budgetSeconds: TRAIN_BUDGET_S, stopReason: '', viewLooping: false,
-  shownAt: 0, trainedSeconds: 0, refine: true, trainedAt: 0,
+  shownAt: 0, trainedSeconds: 0, refine: true, trainedAt: 0, refineAfterS: REFINE_AFTER_S,
 };
 
 function withField(task) {
@@ -117,7 +118,7 @@ async function drawView(force = false) {
   const now = performance.now();
   // A field that has barely trained is mostly haze, slow to march and not
   // worth full size: previews only, refreshed, until it has had a while.
-  const young = !nerf.refine || (nerf.running && nerf.trainedSeconds < REFINE_AFTER_S);
+  const young = !nerf.refine || (nerf.running && nerf.trainedSeconds < nerf.refineAfterS);
   const [width, height] = scaled(c, nerf.restPx);
   const previewKey = cameraKey(`${width}x${height}`);
   const previewStale = young && nerf.running && now - nerf.shownAt > REFRESH_EVERY_MS;
@@ -347,6 +348,20 @@ const worker = serveMessages(async (/** @type {import('./protocol.js').ToCompute
       post({ type: 'prepared', seq: message.seq, name: message.name, entry }, [entry.buffer]);
       break;
     }
+    case 'prepare-sample': {
+      // Pool role: view `index` of the built-in sample, rendered here.
+      const name = `sample view ${message.index + 1}`;
+      let entry = null;
+      try {
+        entry = engine.prepare_sample_view(message.index);
+      } catch (err) {
+        if (has_panicked()) throw err;
+        post({ type: 'unprepared-frame', seq: message.seq, name, message: errorText(err) });
+        break;
+      }
+      post({ type: 'prepared', seq: message.seq, name, entry }, [entry.buffer]);
+      break;
+    }
     case 'entry': {
       engine.add_entry(new Uint8Array(message.entry));
       if (worker.pending() === 0 || engine.image_count() % 8 === 0) sendPreview();
@@ -363,12 +378,6 @@ const worker = serveMessages(async (/** @type {import('./protocol.js').ToCompute
       // The preview is redrawn once a batch of files is in, not per file.
       if (worker.pending() === 0 || engine.image_count() % 8 === 0) sendPreview();
       post({ type: 'file-done', name: message.name, images: engine.image_count(), rejected: engine.rejected_count(), memory: engine.memory_estimate(message.deviceMemory || 0) });
-      break;
-    }
-    case 'sample': {
-      engine.add_sample();
-      sendPreview();
-      post({ type: 'sample-done', start: Boolean(message.start), images: engine.image_count(), rejected: engine.rejected_count() });
       break;
     }
     case 'reconstruct': {
@@ -455,6 +464,7 @@ const worker = serveMessages(async (/** @type {import('./protocol.js').ToCompute
     case 'radiance-start': {
       try {
         // No step count: training stops on a plateau of the held-out score or its time budget.
+        nerf.refineAfterS = message.refineAfter || REFINE_AFTER_S;
         await startField(engine.radiance_start(), Boolean(message.gpu), message.maxSteps || Infinity);
       } catch (err) {
         if (has_panicked()) throw err;

@@ -5,7 +5,7 @@
 // played here where the browser can decode it, the core says which frames
 // to keep (its module is loaded on this thread only when a video comes).
 
-import initCore, { VideoSampler, video_frame_size, video_frames_per_second, video_probe_px, video_sharpness } from './pkg/instant3d.js';
+import initCore, { Engine, VideoSampler, video_frame_size, video_frames_per_second, video_probe_px, video_sharpness } from './pkg/instant3d.js';
 import { unknownMessage } from './protocol.js';
 
 const statusEl = document.getElementById('status');
@@ -37,10 +37,14 @@ document.documentElement.classList.toggle('touch', TOUCH);
 // Page options for automation and for people who want them:
 // ?nerf=cpu trains the radiance field on the CPU even with WebGPU,
 // ?nerf=off skips it, ?nerfSteps=N trains N steps (by default training
-// stops when the held-out score stops improving, or after ten minutes).
+// stops when the held-out score stops improving, or after ten minutes),
+// ?refineAfter=S sharpens the resting view to full size only after S seconds
+// of training (20 by default; a suite that checks the sharp view once sets it
+// past its training, so the view is not sharpened twice).
 const params = new URLSearchParams(location.search);
 const NERF_MODE = params.get('nerf') || 'auto';
 const NERF_STEPS = Math.max(0, Number(params.get('nerfSteps')) || 0);
+const REFINE_AFTER = Math.max(0, Number(params.get('refineAfter')) || 0);
 // ?pairs=primary matches and verifies every pair in the primary alone (the
 // path before the pool took the per-pair stage), for comparisons.
 const PAIRS_IN_POOL = params.get('pairs') !== 'primary';
@@ -176,6 +180,8 @@ let computeWorker = null;
 // with the same photos: the work stops at once and nothing loaded is lost.
 const kept = [];
 let sampleLoaded = false;
+// Whether the reconstruction starts by itself once the sample's views are in.
+let sampleStarting = false;
 
 // Photos are decoded and their features found by a pool of workers, one per
 // spare core (one wasm instance each), and the primary, and handed to it in the
@@ -341,7 +347,7 @@ function primaryDied(why) {
   const message = `The engine stopped (${why}) and was restarted; the ${state.images} photos are loaded again.`;
   showNotice(message, false);
   log(message, 'bad');
-  const pending = kept.length + (sampleLoaded ? 1 : 0);
+  const pending = kept.length;
   // With nothing to send again, the new engine's 'ready' brings the page back to idle.
   setState({ stage: pending ? 'decoding' : 'loading', pending, registered: 0 }, 'Restarted the engine: reloading the photos…');
 }
@@ -352,7 +358,6 @@ function restartPrimary() {
   startPrimary();
   resetRadiance();
   for (const message of kept) sendKept(message);
-  if (sampleLoaded) computeWorker.postMessage({ type: 'sample', start: false });
 }
 
 function resetRadiance() {
@@ -365,10 +370,11 @@ function resetRadiance() {
 }
 
 function cancel() {
+  sampleStarting = false;
   restartPrimary();
   progressEl.hidden = true;
   log(`Cancelled. The ${state.images} photos stay loaded; press Reconstruct to start again.`, 'bad');
-  setState({ stage: 'decoding', pending: kept.length + (sampleLoaded ? 1 : 0), registered: 0 }, 'Cancelled: reloading the photos…');
+  setState({ stage: 'decoding', pending: kept.length, registered: 0 }, 'Cancelled: reloading the photos…');
 }
 
 /** @param {MessageEvent<import('./protocol.js').FromCompute>} event */
@@ -401,20 +407,12 @@ function onComputeMessage({ data }) {
         log(data.memory.warning, 'bad');
       }
       maybeReady();
-      break;
-    case 'sample-done': {
-      sampleLoaded = true;
-      const views = data.images - state.images;
-      setState({ images: data.images, rejected: data.rejected });
-      if (data.start) {
-        log(`The sample: ${views} rendered views of a textured scene, made by Instant3D itself`);
+      if (sampleStarting && state.pending === 0) {
+        sampleStarting = false;
+        log(`The sample: ${Engine.sample_views()} rendered views of a textured scene, made by Instant3D itself`);
         startReconstruction();
-      } else {
-        setState({ pending: state.pending - 1 });
-        maybeReady();
       }
       break;
-    }
     case 'pairs-planned':
       onPairsPlanned(data);
       break;
@@ -694,7 +692,7 @@ function onReconstructed(summary) {
     // CPU path, so it is used only when asked for (?nerf=gpu).
     const gpu = state.backend === 'webgpu' && (NERF_MODE === 'gpu' || (NERF_MODE === 'auto' && !softwareAdapter));
     if (state.backend === 'webgpu' && !gpu && softwareAdapter) log('WebGPU is a software adapter here, so the radiance field trains on the CPU, which is faster (add ?nerf=gpu to the address to use WebGPU anyway)');
-    computeWorker.postMessage({ type: 'radiance-start', gpu, maxSteps: NERF_STEPS || undefined });
+    computeWorker.postMessage({ type: 'radiance-start', gpu, maxSteps: NERF_STEPS || undefined, refineAfter: REFINE_AFTER || undefined });
   }
 }
 
@@ -714,6 +712,7 @@ function setViewMode(mode) {
   viewMode = mode;
   for (const button of modesEl.querySelectorAll('button')) button.setAttribute('aria-pressed', String(button.dataset.mode === mode));
   fieldCanvas.hidden = mode === 'points';
+  viewWorker.postMessage({ type: 'covered', covered: mode !== 'points' });
   statusEl.dataset.view = mode;
   computeWorker.postMessage({ type: 'view-mode', mode });
   if (lastCamera) computeWorker.postMessage({ type: 'view-camera', camera: lastCamera });
@@ -794,9 +793,17 @@ pauseButton.addEventListener('click', () => {
 
 reconstructButton.addEventListener('click', startReconstruction);
 cancelButton.addEventListener('click', cancel);
-sampleButton.addEventListener('click', () => {
+// The sample's views are rendered a view per worker, like photos' features,
+// and the reconstruction starts once the last one is in. Its entries are
+// kept like photos', so a restart or Cancel does not render it again.
+sampleButton.addEventListener('click', async () => {
+  sampleLoaded = true;
   setState({ stage: 'decoding' }, 'Rendering the sample…');
-  computeWorker.postMessage({ type: 'sample', start: true });
+  await coreReady();
+  const views = Engine.sample_views();
+  sampleStarting = true;
+  setState({ pending: state.pending + views }, `Rendering the sample: ${views} views…`);
+  for (let index = 0; index < views; index++) featureWorker().postMessage({ type: 'prepare-sample', seq: nextSeq++, index });
 });
 
 // --- downloads ---------------------------------------------------------------
@@ -1114,7 +1121,7 @@ window.instant3d = {
     const listener = ({ data }) => {
       if (data.type === 'export' && data.kind === kind) {
         computeWorker.removeEventListener('message', listener);
-        resolve([...new Uint8Array(data.bytes.buffer || data.bytes)].length);
+        resolve((data.bytes.buffer || data.bytes).byteLength);
       }
     };
     computeWorker.addEventListener('message', listener);
@@ -1131,4 +1138,12 @@ window.instant3d = {
     computeWorker.addEventListener('message', listener);
     computeWorker.postMessage(exportMessage(kind, true));
   }),
+  // The same as base64: page.evaluate carries a string fast, while an array
+  // of the share file's 4.7 million numbers took most of 20 s.
+  exportBase64: async (kind) => {
+    const bytes = await window.instant3d.exportFile(kind);
+    let text = '';
+    for (let i = 0; i < bytes.length; i += 0x8000) text += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
+    return btoa(text);
+  },
 };

@@ -16,7 +16,7 @@
 /** @typedef {{ type: 'prepare-pixels', seq: number, name: string, width: number, height: number, rgba: ArrayBuffer }} PreparePixels */
 /** @typedef {{ type: 'entry', name: string, entry: Uint8Array, deviceMemory: number }} Entry */
 /** @typedef {{ type: 'file', name: string, bytes: ArrayBuffer, deviceMemory: number }} FileMessage */
-/** @typedef {{ type: 'sample', start: boolean }} Sample */
+/** @typedef {{ type: 'prepare-sample', seq: number, index: number }} PrepareSample */
 /** @typedef {{ type: 'reconstruct', videoFrames: number }} Reconstruct */
 /** @typedef {{ type: 'plan-pairs', videoFrames: number, run: number, share: boolean }} PlanPairs */
 /** @typedef {{ type: 'load-pairs', work: ArrayBuffer }} LoadPairs */
@@ -24,7 +24,7 @@
 /** @typedef {{ type: 'match-pairs', run: number, start: number, end: number }} MatchPairs */
 /** @typedef {{ type: 'pair-results', run: number, bytes: ArrayBuffer }} PairResults */
 /** @typedef {{ type: 'reconstruct-planned' }} ReconstructPlanned */
-/** @typedef {{ type: 'radiance-start', gpu: boolean, maxSteps?: number }} RadianceStart */
+/** @typedef {{ type: 'radiance-start', gpu: boolean, maxSteps?: number, refineAfter?: number }} RadianceStart */
 /** @typedef {{ type: 'radiance-pause' }} RadiancePause */
 /** @typedef {{ type: 'radiance-resume', more: boolean, moreSteps: number }} RadianceResume */
 /** @typedef {{ type: 'view-camera', camera: Camera }} ViewCamera */
@@ -35,7 +35,7 @@
 /** @typedef {{ type: 'open-share', name: string, bytes: ArrayBuffer }} OpenShare */
 /** @typedef {{ type: 'export', kind: string, silent: boolean }} ExportRequest */
 /** @typedef {{ type: 'debug-panic' }} DebugPanic */
-/** @typedef {ComputeInit|Prepare|PreparePixels|Entry|FileMessage|Sample|Reconstruct|PlanPairs|LoadPairs|DropPairs|MatchPairs|PairResults|ReconstructPlanned|RadianceStart|RadiancePause|RadianceResume|ViewCamera|ViewMode|RadianceExport|Turntable|Share|OpenShare|ExportRequest|DebugPanic} ToCompute */
+/** @typedef {ComputeInit|Prepare|PreparePixels|Entry|FileMessage|PrepareSample|Reconstruct|PlanPairs|LoadPairs|DropPairs|MatchPairs|PairResults|ReconstructPlanned|RadianceStart|RadiancePause|RadianceResume|ViewCamera|ViewMode|RadianceExport|Turntable|Share|OpenShare|ExportRequest|DebugPanic} ToCompute */
 
 // --- a compute worker to the page -----------------------------------------------
 /** @typedef {{ type: 'ready', role: string, device: Object }} ComputeReady */
@@ -45,7 +45,6 @@
 /** @typedef {{ type: 'event', event: CoreEvent }} ComputeEvent */
 /** @typedef {{ type: 'cloud', positions: Float32Array, colors: Uint8Array, frame: boolean }} Cloud */
 /** @typedef {{ type: 'file-done', name: string, images: number, rejected: number, memory: Object }} FileDone */
-/** @typedef {{ type: 'sample-done', start: boolean, images: number, rejected: number }} SampleDone */
 /** @typedef {{ type: 'pairs-planned', run: number, total: number, work: Uint8Array|null }} PairsPlanned */
 /** @typedef {{ type: 'pair-step', run: number, stage: string, n: number }} PairStep */
 /** @typedef {{ type: 'pairs-matched', run: number, start: number, end: number, bytes: Uint8Array }} PairsMatched */
@@ -71,7 +70,7 @@
 /** @typedef {{ type: 'panic', message: string }} Panic */
 /** @typedef {{ type: 'error', message: string }} ErrorMessage */
 /** @typedef {{ type: 'protocol-error', message: string }} ProtocolError */
-/** @typedef {ComputeReady|Prepared|Unprepared|UnpreparedFrame|ComputeEvent|Cloud|FileDone|SampleDone|PairsPlanned|PairStep|PairsMatched|PairsFailed|Reconstructed|ReconstructFailed|ExportReply|ExportFailed|Opened|OpenFailed|RadianceStarting|RadianceStarted|RadianceProgress|RadiancePaused|RadianceTrained|RadianceFailed|TurntableProgress|MeshMaking|MeshMade|RadianceFrame|RadianceTile|Panic|ErrorMessage|ProtocolError} FromCompute */
+/** @typedef {ComputeReady|Prepared|Unprepared|UnpreparedFrame|ComputeEvent|Cloud|FileDone|PairsPlanned|PairStep|PairsMatched|PairsFailed|Reconstructed|ReconstructFailed|ExportReply|ExportFailed|Opened|OpenFailed|RadianceStarting|RadianceStarted|RadianceProgress|RadiancePaused|RadianceTrained|RadianceFailed|TurntableProgress|MeshMaking|MeshMade|RadianceFrame|RadianceTile|Panic|ErrorMessage|ProtocolError} FromCompute */
 
 // --- the page to the view worker ------------------------------------------------
 /** @typedef {{ type: 'init', canvas: OffscreenCanvas, width: number, height: number }} ViewInit */
@@ -79,7 +78,8 @@
 /** @typedef {{ type: 'wheel', delta: number }} Wheel */
 /** @typedef {{ type: 'reset' }} Reset */
 /** @typedef {{ type: 'resize', width: number, height: number }} Resize */
-/** @typedef {ViewInit|Cloud|Drag|Wheel|Reset|Resize} ToView */
+/** @typedef {{ type: 'covered', covered: boolean }} Covered */
+/** @typedef {ViewInit|Cloud|Drag|Wheel|Reset|Resize|Covered} ToView */
 
 // --- the view worker to the page ------------------------------------------------
 /** @typedef {{ type: 'ready', backend: string, points: number }} ViewReady */

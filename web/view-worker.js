@@ -13,6 +13,10 @@ let frameRequested = false;
 // The orbit camera as last reported, so the page hears only of changes
 // (the compute worker renders the radiance field and the mesh from it).
 let lastCamera = '';
+// While the field canvas covers the points (NeRF or mesh view), the camera
+// still turns and is reported, but the points are not drawn: on the CPU
+// path that drawing took a core from the moving radiance frames.
+let covered = false;
 
 function reportCamera() {
   const camera = app.camera_state();
@@ -49,6 +53,9 @@ const worker = serveMessages(async (/** @type {import('./protocol.js').ToView} *
     case 'resize':
       app.resize(message.width, message.height);
       break;
+    case 'covered':
+      covered = message.covered;
+      break;
     default:
       reportUnknown('the view worker', message);
       return;
@@ -63,7 +70,7 @@ function requestFrame() {
   schedule(() => {
     frameRequested = false;
     try {
-      app.render();
+      if (!covered) app.render();
       reportCamera();
     } catch (err) {
       worker.report(err);

@@ -494,9 +494,10 @@ mod tests {
 
     /// Item 1 of issue 21: the CLI is the page. The built-in sample as
     /// files through `instant3d reconstruct`, and as the page's compute
-    /// worker takes it (`web::engine::Engine::add_sample` then
-    /// `reconstruct(0)`: decoded views into `Session::new()`, the default
-    /// pipeline), give the same model: the same photos registered under the
+    /// workers take it (`web::engine::Engine::prepare_sample_view` a view
+    /// per worker, each view [`crate::synthetic::render::demo_sample_view`],
+    /// tested equal to the whole sample's, the entries' bytes into the
+    /// primary's `Session::new()`, then the default pipeline), give the same model: the same photos registered under the
     /// same ids, the same points with the same tracks, and poses and
     /// positions equal to rounding (the binary model files store every f64
     /// as it is, so nothing is lost in the comparison).
@@ -516,7 +517,8 @@ mod tests {
 
         let mut session = Session::new();
         for view in scene.views {
-            session.add_decoded(&view.name, view.image);
+            let bytes = Session::new().prepare_decoded(&view.name, view.image).unwrap().to_bytes();
+            session.add_entry(crate::session::ImageEntry::from_bytes(&bytes).unwrap());
         }
         let page = &session.reconstruct(&PipelineOptions::default(), &mut Quiet).unwrap().recon;
 

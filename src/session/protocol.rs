@@ -210,8 +210,8 @@ messages! {
         Entry = "entry" { name "name": String, entry "entry": Bytes, device_memory "deviceMemory": f64 },
         /// Primary: a file no pool worker could use, to take in (or reject with its reason) itself.
         File = "file" { name "name": String, bytes "bytes": Bytes, device_memory "deviceMemory": f64 },
-        /// Primary: the built-in sample; `start` reconstructs it at once.
-        Sample = "sample" { start "start": bool },
+        /// Any worker: view `index` of the built-in sample, rendered and prepared as a photo.
+        PrepareSample = "prepare-sample" { seq "seq": usize, index "index": usize },
         /// Primary: the whole reconstruction in one worker; `videoFrames` of the photos came from one video.
         Reconstruct = "reconstruct" { video_frames "videoFrames": usize },
         /// Primary: choose the pairs (see [`super::video::pair_window`]), and share the work with the pool.
@@ -224,7 +224,7 @@ messages! {
         /// Primary: one batch of pair results, from any worker.
         PairResults = "pair-results" { run "run": usize, bytes "bytes": Bytes },
         ReconstructPlanned = "reconstruct-planned" {},
-        RadianceStart = "radiance-start" { gpu "gpu": bool, max_steps "maxSteps": Option<f64> },
+        RadianceStart = "radiance-start" { gpu "gpu": bool, max_steps "maxSteps": Option<f64>, refine_after "refineAfter": Option<f64> },
         RadiancePause = "radiance-pause" {},
         /// `more`: "Train more" after training stopped by itself.
         RadianceResume = "radiance-resume" { more "more": bool, more_steps "moreSteps": usize },
@@ -255,7 +255,6 @@ messages! {
         Cloud = "cloud" { positions "positions": Bytes, colors "colors": Bytes, frame "frame": bool },
         /// `memory` is `Engine.memory_estimate`.
         FileDone = "file-done" { name "name": String, images "images": usize, rejected "rejected": usize, memory "memory": JsOnly },
-        SampleDone = "sample-done" { start "start": bool, images "images": usize, rejected "rejected": usize },
         PairsPlanned = "pairs-planned" { run "run": usize, total "total": usize, work "work": Option<Bytes> },
         PairStep = "pair-step" { run "run": usize, stage "stage": String, n "n": usize },
         PairsMatched = "pairs-matched" { run "run": usize, start "start": usize, end "end": usize, bytes "bytes": Bytes },
@@ -311,6 +310,9 @@ messages! {
         Wheel = "wheel" { delta "delta": f64 },
         Reset = "reset" {},
         Resize = "resize" { width "width": u32, height "height": u32 },
+        /// The field canvas covers the points (NeRF or mesh view): the view
+        /// worker keeps the camera but stops drawing what nobody sees.
+        Covered = "covered" { covered "covered": bool },
     }
 }
 

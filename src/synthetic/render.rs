@@ -108,6 +108,25 @@ struct SceneBox {
     centre: Vector3<f64>,
     half: Vector3<f64>,
     world_from_box: Rotation3<f64>,
+    /// `world_from_box.inverse()`, kept: every ray needs it.
+    box_from_world: Rotation3<f64>,
+    /// The squared radius of the sphere about `centre` that holds the box.
+    bound_sq: f64,
+}
+
+impl SceneBox {
+    fn new(centre: Vector3<f64>, half: Vector3<f64>, world_from_box: Rotation3<f64>) -> Self {
+        Self { centre, half, world_from_box, box_from_world: world_from_box.inverse(), bound_sq: half.norm_squared() }
+    }
+
+    /// Whether the line of the ray passes clear of the box's bounding
+    /// sphere (with a margin far above rounding), so that the slab test
+    /// would miss too: most rays miss most boxes, and this is cheaper.
+    fn surely_missed(&self, origin: &Vector3<f64>, direction: &Vector3<f64>) -> bool {
+        let oc = origin - self.centre;
+        let (dd, od, oo) = (direction.norm_squared(), oc.dot(direction), oc.norm_squared());
+        oo * dd - od * od > self.bound_sq * dd * (1.0 + 1e-6) + 1e-9 * oo * dd
+    }
 }
 
 /// A rectangle: corner + two perpendicular edge vectors.
@@ -116,6 +135,28 @@ struct Panel {
     corner: Vector3<f64>,
     edge_u: Vector3<f64>,
     edge_v: Vector3<f64>,
+    /// Derived once, as every ray would otherwise: the unit normal, the
+    /// edges' squared lengths and lengths.
+    normal: Vector3<f64>,
+    edge_u_sq: f64,
+    edge_v_sq: f64,
+    edge_u_len: f64,
+    edge_v_len: f64,
+}
+
+impl Panel {
+    fn new(corner: Vector3<f64>, edge_u: Vector3<f64>, edge_v: Vector3<f64>) -> Self {
+        Self {
+            corner,
+            edge_u,
+            edge_v,
+            normal: edge_u.cross(&edge_v).normalize(),
+            edge_u_sq: edge_u.norm_squared(),
+            edge_v_sq: edge_v.norm_squared(),
+            edge_u_len: edge_u.norm(),
+            edge_v_len: edge_v.norm(),
+        }
+    }
 }
 
 /// What a ray hit.
@@ -187,19 +228,11 @@ impl TexturedScene {
             let half = Vector3::new(rng.uniform(0.25, 0.5), rng.uniform(0.25, 0.5), rng.uniform(0.2, 0.7));
             let centre = Vector3::new(x + rng.uniform(-0.15, 0.15), y + rng.uniform(-0.15, 0.15), half.z);
             let world_from_box = Rotation3::from_axis_angle(&Vector3::z_axis(), rng.uniform(0.0, std::f64::consts::PI));
-            boxes.push(SceneBox { centre, half, world_from_box });
+            boxes.push(SceneBox::new(centre, half, world_from_box));
         }
         let panels = vec![
-            Panel {
-                corner: Vector3::new(-2.6, 2.4, 0.0),
-                edge_u: Vector3::new(2.4, 0.4, 0.0),
-                edge_v: Vector3::new(0.0, 0.0, 1.0),
-            },
-            Panel {
-                corner: Vector3::new(2.6, -2.2, 0.0),
-                edge_u: Vector3::new(-0.6, -1.8, 0.0),
-                edge_v: Vector3::new(0.0, 0.0, 0.9),
-            },
+            Panel::new(Vector3::new(-2.6, 2.4, 0.0), Vector3::new(2.4, 0.4, 0.0), Vector3::new(0.0, 0.0, 1.0)),
+            Panel::new(Vector3::new(2.6, -2.2, 0.0), Vector3::new(-0.6, -1.8, 0.0), Vector3::new(0.0, 0.0, 0.9)),
         ];
         Self { seed, boxes, panels, light_dir: Vector3::new(0.4, 0.3, 0.85).normalize() }
     }
@@ -222,9 +255,12 @@ impl TexturedScene {
             }
         }
         for (i, b) in self.boxes.iter().enumerate() {
+            if b.surely_missed(origin, direction) {
+                continue;
+            }
             // Into the box frame; slab test.
-            let o = b.world_from_box.inverse() * (origin - b.centre);
-            let d = b.world_from_box.inverse() * direction;
+            let o = b.box_from_world * (origin - b.centre);
+            let d = b.box_from_world * direction;
             let (mut t_near, mut t_far, mut axis, mut sign) = (f64::NEG_INFINITY, f64::INFINITY, 0usize, 1.0);
             let mut missed = false;
             for k in 0..3 {
@@ -261,7 +297,7 @@ impl TexturedScene {
             });
         }
         for (i, p) in self.panels.iter().enumerate() {
-            let normal = p.edge_u.cross(&p.edge_v).normalize();
+            let normal = p.normal;
             let denom = normal.dot(direction);
             if denom.abs() < 1e-12 {
                 continue;
@@ -269,10 +305,10 @@ impl TexturedScene {
             let t = normal.dot(&(p.corner - origin)) / denom;
             let point = origin + direction * t;
             let rel = point - p.corner;
-            let (u, v) = (rel.dot(&p.edge_u) / p.edge_u.norm_squared(), rel.dot(&p.edge_v) / p.edge_v.norm_squared());
+            let (u, v) = (rel.dot(&p.edge_u) / p.edge_u_sq, rel.dot(&p.edge_v) / p.edge_v_sq);
             if (0.0..=1.0).contains(&u) && (0.0..=1.0).contains(&v) {
                 let facing = if denom < 0.0 { normal } else { -normal };
-                let uv = Vector2::new(u * p.edge_u.norm(), v * p.edge_v.norm());
+                let uv = Vector2::new(u * p.edge_u_len, v * p.edge_v_len);
                 consider(Hit { distance: t, point, normal: facing, surface: 100 + i as u64, uv });
             }
         }
@@ -327,12 +363,18 @@ impl TexturedScene {
                     (cx as f64 + unit(h)) * STROKE_CELL,
                     (cy as f64 + unit(h.rotate_left(13))) * STROKE_CELL,
                 );
-                let angle = unit(h.rotate_left(27)) * std::f64::consts::TAU;
                 let length = STROKE_CELL * (0.4 + 0.8 * unit(h.rotate_left(39)));
+                let width = 0.008 + 0.012 * unit(h.rotate_left(51));
+                // Out of the stroke's reach from its start (with a margin far
+                // above rounding): the segment test below would say no, so
+                // the sine and cosine, a seventh of the render, are skipped.
+                if (uv - a).norm() > length * (1.0 + 1e-9) + width + 1e-9 {
+                    continue;
+                }
+                let angle = unit(h.rotate_left(27)) * std::f64::consts::TAU;
                 let b = a + Vector2::new(angle.cos(), angle.sin()) * length;
                 let ab = b - a;
                 let s = ((uv - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
-                let width = 0.008 + 0.012 * unit(h.rotate_left(51));
                 if (uv - (a + ab * s)).norm() < width {
                     colour = hue_colour(h.rotate_left(7)) * 0.25;
                 }
@@ -419,26 +461,57 @@ fn textured_ring(options: &RenderOptions) -> Result<(TexturedScene, Reconstructi
     Ok((scene, truth))
 }
 
-/// Renders a ring of views of the textured scene, with the exact cameras.
+fn render_view(scene: &TexturedScene, camera: &Camera, image: &Image, supersampling: u32) -> RenderedView {
+    let (picture, depth) = scene.render(camera, &image.cam_from_world, supersampling);
+    RenderedView { name: image.name.clone(), image: picture, depth }
+}
+
+/// Renders a ring of views of the textured scene, with the exact cameras:
+/// a view per task (natively over the thread pool), in order either way.
 pub fn render_textured_scene(options: &RenderOptions) -> Result<RenderedScene> {
     let (scene, truth) = textured_ring(options)?;
     let camera = &truth.cameras[&1];
-    let views = truth
-        .images
-        .values()
-        .map(|image| {
-            let (picture, depth) = scene.render(camera, &image.cam_from_world, options.supersampling);
-            RenderedView { name: image.name.clone(), image: picture, depth }
-        })
-        .collect();
+    let images: Vec<&Image> = truth.images.values().collect();
+    let views = crate::parallel::map(&images, |image| render_view(&scene, camera, image, options.supersampling));
     Ok(RenderedScene { views, truth })
 }
 
+/// Views in [`demo_sample`].
+pub const DEMO_SAMPLE_VIEWS: usize = 16;
+
+/// The demo sample's render: 16 views at 640x480. At 320x240 too few
+/// features survive for the initial pair to seed a model the other views
+/// can register to.
+fn demo_options() -> RenderOptions {
+    RenderOptions { width: 640, height: 480, focal_px: 560.0, num_views: DEMO_SAMPLE_VIEWS, ..Default::default() }
+}
+
 /// The built-in demo sample (the page's "Try the sample" and the CLI's
-/// `sample`): 16 views at 640x480. At 320x240 too few features survive for
-/// the initial pair to seed a model the other views can register to.
+/// `sample`). Natively it is rendered once per process and copied after
+/// that: tests and the CLI ask for it several times, and a render costs
+/// seconds (the page renders a view per worker, [`demo_sample_view`]).
 pub fn demo_sample() -> Result<RenderedScene> {
-    render_textured_scene(&RenderOptions { width: 640, height: 480, focal_px: 560.0, ..Default::default() })
+    #[cfg(not(target_arch = "wasm32"))]
+    {
+        static RENDERED: std::sync::OnceLock<std::result::Result<RenderedScene, String>> = std::sync::OnceLock::new();
+        RENDERED
+            .get_or_init(|| render_textured_scene(&demo_options()).map_err(|e| e.to_string()))
+            .clone()
+            .map_err(|detail| Error::InvalidInput { detail })
+    }
+    #[cfg(target_arch = "wasm32")]
+    render_textured_scene(&demo_options())
+}
+
+/// View `index` (from 0) of [`demo_sample`], alone, as it renders there:
+/// the page's workers render the sample a view each.
+pub fn demo_sample_view(index: usize) -> Result<RenderedView> {
+    let options = demo_options();
+    let (scene, truth) = textured_ring(&options)?;
+    let image = u32::try_from(index).ok().and_then(|i| truth.images.get(&i.checked_add(1)?)).ok_or_else(|| {
+        Error::InvalidInput { detail: format!("the sample has {DEMO_SAMPLE_VIEWS} views; there is no view {index}") }
+    })?;
+    Ok(render_view(&scene, &truth.cameras[&1], image, options.supersampling))
 }
 
 /// Writes a rendered scene as a dataset folder in the layouts other tools
@@ -650,6 +723,18 @@ mod tests {
         println!("320x240 view with {}x{} supersampling: {seconds:.3} s", options.supersampling, options.supersampling);
         assert_eq!((image.width, image.height), (320, 240));
         assert!(seconds < MAX_SECONDS, "{seconds} s");
+    }
+
+    #[test]
+    fn a_sample_view_alone_is_the_view_of_the_whole_sample() {
+        // The page renders the sample a view per worker; the CLI and the tests render it whole.
+        let whole = demo_sample().unwrap();
+        assert_eq!(whole.views.len(), DEMO_SAMPLE_VIEWS);
+        let view = demo_sample_view(5).unwrap();
+        assert_eq!(view, whole.views[5]);
+        let err = demo_sample_view(DEMO_SAMPLE_VIEWS).unwrap_err().to_string();
+        assert!(err.contains("no view 16"), "{err}");
+        assert!(demo_sample_view(usize::MAX).is_err());
     }
 
     #[test]

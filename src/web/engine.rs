@@ -178,16 +178,19 @@ impl Engine {
         Ok(())
     }
 
-    /// Renders the project's own sample (16 views of a textured scene) and
-    /// takes its views in as photos. Returns how many were added.
-    pub fn add_sample(&mut self) -> Result<usize, JsError> {
-        let scene = crate::synthetic::render::demo_sample().map_err(|e| js_error("the sample", e))?;
-        let count = scene.views.len();
-        for view in scene.views {
-            let event = self.session.add_decoded(&view.name, view.image);
-            self.report(event);
-        }
-        Ok(count)
+    /// How many views the project's own sample has.
+    pub fn sample_views() -> usize {
+        crate::synthetic::render::DEMO_SAMPLE_VIEWS
+    }
+
+    /// View `index` of the project's own sample (a textured scene it
+    /// renders itself), prepared as [`Engine::prepare_file`] prepares a
+    /// photo: the page's workers render a view each, in parallel, and the
+    /// primary takes the entries in ([`Engine::add_entry`]).
+    pub fn prepare_sample_view(&self, index: usize) -> Result<js_sys::Uint8Array, JsError> {
+        let view = crate::synthetic::render::demo_sample_view(index).map_err(|e| js_error("the sample", e))?;
+        let entry = self.session.prepare_decoded(&view.name, view.image).map_err(|e| JsError::new(&e.to_string()))?;
+        Ok(js_sys::Uint8Array::from(entry.to_bytes().as_slice()))
     }
 
     /// Fits this device (see [`crate::session::budget::device_plan`]):

@@ -511,8 +511,12 @@ impl Radiance {
                         march: m.march.clone(),
                         ..Default::default()
                     };
-                    let points =
-                        crate::mesh::dense_points(&m.field, &m.occupancy, &m.scene, &views, &options).map_err(js)?;
+                    // Through the innermost cascade, as the orbit view and the
+                    // mesh: the object, not the room around it, whose haze
+                    // made every ray march the outer cascades (52 s for the
+                    // sample's 16 views on one thread).
+                    let object = m.occupancy.innermost_only();
+                    let points = crate::mesh::dense_points(&m.field, &object, &m.scene, &views, &options).map_err(js)?;
                     crate::io::ply::write_ply_oriented(&points)
                 }
                 other => {

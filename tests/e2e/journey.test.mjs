@@ -46,7 +46,9 @@ for (const webgpu of [true, false]) {
     try {
       // SwiftShader's WebGPU trains ~100x slower than the CPU path (which
       // the page picks there by itself): ?nerf=gpu makes it train there anyway.
-      const { page, errors } = await openPage(browser, webgpu ? '?nerf=gpu&nerfSteps=1' : '?nerfSteps=40');
+      // The CPU journey checks the full-size resting view once, after training
+      // (?refineAfter past the training: one sharpened mid-way cost 30 s more).
+      const { page, errors } = await openPage(browser, webgpu ? '?nerf=gpu&nerfSteps=1' : '?nerfSteps=40&refineAfter=600');
       assert.equal((await status(page)).stage, 'idle');
       assert.ok(await page.isDisabled('#reconstruct'), 'nothing to reconstruct yet');
       await page.click('#sample');
@@ -86,8 +88,7 @@ for (const webgpu of [true, false]) {
       const psnr = Number(trained.nerfPsnr);
       phase(`${trained.nerfSteps} steps, held-out ${trained.nerfPsnr} dB, ${trained.nerfSamplesPerSecond} samples/s`);
       // Measured in the page: CPU 17.95 dB after 33 steps and 18.9 dB after 100 (the
-      // untrained field scores about 10 dB; 40 steps end before the first full-size
-      // resting frame, which training waits for: 100 cost the suite 75 s more);
+      // untrained field scores about 10 dB; 100 steps cost the suite 75 s more);
       // on SwiftShader a step takes about 45 s (3,050 samples/s): 1 step scored 11.5 dB,
       // 3 steps 12.5 dB and 140 s.
       assert.ok(webgpu ? psnr > 10 : psnr > 15, `held-out PSNR ${trained.nerfPsnr} dB`);
@@ -149,13 +150,16 @@ for (const webgpu of [true, false]) {
         for (const kind of ['mesh-glb', 'mesh-obj', 'dense-ply']) {
           const bytes = await page.evaluate((k) => window.instant3d.exportBytes(k), kind);
           assert.ok(bytes > 1000, `${kind}: ${bytes} bytes`);
+          phase(`${kind} exported`);
         }
 
         // The share file opens in a fresh page as the same model, with its field.
-        const share = Buffer.from(await page.evaluate(async () => [...await window.instant3d.exportFile('share')]));
+        const share = Buffer.from(await page.evaluate(() => window.instant3d.exportBase64('share')), 'base64');
+        phase(`share file made (${share.length} bytes)`);
         const fresh = await openPage(browser, '?nerf=off');
         await fresh.page.setInputFiles('#file-input', [{ name: 'model.instant3d', mimeType: 'application/octet-stream', buffer: share }]);
         await fresh.page.waitForFunction(() => document.getElementById('status').dataset.nerf === 'trained', null, { timeout: 120_000 });
+        phase('share file opened');
         const reopened = await status(fresh.page);
         assert.equal(reopened.stage, 'done');
         assert.equal(reopened.registered, state.registered);
