@@ -33,6 +33,7 @@ usage: cargo xtask <command>
   test               every test: the house rules (fmt, clippy, docs, layers), native,
                      wasm in headless Chromium with and without WebGPU, and the page
                      end to end; ends with `N passed, N failed`
+    [--native]       only the native tests and doctests (two binaries at a time)
   layers             the layer rule of ARCHITECTURE.md: no upward `crate::` use, no
                      circle among one module's files
   fuzz               the fuzz targets in fuzz/ (share file, weights, COLMAP, PLY, glTF,

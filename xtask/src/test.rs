@@ -1,7 +1,7 @@
 //! `cargo xtask test`: every test the project has, in the order a failure
 //! is cheapest to find: the house rules (rustfmt, clippy natively and for
 //! wasm32, rustdoc, all warnings as errors), native tests and doctests
-//! (GPU kernels on lavapipe), the page's release build, the browser suite
+//! (GPU kernels on lavapipe; two test binaries at a time), the page's release build, the browser suite
 //! on that build with WebGPU (SwiftShader) and without it (CPU fallback),
 //! then the page end to end in headless Chromium, and the
 //! libFuzzer short pass only when `INSTANT3D_FUZZ_SECONDS` asks. Output of
@@ -123,6 +123,152 @@ fn fuzz_step(summary: &mut Vec<String>) -> Counts {
     )
 }
 
+/// One native test runner: a test binary cargo built, or the doctests.
+struct TestJob {
+    label: String,
+    command: Command,
+}
+
+/// The test binaries a `cargo test --no-run --message-format=json` build
+/// made (artifacts of the test profile with an executable), each to run in
+/// its package's folder as `cargo test` would.
+fn test_executables(json_lines: &str) -> Vec<(String, std::path::PathBuf, std::path::PathBuf)> {
+    let field = |line: &str, key: &str| -> Option<String> {
+        let start = line.find(&format!("\"{key}\":\""))? + key.len() + 4;
+        let end = start + line[start..].find('"')?;
+        Some(line[start..end].to_string())
+    };
+    json_lines
+        .lines()
+        .filter(|line| line.contains("\"reason\":\"compiler-artifact\""))
+        .filter(|line| {
+            // The profile's own "test" flag, not the target's.
+            line.find("\"profile\":{").and_then(|at| {
+                let profile = &line[at..];
+                Some(profile[..profile.find('}')?].contains("\"test\":true"))
+            }) == Some(true)
+        })
+        .filter_map(|line| {
+            let executable = std::path::PathBuf::from(field(line, "executable")?);
+            let dir = std::path::PathBuf::from(field(line, "manifest_path")?).parent()?.to_path_buf();
+            let target = line.find("\"target\":{").map(|at| &line[at..])?;
+            let name = field(target, "name")?;
+            // "kind":["lib"]: the first of the list.
+            let kind = target
+                .find("\"kind\":[\"")
+                .and_then(|at| {
+                    let rest = &target[at + 9..];
+                    Some(rest[..rest.find('"')?].to_string())
+                })
+                .unwrap_or_default();
+            // A library's unit tests, whatever its crate types (cdylib, rlib).
+            let kind = if kind.ends_with("lib") { "lib".to_string() } else { kind };
+            Some((format!("{kind} {name}"), executable, dir))
+        })
+        .collect()
+}
+
+/// The native tests on two lanes: cargo builds every test binary once
+/// (`--no-run`), then the binaries and the doctests run two at a time, the
+/// longest first, each one's output printed whole when it ends. One after
+/// another, a binary's last long test (the library's CLI-against-page test,
+/// nerf_api's training) left a core idle for most of a minute.
+fn native_tests(root: &Path, xdg: &Path, summary: &mut Vec<String>) -> Counts {
+    let name = "native tests (GPU kernels on lavapipe)";
+    println!("\n==> {name}");
+    let start = Instant::now();
+    let with_env = |mut command: Command| -> Command {
+        command.env("INSTANT3D_REQUIRE_GPU", "1").env("XDG_RUNTIME_DIR", xdg);
+        command
+    };
+    let built = cargo(root)
+        .args(["test", "--workspace", "--no-run", "--message-format=json-render-diagnostics"])
+        .stderr(Stdio::inherit())
+        .output();
+    let built = match built {
+        Ok(output) if output.status.success() => String::from_utf8_lossy(&output.stdout).into_owned(),
+        Ok(output) => {
+            println!("==> {name}: the test build failed ({})", output.status);
+            summary.push(format!("{name}: 0 passed, 1 failed (the build failed, {})", secs(start)));
+            return Counts { passed: 0, failed: 1 };
+        }
+        Err(err) => {
+            println!("==> {name}: cargo could not start: {err}");
+            summary.push(format!("{name}: 0 passed, 1 failed (cargo could not start)"));
+            return Counts { passed: 0, failed: 1 };
+        }
+    };
+    let mut jobs: Vec<TestJob> = test_executables(&built)
+        .into_iter()
+        .map(|(label, executable, dir)| {
+            let mut command = with_env(Command::new(executable));
+            command.current_dir(dir);
+            TestJob { label, command }
+        })
+        .collect();
+    if jobs.is_empty() {
+        println!("==> {name}: the build listed no test binaries");
+        summary.push(format!("{name}: 0 passed, 1 failed (no test binaries)"));
+        return Counts { passed: 0, failed: 1 };
+    }
+    let mut doc = with_env(cargo(root));
+    doc.args(["test", "--doc", "--package", "instant3d"]);
+    jobs.push(TestJob { label: "doctests instant3d".into(), command: doc });
+    // The longest first (measured on 2 cores: the library's 98 s, nerf_api
+    // 53 s, temple-ring 43 s, sfm_end_to_end 40 s, the doctests 27 s), so
+    // the short ones fill the other lane around them.
+    let rank = |label: &str| -> usize {
+        ["lib instant3d", "nerf_api", "sfm_temple_ring", "sfm_end_to_end", "doctests"]
+            .iter()
+            .position(|name| label.contains(name))
+            .unwrap_or(usize::MAX)
+    };
+    jobs.sort_by_key(|job| rank(&job.label));
+    let lanes = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, 2);
+    let queue = std::sync::Mutex::new(std::collections::VecDeque::from(jobs));
+    let total = std::sync::Mutex::new(Counts::default());
+    std::thread::scope(|scope| {
+        for _ in 0..lanes {
+            scope.spawn(|| loop {
+                let Some(mut job) = queue.lock().unwrap_or_else(|e| e.into_inner()).pop_front() else { break };
+                let started = Instant::now();
+                let output = job.command.output();
+                // One job's output at a time, whole.
+                let mut total = total.lock().unwrap_or_else(|e| e.into_inner());
+                println!("\n--> {} ({})", job.label, secs(started));
+                let mut counts = Counts::default();
+                let ok = match &output {
+                    Ok(output) => {
+                        for text in [&output.stdout, &output.stderr] {
+                            for line in String::from_utf8_lossy(text).lines() {
+                                println!("{line}");
+                                if let Some(c) = parse_counts(line) {
+                                    counts += c;
+                                }
+                            }
+                        }
+                        output.status.success()
+                    }
+                    Err(err) => {
+                        println!("could not start: {err}");
+                        false
+                    }
+                };
+                if !ok && counts.failed == 0 {
+                    println!("--> {}: failed without reporting a failed test; counted as one failure", job.label);
+                    counts.failed = 1;
+                }
+                *total += counts;
+            });
+        }
+    });
+    let counts = *total.lock().unwrap_or_else(|e| e.into_inner());
+    let line = format!("{name}: {} passed, {} failed ({})", counts.passed, counts.failed, secs(start));
+    println!("==> {line}");
+    summary.push(line);
+    counts
+}
+
 fn cargo(root: &Path) -> Command {
     let mut command = Command::new("cargo");
     command.current_dir(root);
@@ -169,9 +315,11 @@ fn house_rules(root: &Path, summary: &mut Vec<String>) -> Counts {
 }
 
 pub fn run(args: &[String]) -> Result {
-    if let Some(other) = args.first() {
-        return Err(format!("test: unknown option `{other}` (it takes none)"));
-    }
+    let native_only = match args {
+        [] => false,
+        [only] if only == "--native" => true,
+        [other, ..] => return Err(format!("test: unknown option `{other}` (it takes only --native)")),
+    };
     let start = Instant::now();
     setup::ensure()?;
     let root = root();
@@ -179,16 +327,15 @@ pub fn run(args: &[String]) -> Result {
     let _ = std::fs::create_dir_all(&xdg);
     let mut total = Counts::default();
     let mut summary = Vec::new();
+    if native_only {
+        total += native_tests(&root, &xdg, &mut summary);
+        println!("\n==> summary ({})", secs(start));
+        println!("{} passed, {} failed", total.passed, total.failed);
+        return if total.failed > 0 { Err("native tests failed".into()) } else { Ok(()) };
+    }
 
     total += house_rules(&root, &mut summary);
-    total += step(
-        "native tests (GPU kernels on lavapipe)",
-        cargo(&root)
-            .args(["test", "--workspace", "--no-fail-fast"])
-            .env("INSTANT3D_REQUIRE_GPU", "1")
-            .env("XDG_RUNTIME_DIR", &xdg),
-        &mut summary,
-    );
+    total += native_tests(&root, &xdg, &mut summary);
     // The page's release build comes first: the browser suite below runs in
     // the same profile, so it reuses the page's compiled crates (only
     // tests/web.rs is compiled on top) and tests the code the page ships.
@@ -291,5 +438,25 @@ mod tests {
         assert_eq!(parse_counts("# pass 2"), Some(Counts { passed: 2, failed: 0 }));
         assert_eq!(parse_counts("# fail 1"), Some(Counts { passed: 0, failed: 1 }));
         assert_eq!(parse_counts("test foo ... ok"), None);
+    }
+
+    #[test]
+    fn test_binaries_are_read_from_cargo_json_and_other_artifacts_are_not() {
+        let lines = [
+            r#"{"reason":"compiler-artifact","manifest_path":"/r/Cargo.toml","target":{"kind":["cdylib","rlib"],"name":"instant3d","test":true},"profile":{"opt_level":"1","test":true},"executable":"/r/target/debug/deps/instant3d-1"}"#,
+            r#"{"reason":"compiler-artifact","manifest_path":"/r/Cargo.toml","target":{"kind":["bin"],"name":"instant3d","test":true},"profile":{"opt_level":"1","test":false},"executable":"/r/target/debug/instant3d"}"#,
+            r#"{"reason":"compiler-artifact","manifest_path":"/r/xtask/Cargo.toml","target":{"kind":["test"],"name":"nerf_api","test":true},"profile":{"test":true},"executable":"/r/target/debug/deps/nerf_api-2"}"#,
+            r#"{"reason":"compiler-artifact","manifest_path":"/r/Cargo.toml","target":{"kind":["lib"],"name":"glam","test":true},"profile":{"test":false},"executable":null}"#,
+            r#"{"reason":"build-finished","success":true}"#,
+        ]
+        .join("\n");
+        let found = test_executables(&lines);
+        assert_eq!(
+            found,
+            vec![
+                ("lib instant3d".to_string(), "/r/target/debug/deps/instant3d-1".into(), "/r".into()),
+                ("test nerf_api".to_string(), "/r/target/debug/deps/nerf_api-2".into(), "/r/xtask".into()),
+            ]
+        );
     }
 }
