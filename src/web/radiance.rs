@@ -516,7 +516,8 @@ impl Radiance {
                     // made every ray march the outer cascades (52 s for the
                     // sample's 16 views on one thread).
                     let object = m.occupancy.innermost_only();
-                    let points = crate::mesh::dense_points(&m.field, &object, &m.scene, &views, &options).map_err(js)?;
+                    let points =
+                        crate::mesh::dense_points(&m.field, &object, &m.scene, &views, &options).map_err(js)?;
                     crate::io::ply::write_ply_oriented(&points)
                 }
                 other => {
