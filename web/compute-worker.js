@@ -9,7 +9,7 @@
 // the primary too, matches and verifies batches of them that the page
 // hands out; the results go back to the primary in pair order.
 
-import init, { Engine, Radiance, frame_tiles, has_panicked } from './pkg/instant3d.js';
+import init, { Engine, Radiance, RayTracer, TileRenderer, frame_tiles, has_panicked } from './pkg/instant3d.js';
 import { serveMessages } from './worker-queue.js';
 import { reportUnknown } from './protocol.js';
 
@@ -37,6 +37,8 @@ const MOVING_FRAME_MS = 35;
 const TILE_PX = 64;
 // Tiles rendered before queued messages are let in.
 const TILE_TURN_MS = 100;
+// Tiles each pool worker has in hand while a resting frame sharpens.
+const TILES_AHEAD = 4;
 // Seconds of training before the field stops by itself, and what "Train more" adds.
 const TRAIN_BUDGET_S = 600;
 const TRAIN_MORE_S = 300;
@@ -49,6 +51,8 @@ const nerf = {
   mesh: null, chain: Promise.resolve(), movingPx: MOVING_PX, pass: null, refinedKey: '', refinedAt: 0,
   refreshMs: REFRESH_EVERY_MS, budgetSeconds: TRAIN_BUDGET_S, stopReason: '', viewLooping: false,
   shownAt: 0, trainedSeconds: 0, refine: true, trainedAt: 0, refineAfterS: REFINE_AFTER_S,
+  // Changes whenever the field does (a training slice, a new field): the pool's copy for tiles follows it.
+  fieldVersion: 0,
 };
 
 function withField(task) {
@@ -139,26 +143,23 @@ async function drawView(force = false) {
   return true;
 }
 
+let passes = 0;
 function startPass(key) {
   const c = nerf.camera;
-  nerf.pass = { key, camera: { ...c }, tiles: frame_tiles(c.width, c.height, TILE_PX), next: 0, started: performance.now() };
+  const tiles = frame_tiles(c.width, c.height, TILE_PX);
+  nerf.pass = { id: ++passes, key, camera: { ...c }, tiles, total: tiles.length / 4, next: 0, done: 0, retry: [], ahead: new Map(), started: performance.now() };
 }
 
-// Renders tiles of the resting frame for about TILE_TURN_MS.
-async function refineTiles() {
-  const pass = nerf.pass;
+// A tile of `pass` is in (from here or a pool worker): to the page, and
+// the pass ends with its last.
+function tileDone(pass, index, rgba) {
   const c = pass.camera;
-  const total = pass.tiles.length / 4;
-  const until = performance.now() + TILE_TURN_MS;
-  while (pass.next < total && performance.now() < until) {
-    const [x, y, w, h] = pass.tiles.subarray(pass.next * 4, pass.next * 4 + 4);
-    const rgba = await nerf.field.render_tile(c.eye, c.target, c.fovY, c.width, c.height, x, y, w, h);
-    pass.next += 1;
-    const done = pass.next === total;
-    const seconds = (performance.now() - pass.started) / 1000;
-    post({ type: 'radiance-tile', width: c.width, height: c.height, x, y, tileWidth: w, tileHeight: h, rgba, done, tiles: total, seconds }, [rgba.buffer]);
-  }
-  if (pass.next === total && nerf.pass === pass) {
+  const [x, y, w, h] = pass.tiles.subarray(index * 4, index * 4 + 4);
+  pass.done += 1;
+  const done = pass.done === pass.total;
+  const seconds = (performance.now() - pass.started) / 1000;
+  post({ type: 'radiance-tile', width: c.width, height: c.height, x, y, tileWidth: w, tileHeight: h, rgba, done, tiles: pass.total, seconds }, [rgba.buffer]);
+  if (done && nerf.pass === pass) {
     nerf.pass = null;
     nerf.refinedKey = pass.key;
     nerf.refinedAt = performance.now();
@@ -166,7 +167,80 @@ async function refineTiles() {
     // of the time (a pass of 30 s on the CPU: every 3 minutes).
     nerf.refreshMs = Math.max(3 * REFRESH_EVERY_MS, 6 * (nerf.refinedAt - pass.started));
   }
-  return true;
+}
+
+// The next tile of `pass` to draw: one handed back first, else the next in order; -1 when none is left.
+function takeTile(pass) {
+  if (pass.retry.length) return pass.retry.shift();
+  return pass.next < pass.total ? pass.next++ : -1;
+}
+
+// Renders tiles of the resting frame for about TILE_TURN_MS, with the pool
+// drawing tiles beside it; whether it drew any here.
+async function refineTiles() {
+  const pass = nerf.pass;
+  const c = pass.camera;
+  feedTiles(pass, true);
+  const until = performance.now() + TILE_TURN_MS;
+  let drew = false;
+  while (nerf.pass === pass && performance.now() < until) {
+    const index = takeTile(pass);
+    if (index < 0) break;
+    const [x, y, w, h] = pass.tiles.subarray(index * 4, index * 4 + 4);
+    const rgba = await nerf.field.render_tile(c.eye, c.target, c.fovY, c.width, c.height, x, y, w, h);
+    drew = true;
+    tileDone(pass, index, rgba);
+  }
+  return drew;
+}
+
+// Hands tiles of `pass` to the pool, TILES_AHEAD at a time each, after
+// sending the field as it is now when it changed (only with `setup`:
+// inside the field's chain, which the setup call needs).
+function feedTiles(pass, setup) {
+  const ports = sharing.ports;
+  if (!ports.length || sharing.tilesFailed || nerf.backend === 'webgpu') return;
+  if (sharing.tilesVersion !== nerf.fieldVersion) {
+    if (!setup) return;
+    const made = nerf.field.tiles_setup();
+    if (!made) return;
+    ports.forEach((port, k) => {
+      const last = k === ports.length - 1;
+      const weights = last ? made.weights : made.weights.slice();
+      const frame = last ? made.frame : made.frame.slice();
+      port.postMessage({ type: 'tiles-setup', weights: weights.buffer, frame: frame.buffer }, [weights.buffer, frame.buffer]);
+    });
+    sharing.tilesVersion = nerf.fieldVersion;
+  }
+  const c = pass.camera;
+  for (const port of ports) {
+    while ((pass.ahead.get(port) || 0) < TILES_AHEAD) {
+      const index = takeTile(pass);
+      if (index < 0) return;
+      pass.ahead.set(port, (pass.ahead.get(port) || 0) + 1);
+      const [x, y, w, h] = pass.tiles.subarray(index * 4, index * 4 + 4);
+      port.postMessage({ type: 'render-tile', pass: pass.id, index, eye: c.eye, target: c.target, fovY: c.fovY, width: c.width, height: c.height, x, y, tileWidth: w, tileHeight: h });
+    }
+  }
+}
+
+/** @param {MessagePort} port @param {import('./protocol.js').Tracing} data */
+function onTileReply(port, data) {
+  const pass = nerf.pass;
+  if (!pass || pass.id !== data.pass) return;
+  pass.ahead.set(port, (pass.ahead.get(port) || 1) - 1);
+  if (data.type === 'tile-rendered') {
+    tileDone(pass, data.index, new Uint8Array(data.rgba));
+  } else {
+    // This worker draws the rest here: the tile goes back in line.
+    sharing.tilesFailed = data.message;
+    pass.retry.push(data.index);
+    post({ type: 'protocol-error', message: `A worker could not draw a tile of the view (${data.message}); the view is drawn in one worker.` });
+  }
+  if (nerf.pass === pass) {
+    feedTiles(pass, false);
+    if (!nerf.running) viewLoop().catch((err) => worker.report(err));
+  }
 }
 
 // Draws while training is not running (paused, trained, opened): until the
@@ -185,6 +259,93 @@ async function viewLoop() {
   }
 }
 
+// --- training over the pool ----------------------------------------------------
+// The primary cuts each CPU training step into shares, its own and one for
+// each pool worker; a pool worker gets the field's parameters (and its
+// occupancy bits when they changed) with its share over its own channel,
+// and sends the gradient back. The primary sums them in share order and
+// takes the step: the field is the CPU trainer's with as many gradient
+// chunks as workers, bit for bit, so a seed still gives one result. If a
+// pool worker fails, the primary trains on alone and the page says why.
+
+// A pool worker that takes longer than this over one share has failed.
+const TRACE_TIMEOUT_MS = 60_000;
+const sharing = { ports: [], replies: new Map(), field: null, failed: '', step: 0, tilesVersion: -1, tilesFailed: '' };
+
+/** @param {MessagePort} port @param {import('./protocol.js').Tracing} data */
+function onTracerReply(port, data) {
+  if (data.type === 'tile-rendered' || data.type === 'render-failed') {
+    onTileReply(port, data);
+    return;
+  }
+  const waiting = sharing.replies.get(port);
+  if (data.type !== 'rays-traced' && data.type !== 'trace-failed') {
+    reportUnknown('the primary (from a pool worker)', data);
+    return;
+  }
+  if (!waiting || waiting.step !== data.step) return;
+  sharing.replies.delete(port);
+  clearTimeout(waiting.timer);
+  if (data.type === 'rays-traced') waiting.resolve(data);
+  else waiting.reject(new Error(`a pool worker could not trace its share: ${data.message}`));
+}
+
+function tracerReply(port, step) {
+  return new Promise((resolve, reject) => {
+    const timer = setTimeout(() => {
+      sharing.replies.delete(port);
+      reject(new Error(`a pool worker did not answer within ${TRACE_TIMEOUT_MS / 1000} s`));
+    }, TRACE_TIMEOUT_MS);
+    sharing.replies.set(port, { step, resolve, reject, timer });
+  });
+}
+
+// Trains for about `ms`: over the pool on the CPU field, else here alone.
+async function trainSlice(ms) {
+  const field = nerf.field;
+  const ports = sharing.ports;
+  if (nerf.backend !== 'cpu' || !ports.length || sharing.failed) return field.train(ms);
+  let stepped = false;
+  try {
+    if (sharing.field !== field) {
+      const weights = field.tracer_weights();
+      ports.forEach((port, k) => {
+        const copy = k === ports.length - 1 ? weights : weights.slice();
+        port.postMessage({ type: 'tracer-setup', weights: copy.buffer }, [copy.buffer]);
+      });
+      sharing.field = field;
+    }
+    const until = performance.now() + ms;
+    do {
+      const step = field.share_step(ports.length + 1);
+      const id = ++sharing.step;
+      const replies = ports.map((port, k) => {
+        const reply = tracerReply(port, id);
+        const last = k === ports.length - 1;
+        const params = last ? step.params : step.params.slice();
+        const occupancy = step.occupancy && (last ? step.occupancy : step.occupancy.slice());
+        const share = step.shares[k];
+        const transfer = [params.buffer, share.buffer, ...(occupancy ? [occupancy.buffer] : [])];
+        port.postMessage({ type: 'trace-rays', step: id, params: params.buffer, occupancy: occupancy ? occupancy.buffer : null, rays: step.rays, share: share.buffer }, transfer);
+        return reply;
+      });
+      field.trace_own_share();
+      const traced = await Promise.all(replies);
+      field.finish_shared_step(traced.map((t) => new Float32Array(t.grads)), traced.map((t) => t.squaredError), traced.map((t) => t.samples));
+      stepped = true;
+    } while (performance.now() < until);
+    return field.end_slice();
+  } catch (err) {
+    if (has_panicked()) throw err;
+    sharing.failed = errorText(err);
+    for (const waiting of sharing.replies.values()) clearTimeout(waiting.timer);
+    sharing.replies.clear();
+    field.drop_shared_step();
+    if (stepped) return field.end_slice();
+    return field.train(ms);
+  }
+}
+
 async function trainLoop() {
   if (nerf.running) return;
   nerf.running = true;
@@ -197,8 +358,9 @@ async function trainLoop() {
         await sleep(drew ? 0 : 10);
         continue;
       }
-      const report = await withField(() => nerf.field.train(SLICE_MS));
+      const report = await withField(() => trainSlice(SLICE_MS));
       nerf.stepsDone = report.stepsDone;
+      nerf.fieldVersion += 1;
       nerf.mesh = null;
       const now = performance.now();
       nerf.trainedAt = now;
@@ -208,7 +370,8 @@ async function trainLoop() {
       }
       const progress = await withField(() => nerf.field.progress());
       nerf.trainedSeconds = progress.trainedSeconds;
-      post({ ...report, type: 'radiance-progress', psnr: nerf.psnr, maxSteps: nerf.maxSteps, trainedSeconds: progress.trainedSeconds, budgetSeconds: nerf.budgetSeconds, curve: progress.curve });
+      const workers = nerf.backend === 'cpu' && !sharing.failed ? sharing.ports.length + 1 : 1;
+      post({ ...report, type: 'radiance-progress', psnr: nerf.psnr, maxSteps: nerf.maxSteps, trainedSeconds: progress.trainedSeconds, budgetSeconds: nerf.budgetSeconds, curve: progress.curve, workers, sharingFailed: sharing.failed || null });
       if (nerf.stepsDone >= nerf.maxSteps) nerf.stopReason = 'steps';
       else if (progress.stalled) nerf.stopReason = 'plateau';
       else if (progress.trainedSeconds >= nerf.budgetSeconds) nerf.stopReason = 'budget';
@@ -234,6 +397,9 @@ async function trainLoop() {
 
 async function startField(from, preferGpu, maxSteps) {
   nerf.field = null;
+  nerf.fieldVersion += 1;
+  sharing.failed = '';
+  sharing.tilesFailed = '';
   nerf.mesh = null;
   nerf.pass = null;
   nerf.refinedKey = '';
@@ -300,6 +466,62 @@ async function decodeInBrowser(bytes) {
     return context.getImageData(0, 0, canvas.width, canvas.height);
   } catch (_) {
     return null;
+  }
+}
+
+// Pool role: the primary's shares of the CPU field's steps, on the channel
+// the page made (outside the message queue: a share does not wait for photos).
+let tracer = null;
+let tracerError = '';
+let tileRenderer = null;
+let tilesError = '';
+
+/** @param {MessagePort} port @param {import('./protocol.js').Tracing} data */
+function onTracing(port, data) {
+  switch (data.type) {
+    case 'tracer-setup':
+      tracer = null;
+      tracerError = '';
+      try {
+        tracer = new RayTracer(new Uint8Array(data.weights));
+      } catch (err) {
+        if (has_panicked()) worker.report(err);
+        tracerError = errorText(err);
+      }
+      break;
+    case 'trace-rays':
+      try {
+        if (!tracer) throw new Error(tracerError || 'no field to trace: the primary has not sent one');
+        if (data.occupancy) tracer.set_occupancy(new BigUint64Array(data.occupancy));
+        const out = tracer.trace(new Float32Array(data.params), data.rays, new Float32Array(data.share));
+        port.postMessage({ type: 'rays-traced', step: data.step, grads: out.grads.buffer, squaredError: out.squaredError, samples: out.samples }, [out.grads.buffer]);
+      } catch (err) {
+        if (has_panicked()) worker.report(err);
+        port.postMessage({ type: 'trace-failed', step: data.step, message: errorText(err) });
+      }
+      break;
+    case 'tiles-setup':
+      tileRenderer = null;
+      tilesError = '';
+      try {
+        tileRenderer = new TileRenderer(new Uint8Array(data.weights), new Float64Array(data.frame));
+      } catch (err) {
+        if (has_panicked()) worker.report(err);
+        tilesError = errorText(err);
+      }
+      break;
+    case 'render-tile':
+      try {
+        if (!tileRenderer) throw new Error(tilesError || 'no field to draw: the primary has not sent one');
+        const rgba = tileRenderer.render_tile(data.eye, data.target, data.fovY, data.width, data.height, data.x, data.y, data.tileWidth, data.tileHeight);
+        port.postMessage({ type: 'tile-rendered', pass: data.pass, index: data.index, rgba: rgba.buffer }, [rgba.buffer]);
+      } catch (err) {
+        if (has_panicked()) worker.report(err);
+        port.postMessage({ type: 'render-failed', pass: data.pass, index: data.index, message: errorText(err) });
+      }
+      break;
+    default:
+      reportUnknown('a pool worker (from the primary)', data);
   }
 }
 
@@ -575,6 +797,23 @@ const worker = serveMessages(async (/** @type {import('./protocol.js').ToCompute
     case 'debug-panic':
       engine.debug_panic();
       break;
+    case 'pool-ports':
+      // Primary: a channel to each pool worker, for the shared training steps.
+      for (const waiting of sharing.replies.values()) clearTimeout(waiting.timer);
+      sharing.replies.clear();
+      sharing.ports = message.ports;
+      sharing.field = null;
+      sharing.tilesVersion = -1;
+      for (const port of sharing.ports) port.onmessage = ({ data }) => onTracerReply(port, data);
+      break;
+    case 'tracer-port': {
+      // Pool: the primary's end of it (a new primary sends a new one).
+      const port = message.port;
+      tracer = null;
+      tileRenderer = null;
+      port.onmessage = ({ data }) => onTracing(port, data);
+      break;
+    }
     default:
       // A bug in the page, not in this photo set: say so and go on.
       reportUnknown('the compute worker', message);

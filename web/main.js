@@ -182,6 +182,8 @@ const kept = [];
 let sampleLoaded = false;
 // Whether the reconstruction starts by itself once the sample's views are in.
 let sampleStarting = false;
+// Whether the log said that the field's training fell back to one worker.
+let radianceSharingFailed = false;
 
 // Photos are decoded and their features found by a pool of workers, one per
 // spare core (one wasm instance each), and the primary, and handed to it in the
@@ -330,6 +332,11 @@ function startPrimary() {
   computeWorker.onerror = (event) => primaryDied(event.message || 'worker error');
   computeWorker.onmessage = onComputeMessage;
   computeWorker.postMessage({ type: 'init', device: DEVICE });
+  // A channel of its own to each pool worker, over which the primary shares
+  // the CPU field's training steps (a new primary gets new ones).
+  const channels = pool.map(() => new MessageChannel());
+  computeWorker.postMessage({ type: 'pool-ports', ports: channels.map((c) => c.port1) }, channels.map((c) => c.port1));
+  pool.forEach((member, k) => member.postMessage({ type: 'tracer-port', port: channels[k].port2 }, [channels[k].port2]));
 }
 
 // A compute worker that dies after it started (out of memory, a trap, a
@@ -445,6 +452,7 @@ function onComputeMessage({ data }) {
       maybeReady();
       break;
     case 'radiance-starting':
+      radianceSharingFailed = false;
       radianceEl.hidden = false;
       setState({ nerf: 'starting' });
       radianceStatusEl.textContent = 'Starting the radiance field…';
@@ -460,13 +468,18 @@ function onComputeMessage({ data }) {
       break;
     case 'radiance-progress': {
       const psnr = data.psnr == null ? '' : data.psnr.toFixed(2);
-      setState({ nerfSteps: data.stepsDone, nerfPsnr: psnr, nerfSamplesPerSecond: Math.round(data.samplesPerSecond) });
+      if (data.sharingFailed && !radianceSharingFailed) {
+        radianceSharingFailed = true;
+        log(`The radiance field trains on in one worker: ${data.sharingFailed}`, 'bad');
+      }
+      setState({ nerfSteps: data.stepsDone, nerfPsnr: psnr, nerfSamplesPerSecond: Math.round(data.samplesPerSecond), nerfWorkers: data.workers });
       const score = psnr ? `, held-out view ${psnr} dB` : '';
       const steps = Number.isFinite(data.maxSteps) ? `step ${data.stepsDone} of ${data.maxSteps}` : `step ${data.stepsDone}, ${Math.round(data.trainedSeconds)} of at most ${Math.round(data.budgetSeconds)} s`;
       const [done, of] = Number.isFinite(data.maxSteps) ? [data.stepsDone, data.maxSteps] : [data.trainedSeconds, data.budgetSeconds];
       radianceProgressEl.max = of;
       radianceProgressEl.value = done;
-      radianceStatusEl.textContent = `Training on ${state.nerfBackend === 'webgpu' ? 'WebGPU' : 'the CPU'}: ${steps}${score}, ${Math.round(data.samplesPerSecond).toLocaleString()} samples/s`;
+      const where = state.nerfBackend === 'webgpu' ? 'WebGPU' : data.workers > 1 ? `the CPU (${data.workers} workers)` : 'the CPU';
+      radianceStatusEl.textContent = `Training on ${where}: ${steps}${score}, ${Math.round(data.samplesPerSecond).toLocaleString()} samples/s`;
       drawCurve(data.curve);
       break;
     }

@@ -3,7 +3,7 @@
 // CoreEvent): a Rust test reads it and fails when a type or a field is here
 // and not there, or there and not here. Keep one typedef a line.
 //
-// Types JS alone builds: ArrayBuffer (a transferred buffer), OffscreenCanvas,
+// Types JS alone builds: ArrayBuffer (a transferred buffer), OffscreenCanvas, MessagePort,
 // and the objects wasm calls return (DevicePlan, MemoryEstimate, the opened summary),
 // passed on as they are.
 
@@ -35,7 +35,9 @@
 /** @typedef {{ type: 'open-share', name: string, bytes: ArrayBuffer }} OpenShare */
 /** @typedef {{ type: 'export', kind: string, silent: boolean }} ExportRequest */
 /** @typedef {{ type: 'debug-panic' }} DebugPanic */
-/** @typedef {ComputeInit|Prepare|PreparePixels|Entry|FileMessage|PrepareSample|Reconstruct|PlanPairs|LoadPairs|DropPairs|MatchPairs|PairResults|ReconstructPlanned|RadianceStart|RadiancePause|RadianceResume|ViewCamera|ViewMode|RadianceExport|Turntable|Share|OpenShare|ExportRequest|DebugPanic} ToCompute */
+/** @typedef {{ type: 'pool-ports', ports: MessagePort[] }} PoolPorts */
+/** @typedef {{ type: 'tracer-port', port: MessagePort }} TracerPort */
+/** @typedef {ComputeInit|Prepare|PreparePixels|Entry|FileMessage|PrepareSample|Reconstruct|PlanPairs|LoadPairs|DropPairs|MatchPairs|PairResults|ReconstructPlanned|RadianceStart|RadiancePause|RadianceResume|ViewCamera|ViewMode|RadianceExport|Turntable|Share|OpenShare|ExportRequest|DebugPanic|PoolPorts|TracerPort} ToCompute */
 
 // --- a compute worker to the page -----------------------------------------------
 /** @typedef {{ type: 'ready', role: string, device: Object }} ComputeReady */
@@ -58,7 +60,7 @@
 /** @typedef {{ type: 'open-failed', name: string, message: string }} OpenFailed */
 /** @typedef {{ type: 'radiance-starting' }} RadianceStarting */
 /** @typedef {{ type: 'radiance-started', backend: string, note: string, notice: string|null }} RadianceStarted */
-/** @typedef {{ type: 'radiance-progress', steps: number, stepsDone: number, loss: number, seconds: number, raysPerSecond: number, samplesPerSecond: number, occupied: number, psnr: number|null, maxSteps: number, trainedSeconds: number, budgetSeconds: number, curve: Float64Array }} RadianceProgress */
+/** @typedef {{ type: 'radiance-progress', steps: number, stepsDone: number, loss: number, seconds: number, raysPerSecond: number, samplesPerSecond: number, occupied: number, psnr: number|null, maxSteps: number, trainedSeconds: number, budgetSeconds: number, curve: Float64Array, workers: number, sharingFailed: string|null }} RadianceProgress */
 /** @typedef {{ type: 'radiance-paused', stepsDone: number }} RadiancePaused */
 /** @typedef {{ type: 'radiance-trained', stepsDone: number, psnr: number|null, reason?: string, trainedSeconds?: number, opened?: boolean }} RadianceTrained */
 /** @typedef {{ type: 'radiance-failed', message: string, mode?: string }} RadianceFailed */
@@ -87,6 +89,17 @@
 /** @typedef {{ type: 'event', event: CoreEvent }} ViewEvent */
 /** @typedef {ViewReady|Camera|Shown|ViewEvent|Panic|ErrorMessage|ProtocolError} FromView */
 
+// --- the primary and a pool worker, over their MessagePort -----------------------
+/** @typedef {{ type: 'tracer-setup', weights: ArrayBuffer }} TracerSetup */
+/** @typedef {{ type: 'trace-rays', step: number, params: ArrayBuffer, occupancy: ArrayBuffer|null, rays: number, share: ArrayBuffer }} TraceRays */
+/** @typedef {{ type: 'rays-traced', step: number, grads: ArrayBuffer, squaredError: number, samples: number }} RaysTraced */
+/** @typedef {{ type: 'trace-failed', step: number, message: string }} TraceFailed */
+/** @typedef {{ type: 'tiles-setup', weights: ArrayBuffer, frame: ArrayBuffer }} TilesSetup */
+/** @typedef {{ type: 'render-tile', pass: number, index: number, eye: number[], target: number[], fovY: number, width: number, height: number, x: number, y: number, tileWidth: number, tileHeight: number }} RenderTile */
+/** @typedef {{ type: 'tile-rendered', pass: number, index: number, rgba: ArrayBuffer }} TileRendered */
+/** @typedef {{ type: 'render-failed', pass: number, index: number, message: string }} RenderFailed */
+/** @typedef {TracerSetup|TraceRays|RaysTraced|TraceFailed|TilesSetup|RenderTile|TileRendered|RenderFailed} Tracing */
+
 // --- the core's events (session::Event), inside an 'event' message --------------
 /** @typedef {{ type: 'image-decoded', index: number, name: string, width: number, height: number, features: number }} ImageDecoded */
 /** @typedef {{ type: 'image-rejected', name: string, kind: string, message: string }} ImageRejected */
@@ -95,7 +108,7 @@
 /** @typedef {{ type: 'backend', backend: 'webgpu'|'cpu', adapter: string|null, software: boolean|null, maxBufferMiB: number|null, message: string|null, detail: string|null }} Backend */
 /** @typedef {ImageDecoded|ImageRejected|Stage|Model|Backend} CoreEvent */
 
-/** @typedef {ToCompute|FromCompute|ToView|FromView} Message */
+/** @typedef {ToCompute|FromCompute|ToView|FromView|Tracing} Message */
 
 /**
  * What a switch over messages does with a type it does not know: says so in

@@ -70,6 +70,11 @@ pub struct NerfArgs {
     /// Seed of the field's initial weights and the ray sampling.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Train as the page's CPU path does (its field, batch, sample budget
+    /// and occupancy cascades, in a cube 4 times the scene's box), to set
+    /// the page's in-browser rate beside a native one.
+    #[arg(long)]
+    pub page: bool,
 }
 
 /// Box-downscales by `factor` (1 = unchanged), averaging colour weighted by alpha.
@@ -267,8 +272,16 @@ pub fn run(args: &NerfArgs) -> Result<String> {
     for line in &log {
         eprintln!("{line}");
     }
-    let mut options =
-        TrainOptions { threads: args.threads, seed: args.seed, ..TrainOptions::for_scene(scene_aabb_scale(&text)) };
+    let (mut options, scene) = if args.page {
+        let page = crate::session::radiance::page_cpu_train_options();
+        let cube = SceneBox::new(scene.centre, scene.side * crate::session::radiance::PAGE_AABB_SCALE)?;
+        // A gradient chunk a thread, as the page cuts a step in a share a worker.
+        let chunks = crate::parallel::resolve(args.threads);
+        (TrainOptions { threads: args.threads, seed: args.seed, gradient_chunks: chunks, ..page }, cube)
+    } else {
+        let options = TrainOptions::for_scene(scene_aabb_scale(&text));
+        (TrainOptions { threads: args.threads, seed: args.seed, ..options }, scene)
+    };
     if let Some(n) = args.batch_samples {
         options.samples_per_batch = n;
     }
@@ -444,6 +457,7 @@ mod tests {
         );
         assert_eq!(parsed.eval_at, vec![5.0, 10.5]);
         assert_eq!(args(&["s", "--out", "o", "--batch-samples", "65536"]).unwrap().batch_samples, Some(65536));
+        assert!(args(&["s", "--out", "o", "--page"]).unwrap().page && !parsed.page);
         let err = args(&["scene.json", "--steps", "10"]).unwrap_err();
         assert!(err.to_string().contains("--out"), "{err}");
         let err = args(&["s", "--out", "o", "--steps", "1", "--seconds", "2"]).unwrap_err();

@@ -16,12 +16,14 @@
 //! [`TrainOptions::browser`] (16 MB, one thread), then `step_for(k)` between
 //! progress messages, `render` for preview frames, `save_weights` for the
 //! download / share file and [`weights::decode`] to view one. In wasm
-//! everything runs on the calling thread. To use several Web Workers, give
-//! each a trainer made the same way (options, seed, views); every step each
-//! calls `partial_gradients(i, n)`, posts its `values` (a Float32Array,
-//! transferable), sums all n in part order and calls `apply_gradients`;
-//! the fields stay bit-identical, equal to one trainer on n threads (a test
-//! checks it), so any worker can render or save.
+//! everything runs on the calling thread. To use several Web Workers, the
+//! trainer's worker calls [`trainer::Trainer::share_step`] each step and
+//! posts [`trainer::Trainer::params`] and one share of the batch to each of
+//! the others, which trace it with a [`trainer::ShareTracer`] (no photos,
+//! no optimiser state) and post the gradient back; the trainer traces its
+//! own share and [`trainer::Trainer::finish_shared_step`] sums them in share
+//! order. The field is bit for bit the one a trainer gets with as many
+//! gradient chunks as workers (a test checks it).
 
 pub mod activations;
 pub mod encoding;

@@ -579,53 +579,185 @@ impl Trainer {
         report
     }
 
-    /// Splitting a step across Web Workers (or any processes), first half:
-    /// every worker holds a trainer made the same way (same options, seed
-    /// and views) and calls this with its `part` of `parts`. All of them
-    /// draw the same batch (the generator is in step), trace their
-    /// contiguous share of it and return its gradient, flat: hash table,
-    /// density MLP, colour MLP (the layout [`Trainer::apply_gradients`]
-    /// takes; 4 bytes a parameter, 3.7 MB with [`TrainOptions::browser`]).
-    /// The shares are the chunks [`Trainer::step`] cuts with
-    /// `gradient_chunks` = `parts`.
-    pub fn partial_gradients(&mut self, part: usize, parts: usize) -> Result<PartialGradients> {
-        if parts == 0 || part >= parts {
-            return Err(Error::InvalidInput { detail: format!("part {part} of {parts}: need 0 <= part < parts") });
+    /// Splitting a step across Web Workers, first half: draws the step's
+    /// batch (the generator moves as [`Trainer::step`] moves it) and cuts it
+    /// in `parts` contiguous shares, as `step` cuts it in `gradient_chunks`.
+    /// Share 0 is this trainer's ([`Trainer::trace_own_share`]); the others
+    /// are [`SHARED_RAY_FLOATS`] floats a ray, for a [`ShareTracer`] each.
+    pub fn share_step(&mut self, parts: usize) -> Result<SharedStep> {
+        if parts == 0 || parts > MAX_STEP_PARTS {
+            return Err(Error::InvalidInput { detail: format!("a step in {parts} parts: need 1..={MAX_STEP_PARTS}") });
         }
         let n = self.rays_next_step();
         let mut jobs: Vec<RayJob> = (0..n).map(|_| self.draw_ray()).collect();
         let chunk = n.div_ceil(parts);
-        let range = (part * chunk).min(n)..((part + 1) * chunk).min(n);
-        let worker = &mut self.workers[0];
-        trace_chunk(&self.field, &self.occupancy, &self.options.march, n, &mut jobs[range], worker);
-        let g = &worker.grads;
-        let mut values = Vec::with_capacity(g.grid.len() + g.density.len() + g.colour.len());
-        for part in [&g.grid, &g.density, &g.colour] {
-            values.extend_from_slice(part);
+        let mut shares = Vec::with_capacity(parts - 1);
+        for part in (1..parts).rev() {
+            let from = (part * chunk).min(jobs.len());
+            let share: Vec<f32> = jobs.drain(from..).flat_map(|job| job.to_floats()).collect();
+            shares.push(share);
         }
-        Ok(PartialGradients { values, squared_error: worker.squared_error, samples: worker.samples })
+        shares.reverse();
+        Ok(SharedStep { rays: n, own: jobs, own_traced: false, shares })
     }
 
-    /// Second half: every worker sums all parts' gradients in part order
-    /// (element by element, starting from part 0, so all get the same
-    /// floats) with their squared errors and samples, and applies the sum;
-    /// their fields stay identical, step after step.
-    pub fn apply_gradients(&mut self, summed: &PartialGradients) -> Result<StepReport> {
-        let grads = &mut self.workers[0].grads;
-        let (a, b) = (grads.grid.len(), grads.density.len());
-        if summed.values.len() != a + b + grads.colour.len() {
+    /// The flat parameters (hash table, density MLP, colour MLP) a
+    /// [`ShareTracer`] traces with: 4 bytes each, 3.7 MB with
+    /// [`TrainOptions::browser`].
+    pub fn params(&self) -> Vec<f32> {
+        let f = &self.field;
+        let mut values = Vec::with_capacity(f.num_params());
+        for part in [&f.grid.table, &f.density.weights, &f.colour.weights] {
+            values.extend_from_slice(part);
+        }
+        values
+    }
+
+    /// Traces share 0 of `step` into this trainer's first gradient buffer
+    /// (while the other workers trace theirs).
+    pub fn trace_own_share(&mut self, step: &mut SharedStep) {
+        let worker = &mut self.workers[0];
+        trace_chunk(&self.field, &self.occupancy, &self.options.march, step.rays, &mut step.own, worker);
+        step.own_traced = true;
+    }
+
+    /// Second half: share 0's gradient plus `others` (shares 1.. in order,
+    /// as [`ShareTracer::trace`] returned them), then Adam and the occupancy
+    /// schedule. The field ends exactly as [`Trainer::step`] leaves it with
+    /// `gradient_chunks` = the parts (a test checks it, bit for bit).
+    pub fn finish_shared_step(&mut self, step: SharedStep, others: &[PartialGradients]) -> Result<StepReport> {
+        if !step.own_traced || others.len() != step.shares.len() {
             return Err(Error::InvalidInput {
                 detail: format!(
-                    "{} gradient values for a field of {} parameters: were they made with the same options?",
-                    summed.values.len(),
-                    a + b + grads.colour.len()
+                    "a shared step needs its own share traced and {} others, got {} (traced: {})",
+                    step.shares.len(),
+                    others.len(),
+                    step.own_traced
                 ),
             });
         }
-        grads.grid.copy_from_slice(&summed.values[..a]);
-        grads.density.copy_from_slice(&summed.values[a..a + b]);
-        grads.colour.copy_from_slice(&summed.values[a + b..]);
-        Ok(self.finish_step(self.rays_next_step(), summed.squared_error, summed.samples))
+        let expected = self.field.num_params();
+        if let Some(bad) = others.iter().find(|o| o.values.len() != expected) {
+            return Err(Error::InvalidInput {
+                detail: format!(
+                    "{} gradient values for a field of {expected} parameters: was it traced with this field?",
+                    bad.values.len()
+                ),
+            });
+        }
+        let worker = &mut self.workers[0];
+        let (mut squared_error, mut samples) = (worker.squared_error, worker.samples);
+        let grads = &mut worker.grads;
+        let (a, b) = (grads.grid.len(), grads.density.len());
+        // Shares past the batch's end (fewer rays than parts) traced nothing.
+        for (other, share) in others.iter().zip(&step.shares) {
+            if share.is_empty() {
+                continue;
+            }
+            for (into, from) in [
+                (&mut grads.grid[..], &other.values[..a]),
+                (&mut grads.density[..], &other.values[a..a + b]),
+                (&mut grads.colour[..], &other.values[a + b..]),
+            ] {
+                for (x, y) in into.iter_mut().zip(from) {
+                    *x += y;
+                }
+            }
+            squared_error += other.squared_error;
+            samples += other.samples;
+        }
+        Ok(self.finish_step(step.rays, squared_error, samples))
+    }
+}
+
+/// The most parts a step is shared in (workers of a page).
+pub const MAX_STEP_PARTS: usize = 64;
+
+/// Floats a ray of a shared step travels as: origin, direction, target
+/// colour, background colour, start jitter.
+pub const SHARED_RAY_FLOATS: usize = 13;
+
+impl RayJob {
+    fn to_floats(self) -> [f32; SHARED_RAY_FLOATS] {
+        let (o, d, t, b) = (self.ray.origin, self.ray.dir, self.target, self.background);
+        [o[0], o[1], o[2], d[0], d[1], d[2], t[0], t[1], t[2], b[0], b[1], b[2], self.jitter]
+    }
+
+    fn from_floats(f: &[f32]) -> Self {
+        RayJob {
+            ray: Ray { origin: [f[0], f[1], f[2]], dir: [f[3], f[4], f[5]] },
+            target: [f[6], f[7], f[8]],
+            background: [f[9], f[10], f[11]],
+            jitter: f[12],
+        }
+    }
+}
+
+/// A step shared across workers ([`Trainer::share_step`]).
+#[derive(Debug)]
+pub struct SharedStep {
+    /// Rays in the whole batch (the loss is their mean).
+    pub rays: usize,
+    own: Vec<RayJob>,
+    own_traced: bool,
+    /// The other workers' shares, [`SHARED_RAY_FLOATS`] floats a ray, in part order.
+    pub shares: Vec<Vec<f32>>,
+}
+
+/// Another worker's half of a shared step: a field of the trainer's shape
+/// and its occupancy grid, whose parameters ([`Trainer::params`]) and bits
+/// come with every share. It holds no photos and no optimiser state.
+pub struct ShareTracer {
+    field: Field,
+    occupancy: OccupancyGrid,
+    march: MarchOptions,
+    worker: Worker,
+}
+
+impl ShareTracer {
+    /// Shaped as the field of a weight file ([`Trainer::save_weights`]),
+    /// with its parameters and occupancy to start from.
+    pub fn from_weights(bytes: &[u8]) -> Result<Self> {
+        let model = weights::decode(bytes)?;
+        let worker =
+            Worker { grads: model.field.zero_grads(), scratch: RayScratch::default(), squared_error: 0.0, samples: 0 };
+        Ok(Self { field: model.field, occupancy: model.occupancy, march: model.march, worker })
+    }
+
+    /// The occupancy bits the trainer has now (after an update).
+    pub fn set_occupancy(&mut self, bits: &[u64]) -> Result<()> {
+        self.occupancy.set_bits(bits)
+    }
+
+    /// The gradient of `share` (of a batch of `rays`) at the field's
+    /// parameters `params`.
+    pub fn trace(&mut self, params: &[f32], rays: usize, share: &[f32]) -> Result<PartialGradients> {
+        let f = &mut self.field;
+        let (a, b, c) = (f.grid.table.len(), f.density.weights.len(), f.colour.weights.len());
+        if params.len() != a + b + c
+            || !share.len().is_multiple_of(SHARED_RAY_FLOATS)
+            || share.len() / SHARED_RAY_FLOATS > rays
+        {
+            return Err(Error::InvalidInput {
+                detail: format!(
+                    "a share of {} floats of a {rays}-ray batch at {} parameters, for a field of {}",
+                    share.len(),
+                    params.len(),
+                    a + b + c
+                ),
+            });
+        }
+        f.grid.table.copy_from_slice(&params[..a]);
+        f.density.weights.copy_from_slice(&params[a..a + b]);
+        f.colour.weights.copy_from_slice(&params[a + b..]);
+        let mut jobs: Vec<RayJob> = share.chunks_exact(SHARED_RAY_FLOATS).map(RayJob::from_floats).collect();
+        trace_chunk(&self.field, &self.occupancy, &self.march, rays, &mut jobs, &mut self.worker);
+        let g = &self.worker.grads;
+        let mut values = Vec::with_capacity(a + b + c);
+        for part in [&g.grid, &g.density, &g.colour] {
+            values.extend_from_slice(part);
+        }
+        Ok(PartialGradients { values, squared_error: self.worker.squared_error, samples: self.worker.samples })
     }
 }
 
@@ -635,17 +767,6 @@ pub struct PartialGradients {
     pub values: Vec<f32>,
     pub squared_error: f64,
     pub samples: usize,
-}
-
-impl PartialGradients {
-    /// `self += other` (call in part order).
-    pub fn add(&mut self, other: &PartialGradients) {
-        for (a, b) in self.values.iter_mut().zip(&other.values) {
-            *a += b;
-        }
-        self.squared_error += other.squared_error;
-        self.samples += other.samples;
-    }
 }
 
 /// Renders and back-propagates `chunk` of a batch of `n` rays into `worker`.
@@ -789,13 +910,15 @@ mod tests {
             .collect()
     }
 
-    /// The Web Worker protocol: two single-thread trainers, each tracing
-    /// its half of every batch and applying the sum of both halves, end
-    /// with exactly the field one trainer gets from two gradient chunks.
+    /// The Web Worker protocol: a trainer sharing every step with two
+    /// tracers (each sent the parameters, the occupancy bits when they
+    /// changed, and its share of the batch) ends with exactly the field one
+    /// trainer gets from three gradient chunks, through occupancy updates,
+    /// and a batch of fewer rays than parts leaves the empty share out.
     #[test]
-    fn a_step_split_across_workers_equals_the_threaded_step() {
+    fn a_step_shared_with_tracers_equals_the_threaded_step() {
         let views = noise_views(9);
-        let options = |gradient_chunks| TrainOptions {
+        let options = |gradient_chunks, rays_per_batch| TrainOptions {
             field: FieldOptions {
                 grid: crate::nerf::hash_grid::HashGridOptions {
                     levels: 2,
@@ -807,35 +930,55 @@ mod tests {
             },
             occupancy: OccupancyOptions { resolution: 4, warmup_steps: 2, update_interval: 1, ..Default::default() },
             march: MarchOptions { step: 0.1, ..Default::default() },
-            rays_per_batch: 37,
+            rays_per_batch,
             gradient_chunks,
             ..Default::default()
         };
         let scene = SceneBox::new(nalgebra::Vector3::zeros(), 2.0).unwrap();
-        let mut threaded = Trainer::new(&options(2), scene, views.clone()).unwrap();
-        let mut workers = [
-            Trainer::new(&options(1), scene, views.clone()).unwrap(),
-            Trainer::new(&options(1), scene, views).unwrap(),
-        ];
-        for _ in 0..4 {
-            let expected = threaded.step();
-            let parts: Vec<PartialGradients> =
-                workers.iter_mut().enumerate().map(|(i, w)| w.partial_gradients(i, 2).unwrap()).collect();
-            let mut sum = parts[0].clone();
-            sum.add(&parts[1]);
-            for worker in &mut workers {
-                assert_eq!(worker.apply_gradients(&sum).unwrap(), expected);
+        for rays in [37, 2] {
+            let mut threaded = Trainer::new(&options(3, rays), scene, views.clone()).unwrap();
+            let mut shared = Trainer::new(&options(1, rays), scene, views.clone()).unwrap();
+            let mut tracers: Vec<ShareTracer> =
+                (0..2).map(|_| ShareTracer::from_weights(&shared.save_weights()).unwrap()).collect();
+            let mut revision = shared.occupancy.revision();
+            for _ in 0..5 {
+                let expected = threaded.step();
+                let mut step = shared.share_step(3).unwrap();
+                assert_eq!(step.shares.len(), 2);
+                let params = shared.params();
+                if shared.occupancy.revision() != revision {
+                    revision = shared.occupancy.revision();
+                    for tracer in &mut tracers {
+                        tracer.set_occupancy(shared.occupancy.bits()).unwrap();
+                    }
+                }
+                let others: Vec<PartialGradients> = tracers
+                    .iter_mut()
+                    .zip(&step.shares)
+                    .map(|(tracer, share)| tracer.trace(&params, step.rays, share).unwrap())
+                    .collect();
+                shared.trace_own_share(&mut step);
+                assert_eq!(shared.finish_shared_step(step, &others).unwrap(), expected);
             }
+            assert!(threaded.occupancy.revision() > 1, "the occupancy grid updated along the way");
+            assert_eq!(shared.field.grid.table, threaded.field.grid.table);
+            assert_eq!(shared.field.density.weights, threaded.field.density.weights);
+            assert_eq!(shared.field.colour.weights, threaded.field.colour.weights);
+            assert_eq!(shared.occupancy.bits(), threaded.occupancy.bits());
         }
-        for worker in &workers {
-            assert_eq!(worker.field.grid.table, threaded.field.grid.table);
-            assert_eq!(worker.field.colour.weights, threaded.field.colour.weights);
-            assert_eq!(worker.occupancy.bits(), threaded.occupancy.bits());
-        }
-        assert!(workers[0].partial_gradients(2, 2).is_err());
-        assert!(workers[0]
-            .apply_gradients(&PartialGradients { values: vec![0.0; 3], squared_error: 0.0, samples: 0 })
-            .is_err());
+        // Misuse is an error, not a panic or a wrong field.
+        let mut trainer = Trainer::new(&options(1, 37), scene, views).unwrap();
+        assert!(trainer.share_step(0).is_err());
+        let step = trainer.share_step(2).unwrap();
+        assert!(trainer.finish_shared_step(step, &[]).is_err(), "share 0 not traced, a share missing");
+        let mut step = trainer.share_step(2).unwrap();
+        trainer.trace_own_share(&mut step);
+        let short = PartialGradients { values: vec![0.0; 3], squared_error: 0.0, samples: 0 };
+        assert!(trainer.finish_shared_step(step, &[short]).is_err());
+        let mut tracer = ShareTracer::from_weights(&trainer.save_weights()).unwrap();
+        assert!(tracer.trace(&[0.0; 3], 37, &[0.0; SHARED_RAY_FLOATS]).is_err());
+        assert!(tracer.trace(&trainer.params(), 37, &[0.0; 5]).is_err());
+        assert!(tracer.set_occupancy(&[0; 2]).is_err());
     }
 
     /// The batch's cut is the options', not the pool's: one, two and four

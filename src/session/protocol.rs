@@ -238,6 +238,38 @@ messages! {
         OpenShare = "open-share" { name "name": String, bytes "bytes": Bytes },
         Export = "export" { kind "kind": String, silent "silent": bool },
         DebugPanic = "debug-panic" {},
+        /// Primary: one end of a channel to each pool worker, for the field's shared training steps.
+        PoolPorts = "pool-ports" { ports "ports": JsOnly },
+        /// Pool: the other end, on which [`Tracing`] messages come.
+        TracerPort = "tracer-port" { port "port": JsOnly },
+    }
+}
+
+messages! {
+    /// Between the primary and a pool worker, over their own channel (a
+    /// MessagePort the page made): the CPU field's steps shared over the
+    /// workers (`Radiance.share_step`, `RayTracer`).
+    #[derive(Debug, Clone, PartialEq)]
+    pub enum Tracing {
+        /// The field's weight file, once a field: the tracer's shape and first occupancy bits.
+        TracerSetup = "tracer-setup" { weights "weights": Bytes },
+        /// One step's share: the parameters, the occupancy bits when they changed, the share's rays.
+        TraceRays = "trace-rays" {
+            step "step": usize, params "params": Bytes, occupancy "occupancy": Option<Bytes>, rays "rays": usize,
+            share "share": Bytes,
+        },
+        RaysTraced = "rays-traced" { step "step": usize, grads "grads": Bytes, squared_error "squaredError": f64, samples "samples": usize },
+        TraceFailed = "trace-failed" { step "step": usize, message "message": String },
+        /// The CPU or opened field as it is now (weight file, display frame), for the tiles of a resting view.
+        TilesSetup = "tiles-setup" { weights "weights": Bytes, frame "frame": Bytes },
+        /// Tile `index` of resting pass `pass`: the orbit camera, the frame's size and the tile.
+        RenderTile = "render-tile" {
+            pass "pass": usize, index "index": usize, eye "eye": Vec<f64>, target "target": Vec<f64>, fov_y "fovY": f64,
+            width "width": u32, height "height": u32, x "x": u32, y "y": u32, tile_width "tileWidth": u32,
+            tile_height "tileHeight": u32,
+        },
+        TileRendered = "tile-rendered" { pass "pass": usize, index "index": usize, rgba "rgba": Bytes },
+        RenderFailed = "render-failed" { pass "pass": usize, index "index": usize, message "message": String },
     }
 }
 
@@ -272,7 +304,8 @@ messages! {
             steps "steps": usize, steps_done "stepsDone": usize, loss "loss": f64, seconds "seconds": f64,
             rays_per_second "raysPerSecond": f64, samples_per_second "samplesPerSecond": f64, occupied "occupied": f64,
             psnr "psnr": Option<f64>, max_steps "maxSteps": f64, trained_seconds "trainedSeconds": f64,
-            budget_seconds "budgetSeconds": f64, curve "curve": Vec<f64>,
+            budget_seconds "budgetSeconds": f64, curve "curve": Vec<f64>, workers "workers": usize,
+            sharing_failed "sharingFailed": Option<String>,
         },
         RadiancePaused = "radiance-paused" { steps_done "stepsDone": usize },
         /// `reason`: plateau, budget or steps; `opened` for a field a share file brought.
@@ -340,15 +373,17 @@ pub enum Message {
     FromCompute(FromCompute),
     ToView(ToView),
     FromView(FromView),
+    Tracing(Tracing),
 }
 
 impl Message {
     /// Each channel's name in `web/protocol.js` with its types.
-    pub const CHANNELS: [(&'static str, ChannelTypes); 5] = [
+    pub const CHANNELS: [(&'static str, ChannelTypes); 6] = [
         ("ToCompute", ToCompute::TYPES),
         ("FromCompute", FromCompute::TYPES),
         ("ToView", ToView::TYPES),
         ("FromView", FromView::TYPES),
+        ("Tracing", Tracing::TYPES),
         ("CoreEvent", super::Event::TYPES),
     ];
 
@@ -358,6 +393,7 @@ impl Message {
             Message::FromCompute(m) => m.type_name(),
             Message::ToView(m) => m.type_name(),
             Message::FromView(m) => m.type_name(),
+            Message::Tracing(m) => m.type_name(),
         }
     }
 
@@ -367,6 +403,7 @@ impl Message {
             Message::FromCompute(m) => m.to_json(),
             Message::ToView(m) => m.to_json(),
             Message::FromView(m) => m.to_json(),
+            Message::Tracing(m) => m.to_json(),
         }
     }
 }

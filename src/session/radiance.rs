@@ -22,7 +22,9 @@ use crate::nerf::field::Field as NerfField;
 use crate::nerf::occupancy::OccupancyGrid;
 use crate::nerf::render::MarchOptions;
 use crate::nerf::scene::{views_from_reconstruction, SceneBox};
-use crate::nerf::trainer::{Stopwatch, TrainOptions, TrainReport, TrainTally, TrainView, Trainer};
+use crate::nerf::trainer::{
+    PartialGradients, SharedStep, StepReport, Stopwatch, TrainOptions, TrainReport, TrainTally, TrainView, Trainer,
+};
 use crate::nerf::weights::{self, Model};
 use crate::view::model::DisplayFrame;
 
@@ -545,6 +547,27 @@ pub fn render_model_tile(
     )
 }
 
+/// A field drawn in another worker from its weight file and display frame,
+/// so the tiles of a resting view spread over the page's workers: a tile
+/// is bit for bit the one the trainer ([`RadianceTrainer::render_tile`])
+/// or the opened file draws from the same weights (a test checks it).
+pub struct FieldTiles {
+    model: Model,
+    frame: DisplayFrame,
+    innermost: InnermostGrid,
+}
+
+impl FieldTiles {
+    pub fn new(weights: &[u8], frame: DisplayFrame) -> Result<Self> {
+        Ok(Self { model: weights::decode(weights)?, frame, innermost: InnermostGrid::default() })
+    }
+
+    pub fn render_tile(&self, shot: &OrbitShot, tile: Tile, background: [f32; 3]) -> Result<DecodedImage> {
+        check_tile(shot, tile)?;
+        render_model_tile(&self.model, &self.innermost, &self.frame, shot, tile, background)
+    }
+}
+
 /// A shaded picture of `mesh` from the orbit camera, over `background`.
 pub fn render_mesh(mesh: &Mesh, frame: &DisplayFrame, shot: &OrbitShot, background: [u8; 3]) -> Result<DecodedImage> {
     let (camera, pose) = frame.world_camera(shot.eye, shot.target, shot.fov_y, shot.width, shot.height);
@@ -588,6 +611,34 @@ impl RadianceTrainer {
             tally.add(&self.trainer.step());
         }
         tally.report(clock.seconds(), self.trainer.steps_done(), self.trainer.occupancy.occupied_fraction())
+    }
+
+    /// A step shared with other workers: see [`Trainer::share_step`].
+    pub fn share_step(&mut self, parts: usize) -> Result<SharedStep> {
+        self.trainer.share_step(parts)
+    }
+
+    /// The flat parameters the other workers trace a shared step with.
+    pub fn params(&self) -> Vec<f32> {
+        self.trainer.params()
+    }
+
+    /// The occupancy bits the other workers march with, and their revision.
+    pub fn occupancy_bits(&self) -> (&[u64], u64) {
+        (self.trainer.occupancy.bits(), self.trainer.occupancy.revision())
+    }
+
+    pub fn trace_own_share(&mut self, step: &mut SharedStep) {
+        self.trainer.trace_own_share(step)
+    }
+
+    pub fn finish_shared_step(&mut self, step: SharedStep, others: &[PartialGradients]) -> Result<StepReport> {
+        self.trainer.finish_shared_step(step, others)
+    }
+
+    /// Fraction of the occupancy grid's reachable cells that are occupied.
+    pub fn occupied_fraction(&self) -> f64 {
+        self.trainer.occupancy.occupied_fraction()
     }
 
     /// PSNR on the held-out view, when there is one.
@@ -877,6 +928,19 @@ mod tests {
         }
         let worst = tiled.iter().zip(&image.rgba).map(|(a, b)| (*a as i32 - *b as i32).abs()).max().unwrap();
         assert!(worst <= 1, "tiles differ from the whole frame by up to {worst}");
+        // Another worker, sent the weight file and the frame, draws the same tiles, bit for bit.
+        let frame = DisplayFrame::from_floats(&trainer.frame.to_floats()).unwrap();
+        assert_eq!(frame, trainer.frame);
+        let elsewhere = FieldTiles::new(&trainer.save_weights(), frame).unwrap();
+        for tile in tiles_centre_first(shot.width, shot.height, 20) {
+            assert_eq!(
+                elsewhere.render_tile(&shot, tile, [0.0; 3]).unwrap(),
+                trainer.render_tile(&shot, tile, [0.0; 3]).unwrap()
+            );
+        }
+        assert!(elsewhere.render_tile(&shot, Tile { x: 40, y: 0, width: 20, height: 20 }, [0.0; 3]).is_err());
+        assert!(DisplayFrame::from_floats(&[1.0; 12]).is_none());
+        assert!(DisplayFrame::from_floats(&[f64::NAN; 13]).is_none());
 
         // The orbit view shows the innermost cascade only: a view that
         // passes beside the object's box but through the outer cascades

@@ -38,6 +38,29 @@ impl DisplayFrame {
         Vec3::new(p.x as f32, p.y as f32, p.z as f32)
     }
 
+    /// The frame as 13 numbers (centre, rotation column by column, scale),
+    /// to send to another worker.
+    pub fn to_floats(&self) -> [f64; 13] {
+        let mut out = [0.0; 13];
+        out[..3].copy_from_slice(self.centre.as_slice());
+        out[3..12].copy_from_slice(self.rotation.as_slice());
+        out[12] = self.scale;
+        out
+    }
+
+    /// The frame [`DisplayFrame::to_floats`] wrote, if `floats` is one:
+    /// 13 finite numbers with a positive scale.
+    pub fn from_floats(floats: &[f64]) -> Option<Self> {
+        if floats.len() != 13 || !floats.iter().all(|f| f.is_finite()) || floats[12] <= 0.0 {
+            return None;
+        }
+        Some(Self {
+            centre: Vector3::from_column_slice(&floats[..3]),
+            rotation: Matrix3::from_column_slice(&floats[3..12]),
+            scale: floats[12],
+        })
+    }
+
     /// World (SfM) coordinates of a display point: the inverse of [`DisplayFrame::apply`].
     pub fn world_of(&self, display: Vec3) -> Vector3<f64> {
         self.centre

@@ -19,11 +19,11 @@ use crate::io::image::DecodedImage;
 use crate::mesh::Mesh;
 use crate::nerf::gpu::limits::choose_table_size;
 use crate::nerf::gpu::trainer::GpuTrainer;
-use crate::nerf::trainer::{Stopwatch, TrainReport, TrainTally, TrainView};
+use crate::nerf::trainer::{PartialGradients, ShareTracer, SharedStep, Stopwatch, TrainReport, TrainTally, TrainView};
 use crate::nerf::weights::{self, Model};
 use crate::session::radiance::{
     backdrop_note, page_cpu_train_options, page_mesh, page_train_options, render_mesh, render_model, render_model_tile,
-    undistorted, InnermostGrid, OrbitShot, Plateau, RadianceInputs, RadianceTrainer, Tile, PAGE_AABB_SCALE,
+    undistorted, FieldTiles, InnermostGrid, OrbitShot, Plateau, RadianceInputs, RadianceTrainer, Tile, PAGE_AABB_SCALE,
 };
 use crate::view::model::DisplayFrame;
 
@@ -46,6 +46,79 @@ pub fn frame_tiles(width: u32, height: u32, size: u32) -> Vec<u32> {
         .iter()
         .flat_map(|t| [t.x, t.y, t.width, t.height])
         .collect()
+}
+
+/// A pool worker's share of the CPU field's training steps: the field's
+/// shape from [`Radiance::tracer_weights`], then for every step the
+/// parameters, the occupancy bits when they changed, and a share of the
+/// batch ([`Radiance::share_step`]), traced to its gradient.
+#[wasm_bindgen]
+pub struct RayTracer {
+    tracer: ShareTracer,
+}
+
+#[wasm_bindgen]
+impl RayTracer {
+    #[wasm_bindgen(constructor)]
+    pub fn new(weights: &[u8]) -> std::result::Result<RayTracer, JsValue> {
+        Ok(RayTracer { tracer: ShareTracer::from_weights(weights).map_err(js)? })
+    }
+
+    pub fn set_occupancy(&mut self, bits: &[u64]) -> std::result::Result<(), JsValue> {
+        self.tracer.set_occupancy(bits).map_err(js)
+    }
+
+    /// `{ grads: Float32Array, squaredError, samples }` of `share` (of a
+    /// batch of `rays`) at the field's parameters `params`.
+    pub fn trace(&mut self, params: &[f32], rays: usize, share: &[f32]) -> std::result::Result<JsValue, JsValue> {
+        let traced = self.tracer.trace(params, rays, share).map_err(js)?;
+        Ok(event_object(
+            "traced",
+            &[
+                ("grads", js_sys::Float32Array::from(traced.values.as_slice()).into()),
+                ("squaredError", traced.squared_error.into()),
+                ("samples", (traced.samples as f64).into()),
+            ],
+        ))
+    }
+}
+
+/// A pool worker's copy of the field for the tiles of a resting view
+/// ([`Radiance::tiles_setup`]): each tile is the one
+/// [`Radiance::render_tile`] draws, bit for bit.
+#[wasm_bindgen]
+pub struct TileRenderer {
+    tiles: FieldTiles,
+}
+
+#[wasm_bindgen]
+impl TileRenderer {
+    #[wasm_bindgen(constructor)]
+    pub fn new(weights: &[u8], frame: &[f64]) -> std::result::Result<TileRenderer, JsValue> {
+        let frame = DisplayFrame::from_floats(frame)
+            .ok_or_else(|| JsError::new("a display frame is 13 finite numbers with a positive scale"))?;
+        Ok(TileRenderer { tiles: FieldTiles::new(weights, frame).map_err(js)? })
+    }
+
+    /// The tile at (`x`, `y`) of the `width` x `height` frame from the orbit camera, RGBA8.
+    #[allow(clippy::too_many_arguments)]
+    pub fn render_tile(
+        &self,
+        eye: Vec<f32>,
+        target: Vec<f32>,
+        fov_y: f32,
+        width: u32,
+        height: u32,
+        x: u32,
+        y: u32,
+        tile_width: u32,
+        tile_height: u32,
+    ) -> std::result::Result<js_sys::Uint8Array, JsValue> {
+        let shot = shot(&eye, &target, fov_y, width, height).map_err(js)?;
+        let tile = Tile { x, y, width: tile_width, height: tile_height };
+        let image = self.tiles.render_tile(&shot, tile, background()).map_err(js)?;
+        Ok(js_sys::Uint8Array::from(image.rgba.as_slice()))
+    }
 }
 
 /// What [`Radiance::start`] begins from: a model to train on, or a field opened from a file.
@@ -83,6 +156,12 @@ struct State {
     /// Seconds spent in training slices, and the held-out scores over them.
     trained_seconds: f64,
     plateau: Plateau,
+    /// A step shared with the pool's tracers, between `share_step` and
+    /// `finish_shared_step`, and the slice its steps are tallied in.
+    shared: Option<SharedStep>,
+    slice: Option<(Stopwatch, TrainTally)>,
+    /// The occupancy revision the tracers were last sent.
+    sent_revision: Option<u64>,
 }
 
 #[wasm_bindgen]
@@ -239,7 +318,15 @@ impl Radiance {
             ],
         );
         Ok(Radiance {
-            state: Rc::new(RefCell::new(State { field, mesh: None, trained_seconds: 0.0, plateau: Plateau::page() })),
+            state: Rc::new(RefCell::new(State {
+                field,
+                mesh: None,
+                trained_seconds: 0.0,
+                plateau: Plateau::page(),
+                shared: None,
+                slice: None,
+                sent_revision: None,
+            })),
             info,
         })
     }
@@ -275,6 +362,159 @@ impl Radiance {
             state.trained_seconds += report.seconds;
             Ok(report_object(&report))
         })
+    }
+
+    /// The CPU field's weight file, to set up a pool worker's
+    /// [`RayTracer`] with (its occupancy bits included).
+    pub fn tracer_weights(&self) -> std::result::Result<js_sys::Uint8Array, JsValue> {
+        let mut state = self.state.try_borrow_mut().map_err(|_| busy())?;
+        let Field::Cpu(t) = &state.field else {
+            return Err(JsError::new("only the CPU field trains over the pool's workers").into());
+        };
+        let (bytes, revision) = (t.save_weights(), t.occupancy_bits().1);
+        state.sent_revision = Some(revision);
+        Ok(js_sys::Uint8Array::from(bytes.as_slice()))
+    }
+
+    /// Begins a training step shared with `parts - 1` pool workers: resolves
+    /// nothing, returns `{ rays, params, occupancy, shares }`: the batch's
+    /// size, the field's parameters (Float32Array), its occupancy bits
+    /// (BigUint64Array) when they changed since the tracers last got them,
+    /// else null, and one Float32Array share of the batch per pool worker.
+    /// Then [`Radiance::trace_own_share`] and, with the pool's results,
+    /// [`Radiance::finish_shared_step`]; [`Radiance::end_slice`] reports.
+    pub fn share_step(&self, parts: usize) -> std::result::Result<JsValue, JsValue> {
+        let mut state = self.state.try_borrow_mut().map_err(|_| busy())?;
+        let state = &mut *state;
+        let Field::Cpu(t) = &mut state.field else {
+            return Err(JsError::new("only the CPU field trains over the pool's workers").into());
+        };
+        let step = t.share_step(parts).map_err(js)?;
+        let params = js_sys::Float32Array::from(t.params().as_slice());
+        let (bits, revision) = t.occupancy_bits();
+        let occupancy: JsValue = if state.sent_revision == Some(revision) {
+            JsValue::NULL
+        } else {
+            state.sent_revision = Some(revision);
+            js_sys::BigUint64Array::from(bits).into()
+        };
+        let shares = js_sys::Array::new();
+        for share in &step.shares {
+            shares.push(&js_sys::Float32Array::from(share.as_slice()));
+        }
+        let rays = step.rays;
+        state.shared = Some(step);
+        state.mesh = None;
+        if state.slice.is_none() {
+            state.slice = Some((Stopwatch::start(), TrainTally::default()));
+        }
+        Ok(event_object(
+            "shared-step",
+            &[
+                ("rays", (rays as f64).into()),
+                ("params", params.into()),
+                ("occupancy", occupancy),
+                ("shares", shares.into()),
+            ],
+        ))
+    }
+
+    /// Traces this worker's share of the step [`Radiance::share_step`] began.
+    pub fn trace_own_share(&self) -> std::result::Result<(), JsValue> {
+        let mut state = self.state.try_borrow_mut().map_err(|_| busy())?;
+        let state = &mut *state;
+        match (&mut state.field, &mut state.shared) {
+            (Field::Cpu(t), Some(step)) => {
+                t.trace_own_share(step);
+                Ok(())
+            }
+            _ => Err(JsError::new("no shared step is in progress").into()),
+        }
+    }
+
+    /// Ends the shared step with the pool's gradients (`grads`, one
+    /// Float32Array a pool worker, in share order) and their squared
+    /// errors and sample counts: the sum in share order, then Adam.
+    pub fn finish_shared_step(
+        &self,
+        grads: js_sys::Array,
+        squared_errors: Vec<f64>,
+        samples: Vec<f64>,
+    ) -> std::result::Result<(), JsValue> {
+        let mut state = self.state.try_borrow_mut().map_err(|_| busy())?;
+        let state = &mut *state;
+        let step = state.shared.take().ok_or_else(|| JsError::new("no shared step is in progress"))?;
+        let Field::Cpu(t) = &mut state.field else {
+            return Err(JsError::new("only the CPU field trains over the pool's workers").into());
+        };
+        if grads.length() as usize != squared_errors.len() || samples.len() != squared_errors.len() {
+            return Err(
+                JsError::new("a shared step's results need one gradient, error and sample count a worker").into()
+            );
+        }
+        let mut others = Vec::with_capacity(grads.length() as usize);
+        for k in 0..grads.length() {
+            let values = grads
+                .get(k)
+                .dyn_into::<js_sys::Float32Array>()
+                .map_err(|_| JsError::new("a pool worker's gradient is not a Float32Array"))?
+                .to_vec();
+            others.push(PartialGradients {
+                values,
+                squared_error: squared_errors[k as usize],
+                samples: samples[k as usize].max(0.0) as usize,
+            });
+        }
+        let report = t.finish_shared_step(step, &others).map_err(js)?;
+        if let Some((_, tally)) = &mut state.slice {
+            tally.add(&report);
+        }
+        Ok(())
+    }
+
+    /// Drops a shared step that cannot finish (a pool worker failed): the
+    /// next step is trained here alone.
+    pub fn drop_shared_step(&self) -> std::result::Result<(), JsValue> {
+        let mut state = self.state.try_borrow_mut().map_err(|_| busy())?;
+        state.shared = None;
+        state.sent_revision = None;
+        Ok(())
+    }
+
+    /// The report of the shared steps since the last one, as
+    /// [`Radiance::train`] resolves to.
+    pub fn end_slice(&self) -> std::result::Result<JsValue, JsValue> {
+        let mut state = self.state.try_borrow_mut().map_err(|_| busy())?;
+        let state = &mut *state;
+        let (clock, tally) = state.slice.take().ok_or_else(|| JsError::new("no shared steps to report"))?;
+        let Field::Cpu(t) = &state.field else {
+            return Err(JsError::new("only the CPU field trains over the pool's workers").into());
+        };
+        let report = tally.report(clock.seconds(), t.steps_done(), t.occupied_fraction());
+        state.trained_seconds += report.seconds;
+        Ok(report_object(&report))
+    }
+
+    /// `{ weights, frame }` for a pool worker's [`TileRenderer`]: the CPU
+    /// or opened field's weight file (Uint8Array) and its display frame
+    /// (Float64Array), so a resting view's tiles spread over the workers.
+    /// Null for a WebGPU field, which draws here.
+    pub fn tiles_setup(&self) -> std::result::Result<JsValue, JsValue> {
+        let state = self.state.try_borrow().map_err(|_| busy())?;
+        let (weights, frame) = match &state.field {
+            Field::Cpu(t) => (t.save_weights(), t.frame),
+            Field::Opened(m, frame, _) => {
+                (weights::encode(&m.field, &m.field_options, &m.occupancy, &m.march, &m.scene, m.steps), *frame)
+            }
+            Field::Gpu(_) => return Ok(JsValue::NULL),
+        };
+        Ok(event_object(
+            "tiles-setup",
+            &[
+                ("weights", js_sys::Uint8Array::from(weights.as_slice()).into()),
+                ("frame", js_sys::Float64Array::from(frame.to_floats().as_slice()).into()),
+            ],
+        ))
     }
 
     /// PSNR (dB) on the view held out of training, or null without one;

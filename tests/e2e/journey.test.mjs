@@ -84,6 +84,8 @@ for (const webgpu of [true, false]) {
       const trained = await status(page);
       assert.equal(trained.nerf, 'trained', await page.textContent('#radiance-status'));
       assert.equal(trained.nerfBackend, webgpu ? 'webgpu' : 'cpu');
+      // The CPU field's steps are shared over the pool and the primary (2 workers on 2 cores).
+      if (!webgpu) assert.ok(Number(trained.nerfWorkers) >= 2, `the field trained in ${trained.nerfWorkers} workers`);
       assert.equal(trained.view, 'nerf');
       const psnr = Number(trained.nerfPsnr);
       phase(`${trained.nerfSteps} steps, held-out ${trained.nerfPsnr} dB, ${trained.nerfSamplesPerSecond} samples/s`);
