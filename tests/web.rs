@@ -1,7 +1,9 @@
 //! The browser suite: run by `cargo xtask test` in headless Chromium twice,
-//! with WebGPU (SwiftShader, `INSTANT3D_WEBGPU=required`) and without it
-//! (`INSTANT3D_WEBGPU=absent`), where the same tests drive the CPU fallback.
-//! The expectation is compiled in so neither run can silently skip.
+//! with WebGPU (SwiftShader) and without it, where the same tests drive the
+//! CPU fallback. The runs differ only in the browser's flags, so one build
+//! serves both: xtask tells the browser what to expect in its user agent
+//! (`Instant3DExpectWebGPU/required` or `/absent`), and a run without that
+//! mark fails rather than silently taking whatever it finds.
 #![cfg(target_arch = "wasm32")]
 
 mod common;
@@ -13,12 +15,21 @@ use wasm_bindgen_test::*;
 
 wasm_bindgen_test_configure!(run_in_browser);
 
-const EXPECT_WEBGPU: Option<&str> = option_env!("INSTANT3D_WEBGPU");
+/// The user agent's mark of what this run expects (see the module's doc).
+const EXPECT_MARK: &str = "Instant3DExpectWebGPU/";
+
+/// `required`, `absent`, or None when the browser was started without the mark.
+fn expected_webgpu() -> Option<String> {
+    let navigator = js_sys::Reflect::get(&js_sys::global(), &"navigator".into()).ok()?;
+    let agent = js_sys::Reflect::get(&navigator, &"userAgent".into()).ok()?.as_string()?;
+    let rest = &agent[agent.find(EXPECT_MARK)? + EXPECT_MARK.len()..];
+    Some(rest.split_whitespace().next().unwrap_or("").to_string())
+}
 
 /// The GPU when this run expects one; None when it expects the CPU fallback.
 async fn gpu_as_expected() -> Option<GpuContext> {
     let result = GpuContext::request().await;
-    match (EXPECT_WEBGPU, result) {
+    match (expected_webgpu().as_deref(), result) {
         (Some("absent"), Ok(gpu)) => panic!("this run expects no WebGPU, but got {}", gpu.report),
         (Some("absent"), Err(err)) => {
             assert_eq!(err.kind(), "gpu-unavailable");
@@ -32,6 +43,12 @@ async fn gpu_as_expected() -> Option<GpuContext> {
 
 #[wasm_bindgen_test]
 async fn webgpu_presence_matches_the_run() {
+    let expected = expected_webgpu();
+    assert!(
+        matches!(expected.as_deref(), Some("required" | "absent")),
+        "the browser's user agent does not say whether this run expects WebGPU ({expected:?}): \
+         run the suite with `cargo xtask test`, which starts Chromium with --user-agent=...{EXPECT_MARK}required or absent"
+    );
     if let Some(gpu) = gpu_as_expected().await {
         assert_eq!(gpu.report.backend, "BrowserWebGpu", "{}", gpu.report);
     }

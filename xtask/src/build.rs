@@ -28,8 +28,16 @@ pub fn run() -> Result<PathBuf> {
 
 /// The build itself, for callers that already ran setup.
 pub fn build_pkg() -> Result<PathBuf> {
-    let root = root();
     let start = Instant::now();
+    let wasm = build_unoptimised()?;
+    optimise(&wasm, start)?;
+    Ok(wasm)
+}
+
+/// The release build and wasm-bindgen's glue into web/pkg, not yet through
+/// wasm-opt ([`optimise`]): the path of web/pkg's .wasm.
+pub fn build_unoptimised() -> Result<PathBuf> {
+    let root = root();
     run_cmd(
         Command::new("cargo")
             .args(["build", "--release", "--lib", "--package", "instant3d", "--target", "wasm32-unknown-unknown"])
@@ -44,25 +52,33 @@ pub fn build_pkg() -> Result<PathBuf> {
             .arg(&built)
             .current_dir(&root),
     )?;
-    let wasm = pkg.join("instant3d_bg.wasm");
+    Ok(pkg.join("instant3d_bg.wasm"))
+}
+
+/// wasm-opt -O2 over web/pkg's module in place, then its size raw and
+/// gzipped (with the time since `start`). npm's binaryen is itself wasm and
+/// runs on one core: about 50 s on the 2-core machine, which `cargo xtask
+/// test` spends beside the browser suites (they build their own module).
+pub fn optimise(wasm: &std::path::Path, start: Instant) -> Result {
+    let root = root();
     // Debian's binaryen (108) writes a module that crashes at start-up after
     // wasm-bindgen; only the pinned npm build is used.
     let wasm_opt = root.join("web/node_modules/.bin/wasm-opt");
     if wasm_opt.is_file() {
-        let before = file_size(&wasm);
-        run_cmd(Command::new(&wasm_opt).arg("-O2").args(WASM_OPT_FEATURES).arg(&wasm).arg("-o").arg(&wasm))?;
-        println!("build: wasm-opt -O2: {} -> {}", mib(before), mib(file_size(&wasm)));
+        let before = file_size(wasm);
+        run_cmd(Command::new(&wasm_opt).arg("-O2").args(WASM_OPT_FEATURES).arg(wasm).arg("-o").arg(wasm))?;
+        println!("build: wasm-opt -O2: {} -> {}", mib(before), mib(file_size(wasm)));
     } else {
         println!("build: wasm-opt not found (cargo xtask setup installs it); shipping the unoptimised module");
     }
     println!(
         "build: {} is {} raw, {} gzipped ({})",
-        rel(&wasm),
-        mib(file_size(&wasm)),
-        mib(gzipped_size(&wasm)),
+        rel(wasm),
+        mib(file_size(wasm)),
+        mib(gzipped_size(wasm)),
         secs(start)
     );
-    Ok(wasm)
+    Ok(())
 }
 
 fn rel(path: &std::path::Path) -> String {

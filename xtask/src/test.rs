@@ -339,24 +339,27 @@ pub fn run(args: &[String]) -> Result {
     // The page's release build comes first: the browser suite below runs in
     // the same profile, so it reuses the page's compiled crates (only
     // tests/web.rs is compiled on top) and tests the code the page ships.
+    // wasm-opt (one core, about 50 s) runs beside the browser suites, which
+    // do not load web/pkg; the page tests wait for it.
     println!("\n==> release build of the page");
-    let page_built = match build::build_pkg() {
-        Ok(_) => true,
+    let page_start = Instant::now();
+    let optimising = match build::build_unoptimised() {
+        Ok(wasm) => Some(std::thread::spawn(move || build::optimise(&wasm, page_start))),
         Err(err) => {
             println!("==> release build of the page failed: {err}");
-            summary.push("release build of the page: 0 passed, 1 failed".into());
-            total.failed += 1;
-            false
+            None
         }
     };
 
     let webdriver_dir = root.join("target/xtask");
     let _ = std::fs::create_dir_all(&webdriver_dir);
-    for (mode, flags) in
-        [("required", r#"["--no-sandbox", "--enable-unsafe-webgpu"]"#), ("absent", r#"["--no-sandbox"]"#)]
+    // One build of tests/web.rs serves both runs: the browser's user agent
+    // tells the suite what to expect (see tests/web.rs).
+    for (mode, flags) in [("required", r#""--no-sandbox", "--enable-unsafe-webgpu""#), ("absent", r#""--no-sandbox""#)]
     {
         let config = webdriver_dir.join(format!("webdriver-webgpu-{mode}.json"));
-        let _ = std::fs::write(&config, format!(r#"{{"goog:chromeOptions": {{"args": {flags}}}}}"#));
+        let agent = format!("--user-agent=Mozilla/5.0 (X11; Linux x86_64) Instant3DExpectWebGPU/{mode}");
+        let _ = std::fs::write(&config, format!(r#"{{"goog:chromeOptions": {{"args": [{flags}, "{agent}"]}}}}"#));
         let label = if mode == "required" {
             "browser tests with WebGPU (SwiftShader)"
         } else {
@@ -375,7 +378,6 @@ pub fn run(args: &[String]) -> Result {
                     "--test",
                     "web",
                 ])
-                .env("INSTANT3D_WEBGPU", mode)
                 .env("WASM_BINDGEN_TEST_WEBDRIVER_JSON", &config)
                 .env("WASM_BINDGEN_TEST_TIMEOUT", "180")
                 .env("CHROMEDRIVER", "/usr/bin/chromedriver"),
@@ -383,6 +385,17 @@ pub fn run(args: &[String]) -> Result {
         );
     }
 
+    let page_built = match optimising.map(|thread| thread.join()) {
+        Some(Ok(Ok(()))) => true,
+        failed => {
+            if let Some(Ok(Err(err))) = failed {
+                println!("==> wasm-opt over the page failed: {err}");
+            }
+            summary.push("release build of the page: 0 passed, 1 failed".into());
+            total.failed += 1;
+            false
+        }
+    };
     if page_built {
         let url = serve::spawn(root.clone())?;
         let mut tests: Vec<_> = std::fs::read_dir(root.join("tests/e2e"))
