@@ -1,12 +1,14 @@
 //! `cargo xtask test`: every test the project has, in the order a failure
-//! is cheapest to find: the house rules (rustfmt, clippy natively and for
-//! wasm32, rustdoc, all warnings as errors), native tests and doctests
-//! (GPU kernels on lavapipe; two test binaries at a time), the page's release build, the browser suite
-//! on that build with WebGPU (SwiftShader) and without it (CPU fallback),
-//! then the page end to end in headless Chromium, and the
-//! libFuzzer short pass only when `INSTANT3D_FUZZ_SECONDS` asks. Output of
-//! each runner streams through; the counts are summed into a last line
-//! `N passed, N failed`, and any failure makes the exit code non-zero.
+//! is cheapest to find: the house rules (rustfmt, the layer check, clippy
+//! for wasm32, rustdoc, all warnings as errors), native tests and doctests
+//! (built through clippy-driver, so native clippy with -D warnings is that
+//! build; GPU kernels on lavapipe; two test binaries at a time), the
+//! page's release build, the browser suite on that build with WebGPU
+//! (SwiftShader) and without it (CPU fallback), then the page end to end
+//! in headless Chromium, and the libFuzzer short pass only when
+//! `INSTANT3D_FUZZ_SECONDS` asks. Output of each runner streams through;
+//! the counts are summed into a last line `N passed, N failed`, and any
+//! failure makes the exit code non-zero.
 
 use std::io::{BufRead, BufReader};
 use std::path::Path;
@@ -181,15 +183,26 @@ fn native_tests(root: &Path, xdg: &Path, summary: &mut Vec<String>) -> Counts {
         command.env("INSTANT3D_REQUIRE_GPU", "1").env("XDG_RUNTIME_DIR", xdg);
         command
     };
-    let built = cargo(root)
+    // Clippy natively is this build: the workspace's crates go through
+    // clippy-driver with -D warnings, as `cargo clippy --all-targets` runs
+    // them (the same mechanism: a workspace wrapper and CLIPPY_ARGS), and
+    // come out compiled. A separate `cargo clippy` checked every dependency
+    // again for about 160 s; at the dev profile's opt-level 1, clippy's
+    // MIR settings left the tests' run time the same (measured: nerf_api
+    // 57 s against 62 s, sfm_end_to_end 40 s against 38 s).
+    let with_clippy = |mut command: Command| -> Command {
+        command.env("RUSTC_WORKSPACE_WRAPPER", "clippy-driver").env("CLIPPY_ARGS", CLIPPY_DENY_WARNINGS);
+        command
+    };
+    let built = with_clippy(cargo(root))
         .args(["test", "--workspace", "--no-run", "--message-format=json-render-diagnostics"])
         .stderr(Stdio::inherit())
         .output();
     let built = match built {
         Ok(output) if output.status.success() => String::from_utf8_lossy(&output.stdout).into_owned(),
         Ok(output) => {
-            println!("==> {name}: the test build failed ({})", output.status);
-            summary.push(format!("{name}: 0 passed, 1 failed (the build failed, {})", secs(start)));
+            println!("==> {name}: the test build (with clippy -D warnings) failed ({})", output.status);
+            summary.push(format!("{name}: 0 passed, 1 failed (the build or clippy failed, {})", secs(start)));
             return Counts { passed: 0, failed: 1 };
         }
         Err(err) => {
@@ -211,7 +224,10 @@ fn native_tests(root: &Path, xdg: &Path, summary: &mut Vec<String>) -> Counts {
         summary.push(format!("{name}: 0 passed, 1 failed (no test binaries)"));
         return Counts { passed: 0, failed: 1 };
     }
-    let mut doc = with_env(cargo(root));
+    println!("==> clippy, native (-D warnings, in the test build): passed ({})", secs(start));
+    summary.push(format!("clippy, native (-D warnings, in the test build): 1 passed, 0 failed ({})", secs(start)));
+    // The doctests link the library this build made: the same wrapper, or cargo builds it again.
+    let mut doc = with_clippy(with_env(cargo(root)));
     doc.args(["test", "--doc", "--package", "instant3d"]);
     jobs.push(TestJob { label: "doctests instant3d".into(), command: doc });
     // The longest first (measured on 2 cores: the library's 98 s, nerf_api
@@ -262,12 +278,18 @@ fn native_tests(root: &Path, xdg: &Path, summary: &mut Vec<String>) -> Counts {
             });
         }
     });
-    let counts = *total.lock().unwrap_or_else(|e| e.into_inner());
+    let mut counts = *total.lock().unwrap_or_else(|e| e.into_inner());
     let line = format!("{name}: {} passed, {} failed ({})", counts.passed, counts.failed, secs(start));
+    // The clippy check above.
+    counts.passed += 1;
     println!("==> {line}");
     summary.push(line);
     counts
 }
+
+/// What `cargo clippy -- -D warnings` hands clippy-driver (each argument
+/// followed by this separator).
+const CLIPPY_DENY_WARNINGS: &str = "-D__CLIPPY_HACKERY__warnings__CLIPPY_HACKERY__";
 
 fn cargo(root: &Path) -> Command {
     let mut command = Command::new("cargo");
@@ -275,20 +297,14 @@ fn cargo(root: &Path) -> Command {
     command
 }
 
-/// The house rules the code keeps, cheapest first: formatting, clippy with
-/// warnings as errors natively and for wasm32 (the page's build has code
-/// the native one does not compile), and the docs without warnings. Clippy
-/// and rustdoc share the checked dependencies, so the second and third
-/// steps cost little beyond the first.
+/// The house rules the code keeps, cheapest first: formatting, the layer
+/// check, clippy with warnings as errors for wasm32 (the page's build has
+/// code the native one does not compile), and the docs without warnings.
+/// Clippy natively runs in the native test build ([`native_tests`]).
 fn house_rules(root: &Path, summary: &mut Vec<String>) -> Counts {
     let mut total = Counts::default();
     total += check("cargo fmt --check", cargo(root).args(["fmt", "--all", "--", "--check"]), summary);
     total += check("layers (ARCHITECTURE.md)", cargo(root).args(["xtask", "layers"]), summary);
-    total += check(
-        "clippy, native (-D warnings)",
-        cargo(root).args(["clippy", "--workspace", "--all-targets", "--", "-D", "warnings"]),
-        summary,
-    );
     total += check(
         "clippy, wasm32 (-D warnings)",
         cargo(root).args([
