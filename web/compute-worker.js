@@ -480,6 +480,8 @@ let tilesError = '';
 function onTracing(port, data) {
   switch (data.type) {
     case 'tracer-setup':
+      // Freed by hand: without weak references the wasm side of a dropped object stays allocated.
+      if (tracer) tracer.free();
       tracer = null;
       tracerError = '';
       try {
@@ -501,6 +503,7 @@ function onTracing(port, data) {
       }
       break;
     case 'tiles-setup':
+      if (tileRenderer) tileRenderer.free();
       tileRenderer = null;
       tilesError = '';
       try {
@@ -809,6 +812,8 @@ const worker = serveMessages(async (/** @type {import('./protocol.js').ToCompute
     case 'tracer-port': {
       // Pool: the primary's end of it (a new primary sends a new one).
       const port = message.port;
+      if (tracer) tracer.free();
+      if (tileRenderer) tileRenderer.free();
       tracer = null;
       tileRenderer = null;
       port.onmessage = ({ data }) => onTracing(port, data);
