@@ -300,7 +300,7 @@ fn cargo(root: &Path) -> Command {
 /// The house rules the code keeps, cheapest first: formatting, the layer
 /// check, and clippy with warnings as errors for wasm32 (the page's build
 /// has code the native one does not compile). Clippy natively runs in the
-/// native test build ([`native_tests`]), the docs beside it ([`DocCheck`]).
+/// native test build ([`native_tests`]); the docs come next ([`doc_check`]).
 fn house_rules(root: &Path, summary: &mut Vec<String>) -> Counts {
     let mut total = Counts::default();
     total += check("cargo fmt --check", cargo(root).args(["fmt", "--all", "--", "--check"]), summary);
@@ -325,52 +325,18 @@ fn house_rules(root: &Path, summary: &mut Vec<String>) -> Counts {
     total
 }
 
-/// `cargo doc` without warnings, started on a thread of its own beside
-/// the native test build: it checks every native dependency first (about
-/// 100 s on 2 cores once clippy no longer did), in a target folder of its
-/// own so the two cargo runs do not wait on each other's lock, and its
-/// single-threaded end overlaps the test build's. Its output is printed
-/// whole when [`DocCheck::finish`] collects it.
-struct DocCheck {
-    started: Instant,
-    thread: std::thread::JoinHandle<std::io::Result<std::process::Output>>,
-}
-
-impl DocCheck {
-    fn start(root: &Path) -> DocCheck {
-        let mut command = cargo(root);
-        command
-            .args(["doc", "--no-deps", "--package", "instant3d", "--lib"])
-            .env("RUSTDOCFLAGS", "-D warnings")
-            .env("CARGO_TARGET_DIR", root.join("target/doc-check"));
-        DocCheck { started: Instant::now(), thread: std::thread::spawn(move || command.output()) }
-    }
-
-    fn finish(self, summary: &mut Vec<String>) -> Counts {
-        let name = "cargo doc (warnings as errors)";
-        println!("\n==> {name}");
-        let ok = match self.thread.join() {
-            Ok(Ok(output)) => {
-                print!("{}{}", String::from_utf8_lossy(&output.stdout), String::from_utf8_lossy(&output.stderr));
-                output.status.success()
-            }
-            Ok(Err(err)) => {
-                println!("==> {name}: could not start: {err}");
-                false
-            }
-            Err(_) => false,
-        };
-        let counts = if ok { Counts { passed: 1, failed: 0 } } else { Counts { passed: 0, failed: 1 } };
-        let line = format!(
-            "{name}: {} passed, {} failed ({}, beside the native tests)",
-            counts.passed,
-            counts.failed,
-            secs(self.started)
-        );
-        println!("==> {line}");
-        summary.push(line);
-        counts
-    }
+/// `cargo doc` without warnings, natively (the CLI's modules are native
+/// only), in the shared target folder so it reuses the host proc macros and
+/// build scripts the wasm32 clippy step compiled. It checks every native
+/// dependency first: 70-107 s on 2 cores. Started on a thread beside the
+/// native test build, in a target folder of its own, it made that build
+/// 245 s longer (CI 9: 585 s against 340 s), more than it saved.
+fn doc_check(root: &Path, summary: &mut Vec<String>) -> Counts {
+    check(
+        "cargo doc (warnings as errors)",
+        cargo(root).args(["doc", "--no-deps", "--package", "instant3d", "--lib"]).env("RUSTDOCFLAGS", "-D warnings"),
+        summary,
+    )
 }
 
 pub fn run(args: &[String]) -> Result {
@@ -394,9 +360,8 @@ pub fn run(args: &[String]) -> Result {
     }
 
     total += house_rules(&root, &mut summary);
-    let doc = DocCheck::start(&root);
+    total += doc_check(&root, &mut summary);
     total += native_tests(&root, &xdg, &mut summary);
-    total += doc.finish(&mut summary);
     // The page's release build comes first: the browser suite below runs in
     // the same profile, so it reuses the page's compiled crates (only
     // tests/web.rs is compiled on top) and tests the code the page ships.
