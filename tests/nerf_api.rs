@@ -25,7 +25,8 @@ const RENDER_H: u32 = 72;
 const RING_VIEWS: usize = 32;
 const TRAIN_STEPS: usize = 150;
 /// Held-out PSNR after 150 steps (2 threads, deterministic): observed
-/// 17.92 dB, the untrained field 14.46 dB, the view's own mean colour as a
+/// 17.93 dB (17.92 with march steps half as long, which took 61 s instead
+/// of 34), the untrained field 14.46 dB, the view's own mean colour as a
 /// flat image 15.99 dB. The fine texture at 48x36 px and 16 views is hard
 /// to interpolate for a small field in 150 steps (training loss 0.0068,
 /// 21.7 dB); the test asks for clearly more than any flat image.
@@ -46,14 +47,16 @@ fn box_half(image: &DecodedImage) -> DecodedImage {
     DecodedImage { width: w, height: h, rgba }
 }
 
-/// Small enough to train in seconds at opt-level 1.
+/// Small enough to train in seconds at opt-level 1. The scene fills the
+/// cube (the occupancy grid stays full), so every ray takes its whole march:
+/// a step of a 64th of the diagonal, about 35 samples a ray.
 fn options() -> TrainOptions {
     TrainOptions {
         field: FieldOptions {
             grid: HashGridOptions { levels: 8, log2_table_size: 14, base_resolution: 4, finest_resolution: 128 },
             seed: 3,
         },
-        march: MarchOptions { step: 3f32.sqrt() / 128.0, ..Default::default() },
+        march: MarchOptions { step: 3f32.sqrt() / 64.0, ..Default::default() },
         occupancy: OccupancyOptions {
             resolution: 32,
             warmup_steps: 32,

@@ -486,18 +486,11 @@ mod tests {
     /// Poses and points of the two runs agree to this (the scene is a few units across).
     const SAME_MODEL_TOL: f64 = 1e-9;
 
-    struct Quiet;
-    impl Progress for Quiet {
-        fn stage(&mut self, _stage: &str, _done: usize, _total: usize) {}
-        fn model(&mut self, _model: &Reconstruction, _newest: Option<ImageId>) {}
-    }
-
     /// Item 1 of issue 21: the CLI is the page. The built-in sample as
-    /// files through `instant3d reconstruct`, and as the page's compute
-    /// workers take it (`web::engine::Engine::prepare_sample_view` a view
-    /// per worker, each view [`crate::synthetic::render::demo_sample_view`],
-    /// tested equal to the whole sample's, the entries' bytes into the
-    /// primary's `Session::new()`, then the default pipeline), give the same model: the same photos registered under the
+    /// files through `instant3d reconstruct`, and as the page takes it
+    /// (entries prepared from the decoded views, as the compute workers
+    /// make them, into the primary's `Session::new()`, then the default
+    /// pipeline), give the same model: the same photos registered under the
     /// same ids, the same points with the same tracks, and poses and
     /// positions equal to rounding (the binary model files store every f64
     /// as it is, so nothing is lost in the comparison).
@@ -515,12 +508,17 @@ mod tests {
         let cli =
             crate::io::colmap::read_binary(&read("cameras.bin"), &read("images.bin"), &read("points3D.bin")).unwrap();
 
-        let mut session = Session::new();
-        for view in scene.views {
-            let bytes = Session::new().prepare_decoded(&view.name, view.image).unwrap().to_bytes();
-            session.add_entry(crate::session::ImageEntry::from_bytes(&bytes).unwrap());
+        // The page's model of the same photos (shared with the session's own
+        // test, which takes them in as PNGs). The page's workers hand the
+        // primary entries prepared from decoded photos, as bytes: those are
+        // the session's own, so the model from them is this one.
+        let run = crate::session::sample_run();
+        assert_eq!(run.session.images().len(), scene.views.len());
+        for (view, taken) in scene.views.iter().zip(run.session.images()) {
+            let bytes = Session::new().prepare_decoded(&view.name, view.image.clone()).unwrap().to_bytes();
+            assert!(bytes == taken.to_bytes(), "{}: a worker's entry differs from the session's own", view.name);
         }
-        let page = &session.reconstruct(&PipelineOptions::default(), &mut Quiet).unwrap().recon;
+        let page = &run.session.model().unwrap().recon;
 
         assert!(page.images.len() >= 14, "the page registered {} of 16", page.images.len());
         assert_eq!(cli.cameras.len(), 1, "same-size photos without EXIF share one camera in both");

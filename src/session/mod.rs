@@ -9,6 +9,8 @@ mod pairs;
 pub mod protocol;
 pub mod radiance;
 mod reconstruction;
+#[cfg(test)]
+pub(crate) use reconstruction::tests::sample_run;
 pub mod share;
 pub mod video;
 

@@ -444,16 +444,47 @@ fn with_model(camera: &Camera, model: CameraModel) -> Camera {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::io::zip::read_stored_zip;
     use crate::session::protocol::ToJson;
     use crate::synthetic::render::demo_sample;
 
     #[derive(Default)]
-    struct Recorder {
+    pub(crate) struct Recorder {
         stages: Vec<String>,
         models: Vec<(usize, Option<ImageId>)>,
+    }
+
+    /// The built-in sample through the page's session (its PNGs one by
+    /// one, and a file that is not a photo), reconstructed with the default
+    /// pipeline and a recorder of its progress.
+    pub(crate) struct SampleRun {
+        pub session: Session,
+        pub recorder: Recorder,
+        /// Photos the session took in.
+        pub photos: usize,
+    }
+
+    /// [`SampleRun`], made once per test process: the tests that need the
+    /// page's model of the sample share it (the CLI's sameness test
+    /// compares against it), as a reconstruction of it costs about 25 s on
+    /// 2 cores at the test profile's opt-level.
+    pub(crate) fn sample_run() -> std::sync::MutexGuard<'static, SampleRun> {
+        static RUN: std::sync::OnceLock<std::sync::Mutex<SampleRun>> = std::sync::OnceLock::new();
+        let run = RUN.get_or_init(|| {
+            let mut session = Session::new();
+            for (name, png) in demo_sample().unwrap().png_files().unwrap() {
+                session.add_image(&name, &png);
+            }
+            session.add_image("notes.txt", b"not a photo");
+            let mut recorder = Recorder::default();
+            let photos = session.images().len();
+            // The page's defaults (640 px photos get the upsampled first octave).
+            session.reconstruct(&PipelineOptions::default(), &mut recorder).unwrap();
+            std::sync::Mutex::new(SampleRun { session, recorder, photos })
+        });
+        run.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     impl Progress for Recorder {
@@ -539,18 +570,12 @@ mod tests {
 
     #[test]
     fn the_sample_reconstructs_with_progress_growing_models_and_exports() {
-        let sample = demo_sample().unwrap();
-        // The page's defaults (640 px photos get the upsampled first octave).
-        let mut session = Session::new();
-        for (name, png) in sample.png_files().unwrap() {
-            session.add_image(&name, &png);
-        }
-        session.add_image("notes.txt", b"not a photo");
+        let mut run = sample_run();
+        let SampleRun { session, recorder, photos: n } = &mut *run;
+        let n = *n;
         let (cameras, _, _) = session.sfm_inputs();
         assert_eq!(cameras.len(), 1, "same-size photos without EXIF share one camera");
-        let mut recorder = Recorder::default();
-        let n = session.images().len();
-        let model = session.reconstruct(&PipelineOptions::default(), &mut recorder).unwrap();
+        let model = session.model().unwrap();
         assert!(
             model.recon.images.len() >= n - 1,
             "registered {} of {n}: {:?}",
@@ -605,5 +630,7 @@ mod tests {
         assert_eq!(summary.to_json().get("reliable"), Some(&Json::Bool(false)));
         assert!(summary.reliability.contains("unreliable") && summary.reliability.contains(&why), "{summary:?}");
         assert!(session.report_json().unwrap().contains(&why));
+        // As it was, for the other tests that share the run.
+        session.model.as_mut().unwrap().report.mapper.reliability.reasons.pop();
     }
 }
