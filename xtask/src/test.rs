@@ -1,12 +1,12 @@
-//! `cargo xtask test`: every test the project has, in the order a failure
-//! is cheapest to find: the house rules (rustfmt, the layer check, clippy
-//! for wasm32, rustdoc, all warnings as errors), native tests and doctests
-//! (built through clippy-driver, so native clippy with -D warnings is that
-//! build; GPU kernels on lavapipe; two test binaries at a time), the
-//! page's release build, the browser suite on that build with WebGPU
-//! (SwiftShader) and without it (CPU fallback), then the page end to end
-//! in headless Chromium, and the libFuzzer short pass only when
-//! `INSTANT3D_FUZZ_SECONDS` asks. Output of each runner streams through;
+//! `cargo xtask test`: every test the project has, mostly in the order a
+//! failure is cheapest to find: the house rules (rustfmt, the layer check),
+//! native tests and doctests (built through clippy-driver, so native clippy
+//! with -D warnings is that build; GPU kernels on lavapipe; two test
+//! binaries at a time), the page's release build, the browser suite on that
+//! build with WebGPU (SwiftShader) and without it (CPU fallback), then the
+//! page end to end in headless Chromium with clippy for wasm32 and rustdoc
+//! (warnings as errors) beside it on the idle core, and the libFuzzer short
+//! pass only when `INSTANT3D_FUZZ_SECONDS` asks. Output of each runner streams through;
 //! the counts are summed into a last line `N passed, N failed`, and any
 //! failure makes the exit code non-zero.
 
@@ -297,17 +297,48 @@ fn cargo(root: &Path) -> Command {
     command
 }
 
-/// The house rules the code keeps, cheapest first: formatting, the layer
-/// check, and clippy with warnings as errors for wasm32 (the page's build
-/// has code the native one does not compile). Clippy natively runs in the
-/// native test build ([`native_tests`]); the docs come next ([`doc_check`]).
+/// The house rules the code keeps that cost nothing to check: formatting
+/// and the layer check. Clippy natively runs in the native test build
+/// ([`native_tests`]); clippy for wasm32 and the docs run beside the page's
+/// end-to-end tests ([`Idle`]).
 fn house_rules(root: &Path, summary: &mut Vec<String>) -> Counts {
     let mut total = Counts::default();
     total += check("cargo fmt --check", cargo(root).args(["fmt", "--all", "--", "--check"]), summary);
     total += check("layers (ARCHITECTURE.md)", cargo(root).args(["xtask", "layers"]), summary);
-    total += check(
-        "clippy, wasm32 (-D warnings)",
-        cargo(root).args([
+    total
+}
+
+/// The checks that need only a core's idle time: clippy with warnings as
+/// errors for wasm32 (the page's build has code the native one does not
+/// compile), then `cargo doc` without warnings (natively: the CLI's
+/// modules are native only), one after the other at the lowest priority
+/// (`nice -n 19`) beside the page's end-to-end tests. Everything else the
+/// suite runs keeps both cores busy; the page tests leave about half a
+/// core idle (measured in CI 10: 1.5 cores busy on average over their
+/// 418 s), where these two took 168 s and 97 s of both cores on their own
+/// before. They run in the shared target folder (nothing else builds
+/// while the page tests run), and their output is printed whole when
+/// [`Idle::finish`] collects it.
+struct Idle {
+    started: Instant,
+    thread: std::thread::JoinHandle<Vec<(&'static str, std::io::Result<std::process::Output>)>>,
+}
+
+impl Idle {
+    fn start(root: &Path) -> Idle {
+        let niced = Command::new("nice").args(["-n", "19", "true"]).status().is_ok_and(|s| s.success());
+        let cargo_niced = |args: &[&str]| -> Command {
+            let mut command = if niced {
+                let mut c = Command::new("nice");
+                c.args(["-n", "19", "cargo"]);
+                c
+            } else {
+                Command::new("cargo")
+            };
+            command.current_dir(root).args(args);
+            command
+        };
+        let clippy = cargo_niced(&[
             "clippy",
             "--package",
             "instant3d",
@@ -319,24 +350,49 @@ fn house_rules(root: &Path, summary: &mut Vec<String>) -> Counts {
             "--",
             "-D",
             "warnings",
-        ]),
-        summary,
-    );
-    total
-}
+        ]);
+        let mut doc = cargo_niced(&["doc", "--no-deps", "--package", "instant3d", "--lib"]);
+        doc.env("RUSTDOCFLAGS", "-D warnings");
+        let checks = vec![("clippy, wasm32 (-D warnings)", clippy), ("cargo doc (warnings as errors)", doc)];
+        let thread = std::thread::spawn(move || {
+            checks.into_iter().map(|(name, mut command)| (name, command.output())).collect()
+        });
+        Idle { started: Instant::now(), thread }
+    }
 
-/// `cargo doc` without warnings, natively (the CLI's modules are native
-/// only), in the shared target folder so it reuses the host proc macros and
-/// build scripts the wasm32 clippy step compiled. It checks every native
-/// dependency first: 70-107 s on 2 cores. Started on a thread beside the
-/// native test build, in a target folder of its own, it made that build
-/// 245 s longer (CI 9: 585 s against 340 s), more than it saved.
-fn doc_check(root: &Path, summary: &mut Vec<String>) -> Counts {
-    check(
-        "cargo doc (warnings as errors)",
-        cargo(root).args(["doc", "--no-deps", "--package", "instant3d", "--lib"]).env("RUSTDOCFLAGS", "-D warnings"),
-        summary,
-    )
+    fn finish(self, summary: &mut Vec<String>) -> Counts {
+        let mut total = Counts::default();
+        let results = self.thread.join().unwrap_or_default();
+        if results.is_empty() {
+            println!("\n==> clippy for wasm32 and cargo doc: their thread failed");
+            summary.push("clippy, wasm32 and cargo doc: 0 passed, 1 failed (their thread failed)".into());
+            total.failed += 1;
+        }
+        for (name, output) in results {
+            println!("\n==> {name}");
+            let ok = match output {
+                Ok(output) => {
+                    print!("{}{}", String::from_utf8_lossy(&output.stdout), String::from_utf8_lossy(&output.stderr));
+                    output.status.success()
+                }
+                Err(err) => {
+                    println!("==> {name}: could not start: {err}");
+                    false
+                }
+            };
+            let counts = if ok { Counts { passed: 1, failed: 0 } } else { Counts { passed: 0, failed: 1 } };
+            let line = format!(
+                "{name}: {} passed, {} failed (beside the page tests, both done {} after they started)",
+                counts.passed,
+                counts.failed,
+                secs(self.started)
+            );
+            println!("==> {line}");
+            summary.push(line);
+            total += counts;
+        }
+        total
+    }
 }
 
 pub fn run(args: &[String]) -> Result {
@@ -360,7 +416,6 @@ pub fn run(args: &[String]) -> Result {
     }
 
     total += house_rules(&root, &mut summary);
-    total += doc_check(&root, &mut summary);
     total += native_tests(&root, &xdg, &mut summary);
     // The page's release build comes first: the browser suite below runs in
     // the same profile, so it reuses the page's compiled crates (only
@@ -422,6 +477,8 @@ pub fn run(args: &[String]) -> Result {
             false
         }
     };
+    // No cargo runs from here on but these (the page tests build nothing).
+    let idle = Idle::start(&root);
     if page_built {
         let url = serve::spawn(root.clone())?;
         let mut tests: Vec<_> = std::fs::read_dir(root.join("tests/e2e"))
@@ -444,6 +501,7 @@ pub fn run(args: &[String]) -> Result {
         summary.push("page end to end: not run, the release build failed: 0 passed, 1 failed".into());
         total.failed += 1;
     }
+    total += idle.finish(&mut summary);
 
     total += fuzz_step(&mut summary);
 
