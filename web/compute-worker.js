@@ -39,6 +39,9 @@ const TILE_PX = 64;
 const TILE_TURN_MS = 100;
 // Tiles each pool worker has in hand while a resting frame sharpens.
 const TILES_AHEAD = 4;
+// A pool worker that holds a tile longer than this has died or hung: its
+// tiles go back in line, and the rest are drawn here.
+const TILE_TIMEOUT_MS = 60_000;
 // Seconds of training before the field stops by itself, and what "Train more" adds.
 const TRAIN_BUDGET_S = 600;
 const TRAIN_MORE_S = 300;
@@ -147,7 +150,7 @@ let passes = 0;
 function startPass(key) {
   const c = nerf.camera;
   const tiles = frame_tiles(c.width, c.height, TILE_PX);
-  nerf.pass = { id: ++passes, key, camera: { ...c }, tiles, total: tiles.length / 4, next: 0, done: 0, retry: [], ahead: new Map(), started: performance.now() };
+  nerf.pass = { id: ++passes, key, camera: { ...c }, tiles, total: tiles.length / 4, next: 0, done: 0, retry: [], handed: new Map(), started: performance.now() };
 }
 
 // A tile of `pass` is in (from here or a pool worker): to the page, and
@@ -213,11 +216,12 @@ function feedTiles(pass, setup) {
     sharing.tilesVersion = nerf.fieldVersion;
   }
   const c = pass.camera;
+  const inHand = (port) => [...pass.handed.values()].filter((h) => h.port === port).length;
   for (const port of ports) {
-    while ((pass.ahead.get(port) || 0) < TILES_AHEAD) {
+    for (let held = inHand(port); held < TILES_AHEAD; held++) {
       const index = takeTile(pass);
       if (index < 0) return;
-      pass.ahead.set(port, (pass.ahead.get(port) || 0) + 1);
+      pass.handed.set(index, { port, at: performance.now() });
       const [x, y, w, h] = pass.tiles.subarray(index * 4, index * 4 + 4);
       port.postMessage({ type: 'render-tile', pass: pass.id, index, eye: c.eye, target: c.target, fovY: c.fovY, width: c.width, height: c.height, x, y, tileWidth: w, tileHeight: h });
     }
@@ -227,21 +231,43 @@ function feedTiles(pass, setup) {
 /** @param {MessagePort} port @param {import('./protocol.js').Tracing} data */
 function onTileReply(port, data) {
   const pass = nerf.pass;
-  if (!pass || pass.id !== data.pass) return;
-  pass.ahead.set(port, (pass.ahead.get(port) || 1) - 1);
+  // A tile of an old pass, or one taken back from a worker that was late.
+  if (!pass || pass.id !== data.pass || pass.handed.get(data.index)?.port !== port) return;
+  pass.handed.delete(data.index);
   if (data.type === 'tile-rendered') {
     tileDone(pass, data.index, new Uint8Array(data.rgba));
   } else {
     // This worker draws the rest here: the tile goes back in line.
-    sharing.tilesFailed = data.message;
+    tilesFailed(pass, `a worker could not draw a tile of the view (${data.message})`);
     pass.retry.push(data.index);
-    post({ type: 'protocol-error', message: `A worker could not draw a tile of the view (${data.message}); the view is drawn in one worker.` });
   }
   if (nerf.pass === pass) {
     feedTiles(pass, false);
     if (!nerf.running) viewLoop().catch((err) => worker.report(err));
   }
 }
+
+// The pool draws no more tiles (the first reason is told on the page); the
+// tiles it still holds are drawn here.
+function tilesFailed(pass, reason) {
+  if (sharing.tilesFailed) return;
+  sharing.tilesFailed = reason;
+  post({ type: 'radiance-notice', message: `The view is drawn in one worker: ${reason}.` });
+  for (const index of pass.handed.keys()) pass.retry.push(index);
+  pass.handed.clear();
+}
+
+// Every few seconds: a pool worker that has held a tile of the resting pass
+// for TILE_TIMEOUT_MS has died or hung, and without this the pass would
+// wait for it for ever.
+setInterval(() => {
+  const pass = nerf.pass;
+  if (!pass || sharing.tilesFailed) return;
+  const now = performance.now();
+  if (![...pass.handed.values()].some((h) => now - h.at > TILE_TIMEOUT_MS)) return;
+  tilesFailed(pass, `a worker did not answer within ${TILE_TIMEOUT_MS / 1000} s`);
+  if (!nerf.running) viewLoop().catch((err) => worker.report(err));
+}, 5_000);
 
 // Draws while training is not running (paused, trained, opened): until the
 // camera rests and the frame is sharp.

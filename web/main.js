@@ -525,6 +525,9 @@ function onComputeMessage({ data }) {
     case 'radiance-tile':
       if (viewMode === 'nerf') drawFieldTile(data);
       break;
+    case 'radiance-notice':
+      log(data.message, 'bad');
+      break;
     case 'panic':
     case 'error':
       primaryDied(data.message);

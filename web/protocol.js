@@ -68,11 +68,12 @@
 /** @typedef {{ type: 'mesh-making' }} MeshMaking */
 /** @typedef {{ type: 'mesh-made', vertices: number, faces: number }} MeshMade */
 /** @typedef {{ type: 'radiance-frame', mode: string, width: number, height: number, rgba: Uint8Array, ms?: number }} RadianceFrame */
+/** @typedef {{ type: 'radiance-notice', message: string }} RadianceNotice */
 /** @typedef {{ type: 'radiance-tile', width: number, height: number, x: number, y: number, tileWidth: number, tileHeight: number, rgba: Uint8Array, done: boolean, tiles: number, seconds: number }} RadianceTile */
 /** @typedef {{ type: 'panic', message: string }} Panic */
 /** @typedef {{ type: 'error', message: string }} ErrorMessage */
 /** @typedef {{ type: 'protocol-error', message: string }} ProtocolError */
-/** @typedef {ComputeReady|Prepared|Unprepared|UnpreparedFrame|ComputeEvent|Cloud|FileDone|PairsPlanned|PairStep|PairsMatched|PairsFailed|Reconstructed|ReconstructFailed|ExportReply|ExportFailed|Opened|OpenFailed|RadianceStarting|RadianceStarted|RadianceProgress|RadiancePaused|RadianceTrained|RadianceFailed|TurntableProgress|MeshMaking|MeshMade|RadianceFrame|RadianceTile|Panic|ErrorMessage|ProtocolError} FromCompute */
+/** @typedef {ComputeReady|Prepared|Unprepared|UnpreparedFrame|ComputeEvent|Cloud|FileDone|PairsPlanned|PairStep|PairsMatched|PairsFailed|Reconstructed|ReconstructFailed|ExportReply|ExportFailed|Opened|OpenFailed|RadianceStarting|RadianceStarted|RadianceProgress|RadiancePaused|RadianceTrained|RadianceFailed|TurntableProgress|MeshMaking|MeshMade|RadianceFrame|RadianceTile|RadianceNotice|Panic|ErrorMessage|ProtocolError} FromCompute */
 
 // --- the page to the view worker ------------------------------------------------
 /** @typedef {{ type: 'init', canvas: OffscreenCanvas, width: number, height: number }} ViewInit */

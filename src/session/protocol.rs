@@ -324,6 +324,8 @@ messages! {
             width "width": u32, height "height": u32, x "x": u32, y "y": u32, tile_width "tileWidth": u32,
             tile_height "tileHeight": u32, rgba "rgba": Bytes, done "done": bool, tiles "tiles": usize, seconds "seconds": f64,
         },
+        /// The field's work goes on with less help (the pool stopped drawing tiles, and why).
+        RadianceNotice = "radiance-notice" { message "message": String },
         /// The core panicked: the worker stops.
         Panic = "panic" { message "message": String },
         /// A call threw.
