@@ -262,10 +262,13 @@ function tilesFailed(pass, reason) {
 // wait for it for ever.
 setInterval(() => {
   const pass = nerf.pass;
-  if (!pass || sharing.tilesFailed) return;
+  if (!pass || !pass.handed.size) return;
   const now = performance.now();
-  if (![...pass.handed.values()].some((h) => now - h.at > TILE_TIMEOUT_MS)) return;
+  const late = [...pass.handed].filter(([, held]) => now - held.at > TILE_TIMEOUT_MS).map(([index]) => index);
+  if (!late.length) return;
   tilesFailed(pass, `a worker did not answer within ${TILE_TIMEOUT_MS / 1000} s`);
+  // After an earlier failure, tilesFailed left the tiles still out alone.
+  for (const index of late) if (pass.handed.delete(index)) pass.retry.push(index);
   if (!nerf.running) viewLoop().catch((err) => worker.report(err));
 }, 5_000);
 
