@@ -302,7 +302,7 @@ impl Radiance {
                             RadianceTrainer::new(inputs.with_background(PAGE_AABB_SCALE).map_err(js)?, &options)
                                 .map_err(js)?;
                         let mb = (trainer.num_params() * 12) as f64 / 1e6;
-                        let note = format!("CPU, one thread: 2^{} table entries a level, {mb:.1} MB with Adam, {} occupancy cascades over a cube {PAGE_AABB_SCALE} times the points' box; {resolution}", options.field.grid.log2_table_size, options.occupancy.cascades);
+                        let note = format!("CPU, each step shared over the page's workers: 2^{} table entries a level, {mb:.1} MB with Adam, {} occupancy cascades over a cube {PAGE_AABB_SCALE} times the points' box; {resolution}", options.field.grid.log2_table_size, options.occupancy.cascades);
                         (Field::Cpu(trainer), "cpu", note, notice)
                     }
                 }
