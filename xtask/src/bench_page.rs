@@ -7,9 +7,12 @@
 //! primary worker, to compare with the pool. `--nerf` lets the radiance
 //! field train after SfM (CPU path) for `--minutes N` (default 10) and
 //! prints the held-out PSNR at 2, 5 and 10 minutes (those within N) and at
-//! the end, with a screenshot of the NeRF view at rest once it has sharpened.
-//! Builds and serves the release page first.
+//! the end, with a screenshot of the NeRF view at rest once it has sharpened;
+//! then the native CLI trains on the same photos for the same time and
+//! threads and prints its own table ([`cli_beside`]). Builds and serves the
+//! release page first.
 
+use std::path::Path;
 use std::process::Command;
 
 use crate::util::{root, run as run_cmd, Result};
@@ -68,5 +71,63 @@ pub fn run(args: &[String]) -> Result {
             .env("INSTANT3D_BENCH_DATASETS", datasets.join(","))
             .env("INSTANT3D_BENCH_QUERY", &query)
             .env("INSTANT3D_BENCH_NERF_MINUTES", nerf_minutes.map(|m| m.to_string()).unwrap_or_default()),
-    )
+    )?;
+    if let Some(minutes) = nerf_minutes {
+        // The CLI after the page, not beside it: each has the cores to itself.
+        run_cmd(Command::new("cargo").args(["build", "--release", "--bin", "instant3d"]).current_dir(&root))?;
+        for name in &datasets {
+            cli_beside(&root, name, minutes)?;
+        }
+    }
+    Ok(())
+}
+
+/// The native CLI on the same photos as the page, for the same minutes of
+/// training on all the cores (the page's pool is one worker a core): `instant3d
+/// reconstruct`, then `instant3d nerf --page` (the page's CPU field, batch
+/// and cascades) on photos downscaled to the page's 1024 px, scored on one
+/// held-out photo at 2, 5 and 10 minutes (those within). The CLI holds out
+/// the last registered photo; the page holds out the middle one.
+fn cli_beside(root: &Path, name: &str, minutes: f64) -> Result {
+    let cli = root.join("target/release/instant3d");
+    let work = root.join("target/bench/page").join(format!("{name}-cli"));
+    let _ = std::fs::remove_dir_all(&work);
+    std::fs::create_dir_all(&work).map_err(|e| format!("creating {}: {e}", work.display()))?;
+    let photos = match name {
+        "sample" => {
+            run_cmd(Command::new(&cli).arg("sample").arg(work.join("sample")))?;
+            work.join("sample/images")
+        }
+        "fox" => root.join("../shared/data/fox/images"),
+        other => root.join("../shared/data").join(other),
+    };
+    let model = work.join("model");
+    println!("bench page: {name} through the CLI: reconstruct");
+    run_cmd(Command::new(&cli).arg("reconstruct").arg(&photos).arg("--out").arg(&model))?;
+    // transforms.json names its photos images/NAME, beside it.
+    let images = model.join("images");
+    std::os::unix::fs::symlink(&photos, &images)
+        .map_err(|e| format!("linking {} to {}: {e}", images.display(), photos.display()))?;
+    let transforms = std::fs::read_to_string(model.join("transforms.json"))
+        .map_err(|e| format!("reading {}/transforms.json: {e}", model.display()))?;
+    let registered = transforms.matches("\"file_path\"").count();
+    if registered < 2 {
+        return Err(format!("bench page: the CLI registered {registered} photos of {name}; nothing to hold out"));
+    }
+    let seconds = minutes * 60.0;
+    let marks: Vec<String> =
+        [120.0, 300.0, 600.0].into_iter().filter(|&m| m < seconds).map(|m: f64| format!("{m}")).collect();
+    println!(
+        "bench page: {name} through the CLI: nerf --page for {seconds} s, the last of {registered} photos held out"
+    );
+    let mut nerf = Command::new(&cli);
+    nerf.arg("nerf")
+        .arg(&model)
+        .args(["--page", "--max-side", "1024", "--seconds", &format!("{seconds}")])
+        .args(["--hold-out", &registered.to_string(), "--out"])
+        .arg(work.join("nerf"));
+    if !marks.is_empty() {
+        nerf.args(["--eval-at", &marks.join(",")]);
+    }
+    run_cmd(&mut nerf)
 }
