@@ -320,8 +320,8 @@ fn house_rules(root: &Path, summary: &mut Vec<String>) -> Counts {
 /// while the page tests run), and their output is printed whole when
 /// [`Idle::finish`] collects it.
 struct Idle {
-    started: Instant,
-    thread: std::thread::JoinHandle<Vec<(&'static str, std::io::Result<std::process::Output>)>>,
+    /// Each check's name, output and own time.
+    thread: std::thread::JoinHandle<Vec<(&'static str, std::io::Result<std::process::Output>, String)>>,
 }
 
 impl Idle {
@@ -355,9 +355,16 @@ impl Idle {
         doc.env("RUSTDOCFLAGS", "-D warnings");
         let checks = vec![("clippy, wasm32 (-D warnings)", clippy), ("cargo doc (warnings as errors)", doc)];
         let thread = std::thread::spawn(move || {
-            checks.into_iter().map(|(name, mut command)| (name, command.output())).collect()
+            checks
+                .into_iter()
+                .map(|(name, mut command)| {
+                    let started = Instant::now();
+                    let output = command.output();
+                    (name, output, secs(started))
+                })
+                .collect()
         });
-        Idle { started: Instant::now(), thread }
+        Idle { thread }
     }
 
     fn finish(self, summary: &mut Vec<String>) -> Counts {
@@ -368,7 +375,7 @@ impl Idle {
             summary.push("clippy, wasm32 and cargo doc: 0 passed, 1 failed (their thread failed)".into());
             total.failed += 1;
         }
-        for (name, output) in results {
+        for (name, output, took) in results {
             println!("\n==> {name}");
             let ok = match output {
                 Ok(output) => {
@@ -381,12 +388,8 @@ impl Idle {
                 }
             };
             let counts = if ok { Counts { passed: 1, failed: 0 } } else { Counts { passed: 0, failed: 1 } };
-            let line = format!(
-                "{name}: {} passed, {} failed (beside the page tests, both done {} after they started)",
-                counts.passed,
-                counts.failed,
-                secs(self.started)
-            );
+            let line =
+                format!("{name}: {} passed, {} failed ({took}, beside the page tests)", counts.passed, counts.failed);
             println!("==> {line}");
             summary.push(line);
             total += counts;
