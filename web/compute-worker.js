@@ -47,6 +47,17 @@ const TRAIN_BUDGET_S = 600;
 const TRAIN_MORE_S = 300;
 // Seconds of training before a resting frame is refined to full size.
 const REFINE_AFTER_S = 20;
+// What runs beside training while nobody moves the camera (the held-out
+// score, the young field's previews, sharpening an unchanged view after the
+// field has changed) waits until training has had this many times its
+// last cost: scored every 8 s, the sample's first minute spent 39 % of its
+// time on the score (4.7 s each on a fresh, hazy field).
+const SCORE_EVERY_COST = 20;
+const PREVIEW_EVERY_COST = 20;
+const REFINE_EVERY_COST = 8;
+// The held-out score is never older than this, so the curve and the
+// plateau test (two minutes) have their points.
+const SCORE_AT_MOST_MS = 60_000;
 
 const nerf = {
   field: null, backend: '', note: '', running: false, paused: false, maxSteps: 0, stepsDone: 0,
@@ -54,6 +65,8 @@ const nerf = {
   mesh: null, chain: Promise.resolve(), movingPx: MOVING_PX, pass: null, refinedKey: '', refinedAt: 0,
   refreshMs: REFRESH_EVERY_MS, budgetSeconds: TRAIN_BUDGET_S, stopReason: '', viewLooping: false,
   shownAt: 0, trainedSeconds: 0, refine: true, trainedAt: 0, refineAfterS: REFINE_AFTER_S,
+  // Milliseconds the last score and preview took, and the preview's pixels.
+  scoreMs: 0, previewMs: 0, previewPixels: 1,
   // Changes whenever the field does (a training slice, a new field): the pool's copy for tiles follows it.
   fieldVersion: 0,
 };
@@ -125,15 +138,20 @@ async function drawView(force = false) {
   const now = performance.now();
   // A field that has barely trained is mostly haze, slow to march and not
   // worth full size: previews only, refreshed, until it has had a while.
-  const young = !nerf.refine || (nerf.running && nerf.trainedSeconds < nerf.refineAfterS);
+  // Nor is the first full-size frame worth more than an eighth of the
+  // training so far (its cost guessed from the preview's, over the workers).
+  const passGuessS = (nerf.previewMs * ((c.width * c.height) / nerf.previewPixels)) / 1000 / (tileWorkers() + 1);
+  const young = !nerf.refine || (nerf.running && nerf.trainedSeconds < Math.max(nerf.refineAfterS, REFINE_EVERY_COST * passGuessS));
   const [width, height] = scaled(c, nerf.restPx);
   const previewKey = cameraKey(`${width}x${height}`);
-  const previewStale = young && nerf.running && now - nerf.shownAt > REFRESH_EVERY_MS;
+  const previewStale = young && nerf.running && now - nerf.shownAt > Math.max(REFRESH_EVERY_MS, PREVIEW_EVERY_COST * nerf.previewMs);
   if (force || previewStale || (nerf.refinedKey !== fullKey && nerf.shownKey !== previewKey)) {
     // A quick preview first, then the tiles sharpen it in place.
     const rgba = await nerf.field.render(c.eye, c.target, c.fovY, width, height);
     nerf.shownKey = previewKey;
     nerf.shownAt = performance.now();
+    nerf.previewMs = nerf.shownAt - now;
+    nerf.previewPixels = width * height;
     nerf.refinedKey = '';
     post({ type: 'radiance-frame', mode, width, height, rgba, ms: nerf.shownAt - now }, [rgba.buffer]);
     if (!young) startPass(fullKey);
@@ -167,8 +185,8 @@ function tileDone(pass, index, rgba) {
     nerf.refinedKey = pass.key;
     nerf.refinedAt = performance.now();
     // While training, refresh the sharp frame, but let training have most
-    // of the time (a pass of 30 s on the CPU: every 3 minutes).
-    nerf.refreshMs = Math.max(3 * REFRESH_EVERY_MS, 6 * (nerf.refinedAt - pass.started));
+    // of the time (a pass of 30 s on the CPU: every 4 minutes).
+    nerf.refreshMs = Math.max(3 * REFRESH_EVERY_MS, REFINE_EVERY_COST * (nerf.refinedAt - pass.started));
   }
 }
 
@@ -195,6 +213,11 @@ async function refineTiles() {
     tileDone(pass, index, rgba);
   }
   return drew;
+}
+
+// How many pool workers draw tiles of a resting frame beside this one.
+function tileWorkers() {
+  return sharing.tilesFailed || nerf.backend === 'webgpu' ? 0 : sharing.ports.length;
 }
 
 // Hands tiles of `pass` to the pool, TILES_AHEAD at a time each, after
@@ -393,9 +416,11 @@ async function trainLoop() {
       nerf.mesh = null;
       const now = performance.now();
       nerf.trainedAt = now;
-      if (now - nerf.scoredAt > SCORE_EVERY_MS || nerf.stepsDone >= nerf.maxSteps) {
-        nerf.scoredAt = now;
+      const scoreDue = Math.min(SCORE_AT_MOST_MS, Math.max(SCORE_EVERY_MS, SCORE_EVERY_COST * nerf.scoreMs));
+      if (now - nerf.scoredAt > scoreDue || nerf.stepsDone >= nerf.maxSteps) {
         nerf.psnr = await withField(() => nerf.field.score());
+        nerf.scoredAt = performance.now();
+        nerf.scoreMs = nerf.scoredAt - now;
       }
       const progress = await withField(() => nerf.field.progress());
       nerf.trainedSeconds = progress.trainedSeconds;
@@ -434,7 +459,10 @@ async function startField(from, preferGpu, maxSteps) {
   nerf.refinedKey = '';
   nerf.stepsDone = 0;
   nerf.psnr = null;
-  nerf.scoredAt = 0;
+  // The first score after SCORE_EVERY_MS of training, not of a blank field.
+  nerf.scoredAt = performance.now();
+  nerf.scoreMs = 0;
+  nerf.previewMs = 0;
   nerf.maxSteps = maxSteps;
   nerf.budgetSeconds = TRAIN_BUDGET_S;
   post({ type: 'radiance-starting' });
