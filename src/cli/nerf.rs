@@ -199,6 +199,9 @@ struct Checkpoint {
     samples_per_second: f64,
     psnr: f64,
     ssim: f64,
+    /// With `--page`: the page's own score of its held-out view (its
+    /// scoring size, over the backdrop training held), else NaN.
+    page_psnr: f64,
 }
 
 impl Checkpoint {
@@ -211,18 +214,25 @@ impl Checkpoint {
             ("samples_per_second", Json::from(self.samples_per_second)),
             ("psnr", metric(self.psnr)),
             ("ssim", metric(self.ssim)),
+            ("page_psnr", metric(self.page_psnr)),
         ])
     }
 
     fn row(&self) -> String {
         format!(
-            "{:>9.0} {:>7} {:>9.0} {:>11.0} {:>9.2} {:>7.3}",
-            self.seconds, self.steps, self.rays_per_second, self.samples_per_second, self.psnr, self.ssim
+            "{:>9.0} {:>7} {:>9.0} {:>11.0} {:>9.2} {:>7.3} {:>9.2}",
+            self.seconds,
+            self.steps,
+            self.rays_per_second,
+            self.samples_per_second,
+            self.psnr,
+            self.ssim,
+            self.page_psnr
         )
     }
 }
 
-const TABLE_HEADER: &str = "train s   steps    rays/s   samples/s  PSNR dB    SSIM";
+const TABLE_HEADER: &str = "train s   steps    rays/s   samples/s  PSNR dB    SSIM   page dB";
 
 /// Runs the command; returns the summary it also writes to metrics.json:
 /// a table with one row per `--eval-at` checkpoint and one for the end
@@ -264,6 +274,13 @@ pub fn run(args: &NerfArgs) -> Result<String> {
         (train_views, train_names) = kept;
         log.push(format!("held out every {k}th frame for evaluation: {}", test_names.join(", ")));
     }
+    if args.page && args.hold_out.is_none() && test_views.is_empty() && train_views.len() >= 4 {
+        // The photo the page holds out: the middle one (radiance_inputs_of).
+        let middle = train_views.len() / 2;
+        test_views.push(train_views.remove(middle));
+        test_names.push(train_names.remove(middle));
+        log.push(format!("held out the middle photo, as the page does: {}", test_names[0]));
+    }
     let _ = train_names;
     if let Some(k) = args.test_views {
         test_views.truncate(k);
@@ -277,7 +294,11 @@ pub fn run(args: &NerfArgs) -> Result<String> {
         let cube = SceneBox::new(scene.centre, scene.side * crate::session::radiance::PAGE_AABB_SCALE)?;
         // A gradient chunk a thread, as the page cuts a step in a share a worker.
         let chunks = crate::parallel::resolve(args.threads);
-        (TrainOptions { threads: args.threads, seed: args.seed, gradient_chunks: chunks, ..page }, cube)
+        // The page's background: a plain backdrop at the photos' borders held fixed, else random.
+        let images: Vec<&DecodedImage> = train_views.iter().map(|v| &v.image).collect();
+        let background = crate::session::radiance::border_backdrop(&images);
+        eprintln!("{}", crate::session::radiance::backdrop_note(background));
+        (TrainOptions { threads: args.threads, seed: args.seed, gradient_chunks: chunks, background, ..page }, cube)
     } else {
         let options = TrainOptions::for_scene(scene_aabb_scale(&text));
         (TrainOptions { threads: args.threads, seed: args.seed, ..options }, scene)
@@ -302,14 +323,27 @@ pub fn run(args: &NerfArgs) -> Result<String> {
     eval_at.sort_by(f64::total_cmp);
     let mut checkpoints = Vec::new();
     let mut window = (Instant::now(), 0usize);
-    let checkpoint = |trainer: &Trainer, seconds: f64, rays: usize, samples: usize, scores: (f64, f64)| Checkpoint {
-        seconds,
-        steps: trainer.steps_done(),
-        rays_per_second: rays as f64 / seconds.max(1e-9),
-        samples_per_second: samples as f64 / seconds.max(1e-9),
-        psnr: scores.0,
-        ssim: scores.1,
+    let page_score = |trainer: &Trainer| -> Result<f64> {
+        match test_views.first() {
+            Some(view) if args.page => {
+                let background = trainer.options.background.unwrap_or([0.0; 3]);
+                crate::session::radiance::score_held_out(view, |camera, pose, w, h| {
+                    trainer.render_over(camera, pose, w, h, background)
+                })
+            }
+            _ => Ok(f64::NAN),
+        }
     };
+    let checkpoint =
+        |trainer: &Trainer, seconds: f64, rays: usize, samples: usize, scores: (f64, f64, f64)| Checkpoint {
+            seconds,
+            steps: trainer.steps_done(),
+            rays_per_second: rays as f64 / seconds.max(1e-9),
+            samples_per_second: samples as f64 / seconds.max(1e-9),
+            psnr: scores.0,
+            ssim: scores.1,
+            page_psnr: scores.2,
+        };
     while trainer.steps_done() < steps_limit && trained_seconds < seconds_limit {
         let start = Instant::now();
         let report = trainer.step();
@@ -335,11 +369,11 @@ pub fn run(args: &NerfArgs) -> Result<String> {
         }
         while eval_at.first().is_some_and(|t| trained_seconds >= *t && *t < seconds_limit) {
             let at = eval_at.remove(0);
-            let scores = evaluate(&trainer, &test_views, &test_names, None)?;
-            let point = checkpoint(&trainer, trained_seconds, rays, samples, scores);
+            let (psnr, ssim) = evaluate(&trainer, &test_views, &test_names, None)?;
+            let point = checkpoint(&trainer, trained_seconds, rays, samples, (psnr, ssim, page_score(&trainer)?));
             eprintln!(
-                "after {at:.0} s ({} steps): test PSNR {:.2} dB, SSIM {:.3}",
-                point.steps, point.psnr, point.ssim
+                "after {at:.0} s ({} steps): test PSNR {:.2} dB, SSIM {:.3}, page score {:.2} dB",
+                point.steps, point.psnr, point.ssim, point.page_psnr
             );
             checkpoints.push(point);
             window = (Instant::now(), 0);
@@ -367,13 +401,14 @@ pub fn run(args: &NerfArgs) -> Result<String> {
             eprintln!("novel view {name} (no photo to score it against) in {}", path.display());
         }
     }
-    let last = checkpoint(&trainer, trained_seconds, rays, samples, scores);
+    let last = checkpoint(&trainer, trained_seconds, rays, samples, (scores.0, scores.1, page_score(&trainer)?));
     checkpoints.push(last);
     let mut metrics = match last.json() {
         Json::Object(entries) => entries,
         _ => unreachable!("Checkpoint::json builds an object"),
     };
     metrics.push(("test_views".into(), Json::from(test_views.len() as f64)));
+    metrics.push(("test_names".into(), Json::Array(test_names.iter().map(|n| Json::from(n.as_str())).collect())));
     metrics.push(("checkpoints".into(), Json::Array(checkpoints.iter().map(Checkpoint::json).collect())));
     let metrics_path = args.out.join("metrics.json");
     std::fs::write(&metrics_path, Json::Object(metrics).to_pretty_string()).map_err(|e| Error::io(&metrics_path, e))?;
@@ -474,6 +509,71 @@ mod tests {
             assert_eq!(args(&list).unwrap_err().exit_code(), 2, "{bad:?}");
         }
         assert!(run(&args(&["/nonexistent/transforms.json", "--out", "/tmp/x"]).unwrap()).is_err());
+    }
+
+    /// Six 24 x 16 photos of a coloured square on black from a ring of
+    /// cameras, as a reconstruct folder's transforms.json lists them.
+    fn ring_on_black(dir: &Path) {
+        std::fs::create_dir_all(dir.join("images")).unwrap();
+        let mut frames = Vec::new();
+        for i in 0..6 {
+            let mut rgba = vec![0u8; 24 * 16 * 4];
+            for (k, px) in rgba.chunks_mut(4).enumerate() {
+                let (x, y) = (k % 24, k / 24);
+                let inside = (8..16).contains(&x) && (4..12).contains(&y);
+                px.copy_from_slice(&if inside { [200, 40 * i as u8, 90, 255] } else { [0, 0, 0, 255] });
+            }
+            let photo = DecodedImage { width: 24, height: 16, rgba };
+            let name = format!("view_{i}.png");
+            std::fs::write(dir.join("images").join(&name), crate::synthetic::render::encode_png(&photo).unwrap())
+                .unwrap();
+            // Camera to world (OpenGL axes): on a ring of radius 3, looking at the origin.
+            let t = i as f64 * 0.3;
+            let (s, c) = t.sin_cos();
+            frames.push(format!(
+                r#"{{"file_path": "images/{name}", "transform_matrix": [[{c}, 0, {s}, {}], [0, 1, 0, 0], [{}, 0, {c}, {}], [0, 0, 0, 1]]}}"#,
+                3.0 * s,
+                -s,
+                3.0 * c
+            ));
+        }
+        let json = format!(
+            r#"{{"fl_x": 20, "fl_y": 20, "cx": 12, "cy": 8, "w": 24, "h": 16, "frames": [{}]}}"#,
+            frames.join(", ")
+        );
+        std::fs::write(dir.join("transforms.json"), json).unwrap();
+    }
+
+    #[test]
+    fn page_mode_holds_out_the_middle_photo_over_the_backdrop_and_scores_it_as_the_page_does() {
+        let dir = std::env::temp_dir().join(format!("instant3d-nerf-page-{}", std::process::id()));
+        ring_on_black(&dir);
+        let (dir_arg, out_arg) = (dir.display().to_string(), dir.join("nerf").display().to_string());
+        let metrics = |list: &[&str]| {
+            let mut all = vec![dir_arg.as_str(), "--out", out_arg.as_str(), "--steps", "2", "--batch-samples", "4096"];
+            all.extend_from_slice(list);
+            let summary = run(&args(&all).unwrap()).unwrap();
+            (summary, Json::parse(&std::fs::read_to_string(dir.join("nerf/metrics.json")).unwrap()).unwrap())
+        };
+        let (summary, page) = metrics(&["--page"]);
+        assert!(summary.contains("page dB"), "{summary}");
+        // The page's photo: views.remove(6 / 2), scored at the page's size over black (the border backdrop).
+        let names = page.get("test_names").and_then(Json::as_array).unwrap();
+        assert_eq!(names.iter().map(|n| n.as_str().unwrap()).collect::<Vec<_>>(), ["view_3"]);
+        let (page_db, full_db) =
+            (page.get("page_psnr").and_then(Json::as_f64).unwrap(), page.get("psnr").and_then(Json::as_f64).unwrap());
+        assert!(
+            (3.0..60.0).contains(&page_db) && (3.0..60.0).contains(&full_db),
+            "page {page_db} dB, full {full_db} dB"
+        );
+        // Full size is scored on white (the NeRF-synthetic rule), the page's over the
+        // black it trained with: on these mostly black photos the two differ.
+        assert!((page_db - full_db).abs() > 1.0, "page {page_db} dB, full {full_db} dB");
+        // Without --page: every 2nd photo held out, no page score.
+        let (_, plain) = metrics(&["--hold-out", "2"]);
+        assert_eq!(plain.get("test_views").and_then(Json::as_f64), Some(3.0));
+        assert!(plain.get("page_psnr").is_some_and(|v| v.as_f64().is_none()));
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

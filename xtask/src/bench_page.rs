@@ -86,8 +86,10 @@ pub fn run(args: &[String]) -> Result {
 /// training on all the cores (the page's pool is one worker a core): `instant3d
 /// reconstruct`, then `instant3d nerf --page` (the page's CPU field, batch
 /// and cascades) on photos downscaled to the page's 1024 px, scored on one
-/// held-out photo at 2, 5 and 10 minutes (those within). The CLI holds out
-/// the last registered photo; the page holds out the middle one.
+/// held-out photo at 2, 5 and 10 minutes (those within). `--page` holds out
+/// the page's photo (the middle one), trains over the page's background and
+/// prints the page's own score of it (its "page dB" column) beside the
+/// full-size PSNR.
 fn cli_beside(root: &Path, name: &str, minutes: f64) -> Result {
     let cli = root.join("target/release/instant3d");
     let work = root.join("target/bench/page").join(format!("{name}-cli"));
@@ -118,13 +120,13 @@ fn cli_beside(root: &Path, name: &str, minutes: f64) -> Result {
     let marks: Vec<String> =
         [120.0, 300.0, 600.0].into_iter().filter(|&m| m < seconds).map(|m: f64| format!("{m}")).collect();
     println!(
-        "bench page: {name} through the CLI: nerf --page for {seconds} s, the last of {registered} photos held out"
+        "bench page: {name} through the CLI: nerf --page for {seconds} s, the middle of {registered} photos held out"
     );
     let mut nerf = Command::new(&cli);
     nerf.arg("nerf")
         .arg(&model)
         .args(["--page", "--max-side", "1024", "--seconds", &format!("{seconds}")])
-        .args(["--hold-out", &registered.to_string(), "--out"])
+        .arg("--out")
         .arg(work.join("nerf"));
     if !marks.is_empty() {
         nerf.args(["--eval-at", &marks.join(",")]);
