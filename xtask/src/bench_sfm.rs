@@ -1,39 +1,92 @@
-//! `cargo xtask bench sfm [--threads N] [--only SET]`: our reconstruct
-//! (release) and COLMAP 3.8 (feature_extractor, exhaustive_matcher, mapper;
-//! CPU, same thread count) on the same images in the same run, each scored
-//! by `instant3d eval-sfm` against the dataset's reference: temple-ring's
-//! measured gantry poses, fox's COLMAP poses from its transforms.json.
-//! Wall time is measured here; peak memory is the child's maximum resident
-//! set size from /usr/bin/time -v (the largest over COLMAP's three steps).
+//! `cargo xtask bench sfm [--threads N] [--only SET,..] [--peers LIST]`: our
+//! reconstruct (release) and the SfM peers on the same photos in the same
+//! run, same thread count: COLMAP 3.8 (apt: feature_extractor,
+//! exhaustive_matcher, mapper), COLMAP 4.2 incremental and global (pycolmap
+//! 4.2.1 in a venv the bench makes) and openmvg-sfm 0.1.0 (built here with
+//! Rust 1.97; the peers live in [`crate::bench_sfm_peers`]). Every model is
+//! scored by `instant3d eval-sfm` against the dataset's reference:
+//! temple-ring's measured gantry poses, fox's COLMAP poses from its
+//! transforms.json, and the true cameras of `bench sfm-scale`'s rendered ring
+//! (`ring200`; `ringN` renders an N-view ring instead). Wall time is measured
+//! here, stage times come from each tool (ours: report.json), peak memory is
+//! the largest resident set size from /usr/bin/time -v over a tool's
+//! processes. A peer that cannot be installed or fails is a row saying so.
 
+use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
-use crate::util::{root, which, Result};
+use crate::bench_sfm_peers::{self as peers, Outcome, Peer};
+use crate::util::{root, Result};
 
-struct Dataset {
-    name: &'static str,
-    /// Image folder inside ../shared/data/<name>.
-    images: &'static str,
-    /// Arguments of `instant3d eval-sfm` after the model folder (paths relative to the dataset).
-    reference: &'static [&'static str],
+/// One set of photos and the `instant3d eval-sfm` arguments after the model folder.
+pub(crate) struct Dataset {
+    pub name: String,
+    /// Where the photos are (the bench links them into target/bench/sfm/NAME/images).
+    source: PathBuf,
+    reference: Vec<OsString>,
 }
 
-const DATASETS: &[Dataset] = &[
-    Dataset { name: "temple-ring", images: "", reference: &["--middlebury", "templeR_par.txt", "--size", "640x480"] },
-    Dataset { name: "fox", images: "images", reference: &["--transforms", "transforms.json", "--size", "1080x1920"] },
-];
+/// Every set `--only` can name; the default is all of them.
+const SETS: &[&str] = &["temple-ring", "fox", "ring200"];
 
-/// Largest image side both tools work at (ours: DEFAULT_MAX_SIDE_PX; COLMAP's default is 3200).
-const MAX_IMAGE_SIZE: &str = "1600";
-/// Features per image for both (ours: SiftOptions default; COLMAP's default is also 8192).
-const MAX_FEATURES: &str = "8192";
+/// Size of the rendered ring's views (as in `bench sfm-scale`).
+const RING_SIZE: &str = "1600x1200";
 
-struct Run {
-    seconds: f64,
-    peak_mib: f64,
-    score: String,
+/// Largest image side all tools work at (ours: DEFAULT_MAX_SIDE_PX; COLMAP's default is 3200).
+pub(crate) const MAX_IMAGE_SIZE: &str = "1600";
+/// Features per image for all (ours: SiftOptions default; COLMAP's default is also 8192).
+pub(crate) const MAX_FEATURES: &str = "8192";
+
+fn dataset(name: &str, root: &Path, cli: &Path, threads: &str) -> Result<Dataset> {
+    let data = root.join("../shared/data").join(name);
+    let reference = |kind: &str, file: PathBuf, size: &str| -> Vec<OsString> {
+        vec![kind.into(), file.into_os_string(), "--size".into(), size.into()]
+    };
+    let set = match name {
+        "temple-ring" => Dataset {
+            name: name.into(),
+            source: data.clone(),
+            reference: reference("--middlebury", data.join("templeR_par.txt"), "640x480"),
+        },
+        "fox" => Dataset {
+            name: name.into(),
+            source: data.join("images"),
+            reference: reference("--transforms", data.join("transforms.json"), "1080x1920"),
+        },
+        ring if ring.strip_prefix("ring").and_then(|n| n.parse::<usize>().ok()).is_some_and(|n| n >= 2) => {
+            let views = &ring[4..];
+            // The same ring, cache and command as `bench sfm-scale --views N`.
+            let dir = root.join("target/bench/sfm-scale").join(format!("ring-{views}-{RING_SIZE}"));
+            let start = Instant::now();
+            crate::util::run(Command::new(cli).arg("sample").arg(&dir).args([
+                "--views",
+                views,
+                "--size",
+                RING_SIZE,
+                "--supersampling",
+                "1",
+                "--threads",
+                threads,
+            ]))?;
+            println!("ring of {views} views at {RING_SIZE} ready in {} ({})", crate::util::secs(start), dir.display());
+            Dataset {
+                name: name.into(),
+                source: dir.join("images"),
+                reference: reference("--transforms", dir.join("transforms.json"), RING_SIZE),
+            }
+        }
+        other => {
+            return Err(format!(
+                "bench sfm: no set {other:?}; --only takes a list of {SETS:?} or ringN (an N-view ring)"
+            ))
+        }
+    };
+    if !set.source.is_dir() {
+        return Err(format!("missing benchmark data {}", set.source.display()));
+    }
+    Ok(set)
 }
 
 /// Runs `command` under /usr/bin/time -v; returns (wall seconds, peak RSS MiB).
@@ -42,6 +95,15 @@ pub(crate) fn timed(command: &mut Command, log: &Path) -> Result<(f64, f64)> {
     let args: Vec<_> = command.get_args().map(|a| a.to_os_string()).collect();
     let mut wrapped = Command::new("/usr/bin/time");
     wrapped.arg("-v").arg(program).args(args).env("QT_QPA_PLATFORM", "offscreen");
+    for (key, value) in command.get_envs() {
+        match value {
+            Some(value) => wrapped.env(key, value),
+            None => wrapped.env_remove(key),
+        };
+    }
+    if let Some(dir) = command.get_current_dir() {
+        wrapped.current_dir(dir);
+    }
     let start = Instant::now();
     let out = wrapped.output().map_err(|e| format!("could not start {command:?} under /usr/bin/time: {e}"))?;
     let seconds = start.elapsed().as_secs_f64();
@@ -58,19 +120,15 @@ pub(crate) fn timed(command: &mut Command, log: &Path) -> Result<(f64, f64)> {
     Ok((seconds, peak_kib / 1024.0))
 }
 
-fn eval(cli: &Path, model: &Path, data: &Path, dataset: &Dataset) -> Result<String> {
-    let mut command = Command::new(cli);
-    command.arg("eval-sfm").arg(model);
-    for (i, a) in dataset.reference.iter().enumerate() {
-        if i % 2 == 1 && dataset.reference[i - 1] != "--size" {
-            command.arg(data.join(a));
-        } else {
-            command.arg(a);
-        }
-    }
-    let out = command.output().map_err(|e| format!("could not run eval-sfm: {e}"))?;
+fn eval(cli: &Path, model: &Path, dataset: &Dataset) -> Result<String> {
+    let out = Command::new(cli)
+        .arg("eval-sfm")
+        .arg(model)
+        .args(&dataset.reference)
+        .output()
+        .map_err(|e| format!("could not run eval-sfm: {e}"))?;
     if !out.status.success() {
-        return Err(format!("eval-sfm on {} failed: {}", model.display(), String::from_utf8_lossy(&out.stderr)));
+        return Err(format!("eval-sfm on {} failed: {}", model.display(), String::from_utf8_lossy(&out.stderr).trim()));
     }
     Ok(String::from_utf8_lossy(&out.stdout).trim().to_string())
 }
@@ -91,10 +149,10 @@ fn image_folder(source: &Path, target: &Path) -> Result<usize> {
     Ok(count)
 }
 
-fn ours(cli: &Path, images: &Path, work: &Path, threads: &str) -> Result<(f64, f64, PathBuf)> {
+fn ours(cli: &Path, images: &Path, work: &Path, threads: &str) -> Result<Outcome> {
     let out = work.join("ours");
     let _ = std::fs::remove_dir_all(&out);
-    let (s, m) = timed(
+    let (wall, peak_mib) = timed(
         Command::new(cli).arg("reconstruct").arg(images).arg("--out").arg(&out).args([
             "--single-camera",
             "--threads",
@@ -106,15 +164,37 @@ fn ours(cli: &Path, images: &Path, work: &Path, threads: &str) -> Result<(f64, f
         ]),
         &work.join("ours.log"),
     )?;
-    Ok((s, m, out.join("sparse")))
+    let report = std::fs::read_to_string(out.join("report.json")).unwrap_or_default();
+    let stages = stage_seconds(&report).into_iter().map(|(name, s)| (name, s, false)).collect();
+    Ok(Outcome { stages, wall, peak_mib, model: out.join("sparse") })
 }
 
+/// The `"seconds_per_stage": {"features": 1.5, ...}` object of our report.json,
+/// in its order (xtask has no JSON dependency; the object is flat).
+fn stage_seconds(report: &str) -> Vec<(String, f64)> {
+    let Some(start) = report.find("\"seconds_per_stage\"") else { return Vec::new() };
+    let rest = &report[start..];
+    let (Some(open), Some(close)) = (rest.find('{'), rest.find('}')) else { return Vec::new() };
+    rest[open + 1..close.max(open + 1)]
+        .split(',')
+        .filter_map(|entry| {
+            let (key, value) = entry.split_once(':')?;
+            Some((key.trim().trim_matches('"').to_string(), value.trim().parse().ok()?))
+        })
+        .collect()
+}
+
+/// COLMAP 3.8 as `bench sfm-scale --colmap` uses it: (wall seconds, peak MiB, text model).
 pub(crate) fn colmap(images: &Path, work: &Path, threads: &str) -> Result<(f64, f64, PathBuf)> {
+    colmap_outcome(images, work, threads).map(|o| (o.wall, o.peak_mib, o.model))
+}
+
+fn colmap_outcome(images: &Path, work: &Path, threads: &str) -> Result<Outcome> {
     let dir = work.join("colmap");
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(dir.join("sparse")).map_err(|e| e.to_string())?;
     let db = dir.join("database.db");
-    let mut seconds = 0.0;
+    let mut stages = Vec::new();
     let mut peak: f64 = 0.0;
     let steps: Vec<(&str, Command)> = vec![
         ("feature_extractor", {
@@ -161,7 +241,7 @@ pub(crate) fn colmap(images: &Path, work: &Path, threads: &str) -> Result<(f64, 
     for (name, mut command) in steps {
         let (s, m) = timed(&mut command, &dir.join(format!("{name}.log")))?;
         println!("  COLMAP {name}: {s:.1} s, peak {m:.0} MiB");
-        seconds += s;
+        stages.push((name.to_string(), s, false));
         peak = peak.max(m);
     }
     // The largest model COLMAP wrote (sparse/0, sparse/1, ...), as text.
@@ -185,64 +265,131 @@ pub(crate) fn colmap(images: &Path, work: &Path, threads: &str) -> Result<(f64, 
             .args(["--output_type", "TXT"])
             .env("QT_QPA_PLATFORM", "offscreen"),
     )?;
-    Ok((seconds, peak, text))
+    let wall = stages.iter().map(|(_, s, _)| s).sum();
+    Ok(Outcome { stages, wall, peak_mib: peak, model: text })
+}
+
+/// A row of the table: a tool's outcome and eval-sfm's line, or why there is none.
+struct Row {
+    dataset: String,
+    count: usize,
+    tool: Peer,
+    result: Result<(Outcome, String)>,
 }
 
 pub fn run(args: &[String]) -> Result {
     let option = |name: &str| args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).cloned();
     let threads = option("--threads")
         .unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).to_string());
-    let only = option("--only");
-    crate::setup::ensure_peers()?;
-    if which("colmap").is_none() {
-        return Err("COLMAP is needed for the comparison: install COLMAP 3.8 (Debian: apt-get install colmap)".into());
-    }
+    let only = option("--only").unwrap_or_else(|| SETS.join(","));
+    let tools = Peer::parse_list(option("--peers").as_deref())?;
     let root = root();
     crate::util::run(Command::new("cargo").args(["build", "--release", "--bin", "instant3d"]).current_dir(&root))?;
     let cli = root.join("target/release/instant3d");
-    let mut table = Vec::new();
-    for dataset in DATASETS.iter().filter(|d| only.as_deref().is_none_or(|o| o == d.name)) {
-        let data = root.join("../shared/data").join(dataset.name);
-        if !data.is_dir() {
-            return Err(format!("missing benchmark data {}", data.display()));
-        }
-        let work = root.join("target/bench/sfm").join(dataset.name);
+    // Install what is missing; a peer that cannot be had is reported in its rows.
+    let ready = peers::prepare(&tools, &root);
+    let mut rows = Vec::new();
+    for name in only.split(',').map(str::trim).filter(|n| !n.is_empty()) {
+        let dataset = dataset(name, &root, &cli, &threads)?;
+        let work = root.join("target/bench/sfm").join(&dataset.name);
         let images = work.join("images");
-        let count = image_folder(&data.join(dataset.images), &images)?;
+        let count = image_folder(&dataset.source, &images)?;
         println!("{}: {count} images, {threads} threads", dataset.name);
-        let (s, m, model) = ours(&cli, &images, &work, &threads)?;
-        let ours_run = Run { seconds: s, peak_mib: m, score: eval(&cli, &model, &data, dataset)? };
-        println!("  ours: {s:.1} s, peak {m:.0} MiB; {}", ours_run.score);
-        let (s, m, model) = colmap(&images, &work, &threads)?;
-        let colmap_run = Run { seconds: s, peak_mib: m, score: eval(&cli, &model, &data, dataset)? };
-        println!("  COLMAP: {s:.1} s, peak {m:.0} MiB; {}", colmap_run.score);
-        table.push((dataset.name, count, ours_run, colmap_run));
-    }
-    println!("\n| dataset | tool | registered | median rot (deg) | max rot (deg) | AUC@5 | AUC@10 | reproj (px) | points | wall (s) | peak (MiB) |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
-    for (name, count, ours_run, colmap_run) in &table {
-        for (tool, r) in [("ours", ours_run), ("COLMAP 3.8", colmap_run)] {
-            let get = |key: &str| {
-                r.score
-                    .split_whitespace()
-                    .find_map(|kv| kv.strip_prefix(key).and_then(|v| v.strip_prefix('=')))
-                    .unwrap_or("?")
-                    .to_string()
+        let mut pycolmap_features = None;
+        for &tool in &tools {
+            let result = match ready.get(&tool) {
+                Some(Err(why)) => Err(why.clone()),
+                _ => match tool {
+                    Peer::Ours => ours(&cli, &images, &work, &threads),
+                    Peer::Colmap38 => colmap_outcome(&images, &work, &threads),
+                    Peer::Colmap42 | Peer::Glomap => {
+                        peers::pycolmap(tool, &root, &images, &work, &threads, &mut pycolmap_features)
+                    }
+                    Peer::Openmvg => peers::openmvg(&root, &images, &work, &threads),
+                },
             };
-            println!(
-                "| {name} | {tool} | {}/{count} | {} | {} | {} | {} | {} | {} | {:.1} | {:.0} |",
-                get("registered"),
-                get("median_rot_deg"),
-                get("max_rot_deg"),
-                get("auc5"),
-                get("auc10"),
-                get("reproj_px"),
-                get("points"),
-                r.seconds,
-                r.peak_mib
-            );
+            let result = result.and_then(|outcome| {
+                let score = eval(&cli, &outcome.model, &dataset)?;
+                Ok((outcome, score))
+            });
+            match &result {
+                Ok((o, score)) => println!("  {}: {:.1} s, peak {:.0} MiB; {score}", tool.label(), o.wall, o.peak_mib),
+                Err(why) => println!("  {}: no result: {why}", tool.label()),
+            }
+            rows.push(Row { dataset: dataset.name.clone(), count, tool, result });
         }
-        println!("| {name} | ratio ours/COLMAP wall | | | | | | | | {:.2} | |", ours_run.seconds / colmap_run.seconds);
     }
+    println!("\nversions: {}", peers::versions(&tools, &ready, &root).join("; "));
+    print_table(&rows);
     Ok(())
+}
+
+fn print_table(rows: &[Row]) {
+    println!("\n| dataset | tool | registered | median rot (deg) | max rot (deg) | AUC@5 | AUC@10 | reproj (px) | points | stage seconds | wall (s) | peak (MiB) |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let registered = |score: &str| score_value(score, "registered").and_then(|v| v.parse::<usize>().ok());
+    let mut shared = false;
+    let mut datasets: Vec<&str> = rows.iter().map(|r| r.dataset.as_str()).collect();
+    datasets.dedup();
+    for name in datasets {
+        let group: Vec<&Row> = rows.iter().filter(|r| r.dataset == name).collect();
+        for row in &group {
+            let count = row.count;
+            match &row.result {
+                Ok((o, score)) => {
+                    let get = |key: &str| score_value(score, key).unwrap_or("?");
+                    let stages: Vec<String> = o
+                        .stages
+                        .iter()
+                        .map(|(stage, s, reused)| format!("{stage} {s:.1}{}", if *reused { "*" } else { "" }))
+                        .collect();
+                    shared |= o.stages.iter().any(|(_, _, reused)| *reused);
+                    println!(
+                        "| {name} | {} | {}/{count} | {} | {} | {} | {} | {} | {} | {} | {:.1} | {:.0} |",
+                        row.tool.label(),
+                        get("registered"),
+                        get("median_rot_deg"),
+                        get("max_rot_deg"),
+                        get("auc5"),
+                        get("auc10"),
+                        get("reproj_px"),
+                        get("points"),
+                        stages.join(", "),
+                        o.wall,
+                        o.peak_mib
+                    );
+                }
+                Err(why) => {
+                    let why = why.lines().next().unwrap_or("failed").replace('|', "/");
+                    println!("| {name} | {} | failed: {why} | | | | | | | | | |", row.tool.label());
+                }
+            }
+        }
+        // Our wall over the fastest peer that registers all but at most two photos.
+        let ours = group.iter().find(|r| r.tool == Peer::Ours).and_then(|r| r.result.as_ref().ok());
+        let fastest = group
+            .iter()
+            .filter(|r| r.tool != Peer::Ours)
+            .filter_map(|r| r.result.as_ref().ok().map(|(o, score)| (r, o, registered(score))))
+            .filter(|(r, _, reg)| reg.is_some_and(|n| n + 2 >= r.count))
+            .min_by(|a, b| a.1.wall.total_cmp(&b.1.wall));
+        match (ours, fastest) {
+            (Some((o, _)), Some((r, peer, _))) => println!(
+                "| {name} | ratio ours / {} (fastest peer with >= {}/{} registered) wall | | | | | | | | | {:.2} | |",
+                r.tool.label(),
+                r.count.saturating_sub(2),
+                r.count,
+                o.wall / peer.wall
+            ),
+            _ => println!("| {name} | ratio ours / fastest peer wall: no pair to compare | | | | | | | | | | |"),
+        }
+    }
+    if shared {
+        println!("\n* reused, not rerun: COLMAP 4.2 global maps the database (extraction + matching) of COLMAP 4.2 incremental; its wall and peak include those shared stages once.");
+    }
+}
+
+/// The value of `key=` in eval-sfm's line.
+fn score_value<'a>(score: &'a str, key: &str) -> Option<&'a str> {
+    score.split_whitespace().find_map(|kv| kv.strip_prefix(key).and_then(|v| v.strip_prefix('=')))
 }

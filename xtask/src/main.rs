@@ -9,6 +9,7 @@ mod bench_nerf;
 mod bench_nerf_gpu;
 mod bench_page;
 mod bench_sfm;
+mod bench_sfm_peers;
 mod bench_sfm_scale;
 mod build;
 mod fuzz;
@@ -44,9 +45,10 @@ usage: cargo xtask <command>
   bench features-wasm  the wasm single-thread SIFT time alone (Node, the page's release build)
   bench page         the page's wall time on the temple-ring photos in headless Chromium
   bench mesh         iso-surface timing at 256^3, lego-400 mesh silhouette IoU, temple-ring cloud vs its box
-  bench sfm          ours against COLMAP 3.8 on temple-ring and fox: registered, rotation
-    [--threads N]    error, pose AUC@5/10, reprojection, points, wall time, peak memory
-    [--only SET]
+  bench sfm          ours against COLMAP 3.8, COLMAP 4.2 incremental and global (pycolmap)
+    [--threads N]    and openmvg-sfm, installed under target/bench/peers where missing, on
+    [--only SET,..]  temple-ring, fox and ring200: registered, rotation error, pose AUC@5/10,
+    [--peers LIST]   reprojection, points, seconds per stage, wall time, peak memory
   bench sfm-scale    peak memory of reconstruct at 1600 px on a rendered ring (true cameras):
     [--views 200]    50, 100 and 200 photos of it; registered, rotation error, points, wall,
     [--cli PATH]     peak MiB (--cli: another build for a before/after; --colmap: COLMAP too)
