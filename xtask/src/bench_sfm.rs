@@ -393,3 +393,15 @@ fn print_table(rows: &[Row]) {
 fn score_value<'a>(score: &'a str, key: &str) -> Option<&'a str> {
     score.split_whitespace().find_map(|kv| kv.strip_prefix(key).and_then(|v| v.strip_prefix('=')))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stage_seconds_reads_the_report_in_order() {
+        let report = "{\n  \"images\": 3,\n  \"seconds_per_stage\": {\n    \"features\": 1.5,\n    \"matching\": 20\n  },\n  \"seconds_total\": 22.0\n}";
+        assert_eq!(stage_seconds(report), vec![("features".to_string(), 1.5), ("matching".to_string(), 20.0)]);
+        assert!(stage_seconds("{}").is_empty());
+    }
+}

@@ -332,7 +332,8 @@ pub(crate) fn openmvg(root: &Path, images: &Path, work: &Path, threads: &str) ->
     let (wall, peak_mib) = timed(
         Command::new(openmvg_bin(root))
             .arg(images)
-            .args(["--detector", "sift", "--share-intrinsics", "--colmap", "--no-progress", "--output"])
+            .args(["--detector", "sift", "--share-intrinsics", "--max-dimension", MAX_IMAGE_SIZE])
+            .args(["--colmap", "--no-progress", "--output"])
             .arg(&out)
             .env("RAYON_NUM_THREADS", threads),
         &log,
@@ -350,7 +351,38 @@ pub(crate) fn openmvg(root: &Path, images: &Path, work: &Path, threads: &str) ->
     Ok(Outcome { stages, wall, peak_mib, model })
 }
 
-/// Stage times openmvg-sfm prints (filled in once its output is known).
-fn openmvg_stages(_log: &str) -> Vec<(String, f64, bool)> {
+/// The two stage times openmvg-sfm prints on its last summary line,
+/// "...: 47/47 cameras, 5012 landmarks, 9.81s frontend + 6.02s reconstruction"
+/// (frontend: SIFT, matching and verification, tracks; it times no finer).
+fn openmvg_stages(log: &str) -> Vec<(String, f64, bool)> {
+    for line in log.lines().rev() {
+        let Some(i) = line.find("s frontend + ") else { continue };
+        let frontend = line[..i].rsplit(' ').next().and_then(|v| v.parse::<f64>().ok());
+        let rest = &line[i + "s frontend + ".len()..];
+        let reconstruction = rest.strip_suffix("s reconstruction").and_then(|v| v.trim().parse::<f64>().ok());
+        if let (Some(f), Some(r)) = (frontend, reconstruction) {
+            return vec![("frontend".into(), f, false), ("reconstruction".into(), r, false)];
+        }
+    }
     Vec::new()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn openmvg_summary_line_gives_two_stages() {
+        let log = "incremental: 47/47 cameras, 5012 landmarks, 9.81s frontend + 6.02s reconstruction\nPLY: x";
+        let stages = openmvg_stages(log);
+        assert_eq!(stages, vec![("frontend".into(), 9.81, false), ("reconstruction".into(), 6.02, false)]);
+        assert!(openmvg_stages("error: no").is_empty());
+    }
+
+    #[test]
+    fn peers_list_parses_and_rejects_unknown_names() {
+        assert_eq!(Peer::parse_list(Some("ours, glomap,ours")).unwrap(), vec![Peer::Ours, Peer::Glomap]);
+        assert_eq!(Peer::parse_list(None).unwrap().len(), 5);
+        assert!(Peer::parse_list(Some("colmap39")).is_err());
+    }
 }
