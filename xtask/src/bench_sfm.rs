@@ -94,7 +94,7 @@ pub(crate) fn timed(command: &mut Command, log: &Path) -> Result<(f64, f64)> {
     let program = command.get_program().to_os_string();
     let args: Vec<_> = command.get_args().map(|a| a.to_os_string()).collect();
     let mut wrapped = Command::new("/usr/bin/time");
-    wrapped.arg("-v").arg(program).args(args).env("QT_QPA_PLATFORM", "offscreen");
+    wrapped.arg("-v").arg(&program).args(&args).env("QT_QPA_PLATFORM", "offscreen");
     for (key, value) in command.get_envs() {
         match value {
             Some(value) => wrapped.env(key, value),
@@ -110,7 +110,11 @@ pub(crate) fn timed(command: &mut Command, log: &Path) -> Result<(f64, f64)> {
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
     let _ = std::fs::write(log, format!("{}\n{stderr}", String::from_utf8_lossy(&out.stdout)));
     if !out.status.success() {
-        return Err(format!("{command:?} failed; its output is in {}", log.display()));
+        // Short enough for a table cell: "colmap mapper failed (exit status: 1); ... in target/bench/...".
+        let base = |s: &std::ffi::OsStr| Path::new(s).file_name().unwrap_or(s).to_string_lossy().to_string();
+        let what = [Some(base(&program)), args.first().map(|a| base(a))].into_iter().flatten().collect::<Vec<_>>();
+        let shown = log.strip_prefix(root()).unwrap_or(log);
+        return Err(format!("{} failed ({}); its output is in {}", what.join(" "), out.status, shown.display()));
     }
     let peak_kib: f64 = stderr
         .lines()
