@@ -316,9 +316,14 @@ pub fn run(args: &[String]) -> Result {
                 let score = eval(&cli, &outcome.model, &dataset)?;
                 Ok((outcome, score))
             });
+            // The machine may be shared: the 1-minute load average after each tool says how much.
+            let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+            let load = load.split_whitespace().next().unwrap_or("?");
             match &result {
-                Ok((o, score)) => println!("  {}: {:.1} s, peak {:.0} MiB; {score}", tool.label(), o.wall, o.peak_mib),
-                Err(why) => println!("  {}: no result: {why}", tool.label()),
+                Ok((o, score)) => {
+                    println!("  {}: {:.1} s, peak {:.0} MiB, load {load}; {score}", tool.label(), o.wall, o.peak_mib)
+                }
+                Err(why) => println!("  {}: no result (load {load}): {why}", tool.label()),
             }
             rows.push(Row { dataset: dataset.name.clone(), count, tool, result });
         }
