@@ -1,20 +1,24 @@
-//! `cargo xtask bench sfm [--threads N] [--only SET,..] [--peers LIST]`: our
-//! reconstruct (release) and the SfM peers on the same photos in the same
-//! run, same thread count: COLMAP 3.8 (apt: feature_extractor,
-//! exhaustive_matcher, mapper), COLMAP 4.2 incremental and global (pycolmap
-//! 4.2.1 in a venv the bench makes) and openmvg-sfm 0.1.0 (built here with
-//! Rust 1.97; the peers live in [`crate::bench_sfm_peers`]). Every model is
-//! scored by `instant3d eval-sfm` against the dataset's reference:
-//! temple-ring's measured gantry poses, fox's COLMAP poses from its
+//! `cargo xtask bench sfm [--threads N] [--only SET,..] [--peers LIST]
+//! [--timeout SECONDS]`: our reconstruct (release) and the SfM peers on the
+//! same photos in the same run, same thread count: COLMAP 3.8 (apt:
+//! feature_extractor, exhaustive_matcher, mapper), COLMAP 4.2 incremental and
+//! global (pycolmap 4.2.1 in a venv the bench makes) and openmvg-sfm 0.1.0
+//! (built here with Rust 1.97; the peers live in [`crate::bench_sfm_peers`]).
+//! Every model is scored by `instant3d eval-sfm` against the dataset's
+//! reference: temple-ring's measured gantry poses, fox's COLMAP poses from its
 //! transforms.json, and the true cameras of `bench sfm-scale`'s rendered ring
 //! (`ring200`; `ringN` renders an N-view ring instead). Wall time is measured
 //! here, stage times come from each tool (ours: report.json), peak memory is
 //! the largest resident set size from /usr/bin/time -v over a tool's
-//! processes. A peer that cannot be installed or fails is a row saying so.
+//! processes. A peer that cannot be installed, fails, or runs a step past
+//! `--timeout` (no limit by default) is a row saying so.
 
 use std::ffi::OsString;
+use std::io::Read;
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Stdio};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 use crate::bench_sfm_peers::{self as peers, Outcome, Peer};
@@ -89,7 +93,12 @@ fn dataset(name: &str, root: &Path, cli: &Path, threads: &str) -> Result<Dataset
     Ok(set)
 }
 
+/// `--timeout SECONDS`: the longest one step (one process) of a tool may run; 0 is no limit.
+static STEP_TIMEOUT_S: AtomicU64 = AtomicU64::new(0);
+
 /// Runs `command` under /usr/bin/time -v; returns (wall seconds, peak RSS MiB).
+/// Under `--timeout` a step that runs longer is stopped (its whole process
+/// group: the tool under /usr/bin/time with it) and is an error saying so.
 pub(crate) fn timed(command: &mut Command, log: &Path) -> Result<(f64, f64)> {
     let program = command.get_program().to_os_string();
     let args: Vec<_> = command.get_args().map(|a| a.to_os_string()).collect();
@@ -104,9 +113,38 @@ pub(crate) fn timed(command: &mut Command, log: &Path) -> Result<(f64, f64)> {
     if let Some(dir) = command.get_current_dir() {
         wrapped.current_dir(dir);
     }
+    wrapped.process_group(0).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
     let start = Instant::now();
-    let out = wrapped.output().map_err(|e| format!("could not start {command:?} under /usr/bin/time: {e}"))?;
+    let mut child = wrapped.spawn().map_err(|e| format!("could not start {command:?} under /usr/bin/time: {e}"))?;
+    let drain = |pipe: Option<Box<dyn Read + Send>>| {
+        std::thread::spawn(move || {
+            let mut bytes = Vec::new();
+            if let Some(mut pipe) = pipe {
+                let _ = pipe.read_to_end(&mut bytes);
+            }
+            bytes
+        })
+    };
+    let stdout = drain(child.stdout.take().map(|p| Box::new(p) as Box<dyn Read + Send>));
+    let stderr = drain(child.stderr.take().map(|p| Box::new(p) as Box<dyn Read + Send>));
+    let limit = STEP_TIMEOUT_S.load(Ordering::Relaxed);
+    let mut stopped = false;
+    let status = loop {
+        if let Some(status) = child.try_wait().map_err(|e| e.to_string())? {
+            break status;
+        }
+        if limit > 0 && !stopped && start.elapsed().as_secs() >= limit {
+            stopped = true;
+            let _ = Command::new("kill").args(["-TERM", "--", &format!("-{}", child.id())]).status();
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
     let seconds = start.elapsed().as_secs_f64();
+    let out = std::process::Output {
+        status,
+        stdout: stdout.join().unwrap_or_default(),
+        stderr: stderr.join().unwrap_or_default(),
+    };
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
     let _ = std::fs::write(log, format!("{}\n{stderr}", String::from_utf8_lossy(&out.stdout)));
     if !out.status.success() {
@@ -114,6 +152,13 @@ pub(crate) fn timed(command: &mut Command, log: &Path) -> Result<(f64, f64)> {
         let base = |s: &std::ffi::OsStr| Path::new(s).file_name().unwrap_or(s).to_string_lossy().to_string();
         let what = [Some(base(&program)), args.first().map(|a| base(a))].into_iter().flatten().collect::<Vec<_>>();
         let shown = log.strip_prefix(root()).unwrap_or(log);
+        if stopped {
+            return Err(format!(
+                "{} stopped at the --timeout of {limit} s; its output is in {}",
+                what.join(" "),
+                shown.display()
+            ));
+        }
         return Err(format!("{} failed ({}); its output is in {}", what.join(" "), out.status, shown.display()));
     }
     let peak_kib: f64 = stderr
@@ -287,6 +332,10 @@ pub fn run(args: &[String]) -> Result {
         .unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).to_string());
     let only = option("--only").unwrap_or_else(|| SETS.join(","));
     let tools = Peer::parse_list(option("--peers").as_deref())?;
+    if let Some(limit) = option("--timeout") {
+        let limit: u64 = limit.parse().map_err(|_| "bench sfm: --timeout takes whole seconds".to_string())?;
+        STEP_TIMEOUT_S.store(limit, Ordering::Relaxed);
+    }
     let root = root();
     crate::util::run(Command::new("cargo").args(["build", "--release", "--bin", "instant3d"]).current_dir(&root))?;
     let cli = root.join("target/release/instant3d");

@@ -49,6 +49,7 @@ usage: cargo xtask <command>
     [--threads N]    and openmvg-sfm, installed under target/bench/peers where missing, on
     [--only SET,..]  temple-ring, fox and ring200: registered, rotation error, pose AUC@5/10,
     [--peers LIST]   reprojection, points, seconds per stage, wall time, peak memory
+    [--timeout S]    (--timeout: stop any one step after S seconds, reported as such)
   bench sfm-scale    peak memory of reconstruct at 1600 px on a rendered ring (true cameras):
     [--views 200]    50, 100 and 200 photos of it; registered, rotation error, points, wall,
     [--cli PATH]     peak MiB (--cli: another build for a before/after; --colmap: COLMAP too)
