@@ -566,11 +566,19 @@ pub fn encode_png(image: &DecodedImage) -> Result<Vec<u8>> {
             detail: format!("{}x{} image with {} bytes of RGBA", image.width, image.height, image.rgba.len()),
         }
     })?;
-    let mut out = std::io::Cursor::new(Vec::new());
-    buffer
-        .write_to(&mut out, image::ImageFormat::Png)
-        .map_err(|e| Error::InvalidInput { detail: format!("PNG encoding failed: {e}") })?;
-    Ok(out.into_inner())
+    // The PNG encoder itself, not `write_to`: its run-time choice of format
+    // links every encoder the image crate has (JPEG, WebP, PNM; 112 KB of
+    // the page's wasm) unless inlining happens to see the format.
+    let mut out = Vec::new();
+    image::ImageEncoder::write_image(
+        image::codecs::png::PngEncoder::new(&mut out),
+        buffer.as_raw(),
+        buffer.width(),
+        buffer.height(),
+        image::ExtendedColorType::Rgba8,
+    )
+    .map_err(|e| Error::InvalidInput { detail: format!("PNG encoding failed: {e}") })?;
+    Ok(out)
 }
 
 #[cfg(test)]
