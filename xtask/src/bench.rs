@@ -41,7 +41,7 @@ pub fn run(args: &[String]) -> Result {
         Some("sfm-scale") => crate::bench_sfm_scale::run(&args[1..]),
         Some("nerf") if args[1..] == ["--gpu".to_string()] => crate::bench_nerf_gpu::run(),
         Some("nerf") => crate::bench_nerf::run(&args[1..]),
-        _ => Err("usage: cargo xtask bench features|features-wasm|page|mesh|nerf | bench sfm [--threads N] [--only temple-ring|fox] | bench sfm-scale [--views 200] [--size 1600x1200] [--counts 50,100,200] [--cli PATH] [--colmap]".into()),
+        _ => Err("usage: cargo xtask bench features|features-wasm|page|mesh|nerf | bench sfm [--threads N] [--only temple-ring,fox,ring200] [--peers ours,colmap38,colmap42,glomap,openmvg] [--timeout S] | bench sfm-scale [--views 200] [--size 1600x1200] [--counts 50,100,200] [--cli PATH] [--colmap]".into()),
     }
 }
 
