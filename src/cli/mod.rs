@@ -211,6 +211,11 @@ fn non_negative(text: &str) -> std::result::Result<f64, String> {
     text.parse::<f64>().ok().filter(|x| x.is_finite() && *x >= 0.0).ok_or_else(|| "takes a number, 0 or more".into())
 }
 
+/// A share: a number from 0 to 1.
+fn unit_share(text: &str) -> std::result::Result<f32, String> {
+    text.parse::<f32>().ok().filter(|x| (0.0..=1.0).contains(x)).ok_or_else(|| "takes a share from 0 to 1".into())
+}
+
 /// A positive finite number.
 fn positive(text: &str) -> std::result::Result<f64, String> {
     text.parse::<f64>().ok().filter(|x| x.is_finite() && *x > 0.0).ok_or_else(|| "takes a number above 0".into())

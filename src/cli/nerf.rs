@@ -75,6 +75,10 @@ pub struct NerfArgs {
     /// the page's in-browser rate beside a native one.
     #[arg(long)]
     pub page: bool,
+    /// Share of each step's rays drawn where the photos' error is high
+    /// (error-guided sampling, 0..1; 0 = uniform).
+    #[arg(long, value_name = "SHARE", default_value_t = 0.0, value_parser = super::unit_share)]
+    pub error_guided: f32,
 }
 
 /// Box-downscales by `factor` (1 = unchanged), averaging colour weighted by alpha.
@@ -306,6 +310,7 @@ pub fn run(args: &NerfArgs) -> Result<String> {
     if let Some(n) = args.batch_samples {
         options.samples_per_batch = n;
     }
+    options.error_guided_share = args.error_guided;
     let mut trainer = Trainer::new(&options, scene, train_views)?;
     eprintln!(
         "training on {} views, {} test views, scene cube side {:.3} at {:?}, {} occupancy cascade(s)",

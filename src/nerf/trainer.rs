@@ -90,6 +90,11 @@ pub struct TrainOptions {
     /// a gradient buffer (zeroed and summed every step).
     pub gradient_chunks: usize,
     pub seed: u64,
+    /// Error-guided pixel sampling (instant-ngp's): this share of each
+    /// batch's rays is drawn from [`ERROR_CELL_PX`]-pixel cells of the
+    /// photos in proportion to the error rays there had lately; the rest
+    /// uniformly. 0 (the default) draws every ray uniformly.
+    pub error_guided_share: f32,
 }
 
 impl Default for TrainOptions {
@@ -111,6 +116,7 @@ impl Default for TrainOptions {
             threads: 0,
             gradient_chunks: DEFAULT_GRADIENT_CHUNKS,
             seed: 1,
+            error_guided_share: 0.0,
         }
     }
 }
@@ -192,11 +198,12 @@ impl TrainOptions {
             && self.lr_decay_factor > 0.0
             && (0.0..1.0).contains(&self.adam_beta1)
             && (0.0..1.0).contains(&self.adam_beta2)
-            && self.adam_eps > 0.0;
+            && self.adam_eps > 0.0
+            && (0.0..=1.0).contains(&self.error_guided_share);
         if ok {
             Ok(())
         } else {
-            Err(Error::InvalidInput { detail: format!("training options: need rays per batch >= 1, at least one gradient chunk, a positive learning rate and decay, Adam betas in [0, 1) and a positive eps ({self:?})") })
+            Err(Error::InvalidInput { detail: format!("training options: need rays per batch >= 1, at least one gradient chunk, a positive learning rate and decay, Adam betas in [0, 1), a positive eps and an error-guided share in [0, 1] ({self:?})") })
         }
     }
 
@@ -340,6 +347,86 @@ struct RayJob {
     target: [f32; 3],
     background: [f32; 3],
     jitter: f32,
+    /// Its cell in the [`ErrorMap`] (NO_CELL without one), and its squared
+    /// error (summed over RGB) once traced.
+    cell: u32,
+    error: f32,
+}
+
+const NO_CELL: u32 = u32::MAX;
+
+/// Side in pixels of the cells error-guided sampling weighs.
+pub const ERROR_CELL_PX: u32 = 16;
+/// Steps between rebuilds of the cells' cumulative weights.
+const ERROR_REBUILD_STEPS: usize = 16;
+/// The error a cell starts with (above what a ray has once the field has
+/// learnt anything, so cells not yet seen are drawn first).
+const ERROR_UNSEEN: f32 = 1.0;
+
+/// Recent squared error of the training photos' cells, for error-guided
+/// sampling: each traced ray moves its cell halfway to its own error.
+#[derive(Debug, Clone)]
+struct ErrorMap {
+    /// For each view, its first cell and its columns of cells.
+    views: Vec<(usize, u32)>,
+    error: Vec<f32>,
+    /// Cumulative weights of `error` as of the last rebuild.
+    cumulative: Vec<f64>,
+}
+
+impl ErrorMap {
+    fn new(views: &[TrainView]) -> Self {
+        let mut starts = Vec::with_capacity(views.len());
+        let mut cells = 0usize;
+        for view in views {
+            let (cols, rows) = (view.image.width.div_ceil(ERROR_CELL_PX), view.image.height.div_ceil(ERROR_CELL_PX));
+            starts.push((cells, cols));
+            cells += cols as usize * rows as usize;
+        }
+        let mut map = Self { views: starts, error: vec![ERROR_UNSEEN; cells], cumulative: Vec::new() };
+        map.rebuild();
+        map
+    }
+
+    fn rebuild(&mut self) {
+        let mut total = 0.0;
+        self.cumulative = self
+            .error
+            .iter()
+            .map(|e| {
+                total += *e as f64;
+                total
+            })
+            .collect();
+    }
+
+    /// A cell drawn in proportion to its weight: (view, cell column, row, cell index).
+    fn draw(&self, rng: &mut Rng) -> Option<(usize, u32, u32, u32)> {
+        let total = *self.cumulative.last()?;
+        if !(total > 0.0) {
+            return None;
+        }
+        let at = rng.next_f64() * total;
+        let cell = self.cumulative.partition_point(|&c| c <= at).min(self.error.len() - 1);
+        let view = self.views.partition_point(|&(start, _)| start <= cell) - 1;
+        let (start, cols) = self.views[view];
+        let local = (cell - start) as u32;
+        Some((view, local % cols, local / cols, cell as u32))
+    }
+
+    fn record(&mut self, cell: u32, error: f32) {
+        if let Some(e) = self.error.get_mut(cell as usize) {
+            if error.is_finite() {
+                *e = 0.5 * (*e + error);
+            }
+        }
+    }
+
+    /// The cell of pixel (x, y) of `view`.
+    fn cell_of(&self, view: usize, x: u32, y: u32) -> u32 {
+        let (start, cols) = self.views[view];
+        (start + (y / ERROR_CELL_PX * cols + x / ERROR_CELL_PX) as usize) as u32
+    }
 }
 
 /// One worker's gradient buffer, scratch and tallies.
@@ -363,6 +450,8 @@ pub struct Trainer {
     step: usize,
     /// Mean samples a ray of the last step took (before the first, the most a ray may take).
     samples_per_ray: f64,
+    /// With error-guided sampling, the photos' cells' recent error.
+    errors: Option<ErrorMap>,
 }
 
 impl Trainer {
@@ -404,13 +493,14 @@ impl Trainer {
             field,
             occupancy,
             scene,
-            views,
             adam,
             workers,
             pool: crate::parallel::Pool::new(options.threads),
             rng: Rng::new(options.seed),
             step: 0,
             samples_per_ray: options.march.max_samples as f64,
+            errors: (options.error_guided_share > 0.0).then(|| ErrorMap::new(&views)),
+            views,
         })
     }
 
@@ -506,9 +596,30 @@ impl Trainer {
     }
 
     fn draw_ray(&mut self) -> RayJob {
-        let view = &self.views[self.rng.below(self.views.len() as u64) as usize];
-        let (w, h) = (view.image.width, view.image.height);
-        let (x, y) = (self.rng.below(w as u64) as u32, self.rng.below(h as u64) as u32);
+        // With error-guided sampling, a share of the rays from a cell drawn by its
+        // error, a pixel of it uniformly; the rest (and every ray without) uniformly.
+        let share = self.options.error_guided_share as f64;
+        let guided = match &self.errors {
+            Some(map) if self.rng.next_f64() < share => map.draw(&mut self.rng),
+            _ => None,
+        };
+        let (index, x, y, cell) = match guided {
+            Some((index, col, row, cell)) => {
+                let image = &self.views[index].image;
+                let (x0, y0) = (col * ERROR_CELL_PX, row * ERROR_CELL_PX);
+                let (cw, ch) = (ERROR_CELL_PX.min(image.width - x0), ERROR_CELL_PX.min(image.height - y0));
+                (index, x0 + self.rng.below(cw as u64) as u32, y0 + self.rng.below(ch as u64) as u32, cell)
+            }
+            None => {
+                let index = self.rng.below(self.views.len() as u64) as usize;
+                let image = &self.views[index].image;
+                let (x, y) = (self.rng.below(image.width as u64) as u32, self.rng.below(image.height as u64) as u32);
+                let cell = self.errors.as_ref().map_or(NO_CELL, |map| map.cell_of(index, x, y));
+                (index, x, y, cell)
+            }
+        };
+        let view = &self.views[index];
+        let w = view.image.width;
         let pixel = Vector2::new(x as f64 + self.rng.next_f64(), y as f64 + self.rng.next_f64());
         let ray = self.scene.ray_through_pixel(&view.camera, &view.cam_from_world, pixel);
         // Drawn even when fixed, so the rest of the batch is the same either way.
@@ -517,7 +628,20 @@ impl Trainer {
         let texel = &view.image.rgba[((y * w + x) * 4) as usize..((y * w + x) * 4 + 4) as usize];
         let alpha = texel[3] as f32 / 255.0;
         let target = [0, 1, 2].map(|k| texel[k] as f32 / 255.0 * alpha + background[k] * (1.0 - alpha));
-        RayJob { ray, target, background, jitter: self.rng.next_f64() as f32 }
+        RayJob { ray, target, background, jitter: self.rng.next_f64() as f32, cell, error: 0.0 }
+    }
+
+    /// Each traced ray's error into its cell (with error-guided sampling),
+    /// and on schedule the cells' weights rebuilt.
+    fn record_errors(&mut self, errors: impl IntoIterator<Item = (u32, f32)>) {
+        if let Some(map) = &mut self.errors {
+            for (cell, error) in errors {
+                map.record(cell, error);
+            }
+            if self.step.is_multiple_of(ERROR_REBUILD_STEPS) {
+                map.rebuild();
+            }
+        }
     }
 
     /// Rays the next step takes: `rays_per_batch`, or under a sample budget
@@ -550,6 +674,7 @@ impl Trainer {
         }
         let squared_error: f64 = self.workers[..used].iter().map(|w| w.squared_error).sum();
         let samples: usize = self.workers[..used].iter().map(|w| w.samples).sum();
+        self.record_errors(jobs.iter().map(|job| (job.cell, job.error)));
         self.finish_step(n, squared_error, samples)
     }
 
@@ -590,6 +715,7 @@ impl Trainer {
         }
         let n = self.rays_next_step();
         let mut jobs: Vec<RayJob> = (0..n).map(|_| self.draw_ray()).collect();
+        let cells = jobs.iter().map(|job| job.cell).collect();
         let chunk = n.div_ceil(parts);
         let mut shares = Vec::with_capacity(parts - 1);
         for part in (1..parts).rev() {
@@ -598,7 +724,7 @@ impl Trainer {
             shares.push(share);
         }
         shares.reverse();
-        Ok(SharedStep { rays: n, own: jobs, own_traced: false, shares })
+        Ok(SharedStep { rays: n, own: jobs, own_traced: false, shares, cells })
     }
 
     /// The flat parameters (hash table, density MLP, colour MLP) a
@@ -637,6 +763,19 @@ impl Trainer {
             });
         }
         let expected = self.field.num_params();
+        if let Some((bad, share)) = others
+            .iter()
+            .zip(&step.shares)
+            .find(|(o, share)| !o.ray_errors.is_empty() && o.ray_errors.len() * SHARED_RAY_FLOATS != share.len())
+        {
+            return Err(Error::InvalidInput {
+                detail: format!(
+                    "{} ray errors for a share of {} rays",
+                    bad.ray_errors.len(),
+                    share.len() / SHARED_RAY_FLOATS
+                ),
+            });
+        }
         if let Some(bad) = others.iter().find(|o| o.values.len() != expected) {
             return Err(Error::InvalidInput {
                 detail: format!(
@@ -666,6 +805,14 @@ impl Trainer {
             squared_error += other.squared_error;
             samples += other.samples;
         }
+        // The rays' errors in batch order: this share's, then the others' (a
+        // share without them, from an older worker, leaves its cells as they were).
+        let mut errors: Vec<f32> = step.own.iter().map(|job| job.error).collect();
+        for (other, share) in others.iter().zip(&step.shares) {
+            let rays = share.len() / SHARED_RAY_FLOATS;
+            errors.extend((0..rays).map(|i| other.ray_errors.get(i).copied().unwrap_or(f32::NAN)));
+        }
+        self.record_errors(step.cells.iter().copied().zip(errors));
         Ok(self.finish_step(step.rays, squared_error, samples))
     }
 }
@@ -689,6 +836,8 @@ impl RayJob {
             target: [f[6], f[7], f[8]],
             background: [f[9], f[10], f[11]],
             jitter: f[12],
+            cell: NO_CELL,
+            error: 0.0,
         }
     }
 }
@@ -702,6 +851,8 @@ pub struct SharedStep {
     own_traced: bool,
     /// The other workers' shares, [`SHARED_RAY_FLOATS`] floats a ray, in part order.
     pub shares: Vec<Vec<f32>>,
+    /// Every ray's error-map cell, in batch order.
+    cells: Vec<u32>,
 }
 
 /// Another worker's half of a shared step: a field of the trainer's shape
@@ -757,7 +908,13 @@ impl ShareTracer {
         for part in [&g.grid, &g.density, &g.colour] {
             values.extend_from_slice(part);
         }
-        Ok(PartialGradients { values, squared_error: self.worker.squared_error, samples: self.worker.samples })
+        let ray_errors = jobs.iter().map(|job| job.error).collect();
+        Ok(PartialGradients {
+            values,
+            squared_error: self.worker.squared_error,
+            samples: self.worker.samples,
+            ray_errors,
+        })
     }
 }
 
@@ -767,6 +924,9 @@ pub struct PartialGradients {
     pub values: Vec<f32>,
     pub squared_error: f64,
     pub samples: usize,
+    /// Each ray's squared error (summed over RGB), in share order, for
+    /// error-guided sampling; may be empty.
+    pub ray_errors: Vec<f32>,
 }
 
 /// Renders and back-propagates `chunk` of a batch of `n` rays into `worker`.
@@ -783,10 +943,12 @@ fn trace_chunk(
     worker.grads.zero();
     worker.squared_error = 0.0;
     worker.samples = 0;
-    for job in chunk.iter() {
+    for job in chunk.iter_mut() {
         let out = march_ray(field, occupancy, &job.ray, march, job.jitter, job.background, &mut worker.scratch);
         let diff = [0, 1, 2].map(|k| out.rgb[k] - job.target[k]);
-        worker.squared_error += diff.iter().map(|d| (*d as f64).powi(2)).sum::<f64>();
+        let error = diff.iter().map(|d| (*d as f64).powi(2)).sum::<f64>();
+        job.error = error as f32;
+        worker.squared_error += error;
         worker.samples += worker.scratch.num_samples();
         backward_ray(field, &out, diff.map(|d| d * scale), &mut worker.scratch, &mut worker.grads);
     }
@@ -918,7 +1080,7 @@ mod tests {
     #[test]
     fn a_step_shared_with_tracers_equals_the_threaded_step() {
         let views = noise_views(9);
-        let options = |gradient_chunks, rays_per_batch| TrainOptions {
+        let options = |gradient_chunks, rays_per_batch, error_guided_share| TrainOptions {
             field: FieldOptions {
                 grid: crate::nerf::hash_grid::HashGridOptions {
                     levels: 2,
@@ -932,12 +1094,14 @@ mod tests {
             march: MarchOptions { step: 0.1, ..Default::default() },
             rays_per_batch,
             gradient_chunks,
+            error_guided_share,
             ..Default::default()
         };
         let scene = SceneBox::new(nalgebra::Vector3::zeros(), 2.0).unwrap();
-        for rays in [37, 2] {
-            let mut threaded = Trainer::new(&options(3, rays), scene, views.clone()).unwrap();
-            let mut shared = Trainer::new(&options(1, rays), scene, views.clone()).unwrap();
+        // Error-guided sampling too: the tracers' ray errors steer the next draws as the threads' do.
+        for (rays, guided) in [(37, 0.0), (2, 0.0), (37, 0.5)] {
+            let mut threaded = Trainer::new(&options(3, rays, guided), scene, views.clone()).unwrap();
+            let mut shared = Trainer::new(&options(1, rays, guided), scene, views.clone()).unwrap();
             let mut tracers: Vec<ShareTracer> =
                 (0..2).map(|_| ShareTracer::from_weights(&shared.save_weights()).unwrap()).collect();
             let mut revision = shared.occupancy.revision();
@@ -965,15 +1129,18 @@ mod tests {
             assert_eq!(shared.field.density.weights, threaded.field.density.weights);
             assert_eq!(shared.field.colour.weights, threaded.field.colour.weights);
             assert_eq!(shared.occupancy.bits(), threaded.occupancy.bits());
+            let errors = |t: &Trainer| t.errors.as_ref().map(|m| m.error.clone());
+            assert_eq!(errors(&shared), errors(&threaded));
+            assert_eq!(errors(&shared).is_some(), guided > 0.0);
         }
         // Misuse is an error, not a panic or a wrong field.
-        let mut trainer = Trainer::new(&options(1, 37), scene, views).unwrap();
+        let mut trainer = Trainer::new(&options(1, 37, 0.0), scene, views).unwrap();
         assert!(trainer.share_step(0).is_err());
         let step = trainer.share_step(2).unwrap();
         assert!(trainer.finish_shared_step(step, &[]).is_err(), "share 0 not traced, a share missing");
         let mut step = trainer.share_step(2).unwrap();
         trainer.trace_own_share(&mut step);
-        let short = PartialGradients { values: vec![0.0; 3], squared_error: 0.0, samples: 0 };
+        let short = PartialGradients { values: vec![0.0; 3], squared_error: 0.0, samples: 0, ray_errors: Vec::new() };
         assert!(trainer.finish_shared_step(step, &[short]).is_err());
         let mut tracer = ShareTracer::from_weights(&trainer.save_weights()).unwrap();
         assert!(tracer.trace(&[0.0; 3], 37, &[0.0; SHARED_RAY_FLOATS]).is_err());
@@ -984,6 +1151,49 @@ mod tests {
     /// The batch's cut is the options', not the pool's: one, two and four
     /// threads (and a caller's pool of three) train the same field, bit for
     /// bit, through occupancy updates.
+    #[test]
+    fn error_guided_draws_follow_the_cells_error_and_stay_in_their_cells() {
+        // Three 40 x 20 views: 3 x 2 cells of 16 px each, the last column and row partial.
+        let views: Vec<TrainView> = noise_views(3)
+            .into_iter()
+            .take(3)
+            .map(|v| TrainView {
+                camera: v.camera.scaled(40.0 / v.camera.width as f64, 40, 20),
+                image: DecodedImage { width: 40, height: 20, rgba: vec![100; 40 * 20 * 4] },
+                ..v
+            })
+            .collect();
+        let mut map = ErrorMap::new(&views);
+        assert_eq!(map.error.len(), 18);
+        assert_eq!(map.cell_of(1, 39, 19), 6 + 5);
+        // Every cell low but one: view 2's middle bottom cell (index 12 + 4).
+        map.error.iter_mut().for_each(|e| *e = 0.01);
+        map.record(16, 2.0);
+        assert!((map.error[16] - 1.005).abs() < 1e-6, "halfway to the ray's error");
+        map.record(16, f32::NAN);
+        assert!((map.error[16] - 1.005).abs() < 1e-6, "a non-finite error is left out");
+        map.rebuild();
+        let mut rng = Rng::new(3);
+        let draws: Vec<_> = (0..2000).map(|_| map.draw(&mut rng).unwrap()).collect();
+        let hot = draws.iter().filter(|d| **d == (2, 1, 1, 16)).count();
+        // Its weight is 1.005 of 1.175 in all: 86 %.
+        assert!((1600..1820).contains(&hot), "{hot} of 2000 draws in the cell with the error");
+        assert!(draws.iter().all(|&(view, col, row, cell)| map.cell_of(view, col * 16, row * 16) == cell));
+        // In a trainer, guided rays land inside their cell's pixels (the partial ones too).
+        let options = TrainOptions { error_guided_share: 1.0, rays_per_batch: 64, ..Default::default() };
+        let scene = SceneBox::new(nalgebra::Vector3::zeros(), 2.0).unwrap();
+        let mut trainer = Trainer::new(&options, scene, views.clone()).unwrap();
+        trainer.errors = Some(map);
+        for _ in 0..500 {
+            let job = trainer.draw_ray();
+            assert!(job.cell < 18);
+        }
+        assert!(TrainOptions { error_guided_share: 1.5, ..Default::default() }.check().is_err());
+        // Off (the default), no map is kept and every ray is drawn uniformly.
+        let plain = Trainer::new(&TrainOptions::default(), scene, views).unwrap();
+        assert!(plain.errors.is_none());
+    }
+
     #[test]
     fn the_field_after_steps_does_not_depend_on_the_threads() {
         let views = noise_views(4);

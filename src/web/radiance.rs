@@ -68,8 +68,9 @@ impl RayTracer {
         self.tracer.set_occupancy(bits).map_err(js)
     }
 
-    /// `{ grads: Float32Array, squaredError, samples }` of `share` (of a
-    /// batch of `rays`) at the field's parameters `params`.
+    /// `{ grads: Float32Array, squaredError, samples, errors: Float32Array }`
+    /// of `share` (of a batch of `rays`) at the field's parameters `params`;
+    /// `errors`: each ray's, for error-guided sampling.
     pub fn trace(&mut self, params: &[f32], rays: usize, share: &[f32]) -> std::result::Result<JsValue, JsValue> {
         let traced = self.tracer.trace(params, rays, share).map_err(js)?;
         Ok(event_object(
@@ -78,6 +79,7 @@ impl RayTracer {
                 ("grads", js_sys::Float32Array::from(traced.values.as_slice()).into()),
                 ("squaredError", traced.squared_error.into()),
                 ("samples", (traced.samples as f64).into()),
+                ("errors", js_sys::Float32Array::from(traced.ray_errors.as_slice()).into()),
             ],
         ))
     }
@@ -433,13 +435,15 @@ impl Radiance {
     }
 
     /// Ends the shared step with the pool's gradients (`grads`, one
-    /// Float32Array a pool worker, in share order) and their squared
-    /// errors and sample counts: the sum in share order, then Adam.
+    /// Float32Array a pool worker, in share order), their squared errors
+    /// and sample counts, and their rays' errors (`ray_errors`, a
+    /// Float32Array each): the sum in share order, then Adam.
     pub fn finish_shared_step(
         &self,
         grads: js_sys::Array,
         squared_errors: Vec<f64>,
         samples: Vec<f64>,
+        ray_errors: js_sys::Array,
     ) -> std::result::Result<(), JsValue> {
         let mut state = self.state.try_borrow_mut().map_err(|_| busy())?;
         let state = &mut *state;
@@ -447,7 +451,10 @@ impl Radiance {
         let Field::Cpu(t) = &mut state.field else {
             return Err(JsError::new("only the CPU field trains over the pool's workers").into());
         };
-        if grads.length() as usize != squared_errors.len() || samples.len() != squared_errors.len() {
+        if grads.length() as usize != squared_errors.len()
+            || samples.len() != squared_errors.len()
+            || ray_errors.length() != grads.length()
+        {
             return Err(
                 JsError::new("a shared step's results need one gradient, error and sample count a worker").into()
             );
@@ -463,6 +470,11 @@ impl Radiance {
                 values,
                 squared_error: squared_errors[k as usize],
                 samples: samples[k as usize].max(0.0) as usize,
+                ray_errors: ray_errors
+                    .get(k)
+                    .dyn_into::<js_sys::Float32Array>()
+                    .map_err(|_| JsError::new("a pool worker's ray errors are not a Float32Array"))?
+                    .to_vec(),
             });
         }
         let report = t.finish_shared_step(step, &others).map_err(js)?;
