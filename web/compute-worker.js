@@ -12,6 +12,7 @@
 import init, { Engine, Radiance, RayTracer, TileRenderer, frame_tiles, has_panicked } from './pkg/instant3d.js';
 import { serveMessages } from './worker-queue.js';
 import { reportUnknown } from './protocol.js';
+import { REFINE_AFTER_S, REFRESH_EVERY_MS, passGuessS, previewDueMs, refreshDueMs, scoreDueMs, tooYoungToRefine } from './field-schedule.js';
 
 let engine = null;
 
@@ -27,8 +28,6 @@ let engine = null;
 // or the mesh waits for the slice in progress instead of colliding with it.
 
 const SLICE_MS = 400;
-const SCORE_EVERY_MS = 8000;
-const REFRESH_EVERY_MS = 5000;
 const MOVING_PX = 64;
 const REST_AFTER_MS = 350;
 // A moving frame aims at this many milliseconds: with the camera hops and
@@ -45,19 +44,10 @@ const TILE_TIMEOUT_MS = 60_000;
 // Seconds of training before the field stops by itself, and what "Train more" adds.
 const TRAIN_BUDGET_S = 600;
 const TRAIN_MORE_S = 300;
-// Seconds of training before a resting frame is refined to full size.
-const REFINE_AFTER_S = 20;
 // What runs beside training while nobody moves the camera (the held-out
 // score, the young field's previews, sharpening an unchanged view after the
-// field has changed) waits until training has had this many times its
-// last cost: scored every 8 s, the sample's first minute spent 39 % of its
-// time on the score (4.7 s each on a fresh, hazy field).
-const SCORE_EVERY_COST = 20;
-const PREVIEW_EVERY_COST = 20;
-const REFINE_EVERY_COST = 8;
-// The held-out score is never older than this, so the curve and the
-// plateau test (two minutes) have their points.
-const SCORE_AT_MOST_MS = 60_000;
+// field has changed) waits until training has had many times its last
+// cost: field-schedule.js.
 
 const nerf = {
   field: null, backend: '', note: '', running: false, paused: false, maxSteps: 0, stepsDone: 0,
@@ -140,11 +130,11 @@ async function drawView(force = false) {
   // worth full size: previews only, refreshed, until it has had a while.
   // Nor is the first full-size frame worth more than an eighth of the
   // training so far (its cost guessed from the preview's, over the workers).
-  const passGuessS = (nerf.previewMs * ((c.width * c.height) / nerf.previewPixels)) / 1000 / (tileWorkers() + 1);
-  const young = !nerf.refine || (nerf.running && nerf.trainedSeconds < Math.max(nerf.refineAfterS, REFINE_EVERY_COST * passGuessS));
+  const guessS = passGuessS(nerf.previewMs, nerf.previewPixels, c.width * c.height, tileWorkers() + 1);
+  const young = !nerf.refine || (nerf.running && tooYoungToRefine(nerf.trainedSeconds, nerf.refineAfterS, guessS));
   const [width, height] = scaled(c, nerf.restPx);
   const previewKey = cameraKey(`${width}x${height}`);
-  const previewStale = young && nerf.running && now - nerf.shownAt > Math.max(REFRESH_EVERY_MS, PREVIEW_EVERY_COST * nerf.previewMs);
+  const previewStale = young && nerf.running && now - nerf.shownAt > previewDueMs(nerf.previewMs);
   if (force || previewStale || (nerf.refinedKey !== fullKey && nerf.shownKey !== previewKey)) {
     // A quick preview first, then the tiles sharpen it in place.
     const rgba = await nerf.field.render(c.eye, c.target, c.fovY, width, height);
@@ -186,7 +176,7 @@ function tileDone(pass, index, rgba) {
     nerf.refinedAt = performance.now();
     // While training, refresh the sharp frame, but let training have most
     // of the time (a pass of 30 s on the CPU: every 4 minutes).
-    nerf.refreshMs = Math.max(3 * REFRESH_EVERY_MS, REFINE_EVERY_COST * (nerf.refinedAt - pass.started));
+    nerf.refreshMs = refreshDueMs(nerf.refinedAt - pass.started);
   }
 }
 
@@ -225,7 +215,7 @@ function tileWorkers() {
 // inside the field's chain, which the setup call needs).
 function feedTiles(pass, setup) {
   const ports = sharing.ports;
-  if (!ports.length || sharing.tilesFailed || nerf.backend === 'webgpu') return;
+  if (tileWorkers() === 0) return;
   if (sharing.tilesVersion !== nerf.fieldVersion) {
     if (!setup) return;
     const made = nerf.field.tiles_setup();
@@ -416,8 +406,7 @@ async function trainLoop() {
       nerf.mesh = null;
       const now = performance.now();
       nerf.trainedAt = now;
-      const scoreDue = Math.min(SCORE_AT_MOST_MS, Math.max(SCORE_EVERY_MS, SCORE_EVERY_COST * nerf.scoreMs));
-      if (now - nerf.scoredAt > scoreDue || nerf.stepsDone >= nerf.maxSteps) {
+      if (now - nerf.scoredAt > scoreDueMs(nerf.scoreMs) || nerf.stepsDone >= nerf.maxSteps) {
         nerf.psnr = await withField(() => nerf.field.score());
         nerf.scoredAt = performance.now();
         nerf.scoreMs = nerf.scoredAt - now;

@@ -278,9 +278,9 @@ pub fn run(args: &NerfArgs) -> Result<String> {
         (train_views, train_names) = kept;
         log.push(format!("held out every {k}th frame for evaluation: {}", test_names.join(", ")));
     }
-    if args.page && args.hold_out.is_none() && test_views.is_empty() && train_views.len() >= 4 {
-        // The photo the page holds out: the middle one (radiance_inputs_of).
-        let middle = train_views.len() / 2;
+    let page_held_out = crate::session::radiance::held_out_index(train_views.len());
+    if let Some(middle) = page_held_out.filter(|_| args.page && args.hold_out.is_none() && test_views.is_empty()) {
+        // The photo the page holds out (radiance_inputs_of).
         test_views.push(train_views.remove(middle));
         test_names.push(train_names.remove(middle));
         log.push(format!("held out the middle photo, as the page does: {}", test_names[0]));
@@ -330,12 +330,7 @@ pub fn run(args: &NerfArgs) -> Result<String> {
     let mut window = (Instant::now(), 0usize);
     let page_score = |trainer: &Trainer| -> Result<f64> {
         match test_views.first() {
-            Some(view) if args.page => {
-                let background = trainer.options.background.unwrap_or([0.0; 3]);
-                crate::session::radiance::score_held_out(view, |camera, pose, w, h| {
-                    trainer.render_over(camera, pose, w, h, background)
-                })
-            }
+            Some(view) if args.page => crate::session::radiance::page_score(trainer, view),
             _ => Ok(f64::NAN),
         }
     };

@@ -715,7 +715,8 @@ impl Trainer {
         }
         let n = self.rays_next_step();
         let mut jobs: Vec<RayJob> = (0..n).map(|_| self.draw_ray()).collect();
-        let cells = jobs.iter().map(|job| job.cell).collect();
+        // The cells the rays came from, for their errors; none without error-guided sampling.
+        let cells = if self.errors.is_some() { jobs.iter().map(|job| job.cell).collect() } else { Vec::new() };
         let chunk = n.div_ceil(parts);
         let mut shares = Vec::with_capacity(parts - 1);
         for part in (1..parts).rev() {
@@ -807,12 +808,14 @@ impl Trainer {
         }
         // The rays' errors in batch order: this share's, then the others' (a
         // share without them, from an older worker, leaves its cells as they were).
-        let mut errors: Vec<f32> = step.own.iter().map(|job| job.error).collect();
-        for (other, share) in others.iter().zip(&step.shares) {
-            let rays = share.len() / SHARED_RAY_FLOATS;
-            errors.extend((0..rays).map(|i| other.ray_errors.get(i).copied().unwrap_or(f32::NAN)));
+        if self.errors.is_some() {
+            let mut errors: Vec<f32> = step.own.iter().map(|job| job.error).collect();
+            for (other, share) in others.iter().zip(&step.shares) {
+                let rays = share.len() / SHARED_RAY_FLOATS;
+                errors.extend((0..rays).map(|i| other.ray_errors.get(i).copied().unwrap_or(f32::NAN)));
+            }
+            self.record_errors(step.cells.iter().copied().zip(errors));
         }
-        self.record_errors(step.cells.iter().copied().zip(errors));
         Ok(self.finish_step(step.rays, squared_error, samples))
     }
 }

@@ -161,10 +161,17 @@ pub fn radiance_inputs_of(recon: &Reconstruction, images: &BTreeMap<ImageId, Dec
         return Err(Error::InvalidInput { detail: "a radiance field needs at least two placed photos with their pixels; this model has fewer (was it opened from a file?)".into() });
     }
     let (scene, mut views) = views_from_reconstruction(recon, images)?;
-    let held_out = (views.len() >= 4).then(|| views.remove(views.len() / 2));
+    let held_out = held_out_index(views.len()).map(|i| views.remove(i));
     let resolution = format!("{} photos at {} x {} px", images.len(), views[0].image.width, views[0].image.height);
     let backdrop = border_backdrop(&views.iter().map(|v| &v.image).collect::<Vec<_>>());
     Ok(RadianceInputs { scene, views, held_out, frame: DisplayFrame::of(recon), resolution, backdrop })
+}
+
+/// Which of `n` training views the page holds out for its score: the
+/// middle one, when there are four or more (fewer leave too little to
+/// train on). `nerf --page` holds out the same one.
+pub fn held_out_index(n: usize) -> Option<usize> {
+    (n >= 4).then_some(n / 2)
 }
 
 /// Border pixels that must lie near their median colour for the photos to
@@ -420,6 +427,14 @@ pub fn score_held_out(
     psnr(&image, &target)
 }
 
+/// The page's score of `trainer` on its held-out `view`: [`score_held_out`]
+/// over the backdrop training held fixed (the photo shows it there), else
+/// over black.
+pub fn page_score(trainer: &Trainer, view: &TrainView) -> Result<f64> {
+    let background = trainer.options.background.unwrap_or([0.0; 3]);
+    score_held_out(view, |camera, pose, w, h| trainer.render_over(camera, pose, w, h, background))
+}
+
 /// A mesh of a field for the page: [`PAGE_MESH_RESOLUTION`], decimated to
 /// [`PAGE_MESH_FACES`], one thread.
 /// Only the innermost cascade is meshed (the object, not its background).
@@ -646,9 +661,7 @@ impl RadianceTrainer {
         let Some(view) = &self.held_out else {
             return Ok(None);
         };
-        // Over the backdrop training held fixed, if any (the photo shows it there).
-        let background = self.trainer.options.background.unwrap_or([0.0; 3]);
-        score_held_out(view, |camera, pose, w, h| self.trainer.render_over(camera, pose, w, h, background)).map(Some)
+        page_score(&self.trainer, view).map(Some)
     }
 
     /// The field from the orbit camera, over `background` (RGB in 0..1):
