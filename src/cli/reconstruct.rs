@@ -22,6 +22,7 @@ use crate::io::colmap::{write_model_dir, ModelFormat};
 use crate::io::image::{IntakeOptions, DEFAULT_MAX_SIDE_PX};
 use crate::io::json::Json;
 use crate::session::{CameraSharing, Progress, Session, SessionOptions};
+use crate::sfm::mapper::PrincipalPointMode;
 use crate::sfm::pipeline::PipelineOptions;
 
 /// Structure-from-Motion on a folder of photos.
@@ -61,6 +62,19 @@ pub struct ReconstructArgs {
     /// each with the next N) or retrieval:N (the N most similar by VLAD).
     #[arg(long, value_name = "STRATEGY", default_value = "auto", value_parser = parse_pairs)]
     pub pairs: PairStrategy,
+    /// Whether bundle adjustment refines the principal point: auto (where the
+    /// photos constrain it; report.json says why), fixed or refined.
+    #[arg(long, value_name = "MODE", default_value = "auto", value_parser = parse_principal_point)]
+    pub principal_point: PrincipalPointMode,
+}
+
+fn parse_principal_point(text: &str) -> std::result::Result<PrincipalPointMode, String> {
+    match text {
+        "auto" => Ok(PrincipalPointMode::Auto),
+        "fixed" => Ok(PrincipalPointMode::Fixed),
+        "refined" => Ok(PrincipalPointMode::Refined),
+        _ => Err("takes auto, fixed or refined".into()),
+    }
 }
 
 fn parse_camera_model(name: &str) -> std::result::Result<CameraModel, String> {
@@ -110,6 +124,7 @@ impl ReconstructArgs {
         options.mapper.random_seed = self.seed;
         options.num_threads = self.threads;
         options.pairs = self.pairs.clone();
+        options.mapper.principal_point = self.principal_point;
         options
     }
 }

@@ -162,6 +162,14 @@ pub enum PrincipalPointMode {
 /// few percent, so the data did not constrain it after all and it goes back.
 const MAX_PRINCIPAL_POINT_OFFSET: f64 = 0.15;
 
+/// A refined principal point is kept only where it lowers the finished
+/// model's bundle-adjustment cost by this fraction ...
+const PRINCIPAL_POINT_MIN_GAIN: f64 = 0.0025;
+/// ... and by this many times the noise's variance: twice the cost drop
+/// over sigma^2 is chi-square with 2 degrees of freedom when the point was
+/// right where it was held (25: p < 4e-6).
+const PRINCIPAL_POINT_MIN_CHI2: f64 = 25.0;
+
 /// What the mapper chose for one camera's principal point, and why.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PrincipalPointChoice {
@@ -618,6 +626,21 @@ impl<'a> Mapper<'a> {
     }
 
     fn global_ba(&mut self) -> Result<()> {
+        let (mut config, options) = self.global_ba_setup();
+        bundle_adjust(&mut self.recon, &config, &options)?;
+        self.report.num_global_ba += 1;
+        if options.refine_principal_point && self.pin_stray_principal_points(&config) {
+            config.constant_principal_points.extend(self.pinned_principal_points.iter().copied());
+            bundle_adjust(&mut self.recon, &config, &options)?;
+            self.report.num_global_ba += 1;
+        }
+        Ok(())
+    }
+
+    /// What a global BA holds and refines now: every registered image, the
+    /// intrinsics once there are enough images, each principal point as
+    /// [`Mapper::principal_point_choice`] says (recorded in the report).
+    fn global_ba_setup(&mut self) -> (BundleAdjustmentConfig, BundleAdjustmentOptions) {
         let config = self.gauge_config(self.registered.clone());
         let mut options = self.options.global_ba.clone();
         if self.registered.len() < self.options.refine_intrinsics_min_images {
@@ -642,12 +665,80 @@ impl<'a> Mapper<'a> {
                 self.report.principal_points.insert(camera_id, choice);
             }
         }
-        bundle_adjust(&mut self.recon, &config, &options)?;
-        self.report.num_global_ba += 1;
-        if options.refine_principal_point && self.pin_stray_principal_points(&config) {
-            config.constant_principal_points.extend(self.pinned_principal_points.iter().copied());
-            bundle_adjust(&mut self.recon, &config, &options)?;
-            self.report.num_global_ba += 1;
+        (config, options)
+    }
+
+    /// [`PrincipalPointMode::Auto`]'s last word, on the finished model: where
+    /// principal points were refined, bundle adjustment again with them held
+    /// at the cameras' own (`prior`, the image centre for a guessed camera).
+    /// The refined ones stay only where they explain the observations
+    /// clearly better: a cost lower by [`PRINCIPAL_POINT_MIN_GAIN`] and by
+    /// far more than two free parameters fit to noise
+    /// ([`PRINCIPAL_POINT_MIN_CHI2`]). Where the photos barely pin it (a
+    /// ring at one height, the points on a ground plane: the point trades
+    /// against a common tilt of every camera), it is put back, and the
+    /// cameras with it. A 24-view rendered ring (true point at the centre)
+    /// moved cy 22 px and tilted every camera 0.88 degrees for a cost lower
+    /// by under 0.005 %; on temple-ring (true point 18 px off) refining
+    /// lowered the cost by 0.78 % and the rotation error from 0.80 to 0.14
+    /// degrees.
+    fn settle_principal_points(&mut self, prior: &BTreeMap<CameraId, Camera>) -> Result<()> {
+        if self.options.principal_point != PrincipalPointMode::Auto
+            || self.registered.len() < self.options.refine_intrinsics_min_images
+        {
+            return Ok(());
+        }
+        let (config, options) = self.global_ba_setup();
+        let refined: Vec<CameraId> = self
+            .report
+            .principal_points
+            .iter()
+            .filter(|(id, choice)| choice.refined && !config.constant_principal_points.contains(id))
+            .map(|(id, _)| *id)
+            .filter(|id| prior.contains_key(id) && self.recon.cameras.contains_key(id))
+            .collect();
+        if refined.is_empty() || !options.refine_principal_point {
+            return Ok(());
+        }
+        let free = bundle_adjust(&mut self.recon, &config, &options)?;
+        let mut held = self.recon.clone();
+        let mut held_config = config.clone();
+        for id in &refined {
+            let (Some(camera), Some(start)) = (held.cameras.get_mut(id), prior.get(id)) else { continue };
+            let first = if camera.model.param_names().first() == Some(&"f") { 1 } else { 2 };
+            let at = start.principal_point();
+            if camera.params.len() > first + 1 {
+                camera.params[first] = at.x;
+                camera.params[first + 1] = at.y;
+            }
+            held_config.constant_principal_points.insert(*id);
+        }
+        let fixed = bundle_adjust(&mut held, &held_config, &options)?;
+        self.report.num_global_ba += 2;
+        let gain = (fixed.final_cost - free.final_cost) / free.final_cost.max(f64::MIN_POSITIVE);
+        // cost = sum of rho(s) / 2 over observations: sigma^2 ~ 2 cost / residuals.
+        let sigma2 = 2.0 * free.final_cost / (free.num_residuals.max(1) as f64);
+        let chi2 = 2.0 * (fixed.final_cost - free.final_cost) / sigma2.max(f64::MIN_POSITIVE);
+        let keep = gain.is_finite() && gain >= PRINCIPAL_POINT_MIN_GAIN && chi2 >= PRINCIPAL_POINT_MIN_CHI2;
+        for id in &refined {
+            let Some(choice) = self.report.principal_points.get_mut(id) else { continue };
+            if keep {
+                choice.reason =
+                    format!("{}; refining it lowered the reprojection cost by {:.3} %", choice.reason, 100.0 * gain);
+            } else {
+                *choice = PrincipalPointChoice {
+                    refined: false,
+                    reason: format!(
+                        "kept fixed: refined, it lowered the reprojection cost by only {:.3} % ({:.2} % needed), so the photos do not pin it down",
+                        100.0 * gain.max(0.0),
+                        100.0 * PRINCIPAL_POINT_MIN_GAIN
+                    ),
+                };
+            }
+        }
+        if !keep {
+            self.recon = held;
+            self.filter_points(None);
         }
         Ok(())
     }
@@ -1164,6 +1255,9 @@ fn run_mapper(
         break;
     }
 
+    if allow_merge {
+        mapper.settle_principal_points(cameras)?;
+    }
     let mut recon = mapper.recon;
     let unregistered_ids: Vec<ImageId> = mapper.pending.keys().copied().collect();
     let mut report = mapper.report;
@@ -1204,6 +1298,7 @@ fn run_mapper(
 mod tests {
     use super::*;
     use crate::estimators::two_view::TwoViewOptions;
+    use crate::geometry::CameraModel;
     use crate::sfm::alignment::pose_errors;
     use crate::sfm::matching::verify_matches;
     use crate::synthetic::scene::{synthetic_scene, CameraLayout, SyntheticScene, SyntheticSceneOptions};
@@ -1215,8 +1310,8 @@ mod tests {
     /// Camera centres within 1 % of the ring's extent after alignment.
     const MAX_RELATIVE_CENTRE_ERROR: f64 = 0.01;
 
-    fn scene() -> SyntheticScene {
-        synthetic_scene(&SyntheticSceneOptions {
+    fn scene_options() -> SyntheticSceneOptions {
+        SyntheticSceneOptions {
             seed: 3,
             num_points: 500,
             num_images: 16,
@@ -1225,8 +1320,11 @@ mod tests {
             pixel_noise_sigma: 0.5,
             outlier_fraction: 0.1,
             ..Default::default()
-        })
-        .unwrap()
+        }
+    }
+
+    fn scene() -> SyntheticScene {
+        synthetic_scene(&scene_options()).unwrap()
     }
 
     /// Mapper inputs from a synthetic scene: the observed keypoints (noise and
@@ -1430,13 +1528,36 @@ mod tests {
     fn the_principal_point_is_refined_only_where_the_data_constrain_it() {
         let scene = scene();
         let (cameras, images, pairs) = inputs(&scene);
+        // 16 photos all round, points over most of the image, the true point
+        // at the centre where the camera holds it: refining it buys nothing,
+        // so the finished model keeps it there.
         let (recon, report) = reconstruct(&cameras, &images, &pairs, &MapperOptions::default()).unwrap();
         let choice = &report.principal_points[&1];
-        // 16 photos all round, points over most of the image.
-        assert!(choice.refined, "{choice:?}");
-        let pp = recon.cameras[&1].principal_point();
-        assert!((pp - nalgebra::Vector2::new(320.0, 240.0)).norm() < 2.0, "{pp}");
+        eprintln!("true point at the centre: {}", choice.reason);
+        assert!(!choice.refined && choice.reason.contains("lowered the reprojection cost by only"), "{choice:?}");
+        assert_eq!(recon.cameras[&1].principal_point(), cameras[&1].principal_point());
         assert!(report.reliability.is_reliable(), "{:?}", report.reliability);
+        let rot = pose_errors(&recon, &scene.truth).unwrap().max_rotation_error_deg();
+        assert!(rot < MAX_ROTATION_ERROR_DEG, "max rotation error {rot} deg");
+        // The same photos from a camera whose true point is 20 px right of and
+        // 14 px above the centre the mapper is given: refined, and found.
+        let truth_camera = Camera::new(CameraModel::SimplePinhole, 640, 480, vec![500.0, 340.0, 226.0]).unwrap();
+        let off = synthetic_scene(&SyntheticSceneOptions { camera: truth_camera.clone(), ..scene_options() }).unwrap();
+        let (_, off_images, off_pairs) = build_inputs(&off);
+        let (recon, report) = reconstruct(&cameras, &off_images, &off_pairs, &MapperOptions::default()).unwrap();
+        let choice = &report.principal_points[&1];
+        eprintln!("true point off the centre: {}", choice.reason);
+        assert!(choice.refined && choice.reason.contains("lowered the reprojection cost by"), "{choice:?}");
+        let pp = recon.cameras[&1].principal_point();
+        assert!((pp - truth_camera.principal_point()).norm() < 2.0, "{pp} against (340, 226)");
+        let rot = pose_errors(&recon, &off.truth).unwrap().max_rotation_error_deg();
+        assert!(rot < MAX_ROTATION_ERROR_DEG, "max rotation error {rot} deg");
+        // Held fixed there, the poses pay for it.
+        let fixed = MapperOptions { principal_point: PrincipalPointMode::Fixed, ..Default::default() };
+        let (held, _) = reconstruct(&cameras, &off_images, &off_pairs, &fixed).unwrap();
+        let held_rot = pose_errors(&held, &off.truth).unwrap().max_rotation_error_deg();
+        eprintln!("max rotation error: refined {rot:.4} deg, held at the centre {held_rot:.4} deg");
+        assert!(held_rot > rot, "fixed {held_rot} deg, refined {rot} deg");
         // With more photos asked for than there are, it stays where it was.
         let options = MapperOptions { principal_point_min_images: 17, ..Default::default() };
         let (recon, report) = reconstruct(&cameras, &images, &pairs, &options).unwrap();
