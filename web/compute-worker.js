@@ -465,7 +465,7 @@ async function startField(from, preferGpu, maxSteps) {
   // Nor is a software adapter asked for full-size frames.
   nerf.refine = !(info.backend === 'webgpu' && info.software);
   nerf.trainedSeconds = 0;
-  post({ type: 'radiance-started', backend: info.backend, note: info.note, notice: info.notice });
+  post({ type: 'radiance-started', backend: info.backend, note: info.note, notice: info.notice, home: info.home ? Array.from(info.home) : null });
   if (info.backend === 'file') {
     post({ type: 'radiance-trained', stepsDone: 0, psnr: null, opened: true });
     await withField(() => drawView(true));

@@ -50,3 +50,14 @@ export function tooYoungToRefine(trainedSeconds, refineAfterS, guessS) {
 export function refreshDueMs(passMs) {
   return Math.max(3 * REFRESH_EVERY_MS, REFINE_EVERY_COST * passMs);
 }
+
+/**
+ * Whether the orbit view moves to the field's home (a photo's viewpoint,
+ * `home` from radiance-started) now: there is one, the visitor has not
+ * moved the camera since the field started, the NeRF view is showing, and
+ * the field has trained `refineAfterS` seconds (young haze seen from inside
+ * the scene's box is slow to draw and shows nothing).
+ */
+export function goesHome(home, movedByHand, mode, trainedSeconds, refineAfterS) {
+  return Boolean(home) && !movedByHand && mode === 'nerf' && trainedSeconds >= refineAfterS;
+}

@@ -7,6 +7,7 @@
 
 import initCore, { Engine, VideoSampler, video_frame_size, video_frames_per_second, video_probe_px, video_sharpness } from './pkg/instant3d.js';
 import { unknownMessage } from './protocol.js';
+import { REFINE_AFTER_S, goesHome } from './field-schedule.js';
 
 const statusEl = document.getElementById('status');
 const noticeEl = document.getElementById('notice');
@@ -465,8 +466,11 @@ function onComputeMessage({ data }) {
       radianceDownloadsEl.hidden = false;
       pauseButton.hidden = data.backend === 'file';
       if (data.backend !== 'file' && viewMode === 'points') setViewMode('nerf');
+      fieldHome = data.backend === 'file' ? null : data.home;
+      cameraMovedByHand = false;
       break;
     case 'radiance-progress': {
+      maybeGoHome(data.trainedSeconds);
       const psnr = data.psnr == null ? '' : data.psnr.toFixed(2);
       if (data.sharingFailed && !radianceSharingFailed) {
         radianceSharingFailed = true;
@@ -721,6 +725,26 @@ function onOpened({ name, summary }) {
 }
 
 // --- the view modes: points (the view worker), NeRF and mesh (frames from the compute worker)
+
+// Where the orbit view goes once the field has formed: the held-out photo's
+// own viewpoint, where the field is sharpest and the scene fills the view
+// (framed on the whole model, temple-ring's object filled 80 px of 940 and
+// fox's room showed as a box from outside). Not while the field is young
+// haze (seen from inside, each ray marches the whole box: 88 ms for a
+// 16 px frame), and never once the visitor has moved the camera.
+let fieldHome = null;
+let cameraMovedByHand = false;
+
+function moveCamera(message) {
+  cameraMovedByHand = true;
+  viewWorker.postMessage(message);
+}
+
+function maybeGoHome(trainedSeconds) {
+  if (!goesHome(fieldHome, cameraMovedByHand, viewMode, trainedSeconds, REFINE_AFTER || REFINE_AFTER_S)) return;
+  viewWorker.postMessage({ type: 'look-from', eye: fieldHome.slice(0, 3), target: fieldHome.slice(3, 6), fovY: fieldHome[6] });
+  fieldHome = null;
+}
 
 let viewMode = 'points';
 
@@ -1074,7 +1098,7 @@ canvas.addEventListener('pointermove', (e) => {
     const pan = e.shiftKey || (e.buttons & 2) !== 0 || (e.buttons & 4) !== 0;
     // Panning is in the canvas's device pixels, so the scene follows the pointer at any pixel ratio.
     const ratio = pan ? window.devicePixelRatio || 1 : 1;
-    viewWorker.postMessage({ type: 'drag', dx: dx * ratio, dy: dy * ratio, pan });
+    moveCamera({ type: 'drag', dx: dx * ratio, dy: dy * ratio, pan });
   } else if (pointers.size === 2 && pinch && !gestureFrame) {
     // Both fingers' moves of a frame make one step, so a pinch about a
     // fixed middle does not pan back and forth as each finger reports.
@@ -1086,9 +1110,9 @@ function gestureStep() {
   if (pointers.size !== 2 || !pinch) return;
   const now = pinchState();
   const spread = now.distance / pinch.distance;
-  if (Math.abs(spread - 1) > 1e-4) viewWorker.postMessage({ type: 'wheel', delta: -Math.log(spread) / ZOOM_PER_WHEEL_UNIT });
+  if (Math.abs(spread - 1) > 1e-4) moveCamera({ type: 'wheel', delta: -Math.log(spread) / ZOOM_PER_WHEEL_UNIT });
   const ratio = window.devicePixelRatio || 1;
-  if (now.x !== pinch.x || now.y !== pinch.y) viewWorker.postMessage({ type: 'drag', dx: (now.x - pinch.x) * ratio, dy: (now.y - pinch.y) * ratio, pan: true });
+  if (now.x !== pinch.x || now.y !== pinch.y) moveCamera({ type: 'drag', dx: (now.x - pinch.x) * ratio, dy: (now.y - pinch.y) * ratio, pan: true });
   pinch = now;
 }
 function pointerEnd(e) {
@@ -1103,15 +1127,15 @@ function pointerEnd(e) {
   const moved = Math.hypot(e.clientX - pointer.startX, e.clientY - pointer.startY);
   if (moved > TAP_MOVE_PX || now - pointer.at > DOUBLE_TAP_MS) { lastTap = null; return; }
   if (lastTap && now - lastTap.at < DOUBLE_TAP_MS && Math.hypot(e.clientX - lastTap.x, e.clientY - lastTap.y) < DOUBLE_TAP_PX) {
-    viewWorker.postMessage({ type: 'reset' });
+    moveCamera({ type: 'reset' });
     lastTap = null;
   } else {
     lastTap = { at: now, x: e.clientX, y: e.clientY };
   }
 }
 for (const type of ['pointerup', 'pointercancel']) canvas.addEventListener(type, pointerEnd);
-canvas.addEventListener('wheel', (e) => { e.preventDefault(); viewWorker.postMessage({ type: 'wheel', delta: e.deltaY }); }, { passive: false });
-canvas.addEventListener('dblclick', () => viewWorker.postMessage({ type: 'reset' }));
+canvas.addEventListener('wheel', (e) => { e.preventDefault(); moveCamera({ type: 'wheel', delta: e.deltaY }); }, { passive: false });
+canvas.addEventListener('dblclick', () => moveCamera({ type: 'reset' }));
 canvas.addEventListener('contextmenu', (e) => e.preventDefault());
 // Safari's own pinch-zoom of the page (gesture events) must not start on the view.
 canvas.addEventListener('gesturestart', (e) => e.preventDefault());

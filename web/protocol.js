@@ -59,7 +59,7 @@
 /** @typedef {{ type: 'opened', name: string, summary: Object }} Opened */
 /** @typedef {{ type: 'open-failed', name: string, message: string }} OpenFailed */
 /** @typedef {{ type: 'radiance-starting' }} RadianceStarting */
-/** @typedef {{ type: 'radiance-started', backend: string, note: string, notice: string|null }} RadianceStarted */
+/** @typedef {{ type: 'radiance-started', backend: string, note: string, notice: string|null, home: number[]|null }} RadianceStarted */
 /** @typedef {{ type: 'radiance-progress', steps: number, stepsDone: number, loss: number, seconds: number, raysPerSecond: number, samplesPerSecond: number, occupied: number, psnr: number|null, maxSteps: number, trainedSeconds: number, budgetSeconds: number, curve: Float64Array, workers: number, sharingFailed: string|null }} RadianceProgress */
 /** @typedef {{ type: 'radiance-paused', stepsDone: number }} RadiancePaused */
 /** @typedef {{ type: 'radiance-trained', stepsDone: number, psnr: number|null, reason?: string, trainedSeconds?: number, opened?: boolean }} RadianceTrained */
@@ -80,9 +80,10 @@
 /** @typedef {{ type: 'drag', dx: number, dy: number, pan: boolean }} Drag */
 /** @typedef {{ type: 'wheel', delta: number }} Wheel */
 /** @typedef {{ type: 'reset' }} Reset */
+/** @typedef {{ type: 'look-from', eye: number[], target: number[], fovY: number }} LookFrom */
 /** @typedef {{ type: 'resize', width: number, height: number }} Resize */
 /** @typedef {{ type: 'covered', covered: boolean }} Covered */
-/** @typedef {ViewInit|Cloud|Drag|Wheel|Reset|Resize|Covered} ToView */
+/** @typedef {ViewInit|Cloud|Drag|Wheel|Reset|LookFrom|Resize|Covered} ToView */
 
 // --- the view worker to the page ------------------------------------------------
 /** @typedef {{ type: 'ready', backend: string, points: number }} ViewReady */

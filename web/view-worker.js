@@ -50,6 +50,9 @@ const worker = serveMessages(async (/** @type {import('./protocol.js').ToView} *
     case 'reset':
       app.reset_view();
       break;
+    case 'look-from':
+      app.look_from(new Float32Array(message.eye), new Float32Array(message.target), message.fovY);
+      break;
     case 'resize':
       app.resize(message.width, message.height);
       break;

@@ -298,7 +298,9 @@ messages! {
         Opened = "opened" { name "name": String, summary "summary": JsOnly },
         OpenFailed = "open-failed" { name "name": String, message "message": String },
         RadianceStarting = "radiance-starting" {},
-        RadianceStarted = "radiance-started" { backend "backend": String, note "note": String, notice "notice": Option<String> },
+        /// `home`: where the orbit view starts on the field (eye, target, vertical
+        /// field of view: a photo's viewpoint), when there is one.
+        RadianceStarted = "radiance-started" { backend "backend": String, note "note": String, notice "notice": Option<String>, home "home": Option<Vec<f64>> },
         /// A training slice's report (`Radiance.train`) with the score and the budget.
         RadianceProgress = "radiance-progress" {
             steps "steps": usize, steps_done "stepsDone": usize, loss "loss": f64, seconds "seconds": f64,
@@ -344,6 +346,8 @@ messages! {
         Drag = "drag" { dx "dx": f64, dy "dy": f64, pan "pan": bool },
         Wheel = "wheel" { delta "delta": f64 },
         Reset = "reset" {},
+        /// The orbit camera to a viewpoint (display units), made the home view.
+        LookFrom = "look-from" { eye "eye": Vec<f64>, target "target": Vec<f64>, fov_y "fovY": f64 },
         Resize = "resize" { width "width": u32, height "height": u32 },
         /// The field canvas covers the points (NeRF or mesh view): the view
         /// worker keeps the camera but stops drawing what nobody sees.

@@ -87,6 +87,17 @@ pub struct RadianceInputs {
 }
 
 impl RadianceInputs {
+    /// Where the orbit view starts on the field: the held-out photo's own
+    /// viewpoint (else the first photo's), [`DisplayFrame::photo_shot`], as
+    /// (eye, target, vertical field of view) in display units. Framed on the
+    /// whole model instead, a small object in a wide ring of cameras filled
+    /// 80 px of a 940 px canvas (temple-ring), and a room capture showed its
+    /// innermost cascade from outside, a box of the room's colours (fox).
+    pub fn home_shot(&self) -> Option<(Vec3, Vec3, f32)> {
+        let view = self.held_out.as_ref().or(self.views.first())?;
+        self.frame.photo_shot(&view.camera, &view.cam_from_world)
+    }
+
     /// The same inputs in a scene cube `aabb_scale` times as wide about the
     /// same centre (the object's box becomes the innermost cascade).
     pub fn with_background(self, aabb_scale: f64) -> Result<Self> {

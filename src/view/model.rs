@@ -87,6 +87,39 @@ impl DisplayFrame {
         (crate::geometry::Camera::pinhole(focal, focal, width as f64 * 0.5, height as f64 * 0.5, width, height), pose)
     }
 
+    /// The orbit view's eye, target and vertical field of view (display
+    /// units) that see what a photo from `camera` at `cam_from_world` saw:
+    /// the eye at the photo's centre, looking down its optical axis at the
+    /// axis's point nearest the display origin (the points' centre, which the
+    /// orbit then turns about), with the photo's vertical field of view. The
+    /// photo's roll is not kept (the orbit's up is display +y, which the
+    /// frame aligned with the photos' mean up). `None` for a degenerate camera
+    /// or a photo looking away from the scene.
+    pub fn photo_shot(
+        &self,
+        camera: &crate::geometry::Camera,
+        cam_from_world: &crate::geometry::Rigid3,
+    ) -> Option<(Vec3, Vec3, f32)> {
+        let world_from_cam = cam_from_world.inverse();
+        let centre = world_from_cam.translation;
+        let axis = (self.rotation * (world_from_cam.rotation * Vector3::z())).try_normalize(1e-12)?;
+        let eye = self.rotation * (centre - self.centre) * self.scale;
+        // Along the axis to the point nearest the origin; a photo looking away
+        // from the scene has none ahead of it.
+        let along = -eye.dot(&axis);
+        if !(along.is_finite() && along > 1e-6 * eye.norm().max(1e-9)) {
+            return None;
+        }
+        let target = eye + axis * along;
+        let fy = camera.focal_xy().y;
+        let fov_y = 2.0 * (f64::from(camera.height) * 0.5 / fy).atan();
+        if !(fov_y.is_finite() && fov_y > 0.0 && eye.iter().chain(target.iter()).all(|v| v.is_finite())) {
+            return None;
+        }
+        let v = |p: Vector3<f64>| Vec3::new(p.x as f32, p.y as f32, p.z as f32);
+        Some((v(eye), v(target), fov_y as f32))
+    }
+
     /// The frame for a model: centre at the per-axis median of the points
     /// (the cameras' when there are too few), up from the cameras, scale from
     /// the cameras' distances.
@@ -227,6 +260,36 @@ mod tests {
         }
         let back = frame.world_of(frame.apply(&recon.points3d[&1].xyz));
         assert!((back - recon.points3d[&1].xyz).norm() < 1e-4);
+    }
+
+    #[test]
+    fn a_photos_shot_sees_the_points_where_the_photo_did() {
+        let twist =
+            Rigid3::new(nalgebra::UnitQuaternion::from_euler_angles(0.3, 1.1, -0.8), Vector3::new(3.0, 1.0, -2.0));
+        let recon = ring_model(&twist, 7.0);
+        let frame = DisplayFrame::of(&recon);
+        let photo_camera = &recon.cameras[&1];
+        for image in recon.images.values() {
+            let (eye, target, fov_y) = frame.photo_shot(photo_camera, &image.cam_from_world).expect("a shot");
+            let orbit = crate::view::OrbitCamera::looking(eye, target, fov_y).expect("an orbit camera");
+            // The orbit camera rebuilt from its angles, as the page draws it.
+            let (camera, pose) = frame.world_camera(orbit.eye(), orbit.target, orbit.fov_y, 640, 480);
+            assert!((pose.inverse().translation - image.centre_in_world()).norm() < 1e-3 * 7.0);
+            for point in recon.points3d.values() {
+                let seen = photo_camera.img_from_cam(&image.cam_from_world.transform_point(&point.xyz)).unwrap();
+                let drawn = camera.img_from_cam(&pose.transform_point(&point.xyz)).unwrap();
+                assert!((seen - drawn).norm() < 0.05, "{} sees {seen:?}, the shot {drawn:?}", image.name);
+            }
+        }
+        // A photo turned away from the scene has no shot.
+        let image = &recon.images[&1];
+        let away = Rigid3::new(
+            nalgebra::UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f64::consts::PI)
+                * image.cam_from_world.rotation,
+            Vector3::zeros(),
+        );
+        let away = Rigid3::new(away.rotation, -(away.rotation * image.centre_in_world()));
+        assert!(frame.photo_shot(photo_camera, &away).is_none());
     }
 
     #[test]

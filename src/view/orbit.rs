@@ -37,6 +37,24 @@ impl OrbitCamera {
         Self::new(centre, radius / (fov_y * 0.5).sin() * 1.1)
     }
 
+    /// A camera at `eye` looking at `target` (turning about it) with vertical
+    /// field of view `fov_y`, made the home view; `None` when the two
+    /// coincide or a number is not finite. Straight up or down is held
+    /// short of the pole, as a drag is.
+    pub fn looking(eye: Vec3, target: Vec3, fov_y: f32) -> Option<Self> {
+        let offset = eye - target;
+        let distance = offset.length();
+        if !(eye.is_finite() && target.is_finite() && distance.is_finite() && distance > 1e-6) {
+            return None;
+        }
+        if !(fov_y.is_finite() && fov_y > 1f32.to_radians() && fov_y < 170f32.to_radians()) {
+            return None;
+        }
+        let pitch = (offset.y / distance).clamp(-1.0, 1.0).asin().clamp(-PITCH_LIMIT, PITCH_LIMIT);
+        let yaw = offset.x.atan2(offset.z);
+        Some(Self { target, yaw, pitch, distance, fov_y, home: (target, yaw, pitch, distance) })
+    }
+
     pub fn eye(&self) -> Vec3 {
         let dir = Vec3::new(self.pitch.cos() * self.yaw.sin(), self.pitch.sin(), self.pitch.cos() * self.yaw.cos());
         self.target + dir * self.distance
@@ -120,6 +138,24 @@ mod tests {
         assert!(camera.distance > 5.0);
         camera.reset();
         assert_eq!(camera, home);
+    }
+
+    #[test]
+    fn looking_puts_the_eye_where_asked_and_makes_it_home() {
+        let (eye, target) = (Vec3::new(1.5, 0.7, -2.0), Vec3::new(0.1, -0.2, 0.3));
+        let mut camera = OrbitCamera::looking(eye, target, 0.6).unwrap();
+        assert!((camera.eye() - eye).length() < 1e-5, "{} vs {eye}", camera.eye());
+        assert_eq!((camera.target, camera.fov_y), (target, 0.6));
+        assert!(project(&camera, target).truncate().length() < 1e-5);
+        camera.rotate(80.0, 30.0);
+        camera.reset();
+        assert!((camera.eye() - eye).length() < 1e-5);
+        assert!(OrbitCamera::looking(eye, eye, 0.6).is_none());
+        assert!(OrbitCamera::looking(eye, target, f32::NAN).is_none());
+        assert!(OrbitCamera::looking(Vec3::new(f32::INFINITY, 0.0, 0.0), target, 0.6).is_none());
+        // Straight above: held short of the pole.
+        let above = OrbitCamera::looking(Vec3::new(0.0, 3.0, 0.0), Vec3::ZERO, 0.6).unwrap();
+        assert!(above.pitch <= PITCH_LIMIT && above.eye().is_finite());
     }
 
     #[test]

@@ -278,12 +278,14 @@ impl Radiance {
     pub async fn start(from: RadianceStart, prefer_gpu: bool) -> std::result::Result<Radiance, JsValue> {
         let mut software = false;
         let (max_log2_table, gpu_state_bytes) = (from.max_log2_table, from.gpu_state_bytes);
+        let mut home = None;
         let (field, backend, note, notice) = match from.inner {
             StartFrom::Open(model, frame) => {
                 let note = format!("opened from a file: {} training steps", model.steps);
                 (Field::Opened(model, frame, InnermostGrid::default()), "file", note, String::new())
             }
             StartFrom::Train(inputs) => {
+                home = inputs.home_shot();
                 let gpu =
                     if prefer_gpu { Some(start_gpu(&inputs, max_log2_table, gpu_state_bytes).await) } else { None };
                 match gpu {
@@ -317,6 +319,13 @@ impl Radiance {
                 ("software", software.into()),
                 ("note", note.into()),
                 ("notice", notice.into()),
+                (
+                    "home",
+                    home.map_or(JsValue::NULL, |(eye, target, fov_y)| {
+                        let numbers = [eye.x, eye.y, eye.z, target.x, target.y, target.z, fov_y];
+                        js_sys::Float32Array::from(numbers.as_slice()).into()
+                    }),
+                ),
             ],
         );
         Ok(Radiance {
@@ -333,7 +342,9 @@ impl Radiance {
         })
     }
 
-    /// `{ backend: "webgpu" | "cpu" | "file", software (a software GPU adapter), note, notice }`.
+    /// `{ backend: "webgpu" | "cpu" | "file", software (a software GPU adapter), note, notice,
+    /// home }`: `home` is where the orbit view starts on the field (eye x, y, z, target x, y, z,
+    /// vertical field of view; a photo's viewpoint) or null.
     pub fn info(&self) -> JsValue {
         self.info.clone()
     }

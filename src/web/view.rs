@@ -183,6 +183,24 @@ impl App {
         self.camera.reset();
     }
 
+    /// Moves the orbit camera to `eye` looking at `target` (display units, 3
+    /// numbers each) with vertical field of view `fov_y`, and makes that the
+    /// view double-click returns to: the radiance field's start, a photo's
+    /// viewpoint. Numbers that do not make a camera are an error, and the
+    /// camera stays.
+    pub fn look_from(&mut self, eye: &[f32], target: &[f32], fov_y: f32) -> Result<(), JsError> {
+        let point = |v: &[f32]| <[f32; 3]>::try_from(v).ok().map(glam::Vec3::from);
+        let camera = match (point(eye), point(target)) {
+            (Some(eye), Some(target)) => OrbitCamera::looking(eye, target, fov_y),
+            _ => None,
+        };
+        let camera = camera.ok_or_else(|| {
+            JsError::new(&format!("look_from: eye {eye:?}, target {target:?} and field of view {fov_y} make no camera"))
+        })?;
+        self.camera = camera;
+        Ok(())
+    }
+
     /// The canvas's new size in device pixels.
     pub fn resize(&mut self, width: u32, height: u32) {
         let (width, height) = (width.clamp(1, 8192), height.clamp(1, 8192));

@@ -5,7 +5,7 @@
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import {
-  SCORE_AT_MOST_MS, SCORE_EVERY_MS, passGuessS, previewDueMs, refreshDueMs, scoreDueMs, tooYoungToRefine,
+  REFINE_AFTER_S, SCORE_AT_MOST_MS, SCORE_EVERY_MS, goesHome, passGuessS, previewDueMs, refreshDueMs, scoreDueMs, tooYoungToRefine,
 } from '../../web/field-schedule.js';
 
 // Training's share of the time when each score of `scoreMs` waits `dueMs` of training.
@@ -52,4 +52,14 @@ test('the first full-size frame waits for eight times its guessed cost of traini
 test('a sharp frame is refreshed at most every 15 s, and a slow one waits eight times its pass', () => {
   assert.equal(refreshDueMs(500), 15_000);
   assert.equal(refreshDueMs(13_090), 104_720);
+});
+
+test("the view goes to the photo's viewpoint once the field has formed, unless the visitor moved it", () => {
+  const home = [0, 0.5, 1.6, 0, 0, 0, 0.8];
+  assert.equal(goesHome(home, false, 'nerf', REFINE_AFTER_S, REFINE_AFTER_S), true);
+  assert.equal(goesHome(home, false, 'nerf', REFINE_AFTER_S - 1, REFINE_AFTER_S), false, 'young haze');
+  assert.equal(goesHome(home, true, 'nerf', 100, REFINE_AFTER_S), false, 'the visitor moved the camera');
+  assert.equal(goesHome(home, false, 'mesh', 100, REFINE_AFTER_S), false, 'another view is showing');
+  assert.equal(goesHome(null, false, 'nerf', 100, REFINE_AFTER_S), false, 'no photo to go to');
+  assert.equal(goesHome(home, false, 'nerf', undefined, REFINE_AFTER_S), false);
 });
