@@ -372,6 +372,18 @@ fn evaluate_cost(problem: &Problem, state: &State, loss: &LossFunction) -> (f64,
     (cost, error_sum)
 }
 
+/// Copies a square matrix's upper triangle (row <= column) onto its lower.
+fn mirror_upper(m: &mut DMatrix<f64>) {
+    let n = m.nrows();
+    let entries = m.as_mut_slice();
+    for column in 0..n {
+        for row in column + 1..n {
+            // (row, column) below the diagonal from (column, row) above it; column-major.
+            entries[column * n + row] = entries[row * n + column];
+        }
+    }
+}
+
 /// The reduced system's columns grouped by what they belong to: each
 /// variable pose's (contiguous) columns, then each camera's intrinsics.
 /// The blocks are consecutive and cover every column once.
@@ -488,6 +500,14 @@ pub fn bundle_adjust(
     let nc = problem.num_columns;
     let num_variable_poses = problem.pose_columns.iter().filter(|c| c.iter().any(|c| c.is_some())).count();
     let blocks = camera_blocks(&problem);
+    // Per observation, its reduced columns and W = J_c^T J_p rows: one flat
+    // list (`w_rows`, each observation's span in `w_spans`), kept across
+    // iterations, where a list per observation cost an allocation each.
+    let mut w_rows: Vec<(usize, RowVector3<f64>)> = Vec::new();
+    let mut w_spans: Vec<std::ops::Range<usize>> = Vec::with_capacity(problem.observations.len());
+    let mut columns: Vec<(usize, Vector2<f64>)> = Vec::with_capacity(16);
+    // Where each reduced column sits in the point being eliminated (usize::MAX: not there).
+    let mut slot_of_column = vec![usize::MAX; nc];
     while iterations < options.max_iterations {
         iterations += 1;
         // Linearise: reduced-camera blocks, point blocks and the couplings.
@@ -495,22 +515,22 @@ pub fn bundle_adjust(
         let mut g_c = DVector::<f64>::zeros(nc);
         let mut v_pp = vec![Matrix3::<f64>::zeros(); problem.point_ids.len()];
         let mut g_p = vec![Vector3::<f64>::zeros(); problem.point_ids.len()];
-        // Per observation: its reduced columns and W = J_c^T J_p rows.
-        let mut obs_cols: Vec<Vec<(usize, nalgebra::RowVector3<f64>)>> = Vec::with_capacity(problem.observations.len());
+        w_rows.clear();
+        w_spans.clear();
         for obs in &problem.observations {
             let camera = &state.cameras[obs.camera_slot];
             let pose = &state.poses[obs.pose_slot];
             let Some((residual, d_pose, d_point, d_params)) =
                 residual_with_jacobians(camera, pose, &state.points[obs.point_slot], &obs.xy)
             else {
-                obs_cols.push(Vec::new());
+                w_spans.push(w_rows.len()..w_rows.len());
                 continue;
             };
             let (_, weight) = options.loss.evaluate(residual.norm_squared());
             let sqrt_w = weight.sqrt();
             let r = residual * sqrt_w;
             let jp = d_point * sqrt_w;
-            let mut columns: Vec<(usize, Vector2<f64>)> = Vec::with_capacity(10);
+            columns.clear();
             for (k, col) in problem.pose_columns[obs.pose_slot].iter().enumerate() {
                 if let Some(col) = col {
                     columns.push((*col, d_pose.column(k) * sqrt_w));
@@ -526,24 +546,22 @@ pub fn bundle_adjust(
                 };
                 columns.push((*col, derivative * sqrt_w));
             }
+            // The upper triangle only (row <= column); mirrored below.
             for (i, (ci, ji)) in columns.iter().enumerate() {
                 g_c[*ci] += ji.dot(&r);
                 for (cj, jj) in &columns[i..] {
-                    let v = ji.dot(jj);
-                    h_cc[(*ci, *cj)] += v;
-                    if ci != cj {
-                        h_cc[(*cj, *ci)] += v;
-                    }
+                    h_cc[(*ci.min(cj), *ci.max(cj))] += ji.dot(jj);
                 }
             }
+            let start = w_rows.len();
             if problem.point_variable[obs.point_slot] {
                 v_pp[obs.point_slot] += jp.transpose() * jp;
                 g_p[obs.point_slot] += jp.transpose() * r;
-                obs_cols.push(columns.iter().map(|(c, j)| (*c, j.transpose() * jp)).collect());
-            } else {
-                obs_cols.push(Vec::new());
+                w_rows.extend(columns.iter().map(|(c, j)| (*c, j.transpose() * jp)));
             }
+            w_spans.push(start..w_rows.len());
         }
+        mirror_upper(&mut h_cc);
         let gradient_norm = g_c.amax().max(g_p.iter().map(|g| g.amax()).fold(0.0, f64::max));
         if gradient_norm < 1e-12 {
             converged = true;
@@ -558,8 +576,9 @@ pub fn bundle_adjust(
             }
             let mut rhs = -g_c.clone();
             let mut v_inv = vec![Matrix3::<f64>::zeros(); problem.point_ids.len()];
-            let (mut cols, mut rows, mut w_vinv): (Vec<usize>, Vec<RowVector3<f64>>, Vec<RowVector3<f64>>) =
-                (Vec::new(), Vec::new(), Vec::new());
+            // The point's columns (ascending) with their W rows, and W V^-1.
+            let mut point_rows: Vec<(usize, RowVector3<f64>)> = Vec::new();
+            let mut w_vinv: Vec<RowVector3<f64>> = Vec::new();
             for (p, obs_list) in problem.point_observations.iter().enumerate() {
                 if !problem.point_variable[p] {
                     continue;
@@ -571,35 +590,39 @@ pub fn bundle_adjust(
                 let Some(inv) = v.try_inverse() else { continue };
                 v_inv[p] = inv;
                 // W_p (the point's columns x 3), shared intrinsics columns merged.
-                cols.clear();
-                rows.clear();
+                point_rows.clear();
                 for &a in obs_list {
-                    for (ca, wa) in &obs_cols[a] {
-                        match cols.iter().position(|c| c == ca) {
-                            Some(i) => rows[i] += wa,
-                            None => {
-                                cols.push(*ca);
-                                rows.push(*wa);
+                    for (ca, wa) in &w_rows[w_spans[a].clone()] {
+                        match slot_of_column[*ca] {
+                            usize::MAX => {
+                                slot_of_column[*ca] = point_rows.len();
+                                point_rows.push((*ca, *wa));
                             }
+                            slot => point_rows[slot].1 += wa,
                         }
                     }
                 }
+                for (c, _) in &point_rows {
+                    slot_of_column[*c] = usize::MAX;
+                }
+                point_rows.sort_unstable_by_key(|(c, _)| *c);
                 // S -= W V^-1 W^T, rhs += W V^-1 g_p; a column of S at a time
-                // (column-major, so the writes of one column stay close).
+                // (column-major, so the writes of one column stay close), its
+                // upper triangle only (mirrored below): half the work.
                 w_vinv.clear();
-                w_vinv.extend(rows.iter().map(|w| w * inv));
-                for (i, ci) in cols.iter().enumerate() {
+                w_vinv.extend(point_rows.iter().map(|(_, w)| w * inv));
+                for (i, (ci, _)) in point_rows.iter().enumerate() {
                     rhs[*ci] += w_vinv[i].dot(&g_p[p].transpose());
                 }
                 let entries = schur.as_mut_slice();
-                for (j, cj) in cols.iter().enumerate() {
+                for (j, (cj, wj)) in point_rows.iter().enumerate() {
                     let column = &mut entries[cj * nc..(cj + 1) * nc];
-                    let wj = rows[j];
-                    for (i, ci) in cols.iter().enumerate() {
-                        column[*ci] -= w_vinv[i].dot(&wj);
+                    for ((ci, _), wv) in point_rows[..=j].iter().zip(&w_vinv) {
+                        column[*ci] -= wv.dot(wj);
                     }
                 }
             }
+            mirror_upper(&mut schur);
             let delta_c = if nc == 0 {
                 DVector::zeros(0)
             } else if num_variable_poses > options.dense_max_images {
@@ -628,7 +651,7 @@ pub fn bundle_adjust(
                 }
                 let mut b = -g_p[p];
                 for &a in obs_list {
-                    for (ca, wa) in &obs_cols[a] {
+                    for (ca, wa) in &w_rows[w_spans[a].clone()] {
                         b -= wa.transpose() * delta_c[*ca];
                     }
                 }
