@@ -372,6 +372,153 @@ fn evaluate_cost(problem: &Problem, state: &State, loss: &LossFunction) -> (f64,
     (cost, error_sum)
 }
 
+/// Runs of observations and of points bundle adjustment cuts its work in
+/// (see [`bundle_adjust`]): fixed, so the sums do not depend on the threads.
+const BA_CHUNKS: usize = 4;
+
+/// One run of observations, linearised: its share of the camera block
+/// H_cc (upper triangle) and gradient, each observation's W rows (its
+/// reduced columns and J_c^T J_p) and its point blocks (J_p^T J_p, J_p^T r;
+/// zero where the point is held or the observation is behind its camera).
+struct LinearPart {
+    h_cc: DMatrix<f64>,
+    g_c: DVector<f64>,
+    w_rows: Vec<(usize, RowVector3<f64>)>,
+    w_spans: Vec<std::ops::Range<usize>>,
+    point_blocks: Vec<(Matrix3<f64>, Vector3<f64>)>,
+}
+
+fn linearise(problem: &Problem, state: &State, loss: &LossFunction, run: std::ops::Range<usize>) -> LinearPart {
+    let nc = problem.num_columns;
+    let mut part = LinearPart {
+        h_cc: DMatrix::zeros(nc, nc),
+        g_c: DVector::zeros(nc),
+        w_rows: Vec::with_capacity(run.len() * 8),
+        w_spans: Vec::with_capacity(run.len()),
+        point_blocks: Vec::with_capacity(run.len()),
+    };
+    let mut columns: Vec<(usize, Vector2<f64>)> = Vec::with_capacity(16);
+    for obs in &problem.observations[run] {
+        let camera = &state.cameras[obs.camera_slot];
+        let pose = &state.poses[obs.pose_slot];
+        let start = part.w_rows.len();
+        let Some((residual, d_pose, d_point, d_params)) =
+            residual_with_jacobians(camera, pose, &state.points[obs.point_slot], &obs.xy)
+        else {
+            part.w_spans.push(start..start);
+            part.point_blocks.push((Matrix3::zeros(), Vector3::zeros()));
+            continue;
+        };
+        let (_, weight) = loss.evaluate(residual.norm_squared());
+        let sqrt_w = weight.sqrt();
+        let r = residual * sqrt_w;
+        let jp = d_point * sqrt_w;
+        columns.clear();
+        for (k, col) in problem.pose_columns[obs.pose_slot].iter().enumerate() {
+            if let Some(col) = col {
+                columns.push((*col, d_pose.column(k) * sqrt_w));
+            }
+        }
+        for (which, col) in &problem.camera_columns[obs.camera_slot] {
+            let derivative = match which {
+                Intrinsic::Param(param) => d_params.column(*param).into_owned(),
+                // d pixel / d s for fx(1+s), fy(1+s) at s = 0.
+                Intrinsic::FocalScale => d_params.column(0) * camera.params[0] + d_params.column(1) * camera.params[1],
+            };
+            columns.push((*col, derivative * sqrt_w));
+        }
+        // The upper triangle only (row <= column); mirrored by the caller.
+        for (i, (ci, ji)) in columns.iter().enumerate() {
+            part.g_c[*ci] += ji.dot(&r);
+            for (cj, jj) in &columns[i..] {
+                part.h_cc[(*ci.min(cj), *ci.max(cj))] += ji.dot(jj);
+            }
+        }
+        if problem.point_variable[obs.point_slot] {
+            part.point_blocks.push((jp.transpose() * jp, jp.transpose() * r));
+            part.w_rows.extend(columns.iter().map(|(c, j)| (*c, j.transpose() * jp)));
+        } else {
+            part.point_blocks.push((Matrix3::zeros(), Vector3::zeros()));
+        }
+        part.w_spans.push(start..part.w_rows.len());
+    }
+    part
+}
+
+/// One run of points eliminated (Schur complement): its share of
+/// -W V^-1 W^T (upper triangle) and of W V^-1 g_p, and the points' damped
+/// V^-1 (zero for a held point or one whose V is singular).
+struct ReducedPart {
+    schur: DMatrix<f64>,
+    rhs: DVector<f64>,
+    v_inv: Vec<Matrix3<f64>>,
+}
+
+fn eliminate_points<'w>(
+    problem: &Problem,
+    v_pp: &[Matrix3<f64>],
+    g_p: &[Vector3<f64>],
+    w_of: &(impl Fn(usize) -> &'w [(usize, RowVector3<f64>)] + Sync),
+    lambda: f64,
+    nc: usize,
+    run: std::ops::Range<usize>,
+) -> ReducedPart {
+    let mut part = ReducedPart {
+        schur: DMatrix::zeros(nc, nc),
+        rhs: DVector::zeros(nc),
+        v_inv: vec![Matrix3::zeros(); run.len()],
+    };
+    // Where each reduced column sits in the point being eliminated (usize::MAX: not there).
+    let mut slot_of_column = vec![usize::MAX; nc];
+    // The point's columns (ascending) with their W rows, and W V^-1.
+    let mut point_rows: Vec<(usize, RowVector3<f64>)> = Vec::new();
+    let mut w_vinv: Vec<RowVector3<f64>> = Vec::new();
+    let entries = part.schur.as_mut_slice();
+    for (local, p) in run.enumerate() {
+        if !problem.point_variable[p] {
+            continue;
+        }
+        let mut v = v_pp[p];
+        for k in 0..3 {
+            v[(k, k)] += lambda * v[(k, k)].max(MIN_DIAGONAL) + MIN_DIAGONAL;
+        }
+        let Some(inv) = v.try_inverse() else { continue };
+        part.v_inv[local] = inv;
+        // W_p (the point's columns x 3), shared intrinsics columns merged.
+        point_rows.clear();
+        for &a in &problem.point_observations[p] {
+            for (ca, wa) in w_of(a) {
+                match slot_of_column[*ca] {
+                    usize::MAX => {
+                        slot_of_column[*ca] = point_rows.len();
+                        point_rows.push((*ca, *wa));
+                    }
+                    slot => point_rows[slot].1 += wa,
+                }
+            }
+        }
+        for (c, _) in &point_rows {
+            slot_of_column[*c] = usize::MAX;
+        }
+        point_rows.sort_unstable_by_key(|(c, _)| *c);
+        // -W V^-1 W^T and W V^-1 g_p; a column of S at a time (column-major,
+        // so the writes of one column stay close), its upper triangle only:
+        // half the work.
+        w_vinv.clear();
+        w_vinv.extend(point_rows.iter().map(|(_, w)| w * inv));
+        for (i, (ci, _)) in point_rows.iter().enumerate() {
+            part.rhs[*ci] += w_vinv[i].dot(&g_p[p].transpose());
+        }
+        for (j, (cj, wj)) in point_rows.iter().enumerate() {
+            let column = &mut entries[cj * nc..(cj + 1) * nc];
+            for ((ci, _), wv) in point_rows[..=j].iter().zip(&w_vinv) {
+                column[*ci] -= wv.dot(wj);
+            }
+        }
+    }
+    part
+}
+
 /// Copies a square matrix's upper triangle (row <= column) onto its lower.
 fn mirror_upper(m: &mut DMatrix<f64>) {
     let n = m.nrows();
@@ -500,68 +647,41 @@ pub fn bundle_adjust(
     let nc = problem.num_columns;
     let num_variable_poses = problem.pose_columns.iter().filter(|c| c.iter().any(|c| c.is_some())).count();
     let blocks = camera_blocks(&problem);
-    // Per observation, its reduced columns and W = J_c^T J_p rows: one flat
-    // list (`w_rows`, each observation's span in `w_spans`), kept across
-    // iterations, where a list per observation cost an allocation each.
-    let mut w_rows: Vec<(usize, RowVector3<f64>)> = Vec::new();
-    let mut w_spans: Vec<std::ops::Range<usize>> = Vec::with_capacity(problem.observations.len());
-    let mut columns: Vec<(usize, Vector2<f64>)> = Vec::with_capacity(16);
-    // Where each reduced column sits in the point being eliminated (usize::MAX: not there).
-    let mut slot_of_column = vec![usize::MAX; nc];
+    // Observations and points are cut in BA_CHUNKS fixed runs, worked on in
+    // parallel natively (in order on wasm32) and summed in run order, so a
+    // model is the same however many threads make it.
+    let obs_run = problem.observations.len().div_ceil(BA_CHUNKS).max(1);
+    let point_run = problem.point_ids.len().div_ceil(BA_CHUNKS).max(1);
     while iterations < options.max_iterations {
         iterations += 1;
         // Linearise: reduced-camera blocks, point blocks and the couplings.
+        let parts = crate::parallel::map_index(BA_CHUNKS, |k| {
+            let from = (k * obs_run).min(problem.observations.len());
+            let to = ((k + 1) * obs_run).min(problem.observations.len());
+            linearise(&problem, &state, &options.loss, from..to)
+        });
         let mut h_cc = DMatrix::<f64>::zeros(nc, nc);
         let mut g_c = DVector::<f64>::zeros(nc);
-        let mut v_pp = vec![Matrix3::<f64>::zeros(); problem.point_ids.len()];
-        let mut g_p = vec![Vector3::<f64>::zeros(); problem.point_ids.len()];
-        w_rows.clear();
-        w_spans.clear();
-        for obs in &problem.observations {
-            let camera = &state.cameras[obs.camera_slot];
-            let pose = &state.poses[obs.pose_slot];
-            let Some((residual, d_pose, d_point, d_params)) =
-                residual_with_jacobians(camera, pose, &state.points[obs.point_slot], &obs.xy)
-            else {
-                w_spans.push(w_rows.len()..w_rows.len());
-                continue;
-            };
-            let (_, weight) = options.loss.evaluate(residual.norm_squared());
-            let sqrt_w = weight.sqrt();
-            let r = residual * sqrt_w;
-            let jp = d_point * sqrt_w;
-            columns.clear();
-            for (k, col) in problem.pose_columns[obs.pose_slot].iter().enumerate() {
-                if let Some(col) = col {
-                    columns.push((*col, d_pose.column(k) * sqrt_w));
-                }
-            }
-            for (which, col) in &problem.camera_columns[obs.camera_slot] {
-                let derivative = match which {
-                    Intrinsic::Param(param) => d_params.column(*param).into_owned(),
-                    // d pixel / d s for fx(1+s), fy(1+s) at s = 0.
-                    Intrinsic::FocalScale => {
-                        d_params.column(0) * camera.params[0] + d_params.column(1) * camera.params[1]
-                    }
-                };
-                columns.push((*col, derivative * sqrt_w));
-            }
-            // The upper triangle only (row <= column); mirrored below.
-            for (i, (ci, ji)) in columns.iter().enumerate() {
-                g_c[*ci] += ji.dot(&r);
-                for (cj, jj) in &columns[i..] {
-                    h_cc[(*ci.min(cj), *ci.max(cj))] += ji.dot(jj);
-                }
-            }
-            let start = w_rows.len();
-            if problem.point_variable[obs.point_slot] {
-                v_pp[obs.point_slot] += jp.transpose() * jp;
-                g_p[obs.point_slot] += jp.transpose() * r;
-                w_rows.extend(columns.iter().map(|(c, j)| (*c, j.transpose() * jp)));
-            }
-            w_spans.push(start..w_rows.len());
+        for part in &parts {
+            h_cc += &part.h_cc;
+            g_c += &part.g_c;
         }
         mirror_upper(&mut h_cc);
+        // An observation's W rows (its reduced columns and J_c^T J_p).
+        let w_of = |a: usize| -> &[(usize, RowVector3<f64>)] {
+            let part = &parts[a / obs_run];
+            &part.w_rows[part.w_spans[a % obs_run].clone()]
+        };
+        // Each point's blocks, summed over its observations in their order.
+        let mut v_pp = vec![Matrix3::<f64>::zeros(); problem.point_ids.len()];
+        let mut g_p = vec![Vector3::<f64>::zeros(); problem.point_ids.len()];
+        for (p, obs_list) in problem.point_observations.iter().enumerate() {
+            for &a in obs_list {
+                let (v, g) = &parts[a / obs_run].point_blocks[a % obs_run];
+                v_pp[p] += v;
+                g_p[p] += g;
+            }
+        }
         let gradient_norm = g_c.amax().max(g_p.iter().map(|g| g.amax()).fold(0.0, f64::max));
         if gradient_norm < 1e-12 {
             converged = true;
@@ -570,57 +690,22 @@ pub fn bundle_adjust(
         // Try steps with growing damping until the cost falls.
         let mut accepted = false;
         while !damping.exhausted() {
+            let lambda = damping.lambda;
+            let reduced = crate::parallel::map_index(BA_CHUNKS, |k| {
+                let from = (k * point_run).min(problem.point_ids.len());
+                let to = ((k + 1) * point_run).min(problem.point_ids.len());
+                eliminate_points(&problem, &v_pp, &g_p, &w_of, lambda, nc, from..to)
+            });
             let mut schur = h_cc.clone();
             for i in 0..nc {
-                schur[(i, i)] += damping.lambda * h_cc[(i, i)].max(MIN_DIAGONAL);
+                schur[(i, i)] += lambda * h_cc[(i, i)].max(MIN_DIAGONAL);
             }
             let mut rhs = -g_c.clone();
-            let mut v_inv = vec![Matrix3::<f64>::zeros(); problem.point_ids.len()];
-            // The point's columns (ascending) with their W rows, and W V^-1.
-            let mut point_rows: Vec<(usize, RowVector3<f64>)> = Vec::new();
-            let mut w_vinv: Vec<RowVector3<f64>> = Vec::new();
-            for (p, obs_list) in problem.point_observations.iter().enumerate() {
-                if !problem.point_variable[p] {
-                    continue;
-                }
-                let mut v = v_pp[p];
-                for k in 0..3 {
-                    v[(k, k)] += damping.lambda * v[(k, k)].max(MIN_DIAGONAL) + MIN_DIAGONAL;
-                }
-                let Some(inv) = v.try_inverse() else { continue };
-                v_inv[p] = inv;
-                // W_p (the point's columns x 3), shared intrinsics columns merged.
-                point_rows.clear();
-                for &a in obs_list {
-                    for (ca, wa) in &w_rows[w_spans[a].clone()] {
-                        match slot_of_column[*ca] {
-                            usize::MAX => {
-                                slot_of_column[*ca] = point_rows.len();
-                                point_rows.push((*ca, *wa));
-                            }
-                            slot => point_rows[slot].1 += wa,
-                        }
-                    }
-                }
-                for (c, _) in &point_rows {
-                    slot_of_column[*c] = usize::MAX;
-                }
-                point_rows.sort_unstable_by_key(|(c, _)| *c);
-                // S -= W V^-1 W^T, rhs += W V^-1 g_p; a column of S at a time
-                // (column-major, so the writes of one column stay close), its
-                // upper triangle only (mirrored below): half the work.
-                w_vinv.clear();
-                w_vinv.extend(point_rows.iter().map(|(_, w)| w * inv));
-                for (i, (ci, _)) in point_rows.iter().enumerate() {
-                    rhs[*ci] += w_vinv[i].dot(&g_p[p].transpose());
-                }
-                let entries = schur.as_mut_slice();
-                for (j, (cj, wj)) in point_rows.iter().enumerate() {
-                    let column = &mut entries[cj * nc..(cj + 1) * nc];
-                    for ((ci, _), wv) in point_rows[..=j].iter().zip(&w_vinv) {
-                        column[*ci] -= wv.dot(wj);
-                    }
-                }
+            let mut v_inv = Vec::with_capacity(problem.point_ids.len());
+            for part in reduced {
+                schur += &part.schur;
+                rhs += &part.rhs;
+                v_inv.extend(part.v_inv);
             }
             mirror_upper(&mut schur);
             let delta_c = if nc == 0 {
@@ -651,7 +736,7 @@ pub fn bundle_adjust(
                 }
                 let mut b = -g_p[p];
                 for &a in obs_list {
-                    for (ca, wa) in &w_rows[w_spans[a].clone()] {
+                    for (ca, wa) in w_of(a) {
                         b -= wa.transpose() * delta_c[*ca];
                     }
                 }
