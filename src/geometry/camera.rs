@@ -169,6 +169,13 @@ impl Camera {
         Vector2::new(self.params[i], self.params[i + 1])
     }
 
+    /// Moves the principal point to `at` (pixels).
+    pub fn set_principal_point(&mut self, at: Vector2<f64>) {
+        let i = if self.model.single_focal() { 1 } else { 2 };
+        self.params[i] = at.x;
+        self.params[i + 1] = at.y;
+    }
+
     /// The pinhole part as a matrix `K` (distortion left out).
     pub fn calibration_matrix(&self) -> Matrix3<f64> {
         let f = self.focal_xy();

@@ -705,12 +705,7 @@ impl<'a> Mapper<'a> {
         let mut held_config = config.clone();
         for id in &refined {
             let (Some(camera), Some(start)) = (held.cameras.get_mut(id), prior.get(id)) else { continue };
-            let first = if camera.model.param_names().first() == Some(&"f") { 1 } else { 2 };
-            let at = start.principal_point();
-            if camera.params.len() > first + 1 {
-                camera.params[first] = at.x;
-                camera.params[first + 1] = at.y;
-            }
+            camera.set_principal_point(start.principal_point());
             held_config.constant_principal_points.insert(*id);
         }
         let fixed = bundle_adjust(&mut held, &held_config, &options)?;
@@ -840,13 +835,12 @@ impl<'a> Mapper<'a> {
             if config.constant_principal_points.contains(id) || camera.params.len() < 3 {
                 continue;
             }
-            let first = if camera.model.param_names().first() == Some(&"f") { 1 } else { 2 };
-            let centre = (f64::from(camera.width) / 2.0, f64::from(camera.height) / 2.0);
-            let off_x = (camera.params[first] - centre.0).abs() / f64::from(camera.width.max(1));
-            let off_y = (camera.params[first + 1] - centre.1).abs() / f64::from(camera.height.max(1));
+            let centre = Vector2::new(f64::from(camera.width) / 2.0, f64::from(camera.height) / 2.0);
+            let offset = camera.principal_point() - centre;
+            let off_x = offset.x.abs() / f64::from(camera.width.max(1));
+            let off_y = offset.y.abs() / f64::from(camera.height.max(1));
             if off_x > MAX_PRINCIPAL_POINT_OFFSET || off_y > MAX_PRINCIPAL_POINT_OFFSET {
-                camera.params[first] = centre.0;
-                camera.params[first + 1] = centre.1;
+                camera.set_principal_point(centre);
                 self.pinned_principal_points.insert(*id);
                 any = true;
             }

@@ -241,12 +241,18 @@ mod tests {
         recon
     }
 
-    #[test]
-    fn world_camera_sees_each_point_where_the_orbit_view_draws_it() {
+    /// [`ring_model`] in a rotated, shifted world scaled 7 times, and its frame.
+    fn twisted_ring() -> (Reconstruction, DisplayFrame) {
         let twist =
             Rigid3::new(nalgebra::UnitQuaternion::from_euler_angles(0.3, 1.1, -0.8), Vector3::new(3.0, 1.0, -2.0));
         let recon = ring_model(&twist, 7.0);
         let frame = DisplayFrame::of(&recon);
+        (recon, frame)
+    }
+
+    #[test]
+    fn world_camera_sees_each_point_where_the_orbit_view_draws_it() {
+        let (recon, frame) = twisted_ring();
         let orbit = crate::view::OrbitCamera::new(Vec3::new(0.1, 0.2, -0.1), 3.0);
         let (w, h) = (320u32, 200u32);
         let clip_from_display = orbit.clip_from_world(w as f32 / h as f32);
@@ -264,10 +270,7 @@ mod tests {
 
     #[test]
     fn a_photos_shot_sees_the_points_where_the_photo_did() {
-        let twist =
-            Rigid3::new(nalgebra::UnitQuaternion::from_euler_angles(0.3, 1.1, -0.8), Vector3::new(3.0, 1.0, -2.0));
-        let recon = ring_model(&twist, 7.0);
-        let frame = DisplayFrame::of(&recon);
+        let (recon, frame) = twisted_ring();
         let photo_camera = &recon.cameras[&1];
         for image in recon.images.values() {
             let (eye, target, fov_y) = frame.photo_shot(photo_camera, &image.cam_from_world).expect("a shot");
