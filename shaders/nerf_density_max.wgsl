@@ -17,7 +17,7 @@ const HIDDEN: u32 = 64u;
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> weights: array<f32>;
-@group(0) @binding(2) var<storage, read> points: array<vec4<f32>>; // xyz, cell index (bits) in w
+@group(0) @binding(2) var<storage, read> points: array<vec4<u32>>; // xyz (f32 bits), cell index in w
 @group(0) @binding(3) var<storage, read_write> values: array<atomic<u32>>;
 
 fn vertex_index(level: vec4<u32>, v: vec3<u32>) -> u32 {
@@ -35,7 +35,11 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(num_workgroups) g
     if (index >= params.n_points) {
         return;
     }
-    let point = points[index];
+    let raw = points[index];
+    if (raw.w == 0xFFFFFFFFu) {
+        return; // a draw that found no cell (nerf_occupancy_points)
+    }
+    let point = bitcast<vec3<f32>>(raw.xyz);
     var x: array<f32, 64>;
     for (var l = 0u; l < params.n_levels; l++) {
         let level = params.levels[l];
@@ -77,5 +81,5 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(num_workgroups) g
         log_density += weights[d1 + o * 16u] * max(acc, 0.0);
     }
     let value = exp(clamp(log_density, -15.0, 15.0)) * params.step;
-    atomicMax(&values[bitcast<u32>(point.w)], bitcast<u32>(value));
+    atomicMax(&values[raw.w], bitcast<u32>(value));
 }

@@ -11,7 +11,8 @@
 // bytes) by the whole group, and every sample of the group reads them from
 // there (the same address for all: a broadcast), while its activations stay
 // in private arrays. A group with no live sample (slots past every ray's
-// sample count) skips the network after one uniform check.
+// sample count) skips the network after one uniform check. With
+// `density_only` it stops after the density net and writes sigma alone.
 // CPU twin: src/nerf/field.rs `Field::forward` (and mlp.rs, encoding.rs).
 
 struct Params {
@@ -23,6 +24,7 @@ struct Params {
     dir_divisor: u32, // sample s looks along dirs[(s / dir_divisor) * dir_stride + dir_row]
     dir_stride: u32,
     dir_row: u32,
+    density_only: u32, // 1: the density net only, writing sigma (what the ray termination pass needs)
 }
 
 const HIDDEN: u32 = 64u;
@@ -101,6 +103,8 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(local_invocation_
         dir_row = dirs[(s / params.dir_divisor) * params.dir_stride + params.dir_row];
         // past the ray's sample count (the sampler wrote it into w)
         live = !(params.dir_divisor > 1u && f32(s % params.dir_divisor) >= dir_row.w);
+        // a padded slot of a compacted batch (nerf_batch_tail: dt -1)
+        live = live && dir_row.w >= 0.0;
     }
     if (!group_has_live(live, lid)) {
         return;
@@ -123,6 +127,13 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(local_invocation_
     let d1 = d0 + params.enc_dim * HIDDEN;
     var dout: array<f32, 64>;
     dense(d1, HIDDEN, FEATURES, &h, &dout, lid, live);
+    if (params.density_only == 1u) {
+        // The same sigma as the full pass below writes (uniform: the whole group returns).
+        if (live) {
+            record[base] = exp(clamp(dout[0], -15.0, 15.0));
+        }
+        return;
+    }
     // colour input: SH of the direction, then the 16 density features
     let sh = sh4(dir_row.xyz);
     var cin: array<f32, 64>;

@@ -1,14 +1,31 @@
 // Occupancy-grid update, bits, in two launches: `mode` 0 (one workgroup)
 // reduces the mean value into stats[0] in workgroup memory; `mode` 1 sets
 // one u32 word of bits per invocation, a cell occupied when its value
-// exceeds min(threshold, mean). CPU twin: src/nerf/occupancy.rs
-// `refresh_bits`.
+// exceeds min(threshold, mean). With cascades the mean is the innermost
+// cascade's and cells an inner cascade covers stay clear, as on the CPU.
+// CPU twin: src/nerf/occupancy.rs `refresh_bits`.
 
 struct Params {
-    count: u32,
+    count: u32,      // cells over every cascade
     mode: u32,
     threshold: f32,
-    _pad: u32,
+    resolution: u32, // cells a side of each cascade
+}
+
+// Whether a cell of an outer cascade lies where an inner cascade is looked up.
+fn shadowed(cell: u32) -> bool {
+    let r = params.resolution;
+    let per = r * r * r;
+    if (cell < per) {
+        return false;
+    }
+    let local = cell % per;
+    let lo = r / 4u;
+    let hi = r - r / 4u;
+    let x = local % r;
+    let y = local / r % r;
+    let z = local / (r * r);
+    return x >= lo && x < hi && y >= lo && y < hi && z >= lo && z < hi;
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -23,7 +40,8 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(local_invocation_
     let index = id.x + id.y * groups.x * 64u;
     if (params.mode == 0u) {
         var sum = 0.0;
-        for (var c = lane; c < params.count; c += 64u) {
+        let inner = min(params.count, params.resolution * params.resolution * params.resolution);
+        for (var c = lane; c < inner; c += 64u) {
             sum += values[c];
         }
         partial[lane] = sum;
@@ -35,7 +53,7 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(local_invocation_
             workgroupBarrier();
         }
         if (lane == 0u) {
-            stats[0] = partial[0] / f32(params.count);
+            stats[0] = partial[0] / f32(inner);
         }
         return;
     }
@@ -47,7 +65,7 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(local_invocation_
     var word = 0u;
     for (var b = 0u; b < 32u; b++) {
         let c = index * 32u + b;
-        if (c < params.count && values[c] > threshold) {
+        if (c < params.count && values[c] > threshold && !shadowed(c)) {
             word |= 1u << b;
         }
     }

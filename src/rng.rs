@@ -3,7 +3,11 @@
 //! anywhere: [`Rng`] (xoshiro256++ seeded through SplitMix64) for scenes,
 //! training and tests, and the bare [`SplitMix64`] that RANSAC and pair
 //! selection draw from (one word of state, cheap to make per call). Both
-//! step the same [`splitmix64`]. Not for cryptography.
+//! step the same [`splitmix64`]. And [`pcg4d`], a counter-based generator
+//! (a hash of four 32-bit words) that the GPU trainer's kernels evaluate in
+//! WGSL (shaders/nerf_counter_rng.wgsl) bit for bit as here: a draw depends
+//! only on its key, so thousands of invocations draw without sharing state.
+//! Not for cryptography.
 
 /// xoshiro256++ (Blackman and Vigna), state filled by SplitMix64 from one seed.
 #[derive(Debug, Clone)]
@@ -102,6 +106,37 @@ impl Rng {
     }
 }
 
+/// Jarzynski and Olano's `pcg4d` (JCGT 2020, "Hash Functions for GPU
+/// Rendering"): four 32-bit words of key to four of output, in 32-bit
+/// wrapping arithmetic (the same on every target and in WGSL).
+pub fn pcg4d(key: [u32; 4]) -> [u32; 4] {
+    let mut v = key.map(|k| k.wrapping_mul(1_664_525).wrapping_add(1_013_904_223));
+    let mix = |v: &mut [u32; 4]| {
+        v[0] = v[0].wrapping_add(v[1].wrapping_mul(v[3]));
+        v[1] = v[1].wrapping_add(v[2].wrapping_mul(v[0]));
+        v[2] = v[2].wrapping_add(v[0].wrapping_mul(v[1]));
+        v[3] = v[3].wrapping_add(v[1].wrapping_mul(v[2]));
+    };
+    mix(&mut v);
+    for x in &mut v {
+        *x ^= *x >> 16;
+    }
+    mix(&mut v);
+    v
+}
+
+/// Distinct streams of one seed: `pcg4d` keyed by (index, counter, the
+/// seed's low word plus `stream` times the golden ratio, its high word).
+pub fn counter_draw(seed: u64, stream: u32, index: u32, counter: u32) -> [u32; 4] {
+    pcg4d([index, counter, (seed as u32).wrapping_add(stream.wrapping_mul(0x9E37_79B9)), (seed >> 32) as u32])
+}
+
+/// A word of [`pcg4d`] as a float in [0, 1): its top 24 bits, exactly
+/// representable, so WGSL's `f32(x >> 8u) / 16777216.0` gives the same value.
+pub fn unit_f32(x: u32) -> f32 {
+    (x >> 8) as f32 * (1.0 / 16_777_216.0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -152,5 +187,27 @@ mod tests {
             c
         });
         assert!(counts.iter().all(|&c| (c as f64 / N as f64 - 1.0 / 3.0).abs() < MOMENT_TOL), "{counts:?}");
+    }
+
+    #[test]
+    fn counter_draws_are_uniform_keyed_and_distinct_per_stream() {
+        // The first word over many counters fills 16 buckets evenly (chi-square, 15 dof).
+        let mut buckets = [0u32; 16];
+        for i in 0..32_000u32 {
+            buckets[(counter_draw(5, 0, i, 3)[0] >> 28) as usize] += 1;
+        }
+        let expected = 2000.0;
+        let chi2: f64 = buckets.iter().map(|&b| (b as f64 - expected).powi(2) / expected).sum();
+        assert!(chi2 < 40.0, "chi-square {chi2:.1} over {buckets:?}");
+        // A neighbouring index, counter, stream or seed changes every word.
+        let base = counter_draw(5, 0, 10, 3);
+        for other in
+            [counter_draw(5, 0, 11, 3), counter_draw(5, 0, 10, 4), counter_draw(5, 1, 10, 3), counter_draw(6, 0, 10, 3)]
+        {
+            assert!(base.iter().zip(&other).all(|(a, b)| a != b), "{base:?} vs {other:?}");
+        }
+        assert_eq!(counter_draw(5, 0, 10, 3), base);
+        assert_eq!(unit_f32(u32::MAX), 16_777_215.0 / 16_777_216.0);
+        assert_eq!(unit_f32(255), 0.0);
     }
 }

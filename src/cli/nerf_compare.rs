@@ -128,7 +128,8 @@ pub fn run(args: &CompareArgs) -> Result<String> {
     let (mut trained, mut samples, mut next) = (0.0, 0usize, 0);
     while next < marks.len() {
         let clock = Instant::now();
-        samples += pollster::block_on(trainer.step())?.samples;
+        // Four steps a read-back, as the page runs them.
+        samples += pollster::block_on(trainer.steps(4))?.samples;
         trained += clock.elapsed().as_secs_f64();
         if trained >= marks[next] {
             let model = pollster::block_on(trainer.snapshot())?;
@@ -141,6 +142,27 @@ pub fn run(args: &CompareArgs) -> Result<String> {
             });
             next += 1;
         }
+    }
+
+    // One more step, profiled kernel by kernel: the next lever to pull.
+    trainer.set_profiling(true);
+    let profiled = pollster::block_on(trainer.steps(1))?;
+    let how = if trainer.profiles_by_timestamps() { "timestamp queries" } else { "the wall clock, stage by stage" };
+    let stages = trainer.last_profile().unwrap_or(&[]).to_vec();
+    let total: f64 = stages.iter().map(|(_, s)| s).sum();
+    let mut profile = format!(
+        "GPU step profile ({how}): {:.1} ms for {} rays, {} samples (capacity {})\n",
+        total * 1e3,
+        profiled.rays,
+        profiled.samples,
+        trainer.sample_capacity()
+    );
+    for (name, seconds) in &stages {
+        profile.push_str(&format!(
+            "  {name:<32} {:>8.2} ms {:>5.1} %\n",
+            seconds * 1e3,
+            100.0 * seconds / total.max(1e-12)
+        ));
     }
 
     let mut out = format!(
@@ -157,5 +179,6 @@ pub fn run(args: &CompareArgs) -> Result<String> {
             row.path, row.seconds, row.steps, row.samples_per_second, row.psnr
         ));
     }
+    out.push_str(&profile);
     Ok(out)
 }

@@ -70,10 +70,14 @@ impl GpuContext {
             .map_err(|err| Error::GpuUnavailable { detail: err.to_string() })?;
         let info = adapter.get_info();
         let limits = adapter.limits();
+        // Timestamps between kernels where the adapter has them (natively;
+        // `bench nerf --gpu` profiles with them), nothing else optional.
+        let timestamps = wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS;
         let (device, queue) = adapter
             .request_device(&wgpu::DeviceDescriptor {
                 label: Some("instant3d"),
                 required_limits: limits.clone(),
+                required_features: adapter.features() & timestamps,
                 ..Default::default()
             })
             .await

@@ -280,11 +280,17 @@ pub struct TrainTally {
 
 impl TrainTally {
     pub fn add(&mut self, step: &StepReport) {
-        self.steps += 1;
-        self.loss_sum += step.loss;
-        self.rays += step.rays;
-        self.samples += step.samples;
-        self.learning_rate = step.learning_rate;
+        self.add_steps(step, 1);
+    }
+
+    /// A report that stands for `steps` steps: its loss their mean, its rays
+    /// and samples their sums (the GPU trainer's `steps`).
+    pub fn add_steps(&mut self, report: &StepReport, steps: usize) {
+        self.steps += steps;
+        self.loss_sum += report.loss * steps as f64;
+        self.rays += report.rays;
+        self.samples += report.samples;
+        self.learning_rate = report.learning_rate;
     }
 
     pub fn steps(&self) -> usize {

@@ -61,13 +61,30 @@ pub fn page_train_options() -> TrainOptions {
 /// orbit view and the mesh then show the innermost cascade only. Measured
 /// on the sample, natively: 20.15 dB on the held-out photo after 600 steps
 /// against 17.69 dB with the plain box, at 176k instead of 99k samples/s.
-/// (The WebGPU trainer has no cascades and trains on the object's box.)
+/// The WebGPU trainer trains on the same cube with the same cascades.
 pub const PAGE_AABB_SCALE: f64 = 4.0;
 
 /// The CPU trainer's settings: [`page_train_options`] for a cube
 /// [`PAGE_AABB_SCALE`] times the object's box, with occupancy cascades.
 pub fn page_cpu_train_options() -> TrainOptions {
     page_train_options().with_aabb_scale(PAGE_AABB_SCALE)
+}
+
+/// The WebGPU trainer's settings: the CPU's cube, cascades and march, with
+/// batches sized for a GPU: instant-ngp's 2^18 samples a step (within the
+/// adapter's limits, [`crate::nerf::gpu::compact::sample_capacity`]) and up
+/// to 2^14 rays; on a software adapter (SwiftShader, lavapipe), which runs
+/// the kernels on the CPU's cores, the CPU trainer's 2^14 samples and 1,024 rays.
+pub fn page_gpu_train_options(software: bool) -> TrainOptions {
+    let mut options = page_cpu_train_options();
+    if software {
+        options.samples_per_batch = 1 << 14;
+        options.rays_per_batch = 1024;
+    } else {
+        options.samples_per_batch = crate::nerf::gpu::trainer::GPU_SAMPLES_PER_BATCH as usize;
+        options.rays_per_batch = 1 << 14;
+    }
+    options
 }
 
 /// What training needs from a reconstruction.

@@ -21,21 +21,19 @@ use crate::nerf::gpu::limits::choose_table_size;
 use crate::nerf::gpu::trainer::GpuTrainer;
 use crate::nerf::trainer::{PartialGradients, ShareTracer, SharedStep, Stopwatch, TrainReport, TrainTally, TrainView};
 use crate::nerf::weights::{self, Model};
+use crate::nerf::SceneBox;
 use crate::session::radiance::{
-    backdrop_note, page_cpu_train_options, page_mesh, page_train_options, render_mesh, render_model, render_model_tile,
-    undistorted, FieldTiles, InnermostGrid, OrbitShot, Plateau, RadianceInputs, RadianceTrainer, Tile, PAGE_AABB_SCALE,
+    backdrop_note, page_cpu_train_options, page_gpu_train_options, page_mesh, render_mesh, render_model,
+    render_model_tile, undistorted, FieldTiles, InnermostGrid, OrbitShot, Plateau, RadianceInputs, RadianceTrainer,
+    Tile, PAGE_AABB_SCALE,
 };
 use crate::view::model::DisplayFrame;
 
 /// GPU memory the page lets the field's state take (parameters, gradients
 /// and Adam); mobile browsers cap WebGPU near 1 GB in all.
 const GPU_STATE_BUDGET: u64 = 256 << 20;
-/// Rays a GPU step: the GPU sampler gives every ray its full slot count, so
-/// the batch buffers grow with this.
-const GPU_RAYS_PER_STEP: usize = 1024;
-/// On a software adapter (SwiftShader, lavapipe) a step of that size takes
-/// minutes; this many rays keep a step to seconds there.
-const SOFTWARE_GPU_RAYS_PER_STEP: usize = 128;
+/// Training steps the GPU runs between two reads of their tallies.
+const GPU_STEPS_PER_READ: usize = 4;
 
 /// The tiles of `size` pixels that cover a `width` x `height` frame, centre
 /// first ([`crate::session::radiance::tiles_centre_first`]), as flat
@@ -218,7 +216,7 @@ async fn start_gpu(
     gpu_state_bytes: Option<u64>,
 ) -> Result<(GpuRadiance, String, bool)> {
     let gpu = GpuContext::request().await?;
-    let mut options = page_train_options();
+    let mut options = page_gpu_train_options(gpu.report.is_software);
     cap_table(&mut options, max_log2_table);
     options.background = inputs.backdrop;
     let choice = choose_table_size(
@@ -227,12 +225,14 @@ async fn start_gpu(
         gpu_state_bytes.map_or(GPU_STATE_BUDGET, |b| b.min(GPU_STATE_BUDGET)),
     )?;
     options.field.grid.log2_table_size = choice.log2_table_size;
-    options.rays_per_batch = if gpu.report.is_software { SOFTWARE_GPU_RAYS_PER_STEP } else { GPU_RAYS_PER_STEP };
     let views: Vec<TrainView> = inputs.views.iter().map(undistorted).collect();
-    let trainer = GpuTrainer::new(&gpu, &options, inputs.scene, views).await?;
+    let scene = SceneBox::new(inputs.scene.centre, inputs.scene.side * PAGE_AABB_SCALE)?;
+    let trainer = GpuTrainer::new(&gpu, &options, scene, views).await?;
     let note = format!(
-        "WebGPU, {} rays a step, {} on {}; {}; {}",
+        "WebGPU, up to {} rays and {} samples a step (compacted), {} occupancy cascades over a cube {PAGE_AABB_SCALE} times the points' box, {} on {}; {}; {}",
         options.rays_per_batch,
+        trainer.sample_capacity(),
+        options.occupancy.cascades,
         choice,
         gpu.report,
         inputs.resolution,
@@ -361,8 +361,10 @@ impl Radiance {
                 Field::Gpu(g) => {
                     let clock = Stopwatch::start();
                     let mut tally = TrainTally::default();
+                    // A few steps a read-back: the GPU runs ahead of the tab meanwhile.
                     while tally.steps() == 0 || clock.seconds() * 1000.0 < ms {
-                        tally.add(&g.trainer.step().await.map_err(js)?);
+                        let steps = GPU_STEPS_PER_READ;
+                        tally.add_steps(&g.trainer.steps(steps).await.map_err(js)?, steps);
                     }
                     let seconds = clock.seconds();
                     let occupied = g.trainer.occupied_fraction().await.unwrap_or(1.0);
@@ -604,7 +606,11 @@ impl Radiance {
                 Field::Cpu(t) => t.render(&shot, background()).map_err(js)?,
                 Field::Gpu(g) => {
                     let (camera, pose) = g.frame.world_camera(shot.eye, shot.target, shot.fov_y, width, height);
-                    g.trainer.render_view(&camera, &pose, width, height, background()).await.map_err(js)?.to_rgba8()
+                    g.trainer
+                        .render_view_innermost(&camera, &pose, width, height, background())
+                        .await
+                        .map_err(js)?
+                        .to_rgba8()
                 }
                 Field::Opened(model, frame, innermost) => {
                     render_model(model, innermost, frame, &shot, background()).map_err(js)?
@@ -641,7 +647,7 @@ impl Radiance {
                 Field::Gpu(g) => {
                     let (camera, pose) = shot.camera(&g.frame, tile);
                     g.trainer
-                        .render_view(&camera, &pose, tile.width, tile.height, background())
+                        .render_view_innermost(&camera, &pose, tile.width, tile.height, background())
                         .await
                         .map_err(js)?
                         .to_rgba8()
@@ -716,7 +722,8 @@ impl Radiance {
                 let image = match &state.field {
                     Field::Cpu(t) => t.render(&shot, background()).map_err(js)?,
                     Field::Gpu(g) => {
-                        g.trainer.render_view(&camera, &pose, width, height, background()).await.map_err(js)?.to_rgba8()
+                        let image = g.trainer.render_view_innermost(&camera, &pose, width, height, background());
+                        image.await.map_err(js)?.to_rgba8()
                     }
                     Field::Opened(model, frame, innermost) => {
                         render_model(model, innermost, frame, &shot, background()).map_err(js)?

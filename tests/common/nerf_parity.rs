@@ -1,5 +1,5 @@
 //! The NeRF kernels' parity checks against their CPU twins, shared by the
-//! native suite (tests/gpu_nerf.rs, on lavapipe with downlevel limits) and
+//! native suite (tests/gpu_nerf.rs, on lavapipe with WebGPU's default limits) and
 //! the browser suite (tests/web.rs, on the browser's WebGPU): each takes a
 //! device and the compiled kernels and asserts the stated tolerances.
 #![allow(dead_code)]
@@ -260,43 +260,207 @@ pub async fn ray_generation_and_occupancy_sampler_match_cpu(gpu: &GpuContext, ke
     .unwrap();
     let march =
         MarchOptions { step: 3f32.sqrt() / 128.0, max_samples: 300, min_transmittance: 1e-4, ..Default::default() };
-    let spec = nerf_gpu::march::SampleSpec {
-        max_samples: 300,
-        step: march.step,
-        min_transmittance: march.min_transmittance,
-        occupancy_resolution: 32,
-    };
     let jitters: Vec<f32> = jobs.iter().map(|j| j.jitter).collect();
-    let gpu_samples = nerf_gpu::march::sample(gpu, kernels, &spec, &grid, &cpu_rays, &jitters).await.unwrap();
+    let (same, total, worst) = check_sampler(gpu, kernels, &field, &grid, &march, &cpu_rays, &jitters, 30).await;
+    println!("sampler: {same} of {} rays with the same samples ({total} samples), worst position or step difference {worst:e}", cpu_rays.len());
+    // Rays through the ball's middle take ~44 samples, most rays graze or miss it.
+    assert!(total > 5 * cpu_rays.len(), "too few samples ({total}): the rays missed the ball");
+
+    // With background: three cascades (the innermost a quarter of the cube)
+    // and cone-angle steps, as `TrainOptions::with_aabb_scale` sets them: a
+    // dense ball in the middle and a slab of density near one face.
+    let options = OccupancyOptions { resolution: 32, cascades: 3, warmup_steps: 1, ..Default::default() };
+    let mut grid = OccupancyGrid::new(&options).unwrap();
+    let scene_density = |p: [f32; 3]| {
+        let r2 = p.iter().map(|x| (x - 0.5) * (x - 0.5)).sum::<f32>();
+        if r2 < 0.08 * 0.08 || p[0] < 0.15 {
+            50.0
+        } else {
+            0.0
+        }
+    };
+    grid.maybe_update(0, &scene_density, 0.01, &mut rng, 1);
+    let march = MarchOptions {
+        step: 3f32.sqrt() / 512.0,
+        max_step: 3f32.sqrt() / 128.0,
+        cone_angle: 1.0 / 256.0,
+        max_samples: 600,
+        min_transmittance: 1e-4,
+    };
+    let (same, total, worst) = check_sampler(gpu, kernels, &field, &grid, &march, &cpu_rays, &jitters, 20).await;
+    println!(
+        "sampler with 3 cascades and cone steps: {same} of {} rays alike ({total} samples), worst difference {worst:e}",
+        cpu_rays.len()
+    );
+    assert!(total > 5 * cpu_rays.len(), "too few samples ({total}) with cascades");
+}
+
+/// Marches `rays` on the CPU and on the GPU (both sampler passes and the
+/// scan): returns the rays sampled alike, the CPU's samples and the worst
+/// position or step difference; asserts that nearly all agree and that
+/// some ray takes more than `deep` samples and some none.
+#[allow(clippy::too_many_arguments)]
+async fn check_sampler(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    field: &Field,
+    grid: &OccupancyGrid,
+    march: &MarchOptions,
+    rays: &[Ray],
+    jitters: &[f32],
+    deep: usize,
+) -> (usize, usize, f32) {
+    let spec = nerf_gpu::march::SampleSpec::new(march, &grid.options, march.max_samples as u32);
+    let gpu_samples = nerf_gpu::march::sample(gpu, kernels, &spec, grid, rays, jitters).await.unwrap();
     let mut scratch = RayScratch::default();
     let (mut same, mut total_samples, mut worst) = (0, 0, 0.0f32);
-    for ((ray, jitter), gpu_positions) in cpu_rays.iter().zip(&jitters).zip(&gpu_samples) {
-        let out = march_ray(&field, &grid, ray, &march, *jitter, [0.0; 3], &mut scratch);
+    for ((ray, jitter), gpu_rows) in rays.iter().zip(jitters).zip(&gpu_samples) {
+        let out = march_ray(field, grid, ray, march, *jitter, [0.0; 3], &mut scratch);
         // This field is nearly transparent, so the CPU never stops early and
         // both must take exactly the same samples.
         assert!(out.transmittance > march.min_transmittance);
         total_samples += scratch.positions.len();
-        if scratch.positions.len() == gpu_positions.len() {
+        if scratch.positions.len() == gpu_rows.len() {
             same += 1;
-            for (c, g) in scratch.positions.iter().zip(gpu_positions) {
-                worst = worst.max(worst_abs(c, g));
+            for ((c, dt), g) in scratch.positions.iter().zip(&scratch.dts).zip(gpu_rows) {
+                worst = worst.max(worst_abs(c, &g[..3])).max((dt - g[3]).abs());
             }
         }
     }
-    println!("sampler: {same} of {} rays with the same samples ({total_samples} samples), worst position difference {worst:e}", cpu_rays.len());
-    // Rays through the ball's middle take ~44 samples, most rays graze or miss it.
-    assert!(total_samples > 5 * cpu_rays.len(), "too few samples ({total_samples}): the rays missed the ball");
-    assert!(gpu_samples.iter().any(|s| s.len() > 30) && gpu_samples.iter().any(|s| s.is_empty()));
-    // A skip that lands within f32 error of a cell face may differ; on these rays none did.
-    assert!(same as f64 >= 0.99 * cpu_rays.len() as f64, "only {same} rays sampled alike");
+    assert!(gpu_samples.iter().any(|s| s.len() > deep) && gpu_samples.iter().any(|s| s.is_empty()));
+    // A skip that lands within f32 error of a cell face may differ; on these rays at most 1 % do.
+    assert!(same as f64 >= 0.99 * rays.len() as f64, "only {same} of {} rays sampled alike", rays.len());
     assert!(worst <= 2e-5, "sample positions: worst difference {worst}");
+    (same, total_samples, worst)
+}
+
+/// The GPU's ray draws (`nerf_ray_draw`) against their CPU twin
+/// (`draws::draw_ray`, then `SceneBox::ray_through_pixel`): the same photo,
+/// pixel, background and jitter bit for bit, and targets fetched from the
+/// resident photos, with and without a fixed background.
+pub async fn ray_draws_match_cpu(gpu: &GpuContext, kernels: &NerfKernels) {
+    let (cameras, scene) = ring_views(4);
+    let mut rng = Rng::new(21);
+    let views: Vec<instant3d::nerf::TrainView> = cameras
+        .iter()
+        .enumerate()
+        .map(|(i, (camera, pose))| {
+            // Photos of different sizes (the camera scaled to each), alpha included.
+            let (w, h) = (32 - 4 * i as u32, 32 - 2 * i as u32);
+            let camera = camera.scaled(w as f64 / 32.0, w, h);
+            let rgba = (0..w * h * 4).map(|_| rng.below(256) as u8).collect();
+            instant3d::nerf::TrainView {
+                camera,
+                cam_from_world: *pose,
+                image: instant3d::io::image::DecodedImage { width: w, height: h, rgba },
+            }
+        })
+        .collect();
+    let sizes: Vec<(u32, u32)> = views.iter().map(|v| (v.image.width, v.image.height)).collect();
+    let texel = |v: usize, x: u32, y: u32| {
+        let image = &views[v].image;
+        let at = ((y * image.width + x) * 4) as usize;
+        [image.rgba[at], image.rgba[at + 1], image.rgba[at + 2], image.rgba[at + 3]]
+    };
+    for (seed, step, background) in [(3u64, 0u32, None), (1 << 40 | 7, 12345, Some([0.25f32, 0.5, 1.0]))] {
+        let n = 700;
+        let gpu_rays =
+            nerf_gpu::draws::draw_rays(gpu, kernels, &views, &scene, n, seed, step, background).await.unwrap();
+        let (mut worst_ray, mut worst_target, mut seen) = (0.0f32, 0.0f32, [false; 4]);
+        for (r, g) in gpu_rays.iter().enumerate() {
+            let d = nerf_gpu::draws::draw_ray(seed, step, r as u32, &sizes, background, texel);
+            seen[d.view as usize] = true;
+            let view = &views[d.view as usize];
+            let pixel = nalgebra::Vector2::new(d.pixel[0] as f64, d.pixel[1] as f64);
+            let ray = scene.ray_through_pixel(&view.camera, &view.cam_from_world, pixel);
+            assert_eq!(g[0][3], d.jitter, "ray {r}: jitter");
+            assert_eq!(&g[2][..3], &d.background, "ray {r}: background");
+            worst_ray = worst_ray.max(worst_abs(&ray.origin, &g[0][..3])).max(worst_abs(&ray.dir, &g[1][..3]));
+            worst_target = worst_target.max(worst_abs(&d.target, &g[3][..3]));
+        }
+        println!("ray draws (seed {seed}, step {step}): worst ray difference {worst_ray:e}, target {worst_target:e}");
+        assert!(seen.iter().all(|s| *s), "every photo is drawn from: {seen:?}");
+        assert!(worst_ray <= 2e-6, "rays: worst difference {worst_ray}");
+        assert!(worst_target <= 1e-6, "targets: worst difference {worst_target}");
+    }
+}
+
+/// The batch scan (`nerf_batch_scan`) against `compact::pack_spans`: the
+/// same first slots, drops and header, including the indirect arguments.
+pub async fn batch_scan_matches_cpu(gpu: &GpuContext, kernels: &NerfKernels) {
+    use nerf_gpu::compact::{pack_spans, scan};
+    let mut rng = Rng::new(22);
+    for (n, most, capacity) in [(1000usize, 40u64, 64 * 1024u32), (3000, 200, 128 * 1024), (7, 0, 1024)] {
+        let counts: Vec<u32> = (0..n).map(|_| if most == 0 { 0 } else { rng.below(most + 1) as u32 }).collect();
+        let (levels, per_chunk) = (16, 1176);
+        let (gpu_packed, header) = scan(gpu, kernels, &counts, capacity, levels, per_chunk).await.unwrap();
+        let cpu = pack_spans(&counts, capacity);
+        assert_eq!(gpu_packed, cpu, "{n} rays of up to {most} samples into {capacity}");
+        let chunks = cpu.padded / 1024;
+        assert_eq!(&header[4..7], &[cpu.padded * levels / 64, 1, 1]);
+        assert_eq!(&header[8..11], &[cpu.padded / 64, 1, 1]);
+        assert_eq!(&header[12..15], &[(per_chunk * chunks).div_ceil(64), 1, 1]);
+        assert_eq!(header[16], chunks);
+        println!("scan of {n} rays: {} live samples, padded {}, {} dropped", cpu.live, cpu.padded, cpu.dropped);
+    }
+    // The second case overflows its capacity on purpose.
+    let counts: Vec<u32> = (0..3000).map(|i| 50 + (i % 7) as u32).collect();
+    let (gpu_packed, _) = scan(gpu, kernels, &counts, 64 * 1024, 16, 1176).await.unwrap();
+    assert_eq!(gpu_packed, pack_spans(&counts, 64 * 1024));
+    assert!(gpu_packed.dropped > 1000 && gpu_packed.live <= 64 * 1024);
+}
+
+/// The occupancy update's draws on the GPU (`nerf_occupancy_points`)
+/// against `draws::occupancy_points`: the same cells and points, for a full
+/// update and a partial one (uniform cells and cells among the occupied),
+/// over two cascades, whose covered cells are skipped.
+pub async fn occupancy_draws_match_cpu(gpu: &GpuContext, kernels: &NerfKernels) {
+    use nerf_gpu::draws::{draw_occupancy_points, occupancy_points, UpdateCells, SKIP};
+    let options = OccupancyOptions { resolution: 8, cascades: 2, ..Default::default() };
+    let cells = 2 * 8 * 8 * 8;
+    let mut rng = Rng::new(23);
+    // About one cell in five occupied, none where the inner cascade covers
+    // the outer one (the grid never sets those).
+    let covered = |c: usize| c >= 512 && [c % 8, c / 8 % 8, c / 64 % 8].iter().all(|k| (2..6).contains(k));
+    let mut bits = vec![0u32; cells / 32];
+    for c in 0..cells {
+        if rng.chance(0.2) && !covered(c) {
+            bits[c / 32] |= 1 << (c % 32);
+        }
+    }
+    for (update, which) in [(0u32, UpdateCells::All), (5, UpdateCells::Partial(300))] {
+        let gpu_rows = draw_occupancy_points(gpu, kernels, 99, update, which, &options, &bits).await.unwrap();
+        let cpu_rows = occupancy_points(99, update, which, &options, &bits);
+        assert_eq!(gpu_rows.len(), cpu_rows.len());
+        let mut worst = 0.0f32;
+        for (g, c) in gpu_rows.iter().zip(&cpu_rows) {
+            assert_eq!(g[3], c[3], "{which:?}: cells differ");
+            let (gp, cp) = (g.map(f32::from_bits), c.map(f32::from_bits));
+            worst = worst.max(worst_abs(&gp[..3], &cp[..3]));
+        }
+        let skipped = cpu_rows.iter().filter(|r| r[3] == SKIP).count();
+        println!(
+            "occupancy draws {which:?}: {} rows, {skipped} skipped, worst point difference {worst:e}",
+            cpu_rows.len()
+        );
+        assert!(worst <= 1e-6, "points: worst difference {worst}");
+        match which {
+            // The outer cascade's middle (4^3 cells) is covered by the inner one.
+            UpdateCells::All => assert_eq!(skipped, 64),
+            UpdateCells::Partial(n) => {
+                let among = &cpu_rows[n as usize..];
+                assert!(among.iter().all(|r| r[3] != SKIP && bits[r[3] as usize / 32] >> (r[3] % 32) & 1 == 1));
+            }
+        }
+    }
 }
 
 pub async fn compositing_loss_and_backward_match_cpu(gpu: &GpuContext, kernels: &NerfKernels) {
     let mut rng = Rng::new(6);
     let n_rays = 300;
-    let spec =
-        nerf_gpu::march::SampleSpec { max_samples: 48, step: 0.05, min_transmittance: 1e-4, occupancy_resolution: 1 };
+    let march = MarchOptions { step: 0.05, max_samples: 48, min_transmittance: 1e-4, ..Default::default() };
+    let occupancy = OccupancyOptions { resolution: 2, ..Default::default() };
+    let spec = nerf_gpu::march::SampleSpec::new(&march, &occupancy, 48);
     // Every third ray is nearly opaque, so compositing must stop where the CPU marcher does.
     let samples: Vec<Vec<(f32, [f32; 3])>> = (0..n_rays)
         .map(|r| {
@@ -308,6 +472,10 @@ pub async fn compositing_loss_and_backward_match_cpu(gpu: &GpuContext, kernels: 
     let backgrounds: Vec<[f32; 3]> = (0..n_rays).map(|_| [0; 3].map(|_| rng.next_f64() as f32)).collect();
     let targets: Vec<[f32; 3]> = (0..n_rays).map(|_| [0; 3].map(|_| rng.next_f64() as f32)).collect();
     let gpu_out = nerf_gpu::march::composite(gpu, kernels, &spec, &samples, &backgrounds, &targets).await.unwrap();
+    // The termination pass (`nerf_ray_terminate`) counts the samples compositing uses.
+    let with_dt: Vec<Vec<(f32, f32)>> =
+        samples.iter().map(|r| r.iter().map(|(s, _)| (*s, spec.step)).collect()).collect();
+    let gpu_used = nerf_gpu::march::terminate(gpu, kernels, &spec, &with_dt).await.unwrap();
     let scale = 2.0 / (3.0 * n_rays as f32);
     let (mut worst_c, mut worst_d, mut stopped) = (0.0f32, 0.0f32, 0);
     for r in 0..n_rays {
@@ -322,6 +490,8 @@ pub async fn compositing_loss_and_backward_match_cpu(gpu: &GpuContext, kernels: 
             used += 1;
         }
         stopped += (used < samples[r].len()) as usize;
+        assert_eq!(gpu_used[r] as usize, used, "ray {r}: samples used");
+        assert_eq!(nerf_gpu::march::samples_used(&with_dt[r], spec.min_transmittance) as usize, used);
         let sigmas: Vec<f32> = samples[r][..used].iter().map(|s| s.0).collect();
         let rgbs: Vec<[f32; 3]> = samples[r][..used].iter().map(|s| s.1).collect();
         let dts = vec![spec.step; used];
@@ -636,4 +806,83 @@ pub async fn a_short_gpu_training_run_reaches_the_cpu_psnr(gpu: &GpuContext, _ke
     );
     let cpu_occupied = cpu.occupancy.occupied_fraction();
     assert!((occupied - cpu_occupied).abs() < 0.02, "occupied: GPU {occupied}, CPU {cpu_occupied}");
+}
+
+/// Background cascades on the GPU path (issue 18): the sphere's ring in a
+/// cube twice the object's box, with `with_aabb_scale`'s two cascades and
+/// cone-angle steps, trains on the GPU (the loss falls, the held-out view
+/// gains), the occupancy grid it keeps has both cascades, and the GPU's
+/// renders through the whole grid and through the innermost cascade only
+/// (the page's orbit view) match the CPU renderer on the downloaded field
+/// and grid.
+pub async fn cascaded_gpu_training_learns_and_renders_like_the_cpu(gpu: &GpuContext, _kernels: &NerfKernels) {
+    use instant3d::nerf::eval::{psnr, render_view, RgbImage};
+    use instant3d::nerf::{SceneBox, TrainView};
+    let origin = nalgebra::Vector3::zeros();
+    let views: Vec<TrainView> = instant3d::synthetic::scene::camera_ring(12, 2.6, 1.2, &origin)
+        .into_iter()
+        .map(|cam_from_world| TrainView {
+            camera: sphere::camera(),
+            cam_from_world,
+            image: sphere::render(&sphere::camera(), &cam_from_world),
+        })
+        .collect();
+    let scene = SceneBox::new(origin, 4.0).unwrap();
+    let held_out = instant3d::synthetic::scene::camera_ring(12, 2.6, 1.5, &origin)[3];
+    let truth = RgbImage::from_rgba_over(&sphere::render(&sphere::camera(), &held_out), [1.0; 3]);
+    let mut options = sphere_options().with_aabb_scale(2.0);
+    assert_eq!(options.occupancy.cascades, 2);
+    assert!(options.march.cone_angle > 0.0);
+    // Small enough for lavapipe: 32^3 cells a cascade, 128 rays a step.
+    options.occupancy.resolution = 32;
+    options.occupancy.full_updates = 1;
+    options.occupancy.cells_per_update = 2048;
+    options.rays_per_batch = 128;
+    options.samples_per_batch = 0;
+    let mut trainer = nerf_gpu::trainer::GpuTrainer::new(gpu, &options, scene, views).await.unwrap();
+    let render = |model: &instant3d::nerf::weights::Model, grid: &OccupancyGrid| {
+        render_view(
+            &model.field,
+            grid,
+            &scene,
+            &sphere::camera(),
+            &held_out,
+            sphere::SIDE_PX,
+            sphere::SIDE_PX,
+            [1.0; 3],
+            &options.march,
+            2,
+        )
+        .unwrap()
+    };
+    let untrained = psnr(
+        &trainer.render_view(&sphere::camera(), &held_out, sphere::SIDE_PX, sphere::SIDE_PX, [1.0; 3]).await.unwrap(),
+        &truth,
+    )
+    .unwrap();
+    let first = trainer.steps(4).await.unwrap();
+    let last = trainer.steps(6).await.unwrap();
+    let model = trainer.snapshot().await.unwrap();
+    assert_eq!(model.occupancy.cascades(), 2);
+    let whole =
+        trainer.render_view(&sphere::camera(), &held_out, sphere::SIDE_PX, sphere::SIDE_PX, [1.0; 3]).await.unwrap();
+    let inner = trainer
+        .render_view_innermost(&sphere::camera(), &held_out, sphere::SIDE_PX, sphere::SIDE_PX, [1.0; 3])
+        .await
+        .unwrap();
+    let cpu_whole = render(&model, &model.occupancy);
+    let cpu_inner = render(&model, &model.occupancy.innermost_only());
+    let (worst_whole, worst_inner) = (worst_abs(&whole.rgb, &cpu_whole.rgb), worst_abs(&inner.rgb, &cpu_inner.rgb));
+    let trained = psnr(&whole, &truth).unwrap();
+    println!(
+        "cascaded GPU run, {} steps: loss {:.4} -> {:.4}, held-out {untrained:.2} -> {trained:.2} dB; occupied {:.3}; GPU vs CPU render worst difference {worst_whole:e} (whole grid), {worst_inner:e} (innermost cascade)",
+        trainer.steps_done(),
+        first.loss,
+        last.loss,
+        model.occupancy.occupied_fraction()
+    );
+    assert!(last.loss < first.loss, "the cascaded GPU run did not learn: loss {} -> {}", first.loss, last.loss);
+    assert!(trained > untrained + 1.0, "held-out {untrained:.2} -> {trained:.2} dB");
+    // The marcher can differ only where a skip lands within f32 error of a cell face.
+    assert!(worst_whole <= 1e-3 && worst_inner <= 1e-3, "renders differ: {worst_whole} {worst_inner}");
 }

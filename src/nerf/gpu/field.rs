@@ -10,7 +10,7 @@
 //! alone. Mean-loss gradients of one step stay far below that. The parity
 //! test measures the result against the CPU's f32 sums.
 
-use super::{read, storage_buffer, storage_from, uniform_words, NerfKernels};
+use super::{read, storage_buffer, storage_from, uniform_words, Launch, NerfKernels, WORKGROUP_SIZE};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::nerf::field::Field;
@@ -149,8 +149,25 @@ pub fn record_encode(
     n: u32,
     enc_stride: u32,
 ) {
+    let launch = Launch::Threads(n * field.levels.len() as u32);
+    record_encode_launch(gpu, kernels, field, encoder, positions, enc, n, enc_stride, launch);
+}
+
+/// [`record_encode`] for up to `n` samples, launched as `launch` says (a
+/// compacted batch: indirectly, over its live samples).
+pub fn record_encode_launch(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    field: &GpuField,
+    encoder: &mut wgpu::CommandEncoder,
+    positions: &wgpu::Buffer,
+    enc: &wgpu::Buffer,
+    n: u32,
+    enc_stride: u32,
+    launch: Launch,
+) {
     let uniform = field.hash_uniform(n, enc_stride, 0);
-    kernels.hash_encode.record(gpu, encoder, &uniform, &[&field.params, positions, enc], n * field.levels.len() as u32);
+    kernels.hash_encode.record_launch(gpu, encoder, &uniform, &[&field.params, positions, enc], launch, WORKGROUP_SIZE);
 }
 
 /// Records the table backward for `n` samples whose d loss / d encoding
@@ -166,14 +183,25 @@ pub fn record_backward(
     n: u32,
     d_stride: u32,
 ) {
+    let launch = Launch::Threads(n * field.levels.len() as u32);
+    record_backward_launch(gpu, kernels, field, encoder, positions, deltas, n, d_stride, launch);
+}
+
+/// [`record_backward`] launched as `launch` says.
+pub fn record_backward_launch(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    field: &GpuField,
+    encoder: &mut wgpu::CommandEncoder,
+    positions: &wgpu::Buffer,
+    deltas: &wgpu::Buffer,
+    n: u32,
+    d_stride: u32,
+    launch: Launch,
+) {
     let uniform = field.hash_uniform(n, d_stride, HASH_GRAD_SCALE.to_bits());
-    kernels.hash_backward.record(
-        gpu,
-        encoder,
-        &uniform,
-        &[positions, deltas, &field.grad_fixed],
-        n * field.levels.len() as u32,
-    );
+    let buffers = [positions, deltas, &field.grad_fixed];
+    kernels.hash_backward.record_launch(gpu, encoder, &uniform, &buffers, launch, WORKGROUP_SIZE);
     let convert = uniform_words(&[field.layout.table_len as u32, (1.0 / HASH_GRAD_SCALE).to_bits()]);
     kernels.fixed_to_float.record(
         gpu,

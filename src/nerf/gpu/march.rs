@@ -1,8 +1,9 @@
 //! Rays and volume rendering on the GPU: ray generation for pinhole views,
-//! the occupancy-skipping sampler, compositing forward, the loss, and
-//! compositing backward. Each ray owns `max_samples` consecutive sample
-//! slots (no compaction yet), so the per-sample kernels run over
-//! `rays x max_samples` slots and unused slots carry zero gradient.
+//! the occupancy-skipping sampler (with the CPU's cascades and cone-angle
+//! steps), compositing forward, the loss, and compositing backward. Each
+//! ray owns a span of sample slots (first, count) that the sampler and
+//! [`super::compact`] pack one after another; each sample carries its own
+//! step `dt` (position row `w`).
 
 use super::{read, storage_buffer, storage_from, uniform_words, NerfKernels};
 use crate::error::{Error, Result};
@@ -95,13 +96,45 @@ pub fn record_ray_gen(
     kernels.ray_gen.record(gpu, encoder, &uniform_words(&[n_rays, n_views]), &[views, jobs, rays], n_rays);
 }
 
-/// Sampler settings shared by the per-ray kernels.
+/// Sampler settings shared by the per-ray kernels: the CPU's
+/// [`crate::nerf::render::MarchOptions`] and occupancy grid shape.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SampleSpec {
     pub max_samples: u32,
     pub step: f32,
     pub min_transmittance: f32,
     pub occupancy_resolution: u32,
+    pub cascades: u32,
+    pub cone_angle: f32,
+    pub max_step: f32,
+}
+
+impl SampleSpec {
+    /// The march of `march` through a grid of `occupancy`, at most `max_samples` a ray.
+    pub fn new(
+        march: &crate::nerf::render::MarchOptions,
+        occupancy: &crate::nerf::occupancy::OccupancyOptions,
+        max_samples: u32,
+    ) -> Self {
+        Self {
+            max_samples,
+            step: march.step,
+            min_transmittance: march.min_transmittance,
+            occupancy_resolution: occupancy.resolution as u32,
+            cascades: occupancy.cascades as u32,
+            cone_angle: march.cone_angle,
+            max_step: march.max_step,
+        }
+    }
+}
+
+/// The sampler's two launches: [`SamplerPass::Count`] writes each ray's
+/// sample count into its span; after [`super::compact::record_scan`],
+/// [`SamplerPass::Write`] writes the samples into the span's slots.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SamplerPass {
+    Count,
+    Write,
 }
 
 pub fn record_sampler(
@@ -111,16 +144,57 @@ pub fn record_sampler(
     spec: &SampleSpec,
     rays: &wgpu::Buffer,
     bits: &wgpu::Buffer,
+    spans: &wgpu::Buffer,
     positions: &wgpu::Buffer,
-    counts: &wgpu::Buffer,
+    dirs: &wgpu::Buffer,
     n_rays: u32,
+    pass: SamplerPass,
 ) {
-    let uniform = uniform_words(&[n_rays, spec.max_samples, spec.occupancy_resolution, spec.step.to_bits()]);
-    kernels.sampler.record(gpu, encoder, &uniform, &[rays, bits, positions, counts], n_rays);
+    let uniform = uniform_words(&[
+        n_rays,
+        spec.max_samples,
+        spec.occupancy_resolution,
+        spec.cascades,
+        spec.step.to_bits(),
+        spec.cone_angle.to_bits(),
+        spec.max_step.to_bits(),
+        (pass == SamplerPass::Write) as u32,
+    ]);
+    kernels.sampler.record(gpu, encoder, &uniform, &[rays, bits, spans, positions, dirs], n_rays);
 }
 
 fn composite_uniform(spec: &SampleSpec, n_rays: u32) -> Vec<u8> {
-    uniform_words(&[n_rays, spec.max_samples, spec.step.to_bits(), spec.min_transmittance.to_bits()])
+    uniform_words(&[n_rays, spec.min_transmittance.to_bits()])
+}
+
+/// CPU twin of `nerf_ray_terminate`: how many of a ray's samples
+/// `(sigma, dt)` compositing uses before its transmittance falls to `min_transmittance`.
+pub fn samples_used(samples: &[(f32, f32)], min_transmittance: f32) -> u32 {
+    let mut transmittance = 1.0f32;
+    let mut used = 0;
+    for (sigma, dt) in samples {
+        if transmittance <= min_transmittance {
+            break;
+        }
+        let alpha = 1.0 - (-sigma * dt).exp();
+        transmittance *= 1.0 - alpha;
+        used += 1;
+    }
+    used
+}
+
+/// Records the termination pass: each ray's count cut to the samples compositing uses.
+pub fn record_terminate(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    encoder: &mut wgpu::CommandEncoder,
+    spec: &SampleSpec,
+    spans: &wgpu::Buffer,
+    record: &wgpu::Buffer,
+    positions: &wgpu::Buffer,
+    n_rays: u32,
+) {
+    kernels.ray_terminate.record(gpu, encoder, &composite_uniform(spec, n_rays), &[spans, record, positions], n_rays);
 }
 
 /// Compositing forward then the loss (scale 2 / (3 n), the mean's) into `out`.
@@ -130,8 +204,9 @@ pub fn record_composite_and_loss(
     encoder: &mut wgpu::CommandEncoder,
     spec: &SampleSpec,
     rays: &wgpu::Buffer,
-    counts: &wgpu::Buffer,
+    spans: &wgpu::Buffer,
     record: &wgpu::Buffer,
+    positions: &wgpu::Buffer,
     out: &wgpu::Buffer,
     n_rays: u32,
 ) {
@@ -139,11 +214,11 @@ pub fn record_composite_and_loss(
         gpu,
         encoder,
         &composite_uniform(spec, n_rays),
-        &[rays, counts, record, out],
+        &[rays, spans, record, positions, out],
         n_rays,
     );
     let scale = 2.0 / (3.0 * n_rays as f32);
-    kernels.loss.record(gpu, encoder, &uniform_words(&[n_rays, scale.to_bits()]), &[rays, out], n_rays);
+    kernels.loss.record(gpu, encoder, &uniform_words(&[n_rays, scale.to_bits()]), &[rays, spans, out], n_rays);
 }
 
 pub fn record_composite_backward(
@@ -151,9 +226,10 @@ pub fn record_composite_backward(
     kernels: &NerfKernels,
     encoder: &mut wgpu::CommandEncoder,
     spec: &SampleSpec,
-    counts: &wgpu::Buffer,
+    spans: &wgpu::Buffer,
     record: &wgpu::Buffer,
     out: &wgpu::Buffer,
+    positions: &wgpu::Buffer,
     d_samples: &wgpu::Buffer,
     n_rays: u32,
 ) {
@@ -161,7 +237,7 @@ pub fn record_composite_backward(
         gpu,
         encoder,
         &composite_uniform(spec, n_rays),
-        &[counts, record, out, d_samples],
+        &[spans, record, out, positions, d_samples],
         n_rays,
     );
 }
@@ -198,7 +274,8 @@ pub async fn generate_rays(
         .collect())
 }
 
-/// GPU twin of the sampling part of `march_ray`: each ray's sample positions.
+/// GPU twin of the sampling part of `march_ray`: each ray's samples
+/// (position and step), through both sampler passes and the scan.
 pub async fn sample(
     gpu: &GpuContext,
     kernels: &NerfKernels,
@@ -206,24 +283,59 @@ pub async fn sample(
     grid: &OccupancyGrid,
     rays: &[Ray],
     jitters: &[f32],
-) -> Result<Vec<Vec<[f32; 3]>>> {
+) -> Result<Vec<Vec<[f32; 4]>>> {
     let n = rays.len();
+    let chunk = super::mlp::WEIGHT_CHUNK_LEN as usize;
+    let capacity = (n * spec.max_samples as usize).div_ceil(chunk) * chunk;
     let rays_buffer = storage_from(gpu, "nerf rays", &ray_rows(rays, jitters, &[], &[]))?;
     let bits = storage_from(gpu, "nerf occupancy bits", &occupancy_words(grid))?;
-    let positions = storage_buffer(gpu, "nerf positions", (n * spec.max_samples as usize * 16) as u64)?;
-    let counts = storage_buffer(gpu, "nerf counts", (n * 4) as u64)?;
+    let positions = storage_buffer(gpu, "nerf positions", (capacity * 16) as u64)?;
+    let dirs = storage_buffer(gpu, "nerf sample directions", (capacity * 16) as u64)?;
+    let spans = storage_buffer(gpu, "nerf spans", (n * 8) as u64)?;
+    let header = super::compact::header_buffer(gpu, "nerf batch header");
     let scope = ErrorScope::push(&gpu.device);
     let mut encoder = gpu.device.create_command_encoder(&Default::default());
-    record_sampler(gpu, kernels, &mut encoder, spec, &rays_buffer, &bits, &positions, &counts, n as u32);
+    let (b, s) = (&rays_buffer, spec);
+    record_sampler(gpu, kernels, &mut encoder, s, b, &bits, &spans, &positions, &dirs, n as u32, SamplerPass::Count);
+    super::compact::record_scan(gpu, kernels, &mut encoder, &spans, &header, n as u32, capacity as u32, 1, 1);
+    record_sampler(gpu, kernels, &mut encoder, s, b, &bits, &spans, &positions, &dirs, n as u32, SamplerPass::Write);
     gpu.queue.submit([encoder.finish()]);
     scope.check("sampler").await?;
-    let counts: Vec<u32> = read(gpu, &counts, n).await?;
-    let rows: Vec<[f32; 4]> = read(gpu, &positions, n * spec.max_samples as usize).await?;
-    Ok(counts
-        .iter()
-        .enumerate()
-        .map(|(r, &c)| rows[r * spec.max_samples as usize..][..c as usize].iter().map(|p| [p[0], p[1], p[2]]).collect())
-        .collect())
+    let spans: Vec<[u32; 2]> = read(gpu, &spans, n).await?;
+    let rows: Vec<[f32; 4]> = read(gpu, &positions, capacity).await?;
+    Ok(spans.iter().map(|&[first, count]| rows[first as usize..][..count as usize].to_vec()).collect())
+}
+
+/// GPU twin of [`samples_used`] for rays of samples `(sigma, dt)`.
+pub async fn terminate(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    spec: &SampleSpec,
+    samples: &[Vec<(f32, f32)>],
+) -> Result<Vec<u32>> {
+    let n = samples.len();
+    let mut spans = Vec::with_capacity(n);
+    let (mut record, mut positions) = (Vec::new(), Vec::new());
+    for ray in samples {
+        spans.push([positions.len() as u32, ray.len() as u32]);
+        for (sigma, dt) in ray {
+            record.push(*sigma);
+            record.extend([0.0; super::mlp::RECORD_LEN - 1]);
+            positions.push([0.0, 0.0, 0.0, *dt]);
+        }
+    }
+    record.push(0.0);
+    positions.push([0.0; 4]);
+    let spans = storage_from(gpu, "nerf spans", &spans)?;
+    let record = storage_from(gpu, "nerf records", &record)?;
+    let positions = storage_from(gpu, "nerf positions", &positions)?;
+    let scope = ErrorScope::push(&gpu.device);
+    let mut encoder = gpu.device.create_command_encoder(&Default::default());
+    record_terminate(gpu, kernels, &mut encoder, spec, &spans, &record, &positions, n as u32);
+    gpu.queue.submit([encoder.finish()]);
+    scope.check("ray termination").await?;
+    let spans: Vec<[u32; 2]> = read(gpu, &spans, n).await?;
+    Ok(spans.iter().map(|s| s[1]).collect())
 }
 
 /// What compositing a ray gave: colour, transmittance, squared error,
@@ -256,8 +368,9 @@ pub async fn composite(
     }
     let dummy = vec![Ray { origin: [0.0; 3], dir: [0.0, 0.0, 1.0] }; n];
     let rays = storage_from(gpu, "nerf rays", &ray_rows(&dummy, &[], backgrounds, targets))?;
-    let counts: Vec<u32> = samples.iter().map(|s| s.len() as u32).collect();
-    let counts = storage_from(gpu, "nerf counts", &counts)?;
+    let spans: Vec<[u32; 2]> = samples.iter().enumerate().map(|(r, s)| [(r * max) as u32, s.len() as u32]).collect();
+    let spans = storage_from(gpu, "nerf spans", &spans)?;
+    let positions = storage_from(gpu, "nerf positions", &vec![[0.0, 0.0, 0.0, spec.step]; n * max])?;
     let mut record = vec![0f32; n * max * super::mlp::RECORD_LEN];
     for (r, ray) in samples.iter().enumerate() {
         for (i, (sigma, rgb)) in ray.iter().enumerate() {
@@ -271,8 +384,9 @@ pub async fn composite(
     let d_samples = storage_buffer(gpu, "nerf d samples", (n * max * 16) as u64)?;
     let scope = ErrorScope::push(&gpu.device);
     let mut encoder = gpu.device.create_command_encoder(&Default::default());
-    record_composite_and_loss(gpu, kernels, &mut encoder, spec, &rays, &counts, &record, &out, n as u32);
-    record_composite_backward(gpu, kernels, &mut encoder, spec, &counts, &record, &out, &d_samples, n as u32);
+    let (p, d) = (&positions, &d_samples);
+    record_composite_and_loss(gpu, kernels, &mut encoder, spec, &rays, &spans, &record, p, &out, n as u32);
+    record_composite_backward(gpu, kernels, &mut encoder, spec, &spans, &record, &out, p, d, n as u32);
     gpu.queue.submit([encoder.finish()]);
     scope.check("compositing").await?;
     let out: Vec<[f32; 4]> = read(gpu, &out, n * 2).await?;

@@ -14,7 +14,7 @@
 //! arrays (64 floats a layer). A group with no live sample skips the network.
 
 use super::field::{position_rows, record_backward as record_hash_backward, record_encode, GpuField, ParamLayout};
-use super::{read, storage_buffer, storage_from, uniform_words, NerfKernels};
+use super::{read, storage_buffer, storage_from, uniform_words, Launch, NerfKernels, WORKGROUP_SIZE};
 use crate::error::{Error, Result};
 use crate::gpu::{ErrorScope, GpuContext};
 use crate::nerf::encoding::SH_DEGREE4_DIM;
@@ -113,8 +113,43 @@ pub fn record_forward(
         dir.divisor,
         dir.stride,
         dir.row,
+        0,
     ]);
     kernels.mlp_forward.record(gpu, encoder, &uniform, &[&field.params, enc, dirs, record], n);
+}
+
+/// [`record_forward`] over a compacted batch: up to `n` samples, launched
+/// over the live ones (`header`, [`super::compact`]), one direction (and dt)
+/// a sample; with `density_only`, the density net alone, writing sigma.
+pub fn record_forward_compacted(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    field: &GpuField,
+    encoder: &mut wgpu::CommandEncoder,
+    enc: &wgpu::Buffer,
+    enc_stride: u32,
+    dirs: &wgpu::Buffer,
+    record: &wgpu::Buffer,
+    n: u32,
+    header: &wgpu::Buffer,
+    density_only: bool,
+) {
+    let l = field.layout;
+    let d = DirIndex::PER_SAMPLE;
+    let uniform = uniform_words(&[
+        n,
+        l.encoding_dim as u32,
+        enc_stride,
+        l.density_offset as u32,
+        l.colour_offset as u32,
+        d.divisor,
+        d.stride,
+        d.row,
+        density_only as u32,
+    ]);
+    let launch = Launch::Indirect(header, super::compact::MLP_ARGS);
+    let buffers = [&field.params, enc, dirs, record];
+    kernels.mlp_forward.record_launch(gpu, encoder, &uniform, &buffers, launch, WORKGROUP_SIZE);
 }
 
 /// Backward through both MLPs for `n` samples given d loss / d (sigma, rgb)
@@ -133,16 +168,54 @@ pub fn record_backward(
     partials: &wgpu::Buffer,
     n: u32,
 ) {
+    record_backward_launch(gpu, kernels, field, encoder, enc, enc_stride, record, d_out, deltas, partials, n, None);
+}
+
+/// [`record_backward`] over a compacted batch (`header`): every launch over
+/// its live samples, the weight gradients over its chunks.
+pub fn record_backward_launch(
+    gpu: &GpuContext,
+    kernels: &NerfKernels,
+    field: &GpuField,
+    encoder: &mut wgpu::CommandEncoder,
+    enc: &wgpu::Buffer,
+    enc_stride: u32,
+    record: &wgpu::Buffer,
+    d_out: &wgpu::Buffer,
+    deltas: &wgpu::Buffer,
+    partials: &wgpu::Buffer,
+    n: u32,
+    header: Option<&wgpu::Buffer>,
+) {
+    use super::compact::{MLP_ARGS, WEIGHT_GRAD_ARGS};
     let l = field.layout;
-    let uniform = uniform_words(&[n, l.encoding_dim as u32, l.density_offset as u32, l.colour_offset as u32]);
-    kernels.mlp_backward.record(gpu, encoder, &uniform, &[&field.params, record, d_out, deltas], n);
     let per_chunk = weight_grad_invocations(l.encoding_dim);
-    let n_weights = (l.total - l.density_offset) as u32;
     let chunks = weight_chunks(n);
+    let (backward, weight_grad) = match header {
+        Some(h) => (Launch::Indirect(h, MLP_ARGS), Launch::Indirect(h, WEIGHT_GRAD_ARGS)),
+        None => (Launch::Threads(n), Launch::Threads(per_chunk * chunks)),
+    };
+    let uniform = uniform_words(&[n, l.encoding_dim as u32, l.density_offset as u32, l.colour_offset as u32]);
+    let buffers = [&field.params, record, d_out, deltas];
+    kernels.mlp_backward.record_launch(gpu, encoder, &uniform, &buffers, backward, WORKGROUP_SIZE);
+    let n_weights = (l.total - l.density_offset) as u32;
     let uniform = uniform_words(&[n, l.encoding_dim as u32, enc_stride, WEIGHT_CHUNK_LEN, per_chunk, n_weights]);
-    kernels.mlp_weight_grad.record(gpu, encoder, &uniform, &[enc, record, deltas, partials], per_chunk * chunks);
-    let uniform = uniform_words(&[n_weights, chunks, l.density_offset as u32]);
-    kernels.mlp_weight_reduce.record(gpu, encoder, &uniform, &[partials, &field.grads], n_weights);
+    let buffers = [enc, record, deltas, partials];
+    kernels.mlp_weight_grad.record_launch(gpu, encoder, &uniform, &buffers, weight_grad, WORKGROUP_SIZE);
+    // Without a header the reduce binds `partials` there too, unread.
+    let uniform = uniform_words(&[n_weights, chunks, l.density_offset as u32, header.is_some() as u32]);
+    kernels.mlp_weight_reduce.record(
+        gpu,
+        encoder,
+        &uniform,
+        &[partials, &field.grads, header.unwrap_or(partials)],
+        n_weights,
+    );
+}
+
+/// Invocations of the weight gradients per chunk of samples (what the batch scan needs).
+pub fn weight_grad_invocations_for(field: &GpuField) -> u32 {
+    weight_grad_invocations(field.layout.encoding_dim)
 }
 
 /// The SH direction rows for per-sample directions.

@@ -3,8 +3,9 @@
 //! test against its CPU twin (tests/gpu_nerf.rs).
 //!
 //! Data lives in a few flat GPU buffers so that every kernel stays within
-//! wgpu's downlevel defaults (at most 4 storage buffers a stage, 16 KiB
-//! uniforms, 16352 bytes of workgroup memory, 256 invocations a group):
+//! the limits every WebGPU adapter guarantees (`wgpu::Limits::default()`:
+//! at most 8 storage buffers a stage, 128 MiB a binding, 16 KiB uniforms,
+//! 16384 bytes of workgroup memory, 256 invocations a group):
 //!
 //! - `params`: every trainable float, hash table first, then the density
 //!   and colour MLPs (the CPU [`crate::nerf::Field`] layout, concatenated);
@@ -13,7 +14,14 @@
 //!   for backward ([`mlp::RECORD_LEN`] floats), and a delta row of the
 //!   backward pass ([`mlp::DELTA_LEN`] floats); per chunk of samples, a
 //!   row of partial MLP weight gradients.
-//! - per ray: origin/dir/background/target, a sample count, an output row.
+//! - per ray: origin/dir/background/target, a span of sample slots (first,
+//!   count), an output row. A training step is compacted ([`compact`]): the
+//!   sampler counts each ray's samples, a prefix sum gives each ray its
+//!   first slot, and every per-sample kernel is dispatched indirectly over
+//!   the live samples only (rounded up to whole weight-gradient chunks).
+//! - the photos, resident as RGBA8 words: rays, pixels, jitter and
+//!   backgrounds are drawn in WGSL by a counter-based generator ([`draws`]),
+//!   so a step uploads nothing and the CPU reads its tallies every few steps.
 //!
 //! Hash-table gradients are scattered by many samples into the same
 //! entries, and WGSL has no float atomics: [`field`] accumulates them as
@@ -27,6 +35,8 @@
 #![allow(clippy::too_many_arguments)]
 
 pub mod bench;
+pub mod compact;
+pub mod draws;
 pub mod field;
 pub mod limits;
 pub mod march;
@@ -37,8 +47,18 @@ pub mod trainer;
 use crate::error::{Error, Result};
 use crate::gpu::{dispatch_grid, shaders, upload_buffer, ErrorScope, GpuContext};
 
-/// Invocations per workgroup of every NeRF kernel (within the downlevel 256).
+/// Invocations per workgroup of the NeRF kernels (within WebGPU's 256), but
+/// for the one-workgroup scans, which say their own.
 pub const WORKGROUP_SIZE: u32 = 64;
+
+/// How a kernel is launched: over a count of invocations known when it is
+/// recorded, or with workgroup counts the GPU wrote into a buffer (at this
+/// byte offset) earlier in the same step.
+#[derive(Clone, Copy)]
+pub enum Launch<'a> {
+    Threads(u32),
+    Indirect(&'a wgpu::Buffer, u64),
+}
 
 /// A compiled compute kernel (entry point `main`, bindings 0.. of group 0).
 pub struct Kernel {
@@ -71,6 +91,19 @@ impl Kernel {
         buffers: &[&wgpu::Buffer],
         invocations: u32,
     ) {
+        self.record_launch(gpu, encoder, uniform, buffers, Launch::Threads(invocations), WORKGROUP_SIZE);
+    }
+
+    /// [`Kernel::record`] for any [`Launch`], with `group_size` invocations a workgroup.
+    pub fn record_launch(
+        &self,
+        gpu: &GpuContext,
+        encoder: &mut wgpu::CommandEncoder,
+        uniform: &[u8],
+        buffers: &[&wgpu::Buffer],
+        launch: Launch,
+        group_size: u32,
+    ) {
         let device = &gpu.device;
         let uniform = upload_buffer(device, &gpu.queue, self.label, uniform, wgpu::BufferUsages::UNIFORM);
         let mut entries = vec![wgpu::BindGroupEntry { binding: 0, resource: uniform.as_entire_binding() }];
@@ -85,12 +118,17 @@ impl Kernel {
             layout: &self.pipeline.get_bind_group_layout(0),
             entries: &entries,
         });
-        let groups = dispatch_grid(invocations, WORKGROUP_SIZE, gpu.report.max_compute_workgroups_per_dimension);
         let mut pass = encoder
             .begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(self.label), timestamp_writes: None });
         pass.set_pipeline(&self.pipeline);
         pass.set_bind_group(0, &bind_group, &[]);
-        pass.dispatch_workgroups(groups.0, groups.1, 1);
+        match launch {
+            Launch::Threads(invocations) => {
+                let groups = dispatch_grid(invocations, group_size, gpu.report.max_compute_workgroups_per_dimension);
+                pass.dispatch_workgroups(groups.0, groups.1, 1);
+            }
+            Launch::Indirect(buffer, offset) => pass.dispatch_workgroups_indirect(buffer, offset),
+        }
     }
 
     /// One dispatch, submitted and checked on its own (what parity tests use).
@@ -120,7 +158,12 @@ pub struct NerfKernels {
     pub mlp_weight_grad: Kernel,
     pub mlp_weight_reduce: Kernel,
     pub ray_gen: Kernel,
+    pub ray_draw: Kernel,
     pub sampler: Kernel,
+    pub ray_terminate: Kernel,
+    pub batch_scan: Kernel,
+    pub batch_tail: Kernel,
+    pub batch_stats: Kernel,
     pub composite_forward: Kernel,
     pub loss: Kernel,
     pub composite_backward: Kernel,
@@ -128,6 +171,7 @@ pub struct NerfKernels {
     pub density_max: Kernel,
     pub occupancy_decay: Kernel,
     pub occupancy_bits: Kernel,
+    pub occupancy_points: Kernel,
 }
 
 impl NerfKernels {
@@ -144,7 +188,12 @@ impl NerfKernels {
             mlp_weight_grad: Kernel::new(d, "nerf_mlp_weight_grad", shaders::NERF_MLP_WEIGHT_GRAD),
             mlp_weight_reduce: Kernel::new(d, "nerf_mlp_weight_reduce", shaders::NERF_MLP_WEIGHT_REDUCE),
             ray_gen: Kernel::new(d, "nerf_ray_gen", shaders::NERF_RAY_GEN),
+            ray_draw: Kernel::new(d, "nerf_ray_draw", shaders::NERF_RAY_DRAW),
             sampler: Kernel::new(d, "nerf_sampler", shaders::NERF_SAMPLER),
+            ray_terminate: Kernel::new(d, "nerf_ray_terminate", shaders::NERF_RAY_TERMINATE),
+            batch_scan: Kernel::new(d, "nerf_batch_scan", shaders::NERF_BATCH_SCAN),
+            batch_tail: Kernel::new(d, "nerf_batch_tail", shaders::NERF_BATCH_TAIL),
+            batch_stats: Kernel::new(d, "nerf_batch_stats", shaders::NERF_BATCH_STATS),
             composite_forward: Kernel::new(d, "nerf_composite_forward", shaders::NERF_COMPOSITE_FORWARD),
             loss: Kernel::new(d, "nerf_loss", shaders::NERF_LOSS),
             composite_backward: Kernel::new(d, "nerf_composite_backward", shaders::NERF_COMPOSITE_BACKWARD),
@@ -152,6 +201,7 @@ impl NerfKernels {
             density_max: Kernel::new(d, "nerf_density_max", shaders::NERF_DENSITY_MAX),
             occupancy_decay: Kernel::new(d, "nerf_occupancy_decay", shaders::NERF_OCCUPANCY_DECAY),
             occupancy_bits: Kernel::new(d, "nerf_occupancy_bits", shaders::NERF_OCCUPANCY_BITS),
+            occupancy_points: Kernel::new(d, "nerf_occupancy_points", shaders::NERF_OCCUPANCY_POINTS),
         };
         scope.check("compiling the NeRF kernels").await?;
         Ok(kernels)

@@ -1,9 +1,10 @@
 //! Adam and the occupancy-grid update on the GPU. Adam runs over the whole
 //! flat parameter buffer at once (table and MLPs share beta, eps and the
 //! learning rate, as on the CPU). The occupancy update keeps the CPU's
-//! schedule and its random choice of cells (drawn on the CPU, so both paths
-//! evaluate the same points); the GPU evaluates the density there, decays
-//! and maxes the values, reduces the mean and rebuilds the bits.
+//! schedule; its cells and points are drawn on the GPU
+//! ([`super::draws::record_occupancy_points`]) or, in the parity tests,
+//! given; the GPU evaluates the density there, decays and maxes the values,
+//! reduces the innermost cascade's mean and rebuilds the bits.
 
 use super::field::{GpuField, MAX_LEVELS};
 use super::{read, storage_buffer, storage_from, uniform_words, NerfKernels};
@@ -70,9 +71,11 @@ pub async fn adam(
     read(gpu, &p, params.len()).await
 }
 
-/// The occupancy grid on the GPU: values (f32 per cell), bits, mean.
+/// The occupancy grid on the GPU: values (f32 per cell, cascade after
+/// cascade as on the CPU), bits, mean.
 pub struct GpuOccupancy {
     pub resolution: u32,
+    pub cascades: u32,
     pub cells: u32,
     pub values: wgpu::Buffer,
     pub bits: wgpu::Buffer,
@@ -81,12 +84,12 @@ pub struct GpuOccupancy {
 
 impl GpuOccupancy {
     /// Every cell occupied, values zero (the CPU grid before its first update).
-    pub fn new(gpu: &GpuContext, resolution: usize) -> Result<Self> {
-        let cells = resolution.pow(3);
+    pub fn new(gpu: &GpuContext, resolution: usize, cascades: usize) -> Result<Self> {
+        let cells = resolution.pow(3) * cascades;
         let values = storage_buffer(gpu, "nerf occupancy values", cells as u64 * 4)?;
         let bits = storage_from(gpu, "nerf occupancy bits", &vec![u32::MAX; cells.div_ceil(32)])?;
         let stats = storage_buffer(gpu, "nerf occupancy mean", 16)?;
-        Ok(Self { resolution: resolution as u32, cells: cells as u32, values, bits, stats })
+        Ok(Self { resolution: resolution as u32, cascades: cascades as u32, cells: cells as u32, values, bits, stats })
     }
 
     pub async fn read_bits(&self, gpu: &GpuContext) -> Result<Vec<u32>> {
@@ -129,22 +132,22 @@ pub fn record_occupancy_update(
     kernels.occupancy_bits.record(
         gpu,
         encoder,
-        &uniform_words(&[grid.cells, 0, threshold.to_bits()]),
+        &uniform_words(&[grid.cells, 0, threshold.to_bits(), grid.resolution]),
         &[&grid.values, &grid.stats, &grid.bits],
         64,
     );
     kernels.occupancy_bits.record(
         gpu,
         encoder,
-        &uniform_words(&[grid.cells, 1, threshold.to_bits()]),
+        &uniform_words(&[grid.cells, 1, threshold.to_bits(), grid.resolution]),
         &[&grid.values, &grid.stats, &grid.bits],
         grid.cells.div_ceil(32),
     );
 }
 
-/// Rows for [`record_occupancy_update`]: each point with its cell.
-pub fn occupancy_points(cells: &[usize], points: &[[f32; 3]]) -> Vec<[f32; 4]> {
-    cells.iter().zip(points).map(|(c, p)| [p[0], p[1], p[2], f32::from_bits(*c as u32)]).collect()
+/// Rows for [`record_occupancy_update`]: each point (f32 bits) with its cell.
+pub fn occupancy_points(cells: &[usize], points: &[[f32; 3]]) -> Vec<[u32; 4]> {
+    cells.iter().zip(points).map(|(c, p)| [p[0].to_bits(), p[1].to_bits(), p[2].to_bits(), *c as u32]).collect()
 }
 
 /// GPU twin of a sequence of grid updates on a fixed field: each update is
@@ -161,7 +164,7 @@ pub async fn occupancy_updates(
     threshold: f32,
 ) -> Result<(Vec<f32>, Vec<u32>)> {
     let gpu_field = GpuField::upload(gpu, field)?;
-    let grid = GpuOccupancy::new(gpu, resolution)?;
+    let grid = GpuOccupancy::new(gpu, resolution, 1)?;
     let scope = ErrorScope::push(&gpu.device);
     let mut buffers = Vec::new();
     let mut encoder = gpu.device.create_command_encoder(&Default::default());
