@@ -28,6 +28,8 @@ let engine = null;
 // or the mesh waits for the slice in progress instead of colliding with it.
 
 const SLICE_MS = 400;
+// With WebGPU and no ?nerf= choice, each path trains this long at the start, timed.
+const MEASURE_MS = 3000;
 const MOVING_PX = 64;
 const REST_AFTER_MS = 350;
 // A moving frame aims at this many milliseconds: with the camera hops and
@@ -438,7 +440,44 @@ async function trainLoop() {
   viewLoop().catch((err) => worker.report(err));
 }
 
-async function startField(from, preferGpu, maxSteps) {
+/**
+ * Trains `field` on `backend` for MEASURE_MS after a first untimed slice
+ * (pipelines compile, the pool gets the weights): its rays a second.
+ */
+async function timeField(field, backend) {
+  nerf.field = field;
+  nerf.backend = backend;
+  await trainSlice(SLICE_MS);
+  const report = await trainSlice(MEASURE_MS);
+  return report.raysPerSecond;
+}
+
+/**
+ * The path that trains faster here, by training on each for a few seconds
+ * (rays a second: both fit one photo pixel a ray): resolves to the field
+ * kept, its backend and a sentence saying why. The other field is freed.
+ */
+async function fasterField(makeFrom) {
+  const gpuField = await Radiance.start(makeFrom(), true);
+  const gpuInfo = gpuField.info();
+  if (gpuInfo.backend !== 'webgpu') return { field: gpuField, info: gpuInfo, why: '' };
+  const gpuRays = await timeField(gpuField, 'webgpu');
+  const cpuField = await Radiance.start(makeFrom(), false);
+  const cpuRays = await timeField(cpuField, 'cpu');
+  const gpuWins = gpuRays > cpuRays;
+  (gpuWins ? cpuField : gpuField).free();
+  sharing.field = null;
+  const [field, info] = gpuWins ? [gpuField, gpuInfo] : [cpuField, cpuField.info()];
+  const rate = (r) => `${Math.round(r).toLocaleString('en')} rays/s`;
+  const why = `trains on ${gpuWins ? 'WebGPU' : 'the CPU'}, the faster here: WebGPU${gpuInfo.software ? ' (a software adapter)' : ''} ${rate(gpuRays)}, the CPU ${rate(cpuRays)}, timed for ${MEASURE_MS / 1000} s each`;
+  return { field, info, why };
+}
+
+/**
+ * @param {() => any} makeFrom  the RadianceStart to begin from (called once a field)
+ * @param {'webgpu'|'cpu'|'measure'} path  WebGPU where it can take the field, the CPU, or whichever trains faster
+ */
+async function startField(makeFrom, path, maxSteps) {
   nerf.field = null;
   nerf.fieldVersion += 1;
   sharing.failed = '';
@@ -455,17 +494,24 @@ async function startField(from, preferGpu, maxSteps) {
   nerf.maxSteps = maxSteps;
   nerf.budgetSeconds = TRAIN_BUDGET_S;
   post({ type: 'radiance-starting' });
-  const field = await Radiance.start(from, preferGpu);
-  const info = field.info();
+  let field, info, why = '';
+  if (path === 'measure') {
+    ({ field, info, why } = await fasterField(makeFrom));
+  } else {
+    field = await Radiance.start(makeFrom(), path === 'webgpu');
+    info = field.info();
+  }
   nerf.field = field;
   nerf.backend = info.backend;
-  nerf.note = info.note;
+  nerf.note = why ? `${why}. ${info.note}` : info.note;
   // The preview before the tiles: a software adapter renders a few thousand rays a second.
   nerf.restPx = info.backend === 'webgpu' ? (info.software ? MOVING_PX : 256) : 160;
   // Nor is a software adapter asked for full-size frames.
   nerf.refine = !(info.backend === 'webgpu' && info.software);
   nerf.trainedSeconds = 0;
-  post({ type: 'radiance-started', backend: info.backend, note: info.note, notice: info.notice, home: info.home ? Array.from(info.home) : null });
+  // A measured choice explains itself in the note; the CPU field's own notice would say there is no WebGPU.
+  const notice = why ? '' : info.notice;
+  post({ type: 'radiance-started', backend: info.backend, note: nerf.note, notice, home: info.home ? Array.from(info.home) : null });
   if (info.backend === 'file') {
     post({ type: 'radiance-trained', stepsDone: 0, psnr: null, opened: true });
     await withField(() => drawView(true));
@@ -736,7 +782,7 @@ const worker = serveMessages(async (/** @type {import('./protocol.js').ToCompute
       try {
         // No step count: training stops on a plateau of the held-out score or its time budget.
         nerf.refineAfterS = message.refineAfter || REFINE_AFTER_S;
-        await startField(engine.radiance_start(), Boolean(message.gpu), message.maxSteps || Infinity);
+        await startField(() => engine.radiance_start(), message.path || 'cpu', message.maxSteps || Infinity);
       } catch (err) {
         if (has_panicked()) throw err;
         post({ type: 'radiance-failed', message: errorText(err) });
@@ -830,7 +876,7 @@ const worker = serveMessages(async (/** @type {import('./protocol.js').ToCompute
       post({ type: 'opened', name: message.name, summary });
       if (summary.radiance) {
         try {
-          await startField(engine.opened_radiance(), false, 0);
+          await startField(() => engine.opened_radiance(), 'cpu', 0);
         } catch (err) {
           if (has_panicked()) throw err;
           post({ type: 'radiance-failed', message: errorText(err) });

@@ -708,11 +708,14 @@ function onReconstructed(summary) {
   capture.onReconstructed(summary);
   downloadsEl.hidden = false;
   if (NERF_MODE !== 'off' && summary.registered >= 2) {
-    // A software WebGPU adapter (no GPU driver) trains far slower than the
-    // CPU path, so it is used only when asked for (?nerf=gpu).
-    const gpu = state.backend === 'webgpu' && (NERF_MODE === 'gpu' || (NERF_MODE === 'auto' && !softwareAdapter));
-    if (state.backend === 'webgpu' && !gpu && softwareAdapter) log('WebGPU is a software adapter here, so the radiance field trains on the CPU, which is faster (add ?nerf=gpu to the address to use WebGPU anyway)');
-    computeWorker.postMessage({ type: 'radiance-start', gpu, maxSteps: NERF_STEPS || undefined, refineAfter: REFINE_AFTER || undefined });
+    // With WebGPU the compute worker trains a few seconds on each path and
+    // keeps the faster (a software adapter is usually the slower); ?nerf=gpu
+    // or ?nerf=cpu says which instead.
+    let path = 'cpu';
+    if (state.backend === 'webgpu' && NERF_MODE === 'gpu') path = 'webgpu';
+    else if (state.backend === 'webgpu' && NERF_MODE === 'auto') path = 'measure';
+    if (path === 'measure') log(`Radiance field: timing WebGPU${softwareAdapter ? ' (a software adapter)' : ''} and the CPU for a few seconds each, to train on the faster`);
+    computeWorker.postMessage({ type: 'radiance-start', path, maxSteps: NERF_STEPS || undefined, refineAfter: REFINE_AFTER || undefined });
   }
 }
 

@@ -24,7 +24,7 @@
 /** @typedef {{ type: 'match-pairs', run: number, start: number, end: number }} MatchPairs */
 /** @typedef {{ type: 'pair-results', run: number, bytes: ArrayBuffer }} PairResults */
 /** @typedef {{ type: 'reconstruct-planned' }} ReconstructPlanned */
-/** @typedef {{ type: 'radiance-start', gpu: boolean, maxSteps?: number, refineAfter?: number }} RadianceStart */
+/** @typedef {{ type: 'radiance-start', path: 'webgpu'|'cpu'|'measure', maxSteps?: number, refineAfter?: number }} RadianceStart */
 /** @typedef {{ type: 'radiance-pause' }} RadiancePause */
 /** @typedef {{ type: 'radiance-resume', more: boolean, moreSteps: number }} RadianceResume */
 /** @typedef {{ type: 'view-camera', camera: Camera }} ViewCamera */

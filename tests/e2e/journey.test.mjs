@@ -44,11 +44,12 @@ for (const webgpu of [true, false]) {
     // Where the time goes, for the suite's budget: each phase's end, in seconds from the start.
     const phase = (what) => console.log(`journey ${mode}: ${what} at ${((Date.now() - started) / 1000).toFixed(1)} s`);
     try {
-      // SwiftShader's WebGPU trains ~100x slower than the CPU path (which
-      // the page picks there by itself): ?nerf=gpu makes it train there anyway.
-      // The CPU journey checks the full-size resting view once, after training
-      // (?refineAfter past the training: one sharpened mid-way cost 30 s more).
-      const { page, errors } = await openPage(browser, webgpu ? '?nerf=gpu&nerfSteps=1' : '?nerfSteps=40&refineAfter=600');
+      // With WebGPU the page times both paths for a few seconds (the GPU
+      // field trains on SwiftShader meanwhile) and keeps the faster, which
+      // its log names with both rates. The CPU journey checks the full-size
+      // resting view once, after training (?refineAfter past the training:
+      // one sharpened mid-way cost 30 s more).
+      const { page, errors } = await openPage(browser, webgpu ? '?nerfSteps=2' : '?nerfSteps=40&refineAfter=600');
       assert.equal((await status(page)).stage, 'idle');
       assert.ok(await page.isDisabled('#reconstruct'), 'nothing to reconstruct yet');
       await page.click('#sample');
@@ -83,9 +84,19 @@ for (const webgpu of [true, false]) {
       phase('field trained');
       const trained = await status(page);
       assert.equal(trained.nerf, 'trained', await page.textContent('#radiance-status'));
-      assert.equal(trained.nerfBackend, webgpu ? 'webgpu' : 'cpu');
+      if (webgpu) {
+        const choice = await page.evaluate(() => [...document.querySelectorAll('#log li')].map((li) => li.textContent).find((t) => t.includes('the faster here')) || '');
+        const rates = choice.match(/WebGPU(?: \(a software adapter\))? ([\d,]+) rays\/s, the CPU ([\d,]+) rays\/s/);
+        assert.ok(rates, `the log names the path the field trains on and both rates: ${choice}`);
+        const [gpuRate, cpuRate] = [rates[1], rates[2]].map((r) => Number(r.replaceAll(',', '')));
+        phase(`timed: WebGPU ${gpuRate} rays/s, CPU ${cpuRate} rays/s`);
+        assert.equal(trained.nerfBackend, gpuRate > cpuRate ? 'webgpu' : 'cpu', choice);
+        assert.match(choice, gpuRate > cpuRate ? /trains on WebGPU/ : /trains on the CPU/);
+      } else {
+        assert.equal(trained.nerfBackend, 'cpu');
+      }
       // The CPU field's steps are shared over the pool and the primary (2 workers on 2 cores).
-      if (!webgpu) assert.ok(Number(trained.nerfWorkers) >= 2, `the field trained in ${trained.nerfWorkers} workers`);
+      if (trained.nerfBackend === 'cpu') assert.ok(Number(trained.nerfWorkers) >= 2, `the field trained in ${trained.nerfWorkers} workers`);
       assert.equal(trained.view, 'nerf');
       const psnr = Number(trained.nerfPsnr);
       phase(`${trained.nerfSteps} steps, held-out ${trained.nerfPsnr} dB, ${trained.nerfSamplesPerSecond} samples/s`);
