@@ -27,7 +27,6 @@ const DROPPED: u32 = 0xFFFFFFFFu;
 // args, [12..15] weight-gradient args, [16] weight-gradient chunks
 @group(0) @binding(2) var<storage, read_write> batch: array<u32>;
 
-var<workgroup> sums: array<u32, 256>;
 var<workgroup> ends: array<u32, 256>;
 var<workgroup> drops: array<u32, 256>;
 
@@ -41,19 +40,8 @@ fn main(@builtin(local_invocation_index) lane: u32) {
     for (var r = first; r < last; r++) {
         own += spans[r].y;
     }
-    sums[lane] = own;
-    workgroupBarrier();
-    // Inclusive scan (Hillis-Steele), then this lane's exclusive base.
-    for (var width = 1u; width < 256u; width *= 2u) {
-        var add = 0u;
-        if (lane >= width) {
-            add = sums[lane - width];
-        }
-        workgroupBarrier();
-        sums[lane] += add;
-        workgroupBarrier();
-    }
-    var offset = sums[lane] - own;
+    // This lane's first slot (nerf_workgroup_scan.wgsl, prepended).
+    var offset = workgroup_exclusive_scan(own, lane).x;
     var end = 0u;
     var dropped = 0u;
     for (var r = first; r < last; r++) {

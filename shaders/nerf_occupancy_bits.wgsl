@@ -3,29 +3,14 @@
 // one u32 word of bits per invocation, a cell occupied when its value
 // exceeds min(threshold, mean). With cascades the mean is the innermost
 // cascade's and cells an inner cascade covers stay clear, as on the CPU.
-// CPU twin: src/nerf/occupancy.rs `refresh_bits`.
+// (nerf_occupancy_cells.wgsl is prepended.) CPU twin: src/nerf/occupancy.rs
+// `refresh_bits`.
 
 struct Params {
     count: u32,      // cells over every cascade
     mode: u32,
     threshold: f32,
     resolution: u32, // cells a side of each cascade
-}
-
-// Whether a cell of an outer cascade lies where an inner cascade is looked up.
-fn shadowed(cell: u32) -> bool {
-    let r = params.resolution;
-    let per = r * r * r;
-    if (cell < per) {
-        return false;
-    }
-    let local = cell % per;
-    let lo = r / 4u;
-    let hi = r - r / 4u;
-    let x = local % r;
-    let y = local / r % r;
-    let z = local / (r * r);
-    return x >= lo && x < hi && y >= lo && y < hi && z >= lo && z < hi;
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -65,7 +50,7 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(local_invocation_
     var word = 0u;
     for (var b = 0u; b < 32u; b++) {
         let c = index * 32u + b;
-        if (c < params.count && values[c] > threshold && !shadowed(c)) {
+        if (c < params.count && values[c] > threshold && !shadowed_cell(c, params.resolution)) {
             word |= 1u << b;
         }
     }

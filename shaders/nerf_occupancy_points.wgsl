@@ -1,5 +1,6 @@
 // Occupancy-grid update, the cells and points to evaluate, drawn on the GPU
-// (nerf_counter_rng.wgsl prepended) so an update needs no round trip.
+// so an update needs no round trip (nerf_counter_rng.wgsl,
+// nerf_occupancy_cells.wgsl and nerf_workgroup_scan.wgsl are prepended).
 // `mode` 0 (prefix, one workgroup): counts the occupied cells word by word
 // into `prefix` (exclusive, the total after the last word). `mode` 1
 // (full): invocation c takes cell c. `mode` 2 (partial): invocations below
@@ -27,23 +28,6 @@ const SKIP: u32 = 0xFFFFFFFFu;
 @group(0) @binding(2) var<storage, read_write> prefix: array<u32>;
 // xyz (f32 bits), cell index in w
 @group(0) @binding(3) var<storage, read_write> points: array<vec4<u32>>;
-
-var<workgroup> sums: array<u32, 256>;
-
-fn shadowed(cell: u32) -> bool {
-    let r = params.resolution;
-    let per = r * r * r;
-    if (cell < per) {
-        return false;
-    }
-    let local = cell % per;
-    let lo = r / 4u;
-    let hi = r - r / 4u;
-    let x = local % r;
-    let y = local / r % r;
-    let z = local / (r * r);
-    return x >= lo && x < hi && y >= lo && y < hi && z >= lo && z < hi;
-}
 
 fn point_in_cell(cell: u32, u: vec3<f32>) -> vec4<u32> {
     let r = params.resolution;
@@ -90,24 +74,14 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(local_invocation_
         for (var w = first; w < last; w++) {
             own += countOneBits(bits[w]);
         }
-        sums[lane] = own;
-        workgroupBarrier();
-        for (var width = 1u; width < 256u; width *= 2u) {
-            var add = 0u;
-            if (lane >= width) {
-                add = sums[lane - width];
-            }
-            workgroupBarrier();
-            sums[lane] += add;
-            workgroupBarrier();
-        }
-        var offset = sums[lane] - own;
+        let scan = workgroup_exclusive_scan(own, lane);
+        var offset = scan.x;
         for (var w = first; w < last; w++) {
             prefix[w] = offset;
             offset += countOneBits(bits[w]);
         }
         if (lane == 255u) {
-            prefix[words] = sums[255];
+            prefix[words] = scan.y;
         }
         return;
     }
@@ -136,7 +110,7 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(local_invocation_
             }
         }
     }
-    if (cell == SKIP || shadowed(cell)) {
+    if (cell == SKIP || shadowed_cell(cell, params.resolution)) {
         points[i] = vec4<u32>(0u, 0u, 0u, SKIP);
         return;
     }

@@ -1,6 +1,6 @@
 // Training rays drawn on the GPU: one invocation per ray draws its photo,
 // pixel, sub-pixel offset, background and start jitter from the counter
-// generator (nerf_counter_rng.wgsl, prepended) keyed by (ray, step), fetches
+// generator (nerf_counter_rng.wgsl, prepended with nerf_pinhole.wgsl) keyed by (ray, step), fetches
 // its target from the photos resident in `pixels`, and writes the unit-cube
 // ray as nerf_ray_gen does. Nothing is drawn or uploaded by the CPU.
 // CPU twin: src/nerf/gpu/draws.rs `draw_ray` (and `SceneBox::ray_through_pixel`).
@@ -49,8 +49,7 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(num_workgroups) g
     let rgba = vec4<f32>(f32(texel & 255u), f32((texel >> 8u) & 255u), f32((texel >> 16u) & 255u), f32(texel >> 24u)) / 255.0;
     let target_rgb = rgba.xyz * rgba.w + background * (1.0 - rgba.w);
     let k = views[v];
-    let cam = normalize(vec3<f32>((pixel.x - k.z) / k.x, (pixel.y - k.w) / k.y, 1.0));
-    let dir = vec3<f32>(dot(views[v + 2u].xyz, cam), dot(views[v + 3u].xyz, cam), dot(views[v + 4u].xyz, cam));
+    let dir = pinhole_dir(k, views[v + 2u].xyz, views[v + 3u].xyz, views[v + 4u].xyz, pixel);
     rays[r * 4u] = vec4<f32>(views[v + 1u].xyz, unit_f32(c.x));
     rays[r * 4u + 1u] = vec4<f32>(dir, 0.0);
     rays[r * 4u + 2u] = vec4<f32>(background, 0.0);

@@ -1,6 +1,7 @@
 // Training rays: one invocation per ray turns a pixel (with its sub-pixel
 // offset, drawn on the CPU) of a pinhole view into a unit-cube ray,
 // carrying its start jitter, background and target colour along.
+// (nerf_pinhole.wgsl is prepended.)
 // CPU twin: src/nerf/scene.rs `SceneBox::ray_through_pixel` (pinhole).
 
 struct Params {
@@ -27,8 +28,7 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(num_workgroups) g
     let job = jobs[r * 3u];
     let v = min(u32(job.z), params.n_views - 1u) * 5u;
     let k = views[v];
-    let cam = normalize(vec3<f32>((job.x - k.z) / k.x, (job.y - k.w) / k.y, 1.0));
-    let dir = vec3<f32>(dot(views[v + 2u].xyz, cam), dot(views[v + 3u].xyz, cam), dot(views[v + 4u].xyz, cam));
+    let dir = pinhole_dir(k, views[v + 2u].xyz, views[v + 3u].xyz, views[v + 4u].xyz, job.xy);
     rays[r * 4u] = vec4<f32>(views[v + 1u].xyz, job.w);
     rays[r * 4u + 1u] = vec4<f32>(dir, 0.0);
     rays[r * 4u + 2u] = jobs[r * 3u + 1u];

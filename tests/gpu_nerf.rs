@@ -10,7 +10,7 @@
 
 mod common;
 
-use common::nerf_parity::{self, sphere, sphere_options};
+use common::nerf_parity::{self, sphere_options};
 use instant3d::gpu::{AdapterReport, GpuContext};
 use instant3d::nerf::gpu::{self as nerf_gpu, NerfKernels};
 use instant3d::nerf::hash_grid::HashGridOptions;
@@ -119,7 +119,7 @@ fn cascaded_gpu_training_learns_and_renders_like_the_cpu() {
 
 #[test]
 fn the_adapter_gets_a_table_that_fits_and_the_bench_reports_throughput() {
-    use instant3d::nerf::{SceneBox, TrainView};
+    use instant3d::nerf::SceneBox;
     let Some((gpu, _)) = webgpu_gpu_or_skip("the_adapter_gets_a_table_that_fits_and_the_bench_reports_throughput")
     else {
         return;
@@ -134,14 +134,7 @@ fn the_adapter_gets_a_table_that_fits_and_the_bench_reports_throughput() {
         assert!(choice.log2_table_size >= 17, "{choice}");
     }
     let origin = nalgebra::Vector3::zeros();
-    let views: Vec<TrainView> = instant3d::synthetic::scene::camera_ring(6, 2.6, 1.2, &origin)
-        .into_iter()
-        .map(|cam_from_world| TrainView {
-            camera: sphere::camera(),
-            cam_from_world,
-            image: sphere::render(&sphere::camera(), &cam_from_world),
-        })
-        .collect();
+    let views = nerf_parity::sphere_views(6);
     let options = instant3d::nerf::TrainOptions { rays_per_batch: 64, ..sphere_options() };
     let report =
         pollster::block_on(nerf_gpu::bench::bench(&gpu, &options, SceneBox::new(origin, 2.0).unwrap(), views, 3))

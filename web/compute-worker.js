@@ -441,13 +441,15 @@ async function trainLoop() {
 }
 
 /**
- * Trains `field` on `backend` for MEASURE_MS after a first untimed slice
- * (pipelines compile, the pool gets the weights): its rays a second.
+ * Trains `field` on `backend` for MEASURE_MS (the CPU field after a first
+ * untimed slice, in which the pool gets its weights; the GPU's kernels are
+ * compiled when it starts, and a software adapter's steps take seconds):
+ * its rays a second.
  */
 async function timeField(field, backend) {
   nerf.field = field;
   nerf.backend = backend;
-  await trainSlice(SLICE_MS);
+  if (backend === 'cpu') await trainSlice(SLICE_MS);
   const report = await trainSlice(MEASURE_MS);
   return report.raysPerSecond;
 }

@@ -18,12 +18,17 @@ pub const NERF_MLP_BACKWARD: &str =
     concat!(include_str!("../../shaders/nerf_mlp_tiles.wgsl"), include_str!("../../shaders/nerf_mlp_backward.wgsl"));
 pub const NERF_MLP_WEIGHT_GRAD: &str = include_str!("../../shaders/nerf_mlp_weight_grad.wgsl");
 pub const NERF_MLP_WEIGHT_REDUCE: &str = include_str!("../../shaders/nerf_mlp_weight_reduce.wgsl");
-pub const NERF_RAY_GEN: &str = include_str!("../../shaders/nerf_ray_gen.wgsl");
-pub const NERF_RAY_DRAW: &str =
-    concat!(include_str!("../../shaders/nerf_counter_rng.wgsl"), include_str!("../../shaders/nerf_ray_draw.wgsl"));
+pub const NERF_RAY_GEN: &str =
+    concat!(include_str!("../../shaders/nerf_pinhole.wgsl"), include_str!("../../shaders/nerf_ray_gen.wgsl"));
+pub const NERF_RAY_DRAW: &str = concat!(
+    include_str!("../../shaders/nerf_counter_rng.wgsl"),
+    include_str!("../../shaders/nerf_pinhole.wgsl"),
+    include_str!("../../shaders/nerf_ray_draw.wgsl")
+);
 pub const NERF_SAMPLER: &str = include_str!("../../shaders/nerf_sampler.wgsl");
 pub const NERF_RAY_TERMINATE: &str = include_str!("../../shaders/nerf_ray_terminate.wgsl");
-pub const NERF_BATCH_SCAN: &str = include_str!("../../shaders/nerf_batch_scan.wgsl");
+pub const NERF_BATCH_SCAN: &str =
+    concat!(include_str!("../../shaders/nerf_workgroup_scan.wgsl"), include_str!("../../shaders/nerf_batch_scan.wgsl"));
 pub const NERF_BATCH_TAIL: &str = include_str!("../../shaders/nerf_batch_tail.wgsl");
 pub const NERF_BATCH_STATS: &str = include_str!("../../shaders/nerf_batch_stats.wgsl");
 pub const NERF_COMPOSITE_FORWARD: &str = include_str!("../../shaders/nerf_composite_forward.wgsl");
@@ -32,9 +37,14 @@ pub const NERF_COMPOSITE_BACKWARD: &str = include_str!("../../shaders/nerf_compo
 pub const NERF_ADAM: &str = include_str!("../../shaders/nerf_adam.wgsl");
 pub const NERF_DENSITY_MAX: &str = include_str!("../../shaders/nerf_density_max.wgsl");
 pub const NERF_OCCUPANCY_DECAY: &str = include_str!("../../shaders/nerf_occupancy_decay.wgsl");
-pub const NERF_OCCUPANCY_BITS: &str = include_str!("../../shaders/nerf_occupancy_bits.wgsl");
+pub const NERF_OCCUPANCY_BITS: &str = concat!(
+    include_str!("../../shaders/nerf_occupancy_cells.wgsl"),
+    include_str!("../../shaders/nerf_occupancy_bits.wgsl")
+);
 pub const NERF_OCCUPANCY_POINTS: &str = concat!(
     include_str!("../../shaders/nerf_counter_rng.wgsl"),
+    include_str!("../../shaders/nerf_occupancy_cells.wgsl"),
+    include_str!("../../shaders/nerf_workgroup_scan.wgsl"),
     include_str!("../../shaders/nerf_occupancy_points.wgsl")
 );
 

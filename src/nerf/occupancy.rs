@@ -88,6 +88,20 @@ impl OccupancyOptions {
     }
 }
 
+/// Whether `cell` (of a grid of `resolution`^3 cells a cascade) lies in an
+/// outer cascade where an inner one is looked up instead: the inner cascade
+/// covers the middle half of the next one on every axis.
+pub fn is_shadowed_cell(cell: usize, resolution: usize) -> bool {
+    let r = resolution;
+    let k = cell / (r * r * r);
+    if k == 0 {
+        return false;
+    }
+    let local = cell % (r * r * r);
+    let inner = |c: usize| (r / 4..r - r / 4).contains(&c);
+    inner(local % r) && inner(local / r % r) && inner(local / (r * r))
+}
+
 #[derive(Debug, Clone)]
 pub struct OccupancyGrid {
     pub options: OccupancyOptions,
@@ -222,14 +236,7 @@ impl OccupancyGrid {
 
     /// Whether `cell` lies in an outer cascade where an inner one is looked up instead.
     fn is_shadowed(&self, cell: usize) -> bool {
-        let r = self.options.resolution;
-        let k = cell / (r * r * r);
-        if k == 0 {
-            return false;
-        }
-        let local = cell % (r * r * r);
-        let inner = |c: usize| (r / 4..r - r / 4).contains(&c);
-        inner(local % r) && inner(local / r % r) && inner(local / (r * r))
+        is_shadowed_cell(cell, self.options.resolution)
     }
 
     /// A random point inside `cell`.

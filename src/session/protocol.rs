@@ -224,7 +224,8 @@ messages! {
         /// Primary: one batch of pair results, from any worker.
         PairResults = "pair-results" { run "run": usize, bytes "bytes": Bytes },
         ReconstructPlanned = "reconstruct-planned" {},
-        RadianceStart = "radiance-start" { gpu "gpu": bool, max_steps "maxSteps": Option<f64>, refine_after "refineAfter": Option<f64> },
+        /// `path`: "webgpu", "cpu", or "measure" (train a few seconds on each, keep the faster).
+        RadianceStart = "radiance-start" { path "path": String, max_steps "maxSteps": Option<f64>, refine_after "refineAfter": Option<f64> },
         RadiancePause = "radiance-pause" {},
         /// `more`: "Train more" after training stopped by itself.
         RadianceResume = "radiance-resume" { more "more": bool, more_steps "moreSteps": usize },

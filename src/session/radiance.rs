@@ -74,12 +74,14 @@ pub fn page_cpu_train_options() -> TrainOptions {
 /// batches sized for a GPU: instant-ngp's 2^18 samples a step (within the
 /// adapter's limits, [`crate::nerf::gpu::compact::sample_capacity`]) and up
 /// to 2^14 rays; on a software adapter (SwiftShader, lavapipe), which runs
-/// the kernels on the CPU's cores, the CPU trainer's 2^14 samples and 1,024 rays.
+/// the kernels on the CPU's cores some 10x slower than the CPU trainer,
+/// steps of 2^12 samples and at most 256 rays, so that the page's few
+/// seconds of timing both paths cost seconds there too.
 pub fn page_gpu_train_options(software: bool) -> TrainOptions {
     let mut options = page_cpu_train_options();
     if software {
-        options.samples_per_batch = 1 << 14;
-        options.rays_per_batch = 1024;
+        options.samples_per_batch = 1 << 12;
+        options.rays_per_batch = 256;
     } else {
         options.samples_per_batch = crate::nerf::gpu::trainer::GPU_SAMPLES_PER_BATCH as usize;
         options.rays_per_batch = 1 << 14;

@@ -140,6 +140,9 @@ struct GpuRadiance {
     trainer: GpuTrainer,
     held_out: Option<TrainView>,
     frame: DisplayFrame,
+    /// Steps between two reads of their tallies: [`GPU_STEPS_PER_READ`], one on a
+    /// software adapter, whose steps take seconds each.
+    steps_per_read: usize,
 }
 
 // One field per page for its whole life: boxing the CPU trainer would buy nothing.
@@ -239,7 +242,12 @@ async fn start_gpu(
         backdrop_note(inputs.backdrop)
     );
     Ok((
-        GpuRadiance { trainer, held_out: inputs.held_out.as_ref().map(undistorted), frame: inputs.frame },
+        GpuRadiance {
+            trainer,
+            held_out: inputs.held_out.as_ref().map(undistorted),
+            frame: inputs.frame,
+            steps_per_read: if gpu.report.is_software { 1 } else { GPU_STEPS_PER_READ },
+        },
         note,
         gpu.report.is_software,
     ))
@@ -363,7 +371,7 @@ impl Radiance {
                     let mut tally = TrainTally::default();
                     // A few steps a read-back: the GPU runs ahead of the tab meanwhile.
                     while tally.steps() == 0 || clock.seconds() * 1000.0 < ms {
-                        let steps = GPU_STEPS_PER_READ;
+                        let steps = g.steps_per_read;
                         tally.add_steps(&g.trainer.steps(steps).await.map_err(js)?, steps);
                     }
                     let seconds = clock.seconds();

@@ -669,6 +669,18 @@ pub mod sphere {
     }
 }
 
+/// `n` photos of the sphere from a ring around it (radius 2.6, height 1.2).
+pub fn sphere_views(n: usize) -> Vec<instant3d::nerf::TrainView> {
+    instant3d::synthetic::scene::camera_ring(n, 2.6, 1.2, &nalgebra::Vector3::zeros())
+        .into_iter()
+        .map(|cam_from_world| instant3d::nerf::TrainView {
+            camera: sphere::camera(),
+            cam_from_world,
+            image: sphere::render(&sphere::camera(), &cam_from_world),
+        })
+        .collect()
+}
+
 pub fn sphere_options() -> instant3d::nerf::TrainOptions {
     instant3d::nerf::TrainOptions {
         field: FieldOptions {
@@ -699,16 +711,9 @@ const PSNR_PARITY_DB: f64 = 0.5;
 
 pub async fn a_short_gpu_training_run_reaches_the_cpu_psnr(gpu: &GpuContext, _kernels: &NerfKernels) {
     use instant3d::nerf::eval::{psnr, render_view, RgbImage};
-    use instant3d::nerf::{SceneBox, TrainView, Trainer};
+    use instant3d::nerf::{SceneBox, Trainer};
     let origin = nalgebra::Vector3::zeros();
-    let views: Vec<TrainView> = instant3d::synthetic::scene::camera_ring(12, 2.6, 1.2, &origin)
-        .into_iter()
-        .map(|cam_from_world| TrainView {
-            camera: sphere::camera(),
-            cam_from_world,
-            image: sphere::render(&sphere::camera(), &cam_from_world),
-        })
-        .collect();
+    let views = sphere_views(12);
     let scene = SceneBox::new(origin, 2.0).unwrap();
     let held_out = instant3d::synthetic::scene::camera_ring(12, 2.6, 1.5, &origin)[0]
         * instant3d::geometry::Rigid3::new(
@@ -817,16 +822,9 @@ pub async fn a_short_gpu_training_run_reaches_the_cpu_psnr(gpu: &GpuContext, _ke
 /// and grid.
 pub async fn cascaded_gpu_training_learns_and_renders_like_the_cpu(gpu: &GpuContext, _kernels: &NerfKernels) {
     use instant3d::nerf::eval::{psnr, render_view, RgbImage};
-    use instant3d::nerf::{SceneBox, TrainView};
+    use instant3d::nerf::SceneBox;
     let origin = nalgebra::Vector3::zeros();
-    let views: Vec<TrainView> = instant3d::synthetic::scene::camera_ring(12, 2.6, 1.2, &origin)
-        .into_iter()
-        .map(|cam_from_world| TrainView {
-            camera: sphere::camera(),
-            cam_from_world,
-            image: sphere::render(&sphere::camera(), &cam_from_world),
-        })
-        .collect();
+    let views = sphere_views(12);
     let scene = SceneBox::new(origin, 4.0).unwrap();
     let held_out = instant3d::synthetic::scene::camera_ring(12, 2.6, 1.5, &origin)[3];
     let truth = RgbImage::from_rgba_over(&sphere::render(&sphere::camera(), &held_out), [1.0; 3]);

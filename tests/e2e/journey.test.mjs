@@ -49,7 +49,7 @@ for (const webgpu of [true, false]) {
       // its log names with both rates. The CPU journey checks the full-size
       // resting view once, after training (?refineAfter past the training:
       // one sharpened mid-way cost 30 s more).
-      const { page, errors } = await openPage(browser, webgpu ? '?nerfSteps=2' : '?nerfSteps=40&refineAfter=600');
+      const { page, errors } = await openPage(browser, '?nerfSteps=40&refineAfter=600');
       assert.equal((await status(page)).stage, 'idle');
       assert.ok(await page.isDisabled('#reconstruct'), 'nothing to reconstruct yet');
       await page.click('#sample');
@@ -101,10 +101,11 @@ for (const webgpu of [true, false]) {
       const psnr = Number(trained.nerfPsnr);
       phase(`${trained.nerfSteps} steps, held-out ${trained.nerfPsnr} dB, ${trained.nerfSamplesPerSecond} samples/s`);
       // Measured in the page: CPU 17.95 dB after 33 steps and 18.9 dB after 100 (the
-      // untrained field scores about 10 dB; 100 steps cost the suite 75 s more);
-      // on SwiftShader a step takes about 45 s (3,050 samples/s): 1 step scored 11.5 dB,
-      // 3 steps 12.5 dB and 140 s.
-      assert.ok(webgpu ? psnr > 10 : psnr > 15, `held-out PSNR ${trained.nerfPsnr} dB`);
+      // untrained field scores about 10 dB, and a few steps may score less; 100
+      // steps cost the suite 75 s more). SwiftShader's WebGPU loses the timing
+      // (25-43 rays/s against the CPU's 195-241), so the WebGPU journey trains
+      // on the CPU too; a field trained on WebGPU would be held to 10 dB.
+      assert.ok(trained.nerfBackend === 'webgpu' ? psnr > 10 : psnr > 15, `held-out PSNR ${trained.nerfPsnr} dB`);
       assert.match(await page.textContent('#radiance-status'), /Trained: \d+ steps, held-out view/);
       await page.waitForFunction(() => (document.getElementById('status').dataset.frame || '').startsWith('nerf'), null, { timeout: 120_000 });
       const nerfFile = saveScreenshot(`journey-nerf-${webgpu ? 'webgpu' : 'cpu'}.png`, await page.screenshot());

@@ -13,7 +13,7 @@ use super::march::view_rows;
 use super::{read, storage_buffer, storage_from, uniform_words, Launch, NerfKernels};
 use crate::error::{Error, Result};
 use crate::gpu::{ErrorScope, GpuContext};
-use crate::nerf::occupancy::OccupancyOptions;
+use crate::nerf::occupancy::{is_shadowed_cell, OccupancyOptions};
 use crate::nerf::scene::{SceneBox, TrainView};
 use crate::rng::{counter_draw, unit_f32};
 
@@ -135,18 +135,6 @@ pub async fn draw_rays(
     Ok(flat.chunks_exact(4).map(|r| [r[0], r[1], r[2], r[3]]).collect())
 }
 
-/// Whether `cell` lies in an outer cascade where an inner one is looked up
-/// (`OccupancyGrid::is_shadowed`).
-fn shadowed(cell: u32, resolution: u32) -> bool {
-    let per = resolution.pow(3);
-    if cell < per {
-        return false;
-    }
-    let local = cell % per;
-    let inner = |c: u32| (resolution / 4..resolution - resolution / 4).contains(&c);
-    inner(local % resolution) && inner(local / resolution % resolution) && inner(local / (resolution * resolution))
-}
-
 fn point_in_cell(cell: u32, u: [f32; 3], options: &OccupancyOptions) -> [u32; 4] {
     let r = options.resolution as u32;
     let per = r.pow(3);
@@ -179,7 +167,7 @@ pub fn occupancy_points(
     let r = options.resolution as u32;
     let total = r.pow(3) * options.cascades as u32;
     let row = |cell: u32, d: [u32; 4]| {
-        if cell == SKIP || shadowed(cell, r) {
+        if cell == SKIP || is_shadowed_cell(cell as usize, r as usize) {
             [0, 0, 0, SKIP]
         } else {
             point_in_cell(cell, [unit_f32(d[1]), unit_f32(d[2]), unit_f32(d[3])], options)

@@ -103,19 +103,17 @@ pub fn record_forward(
     record: &wgpu::Buffer,
     n: u32,
 ) {
-    let l = field.layout;
-    let uniform = uniform_words(&[
-        n,
-        l.encoding_dim as u32,
-        enc_stride,
-        l.density_offset as u32,
-        l.colour_offset as u32,
-        dir.divisor,
-        dir.stride,
-        dir.row,
-        0,
-    ]);
+    let uniform = forward_uniform(&field.layout, enc_stride, dir, n, false);
     kernels.mlp_forward.record(gpu, encoder, &uniform, &[&field.params, enc, dirs, record], n);
+}
+
+/// The forward kernel's uniform block.
+fn forward_uniform(l: &ParamLayout, enc_stride: u32, dir: DirIndex, n: u32, density_only: bool) -> Vec<u8> {
+    let (density, colour) = (l.density_offset as u32, l.colour_offset as u32);
+    let words = [n, l.encoding_dim as u32, enc_stride, density, colour, dir.divisor, dir.stride, dir.row];
+    let mut words = words.to_vec();
+    words.push(density_only as u32);
+    uniform_words(&words)
 }
 
 /// [`record_forward`] over a compacted batch: up to `n` samples, launched
@@ -134,19 +132,7 @@ pub fn record_forward_compacted(
     header: &wgpu::Buffer,
     density_only: bool,
 ) {
-    let l = field.layout;
-    let d = DirIndex::PER_SAMPLE;
-    let uniform = uniform_words(&[
-        n,
-        l.encoding_dim as u32,
-        enc_stride,
-        l.density_offset as u32,
-        l.colour_offset as u32,
-        d.divisor,
-        d.stride,
-        d.row,
-        density_only as u32,
-    ]);
+    let uniform = forward_uniform(&field.layout, enc_stride, DirIndex::PER_SAMPLE, n, density_only);
     let launch = Launch::Indirect(header, super::compact::MLP_ARGS);
     let buffers = [&field.params, enc, dirs, record];
     kernels.mlp_forward.record_launch(gpu, encoder, &uniform, &buffers, launch, WORKGROUP_SIZE);

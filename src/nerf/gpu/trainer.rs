@@ -326,6 +326,27 @@ impl GpuTrainer {
         })
     }
 
+    /// The sampler's counting pass over `n_rays` rays through `bits`.
+    fn record_count(&self, encoder: &mut wgpu::CommandEncoder, bits: &wgpu::Buffer, n_rays: u32) {
+        let b = &self.batch;
+        let (gpu, k, s) = (&self.gpu, &self.kernels, &self.spec);
+        let pass = SamplerPass::Count;
+        march::record_sampler(gpu, k, encoder, s, &b.rays, bits, &b.spans, &b.positions, &b.dirs, n_rays, pass);
+    }
+
+    /// The batch packed from the rays' counts: the scan, the sampler's
+    /// writing pass and the padding marked dead.
+    fn record_pack(&self, encoder: &mut wgpu::CommandEncoder, bits: &wgpu::Buffer, n_rays: u32) {
+        let b = &self.batch;
+        let (gpu, k, s, cap) = (&self.gpu, &self.kernels, &self.spec, self.capacity);
+        let levels = self.field.levels.len() as u32;
+        let per_chunk = mlp::weight_grad_invocations_for(&self.field);
+        compact::record_scan(gpu, k, encoder, &b.spans, &b.header, n_rays, cap, levels, per_chunk);
+        let pass = SamplerPass::Write;
+        march::record_sampler(gpu, k, encoder, s, &b.rays, bits, &b.spans, &b.positions, &b.dirs, n_rays, pass);
+        compact::record_tail(gpu, k, encoder, &b.header, &b.positions, &b.dirs, &b.d_samples, cap);
+    }
+
     /// Records and submits one step; returns its learning rate.
     fn record_step(&mut self, profiled: bool) -> Result<f32> {
         let n = self.rays_next_step();
@@ -341,7 +362,6 @@ impl GpuTrainer {
         let (b1, b2) = (self.options.adam_beta1, self.options.adam_beta2);
         // The generator's counter: the step, wrapping after 2^32 steps.
         let step32 = self.step as u32;
-        let levels = f.levels.len() as u32;
         let mut encoder =
             gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("nerf training step") });
         // Stage boundaries: timestamps where the device writes them, else a
@@ -380,35 +400,8 @@ impl GpuTrainer {
         );
         boundary(1, &mut encoder);
         let (s, bits) = (&self.spec, &self.occupancy.bits);
-        march::record_sampler(
-            gpu,
-            k,
-            &mut encoder,
-            s,
-            &b.rays,
-            bits,
-            &b.spans,
-            &b.positions,
-            &b.dirs,
-            n32,
-            SamplerPass::Count,
-        );
-        let per_chunk = mlp::weight_grad_invocations_for(f);
-        compact::record_scan(gpu, k, &mut encoder, &b.spans, &b.header, n32, cap, levels, per_chunk);
-        march::record_sampler(
-            gpu,
-            k,
-            &mut encoder,
-            s,
-            &b.rays,
-            bits,
-            &b.spans,
-            &b.positions,
-            &b.dirs,
-            n32,
-            SamplerPass::Write,
-        );
-        compact::record_tail(gpu, k, &mut encoder, &b.header, &b.positions, &b.dirs, &b.d_samples, cap);
+        self.record_count(&mut encoder, bits, n32);
+        self.record_pack(&mut encoder, bits, n32);
         boundary(2, &mut encoder);
         // Where each ray stops: the density net on every sample, the counts
         // cut to what compositing uses, packed and written again.
@@ -416,21 +409,7 @@ impl GpuTrainer {
         super::field::record_encode_launch(gpu, k, f, &mut encoder, &b.positions, &b.enc, cap, dim, hash_launch);
         mlp::record_forward_compacted(gpu, k, f, &mut encoder, &b.enc, dim, &b.dirs, &b.record, cap, &b.header, true);
         march::record_terminate(gpu, k, &mut encoder, s, &b.spans, &b.record, &b.positions, n32);
-        compact::record_scan(gpu, k, &mut encoder, &b.spans, &b.header, n32, cap, levels, per_chunk);
-        march::record_sampler(
-            gpu,
-            k,
-            &mut encoder,
-            s,
-            &b.rays,
-            bits,
-            &b.spans,
-            &b.positions,
-            &b.dirs,
-            n32,
-            SamplerPass::Write,
-        );
-        compact::record_tail(gpu, k, &mut encoder, &b.header, &b.positions, &b.dirs, &b.d_samples, cap);
+        self.record_pack(&mut encoder, bits, n32);
         boundary(3, &mut encoder);
         super::field::record_encode_launch(gpu, k, f, &mut encoder, &b.positions, &b.enc, cap, dim, hash_launch);
         boundary(4, &mut encoder);
@@ -575,8 +554,6 @@ impl GpuTrainer {
         let pixels = (width * height) as usize;
         let dim = f.layout.encoding_dim as u32;
         let cap = self.capacity;
-        let per_chunk = mlp::weight_grad_invocations_for(f);
-        let levels = f.levels.len() as u32;
         let mut rgb = Vec::with_capacity(pixels * 3);
         let jobs_buffer = storage_buffer(gpu, "nerf render jobs", chunk as u64 * 48)?;
         for first in (0..pixels).step_by(chunk) {
@@ -596,35 +573,9 @@ impl GpuTrainer {
             let mut encoder =
                 gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("nerf render") });
             march::record_ray_gen(gpu, k, &mut encoder, &view, 1, &jobs_buffer, &b.rays, n);
+            self.record_count(&mut encoder, bits, n);
+            self.record_pack(&mut encoder, bits, n);
             let s = &self.spec;
-            march::record_sampler(
-                gpu,
-                k,
-                &mut encoder,
-                s,
-                &b.rays,
-                bits,
-                &b.spans,
-                &b.positions,
-                &b.dirs,
-                n,
-                SamplerPass::Count,
-            );
-            compact::record_scan(gpu, k, &mut encoder, &b.spans, &b.header, n, cap, levels, per_chunk);
-            march::record_sampler(
-                gpu,
-                k,
-                &mut encoder,
-                s,
-                &b.rays,
-                bits,
-                &b.spans,
-                &b.positions,
-                &b.dirs,
-                n,
-                SamplerPass::Write,
-            );
-            compact::record_tail(gpu, k, &mut encoder, &b.header, &b.positions, &b.dirs, &b.d_samples, cap);
             let launch = Launch::Indirect(&b.header, HASH_ARGS);
             super::field::record_encode_launch(gpu, k, f, &mut encoder, &b.positions, &b.enc, cap, dim, launch);
             mlp::record_forward_compacted(
