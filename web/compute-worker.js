@@ -468,7 +468,8 @@ async function fasterField(makeFrom) {
   const cpuRays = await timeField(cpuField, 'cpu');
   const gpuWins = gpuRays > cpuRays;
   (gpuWins ? cpuField : gpuField).free();
-  sharing.field = null;
+  // The pool's tracers hold the CPU field's weights: stale once it is freed.
+  if (gpuWins) sharing.field = null;
   const [field, info] = gpuWins ? [gpuField, gpuInfo] : [cpuField, cpuField.info()];
   const rate = (r) => `${Math.round(r).toLocaleString('en')} rays/s`;
   const why = `trains on ${gpuWins ? 'WebGPU' : 'the CPU'}, the faster here: WebGPU${gpuInfo.software ? ' (a software adapter)' : ''} ${rate(gpuRays)}, the CPU ${rate(cpuRays)}, timed for ${MEASURE_MS / 1000} s each`;

@@ -120,8 +120,13 @@ impl RadianceInputs {
     /// The same inputs in a scene cube `aabb_scale` times as wide about the
     /// same centre (the object's box becomes the innermost cascade).
     pub fn with_background(self, aabb_scale: f64) -> Result<Self> {
-        let scene = SceneBox::new(self.scene.centre, self.scene.side * aabb_scale.max(1.0))?;
+        let scene = self.background_scene(aabb_scale)?;
         Ok(Self { scene, ..self })
+    }
+
+    /// The scene cube `aabb_scale` times as wide about the same centre.
+    pub fn background_scene(&self, aabb_scale: f64) -> Result<SceneBox> {
+        SceneBox::new(self.scene.centre, self.scene.side * aabb_scale.max(1.0))
     }
 }
 

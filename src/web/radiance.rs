@@ -21,7 +21,6 @@ use crate::nerf::gpu::limits::choose_table_size;
 use crate::nerf::gpu::trainer::GpuTrainer;
 use crate::nerf::trainer::{PartialGradients, ShareTracer, SharedStep, Stopwatch, TrainReport, TrainTally, TrainView};
 use crate::nerf::weights::{self, Model};
-use crate::nerf::SceneBox;
 use crate::session::radiance::{
     backdrop_note, page_cpu_train_options, page_gpu_train_options, page_mesh, render_mesh, render_model,
     render_model_tile, undistorted, FieldTiles, InnermostGrid, OrbitShot, Plateau, RadianceInputs, RadianceTrainer,
@@ -229,7 +228,7 @@ async fn start_gpu(
     )?;
     options.field.grid.log2_table_size = choice.log2_table_size;
     let views: Vec<TrainView> = inputs.views.iter().map(undistorted).collect();
-    let scene = SceneBox::new(inputs.scene.centre, inputs.scene.side * PAGE_AABB_SCALE)?;
+    let scene = inputs.background_scene(PAGE_AABB_SCALE)?;
     let trainer = GpuTrainer::new(&gpu, &options, scene, views).await?;
     let note = format!(
         "WebGPU, up to {} rays and {} samples a step (compacted), {} occupancy cascades over a cube {PAGE_AABB_SCALE} times the points' box, {} on {}; {}; {}",

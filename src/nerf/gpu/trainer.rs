@@ -26,8 +26,8 @@ use crate::nerf::field::Field;
 use crate::nerf::scene::SceneBox;
 use crate::nerf::trainer::{StepReport, TrainOptions, TrainView, MIN_RAYS_PER_BATCH};
 
-/// Samples a step aims at where the options set no budget (instant-ngp's 2^18),
-/// within the adapter's limits.
+/// Samples a step on a real GPU (instant-ngp's 2^18), what the page's options
+/// ask for; the trainer holds it to the adapter's limits.
 pub const GPU_SAMPLES_PER_BATCH: u64 = 1 << 18;
 
 /// Batch buffers: per ray (`max_rays`) and per sample (`capacity`).
@@ -302,8 +302,8 @@ impl GpuTrainer {
         let (mut occupancy_updated, mut learning_rate) = (false, 0.0);
         for i in 0..count {
             let profiled = self.profiling && i + 1 == count;
-            learning_rate = self.record_step(profiled)?;
-            occupancy_updated |= self.maybe_update_occupancy()?;
+            learning_rate = self.record_step(profiled);
+            occupancy_updated |= self.maybe_update_occupancy();
             self.step += 1;
         }
         scope.check("NeRF training steps").await?;
@@ -348,7 +348,7 @@ impl GpuTrainer {
     }
 
     /// Records and submits one step; returns its learning rate.
-    fn record_step(&mut self, profiled: bool) -> Result<f32> {
+    fn record_step(&mut self, profiled: bool) -> f32 {
         let n = self.rays_next_step();
         let gpu = &self.gpu;
         let k = &self.kernels;
@@ -453,7 +453,7 @@ impl GpuTrainer {
         if by_clock {
             self.profile = Some(times);
         }
-        Ok(lr)
+        lr
     }
 
     /// The per-stage seconds of a step profiled with timestamps.
@@ -473,13 +473,13 @@ impl GpuTrainer {
 
     /// The CPU grid's schedule (`OccupancyGrid::maybe_update`), its cells
     /// and points drawn on the GPU from the GPU's bits: nothing is read back.
-    fn maybe_update_occupancy(&mut self) -> Result<bool> {
+    fn maybe_update_occupancy(&mut self) -> bool {
         let o = &self.options.occupancy;
         let step = self.step;
         let initialised = self.occupancy_updates > 0;
         if step + 1 < o.warmup_steps || (initialised && !(step + 1 - o.warmup_steps).is_multiple_of(o.update_interval))
         {
-            return Ok(false);
+            return false;
         }
         let cells = if !initialised || self.occupancy_updates < o.full_updates {
             UpdateCells::All
@@ -498,7 +498,7 @@ impl GpuTrainer {
         optim::record_occupancy_update(gpu, k, f, grid, &mut encoder, points, rows, step_size, decay, o.threshold);
         gpu.queue.submit([encoder.finish()]);
         self.occupancy_updates += 1;
-        Ok(true)
+        true
     }
 
     /// Renders a view of the field as it is now, like the CPU's
