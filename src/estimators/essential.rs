@@ -1,17 +1,17 @@
-//! Essential matrix by the 5-point algorithm (Nister 2004, in the action
-//! matrix form of Stewenius, Engels, Nister 2006).
+//! Essential matrix by the 5-point algorithm (Nister 2004).
 //!
 //! Five correspondences in normalised coordinates leave a 4-dimensional null
 //! space `E = x X + y Y + z Z + W`. The ten cubic constraints `det E = 0` and
 //! `2 E E^T E - tr(E E^T) E = 0` are written over the 20 monomials of degree
-//! <= 3 in (x, y, z); Gauss-Jordan on the ten cubic columns lets us read off
-//! the 10x10 matrix of multiplication by x on the quotient basis
-//! `[x^2 xy xz y^2 yz z^2 x y z 1]`, whose real eigenvalues / eigenvectors
-//! are the (up to 10) solutions. With more than five points the null space is
-//! the least-squares one, which is what local optimisation refits with.
+//! <= 3 in (x, y, z); Gauss-Jordan on the first ten columns (Nister's order)
+//! leaves three equations `B(z) [x y 1]^T = 0` whose 3x3 matrix `B` has
+//! polynomial entries in z. The real roots of `det B(z)`, degree 10, found
+//! by Sturm sequences ([`super::polynomial`]), give z; x and y come from
+//! `B(z)`'s null vector. With more than five points the null space is the
+//! least-squares one, which is what local optimisation refits with.
 
 use super::{epipolar_row, sampson_error_sq, Correspondence, Estimator, HomogeneousSystem9, Solutions};
-use nalgebra::{Matrix3, SMatrix, SVector, Schur, SVD};
+use nalgebra::{Matrix3, SVD};
 
 /// The 5-point estimator. Samples are in normalised image coordinates;
 /// residual: squared Sampson distance in normalised units (divide a pixel
@@ -33,27 +33,29 @@ impl Estimator for EssentialFivePoint {
     }
 }
 
-/// Monomials of degree <= 3 in (x, y, z): the ten cubics first (eliminated),
-/// then the quotient basis.
+/// Monomials of degree <= 3 in (x, y, z), in Nister's order: the ten
+/// eliminated first, their last six `x^2 z, x^2, y^2 z, y^2, xyz, xy` in
+/// pairs that differ by a factor z; then `x`, `y` and `1` each times
+/// `z^2, z, 1` (with `z^3` before `z^2 z 1` for the constant).
 const MONOMIALS: [[u8; 3]; 20] = [
     [3, 0, 0],
-    [2, 1, 0],
-    [2, 0, 1],
-    [1, 2, 0],
-    [1, 1, 1],
-    [1, 0, 2],
     [0, 3, 0],
-    [0, 2, 1],
-    [0, 1, 2],
-    [0, 0, 3],
+    [2, 1, 0],
+    [1, 2, 0],
+    [2, 0, 1],
     [2, 0, 0],
-    [1, 1, 0],
-    [1, 0, 1],
+    [0, 2, 1],
     [0, 2, 0],
-    [0, 1, 1],
-    [0, 0, 2],
+    [1, 1, 1],
+    [1, 1, 0],
+    [1, 0, 2],
+    [1, 0, 1],
     [1, 0, 0],
+    [0, 1, 2],
+    [0, 1, 1],
     [0, 1, 0],
+    [0, 0, 3],
+    [0, 0, 2],
     [0, 0, 1],
     [0, 0, 0],
 ];
@@ -70,36 +72,74 @@ const fn monomial_index() -> [[[u8; 4]; 4]; 4] {
 }
 const INDEX: [[[u8; 4]; 4]; 4] = monomial_index();
 
+/// A linear polynomial `a x + b y + c z + d`: `[a, b, c, d]`.
+type Linear = [f64; 4];
+/// Exponents of [`Linear`]'s terms.
+const LINEAR: [[u8; 3]; 4] = [[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, 0]];
+/// A polynomial of degree <= 2 over `QUADRATIC`'s monomials.
+type Quadratic = [f64; 10];
+const QUADRATIC: [[u8; 3]; 10] =
+    [[2, 0, 0], [1, 1, 0], [1, 0, 1], [0, 2, 0], [0, 1, 1], [0, 0, 2], [1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, 0]];
 /// A polynomial of degree <= 3 in (x, y, z), coefficients over `MONOMIALS`.
-type Poly = [f64; 20];
+type Cubic = [f64; 20];
 
-fn poly_mul(a: &Poly, b: &Poly) -> Poly {
-    let mut out = [0.0; 20];
-    for i in 0..20 {
-        if a[i] == 0.0 {
-            continue;
+/// Where the product of linear terms i and j lands among `QUADRATIC`.
+const LINEAR_TIMES_LINEAR: [[u8; 4]; 4] = {
+    let mut table = [[0u8; 4]; 4];
+    let (mut i, mut j) = (0, 0);
+    while i < 4 {
+        while j < 4 {
+            let (a, b) = (LINEAR[i], LINEAR[j]);
+            let e = [a[0] + b[0], a[1] + b[1], a[2] + b[2]];
+            let mut k = 0;
+            while k < 10 {
+                if QUADRATIC[k][0] == e[0] && QUADRATIC[k][1] == e[1] && QUADRATIC[k][2] == e[2] {
+                    table[i][j] = k as u8;
+                }
+                k += 1;
+            }
+            j += 1;
         }
-        for j in 0..20 {
-            if b[j] == 0.0 {
-                continue;
-            }
-            let (ei, ej) = (MONOMIALS[i], MONOMIALS[j]);
-            let (p, q, r) = (ei[0] + ej[0], ei[1] + ej[1], ei[2] + ej[2]);
-            // Products here never exceed degree 3 (linear x quadratic at most).
-            if p + q + r <= 3 {
-                out[INDEX[p as usize][q as usize][r as usize] as usize] += a[i] * b[j];
-            }
+        j = 0;
+        i += 1;
+    }
+    table
+};
+
+/// Where the product of quadratic term i and linear term j lands among `MONOMIALS`.
+const QUADRATIC_TIMES_LINEAR: [[u8; 4]; 10] = {
+    let mut table = [[0u8; 4]; 10];
+    let (mut i, mut j) = (0, 0);
+    while i < 10 {
+        while j < 4 {
+            let (a, b) = (QUADRATIC[i], LINEAR[j]);
+            table[i][j] = INDEX[(a[0] + b[0]) as usize][(a[1] + b[1]) as usize][(a[2] + b[2]) as usize];
+            j += 1;
+        }
+        j = 0;
+        i += 1;
+    }
+    table
+};
+
+/// `out += scale * a * b`.
+fn linear_times_linear(a: &Linear, b: &Linear, scale: f64, out: &mut Quadratic) {
+    for i in 0..4 {
+        let s = scale * a[i];
+        for j in 0..4 {
+            out[LINEAR_TIMES_LINEAR[i][j] as usize] += s * b[j];
         }
     }
-    out
 }
 
-fn poly_add(a: &Poly, b: &Poly, scale_b: f64) -> Poly {
-    let mut out = *a;
-    for i in 0..20 {
-        out[i] += scale_b * b[i];
+/// `out += scale * a * b`.
+fn quadratic_times_linear(a: &Quadratic, b: &Linear, scale: f64, out: &mut Cubic) {
+    for i in 0..10 {
+        let s = scale * a[i];
+        for j in 0..4 {
+            out[QUADRATIC_TIMES_LINEAR[i][j] as usize] += s * b[j];
+        }
     }
-    out
 }
 
 /// Appends the essential matrices (unit Frobenius norm) consistent with five
@@ -115,132 +155,13 @@ pub fn essential_five_point(samples: &[Correspondence], out: &mut Solutions<Matr
     let Some(basis) = system.null_space::<4>() else {
         return;
     };
-    // E_ij as a linear polynomial: x X + y Y + z Z + W.
-    let (ix, iy, iz, i1) = (16, 17, 18, 19);
-    let mut e: [[Poly; 3]; 3] = [[[0.0; 20]; 3]; 3];
-    for r in 0..3 {
-        for c in 0..3 {
-            let k = 3 * r + c;
-            e[r][c][ix] = basis[0][k];
-            e[r][c][iy] = basis[1][k];
-            e[r][c][iz] = basis[2][k];
-            e[r][c][i1] = basis[3][k];
-        }
-    }
-    // det E.
-    let minor = |a: usize, b: usize, c: usize, d: usize| -> Poly {
-        // e[1][a] e[2][b] - e[1][c] e[2][d]
-        poly_add(&poly_mul(&e[1][a], &e[2][b]), &poly_mul(&e[1][c], &e[2][d]), -1.0)
-    };
-    let det = {
-        let t0 = poly_mul(&e[0][0], &minor(1, 2, 2, 1));
-        let t1 = poly_mul(&e[0][1], &minor(0, 2, 2, 0));
-        let t2 = poly_mul(&e[0][2], &minor(0, 1, 1, 0));
-        poly_add(&poly_add(&t0, &t1, -1.0), &t2, 1.0)
-    };
-    // E E^T (quadratics) and its trace.
-    let mut eet: [[Poly; 3]; 3] = [[[0.0; 20]; 3]; 3];
-    for r in 0..3 {
-        for c in 0..3 {
-            let mut acc = [0.0; 20];
-            for k in 0..3 {
-                acc = poly_add(&acc, &poly_mul(&e[r][k], &e[c][k]), 1.0);
-            }
-            eet[r][c] = acc;
-        }
-    }
-    let trace = poly_add(&poly_add(&eet[0][0], &eet[1][1], 1.0), &eet[2][2], 1.0);
-    let mut m = SMatrix::<f64, 10, 20>::zeros();
-    for (col, v) in det.iter().enumerate() {
-        m[(0, col)] = *v;
-    }
-    for r in 0..3 {
-        for c in 0..3 {
-            let mut acc = poly_mul(&trace, &e[r][c]);
-            for v in acc.iter_mut() {
-                *v = -*v;
-            }
-            for k in 0..3 {
-                acc = poly_add(&acc, &poly_mul(&eet[r][k], &e[k][c]), 2.0);
-            }
-            for (col, v) in acc.iter().enumerate() {
-                m[(1 + 3 * r + c, col)] = *v;
-            }
-        }
-    }
-    if !m.iter().all(|v| v.is_finite()) {
-        return;
-    }
-    // Gauss-Jordan with partial pivoting on the ten cubic columns.
-    let scale = m.amax();
-    if scale == 0.0 {
-        return;
-    }
-    /// Pivot below this (relative to the largest entry) means the ten cubics
-    /// are dependent: a degenerate sample. Far above rounding (1e-16).
-    const MIN_RELATIVE_PIVOT: f64 = 1e-12;
-    for col in 0..10 {
-        let (mut best, mut best_abs) = (col, 0.0);
-        for row in col..10 {
-            if m[(row, col)].abs() > best_abs {
-                best = row;
-                best_abs = m[(row, col)].abs();
-            }
-        }
-        if best_abs < MIN_RELATIVE_PIVOT * scale {
-            return;
-        }
-        m.swap_rows(col, best);
-        let pivot = m[(col, col)];
-        for j in 0..20 {
-            m[(col, j)] /= pivot;
-        }
-        for row in 0..10 {
-            if row != col {
-                let f = m[(row, col)];
-                if f != 0.0 {
-                    for j in 0..20 {
-                        m[(row, j)] -= f * m[(col, j)];
-                    }
-                }
-            }
-        }
-    }
-    // Row k now reads monomial_k + sum_j m[k][10 + j] basis_j = 0.
-    // Multiplication by x on basis [x^2 xy xz y^2 yz z^2 x y z 1]:
-    // x^3 x^2y x^2z xy^2 xyz xz^2 come from rows 0..5; x*x, x*y, x*z, x*1 are basis 0, 1, 2, 6.
-    let mut action = SMatrix::<f64, 10, 10>::zeros();
-    for row in 0..6 {
-        for j in 0..10 {
-            action[(row, j)] = -m[(row, 10 + j)];
-        }
-    }
-    action[(6, 0)] = 1.0;
-    action[(7, 1)] = 1.0;
-    action[(8, 2)] = 1.0;
-    action[(9, 6)] = 1.0;
-    let Some(schur) = Schur::try_new(action, f64::EPSILON, 1000) else {
+    let Some(m) = constraints(&basis) else {
         return;
     };
-    let eigenvalues = schur.complex_eigenvalues();
-    /// An eigenvalue whose imaginary part is below this (relative) is taken as
-    /// real; spurious ones only cost RANSAC a model to score.
-    const MAX_RELATIVE_IMAG: f64 = 1e-6;
-    for (i, lambda) in eigenvalues.iter().enumerate() {
-        if lambda.im.abs() > MAX_RELATIVE_IMAG * (1.0 + lambda.re.abs()) {
-            continue;
-        }
-        // Skip the second of a (numerically) repeated real pair.
-        if eigenvalues.iter().take(i).any(|o| {
-            (o.re - lambda.re).abs() < 1e-12 * (1.0 + lambda.re.abs())
-                && o.im.abs() <= MAX_RELATIVE_IMAG * (1.0 + o.re.abs())
-        }) {
-            continue;
-        }
-        let shifted = action - SMatrix::<f64, 10, 10>::identity() * lambda.re;
-        let Some((x, y, z)) = eigenvector_xyz(&shifted) else {
-            continue;
-        };
+    let mut solutions = [(0.0, 0.0, 0.0); 10];
+    let count = solve_by_polynomial(m, &mut solutions);
+    for &solution in &solutions[..count] {
+        let (x, y, z) = polish(&m, solution);
         let mut essential = Matrix3::zeros();
         for r in 0..3 {
             for c in 0..3 {
@@ -255,22 +176,222 @@ pub fn essential_five_point(samples: &[Correspondence], out: &mut Solutions<Matr
     }
 }
 
-/// (x, y, z) of the eigenvector of the action matrix for one eigenvalue,
-/// from `shifted` = action - lambda I: the basis ends in [.. x y z 1], so with
-/// the last entry fixed to 1 the first nine rows are a 9x9 linear system (LU,
-/// far cheaper than the SVD of the 10x10 it falls back to when singular).
-fn eigenvector_xyz(shifted: &SMatrix<f64, 10, 10>) -> Option<(f64, f64, f64)> {
-    let system: SMatrix<f64, 9, 9> = shifted.fixed_view::<9, 9>(0, 0).into_owned();
-    let rhs: SVector<f64, 9> = -shifted.fixed_view::<9, 1>(0, 9).into_owned();
-    if let Some(v) = system.lu().solve(&rhs).filter(|v| v.iter().all(|e| e.is_finite())) {
-        return Some((v[6], v[7], v[8]));
+/// The ten cubic constraints on `E = x X + y Y + z Z + W` (the null-space
+/// basis, in that order), one row each over `MONOMIALS`; `None` when not finite.
+fn constraints(basis: &[nalgebra::SVector<f64, 9>; 4]) -> Option<[[f64; 20]; 10]> {
+    // E_ij as a linear polynomial: x X + y Y + z Z + W.
+    let e: [[Linear; 3]; 3] =
+        std::array::from_fn(|r| std::array::from_fn(|c| std::array::from_fn(|t| basis[t][3 * r + c])));
+    // The ten cubic constraints, one row each: det E first.
+    let mut m = [[0.0f64; 20]; 10];
+    for (c, sign) in [(0, 1.0), (1, -1.0), (2, 1.0)] {
+        let (c1, c2) = match c {
+            0 => (1, 2),
+            1 => (0, 2),
+            _ => (0, 1),
+        };
+        let mut minor = [0.0; 10];
+        linear_times_linear(&e[1][c1], &e[2][c2], 1.0, &mut minor);
+        linear_times_linear(&e[1][c2], &e[2][c1], -1.0, &mut minor);
+        quadratic_times_linear(&minor, &e[0][c], sign, &mut m[0]);
     }
-    let svd = SVD::try_new(*shifted, false, true, f64::EPSILON, 500)?;
-    let v: SVector<f64, 10> = svd.v_t?.row(9).transpose();
-    if v[9].abs() < 1e-12 * v.amax() {
-        return None;
+    // Then 2 E E^T E - tr(E E^T) E, with E E^T's quadratics.
+    let mut eet = [[[0.0f64; 10]; 3]; 3];
+    for r in 0..3 {
+        for c in 0..3 {
+            for k in 0..3 {
+                linear_times_linear(&e[r][k], &e[c][k], 1.0, &mut eet[r][c]);
+            }
+        }
     }
-    Some((v[6] / v[9], v[7] / v[9], v[8] / v[9]))
+    let trace: Quadratic = std::array::from_fn(|i| eet[0][0][i] + eet[1][1][i] + eet[2][2][i]);
+    for r in 0..3 {
+        for c in 0..3 {
+            let row = &mut m[1 + 3 * r + c];
+            quadratic_times_linear(&trace, &e[r][c], -1.0, row);
+            for k in 0..3 {
+                quadratic_times_linear(&eet[r][k], &e[k][c], 2.0, row);
+            }
+        }
+    }
+    m.iter().flatten().all(|v| v.is_finite()).then_some(m)
+}
+
+/// Gauss-Jordan with partial pivoting on the first ten columns; `false`
+/// when they are (numerically) dependent, a degenerate sample.
+fn gauss_jordan(m: &mut [[f64; 20]; 10]) -> bool {
+    // Gauss-Jordan with partial pivoting on the ten cubic columns.
+    let scale = m.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
+    if scale == 0.0 {
+        return false;
+    }
+    /// Pivot below this (relative to the largest entry) means the ten cubics
+    /// are dependent: a degenerate sample. Far above rounding (1e-16).
+    const MIN_RELATIVE_PIVOT: f64 = 1e-12;
+    for col in 0..10 {
+        let (mut best, mut best_abs) = (col, 0.0);
+        for (row, values) in m.iter().enumerate().skip(col) {
+            if values[col].abs() > best_abs {
+                best = row;
+                best_abs = values[col].abs();
+            }
+        }
+        if best_abs < MIN_RELATIVE_PIVOT * scale {
+            return false;
+        }
+        m.swap(col, best);
+        // Columns before `col` are already zero in the pivot row.
+        let inverse = 1.0 / m[col][col];
+        let mut pivot_row = m[col];
+        for v in &mut pivot_row[col..] {
+            *v *= inverse;
+        }
+        m[col] = pivot_row;
+        for (row, values) in m.iter_mut().enumerate() {
+            let f = values[col];
+            if row != col && f != 0.0 {
+                for (v, p) in values[col..].iter_mut().zip(&pivot_row[col..]) {
+                    *v -= f * p;
+                }
+            }
+        }
+    }
+    true
+}
+
+/// Nister's route: the real roots of `det B(z)` and `B(z)`'s null vector.
+/// Writes up to ten `(x, y, z)` and returns how many.
+fn solve_by_polynomial(mut m: [[f64; 20]; 10], out: &mut [(f64, f64, f64); 10]) -> usize {
+    if !gauss_jordan(&mut m) {
+        return 0;
+    }
+    // Row k now reads monomial_k + sum_j m[k][10 + j] monomial_(10 + j) = 0.
+    // Each of rows 4..9 is x R_x(z) + y R_y(z) + R_1(z) plus its own monomial;
+    // rows (4, 5), (6, 7), (8, 9) lead with monomials that differ by a factor z,
+    // so row_a - z row_b leaves one equation in x, y and 1 (coefficients
+    // ascending in z: R_x and R_y of degree 3, R_1 of degree 4).
+    let part = |row: usize| -> ([f64; 3], [f64; 3], [f64; 4]) {
+        let r = |j: usize| m[row][j];
+        ([r(12), r(11), r(10)], [r(15), r(14), r(13)], [r(19), r(18), r(17), r(16)])
+    };
+    let minus_z_times = |a: &[f64], b: &[f64], out: &mut [f64]| {
+        out.fill(0.0);
+        out[..a.len()].copy_from_slice(a);
+        for (k, v) in b.iter().enumerate() {
+            out[k + 1] -= v;
+        }
+    };
+    let mut b = [[[0.0f64; 5]; 3]; 3];
+    for (i, (ra, rb)) in [(4, 5), (6, 7), (8, 9)].into_iter().enumerate() {
+        let (ax, ay, a1) = part(ra);
+        let (bx, by, b1) = part(rb);
+        minus_z_times(&ax, &bx, &mut b[i][0][..4]);
+        minus_z_times(&ay, &by, &mut b[i][1][..4]);
+        minus_z_times(&a1, &b1, &mut b[i][2]);
+    }
+    // det B(z), degree <= 10, ascending.
+    let cofactor = |r1: usize, c1: usize, r2: usize, c2: usize| -> [f64; 10] {
+        let mut out = [0.0; 10];
+        poly_mul_into(&b[r1][c1], &b[r2][c2], 1.0, &mut out);
+        poly_mul_into(&b[r1][c2], &b[r2][c1], -1.0, &mut out);
+        out
+    };
+    let mut det = [0.0f64; 11];
+    for (c, sign) in [(0, 1.0), (1, -1.0), (2, 1.0)] {
+        let (c1, c2) = match c {
+            0 => (1, 2),
+            1 => (0, 2),
+            _ => (0, 1),
+        };
+        poly_mul_into(&b[0][c], &cofactor(1, c1, 2, c2), sign, &mut det);
+    }
+    let mut roots = Vec::with_capacity(10);
+    let mut count = 0;
+    super::polynomial::real_roots(&det, &mut roots);
+    for z in roots {
+        let eval = |p: &[f64; 5]| p.iter().rev().fold(0.0, |acc, &v| acc * z + v);
+        let rows: [nalgebra::Vector3<f64>; 3] =
+            std::array::from_fn(|i| nalgebra::Vector3::new(eval(&b[i][0]), eval(&b[i][1]), eval(&b[i][2])));
+        // The null vector of B(z): the largest cross product of two rows.
+        let null = [rows[0].cross(&rows[1]), rows[0].cross(&rows[2]), rows[1].cross(&rows[2])]
+            .into_iter()
+            .max_by(|a, b| a.norm_squared().total_cmp(&b.norm_squared()))
+            .unwrap_or_default();
+        if !(null.z.abs() > 1e-12 * null.amax()) {
+            continue;
+        }
+        if count < out.len() {
+            out[count] = (null.x / null.z, null.y / null.z, z);
+            count += 1;
+        }
+    }
+    count
+}
+
+/// Gauss-Newton on the ten constraints for a root the degree-10 route left
+/// loose (cancellation in `det B(z)` costs a few roots in a hundred several
+/// digits); a root that already satisfies them is returned as it is, and a
+/// step that does not lower the residual is not taken.
+fn polish(m: &[[f64; 20]; 10], root: (f64, f64, f64)) -> (f64, f64, f64) {
+    let scale = m.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
+    // Each monomial's value and gradient at (x, y, z).
+    let terms = |(x, y, z): (f64, f64, f64)| -> [(f64, [f64; 3]); 20] {
+        let powers = |v: f64| [1.0, v, v * v, v * v * v];
+        let (px, py, pz) = (powers(x), powers(y), powers(z));
+        std::array::from_fn(|j| {
+            let [a, b, c] = MONOMIALS[j].map(usize::from);
+            let d = |p: &[f64; 4], e: usize| if e == 0 { 0.0 } else { e as f64 * p[e - 1] };
+            (px[a] * py[b] * pz[c], [d(&px, a) * py[b] * pz[c], px[a] * d(&py, b) * pz[c], px[a] * py[b] * d(&pz, c)])
+        })
+    };
+    let residual = |t: &[(f64, [f64; 3]); 20]| -> [f64; 10] {
+        std::array::from_fn(|k| m[k].iter().zip(t).map(|(c, (v, _))| c * v).sum())
+    };
+    let norm = |r: &[f64; 10]| r.iter().map(|v| v * v).sum::<f64>();
+    let mut best = root;
+    let mut t = terms(best);
+    let mut r = residual(&t);
+    let mut best_norm = norm(&r);
+    // Constraints this close to zero are at rounding already.
+    let magnitude = 1.0 + best.0.abs().max(best.1.abs()).max(best.2.abs()).powi(3);
+    for _ in 0..3 {
+        if !(best_norm.sqrt() > 1e-10 * scale * magnitude) {
+            break;
+        }
+        let mut normal = nalgebra::Matrix3::<f64>::zeros();
+        let mut rhs = nalgebra::Vector3::<f64>::zeros();
+        for k in 0..10 {
+            let mut g = nalgebra::Vector3::<f64>::zeros();
+            for (c, (_, grad)) in m[k].iter().zip(&t) {
+                g += nalgebra::Vector3::from(*grad) * *c;
+            }
+            normal += g * g.transpose();
+            rhs -= g * r[k];
+        }
+        let Some(step) = normal.lu().solve(&rhs) else {
+            break;
+        };
+        let next = (best.0 + step.x, best.1 + step.y, best.2 + step.z);
+        let next_t = terms(next);
+        let next_r = residual(&next_t);
+        let next_norm = norm(&next_r);
+        if !(next_norm < best_norm) {
+            break;
+        }
+        (best, t, r, best_norm) = (next, next_t, next_r, next_norm);
+    }
+    best
+}
+
+/// `out += sign * a * b` for ascending univariate coefficients.
+fn poly_mul_into(a: &[f64], b: &[f64], sign: f64, out: &mut [f64]) {
+    for (i, &u) in a.iter().enumerate() {
+        for (j, &v) in b.iter().enumerate() {
+            if let Some(o) = out.get_mut(i + j) {
+                *o += sign * u * v;
+            }
+        }
+    }
 }
 
 /// The nearest essential matrix (singular values (1, 1, 0)).

@@ -24,6 +24,7 @@ pub mod homography;
 pub mod p3p;
 pub mod pnp;
 pub mod point_observation;
+pub mod polynomial;
 pub mod relative_pose;
 pub mod two_view;
 

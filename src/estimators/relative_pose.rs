@@ -197,6 +197,12 @@ mod tests {
     /// The bounds are ~2x it.
     const MAX_ROTATION_ERROR_DEG: f64 = 1.0;
     const MAX_DIRECTION_ERROR_DEG: f64 = 3.0;
+    /// RANSAC's own pose, before refinement, is one hypothesis's: over 60
+    /// such scenes (seeds 40-99, RANSAC seeds as here and others) the worst
+    /// was 2.7 degrees of rotation with either 5-point solver. Refinement is
+    /// what brings it to the noise floor.
+    const MAX_RANSAC_ROTATION_ERROR_DEG: f64 = 3.0;
+    const MAX_RANSAC_DIRECTION_ERROR_DEG: f64 = 6.0;
 
     #[test]
     fn robust_relative_pose_with_noise_and_outliers() {
@@ -209,13 +215,14 @@ mod tests {
             let refined = refine_relative_pose(&pose.cam2_from_cam1, &corrs, Some(&rep.inlier_mask));
             assert!(refined.final_rms <= refined.initial_rms);
             let truth = &scene.cam2_from_cam1;
-            for (stage, p) in [("ransac", pose.cam2_from_cam1), ("refined", refined.cam2_from_cam1)] {
+            let stages = [
+                ("ransac", pose.cam2_from_cam1, MAX_RANSAC_ROTATION_ERROR_DEG, MAX_RANSAC_DIRECTION_ERROR_DEG),
+                ("refined", refined.cam2_from_cam1, MAX_ROTATION_ERROR_DEG, MAX_DIRECTION_ERROR_DEG),
+            ];
+            for (stage, p, max_rot, max_dir) in stages {
                 let rot = rotation_error_deg(&p.rotation, &truth.rotation);
                 let dir = direction_error_deg(&p.translation.vector, &truth.translation.vector);
-                assert!(
-                    rot < MAX_ROTATION_ERROR_DEG && dir < MAX_DIRECTION_ERROR_DEG,
-                    "{outliers} {stage}: rot {rot} dir {dir}"
-                );
+                assert!(rot < max_rot && dir < max_dir, "{outliers} {stage}: rot {rot} dir {dir}");
             }
             // Cheirality: nearly all inliers in front (the rest are far points).
             assert!(pose.num_in_front as f64 > 0.95 * rep.num_inliers as f64);
