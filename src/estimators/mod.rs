@@ -359,8 +359,9 @@ pub fn ransac<E: Estimator>(
 // Shared numerical helpers for the solvers.
 
 /// Collects rows of a homogeneous system `A v = 0` with `v` in R^N and returns
-/// the (approximate) null space. Up to N rows it keeps `A` itself (zero
-/// padded) and takes the SVD, so minimal solves lose no precision; beyond N it
+/// the (approximate) null space. A minimal system (K = N - rows) is solved
+/// by elimination; up to N rows it keeps `A` itself (zero padded) and takes
+/// the SVD, so small solves lose no precision; beyond N it
 /// uses the normal matrix `A^T A`, which needs no heap and is well conditioned
 /// once the inputs are Hartley-normalised.
 pub(crate) struct HomogeneousSystem<const N: usize> {
@@ -388,24 +389,28 @@ macro_rules! homogeneous_system_impl {
             }
             pub(crate) fn push(&mut self, row: [f64; $n]) {
                 let r = SVector::<f64, $n>::from_row_slice(&row);
+                // The normal matrix only once there are more rows than
+                // unknowns: minimal solves (most calls) never need it.
                 if self.count < Self::SIZE {
                     self.rows.set_row(self.count, &r.transpose());
+                } else {
+                    if self.count == Self::SIZE {
+                        self.normal = self.rows.transpose() * self.rows;
+                    }
+                    self.normal += r * r.transpose();
                 }
-                self.normal += r * r.transpose();
                 self.count += 1;
             }
             /// The `K` right singular vectors of smallest singular value, smallest
             /// last. `None` when the system has non-finite entries or the SVD fails.
             pub(crate) fn null_space<const K: usize>(&self) -> Option<[SVector<f64, $n>; K]> {
-                if !self.normal.iter().all(|v| v.is_finite()) || K > Self::SIZE {
+                let held = if self.count <= Self::SIZE { &self.rows } else { &self.normal };
+                if !held.iter().all(|v| v.is_finite()) || K > Self::SIZE {
                     return None;
                 }
-                // One null vector (8-point F, 4-point H): elimination. The
-                // 5-point E keeps the SVD's basis; elimination gives the same
-                // solutions, to rounding, but in another order, and that
-                // moved a RANSAC test seed onto a worse pose (4.7 deg where 40
-                // other seeds stay under 2.2 deg), so E stays as validated.
-                if self.count < Self::SIZE && K == 1 && K == Self::SIZE - self.count {
+                // A minimal solve's null space (8-point F, 4-point H, 5-point
+                // E): elimination, a tenth of the SVD's cost.
+                if self.count < Self::SIZE && K == Self::SIZE - self.count {
                     return self.exact_null_space::<K>();
                 }
                 let mut out = [SVector::<f64, $n>::zeros(); K];

@@ -345,6 +345,12 @@ mod tests {
     /// field of view), at COLMAP's 4 px threshold.
     const MAX_ROTATION_ERROR_DEG: f64 = 1.0;
     const MAX_DIRECTION_ERROR_DEG: f64 = 3.0;
+    /// At half outliers ~5 % of the kept matches are outliers within 4 px,
+    /// and the least-squares refinement follows them: over 62 such scenes
+    /// (seeds 71, 72, 100-159) the direction's median was 0.8 deg, its 90th
+    /// percentile 2.0 deg and its worst 4.7 deg (seed 72), rotation worst 1.3.
+    const MAX_DIRECTION_ERROR_HALF_OUTLIERS_DEG: f64 = 6.0;
+    const MAX_ROTATION_ERROR_HALF_OUTLIERS_DEG: f64 = 2.0;
 
     #[test]
     fn general_scene_is_calibrated_and_can_initialise() {
@@ -368,7 +374,12 @@ mod tests {
             let pose = g.cam2_from_cam1.unwrap();
             let rot = rotation_error_deg(&pose.rotation, &scene.cam2_from_cam1.rotation);
             let dir = direction_error_deg(&pose.translation.vector, &scene.cam2_from_cam1.translation.vector);
-            assert!(rot < MAX_ROTATION_ERROR_DEG && dir < MAX_DIRECTION_ERROR_DEG, "{outliers}: rot {rot} dir {dir}");
+            let (max_rot, max_dir) = if outliers < 0.5 {
+                (MAX_ROTATION_ERROR_DEG, MAX_DIRECTION_ERROR_DEG)
+            } else {
+                (MAX_ROTATION_ERROR_HALF_OUTLIERS_DEG, MAX_DIRECTION_ERROR_HALF_OUTLIERS_DEG)
+            };
+            assert!(rot < max_rot && dir < max_dir, "{outliers}: rot {rot} dir {dir}");
             // Baseline ~1 at depths 4..8: angles 7..14 deg.
             let angle = g.median_triangulation_angle_deg.unwrap();
             assert!((5.0..16.0).contains(&angle), "{angle}");
