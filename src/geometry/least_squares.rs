@@ -2,7 +2,9 @@
 //! ([`Damping`]: start, x0.1 on an accepted step, x10 on a rejected one,
 //! within bounds), and the dense loop over a few parameters that point
 //! triangulation, relative pose and PnP run on it. Bundle adjustment keeps
-//! its own sparse (Schur complement) solve and uses the same [`Damping`].
+//! its own sparse (Schur complement) solve and uses the same [`Damping`]
+//! by its gain-ratio rule (Nielsen's, as Ceres' LM), which knows the
+//! model's predicted decrease.
 
 use nalgebra::{SMatrix, SVector};
 
@@ -14,6 +16,8 @@ pub struct Damping {
     pub min: f64,
     /// Past this, no damping gives a decrease: a (local) minimum to rounding.
     pub max: f64,
+    /// The next [`Damping::reject_growing`]'s multiplier.
+    growth: f64,
 }
 
 impl Damping {
@@ -21,7 +25,29 @@ impl Damping {
     pub const FACTOR: f64 = 10.0;
 
     pub fn new(initial: f64, min: f64, max: f64) -> Self {
-        Self { lambda: initial, min, max }
+        Self { lambda: initial, min, max, growth: 2.0 }
+    }
+
+    /// Nielsen's rule for a step that lowered the cost by `gain` times what
+    /// the quadratic model predicted: lambda *= max(1/3, 1 - (2 gain - 1)^3),
+    /// so a step the model foresaw well damps less, a poor one more, with
+    /// no rejected try to find out. A gain that is not positive and finite
+    /// (a model predicting no decrease) falls back to [`Damping::accept`].
+    pub fn accept_by_gain(&mut self, gain: f64) {
+        self.growth = 2.0;
+        if !(gain > 0.0 && gain.is_finite()) {
+            self.accept();
+            return;
+        }
+        let factor = (1.0 - (2.0 * gain - 1.0).powi(3)).max(1.0 / 3.0);
+        self.lambda = (self.lambda * factor).max(self.min);
+    }
+
+    /// Nielsen's rejection: lambda times 2, then 4, 8, ... until a step is
+    /// accepted.
+    pub fn reject_growing(&mut self) {
+        self.lambda *= self.growth;
+        self.growth *= 2.0;
     }
 
     /// A step was accepted: trust the quadratic model more.

@@ -697,8 +697,9 @@ pub fn bundle_adjust(
                 eliminate_points(&problem, &v_pp, &g_p, &w_of, lambda, nc, from..to)
             });
             let mut schur = h_cc.clone();
-            for i in 0..nc {
-                schur[(i, i)] += lambda * h_cc[(i, i)].max(MIN_DIAGONAL);
+            let camera_damping: Vec<f64> = (0..nc).map(|i| lambda * h_cc[(i, i)].max(MIN_DIAGONAL)).collect();
+            for (i, d) in camera_damping.iter().enumerate() {
+                schur[(i, i)] += d;
             }
             let mut rhs = -g_c.clone();
             let mut v_inv = Vec::with_capacity(problem.point_ids.len());
@@ -714,7 +715,7 @@ pub fn bundle_adjust(
                 match solve_pcg(&schur, &rhs, &blocks) {
                     Some(x) => x,
                     None => {
-                        damping.reject();
+                        damping.reject_growing();
                         continue;
                     }
                 }
@@ -722,7 +723,7 @@ pub fn bundle_adjust(
                 match schur.cholesky() {
                     Some(chol) => chol.solve(&rhs),
                     None => {
-                        damping.reject();
+                        damping.reject_growing();
                         continue;
                     }
                 }
@@ -730,6 +731,10 @@ pub fn bundle_adjust(
             // Back-substitute the points and apply.
             let mut trial = state.clone();
             let mut step_sq = delta_c.norm_squared();
+            // The quadratic model's decrease: with (H + D) delta = -g it is
+            // (delta^T D delta - g^T delta) / 2, the points' share added below.
+            let mut predicted =
+                0.5 * (0..nc).map(|i| camera_damping[i] * delta_c[i] * delta_c[i] - g_c[i] * delta_c[i]).sum::<f64>();
             for (p, obs_list) in problem.point_observations.iter().enumerate() {
                 if !problem.point_variable[p] {
                     continue;
@@ -742,6 +747,10 @@ pub fn bundle_adjust(
                 }
                 let dp = v_inv[p] * b;
                 step_sq += dp.norm_squared();
+                for k in 0..3 {
+                    let d = lambda * v_pp[p][(k, k)].max(MIN_DIAGONAL) + MIN_DIAGONAL;
+                    predicted += 0.5 * (d * dp[k] * dp[k] - g_p[p][k] * dp[k]);
+                }
                 trial.points[p] += dp;
             }
             for (slot, cols) in problem.pose_columns.iter().enumerate() {
@@ -771,8 +780,8 @@ pub fn bundle_adjust(
             if trial_cost.is_finite() && trial_cost < cost && trial.cameras.iter().all(|c| c.check().is_ok()) {
                 let relative_decrease = (cost - trial_cost) / cost.max(f64::MIN_POSITIVE);
                 state = trial;
+                damping.accept_by_gain((cost - trial_cost) / predicted);
                 cost = trial_cost;
-                damping.accept();
                 accepted = true;
                 let param_scale = state.points.iter().map(|p| p.norm_squared()).sum::<f64>()
                     + state.poses.iter().map(|p| p.translation.norm_squared()).sum::<f64>()
@@ -784,7 +793,7 @@ pub fn bundle_adjust(
                 }
                 break;
             }
-            damping.reject();
+            damping.reject_growing();
         }
         if !accepted {
             // No damping gives a decrease: a (local) minimum to rounding.

@@ -161,6 +161,10 @@ pub enum PrincipalPointMode {
 /// width (height) from the centre is not believed: lenses put it within a
 /// few percent, so the data did not constrain it after all and it goes back.
 const MAX_PRINCIPAL_POINT_OFFSET: f64 = 0.15;
+/// A principal point put back is refined again once the model has grown by
+/// this factor: on temple-ring it strays (past 15 %) at 10-13 photos, where
+/// it trades against a common tilt, and settles 18 px from the centre by 15.
+const PRINCIPAL_POINT_RETRY_GROWTH: f64 = 2.0;
 
 /// A refined principal point is kept only where it lowers the finished
 /// model's bundle-adjustment cost by this fraction ...
@@ -227,8 +231,11 @@ struct Mapper<'a> {
     gauge: (ImageId, ImageId),
     /// `cam_b_from_cam_a` (unit translation) of each calibrated verified pair, keyed (a, b), both orders.
     relative_poses: BTreeMap<(ImageId, ImageId), Isometry3<f64>>,
-    /// Cameras whose refined principal point strayed and was put back (kept fixed from then on).
-    pinned_principal_points: BTreeSet<CameraId>,
+    /// Cameras whose refined principal point strayed and was put back, with
+    /// the registered count then: held at the centre until the model has
+    /// grown [`PRINCIPAL_POINT_RETRY_GROWTH`] times, when more photos may
+    /// pin it down.
+    pinned_principal_points: BTreeMap<CameraId, usize>,
     report: MapperReport,
 }
 
@@ -630,7 +637,10 @@ impl<'a> Mapper<'a> {
         bundle_adjust(&mut self.recon, &config, &options)?;
         self.report.num_global_ba += 1;
         if options.refine_principal_point && self.pin_stray_principal_points(&config) {
-            config.constant_principal_points.extend(self.pinned_principal_points.iter().copied());
+            let now = self.registered.len();
+            config
+                .constant_principal_points
+                .extend(self.pinned_principal_points.iter().filter(|(_, &at)| at == now).map(|(id, _)| *id));
             bundle_adjust(&mut self.recon, &config, &options)?;
             self.report.num_global_ba += 1;
         }
@@ -748,7 +758,12 @@ impl<'a> Mapper<'a> {
             PrincipalPointMode::Refined => return choice(true, "refined, as the options ask".into()),
             PrincipalPointMode::Auto => {}
         }
-        if self.pinned_principal_points.contains(&camera_id) {
+        let held_until = |pinned_at: usize| pinned_at as f64 * PRINCIPAL_POINT_RETRY_GROWTH;
+        if self
+            .pinned_principal_points
+            .get(&camera_id)
+            .is_some_and(|&at| (self.registered.len() as f64) < held_until(at))
+        {
             return choice(
                 false,
                 format!(
@@ -841,12 +856,12 @@ impl<'a> Mapper<'a> {
             let off_y = offset.y.abs() / f64::from(camera.height.max(1));
             if off_x > MAX_PRINCIPAL_POINT_OFFSET || off_y > MAX_PRINCIPAL_POINT_OFFSET {
                 camera.set_principal_point(centre);
-                self.pinned_principal_points.insert(*id);
+                self.pinned_principal_points.insert(*id, self.registered.len());
                 any = true;
             }
         }
         if any {
-            for id in &self.pinned_principal_points {
+            for id in self.pinned_principal_points.keys() {
                 if let Some(choice) = self.report.principal_points.get_mut(id) {
                     *choice = PrincipalPointChoice {
                         refined: false,
@@ -1174,7 +1189,7 @@ fn run_mapper(
             .filter_map(|p| p.geometry.cam2_from_cam1.map(|pose| (p, pose)))
             .flat_map(|(p, pose)| [((p.image_id1, p.image_id2), pose), ((p.image_id2, p.image_id1), pose.inverse())])
             .collect(),
-        pinned_principal_points: BTreeSet::new(),
+        pinned_principal_points: BTreeMap::new(),
         report: MapperReport { tracks: track_report, ..Default::default() },
     };
 
