@@ -305,10 +305,8 @@ fn solve_by_polynomial(mut m: [[f64; 20]; 10], out: &mut [(f64, f64, f64); 10]) 
         };
         poly_mul_into(&b[0][c], &cofactor(1, c1, 2, c2), sign, &mut det);
     }
-    let mut roots = Vec::with_capacity(10);
     let mut count = 0;
-    super::polynomial::real_roots(&det, &mut roots);
-    for z in roots {
+    for &z in super::polynomial::real_roots(&det).as_slice() {
         let eval = |p: &[f64; 5]| p.iter().rev().fold(0.0, |acc, &v| acc * z + v);
         let rows: [nalgebra::Vector3<f64>; 3] =
             std::array::from_fn(|i| nalgebra::Vector3::new(eval(&b[i][0]), eval(&b[i][1]), eval(&b[i][2])));

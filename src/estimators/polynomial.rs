@@ -124,16 +124,38 @@ impl Sturm {
     }
 }
 
-/// Appends the distinct real roots of the polynomial with ascending
-/// `coefficients` to `out` (in increasing order), each to about 1e-15
-/// relative. A zero or non-finite polynomial, or one of degree above
-/// [`MAX_DEGREE`], has none here.
-pub fn real_roots(coefficients: &[f64], out: &mut Vec<f64>) {
+/// Up to [`MAX_DEGREE`] roots, held inline: RANSAC calls the 5-point
+/// solver thousands of times a pair and its loop must not allocate.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Roots {
+    values: [f64; MAX_DEGREE],
+    len: usize,
+}
+
+impl Roots {
+    pub fn as_slice(&self) -> &[f64] {
+        &self.values[..self.len]
+    }
+
+    /// A leaf of the Sturm search; there are never more than the degree.
+    fn push(&mut self, root: f64) {
+        if let Some(slot) = self.values.get_mut(self.len) {
+            *slot = root;
+            self.len += 1;
+        }
+    }
+}
+
+/// The distinct real roots of the polynomial with ascending `coefficients`,
+/// in increasing order, each to about 1e-15 relative. A zero or non-finite
+/// polynomial, or one of degree above [`MAX_DEGREE`], has none here.
+pub fn real_roots(coefficients: &[f64]) -> Roots {
+    let mut out = Roots::default();
     let Some(p) = Poly::new(coefficients) else {
-        return;
+        return out;
     };
     if p.degree == 0 {
-        return;
+        return out;
     }
     let lead = p.c[p.degree];
     // Fujiwara's bound, far tighter than Cauchy's: every root lies in
@@ -146,14 +168,13 @@ pub fn real_roots(coefficients: &[f64], out: &mut Vec<f64>) {
         })
         + f64::MIN_POSITIVE;
     if !bound.is_finite() {
-        return;
+        return out;
     }
     let sturm = Sturm::new(p);
     // Intervals (lo, hi] with their sign-change counts, split until each holds one root.
     let mut stack = [(0.0, 0.0, 0u32, 0u32); 64];
     let mut depth = 1;
     stack[0] = (-bound, bound, sturm.sign_changes(-bound), sturm.sign_changes(bound));
-    let first = out.len();
     // Splits allowed in all: ample for ten roots, and an end to pathological cases.
     let mut splits = 0;
     while depth > 0 {
@@ -183,7 +204,8 @@ pub fn real_roots(coefficients: &[f64], out: &mut Vec<f64>) {
         stack[depth + 1] = (lo, mid, v_lo, v_mid);
         depth += 2;
     }
-    out[first..].sort_by(f64::total_cmp);
+    out.values[..out.len].sort_by(f64::total_cmp);
+    out
 }
 
 /// The root of `p` in `(lo, hi]` where `p` changes sign there: Newton steps
@@ -239,9 +261,7 @@ mod tests {
     }
 
     fn roots_of(c: &[f64]) -> Vec<f64> {
-        let mut out = Vec::new();
-        real_roots(c, &mut out);
-        out
+        real_roots(c).as_slice().to_vec()
     }
 
     #[test]
