@@ -60,18 +60,6 @@ const MONOMIALS: [[u8; 3]; 20] = [
     [0, 0, 0],
 ];
 
-const fn monomial_index() -> [[[u8; 4]; 4]; 4] {
-    let mut table = [[[255u8; 4]; 4]; 4];
-    let mut i = 0;
-    while i < 20 {
-        let e = MONOMIALS[i];
-        table[e[0] as usize][e[1] as usize][e[2] as usize] = i as u8;
-        i += 1;
-    }
-    table
-}
-const INDEX: [[[u8; 4]; 4]; 4] = monomial_index();
-
 /// A linear polynomial `a x + b y + c z + d`: `[a, b, c, d]`.
 type Linear = [f64; 4];
 /// Exponents of [`Linear`]'s terms.
@@ -83,44 +71,35 @@ const QUADRATIC: [[u8; 3]; 10] =
 /// A polynomial of degree <= 3 in (x, y, z), coefficients over `MONOMIALS`.
 type Cubic = [f64; 20];
 
-/// Where the product of linear terms i and j lands among `QUADRATIC`.
-const LINEAR_TIMES_LINEAR: [[u8; 4]; 4] = {
-    let mut table = [[0u8; 4]; 4];
-    let (mut i, mut j) = (0, 0);
-    while i < 4 {
+/// Where the product of term i of `terms` and linear term j lands among
+/// `target`'s monomials (which must hold every such product).
+const fn times_linear<const N: usize, const M: usize>(terms: [[u8; 3]; N], target: [[u8; 3]; M]) -> [[u8; 4]; N] {
+    let mut table = [[0u8; 4]; N];
+    let mut i = 0;
+    while i < N {
+        let mut j = 0;
         while j < 4 {
-            let (a, b) = (LINEAR[i], LINEAR[j]);
-            let e = [a[0] + b[0], a[1] + b[1], a[2] + b[2]];
+            let (a, b) = (terms[i], LINEAR[j]);
             let mut k = 0;
-            while k < 10 {
-                if QUADRATIC[k][0] == e[0] && QUADRATIC[k][1] == e[1] && QUADRATIC[k][2] == e[2] {
+            while k < M {
+                let t = target[k];
+                if t[0] == a[0] + b[0] && t[1] == a[1] + b[1] && t[2] == a[2] + b[2] {
                     table[i][j] = k as u8;
                 }
                 k += 1;
             }
             j += 1;
         }
-        j = 0;
         i += 1;
     }
     table
-};
+}
+const LINEAR_TIMES_LINEAR: [[u8; 4]; 4] = times_linear(LINEAR, QUADRATIC);
+const QUADRATIC_TIMES_LINEAR: [[u8; 4]; 10] = times_linear(QUADRATIC, MONOMIALS);
 
-/// Where the product of quadratic term i and linear term j lands among `MONOMIALS`.
-const QUADRATIC_TIMES_LINEAR: [[u8; 4]; 10] = {
-    let mut table = [[0u8; 4]; 10];
-    let (mut i, mut j) = (0, 0);
-    while i < 10 {
-        while j < 4 {
-            let (a, b) = (QUADRATIC[i], LINEAR[j]);
-            table[i][j] = INDEX[(a[0] + b[0]) as usize][(a[1] + b[1]) as usize][(a[2] + b[2]) as usize];
-            j += 1;
-        }
-        j = 0;
-        i += 1;
-    }
-    table
-};
+/// The first-row cofactor expansion of a 3x3 determinant: column, sign and
+/// the two columns of its 2x2 minor (rows 1 and 2).
+const FIRST_ROW_COFACTORS: [(usize, f64, usize, usize); 3] = [(0, 1.0, 1, 2), (1, -1.0, 0, 2), (2, 1.0, 0, 1)];
 
 /// `out += scale * a * b`.
 fn linear_times_linear(a: &Linear, b: &Linear, scale: f64, out: &mut Quadratic) {
@@ -158,10 +137,12 @@ pub fn essential_five_point(samples: &[Correspondence], out: &mut Solutions<Matr
     let Some(m) = constraints(&basis) else {
         return;
     };
+    // The constraints' largest coefficient: the scale of pivots and residuals.
+    let scale = m.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
     let mut solutions = [(0.0, 0.0, 0.0); 10];
-    let count = solve_by_polynomial(m, &mut solutions);
+    let count = solve_by_polynomial(m, scale, &mut solutions);
     for &solution in &solutions[..count] {
-        let (x, y, z) = polish(&m, solution);
+        let (x, y, z) = polish(&m, scale, solution);
         let mut essential = Matrix3::zeros();
         for r in 0..3 {
             for c in 0..3 {
@@ -178,18 +159,13 @@ pub fn essential_five_point(samples: &[Correspondence], out: &mut Solutions<Matr
 
 /// The ten cubic constraints on `E = x X + y Y + z Z + W` (the null-space
 /// basis, in that order), one row each over `MONOMIALS`; `None` when not finite.
-fn constraints(basis: &[nalgebra::SVector<f64, 9>; 4]) -> Option<[[f64; 20]; 10]> {
+fn constraints(basis: &[nalgebra::SVector<f64, 9>; 4]) -> Option<[Cubic; 10]> {
     // E_ij as a linear polynomial: x X + y Y + z Z + W.
     let e: [[Linear; 3]; 3] =
         std::array::from_fn(|r| std::array::from_fn(|c| std::array::from_fn(|t| basis[t][3 * r + c])));
     // The ten cubic constraints, one row each: det E first.
     let mut m = [[0.0f64; 20]; 10];
-    for (c, sign) in [(0, 1.0), (1, -1.0), (2, 1.0)] {
-        let (c1, c2) = match c {
-            0 => (1, 2),
-            1 => (0, 2),
-            _ => (0, 1),
-        };
+    for (c, sign, c1, c2) in FIRST_ROW_COFACTORS {
         let mut minor = [0.0; 10];
         linear_times_linear(&e[1][c1], &e[2][c2], 1.0, &mut minor);
         linear_times_linear(&e[1][c2], &e[2][c1], -1.0, &mut minor);
@@ -219,9 +195,7 @@ fn constraints(basis: &[nalgebra::SVector<f64, 9>; 4]) -> Option<[[f64; 20]; 10]
 
 /// Gauss-Jordan with partial pivoting on the first ten columns; `false`
 /// when they are (numerically) dependent, a degenerate sample.
-fn gauss_jordan(m: &mut [[f64; 20]; 10]) -> bool {
-    // Gauss-Jordan with partial pivoting on the ten cubic columns.
-    let scale = m.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
+fn gauss_jordan(m: &mut [Cubic; 10], scale: f64) -> bool {
     if scale == 0.0 {
         return false;
     }
@@ -261,8 +235,8 @@ fn gauss_jordan(m: &mut [[f64; 20]; 10]) -> bool {
 
 /// Nister's route: the real roots of `det B(z)` and `B(z)`'s null vector.
 /// Writes up to ten `(x, y, z)` and returns how many.
-fn solve_by_polynomial(mut m: [[f64; 20]; 10], out: &mut [(f64, f64, f64); 10]) -> usize {
-    if !gauss_jordan(&mut m) {
+fn solve_by_polynomial(mut m: [Cubic; 10], scale: f64, out: &mut [(f64, f64, f64); 10]) -> usize {
+    if !gauss_jordan(&mut m, scale) {
         return 0;
     }
     // Row k now reads monomial_k + sum_j m[k][10 + j] monomial_(10 + j) = 0.
@@ -297,12 +271,7 @@ fn solve_by_polynomial(mut m: [[f64; 20]; 10], out: &mut [(f64, f64, f64); 10]) 
         out
     };
     let mut det = [0.0f64; 11];
-    for (c, sign) in [(0, 1.0), (1, -1.0), (2, 1.0)] {
-        let (c1, c2) = match c {
-            0 => (1, 2),
-            1 => (0, 2),
-            _ => (0, 1),
-        };
+    for (c, sign, c1, c2) in FIRST_ROW_COFACTORS {
         poly_mul_into(&b[0][c], &cofactor(1, c1, 2, c2), sign, &mut det);
     }
     let mut count = 0;
@@ -330,8 +299,7 @@ fn solve_by_polynomial(mut m: [[f64; 20]; 10], out: &mut [(f64, f64, f64); 10]) 
 /// loose (cancellation in `det B(z)` costs a few roots in a hundred several
 /// digits); a root that already satisfies them is returned as it is, and a
 /// step that does not lower the residual is not taken.
-fn polish(m: &[[f64; 20]; 10], root: (f64, f64, f64)) -> (f64, f64, f64) {
-    let scale = m.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
+fn polish(m: &[Cubic; 10], scale: f64, root: (f64, f64, f64)) -> (f64, f64, f64) {
     // Each monomial's value and gradient at (x, y, z).
     let terms = |(x, y, z): (f64, f64, f64)| -> [(f64, [f64; 3]); 20] {
         let powers = |v: f64| [1.0, v, v * v, v * v * v];

@@ -174,4 +174,29 @@ mod tests {
         low.accept();
         assert_eq!(low.lambda, 1e-12);
     }
+
+    #[test]
+    fn damping_by_gain_follows_nielsen() {
+        let mut d = Damping::new(1.0, 1e-12, 1e16);
+        // A step the model foresaw exactly: a third; half of it: unchanged;
+        // a poor one (gain 0.1): 1 - (-0.8)^3 = 1.512.
+        d.accept_by_gain(1.0);
+        assert!((d.lambda - 1.0 / 3.0).abs() < 1e-15, "{}", d.lambda);
+        d.accept_by_gain(0.5);
+        assert!((d.lambda - 1.0 / 3.0).abs() < 1e-15, "{}", d.lambda);
+        d.accept_by_gain(0.1);
+        assert!((d.lambda - 1.512 / 3.0).abs() < 1e-12, "{}", d.lambda);
+        // Rejections grow it x2, x4, x8; an accepted step resets that.
+        let start = d.lambda;
+        d.reject_growing();
+        d.reject_growing();
+        d.reject_growing();
+        assert!((d.lambda / start - 64.0).abs() < 1e-12, "{}", d.lambda / start);
+        d.accept_by_gain(0.5);
+        d.reject_growing();
+        assert!((d.lambda / start - 128.0).abs() < 1e-12, "{}", d.lambda / start);
+        // No predicted decrease: the fixed-factor rule.
+        d.accept_by_gain(f64::NAN);
+        assert!((d.lambda / start - 12.8).abs() < 1e-12, "{}", d.lambda / start);
+    }
 }

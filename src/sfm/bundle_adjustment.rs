@@ -454,6 +454,12 @@ struct ReducedPart {
     v_inv: Vec<Matrix3<f64>>,
 }
 
+/// What damping adds to a point block's diagonal entry `v_kk`: also the
+/// predicted decrease's point share, so the two stay one formula.
+fn point_damping(lambda: f64, v_kk: f64) -> f64 {
+    lambda * v_kk.max(MIN_DIAGONAL) + MIN_DIAGONAL
+}
+
 fn eliminate_points<'w>(
     problem: &Problem,
     v_pp: &[Matrix3<f64>],
@@ -480,7 +486,7 @@ fn eliminate_points<'w>(
         }
         let mut v = v_pp[p];
         for k in 0..3 {
-            v[(k, k)] += lambda * v[(k, k)].max(MIN_DIAGONAL) + MIN_DIAGONAL;
+            v[(k, k)] += point_damping(lambda, v[(k, k)]);
         }
         let Some(inv) = v.try_inverse() else { continue };
         part.v_inv[local] = inv;
@@ -748,7 +754,7 @@ pub fn bundle_adjust(
                 let dp = v_inv[p] * b;
                 step_sq += dp.norm_squared();
                 for k in 0..3 {
-                    let d = lambda * v_pp[p][(k, k)].max(MIN_DIAGONAL) + MIN_DIAGONAL;
+                    let d = point_damping(lambda, v_pp[p][(k, k)]);
                     predicted += 0.5 * (d * dp[k] * dp[k] - g_p[p][k] * dp[k]);
                 }
                 trial.points[p] += dp;
