@@ -16,7 +16,7 @@ use instant3d::nerf::occupancy::OccupancyOptions;
 use instant3d::nerf::render::MarchOptions;
 use instant3d::nerf::scene::views_from_reconstruction;
 use instant3d::nerf::{weights, TrainOptions, Trainer};
-use instant3d::synthetic::render::{render_textured_scene, RenderOptions};
+use instant3d::synthetic::render::{render_textured_scene, RenderOptions, RenderedScene};
 
 /// Rendered at this size, handed to the trainer at half of it.
 const RENDER_W: u32 = 96;
@@ -71,8 +71,8 @@ fn options() -> TrainOptions {
     }
 }
 
-#[test]
-fn an_sfm_result_trains_through_the_page_api_and_its_weights_round_trip() {
+/// The ring of rendered views, and every other one at half size keyed by image id.
+fn ring_scene() -> (RenderedScene, Vec<ImageId>, BTreeMap<ImageId, DecodedImage>) {
     let scene = render_textured_scene(&RenderOptions {
         width: RENDER_W,
         height: RENDER_H,
@@ -85,6 +85,12 @@ fn an_sfm_result_trains_through_the_page_api_and_its_weights_round_trip() {
     let ids: Vec<ImageId> = scene.truth.images.keys().copied().collect();
     let images: BTreeMap<ImageId, DecodedImage> =
         ids.iter().zip(&scene.views).step_by(2).map(|(id, view)| (*id, box_half(&view.image))).collect();
+    (scene, ids, images)
+}
+
+#[test]
+fn an_sfm_result_trains_through_the_page_api_and_its_weights_round_trip() {
+    let (scene, ids, images) = ring_scene();
     let (scene_box, views) = views_from_reconstruction(&scene.truth, &images).unwrap();
     assert_eq!(views.len(), RING_VIEWS / 2);
     assert!(views.iter().all(|v| (v.camera.width, v.camera.height) == (RENDER_W / 2, RENDER_H / 2)));
@@ -128,18 +134,7 @@ fn an_sfm_result_trains_through_the_page_api_and_its_weights_round_trip() {
 /// The weight file on a briefly trained field, quickly.
 #[test]
 fn weights_round_trip_bit_for_bit_and_damage_is_refused() {
-    let scene = render_textured_scene(&RenderOptions {
-        width: RENDER_W,
-        height: RENDER_H,
-        num_views: RING_VIEWS,
-        focal_px: 84.0,
-        supersampling: 1,
-        ..Default::default()
-    })
-    .unwrap();
-    let ids: Vec<ImageId> = scene.truth.images.keys().copied().collect();
-    let images: BTreeMap<ImageId, DecodedImage> =
-        ids.iter().zip(&scene.views).step_by(2).map(|(id, view)| (*id, box_half(&view.image))).collect();
+    let (scene, ids, images) = ring_scene();
     let (scene_box, views) = views_from_reconstruction(&scene.truth, &images).unwrap();
     let options = TrainOptions {
         rays_per_batch: 64,
@@ -161,6 +156,38 @@ fn weights_round_trip_bit_for_bit_and_damage_is_refused() {
 }
 
 const TRAIN_STEPS_QUICK: usize = 6;
+
+/// A field trained with scene contraction keeps it through the weight
+/// file (version 2), and renders the same from the file.
+#[test]
+fn contracted_weights_round_trip_bit_for_bit() {
+    let (scene, ids, images) = ring_scene();
+    let (scene_box, views) = views_from_reconstruction(&scene.truth, &images).unwrap();
+    let contracted = TrainOptions::contracted(4.0);
+    let options = TrainOptions {
+        rays_per_batch: 64,
+        samples_per_batch: 0,
+        march: contracted.march.clone(),
+        occupancy: OccupancyOptions {
+            resolution: 16,
+            warmup_steps: 2,
+            update_interval: 2,
+            cells_per_update: 256,
+            ..Default::default()
+        },
+        ..options()
+    };
+    assert_eq!(options.march.contraction, Some(instant3d::nerf::render::Contraction { inner_half: 0.125 }));
+    let mut trainer = Trainer::new(&options, scene_box, views).unwrap();
+    trainer.step_for(TRAIN_STEPS_QUICK);
+    let bytes = trainer.save_weights();
+    assert_eq!(bytes[8..12], weights::VERSION_CONTRACTED.to_le_bytes());
+    assert_eq!(weights::decode(&bytes).unwrap().march, options.march);
+    let held_out = &scene.truth.images[&ids[5]];
+    let camera = &scene.truth.cameras[&held_out.camera_id];
+    let image = trainer.render(camera, &held_out.cam_from_world, 24, 18).unwrap();
+    round_trip(&trainer, camera, &held_out.cam_from_world, &image, &scene.truth, &images);
+}
 
 fn round_trip(
     trainer: &Trainer,

@@ -18,9 +18,9 @@ use crate::geometry::Camera;
 use crate::io::image::{decode, DecodedImage};
 use crate::io::json::Json;
 use crate::io::transforms_json::read_transforms_json;
-use crate::nerf::eval::{psnr, ssim, RgbImage};
+use crate::nerf::eval::{psnr, psnr_colour_fitted, ssim, RgbImage};
 use crate::nerf::scene::SceneBox;
-use crate::nerf::trainer::{TrainOptions, TrainView, Trainer};
+use crate::nerf::trainer::{CorrectionKinds, TrainOptions, TrainView, Trainer};
 
 /// Training time when neither `--seconds` nor `--steps` is given.
 const DEFAULT_SECONDS: f64 = 60.0;
@@ -79,6 +79,18 @@ pub struct NerfArgs {
     /// (error-guided sampling, 0..1; 0 = uniform).
     #[arg(long, value_name = "SHARE", default_value_t = 0.0, value_parser = super::unit_share)]
     pub error_guided: f32,
+    /// Learn a per-photo appearance code (a gain and an offset per colour
+    /// channel), for photos that differ in exposure and white balance.
+    #[arg(long)]
+    pub appearance: bool,
+    /// Refine each training photo's pose (a small rotation and shift) while
+    /// the field trains, from step 200.
+    #[arg(long)]
+    pub refine_poses: bool,
+    /// Contract unbounded space into the field's cube (mip-NeRF 360's
+    /// contraction) instead of nesting occupancy cascades.
+    #[arg(long, conflicts_with = "page")]
+    pub contract: bool,
 }
 
 /// Box-downscales by `factor` (1 = unchanged), averaging colour weighted by alpha.
@@ -171,15 +183,17 @@ pub(crate) fn load_views(
 /// Mean PSNR and SSIM over `views`, rendering each at its own size on white;
 /// when `out_dir` is given the renders are written there as PNG.
 fn evaluate(trainer: &Trainer, views: &[TrainView], names: &[String], out_dir: Option<&Path>) -> Result<(f64, f64)> {
-    let (mut total_psnr, mut total_ssim) = (0.0, 0.0);
+    let (mut total_psnr, mut total_ssim, mut total_fitted) = (0.0, 0.0, 0.0);
     for (view, name) in views.iter().zip(names) {
         let (w, h) = (view.image.width, view.image.height);
         let image = trainer.render_over(&view.camera, &view.cam_from_world, w, h, WHITE)?;
         let truth = RgbImage::from_rgba_over(&view.image, WHITE);
         let (view_psnr, view_ssim) = (psnr(&image, &truth)?, ssim(&image, &truth)?);
-        eprintln!("  {name}: PSNR {view_psnr:.2} dB, SSIM {view_ssim:.3}");
+        let fitted = psnr_colour_fitted(&image, &truth)?;
+        eprintln!("  {name}: PSNR {view_psnr:.2} dB, SSIM {view_ssim:.3}; {fitted:.2} dB on its right half with its colour fitted on the left");
         total_psnr += view_psnr;
         total_ssim += view_ssim;
+        total_fitted += fitted;
         if let Some(dir) = out_dir {
             // The render, and the photo it is scored against beside it (as PNG, on white).
             for (path, picture) in
@@ -191,6 +205,9 @@ fn evaluate(trainer: &Trainer, views: &[TrainView], names: &[String], out_dir: O
         }
     }
     let n = views.len().max(1) as f64;
+    if !views.is_empty() {
+        eprintln!("  mean: PSNR {:.2} dB; {:.2} dB colour-fitted (right halves)", total_psnr / n, total_fitted / n);
+    }
     Ok((total_psnr / n, total_ssim / n))
 }
 
@@ -304,13 +321,16 @@ pub fn run(args: &NerfArgs) -> Result<String> {
         eprintln!("{}", crate::session::radiance::backdrop_note(background));
         (TrainOptions { threads: args.threads, seed: args.seed, gradient_chunks: chunks, background, ..page }, cube)
     } else {
-        let options = TrainOptions::for_scene(scene_aabb_scale(&text));
+        let aabb_scale = scene_aabb_scale(&text);
+        let options =
+            if args.contract { TrainOptions::contracted(aabb_scale) } else { TrainOptions::for_scene(aabb_scale) };
         (TrainOptions { threads: args.threads, seed: args.seed, ..options }, scene)
     };
     if let Some(n) = args.batch_samples {
         options.samples_per_batch = n;
     }
     options.error_guided_share = args.error_guided;
+    options.corrections = CorrectionKinds { appearance: args.appearance, poses: args.refine_poses };
     let mut trainer = Trainer::new(&options, scene, train_views)?;
     eprintln!(
         "training on {} views, {} test views, scene cube side {:.3} at {:?}, {} occupancy cascade(s)",
@@ -378,6 +398,9 @@ pub fn run(args: &NerfArgs) -> Result<String> {
             checkpoints.push(point);
             window = (Instant::now(), 0);
         }
+    }
+    if let Some(corrections) = trainer.corrections() {
+        eprintln!("{}", corrections.summary());
     }
     let test_dir = args.out.join("test");
     std::fs::create_dir_all(&test_dir).map_err(|e| Error::io(&test_dir, e))?;

@@ -112,6 +112,48 @@ pub fn psnr(a: &RgbImage, b: &RgbImage) -> Result<f64> {
     Ok(if mse <= 0.0 { PSNR_CAP_DB } else { (-10.0 * mse.log10()).min(PSNR_CAP_DB) })
 }
 
+/// PSNR of `render` against `truth` on the right half of the picture after
+/// a per-channel gain and offset fitted (least squares) on the left half:
+/// NeRF-W's protocol for a photo whose exposure the field cannot know (a
+/// held-out one, when training learns each photo's appearance), so that a
+/// field scored this way is not paid for guessing the exposure.
+pub fn psnr_colour_fitted(render: &RgbImage, truth: &RgbImage) -> Result<f64> {
+    same_size(render, truth)?;
+    let (w, h) = (render.width as usize, render.height as usize);
+    let half = w / 2;
+    if half == 0 || h == 0 {
+        return Err(Error::InvalidInput { detail: format!("a {w}x{h} picture has no halves to fit and score") });
+    }
+    let mut squared = 0.0f64;
+    let mut count = 0usize;
+    for c in 0..3 {
+        let at = |img: &RgbImage, x: usize, y: usize| img.rgb[(y * w + x) * 3 + c] as f64;
+        let (mut sx, mut sy, mut sxx, mut sxy, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for y in 0..h {
+            for x in 0..half {
+                let (a, b) = (at(render, x, y), at(truth, x, y));
+                sx += a;
+                sy += b;
+                sxx += a * a;
+                sxy += a * b;
+                n += 1.0;
+            }
+        }
+        let variance = sxx - sx * sx / n;
+        let gain = if variance > 1e-12 { (sxy - sx * sy / n) / variance } else { 1.0 };
+        let offset = (sy - gain * sx) / n;
+        for y in 0..h {
+            for x in half..w {
+                let fitted = gain * at(render, x, y) + offset;
+                squared += (fitted - at(truth, x, y)).powi(2);
+                count += 1;
+            }
+        }
+    }
+    let mse = squared / count.max(1) as f64;
+    Ok(if mse <= 0.0 { PSNR_CAP_DB } else { (-10.0 * mse.log10()).min(PSNR_CAP_DB) })
+}
+
 fn gaussian_window() -> [f64; SSIM_WINDOW] {
     let mut w = [0.0; SSIM_WINDOW];
     let half = (SSIM_WINDOW / 2) as f64;
@@ -209,5 +251,42 @@ mod tests {
         let rgb = RgbImage::from_rgba_over(&image, [1.0, 1.0, 1.0]).rgb;
         // alpha 0.2: 0.2 * red + 0.8 * white.
         assert!((rgb[0] - 1.0).abs() < 1e-6 && (rgb[1] - 0.8).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_colour_fitted_score_forgives_exposure_and_nothing_else() {
+        let mut rng = crate::synthetic::rng::Rng::new(3);
+        let (w, h) = (20u32, 10u32);
+        let truth =
+            RgbImage { width: w, height: h, rgb: (0..w * h * 3).map(|_| rng.uniform(0.1, 0.9) as f32).collect() };
+        // A render of another exposure: gain and offset per channel.
+        let exposed = RgbImage {
+            width: w,
+            height: h,
+            rgb: truth
+                .rgb
+                .iter()
+                .enumerate()
+                .map(|(i, v)| [0.8, 1.1, 0.9][i % 3] * v + [0.05, -0.02, 0.0][i % 3])
+                .collect(),
+        };
+        assert!(psnr(&exposed, &truth).unwrap() < 30.0);
+        assert!(psnr_colour_fitted(&exposed, &truth).unwrap() > 60.0);
+        // Noise in the right half stays: the fit cannot see it.
+        let mut noisy = truth.clone();
+        for y in 0..h as usize {
+            for x in (w as usize / 2)..w as usize {
+                for c in 0..3 {
+                    noisy.rgb[(y * w as usize + x) * 3 + c] += rng.uniform(-0.1, 0.1) as f32;
+                }
+            }
+        }
+        let fitted = psnr_colour_fitted(&noisy, &truth).unwrap();
+        assert!(fitted < 30.0 && fitted > 20.0, "{fitted}");
+        assert!(psnr_colour_fitted(
+            &RgbImage { width: 1, height: 1, rgb: vec![0.0; 3] },
+            &RgbImage { width: 1, height: 1, rgb: vec![0.0; 3] }
+        )
+        .is_err());
     }
 }

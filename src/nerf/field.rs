@@ -154,6 +154,30 @@ impl Field {
     /// Adds d loss / d parameters for one sample given d loss / d sigma and
     /// d loss / d rgb, from the record its forward pass filled.
     pub fn backward(&self, pos: [f32; 3], record: &[f32], d_sigma: f32, d_rgb: [f32; 3], grads: &mut FieldGrads) {
+        self.backward_inner::<false>(pos, record, d_sigma, d_rgb, grads);
+    }
+
+    /// [`Field::backward`], and the gradient with respect to the sample's
+    /// inputs: its point and its view encoding (what pose refinement needs).
+    pub fn backward_with_inputs(
+        &self,
+        pos: [f32; 3],
+        record: &[f32],
+        d_sigma: f32,
+        d_rgb: [f32; 3],
+        grads: &mut FieldGrads,
+    ) -> SampleInputGrads {
+        self.backward_inner::<true>(pos, record, d_sigma, d_rgb, grads)
+    }
+
+    fn backward_inner<const INPUTS: bool>(
+        &self,
+        pos: [f32; 3],
+        record: &[f32],
+        d_sigma: f32,
+        d_rgb: [f32; 3],
+        grads: &mut FieldGrads,
+    ) -> SampleInputGrads {
         let layout = self.layout();
         let encoding = &record[layout.encoding..layout.density_act];
         let density_act = &record[layout.density_act..layout.colour_in];
@@ -173,8 +197,24 @@ impl Field {
         let mut d_encoding = [0f32; 64];
         let d_encoding = &mut d_encoding[..self.grid.output_dim()];
         self.density.backward(encoding, density_act, &d_density_out, &mut grads.density, Some(d_encoding));
-        self.grid.backward(pos, d_encoding, &mut grads.grid);
+        let mut inputs = SampleInputGrads::default();
+        if INPUTS {
+            inputs.point = self.grid.backward_with_point(pos, d_encoding, &mut grads.grid);
+            inputs.view.copy_from_slice(&d_colour_in[..SH_DEGREE4_DIM]);
+        } else {
+            self.grid.backward(pos, d_encoding, &mut grads.grid);
+        }
+        inputs
     }
+}
+
+/// d loss / d a sample's inputs ([`Field::backward_with_inputs`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SampleInputGrads {
+    /// With respect to its point in the unit cube.
+    pub point: [f32; 3],
+    /// With respect to its view encoding ([`view_encoding`]).
+    pub view: [f32; SH_DEGREE4_DIM],
 }
 
 /// The colour network's view input for a unit direction.

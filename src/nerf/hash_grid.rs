@@ -7,7 +7,8 @@
 //! modulo `2^T`). A point's encoding is the trilinear interpolation of the
 //! eight surrounding vertices on every level, concatenated. The encoding is
 //! linear in the table, so its backward pass scatters the output gradient
-//! into the same eight vertices with the same weights.
+//! into the same eight vertices with the same weights; the gradient with
+//! respect to the point (for pose refinement) differentiates the weights.
 
 use crate::error::{Error, Result};
 use crate::synthetic::rng::Rng;
@@ -118,6 +119,8 @@ pub struct HashGrid {
 struct Corners {
     index: [usize; 8],
     weight: [f32; 8],
+    /// The point's place in its cell on each axis.
+    frac: [f32; 3],
 }
 
 impl HashGrid {
@@ -169,7 +172,7 @@ impl HashGrid {
             frac[axis] = p - c as f32;
         }
         let side = res as usize + 1;
-        let mut out = Corners { index: [0; 8], weight: [0.0; 8] };
+        let mut out = Corners { index: [0; 8], weight: [0.0; 8], frac };
         for corner in 0..8 {
             let mut weight = 1.0;
             let mut v = [0u32; 3];
@@ -209,19 +212,54 @@ impl HashGrid {
     /// Adds d loss / d table to `grad_table` (same layout as `table`) for
     /// one encoded point, given d loss / d encoding.
     pub fn backward(&self, pos: [f32; 3], d_encoding: &[f32], grad_table: &mut [f32]) {
+        self.scatter::<false>(pos, d_encoding, grad_table);
+    }
+
+    /// [`HashGrid::backward`], and d loss / d point: what moving the point
+    /// would do through the interpolation weights (zero on an axis where the
+    /// point lies outside the cube and was clamped).
+    pub fn backward_with_point(&self, pos: [f32; 3], d_encoding: &[f32], grad_table: &mut [f32]) -> [f32; 3] {
+        self.scatter::<true>(pos, d_encoding, grad_table)
+    }
+
+    fn scatter<const POINT: bool>(&self, pos: [f32; 3], d_encoding: &[f32], grad_table: &mut [f32]) -> [f32; 3] {
+        let mut d_point = [0f32; 3];
+        // A clamped axis has no gradient.
+        let inside = pos.map(|p| (0.0..=1.0).contains(&p));
         for (l, level) in self.levels.iter().enumerate() {
             let d = &d_encoding[l * FEATURES_PER_LEVEL..(l + 1) * FEATURES_PER_LEVEL];
             if d.iter().all(|g| *g == 0.0) {
                 continue;
             }
             let corners = Self::corners(level, pos);
+            let res = level.resolution as f32;
             for k in 0..8 {
                 let entry = corners.index[k] * FEATURES_PER_LEVEL;
                 for f in 0..FEATURES_PER_LEVEL {
                     grad_table[entry + f] += corners.weight[k] * d[f];
                 }
+                if POINT {
+                    // d weight / d pos[a] = res * (+-1) * the other two axes' factors.
+                    let along: f32 = (0..FEATURES_PER_LEVEL).map(|f| d[f] * self.table[entry + f]).sum();
+                    let factor = |axis: usize| {
+                        if (k >> axis) & 1 == 1 {
+                            corners.frac[axis]
+                        } else {
+                            1.0 - corners.frac[axis]
+                        }
+                    };
+                    for (a, slot) in d_point.iter_mut().enumerate() {
+                        if !inside[a] {
+                            continue;
+                        }
+                        let sign = if (k >> a) & 1 == 1 { 1.0 } else { -1.0 };
+                        let others = factor((a + 1) % 3) * factor((a + 2) % 3);
+                        *slot += res * sign * others * along;
+                    }
+                }
             }
         }
+        d_point
     }
 }
 
@@ -325,6 +363,55 @@ mod tests {
             checked += 1;
         }
         assert!(checked > 30);
+    }
+
+    /// The encoding is piecewise trilinear in the point: inside a cell of
+    /// every level a central difference of 1e-5 is exact up to f32 rounding
+    /// (~1e-6 / 2e-5 = 0.05 on a gradient of order 10-100); a wrong sign or
+    /// factor is off by a whole term of that size.
+    #[test]
+    fn point_gradient_matches_finite_differences() {
+        let grid = small();
+        let mut rng = Rng::new(12);
+        let upstream: Vec<f32> = (0..grid.output_dim()).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+        let loss = |p: [f64; 3]| -> f64 {
+            let mut out = vec![0.0; grid.output_dim()];
+            grid.encode(p.map(|v| v as f32), &mut out);
+            out.iter().zip(&upstream).map(|(o, u)| *o as f64 * *u as f64).sum()
+        };
+        let mut checked = 0;
+        for _ in 0..20 {
+            let p = [0; 3].map(|_| rng.uniform(0.02, 0.98));
+            let mut grad = vec![0.0; grid.num_params()];
+            let analytic = grid.backward_with_point(p.map(|v| v as f32), &upstream, &mut grad);
+            let mut table_only = vec![0.0; grid.num_params()];
+            grid.backward(p.map(|v| v as f32), &upstream, &mut table_only);
+            assert_eq!(grad, table_only, "the table gradient must not change");
+            for a in 0..3 {
+                let h = 1e-5;
+                let (mut plus, mut minus) = (p, p);
+                plus[a] += h;
+                minus[a] -= h;
+                // A step across a cell face of any level breaks the difference: skip those.
+                let crosses = grid
+                    .resolutions()
+                    .iter()
+                    .any(|&r| (plus[a] as f32 * r as f32).floor() != (minus[a] as f32 * r as f32).floor());
+                if crosses {
+                    continue;
+                }
+                let numeric = (loss(plus) - loss(minus)) / (2.0 * h);
+                let tol = 0.02 * numeric.abs() + 0.2;
+                assert!((analytic[a] as f64 - numeric).abs() < tol, "axis {a} at {p:?}: {} vs {numeric}", analytic[a]);
+                checked += 1;
+            }
+        }
+        assert!(checked >= 30, "only {checked} axes checked");
+        // Outside the cube the clamp holds the encoding still on that axis.
+        let mut grad = vec![0.0; grid.num_params()];
+        let outside = grid.backward_with_point([1.2, 0.4, 0.6], &upstream, &mut grad);
+        assert_eq!(outside[0], 0.0);
+        assert!(outside[1] != 0.0 && outside[2] != 0.0);
     }
 
     #[test]

@@ -26,6 +26,7 @@
 //! gradient chunks as workers (a test checks it).
 
 pub mod activations;
+pub mod adam;
 pub mod encoding;
 pub mod eval;
 pub mod field;
@@ -33,6 +34,7 @@ pub mod gpu;
 pub mod hash_grid;
 pub mod mlp;
 pub mod occupancy;
+pub mod photo_corrections;
 pub mod render;
 pub mod scene;
 pub mod trainer;

@@ -6,7 +6,18 @@
 //! pass is analytic: with `S_i = C - sum_{k<=i} w_k c_k` (what lies behind
 //! sample i, background included), `dC/dc_i = w_i` and
 //! `dC/dsigma_i = dt_i (T_{i+1} c_i - S_i)`, so one reverse sweep suffices.
+//! For the per-photo corrections training may learn, a ray's samples can be
+//! recoloured by a photo's appearance code ([`recolour`]), and the backward
+//! pass can carry the gradient on to the ray's origin and direction
+//! ([`backward_ray_to_ray`]): each sample sits at `o + t d`.
+//!
+//! With a [`Contraction`] (mip-NeRF 360's, in the max norm as nerfacto uses
+//! it for hash grids) the ray is not clipped to the cube: the box around
+//! the object is kept as it is and all space beyond it is squeezed into the
+//! rest of the cube, so the field and the occupancy grid see contracted
+//! points, and steps grow with the square of the distance out there.
 
+use super::encoding::{sh_degree4_backward, SH_DEGREE4_DIM};
 use super::field::{view_encoding, Field, FieldGrads};
 use super::occupancy::OccupancyGrid;
 use crate::error::{Error, Result};
@@ -38,6 +49,42 @@ pub struct MarchOptions {
     /// each cascade's cells, `2^k` times the innermost's, get as many
     /// samples, and background far from the object costs few.
     pub max_step: f32,
+    /// With one, unbounded space is contracted into the cube (`step` is then
+    /// in contracted units, and `cone_angle` and `max_step` are not used).
+    pub contraction: Option<Contraction>,
+}
+
+/// Where contraction starts: the cube centred in the unit cube with half
+/// side `inner_half` is kept as it is (and shrunk into the cube's middle
+/// half); a point `r` times as far out (in the max norm) lands at
+/// `2 - 1 / r` of that half side, so infinity reaches the cube's faces.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Contraction {
+    pub inner_half: f32,
+}
+
+/// Contracted rays stop this many inner half sides out (at 99.95 % of the way to the faces).
+const CONTRACTION_FAR: f32 = 2000.0;
+
+impl Contraction {
+    /// A point of the scene's unit cube (any point of space) as the field sees it, and how far out it is in inner half sides (max norm).
+    #[inline]
+    pub fn contract(&self, pos: [f32; 3]) -> ([f32; 3], f32) {
+        let x = pos.map(|p| (p - 0.5) / self.inner_half);
+        let r = x.iter().fold(0f32, |m, v| m.max(v.abs()));
+        let y = if r <= 1.0 { x } else { x.map(|v| (2.0 - 1.0 / r) * v / r) };
+        (y.map(|v| v * 0.25 + 0.5), r)
+    }
+
+    pub fn check(&self) -> Result<()> {
+        if self.inner_half > 0.0 && self.inner_half <= 0.5 {
+            Ok(())
+        } else {
+            Err(Error::InvalidInput {
+                detail: format!("contraction's inner half side {} must lie in (0, 0.5]", self.inner_half),
+            })
+        }
+    }
 }
 
 impl Default for MarchOptions {
@@ -48,6 +95,7 @@ impl Default for MarchOptions {
             min_transmittance: 1e-4,
             cone_angle: 0.0,
             max_step: 3f32.sqrt() / 256.0,
+            contraction: None,
         }
     }
 }
@@ -65,6 +113,9 @@ impl MarchOptions {
         {
             use crate::limits::{at_most, MAX_SAMPLES_PER_RAY, MIN_MARCH_STEP};
             at_most("march settings", "samples per ray", self.max_samples as u64, MAX_SAMPLES_PER_RAY)?;
+            if let Some(contraction) = &self.contraction {
+                contraction.check()?;
+            }
             if (self.step as f64) < MIN_MARCH_STEP {
                 return Err(Error::InvalidInput {
                     detail: format!("march step {:e} is below the smallest march step {MIN_MARCH_STEP:e} (unit-cube units): a ray would never end", self.step),
@@ -175,6 +226,8 @@ pub fn composite_backward(
 #[derive(Debug, Clone, Default)]
 pub struct RayScratch {
     pub positions: Vec<[f32; 3]>,
+    /// Each sample's distance along the ray.
+    pub ts: Vec<f32>,
     pub sigmas: Vec<f32>,
     pub rgbs: Vec<[f32; 3]>,
     pub dts: Vec<f32>,
@@ -186,6 +239,39 @@ pub struct RayScratch {
 impl RayScratch {
     pub fn num_samples(&self) -> usize {
         self.sigmas.len()
+    }
+
+    /// Evaluates the field at `pos` (`t` along the ray, spanning `dt`),
+    /// keeps the sample and its record, and composites it into `rgb` and
+    /// `transmittance`.
+    #[allow(clippy::too_many_arguments)]
+    fn sample(
+        &mut self,
+        field: &Field,
+        pos: [f32; 3],
+        t: f32,
+        dt: f32,
+        sh: &[f32; SH_DEGREE4_DIM],
+        transmittance: &mut f32,
+        rgb: &mut [f32; 3],
+    ) {
+        let record_len = field.record_len();
+        let n = self.sigmas.len();
+        if self.records.len() < (n + 1) * record_len {
+            self.records.resize((n + 1) * record_len, 0.0);
+        }
+        let (sigma, c) = field.forward(pos, sh, &mut self.records[n * record_len..(n + 1) * record_len]);
+        let alpha = 1.0 - (-sigma * dt).exp();
+        let w = *transmittance * alpha;
+        for k in 0..3 {
+            rgb[k] += w * c[k];
+        }
+        *transmittance *= 1.0 - alpha;
+        self.positions.push(pos);
+        self.ts.push(t);
+        self.sigmas.push(sigma);
+        self.rgbs.push(c);
+        self.dts.push(dt);
     }
 }
 
@@ -202,10 +288,13 @@ pub fn march_ray(
     scratch: &mut RayScratch,
 ) -> Composite {
     scratch.positions.clear();
+    scratch.ts.clear();
     scratch.sigmas.clear();
     scratch.rgbs.clear();
     scratch.dts.clear();
-    let record_len = field.record_len();
+    if let Some(contraction) = options.contraction {
+        return march_contracted(field, occupancy, ray, options, &contraction, jitter, background, scratch);
+    }
     let Some((t_enter, t_exit)) = ray_unit_cube(ray) else {
         return Composite { rgb: background, transmittance: 1.0 };
     };
@@ -235,21 +324,7 @@ pub fn march_ray(
             t += step * (skip / step).ceil().max(1.0);
             continue;
         }
-        let n = scratch.sigmas.len();
-        if scratch.records.len() < (n + 1) * record_len {
-            scratch.records.resize((n + 1) * record_len, 0.0);
-        }
-        let (sigma, c) = field.forward(pos, &sh, &mut scratch.records[n * record_len..(n + 1) * record_len]);
-        let alpha = 1.0 - (-sigma * step).exp();
-        let w = transmittance * alpha;
-        for k in 0..3 {
-            rgb[k] += w * c[k];
-        }
-        transmittance *= 1.0 - alpha;
-        scratch.positions.push(pos);
-        scratch.sigmas.push(sigma);
-        scratch.rgbs.push(c);
-        scratch.dts.push(step);
+        scratch.sample(field, pos, t, step, &sh, &mut transmittance, &mut rgb);
         t += step;
     }
     for k in 0..3 {
@@ -258,9 +333,145 @@ pub fn march_ray(
     Composite { rgb, transmittance }
 }
 
+/// [`march_ray`] through contracted space: from the ray's origin (the
+/// camera may stand anywhere) until it is [`CONTRACTION_FAR`] inner half
+/// sides out, each step `options.step` in contracted units times how much
+/// the contraction squeezes there (`r^2` beyond the inner box, whose half
+/// side is a quarter of the cube's). `scratch.positions` hold the
+/// contracted points the field saw.
+#[allow(clippy::too_many_arguments)]
+fn march_contracted(
+    field: &Field,
+    occupancy: &OccupancyGrid,
+    ray: &Ray,
+    options: &MarchOptions,
+    contraction: &Contraction,
+    jitter: f32,
+    background: [f32; 3],
+    scratch: &mut RayScratch,
+) -> Composite {
+    let sh = view_encoding(ray.dir);
+    // Unit-cube length of one contracted step inside the inner box.
+    let inner_step = options.step * 4.0 * contraction.inner_half;
+    let step_at = |r: f32| inner_step * r.max(1.0).powi(2);
+    let (_, r0) = contraction.contract(ray.origin);
+    let mut t = jitter * step_at(r0);
+    let mut transmittance = 1.0f32;
+    let mut rgb = [0f32; 3];
+    let mut iterations = 0u64;
+    while scratch.sigmas.len() < options.max_samples
+        && transmittance > options.min_transmittance
+        && iterations < crate::limits::MAX_MARCH_ITERATIONS
+    {
+        iterations += 1;
+        let pos = [0, 1, 2].map(|k| ray.origin[k] + t * ray.dir[k]);
+        let (q, r) = contraction.contract(pos);
+        if !(r < CONTRACTION_FAR) {
+            break;
+        }
+        let step = step_at(r);
+        if !occupancy.is_occupied(q) {
+            t += step;
+            continue;
+        }
+        // Density is per contracted unit: the sample spans options.step of them.
+        scratch.sample(field, q, t, options.step, &sh, &mut transmittance, &mut rgb);
+        t += step;
+    }
+    for k in 0..3 {
+        rgb[k] += transmittance * background[k];
+    }
+    Composite { rgb, transmittance }
+}
+
+/// A photo's appearance code as the renderer applies it: every sample's
+/// colour `c` becomes `gain * c + offset` (per channel) before compositing;
+/// the background stays as it is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ColourCode {
+    pub gain: [f32; 3],
+    pub offset: [f32; 3],
+}
+
+impl ColourCode {
+    pub const IDENTITY: ColourCode = ColourCode { gain: [1.0; 3], offset: [0.0; 3] };
+}
+
+/// Recolours the samples [`march_ray`] left in `scratch` by `code` and
+/// returns what they composite to over `background` (`out` is what they
+/// composited to before): `gain * (C - T bg) + offset * (1 - T) + T bg`.
+pub fn recolour(scratch: &mut RayScratch, out: &Composite, background: [f32; 3], code: &ColourCode) -> Composite {
+    for c in &mut scratch.rgbs {
+        for k in 0..3 {
+            c[k] = code.gain[k] * c[k] + code.offset[k];
+        }
+    }
+    let t = out.transmittance;
+    let rgb = [0, 1, 2]
+        .map(|k| code.gain[k] * (out.rgb[k] - t * background[k]) + code.offset[k] * (1.0 - t) + t * background[k]);
+    Composite { rgb, transmittance: t }
+}
+
+/// d loss / d a code's gain and offset, given d loss / d the recoloured
+/// composite `d_rgb`, from what the samples composited to before (`out`).
+pub fn colour_code_backward(out: &Composite, background: [f32; 3], d_rgb: [f32; 3]) -> ColourCode {
+    let t = out.transmittance;
+    ColourCode {
+        gain: [0, 1, 2].map(|k| d_rgb[k] * (out.rgb[k] - t * background[k])),
+        offset: [0, 1, 2].map(|k| d_rgb[k] * (1.0 - t)),
+    }
+}
+
 /// Backward of [`march_ray`] for d loss / d colour `d_rgb`: adds the
 /// parameter gradients of every sample to `grads`.
 pub fn backward_ray(field: &Field, out: &Composite, d_rgb: [f32; 3], scratch: &mut RayScratch, grads: &mut FieldGrads) {
+    backward_inner::<false>(field, None, out, d_rgb, [1.0; 3], scratch, grads);
+}
+
+/// d loss / d a ray's origin and direction (unit-cube units).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RayGrads {
+    pub origin: [f32; 3],
+    pub dir: [f32; 3],
+}
+
+/// [`backward_ray`] for a ray whose samples [`recolour`] recoloured with a
+/// code of gain `colour_gain` (1 for none), and the gradient with respect to
+/// the ray itself: through every sample's point `o + t d` (the samples'
+/// distances held fixed) and through the view encoding of `d`.
+pub fn backward_ray_to_ray(
+    field: &Field,
+    ray: &Ray,
+    out: &Composite,
+    d_rgb: [f32; 3],
+    colour_gain: [f32; 3],
+    scratch: &mut RayScratch,
+    grads: &mut FieldGrads,
+) -> RayGrads {
+    backward_inner::<true>(field, Some(ray), out, d_rgb, colour_gain, scratch, grads)
+}
+
+/// [`backward_ray`] for samples recoloured with a code of gain `colour_gain`.
+pub fn backward_ray_recoloured(
+    field: &Field,
+    out: &Composite,
+    d_rgb: [f32; 3],
+    colour_gain: [f32; 3],
+    scratch: &mut RayScratch,
+    grads: &mut FieldGrads,
+) {
+    backward_inner::<false>(field, None, out, d_rgb, colour_gain, scratch, grads);
+}
+
+fn backward_inner<const TO_RAY: bool>(
+    field: &Field,
+    ray: Option<&Ray>,
+    out: &Composite,
+    d_rgb: [f32; 3],
+    colour_gain: [f32; 3],
+    scratch: &mut RayScratch,
+    grads: &mut FieldGrads,
+) -> RayGrads {
     let n = scratch.num_samples();
     scratch.d_sigmas.resize(n, 0.0);
     scratch.d_rgbs.resize(n, [0.0; 3]);
@@ -274,15 +485,33 @@ pub fn backward_ray(field: &Field, out: &Composite, d_rgb: [f32; 3], scratch: &m
         &mut scratch.d_rgbs,
     );
     let record_len = field.record_len();
+    let mut ray_grads = RayGrads::default();
+    let mut d_view = [0f32; SH_DEGREE4_DIM];
     for i in 0..n {
-        field.backward(
-            scratch.positions[i],
-            &scratch.records[i * record_len..(i + 1) * record_len],
-            scratch.d_sigmas[i],
-            scratch.d_rgbs[i],
-            grads,
-        );
+        // The field made c; the compositing saw gain * c + offset.
+        let d_c = [0, 1, 2].map(|k| scratch.d_rgbs[i][k] * colour_gain[k]);
+        let record = &scratch.records[i * record_len..(i + 1) * record_len];
+        if TO_RAY {
+            let inputs = field.backward_with_inputs(scratch.positions[i], record, scratch.d_sigmas[i], d_c, grads);
+            let t = scratch.ts[i];
+            for k in 0..3 {
+                ray_grads.origin[k] += inputs.point[k];
+                ray_grads.dir[k] += t * inputs.point[k];
+            }
+            for (into, from) in d_view.iter_mut().zip(&inputs.view) {
+                *into += from;
+            }
+        } else {
+            field.backward(scratch.positions[i], record, scratch.d_sigmas[i], d_c, grads);
+        }
     }
+    if let (true, Some(ray)) = (TO_RAY, ray) {
+        let through_view = sh_degree4_backward(ray.dir, &d_view);
+        for k in 0..3 {
+            ray_grads.dir[k] += through_view[k];
+        }
+    }
+    ray_grads
 }
 
 #[cfg(test)]
@@ -362,22 +591,23 @@ mod tests {
         assert_eq!(ray_unit_cube(&Ray { origin: [0.5, 0.5, 0.5], dir: [0.0, 0.0, -1.0] }), Some((0.0, 0.5)));
     }
 
+    /// A field (seed 2) whose table entries are of order 1 (the init's 1e-4
+    /// would leave gradients too small to check), and an all-occupied 8^3 grid.
+    fn rough_field(grid: HashGridOptions, seed: u64) -> (Field, OccupancyGrid) {
+        let mut field = Field::new(&FieldOptions { grid, seed: 2 }).unwrap();
+        let mut rng = Rng::new(seed);
+        for v in &mut field.grid.table {
+            *v = rng.uniform(-1.0, 1.0) as f32;
+        }
+        (field, OccupancyGrid::new(&OccupancyOptions { resolution: 8, ..Default::default() }).unwrap())
+    }
+
     /// The marcher's full backward (compositing -> field) against finite
     /// differences of the marched colour, on a few density-MLP weights.
     #[test]
     fn marched_ray_gradient_matches_finite_differences() {
-        let options = FieldOptions {
-            grid: HashGridOptions { levels: 4, log2_table_size: 10, base_resolution: 4, finest_resolution: 32 },
-            seed: 2,
-        };
-        let mut field = Field::new(&options).unwrap();
-        // Table entries of order 1 (the init's 1e-4 would leave the density
-        // weights with gradients too small to check).
-        let mut rng = Rng::new(6);
-        for v in &mut field.grid.table {
-            *v = rng.uniform(-1.0, 1.0) as f32;
-        }
-        let occupancy = OccupancyGrid::new(&OccupancyOptions { resolution: 8, ..Default::default() }).unwrap();
+        let grid = HashGridOptions { levels: 4, log2_table_size: 10, base_resolution: 4, finest_resolution: 32 };
+        let (mut field, occupancy) = rough_field(grid, 6);
         let march = MarchOptions { step: 0.05, ..Default::default() };
         let ray = Ray { origin: [0.5, -0.5, 0.4], dir: [0.0, 1.0, 0.0] };
         let background = [1.0, 1.0, 1.0];
@@ -432,5 +662,146 @@ mod tests {
         assert_eq!(by_hand.density, grads.density);
         assert_eq!(by_hand.colour, grads.colour);
         assert!(checked >= 5, "only {checked} weights had a visible gradient");
+    }
+
+    /// The ray-level backward with a colour code, against central
+    /// differences of the marched, recoloured colour: the ray's origin and
+    /// direction (from inside the cube, so the samples' distances do not
+    /// depend on them), and the code's gain and offset.
+    #[test]
+    fn ray_and_colour_code_gradients_match_finite_differences() {
+        // Coarse levels: random entries on fine ones make the field too rough
+        // (its slope turns within 1e-3) for a difference quotient to follow.
+        let grid = HashGridOptions { levels: 3, log2_table_size: 10, base_resolution: 2, finest_resolution: 8 };
+        let (field, occupancy) = rough_field(grid, 7);
+        // No early stop: a sample dropped where the light runs out is a jump of
+        // that little light, which a difference quotient of a tiny step sees.
+        let march = MarchOptions { step: 0.05, min_transmittance: 0.0, ..Default::default() };
+        let background = [0.2, 0.6, 0.9];
+        let upstream = [0.3f32, 0.5, -0.8];
+        let code = ColourCode { gain: [1.2, 0.8, 1.05], offset: [0.05, -0.1, 0.02] };
+        let dir = {
+            let d = [0.15f64, 0.95, 0.25];
+            let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            d.map(|v| (v / n) as f32)
+        };
+        let ray = Ray { origin: [0.43, 0.03, 0.36], dir };
+        let mut scratch = RayScratch::default();
+        let mut probe = RayScratch::default();
+        let mut render = |ray: &Ray, code: &ColourCode| {
+            let out = march_ray(&field, &occupancy, ray, &march, 0.5, background, &mut probe);
+            let out = recolour(&mut probe, &out, background, code);
+            let loss = (0..3).map(|k| upstream[k] as f64 * out.rgb[k] as f64).sum::<f64>();
+            (loss, probe.num_samples())
+        };
+        let (_, samples) = render(&ray, &code);
+        assert!(samples >= 15, "{samples} samples");
+        let before = march_ray(&field, &occupancy, &ray, &march, 0.5, background, &mut scratch);
+        let out = recolour(&mut scratch, &before, background, &code);
+        // The recoloured composite is the samples' own: gain * c + offset, composited.
+        let direct = composite(&scratch.sigmas, &scratch.rgbs, &scratch.dts, background);
+        for k in 0..3 {
+            assert!((direct.rgb[k] - out.rgb[k]).abs() < 1e-5);
+        }
+        let mut grads = field.zero_grads();
+        let analytic = backward_ray_to_ray(&field, &ray, &out, upstream, code.gain, &mut scratch, &mut grads);
+        let code_grads = colour_code_backward(&before, background, upstream);
+        // The ray's steps are small: the field is piecewise trilinear behind
+        // ReLUs, and a step across a face or kink blurs the slope.
+        let (h, h_ray) = (1e-3f32, 1e-4f32);
+        let check = |name: &str, analytic: f32, h: f32, plus: (f64, usize), minus: (f64, usize)| {
+            assert_eq!((plus.1, minus.1), (samples, samples), "{name}: the step moved a sample across the exit");
+            let numeric = (plus.0 - minus.0) / (2.0 * h as f64);
+            // f32 marching noise ~1e-6 / 2e-3 plus curvature: 2% or 2e-3.
+            assert!(
+                (analytic as f64 - numeric).abs() <= 0.02 * numeric.abs() + 2e-3,
+                "{name}: analytic {analytic} vs finite difference {numeric}"
+            );
+        };
+        for k in 0..3 {
+            let shifted = |delta: f32, origin: bool| {
+                let mut r = ray;
+                if origin {
+                    r.origin[k] += delta;
+                } else {
+                    r.dir[k] += delta;
+                }
+                r
+            };
+            let (p, m) = (render(&shifted(h_ray, true), &code), render(&shifted(-h_ray, true), &code));
+            check(&format!("origin[{k}]"), analytic.origin[k], h_ray, p, m);
+            let (p, m) = (render(&shifted(h_ray, false), &code), render(&shifted(-h_ray, false), &code));
+            check(&format!("dir[{k}]"), analytic.dir[k], h_ray, p, m);
+            let (mut up, mut down) = (code, code);
+            up.gain[k] += h;
+            down.gain[k] -= h;
+            let (p, m) = (render(&ray, &up), render(&ray, &down));
+            check(&format!("gain[{k}]"), code_grads.gain[k], h, p, m);
+            let (mut up, mut down) = (code, code);
+            up.offset[k] += h;
+            down.offset[k] -= h;
+            let (p, m) = (render(&ray, &up), render(&ray, &down));
+            check(&format!("offset[{k}]"), code_grads.offset[k], h, p, m);
+        }
+        // The origin and direction gradients are not trivially small.
+        assert!(analytic.origin.iter().chain(&analytic.dir).filter(|g| g.abs() > 1e-2).count() >= 4, "{analytic:?}");
+        // And the field's gradients equal backward_ray's without a code at gain 1.
+        let before = march_ray(&field, &occupancy, &ray, &march, 0.5, background, &mut scratch);
+        let mut plain = field.zero_grads();
+        backward_ray(&field, &before, upstream, &mut scratch, &mut plain);
+        let mut with_ray = field.zero_grads();
+        backward_ray_to_ray(&field, &ray, &before, upstream, [1.0; 3], &mut scratch, &mut with_ray);
+        assert_eq!((plain.grid, plain.density, plain.colour), (with_ray.grid, with_ray.density, with_ray.colour));
+    }
+
+    #[test]
+    fn contraction_keeps_the_inner_box_and_brings_infinity_to_the_faces() {
+        let c = Contraction { inner_half: 0.125 };
+        // Inside the inner box: a scaled copy in the cube's middle half.
+        let (q, r) = c.contract([0.6, 0.5, 0.45]);
+        assert!((r - 0.8).abs() < 1e-6);
+        assert!((q[0] - 0.7).abs() < 1e-6 && (q[1] - 0.5).abs() < 1e-6 && (q[2] - 0.4).abs() < 1e-6, "{q:?}");
+        // Twice the inner half side out: 1.5 of it, i.e. 0.875 of the cube.
+        let (q, r) = c.contract([0.75, 0.5, 0.5]);
+        assert!((r - 2.0).abs() < 1e-6 && (q[0] - 0.875).abs() < 1e-6);
+        // Far away: just inside the face, and outward order is kept.
+        let (far, _) = c.contract([1e4, 0.5, 0.5]);
+        let (farther, _) = c.contract([1e5, 0.5, 0.5]);
+        assert!(far[0] < farther[0] && farther[0] < 1.0 && farther[0] > 0.999);
+        assert!(Contraction { inner_half: 0.0 }.check().is_err() && c.check().is_ok());
+    }
+
+    /// A contracted ray from the middle of the box runs out towards
+    /// infinity (to where an uncontracted ray has long left the cube) in a
+    /// bounded number of samples.
+    #[test]
+    fn a_contracted_ray_runs_out_towards_infinity_in_few_samples() {
+        let options = FieldOptions {
+            grid: HashGridOptions { levels: 2, log2_table_size: 8, base_resolution: 4, finest_resolution: 8 },
+            seed: 1,
+        };
+        let field = Field::new(&options).unwrap();
+        let occupancy = OccupancyGrid::new(&OccupancyOptions { resolution: 8, ..Default::default() }).unwrap();
+        let march = MarchOptions {
+            step: 3f32.sqrt() / 128.0,
+            max_samples: 1024,
+            contraction: Some(Contraction { inner_half: 0.125 }),
+            ..Default::default()
+        };
+        march.check().unwrap();
+        let ray = Ray { origin: [0.5, 0.5, 0.5], dir: [1.0, 0.0, 0.0] };
+        let mut scratch = RayScratch::default();
+        let out = march_ray(&field, &occupancy, &ray, &march, 0.5, [0.0, 1.0, 0.0], &mut scratch);
+        let n = scratch.num_samples();
+        // Inner box 0.25 / step ~ 18 samples, the rest ~ 0.25 / step more.
+        assert!((20..200).contains(&n), "{n} samples");
+        // Its last sample hundreds of inner half sides out, a hair from the cube's face.
+        let last = scratch.positions.last().unwrap()[0];
+        assert!(last > 0.999 && *scratch.ts.last().unwrap() > 50.0, "the ray stopped at {last}");
+        assert!(scratch.positions.iter().all(|p| p.iter().all(|v| (0.0..=1.0).contains(v))));
+        // The field's samples lie ever closer to the face, never past it.
+        assert!(scratch.positions.windows(2).all(|w| w[1][0] > w[0][0]));
+        // A young field is nearly empty: most of the background shows.
+        assert!(out.transmittance > 0.5 && out.rgb[1] > 0.5);
     }
 }

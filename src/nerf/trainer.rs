@@ -10,14 +10,22 @@
 //! [`crate::parallel::Pool`]), under wasm32 one after another. All
 //! randomness comes from one seeded generator drawn on the calling thread,
 //! and the cut does not depend on the threads, so a run is deterministic
-//! for a seed whatever the thread count.
+//! for a seed whatever the thread count. Natively, training may also learn
+//! per-photo corrections beside the field ([`TrainOptions::corrections`]:
+//! appearance codes, pose refinement; see [`super::photo_corrections`]).
 
 use nalgebra::Vector2;
 
+use super::adam::{Adam, AdamSettings};
 use super::eval::{render_view, RgbImage};
 use super::field::{Field, FieldGrads, FieldOptions};
 use super::occupancy::{OccupancyGrid, OccupancyOptions};
-use super::render::{backward_ray, march_ray, MarchOptions, Ray, RayScratch};
+pub use super::photo_corrections::CorrectionKinds;
+use super::photo_corrections::PhotoCorrections;
+use super::render::{
+    backward_ray, backward_ray_recoloured, backward_ray_to_ray, colour_code_backward, march_ray, recolour, ColourCode,
+    MarchOptions, Ray, RayGrads, RayScratch,
+};
 use super::scene::SceneBox;
 pub use super::scene::TrainView;
 use super::weights;
@@ -45,6 +53,8 @@ const BACKGROUND_MAX_RAYS: usize = 4096;
 const BACKGROUND_OCCUPANCY_RESOLUTION: usize = 64;
 /// and updates that evaluate every cell.
 const BACKGROUND_FULL_UPDATES: usize = 4;
+/// Occupancy cells per side of a contracted scene's one grid.
+const CONTRACTED_OCCUPANCY_RESOLUTION: usize = 96;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrainOptions {
@@ -95,6 +105,10 @@ pub struct TrainOptions {
     /// photos in proportion to the error rays there had lately; the rest
     /// uniformly. 0 (the default) draws every ray uniformly.
     pub error_guided_share: f32,
+    /// Per-photo corrections learnt beside the field (appearance codes,
+    /// pose refinement; see [`super::photo_corrections`]); none by default.
+    /// Native training only: a step shared across a page's workers refuses them.
+    pub corrections: CorrectionKinds,
 }
 
 impl Default for TrainOptions {
@@ -117,6 +131,7 @@ impl Default for TrainOptions {
             gradient_chunks: DEFAULT_GRADIENT_CHUNKS,
             seed: 1,
             error_guided_share: 0.0,
+            corrections: CorrectionKinds::default(),
         }
     }
 }
@@ -158,6 +173,31 @@ impl TrainOptions {
         options.rays_per_batch = 512;
         options.threads = 1;
         options.gradient_chunks = 1;
+        options
+    }
+
+    /// Like [`TrainOptions::for_scene`], but with scene contraction instead
+    /// of cascades: the object's box (the innermost cascade's) is kept and
+    /// all space beyond it squeezed into the rest of the cube
+    /// ([`super::render::Contraction`]), so far background has a place in
+    /// the field however far it is. One 96^3 occupancy grid over the
+    /// contracted cube; steps of sqrt(3) / 512 contracted units, as many
+    /// across the object's box as the cascades take; the finest hash-grid
+    /// resolution doubled, the object's box spanning half the cube.
+    pub fn contracted(aabb_scale: f64) -> Self {
+        let mut options = Self::default();
+        let cascades = if aabb_scale > 1.0 { aabb_scale.log2().ceil() as i32 + 1 } else { 1 };
+        let inner_half = 0.5 / 2f32.powi((cascades - 1).clamp(0, 7));
+        options.march.contraction = Some(super::render::Contraction { inner_half });
+        options.march.step = 3f32.sqrt() / 512.0;
+        options.samples_per_batch = BACKGROUND_SAMPLES_PER_BATCH;
+        options.rays_per_batch = BACKGROUND_MAX_RAYS;
+        options.occupancy.resolution = CONTRACTED_OCCUPANCY_RESOLUTION;
+        options.occupancy.full_updates = BACKGROUND_FULL_UPDATES;
+        options.occupancy.cells_per_update =
+            options.occupancy.cells_per_update.min(CONTRACTED_OCCUPANCY_RESOLUTION.pow(3) / 4);
+        let grid = &mut options.field.grid;
+        grid.finest_resolution = (grid.finest_resolution * 2).clamp(grid.base_resolution, 4096);
         options
     }
 
@@ -207,33 +247,15 @@ impl TrainOptions {
         }
     }
 
+    /// Adam's betas and epsilon.
+    pub fn adam_settings(&self) -> AdamSettings {
+        AdamSettings { beta1: self.adam_beta1, beta2: self.adam_beta2, eps: self.adam_eps }
+    }
+
     /// The learning rate at `step`.
     pub fn learning_rate_at(&self, step: usize) -> f32 {
         let past = step.saturating_sub(self.lr_decay_start) as f32 / self.lr_decay_interval as f32;
         self.learning_rate * self.lr_decay_factor.powf(past)
-    }
-}
-
-/// Adam's moments for one parameter tensor.
-#[derive(Debug, Clone)]
-struct Adam {
-    m: Vec<f32>,
-    v: Vec<f32>,
-}
-
-impl Adam {
-    fn new(n: usize) -> Self {
-        Self { m: vec![0.0; n], v: vec![0.0; n] }
-    }
-
-    fn step(&mut self, params: &mut [f32], grads: &[f32], lr: f32, t: i32, options: &TrainOptions) {
-        let (b1, b2) = (options.adam_beta1, options.adam_beta2);
-        let lr_t = lr * (1.0 - b2.powi(t)).sqrt() / (1.0 - b1.powi(t));
-        for (((p, g), m), v) in params.iter_mut().zip(grads).zip(&mut self.m).zip(&mut self.v) {
-            *m = b1 * *m + (1.0 - b1) * g;
-            *v = b2 * *v + (1.0 - b2) * g * g;
-            *p -= lr_t * *m / (v.sqrt() + options.adam_eps);
-        }
     }
 }
 
@@ -357,6 +379,8 @@ struct RayJob {
     /// error (summed over RGB) once traced.
     cell: u32,
     error: f32,
+    /// The training photo it came from.
+    view: u32,
 }
 
 const NO_CELL: u32 = u32::MAX;
@@ -441,6 +465,8 @@ struct Worker {
     scratch: RayScratch,
     squared_error: f64,
     samples: usize,
+    /// With per-photo corrections, their gradient (else empty).
+    photo_grads: Vec<f32>,
 }
 
 pub struct Trainer {
@@ -458,12 +484,19 @@ pub struct Trainer {
     samples_per_ray: f64,
     /// With error-guided sampling, the photos' cells' recent error.
     errors: Option<ErrorMap>,
+    /// With per-photo corrections, every training photo's.
+    corrections: Option<PhotoCorrections>,
 }
 
 impl Trainer {
     /// Views whose image size differs from their camera's get the camera scaled to the image.
     pub fn new(options: &TrainOptions, scene: SceneBox, mut views: Vec<TrainView>) -> Result<Self> {
         options.check()?;
+        if options.corrections.poses && options.march.contraction.is_some() {
+            return Err(Error::InvalidInput {
+                detail: "pose refinement does not yet differentiate through scene contraction: choose one".into(),
+            });
+        }
         if views.is_empty() {
             return Err(Error::InvalidInput { detail: "NeRF training needs at least one image with a camera".into() });
         }
@@ -486,12 +519,15 @@ impl Trainer {
             Adam::new(field.colour.num_params()),
         ];
         let chunks = options.gradient_chunks.clamp(1, options.rays_per_batch);
+        let corrections = options.corrections.any().then(|| PhotoCorrections::new(views.len(), options.corrections));
+        let photo_values = corrections.as_ref().map_or(0, PhotoCorrections::gradient_len);
         let workers = (0..chunks)
             .map(|_| Worker {
                 grads: field.zero_grads(),
                 scratch: RayScratch::default(),
                 squared_error: 0.0,
                 samples: 0,
+                photo_grads: vec![0.0; photo_values],
             })
             .collect();
         Ok(Self {
@@ -506,6 +542,7 @@ impl Trainer {
             step: 0,
             samples_per_ray: options.march.max_samples as f64,
             errors: (options.error_guided_share > 0.0).then(|| ErrorMap::new(&views)),
+            corrections,
             views,
         })
     }
@@ -601,6 +638,11 @@ impl Trainer {
         &self.views
     }
 
+    /// The per-photo corrections learnt so far (none unless asked for).
+    pub fn corrections(&self) -> Option<&PhotoCorrections> {
+        self.corrections.as_ref()
+    }
+
     fn draw_ray(&mut self) -> RayJob {
         // With error-guided sampling, a share of the rays from a cell drawn by its
         // error, a pixel of it uniformly; the rest (and every ray without) uniformly.
@@ -627,14 +669,18 @@ impl Trainer {
         let view = &self.views[index];
         let w = view.image.width;
         let pixel = Vector2::new(x as f64 + self.rng.next_f64(), y as f64 + self.rng.next_f64());
-        let ray = self.scene.ray_through_pixel(&view.camera, &view.cam_from_world, pixel);
+        let mut ray = self.scene.ray_through_pixel(&view.camera, &view.cam_from_world, pixel);
+        if let Some(corrections) = &self.corrections {
+            ray = corrections.correct_ray(index, ray);
+        }
         // Drawn even when fixed, so the rest of the batch is the same either way.
         let random = [0; 3].map(|_| self.rng.next_f64() as f32);
         let background = self.options.background.unwrap_or(random);
         let texel = &view.image.rgba[((y * w + x) * 4) as usize..((y * w + x) * 4 + 4) as usize];
         let alpha = texel[3] as f32 / 255.0;
         let target = [0, 1, 2].map(|k| texel[k] as f32 / 255.0 * alpha + background[k] * (1.0 - alpha));
-        RayJob { ray, target, background, jitter: self.rng.next_f64() as f32, cell, error: 0.0 }
+        let view = index as u32;
+        RayJob { ray, target, background, jitter: self.rng.next_f64() as f32, cell, error: 0.0, view }
     }
 
     /// Each traced ray's error into its cell (with error-guided sampling),
@@ -666,9 +712,10 @@ impl Trainer {
         let n = self.rays_next_step();
         let mut jobs: Vec<RayJob> = (0..n).map(|_| self.draw_ray()).collect();
         let (field, occupancy, march, workers) = (&self.field, &self.occupancy, &self.options.march, &mut self.workers);
+        let corrections = self.corrections.as_ref();
         self.pool.install(|| {
             parallel::for_each_chunk_with(&mut jobs, workers, |_, chunk, worker| {
-                trace_chunk(field, occupancy, march, n, chunk, worker)
+                trace_chunk(field, occupancy, march, corrections, n, chunk, worker)
             })
         });
         // Small batches may fill fewer chunks than there are workers; the
@@ -677,6 +724,9 @@ impl Trainer {
         let (first, rest) = self.workers[..used].split_at_mut(1);
         for worker in rest.iter() {
             first[0].grads.add(&worker.grads);
+            for (a, b) in first[0].photo_grads.iter_mut().zip(&worker.photo_grads) {
+                *a += b;
+            }
         }
         let squared_error: f64 = self.workers[..used].iter().map(|w| w.squared_error).sum();
         let samples: usize = self.workers[..used].iter().map(|w| w.samples).sum();
@@ -690,9 +740,13 @@ impl Trainer {
         let lr = self.options.learning_rate_at(self.step);
         let t = (self.step + 1).min(i32::MAX as usize) as i32;
         let grads = &self.workers[0].grads;
-        self.adam[0].step(&mut self.field.grid.table, &grads.grid, lr, t, &self.options);
-        self.adam[1].step(&mut self.field.density.weights, &grads.density, lr, t, &self.options);
-        self.adam[2].step(&mut self.field.colour.weights, &grads.colour, lr, t, &self.options);
+        self.adam[0].step(&mut self.field.grid.table, &grads.grid, lr, t, self.options.adam_settings());
+        self.adam[1].step(&mut self.field.density.weights, &grads.density, lr, t, self.options.adam_settings());
+        self.adam[2].step(&mut self.field.colour.weights, &grads.colour, lr, t, self.options.adam_settings());
+        if let Some(corrections) = &mut self.corrections {
+            let schedule = lr / self.options.learning_rate;
+            corrections.step(&self.workers[0].photo_grads, self.step, schedule, self.options.adam_settings());
+        }
         let field = &self.field;
         let density = |pos: [f32; 3]| field.density_at(pos);
         let (occupancy, rng, step, march_step) =
@@ -718,6 +772,11 @@ impl Trainer {
     pub fn share_step(&mut self, parts: usize) -> Result<SharedStep> {
         if parts == 0 || parts > MAX_STEP_PARTS {
             return Err(Error::InvalidInput { detail: format!("a step in {parts} parts: need 1..={MAX_STEP_PARTS}") });
+        }
+        if self.corrections.is_some() {
+            return Err(Error::InvalidInput {
+                detail: "per-photo corrections (appearance codes, pose refinement) train natively only: a step shared across workers cannot carry them yet".into(),
+            });
         }
         let n = self.rays_next_step();
         let mut jobs: Vec<RayJob> = (0..n).map(|_| self.draw_ray()).collect();
@@ -750,7 +809,7 @@ impl Trainer {
     /// (while the other workers trace theirs).
     pub fn trace_own_share(&mut self, step: &mut SharedStep) {
         let worker = &mut self.workers[0];
-        trace_chunk(&self.field, &self.occupancy, &self.options.march, step.rays, &mut step.own, worker);
+        trace_chunk(&self.field, &self.occupancy, &self.options.march, None, step.rays, &mut step.own, worker);
         step.own_traced = true;
     }
 
@@ -847,6 +906,7 @@ impl RayJob {
             jitter: f[12],
             cell: NO_CELL,
             error: 0.0,
+            view: 0,
         }
     }
 }
@@ -879,8 +939,13 @@ impl ShareTracer {
     /// with its parameters and occupancy to start from.
     pub fn from_weights(bytes: &[u8]) -> Result<Self> {
         let model = weights::decode(bytes)?;
-        let worker =
-            Worker { grads: model.field.zero_grads(), scratch: RayScratch::default(), squared_error: 0.0, samples: 0 };
+        let worker = Worker {
+            grads: model.field.zero_grads(),
+            scratch: RayScratch::default(),
+            squared_error: 0.0,
+            samples: 0,
+            photo_grads: Vec::new(),
+        };
         Ok(Self { field: model.field, occupancy: model.occupancy, march: model.march, worker })
     }
 
@@ -911,7 +976,7 @@ impl ShareTracer {
         f.density.weights.copy_from_slice(&params[a..a + b]);
         f.colour.weights.copy_from_slice(&params[a + b..]);
         let mut jobs: Vec<RayJob> = share.chunks_exact(SHARED_RAY_FLOATS).map(RayJob::from_floats).collect();
-        trace_chunk(&self.field, &self.occupancy, &self.march, rays, &mut jobs, &mut self.worker);
+        trace_chunk(&self.field, &self.occupancy, &self.march, None, rays, &mut jobs, &mut self.worker);
         let g = &self.worker.grads;
         let mut values = Vec::with_capacity(a + b + c);
         for part in [&g.grid, &g.density, &g.colour] {
@@ -938,11 +1003,14 @@ pub struct PartialGradients {
     pub ray_errors: Vec<f32>,
 }
 
-/// Renders and back-propagates `chunk` of a batch of `n` rays into `worker`.
+/// Renders and back-propagates `chunk` of a batch of `n` rays into `worker`
+/// (with `corrections`, recoloured by their photos' codes and back into
+/// the corrections too).
 fn trace_chunk(
     field: &Field,
     occupancy: &OccupancyGrid,
     march: &MarchOptions,
+    corrections: Option<&PhotoCorrections>,
     n: usize,
     chunk: &mut [RayJob],
     worker: &mut Worker,
@@ -950,16 +1018,37 @@ fn trace_chunk(
     // d mean / d rgb of one ray: 2 (c - target) / (3 n).
     let scale = 2.0 / (3.0 * n as f32);
     worker.grads.zero();
+    worker.photo_grads.fill(0.0);
     worker.squared_error = 0.0;
     worker.samples = 0;
+    let kinds = corrections.map(PhotoCorrections::kinds).unwrap_or_default();
     for job in chunk.iter_mut() {
-        let out = march_ray(field, occupancy, &job.ray, march, job.jitter, job.background, &mut worker.scratch);
+        let marched = march_ray(field, occupancy, &job.ray, march, job.jitter, job.background, &mut worker.scratch);
+        let photo = job.view as usize;
+        let code = match corrections {
+            Some(c) if kinds.appearance => c.colour_code(photo),
+            _ => ColourCode::IDENTITY,
+        };
+        let out =
+            if kinds.appearance { recolour(&mut worker.scratch, &marched, job.background, &code) } else { marched };
         let diff = [0, 1, 2].map(|k| out.rgb[k] - job.target[k]);
         let error = diff.iter().map(|d| (*d as f64).powi(2)).sum::<f64>();
         job.error = error as f32;
         worker.squared_error += error;
         worker.samples += worker.scratch.num_samples();
-        backward_ray(field, &out, diff.map(|d| d * scale), &mut worker.scratch, &mut worker.grads);
+        let d_rgb = diff.map(|d| d * scale);
+        let Some(corrections) = corrections else {
+            backward_ray(field, &out, d_rgb, &mut worker.scratch, &mut worker.grads);
+            continue;
+        };
+        let d_ray = if kinds.poses {
+            backward_ray_to_ray(field, &job.ray, &out, d_rgb, code.gain, &mut worker.scratch, &mut worker.grads)
+        } else {
+            backward_ray_recoloured(field, &out, d_rgb, code.gain, &mut worker.scratch, &mut worker.grads);
+            RayGrads::default()
+        };
+        let d_code = colour_code_backward(&marched, job.background, d_rgb);
+        corrections.accumulate(photo, &job.ray, &code, &d_code, &d_ray, &mut worker.photo_grads);
     }
 }
 
@@ -984,6 +1073,150 @@ mod tests {
 
     /// Five rays in four gradient chunks fill three (2, 2, 1): the fourth
     /// buffer must not add what it held from an earlier, larger step.
+    /// Four 16 x 16 photos from a ring of cameras inside the scene box (so a
+    /// ray's samples sit where its origin and direction put them, with no
+    /// entry point in between), a coarse field of rough random entries.
+    /// With `one_pose`, every photo from the first camera's pose.
+    fn corrected_trainer(kinds: CorrectionKinds, pixels: impl Fn(usize) -> u8, one_pose: bool) -> Trainer {
+        let camera = Camera::simple_pinhole(14.0, 16, 16);
+        let mut poses = crate::synthetic::scene::camera_ring(4, 0.3, 0.1, &nalgebra::Vector3::zeros());
+        if one_pose {
+            poses = vec![poses[0]; 4];
+        }
+        let views: Vec<TrainView> = poses
+            .iter()
+            .enumerate()
+            .map(|(i, p)| TrainView {
+                camera: camera.clone(),
+                cam_from_world: *p,
+                image: DecodedImage {
+                    width: 16,
+                    height: 16,
+                    rgba: (0..16 * 16 * 4).map(|k| if k % 4 == 3 { 255 } else { pixels(i) }).collect(),
+                },
+            })
+            .collect();
+        let options = TrainOptions {
+            field: FieldOptions {
+                grid: crate::nerf::hash_grid::HashGridOptions {
+                    levels: 3,
+                    log2_table_size: 10,
+                    base_resolution: 2,
+                    finest_resolution: 8,
+                },
+                seed: 4,
+            },
+            march: MarchOptions { step: 0.04, min_transmittance: 0.0, ..Default::default() },
+            occupancy: OccupancyOptions { resolution: 8, ..Default::default() },
+            rays_per_batch: 64,
+            gradient_chunks: 2,
+            threads: 1,
+            background: Some([0.3, 0.5, 0.7]),
+            corrections: kinds,
+            ..Default::default()
+        };
+        let scene = SceneBox::new(nalgebra::Vector3::zeros(), 2.0).unwrap();
+        Trainer::new(&options, scene, views).unwrap()
+    }
+
+    /// The batch loss's gradient with respect to every photo's corrections
+    /// (codes and poses, at the identity, where the first-order rotation is
+    /// exact) against central differences of the same rays' loss. A ray
+    /// whose sample count the step changes (one more or one fewer sample
+    /// before the cube's face) jumps, so each difference sums the rays that
+    /// kept theirs, and so does the analytic gradient it is checked against.
+    #[test]
+    fn photo_correction_gradients_match_finite_differences() {
+        let mut trainer =
+            corrected_trainer(CorrectionKinds { appearance: true, poses: true }, |i| [40, 90, 160, 220][i], false);
+        let mut rng = Rng::new(21);
+        for v in &mut trainer.field.grid.table {
+            *v = rng.uniform(-1.0, 1.0) as f32;
+        }
+        let n = 64;
+        let jobs: Vec<RayJob> = (0..n).map(|_| trainer.draw_ray()).collect();
+        // Per ray: its share of the batch loss, its samples, its gradient.
+        let per_ray = |trainer: &Trainer| -> Vec<(f64, usize, Vec<f32>)> {
+            let corrections = trainer.corrections.as_ref().unwrap();
+            let march = &trainer.options.march;
+            jobs.iter()
+                .map(|job| {
+                    let mut one = [RayJob { ray: corrections.correct_ray(job.view as usize, job.ray), ..*job }];
+                    let mut worker = Worker {
+                        grads: trainer.field.zero_grads(),
+                        scratch: RayScratch::default(),
+                        squared_error: 0.0,
+                        samples: 0,
+                        photo_grads: vec![0.0; corrections.gradient_len()],
+                    };
+                    trace_chunk(&trainer.field, &trainer.occupancy, march, Some(corrections), n, &mut one, &mut worker);
+                    (worker.squared_error / (3 * n) as f64, worker.samples, worker.photo_grads)
+                })
+                .collect()
+        };
+        let at = per_ray(&trainer);
+        let values = at[0].2.len();
+        // Small, so few samples cross a cell face or a ReLU's kink within it.
+        let h = 1e-4f32;
+        let (mut checked, mut close) = (0, 0);
+        for i in 0..values {
+            trainer.corrections.as_mut().unwrap().nudge(i, h);
+            let plus = per_ray(&trainer);
+            trainer.corrections.as_mut().unwrap().nudge(i, -2.0 * h);
+            let minus = per_ray(&trainer);
+            trainer.corrections.as_mut().unwrap().nudge(i, h);
+            let (mut numeric, mut analytic, mut scale) = (0.0f64, 0.0f64, 0.0f64);
+            for r in 0..n {
+                if plus[r].1 == at[r].1 && minus[r].1 == at[r].1 {
+                    let quotient = (plus[r].0 - minus[r].0) / (2.0 * h as f64);
+                    numeric += quotient;
+                    scale += quotient.abs();
+                    analytic += at[r].2[i] as f64;
+                }
+            }
+            if scale < 1e-3 {
+                continue;
+            }
+            // Rays pull a value different ways, so the error is measured
+            // against the sum of their pulls: a kink inside the step blurs
+            // one ray's slope a little; a wrong chain factor (gain, cross
+            // product, origin) misses by a whole pull.
+            let relative = (analytic - numeric).abs() / scale;
+            assert!(relative < 0.2, "correction value {i}: analytic {analytic} vs finite difference {numeric}");
+            checked += 1;
+            close += (relative < 0.03) as usize;
+        }
+        assert!(checked >= 30, "only {checked} of {values} values had a visible gradient");
+        assert!(close * 10 >= checked * 9, "only {close} of {checked} within 3%");
+    }
+
+    /// Four photos from one pose at four exposures: a field alone can only
+    /// learn their mean, a field with appearance codes learns each photo's.
+    #[test]
+    fn appearance_codes_explain_photos_that_differ_only_in_exposure() {
+        let exposures = |i: usize| [60u8, 100, 150, 210][i];
+        let final_loss = |kinds: CorrectionKinds| {
+            let mut trainer = corrected_trainer(kinds, exposures, true);
+            let mut last = 0.0;
+            for _ in 0..300 {
+                last = trainer.step().loss;
+            }
+            (last, trainer)
+        };
+        let (without, _) = final_loss(CorrectionKinds::default());
+        let (with, trainer) = final_loss(CorrectionKinds { appearance: true, poses: false });
+        // Without codes the floor is the exposures' variance, (59 / 255)^2 = 0.054.
+        assert!(without > 0.03, "without codes the loss fell to {without}");
+        assert!(with < 0.1 * without, "with codes {with} against {without} without");
+        // The brightest photo got the largest gain or offset.
+        let corrections = trainer.corrections().unwrap();
+        let brightness = |p: usize| {
+            let c = corrections.colour_code(p);
+            c.gain[1] * 0.5 + c.offset[1]
+        };
+        assert!(brightness(3) > brightness(2) && brightness(2) > brightness(1) && brightness(1) > brightness(0));
+    }
+
     #[test]
     fn a_batch_smaller_than_the_workers_uses_only_the_workers_that_ran() {
         let camera = Camera::simple_pinhole(20.0, 16, 16);
@@ -1238,17 +1471,5 @@ mod tests {
         assert!(train(2) == one, "2 threads");
         assert!(train(4) == one, "4 threads");
         assert!(crate::parallel::with_threads(3, || train(0)) == one, "the caller's pool of 3");
-    }
-
-    #[test]
-    fn adam_first_step_moves_each_parameter_by_the_learning_rate() {
-        let options = TrainOptions::default();
-        let mut adam = Adam::new(3);
-        let mut params = vec![1.0f32, 1.0, 1.0];
-        adam.step(&mut params, &[0.5, -2.0, 1e-6], 0.01, 1, &options);
-        // With bias correction the first step is lr * g / |g| whatever |g| is (eps 1e-15).
-        for (p, expected) in params.iter().zip([0.99f32, 1.01, 0.99]) {
-            assert!((p - expected).abs() < 1e-5, "{p} vs {expected}");
-        }
     }
 }

@@ -26,6 +26,10 @@ use crate::error::{Error, Result};
 
 pub const MAGIC: &[u8; 8] = b"I3DNERF\0";
 pub const VERSION: u32 = 1;
+/// A field trained with scene contraction: version 1's fields and, after
+/// the march options, the contraction's inner half side (f32). A field
+/// without contraction is still written as version 1, byte for byte.
+pub const VERSION_CONTRACTED: u32 = 2;
 
 /// Everything a weight file holds, ready to render.
 #[derive(Debug, Clone)]
@@ -56,7 +60,7 @@ pub fn encode(
     out.extend_from_slice(MAGIC);
     let u32s = |out: &mut Vec<u8>, values: &[u32]| values.iter().for_each(|v| out.extend_from_slice(&v.to_le_bytes()));
     let f32s = |out: &mut Vec<u8>, values: &[f32]| values.iter().for_each(|v| out.extend_from_slice(&v.to_le_bytes()));
-    u32s(&mut out, &[VERSION]);
+    u32s(&mut out, &[if march.contraction.is_some() { VERSION_CONTRACTED } else { VERSION }]);
     let grid = &field_options.grid;
     u32s(&mut out, &[grid.levels as u32, grid.log2_table_size, grid.base_resolution, grid.finest_resolution]);
     out.extend_from_slice(&field_options.seed.to_le_bytes());
@@ -65,6 +69,9 @@ pub fn encode(
     f32s(&mut out, &[occ.threshold, occ.decay, march.step]);
     u32s(&mut out, &[march.max_samples as u32]);
     f32s(&mut out, &[march.min_transmittance, march.cone_angle, march.max_step]);
+    if let Some(contraction) = &march.contraction {
+        f32s(&mut out, &[contraction.inner_half]);
+    }
     for v in [scene.centre.x, scene.centre.y, scene.centre.z, scene.side] {
         out.extend_from_slice(&v.to_le_bytes());
     }
@@ -139,8 +146,10 @@ pub fn decode(bytes: &[u8]) -> Result<Model> {
     }
     let mut r = Reader { bytes: body, at: MAGIC.len() };
     let version = r.u32()?;
-    if version != VERSION {
-        return Err(corrupt(format!("version {version}; this build reads version {VERSION}")));
+    if version != VERSION && version != VERSION_CONTRACTED {
+        return Err(corrupt(format!(
+            "version {version}; this build reads versions {VERSION} and {VERSION_CONTRACTED}"
+        )));
     }
     let grid = HashGridOptions {
         levels: r.u32()? as usize,
@@ -156,13 +165,17 @@ pub fn decode(bytes: &[u8]) -> Result<Model> {
         decay: r.f32()?,
         ..Default::default()
     };
-    let march = MarchOptions {
+    let mut march = MarchOptions {
         step: r.f32()?,
         max_samples: r.u32()? as usize,
         min_transmittance: r.f32()?,
         cone_angle: r.f32()?,
         max_step: r.f32()?,
+        contraction: None,
     };
+    if version == VERSION_CONTRACTED {
+        march.contraction = Some(super::render::Contraction { inner_half: r.f32()? });
+    }
     let scene = SceneBox::new(nalgebra::Vector3::new(r.f64()?, r.f64()?, r.f64()?), r.f64()?)
         .map_err(|e| corrupt(e.to_string()))?;
     let steps = r.u64()?;

@@ -286,6 +286,7 @@ pub async fn ray_generation_and_occupancy_sampler_match_cpu(gpu: &GpuContext, ke
         cone_angle: 1.0 / 256.0,
         max_samples: 600,
         min_transmittance: 1e-4,
+        contraction: None,
     };
     let (same, total, worst) = check_sampler(gpu, kernels, &field, &grid, &march, &cpu_rays, &jitters, 20).await;
     println!(

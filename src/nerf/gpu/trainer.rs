@@ -130,6 +130,16 @@ impl GpuTrainer {
         if views.is_empty() {
             return Err(Error::InvalidInput { detail: "NeRF training needs at least one image with a camera".into() });
         }
+        if options.march.contraction.is_some() {
+            return Err(Error::InvalidInput {
+                detail: "scene contraction trains on the CPU only: the GPU marcher has no kernel for it yet".into(),
+            });
+        }
+        if options.corrections.any() {
+            return Err(Error::InvalidInput {
+                detail: "per-photo corrections (appearance codes, pose refinement) train on the CPU only: the GPU trainer has no kernels for them yet".into(),
+            });
+        }
         for view in &mut views {
             let (w, h) = (view.image.width, view.image.height);
             if view.image.rgba.len() != (w * h * 4) as usize || w == 0 || h == 0 {
