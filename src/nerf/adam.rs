@@ -10,6 +10,12 @@ pub struct AdamSettings {
     pub eps: f32,
 }
 
+/// Adam's count `t` (from 1) for the step with 0-based index `step`,
+/// saturating where `powi` takes no more.
+pub fn count(step: usize) -> i32 {
+    step.saturating_add(1).min(i32::MAX as usize) as i32
+}
+
 /// Adam's moments for one parameter tensor.
 #[derive(Debug, Clone)]
 pub struct Adam {

@@ -145,7 +145,7 @@ impl PhotoCorrections {
         if grads.len() != self.gradient_len() || self.codes.is_empty() {
             return;
         }
-        let t = (step + 1).min(i32::MAX as usize) as i32;
+        let t = super::adam::count(step);
         let (code_grads, pose_grads) = grads.split_at(self.codes.len());
         if self.kinds.appearance {
             self.codes_adam.step(&mut self.codes, code_grads, APPEARANCE_LEARNING_RATE * schedule, t, settings);
@@ -153,7 +153,7 @@ impl PhotoCorrections {
         }
         if self.kinds.poses && step >= POSE_WARM_UP_STEPS {
             // Adam's count starts when the poses do, so its first moves are not damped away.
-            let t = (step + 1 - POSE_WARM_UP_STEPS).min(i32::MAX as usize) as i32;
+            let t = super::adam::count(step - POSE_WARM_UP_STEPS);
             self.poses_adam.step(&mut self.poses, pose_grads, POSE_LEARNING_RATE * schedule, t, settings);
             take_out_mean(&mut self.poses, POSE_VALUES);
         }

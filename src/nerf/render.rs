@@ -9,7 +9,7 @@
 //! For the per-photo corrections training may learn, a ray's samples can be
 //! recoloured by a photo's appearance code ([`recolour`]), and the backward
 //! pass can carry the gradient on to the ray's origin and direction
-//! ([`backward_ray_to_ray`]): each sample sits at `o + t d`.
+//! ([`backward_ray_corrected`]): each sample sits at `o + t d`.
 //!
 //! With a [`Contraction`] (mip-NeRF 360's, in the max norm as nerfacto uses
 //! it for hash grids) the ray is not clipped to the cube: the box around
@@ -425,7 +425,7 @@ pub fn colour_code_backward(out: &Composite, background: [f32; 3], d_rgb: [f32; 
 /// Backward of [`march_ray`] for d loss / d colour `d_rgb`: adds the
 /// parameter gradients of every sample to `grads`.
 pub fn backward_ray(field: &Field, out: &Composite, d_rgb: [f32; 3], scratch: &mut RayScratch, grads: &mut FieldGrads) {
-    backward_inner::<false>(field, None, out, d_rgb, [1.0; 3], scratch, grads);
+    backward_ray_corrected(field, None, out, d_rgb, [1.0; 3], scratch, grads);
 }
 
 /// d loss / d a ray's origin and direction (unit-cube units).
@@ -436,34 +436,11 @@ pub struct RayGrads {
 }
 
 /// [`backward_ray`] for a ray whose samples [`recolour`] recoloured with a
-/// code of gain `colour_gain` (1 for none), and the gradient with respect to
-/// the ray itself: through every sample's point `o + t d` (the samples'
-/// distances held fixed) and through the view encoding of `d`.
-pub fn backward_ray_to_ray(
-    field: &Field,
-    ray: &Ray,
-    out: &Composite,
-    d_rgb: [f32; 3],
-    colour_gain: [f32; 3],
-    scratch: &mut RayScratch,
-    grads: &mut FieldGrads,
-) -> RayGrads {
-    backward_inner::<true>(field, Some(ray), out, d_rgb, colour_gain, scratch, grads)
-}
-
-/// [`backward_ray`] for samples recoloured with a code of gain `colour_gain`.
-pub fn backward_ray_recoloured(
-    field: &Field,
-    out: &Composite,
-    d_rgb: [f32; 3],
-    colour_gain: [f32; 3],
-    scratch: &mut RayScratch,
-    grads: &mut FieldGrads,
-) {
-    backward_inner::<false>(field, None, out, d_rgb, colour_gain, scratch, grads);
-}
-
-fn backward_inner<const TO_RAY: bool>(
+/// code of gain `colour_gain` (1 for none); with `ray` (the one marched),
+/// also the gradient with respect to the ray itself: through every sample's
+/// point `o + t d` (the samples' distances held fixed) and through the view
+/// encoding of `d`. Without, that gradient is zero and not computed.
+pub fn backward_ray_corrected(
     field: &Field,
     ray: Option<&Ray>,
     out: &Composite,
@@ -491,7 +468,7 @@ fn backward_inner<const TO_RAY: bool>(
         // The field made c; the compositing saw gain * c + offset.
         let d_c = [0, 1, 2].map(|k| scratch.d_rgbs[i][k] * colour_gain[k]);
         let record = &scratch.records[i * record_len..(i + 1) * record_len];
-        if TO_RAY {
+        if ray.is_some() {
             let inputs = field.backward_with_inputs(scratch.positions[i], record, scratch.d_sigmas[i], d_c, grads);
             let t = scratch.ts[i];
             for k in 0..3 {
@@ -505,7 +482,7 @@ fn backward_inner<const TO_RAY: bool>(
             field.backward(scratch.positions[i], record, scratch.d_sigmas[i], d_c, grads);
         }
     }
-    if let (true, Some(ray)) = (TO_RAY, ray) {
+    if let Some(ray) = ray {
         let through_view = sh_degree4_backward(ray.dir, &d_view);
         for k in 0..3 {
             ray_grads.dir[k] += through_view[k];
@@ -704,7 +681,7 @@ mod tests {
             assert!((direct.rgb[k] - out.rgb[k]).abs() < 1e-5);
         }
         let mut grads = field.zero_grads();
-        let analytic = backward_ray_to_ray(&field, &ray, &out, upstream, code.gain, &mut scratch, &mut grads);
+        let analytic = backward_ray_corrected(&field, Some(&ray), &out, upstream, code.gain, &mut scratch, &mut grads);
         let code_grads = colour_code_backward(&before, background, upstream);
         // The ray's steps are small: the field is piecewise trilinear behind
         // ReLUs, and a step across a face or kink blurs the slope.
@@ -750,7 +727,7 @@ mod tests {
         let mut plain = field.zero_grads();
         backward_ray(&field, &before, upstream, &mut scratch, &mut plain);
         let mut with_ray = field.zero_grads();
-        backward_ray_to_ray(&field, &ray, &before, upstream, [1.0; 3], &mut scratch, &mut with_ray);
+        backward_ray_corrected(&field, Some(&ray), &before, upstream, [1.0; 3], &mut scratch, &mut with_ray);
         assert_eq!((plain.grid, plain.density, plain.colour), (with_ray.grid, with_ray.density, with_ray.colour));
     }
 

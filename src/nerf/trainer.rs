@@ -23,8 +23,7 @@ use super::occupancy::{OccupancyGrid, OccupancyOptions};
 pub use super::photo_corrections::CorrectionKinds;
 use super::photo_corrections::PhotoCorrections;
 use super::render::{
-    backward_ray, backward_ray_recoloured, backward_ray_to_ray, colour_code_backward, march_ray, recolour, ColourCode,
-    MarchOptions, Ray, RayGrads, RayScratch,
+    backward_ray_corrected, colour_code_backward, march_ray, recolour, ColourCode, MarchOptions, Ray, RayScratch,
 };
 use super::scene::SceneBox;
 pub use super::scene::TrainView;
@@ -53,6 +52,16 @@ const BACKGROUND_MAX_RAYS: usize = 4096;
 const BACKGROUND_OCCUPANCY_RESOLUTION: usize = 64;
 /// and updates that evaluate every cell.
 const BACKGROUND_FULL_UPDATES: usize = 4;
+/// instant-ngp's occupancy cascades for a box `aabb_scale` times the
+/// object's size: `ceil(log2(aabb_scale)) + 1`, one up to a scale of 1.
+fn cascades_for(aabb_scale: f64) -> usize {
+    if aabb_scale > 1.0 {
+        (aabb_scale.log2().ceil() as usize + 1).min(super::occupancy::MAX_CASCADES)
+    } else {
+        1
+    }
+}
+
 /// Occupancy cells per side of a contracted scene's one grid.
 const CONTRACTED_OCCUPANCY_RESOLUTION: usize = 96;
 
@@ -186,19 +195,10 @@ impl TrainOptions {
     /// resolution doubled, the object's box spanning half the cube.
     pub fn contracted(aabb_scale: f64) -> Self {
         let mut options = Self::default();
-        let cascades = if aabb_scale > 1.0 { aabb_scale.log2().ceil() as i32 + 1 } else { 1 };
-        let inner_half = 0.5 / 2f32.powi((cascades - 1).clamp(0, 7));
+        let inner_half = 0.5 / (1u32 << (cascades_for(aabb_scale) - 1)) as f32;
         options.march.contraction = Some(super::render::Contraction { inner_half });
         options.march.step = 3f32.sqrt() / 512.0;
-        options.samples_per_batch = BACKGROUND_SAMPLES_PER_BATCH;
-        options.rays_per_batch = BACKGROUND_MAX_RAYS;
-        options.occupancy.resolution = CONTRACTED_OCCUPANCY_RESOLUTION;
-        options.occupancy.full_updates = BACKGROUND_FULL_UPDATES;
-        options.occupancy.cells_per_update =
-            options.occupancy.cells_per_update.min(CONTRACTED_OCCUPANCY_RESOLUTION.pow(3) / 4);
-        let grid = &mut options.field.grid;
-        grid.finest_resolution = (grid.finest_resolution * 2).clamp(grid.base_resolution, 4096);
-        options
+        options.with_background_budget(CONTRACTED_OCCUPANCY_RESOLUTION, 2)
     }
 
     /// These options adapted to a box `aabb_scale` times the object's size; see [`TrainOptions::for_scene`].
@@ -207,24 +207,30 @@ impl TrainOptions {
         if !(aabb_scale > 1.0) {
             return options;
         }
-        let cascades = (aabb_scale.log2().ceil() as usize + 1).min(super::occupancy::MAX_CASCADES);
-        let inner = (1u32 << (cascades - 1)) as f32;
+        let cascades = cascades_for(aabb_scale);
+        let inner = 1u32 << (cascades - 1);
         options.occupancy.cascades = cascades;
         options.march.max_step = options.march.step;
-        options.march.step /= inner;
+        options.march.step /= inner as f32;
         options.march.cone_angle = 1.0 / 256.0;
-        // Until the grid skips anything a ray marches the whole box (fox:
-        // ~250 samples a ray): a sample budget keeps those steps as cheap as
-        // later ones, and the first updates evaluate every cell, as instant-ngp.
-        options.samples_per_batch = BACKGROUND_SAMPLES_PER_BATCH;
-        options.rays_per_batch = BACKGROUND_MAX_RAYS;
-        options.occupancy.resolution = BACKGROUND_OCCUPANCY_RESOLUTION;
-        options.occupancy.full_updates = BACKGROUND_FULL_UPDATES;
-        options.occupancy.cells_per_update =
-            options.occupancy.cells_per_update.min(BACKGROUND_OCCUPANCY_RESOLUTION.pow(3) / 4);
-        let grid = &mut options.field.grid;
-        grid.finest_resolution = (grid.finest_resolution * inner as u32).clamp(grid.base_resolution, 4096);
-        options
+        options.with_background_budget(BACKGROUND_OCCUPANCY_RESOLUTION, inner)
+    }
+
+    /// What every scene with background takes: until the grid skips
+    /// anything a ray marches the whole box (fox: ~250 samples a ray), so a
+    /// sample budget keeps those steps as cheap as later ones, and the first
+    /// updates evaluate every cell, as instant-ngp; an occupancy grid of
+    /// `resolution` cells a side; the finest hash-grid resolution
+    /// `finest_factor` times the object's (at most 4096).
+    fn with_background_budget(mut self, resolution: usize, finest_factor: u32) -> Self {
+        self.samples_per_batch = BACKGROUND_SAMPLES_PER_BATCH;
+        self.rays_per_batch = BACKGROUND_MAX_RAYS;
+        self.occupancy.resolution = resolution;
+        self.occupancy.full_updates = BACKGROUND_FULL_UPDATES;
+        self.occupancy.cells_per_update = self.occupancy.cells_per_update.min(resolution.pow(3) / 4);
+        let grid = &mut self.field.grid;
+        grid.finest_resolution = (grid.finest_resolution * finest_factor).clamp(grid.base_resolution, 4096);
+        self
     }
 
     pub fn check(&self) -> Result<()> {
@@ -738,7 +744,7 @@ impl Trainer {
     fn finish_step(&mut self, n: usize, squared_error: f64, samples: usize) -> StepReport {
         self.samples_per_ray = samples as f64 / n as f64;
         let lr = self.options.learning_rate_at(self.step);
-        let t = (self.step + 1).min(i32::MAX as usize) as i32;
+        let t = super::adam::count(self.step);
         let grads = &self.workers[0].grads;
         self.adam[0].step(&mut self.field.grid.table, &grads.grid, lr, t, self.options.adam_settings());
         self.adam[1].step(&mut self.field.density.weights, &grads.density, lr, t, self.options.adam_settings());
@@ -1037,18 +1043,12 @@ fn trace_chunk(
         worker.squared_error += error;
         worker.samples += worker.scratch.num_samples();
         let d_rgb = diff.map(|d| d * scale);
-        let Some(corrections) = corrections else {
-            backward_ray(field, &out, d_rgb, &mut worker.scratch, &mut worker.grads);
-            continue;
-        };
-        let d_ray = if kinds.poses {
-            backward_ray_to_ray(field, &job.ray, &out, d_rgb, code.gain, &mut worker.scratch, &mut worker.grads)
-        } else {
-            backward_ray_recoloured(field, &out, d_rgb, code.gain, &mut worker.scratch, &mut worker.grads);
-            RayGrads::default()
-        };
-        let d_code = colour_code_backward(&marched, job.background, d_rgb);
-        corrections.accumulate(photo, &job.ray, &code, &d_code, &d_ray, &mut worker.photo_grads);
+        let ray = kinds.poses.then_some(&job.ray);
+        let d_ray = backward_ray_corrected(field, ray, &out, d_rgb, code.gain, &mut worker.scratch, &mut worker.grads);
+        if let Some(corrections) = corrections {
+            let d_code = colour_code_backward(&marched, job.background, d_rgb);
+            corrections.accumulate(photo, &job.ray, &code, &d_code, &d_ray, &mut worker.photo_grads);
+        }
     }
 }
 

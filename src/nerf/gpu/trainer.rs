@@ -368,7 +368,7 @@ impl GpuTrainer {
         let cap = self.capacity;
         let dim = f.layout.encoding_dim as u32;
         let lr = self.options.learning_rate_at(self.step);
-        let t = (self.step + 1).min(i32::MAX as usize) as i32;
+        let t = crate::nerf::adam::count(self.step);
         let (b1, b2) = (self.options.adam_beta1, self.options.adam_beta2);
         // The generator's counter: the step, wrapping after 2^32 steps.
         let step32 = self.step as u32;
