@@ -31,13 +31,42 @@ impl Adam {
     /// One step of size `lr` on `params` along `grads`, the `t`-th (from 1)
     /// of these moments, bias-corrected.
     pub fn step(&mut self, params: &mut [f32], grads: &[f32], lr: f32, t: i32, settings: AdamSettings) {
-        let (b1, b2) = (settings.beta1, settings.beta2);
-        let lr_t = lr * (1.0 - b2.powi(t)).sqrt() / (1.0 - b1.powi(t));
-        for (((p, g), m), v) in params.iter_mut().zip(grads).zip(&mut self.m).zip(&mut self.v) {
-            *m = b1 * *m + (1.0 - b1) * g;
-            *v = b2 * *v + (1.0 - b2) * g * g;
-            *p -= lr_t * *m / (v.sqrt() + settings.eps);
-        }
+        let lr_t = bias_corrected(lr, t, settings);
+        update(params, grads, &mut self.m, &mut self.v, lr_t, settings);
+    }
+
+    /// [`Adam::step`] spread over the pool in runs of parameters (each
+    /// parameter's update is its own, so the result is the same bits).
+    pub fn step_parallel(&mut self, params: &mut [f32], grads: &[f32], lr: f32, t: i32, settings: AdamSettings) {
+        let lr_t = bias_corrected(lr, t, settings);
+        let mut runs: Vec<_> = params
+            .chunks_mut(PARAMS_PER_TASK)
+            .zip(grads.chunks(PARAMS_PER_TASK))
+            .zip(self.m.chunks_mut(PARAMS_PER_TASK).zip(self.v.chunks_mut(PARAMS_PER_TASK)))
+            .collect();
+        crate::parallel::for_each_chunk_mut(&mut runs, 1, |_, run| {
+            for ((p, g), (m, v)) in run.iter_mut() {
+                update(p, g, m, v, lr_t, settings);
+            }
+        });
+    }
+}
+
+/// Parameters each task of [`Adam::step_parallel`] updates.
+const PARAMS_PER_TASK: usize = 1 << 16;
+
+/// The step size of the `t`-th step, with both moments' bias corrections.
+fn bias_corrected(lr: f32, t: i32, settings: AdamSettings) -> f32 {
+    let (b1, b2) = (settings.beta1, settings.beta2);
+    lr * (1.0 - b2.powi(t)).sqrt() / (1.0 - b1.powi(t))
+}
+
+fn update(params: &mut [f32], grads: &[f32], m: &mut [f32], v: &mut [f32], lr_t: f32, settings: AdamSettings) {
+    let (b1, b2) = (settings.beta1, settings.beta2);
+    for (((p, g), m), v) in params.iter_mut().zip(grads).zip(m).zip(v) {
+        *m = b1 * *m + (1.0 - b1) * g;
+        *v = b2 * *v + (1.0 - b2) * g * g;
+        *p -= lr_t * *m / (v.sqrt() + settings.eps);
     }
 }
 

@@ -18,13 +18,18 @@
 use super::activations::{sigmoid, sigmoid_backward_from_output, trunc_exp, trunc_exp_backward};
 use super::encoding::{sh_degree4, SH_DEGREE4_DIM};
 use super::hash_grid::{HashGrid, HashGridOptions};
-use super::mlp::Mlp;
+use super::mlp::{Mlp, TILE};
 use crate::error::Result;
 
 /// Width of the hidden layers of both networks.
 pub const HIDDEN_WIDTH: usize = 64;
 /// Outputs of the density network (log-density first), all fed to the colour network.
 pub const DENSITY_FEATURES: usize = 16;
+/// Widest hash encoding (32 levels of 2 features).
+const MAX_ENCODING: usize = 64;
+/// Activations of one sample in each network: the hidden layers and the output.
+const DENSITY_ACTIVATIONS: usize = HIDDEN_WIDTH + DENSITY_FEATURES;
+const COLOUR_ACTIVATIONS: usize = 2 * HIDDEN_WIDTH + 3;
 
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct FieldOptions {
@@ -60,12 +65,24 @@ impl FieldGrads {
         self.colour.fill(0.0);
     }
 
-    /// `self += other`.
-    pub fn add(&mut self, other: &FieldGrads) {
-        for (a, b) in
-            [(&mut self.grid, &other.grid), (&mut self.density, &other.density), (&mut self.colour, &other.colour)]
-        {
-            for (x, y) in a.iter_mut().zip(b.iter()) {
+    /// `self += others[0]`, then `others[1]`, and so on (the order is what
+    /// makes a step's sum one set of bits), spread over the pool in runs of
+    /// the hash table.
+    pub fn add_all(&mut self, others: &[&FieldGrads]) {
+        const VALUES_PER_TASK: usize = 1 << 16;
+        crate::parallel::for_each_chunk_mut(&mut self.grid, VALUES_PER_TASK, |start, run| {
+            let end = start + run.len();
+            for other in others {
+                for (x, y) in run.iter_mut().zip(&other.grid[start..end]) {
+                    *x += y;
+                }
+            }
+        });
+        for other in others {
+            for (x, y) in self.density.iter_mut().zip(&other.density) {
+                *x += y;
+            }
+            for (x, y) in self.colour.iter_mut().zip(&other.colour) {
                 *x += y;
             }
         }
@@ -132,29 +149,78 @@ impl Field {
         trunc_exp(act[HIDDEN_WIDTH])
     }
 
+    /// [`Field::density_at`] of each point, [`TILE`] at a time (the same bits).
+    pub fn densities(&self, positions: &[[f32; 3]], out: &mut [f32]) {
+        let mut records = vec![0f32; TILE * self.record_len()];
+        for (points, out) in positions.chunks(TILE).zip(out.chunks_mut(TILE)) {
+            self.density_tile(points, &mut records, out);
+        }
+    }
+
     /// Density and colour at `pos` seen along a direction with encoding `sh`
     /// (see [`view_encoding`]); `record` (`record_len` floats) keeps what
-    /// [`Field::backward`] needs.
+    /// [`Field::backward`] needs. The same bits as a tile of one
+    /// ([`Field::density_tile`], then [`Field::colour_tile`]).
     pub fn forward(&self, pos: [f32; 3], sh: &[f32; SH_DEGREE4_DIM], record: &mut [f32]) -> (f32, [f32; 3]) {
+        let mut sigma = [0f32];
+        self.density_tile(&[pos], record, &mut sigma);
+        let mut rgb = [[0f32; 3]];
+        self.colour_tile(sh, record, &mut rgb);
+        (sigma[0], rgb[0])
+    }
+
+    /// The density half of [`Field::forward`] for up to [`TILE`] points at
+    /// once: encodes them and runs the density network, filling the
+    /// encoding and density parts of their records (`records` holds one
+    /// `record_len` record per point) and their densities in `sigmas`. The
+    /// marcher composites these before it asks for colour, so the samples
+    /// past a ray's end get none.
+    pub fn density_tile(&self, positions: &[[f32; 3]], records: &mut [f32], sigmas: &mut [f32]) {
+        let n = positions.len();
         let layout = self.layout();
-        let (encoding, rest) = record[layout.encoding..layout.len].split_at_mut(layout.density_act);
-        self.grid.encode(pos, encoding);
-        let (density_act, rest) = rest.split_at_mut(layout.colour_in - layout.density_act);
-        self.density.forward(encoding, density_act);
-        let density_out = self.density.output(density_act);
-        let sigma = trunc_exp(density_out[0]);
-        let (colour_in, colour_act) = rest.split_at_mut(layout.colour_act - layout.colour_in);
-        colour_in[..SH_DEGREE4_DIM].copy_from_slice(sh);
-        colour_in[SH_DEGREE4_DIM..].copy_from_slice(density_out);
-        self.colour.forward(colour_in, colour_act);
-        let raw = self.colour.output(colour_act);
-        (sigma, [sigmoid(raw[0]), sigmoid(raw[1]), sigmoid(raw[2])])
+        let encoding_dim = self.grid.output_dim();
+        let mut encodings = [0f32; TILE * MAX_ENCODING];
+        for (s, pos) in positions.iter().enumerate() {
+            self.grid.encode(*pos, &mut encodings[s * encoding_dim..(s + 1) * encoding_dim]);
+        }
+        let mut tile = [0f32; TILE * DENSITY_ACTIVATIONS];
+        self.density.forward_tile(&encodings[..n * encoding_dim], &mut tile, n);
+        let log_densities = self.density.tile_output(&tile, n);
+        for (s, record) in records.chunks_exact_mut(layout.len).take(n).enumerate() {
+            record[layout.encoding..layout.density_act]
+                .copy_from_slice(&encodings[s * encoding_dim..(s + 1) * encoding_dim]);
+            self.density.tile_to_sample(&tile, s, &mut record[layout.density_act..layout.colour_in]);
+            sigmas[s] = trunc_exp(log_densities[s * DENSITY_FEATURES]);
+        }
+    }
+
+    /// The colour half of [`Field::forward`] for the first `rgbs.len()`
+    /// records, which [`Field::density_tile`] filled, seen along one
+    /// direction (view encoding `sh`): fills their colour parts and `rgbs`.
+    pub fn colour_tile(&self, sh: &[f32; SH_DEGREE4_DIM], records: &mut [f32], rgbs: &mut [[f32; 3]]) {
+        let n = rgbs.len();
+        let layout = self.layout();
+        let in_dim = SH_DEGREE4_DIM + DENSITY_FEATURES;
+        let mut inputs = [0f32; TILE * (SH_DEGREE4_DIM + DENSITY_FEATURES)];
+        for (s, record) in records.chunks_exact(layout.len).take(n).enumerate() {
+            let row = &mut inputs[s * in_dim..(s + 1) * in_dim];
+            row[..SH_DEGREE4_DIM].copy_from_slice(sh);
+            row[SH_DEGREE4_DIM..].copy_from_slice(self.density.output(&record[layout.density_act..layout.colour_in]));
+        }
+        let mut tile = [0f32; TILE * COLOUR_ACTIVATIONS];
+        self.colour.forward_tile(&inputs[..n * in_dim], &mut tile, n);
+        let raw = self.colour.tile_output(&tile, n);
+        for (s, record) in records.chunks_exact_mut(layout.len).take(n).enumerate() {
+            record[layout.colour_in..layout.colour_act].copy_from_slice(&inputs[s * in_dim..(s + 1) * in_dim]);
+            self.colour.tile_to_sample(&tile, s, &mut record[layout.colour_act..layout.len]);
+            rgbs[s] = [0, 1, 2].map(|c| sigmoid(raw[s * 3 + c]));
+        }
     }
 
     /// Adds d loss / d parameters for one sample given d loss / d sigma and
     /// d loss / d rgb, from the record its forward pass filled.
     pub fn backward(&self, pos: [f32; 3], record: &[f32], d_sigma: f32, d_rgb: [f32; 3], grads: &mut FieldGrads) {
-        self.backward_inner::<false>(pos, record, d_sigma, d_rgb, grads);
+        self.backward_tile(&[pos], record, &[d_sigma], &[d_rgb], grads);
     }
 
     /// [`Field::backward`], and the gradient with respect to the sample's
@@ -167,44 +233,108 @@ impl Field {
         d_rgb: [f32; 3],
         grads: &mut FieldGrads,
     ) -> SampleInputGrads {
-        self.backward_inner::<true>(pos, record, d_sigma, d_rgb, grads)
+        let mut inputs = [SampleInputGrads::default()];
+        self.backward_tile_inner::<true>(&[pos], record, &[d_sigma], &[d_rgb], grads, &mut inputs);
+        inputs[0]
     }
 
-    fn backward_inner<const INPUTS: bool>(
+    /// [`Field::backward`] for up to [`TILE`] samples at once (`records`
+    /// holds their records in order), with the same bits as one by one.
+    pub fn backward_tile(
         &self,
-        pos: [f32; 3],
-        record: &[f32],
-        d_sigma: f32,
-        d_rgb: [f32; 3],
+        positions: &[[f32; 3]],
+        records: &[f32],
+        d_sigmas: &[f32],
+        d_rgbs: &[[f32; 3]],
         grads: &mut FieldGrads,
-    ) -> SampleInputGrads {
+    ) {
+        self.backward_tile_inner::<false>(positions, records, d_sigmas, d_rgbs, grads, &mut []);
+    }
+
+    /// [`Field::backward_with_inputs`] for up to [`TILE`] samples at once;
+    /// `inputs` receives each sample's input gradients.
+    pub fn backward_tile_with_inputs(
+        &self,
+        positions: &[[f32; 3]],
+        records: &[f32],
+        d_sigmas: &[f32],
+        d_rgbs: &[[f32; 3]],
+        grads: &mut FieldGrads,
+        inputs: &mut [SampleInputGrads],
+    ) {
+        self.backward_tile_inner::<true>(positions, records, d_sigmas, d_rgbs, grads, inputs);
+    }
+
+    fn backward_tile_inner<const INPUTS: bool>(
+        &self,
+        positions: &[[f32; 3]],
+        records: &[f32],
+        d_sigmas: &[f32],
+        d_rgbs: &[[f32; 3]],
+        grads: &mut FieldGrads,
+        inputs: &mut [SampleInputGrads],
+    ) {
+        let n = positions.len();
         let layout = self.layout();
-        let encoding = &record[layout.encoding..layout.density_act];
-        let density_act = &record[layout.density_act..layout.colour_in];
-        let colour_in = &record[layout.colour_in..layout.colour_act];
-        let colour_act = &record[layout.colour_act..layout.len];
-        let raw_rgb = self.colour.output(colour_act);
-        let mut d_raw_rgb = [0f32; 3];
-        for c in 0..3 {
-            d_raw_rgb[c] = d_rgb[c] * sigmoid_backward_from_output(sigmoid(raw_rgb[c]));
+        let colour_dim = SH_DEGREE4_DIM + DENSITY_FEATURES;
+        let encoding_dim = self.grid.output_dim();
+        let mut colour_in = [0f32; TILE * (SH_DEGREE4_DIM + DENSITY_FEATURES)];
+        let mut colour_act = [0f32; TILE * COLOUR_ACTIVATIONS];
+        let mut encodings = [0f32; TILE * MAX_ENCODING];
+        let mut density_act = [0f32; TILE * DENSITY_ACTIVATIONS];
+        let mut d_raw_rgb = [0f32; TILE * 3];
+        let mut d_density_out = [0f32; TILE * DENSITY_FEATURES];
+        for (s, record) in records.chunks_exact(layout.len).take(n).enumerate() {
+            colour_in[s * colour_dim..(s + 1) * colour_dim]
+                .copy_from_slice(&record[layout.colour_in..layout.colour_act]);
+            let sample_colour = &record[layout.colour_act..layout.len];
+            self.colour.sample_to_tile(sample_colour, s, &mut colour_act);
+            let raw_rgb = self.colour.output(sample_colour);
+            for c in 0..3 {
+                d_raw_rgb[s * 3 + c] = d_rgbs[s][c] * sigmoid_backward_from_output(sigmoid(raw_rgb[c]));
+            }
+            encodings[s * encoding_dim..(s + 1) * encoding_dim]
+                .copy_from_slice(&record[layout.encoding..layout.density_act]);
+            let sample_density = &record[layout.density_act..layout.colour_in];
+            self.density.sample_to_tile(sample_density, s, &mut density_act);
+            // d loss / d log-density through sigma; the colour network adds its part below.
+            d_density_out[s * DENSITY_FEATURES] =
+                d_sigmas[s] * trunc_exp_backward(self.density.output(sample_density)[0]);
         }
-        let mut d_colour_in = [0f32; SH_DEGREE4_DIM + DENSITY_FEATURES];
-        self.colour.backward(colour_in, colour_act, &d_raw_rgb, &mut grads.colour, Some(&mut d_colour_in));
-        let mut d_density_out = [0f32; DENSITY_FEATURES];
-        d_density_out.copy_from_slice(&d_colour_in[SH_DEGREE4_DIM..]);
-        let log_density = self.density.output(density_act)[0];
-        d_density_out[0] += d_sigma * trunc_exp_backward(log_density);
-        let mut d_encoding = [0f32; 64];
-        let d_encoding = &mut d_encoding[..self.grid.output_dim()];
-        self.density.backward(encoding, density_act, &d_density_out, &mut grads.density, Some(d_encoding));
-        let mut inputs = SampleInputGrads::default();
-        if INPUTS {
-            inputs.point = self.grid.backward_with_point(pos, d_encoding, &mut grads.grid);
-            inputs.view.copy_from_slice(&d_colour_in[..SH_DEGREE4_DIM]);
-        } else {
-            self.grid.backward(pos, d_encoding, &mut grads.grid);
+        let mut d_colour_in = [0f32; TILE * (SH_DEGREE4_DIM + DENSITY_FEATURES)];
+        self.colour.backward_tile(
+            &colour_in[..n * colour_dim],
+            &colour_act,
+            &d_raw_rgb[..n * 3],
+            &mut grads.colour,
+            Some(&mut d_colour_in[..n * colour_dim]),
+            n,
+        );
+        for s in 0..n {
+            let through_colour = &d_colour_in[s * colour_dim + SH_DEGREE4_DIM..(s + 1) * colour_dim];
+            let through_sigma = d_density_out[s * DENSITY_FEATURES];
+            let row = &mut d_density_out[s * DENSITY_FEATURES..(s + 1) * DENSITY_FEATURES];
+            row.copy_from_slice(through_colour);
+            row[0] += through_sigma;
         }
-        inputs
+        let mut d_encoding = [0f32; TILE * MAX_ENCODING];
+        self.density.backward_tile(
+            &encodings[..n * encoding_dim],
+            &density_act,
+            &d_density_out[..n * DENSITY_FEATURES],
+            &mut grads.density,
+            Some(&mut d_encoding[..n * encoding_dim]),
+            n,
+        );
+        for (s, pos) in positions.iter().enumerate() {
+            let d_encoding = &d_encoding[s * encoding_dim..(s + 1) * encoding_dim];
+            if INPUTS {
+                inputs[s].point = self.grid.backward_with_point(*pos, d_encoding, &mut grads.grid);
+                inputs[s].view.copy_from_slice(&d_colour_in[s * colour_dim..s * colour_dim + SH_DEGREE4_DIM]);
+            } else {
+                self.grid.backward(*pos, d_encoding, &mut grads.grid);
+            }
+        }
     }
 }
 
@@ -243,6 +373,19 @@ mod tests {
             "{} bytes",
             field.training_state_bytes() + OCCUPANCY_BYTES
         );
+    }
+
+    /// The occupancy update's batched densities are the one-point ones, bit for bit.
+    #[test]
+    fn densities_of_many_points_are_those_of_each() {
+        let field = Field::new(&FieldOptions::default()).unwrap();
+        let mut rng = Rng::new(5);
+        let points: Vec<[f32; 3]> = (0..29).map(|_| [0; 3].map(|_| rng.uniform(-0.1, 1.1) as f32)).collect();
+        let mut batched = vec![f32::NAN; points.len()];
+        field.densities(&points, &mut batched);
+        for (p, d) in points.iter().zip(&batched) {
+            assert_eq!(d.to_bits(), field.density_at(*p).to_bits(), "{p:?}");
+        }
     }
 
     /// Steps on table entries, weights of order 0.1-1; the loss below is a

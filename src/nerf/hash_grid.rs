@@ -167,7 +167,9 @@ impl HashGrid {
         let mut frac = [0f32; 3];
         for axis in 0..3 {
             let p = pos[axis].clamp(0.0, 1.0) * res as f32;
-            let c = (p.floor() as u32).min(res - 1);
+            // p >= 0 (or NaN, which casts to 0 as floor's NaN would): the
+            // cast truncates, which is floor here, without a libm call.
+            let c = (p as u32).min(res - 1);
             cell[axis] = c;
             frac[axis] = p - c as f32;
         }

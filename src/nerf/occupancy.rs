@@ -52,6 +52,9 @@ pub struct OccupancyOptions {
     pub cascades: usize,
 }
 
+/// Points of an update each task evaluates.
+const POINTS_PER_TASK: usize = 256;
+
 impl Default for OccupancyOptions {
     fn default() -> Self {
         Self {
@@ -115,6 +118,9 @@ pub struct OccupancyGrid {
     /// (the display's innermost-only grid) knows when it is stale.
     revision: u64,
 }
+
+/// Fills the densities (second) of a run of unit-cube points (first).
+pub type DensitiesOf<'a> = dyn Fn(&[[f32; 3]], &mut [f32]) + Sync + 'a;
 
 impl OccupancyGrid {
     pub fn new(options: &OccupancyOptions) -> Result<Self> {
@@ -263,6 +269,25 @@ impl OccupancyGrid {
         rng: &mut Rng,
         threads: usize,
     ) -> bool {
+        let densities = |points: &[[f32; 3]], out: &mut [f32]| {
+            for (value, pos) in out.iter_mut().zip(points) {
+                *value = density(*pos);
+            }
+        };
+        self.maybe_update_batched(step, &densities, step_size, rng, threads)
+    }
+
+    /// [`OccupancyGrid::maybe_update`] with `densities` filling the
+    /// densities of a run of points at once (the field evaluates them a
+    /// tile at a time).
+    pub fn maybe_update_batched(
+        &mut self,
+        step: usize,
+        densities: &DensitiesOf<'_>,
+        step_size: f32,
+        rng: &mut Rng,
+        threads: usize,
+    ) -> bool {
         if step + 1 < self.options.warmup_steps
             || (self.initialised
                 && !(step + 1 - self.options.warmup_steps).is_multiple_of(self.options.update_interval))
@@ -281,12 +306,14 @@ impl OccupancyGrid {
             }
             cells
         };
-        let mut points: Vec<([f32; 3], f32)> = cells.iter().map(|c| (self.point_in_cell(*c, rng), 0.0)).collect();
+        let points: Vec<[f32; 3]> = cells.iter().map(|c| self.point_in_cell(*c, rng)).collect();
+        let mut values = vec![0f32; points.len()];
         // `threads`: a pool of that size, 0 the caller's; each point is its own, so any split gives one result.
         parallel::with_threads(threads, || {
-            parallel::for_each_chunk_mut(&mut points, 256, |_, chunk| {
-                for (pos, value) in chunk.iter_mut() {
-                    *value = density(*pos) * step_size;
+            parallel::for_each_chunk_mut(&mut values, POINTS_PER_TASK, |start, chunk| {
+                densities(&points[start..start + chunk.len()], chunk);
+                for value in chunk.iter_mut() {
+                    *value *= step_size;
                 }
             })
         });
@@ -295,7 +322,7 @@ impl OccupancyGrid {
                 *v *= self.options.decay;
             }
         }
-        for (cell, (_, value)) in cells.iter().zip(&points) {
+        for (cell, value) in cells.iter().zip(&values) {
             let v = &mut self.values[*cell];
             *v = v.max(*value);
         }

@@ -18,7 +18,8 @@
 //! points, and steps grow with the square of the distance out there.
 
 use super::encoding::{sh_degree4_backward, SH_DEGREE4_DIM};
-use super::field::{view_encoding, Field, FieldGrads};
+use super::field::{view_encoding, Field, FieldGrads, SampleInputGrads};
+use super::mlp::TILE;
 use super::occupancy::OccupancyGrid;
 use crate::error::{Error, Result};
 
@@ -241,37 +242,117 @@ impl RayScratch {
         self.sigmas.len()
     }
 
-    /// Evaluates the field at `pos` (`t` along the ray, spanning `dt`),
-    /// keeps the sample and its record, and composites it into `rgb` and
-    /// `transmittance`.
+    fn clear(&mut self) {
+        self.positions.clear();
+        self.ts.clear();
+        self.sigmas.clear();
+        self.rgbs.clear();
+        self.dts.clear();
+    }
+}
+
+/// Samples a march has found in occupied cells and not yet evaluated: up to
+/// a tile of them go to the field at once.
+#[derive(Debug, Clone, Copy)]
+struct Pending {
+    positions: [[f32; 3]; TILE],
+    ts: [f32; TILE],
+    dts: [f32; TILE],
+    len: usize,
+}
+
+/// What a march composites as it goes: the light left and the colour so far.
+#[derive(Debug, Clone, Copy)]
+struct Front {
+    transmittance: f32,
+    rgb: [f32; 3],
+}
+
+impl Front {
+    /// The ray's colour with `background` behind what it has met.
+    fn over(&self, background: [f32; 3]) -> Composite {
+        let mut rgb = self.rgb;
+        for k in 0..3 {
+            rgb[k] += self.transmittance * background[k];
+        }
+        Composite { rgb, transmittance: self.transmittance }
+    }
+}
+
+impl Pending {
+    fn new() -> Self {
+        Self { positions: [[0.0; 3]; TILE], ts: [0.0; TILE], dts: [0.0; TILE], len: 0 }
+    }
+
+    /// Queues a sample at `pos` (`t` along the ray, spanning `dt`); when the
+    /// tile is full, evaluates it.
     #[allow(clippy::too_many_arguments)]
-    fn sample(
+    fn push(
         &mut self,
-        field: &Field,
         pos: [f32; 3],
         t: f32,
         dt: f32,
+        field: &Field,
         sh: &[f32; SH_DEGREE4_DIM],
-        transmittance: &mut f32,
-        rgb: &mut [f32; 3],
+        min_transmittance: f32,
+        front: &mut Front,
+        scratch: &mut RayScratch,
     ) {
+        self.positions[self.len] = pos;
+        self.ts[self.len] = t;
+        self.dts[self.len] = dt;
+        self.len += 1;
+        if self.len == TILE {
+            self.flush(field, sh, min_transmittance, front, scratch);
+        }
+    }
+
+    /// Evaluates the queued samples' densities, composites them in order
+    /// while more than `min_transmittance` of the light is left (each one
+    /// kept exactly when a march one sample at a time would have taken it),
+    /// then their colours, and keeps them and their records in `scratch`.
+    fn flush(
+        &mut self,
+        field: &Field,
+        sh: &[f32; SH_DEGREE4_DIM],
+        min_transmittance: f32,
+        front: &mut Front,
+        scratch: &mut RayScratch,
+    ) {
+        let m = std::mem::replace(&mut self.len, 0);
+        if m == 0 {
+            return;
+        }
         let record_len = field.record_len();
-        let n = self.sigmas.len();
-        if self.records.len() < (n + 1) * record_len {
-            self.records.resize((n + 1) * record_len, 0.0);
+        let n = scratch.sigmas.len();
+        if scratch.records.len() < (n + m) * record_len {
+            scratch.records.resize((n + m) * record_len, 0.0);
         }
-        let (sigma, c) = field.forward(pos, sh, &mut self.records[n * record_len..(n + 1) * record_len]);
-        let alpha = 1.0 - (-sigma * dt).exp();
-        let w = *transmittance * alpha;
-        for k in 0..3 {
-            rgb[k] += w * c[k];
+        let records = &mut scratch.records[n * record_len..(n + m) * record_len];
+        let mut sigmas = [0f32; TILE];
+        field.density_tile(&self.positions[..m], records, &mut sigmas[..m]);
+        let mut alphas = [0f32; TILE];
+        let mut keep = 0;
+        let mut transmittance = front.transmittance;
+        while keep < m && (keep == 0 || transmittance > min_transmittance) {
+            alphas[keep] = 1.0 - (-sigmas[keep] * self.dts[keep]).exp();
+            transmittance *= 1.0 - alphas[keep];
+            keep += 1;
         }
-        *transmittance *= 1.0 - alpha;
-        self.positions.push(pos);
-        self.ts.push(t);
-        self.sigmas.push(sigma);
-        self.rgbs.push(c);
-        self.dts.push(dt);
+        let mut rgbs = [[0f32; 3]; TILE];
+        field.colour_tile(sh, &mut records[..keep * record_len], &mut rgbs[..keep]);
+        for k in 0..keep {
+            let w = front.transmittance * alphas[k];
+            for c in 0..3 {
+                front.rgb[c] += w * rgbs[k][c];
+            }
+            front.transmittance *= 1.0 - alphas[k];
+            scratch.positions.push(self.positions[k]);
+            scratch.ts.push(self.ts[k]);
+            scratch.sigmas.push(sigmas[k]);
+            scratch.rgbs.push(rgbs[k]);
+            scratch.dts.push(self.dts[k]);
+        }
     }
 }
 
@@ -287,11 +368,7 @@ pub fn march_ray(
     background: [f32; 3],
     scratch: &mut RayScratch,
 ) -> Composite {
-    scratch.positions.clear();
-    scratch.ts.clear();
-    scratch.sigmas.clear();
-    scratch.rgbs.clear();
-    scratch.dts.clear();
+    scratch.clear();
     if let Some(contraction) = options.contraction {
         return march_contracted(field, occupancy, ray, options, &contraction, jitter, background, scratch);
     }
@@ -302,13 +379,13 @@ pub fn march_ray(
     let inv_dir = ray.dir.map(|d| if d.abs() < 1e-12 { f32::INFINITY } else { 1.0 / d });
     let coarse_outside = options.cone_angle > 0.0 && occupancy.cascades() > 1;
     let mut t = t_enter + jitter * options.step_at(t_enter);
-    let mut transmittance = 1.0f32;
-    let mut rgb = [0f32; 3];
+    let mut front = Front { transmittance: 1.0, rgb: [0.0; 3] };
+    let mut pending = Pending::new();
     // Every iteration counts, skips included, so a ray ends whatever the settings.
     let mut iterations = 0u64;
     while t < t_exit
-        && scratch.sigmas.len() < options.max_samples
-        && transmittance > options.min_transmittance
+        && scratch.sigmas.len() + pending.len < options.max_samples
+        && front.transmittance > options.min_transmittance
         && iterations < crate::limits::MAX_MARCH_ITERATIONS
     {
         iterations += 1;
@@ -324,13 +401,11 @@ pub fn march_ray(
             t += step * (skip / step).ceil().max(1.0);
             continue;
         }
-        scratch.sample(field, pos, t, step, &sh, &mut transmittance, &mut rgb);
+        pending.push(pos, t, step, field, &sh, options.min_transmittance, &mut front, scratch);
         t += step;
     }
-    for k in 0..3 {
-        rgb[k] += transmittance * background[k];
-    }
-    Composite { rgb, transmittance }
+    pending.flush(field, &sh, options.min_transmittance, &mut front, scratch);
+    front.over(background)
 }
 
 /// [`march_ray`] through contracted space: from the ray's origin (the
@@ -356,11 +431,11 @@ fn march_contracted(
     let step_at = |r: f32| inner_step * r.max(1.0).powi(2);
     let (_, r0) = contraction.contract(ray.origin);
     let mut t = jitter * step_at(r0);
-    let mut transmittance = 1.0f32;
-    let mut rgb = [0f32; 3];
+    let mut front = Front { transmittance: 1.0, rgb: [0.0; 3] };
+    let mut pending = Pending::new();
     let mut iterations = 0u64;
-    while scratch.sigmas.len() < options.max_samples
-        && transmittance > options.min_transmittance
+    while scratch.sigmas.len() + pending.len < options.max_samples
+        && front.transmittance > options.min_transmittance
         && iterations < crate::limits::MAX_MARCH_ITERATIONS
     {
         iterations += 1;
@@ -375,13 +450,11 @@ fn march_contracted(
             continue;
         }
         // Density is per contracted unit: the sample spans options.step of them.
-        scratch.sample(field, q, t, options.step, &sh, &mut transmittance, &mut rgb);
+        pending.push(q, t, options.step, field, &sh, options.min_transmittance, &mut front, scratch);
         t += step;
     }
-    for k in 0..3 {
-        rgb[k] += transmittance * background[k];
-    }
-    Composite { rgb, transmittance }
+    pending.flush(field, &sh, options.min_transmittance, &mut front, scratch);
+    front.over(background)
 }
 
 /// A photo's appearance code as the renderer applies it: every sample's
@@ -464,22 +537,30 @@ pub fn backward_ray_corrected(
     let record_len = field.record_len();
     let mut ray_grads = RayGrads::default();
     let mut d_view = [0f32; SH_DEGREE4_DIM];
-    for i in 0..n {
+    for start in (0..n).step_by(TILE) {
+        let end = (start + TILE).min(n);
         // The field made c; the compositing saw gain * c + offset.
-        let d_c = [0, 1, 2].map(|k| scratch.d_rgbs[i][k] * colour_gain[k]);
-        let record = &scratch.records[i * record_len..(i + 1) * record_len];
+        let mut d_c = [[0f32; 3]; TILE];
+        for (d, from) in d_c.iter_mut().zip(&scratch.d_rgbs[start..end]) {
+            *d = [0, 1, 2].map(|k| from[k] * colour_gain[k]);
+        }
+        let (positions, d_c) = (&scratch.positions[start..end], &d_c[..end - start]);
+        let records = &scratch.records[start * record_len..end * record_len];
+        let d_sigmas = &scratch.d_sigmas[start..end];
         if ray.is_some() {
-            let inputs = field.backward_with_inputs(scratch.positions[i], record, scratch.d_sigmas[i], d_c, grads);
-            let t = scratch.ts[i];
-            for k in 0..3 {
-                ray_grads.origin[k] += inputs.point[k];
-                ray_grads.dir[k] += t * inputs.point[k];
-            }
-            for (into, from) in d_view.iter_mut().zip(&inputs.view) {
-                *into += from;
+            let mut inputs = [SampleInputGrads::default(); TILE];
+            field.backward_tile_with_inputs(positions, records, d_sigmas, d_c, grads, &mut inputs[..end - start]);
+            for (inputs, t) in inputs.iter().zip(&scratch.ts[start..end]) {
+                for k in 0..3 {
+                    ray_grads.origin[k] += inputs.point[k];
+                    ray_grads.dir[k] += t * inputs.point[k];
+                }
+                for (into, from) in d_view.iter_mut().zip(&inputs.view) {
+                    *into += from;
+                }
             }
         } else {
-            field.backward(scratch.positions[i], record, scratch.d_sigmas[i], d_c, grads);
+            field.backward_tile(positions, records, d_sigmas, d_c, grads);
         }
     }
     if let Some(ray) = ray {
@@ -496,6 +577,7 @@ mod tests {
     use super::*;
     use crate::nerf::field::FieldOptions;
     use crate::nerf::hash_grid::HashGridOptions;
+    use crate::nerf::mlp::TILE;
     use crate::nerf::occupancy::OccupancyOptions;
     use crate::synthetic::rng::Rng;
 
@@ -577,6 +659,90 @@ mod tests {
             *v = rng.uniform(-1.0, 1.0) as f32;
         }
         (field, OccupancyGrid::new(&OccupancyOptions { resolution: 8, ..Default::default() }).unwrap())
+    }
+
+    /// The marcher evaluates its samples a tile at a time, asks for colour
+    /// only of those it keeps, and back-propagates a tile at a time. It must
+    /// give exactly what one sample at a time gives: the same samples (a ray
+    /// that ends inside a tile keeps the same ones), colour, transmittance and
+    /// gradient bits. Rays through the rough field end at every place in a
+    /// tile, and the sample cap cuts some of them.
+    #[test]
+    fn a_marched_ray_has_the_bits_of_one_sample_at_a_time() {
+        let grid = HashGridOptions { levels: 4, log2_table_size: 10, base_resolution: 4, finest_resolution: 32 };
+        let (mut field, occupancy) = rough_field(grid, 9);
+        // Densities of tens over steps of 0.01: rays end after 1-80 samples.
+        for w in &mut field.density.weights {
+            *w *= 2.0;
+        }
+        let mut rng = Rng::new(12);
+        let (mut ends_in_tile, mut capped) = ([false; TILE], 0);
+        for case in 0..60 {
+            let max_samples = if case % 5 == 4 { 11 } else { 1000 };
+            let march = MarchOptions { step: 0.01, max_samples, ..Default::default() };
+            let dir = {
+                let d = [0; 3].map(|_| rng.uniform(-1.0, 1.0) as f32);
+                let n = d.iter().map(|x| x * x).sum::<f32>().sqrt();
+                d.map(|x| x / n)
+            };
+            let ray = Ray { origin: [0, 1, 2].map(|k| 0.5 - 1.5 * dir[k]), dir };
+            let background = [0.2, 0.5, 0.9];
+            let jitter = rng.uniform(0.0, 1.0) as f32;
+            let mut scratch = RayScratch::default();
+            let out = march_ray(&field, &occupancy, &ray, &march, jitter, background, &mut scratch);
+            // One sample at a time, as the marcher did before tiles.
+            let (t_enter, t_exit) = ray_unit_cube(&ray).unwrap();
+            let sh = view_encoding(dir);
+            let mut record = vec![0f32; field.record_len()];
+            let (mut t, mut transmittance, mut rgb) = (t_enter + jitter * march.step, 1.0f32, [0f32; 3]);
+            let mut records = Vec::new();
+            let (mut sigmas, mut rgbs) = (Vec::new(), Vec::new());
+            while t < t_exit && sigmas.len() < max_samples && transmittance > march.min_transmittance {
+                let pos = [0, 1, 2].map(|k| ray.origin[k] + t * ray.dir[k]);
+                let (sigma, c) = field.forward(pos, &sh, &mut record);
+                let alpha = 1.0 - (-sigma * march.step).exp();
+                for k in 0..3 {
+                    rgb[k] += transmittance * alpha * c[k];
+                }
+                transmittance *= 1.0 - alpha;
+                sigmas.push(sigma);
+                rgbs.push(c);
+                records.push((pos, record.clone()));
+                t += march.step;
+            }
+            for k in 0..3 {
+                rgb[k] += transmittance * background[k];
+            }
+            assert_eq!(scratch.sigmas, sigmas, "case {case}");
+            assert_eq!(scratch.rgbs, rgbs, "case {case}");
+            assert_eq!(out.rgb.map(f32::to_bits), rgb.map(f32::to_bits), "case {case}");
+            assert_eq!(out.transmittance.to_bits(), transmittance.to_bits(), "case {case}");
+            if sigmas.len() == max_samples {
+                capped += 1;
+            } else if transmittance <= march.min_transmittance {
+                ends_in_tile[sigmas.len() % TILE] = true;
+            }
+            let upstream = [0.3f32, -0.5, 0.8];
+            let mut grads = field.zero_grads();
+            backward_ray(&field, &out, upstream, &mut scratch, &mut grads);
+            let mut by_hand = field.zero_grads();
+            let (mut d_sigmas, mut d_rgbs) = (vec![0.0; sigmas.len()], vec![[0.0; 3]; sigmas.len()]);
+            let dts = vec![march.step; sigmas.len()];
+            composite_backward(&sigmas, &rgbs, &dts, &out, upstream, &mut d_sigmas, &mut d_rgbs);
+            for (i, (pos, record)) in records.iter().enumerate() {
+                field.backward(*pos, record, d_sigmas[i], d_rgbs[i], &mut by_hand);
+            }
+            for (a, b) in
+                [(&grads.grid, &by_hand.grid), (&grads.density, &by_hand.density), (&grads.colour, &by_hand.colour)]
+            {
+                assert!(a.iter().zip(b.iter()).all(|(x, y)| x.to_bits() == y.to_bits()), "case {case}: gradients");
+            }
+        }
+        assert!(capped >= 6, "only {capped} rays met the sample cap");
+        assert!(
+            ends_in_tile.iter().filter(|e| **e).count() >= 6,
+            "rays ended at too few places in a tile: {ends_in_tile:?}"
+        );
     }
 
     /// The marcher's full backward (compositing -> field) against finite

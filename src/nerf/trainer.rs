@@ -728,8 +728,9 @@ impl Trainer {
         // others did not run this step and hold stale sums.
         let used = n.div_ceil(n.div_ceil(self.workers.len()));
         let (first, rest) = self.workers[..used].split_at_mut(1);
+        let others: Vec<&FieldGrads> = rest.iter().map(|worker| &worker.grads).collect();
+        self.pool.install(|| first[0].grads.add_all(&others));
         for worker in rest.iter() {
-            first[0].grads.add(&worker.grads);
             for (a, b) in first[0].photo_grads.iter_mut().zip(&worker.photo_grads) {
                 *a += b;
             }
@@ -746,7 +747,8 @@ impl Trainer {
         let lr = self.options.learning_rate_at(self.step);
         let t = super::adam::count(self.step);
         let grads = &self.workers[0].grads;
-        self.adam[0].step(&mut self.field.grid.table, &grads.grid, lr, t, self.options.adam_settings());
+        let (adam, table, settings) = (&mut self.adam[0], &mut self.field.grid.table, self.options.adam_settings());
+        self.pool.install(|| adam.step_parallel(table, &grads.grid, lr, t, settings));
         self.adam[1].step(&mut self.field.density.weights, &grads.density, lr, t, self.options.adam_settings());
         self.adam[2].step(&mut self.field.colour.weights, &grads.colour, lr, t, self.options.adam_settings());
         if let Some(corrections) = &mut self.corrections {
@@ -754,10 +756,11 @@ impl Trainer {
             corrections.step(&self.workers[0].photo_grads, self.step, schedule, self.options.adam_settings());
         }
         let field = &self.field;
-        let density = |pos: [f32; 3]| field.density_at(pos);
+        let densities = |points: &[[f32; 3]], out: &mut [f32]| field.densities(points, out);
         let (occupancy, rng, step, march_step) =
             (&mut self.occupancy, &mut self.rng, self.step, self.options.march.step);
-        let occupancy_updated = self.pool.install(|| occupancy.maybe_update(step, &density, march_step, rng, 0));
+        let occupancy_updated =
+            self.pool.install(|| occupancy.maybe_update_batched(step, &densities, march_step, rng, 0));
         let report = StepReport {
             step: self.step,
             loss: squared_error / (3 * n) as f64,
