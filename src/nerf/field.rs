@@ -17,7 +17,7 @@
 
 use super::activations::{sigmoid, sigmoid_backward_from_output, trunc_exp, trunc_exp_backward};
 use super::encoding::{sh_degree4, SH_DEGREE4_DIM};
-use super::hash_grid::{HashGrid, HashGridOptions};
+use super::hash_grid::{HashGrid, HashGridOptions, TableGrads};
 use super::mlp::{Mlp, TILE};
 use crate::error::Result;
 
@@ -53,31 +53,23 @@ pub struct Field {
 /// Gradients with the layout of a [`Field`]'s parameters.
 #[derive(Debug, Clone)]
 pub struct FieldGrads {
-    pub grid: Vec<f32>,
+    pub grid: TableGrads,
     pub density: Vec<f32>,
     pub colour: Vec<f32>,
 }
 
 impl FieldGrads {
     pub fn zero(&mut self) {
-        self.grid.fill(0.0);
+        self.grid.zero();
         self.density.fill(0.0);
         self.colour.fill(0.0);
     }
 
     /// `self += others[0]`, then `others[1]`, and so on (the order is what
-    /// makes a step's sum one set of bits), spread over the pool in runs of
-    /// the hash table.
+    /// makes a step's sum one set of bits).
     pub fn add_all(&mut self, others: &[&FieldGrads]) {
-        const VALUES_PER_TASK: usize = 1 << 16;
-        crate::parallel::for_each_chunk_mut(&mut self.grid, VALUES_PER_TASK, |start, run| {
-            let end = start + run.len();
-            for other in others {
-                for (x, y) in run.iter_mut().zip(&other.grid[start..end]) {
-                    *x += y;
-                }
-            }
-        });
+        let grids: Vec<&TableGrads> = others.iter().map(|o| &o.grid).collect();
+        self.grid.add_all(&grids);
         for other in others {
             for (x, y) in self.density.iter_mut().zip(&other.density) {
                 *x += y;
@@ -120,7 +112,7 @@ impl Field {
 
     pub fn zero_grads(&self) -> FieldGrads {
         FieldGrads {
-            grid: vec![0.0; self.grid.num_params()],
+            grid: TableGrads::new(self.grid.num_params()),
             density: vec![0.0; self.density.num_params()],
             colour: vec![0.0; self.colour.num_params()],
         }
@@ -434,7 +426,7 @@ mod tests {
         for part in 0..3 {
             let n = [field.grid.num_params(), field.density.num_params(), field.colour.num_params()][part];
             for i in 0..n {
-                let analytic = [&grads.grid, &grads.density, &grads.colour][part][i] as f64;
+                let analytic = [grads.grid.values(), &grads.density, &grads.colour][part][i] as f64;
                 if analytic.abs() < 1e-3 || (part > 1 && i % 5 != 0) {
                     continue;
                 }

@@ -114,6 +114,119 @@ pub struct HashGrid {
     pub table: Vec<f32>,
 }
 
+/// The gradient of a hash table (`[entry][feature]`, as the table) that
+/// knows which entries it holds anything in. A late training step touches a
+/// few per cent of a 2^17-entry level, so zeroing and summing only those
+/// entries replaces passes over the whole table, in the same order of
+/// additions entry by entry.
+#[derive(Debug, Clone)]
+pub struct TableGrads {
+    values: Vec<f32>,
+    /// The entries added to since the last zeroing, each once, in the order first touched.
+    touched: Vec<u32>,
+    /// One bit an entry: whether it is in `touched`.
+    marks: Vec<u64>,
+    /// Whether entries may hold values without being in `touched`
+    /// (after [`TableGrads::values_mut`] or a dense sum).
+    all: bool,
+}
+
+impl TableGrads {
+    /// Zeros for a table of `len` floats.
+    pub fn new(len: usize) -> Self {
+        let entries = len.div_ceil(FEATURES_PER_LEVEL);
+        Self { values: vec![0.0; len], touched: Vec::new(), marks: vec![0; entries.div_ceil(64)], all: false }
+    }
+
+    pub fn values(&self) -> &[f32] {
+        &self.values
+    }
+
+    /// The values to write as a whole; every entry counts as touched until the next zeroing.
+    pub fn values_mut(&mut self) -> &mut [f32] {
+        self.all = true;
+        &mut self.values
+    }
+
+    /// Entries that may hold a value (all of them after a dense write).
+    pub fn touched_entries(&self) -> usize {
+        if self.all {
+            self.values.len() / FEATURES_PER_LEVEL
+        } else {
+            self.touched.len()
+        }
+    }
+
+    /// Adds `d` to entry `entry`'s features.
+    #[inline(always)]
+    pub fn add(&mut self, entry: usize, d: [f32; FEATURES_PER_LEVEL]) {
+        let (word, bit) = (entry / 64, 1u64 << (entry % 64));
+        if self.marks[word] & bit == 0 {
+            self.marks[word] |= bit;
+            self.touched.push(entry as u32);
+        }
+        let at = entry * FEATURES_PER_LEVEL;
+        for (value, d) in self.values[at..at + FEATURES_PER_LEVEL].iter_mut().zip(d) {
+            *value += d;
+        }
+    }
+
+    /// Back to zeros: only the touched entries, unless there are many.
+    pub fn zero(&mut self) {
+        if self.all || self.touched.len() * DENSE_SHARE > self.values.len() / FEATURES_PER_LEVEL {
+            self.values.fill(0.0);
+            self.marks.fill(0);
+        } else {
+            for &entry in &self.touched {
+                let at = entry as usize * FEATURES_PER_LEVEL;
+                self.values[at..at + FEATURES_PER_LEVEL].fill(0.0);
+                self.marks[entry as usize / 64] = 0;
+            }
+        }
+        self.touched.clear();
+        self.all = false;
+    }
+
+    /// `self += others[0]`, then `others[1]`, and so on. Entry by entry the
+    /// additions are those of a dense sum in that order, less the ones that
+    /// add an untouched zero; many touched entries take the dense sum,
+    /// spread over the pool in runs of the table.
+    pub fn add_all(&mut self, others: &[&TableGrads]) {
+        let entries = self.values.len() / FEATURES_PER_LEVEL;
+        let touched: usize = others.iter().map(|o| o.touched_entries()).sum();
+        if touched * DENSE_SHARE > entries {
+            const VALUES_PER_TASK: usize = 1 << 16;
+            crate::parallel::for_each_chunk_mut(&mut self.values, VALUES_PER_TASK, |start, run| {
+                let end = start + run.len();
+                for other in others {
+                    for (x, y) in run.iter_mut().zip(&other.values[start..end]) {
+                        *x += y;
+                    }
+                }
+            });
+            self.all = true;
+            return;
+        }
+        for other in others {
+            for &entry in &other.touched {
+                let at = entry as usize * FEATURES_PER_LEVEL;
+                let d: [f32; FEATURES_PER_LEVEL] = other.values[at..at + FEATURES_PER_LEVEL].try_into().unwrap();
+                self.add(entry as usize, d);
+            }
+        }
+    }
+}
+
+/// [`TableGrads`] takes whole passes once more than one entry in this many is touched.
+const DENSE_SHARE: usize = 8;
+
+impl PartialEq for TableGrads {
+    /// Equal values; which entries were touched is bookkeeping.
+    fn eq(&self, other: &Self) -> bool {
+        self.values == other.values
+    }
+}
+
 /// The eight interpolation corners of one level: table indices and weights.
 #[derive(Debug, Clone, Copy)]
 struct Corners {
@@ -211,20 +324,20 @@ impl HashGrid {
         }
     }
 
-    /// Adds d loss / d table to `grad_table` (same layout as `table`) for
-    /// one encoded point, given d loss / d encoding.
-    pub fn backward(&self, pos: [f32; 3], d_encoding: &[f32], grad_table: &mut [f32]) {
+    /// Adds d loss / d table to `grad_table` for one encoded point, given
+    /// d loss / d encoding.
+    pub fn backward(&self, pos: [f32; 3], d_encoding: &[f32], grad_table: &mut TableGrads) {
         self.scatter::<false>(pos, d_encoding, grad_table);
     }
 
     /// [`HashGrid::backward`], and d loss / d point: what moving the point
     /// would do through the interpolation weights (zero on an axis where the
     /// point lies outside the cube and was clamped).
-    pub fn backward_with_point(&self, pos: [f32; 3], d_encoding: &[f32], grad_table: &mut [f32]) -> [f32; 3] {
+    pub fn backward_with_point(&self, pos: [f32; 3], d_encoding: &[f32], grad_table: &mut TableGrads) -> [f32; 3] {
         self.scatter::<true>(pos, d_encoding, grad_table)
     }
 
-    fn scatter<const POINT: bool>(&self, pos: [f32; 3], d_encoding: &[f32], grad_table: &mut [f32]) -> [f32; 3] {
+    fn scatter<const POINT: bool>(&self, pos: [f32; 3], d_encoding: &[f32], grad_table: &mut TableGrads) -> [f32; 3] {
         let mut d_point = [0f32; 3];
         // A clamped axis has no gradient.
         let inside = pos.map(|p| (0.0..=1.0).contains(&p));
@@ -236,10 +349,8 @@ impl HashGrid {
             let corners = Self::corners(level, pos);
             let res = level.resolution as f32;
             for k in 0..8 {
+                grad_table.add(corners.index[k], std::array::from_fn(|f| corners.weight[k] * d[f]));
                 let entry = corners.index[k] * FEATURES_PER_LEVEL;
-                for f in 0..FEATURES_PER_LEVEL {
-                    grad_table[entry + f] += corners.weight[k] * d[f];
-                }
                 if POINT {
                     // d weight / d pos[a] = res * (+-1) * the other two axes' factors.
                     let along: f32 = (0..FEATURES_PER_LEVEL).map(|f| d[f] * self.table[entry + f]).sum();
@@ -341,10 +452,11 @@ mod tests {
             }
             total
         };
-        let mut grad = vec![0.0; grid.num_params()];
+        let mut grads = TableGrads::new(grid.num_params());
         for p in points {
-            grid.backward(p, &upstream, &mut grad);
+            grid.backward(p, &upstream, &mut grads);
         }
+        let grad = grads.values();
         let touched: Vec<usize> = (0..grad.len()).filter(|&i| grad[i] != 0.0).collect();
         // 3 points x 6 levels x 8 corners x 2 features, less any shared corners.
         assert!(touched.len() > 200, "only {} table entries got a gradient", touched.len());
@@ -384,9 +496,9 @@ mod tests {
         let mut checked = 0;
         for _ in 0..20 {
             let p = [0; 3].map(|_| rng.uniform(0.02, 0.98));
-            let mut grad = vec![0.0; grid.num_params()];
+            let mut grad = TableGrads::new(grid.num_params());
             let analytic = grid.backward_with_point(p.map(|v| v as f32), &upstream, &mut grad);
-            let mut table_only = vec![0.0; grid.num_params()];
+            let mut table_only = TableGrads::new(grid.num_params());
             grid.backward(p.map(|v| v as f32), &upstream, &mut table_only);
             assert_eq!(grad, table_only, "the table gradient must not change");
             for a in 0..3 {
@@ -410,10 +522,54 @@ mod tests {
         }
         assert!(checked >= 30, "only {checked} axes checked");
         // Outside the cube the clamp holds the encoding still on that axis.
-        let mut grad = vec![0.0; grid.num_params()];
+        let mut grad = TableGrads::new(grid.num_params());
         let outside = grid.backward_with_point([1.2, 0.4, 0.6], &upstream, &mut grad);
         assert_eq!(outside[0], 0.0);
         assert!(outside[1] != 0.0 && outside[2] != 0.0);
+    }
+
+    /// Touched-entry sums and zeroing give the values of dense ones, on
+    /// the sparse path (few entries) and the dense one (many), and after a
+    /// dense write through `values_mut`.
+    #[test]
+    fn table_grads_sum_and_zero_as_dense_buffers_do() {
+        const LEN: usize = 2 * 4096;
+        let mut rng = Rng::new(21);
+        let mut buffers: Vec<TableGrads> = (0..4).map(|_| TableGrads::new(LEN)).collect();
+        for (round, adds) in [(0, 40usize), (1, 3000), (2, 25), (3, 60)] {
+            let mut dense = vec![vec![0f32; LEN]; 4];
+            for (b, buffer) in buffers.iter_mut().enumerate() {
+                if round == 3 && b == 2 {
+                    // A dense write: every entry counts as touched.
+                    for (i, v) in buffer.values_mut().iter_mut().enumerate() {
+                        *v = (i % 7) as f32 * 0.25;
+                        dense[b][i] = *v;
+                    }
+                }
+                for _ in 0..adds {
+                    let entry = rng.below((LEN / 2) as u64) as usize;
+                    let d = [rng.uniform(-1.0, 1.0) as f32, rng.uniform(-1.0, 1.0) as f32];
+                    buffer.add(entry, d);
+                    dense[b][2 * entry] += d[0];
+                    dense[b][2 * entry + 1] += d[1];
+                }
+                assert_eq!(buffer.values(), &dense[b][..], "round {round}, buffer {b}");
+            }
+            let (first, rest) = buffers.split_at_mut(1);
+            first[0].add_all(&rest.iter().collect::<Vec<_>>());
+            let mut sum = dense[0].clone();
+            for other in &dense[1..] {
+                for (x, y) in sum.iter_mut().zip(other) {
+                    *x += y;
+                }
+            }
+            assert_eq!(first[0].values(), &sum[..], "round {round}: the sum");
+            for buffer in buffers.iter_mut() {
+                buffer.zero();
+                assert!(buffer.values().iter().all(|v| *v == 0.0), "round {round}: zeroed");
+                assert_eq!(buffer.touched_entries(), 0);
+            }
+        }
     }
 
     #[test]

@@ -732,9 +732,11 @@ mod tests {
             for (i, (pos, record)) in records.iter().enumerate() {
                 field.backward(*pos, record, d_sigmas[i], d_rgbs[i], &mut by_hand);
             }
-            for (a, b) in
-                [(&grads.grid, &by_hand.grid), (&grads.density, &by_hand.density), (&grads.colour, &by_hand.colour)]
-            {
+            for (a, b) in [
+                (grads.grid.values(), by_hand.grid.values()),
+                (&grads.density, &by_hand.density),
+                (&grads.colour, &by_hand.colour),
+            ] {
                 assert!(a.iter().zip(b.iter()).all(|(x, y)| x.to_bits() == y.to_bits()), "case {case}: gradients");
             }
         }

@@ -748,7 +748,7 @@ impl Trainer {
         let t = super::adam::count(self.step);
         let grads = &self.workers[0].grads;
         let (adam, table, settings) = (&mut self.adam[0], &mut self.field.grid.table, self.options.adam_settings());
-        self.pool.install(|| adam.step_parallel(table, &grads.grid, lr, t, settings));
+        self.pool.install(|| adam.step_parallel(table, grads.grid.values(), lr, t, settings));
         self.adam[1].step(&mut self.field.density.weights, &grads.density, lr, t, self.options.adam_settings());
         self.adam[2].step(&mut self.field.colour.weights, &grads.colour, lr, t, self.options.adam_settings());
         if let Some(corrections) = &mut self.corrections {
@@ -862,14 +862,14 @@ impl Trainer {
         let worker = &mut self.workers[0];
         let (mut squared_error, mut samples) = (worker.squared_error, worker.samples);
         let grads = &mut worker.grads;
-        let (a, b) = (grads.grid.len(), grads.density.len());
+        let (a, b) = (grads.grid.values().len(), grads.density.len());
         // Shares past the batch's end (fewer rays than parts) traced nothing.
         for (other, share) in others.iter().zip(&step.shares) {
             if share.is_empty() {
                 continue;
             }
             for (into, from) in [
-                (&mut grads.grid[..], &other.values[..a]),
+                (grads.grid.values_mut(), &other.values[..a]),
                 (&mut grads.density[..], &other.values[a..a + b]),
                 (&mut grads.colour[..], &other.values[a + b..]),
             ] {
@@ -988,7 +988,7 @@ impl ShareTracer {
         trace_chunk(&self.field, &self.occupancy, &self.march, None, rays, &mut jobs, &mut self.worker);
         let g = &self.worker.grads;
         let mut values = Vec::with_capacity(a + b + c);
-        for part in [&g.grid, &g.density, &g.colour] {
+        for part in [g.grid.values(), &g.density, &g.colour] {
             values.extend_from_slice(part);
         }
         let ray_errors = jobs.iter().map(|job| job.error).collect();
@@ -1249,7 +1249,7 @@ mod tests {
         let scene = SceneBox::new(nalgebra::Vector3::zeros(), 2.0).unwrap();
         let mut four = Trainer::new(&small(5, 4), scene, views.clone()).unwrap();
         for worker in &mut four.workers {
-            worker.grads.grid.fill(1e3);
+            worker.grads.grid.values_mut().fill(1e3);
             worker.squared_error = 1e9;
         }
         let report = four.step();

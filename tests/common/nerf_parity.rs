@@ -7,7 +7,7 @@
 use instant3d::gpu::GpuContext;
 use instant3d::nerf::field::{view_encoding, Field, FieldOptions};
 use instant3d::nerf::gpu::{self as nerf_gpu, NerfKernels};
-use instant3d::nerf::hash_grid::HashGridOptions;
+use instant3d::nerf::hash_grid::{HashGridOptions, TableGrads};
 use instant3d::nerf::occupancy::{OccupancyGrid, OccupancyOptions};
 use instant3d::nerf::render::{composite, composite_backward, march_ray, MarchOptions, Ray, RayScratch};
 use instant3d::synthetic::rng::Rng;
@@ -104,13 +104,14 @@ pub async fn hash_encoding_forward_and_fixed_point_backward_match_cpu(gpu: &GpuC
     // fixed point's 6e-8 quantum is visible if it is too coarse.
     for magnitude in [1.0f32, 1e-4] {
         let d: Vec<f32> = (0..points.len() * dim).map(|_| rng.uniform(-1.0, 1.0) as f32 * magnitude).collect();
-        let mut cpu_grad = vec![0.0; field.grid.num_params()];
-        let mut abs_sum = vec![0.0f32; field.grid.num_params()];
+        let mut cpu_grads = TableGrads::new(field.grid.num_params());
+        let mut abs_sums = TableGrads::new(field.grid.num_params());
         let d_abs: Vec<f32> = d.iter().map(|x| x.abs()).collect();
         for (i, p) in points.iter().enumerate() {
-            field.grid.backward(*p, &d[i * dim..(i + 1) * dim], &mut cpu_grad);
-            field.grid.backward(*p, &d_abs[i * dim..(i + 1) * dim], &mut abs_sum);
+            field.grid.backward(*p, &d[i * dim..(i + 1) * dim], &mut cpu_grads);
+            field.grid.backward(*p, &d_abs[i * dim..(i + 1) * dim], &mut abs_sums);
         }
+        let (cpu_grad, abs_sum) = (cpu_grads.values(), abs_sums.values());
         let gpu_grad = nerf_gpu::field::encode_backward(gpu, kernels, &field, &points, &d).await.unwrap();
         let touched = cpu_grad.iter().filter(|g| **g != 0.0).count();
         assert!(touched > 5000, "only {touched} entries touched");
@@ -124,7 +125,7 @@ pub async fn hash_encoding_forward_and_fixed_point_backward_match_cpu(gpu: &GpuC
             worst = worst.max(diff);
             worst_excess = worst_excess.max(diff / allowed);
         }
-        let rel = worst / max_abs(&cpu_grad);
+        let rel = worst / max_abs(cpu_grad);
         println!("hash backward at |d| ~ {magnitude:e}: worst difference {worst:e} ({rel:e} of the largest gradient), {:.2} of the tolerance", worst_excess);
         assert!(
             worst_excess <= 1.0,
@@ -192,7 +193,7 @@ async fn check_mlp_parity(gpu: &GpuContext, kernels: &NerfKernels, field: &Field
     let gpu_grads = nerf_gpu::mlp::backward(&gpu, kernels, field, &points, &dirs, &d_out).await.unwrap();
     let layout = nerf_gpu::field::ParamLayout::of(field);
     for (name, cpu_part, gpu_part) in [
-        ("table", &grads.grid[..], &gpu_grads[..layout.density_offset]),
+        ("table", grads.grid.values(), &gpu_grads[..layout.density_offset]),
         ("density MLP", &grads.density[..], &gpu_grads[layout.density_offset..layout.colour_offset]),
         ("colour MLP", &grads.colour[..], &gpu_grads[layout.colour_offset..]),
     ] {
