@@ -375,7 +375,7 @@ async function trainSlice(ms) {
       });
       field.trace_own_share();
       const traced = await Promise.all(replies);
-      field.finish_shared_step(traced.map((t) => new Float32Array(t.grads)), traced.map((t) => t.squaredError), traced.map((t) => t.samples), traced.map((t) => new Float32Array(t.errors)));
+      field.finish_shared_step(traced.map((t) => new Float32Array(t.grads)), traced.map((t) => (t.entries ? new Uint32Array(t.entries) : null)), traced.map((t) => t.squaredError), traced.map((t) => t.samples), traced.map((t) => new Float32Array(t.errors)));
       stepped = true;
     } while (performance.now() < until);
     return field.end_slice();
@@ -591,7 +591,8 @@ function onTracing(port, data) {
         if (!tracer) throw new Error(tracerError || 'no field to trace: the primary has not sent one');
         if (data.occupancy) tracer.set_occupancy(new BigUint64Array(data.occupancy));
         const out = tracer.trace(new Float32Array(data.params), data.rays, new Float32Array(data.share));
-        port.postMessage({ type: 'rays-traced', step: data.step, grads: out.grads.buffer, squaredError: out.squaredError, samples: out.samples, errors: out.errors.buffer }, [out.grads.buffer, out.errors.buffer]);
+        const entries = out.entries ? out.entries.buffer : null;
+        port.postMessage({ type: 'rays-traced', step: data.step, grads: out.grads.buffer, entries, squaredError: out.squaredError, samples: out.samples, errors: out.errors.buffer }, [out.grads.buffer, out.errors.buffer, ...(entries ? [entries] : [])]);
       } catch (err) {
         if (has_panicked()) worker.report(err);
         port.postMessage({ type: 'trace-failed', step: data.step, message: errorText(err) });

@@ -94,7 +94,7 @@
 // --- the primary and a pool worker, over their MessagePort -----------------------
 /** @typedef {{ type: 'tracer-setup', weights: ArrayBuffer }} TracerSetup */
 /** @typedef {{ type: 'trace-rays', step: number, params: ArrayBuffer, occupancy: ArrayBuffer|null, rays: number, share: ArrayBuffer }} TraceRays */
-/** @typedef {{ type: 'rays-traced', step: number, grads: ArrayBuffer, squaredError: number, samples: number, errors: ArrayBuffer }} RaysTraced */
+/** @typedef {{ type: 'rays-traced', step: number, grads: ArrayBuffer, entries: ArrayBuffer|null, squaredError: number, samples: number, errors: ArrayBuffer }} RaysTraced */
 /** @typedef {{ type: 'trace-failed', step: number, message: string }} TraceFailed */
 /** @typedef {{ type: 'tiles-setup', weights: ArrayBuffer, frame: ArrayBuffer }} TilesSetup */
 /** @typedef {{ type: 'render-tile', pass: number, index: number, eye: number[], target: number[], fovY: number, width: number, height: number, x: number, y: number, tileWidth: number, tileHeight: number }} RenderTile */

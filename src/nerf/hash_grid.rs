@@ -157,6 +157,29 @@ impl TableGrads {
         }
     }
 
+    /// The entries that hold values, in the order first touched; `None`
+    /// after a dense write, when any entry may.
+    pub fn touched(&self) -> Option<&[u32]> {
+        (!self.all).then_some(self.touched.as_slice())
+    }
+
+    /// Adds `features[k * F..(k + 1) * F]` to entry `entries[k]` for each
+    /// k, in order (another gradient sent as its touched entries). Checks
+    /// every entry and the lengths first: on an error nothing is added.
+    pub fn add_listed(&mut self, entries: &[u32], features: &[f32]) -> std::result::Result<(), String> {
+        let count = self.values.len() / FEATURES_PER_LEVEL;
+        if entries.len().checked_mul(FEATURES_PER_LEVEL) != Some(features.len()) {
+            return Err(format!("{} features for {} listed entries", features.len(), entries.len()));
+        }
+        if let Some(bad) = entries.iter().find(|&&e| e as usize >= count) {
+            return Err(format!("entry {bad} of a table of {count}"));
+        }
+        for (&entry, d) in entries.iter().zip(features.chunks_exact(FEATURES_PER_LEVEL)) {
+            self.add(entry as usize, d.try_into().expect("chunks of F"));
+        }
+        Ok(())
+    }
+
     /// Adds `d` to entry `entry`'s features.
     #[inline(always)]
     pub fn add(&mut self, entry: usize, d: [f32; FEATURES_PER_LEVEL]) {
@@ -570,6 +593,37 @@ mod tests {
                 assert_eq!(buffer.touched_entries(), 0);
             }
         }
+    }
+
+    #[test]
+    fn listed_entries_add_as_the_buffer_they_came_from() {
+        // Few entries touched of many: the sum takes its sparse path.
+        const LEN: usize = 2 * 20_000;
+        let mut rng = Rng::new(5);
+        let mut sent = TableGrads::new(LEN);
+        let mut own = TableGrads::new(LEN);
+        for _ in 0..300 {
+            let d = [rng.uniform(-1.0, 1.0) as f32, rng.uniform(-1.0, 1.0) as f32];
+            sent.add(rng.below(1000) as usize, d);
+            own.add(rng.below(1000) as usize, [d[1], d[0]]);
+        }
+        let entries = sent.touched().expect("only adds").to_vec();
+        assert!(entries.len() < 300, "some entries were added to twice");
+        let features: Vec<f32> =
+            entries.iter().flat_map(|&e| sent.values()[2 * e as usize..2 * e as usize + 2].to_vec()).collect();
+        let mut summed = own.clone();
+        summed.add_all(&[&sent]);
+        let mut listed = own.clone();
+        listed.add_listed(&entries, &features).unwrap();
+        assert_eq!(listed.values(), summed.values());
+        assert_eq!(listed.touched_entries(), summed.touched_entries());
+        // Hostile lists change nothing.
+        let before = listed.values().to_vec();
+        assert!(listed.add_listed(&[3, 20_000], &[1.0; 4]).is_err(), "an entry past the table");
+        assert!(listed.add_listed(&[3], &[1.0; 3]).is_err(), "a feature short");
+        assert_eq!(listed.values(), &before[..]);
+        listed.values_mut();
+        assert!(listed.touched().is_none(), "after a dense write any entry may hold a value");
     }
 
     #[test]

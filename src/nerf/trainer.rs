@@ -19,6 +19,7 @@ use nalgebra::Vector2;
 use super::adam::{Adam, AdamSettings};
 use super::eval::{render_view, RgbImage};
 use super::field::{Field, FieldGrads, FieldOptions};
+use super::hash_grid::FEATURES_PER_LEVEL;
 use super::occupancy::{OccupancyGrid, OccupancyOptions};
 pub use super::photo_corrections::CorrectionKinds;
 use super::photo_corrections::PhotoCorrections;
@@ -806,12 +807,13 @@ impl Trainer {
     /// [`ShareTracer`] traces with: 4 bytes each, 3.7 MB with
     /// [`TrainOptions::browser`].
     pub fn params(&self) -> Vec<f32> {
+        self.param_parts().concat()
+    }
+
+    /// [`Trainer::params`] in its three parts, uncopied.
+    pub fn param_parts(&self) -> [&[f32]; 3] {
         let f = &self.field;
-        let mut values = Vec::with_capacity(f.num_params());
-        for part in [&f.grid.table, &f.density.weights, &f.colour.weights] {
-            values.extend_from_slice(part);
-        }
-        values
+        [&f.grid.table, &f.density.weights, &f.colour.weights]
     }
 
     /// Traces share 0 of `step` into this trainer's first gradient buffer
@@ -851,28 +853,47 @@ impl Trainer {
                 ),
             });
         }
-        if let Some(bad) = others.iter().find(|o| o.values.len() != expected) {
+        let worker = &mut self.workers[0];
+        let grads = &mut worker.grads;
+        let (a, b) = (grads.grid.values().len(), grads.density.len());
+        let mlps = expected - a;
+        // The length of a gradient's table part: all of it, or its listed entries'.
+        let table_part = |other: &PartialGradients| match &other.grid_entries {
+            Some(entries) => entries.len().checked_mul(FEATURES_PER_LEVEL),
+            None => Some(a),
+        };
+        if let Some(bad) =
+            others.iter().find(|o| table_part(o).and_then(|t| t.checked_add(mlps)) != Some(o.values.len()))
+        {
             return Err(Error::InvalidInput {
                 detail: format!(
-                    "{} gradient values for a field of {expected} parameters: was it traced with this field?",
-                    bad.values.len()
+                    "{} gradient values ({} table entries listed) for a field of {expected} parameters: was it traced with this field?",
+                    bad.values.len(),
+                    bad.grid_entries.as_ref().map_or("all".to_string(), |e| e.len().to_string()),
                 ),
             });
         }
-        let worker = &mut self.workers[0];
         let (mut squared_error, mut samples) = (worker.squared_error, worker.samples);
-        let grads = &mut worker.grads;
-        let (a, b) = (grads.grid.values().len(), grads.density.len());
         // Shares past the batch's end (fewer rays than parts) traced nothing.
         for (other, share) in others.iter().zip(&step.shares) {
             if share.is_empty() {
                 continue;
             }
-            for (into, from) in [
-                (grads.grid.values_mut(), &other.values[..a]),
-                (&mut grads.density[..], &other.values[a..a + b]),
-                (&mut grads.colour[..], &other.values[a + b..]),
-            ] {
+            let t = table_part(other).unwrap_or(a);
+            let (table, rest) = other.values.split_at(t);
+            match &other.grid_entries {
+                // Entry by entry the same additions, in the same order, as the
+                // dense sum, less those of an untouched zero.
+                Some(entries) => grads.grid.add_listed(entries, table).map_err(|detail| Error::InvalidInput {
+                    detail: format!("a shared step's table gradient: {detail}"),
+                })?,
+                None => {
+                    for (x, y) in grads.grid.values_mut().iter_mut().zip(table) {
+                        *x += y;
+                    }
+                }
+            }
+            for (into, from) in [(&mut grads.density[..], &rest[..b]), (&mut grads.colour[..], &rest[b..])] {
                 for (x, y) in into.iter_mut().zip(from) {
                     *x += y;
                 }
@@ -987,13 +1008,30 @@ impl ShareTracer {
         let mut jobs: Vec<RayJob> = share.chunks_exact(SHARED_RAY_FLOATS).map(RayJob::from_floats).collect();
         trace_chunk(&self.field, &self.occupancy, &self.march, None, rays, &mut jobs, &mut self.worker);
         let g = &self.worker.grads;
+        // The table's gradient goes as its touched entries where that is the
+        // shorter message (a late step touches a few per cent of the table).
+        let table = g.grid.values();
+        let grid_entries = g
+            .grid
+            .touched()
+            .filter(|touched| touched.len() * (FEATURES_PER_LEVEL + 1) < table.len())
+            .map(<[u32]>::to_vec);
         let mut values = Vec::with_capacity(a + b + c);
-        for part in [g.grid.values(), &g.density, &g.colour] {
-            values.extend_from_slice(part);
+        match &grid_entries {
+            Some(entries) => {
+                for &entry in entries {
+                    let at = entry as usize * FEATURES_PER_LEVEL;
+                    values.extend_from_slice(&table[at..at + FEATURES_PER_LEVEL]);
+                }
+            }
+            None => values.extend_from_slice(table),
         }
+        values.extend_from_slice(&g.density);
+        values.extend_from_slice(&g.colour);
         let ray_errors = jobs.iter().map(|job| job.error).collect();
         Ok(PartialGradients {
             values,
+            grid_entries,
             squared_error: self.worker.squared_error,
             samples: self.worker.samples,
             ray_errors,
@@ -1004,7 +1042,12 @@ impl ShareTracer {
 /// One worker's share of a step's gradient, or the sum of all shares.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PartialGradients {
+    /// The hash table's gradient, then the density MLP's, then the colour
+    /// MLP's. The table's is every entry's (`[entry][feature]`), or with
+    /// `grid_entries` only those entries' features, in that order.
     pub values: Vec<f32>,
+    /// The table entries `values` holds, when it holds only some.
+    pub grid_entries: Option<Vec<u32>>,
     pub squared_error: f64,
     pub samples: usize,
     /// Each ray's squared error (summed over RGB), in share order, for
@@ -1343,8 +1386,10 @@ mod tests {
             ..Default::default()
         };
         let scene = SceneBox::new(nalgebra::Vector3::zeros(), 2.0).unwrap();
+        // Which forms the tracers' table gradients came in: listed entries, every entry.
+        let mut forms = [false; 2];
         // Error-guided sampling too: the tracers' ray errors steer the next draws as the threads' do.
-        for (rays, guided) in [(37, 0.0), (2, 0.0), (37, 0.5)] {
+        for (rays, guided) in [(37, 0.0), (2, 0.0), (5, 0.0), (37, 0.5)] {
             let mut threaded = Trainer::new(&options(3, rays, guided), scene, views.clone()).unwrap();
             let mut shared = Trainer::new(&options(1, rays, guided), scene, views.clone()).unwrap();
             let mut tracers: Vec<ShareTracer> =
@@ -1366,6 +1411,11 @@ mod tests {
                     .zip(&step.shares)
                     .map(|(tracer, share)| tracer.trace(&params, step.rays, share).unwrap())
                     .collect();
+                for (other, share) in others.iter().zip(&step.shares) {
+                    if !share.is_empty() {
+                        forms[other.grid_entries.is_none() as usize] = true;
+                    }
+                }
                 shared.trace_own_share(&mut step);
                 assert_eq!(shared.finish_shared_step(step, &others).unwrap(), expected);
             }
@@ -1378,14 +1428,28 @@ mod tests {
             assert_eq!(errors(&shared), errors(&threaded));
             assert_eq!(errors(&shared).is_some(), guided > 0.0);
         }
+        assert_eq!(forms, [true, true], "the tracers sent listed entries and whole tables");
         // Misuse is an error, not a panic or a wrong field.
-        let mut trainer = Trainer::new(&options(1, 37, 0.0), scene, views).unwrap();
+        let mut trainer = Trainer::new(&options(1, 2, 0.0), scene, views.clone()).unwrap();
+        let mut tracer = ShareTracer::from_weights(&trainer.save_weights()).unwrap();
+        let mut step = trainer.share_step(2).unwrap();
+        let mut other = tracer.trace(&trainer.params(), step.rays, &step.shares[0]).unwrap();
+        let entries = other.grid_entries.as_mut().expect("one ray touches few entries");
+        entries[0] = u32::MAX;
+        trainer.trace_own_share(&mut step);
+        assert!(trainer.finish_shared_step(step, &[other]).is_err(), "a listed entry past the table");
         assert!(trainer.share_step(0).is_err());
         let step = trainer.share_step(2).unwrap();
         assert!(trainer.finish_shared_step(step, &[]).is_err(), "share 0 not traced, a share missing");
         let mut step = trainer.share_step(2).unwrap();
         trainer.trace_own_share(&mut step);
-        let short = PartialGradients { values: vec![0.0; 3], squared_error: 0.0, samples: 0, ray_errors: Vec::new() };
+        let short = PartialGradients {
+            values: vec![0.0; 3],
+            grid_entries: None,
+            squared_error: 0.0,
+            samples: 0,
+            ray_errors: Vec::new(),
+        };
         assert!(trainer.finish_shared_step(step, &[short]).is_err());
         let mut tracer = ShareTracer::from_weights(&trainer.save_weights()).unwrap();
         assert!(tracer.trace(&[0.0; 3], 37, &[0.0; SHARED_RAY_FLOATS]).is_err());

@@ -668,9 +668,10 @@ impl RadianceTrainer {
         self.trainer.share_step(parts)
     }
 
-    /// The flat parameters the other workers trace a shared step with.
-    pub fn params(&self) -> Vec<f32> {
-        self.trainer.params()
+    /// The flat parameters the other workers trace a shared step with, in
+    /// their three parts ([`Trainer::param_parts`]).
+    pub fn param_parts(&self) -> [&[f32]; 3] {
+        self.trainer.param_parts()
     }
 
     /// The occupancy bits the other workers march with, and their revision.

@@ -65,15 +65,22 @@ impl RayTracer {
         self.tracer.set_occupancy(bits).map_err(js)
     }
 
-    /// `{ grads: Float32Array, squaredError, samples, errors: Float32Array }`
-    /// of `share` (of a batch of `rays`) at the field's parameters `params`;
+    /// `{ grads: Float32Array, entries: Uint32Array | null, squaredError,
+    /// samples, errors: Float32Array }` of `share` (of a batch of `rays`) at
+    /// the field's parameters `params`; `entries`: the hash-table entries
+    /// `grads` holds when it holds only some ([`PartialGradients`]);
     /// `errors`: each ray's, for error-guided sampling.
     pub fn trace(&mut self, params: &[f32], rays: usize, share: &[f32]) -> std::result::Result<JsValue, JsValue> {
         let traced = self.tracer.trace(params, rays, share).map_err(js)?;
+        let entries: JsValue = match &traced.grid_entries {
+            Some(entries) => js_sys::Uint32Array::from(entries.as_slice()).into(),
+            None => JsValue::NULL,
+        };
         Ok(event_object(
             "traced",
             &[
                 ("grads", js_sys::Float32Array::from(traced.values.as_slice()).into()),
+                ("entries", entries),
                 ("squaredError", traced.squared_error.into()),
                 ("samples", (traced.samples as f64).into()),
                 ("errors", js_sys::Float32Array::from(traced.ray_errors.as_slice()).into()),
@@ -412,7 +419,13 @@ impl Radiance {
             return Err(JsError::new("only the CPU field trains over the pool's workers").into());
         };
         let step = t.share_step(parts).map_err(js)?;
-        let params = js_sys::Float32Array::from(t.params().as_slice());
+        let parts = t.param_parts();
+        let params = js_sys::Float32Array::new_with_length(parts.iter().map(|p| p.len() as u32).sum());
+        let mut at = 0;
+        for part in parts {
+            params.subarray(at, at + part.len() as u32).copy_from(part);
+            at += part.len() as u32;
+        }
         let (bits, revision) = t.occupancy_bits();
         let occupancy: JsValue = if state.sent_revision == Some(revision) {
             JsValue::NULL
@@ -455,12 +468,14 @@ impl Radiance {
     }
 
     /// Ends the shared step with the pool's gradients (`grads`, one
-    /// Float32Array a pool worker, in share order), their squared errors
-    /// and sample counts, and their rays' errors (`ray_errors`, a
-    /// Float32Array each): the sum in share order, then Adam.
+    /// Float32Array a pool worker, in share order, with `entries`, the
+    /// table entries each holds: a Uint32Array, or null for all), their
+    /// squared errors and sample counts, and their rays' errors
+    /// (`ray_errors`, a Float32Array each): the sum in share order, then Adam.
     pub fn finish_shared_step(
         &self,
         grads: js_sys::Array,
+        entries: js_sys::Array,
         squared_errors: Vec<f64>,
         samples: Vec<f64>,
         ray_errors: js_sys::Array,
@@ -474,6 +489,7 @@ impl Radiance {
         if grads.length() as usize != squared_errors.len()
             || samples.len() != squared_errors.len()
             || ray_errors.length() != grads.length()
+            || entries.length() != grads.length()
         {
             return Err(
                 JsError::new("a shared step's results need one gradient, error and sample count a worker").into()
@@ -486,8 +502,20 @@ impl Radiance {
                 .dyn_into::<js_sys::Float32Array>()
                 .map_err(|_| JsError::new("a pool worker's gradient is not a Float32Array"))?
                 .to_vec();
+            let listed = entries.get(k);
+            let grid_entries = if listed.is_null() || listed.is_undefined() {
+                None
+            } else {
+                Some(
+                    listed
+                        .dyn_into::<js_sys::Uint32Array>()
+                        .map_err(|_| JsError::new("a pool worker's table entries are not a Uint32Array"))?
+                        .to_vec(),
+                )
+            };
             others.push(PartialGradients {
                 values,
+                grid_entries,
                 squared_error: squared_errors[k as usize],
                 samples: samples[k as usize].max(0.0) as usize,
                 ray_errors: ray_errors
