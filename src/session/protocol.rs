@@ -259,7 +259,11 @@ messages! {
             step "step": usize, params "params": Bytes, occupancy "occupancy": Option<Bytes>, rays "rays": usize,
             share "share": Bytes,
         },
-        RaysTraced = "rays-traced" { step "step": usize, grads "grads": Bytes, squared_error "squaredError": f64, samples "samples": usize, errors "errors": Bytes },
+        /// A share's gradient (`entries`: the hash-table entries it holds when only some), error and samples.
+        RaysTraced = "rays-traced" {
+            step "step": usize, grads "grads": Bytes, entries "entries": Option<Bytes>, squared_error "squaredError": f64,
+            samples "samples": usize, errors "errors": Bytes,
+        },
         TraceFailed = "trace-failed" { step "step": usize, message "message": String },
         /// The CPU or opened field as it is now (weight file, display frame), for the tiles of a resting view.
         TilesSetup = "tiles-setup" { weights "weights": Bytes, frame "frame": Bytes },
