@@ -879,20 +879,24 @@ impl Trainer {
             if share.is_empty() {
                 continue;
             }
-            let t = table_part(other).unwrap_or(a);
-            let (table, rest) = other.values.split_at(t);
-            match &other.grid_entries {
+            let rest = match &other.grid_entries {
                 // Entry by entry the same additions, in the same order, as the
                 // dense sum, less those of an untouched zero.
-                Some(entries) => grads.grid.add_listed(entries, table).map_err(|detail| Error::InvalidInput {
-                    detail: format!("a shared step's table gradient: {detail}"),
-                })?,
+                Some(entries) => {
+                    let (table, rest) = other.values.split_at(entries.len() * FEATURES_PER_LEVEL);
+                    grads.grid.add_listed(entries, table).map_err(|detail| Error::InvalidInput {
+                        detail: format!("a shared step's table gradient: {detail}"),
+                    })?;
+                    rest
+                }
                 None => {
+                    let (table, rest) = other.values.split_at(a);
                     for (x, y) in grads.grid.values_mut().iter_mut().zip(table) {
                         *x += y;
                     }
+                    rest
                 }
-            }
+            };
             for (into, from) in [(&mut grads.density[..], &rest[..b]), (&mut grads.colour[..], &rest[b..])] {
                 for (x, y) in into.iter_mut().zip(from) {
                     *x += y;
