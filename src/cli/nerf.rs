@@ -91,6 +91,11 @@ pub struct NerfArgs {
     /// contraction) instead of nesting occupancy cascades.
     #[arg(long, conflicts_with = "page")]
     pub contract: bool,
+    /// Entries a level of the hash table, as a power of two (instant-ngp's
+    /// log2_hashmap_size); the scene's default when absent (the page's 15
+    /// with --page, else 17).
+    #[arg(long, value_name = "LOG2", value_parser = clap::value_parser!(u32).range(12..=22))]
+    pub table_log2: Option<u32>,
 }
 
 /// Box-downscales by `factor` (1 = unchanged), averaging colour weighted by alpha.
@@ -329,6 +334,9 @@ pub fn run(args: &NerfArgs) -> Result<String> {
     if let Some(n) = args.batch_samples {
         options.samples_per_batch = n;
     }
+    if let Some(log2) = args.table_log2 {
+        options.field.grid.log2_table_size = log2;
+    }
     options.error_guided_share = args.error_guided;
     options.corrections = CorrectionKinds { appearance: args.appearance, poses: args.refine_poses };
     let mut trainer = Trainer::new(&options, scene, train_views)?;
@@ -516,6 +524,10 @@ mod tests {
         assert_eq!(parsed.eval_at, vec![5.0, 10.5]);
         assert_eq!(args(&["s", "--out", "o", "--batch-samples", "65536"]).unwrap().batch_samples, Some(65536));
         assert!(args(&["s", "--out", "o", "--page"]).unwrap().page && !parsed.page);
+        assert_eq!(
+            (args(&["s", "--out", "o", "--table-log2", "19"]).unwrap().table_log2, parsed.table_log2),
+            (Some(19), None)
+        );
         let err = args(&["scene.json", "--steps", "10"]).unwrap_err();
         assert!(err.to_string().contains("--out"), "{err}");
         let err = args(&["s", "--out", "o", "--steps", "1", "--seconds", "2"]).unwrap_err();
@@ -526,6 +538,8 @@ mod tests {
             &["--steps", "1.5"],
             &["--eval-at", "5,x"],
             &["--max-side", "4"],
+            &["--table-log2", "11"],
+            &["--table-log2", "23"],
         ] {
             let mut list = vec!["s", "--out", "o"];
             list.extend_from_slice(bad);
