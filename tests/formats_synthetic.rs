@@ -21,7 +21,7 @@ fn demo_sample_writes_images_and_true_cameras_that_read_back() {
         scene.views[0].image.height,
         start.elapsed().as_secs_f64()
     );
-    assert!((12..=24).contains(&scene.views.len()));
+    assert!((12..=48).contains(&scene.views.len()));
     let dir = std::env::var_os("INSTANT3D_KEEP_SAMPLE")
         .map(std::path::PathBuf::from)
         .unwrap_or_else(|| std::env::temp_dir().join(format!("instant3d-demo-sample-{}", std::process::id())));

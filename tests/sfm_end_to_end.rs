@@ -9,7 +9,7 @@ use instant3d::sfm::alignment::pose_errors;
 use instant3d::sfm::pipeline::{reconstruct_images, PipelineImage, PipelineOptions};
 use instant3d::synthetic::render::demo_sample;
 
-/// At least 90 % of the 16 views must register (the bar).
+/// At least 90 % of the 32 views must register (the bar).
 const MIN_REGISTERED_FRACTION: f64 = 0.9;
 /// Median rotation error after similarity alignment. SIFT keypoints on these
 /// renders are good to a few tenths of a pixel; 0.5 degrees is a loose bound

@@ -535,7 +535,12 @@ mod tests {
         }
         let page = &run.session.model().unwrap().recon;
 
-        assert!(page.images.len() >= 14, "the page registered {} of 16", page.images.len());
+        assert!(
+            page.images.len() * 10 >= scene.views.len() * 9,
+            "the page registered {} of {}",
+            page.images.len(),
+            scene.views.len()
+        );
         assert_eq!(cli.cameras.len(), 1, "same-size photos without EXIF share one camera in both");
         assert_eq!(cli.cameras.values().next().unwrap().params, page.cameras.values().next().unwrap().params);
         let poses = |recon: &Reconstruction| -> Vec<(ImageId, String, [f64; 7])> {

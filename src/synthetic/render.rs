@@ -477,11 +477,13 @@ pub fn render_textured_scene(options: &RenderOptions) -> Result<RenderedScene> {
 }
 
 /// Views in [`demo_sample`].
-pub const DEMO_SAMPLE_VIEWS: usize = 16;
+pub const DEMO_SAMPLE_VIEWS: usize = 32;
 
-/// The demo sample's render: 16 views at 640x480. At 320x240 too few
+/// The demo sample's render: 32 views at 640x480. At 320x240 too few
 /// features survive for the initial pair to seed a model the other views
-/// can register to.
+/// can register to. With 16 views the field trained in the page's five
+/// minutes stays hazy between the boxes (23.3 dB held out, 1 thread, true
+/// cameras); 32 views from the same ring give 26.2 dB.
 fn demo_options() -> RenderOptions {
     RenderOptions { width: 640, height: 480, focal_px: 560.0, num_views: DEMO_SAMPLE_VIEWS, ..Default::default() }
 }
@@ -741,7 +743,7 @@ mod tests {
         let view = demo_sample_view(5).unwrap();
         assert_eq!(view, whole.views[5]);
         let err = demo_sample_view(DEMO_SAMPLE_VIEWS).unwrap_err().to_string();
-        assert!(err.contains("no view 16"), "{err}");
+        assert!(err.contains(&format!("{DEMO_SAMPLE_VIEWS} views; there is no view {DEMO_SAMPLE_VIEWS}")), "{err}");
         assert!(demo_sample_view(usize::MAX).is_err());
     }
 

@@ -60,9 +60,9 @@ for (const webgpu of [true, false]) {
       phase('reconstructed');
       const state = await status(page);
       assert.equal(state.stage, 'done', `the sample failed: ${state.error}`);
-      assert.equal(state.images, '16');
-      assert.ok(Number(state.registered) >= 15, `${state.registered} of 16 sample views registered`);
-      assert.match(await page.textContent('#status'), /Done: \d+ of 16 photos placed, \d+ points/);
+      assert.equal(state.images, '32');
+      assert.ok(Number(state.registered) >= 29, `${state.registered} of 32 sample views registered`);
+      assert.match(await page.textContent('#status'), /Done: \d+ of 32 photos placed, \d+ points/);
       await page.waitForTimeout(600);
       const file = saveScreenshot(`journey-sample-${webgpu ? 'webgpu' : 'cpu'}.png`, await page.screenshot());
       const canvasShot = decodePng(await page.locator('#view').screenshot());

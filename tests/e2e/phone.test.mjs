@@ -84,7 +84,7 @@ async function touch(cdp, steps) {
 const lerp = (a, b, n) => Array.from({ length: n + 1 }, (_, i) => a + ((b - a) * i) / n);
 const close = (a, b, tol) => a.every((v, i) => Math.abs(v - b[i]) <= tol);
 
-test('phone: layout, touch gestures, camera feedback and the sample to a model; tablet layouts', { timeout: 180_000 }, async () => {
+test('phone: layout, touch gestures, camera feedback and the sample to a model; tablet layouts', { timeout: 300_000 }, async () => {
   const browser = await launch({ webgpu: false });
   try {
     const context = await browser.newContext({ viewport: PHONE, deviceScaleFactor: 3, isMobile: true, hasTouch: true });
@@ -142,13 +142,14 @@ test('phone: layout, touch gestures, camera feedback and the sample to a model; 
 
     // The sample joins them and runs to a model; the two photos that see other things are not placed.
     await page.click('#sample');
-    await waitForStage(page, ['done', 'failed', 'error'], 120_000);
+    await waitForStage(page, ['done', 'failed', 'error'], 240_000);
     const state = await status(page);
     assert.equal(state.stage, 'done', state.error);
-    assert.ok(Number(state.registered) >= 15, `${state.registered} of 18 placed`);
+    // The two shots and the sample's 32 views.
+    assert.ok(Number(state.registered) >= 29, `${state.registered} of 34 placed`);
     const after = await page.evaluate(() => ({ ...document.getElementById('capture-feedback').dataset, text: document.getElementById('capture-feedback').textContent }));
     assert.equal(after.placed, state.registered);
-    assert.match(after.text, new RegExp(`${state.registered} of 18 placed`));
+    assert.match(after.text, new RegExp(`${state.registered} of 34 placed`));
     assert.match(after.text, /IMG_0002\.png: not placed: .+ Take one or two more photos between it and its neighbours/);
     l = await layout(page);
     checkLayout(l, PHONE, 'phone, done');
