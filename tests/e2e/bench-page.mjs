@@ -29,22 +29,28 @@ const query = process.env.INSTANT3D_BENCH_QUERY || '?nerf=off';
 const nerfMinutes = Number(process.env.INSTANT3D_BENCH_NERF_MINUTES) || 0;
 
 // Follows the radiance field for `minutes` from its start: the held-out
-// PSNR at 2, 5 and 10 minutes (those within), the last, and how it ended;
-// then a screenshot of the NeRF view once the resting frame is sharp.
-async function followField(page, name, minutes) {
+// PSNR at 2, 5 and 10 minutes (those within), at 5 minutes after the click
+// that started the run (`clicked`, a Date.now(): what a visitor waits,
+// SfM included), the last, and how it ended; then a screenshot of the NeRF
+// view once the resting frame is sharp.
+async function followField(page, name, minutes, clicked) {
   await page.waitForFunction(() => ['training', 'trained', 'failed'].includes(document.getElementById('status').dataset.nerf), null, { timeout: 600_000 });
   const started = Date.now();
-  const marks = [2, 5, 10].filter((m) => m <= minutes);
+  const marks = [2, 5, 10].filter((m) => m <= minutes).map((m) => ({ key: `${m}min`, at: m * 60_000 }));
+  const afterClick = 5 * 60_000 - (started - clicked);
+  if (afterClick > 0 && afterClick <= minutes * 60_000) marks.push({ key: '5min_after_click', at: afterClick });
+  marks.sort((a, b) => a.at - b.at);
+  marks.push({ key: `${minutes}min`, at: minutes * 60_000 });
   const psnr = {};
   const read = async () => status(page);
-  for (const mark of [...marks, minutes]) {
-    while (Date.now() - started < mark * 60_000) {
+  for (const mark of marks) {
+    while (Date.now() - started < mark.at) {
       const s = await read();
       if (['trained', 'failed'].includes(s.nerf)) break;
       await page.waitForTimeout(2000);
     }
     const s = await read();
-    psnr[`${mark}min`] = s.nerfPsnr ? Number(s.nerfPsnr) : null;
+    psnr[mark.key] = s.nerfPsnr ? Number(s.nerfPsnr) : null;
     if (['trained', 'failed'].includes(s.nerf)) break;
   }
   let s = await read();
@@ -61,10 +67,26 @@ async function followField(page, name, minutes) {
   else await page.waitForTimeout(3000);
   s = await read();
   const shot = saveScreenshot(`bench-page-nerf-${name}.png`, await page.locator('#field-view').screenshot());
+  // The trained field's frame rate while the camera moves (the journey
+  // checks it on a young field): the same drag, about 2 s.
+  const box = await page.locator('#view').boundingBox();
+  const framesBefore = Number((await read()).frames || 0);
+  const dragStart = Date.now();
+  await page.mouse.move(box.x + box.width / 2, box.y + box.height / 2);
+  await page.mouse.down();
+  for (let k = 0; k < 100; k++) {
+    await page.mouse.move(box.x + box.width / 2 + 2 * k, box.y + box.height / 2, { steps: 1 });
+    await page.waitForTimeout(16);
+  }
+  await page.mouse.up();
+  const dragSeconds = (Date.now() - dragStart) / 1000;
+  const moved = await read();
+  const movingFps = Number(((Number(moved.frames || 0) - framesBefore) / dragSeconds).toFixed(1));
   const log = await page.evaluate(() => [...document.querySelectorAll('#log li')].map((li) => li.textContent).filter((t) => t.startsWith('Radiance field')));
   return {
     nerf_state: s.nerf, nerf_stop: s.nerfStop || null, nerf_steps: Number(s.nerfSteps), nerf_psnr: psnr, nerf_final_psnr: s.nerfPsnr ? Number(s.nerfPsnr) : null,
     nerf_seconds: (Date.now() - started) / 1000, nerf_refined: s.refined || null, nerf_samples_per_second: Number(s.nerfSamplesPerSecond), nerf_log: log, nerf_screenshot: shot,
+    nerf_moving_fps: movingFps, nerf_moving_frame: moved.frame || null, nerf_moving_frame_ms: moved.frameMs ? Number(moved.frameMs) : null,
   };
 }
 for (const name of names) {
@@ -141,7 +163,7 @@ try {
       mkdirSync(out, { recursive: true });
       writeFileSync(join(out, 'model.zip'), Buffer.from(zip, 'base64'));
     }
-    const field = state.stage === 'done' && nerfMinutes > 0 ? await followField(page, name, nerfMinutes) : {};
+    const field = state.stage === 'done' && nerfMinutes > 0 ? await followField(page, name, nerfMinutes, started) : {};
     console.log(JSON.stringify({
       dataset: name, query, images: Number(state.images) || images, registered: Number(state.registered), points: report && report.points,
       models: report && report.models, stage: state.stage, error: state.error,

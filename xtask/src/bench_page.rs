@@ -6,8 +6,9 @@
 //! (50 portrait JPEGs); `--pairs primary` keeps the per-pair stage in the
 //! primary worker, to compare with the pool. `--nerf` lets the radiance
 //! field train after SfM (CPU path) for `--minutes N` (default 10) and
-//! prints the held-out PSNR at 2, 5 and 10 minutes (those within N) and at
-//! the end, with a screenshot of the NeRF view at rest once it has sharpened;
+//! prints the held-out PSNR at 2, 5 and 10 minutes of training (those
+//! within N), at 5 minutes after the click (SfM included: what a visitor
+//! waits) and at the end, with a screenshot of the NeRF view at rest once it has sharpened;
 //! then the native CLI trains on the same photos for the same time and
 //! threads and prints its own table ([`cli_beside`]). Builds and serves the
 //! release page first.
