@@ -6,8 +6,8 @@
 // direction and dt into `dirs` (what the MLP reads). A ray the scan dropped
 // (count 0) writes nothing.
 //
-// The march is the CPU's: clip to the unit cube, start at t_enter +
-// jitter * step, step through it, jumping over cells whose occupancy bit is
+// The march is the CPU's: clip to the unit cube, start at
+// max(t_enter, near) + jitter * step, step through it, jumping over cells whose occupancy bit is
 // clear (to the cell's exit, staying on the lattice of steps). With several
 // occupancy cascades a point is looked up in the innermost cascade holding
 // it; with a cone angle each step is clamp(t * cone, step * 2^k, max_step)
@@ -26,6 +26,7 @@ struct Params {
     cone_angle: f32,
     max_step: f32,
     mode: u32,         // 0: count, 1: write
+    near: f32,         // samples start at least this far from the origin
 }
 
 const MAX_ITERATIONS: u32 = 65536u; // crate::limits::MAX_MARCH_ITERATIONS
@@ -108,6 +109,7 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(num_workgroups) g
         t0 = max(t0, min(a, b));
         t1 = min(t1, max(a, b));
     }
+    t0 = max(t0, params.near);
     var n = 0u;
     if (hit && t0 < t1) {
         let coarse_outside = params.cone_angle > 0.0 && params.cascades > 1u;

@@ -67,6 +67,7 @@ fn the_valid_files_the_cases_start_from_are_read() {
     assert_eq!(session.model().unwrap().recon, hostile::small_model());
     assert!(opened.radiance.is_some());
     instant3d::nerf::weights::decode(&hostile::tiny_weights()).unwrap();
+    assert!(instant3d::nerf::weights::decode(&hostile::tiny_weights_near()).unwrap().march.near > 0.0);
     assert!(instant3d::io::image::decode("small.png", &hostile::png_claiming(8, 8)).is_ok());
     assert!(instant3d::io::transforms_json::read_transforms_json(
         "transforms.json",
@@ -174,6 +175,7 @@ fn write_fuzz_seeds() {
         &hostile::share_file(binary.cameras.clone(), binary.images.clone(), binary.points3d.clone(), None),
     );
     put("weights", "tiny.i3dnerf", &hostile::tiny_weights());
+    put("weights", "tiny-near.i3dnerf", &hostile::tiny_weights_near());
     let mut joined = Vec::new();
     for part in [&binary.cameras, &binary.images, &binary.points3d] {
         joined.extend_from_slice(&(part.len() as u32).to_le_bytes()[..]);

@@ -53,6 +53,12 @@ pub struct MarchOptions {
     /// With one, unbounded space is contracted into the cube (`step` is then
     /// in contracted units, and `cone_angle` and `max_step` are not used).
     pub contraction: Option<Contraction>,
+    /// Samples start at least this far from the ray's origin (unit-cube
+    /// units; instant-ngp's `near_distance`). A camera standing inside the
+    /// cube could otherwise explain its own pixels with a haze just in front
+    /// of it that no other photo sees, which a held-out photo from nearby
+    /// then looks through. 0: from the origin (or the cube's face).
+    pub near: f32,
 }
 
 /// Where contraction starts: the cube centred in the unit cube with half
@@ -88,6 +94,9 @@ impl Contraction {
     }
 }
 
+/// The largest near distance (unit-cube units): the cube's diagonal is sqrt(3).
+pub const MAX_NEAR: f32 = 2.0;
+
 impl Default for MarchOptions {
     fn default() -> Self {
         Self {
@@ -97,6 +106,7 @@ impl Default for MarchOptions {
             cone_angle: 0.0,
             max_step: 3f32.sqrt() / 256.0,
             contraction: None,
+            near: 0.0,
         }
     }
 }
@@ -111,6 +121,7 @@ impl MarchOptions {
             && self.max_samples >= 1
             && (0.0..1.0).contains(&self.min_transmittance)
             && cone_ok
+            && (0.0..=MAX_NEAR).contains(&self.near)
         {
             use crate::limits::{at_most, MAX_SAMPLES_PER_RAY, MIN_MARCH_STEP};
             at_most("march settings", "samples per ray", self.max_samples as u64, MAX_SAMPLES_PER_RAY)?;
@@ -125,7 +136,7 @@ impl MarchOptions {
             Ok(())
         } else {
             Err(Error::InvalidInput {
-                detail: format!("march options {self:?}: need a positive step, at least one sample, transmittance limit in [0, 1), a cone angle >= 0 and with one a max step >= step"),
+                detail: format!("march options {self:?}: need a positive step, at least one sample, transmittance limit in [0, 1), a cone angle >= 0 and with one a max step >= step, a near distance in [0, {MAX_NEAR}]"),
             })
         }
     }
@@ -375,6 +386,10 @@ pub fn march_ray(
     let Some((t_enter, t_exit)) = ray_unit_cube(ray) else {
         return Composite { rgb: background, transmittance: 1.0 };
     };
+    let t_enter = t_enter.max(options.near);
+    if t_enter >= t_exit {
+        return Composite { rgb: background, transmittance: 1.0 };
+    }
     let sh = view_encoding(ray.dir);
     let inv_dir = ray.dir.map(|d| if d.abs() < 1e-12 { f32::INFINITY } else { 1.0 / d });
     let coarse_outside = options.cone_angle > 0.0 && occupancy.cascades() > 1;
@@ -429,8 +444,9 @@ fn march_contracted(
     // Unit-cube length of one contracted step inside the inner box.
     let inner_step = options.step * 4.0 * contraction.inner_half;
     let step_at = |r: f32| inner_step * r.max(1.0).powi(2);
-    let (_, r0) = contraction.contract(ray.origin);
-    let mut t = jitter * step_at(r0);
+    let start = [0, 1, 2].map(|k| ray.origin[k] + options.near * ray.dir[k]);
+    let (_, r0) = contraction.contract(start);
+    let mut t = options.near + jitter * step_at(r0);
     let mut front = Front { transmittance: 1.0, rgb: [0.0; 3] };
     let mut pending = Pending::new();
     let mut iterations = 0u64;

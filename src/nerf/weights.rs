@@ -12,6 +12,9 @@
 //! u64 FNV-1a of every byte before it
 //! ```
 //!
+//! Versions 2 ([`VERSION_CONTRACTED`]) and 3 ([`VERSION_NEAR`]) add the
+//! contraction and the near distance after the march options.
+//!
 //! Parameters round-trip bit for bit. Of the occupancy grid only the bits
 //! are kept (its f32 values would be 8 MB a cascade), which is all that
 //! rendering needs; Adam's moments are not kept (training resumes with
@@ -30,6 +33,11 @@ pub const VERSION: u32 = 1;
 /// the march options, the contraction's inner half side (f32). A field
 /// without contraction is still written as version 1, byte for byte.
 pub const VERSION_CONTRACTED: u32 = 2;
+/// A field that marches from a near distance: version 1's fields and, after
+/// the march options, f32 near distance, u32 1 with contraction (then its
+/// inner half side, f32) or 0. A field with no near distance is still
+/// written as version 1 or 2, byte for byte.
+pub const VERSION_NEAR: u32 = 3;
 
 /// Everything a weight file holds, ready to render.
 #[derive(Debug, Clone)]
@@ -60,7 +68,12 @@ pub fn encode(
     out.extend_from_slice(MAGIC);
     let u32s = |out: &mut Vec<u8>, values: &[u32]| values.iter().for_each(|v| out.extend_from_slice(&v.to_le_bytes()));
     let f32s = |out: &mut Vec<u8>, values: &[f32]| values.iter().for_each(|v| out.extend_from_slice(&v.to_le_bytes()));
-    u32s(&mut out, &[if march.contraction.is_some() { VERSION_CONTRACTED } else { VERSION }]);
+    let version = match (march.near > 0.0, march.contraction.is_some()) {
+        (true, _) => VERSION_NEAR,
+        (false, true) => VERSION_CONTRACTED,
+        (false, false) => VERSION,
+    };
+    u32s(&mut out, &[version]);
     let grid = &field_options.grid;
     u32s(&mut out, &[grid.levels as u32, grid.log2_table_size, grid.base_resolution, grid.finest_resolution]);
     out.extend_from_slice(&field_options.seed.to_le_bytes());
@@ -69,6 +82,10 @@ pub fn encode(
     f32s(&mut out, &[occ.threshold, occ.decay, march.step]);
     u32s(&mut out, &[march.max_samples as u32]);
     f32s(&mut out, &[march.min_transmittance, march.cone_angle, march.max_step]);
+    if version == VERSION_NEAR {
+        f32s(&mut out, &[march.near]);
+        u32s(&mut out, &[march.contraction.is_some() as u32]);
+    }
     if let Some(contraction) = &march.contraction {
         f32s(&mut out, &[contraction.inner_half]);
     }
@@ -146,10 +163,8 @@ pub fn decode(bytes: &[u8]) -> Result<Model> {
     }
     let mut r = Reader { bytes: body, at: MAGIC.len() };
     let version = r.u32()?;
-    if version != VERSION && version != VERSION_CONTRACTED {
-        return Err(corrupt(format!(
-            "version {version}; this build reads versions {VERSION} and {VERSION_CONTRACTED}"
-        )));
+    if !(VERSION..=VERSION_NEAR).contains(&version) {
+        return Err(corrupt(format!("version {version}; this build reads versions {VERSION} to {VERSION_NEAR}")));
     }
     let grid = HashGridOptions {
         levels: r.u32()? as usize,
@@ -172,8 +187,18 @@ pub fn decode(bytes: &[u8]) -> Result<Model> {
         cone_angle: r.f32()?,
         max_step: r.f32()?,
         contraction: None,
+        near: 0.0,
     };
-    if version == VERSION_CONTRACTED {
+    let mut contracted = version == VERSION_CONTRACTED;
+    if version == VERSION_NEAR {
+        march.near = r.f32()?;
+        contracted = match r.u32()? {
+            0 => false,
+            1 => true,
+            other => return Err(corrupt(format!("its contraction flag is {other}, not 0 or 1"))),
+        };
+    }
+    if contracted {
         march.contraction = Some(super::render::Contraction { inner_half: r.f32()? });
     }
     let scene = SceneBox::new(nalgebra::Vector3::new(r.f64()?, r.f64()?, r.f64()?), r.f64()?)
@@ -232,5 +257,68 @@ impl Model {
             &self.march,
             threads,
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nerf::render::Contraction;
+
+    /// A tiny field's weight file with `march`.
+    fn tiny(march: &MarchOptions) -> Vec<u8> {
+        let field_options = FieldOptions {
+            grid: HashGridOptions { levels: 2, log2_table_size: 8, base_resolution: 2, finest_resolution: 4 },
+            seed: 7,
+        };
+        let field = Field::new(&field_options).unwrap();
+        let occupancy = OccupancyGrid::new(&OccupancyOptions { resolution: 8, ..Default::default() }).unwrap();
+        let scene = SceneBox::new(nalgebra::Vector3::zeros(), 4.0).unwrap();
+        encode(&field, &field_options, &occupancy, march, &scene, 3)
+    }
+
+    /// Where the near distance starts: after the magic (8), the version (4),
+    /// the grid and its seed (24), the occupancy options (16) and the march's
+    /// five words (20).
+    const NEAR_AT: usize = 8 + 4 + 24 + 16 + 20;
+
+    fn with_checksum(mut bytes: Vec<u8>) -> Vec<u8> {
+        let body = bytes.len() - 8;
+        let sum = fnv1a(&bytes[..body]);
+        bytes[body..].copy_from_slice(&sum.to_le_bytes());
+        bytes
+    }
+
+    #[test]
+    fn the_near_distance_round_trips_and_a_field_without_one_keeps_its_version() {
+        let plain = MarchOptions { step: 0.05, ..Default::default() };
+        let contracted = MarchOptions { contraction: Some(Contraction { inner_half: 0.125 }), ..plain.clone() };
+        for (march, version) in [
+            (plain.clone(), VERSION),
+            (contracted.clone(), VERSION_CONTRACTED),
+            (MarchOptions { near: 0.04, ..plain.clone() }, VERSION_NEAR),
+            (MarchOptions { near: 0.04, ..contracted.clone() }, VERSION_NEAR),
+        ] {
+            let bytes = tiny(&march);
+            assert_eq!(bytes[8..12], version.to_le_bytes(), "{march:?}");
+            assert_eq!(decode(&bytes).unwrap().march, march);
+        }
+        // The near distance and the contraction flag are read as hostile bytes.
+        let near = tiny(&MarchOptions { near: 0.04, ..plain });
+        assert_eq!(near[NEAR_AT..NEAR_AT + 4], 0.04f32.to_le_bytes());
+        for (value, said) in [(f32::NAN.to_bits(), "near distance"), (3f32.to_bits(), "near distance")] {
+            let mut bad = near.clone();
+            bad[NEAR_AT..NEAR_AT + 4].copy_from_slice(&value.to_le_bytes());
+            let err = decode(&with_checksum(bad)).unwrap_err().to_string();
+            assert!(err.contains(said), "{err}");
+        }
+        let mut bad = near.clone();
+        bad[NEAR_AT + 4..NEAR_AT + 8].copy_from_slice(&2u32.to_le_bytes());
+        let err = decode(&with_checksum(bad)).unwrap_err().to_string();
+        assert!(err.contains("contraction flag is 2"), "{err}");
+        let mut future = near;
+        future[8..12].copy_from_slice(&4u32.to_le_bytes());
+        let err = decode(&with_checksum(future)).unwrap_err().to_string();
+        assert!(err.contains("version 4"), "{err}");
     }
 }

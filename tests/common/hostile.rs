@@ -53,6 +53,20 @@ pub fn small_model() -> Reconstruction {
 
 /// A tiny field's weight file (about 35 KB): 2 levels, 2^8 entries, 8^3 occupancy.
 pub fn tiny_weights() -> Vec<u8> {
+    tiny_weights_marching(&MarchOptions { step: 0.05, ..Default::default() })
+}
+
+/// [`tiny_weights`] with a near distance and scene contraction (version 3).
+pub fn tiny_weights_near() -> Vec<u8> {
+    tiny_weights_marching(&MarchOptions {
+        step: 0.05,
+        near: 0.04,
+        contraction: Some(instant3d::nerf::render::Contraction { inner_half: 0.125 }),
+        ..Default::default()
+    })
+}
+
+fn tiny_weights_marching(march: &MarchOptions) -> Vec<u8> {
     let field_options = FieldOptions {
         grid: HashGridOptions { levels: 2, log2_table_size: 8, base_resolution: 2, finest_resolution: 4 },
         seed: 7,
@@ -60,14 +74,7 @@ pub fn tiny_weights() -> Vec<u8> {
     let field = Field::new(&field_options).unwrap();
     let occupancy = OccupancyGrid::new(&OccupancyOptions { resolution: 8, ..Default::default() }).unwrap();
     let scene = SceneBox::new(Vector3::zeros(), 4.0).unwrap();
-    instant3d::nerf::weights::encode(
-        &field,
-        &field_options,
-        &occupancy,
-        &MarchOptions { step: 0.05, ..Default::default() },
-        &scene,
-        3,
-    )
+    instant3d::nerf::weights::encode(&field, &field_options, &occupancy, march, &scene, 3)
 }
 
 fn fnv1a(bytes: &[u8]) -> u64 {

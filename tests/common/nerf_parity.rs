@@ -288,6 +288,7 @@ pub async fn ray_generation_and_occupancy_sampler_match_cpu(gpu: &GpuContext, ke
         max_samples: 600,
         min_transmittance: 1e-4,
         contraction: None,
+        near: 0.0,
     };
     let (same, total, worst) = check_sampler(gpu, kernels, &field, &grid, &march, &cpu_rays, &jitters, 20).await;
     println!(
@@ -295,6 +296,36 @@ pub async fn ray_generation_and_occupancy_sampler_match_cpu(gpu: &GpuContext, ke
         cpu_rays.len()
     );
     assert!(total > 5 * cpu_rays.len(), "too few samples ({total}) with cascades");
+
+    // A near distance, with every other ray starting inside the ball in the
+    // middle (a camera in the room): those start 0.1 out, a little before
+    // they leave the ball, on the GPU as on the CPU.
+    let near = MarchOptions { near: 0.1, ..march.clone() };
+    let rays: Vec<Ray> = cpu_rays
+        .iter()
+        .enumerate()
+        .map(
+            |(i, r)| if i % 2 == 0 { Ray { origin: [0, 1, 2].map(|k| 0.5 - 0.05 * r.dir[k]), dir: r.dir } } else { *r },
+        )
+        .collect();
+    let (same, total, worst) = check_sampler(gpu, kernels, &field, &grid, &near, &rays, &jitters, 20).await;
+    println!(
+        "sampler with a near distance: {same} of {} rays alike ({total} samples), worst difference {worst:e}",
+        rays.len()
+    );
+    let mut scratch = RayScratch::default();
+    // Without it those rays sample from their origin; with it not before 0.1.
+    let (mut closer, mut first) = (0, f32::INFINITY);
+    for (ray, jitter) in rays.iter().zip(&jitters).step_by(2) {
+        march_ray(&field, &grid, ray, &march, *jitter, [0.0; 3], &mut scratch);
+        closer += scratch.ts.first().is_some_and(|&t| t < 0.1) as usize;
+        march_ray(&field, &grid, ray, &near, *jitter, [0.0; 3], &mut scratch);
+        first = first.min(scratch.ts.first().copied().unwrap_or(f32::INFINITY));
+    }
+    assert!(
+        first >= 0.1 && closer > 0,
+        "with the near distance rays from inside start at {first}; without it {closer} start closer"
+    );
 }
 
 /// Marches `rays` on the CPU and on the GPU (both sampler passes and the

@@ -107,6 +107,8 @@ pub struct SampleSpec {
     pub cascades: u32,
     pub cone_angle: f32,
     pub max_step: f32,
+    /// Samples start this far from the ray's origin at least.
+    pub near: f32,
 }
 
 impl SampleSpec {
@@ -124,6 +126,7 @@ impl SampleSpec {
             cascades: occupancy.cascades as u32,
             cone_angle: march.cone_angle,
             max_step: march.max_step,
+            near: march.near,
         }
     }
 }
@@ -159,6 +162,7 @@ pub fn record_sampler(
         spec.cone_angle.to_bits(),
         spec.max_step.to_bits(),
         (pass == SamplerPass::Write) as u32,
+        spec.near.to_bits(),
     ]);
     kernels.sampler.record(gpu, encoder, &uniform, &[rays, bits, spans, positions, dirs], n_rays);
 }
