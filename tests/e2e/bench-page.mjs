@@ -16,7 +16,7 @@
 
 import { mkdirSync, readFileSync, readdirSync, writeFileSync } from 'node:fs';
 import { join } from 'node:path';
-import { ROOT, dataset, launch, openPage, saveScreenshot, status } from './support.mjs';
+import { ROOT, dataset, dragFrameRate, launch, openPage, saveScreenshot, status } from './support.mjs';
 
 const DATASETS = {
   'temple-ring': { dir: 'temple-ring', ext: '.png', mimeType: 'image/png' },
@@ -69,19 +69,8 @@ async function followField(page, name, minutes, clicked) {
   const shot = saveScreenshot(`bench-page-nerf-${name}.png`, await page.locator('#field-view').screenshot());
   // The trained field's frame rate while the camera moves (the journey
   // checks it on a young field): the same drag, about 2 s.
-  const box = await page.locator('#view').boundingBox();
-  const framesBefore = Number((await read()).frames || 0);
-  const dragStart = Date.now();
-  await page.mouse.move(box.x + box.width / 2, box.y + box.height / 2);
-  await page.mouse.down();
-  for (let k = 0; k < 100; k++) {
-    await page.mouse.move(box.x + box.width / 2 + 2 * k, box.y + box.height / 2, { steps: 1 });
-    await page.waitForTimeout(16);
-  }
-  await page.mouse.up();
-  const dragSeconds = (Date.now() - dragStart) / 1000;
-  const moved = await read();
-  const movingFps = Number(((Number(moved.frames || 0) - framesBefore) / dragSeconds).toFixed(1));
+  const { fps, moved } = await dragFrameRate(page);
+  const movingFps = Number(fps.toFixed(1));
   const log = await page.evaluate(() => [...document.querySelectorAll('#log li')].map((li) => li.textContent).filter((t) => t.startsWith('Radiance field')));
   return {
     nerf_state: s.nerf, nerf_stop: s.nerfStop || null, nerf_steps: Number(s.nerfSteps), nerf_psnr: psnr, nerf_final_psnr: s.nerfPsnr ? Number(s.nerfPsnr) : null,

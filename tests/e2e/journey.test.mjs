@@ -7,7 +7,7 @@
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import { readFileSync } from 'node:fs';
-import { dataset, decodePng, launch, openPage, saveScreenshot, status } from './support.mjs';
+import { dataset, decodePng, dragFrameRate, launch, openPage, saveScreenshot, status } from './support.mjs';
 
 const waitForStage = (page, stages, timeout) =>
   page.waitForFunction((stages) => stages.includes(document.getElementById('status').dataset.stage), stages, { timeout });
@@ -128,19 +128,7 @@ for (const webgpu of [true, false]) {
         assert.ok(litPixels(decodePng(await page.locator('#field-view').screenshot())) > 0.05, `the sharp view shows the scene (see ${sharpFile})`);
         console.log(`NeRF view at rest: ${refined} (see ${sharpFile})`);
         // While the camera moves, frames come at a reduced size and a steady rate.
-        const box = await page.locator('#view').boundingBox();
-        const framesBefore = Number((await status(page)).frames || 0);
-        const dragStart = Date.now();
-        await page.mouse.move(box.x + box.width / 2, box.y + box.height / 2);
-        await page.mouse.down();
-        for (let k = 0; k < 100; k++) {
-          await page.mouse.move(box.x + box.width / 2 + 2 * k, box.y + box.height / 2, { steps: 1 });
-          await page.waitForTimeout(16);
-        }
-        await page.mouse.up();
-        const dragSeconds = (Date.now() - dragStart) / 1000;
-        const moved = await status(page);
-        const fps = (Number(moved.frames || 0) - framesBefore) / dragSeconds;
+        const { fps, seconds: dragSeconds, moved } = await dragFrameRate(page);
         console.log(`NeRF view while moving: ${fps.toFixed(1)} frames/s over ${dragSeconds.toFixed(1)} s, last ${moved.frame} in ${moved.frameMs} ms`);
         assert.ok(fps >= 10, `moving frames: ${fps.toFixed(1)} a second (last ${moved.frame}, ${moved.frameMs} ms)`);
         // The held-out score over training time is drawn.

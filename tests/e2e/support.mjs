@@ -139,3 +139,24 @@ export async function dropFiles(page, selector, files) {
     target.dispatchEvent(new DragEvent('drop', { dataTransfer: transfer, bubbles: true, cancelable: true }));
   }, { selector, payload });
 }
+
+/**
+ * Drags the view sideways for about 2 s, as a visitor turning the model
+ * does, and returns the frames a second the page drew meanwhile (its
+ * status's frame counter) with the status after the drag.
+ */
+export async function dragFrameRate(page) {
+  const box = await page.locator('#view').boundingBox();
+  const framesBefore = Number((await status(page)).frames || 0);
+  const started = Date.now();
+  await page.mouse.move(box.x + box.width / 2, box.y + box.height / 2);
+  await page.mouse.down();
+  for (let k = 0; k < 100; k++) {
+    await page.mouse.move(box.x + box.width / 2 + 2 * k, box.y + box.height / 2, { steps: 1 });
+    await page.waitForTimeout(16);
+  }
+  await page.mouse.up();
+  const seconds = (Date.now() - started) / 1000;
+  const moved = await status(page);
+  return { fps: (Number(moved.frames || 0) - framesBefore) / seconds, seconds, moved };
+}
