@@ -5,7 +5,7 @@
 //! by iterative undistortion. The analytic Jacobians are what bundle
 //! adjustment differentiates through; tests check them against finite differences.
 
-use nalgebra::{Matrix2, Matrix2x3, Matrix2xX, Matrix3, Vector2, Vector3};
+use nalgebra::{Matrix2, Matrix2x3, Matrix3, SMatrix, Vector2, Vector3};
 
 use crate::error::{Error, Result};
 
@@ -17,6 +17,16 @@ pub const MIN_PROJECTION_DEPTH: f64 = 1e-12;
 /// image units, so about 1e-9 px at a 1000 px focal length).
 const UNDISTORT_STEP_TOL: f64 = 1e-12;
 const UNDISTORT_MAX_ITERATIONS: usize = 100;
+
+/// The most parameters a model has (OPENCV's eight).
+pub const MAX_CAMERA_PARAMS: usize = 8;
+/// The most distortion parameters a model has (OPENCV's k1, k2, p1, p2).
+const MAX_DISTORTION_PARAMS: usize = 4;
+
+/// d pixel / d params, a column per parameter in the model's order; the
+/// columns past [`CameraModel::num_params`] are zero. Fixed size, so bundle
+/// adjustment's millions of projections allocate nothing.
+pub type ParamJacobian = SMatrix<f64, 2, MAX_CAMERA_PARAMS>;
 
 /// COLMAP's camera models, with COLMAP's numeric ids.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -187,26 +197,39 @@ impl Camera {
         &self.params[self.model.first_distortion_index()..]
     }
 
-    /// Distorts normalised coordinates; returns the distorted point, its
-    /// Jacobian with respect to the undistorted point, and with respect to
-    /// the distortion parameters (2 x number of distortion parameters).
-    fn distort(&self, uv: &Vector2<f64>) -> (Vector2<f64>, Matrix2<f64>, Matrix2xX<f64>) {
-        let (u, v) = (uv.x, uv.y);
-        let r2 = u * u + v * v;
+    /// The distortion coefficients (k1, k2, p1, p2), zero where the model has none.
+    fn coefficients(&self) -> (f64, f64, f64, f64) {
         let dist = self.distortion();
-        let n = dist.len();
-        let mut d_params = Matrix2xX::zeros(n);
-        let (k1, k2, p1, p2) = match self.model {
+        match self.model {
             CameraModel::SimplePinhole | CameraModel::Pinhole => (0.0, 0.0, 0.0, 0.0),
             CameraModel::SimpleRadial => (dist[0], 0.0, 0.0, 0.0),
             CameraModel::Radial => (dist[0], dist[1], 0.0, 0.0),
             CameraModel::Opencv => (dist[0], dist[1], dist[2], dist[3]),
-        };
+        }
+    }
+
+    /// Distorts normalised coordinates (the point alone).
+    fn distort_point(&self, uv: &Vector2<f64>) -> Vector2<f64> {
+        let (u, v) = (uv.x, uv.y);
+        let r2 = u * u + v * v;
+        let (k1, k2, p1, p2) = self.coefficients();
         let radial = k1 * r2 + k2 * r2 * r2;
-        let d_radial_d_r2 = k1 + 2.0 * k2 * r2;
         let tangential_u = 2.0 * p1 * u * v + p2 * (r2 + 2.0 * u * u);
         let tangential_v = 2.0 * p2 * u * v + p1 * (r2 + 2.0 * v * v);
-        let distorted = Vector2::new(u * (1.0 + radial) + tangential_u, v * (1.0 + radial) + tangential_v);
+        Vector2::new(u * (1.0 + radial) + tangential_u, v * (1.0 + radial) + tangential_v)
+    }
+
+    /// Distorts normalised coordinates; returns the distorted point, its
+    /// Jacobian with respect to the undistorted point, and with respect to
+    /// the distortion parameters (a column each, zero past the model's own).
+    fn distort(&self, uv: &Vector2<f64>) -> (Vector2<f64>, Matrix2<f64>, SMatrix<f64, 2, MAX_DISTORTION_PARAMS>) {
+        let (u, v) = (uv.x, uv.y);
+        let r2 = u * u + v * v;
+        let n = self.distortion().len();
+        let (k1, k2, p1, p2) = self.coefficients();
+        let radial = k1 * r2 + k2 * r2 * r2;
+        let d_radial_d_r2 = k1 + 2.0 * k2 * r2;
+        let distorted = self.distort_point(uv);
         // d r2 / du = 2u, d r2 / dv = 2v.
         let d_uv = Matrix2::new(
             1.0 + radial + u * d_radial_d_r2 * 2.0 * u + 2.0 * p1 * v + 6.0 * p2 * u,
@@ -214,6 +237,7 @@ impl Camera {
             v * d_radial_d_r2 * 2.0 * u + 2.0 * p2 * v + 2.0 * p1 * u,
             1.0 + radial + v * d_radial_d_r2 * 2.0 * v + 2.0 * p2 * u + 6.0 * p1 * v,
         );
+        let mut d_params = SMatrix::<f64, 2, MAX_DISTORTION_PARAMS>::zeros();
         if n >= 1 {
             d_params.set_column(0, &Vector2::new(u * r2, v * r2));
         }
@@ -233,16 +257,15 @@ impl Camera {
             return None;
         }
         let uv = Vector2::new(point_cam.x / point_cam.z, point_cam.y / point_cam.z);
-        let (distorted, _, _) = self.distort(&uv);
-        Some(self.focal_xy().component_mul(&distorted) + self.principal_point())
+        Some(self.focal_xy().component_mul(&self.distort_point(&uv)) + self.principal_point())
     }
 
     /// The pixel, its Jacobian with respect to the camera-frame point (2x3),
-    /// and with respect to the parameters (2 x `num_params`, in parameter order).
+    /// and with respect to the parameters (in parameter order; see [`ParamJacobian`]).
     pub fn img_from_cam_with_jacobians(
         &self,
         point_cam: &Vector3<f64>,
-    ) -> Option<(Vector2<f64>, Matrix2x3<f64>, Matrix2xX<f64>)> {
+    ) -> Option<(Vector2<f64>, Matrix2x3<f64>, ParamJacobian)> {
         if point_cam.z < MIN_PROJECTION_DEPTH {
             return None;
         }
@@ -255,7 +278,7 @@ impl Camera {
         let pixel = focal.component_mul(&distorted) + self.principal_point();
         let d_pixel_d_point = focal_diag * d_dist_d_uv * d_uv_d_point;
 
-        let mut d_pixel_d_params = Matrix2xX::zeros(self.model.num_params());
+        let mut d_pixel_d_params = ParamJacobian::zeros();
         let first_pp = if self.model.single_focal() {
             d_pixel_d_params.set_column(0, &distorted);
             1
@@ -268,7 +291,7 @@ impl Camera {
         d_pixel_d_params.set_column(first_pp + 1, &Vector2::new(0.0, 1.0));
         let first_k = self.model.first_distortion_index();
         let d_pixel_d_k = focal_diag * d_dist_d_k;
-        for j in 0..d_pixel_d_k.ncols() {
+        for j in 0..self.distortion().len() {
             d_pixel_d_params.set_column(first_k + j, &d_pixel_d_k.column(j));
         }
         Some((pixel, d_pixel_d_point, d_pixel_d_params))
@@ -425,7 +448,8 @@ mod tests {
         for camera in cameras() {
             for point in points() {
                 let (_, _, d_params) = camera.img_from_cam_with_jacobians(&point).unwrap();
-                assert_eq!(d_params.ncols(), camera.model.num_params());
+                let unused = d_params.columns(camera.model.num_params(), MAX_CAMERA_PARAMS - camera.model.num_params());
+                assert!(unused.iter().all(|v| *v == 0.0), "{:?}: columns past its parameters", camera.model);
                 for j in 0..camera.params.len() {
                     let mut plus = camera.clone();
                     let mut minus = camera.clone();

@@ -17,6 +17,7 @@ use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, RowVector3, UnitQuaternion,
 
 use crate::error::{Error, Result};
 use crate::estimators::skew;
+use crate::geometry::camera::ParamJacobian;
 use crate::geometry::least_squares::Damping;
 use crate::geometry::reconstruction::{CameraId, ImageId, Point3DId};
 use crate::geometry::{Camera, Reconstruction, Rigid3};
@@ -184,17 +185,43 @@ pub fn residual_with_jacobians(
     cam_from_world: &Rigid3,
     point_world: &Vector3<f64>,
     observed: &Vector2<f64>,
-) -> Option<(Vector2<f64>, nalgebra::Matrix2x6<f64>, Matrix2x3<f64>, nalgebra::Matrix2xX<f64>)> {
-    let rotated = cam_from_world.rotation * point_world;
-    let point_cam = rotated + cam_from_world.translation;
+) -> Option<(Vector2<f64>, nalgebra::Matrix2x6<f64>, Matrix2x3<f64>, ParamJacobian)> {
+    residual_and_jacobians(camera, &PoseMatrix::of(cam_from_world), point_world, observed)
+}
+
+/// A pose as the projections use it: its rotation as a matrix, made once a
+/// pass over the observations rather than once an observation.
+#[derive(Clone, Copy)]
+struct PoseMatrix {
+    rotation: Matrix3<f64>,
+    translation: Vector3<f64>,
+}
+
+impl PoseMatrix {
+    fn of(pose: &Rigid3) -> Self {
+        Self { rotation: pose.rotation.to_rotation_matrix().into_inner(), translation: pose.translation }
+    }
+
+    fn all(poses: &[Rigid3]) -> Vec<Self> {
+        poses.iter().map(Self::of).collect()
+    }
+}
+
+fn residual_and_jacobians(
+    camera: &Camera,
+    pose: &PoseMatrix,
+    point_world: &Vector3<f64>,
+    observed: &Vector2<f64>,
+) -> Option<(Vector2<f64>, nalgebra::Matrix2x6<f64>, Matrix2x3<f64>, ParamJacobian)> {
+    let rotated = pose.rotation * point_world;
+    let point_cam = rotated + pose.translation;
     let (pixel, d_pixel_d_cam, d_pixel_d_params) = camera.img_from_cam_with_jacobians(&point_cam)?;
     // d point_cam / d dw = -[R X]x, d point_cam / d dt = I, d point_cam / d X = R.
     let d_cam_d_rotation = -skew(&rotated);
     let mut d_pose = nalgebra::Matrix2x6::zeros();
     d_pose.fixed_view_mut::<2, 3>(0, 0).copy_from(&(d_pixel_d_cam * d_cam_d_rotation));
     d_pose.fixed_view_mut::<2, 3>(0, 3).copy_from(&d_pixel_d_cam);
-    let rotation: Matrix3<f64> = cam_from_world.rotation.to_rotation_matrix().into_inner();
-    Some((pixel - observed, d_pose, d_pixel_d_cam * rotation, d_pixel_d_params))
+    Some((pixel - observed, d_pose, d_pixel_d_cam * pose.rotation, d_pixel_d_params))
 }
 
 /// Applies a pose increment `[dw, dt]` the way the Jacobians assume.
@@ -241,7 +268,39 @@ struct Problem {
     point_variable: Vec<bool>,
     observations: Vec<Observation>,
     point_observations: Vec<Vec<usize>>,
+    schur: SchurStructure,
     num_columns: usize,
+}
+
+/// Which reduced columns each point couples, fixed for the whole solve, so
+/// the elimination need not find them again every iteration and damping try.
+#[derive(Default)]
+struct SchurStructure {
+    /// Per point: the reduced columns its observations touch, ascending (its
+    /// rows and columns of the Schur complement).
+    point_columns: Vec<Vec<usize>>,
+    /// Per observation, where each of its reduced columns (in the order
+    /// [`linearise`] writes its W rows) sits in its point's `point_columns`:
+    /// `column_slots[column_slot_start[a]..column_slot_start[a + 1]]`.
+    column_slots: Vec<u32>,
+    column_slot_start: Vec<usize>,
+}
+
+impl Problem {
+    /// The reduced columns of observation `a`, in [`linearise`]'s order.
+    fn observation_columns(&self, a: usize) -> impl Iterator<Item = usize> + '_ {
+        let obs = &self.observations[a];
+        self.pose_columns[obs.pose_slot]
+            .iter()
+            .flatten()
+            .copied()
+            .chain(self.camera_columns[obs.camera_slot].iter().map(|(_, col)| *col))
+    }
+
+    /// Where observation `a`'s W rows go among its point's columns.
+    fn slots_of(&self, a: usize) -> &[u32] {
+        &self.schur.column_slots[self.schur.column_slot_start[a]..self.schur.column_slot_start[a + 1]]
+    }
 }
 
 #[derive(Clone)]
@@ -339,29 +398,53 @@ fn build_problem(
         camera_columns.push(cols);
     }
     let point_variable = point_ids.iter().map(|id| !config.constant_points.contains(id)).collect();
-    Ok((
-        Problem {
-            image_ids,
-            point_ids,
-            camera_ids,
-            pose_columns,
-            camera_columns,
-            point_variable,
-            observations,
-            point_observations,
-            num_columns,
-        },
-        state,
-    ))
+    let mut problem = Problem {
+        image_ids,
+        point_ids,
+        camera_ids,
+        pose_columns,
+        camera_columns,
+        point_variable,
+        observations,
+        point_observations,
+        schur: SchurStructure::default(),
+        num_columns,
+    };
+    problem.schur = SchurStructure::of(&problem);
+    Ok((problem, state))
+}
+
+impl SchurStructure {
+    fn of(problem: &Problem) -> Self {
+        let mut point_columns = Vec::with_capacity(problem.point_observations.len());
+        for obs_list in &problem.point_observations {
+            let mut cols: Vec<usize> = obs_list.iter().flat_map(|&a| problem.observation_columns(a)).collect();
+            cols.sort_unstable();
+            cols.dedup();
+            point_columns.push(cols);
+        }
+        let mut column_slots = Vec::new();
+        let mut column_slot_start = Vec::with_capacity(problem.observations.len() + 1);
+        for (a, obs) in problem.observations.iter().enumerate() {
+            column_slot_start.push(column_slots.len());
+            let cols = &point_columns[obs.point_slot];
+            // Every column of an observation is among its point's, by construction.
+            column_slots.extend(problem.observation_columns(a).map(|c| cols.binary_search(&c).unwrap_or(0) as u32));
+        }
+        column_slot_start.push(column_slots.len());
+        Self { point_columns, column_slots, column_slot_start }
+    }
 }
 
 /// Total robust cost and the sum of reprojection errors (pixels).
 fn evaluate_cost(problem: &Problem, state: &State, loss: &LossFunction) -> (f64, f64) {
     let mut cost = 0.0;
     let mut error_sum = 0.0;
+    let poses = PoseMatrix::all(&state.poses);
     for obs in &problem.observations {
         let camera = &state.cameras[obs.camera_slot];
-        let point_cam = state.poses[obs.pose_slot].transform_point(&state.points[obs.point_slot]);
+        let pose = &poses[obs.pose_slot];
+        let point_cam = pose.rotation * state.points[obs.point_slot] + pose.translation;
         let s = match camera.img_from_cam(&point_cam) {
             Some(pixel) => (pixel - obs.xy).norm_squared(),
             None => BEHIND_CAMERA_RESIDUAL_PX * BEHIND_CAMERA_RESIDUAL_PX,
@@ -388,7 +471,13 @@ struct LinearPart {
     point_blocks: Vec<(Matrix3<f64>, Vector3<f64>)>,
 }
 
-fn linearise(problem: &Problem, state: &State, loss: &LossFunction, run: std::ops::Range<usize>) -> LinearPart {
+fn linearise(
+    problem: &Problem,
+    state: &State,
+    poses: &[PoseMatrix],
+    loss: &LossFunction,
+    run: std::ops::Range<usize>,
+) -> LinearPart {
     let nc = problem.num_columns;
     let mut part = LinearPart {
         h_cc: DMatrix::zeros(nc, nc),
@@ -400,10 +489,10 @@ fn linearise(problem: &Problem, state: &State, loss: &LossFunction, run: std::op
     let mut columns: Vec<(usize, Vector2<f64>)> = Vec::with_capacity(16);
     for obs in &problem.observations[run] {
         let camera = &state.cameras[obs.camera_slot];
-        let pose = &state.poses[obs.pose_slot];
+        let pose = &poses[obs.pose_slot];
         let start = part.w_rows.len();
         let Some((residual, d_pose, d_point, d_params)) =
-            residual_with_jacobians(camera, pose, &state.points[obs.point_slot], &obs.xy)
+            residual_and_jacobians(camera, pose, &state.points[obs.point_slot], &obs.xy)
         else {
             part.w_spans.push(start..start);
             part.point_blocks.push((Matrix3::zeros(), Vector3::zeros()));
@@ -474,10 +563,8 @@ fn eliminate_points<'w>(
         rhs: DVector::zeros(nc),
         v_inv: vec![Matrix3::zeros(); run.len()],
     };
-    // Where each reduced column sits in the point being eliminated (usize::MAX: not there).
-    let mut slot_of_column = vec![usize::MAX; nc];
-    // The point's columns (ascending) with their W rows, and W V^-1.
-    let mut point_rows: Vec<(usize, RowVector3<f64>)> = Vec::new();
+    // The point's W rows (one per column of `point_columns`), and W V^-1.
+    let mut point_w: Vec<RowVector3<f64>> = Vec::new();
     let mut w_vinv: Vec<RowVector3<f64>> = Vec::new();
     let entries = part.schur.as_mut_slice();
     for (local, p) in run.enumerate() {
@@ -490,34 +577,27 @@ fn eliminate_points<'w>(
         }
         let Some(inv) = v.try_inverse() else { continue };
         part.v_inv[local] = inv;
-        // W_p (the point's columns x 3), shared intrinsics columns merged.
-        point_rows.clear();
+        // W_p (the point's columns x 3), shared intrinsics columns merged; an
+        // observation behind its camera has no rows and adds nothing.
+        let columns = &problem.schur.point_columns[p];
+        point_w.clear();
+        point_w.resize(columns.len(), RowVector3::zeros());
         for &a in &problem.point_observations[p] {
-            for (ca, wa) in w_of(a) {
-                match slot_of_column[*ca] {
-                    usize::MAX => {
-                        slot_of_column[*ca] = point_rows.len();
-                        point_rows.push((*ca, *wa));
-                    }
-                    slot => point_rows[slot].1 += wa,
-                }
+            for ((_, wa), &slot) in w_of(a).iter().zip(problem.slots_of(a)) {
+                point_w[slot as usize] += wa;
             }
         }
-        for (c, _) in &point_rows {
-            slot_of_column[*c] = usize::MAX;
-        }
-        point_rows.sort_unstable_by_key(|(c, _)| *c);
         // -W V^-1 W^T and W V^-1 g_p; a column of S at a time (column-major,
         // so the writes of one column stay close), its upper triangle only:
         // half the work.
         w_vinv.clear();
-        w_vinv.extend(point_rows.iter().map(|(_, w)| w * inv));
-        for (i, (ci, _)) in point_rows.iter().enumerate() {
-            part.rhs[*ci] += w_vinv[i].dot(&g_p[p].transpose());
+        w_vinv.extend(point_w.iter().map(|w| w * inv));
+        for (ci, wv) in columns.iter().zip(&w_vinv) {
+            part.rhs[*ci] += wv.dot(&g_p[p].transpose());
         }
-        for (j, (cj, wj)) in point_rows.iter().enumerate() {
+        for (j, (cj, wj)) in columns.iter().zip(&point_w).enumerate() {
             let column = &mut entries[cj * nc..(cj + 1) * nc];
-            for ((ci, _), wv) in point_rows[..=j].iter().zip(&w_vinv) {
+            for (ci, wv) in columns[..=j].iter().zip(&w_vinv) {
                 column[*ci] -= wv.dot(wj);
             }
         }
@@ -661,10 +741,11 @@ pub fn bundle_adjust(
     while iterations < options.max_iterations {
         iterations += 1;
         // Linearise: reduced-camera blocks, point blocks and the couplings.
+        let poses = PoseMatrix::all(&state.poses);
         let parts = crate::parallel::map_index(BA_CHUNKS, |k| {
             let from = (k * obs_run).min(problem.observations.len());
             let to = ((k + 1) * obs_run).min(problem.observations.len());
-            linearise(&problem, &state, &options.loss, from..to)
+            linearise(&problem, &state, &poses, &options.loss, from..to)
         });
         let mut h_cc = DMatrix::<f64>::zeros(nc, nc);
         let mut g_c = DVector::<f64>::zeros(nc);
