@@ -112,8 +112,14 @@ impl Default for MapperOptions {
             principal_point_min_images: 10,
             principal_point_min_image_span: 0.3,
             principal_point_min_view_spread_deg: 30.0,
-            local_ba: BundleAdjustmentOptions { max_iterations: 25, ..Default::default() },
+            // A local BA stops once a step lowers the cost by under 1e-5 of
+            // it, a global one under 1e-6 (Ceres' default): the global BAs
+            // that follow settle what a local one leaves, and on temple-ring,
+            // fox and a 24-view ring the tighter 1e-7 only ran 15-26 % more
+            // iterations to the same rotation errors and AUC.
+            local_ba: BundleAdjustmentOptions { max_iterations: 25, function_tolerance: 1e-5, ..Default::default() },
             global_ba: BundleAdjustmentOptions {
+                function_tolerance: 1e-6,
                 max_iterations: 50,
                 refine_focal_length: true,
                 refine_extra_params: true,
