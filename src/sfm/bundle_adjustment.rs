@@ -176,16 +176,18 @@ pub struct BundleAdjustmentReport {
     pub converged: bool,
 }
 
+/// An observation's residual and its Jacobians (see [`residual_with_jacobians`]).
+pub type ResidualJacobians = (Vector2<f64>, nalgebra::Matrix2x6<f64>, Matrix2x3<f64>, ParamJacobian);
+
 /// Residual (projected minus observed, pixels) of one observation and its
 /// Jacobians w.r.t. the pose increment `[dw, dt]` (2x6), the world point
-/// (2x3) and the camera parameters (2 x num_params). `None` behind the camera.
-#[allow(clippy::type_complexity)]
+/// (2x3) and the camera parameters ([`ParamJacobian`]). `None` behind the camera.
 pub fn residual_with_jacobians(
     camera: &Camera,
     cam_from_world: &Rigid3,
     point_world: &Vector3<f64>,
     observed: &Vector2<f64>,
-) -> Option<(Vector2<f64>, nalgebra::Matrix2x6<f64>, Matrix2x3<f64>, ParamJacobian)> {
+) -> Option<ResidualJacobians> {
     residual_and_jacobians(camera, &PoseMatrix::of(cam_from_world), point_world, observed)
 }
 
@@ -212,7 +214,7 @@ fn residual_and_jacobians(
     pose: &PoseMatrix,
     point_world: &Vector3<f64>,
     observed: &Vector2<f64>,
-) -> Option<(Vector2<f64>, nalgebra::Matrix2x6<f64>, Matrix2x3<f64>, ParamJacobian)> {
+) -> Option<ResidualJacobians> {
     let rotated = pose.rotation * point_world;
     let point_cam = rotated + pose.translation;
     let (pixel, d_pixel_d_cam, d_pixel_d_params) = camera.img_from_cam_with_jacobians(&point_cam)?;
